@@ -1,0 +1,68 @@
+"""The one codec: messages to msgpack bytes and back, validating on the way in.
+
+Payload: a msgpack map {"v": schema version, "t": message kind, "d": fields}; float arrays travel
+as little-endian float32 bytes. Anything that does not decode or validate raises CodecError,
+which names the key and the reason.
+"""
+from __future__ import annotations
+
+from typing import Any, TypeVar
+
+import msgpack
+import numpy as np
+from pydantic import BaseModel, ValidationError
+
+from common.messages import SCHEMA_VERSION, Message
+
+M = TypeVar("M", bound=Message)
+
+
+class CodecError(ValueError):
+    """A payload on `key` that could not be decoded or validated, and why."""
+
+    def __init__(self, key: str, reason: str):
+        super().__init__(f"{key}: {reason}")
+        self.key = key
+        self.reason = reason
+
+
+def _to_wire(value: Any) -> Any:
+    if isinstance(value, BaseModel):
+        return {name: _to_wire(getattr(value, name)) for name in type(value).model_fields}
+    if isinstance(value, np.ndarray):
+        return value.astype("<f4", copy=False).tobytes()
+    if isinstance(value, (tuple, list)):
+        return [_to_wire(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _to_wire(v) for k, v in value.items()}
+    return value
+
+
+def encode(msg: Message) -> bytes:
+    """Serialise a message (already valid: models validate on construction)."""
+    return msgpack.packb({"v": SCHEMA_VERSION, "t": msg.kind, "d": _to_wire(msg)}, use_bin_type=True)
+
+
+def decode(payload: bytes | bytearray | memoryview, cls: type[M], key: str = "?") -> M:
+    """Parse and validate a payload expected to hold a `cls`; raise CodecError otherwise."""
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types for garbage
+        raise CodecError(key, f"not msgpack ({type(exc).__name__}: {exc})") from None
+    if not isinstance(obj, dict):
+        raise CodecError(key, f"payload is a {type(obj).__name__}, not a map")
+    version = obj.get("v")
+    if version != SCHEMA_VERSION:
+        raise CodecError(key, f"schema version {version!r}, expected {SCHEMA_VERSION}")
+    if obj.get("t") != cls.kind:
+        raise CodecError(key, f"message kind {obj.get('t')!r}, expected {cls.kind!r}")
+    data = obj.get("d")
+    if not isinstance(data, dict):
+        raise CodecError(key, "no field map 'd'")
+    try:
+        return cls.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())) or "<root>"
+        raise CodecError(key, f"invalid {cls.kind}: {where}: {first.get('msg')} "
+                              f"({exc.error_count()} error(s))") from None
