@@ -1,0 +1,183 @@
+"""Overall percept selection of the supervisor: the best list of assignments (paper, section 5).
+
+Entry n of an assignment list is the percept chosen for anchor n, or NO_PERCEPT; percepts are
+pairwise distinct; the total score is the sum. Found exactly by A* with an optimistic bound, after
+gating impossible pairs (score <= 0 never beats "no percept", which scores 0) and splitting the
+gated bipartite graph into independent clusters (its connected components)."""
+from __future__ import annotations
+
+import heapq
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+NO_PERCEPT = -1
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """The selected percept per anchor (NO_PERCEPT if none), its total score and search figures."""
+
+    percept_of_anchor: tuple[int, ...]
+    total_score: float
+    clusters: int = 0
+    expanded_nodes: int = 0
+    fallback_clusters: int = 0  # clusters solved by linear_sum_assignment after the node budget
+
+
+def _clusters(feasible: np.ndarray) -> list[tuple[list[int], list[int]]]:
+    """Connected components of the bipartite graph anchors--percepts with an edge per feasible pair."""
+    n, m = feasible.shape
+    parent = list(range(n + m))
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    rows, cols = np.nonzero(feasible)
+    for i, j in zip(rows.tolist(), cols.tolist()):
+        ra, rb = root(i), root(n + j)
+        if ra != rb:
+            parent[rb] = ra
+    groups: dict[int, tuple[list[int], list[int]]] = {}
+    for i in range(n):
+        if feasible[i].any():
+            groups.setdefault(root(i), ([], []))[0].append(i)
+    for j in range(m):
+        if feasible[:, j].any():
+            groups.setdefault(root(n + j), ([], []))[1].append(j)
+    return [groups[k] for k in sorted(groups, key=lambda k: groups[k][0][0])]
+
+
+def _astar_cluster(cands: list[list[tuple[float, int]]], node_budget: int
+                   ) -> tuple[list[int], float, int] | None:
+    """A* over partial assignment lists (paper, section 5). Node = first `level` anchors assigned;
+    g = their score sum; h = for each remaining anchor its best score among percepts not yet used
+    (never below the true remainder, so optimistic; it tightens the paper's bound, the sum of each
+    remaining anchor's maximum score). h is consistent, so the first complete list popped is optimal
+    and a (level, used percepts) state reached again with a lower g can be discarded."""
+    k = len(cands)
+
+    def h(level: int, used: int) -> float:
+        total = 0.0
+        for a in range(level, k):
+            for s, p in cands[a]:
+                if not used >> p & 1:
+                    total += s
+                    break
+        return total
+
+    counter = itertools.count()
+    best_g: dict[tuple[int, int], float] = {(0, 0): 0.0}
+    heap = [(-h(0, 0), next(counter), 0, 0, 0.0, ())]
+    expanded = 0
+    while heap:
+        neg_f, _, level, used, g, picks = heapq.heappop(heap)
+        if best_g.get((level, used), -np.inf) > g:
+            continue
+        if level == k:
+            return list(picks), g, expanded
+        expanded += 1
+        if expanded > node_budget:
+            return None
+        children = [(used, g, picks + (NO_PERCEPT,))]
+        for s, p in cands[level]:
+            if not used >> p & 1:
+                children.append((used | 1 << p, g + s, picks + (p,)))
+        for c_used, c_g, c_picks in children:
+            state = (level + 1, c_used)
+            if best_g.get(state, -np.inf) >= c_g:
+                continue
+            best_g[state] = c_g
+            heapq.heappush(heap, (-(c_g + h(level + 1, c_used)), next(counter), level + 1, c_used,
+                                  c_g, c_picks))
+    raise AssertionError("A* ran out of nodes without a complete list")  # unreachable
+
+
+def assign(scores: np.ndarray, node_budget: int = 50_000) -> Assignment:
+    """The assignment list with the maximum total score. `scores[n, j]` is anchor n's score for
+    percept j (higher is better; -inf or NaN: impossible). Exact; a cluster that exceeds
+    `node_budget` A* expansions is solved by linear_sum_assignment instead (also exact)."""
+    s = np.asarray(scores, dtype=float)
+    if s.ndim != 2:
+        raise ValueError("scores must be a 2-D anchors x percepts array")
+    n, m = s.shape
+    feasible = np.nan_to_num(s, nan=-np.inf) > 0.0
+    result = [NO_PERCEPT] * n
+    total = 0.0
+    expanded = fallbacks = 0
+    clusters = _clusters(feasible) if n and m else []
+    for anchors, percepts in clusters:
+        local = {p: i for i, p in enumerate(percepts)}
+        if len(anchors) == 1:  # trivial cluster: its best percept
+            a = anchors[0]
+            j = max(percepts, key=lambda p: (s[a, p], -p))
+            result[a] = j
+            total += float(s[a, j])
+            continue
+        # fewest candidates first keeps the tree narrow at the top
+        order = sorted(anchors, key=lambda a: (int(feasible[a].sum()), a))
+        cands = [sorted(((float(s[a, p]), local[p]) for p in percepts if feasible[a, p]),
+                        key=lambda t: (-t[0], t[1])) for a in order]
+        found = _astar_cluster(cands, node_budget)
+        if found is None:
+            fallbacks += 1
+            sub = s[np.ix_(anchors, percepts)]
+            picks_global = _lsa_cluster(sub)
+            for a, j in zip(anchors, picks_global):
+                if j != NO_PERCEPT:
+                    result[a] = percepts[j]
+                    total += float(sub[anchors.index(a), j])
+            continue
+        picks, g, e = found
+        expanded += e
+        total += g
+        for a, p in zip(order, picks):
+            result[a] = NO_PERCEPT if p == NO_PERCEPT else percepts[p]
+    return Assignment(tuple(result), total, len(clusters), expanded, fallbacks)
+
+
+def _lsa_cluster(sub: np.ndarray) -> list[int]:
+    n, m = sub.shape
+    benefit = np.where(np.nan_to_num(sub, nan=-np.inf) > 0.0, sub, 0.0)
+    cost = np.hstack([-benefit, np.zeros((n, n))])
+    rows, cols = linear_sum_assignment(cost)
+    out = [NO_PERCEPT] * n
+    for r, c in zip(rows, cols):
+        if c < m and benefit[r, c] > 0.0:
+            out[r] = int(c)
+    return out
+
+
+def lsa_assignment(scores: np.ndarray) -> Assignment:
+    """Baseline: linear_sum_assignment on the scores with one "no percept" column per anchor."""
+    s = np.asarray(scores, dtype=float)
+    picks = _lsa_cluster(s) if s.size else [NO_PERCEPT] * s.shape[0]
+    total = float(sum(s[a, p] for a, p in enumerate(picks) if p != NO_PERCEPT))
+    return Assignment(tuple(picks), total)
+
+
+def brute_force_assignment(scores: np.ndarray) -> Assignment:
+    """Every assignment list enumerated (for tests on small cases)."""
+    s = np.asarray(scores, dtype=float)
+    s = np.where(np.isnan(s), -np.inf, s)
+    n, m = s.shape
+    best: tuple[float, tuple[int, ...]] = (0.0, (NO_PERCEPT,) * n)
+
+    def rec(a: int, used: frozenset[int], acc: float, picks: tuple[int, ...]) -> None:
+        nonlocal best
+        if a == n:
+            if acc > best[0]:
+                best = (acc, picks)
+            return
+        rec(a + 1, used, acc, picks + (NO_PERCEPT,))
+        for j in range(m):
+            if j not in used and np.isfinite(s[a, j]):
+                rec(a + 1, used | {j}, acc + s[a, j], picks + (j,))
+
+    rec(0, frozenset(), 0.0, ())
+    return Assignment(best[1], float(best[0]))
