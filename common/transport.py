@@ -1,0 +1,494 @@
+"""The transport interface every service uses to move bytes, with a Zenoh and an in-memory implementation.
+
+Services see only `Transport`: publish bytes on a key, subscribe a key expression, hold and watch
+liveliness tokens, close. `ZenohTransport` is the real one (eclipse-zenoh 1.x); `MemoryTransport`
+talks to other MemoryTransports on the same `MemoryBus` in one process, with Zenoh's key-expression
+semantics (`*` one chunk, `**` any number of chunks, `$*` inside a chunk), for tests and replay.
+Both pass the same contract suite (tests/test_transport_contract.py).
+
+Guarantees of both: callbacks run on a transport thread (Zenoh) or the publisher's thread (memory),
+an exception raised by a callback is logged and swallowed, no callback runs after the `close()` of
+its subscription (or of the transport) has returned, and `close()` is idempotent and closes
+everything the transport declared. Publishing on a closed transport raises `TransportClosedError`.
+"""
+from __future__ import annotations
+
+import abc
+import atexit
+import json
+import logging
+import re
+import threading
+import weakref
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+log = logging.getLogger(__name__)
+
+SampleCallback = Callable[[str, bytes], None]
+LivelinessCallback = Callable[[str, bool], None]
+
+
+class TransportError(RuntimeError):
+    """The transport could not do what was asked (bad configuration, session failure...)."""
+
+
+class TransportClosedError(TransportError):
+    """An operation on a transport that has been closed."""
+
+
+# ---------------------------------------------------------------- key expressions
+
+
+_FORBIDDEN = re.compile(r"[#?\s]")
+
+
+def validate_key_expr(key_expr: str, *, concrete: bool = False) -> str:
+    """Check a key expression the way Zenoh does (simplified); with concrete=True, no wildcards."""
+    if not isinstance(key_expr, str) or not key_expr:
+        raise ValueError(f"key expression must be a non-empty string, got {key_expr!r}")
+    if key_expr.startswith("/") or key_expr.endswith("/") or "//" in key_expr:
+        raise ValueError(f"key expression {key_expr!r} has an empty chunk (leading, trailing or double '/')")
+    if _FORBIDDEN.search(key_expr):
+        raise ValueError(f"key expression {key_expr!r} contains a forbidden character (#, ? or space)")
+    for chunk in key_expr.split("/"):
+        if chunk in ("*", "**"):
+            if concrete:
+                raise ValueError(f"key {key_expr!r} must be concrete (no wildcards) here")
+            continue
+        if "*" in chunk.replace("$*", ""):
+            raise ValueError(f"key expression {key_expr!r}: '*' must be a whole chunk ('$*' inside a chunk)")
+        if "$*" in chunk and concrete:
+            raise ValueError(f"key {key_expr!r} must be concrete (no wildcards) here")
+        if "$" in chunk.replace("$*", ""):
+            raise ValueError(f"key expression {key_expr!r}: '$' is only allowed as '$*'")
+    return key_expr
+
+
+def _chunk_matches(pattern: str, chunk: str) -> bool:
+    if chunk.startswith("@") or pattern.startswith("@"):
+        return pattern == chunk  # verbatim chunks are never matched by wildcards
+    if pattern == "*":
+        return True
+    if "$*" in pattern:
+        regex = ".*".join(re.escape(part) for part in pattern.split("$*"))
+        return re.fullmatch(regex, chunk) is not None
+    return pattern == chunk
+
+
+def key_matches(key_expr: str, key: str) -> bool:
+    """Whether the concrete `key` is included in `key_expr` (Zenoh semantics for * , ** and $*)."""
+    pattern = key_expr.split("/")
+    chunks = key.split("/")
+
+    def match(i: int, j: int) -> bool:
+        if i == len(pattern):
+            return j == len(chunks)
+        if pattern[i] == "**":
+            if match(i + 1, j):
+                return True
+            return j < len(chunks) and not chunks[j].startswith("@") and match(i, j + 1)
+        if j == len(chunks):
+            return False
+        return _chunk_matches(pattern[i], chunks[j]) and match(i + 1, j + 1)
+
+    return match(0, 0)
+
+
+# ---------------------------------------------------------------- handles
+
+
+class Subscription:
+    """A declared subscriber; `close()` stops delivery (idempotent, safe from inside the callback)."""
+
+    def __init__(self, key_expr: str, deliver: Callable[..., None], undeclare: Callable[[], None]):
+        self.key_expr = key_expr
+        self._deliver = deliver
+        self._undeclare = undeclare
+        self._lock = threading.RLock()  # held while delivering, so close() waits for a running callback
+        self._closed = False
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def _dispatch(self, *args: Any) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            try:
+                self._deliver(*args)
+            except Exception:  # a bad callback must not kill a transport thread
+                log.exception("callback for %s raised; message dropped", self.key_expr)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        try:
+            self._undeclare()
+        except Exception as exc:  # the session may already be gone
+            log.debug("undeclare of %s failed: %s", self.key_expr, exc)
+
+    def __enter__(self) -> "Subscription":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Token:
+    """A declared liveliness token; `close()` withdraws it (idempotent)."""
+
+    def __init__(self, key: str, undeclare: Callable[[], None]):
+        self.key = key
+        self._undeclare = undeclare
+        self._lock = threading.Lock()
+        self._closed = False
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        try:
+            self._undeclare()
+        except Exception as exc:
+            log.debug("undeclare of token %s failed: %s", self.key, exc)
+
+    def __enter__(self) -> "Token":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ---------------------------------------------------------------- the interface
+
+
+class Transport(abc.ABC):
+    """Bytes on keys, liveliness tokens, close. Implementations: ZenohTransport, MemoryTransport."""
+
+    name = "transport"
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self._closed = False
+        self._handles: list[Subscription | Token] = []
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def _check_open(self, what: str) -> None:
+        if self._closed:
+            raise TransportClosedError(f"{what} on a closed {self.name} transport")
+
+    def _track(self, handle: Subscription | Token) -> None:
+        with self._lock:
+            self._handles = [h for h in self._handles if not h.closed]
+            self._handles.append(handle)
+
+    # -- operations
+
+    @abc.abstractmethod
+    def publish(self, key: str, payload: bytes) -> None:
+        """Send `payload` on the concrete `key`."""
+
+    @abc.abstractmethod
+    def subscribe(self, key_expr: str, callback: SampleCallback) -> Subscription:
+        """Call `callback(key, payload)` for every publication on a key included in `key_expr`."""
+
+    @abc.abstractmethod
+    def declare_liveliness(self, key: str) -> Token:
+        """Declare a liveliness token on the concrete `key` (withdrawn by close or process death)."""
+
+    @abc.abstractmethod
+    def subscribe_liveliness(self, key_expr: str, callback: LivelinessCallback,
+                             history: bool = True) -> Subscription:
+        """Call `callback(key, alive)` when a token matching `key_expr` appears or goes;
+        with history=True also for the tokens that already exist."""
+
+    def close(self) -> None:
+        """Close every subscription and token, then the session. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            handles, self._handles = self._handles, []
+        for handle in reversed(handles):
+            handle.close()
+        self._close_session()
+
+    def _close_session(self) -> None:
+        pass
+
+    def __enter__(self) -> "Transport":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ---------------------------------------------------------------- in memory
+
+
+class MemoryBus:
+    """The shared medium of MemoryTransports in one process: subscribers and live tokens."""
+
+    def __init__(self) -> None:
+        self.lock = threading.RLock()
+        self.subscribers: list[Subscription] = []
+        self.liveliness_subscribers: list[Subscription] = []
+        self.tokens: dict[str, int] = {}  # key -> number of live tokens on it
+
+    def _matching(self, subs: list[Subscription], key: str) -> list[Subscription]:
+        with self.lock:
+            return [s for s in subs if not s.closed and key_matches(s.key_expr, key)]
+
+    def deliver(self, key: str, payload: bytes) -> None:
+        for sub in self._matching(self.subscribers, key):
+            sub._dispatch(key, payload)
+
+    def token_changed(self, key: str, alive: bool) -> None:
+        for sub in self._matching(self.liveliness_subscribers, key):
+            sub._dispatch(key, alive)
+
+
+class MemoryTransport(Transport):
+    """In-process transport; transports sharing one MemoryBus see each other's data and tokens.
+
+    Delivery is synchronous, on the publisher's thread.
+    """
+
+    name = "memory"
+
+    def __init__(self, bus: MemoryBus | None = None):
+        super().__init__()
+        self.bus = bus if bus is not None else MemoryBus()
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self._check_open(f"publish on {key!r}")
+        validate_key_expr(key, concrete=True)
+        self.bus.deliver(key, bytes(payload))
+
+    def subscribe(self, key_expr: str, callback: SampleCallback) -> Subscription:
+        self._check_open(f"subscribe to {key_expr!r}")
+        validate_key_expr(key_expr)
+        bus = self.bus
+        sub: Subscription
+
+        def undeclare() -> None:
+            with bus.lock:
+                if sub in bus.subscribers:
+                    bus.subscribers.remove(sub)
+
+        sub = Subscription(key_expr, callback, undeclare)
+        with bus.lock:
+            bus.subscribers.append(sub)
+        self._track(sub)
+        return sub
+
+    def declare_liveliness(self, key: str) -> Token:
+        self._check_open(f"declare liveliness token {key!r}")
+        validate_key_expr(key, concrete=True)
+        bus = self.bus
+
+        def undeclare() -> None:
+            with bus.lock:
+                n = bus.tokens.get(key, 0) - 1
+                if n > 0:
+                    bus.tokens[key] = n
+                else:
+                    bus.tokens.pop(key, None)
+            bus.token_changed(key, False)
+
+        token = Token(key, undeclare)
+        with bus.lock:
+            bus.tokens[key] = bus.tokens.get(key, 0) + 1
+        self._track(token)
+        bus.token_changed(key, True)
+        return token
+
+    def subscribe_liveliness(self, key_expr: str, callback: LivelinessCallback,
+                             history: bool = True) -> Subscription:
+        self._check_open(f"subscribe liveliness {key_expr!r}")
+        validate_key_expr(key_expr)
+        bus = self.bus
+        sub: Subscription
+
+        def undeclare() -> None:
+            with bus.lock:
+                if sub in bus.liveliness_subscribers:
+                    bus.liveliness_subscribers.remove(sub)
+
+        sub = Subscription(key_expr, callback, undeclare)
+        with bus.lock:
+            bus.liveliness_subscribers.append(sub)
+            existing = [k for k in bus.tokens if key_matches(key_expr, k)] if history else []
+        self._track(sub)
+        for key in existing:
+            sub._dispatch(key, True)
+        return sub
+
+
+# ---------------------------------------------------------------- zenoh
+
+
+def zenoh_config(mode: str = "peer", listen: Sequence[str] = (), connect: Sequence[str] = (),
+                 multicast_scouting: bool = False, config_file: str | Path | None = None,
+                 listen_exit_on_failure: bool = True) -> Any:
+    """A zenoh.Config: the json5 file (if any) overlaid with the given mode, endpoints and scouting.
+
+    Empty endpoint lists leave the file's endpoints alone.
+    """
+    import zenoh
+
+    if mode not in ("peer", "client"):
+        raise ValueError(f"zenoh mode must be 'peer' or 'client', got {mode!r}")
+    try:
+        if config_file:
+            config = zenoh.Config.from_file(str(config_file))
+        else:
+            config = zenoh.Config()
+        config.insert_json5("mode", json.dumps(mode))
+        if listen:
+            config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        if connect:
+            config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        config.insert_json5("listen/exit_on_failure", json.dumps(bool(listen_exit_on_failure)))
+        config.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+    except zenoh.ZError as exc:
+        raise TransportError(f"bad zenoh configuration (file {config_file or 'none'}): {exc}") from None
+    return config
+
+
+_open_zenoh: "weakref.WeakSet[ZenohTransport]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_leftover_sessions() -> None:  # safety net: an open session with callbacks blocks exit
+    for transport in list(_open_zenoh):
+        try:
+            transport.close()
+        except Exception:
+            pass
+
+
+class ZenohTransport(Transport):
+    """A Zenoh session (eclipse-zenoh 1.x) behind the Transport interface."""
+
+    name = "zenoh"
+
+    def __init__(self, mode: str = "peer", listen: Sequence[str] = (), connect: Sequence[str] = (),
+                 multicast_scouting: bool = False, config_file: str | Path | None = None,
+                 listen_exit_on_failure: bool = True):
+        super().__init__()
+        import zenoh
+
+        self._zenoh = zenoh
+        config = zenoh_config(mode, listen, connect, multicast_scouting, config_file, listen_exit_on_failure)
+        try:
+            self._session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise TransportError(
+                f"cannot open a zenoh {mode} session (listen {list(listen)}, connect {list(connect)}, "
+                f"config file {config_file or 'none'}): {exc}") from None
+        self.endpoints = list(listen)
+        _open_zenoh.add(self)
+
+    @classmethod
+    def from_settings(cls, zenoh_section: Any) -> "ZenohTransport":
+        """Open a session from a settings section with mode, listen, connect, multicast_scouting,
+        config_file and listen_exit_on_failure attributes (common.settings.ZenohSection)."""
+        return cls(mode=zenoh_section.mode, listen=tuple(zenoh_section.listen),
+                   connect=tuple(zenoh_section.connect),
+                   multicast_scouting=zenoh_section.multicast_scouting,
+                   config_file=zenoh_section.config_file or None,
+                   listen_exit_on_failure=getattr(zenoh_section, "listen_exit_on_failure", True))
+
+    @property
+    def session(self) -> Any:
+        return self._session
+
+    def _wrap(self, exc: Exception, what: str) -> TransportError:
+        if self._closed or self._session.is_closed():
+            return TransportClosedError(f"{what} on a closed zenoh transport")
+        return TransportError(f"{what} failed: {exc}")
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self._check_open(f"publish on {key!r}")
+        validate_key_expr(key, concrete=True)
+        try:
+            self._session.put(key, bytes(payload))
+        except self._zenoh.ZError as exc:
+            raise self._wrap(exc, f"publish on {key!r}") from None
+
+    def subscribe(self, key_expr: str, callback: SampleCallback) -> Subscription:
+        self._check_open(f"subscribe to {key_expr!r}")
+        validate_key_expr(key_expr)
+        holder: list[Any] = []
+        sub = Subscription(key_expr, callback, lambda: holder and holder[0].undeclare())
+
+        def on_sample(sample: Any) -> None:
+            sub._dispatch(str(sample.key_expr), sample.payload.to_bytes())
+
+        try:
+            holder.append(self._session.declare_subscriber(key_expr, on_sample))
+        except self._zenoh.ZError as exc:
+            raise self._wrap(exc, f"subscribe to {key_expr!r}") from None
+        self._track(sub)
+        return sub
+
+    def declare_liveliness(self, key: str) -> Token:
+        self._check_open(f"declare liveliness token {key!r}")
+        validate_key_expr(key, concrete=True)
+        try:
+            zt = self._session.liveliness().declare_token(key)
+        except self._zenoh.ZError as exc:
+            raise self._wrap(exc, f"declare liveliness token {key!r}") from None
+        token = Token(key, zt.undeclare)
+        self._track(token)
+        return token
+
+    def subscribe_liveliness(self, key_expr: str, callback: LivelinessCallback,
+                             history: bool = True) -> Subscription:
+        self._check_open(f"subscribe liveliness {key_expr!r}")
+        validate_key_expr(key_expr)
+        put = self._zenoh.SampleKind.PUT
+        holder: list[Any] = []
+        sub = Subscription(key_expr, callback, lambda: holder and holder[0].undeclare())
+
+        def on_sample(sample: Any) -> None:
+            sub._dispatch(str(sample.key_expr), sample.kind == put)
+
+        try:
+            holder.append(self._session.liveliness().declare_subscriber(key_expr, on_sample,
+                                                                        history=bool(history)))
+        except self._zenoh.ZError as exc:
+            raise self._wrap(exc, f"subscribe liveliness {key_expr!r}") from None
+        self._track(sub)
+        return sub
+
+    def _close_session(self) -> None:
+        _open_zenoh.discard(self)
+        try:
+            self._session.close()
+        except Exception as exc:
+            log.debug("zenoh session close failed: %s", exc)
+
+
+def open_transport(kind: str, zenoh_section: Any = None, bus: MemoryBus | None = None) -> Transport:
+    """'zenoh' (from a settings section) or 'memory' (on `bus`)."""
+    if kind == "memory":
+        return MemoryTransport(bus)
+    if kind == "zenoh":
+        if zenoh_section is None:
+            return ZenohTransport()
+        return ZenohTransport.from_settings(zenoh_section)
+    raise ValueError(f"transport must be 'zenoh' or 'memory', got {kind!r}")
