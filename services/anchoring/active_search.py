@@ -1,0 +1,91 @@
+"""Active search for the person of interest (beyond the paper: its section 7 lists two failed runs
+where face identification showed the mistake but no search existed). The camera visits the
+candidates in turn until a face identifies the wanted person, then the supervisor re-binds."""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from services.anchoring.fusion_model import most_likely_name
+from services.anchoring.motion_model import NS_PER_S
+from services.anchoring.parameters import AnchoringParameters
+from services.anchoring.person_anchor import PersonView
+
+
+@dataclass(frozen=True)
+class SearchStatus:
+    active: bool
+    target_name: str | None
+    candidate_id: int | None
+    found_id: int | None
+    gave_up: bool
+    reason: str
+
+
+class ActiveSearch:
+    """State of one search for the person named `target_name`."""
+
+    def __init__(self, params: AnchoringParameters) -> None:
+        self.p = params
+        self.target_name: str | None = None
+        self.active = False
+        self.excluded: set[int] = set()
+        self.reason = ""
+        self._started_ns = 0
+        self._candidate: int | None = None
+        self._candidate_since_ns = 0
+        self._visited: list[int] = []
+
+    def start(self, now_ns: int, target_name: str, reason: str, exclude: Sequence[int] = ()) -> None:
+        self.active, self.target_name, self.reason = True, target_name, reason
+        self.excluded = set(exclude)
+        self._started_ns = now_ns
+        self._candidate = None
+        self._visited = []
+
+    def stop(self) -> None:
+        self.active = False
+        self._candidate = None
+
+    def identifies(self, view: PersonView) -> bool:
+        names = dict(view.names)
+        name, p = most_likely_name(names)
+        return name == self.target_name and p >= self.p.identity_confident_p
+
+    def contradicts(self, view: PersonView) -> bool:
+        names = dict(view.names)
+        name, p = most_likely_name(names)
+        return (bool(names) and name not in (self.target_name, "unknown") and p >= self.p.identity_confident_p
+                and names.get(self.target_name or "", 0.0) < self.p.identity_contradiction_p)
+
+    def step(self, now_ns: int, persons: Sequence[PersonView]) -> SearchStatus:
+        """Bind if some person's face says it is the target; else look at the next candidate
+        (persons whose faces do not contradict the target, nearest first) for a dwell time."""
+        if not self.active:
+            return SearchStatus(False, self.target_name, None, None, False, "")
+        found = [v for v in persons if v.anchor_id not in self.excluded and self.identifies(v)]
+        if found:
+            best = max(found, key=lambda v: (dict(v.names)[self.target_name], -v.anchor_id))
+            self.stop()
+            return SearchStatus(False, self.target_name, None, best.anchor_id, False, self.reason)
+        if (now_ns - self._started_ns) / NS_PER_S > self.p.search_timeout_s:
+            self.stop()
+            return SearchStatus(False, self.target_name, None, None, True, self.reason)
+        cands = sorted((v for v in persons if v.anchor_id not in self.excluded and not self.contradicts(v)),
+                       key=lambda v: (v.distance_m, v.anchor_id))
+        ids = [v.anchor_id for v in cands]
+        dwell_ns = int(self.p.search_dwell_s * NS_PER_S)
+        if self._candidate not in ids or now_ns - self._candidate_since_ns >= dwell_ns or now_ns < self._candidate_since_ns:
+            if self._candidate is not None and self._candidate not in self._visited:
+                self._visited.append(self._candidate)
+            fresh = [i for i in ids if i not in self._visited]
+            if not fresh and ids:  # every candidate seen once: start another round
+                self._visited = []
+                fresh = ids
+            self._candidate = fresh[0] if fresh else None
+            self._candidate_since_ns = now_ns
+        return SearchStatus(True, self.target_name, self._candidate, None, False, self.reason)
+
+
+__all__ = ["ActiveSearch", "SearchStatus", "math"]

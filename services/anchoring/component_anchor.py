@@ -1,0 +1,146 @@
+"""Component anchoring of legs and faces (paper, section 6.3): find, track and reacquire, each
+component scoring percepts for the supervisor instead of selecting (paper, section 5)."""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.anchoring.anchor import Anchor, Functionality
+from services.anchoring.composition_model import CompositionModel
+from services.anchoring.fusion_list import FACE, LEGS, PersonState
+from services.anchoring.motion_model import NS_PER_S, MotionModel
+from services.anchoring.parameters import AnchoringParameters
+from services.anchoring.percept import FacePercept, LegPercept, PanTilt
+from services.anchoring.symbol import Attributes, GroundingRelation, Symbol, match, part_of
+
+
+def grounding_relation(params: AnchoringParameters) -> GroundingRelation:
+    """g for the component predicates (paper, section 6.3)."""
+    def in_front(a: Attributes) -> bool:
+        return abs(float(a["bearing_rad"])) <= params.find_half_angle_rad
+
+    def near(a: Attributes) -> bool:
+        return float(a["range_m"]) < params.find_max_range_m
+
+    return {"is-pair": lambda a: bool(a.get("is_pair", False)), "in-front": in_front, "near": near}
+
+
+LEGS_FIND_DESCRIPTION = frozenset({"is-pair", "in-front", "near"})
+FACE_FIND_DESCRIPTION = frozenset({"in-front", "near"})
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Where a component's next percept is expected (odometry frame) and by which functionality."""
+
+    functionality: Functionality
+    mean: np.ndarray
+    cov: np.ndarray
+
+
+class ComponentAnchor:
+    """The anchoring process of one component (legs or face) of one person."""
+
+    def __init__(self, component: str, person_symbol: Symbol) -> None:
+        self.component = component
+        base = LEGS_FIND_DESCRIPTION if component == LEGS else FACE_FIND_DESCRIPTION
+        self.symbol = Symbol(f"{component}-of-{person_symbol.name}", base | {part_of(person_symbol.name)})
+        self.functionality = Functionality.FIND
+        self.anchor: Anchor = Anchor(self.symbol, 0, None, None)
+        self.last_mean: np.ndarray | None = None
+        self.last_cov: np.ndarray | None = None
+        self.last_stamp_ns: int | None = None
+
+    @property
+    def grounded(self) -> bool:
+        return self.anchor.grounded
+
+    def one_step_predict(self, stamp_ns: int, model_q_m2_per_s: float) -> Prediction:
+        """Track (paper, 6.3): the percept is expected near the component's last known position,
+        its uncertainty grown by the motion model for the elapsed time."""
+        assert self.last_mean is not None and self.last_cov is not None and self.last_stamp_ns is not None
+        dt_s = abs(stamp_ns - self.last_stamp_ns) / NS_PER_S
+        return Prediction(Functionality.TRACK, self.last_mean, self.last_cov + model_q_m2_per_s * dt_s * np.eye(2))
+
+    def predict(self, person: PersonState, composition: CompositionModel) -> Prediction:
+        """Reacquire (paper, 6.3): the prediction comes from the person anchor's position through
+        the composition model. Used by find too, once the person exists (part-of-S)."""
+        mean, cov = composition.component_prediction(self.component, person.mean, person.cov)
+        return Prediction(self.functionality if self.functionality != Functionality.TRACK
+                          else Functionality.REACQUIRE, mean, cov)
+
+    def prediction(self, stamp_ns: int, person: PersonState | None, composition: CompositionModel,
+                   q_m2_per_s: float) -> Prediction | None:
+        if self.functionality == Functionality.TRACK and self.last_mean is not None:
+            return self.one_step_predict(stamp_ns, q_m2_per_s)
+        if person is None:
+            return None
+        return self.predict(person, composition)
+
+    def update(self, stamp_ns: int, percept: object, mean: np.ndarray, cov: np.ndarray) -> Anchor:
+        """Update (paper, 3): the anchor becomes grounded with the selected percept; find and
+        reacquire switch to track."""
+        self.last_mean, self.last_cov, self.last_stamp_ns = mean, cov, stamp_ns
+        self.anchor = Anchor(self.symbol, stamp_ns, percept, (tuple(mean), tuple(map(tuple, cov))))
+        self.functionality = Functionality.TRACK
+        return self.anchor
+
+    def miss(self, stamp_ns: int) -> Anchor:
+        """No percept selected at this time: ungrounded; track switches to reacquire."""
+        self.anchor = Anchor(self.symbol, stamp_ns, None, self.anchor.signature)
+        if self.functionality == Functionality.TRACK:
+            self.functionality = Functionality.REACQUIRE
+        return self.anchor
+
+
+def find_matches(percepts: Sequence[LegPercept] | Sequence[FacePercept], component: str,
+                 g: GroundingRelation) -> np.ndarray:
+    """match of each percept against the component's find description (without part-of-S)."""
+    description = LEGS_FIND_DESCRIPTION if component == LEGS else FACE_FIND_DESCRIPTION
+    return np.array([match(description, p.attributes(), g) for p in percepts], dtype=bool)
+
+
+def in_view(bearing_rad: np.ndarray, pan_tilt: PanTilt | None) -> np.ndarray:
+    """Does the camera's horizontal field of view cover these bearings (relative to the robot)?"""
+    if pan_tilt is None:
+        return np.zeros(np.shape(bearing_rad), dtype=bool)
+    d = (np.asarray(bearing_rad) - pan_tilt.pan_rad + math.pi) % (2 * math.pi) - math.pi
+    return np.abs(d) <= pan_tilt.fov_h_rad / 2
+
+
+def mahalanobis2(pred_mean: np.ndarray, pred_cov: np.ndarray, z: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Squared Mahalanobis distances (n, m) between predictions (n,2),(n,2,2) and percepts (m,2),(m,2,2)."""
+    s = pred_cov[:, None, :, :] + r[None, :, :, :]
+    a, b, c, d = s[..., 0, 0], s[..., 0, 1], s[..., 1, 0], s[..., 1, 1]
+    det = a * d - b * c
+    det = np.where(det > 1e-12, det, 1e-12)
+    dx = z[None, :, 0] - pred_mean[:, None, 0]
+    dy = z[None, :, 1] - pred_mean[:, None, 1]
+    return (d * dx * dx - (b + c) * dx * dy + a * dy * dy) / det
+
+
+def score_percepts(preds: Sequence[Prediction | None], z: np.ndarray, r: np.ndarray,
+                   consistent: np.ndarray, findable: np.ndarray, gate_chi2: float,
+                   identity_bonus: np.ndarray | None = None) -> np.ndarray:
+    """Score matrix (anchors x percepts) for the supervisor (paper, section 5): gate - d^2 inside the
+    gate and the composition model's tolerances, -inf elsewhere; a component still in find may
+    only take percepts that match its find description."""
+    n, m = len(preds), len(z)
+    scores = np.full((n, m), -np.inf)
+    rows = [i for i, p in enumerate(preds) if p is not None]
+    if not rows or m == 0:
+        return scores
+    mean = np.stack([preds[i].mean for i in rows])
+    cov = np.stack([preds[i].cov for i in rows])
+    d2 = mahalanobis2(mean, cov, z, r)
+    s = gate_chi2 - d2
+    if identity_bonus is not None:
+        s = s + identity_bonus[rows]
+    ok = (d2 < gate_chi2) & consistent[rows]
+    finding = np.array([preds[i].functionality == Functionality.FIND for i in rows])
+    ok &= ~finding[:, None] | findable[None, :]
+    scores[rows] = np.where(ok, np.maximum(s, 1e-6), -np.inf)
+    return scores

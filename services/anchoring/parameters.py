@@ -1,0 +1,52 @@
+"""Tunable figures of the anchoring core, with the paper's values as defaults where it gives them."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class AnchoringParameters:
+    # find (paper 6.3): only in front of the robot and closer than 3 m
+    find_max_range_m: float = 3.0
+    find_half_angle_rad: float = math.pi / 2
+    # motion model (paper 6.4): "random_walk" (paper) or "constant_velocity" (alternative)
+    motion_model: str = "random_walk"
+    motion_q_m2_per_s: float = 0.5
+    # fusion list (paper 4)
+    fusion_horizon_s: float = 2.0
+    name_floor: float = 0.05
+    # composition model (paper 6.4, Fig. 7): legs on the floor at the person, face at head height
+    legs_offset_std_m: float = 0.15
+    face_offset_std_m: float = 0.25
+    legs_distance_tol_m: float = 0.6
+    legs_lateral_tol_m: float = 0.6
+    face_bearing_tol_rad: float = math.radians(15.0)
+    face_distance_tol_m: float = 0.8
+    face_height_min_m: float = 1.0
+    face_height_max_m: float = 2.1
+    face_height_tol_m: float = 0.25
+    # scoring (paper 5): score = gate - Mahalanobis^2, positive inside the gate
+    gate_chi2: float = 9.21  # 99 % for 2 degrees of freedom
+    identity_weight: float = 2.0
+    find_score: float = 1.0  # a find of a person's missing component without a prediction
+    assignment_node_budget: int = 50_000
+    # supervisor (paper 5)
+    remove_after_s: float = 4.0
+    interest_approach_m: float = 1.0  # paper, section 7: "approaching the robot (<1 m)"
+    interest_front_half_angle_rad: float = math.radians(30.0)
+    # camera
+    camera_height_m: float = 1.40  # paper, section 6
+    default_head_height_m: float = 1.60
+    keep_in_view_fraction: float = 0.5  # re-point when the target leaves this part of the half FOV
+    # active search and descriptions (beyond the paper)
+    aoi_lost_after_s: float = 1.5
+    identity_confident_p: float = 0.6
+    identity_contradiction_p: float = 0.2
+    search_dwell_s: float = 1.0
+    search_timeout_s: float = 20.0
+    small_person_max_m: float = 1.65
+    tall_person_min_m: float = 1.80
+    # time
+    pose_history_s: float = 5.0
+    reset_after_backwards_s: float = 5.0

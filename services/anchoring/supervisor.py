@@ -1,0 +1,289 @@
+"""The supervising module (paper, section 5): overall percept selection over all person anchors,
+new anchors from left-over percepts, removal of stale anchors, the anchor of interest and the
+schedule of the steerable camera (only the anchor of interest may steer it)."""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.anchoring.active_search import ActiveSearch
+from services.anchoring.anchor import Functionality
+from services.anchoring.assignment import NO_PERCEPT, Assignment, assign
+from services.anchoring.component_anchor import (Prediction, find_matches, grounding_relation, in_view,
+                                                 score_percepts)
+from services.anchoring.composition_model import CompositionModel
+from services.anchoring.description import Description, parse_description, resolve_description
+from services.anchoring.frame import odom_to_polar, odom_to_polar_many, robot_to_odom
+from services.anchoring.fusion_list import FACE, LEGS, Signature
+from services.anchoring.fusion_model import UNKNOWN, most_likely_name
+from services.anchoring.motion_model import NS_PER_S, motion_model_named
+from services.anchoring.parameters import AnchoringParameters
+from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from services.anchoring.person_anchor import PersonAnchorProcess, PersonView, person_view
+from services.anchoring.pose_history import wrap_angle
+
+
+@dataclass(frozen=True)
+class PanTiltRequest:
+    """Where the camera should look, on behalf of the anchor of interest (or its search)."""
+
+    pan_rad: float
+    tilt_rad: float
+    anchor_id: int | None
+    reason: str  # "find" | "keep-in-view" | "search"
+
+
+@dataclass
+class SupervisorCounters:
+    leg_scans: int = 0
+    face_images: int = 0
+    anchors_created: int = 0
+    anchors_removed: int = 0
+    assignment_fallbacks: int = 0
+    last_assignment: Assignment | None = None
+    extra: dict[str, int] = field(default_factory=dict)
+
+
+class Supervisor:
+    """All person anchors of the robot and their coordination."""
+
+    def __init__(self, params: AnchoringParameters | None = None) -> None:
+        self.p = params or AnchoringParameters()
+        q = self.p.motion_q_m2_per_s
+        self.model = (motion_model_named("random_walk", q_m2_per_s=q) if self.p.motion_model == "random_walk"
+                      else motion_model_named(self.p.motion_model))
+        self.composition = CompositionModel(self.p)
+        self.g = grounding_relation(self.p)
+        self.persons: dict[int, PersonAnchorProcess] = {}
+        self.next_id = 0
+        self.aoi_id: int | None = None
+        self.aoi_reason = ""
+        self.target_name: str | None = None  # the identity the anchor of interest must have
+        self.pending: Description | None = None
+        self.search = ActiveSearch(self.p)
+        self.counters = SupervisorCounters()
+        self._horizon_ns = int(self.p.fusion_horizon_s * NS_PER_S)
+
+    # ------------------------------------------------------------------ selection
+    def _new_person(self, stamp_ns: int) -> PersonAnchorProcess:
+        person = PersonAnchorProcess(self.next_id, self.model, self._horizon_ns, self.p.name_floor)
+        person.created_ns = stamp_ns
+        self.persons[self.next_id] = person
+        self.next_id += 1
+        self.counters.anchors_created += 1
+        return person
+
+    def _anchor(self, person: PersonAnchorProcess, component: str, stamp_ns: int, key: int, percept: object,
+                mean: np.ndarray, cov: np.ndarray, face: FacePercept | None) -> None:
+        person.component(component).update(stamp_ns, percept, mean, cov)
+        r = cov + self.composition.offset_cov(component)
+        sig = Signature(stamp_ns, component, key, (float(mean[0]), float(mean[1])),
+                        ((float(r[0, 0]), float(r[0, 1])), (float(r[1, 0]), float(r[1, 1]))),
+                        face.height_m if face else None, face.height_var_m2 if face else None,
+                        tuple(sorted(face.identity)) if face and face.identity else None)
+        person.fusion.insert(sig)
+        person.last_update_ns = max(person.last_update_ns, stamp_ns)
+
+    def _process(self, component: str, stamp_ns: int, percepts: Sequence, pose: Pose2D,
+                 pan_tilt: PanTilt | None) -> Assignment:
+        """Score every percept for every person's component, select globally, update, found."""
+        persons = list(self.persons.values())
+        m = len(percepts)
+        if component == LEGS:
+            z_r = [robot_to_odom((pc.x_m, pc.y_m), pc.cov_m2, pose) for pc in percepts]
+            bearings = np.array([pc.bearing_rad for pc in percepts])
+            ranges = np.array([pc.range_m for pc in percepts])
+            heights = None
+        else:
+            z_r = [robot_to_odom(pc.xy_m(), pc.cov_m2(), pose) for pc in percepts]
+            bearings = np.array([pc.bearing_rad for pc in percepts])
+            ranges = np.array([pc.distance_m for pc in percepts])
+            heights = np.array([pc.height_m for pc in percepts])
+        z = np.array([a for a, _ in z_r]).reshape(m, 2)
+        r = np.array([b for _, b in z_r]).reshape(m, 2, 2)
+        findable = find_matches(percepts, component, self.g) if m else np.zeros(0, dtype=bool)
+
+        states = [pp.fusion.state_at(stamp_ns) for pp in persons]
+        preds: list[Prediction | None] = []
+        for pp, st in zip(persons, states):
+            comp = pp.component(component)
+            pred = comp.prediction(stamp_ns, st, self.composition, self.p.motion_q_m2_per_s)
+            if pred is not None and component == FACE and comp.functionality == Functionality.FIND:
+                # face find (paper 6.3): only if the camera's field of view covers the person
+                b, _ = odom_to_polar(st.mean, pose) if st is not None else (0.0, 0.0)
+                if not bool(in_view(np.array([b]), pan_tilt)[0]):
+                    pred = None
+            preds.append(pred)
+        n = len(persons)
+        if n and m:
+            pmeans = np.array([st.mean[:2] if st is not None else (np.nan, np.nan) for st in states])
+            pb, pd = odom_to_polar_many(pmeans, pose)
+            ph = np.array([st.height_m if st is not None and st.height_m is not None else np.nan for st in states])
+            consistent = self.composition.consistent(component, pb, pd, ph, bearings, ranges, heights)
+            bonus = self._identity_bonus(states, percepts) if component == FACE else None
+            scores = score_percepts(preds, z, r, consistent, findable, self.p.gate_chi2, bonus)
+        else:
+            scores = np.full((n, m), -np.inf)
+        result = assign(scores, self.p.assignment_node_budget)
+        self.counters.assignment_fallbacks += result.fallback_clusters
+        self.counters.last_assignment = result
+        taken = set()
+        for pp, j in zip(persons, result.percept_of_anchor):
+            if j == NO_PERCEPT:
+                pp.component(component).miss(stamp_ns)
+            else:
+                taken.add(j)
+                self._anchor(pp, component, stamp_ns, j, percepts[j], z[j], r[j],
+                             percepts[j] if component == FACE else None)
+        # left-over percepts found new anchors (paper 5) if they match the find description
+        # (paper 6.3) and lie near no existing person (a second percept of someone known)
+        if m:
+            near_known = np.zeros(m, dtype=bool)
+            if n:
+                pm = np.array([st.mean[:2] for st in states if st is not None]).reshape(-1, 2)
+                if len(pm):
+                    dist = np.hypot(z[None, :, 0] - pm[:, None, 0], z[None, :, 1] - pm[:, None, 1])
+                    near_known = (dist < self.p.legs_lateral_tol_m).any(axis=0)
+            for j in range(m):
+                if j in taken or not findable[j] or near_known[j]:
+                    continue
+                if component == FACE and not self.composition.plausible_face_height(percepts[j].height_m):
+                    continue
+                person = self._new_person(stamp_ns)
+                self._anchor(person, component, stamp_ns, j, percepts[j], z[j], r[j],
+                             percepts[j] if component == FACE else None)
+        return result
+
+    def _identity_bonus(self, states, percepts: Sequence[FacePercept]) -> np.ndarray:
+        """A face whose identification agrees with the person's name scores higher."""
+        out = np.zeros((len(states), len(percepts)))
+        for i, st in enumerate(states):
+            if st is None or not st.names:
+                continue
+            for j, f in enumerate(percepts):
+                agree = sum(st.names.get(k, 0.0) * p for k, p in f.identity if k != UNKNOWN)
+                out[i, j] = self.p.identity_weight * agree
+        return out
+
+    def process_legs(self, stamp_ns: int, percepts: Sequence[LegPercept], pose: Pose2D) -> Assignment:
+        self.counters.leg_scans += 1
+        return self._process(LEGS, stamp_ns, percepts, pose, None)
+
+    def process_faces(self, stamp_ns: int, percepts: Sequence[FacePercept], pose: Pose2D,
+                      pan_tilt: PanTilt | None) -> Assignment:
+        self.counters.face_images += 1
+        return self._process(FACE, stamp_ns, percepts, pose, pan_tilt)
+
+    # ------------------------------------------------------------------ per-step decisions
+    def views(self, now_ns: int, pose: Pose2D) -> list[PersonView]:
+        out = []
+        for pp in self.persons.values():
+            st = pp.fusion.state_at(now_ns)
+            if st is not None:
+                out.append(person_view(pp, st, pose))
+        return out
+
+    def command(self, stamp_ns: int, text: str) -> None:
+        """An interest command: a description resolved now or, if nobody matches yet, later."""
+        desc = parse_description(text)
+        self.search.stop()
+        self.pending = None
+        if desc.clear:
+            self.aoi_id, self.aoi_reason, self.target_name = None, "command: none", None
+            return
+        self.target_name = desc.name
+        self.pending = desc
+        self.aoi_id, self.aoi_reason = None, ""
+
+    def remove_stale(self, now_ns: int) -> list[int]:
+        """Paper, section 5: an anchor not updated for a certain time is removed."""
+        limit = int(self.p.remove_after_s * NS_PER_S)
+        gone = [i for i, pp in self.persons.items() if now_ns - pp.last_update_ns > limit]
+        for i in gone:
+            del self.persons[i]
+        self.counters.anchors_removed += len(gone)
+        return gone
+
+    def step(self, now_ns: int, pose: Pose2D, pan_tilt: PanTilt | None
+             ) -> tuple[list[PersonView], PanTiltRequest | None]:
+        """Remove stale anchors, choose or keep the anchor of interest, schedule the camera."""
+        self.remove_stale(now_ns)
+        views = self.views(now_ns, pose)
+        by_id = {v.anchor_id: v for v in views}
+        request: PanTiltRequest | None = None
+
+        if self.pending is not None:
+            chosen = resolve_description(self.pending, views, self.p)
+            if chosen is not None:
+                self._bind(chosen, f"command: {self.pending.text}", by_id)
+                self.pending = None
+            elif self.pending.name and not self.search.active:
+                self.search.start(now_ns, self.pending.name, "command")
+                self.pending = None
+
+        if self.aoi_id is not None:
+            v = by_id.get(self.aoi_id)
+            lost = v is None or (not v.grounded and now_ns - self.persons[self.aoi_id].last_update_ns
+                                 > self.p.aoi_lost_after_s * NS_PER_S)
+            if v is not None and self.target_name is None:
+                name, p = most_likely_name(dict(v.names))
+                if name != UNKNOWN and p >= self.p.identity_confident_p:
+                    self.target_name = name  # learn who we follow, to notice a swap later
+            wrong = False
+            if v is not None and self.target_name is not None:
+                self.search.target_name = self.target_name
+                wrong = self.search.contradicts(v)
+            if lost or wrong:
+                old = self.aoi_id
+                self.aoi_id = None
+                if self.target_name is not None:
+                    self.search.start(now_ns, self.target_name, "contradiction" if wrong else "lost",
+                                      exclude=[old] if wrong else [])
+                    self.aoi_reason = "search"
+                else:
+                    self.aoi_reason = "lost"
+
+        if self.search.active:
+            status = self.search.step(now_ns, views)
+            if status.found_id is not None:
+                self._bind(status.found_id, f"search: {status.reason}", by_id)
+            elif status.gave_up:
+                self.aoi_reason = "search failed"
+                self.target_name = None
+            elif status.candidate_id is not None and status.candidate_id in by_id:
+                c = by_id[status.candidate_id]
+                request = PanTiltRequest(c.bearing_rad, self._tilt_for(c), None, "search")
+
+        if self.aoi_id is None and not self.search.active and self.pending is None:
+            near = [v for v in views if v.grounded and v.distance_m < self.p.interest_approach_m
+                    and abs(v.bearing_rad) <= self.p.interest_front_half_angle_rad]
+            if near:
+                self._bind(min(near, key=lambda v: (v.distance_m, v.anchor_id)).anchor_id, "approach", by_id)
+
+        if self.aoi_id is not None and self.aoi_id in by_id:
+            request = self._keep_in_view(by_id[self.aoi_id], pan_tilt)
+        return views, request
+
+    def _bind(self, anchor_id: int, reason: str, by_id: dict[int, PersonView]) -> None:
+        self.aoi_id, self.aoi_reason = anchor_id, reason
+        self.search.stop()
+
+    def _tilt_for(self, v: PersonView) -> float:
+        h = v.height_m if v.height_m is not None else self.p.default_head_height_m
+        return math.atan2(h - self.p.camera_height_m, max(v.distance_m, 0.1))
+
+    def _keep_in_view(self, v: PersonView, pan_tilt: PanTilt | None) -> PanTiltRequest | None:
+        """Paper, 6.3: the face find of the anchor of interest points the camera at the person if
+        the field of view does not cover it; track/reacquire keep the prediction in view."""
+        tilt = self._tilt_for(v)
+        if pan_tilt is None:
+            return PanTiltRequest(v.bearing_rad, tilt, v.anchor_id, "find")
+        off = abs(wrap_angle(v.bearing_rad - pan_tilt.pan_rad))
+        if off > pan_tilt.fov_h_rad / 2:
+            return PanTiltRequest(v.bearing_rad, tilt, v.anchor_id, "find")
+        if off > pan_tilt.fov_h_rad / 2 * self.p.keep_in_view_fraction:
+            return PanTiltRequest(v.bearing_rad, tilt, v.anchor_id, "keep-in-view")
+        return None
