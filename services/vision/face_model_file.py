@@ -1,0 +1,43 @@
+"""Reading and writing the face model file (face spaces for detection and identification): the shell
+around the pure eigenface module. The project ships services/vision/face_model.npz."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from services.vision.eigenface import FaceSpace
+
+SHIPPED_MODEL = Path(__file__).with_name("face_model.npz")
+SPACES = ("detect", "identify")
+
+
+def save_face_model(path: Path, spaces: dict[str, FaceSpace], provenance: dict) -> None:
+    """Write the face spaces to `path` (npz, compressed) and the provenance next to it (.json)."""
+    arrays = {}
+    for name, s in spaces.items():
+        arrays[f"{name}_mean"] = s.mean.astype(np.float32)
+        arrays[f"{name}_basis"] = s.basis.astype(np.float32)
+        arrays[f"{name}_eigenvalues"] = s.eigenvalues.astype(np.float32)
+        arrays[f"{name}_threshold"] = np.float64(s.residual_threshold)
+        arrays[f"{name}_preprocessing"] = np.array(s.preprocessing)
+        arrays[f"{name}_meta"] = np.array(json.dumps(s.meta))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **arrays)
+    path.with_suffix(".json").write_text(json.dumps(provenance, indent=2, sort_keys=True) + "\n")
+
+
+def load_face_model(path: Path = SHIPPED_MODEL) -> dict[str, FaceSpace]:
+    """The face spaces in a model file, by name ("detect", "identify")."""
+    with np.load(Path(path), allow_pickle=False) as z:
+        names = sorted({k.rsplit("_", 1)[0] for k in z.files if k.endswith("_basis")})
+        out = {}
+        for n in names:
+            out[n] = FaceSpace(
+                mean=z[f"{n}_mean"], basis=z[f"{n}_basis"], eigenvalues=z[f"{n}_eigenvalues"],
+                residual_threshold=float(z[f"{n}_threshold"]),
+                preprocessing=str(z[f"{n}_preprocessing"]),
+                meta=json.loads(str(z[f"{n}_meta"])))
+    return out

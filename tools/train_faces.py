@@ -1,0 +1,148 @@
+"""`anchorbot train-faces`: build the eigenface model (detection and identification face spaces and
+the detection residual threshold) from a folder of face images such as ORL, and write the model
+file the project ships (services/vision/face_model.npz plus a provenance .json)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from services.vision.eigenface import (EQUALIZE, ORL_CENTRAL_BOX, STANDARDIZE, fit_face_space,
+                                       jittered_samples, preprocess, crop_orl_central)
+from services.vision.face_model_file import SHIPPED_MODEL, save_face_model
+from tools.face_images import DATA_DIR, load_people
+
+ORL_CREDIT = ("AT&T Laboratories Cambridge (Olivetti Research Laboratory) Database of Faces; "
+              "F. Samaria and A. Harter, 'Parameterisation of a stochastic model for human face "
+              "identification', IEEE WACV 1994. Research use.")
+
+
+def central_box(img: np.ndarray) -> tuple[float, float, float, float]:
+    h, w = img.shape
+    l, t, cw, ch = ORL_CENTRAL_BOX
+    return (l * w / 92.0, t * h / 112.0, cw * w / 92.0, ch * h / 112.0)
+
+
+def detection_samples(people: dict[str, list[np.ndarray]], jitter: int, rng: np.random.Generator):
+    """Preprocessed central-face samples (the crop, mirrored and jittered copies) and their owners."""
+    xs, owner = [], []
+    for i, (_, imgs) in enumerate(people.items()):
+        for img in imgs:
+            v = jittered_samples(img, central_box(img), 1 + jitter, rng, shift_frac=0.03,
+                                 scale_frac=0.04, mirror=True, mode=EQUALIZE)
+            xs.append(v)
+            owner += [i] * len(v)
+    return np.vstack(xs), np.array(owner)
+
+
+def negative_samples(people: dict[str, list[np.ndarray]]) -> np.ndarray:
+    """Off-centre windows (shifted by 40 % of the window) from the face images: near misses."""
+    out = []
+    for imgs in people.values():
+        for img in imgs[:3]:
+            l, t, w, h = central_box(img)
+            for dx, dy in ((0.4, 0), (-0.4, 0), (0, 0.4), (0, -0.4)):
+                x0, y0 = int(l + dx * w), int(t + dy * h)
+                x0 = min(max(x0, 0), img.shape[1] - int(w))
+                y0 = min(max(y0, 0), img.shape[0] - int(h))
+                out.append(preprocess(img[y0:y0 + int(h), x0:x0 + int(w)]))
+    return np.stack(out)
+
+
+def held_out_residuals(x: np.ndarray, owner: np.ndarray, n_components: int, folds: int,
+                       rng: np.random.Generator) -> np.ndarray:
+    """Residuals of faces of people left out of the face space (person-disjoint folds)."""
+    ids = rng.permutation(np.unique(owner))
+    res = []
+    for f in range(folds):
+        test = np.isin(owner, ids[f::folds])
+        space = fit_face_space(x[~test], n_components)
+        res.append(space.residual(x[test]))
+    return np.concatenate(res)
+
+
+def build(people: dict[str, list[np.ndarray]], args, rng: np.random.Generator, log=None):
+    log = log or (lambda m: print(m, file=sys.stderr))
+    log(f"train-faces: {len(people)} people, {sum(map(len, people.values()))} images")
+    x, owner = detection_samples(people, args.jitter, rng)
+    log(f"  detection samples {x.shape}; held-out residuals over {args.folds} folds")
+    faces_res = held_out_residuals(x, owner, args.detect_components, args.folds, rng)
+    threshold = float(np.percentile(faces_res, args.face_percentile))
+    detect = fit_face_space(x, args.detect_components, EQUALIZE)
+    neg_res = detect.residual(negative_samples(people))
+    detect = detect.with_threshold(threshold)
+    stats = {
+        "held_out_face_residual_percentiles": {str(p): float(np.percentile(faces_res, p))
+                                               for p in (50, 90, 95, 99)},
+        "off_centre_window_residual_percentiles": {str(p): float(np.percentile(neg_res, p))
+                                                   for p in (1, 5, 50)},
+        "off_centre_below_threshold": float(np.mean(neg_res < threshold)),
+    }
+    ids = []
+    for imgs in people.values():
+        for img in imgs:
+            full = (0.0, 0.0, float(img.shape[1]), float(img.shape[0]))
+            ids.append(jittered_samples(img, full, 2, rng, shift_frac=0.0, scale_frac=0.0,
+                                        mirror=False, mode=STANDARDIZE)[0])
+            ids.append(preprocess(np.ascontiguousarray(img[:, ::-1]), STANDARDIZE))
+    identify = fit_face_space(np.stack(ids), args.identify_components, STANDARDIZE)
+    detect = type(detect)(detect.mean, detect.basis, detect.eigenvalues, detect.residual_threshold,
+                          detect.preprocessing, {"window": "central face", **stats})
+    identify = type(identify)(identify.mean, identify.basis, identify.eigenvalues, np.inf,
+                              identify.preprocessing, {"window": "whole ORL frame"})
+    return {"detect": detect, "identify": identify}, stats
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="anchorbot train-faces",
+        description="Build the eigenface face spaces (paper 6.2) from face images, one sub-folder per "
+                    "person (ORL layout, face filling the frame), and write the model file. Detection "
+                    "space: the central face (eyes, nose, mouth) cropped at "
+                    f"{ORL_CENTRAL_BOX} (left, top, w, h of a 92x112 frame, scaled for other sizes), "
+                    "37x43, histogram-equalised, with mirrored and slightly jittered copies. "
+                    "Identification space: the whole frame at 37x43, standardised. Threshold: a "
+                    "percentile of the residuals of faces of people left out of the space.")
+    p.add_argument("--faces", type=Path, default=DATA_DIR / "faces" / "orl",
+                   help="folder of person sub-folders (default ../shared/data/faces/orl)")
+    p.add_argument("--out", type=Path, default=SHIPPED_MODEL, help="model file (.npz; .json beside it)")
+    p.add_argument("--date", default="unspecified",
+                   help="date recorded in the provenance (an argument, so the output is reproducible)")
+    p.add_argument("--detect-components", type=int, default=20)
+    p.add_argument("--identify-components", type=int, default=60)
+    p.add_argument("--jitter", type=int, default=3, help="jittered copies per detection sample")
+    p.add_argument("--folds", type=int, default=4, help="person-disjoint folds for the threshold")
+    p.add_argument("--face-percentile", type=float, default=95.0,
+                   help="threshold = this percentile of held-out face residuals")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    people = load_people(args.faces)
+    spaces, stats = build(people, args, rng)
+    prov = {
+        "source": str(args.faces.name if args.faces.name else args.faces),
+        "source_credit": ORL_CREDIT,
+        "date": args.date,
+        "tool": "anchorbot train-faces",
+        "parameters": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
+                       if k not in ("out",)},
+        "people": len(people), "images": int(sum(map(len, people.values()))),
+        "orl_central_box_left_top_w_h_of_92x112": list(ORL_CENTRAL_BOX),
+        "detect": {"components": spaces["detect"].n_components,
+                   "residual_threshold": spaces["detect"].residual_threshold, **stats},
+        "identify": {"components": spaces["identify"].n_components},
+    }
+    prov["parameters"]["faces"] = prov["source"]
+    save_face_model(args.out, spaces, prov)
+    size = args.out.stat().st_size
+    print(f"wrote {args.out} ({size / 1024:.0f} kB): detect {spaces['detect'].n_components} comps, "
+          f"threshold {spaces['detect'].residual_threshold:.2f}; identify "
+          f"{spaces['identify'].n_components} comps; off-centre windows below threshold "
+          f"{stats['off_centre_below_threshold']:.1%}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
