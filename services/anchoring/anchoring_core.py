@@ -58,8 +58,8 @@ class AnchoringCore:
     def _check_backwards(self, source: str, stamp_ns: int) -> None:
         """A jump back in time larger than the reset threshold (a restarted replay, a clock step)
         resets every anchor and history instead of mixing two timelines."""
-        last = self._last_scan_ns.get(source)
-        if last is not None and stamp_ns < last - int(self.params.reset_after_backwards_s * NS_PER_S):
+        newest = max(self._last_scan_ns.values(), default=None)
+        if newest is not None and stamp_ns < newest - int(self.params.reset_after_backwards_s * NS_PER_S):
             self.reset()
             self.counts["time_resets"] += 1
 

@@ -1,0 +1,69 @@
+"""Conversion between the wire messages (common.messages) and the core's internal dataclasses."""
+from __future__ import annotations
+
+import math
+
+from common import messages as msg
+from services.anchoring.anchoring_core import AnchoringOutput
+from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from services.anchoring.supervisor import PanTiltRequest
+
+
+def pose_from_odometry(m: msg.Odometry) -> tuple[int, Pose2D]:
+    return m.stamp_ns, Pose2D(m.x_m, m.y_m, m.yaw_rad)
+
+
+def pan_tilt_from_state(m: msg.PanTiltState) -> tuple[int, PanTilt]:
+    return m.stamp_ns, PanTilt(m.pan_rad, m.tilt_rad, m.fov_h_rad, m.fov_v_rad)
+
+
+def legs_from_message(m: msg.LegPercepts) -> tuple[int, list[LegPercept]]:
+    out = []
+    for p in m.percepts:
+        c = p.covariance
+        out.append(LegPercept(p.x_m, p.y_m, ((c.xx_m2, c.xy_m2), (c.xy_m2, c.yy_m2)), p.is_pair))
+    return m.stamp_ns, out
+
+
+def faces_from_message(m: msg.FacePercepts, fov: PanTilt | None = None) -> tuple[int, list[FacePercept], PanTilt]:
+    """Faces and the pan-tilt state at the image's time (field of view from `fov`, the latest
+    PanTiltState, since FacePercepts carries only pan and tilt)."""
+    base = fov or PanTilt(0.0)
+    pt = PanTilt(m.pan_rad, m.tilt_rad, base.fov_h_rad, base.fov_v_rad)
+    out = [FacePercept(p.bearing_rad, p.distance_m, p.height_m, p.bearing_var_rad2, p.distance_var_m2,
+                       identity=tuple((s.name, s.probability) for s in p.identity)) for p in m.percepts]
+    return m.stamp_ns, out, pt
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def anchors_message(out: AnchoringOutput) -> msg.PersonAnchors:
+    anchors = []
+    for v in out.persons:
+        (xx, xy), (_, yy) = v.cov_m2
+        anchors.append(msg.PersonAnchor(
+            anchor_id=v.anchor_id, x_m=v.x_m, y_m=v.y_m,
+            covariance=msg.Covariance2(xx_m2=max(xx, 0.0), xy_m2=xy, yy_m2=max(yy, 0.0)),
+            bearing_rad=_wrap(v.bearing_rad), distance_m=max(v.distance_m, 0.0), height_m=v.height_m,
+            name=tuple(msg.IdentityScore(name=n, probability=min(max(p, 0.0), 1.0)) for n, p in v.names),
+            grounded=v.grounded, legs_grounded=v.legs_grounded, face_grounded=v.face_grounded,
+            legs_last_stamp_ns=v.legs_last_stamp_ns, face_last_stamp_ns=v.face_last_stamp_ns,
+            legs_state=v.legs_state.value, face_state=v.face_state.value))
+    return msg.PersonAnchors(stamp_ns=out.stamp_ns, anchors=tuple(anchors),
+                             dropped_late_total=out.counters.get("fusion_rejected_late", 0))
+
+
+def interest_message(out: AnchoringOutput) -> msg.AnchorOfInterest:
+    aoi = out.interest
+    v = next((p for p in out.persons if p.anchor_id == aoi.anchor_id), None)
+    if v is None:
+        return msg.AnchorOfInterest(stamp_ns=out.stamp_ns, anchor_id=None, reason=aoi.reason)
+    return msg.AnchorOfInterest(stamp_ns=out.stamp_ns, anchor_id=v.anchor_id, reason=aoi.reason, x_m=v.x_m,
+                                y_m=v.y_m, bearing_rad=_wrap(v.bearing_rad), distance_m=v.distance_m)
+
+
+def pan_tilt_command(req: PanTiltRequest, stamp_ns: int) -> msg.PanTiltCommand:
+    return msg.PanTiltCommand(stamp_ns=stamp_ns, pan_rad=_wrap(req.pan_rad),
+                              tilt_rad=min(max(req.tilt_rad, -math.pi / 2), math.pi / 2), anchor_id=req.anchor_id)
