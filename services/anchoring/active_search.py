@@ -3,7 +3,6 @@ where face identification showed the mistake but no search existed). The camera 
 candidates in turn until a face identifies the wanted person, then the supervisor re-binds."""
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -87,5 +86,3 @@ class ActiveSearch:
             self._candidate_since_ns = now_ns
         return SearchStatus(True, self.target_name, self._candidate, None, False, self.reason)
 
-
-__all__ = ["ActiveSearch", "SearchStatus", "math"]

@@ -2,10 +2,7 @@
 the signature list with the fusion model, grounded while at least one component is grounded."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-
-import numpy as np
 
 from services.anchoring.anchor import Functionality
 from services.anchoring.component_anchor import ComponentAnchor
@@ -77,9 +74,3 @@ def person_view(person: PersonAnchorProcess, state: PersonState, pose: Pose2D) -
         person.legs.last_stamp_ns, person.face.last_stamp_ns,
         person.legs.functionality, person.face.functionality)
 
-
-def _isfinite(x: float | None) -> bool:
-    return x is not None and math.isfinite(x)
-
-
-__all__ = ["PersonAnchorProcess", "PersonView", "person_view", "np"]
