@@ -1,0 +1,405 @@
+"""The service runtime: one event loop per service between the transport and the service's handlers.
+
+A service declares once what it reads and writes (`ServiceSpec(name, inputs={Topic: handler},
+outputs=[Topic, ...])`). Transport threads only put raw payloads into one bounded queue per input:
+sensor streams drop their oldest message when the service lags, commands are FIFO and never dropped
+silently (a full command queue holds the transport thread up to `command_block_s`, then the command
+is dropped and counted). The loop thread decodes (common.codec; a `CodecError` is counted per key
+and logged rate-limited, the service keeps running), calls the handler, runs the timers (`every`,
+`after`), publishes Health, pings the systemd watchdog, and holds the service's liveliness token.
+SIGINT and SIGTERM stop it within a loop tick (<= 0.1 s) plus the shutdown (token, subscriptions).
+
+Handlers get `(service, message)`; time comes from `service.clock` (the runtime is the shell that
+reads the real clock; cores get it as an argument).
+"""
+from __future__ import annotations
+
+import collections
+import heapq
+import itertools
+import logging
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+from common import keys
+from common.clock import Clock, SystemClock
+from common.codec import CodecError, decode, encode
+from common.keys import Topic
+from common.messages import Health, Message
+from common.systemd_notifier import SystemdNotifier
+from common.transport import Subscription, Token, Transport
+
+log = logging.getLogger(__name__)
+
+Handler = Callable[["Service", Any], None]
+TimerFn = Callable[["Service"], None]
+
+MAX_WAIT_S = 0.1  # the loop wakes at least this often, so a stop request is seen quickly
+
+
+class UndeclaredOutputError(RuntimeError):
+    """A publish on a Topic the ServiceSpec does not list as an output."""
+
+
+@dataclass(frozen=True)
+class ServiceSpec:
+    """What a service reads (Topic -> handler) and writes (Topics), declared once."""
+
+    name: str
+    inputs: Mapping[Topic, Handler] = field(default_factory=dict)
+    outputs: Sequence[Topic] = ()
+
+    def __post_init__(self) -> None:
+        keys.liveliness("x", self.name)  # validates the name
+        for topic in list(self.inputs) + list(self.outputs):
+            if not isinstance(topic, Topic):
+                raise TypeError(f"{self.name}: inputs and outputs must be Topics, got {topic!r}")
+        for topic, handler in self.inputs.items():
+            if not callable(handler):
+                raise TypeError(f"{self.name}: handler for {topic.suffix} is not callable")
+
+
+@dataclass(frozen=True)
+class RuntimeOptions:
+    """Runtime knobs (common.settings.RuntimeSection and LogSection carry them from the TOML file)."""
+
+    health_period_s: float = 1.0
+    sensor_queue_depth: int = 4
+    command_queue_depth: int = 64
+    command_block_s: float = 0.5
+    reject_log_period_s: float = 5.0
+
+    @classmethod
+    def from_settings(cls, settings: Any) -> "RuntimeOptions":
+        rt, lg = settings.runtime, settings.log
+        return cls(rt.health_period_s, rt.sensor_queue_depth, rt.command_queue_depth,
+                   rt.command_block_s, lg.reject_log_period_s)
+
+
+class _Inbox:
+    """The bounded queue of one input key."""
+
+    def __init__(self, topic: Topic, key: str, handler: Handler, depth: int):
+        self.topic = topic
+        self.key = key
+        self.handler = handler
+        self.depth = depth
+        self.items: collections.deque[bytes] = collections.deque()
+        self.dropped = 0
+
+
+class _Timer:
+    def __init__(self, due: float, period_s: float | None, fn: TimerFn, name: str):
+        self.due = due
+        self.period_s = period_s
+        self.fn = fn
+        self.name = name
+        self.cancelled = False
+
+    def cancel(self) -> None:
+        self.cancelled = True
+
+
+class _RateLimitedLog:
+    """One warning per key and period; the suppressed ones are summarised in the next line."""
+
+    def __init__(self, period_s: float):
+        self.period_s = period_s
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = collections.defaultdict(int)
+
+    def warn(self, key: str, text: str, now: float, total: int) -> None:
+        last = self._last.get(key)
+        if last is not None and now - last < self.period_s:
+            self._suppressed[key] += 1
+            return
+        more = self._suppressed.pop(key, 0)
+        extra = f" (+{more} more since the last report)" if more else ""
+        log.warning("rejected message on %s: %s%s [%d rejected on this key so far]", key, text, extra, total)
+        self._last[key] = now
+
+
+class Service:
+    """Runs one ServiceSpec on a transport: queues, loop, timers, health, liveliness, signals."""
+
+    def __init__(self, spec: ServiceSpec, transport: Transport, robot: str,
+                 clock: Clock | None = None, options: RuntimeOptions | None = None,
+                 notifier: SystemdNotifier | None = None):
+        self.spec = spec
+        self.transport = transport
+        self.robot = robot
+        self.clock: Clock = clock if clock is not None else SystemClock()
+        self.options = options if options is not None else RuntimeOptions()
+        self.notifier = notifier if notifier is not None else SystemdNotifier()
+        self.name = spec.name
+        self.health_key = keys.health_status(robot, spec.name)
+        self.liveliness_key = keys.liveliness(robot, spec.name)
+        self._outputs = {t: t.key(robot) for t in spec.outputs}
+        self._cond = threading.Condition()  # RLock inside: a signal handler may re-enter
+        self._inboxes: list[_Inbox] = []
+        for topic, handler in spec.inputs.items():
+            depth = self.options.sensor_queue_depth if topic.sensor_stream else self.options.command_queue_depth
+            self._inboxes.append(_Inbox(topic, topic.key(robot), handler, depth))
+        self._next_inbox = 0
+        self._timers: list[tuple[float, int, _Timer]] = []
+        self._timer_seq = itertools.count()
+        self._stop = threading.Event()
+        self._subs: list[Subscription] = []
+        self._token: Token | None = None
+        self.handled: dict[str, int] = collections.defaultdict(int)
+        self.rejected: dict[str, int] = collections.defaultdict(int)
+        self.published: dict[str, int] = collections.defaultdict(int)
+        self.errors = 0
+        self._errors_at_last_health = 0
+        self.state: str = "starting"
+        self.detail = ""
+        self._reject_log = _RateLimitedLog(self.options.reject_log_period_s)
+        self.stopped_in_s: float | None = None
+        self._stop_requested_at: float | None = None
+
+    # ------------------------------------------------------------------ what handlers use
+
+    def now_ns(self) -> int:
+        return self.clock.now_ns()
+
+    def publish(self, topic: Topic, msg: Message) -> None:
+        """Encode and publish `msg` on a declared output Topic (thread-safe)."""
+        key = self._outputs.get(topic)
+        if key is None:
+            raise UndeclaredOutputError(
+                f"service {self.name!r} publishes on {topic.suffix!r}, which its ServiceSpec does not "
+                f"declare as an output (outputs: {[t.suffix for t in self.spec.outputs]})")
+        if not isinstance(msg, topic.message):
+            raise TypeError(f"{topic.suffix} carries {topic.message.__name__}, got {type(msg).__name__}")
+        self.transport.publish(key, encode(msg))
+        with self._cond:
+            self.published[key] += 1
+
+    def reject(self, key: str, reason: str) -> None:
+        """Count a message the handler found unusable (e.g. a scan with impossible geometry)."""
+        self.rejected[key] += 1
+        self._reject_log.warn(key, reason, time.monotonic(), self.rejected[key])
+
+    def every(self, period_s: float, fn: TimerFn, name: str = "", first_in_s: float | None = None) -> _Timer:
+        """Call fn(service) every period_s seconds in the loop (first after first_in_s, default one period)."""
+        if not period_s > 0:
+            raise ValueError(f"timer period must be > 0 s, got {period_s}")
+        delay = period_s if first_in_s is None else first_in_s
+        return self._schedule(_Timer(time.monotonic() + delay, period_s, fn, name or getattr(fn, "__name__", "timer")))
+
+    def after(self, delay_s: float, fn: TimerFn, name: str = "") -> _Timer:
+        """Call fn(service) once, delay_s seconds from now, in the loop."""
+        return self._schedule(_Timer(time.monotonic() + max(delay_s, 0.0), None, fn,
+                                     name or getattr(fn, "__name__", "once")))
+
+    def stop(self) -> None:
+        """Ask the loop to finish (thread-safe and safe in a signal handler)."""
+        self._stop.set()
+        try:
+            with self._cond:
+                self._cond.notify_all()
+        except RuntimeError:
+            pass
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    # ------------------------------------------------------------------ counters
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        with self._cond:
+            return {i.key: i.dropped for i in self._inboxes if i.dropped}
+
+    def queue_lengths(self) -> dict[str, int]:
+        with self._cond:
+            return {i.key: len(i.items) for i in self._inboxes}
+
+    def health(self) -> Health:
+        degraded = self.errors > self._errors_at_last_health
+        state = self.state if self.state != "running" or not degraded else "degraded"
+        return Health(stamp_ns=self.clock.now_ns(), service=self.name, state=state,  # type: ignore[arg-type]
+                      handled=dict(self.handled), rejected=dict(self.rejected), dropped=self.dropped,
+                      detail=self.detail)
+
+    def publish_health(self) -> None:
+        msg = self.health()
+        self._errors_at_last_health = self.errors
+        try:
+            self.transport.publish(self.health_key, encode(msg))
+        except Exception as exc:  # a closed transport at shutdown must not mask the real problem
+            log.debug("health publish failed: %s", exc)
+
+    # ------------------------------------------------------------------ receiving
+
+    def _on_payload(self, inbox: _Inbox, payload: bytes) -> None:
+        """Transport thread: queue the raw payload according to the Topic's policy."""
+        with self._cond:
+            if self._stop.is_set():
+                return
+            if inbox.topic.sensor_stream:
+                if len(inbox.items) >= inbox.depth:
+                    inbox.items.popleft()
+                    inbox.dropped += 1
+            elif len(inbox.items) >= inbox.depth:
+                deadline = time.monotonic() + self.options.command_block_s
+                while len(inbox.items) >= inbox.depth and not self._stop.is_set():
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        break
+                    self._cond.wait(left)
+                if len(inbox.items) >= inbox.depth:
+                    inbox.dropped += 1
+                    log.error("command queue of %s full for %.2f s: command dropped (%d so far)",
+                              inbox.key, self.options.command_block_s, inbox.dropped)
+                    return
+            inbox.items.append(payload)
+            self._cond.notify_all()
+
+    def inject(self, topic: Topic, payload: bytes) -> None:
+        """Queue a payload as if it had arrived on `topic` (tests, in-process feeders)."""
+        for inbox in self._inboxes:
+            if inbox.topic == topic:
+                self._on_payload(inbox, payload)
+                return
+        raise KeyError(f"{topic.suffix} is not an input of {self.name}")
+
+    def _pop(self) -> tuple[_Inbox, bytes] | None:
+        n = len(self._inboxes)
+        for k in range(n):
+            inbox = self._inboxes[(self._next_inbox + k) % n]
+            if inbox.items:
+                self._next_inbox = (self._next_inbox + k + 1) % n
+                payload = inbox.items.popleft()
+                if not inbox.topic.sensor_stream:
+                    self._cond.notify_all()  # a transport thread may wait for room
+                return inbox, payload
+        return None
+
+    def _process(self, inbox: _Inbox, payload: bytes) -> None:
+        try:
+            msg = decode(payload, inbox.topic.message, key=inbox.key)
+        except CodecError as exc:
+            self.reject(inbox.key, exc.reason)
+            return
+        try:
+            inbox.handler(self, msg)
+        except Exception as exc:
+            self.errors += 1
+            self.rejected[inbox.key] += 1
+            if self.errors <= 3:  # the first ones with a traceback, then rate-limited lines
+                log.exception("handler for %s raised %s; message skipped", inbox.key, type(exc).__name__)
+            else:
+                self._reject_log.warn(inbox.key, f"handler raised {type(exc).__name__}: {exc}",
+                                      time.monotonic(), self.rejected[inbox.key])
+            return
+        self.handled[inbox.key] += 1
+
+    # ------------------------------------------------------------------ timers
+
+    def _schedule(self, timer: _Timer) -> _Timer:
+        with self._cond:
+            heapq.heappush(self._timers, (timer.due, next(self._timer_seq), timer))
+            self._cond.notify_all()
+        return timer
+
+    def _run_due_timers(self) -> None:
+        now = time.monotonic()
+        while True:
+            with self._cond:
+                if not self._timers or self._timers[0][0] > now:
+                    return
+                _, _, timer = heapq.heappop(self._timers)
+            if timer.cancelled:
+                continue
+            try:
+                timer.fn(self)
+            except Exception:
+                self.errors += 1
+                log.exception("timer %s raised", timer.name)
+            if timer.period_s is not None and not timer.cancelled:
+                timer.due += timer.period_s
+                if timer.due < now:  # fell behind: skip the missed ticks rather than bursting
+                    timer.due = now + timer.period_s
+                self._schedule(timer)
+            if self._stop.is_set():
+                return
+
+    def _wait_s(self) -> float:
+        if self._timers:
+            return min(max(self._timers[0][0] - time.monotonic(), 0.0), MAX_WAIT_S)
+        return MAX_WAIT_S
+
+    # ------------------------------------------------------------------ the loop
+
+    def start(self) -> None:
+        """Declare subscriptions, the liveliness token and the runtime timers (called by run())."""
+        for inbox in self._inboxes:
+            self._subs.append(self.transport.subscribe(
+                inbox.key, lambda key, payload, _i=inbox: self._on_payload(_i, payload)))
+        self._token = self.transport.declare_liveliness(self.liveliness_key)
+        self.every(self.options.health_period_s, lambda s: s.publish_health(), name="health", first_in_s=0.0)
+        if self.notifier.watchdog_interval_s:
+            self.every(self.notifier.watchdog_interval_s, lambda s: s.notifier.watchdog(), name="watchdog",
+                       first_in_s=0.0)
+        self.state = "running"
+        self.notifier.ready(f"{self.name} running")
+        log.info("service %s running on robot %s: inputs %s, outputs %s", self.name, self.robot,
+                 [i.key for i in self._inboxes], sorted(self._outputs.values()))
+
+    def run(self, install_signals: bool = True) -> int:
+        """Run until stop(), SIGINT or SIGTERM; return 0. Only the main thread installs signal handlers."""
+        previous: dict[int, Any] = {}
+        if install_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, self._on_signal)
+        try:
+            self.start()
+            while not self._stop.is_set():
+                self._run_due_timers()
+                with self._cond:
+                    item = None if self._stop.is_set() else self._pop()
+                    if item is None and not self._stop.is_set():
+                        self._cond.wait(self._wait_s())
+                if item is not None:
+                    self._process(*item)
+        finally:
+            self._shutdown()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+        return 0
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self._stop_requested_at = time.monotonic()
+        log.info("service %s: %s, stopping", self.name, signal.Signals(signum).name)
+        self.stop()
+
+    def _shutdown(self) -> None:
+        t0 = self._stop_requested_at or time.monotonic()
+        self._stop.set()
+        self.state = "stopping"
+        self.notifier.stopping(f"{self.name} stopping")
+        self.publish_health()
+        for sub in self._subs:
+            sub.close()
+        if self._token is not None:
+            self._token.close()
+        with self._cond:
+            left = {i.key: len(i.items) for i in self._inboxes if i.items}
+            for i in self._inboxes:
+                i.items.clear()
+            self._cond.notify_all()
+        self.stopped_in_s = time.monotonic() - t0
+        log.info("service %s stopped in %.3f s; handled %s, rejected %s, dropped %s%s", self.name,
+                 self.stopped_in_s, dict(self.handled), dict(self.rejected), self.dropped,
+                 f", discarded queued {left}" if left else "")
+
+
+def configure_logging(level: str = "INFO") -> None:
+    """One log format for every service (stderr, journald adds the time)."""
+    logging.basicConfig(level=getattr(logging, level, logging.INFO),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
