@@ -53,7 +53,7 @@ def project(points_xyz: np.ndarray, cam_xyz, yaw_world_rad: float, tilt_rad: flo
     p = np.atleast_2d(np.asarray(points_xyz, dtype=np.float64)) - np.asarray(cam_xyz, dtype=np.float64)
     basis = camera_basis(yaw_world_rad, tilt_rad)
     f, l, u = p @ basis[0], p @ basis[1], p @ basis[2]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         uv = np.stack([cam.cx - cam.fx * l / f, cam.cy - cam.fy * u / f], axis=1)
     return uv, f
 

@@ -93,7 +93,7 @@ class Renderer:
         n_walls, n_boxes = len(self.walls), len(self.boxes)
         base_box = 2 + n_walls
         base_people = base_box + n_boxes
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             t_floor = np.where(dz < 0, -cz / dz, np.inf).astype(np.float32)
             t_ceil = np.where(dz > 0, (room.ceiling_z_m - cz) / dz, np.inf).astype(np.float32)
         tbest = np.minimum(t_floor, t_ceil)
@@ -103,7 +103,7 @@ class Renderer:
         for i, (x0, y0, x1, y1) in enumerate(self.walls):
             ex, ey = x1 - x0, y1 - y0
             ax, ay = x0 - cx, y0 - cy
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 inv = 1.0 / (dx * ey - dy * ex)
                 t = (ax * ey - ay * ex) * inv
                 s = (ax * dy - ay * dx) * inv
@@ -119,7 +119,7 @@ class Renderer:
             if sl is None:
                 continue
             ddx, ddy, ddz = dx[sl], dy[sl], dz[sl]
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 tx0, tx1 = (b.x_min_m - cx) / ddx, (b.x_max_m - cx) / ddx
                 ty0, ty1 = (b.y_min_m - cy) / ddy, (b.y_max_m - cy) / ddy
                 tz0, tz1 = (b.z_min_m - cz) / ddz, (b.z_max_m - cz) / ddz

@@ -65,7 +65,7 @@ def cast(origin_xy, directions: np.ndarray, segments: np.ndarray, circles: np.nd
         ex = (segments[:, 2] - segments[:, 0])[None]
         ey = (segments[:, 3] - segments[:, 1])[None]
         denom = dx * ey - dy * ex
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             inv = 1.0 / denom
             t = (ax * ey - ay * ex) * inv
             s = (ax * dy - ay * dx) * inv
