@@ -180,6 +180,7 @@ class PanTiltCommand(Message):
     pan_rad: float = Field(ge=-math.pi, le=math.pi, allow_inf_nan=False)
     tilt_rad: float = Field(ge=-math.pi / 2, le=math.pi / 2, allow_inf_nan=False)
     anchor_id: int | None = None
+    searching: bool = False
 
 
 # ---------------------------------------------------------------- operator commands
@@ -263,6 +264,7 @@ class FacePercepts(Message):
     image_seq: int = Field(ge=0, default=0)
     pan_rad: Finite = 0.0
     tilt_rad: Finite = 0.0
+    fov_h_rad: float = Field(gt=0.0, lt=math.pi, default=math.radians(48.0))
     percepts: tuple[FacePercept, ...] = ()
     processing_ns: int = Field(ge=0, default=0)
 
@@ -307,6 +309,8 @@ class AnchorOfInterest(Message):
     stamp_ns: Stamp
     anchor_id: int | None = None
     reason: str = ""
+    searching: bool = False
+    target_name: str | None = None
     x_m: Finite = 0.0
     y_m: Finite = 0.0
     bearing_rad: float = Field(ge=-math.pi, le=math.pi, default=0.0, allow_inf_nan=False)
