@@ -98,6 +98,7 @@ class WheelDrives:
         self._enabled = False
         self._last_sync_stamp_ns: int | None = None
         self._network = canopen.Network(bus)
+        self._network.NOTIFIER_CYCLE = 0.1  # recv timeout of the notifier thread: quick close()
         self._network.connect()
         self._nodes = {}
         for n in self.node_ids:
@@ -209,7 +210,7 @@ class WheelDrives:
         self._stop.set()
         self._thread.join(1.0)
         if self._network.notifier is not None:
-            self._network.notifier.stop(1.0)
+            self._network.notifier.stop(2.0)
 
     # --- internals --------------------------------------------------------------------------------
     def _configure(self, node) -> None:

@@ -416,6 +416,7 @@ def main(argv: list[str] | None = None) -> int:
     kwargs = {"port": args.port} if args.interface == "udp_multicast" else {}
     bus = can.Bus(interface=args.interface, channel=args.channel, **kwargs)
     network = canopen.Network(bus)
+    network.NOTIFIER_CYCLE = 0.1
     network.connect()
     drives = [DriveEmulator(network, n) for n in (args.node_id or [1, 2])]
     stop = threading.Event()
@@ -433,7 +434,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for d in drives:
             d.close()
-        network.notifier.stop()
+        network.notifier.stop(2.0)
         bus.shutdown()
     return 0
 
