@@ -41,3 +41,17 @@ def load_face_model(path: Path = SHIPPED_MODEL) -> dict[str, FaceSpace]:
                 preprocessing=str(z[f"{n}_preprocessing"]),
                 meta=json.loads(str(z[f"{n}_meta"])))
     return out
+
+
+SHIPPED_SKIN = Path(__file__).with_name("skin_locus.json")
+
+
+def load_skin_prior(path: Path = SHIPPED_SKIN):
+    """(SkinLocus, global SkinGaussian) from the shipped skin_locus.json."""
+    from services.vision.skin_model import SkinGaussian, SkinLocus
+
+    d = json.loads(Path(path).read_text())
+    lc = d["locus"]
+    locus = SkinLocus(tuple(lc["upper"]), tuple(lc["lower"]), lc["white_radius"], lc["r_min"], lc["r_max"])
+    g = d["global_model"]
+    return locus, SkinGaussian(np.array(g["mean_rg"]), np.array(g["cov_rg"]))

@@ -1,0 +1,218 @@
+"""Adaptive skin-colour segmentation in r-g chromaticity, one Gaussian per tracked skin region
+(paper 6.2, after Fritsch et al. [8]); the skin locus filters pixels before a model is updated.
+
+Pure: the locus and the global model come in as values (`skin_locus.json` is read by the shell).
+Speed: colours are quantised to 5 bits per channel (32768 bins); the skin decision for every bin is
+a lookup table rebuilt only when the models change, so a frame costs one table lookup per pixel.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+BITS = 5
+LEVELS = 1 << BITS
+NO_MODEL = 255
+
+
+@dataclass(frozen=True)
+class SkinLocus:
+    """The shell-shaped skin locus in r-g (Soriano et al. 2000 form): lower < g < upper (quadratics in
+    r), r in [r_min, r_max], and not too close to white (r, g) = (1/3, 1/3)."""
+
+    upper: tuple[float, float, float] = (-1.3767, 1.0743, 0.1452)   # a r^2 + b r + c
+    lower: tuple[float, float, float] = (-0.776, 0.5601, 0.1766)
+    white_radius: float = 0.02
+    r_min: float = 0.2
+    r_max: float = 0.65
+
+    def contains(self, r: np.ndarray, g: np.ndarray) -> np.ndarray:
+        a, b, c = self.upper
+        up = a * r * r + b * r + c
+        a, b, c = self.lower
+        lo = a * r * r + b * r + c
+        white = (r - 1 / 3) ** 2 + (g - 1 / 3) ** 2 < self.white_radius ** 2
+        return (g < up) & (g > lo) & ~white & (r >= self.r_min) & (r <= self.r_max)
+
+
+@dataclass(frozen=True)
+class SkinGaussian:
+    """A skin colour model: mean and covariance in (r, g)."""
+
+    mean: np.ndarray   # (2,)
+    cov: np.ndarray    # (2, 2)
+
+    def probability(self, rg: np.ndarray) -> np.ndarray:
+        """Unnormalised Gaussian exp(-d^2/2) (d = Mahalanobis distance): 1 at the mean, so the paper's
+        0.2 threshold means d < 1.79 whatever the model's spread (a normalised density would make the
+        threshold depend on the covariance's determinant)."""
+        d = rg - self.mean
+        icov = np.linalg.inv(self.cov)
+        m = np.einsum("...i,ij,...j->...", d, icov, d)
+        return np.exp(-0.5 * m)
+
+
+def blend(old: SkinGaussian, local: SkinGaussian, gamma: float) -> SkinGaussian:
+    """mu_new = gamma mu_local + (1-gamma) mu_old; Sigma likewise (paper 6.2, gamma = 0.6)."""
+    return SkinGaussian(gamma * local.mean + (1 - gamma) * old.mean,
+                        gamma * local.cov + (1 - gamma) * old.cov)
+
+
+def chromaticity(bgr: np.ndarray) -> np.ndarray:
+    """(..., 2) r = R/(R+G+B), g = G/(R+G+B) of uint8 BGR pixels (black gives (1/3, 1/3))."""
+    x = bgr.astype(np.float32)
+    s = x.sum(-1)
+    s = np.where(s > 0, s, 1.0)
+    r = np.where(x.sum(-1) > 0, x[..., 2] / s, 1 / 3)
+    g = np.where(x.sum(-1) > 0, x[..., 1] / s, 1 / 3)
+    return np.stack([r, g], -1)
+
+
+def _bin_centres_rg() -> np.ndarray:
+    q = (np.arange(LEVELS) + 0.5) * (256 / LEVELS)
+    b, g, r = np.meshgrid(q, q, q, indexing="ij")     # index = b<<10 | g<<5 | r
+    bgr = np.stack([b, g, r], -1).reshape(-1, 3)
+    s = bgr.sum(1)
+    return np.stack([bgr[:, 2] / s, bgr[:, 1] / s], -1)
+
+
+_BIN_RG = _bin_centres_rg()
+
+
+def bin_index(bgr: np.ndarray) -> np.ndarray:
+    """Quantised colour index (b<<10 | g<<5 | r) per pixel, uint16."""
+    q = (bgr >> (8 - BITS)).astype(np.uint16)
+    return (q[..., 0] << (2 * BITS)) | (q[..., 1] << BITS) | q[..., 2]
+
+
+@dataclass(frozen=True)
+class SkinRegion:
+    """A connected skin region: bounding box, area, centre of mass and the model that claims it."""
+
+    label: int
+    left: int
+    top: int
+    width: int
+    height: int
+    area: int
+    com_x: float
+    com_y: float
+    model_id: int          # id of the tracked model, or -1 for the global (initial) model
+
+
+@dataclass
+class TrackedModel:
+    model_id: int
+    gaussian: SkinGaussian
+    last_used_frame: int
+
+
+@dataclass
+class SkinSegmenter:
+    """Skin probability = max over the global model and the tracked models; binarised at 0.2;
+    connected components give regions. Tracked models are created for new verified faces, updated
+    with gamma from the pixels of an ellipse at the face that lie inside the skin locus, and dropped
+    after `max_idle_frames` frames without a verified face."""
+
+    locus: SkinLocus
+    global_model: SkinGaussian
+    threshold: float = 0.2
+    gamma: float = 0.6
+    max_idle_frames: int = 15
+    min_update_pixels: int = 20
+    min_region_area: int = 30
+    models: list[TrackedModel] = field(default_factory=list)
+    frame: int = 0
+    _next_id: int = 0
+    _lut: np.ndarray | None = None       # uint8 bin -> owner (0 global, k+1 tracked k, 255 none)
+
+    # ---- lookup table
+    def _build_lut(self) -> np.ndarray:
+        gaussians = [self.global_model] + [m.gaussian for m in self.models]
+        p = np.stack([g.probability(_BIN_RG) for g in gaussians])      # (M, 32768)
+        owner = p.argmax(0).astype(np.uint8)
+        owner[p.max(0) < self.threshold] = NO_MODEL
+        return owner
+
+    def _owners(self) -> np.ndarray:
+        if self._lut is None:
+            self._lut = self._build_lut()
+        return self._lut
+
+    def probability(self, bgr: np.ndarray) -> np.ndarray:
+        """Exact (unquantised) skin probability image, max over models (for inspection and tests)."""
+        rg = chromaticity(bgr)
+        gaussians = [self.global_model] + [m.gaussian for m in self.models]
+        return np.max(np.stack([g.probability(rg) for g in gaussians]), 0)
+
+    def segment(self, bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[SkinRegion]]:
+        """(binary mask uint8, label image int32, regions) for a whole BGR uint8 frame."""
+        self.frame += 1
+        owner = self._owners()[bin_index(bgr)]
+        mask = (owner != NO_MODEL).astype(np.uint8)
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        regions = []
+        ids = [-1] + [m.model_id for m in self.models]
+        for lab in range(1, n):
+            x, y, w, h, area = (int(v) for v in stats[lab])
+            if area < self.min_region_area:
+                continue
+            if len(ids) > 1:
+                sel = owner[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab]
+                counts = np.bincount(sel, minlength=len(ids))[: len(ids)]
+                mid = ids[int(np.argmax(counts))]
+            else:
+                mid = -1
+            regions.append(SkinRegion(lab, x, y, w, h, area, float(cents[lab][0]),
+                                      float(cents[lab][1]), mid))
+        return mask, labels, regions
+
+    # ---- adaptation
+    def local_gaussian(self, bgr: np.ndarray, centre: tuple[float, float],
+                       axes: tuple[float, float]) -> SkinGaussian | None:
+        """Mean and covariance of the pixels in the ellipse (centre, half-axes) inside the skin locus."""
+        h, w = bgr.shape[:2]
+        m = np.zeros((h, w), np.uint8)
+        cv2.ellipse(m, (int(round(centre[0])), int(round(centre[1]))),
+                    (max(1, int(round(axes[0]))), max(1, int(round(axes[1])))), 0, 0, 360, 1, -1)
+        px = bgr[m > 0]
+        if len(px) == 0:
+            return None
+        rg = chromaticity(px)
+        rg = rg[self.locus.contains(rg[:, 0], rg[:, 1])]
+        if len(rg) < self.min_update_pixels:
+            return None
+        cov = np.cov(rg.T) + np.eye(2) * 1e-6
+        return SkinGaussian(rg.mean(0), cov)
+
+    def update_face(self, bgr: np.ndarray, region: SkinRegion | None, centre: tuple[float, float],
+                    axes: tuple[float, float]) -> int | None:
+        """After a verified face: update the region's tracked model, or start a new one (blended from
+        the global model) for a face in a region no tracked model claims. Returns the model id."""
+        local = self.local_gaussian(bgr, centre, axes)
+        if local is None:
+            return None
+        target = None
+        if region is not None and region.model_id >= 0:
+            target = next((m for m in self.models if m.model_id == region.model_id), None)
+        if target is None:
+            target = TrackedModel(self._next_id, blend(self.global_model, local, self.gamma), self.frame)
+            self._next_id += 1
+            self.models.append(target)
+        else:
+            target.gaussian = blend(target.gaussian, local, self.gamma)
+            target.last_used_frame = self.frame
+        self._lut = None
+        return target.model_id
+
+    def end_frame(self) -> None:
+        """Drop tracked models that have verified no face for `max_idle_frames` frames."""
+        keep = [m for m in self.models if self.frame - m.last_used_frame <= self.max_idle_frames]
+        if len(keep) != len(self.models):
+            self.models = keep
+            self._lut = None
+        if len(self.models) > 250:
+            self.models = sorted(self.models, key=lambda m: -m.last_used_frame)[:250]
+            self._lut = None
