@@ -211,3 +211,16 @@ def test_master_quick_stops_both_drives_when_one_drive_goes_silent(channel):
         drives.close()
         master_bus.shutdown()
         _close_local(bus, network, emulators)
+
+
+def test_enable_without_drives_fails_clearly(channel):
+    bus = can.Bus(**channel)
+    drives = WheelDrives(bus, wheel_radius_m=R, wheel_base_m=B, counts_per_rev=CPR)
+    try:
+        with pytest.raises(DriveError, match="node 1"):
+            drives.enable()
+        with pytest.raises(DriveError):
+            drives.set_velocity(0.1, 0.0)
+    finally:
+        drives.close()
+        bus.shutdown()

@@ -131,7 +131,10 @@ class WheelDrives:
         self.faults = []
         for n, node in self._nodes.items():
             node.nmt.state = "PRE-OPERATIONAL"
-            self._configure(node)
+            try:
+                self._configure(node)
+            except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as exc:
+                raise DriveError(f"node {n}: SDO configuration failed ({exc}); is the drive on the bus?") from exc
         for n, node in self._nodes.items():
             node.nmt.state = "OPERATIONAL"
         deadline = time.monotonic() + timeout_s

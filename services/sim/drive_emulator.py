@@ -7,6 +7,15 @@ heartbeat producer. The object dictionary and PDO layout come from common/cia402
 
 Run standalone (one process hosting one or more drives):
     python -m services.sim.drive_emulator --interface udp_multicast --channel 239.74.163.2 --node-id 1 --node-id 2
+
+CAN between processes on one machine: python-can's `udp_multicast` (IPv4 group, TTL 1, joined on
+INADDR_ANY, multicast loop on). It needs a route for the group: in this sandbox the default route
+via eth0 serves (frames are looped back locally and also leave on eth0's segment with TTL 1); on a
+host with only loopback, `ip route add 239.74.163.0/24 dev lo` is enough (checked in a network
+namespace; lo needs no MULTICAST flag). Each bus also receives its own frames (unlike socketcan);
+master and drive never subscribe to COB-IDs they send, so the echo is harmless. Parallel buses must
+differ in UDP port, not only in group: a socket bound to a port receives every group joined on it.
+The robot uses `socketcan` on `can0` with the same code.
 """
 
 from __future__ import annotations
