@@ -59,11 +59,14 @@ def interest_message(out: AnchoringOutput) -> msg.AnchorOfInterest:
     aoi = out.interest
     v = next((p for p in out.persons if p.anchor_id == aoi.anchor_id), None)
     if v is None:
-        return msg.AnchorOfInterest(stamp_ns=out.stamp_ns, anchor_id=None, reason=aoi.reason)
-    return msg.AnchorOfInterest(stamp_ns=out.stamp_ns, anchor_id=v.anchor_id, reason=aoi.reason, x_m=v.x_m,
+        return msg.AnchorOfInterest(stamp_ns=out.stamp_ns, anchor_id=None, reason=aoi.reason,
+                                    searching=aoi.searching, target_name=aoi.target_name)
+    return msg.AnchorOfInterest(stamp_ns=out.stamp_ns, anchor_id=v.anchor_id, reason=aoi.reason,
+                                searching=aoi.searching, target_name=aoi.target_name, x_m=v.x_m,
                                 y_m=v.y_m, bearing_rad=_wrap(v.bearing_rad), distance_m=v.distance_m)
 
 
 def pan_tilt_command(req: PanTiltRequest, stamp_ns: int) -> msg.PanTiltCommand:
     return msg.PanTiltCommand(stamp_ns=stamp_ns, pan_rad=_wrap(req.pan_rad),
-                              tilt_rad=min(max(req.tilt_rad, -math.pi / 2), math.pi / 2), anchor_id=req.anchor_id)
+                              tilt_rad=min(max(req.tilt_rad, -math.pi / 2), math.pi / 2), anchor_id=req.anchor_id,
+                              searching=req.reason == "search")

@@ -1,0 +1,114 @@
+"""The anchoring service: the thin shell around AnchoringCore (paper 4-6).
+
+Inputs: leg percepts, face percepts, odometry, pan-tilt state, interest commands. Outputs: all
+person anchors, the anchor of interest and pan-tilt commands. The core steps at the acquisition
+time of each percept message, so replaying the same inputs gives the same outputs; a timer steps
+it on the wall clock only while no percept arrives (a dead sensor must unground the persons).
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import typing
+
+from pydantic import create_model
+
+from common import keys
+from common import messages as m
+from common.runtime import Service, ServiceSpec
+from common.settings import Section
+from services.anchoring import message_mapping as mm
+from services.anchoring.anchoring_core import AnchoringCore
+from services.anchoring.parameters import AnchoringParameters
+
+log = logging.getLogger(__name__)
+
+NAME = "anchoring"
+
+AnchoringSection = create_model(  # [anchoring] in the TOML file: every AnchoringParameters field
+    "AnchoringSection", __base__=Section,
+    idle_step_s=(float, 0.5),
+    **{f.name: (typing.get_type_hints(AnchoringParameters)[f.name], f.default)
+       for f in dataclasses.fields(AnchoringParameters)},
+)
+
+
+def parameters_from_section(section) -> AnchoringParameters:
+    values = section.model_dump()
+    values.pop("idle_step_s")
+    return AnchoringParameters(**values)
+
+
+class AnchoringService:
+    """Feeds messages to the core and publishes what each step returns."""
+
+    OUTPUTS = (keys.PERSON_ANCHORS, keys.ANCHOR_OF_INTEREST, keys.PAN_TILT_COMMAND)
+
+    def __init__(self, params: AnchoringParameters, idle_step_s: float = 0.5):
+        self.core = AnchoringCore(params)
+        self.idle_step_s = idle_step_s
+        self.latest_ns = 0  # newest acquisition time seen on any percept input
+        self._idle_since_mono_ns: int | None = None
+
+    def spec(self) -> ServiceSpec:
+        return ServiceSpec(NAME, inputs={
+            keys.LEG_PERCEPTS: self.on_legs,
+            keys.FACE_PERCEPTS: self.on_faces,
+            keys.ODOMETRY: self.on_odometry,
+            keys.PAN_TILT_STATE: self.on_pan_tilt,
+            keys.INTEREST_COMMAND: self.on_interest,
+        }, outputs=self.OUTPUTS)
+
+    # ------------------------------------------------------------------ inputs
+    def on_odometry(self, service: Service, msg: m.Odometry) -> None:
+        self.core.on_odometry(*mm.pose_from_odometry(msg))
+
+    def on_pan_tilt(self, service: Service, msg: m.PanTiltState) -> None:
+        self.core.on_pan_tilt(*mm.pan_tilt_from_state(msg))
+
+    def on_legs(self, service: Service, msg: m.LegPercepts) -> None:
+        self.core.on_legs(*mm.legs_from_message(msg))
+        self._step(service, msg.stamp_ns)
+
+    def on_faces(self, service: Service, msg: m.FacePercepts) -> None:
+        stamp, faces, pan_tilt = mm.faces_from_message(msg, self.core.pan_tilts.latest())
+        self.core.on_faces(stamp, faces, pan_tilt=pan_tilt)
+        self._step(service, msg.stamp_ns)
+
+    def on_interest(self, service: Service, msg: m.InterestCommand) -> None:
+        log.info("interest command from %r: %r", msg.operator, msg.description)
+        self.core.on_interest_command(max(msg.stamp_ns, self.latest_ns), msg.description)
+        self._step(service, self.latest_ns)
+
+    # ------------------------------------------------------------------ outputs
+    def _step(self, service: Service, stamp_ns: int) -> None:
+        self.latest_ns = max(self.latest_ns, stamp_ns)
+        self._idle_since_mono_ns = service.clock.monotonic_ns()
+        self._publish(service, self.core.step(self.latest_ns))
+
+    def _publish(self, service: Service, out) -> None:
+        service.publish(keys.PERSON_ANCHORS, mm.anchors_message(out))
+        service.publish(keys.ANCHOR_OF_INTEREST, mm.interest_message(out))
+        if out.pan_tilt_request is not None:
+            service.publish(keys.PAN_TILT_COMMAND, mm.pan_tilt_command(out.pan_tilt_request, out.stamp_ns))
+        service.detail = ", ".join(f"{k}={v}" for k, v in sorted(out.counters.items()) if v)
+
+    def idle_step(self, service: Service) -> None:
+        """No percept for idle_step_s: step on the wall clock so stale persons unground and go."""
+        mono = service.clock.monotonic_ns()
+        if self._idle_since_mono_ns is None or mono - self._idle_since_mono_ns < self.idle_step_s * 1e9:
+            return
+        now = max(service.clock.now_ns(), self.latest_ns)
+        self._publish(service, self.core.step(now))
+
+
+def build(settings, transport, clock=None) -> Service:
+    """Composition: settings -> core -> runtime Service (not yet running)."""
+    from common.runtime import RuntimeOptions
+    section = settings.anchoring
+    shell = AnchoringService(parameters_from_section(section), section.idle_step_s)
+    service = Service(shell.spec(), transport, settings.robot.name, clock=clock,
+                      options=RuntimeOptions.from_settings(settings))
+    service.every(section.idle_step_s / 2, shell.idle_step, name="idle-step")
+    service.shell = shell  # type: ignore[attr-defined]
+    return service
