@@ -1,0 +1,198 @@
+"""Unit and property tests: skin model maths, eigenface reconstruction, coefficient round trip,
+the steepest-descent search, attributes, identification scoring, bad frames."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from services.vision.eigenface import (FACE_H, FACE_W, FACE_PIXELS, FaceSpace, coefficients_to_image,
+                                       fit_face_space, preprocess, search_face)
+from services.vision.face_attributes import CameraModel, face_attributes
+from services.vision.face_model_file import load_face_model, load_skin_prior
+from services.vision.face_pipeline import BadFrame, FacePipeline
+from services.vision.identification import UNKNOWN, FaceIdentifier, IdentifierConfig
+from services.vision.skin_model import (SkinGaussian, SkinLocus, SkinSegmenter, blend, chromaticity)
+
+ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" / "orl"
+
+spd = st.tuples(st.floats(1e-4, 1e-2), st.floats(1e-4, 1e-2), st.floats(-0.9, 0.9))
+
+
+def _cov(t):
+    a, b, rho = t
+    return np.array([[a, rho * math.sqrt(a * b)], [rho * math.sqrt(a * b), b]])
+
+
+@given(spd, spd, st.floats(0, 1), st.tuples(st.floats(0.2, 0.6), st.floats(0.2, 0.4)),
+       st.tuples(st.floats(0.2, 0.6), st.floats(0.2, 0.4)))
+@settings(max_examples=60, deadline=None)
+def test_blend_is_the_papers_convex_update(c_old, c_loc, gamma, m_old, m_loc):
+    old = SkinGaussian(np.array(m_old), _cov(c_old))
+    loc = SkinGaussian(np.array(m_loc), _cov(c_loc))
+    new = blend(old, loc, gamma)
+    np.testing.assert_allclose(new.mean, gamma * np.array(m_loc) + (1 - gamma) * np.array(m_old))
+    np.testing.assert_allclose(new.cov, gamma * _cov(c_loc) + (1 - gamma) * _cov(c_old))
+    assert np.all(np.linalg.eigvalsh(new.cov) > 0)          # stays a covariance
+
+
+def test_unnormalised_probability_is_one_at_mean_and_02_at_179_sigma():
+    g = SkinGaussian(np.array([0.43, 0.30]), np.diag([1e-3, 4e-4]))
+    assert g.probability(g.mean) == pytest.approx(1.0)
+    d = math.sqrt(-2 * math.log(0.2))
+    assert g.probability(g.mean + np.array([d * math.sqrt(1e-3), 0])) == pytest.approx(0.2)
+
+
+def test_update_moves_model_towards_face_colour_and_new_models_are_dropped():
+    locus, glob = load_skin_prior()
+    seg = SkinSegmenter(locus, glob, max_idle_frames=2)
+    img = np.full((60, 60, 3), (40, 90, 200), np.uint8)       # reddish skin, r ~ 0.6
+    _, _, regions = seg.segment(img)
+    rg = chromaticity(img[:1, :1])[0, 0]
+    mid = seg.update_face(img, regions[0] if regions else None, (30, 30), (10, 12))
+    if mid is None:
+        pytest.skip("colour outside the locus")
+    m = seg.models[0].gaussian
+    np.testing.assert_allclose(m.mean, 0.6 * rg + 0.4 * glob.mean, atol=1e-5)
+    for _ in range(4):
+        seg.segment(img)
+        seg.end_frame()
+    assert seg.models == []
+
+
+def test_skin_lut_matches_exact_probability():
+    locus, glob = load_skin_prior()
+    seg = SkinSegmenter(locus, glob)
+    rng = np.random.default_rng(1)
+    img = rng.integers(0, 256, (80, 80, 3), dtype=np.uint8)
+    mask, _, _ = seg.segment(img)
+    exact = seg.probability(img) >= 0.2
+    assert np.mean(mask.astype(bool) == exact) > 0.97        # 5-bit quantisation disagrees at edges
+
+
+def test_locus_contains_typical_skin_not_grey_or_blue():
+    loc = SkinLocus()
+    assert loc.contains(np.array(0.43), np.array(0.30))
+    assert not loc.contains(np.array(1 / 3), np.array(1 / 3))
+    assert not loc.contains(np.array(0.15), np.array(0.3))   # bluish
+
+
+@pytest.fixture(scope="module")
+def spaces():
+    return load_face_model()
+
+
+def test_shipped_model_is_small_and_sane(spaces):
+    d = spaces["detect"]
+    assert d.basis.shape[1] == FACE_PIXELS and d.n_components >= 10
+    np.testing.assert_allclose(d.basis @ d.basis.T, np.eye(d.n_components), atol=1e-4)
+    assert np.isfinite(d.residual_threshold) and 20 < d.residual_threshold < 100
+    assert Path("services/vision/face_model.npz").stat().st_size < 1_000_000
+
+
+def test_reconstruction_exact_inside_space_and_residual_identity(spaces):
+    s = spaces["detect"]
+    rng = np.random.default_rng(0)
+    c = rng.normal(size=s.n_components) * np.sqrt(s.eigenvalues)
+    x = s.reconstruct(c)
+    np.testing.assert_allclose(s.project(x), c, atol=1e-2)
+    assert s.residual(x) < 0.05    # float32 |d|^2 - |c|^2 cancellation
+    noise = rng.normal(size=FACE_PIXELS).astype(np.float32) * 10
+    r = s.residual(x + noise)
+    # residual^2 * N = |noise|^2 - |projection of noise|^2
+    pn = noise @ s.basis.T
+    assert r ** 2 * FACE_PIXELS == pytest.approx(float(noise @ noise - pn @ pn), rel=1e-3)
+
+
+@given(st.lists(st.floats(-1.5, 1.5), min_size=5, max_size=5))
+@settings(max_examples=30, deadline=None)
+def test_coefficients_to_image_round_trip(z):
+    s = load_face_model()["detect"]
+    c = np.zeros(s.n_components)
+    c[:5] = np.array(z) * np.sqrt(s.eigenvalues[:5])
+    img = coefficients_to_image(s, c)
+    assert img.shape == (FACE_H, FACE_W) and img.dtype == np.uint8
+    back = s.project(img.reshape(-1).astype(np.float32))
+    # rounding/clipping to uint8 costs little: coefficients come back within a few grey levels' worth
+    assert np.abs(back[:5] - c[:5]).max() < 0.1 * np.sqrt(s.eigenvalues[0]) + 3
+
+
+def test_search_finds_planted_face(spaces):
+    pytest.importorskip("cv2")
+    if not ORL.is_dir():
+        pytest.skip("../shared/data/faces/orl absent")
+    import cv2
+    s = spaces["detect"]
+    face = cv2.imread(str(ORL / "s3" / "4.pgm"), cv2.IMREAD_GRAYSCALE)
+    rng = np.random.default_rng(0)
+    grey = rng.integers(60, 200, (200, 240), dtype=np.uint8)
+    grey = cv2.GaussianBlur(grey, (0, 0), 3)
+    big = cv2.resize(face, (92, 112))
+    grey[40:152, 70:162] = big
+    true_c = (70 + 18 + 28, 40 + 36 + 32.5)      # centre of the central box
+    hit = search_face(s, grey, (true_c[0] + 9, true_c[1] - 7), 56.0)
+    assert hit.is_face
+    assert abs(hit.cx - true_c[0]) < 10 and abs(hit.cy - true_c[1]) < 10
+    # a window on the background is not a face
+    miss = search_face(s, grey, (30, 170), 40.0, scales=(1.0,))
+    assert miss.residual > hit.residual
+
+
+def test_attributes_geometry():
+    cam = CameraModel(hfov_rad=math.radians(60), camera_height_m=1.4, face_width_m=0.115)
+    a = face_attributes(cam, 159.5, 119.5, 30, 320, 240, pan_rad=0.3, tilt_rad=0.0)
+    assert a.bearing_rad == pytest.approx(0.3) and a.height_m == pytest.approx(1.4)
+    f = 160 / math.tan(math.radians(30))
+    assert a.distance_m == pytest.approx(0.115 * f / 30)
+    left = face_attributes(cam, 0, 119.5, 30, 320, 240, 0.0, 0.0)
+    assert left.bearing_rad == pytest.approx(math.radians(30), abs=0.01)    # CCW positive
+    up = face_attributes(cam, 159.5, 119.5, 30, 320, 240, 0.0, math.radians(10))
+    assert up.height_m == pytest.approx(1.4 + a.distance_m * math.sin(math.radians(10)))
+    far = face_attributes(cam, 159.5, 119.5, 15, 320, 240, 0.0, 0.0)
+    assert far.distance_m == pytest.approx(2 * a.distance_m)
+
+
+def test_identifier_separates_synthetic_people_and_rejects_strangers():
+    rng = np.random.default_rng(0)
+    ev = np.ones(10)
+    ident = FaceIdentifier(ev, IdentifierConfig(n_dims=10, reject_below=0.5))
+    centres = {n: rng.normal(size=10) * 3 for n in ("ann", "bob")}
+    for n, c in centres.items():
+        ident.enrol(n, c + rng.normal(size=(20, 10)) * 0.2, rng)
+    assert ident.identify(centres["ann"]).name == "ann"
+    assert ident.identify(centres["bob"]).name == "bob"
+    assert ident.identify(rng.normal(size=10) * 3 + 20).name == UNKNOWN
+    post = ident.identify(centres["ann"]).posteriors
+    assert sum(post.values()) == pytest.approx(1.0)
+    ident.enrol("ann", rng.normal(size=(60, 10)), rng)
+    assert len(ident.samples["ann"]) == 50        # up to 50 samples kept
+    assert 4 <= len(ident.models["ann"].weights) <= 6
+
+
+def _pipeline(spaces):
+    locus, glob = load_skin_prior()
+    return FacePipeline(spaces["detect"], SkinSegmenter(locus, glob))
+
+
+@pytest.mark.parametrize("frame", [np.zeros((240, 320, 3), np.uint8), np.full((240, 320, 3), 255, np.uint8),
+                                   np.full((240, 320, 3), (60, 110, 190), np.uint8)])
+def test_black_saturated_and_flat_skin_frames_give_no_crash(spaces, frame):
+    faces = _pipeline(spaces).process(frame, 0.0, 0.0, 0)
+    assert isinstance(faces, list)
+
+
+@pytest.mark.parametrize("frame", [np.zeros((240, 320, 3), np.float32), np.zeros((240, 320), np.uint8),
+                                   np.zeros((10, 10, 3), np.uint8), "not an image"])
+def test_bad_frames_raise_badframe(spaces, frame):
+    with pytest.raises(BadFrame):
+        _pipeline(spaces).process(frame, 0.0, 0.0, 0)
+
+
+def test_preprocess_rejects_wrong_dtype():
+    with pytest.raises(ValueError):
+        preprocess(np.zeros((43, 37), np.float32))
+    v = preprocess(np.zeros((50, 40), np.uint8))
+    assert v.shape == (FACE_PIXELS,) and np.isfinite(v).all()

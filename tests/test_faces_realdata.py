@@ -1,0 +1,52 @@
+"""Regression tests on real data: identification on ORL and detection on dlib_train keep their
+measured figures (thresholds = measured minus a small margin)."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces"
+ORL = DATA / "orl"
+DLIB = DATA / "dlib_train"
+
+
+def _args(**kw):
+    d = dict(train_per_person=5, splits=2, seed=0, components=60, all_only=False, png=None)
+    d.update(kw)
+    return argparse.Namespace(**d)
+
+
+@pytest.mark.skipif(not ORL.is_dir(), reason="../shared/data/faces/orl absent")
+def test_identification_orl_regression():
+    from services.vision.identification import IdentifierConfig
+    from tools.eval_faces import eval_closed_set
+    from tools.face_images import load_people
+    people = load_people(ORL)
+    names = list(people)
+    methods = ["anchorbot GMM", "cv2 Eigenface"]
+    # measured (splits seeds 0,1): 9 people 0.98 / 1.00 at 20 % rejection; 40 people ~0.93
+    nine, _ = eval_closed_set(people, names[:9], _args(), IdentifierConfig(), methods)
+    assert nine["anchorbot GMM"]["accuracy"]["mean"] >= 0.95             # paper: 0.89
+    assert nine["anchorbot GMM"]["accepted_correct_at_20pct_rejection"]["mean"] >= 0.98   # paper: >0.96
+    allp, _ = eval_closed_set(people, names, _args(splits=1), IdentifierConfig(), methods)
+    assert allp["anchorbot GMM"]["accuracy"]["mean"] >= 0.91
+    assert allp["anchorbot GMM"]["accuracy"]["mean"] >= allp["cv2 Eigenface"]["accuracy"]["mean"] - 0.03
+
+
+@pytest.mark.skipif(not DLIB.is_dir(), reason="../shared/data/faces/dlib_train absent")
+def test_detection_dlib_regression():
+    from tools.face_detection_eval import make_pipeline, match
+    from tools.face_images import load_boxes
+    tp = fp = n = 0
+    for li in load_boxes(DLIB):
+        dets = [d.box for d in make_pipeline(None, "paper").process(li.bgr, 0.0, 0.0, 0)]
+        found, f = match(dets, li.boxes, li.ignore)
+        tp += len(found)
+        fp += f
+        n += sum(not i for i in li.ignore)
+    # measured: 14/18 found, 39 false positives (Haar: 17/18, 1)
+    assert tp >= 13
+    assert fp <= 45

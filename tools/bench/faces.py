@@ -1,0 +1,101 @@
+"""`anchorbot bench faces`: ms per frame of the full face pipeline (skin segmentation, eigenface
+verification, identification) at 189x139, 320x240 and 640x480 with 0, 1 and 3 faces, beside the Haar
+cascade on the same frames in the same run. Frames: a deterministic textured background with
+wooden (skin-coloured) furniture areas and real ORL faces tinted to skin colour pasted in."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import cv2
+import numpy as np
+
+from services.vision.eigenface import STANDARDIZE, preprocess
+from services.vision.face_model_file import load_face_model, load_skin_prior
+from services.vision.face_pipeline import FacePipeline, PipelineConfig
+from services.vision.identification import FaceIdentifier
+from services.vision.skin_model import SkinSegmenter
+from tools.face_detection_eval import haar_detector
+from tools.face_images import DATA_DIR, load_people
+
+SIZES = ((189, 139), (320, 240), (640, 480))
+
+
+def compose_frame(w: int, h: int, faces: list[np.ndarray], seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = np.empty((h, w, 3), np.uint8)
+    img[:] = (150, 160, 165)
+    img = cv2.add(img, rng.integers(0, 25, (h, w, 3), dtype=np.uint8))
+    # wooden furniture: skin-coloured boxes with grain
+    for k in range(3):
+        x0, y0 = int(rng.uniform(0, 0.7) * w), int(rng.uniform(0.4, 0.8) * h)
+        bw, bh = int(rng.uniform(0.15, 0.3) * w), int(rng.uniform(0.1, 0.2) * h)
+        cv2.rectangle(img, (x0, y0), (min(w - 1, x0 + bw), min(h - 1, y0 + bh)), (70, 120, 175), -1)
+    for i, face in enumerate(faces):
+        fw = max(24, w // 6)
+        fh = int(fw * 112 / 92)
+        x0 = int((i + 0.5) * w / max(len(faces), 1) - fw / 2)
+        y0 = int(h * 0.15)
+        g = cv2.resize(face, (fw, fh)).astype(np.float32) / 255.0
+        tint = np.array([0.55, 0.72, 1.0], np.float32) * 235
+        img[y0:y0 + fh, x0:x0 + fw] = np.clip(g[..., None] * tint, 0, 255).astype(np.uint8)
+    return img
+
+
+def build_pipeline(people) -> FacePipeline:
+    spaces = load_face_model()
+    locus, glob = load_skin_prior()
+    ident = FaceIdentifier(spaces["identify"].eigenvalues)
+    rng = np.random.default_rng(0)
+    for name in list(people)[:3]:
+        x = np.stack([preprocess(im, STANDARDIZE) for im in people[name][:5]])
+        ident.enrol(name, spaces["identify"].project(x), rng)
+    return FacePipeline(spaces["detect"], SkinSegmenter(locus, glob), identify_space=spaces["identify"],
+                        identifier=ident, config=PipelineConfig(preset="paper"))
+
+
+def time_it(fn, frames, repeats: int) -> float:
+    fn(frames[0])
+    t = time.perf_counter()
+    for _ in range(repeats):
+        for f in frames:
+            fn(f)
+    return (time.perf_counter() - t) * 1e3 / (repeats * len(frames))
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="anchorbot bench faces", description=__doc__)
+    p.add_argument("--faces", default=str(DATA_DIR / "faces" / "orl"), help="ORL-layout face folder")
+    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    people = load_people(args.faces)
+    crops = [people[n][0] for n in list(people)[:3]]
+    pipe = build_pipeline(people)
+    haar = haar_detector()
+    rows = []
+    for (w, h) in SIZES:
+        for nf in (0, 1, 3):
+            frames = [compose_frame(w, h, crops[:nf], seed) for seed in range(3)]
+            print(f"bench faces: {w}x{h}, {nf} faces", file=sys.stderr, flush=True)
+            ours = time_it(lambda f: pipe.process(f, 0.0, 0.0, 0), frames, args.repeats)
+            found = len(pipe.process(frames[0], 0.0, 0.0, 0))
+            base = time_it(haar, frames, max(1, args.repeats // 3))
+            rows.append({"size": f"{w}x{h}", "faces": nf, "pipeline_ms": ours, "haar_ms": base,
+                         "speedup": base / ours, "pipeline_found": found})
+    if args.json:
+        print(json.dumps({"rows": rows, "targets": {"320x240_3faces_ms": 5, "640x480_ms": 15,
+                                                    "speedup": 5}}, indent=2))
+        return 0
+    print(f"{'frame':>8} {'faces':>5} {'pipeline ms':>12} {'Haar ms':>9} {'speedup':>8} {'found':>6}")
+    for r in rows:
+        print(f"{r['size']:>8} {r['faces']:>5} {r['pipeline_ms']:>12.2f} {r['haar_ms']:>9.2f} "
+              f"{r['speedup']:>7.1f}x {r['pipeline_found']:>6}")
+    print("targets: <= 5 ms at 320x240 with 3 faces, <= 15 ms at 640x480, >= 5x Haar")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
