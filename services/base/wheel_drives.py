@@ -46,6 +46,7 @@ class _DriveView:
     position_counts: int | None = None
     velocity_cps: int | None = None
     sample_stamp_ns: int | None = None  # stamp of the SYNC the TPDO answered
+    sync_seq: int = 0  # number of that SYNC (the master's count)
     heartbeat_monotonic_s: float | None = None
     nmt_state: int | None = None
     emcy_codes: list[int] = field(default_factory=list)
@@ -97,6 +98,7 @@ class WheelDrives:
         self.faults: list[tuple[int, str]] = []
         self._enabled = False
         self._last_sync_stamp_ns: int | None = None
+        self._sync_count = 0
         self._network = canopen.Network(bus)
         self._network.NOTIFIER_CYCLE = 0.1  # recv timeout of the notifier thread: quick close()
         self._network.connect()
@@ -141,23 +143,16 @@ class WheelDrives:
         for n in self.node_ids:
             self._wait(lambda v: v.heartbeat_monotonic_s is not None and v.statusword is not None,
                        n, deadline, "heartbeat and statusword")
-        for n in self.node_ids:
-            state = self._views[n].state
-            if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
-                self._wait(lambda v: v.state is DriveState.FAULT, n, deadline, "FAULT (end of fault reaction)")
-                self._rpdo(n, 0x0000, 0)
-                self._rpdo(n, cia402.CW_FAULT_RESET, 0)
-                self._wait(lambda v: v.state is DriveState.SWITCH_ON_DISABLED, n, deadline, "fault reset")
-            elif state is DriveState.QUICK_STOP_ACTIVE:
-                self._rpdo(n, cia402.CW_DISABLE_VOLTAGE, 0)
-                self._wait(lambda v: v.state is DriveState.SWITCH_ON_DISABLED, n, deadline, "disable voltage")
+        # disable voltage leads every state but the fault ones to SWITCH ON DISABLED (9, 7, 10, 12)
+        self._command_all(cia402.CW_DISABLE_VOLTAGE, deadline, "switch on disabled or fault",
+                          lambda s: s in (DriveState.SWITCH_ON_DISABLED, DriveState.FAULT))
+        if any(self._views[n].state is DriveState.FAULT for n in self.node_ids):
+            self._command_all(cia402.CW_FAULT_RESET, deadline, "fault reset",
+                              lambda s: s is DriveState.SWITCH_ON_DISABLED)
         for command, target in ((cia402.CW_SHUTDOWN, DriveState.READY_TO_SWITCH_ON),
                                 (cia402.CW_SWITCH_ON, DriveState.SWITCHED_ON),
                                 (cia402.CW_ENABLE_OPERATION, DriveState.OPERATION_ENABLED)):
-            for n in self.node_ids:
-                self._rpdo(n, command, 0)
-            for n in self.node_ids:
-                self._wait(lambda v, t=target: v.state is t, n, deadline, target.value)
+            self._command_all(command, deadline, target.value, lambda s, t=target: s is t)
         self.faults = []
         self._enabled = True
 
@@ -250,6 +245,15 @@ class WheelDrives:
             if pdo.enabled and self._on_tpdo not in pdo.callbacks:
                 pdo.add_callback(self._on_tpdo)
 
+    def _command_all(self, controlword: int, deadline: float, what: str, accept) -> None:
+        """Send a controlword to every drive and wait for a statusword sampled after it."""
+        with self._lock:
+            sent_after = self._sync_count
+        for n in self.node_ids:
+            self._rpdo(n, controlword, 0)
+        for n in self.node_ids:
+            self._wait(lambda v: v.sync_seq > sent_after and accept(v.state), n, deadline, what)
+
     def _rpdo(self, n: int, controlword: int, target_velocity_cps: int) -> None:
         self._network.send_message(0x200 + n, struct.pack("<Hi", controlword & 0xFFFF, target_velocity_cps))
 
@@ -277,6 +281,7 @@ class WheelDrives:
                 elif var.index == cia402.VELOCITY_ACTUAL:
                     view.velocity_cps = var.raw
             view.sample_stamp_ns = self._last_sync_stamp_ns
+            view.sync_seq = self._sync_count
             self._changed.notify_all()
 
     def _on_heartbeat(self, n: int, state: int) -> None:
@@ -307,7 +312,9 @@ class WheelDrives:
             now = time.monotonic()
             try:
                 if now >= next_sync:
-                    self._last_sync_stamp_ns = self._clock_ns()
+                    with self._lock:
+                        self._last_sync_stamp_ns = self._clock_ns()
+                        self._sync_count += 1
                     self._network.send_message(0x80, b"")
                     next_sync += self.sync_period_s
                     if next_sync < now:
