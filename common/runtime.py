@@ -380,7 +380,7 @@ class Service:
 
     def _shutdown(self) -> None:
         t0 = self._stop_requested_at or time.monotonic()
-        self._stop.set()
+        self.stop()  # also wakes transport threads waiting for room in a command queue
         self.state = "stopping"
         self.notifier.stopping(f"{self.name} stopping")
         self.publish_health()
