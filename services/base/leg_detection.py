@@ -1,0 +1,382 @@
+"""Leg percepts from one planar laser scan (paper 6.1): segmentation, classification, grouping.
+
+Pure: no file, clock or bus. Everything is vectorised over the segments of a scan (one cumulative
+sum gives every per-segment statistic), so a 361-beam scan costs a few dozen numpy calls.
+
+Definitions (all lengths in metres, angles in radians, REP 103 laser frame):
+
+* no return: a range that is NaN, inf, <= 0, < range_min or > range_max. Such beams are skipped
+  and always end the segment they interrupt.
+* segment: a maximal run of consecutive valid beams whose consecutive ranges differ by at most
+  ``jump_m`` (paper: 75 mm).
+* n: number of beams; mean, std: mean and (population) standard deviation of the ranges.
+* width: end-to-end extent perpendicular to the beam, |(p_last - p_first) x u| with u the unit
+  vector towards the segment's centroid.
+* d1, d2: signed range jumps to the neighbours, d1 = r(beam before the first) - r(first),
+  d2 = r(beam after the last) - r(last); positive = the neighbour is farther away (the segment
+  stands in front of it). A neighbour without a return, and the edge of the scan, count as
+  ``range_max`` (open space); both are capped at JUMP_CAP_M (1 m). The paper rule uses
+  max(d1, d2) > 250 mm and min(d1, d2) > -50 mm.
+* pairing: legs whose centres are closer than ``pair_max_distance_m`` (paper: 500 mm) are paired
+  greedily, closest pair first; a leg is in at most one pair.
+* leg position: centroid of the segment's points. Covariance (documented noise model): along the
+  beam ``range_sigma_m**2 + std**2``, across it ``(range * bearing_sigma_rad)**2 + width**2 / 12``;
+  a pair's centre is the mean of two independent leg estimates, so its covariance is (C1 + C2) / 4.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from common.messages import Covariance2, LaserScan, LegPercept
+
+MAX_INCREMENT_RAD = math.radians(10.0)
+# Jumps to the neighbours are capped: "open space behind" looks the same whether the background
+# is 1 m or 10 m behind or gives no return (the labelled sets blank their background to no return,
+# and a classifier must not learn that artefact).
+JUMP_CAP_M = 1.0
+
+FEATURE_NAMES: tuple[str, ...] = (
+    "n",            # beams in the segment
+    "mean_m",       # mean range
+    "std_m",        # standard deviation of the ranges
+    "width_m",      # extent perpendicular to the beam
+    "jump_max_m",   # max(d1, d2)
+    "jump_min_m",   # min(d1, d2)
+    "length_m",     # end-to-end distance first -> last point
+    "boundary_m",   # sum of the distances between consecutive points
+    "line_rms_m",   # rms distance of the points to their best-fit line (linearity)
+    "spread_m",     # rms extent along the best-fit line
+    "bulge_m",      # centroid distance in front of the chord (towards the sensor): convexity
+    "depth_m",      # mean range minus the nearest range
+    "fill",         # n / beams an object of this width would cover at this range
+)
+N_FEATURES = len(FEATURE_NAMES)
+
+
+class ScanError(ValueError):
+    """A scan whose geometry cannot be right (lengths, angles, increment), with the reason."""
+
+
+class LegParams(BaseModel):
+    """Thresholds of the leg detector; the defaults are the paper's (6.1), all configurable."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    jump_m: float = Field(0.075, gt=0.0, description="segment break when consecutive ranges differ more")
+    min_points: int = Field(5, ge=1, description="n > 4  ->  n >= 5")
+    max_mean_range_m: float = Field(3.0, gt=0.0)
+    max_std_m: float = Field(0.04, gt=0.0)
+    min_width_m: float = Field(0.05, ge=0.0)
+    max_width_m: float = Field(0.25, gt=0.0)
+    min_jump_max_m: float = Field(0.25, description="max(d1, d2) must exceed this")
+    min_jump_min_m: float = Field(-0.05, description="min(d1, d2) must exceed this")
+    pair_max_distance_m: float = Field(0.5, gt=0.0)
+    score_threshold: float = Field(0.5, ge=0.0, le=1.0, description="learned classifier: leg if p >= this")
+    range_sigma_m: float = Field(0.03, ge=0.0, description="range noise of the scanner (covariance model)")
+    bearing_sigma_rad: float = Field(0.01, ge=0.0, description="bearing noise (covariance model)")
+
+
+PAPER_PARAMS = LegParams()
+# Loose gates for the learned preset: the classifier decides, the gates only drop the hopeless.
+LEARNED_GATES = LegParams(min_points=3, max_mean_range_m=8.0, max_std_m=0.2, min_width_m=0.02,
+                          max_width_m=0.45, min_jump_max_m=0.05, min_jump_min_m=-0.6)
+
+PRESET_NAMES: tuple[str, ...] = ("paper", "learned")
+DEFAULT_PRESET = "learned"
+
+
+class SegmentClassifier(Protocol):
+    """Vectorised leg probability for feature rows (m x N_FEATURES) -> (m,) in [0, 1]."""
+
+    def predict_proba(self, features: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class Segments:
+    """Segments of one scan: beam indices (inclusive, into the raw scan) and feature rows."""
+
+    first: np.ndarray      # raw beam index of the first point
+    last: np.ndarray       # raw beam index of the last point
+    features: np.ndarray   # (m, N_FEATURES)
+    centre_xy: np.ndarray  # (m, 2) centroid of the points
+
+
+@dataclass(frozen=True)
+class LegDetection:
+    """Everything one scan produced: segments, which are legs, their pairing and the percepts."""
+
+    segments: Segments
+    leg_index: np.ndarray      # indices into segments of the leg-classified ones
+    leg_xy: np.ndarray         # (k, 2)
+    leg_score: np.ndarray      # (k,)
+    pairs: tuple[tuple[int, int], ...]  # positions into leg_index
+    percepts: tuple[LegPercept, ...]
+
+
+_EMPTY_SEGMENTS = Segments(np.zeros(0, np.intp), np.zeros(0, np.intp),
+                           np.zeros((0, N_FEATURES)), np.zeros((0, 2)))
+
+
+def check_geometry(n_ranges: int, angles_rad: np.ndarray) -> None:
+    """Raise ScanError unless the angles fit the ranges: same length, finite, steps in (0, 10 deg]."""
+    if angles_rad.ndim != 1:
+        raise ScanError(f"angles must be 1-D, got shape {angles_rad.shape}")
+    if len(angles_rad) != n_ranges:
+        raise ScanError(f"{n_ranges} ranges but {len(angles_rad)} angles")
+    if not np.isfinite(angles_rad).all():
+        raise ScanError("angles contain NaN or inf")
+    if n_ranges > 1:
+        steps = np.diff(angles_rad)
+        if steps.min() <= 0.0:
+            raise ScanError(f"angle increment must be positive (found {steps.min():.6g} rad)")
+        if steps.max() > MAX_INCREMENT_RAD:
+            raise ScanError(f"angle increment {steps.max():.6g} rad is absurd (> 10 deg)")
+        if angles_rad[-1] - angles_rad[0] > 2 * math.pi + 1e-6:
+            raise ScanError("scan spans more than 360 deg")
+
+
+def segment_scan(ranges_m: np.ndarray, cos_a: np.ndarray, sin_a: np.ndarray, params: LegParams,
+                 range_min_m: float = 0.0, range_max_m: float = math.inf) -> Segments:
+    """Paper 6.1 segmentation and per-segment features, vectorised over all segments."""
+    r_all = ranges_m
+    lo = range_min_m if range_min_m > 0.0 else 0.0
+    with np.errstate(invalid="ignore"):
+        valid = (r_all > lo) & (r_all <= range_max_m) & (r_all < math.inf)
+    idx = np.flatnonzero(valid)
+    m = idx.size
+    if m == 0:
+        return _EMPTY_SEGMENTS
+    r = r_all[idx]
+    x = r * cos_a[idx]
+    y = r * sin_a[idx]
+    dr = np.diff(r)
+    brk = np.flatnonzero((np.abs(dr) > params.jump_m) | (np.diff(idx) > 1))
+    s = np.empty(brk.size + 1, np.intp)          # first point (compressed index)
+    s[0] = 0
+    s[1:] = brk + 1
+    e = np.empty_like(s)                          # last point (inclusive)
+    e[:-1] = brk
+    e[-1] = m - 1
+    dx = np.diff(x)
+    dy = np.diff(y)
+    step = np.sqrt(dx * dx + dy * dy)
+    cols = np.empty((m + 1, 8))
+    cols[0] = 0.0
+    cols[1:, 0] = r
+    cols[1:, 1] = r * r
+    cols[1:, 2] = x
+    cols[1:, 3] = y
+    cols[1:, 4] = x * x
+    cols[1:, 5] = y * y
+    cols[1:, 6] = x * y
+    cols[1, 7] = 0.0
+    cols[2:, 7] = step
+    np.cumsum(cols, axis=0, out=cols)
+    S = cols[e + 1] - cols[s]
+    n = (e - s + 1).astype(np.float64)
+    inv_n = 1.0 / n
+    mean = S[:, 0] * inv_n
+    var = np.maximum(S[:, 1] * inv_n - mean * mean, 0.0)
+    cx = S[:, 2] * inv_n
+    cy = S[:, 3] * inv_n
+    sxx = np.maximum(S[:, 4] * inv_n - cx * cx, 0.0)
+    syy = np.maximum(S[:, 5] * inv_n - cy * cy, 0.0)
+    sxy = S[:, 6] * inv_n - cx * cy
+    boundary = S[:, 7] - (cols[s + 1, 7] - cols[s, 7])  # steps s+1..e only
+    half_tr = 0.5 * (sxx + syy)
+    disc = np.sqrt(0.25 * (sxx - syy) ** 2 + sxy * sxy)
+    xf, yf, xl, yl = x[s], y[s], x[e], y[e]
+    ex = xl - xf
+    ey = yl - yf
+    cnorm = np.hypot(cx, cy)
+    cnorm[cnorm == 0.0] = 1.0
+    ux = cx / cnorm
+    uy = cy / cnorm
+    width = np.abs(ex * uy - ey * ux)
+    length = np.hypot(ex, ey)
+    # neighbour ranges: no return / scan edge = range_max (open space)
+    far = range_max_m if math.isfinite(range_max_m) else 1e3
+    rp = np.full(r_all.size + 2, far)
+    rp[1:-1][valid] = r
+    gi = idx[s]
+    gl = idx[e]
+    d1 = np.minimum(rp[gi] - r[s], JUMP_CAP_M)
+    d2 = np.minimum(rp[gl + 2] - r[e], JUMP_CAP_M)
+    # bulge: signed distance of the centroid in front of the chord (towards the sensor)
+    mx = 0.5 * (xf + xl)
+    my = 0.5 * (yf + yl)
+    bulge = (mx - cx) * ux + (my - cy) * uy
+    rmin = np.minimum.reduceat(r, s)
+    inc = np.abs(cos_a[1] * sin_a[0] - sin_a[1] * cos_a[0]) if cos_a.size > 1 else 1.0
+    # the angle increment is sin(step) up to O(step^3): fine for steps up to 10 deg
+    expected = width / (np.maximum(mean, 1e-6) * max(float(inc), 1e-9)) + 1.0
+    feats = np.empty((s.size, N_FEATURES))
+    feats[:, 0] = n
+    feats[:, 1] = mean
+    feats[:, 2] = np.sqrt(var)
+    feats[:, 3] = width
+    feats[:, 4] = np.maximum(d1, d2)
+    feats[:, 5] = np.minimum(d1, d2)
+    feats[:, 6] = length
+    feats[:, 7] = boundary
+    feats[:, 8] = np.sqrt(np.maximum(half_tr - disc, 0.0))
+    feats[:, 9] = np.sqrt(half_tr + disc)
+    feats[:, 10] = bulge
+    feats[:, 11] = mean - rmin
+    feats[:, 12] = n / expected
+    return Segments(gi, gl, feats, np.column_stack((cx, cy)))
+
+
+def gate(features: np.ndarray, p: LegParams) -> np.ndarray:
+    """The paper's classification rule (6.1) as a boolean mask over feature rows."""
+    f = features
+    return ((f[:, 0] >= p.min_points) & (f[:, 1] < p.max_mean_range_m) & (f[:, 2] < p.max_std_m)
+            & (f[:, 3] > p.min_width_m) & (f[:, 3] < p.max_width_m)
+            & (f[:, 4] > p.min_jump_max_m) & (f[:, 5] > p.min_jump_min_m))
+
+
+def pair_legs(leg_xy: np.ndarray, max_distance_m: float) -> tuple[tuple[int, int], ...]:
+    """Paper 6.1 grouping: greedy, closest pair first, each leg in at most one pair (< max distance)."""
+    k = len(leg_xy)
+    if k < 2:
+        return ()
+    d = np.hypot(leg_xy[:, None, 0] - leg_xy[None, :, 0], leg_xy[:, None, 1] - leg_xy[None, :, 1])
+    iu, ju = np.triu_indices(k, 1)
+    dd = d[iu, ju]
+    close = np.flatnonzero(dd < max_distance_m)
+    if close.size == 0:
+        return ()
+    order = close[np.argsort(dd[close], kind="stable")]
+    used: set[int] = set()
+    pairs = []
+    for o in order.tolist():
+        i, j = int(iu[o]), int(ju[o])
+        if i in used or j in used:
+            continue
+        used.add(i)
+        used.add(j)
+        pairs.append((i, j))
+    return tuple(pairs)
+
+
+def _leg_cov(x: float, y: float, std: float, width: float, p: LegParams) -> tuple[float, float, float]:
+    rng = math.hypot(x, y)
+    c, s = (x / rng, y / rng) if rng > 0 else (1.0, 0.0)
+    a = p.range_sigma_m ** 2 + std * std                       # along the beam
+    b = (rng * p.bearing_sigma_rad) ** 2 + width * width / 12.0  # across
+    return a * c * c + b * s * s, (a - b) * c * s, a * s * s + b * c * c
+
+
+def _percept(x: float, y: float, cov: tuple[float, float, float], is_pair: bool, width: float,
+             score: float) -> LegPercept:
+    # values are valid by construction (atan2 in [-pi, pi], cov PSD): skip pydantic validation
+    xx, xy, yy = cov
+    return LegPercept.model_construct(
+        bearing_rad=math.atan2(y, x), range_m=math.hypot(x, y), is_pair=is_pair, x_m=x, y_m=y,
+        covariance=Covariance2.model_construct(xx_m2=xx, xy_m2=xy, yy_m2=yy),
+        width_m=width, score=min(max(score, 0.0), 1.0))
+
+
+def make_percepts(leg_xy: np.ndarray, leg_feats: np.ndarray, leg_score: np.ndarray,
+                  pairs: Sequence[tuple[int, int]], p: LegParams) -> tuple[LegPercept, ...]:
+    """Percepts = every pair plus every single leg not in a pair (paper 6.1)."""
+    xy = leg_xy.tolist()
+    std = leg_feats[:, 2].tolist()
+    width = leg_feats[:, 3].tolist()
+    score = leg_score.tolist()
+    covs = [_leg_cov(xy[i][0], xy[i][1], std[i], width[i], p) for i in range(len(xy))]
+    out = []
+    paired: set[int] = set()
+    for i, j in pairs:
+        paired.add(i)
+        paired.add(j)
+        cx = 0.5 * (xy[i][0] + xy[j][0])
+        cy = 0.5 * (xy[i][1] + xy[j][1])
+        cov = tuple(0.25 * (a + b) for a, b in zip(covs[i], covs[j]))
+        sep = math.hypot(xy[i][0] - xy[j][0], xy[i][1] - xy[j][1])
+        out.append(_percept(cx, cy, cov, True, sep, min(score[i], score[j])))  # type: ignore[arg-type]
+    for i in range(len(xy)):
+        if i not in paired:
+            out.append(_percept(xy[i][0], xy[i][1], covs[i], False, width[i], score[i]))
+    return tuple(out)
+
+
+class LegDetector:
+    """Paper 6.1 leg detector; with a classifier, the paper rule becomes a loose gate before it."""
+
+    def __init__(self, params: LegParams | None = None, classifier: SegmentClassifier | None = None,
+                 name: str = ""):
+        self.params = params if params is not None else (LEARNED_GATES if classifier else PAPER_PARAMS)
+        self.classifier = classifier
+        self.name = name or ("learned" if classifier is not None else "paper")
+        self._geom_key: tuple | None = None
+        self._angles_ref: np.ndarray | None = None
+        self._cos = self._sin = np.zeros(0)
+
+    # ------------------------------------------------------------------ geometry cache
+    def _trig_for_scan(self, n: int, angle_min: float, inc: float) -> None:
+        key = (n, angle_min, inc)
+        if key != self._geom_key:
+            a = angle_min + inc * np.arange(n)
+            self._cos, self._sin = np.cos(a), np.sin(a)
+            self._geom_key, self._angles_ref = key, None
+
+    def _trig_for_angles(self, angles: np.ndarray, n: int) -> None:
+        if angles is self._angles_ref and self._cos.size == n:
+            return
+        check_geometry(n, angles)
+        self._cos, self._sin = np.cos(angles), np.sin(angles)
+        self._angles_ref, self._geom_key = angles, None
+
+    # ------------------------------------------------------------------ entry points
+    def detect(self, scan: LaserScan) -> tuple[LegPercept, ...]:
+        """Leg percepts of one LaserScan message (its validation already bounds the geometry)."""
+        return self.detect_scan(scan).percepts
+
+    def detect_scan(self, scan: LaserScan) -> LegDetection:
+        r = np.asarray(scan.ranges_m, dtype=np.float64)
+        self._trig_for_scan(r.size, scan.angle_min_rad, scan.angle_increment_rad)
+        return self._run(r, scan.range_min_m, scan.range_max_m)
+
+    def detect_arrays(self, ranges_m: np.ndarray, angles_rad: np.ndarray,
+                      range_min_m: float = 0.0, range_max_m: float = math.inf) -> tuple[LegPercept, ...]:
+        return self.detect_detail(ranges_m, angles_rad, range_min_m, range_max_m).percepts
+
+    def detect_detail(self, ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float = 0.0,
+                      range_max_m: float = math.inf) -> LegDetection:
+        """Like detect_arrays, with the segments, legs and pairs (for evaluation and drawing)."""
+        r = np.asarray(ranges_m, dtype=np.float64)
+        if r.ndim != 1:
+            raise ScanError(f"ranges must be 1-D, got shape {r.shape}")
+        a = angles_rad if isinstance(angles_rad, np.ndarray) else np.asarray(angles_rad, np.float64)
+        self._trig_for_angles(a, r.size)
+        return self._run(r, range_min_m, range_max_m)
+
+    def _run(self, r: np.ndarray, range_min_m: float, range_max_m: float) -> LegDetection:
+        p = self.params
+        if r.size == 0:
+            return LegDetection(_EMPTY_SEGMENTS, np.zeros(0, np.intp), np.zeros((0, 2)), np.zeros(0), (), ())
+        seg = segment_scan(r, self._cos, self._sin, p, range_min_m, range_max_m)
+        cand = np.flatnonzero(gate(seg.features, p))
+        if cand.size and self.classifier is not None:
+            prob = self.classifier.predict_proba(seg.features[cand])
+            keep = prob >= p.score_threshold
+            cand, score = cand[keep], prob[keep]
+        else:
+            score = np.ones(cand.size)
+        leg_xy = seg.centre_xy[cand]
+        pairs = pair_legs(leg_xy, p.pair_max_distance_m)
+        percepts = make_percepts(leg_xy, seg.features[cand], score, pairs, p) if cand.size else ()
+        return LegDetection(seg, cand, leg_xy, score, pairs, percepts)
+
+
+def detect_legs(ranges_m: np.ndarray, angles_rad: np.ndarray,
+                detector: "LegDetector | LegParams | None" = None) -> tuple[LegPercept, ...]:
+    """Leg percepts of one scan given as arrays; detector None = the paper's rule."""
+    if detector is None or isinstance(detector, LegParams):
+        detector = LegDetector(detector)
+    return detector.detect_arrays(ranges_m, angles_rad)

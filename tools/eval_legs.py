@@ -1,0 +1,230 @@
+"""`anchorbot eval legs PATH...`: leg detection on recorded scans, every preset side by side.
+
+Labelled sets (legs.csv) give recall: a labelled leg is found if a detected single leg or a member
+leg of a detected pair lies within 0.15 m. Unlabelled sets (no people) give false positives per
+scan: every leg-classified segment counts (legs/scan), and pairs/scan is shown beside it.
+--cross-validate retrains the learned preset per fold (leave-one-labelled-set-out; unlabelled sets
+split into first/second half in time, train on one half, test on the other) so no figure of the
+learned preset is measured on scans it was trained on.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from services.base.leg_detection import LEARNED_GATES, PRESET_NAMES, LegDetector
+from services.base.leg_model_file import MODEL_PATH, load_model, make_detector
+from services.base.scan_file import ScanSet
+from tools.leg_dataset import collect, default_paths, load_sets
+
+MATCH_RADIUS_M = 0.15
+
+
+def evaluate_set(det: LegDetector, s: ScanSet, stride: int = 1) -> dict:
+    """Counts of one detector on one set (every `stride`-th scan)."""
+    a = s.angles_rad()
+    n_labels = found = legs = pairs = percepts = scans = 0
+    t0 = time.perf_counter()
+    for i in range(0, s.n_scans, stride):
+        d = det.detect_detail(s.ranges_m[i], a, s.range_min_m, s.range_max_m)
+        scans += 1
+        legs += len(d.leg_index)
+        pairs += len(d.pairs)
+        percepts += len(d.percepts)
+        if s.legs is not None:
+            L = s.legs_in_scan(i)
+            n_labels += len(L)
+            if len(L) and len(d.leg_xy):
+                dist = np.hypot(L[:, None, 0] - d.leg_xy[None, :, 0], L[:, None, 1] - d.leg_xy[None, :, 1])
+                found += int((dist.min(axis=1) < MATCH_RADIUS_M).sum())
+    dt = time.perf_counter() - t0
+    out = {"set": s.name, "group": s.group, "scans": scans, "labelled": s.legs is not None,
+           "legs": legs, "pairs": pairs, "percepts": percepts, "us_per_scan": 1e6 * dt / max(scans, 1)}
+    if s.legs is not None:
+        out.update(labels=n_labels, found=found, recall=found / n_labels if n_labels else float("nan"))
+    out.update(legs_per_scan=legs / max(scans, 1), pairs_per_scan=pairs / max(scans, 1))
+    return out
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Totals: recall over all labelled sets, FP/scan per unlabelled group (negative_2, Intel...)."""
+    lab = [r for r in rows if r["labelled"]]
+    summary: dict = {}
+    if lab:
+        nl = sum(r["labels"] for r in lab)
+        summary["recall_all_labelled"] = sum(r["found"] for r in lab) / nl if nl else float("nan")
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        if not r["labelled"]:
+            groups.setdefault(r["group"], []).append(r)
+    for g, rs in groups.items():
+        n = sum(r["scans"] for r in rs)
+        summary[f"fp_legs_per_scan[{g}]"] = sum(r["legs"] for r in rs) / n
+        summary[f"fp_pairs_per_scan[{g}]"] = sum(r["pairs"] for r in rs) / n
+    return summary
+
+
+def cross_validated(sets: list[ScanSet], stride: int, progress: bool) -> list[dict]:
+    """Learned preset retrained per fold; returns per-set rows measured only on held-out scans."""
+    from tools.train_legs import BoostConfig, fit_oblivious, held_out_folds, split_for_training
+
+    _, shipped_params = load_model(MODEL_PATH)
+    parts, pos, neg_halves = split_for_training(sets)
+    rows_data = collect(parts, LEARNED_GATES, progress=progress)
+    acc: dict[int, list[dict]] = {}
+    folds = list(held_out_folds(pos, neg_halves))
+    for f, (train, test) in enumerate(folds):
+        if progress:
+            print(f"cross-validate fold {f + 1}/{len(folds)}: hold out {parts[test[0]].name}", file=sys.stderr)
+        tr = np.isin(rows_data.group, train)
+        model = fit_oblivious(rows_data.X[tr], rows_data.y[tr], BoostConfig())
+        det = LegDetector(shipped_params, model, name="learned-cv")
+        for k in test:
+            acc.setdefault(k, []).append(evaluate_set(det, parts[k], stride))
+    merged: dict[str, dict] = {}
+    for k, rs in acc.items():  # halves of one unlabelled file merge back into that file
+        name = parts[k].name.split("[")[0]
+        m = merged.setdefault(name, {"set": name, "group": parts[k].group, "labelled": rs[0]["labelled"],
+                                     "scans": 0, "legs": 0, "pairs": 0, "percepts": 0, "labels": 0,
+                                     "found": 0, "folds": 0, "us_per_scan": 0.0})
+        for r in rs:  # several folds test the same scans: average their counts
+            w = 1.0 / len(rs)
+            for key in ("scans", "legs", "pairs", "percepts", "labels", "found"):
+                m[key] += w * r.get(key, 0)
+            m["us_per_scan"] += w * r["us_per_scan"] / (2 if not rs[0]["labelled"] else 1)
+        m["folds"] += len(rs)
+    out = []
+    for m in merged.values():
+        m["legs_per_scan"] = m["legs"] / max(m["scans"], 1)
+        m["pairs_per_scan"] = m["pairs"] / max(m["scans"], 1)
+        if m["labelled"]:
+            m["recall"] = m["found"] / m["labels"] if m["labels"] else float("nan")
+        out.append(m)
+    return out
+
+
+def format_table(results: dict[str, list[dict]]) -> str:
+    presets = list(results)
+    names = [r["set"] for r in results[presets[0]]]
+    head = f"{'set':<28}{'scans':>6}  " + "".join(f"{p:>24}" for p in presets)
+    lines = [head, "-" * len(head)]
+    for i, name in enumerate(names):
+        cells = []
+        for p in presets:
+            r = results[p][i]
+            if r["labelled"]:
+                cells.append(f"recall {r['recall'] * 100:5.1f}% ({r['found']:.0f}/{r['labels']:.0f})")
+            else:
+                cells.append(f"FP {r['legs_per_scan']:.3f} (pairs {r['pairs_per_scan']:.3f})")
+        lines.append(f"{name:<28}{results[presets[0]][i]['scans']:>6.0f}  " + "".join(f"{c:>24}" for c in cells))
+    lines.append("-" * len(head))
+    sums = {p: summarise(results[p]) for p in presets}
+    for key in sums[presets[0]]:
+        label = key.replace("fp_legs_per_scan", "FP legs/scan").replace("fp_pairs_per_scan", "FP pairs/scan")
+        label = label.replace("recall_all_labelled", "recall, all labelled")
+        cells = [f"{sums[p].get(key, float('nan')) * (100 if key.startswith('recall') else 1):.3f}"
+                 + ("%" if key.startswith("recall") else "") for p in presets]
+        lines.append(f"{label:<36}" + "".join(f"{c:>24}" for c in cells))
+    lines.append("per-scan time (us): " + ", ".join(
+        f"{p} {np.mean([r['us_per_scan'] for r in results[p]]):.0f}" for p in presets))
+    return "\n".join(lines)
+
+
+def draw_png(path: Path, sets: list[ScanSet], detectors: dict[str, LegDetector], n_scans: int = 4) -> None:
+    """A few scans per labelled set (and one unlabelled), points grey, legs by preset, labels black."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    picks: list[tuple[ScanSet, int]] = []
+    lab = [s for s in sets if s.legs is not None]
+    for s in lab[:n_scans]:
+        with_legs = np.unique(s.legs[:, 0]).astype(int) if s.legs is not None and len(s.legs) else [0]
+        picks.append((s, int(with_legs[len(with_legs) // 2])))
+    for s in [s for s in sets if s.legs is None][:2]:
+        picks.append((s, s.n_scans // 2))
+    if not picks:
+        return
+    cols = min(3, len(picks))
+    rows = (len(picks) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 5 * rows), squeeze=False)
+    colours = ["tab:red", "tab:blue", "tab:green", "tab:orange"]
+    for ax, (s, i) in zip(axes.ravel(), picks):
+        a = s.angles_rad()
+        r = s.ranges_m[i]
+        ok = np.isfinite(r) & (r > max(s.range_min_m, 0)) & (r <= s.range_max_m)
+        ax.scatter(r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok]), s=1, c="0.6")
+        L = s.legs_in_scan(i)
+        if len(L):
+            ax.scatter(L[:, 0], L[:, 1], s=60, facecolors="none", edgecolors="k", label="labelled leg")
+        for c, (name, det) in zip(colours, detectors.items()):
+            d = det.detect_detail(r, a, s.range_min_m, s.range_max_m)
+            if len(d.leg_xy):
+                ax.scatter(d.leg_xy[:, 0], d.leg_xy[:, 1], s=18, marker="x", c=c, label=f"{name} leg")
+            for p in d.percepts:
+                if p.is_pair:
+                    ax.scatter([p.x_m], [p.y_m], s=90, marker="+", c=c)
+        ax.scatter([0], [0], marker="^", c="k", s=40)
+        ax.set_aspect("equal")
+        ax.set_xlim(-1, 6)
+        ax.set_ylim(-4, 4)
+        ax.set_title(f"{s.name} scan {i}", fontsize=9)
+        ax.legend(fontsize=7, loc="upper right")
+    for ax in axes.ravel()[len(picks):]:
+        ax.axis("off")
+    fig.suptitle("leg detections (x = leg, + = pair centre, o = label)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="anchorbot eval legs", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("paths", nargs="*", type=Path,
+                    help="scan folders (scans.csv + meta.json [+ legs.csv]) or CARMEN .log files "
+                         "(default: positive_*_extracted, negative_2, intel-corrected.log in ../shared/data)")
+    ap.add_argument("--preset", action="append", choices=PRESET_NAMES,
+                    help="evaluate only this preset (repeatable; default: all)")
+    ap.add_argument("--json", action="store_true", help="print a machine-readable summary instead of the table")
+    ap.add_argument("--png", type=Path, help="draw a few scans with the detections to this PNG")
+    ap.add_argument("--cross-validate", action="store_true",
+                    help="also evaluate the learned preset retrained per fold on held-out scans only")
+    ap.add_argument("--stride", type=int, default=1, help="use every N-th scan (faster, default 1)")
+    args = ap.parse_args(argv)
+    paths = args.paths or default_paths()
+    presets = args.preset or list(PRESET_NAMES)
+    try:
+        sets = load_sets(paths)
+    except ValueError as exc:
+        print(f"eval legs: {exc}", file=sys.stderr)
+        return 2
+    detectors = {p: make_detector(p) for p in presets}
+    results: dict[str, list[dict]] = {}
+    for p, det in detectors.items():
+        results[p] = []
+        for s in sets:
+            print(f"{p}: {s.name}", file=sys.stderr)
+            results[p].append(evaluate_set(det, s, args.stride))
+    if args.cross_validate:
+        cv = cross_validated(sets, args.stride, progress=True)
+        order = {r["set"]: r for r in cv}
+        results["learned (held-out)"] = [order[r["set"]] for r in results[presets[0]]]
+    if args.png:
+        draw_png(args.png, sets, detectors)
+        print(f"wrote {args.png}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"presets": {p: {"sets": rs, "summary": summarise(rs)} for p, rs in results.items()},
+                          "match_radius_m": MATCH_RADIUS_M, "stride": args.stride}, indent=1, default=float))
+    else:
+        print(format_table(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
