@@ -48,10 +48,10 @@ class SkinGaussian:
         """Unnormalised Gaussian exp(-d^2/2) (d = Mahalanobis distance): 1 at the mean, so the paper's
         0.2 threshold means d < 1.79 whatever the model's spread (a normalised density would make the
         threshold depend on the covariance's determinant)."""
-        d = rg - self.mean
-        icov = np.linalg.inv(self.cov)
-        m = np.einsum("...i,ij,...j->...", d, icov, d)
-        return np.exp(-0.5 * m)
+        (a, b), (_, c) = np.linalg.inv(self.cov)
+        dx = rg[..., 0] - self.mean[0]
+        dy = rg[..., 1] - self.mean[1]
+        return np.exp(-0.5 * (a * dx * dx + 2.0 * b * dx * dy + c * dy * dy))
 
 
 def blend(old: SkinGaussian, local: SkinGaussian, gamma: float) -> SkinGaussian:
@@ -129,9 +129,22 @@ class SkinSegmenter:
     _lut: np.ndarray | None = None       # uint8 bin -> owner (0 global, k+1 tracked k, 255 none)
 
     # ---- lookup table
+    def _row(self, key, g: SkinGaussian) -> np.ndarray:
+        """Probability of every colour bin under one model, cached until that model changes."""
+        cache = self.__dict__.setdefault("_rows", {})
+        hit = cache.get(key)
+        if hit is None or hit[0] is not g:
+            hit = (g, g.probability(_BIN_RG).astype(np.float32))
+            cache[key] = hit
+        return hit[1]
+
     def _build_lut(self) -> np.ndarray:
-        gaussians = [self.global_model] + [m.gaussian for m in self.models]
-        p = np.stack([g.probability(_BIN_RG) for g in gaussians])      # (M, 32768)
+        rows = [self._row("global", self.global_model)] + [self._row(m.model_id, m.gaussian)
+                                                            for m in self.models]
+        live = {"global"} | {m.model_id for m in self.models}
+        for k in [k for k in self.__dict__.get("_rows", {}) if k not in live]:
+            del self.__dict__["_rows"][k]
+        p = np.stack(rows)      # (M, 32768)
         owner = p.argmax(0).astype(np.uint8)
         owner[p.max(0) < self.threshold] = NO_MODEL
         return owner
@@ -155,10 +168,9 @@ class SkinSegmenter:
         n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
         regions = []
         ids = [-1] + [m.model_id for m in self.models]
-        for lab in range(1, n):
+        for lab in np.nonzero(stats[1:, cv2.CC_STAT_AREA] >= self.min_region_area)[0] + 1:
+            lab = int(lab)
             x, y, w, h, area = (int(v) for v in stats[lab])
-            if area < self.min_region_area:
-                continue
             if len(ids) > 1:
                 sel = owner[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab]
                 counts = np.bincount(sel, minlength=len(ids))[: len(ids)]
