@@ -13,6 +13,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -224,3 +225,36 @@ def test_enable_without_drives_fails_clearly(channel):
     finally:
         drives.close()
         bus.shutdown()
+
+
+def test_lockstep_emulator_on_the_virtual_interface():
+    """The simulator's lockstep use: no emulator thread, the caller steps the drives (here 5 ms a tick)."""
+    name = f"lockstep-{os.getpid()}-{random.randint(0, 1 << 30)}"
+    dbus, mbus = can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
+    network = canopen.Network(dbus)
+    network.NOTIFIER_CYCLE = 0.1
+    network.connect()
+    emulators = [DriveEmulator(network, n, start_thread=False) for n in (1, 2)]
+    stop = threading.Event()
+
+    def ticks():
+        while not stop.wait(0.005):
+            for e in emulators:
+                e.step(0.005)
+
+    ticker = threading.Thread(target=ticks, daemon=True)
+    ticker.start()
+    drives = WheelDrives(mbus, wheel_radius_m=R, wheel_base_m=B, counts_per_rev=CPR)
+    try:
+        drives.enable()
+        drives.set_velocity(0.2, 0.0)
+        time.sleep(0.5)
+        left, right, _ = drives.read_encoders()
+        assert left > 0 and right > 0 and abs(left - right) <= 2
+        assert emulators[0].model.time_s > 0.3
+    finally:
+        drives.close()
+        stop.set()
+        ticker.join(1.0)
+        _close_local(dbus, network, emulators)
+        mbus.shutdown()
