@@ -196,3 +196,18 @@ def test_preprocess_rejects_wrong_dtype():
         preprocess(np.zeros((43, 37), np.float32))
     v = preprocess(np.zeros((50, 40), np.uint8))
     assert v.shape == (FACE_PIXELS,) and np.isfinite(v).all()
+
+
+def test_identity_store_round_trip(tmp_path):
+    from services.vision.identity_store import load_identities, save_identities
+    rng = np.random.default_rng(0)
+    ev = np.linspace(3, 1, 10)
+    a = FaceIdentifier(ev, IdentifierConfig(n_dims=10))
+    a.enrol("ann", rng.normal(size=(12, 10)), rng)
+    a.enrol("bob", rng.normal(size=(12, 10)) + 3, rng)
+    save_identities(tmp_path / "people.npz", a)
+    b = load_identities(tmp_path / "people.npz", FaceIdentifier(ev, IdentifierConfig(n_dims=10)))
+    x = rng.normal(size=(5, 10))
+    np.testing.assert_allclose(a.posteriors(x)[1], b.posteriors(x)[1])
+    with pytest.raises(ValueError):
+        load_identities(tmp_path / "people.npz", FaceIdentifier(ev * 2, IdentifierConfig(n_dims=10)))
