@@ -1,0 +1,54 @@
+"""`anchorbot up` end to end: real child processes over a real Zenoh session, stopped cleanly."""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tests.synthetic_scans import write_scan_folder
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_up_replays_scans_and_shows_the_approaching_person(tmp_path):
+    scans = write_scan_folder(tmp_path / "walk", n_scans=50)
+    cmd = [sys.executable, "-m", "tools.cli", "up", "--scans", str(scans), "--rate", "2", "--duration", "9",
+           "--headless", "--port", str(free_port()), "--log-dir", str(tmp_path / "logs")]
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr + res.stdout
+    lines = res.stdout.splitlines()
+    assert any("percept/legs=" in ln for ln in lines), res.stdout
+    assert any("legs G" in ln for ln in lines), res.stdout
+    assert any("interest  0 (approach" in ln or "interest  0 (" in ln for ln in lines), res.stdout
+    assert (tmp_path / "logs" / "base.log").exists()
+
+
+def test_up_stops_children_on_sigint(tmp_path):
+    scans = write_scan_folder(tmp_path / "walk", n_scans=30)
+    cmd = [sys.executable, "-m", "tools.cli", "up", "--scans", str(scans), "--headless",
+           "--port", str(free_port()), "--log-dir", str(tmp_path / "logs")]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(4)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=15)
+    assert proc.returncode == 0, err
+    assert "stopped" in err
+    ps = subprocess.run(["pgrep", "-f", str(scans)], capture_output=True, text=True)
+    assert ps.stdout.strip() == "", "a child service outlived anchorbot up"
+
+
+def test_up_explains_a_missing_scan_folder(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "tools.cli", "up", "--scans", str(tmp_path / "nope")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert res.returncode == 2
+    assert "no scans to replay" in res.stderr

@@ -1,0 +1,239 @@
+"""`anchorbot up`: the main job. Starts the services on this machine as child processes, watches
+the bus and prints a live summary; Ctrl-C (or --duration) stops everything cleanly.
+
+Until the simulated world runs everything, `--scans PATH` (a recorded scan folder or CARMEN log)
+drives the laser side: the base service replays it and the anchoring service anchors the legs.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common import keys
+from common import messages as m
+from common.codec import CodecError, decode
+from common.settings import DEFAULT_CONFIG, PROJECT_ROOT, RobotSettings, SettingsError, load_settings
+from common.transport import TransportError, ZenohTransport
+
+DEFAULT_SCANS = PROJECT_ROOT.parent / "shared" / "data" / "laser" / "leg_tracker" / "demos" / \
+    "demo_stationary_simple_environment"
+
+
+@dataclass
+class ChildProcess:
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    log_file: object | None = None
+
+    def start(self, env: dict[str, str]) -> None:
+        self.log_file = open(self.log_path, "ab", buffering=0)
+        self.proc = subprocess.Popen(self.argv, env=env, stdout=self.log_file, stderr=subprocess.STDOUT,
+                                     cwd=PROJECT_ROOT, start_new_session=True)
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, timeout_s: float = 3.0) -> int | None:
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        if self.log_file is not None:
+            self.log_file.close()
+        return self.proc.returncode
+
+
+@dataclass
+class Watch:
+    """What the summary shows, filled from the bus by transport threads."""
+
+    robot: str
+    counts: collections.Counter = field(default_factory=collections.Counter)
+    persons: m.PersonAnchors | None = None
+    interest: m.AnchorOfInterest | None = None
+    health: dict[str, m.Health] = field(default_factory=dict)
+    alive: dict[str, bool] = field(default_factory=dict)
+    latency_ms: collections.deque = field(default_factory=lambda: collections.deque(maxlen=200))
+    rejected: int = 0
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_sample(self, key: str, payload: bytes) -> None:
+        now = time.time_ns()
+        prefix = keys.robot_prefix(self.robot) + "/"
+        suffix = key[len(prefix):] if key.startswith(prefix) else key
+        with self.lock:
+            self.counts[suffix] += 1
+        try:
+            if suffix == keys.PERSON_ANCHORS.suffix:
+                msg = decode(payload, m.PersonAnchors, key)
+                with self.lock:
+                    self.persons = msg
+                    self.latency_ms.append((now - msg.stamp_ns) / 1e6)
+            elif suffix == keys.ANCHOR_OF_INTEREST.suffix:
+                self.interest = decode(payload, m.AnchorOfInterest, key)
+            elif suffix.startswith("health/status/"):
+                h = decode(payload, m.Health, key)
+                with self.lock:
+                    self.health[h.service] = h
+        except CodecError:
+            with self.lock:
+                self.rejected += 1
+
+    def on_alive(self, key: str, alive: bool) -> None:
+        with self.lock:
+            self.alive[key.rsplit("/", 1)[-1]] = alive
+
+    def snapshot_rates(self, previous: collections.Counter, dt_s: float) -> dict[str, float]:
+        with self.lock:
+            now = collections.Counter(self.counts)
+        return {k: (now[k] - previous.get(k, 0)) / dt_s for k in sorted(now)}, now
+
+    def lines(self, rates: dict[str, float], children: list[ChildProcess]) -> list[str]:
+        with self.lock:
+            persons, interest, alive = self.persons, self.interest, dict(self.alive)
+            lat = sorted(self.latency_ms)
+        out = []
+        procs = " ".join(f"{c.name}:{'up' if c.alive() else 'DOWN'}"
+                         f"{'' if alive.get(c.name) else '(no token)'}" for c in children)
+        out.append(f"services  {procs}")
+        shown = {k: v for k, v in rates.items() if not k.startswith("health/") and v > 0}
+        out.append("rates Hz  " + ("  ".join(f"{k}={v:.1f}" for k, v in shown.items()) or "(nothing yet)"))
+        if lat:
+            out.append(f"latency   acquisition -> person anchors p50 {lat[len(lat) // 2]:.1f} ms, "
+                       f"p99 {lat[min(len(lat) - 1, int(len(lat) * 0.99))]:.1f} ms")
+        aoi = interest.anchor_id if interest is not None else None
+        if persons is None or not persons.anchors:
+            out.append("persons   none")
+        else:
+            for p in persons.anchors:
+                name = max(p.name, key=lambda s: s.probability).name if p.name else "-"
+                mark = "*" if p.anchor_id == aoi else " "
+                out.append(f"person {mark}{p.anchor_id:<3} at {p.distance_m:4.2f} m {math.degrees(p.bearing_rad):+6.1f} deg"
+                           f"  legs {'G' if p.legs_grounded else '-'} ({p.legs_state:<9})"
+                           f" face {'G' if p.face_grounded else '-'} ({p.face_state:<9})"
+                           f" height {p.height_m if p.height_m is None else round(p.height_m, 2)}  name {name}")
+        if interest is not None:
+            out.append(f"interest  {aoi if aoi is not None else 'nobody'} ({interest.reason or '-'})")
+        return out
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="anchorbot up",
+        description="Run anchorbot on this machine: start the services as child processes, print a live "
+                    "summary of the persons, the anchor of interest, message rates and latency, and stop "
+                    "everything on Ctrl-C. Service logs go to --log-dir.")
+    p.add_argument("--config", metavar="PATH", default=None, help=f"settings TOML (default {DEFAULT_CONFIG})")
+    p.add_argument("--scans", metavar="PATH", default=None,
+                   help="replay a recorded laser scan folder (scans.csv + meta.json) or CARMEN .log through "
+                        f"the base and anchoring services (default {DEFAULT_SCANS}, if present)")
+    p.add_argument("--rate", type=float, default=1.0, help="replay speed factor for --scans (default 1)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop by itself after S seconds")
+    p.add_argument("--headless", action="store_true", help="print the summary as plain lines (for logs)")
+    p.add_argument("--period", type=float, default=1.0, metavar="S", help="summary period (default 1 s)")
+    p.add_argument("--port", type=int, default=None,
+                   help="Zenoh port on 127.0.0.1 for this run (default: the config's endpoints)")
+    p.add_argument("--log-dir", type=Path, default=None, help="where service logs go (default: a temp dir)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        settings = load_settings(RobotSettings, args.config)
+    except SettingsError as exc:
+        print(f"anchorbot up: {exc}", file=sys.stderr)
+        return 2
+    scans = Path(args.scans) if args.scans else DEFAULT_SCANS
+    if not scans.exists():
+        print(f"anchorbot up: no scans to replay at {scans}; pass --scans PATH (a folder with scans.csv "
+              "and meta.json, or a CARMEN .log)", file=sys.stderr)
+        return 2
+    if not 0 < args.rate <= 1000:
+        print("anchorbot up: --rate must be in (0, 1000]", file=sys.stderr)
+        return 2
+    log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="anchorbot-up-"))
+    log_dir.mkdir(parents=True, exist_ok=True)
+
+    env = dict(os.environ)
+    if args.config:
+        env["ANCHORBOT_CONFIG"] = str(Path(args.config).resolve())
+    listen, connect = list(settings.zenoh.listen), list(settings.zenoh.connect)
+    if args.port is not None:
+        hub = f"tcp/127.0.0.1:{args.port}"
+        listen, connect = [hub], [hub]
+        env["ANCHORBOT_ZENOH__LISTEN"] = '["tcp/127.0.0.1:0"]'
+        env["ANCHORBOT_ZENOH__CONNECT"] = f'["{hub}"]'
+    py = sys.executable
+    children = [
+        ChildProcess("anchoring", [py, "-m", "services.anchoring"], log_dir / "anchoring.log"),
+        ChildProcess("base", [py, "-m", "services.base", "--scans", str(scans), "--rate", str(args.rate)],
+                     log_dir / "base.log"),
+    ]
+    try:
+        hub_transport = ZenohTransport(mode="peer", listen=listen, connect=[],
+                                       multicast_scouting=settings.zenoh.multicast_scouting,
+                                       listen_exit_on_failure=False)
+    except TransportError as exc:
+        print(f"anchorbot up: {exc}", file=sys.stderr)
+        return 1
+    robot = settings.robot.name
+    watch = Watch(robot)
+    stop = threading.Event()
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    code = 0
+    with hub_transport:
+        hub_transport.subscribe(keys.everything(robot), watch.on_sample)
+        hub_transport.subscribe_liveliness(keys.liveliness_all(robot), watch.on_alive)
+        print(f"anchorbot up: robot {robot!r}, replaying {scans} at {args.rate}x; logs in {log_dir}; "
+              "Ctrl-C stops", file=sys.stderr)
+        for child in children:
+            child.start(env)
+        t_start = time.monotonic()
+        last, counts = time.monotonic(), collections.Counter()
+        try:
+            while not stop.wait(args.period):
+                now = time.monotonic()
+                rates, counts = watch.snapshot_rates(counts, now - last)
+                last = now
+                lines = watch.lines(rates, children)
+                if args.headless or not sys.stdout.isatty():
+                    print(f"[{now - t_start:7.1f} s] " + " | ".join(lines), flush=True)
+                else:
+                    print("\x1b[2J\x1b[H" + f"anchorbot up  {now - t_start:6.1f} s   (Ctrl-C stops)\n"
+                          + "\n".join(lines), flush=True)
+                dead = [c for c in children if not c.alive()]
+                if dead:
+                    print(f"anchorbot up: {', '.join(c.name for c in dead)} exited "
+                          f"(see {log_dir}); stopping", file=sys.stderr)
+                    code = 1
+                    break
+                if args.duration is not None and now - t_start >= args.duration:
+                    break
+        finally:
+            for child in children:
+                rc = child.stop()
+                if rc not in (0, None, -signal.SIGTERM):
+                    print(f"anchorbot up: {child.name} exited with {rc} (log {child.log_path})", file=sys.stderr)
+                    code = code or 1
+            for s, h in previous.items():
+                signal.signal(s, h)
+    print(f"anchorbot up: stopped; {sum(watch.counts.values())} messages seen", file=sys.stderr)
+    return code
