@@ -2,7 +2,7 @@
 import math
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from services.sim import laser_model as lm
@@ -57,11 +57,15 @@ def test_box_culling_changes_nothing(ox, oy, yaw):
     """Dropping back faces and segments behind the fan gives the same ranges as casting all."""
     from services.sim.room import office
     room = office()
+    # a laser inside a box sees only back faces: not a place the laser can be
+    assume(not any(b.x_min_m <= ox <= b.x_max_m and b.y_min_m <= oy <= b.y_max_m
+                   for b in room.boxes if b.spans_height(0.30)))
     segs = room.laser_segments(0.30)
-    p = lm.LaserParams(noise_sigma_m=0.0, resolution_m=0.0, range_max_m=100.0)
+    p = lm.LaserParams(noise_sigma_m=0.0, resolution_m=0.0, range_min_m=0.0001, range_max_m=100.0)
     culled = lm.scan_ranges((ox, oy), yaw, p, segs, np.zeros((0, 3)), None)
     ang = yaw + p.angles_rad()
     full = lm.cast((ox, oy), _dirs(ang), segs, np.zeros((0, 3)))
+    full[full < p.range_min_m] = np.inf
     np.testing.assert_allclose(culled, full.astype(np.float32))
 
 

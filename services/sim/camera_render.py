@@ -49,6 +49,10 @@ def placeholder_face(name: str) -> np.ndarray:
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
+def _box_corners(x0: float, y0: float, x1: float, y1: float, z0: float, z1: float) -> list:
+    return [[x, y, z] for x in (x0, x1) for y in (y0, y1) for z in (z0, z1)]
+
+
 class Renderer:
     """Static room geometry and per-pixel rays prepared once; render() draws one frame."""
 
@@ -65,6 +69,11 @@ class Renderer:
         self.wall_shade = (0.88 + 0.10 * np.cos(normal_angle - 0.6)).astype(np.float32)
         self.boxes = room.boxes
         self.box_rgb = np.array([b.rgb for b in room.boxes], dtype=np.float32).reshape(-1, 3)
+        self.box_corners = np.array([[[x, y, z] for x in (b.x_min_m, b.x_max_m) for y in (b.y_min_m, b.y_max_m)
+                                      for z in (b.z_min_m, b.z_max_m)] for b in room.boxes]).reshape(-1, 8, 3)
+        self.wall_corners = np.array([[[w.x0_m, w.y0_m, 0.0], [w.x1_m, w.y1_m, 0.0], [w.x0_m, w.y0_m, w.height_m],
+                                       [w.x1_m, w.y1_m, w.height_m]] * 2 for w in room.walls]).reshape(-1, 8, 3)
+        self._fx, self._fy, self._cx, self._cy = cam.fx, cam.fy, cam.cx, cam.cy
 
     def _face(self, name: str) -> np.ndarray:
         tex = self._faces.get(name)
@@ -100,22 +109,26 @@ class Renderer:
         mat = np.where(t_floor <= t_ceil, 0, 1).astype(np.int16)
         shade = np.where(mat == 0, np.float32(1.0), np.float32(0.92)).astype(np.float32)
         # walls: 2-D ray-segment intersection of the horizontal ray component
+        wall_rects = self._rects(self.wall_corners, cam_xyz, yaw_world_rad, tilt_rad)
         for i, (x0, y0, x1, y1) in enumerate(self.walls):
+            sl = wall_rects[i]
+            if sl is None:
+                continue
             ex, ey = x1 - x0, y1 - y0
             ax, ay = x0 - cx, y0 - cy
+            wdx, wdy, tb = dx[sl], dy[sl], tbest[sl]
             with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-                inv = 1.0 / (dx * ey - dy * ex)
+                inv = 1.0 / (wdx * ey - wdy * ex)
                 t = (ax * ey - ay * ex) * inv
-                s = (ax * dy - ay * dx) * inv
-            m = (t > 0) & (s >= 0) & (s <= 1) & (t < tbest)
-            tbest[m] = t[m]
-            mat[m] = 2 + i
-            shade[m] = self.wall_shade[i]
+                s = (ax * wdy - ay * wdx) * inv
+            m = (t > 0) & (s >= 0) & (s <= 1) & (t < tb)
+            tb[m] = t[m]
+            mat[sl][m] = 2 + i
+            shade[sl][m] = self.wall_shade[i]
         # boxes: slab test inside their projected rectangle
+        box_rects = self._rects(self.box_corners, cam_xyz, yaw_world_rad, tilt_rad)
         for j, b in enumerate(self.boxes):
-            corners = np.array([[x, y, z] for x in (b.x_min_m, b.x_max_m) for y in (b.y_min_m, b.y_max_m)
-                                for z in (b.z_min_m, b.z_max_m)])
-            sl = self._rect(corners, cam_xyz, yaw_world_rad, tilt_rad)
+            sl = box_rects[j]
             if sl is None:
                 continue
             ddx, ddy, ddz = dx[sl], dy[sl], dz[sl]
@@ -138,28 +151,38 @@ class Renderer:
         # people: legs and torso as vertical cylinders, the head as an ellipsoid
         heads = []
         person_rgb = []
+        parts = []  # (kind, material, geometry) of every person part, corners batched for one projection
+        corners = []
         for k, p in enumerate(people):
             px, py = (float(v) for v in p.xy)
-            base = base_people + 3 * k
-            person_rgb += [TROUSER_RGB, p.torso_rgb, p.skin_rgb]
+            base = base_people + 4 * k  # trousers, torso, neck, head
+            person_rgb += [TROUSER_RGB, p.torso_rgb, p.skin_rgb, p.skin_rgb]
             shoulder = p.height_m - 0.27
-            for leg_xy in p.legs_xy():
-                self._cylinder(leg_xy[0], leg_xy[1], LEG_RADIUS_M, 0.0, LEG_TOP_M, base, cam_xyz,
-                               yaw_world_rad, tilt_rad, D, tbest, mat, shade)
-            self._cylinder(px, py, TORSO_RADIUS_M, LEG_TOP_M, shoulder, base + 1, cam_xyz, yaw_world_rad,
-                           tilt_rad, D, tbest, mat, shade)
-            self._cylinder(px, py, 0.05, shoulder, shoulder + 0.08, base + 2, cam_xyz, yaw_world_rad,
-                           tilt_rad, D, tbest, mat, shade)  # neck
+            cyls = [(lx, ly, LEG_RADIUS_M, 0.0, LEG_TOP_M, base) for lx, ly in p.legs_xy()]
+            cyls += [(px, py, TORSO_RADIUS_M, LEG_TOP_M, shoulder, base + 1), (px, py, 0.05, shoulder, shoulder + 0.08, base + 2)]
+            for x, y, r, z0, z1, mtl in cyls:
+                parts.append(("cyl", (x, y, r, z0, z1, mtl)))
+                corners.append(_box_corners(x - r, y - r, x + r, y + r, z0, z1))
             hc = p.head_xyz()
-            sl = self._head(hc, base + 2, cam_xyz, yaw_world_rad, tilt_rad, D, tbest, mat, shade)
-            if sl is not None:
-                heads.append((k, p, hc, sl))
+            parts.append(("head", (k, p, hc, base + 3)))
+            corners.append(_box_corners(hc[0] - HEAD_HALF_WIDTH_M, hc[1] - HEAD_HALF_WIDTH_M, hc[0] + HEAD_HALF_WIDTH_M,
+                                        hc[1] + HEAD_HALF_WIDTH_M, hc[2] - HEAD_HALF_HEIGHT_M, hc[2] + HEAD_HALF_HEIGHT_M))
+        rects = self._rects(np.array(corners).reshape(-1, 8, 3), cam_xyz, yaw_world_rad, tilt_rad) if parts else []
+        for (kind, geom), sl in zip(parts, rects):
+            if sl is None:
+                continue
+            if kind == "cyl":
+                self._cylinder(*geom, sl, cam_xyz, D, tbest, mat, shade)
+            else:
+                k, p, hc, mtl = geom
+                if self._head(hc, mtl, sl, cam_xyz, D, tbest, mat, shade):
+                    heads.append((k, p, hc, sl))
         palette = np.concatenate([np.array([room.floor_rgb, room.ceiling_rgb], dtype=np.float32), self.wall_rgb,
                                   self.box_rgb, np.array(person_rgb, dtype=np.float32).reshape(-1, 3)])
         albedo = palette[mat] * shade[..., None]
         # heads: hair at the back and top, skin at the front with the face texture
         for k, p, hc, sl in heads:
-            m = mat[sl] == base_people + 3 * k + 2
+            m = mat[sl] == base_people + 4 * k + 3
             if not m.any():
                 continue
             tt = tbest[sl][m]
@@ -190,27 +213,35 @@ class Renderer:
             img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(cam.noise_sigma)
         return np.ascontiguousarray(np.clip(img, 0, 255).astype(np.uint8)[..., ::-1])
 
-    def _rect(self, corners: np.ndarray, cam_xyz, yaw: float, tilt: float):
-        """The pixel slice covered by the projection of points; None when none can be seen."""
-        uv, depth = project(corners, cam_xyz, yaw, tilt, self.cam)
-        if np.all(depth <= 0.02):
-            return None
-        if np.any(depth <= 0.02):
-            return np.s_[:, :]
-        u0 = max(int(math.floor(uv[:, 0].min())) - 1, 0)
-        u1 = min(int(math.ceil(uv[:, 0].max())) + 2, self.cam.width_px)
-        v0 = max(int(math.floor(uv[:, 1].min())) - 1, 0)
-        v1 = min(int(math.ceil(uv[:, 1].max())) + 2, self.cam.height_px)
-        if u0 >= u1 or v0 >= v1:
-            return None
-        return np.s_[v0:v1, u0:u1]
+    def _rects(self, corners: np.ndarray, cam_xyz, yaw: float, tilt: float) -> list:
+        """Per object (K, 8 corner points), the pixel slice its projection covers; None when it
+        cannot be seen, the whole image when it reaches behind the camera."""
+        k = corners.shape[0]
+        uv, depth = project(corners.reshape(-1, 3), cam_xyz, yaw, tilt, self.cam)
+        uv = uv.reshape(k, 8, 2)
+        depth = depth.reshape(k, 8)
+        W, H = self.cam.width_px, self.cam.height_px
+        behind = depth <= 0.02
+        with np.errstate(invalid="ignore"):
+            u0 = np.floor(uv[..., 0].min(axis=1)) - 1
+            u1 = np.ceil(uv[..., 0].max(axis=1)) + 2
+            v0 = np.floor(uv[..., 1].min(axis=1)) - 1
+            v1 = np.ceil(uv[..., 1].max(axis=1)) + 2
+        out = []
+        full = np.s_[:, :]
+        for i in range(k):
+            if behind[i].all():
+                out.append(None)
+            elif behind[i].any():
+                out.append(full)
+            else:
+                a, b = max(int(u0[i]), 0), min(int(u1[i]), W)
+                c, d = max(int(v0[i]), 0), min(int(v1[i]), H)
+                out.append(np.s_[c:d, a:b] if a < b and c < d else None)
+        return out
 
-    def _cylinder(self, x: float, y: float, r: float, z0: float, z1: float, material: int, cam_xyz, yaw, tilt,
+    def _cylinder(self, x: float, y: float, r: float, z0: float, z1: float, material: int, sl, cam_xyz,
                   D, tbest, mat, shade) -> None:
-        corners = np.array([[x + sx * r, y + sy * r, z] for sx in (-1, 1) for sy in (-1, 1) for z in (z0, z1)])
-        sl = self._rect(corners, cam_xyz, yaw, tilt)
-        if sl is None:
-            return
         cx, cy, cz = (float(v) for v in cam_xyz)
         ddx, ddy, ddz = D[..., 0][sl], D[..., 1][sl], D[..., 2][sl]
         fx, fy = cx - x, cy - y
@@ -230,13 +261,8 @@ class Renderer:
         # Lambert-like fall-off towards the silhouette
         shade[sl][m] = (0.62 + 0.38 * np.sqrt(np.maximum(disc[m], 0)) / (np.sqrt(a[m]) * r)).astype(np.float32)
 
-    def _head(self, hc, material: int, cam_xyz, yaw, tilt, D, tbest, mat, shade):
+    def _head(self, hc, material: int, sl, cam_xyz, D, tbest, mat, shade) -> bool:
         a_h, c_h = HEAD_HALF_WIDTH_M, HEAD_HALF_HEIGHT_M
-        corners = np.array([[hc[0] + sx * a_h, hc[1] + sy * a_h, hc[2] + sz * c_h]
-                            for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-        sl = self._rect(corners, cam_xyz, yaw, tilt)
-        if sl is None:
-            return None
         k = a_h / c_h  # scale z so the ellipsoid becomes a sphere of radius a_h
         cx, cy, cz = (float(v) for v in cam_xyz)
         ddx, ddy, ddz = D[..., 0][sl], D[..., 1][sl], D[..., 2][sl] * k
@@ -250,8 +276,8 @@ class Renderer:
         tb = tbest[sl]
         m = (disc > 0) & (t > 0) & (t < tb)
         if not m.any():
-            return None
+            return False
         tb[m] = t[m]
         mat[sl][m] = material
         shade[sl][m] = (0.70 + 0.30 * np.sqrt(np.maximum(disc[m], 0)) / (np.sqrt(a[m]) * a_h)).astype(np.float32)
-        return sl
+        return True
