@@ -48,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
         robot_trail.append((world.robot.x_m, world.robot.y_m))
         p1_trail.append(tuple(p1.xy))
         p1_bearing = math.atan2(p1.xy[1] - world.robot.y_m, p1.xy[0] - world.robot.x_m) - world.robot.yaw_rad
-        world.command_pan_tilt(p1_bearing, 0.05)
+        p1_dist = math.hypot(p1.xy[0] - world.robot.x_m, p1.xy[1] - world.robot.y_m)
+        world.command_pan_tilt(p1_bearing, math.atan2(p1.head_xyz()[2] - world.config.robot.camera_z_m, p1_dist))
         due = (args.at is not None and t >= args.at) or (args.at is None and world.guide_state == "guide"
                                                            and world.crowd.guide.guided_m > 0.8)
         if snap is None and due:
