@@ -11,6 +11,8 @@ TOPICS = {
     "legs": "leg detection us/scan vs a plain-Python reference; codec messages/s",
     "faces": "face pipeline ms/frame vs OpenCV's Haar cascade",
     "supervisor": "supervisor step time vs scipy's linear_sum_assignment; fusion-list late inserts",
+    "can": "CANopen drives: heartbeat loss to standstill, fault detection",
+    "sim": "simulator: laser ray casting and camera rendering cost",
     "latency": "end-to-end latency laser/image -> person anchors across two machines",
 }
 
