@@ -338,6 +338,7 @@ class TruePerson(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
     person_id: str
+    name: str = ""
     x_m: Finite
     y_m: Finite
     yaw_rad: Finite
