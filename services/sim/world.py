@@ -150,7 +150,7 @@ class World:
 
     def truth(self, stamp_ns: int | None = None) -> GroundTruth:
         r = self.robot
-        people = tuple(TruePerson(person_id=p.person_id, x_m=float(p.xy[0]), y_m=float(p.xy[1]), yaw_rad=p.yaw_rad,
+        people = tuple(TruePerson(person_id=p.person_id, name=p.name, x_m=float(p.xy[0]), y_m=float(p.xy[1]), yaw_rad=p.yaw_rad,
                                   height_m=p.height_m, looking_at_robot=p.looking_at_robot) for p in self.people)
         return GroundTruth(stamp_ns=self.time_ns if stamp_ns is None else stamp_ns, robot_x_m=r.x_m,
                            robot_y_m=r.y_m, robot_yaw_rad=r.yaw_rad, people=people)
