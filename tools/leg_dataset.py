@@ -52,7 +52,7 @@ class Rows:
 
 
 def collect(sets: list[ScanSet], gates: LegParams = LEARNED_GATES, progress: bool = True) -> Rows:
-    det = LegDetector(gates)
+    det = LegDetector(gates, all_features=True)
     X, y, g = [], [], []
     for k, s in enumerate(sets):
         if progress:

@@ -140,95 +140,92 @@ def check_geometry(n_ranges: int, angles_rad: np.ndarray) -> None:
 
 
 def segment_scan(ranges_m: np.ndarray, cos_a: np.ndarray, sin_a: np.ndarray, params: LegParams,
-                 range_min_m: float = 0.0, range_max_m: float = math.inf) -> Segments:
-    """Paper 6.1 segmentation and per-segment features, vectorised over all segments."""
+                 range_min_m: float = 0.0, range_max_m: float = math.inf, extras: bool = True) -> Segments:
+    """Paper 6.1 segmentation and per-segment features, vectorised over all segments.
+
+    extras=False computes only the paper's features (columns 0-5, the rest are left zero).
+    """
     r_all = ranges_m
     lo = range_min_m if range_min_m > 0.0 else 0.0
     with np.errstate(invalid="ignore"):
-        valid = (r_all > lo) & (r_all <= range_max_m) & (r_all < math.inf)
+        if math.isfinite(range_max_m):
+            valid = (r_all > lo) & (r_all <= range_max_m)
+        else:
+            valid = (r_all > lo) & (r_all < math.inf)
     idx = np.flatnonzero(valid)
     m = idx.size
     if m == 0:
         return _EMPTY_SEGMENTS
     r = r_all[idx]
-    x = r * cos_a[idx]
-    y = r * sin_a[idx]
-    dr = np.diff(r)
-    brk = np.flatnonzero((np.abs(dr) > params.jump_m) | (np.diff(idx) > 1))
+    # cumulative sums of r, r^2, x, y, x^2, y^2, xy (+ step lengths) give every segment statistic
+    k = 8 if extras else 4
+    cols = np.empty((m + 1, k))
+    cols[0] = 0.0
+    body = cols[1:]
+    body[:, 0] = r
+    np.multiply(r, cos_a[idx], out=body[:, 2])
+    np.multiply(r, sin_a[idx], out=body[:, 3])
+    xy = body[:, 2:4].copy()
+    np.multiply(r, r, out=body[:, 1])
+    if extras:
+        body[:, 4] = body[:, 2] * body[:, 2]
+        body[:, 5] = body[:, 3] * body[:, 3]
+        body[:, 6] = body[:, 2] * body[:, 3]
+        d = np.diff(xy, axis=0)
+        body[0, 7] = 0.0
+        body[1:, 7] = np.sqrt(np.einsum("ij,ij->i", d, d))
+    brk = np.flatnonzero((np.abs(np.diff(r)) > params.jump_m) | (np.diff(idx) > 1))
     s = np.empty(brk.size + 1, np.intp)          # first point (compressed index)
     s[0] = 0
     s[1:] = brk + 1
     e = np.empty_like(s)                          # last point (inclusive)
     e[:-1] = brk
     e[-1] = m - 1
-    dx = np.diff(x)
-    dy = np.diff(y)
-    step = np.sqrt(dx * dx + dy * dy)
-    cols = np.empty((m + 1, 8))
-    cols[0] = 0.0
-    cols[1:, 0] = r
-    cols[1:, 1] = r * r
-    cols[1:, 2] = x
-    cols[1:, 3] = y
-    cols[1:, 4] = x * x
-    cols[1:, 5] = y * y
-    cols[1:, 6] = x * y
-    cols[1, 7] = 0.0
-    cols[2:, 7] = step
     np.cumsum(cols, axis=0, out=cols)
-    S = cols[e + 1] - cols[s]
     n = (e - s + 1).astype(np.float64)
-    inv_n = 1.0 / n
-    mean = S[:, 0] * inv_n
-    var = np.maximum(S[:, 1] * inv_n - mean * mean, 0.0)
-    cx = S[:, 2] * inv_n
-    cy = S[:, 3] * inv_n
-    sxx = np.maximum(S[:, 4] * inv_n - cx * cx, 0.0)
-    syy = np.maximum(S[:, 5] * inv_n - cy * cy, 0.0)
-    sxy = S[:, 6] * inv_n - cx * cy
-    boundary = S[:, 7] - (cols[s + 1, 7] - cols[s, 7])  # steps s+1..e only
-    half_tr = 0.5 * (sxx + syy)
-    disc = np.sqrt(0.25 * (sxx - syy) ** 2 + sxy * sxy)
-    xf, yf, xl, yl = x[s], y[s], x[e], y[e]
-    ex = xl - xf
-    ey = yl - yf
+    M = (cols[e + 1] - cols[s]) / n[:, None]      # per-segment means of the columns
+    mean = M[:, 0]
+    cx = M[:, 2]
+    cy = M[:, 3]
+    fe = xy[np.concatenate((s, e))]               # first and last points
+    ns = s.size
+    ex = fe[ns:, 0] - fe[:ns, 0]
+    ey = fe[ns:, 1] - fe[:ns, 1]
     cnorm = np.hypot(cx, cy)
     cnorm[cnorm == 0.0] = 1.0
     ux = cx / cnorm
     uy = cy / cnorm
-    width = np.abs(ex * uy - ey * ux)
-    length = np.hypot(ex, ey)
     # neighbour ranges: no return / scan edge = range_max (open space)
     far = range_max_m if math.isfinite(range_max_m) else 1e3
     rp = np.full(r_all.size + 2, far)
     rp[1:-1][valid] = r
     gi = idx[s]
     gl = idx[e]
-    d1 = np.minimum(rp[gi] - r[s], JUMP_CAP_M)
-    d2 = np.minimum(rp[gl + 2] - r[e], JUMP_CAP_M)
-    # bulge: signed distance of the centroid in front of the chord (towards the sensor)
-    mx = 0.5 * (xf + xl)
-    my = 0.5 * (yf + yl)
-    bulge = (mx - cx) * ux + (my - cy) * uy
-    rmin = np.minimum.reduceat(r, s)
-    inc = np.abs(cos_a[1] * sin_a[0] - sin_a[1] * cos_a[0]) if cos_a.size > 1 else 1.0
-    # the angle increment is sin(step) up to O(step^3): fine for steps up to 10 deg
-    expected = width / (np.maximum(mean, 1e-6) * max(float(inc), 1e-9)) + 1.0
-    feats = np.empty((s.size, N_FEATURES))
+    dd = np.minimum(rp[np.concatenate((gi, gl + 2))] - r[np.concatenate((s, e))], JUMP_CAP_M)
+    feats = np.zeros((ns, N_FEATURES))
     feats[:, 0] = n
     feats[:, 1] = mean
-    feats[:, 2] = np.sqrt(var)
-    feats[:, 3] = width
-    feats[:, 4] = np.maximum(d1, d2)
-    feats[:, 5] = np.minimum(d1, d2)
-    feats[:, 6] = length
-    feats[:, 7] = boundary
-    feats[:, 8] = np.sqrt(np.maximum(half_tr - disc, 0.0))
-    feats[:, 9] = np.sqrt(half_tr + disc)
-    feats[:, 10] = bulge
-    feats[:, 11] = mean - rmin
-    feats[:, 12] = n / expected
-    return Segments(gi, gl, feats, np.column_stack((cx, cy)))
+    feats[:, 2] = np.sqrt(np.maximum(M[:, 1] - mean * mean, 0.0))
+    feats[:, 3] = np.abs(ex * uy - ey * ux)
+    np.maximum(dd[:ns], dd[ns:], out=feats[:, 4])
+    np.minimum(dd[:ns], dd[ns:], out=feats[:, 5])
+    if extras:
+        sxx = np.maximum(M[:, 4] - cx * cx, 0.0)
+        syy = np.maximum(M[:, 5] - cy * cy, 0.0)
+        sxy = M[:, 6] - cx * cy
+        half_tr = 0.5 * (sxx + syy)
+        disc = np.sqrt(0.25 * (sxx - syy) ** 2 + sxy * sxy)
+        feats[:, 6] = np.hypot(ex, ey)
+        feats[:, 7] = (M[:, 7] * n) - (cols[s + 1, 7] - cols[s, 7])  # steps s+1..e only
+        feats[:, 8] = np.sqrt(np.maximum(half_tr - disc, 0.0))
+        feats[:, 9] = np.sqrt(half_tr + disc)
+        # bulge: signed distance of the centroid in front of the chord (towards the sensor)
+        feats[:, 10] = (0.5 * (fe[:ns, 0] + fe[ns:, 0]) - cx) * ux + (0.5 * (fe[:ns, 1] + fe[ns:, 1]) - cy) * uy
+        feats[:, 11] = mean - np.minimum.reduceat(r, s)
+        # the angle increment is |sin(step)| up to O(step^3): fine for steps up to 10 deg
+        inc = abs(cos_a[1] * sin_a[0] - sin_a[1] * cos_a[0]) if cos_a.size > 1 else 1.0
+        feats[:, 12] = n / (feats[:, 3] / (np.maximum(mean, 1e-6) * max(float(inc), 1e-9)) + 1.0)
+    return Segments(gi, gl, feats, M[:, 2:4])
 
 
 def gate(features: np.ndarray, p: LegParams) -> np.ndarray:
@@ -244,6 +241,23 @@ def pair_legs(leg_xy: np.ndarray, max_distance_m: float) -> tuple[tuple[int, int
     k = len(leg_xy)
     if k < 2:
         return ()
+    if k <= 12:  # plain Python beats numpy call overhead for the usual handful of legs
+        pts = leg_xy.tolist()
+        cand = []
+        for i in range(k):
+            xi, yi = pts[i]
+            for j in range(i + 1, k):
+                dij = math.hypot(xi - pts[j][0], yi - pts[j][1])
+                if dij < max_distance_m:
+                    cand.append((dij, i, j))
+        cand.sort()
+        used_: set[int] = set()
+        out = []
+        for _, i, j in cand:
+            if i not in used_ and j not in used_:
+                used_.update((i, j))
+                out.append((i, j))
+        return tuple(out)
     d = np.hypot(leg_xy[:, None, 0] - leg_xy[None, :, 0], leg_xy[:, None, 1] - leg_xy[None, :, 1])
     iu, ju = np.triu_indices(k, 1)
     dd = d[iu, ju]
@@ -309,10 +323,11 @@ class LegDetector:
     """Paper 6.1 leg detector; with a classifier, the paper rule becomes a loose gate before it."""
 
     def __init__(self, params: LegParams | None = None, classifier: SegmentClassifier | None = None,
-                 name: str = ""):
+                 name: str = "", all_features: bool = False):
         self.params = params if params is not None else (LEARNED_GATES if classifier else PAPER_PARAMS)
         self.classifier = classifier
         self.name = name or ("learned" if classifier is not None else "paper")
+        self.all_features = all_features  # compute every feature even without a classifier
         self._geom_key: tuple | None = None
         self._angles_ref: np.ndarray | None = None
         self._cos = self._sin = np.zeros(0)
@@ -360,7 +375,8 @@ class LegDetector:
         p = self.params
         if r.size == 0:
             return LegDetection(_EMPTY_SEGMENTS, np.zeros(0, np.intp), np.zeros((0, 2)), np.zeros(0), (), ())
-        seg = segment_scan(r, self._cos, self._sin, p, range_min_m, range_max_m)
+        seg = segment_scan(r, self._cos, self._sin, p, range_min_m, range_max_m,
+                           extras=self.classifier is not None or self.all_features)
         cand = np.flatnonzero(gate(seg.features, p))
         if cand.size and self.classifier is not None:
             prob = self.classifier.predict_proba(seg.features[cand])

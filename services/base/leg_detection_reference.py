@@ -1,0 +1,133 @@
+"""Plain-Python reference of leg_detection (same algorithm, loops, no numpy in the inner work).
+
+The benchmark's baseline and the cross-check of the vectorised detector in the tests; see
+leg_detection's module docstring for the definitions (paper 6.1).
+"""
+from __future__ import annotations
+
+import math
+
+from common.messages import LegPercept
+from services.base.leg_detection import (JUMP_CAP_M, LegParams, _leg_cov, _percept, PAPER_PARAMS)
+
+
+def segment_features(ranges: list[float], angles: list[float], p: LegParams, range_min_m: float = 0.0,
+                     range_max_m: float = math.inf) -> list[tuple[int, int, list[float], tuple[float, float]]]:
+    """[(first beam, last beam, features, centroid)] for every segment, by loops."""
+    lo = range_min_m if range_min_m > 0 else 0.0
+    far = range_max_m if math.isfinite(range_max_m) else 1e3
+    valid = [(r == r) and lo < r <= range_max_m and r < math.inf for r in ranges]
+    segs: list[list[int]] = []
+    cur: list[int] = []
+    prev = None
+    for i, r in enumerate(ranges):
+        if not valid[i]:
+            if cur:
+                segs.append(cur)
+            cur, prev = [], None
+            continue
+        if prev is not None and abs(r - ranges[prev]) > p.jump_m:
+            segs.append(cur)
+            cur = []
+        cur.append(i)
+        prev = i
+    if cur:
+        segs.append(cur)
+    inc = abs(math.sin(angles[1] - angles[0])) if len(angles) > 1 else 1.0
+    out = []
+    for seg in segs:
+        n = len(seg)
+        rs = [ranges[i] for i in seg]
+        xs = [ranges[i] * math.cos(angles[i]) for i in seg]
+        ys = [ranges[i] * math.sin(angles[i]) for i in seg]
+        mean = sum(rs) / n
+        std = math.sqrt(max(sum(r * r for r in rs) / n - mean * mean, 0.0))
+        cx, cy = sum(xs) / n, sum(ys) / n
+        sxx = max(sum(x * x for x in xs) / n - cx * cx, 0.0)
+        syy = max(sum(y * y for y in ys) / n - cy * cy, 0.0)
+        sxy = sum(x * y for x, y in zip(xs, ys)) / n - cx * cy
+        cn = math.hypot(cx, cy) or 1.0
+        ux, uy = cx / cn, cy / cn
+        ex, ey = xs[-1] - xs[0], ys[-1] - ys[0]
+        width = abs(ex * uy - ey * ux)
+        first, last = seg[0], seg[-1]
+        rb = ranges[first - 1] if first > 0 and valid[first - 1] else far
+        ra = ranges[last + 1] if last + 1 < len(ranges) and valid[last + 1] else far
+        d1 = min(rb - rs[0], JUMP_CAP_M)
+        d2 = min(ra - rs[-1], JUMP_CAP_M)
+        boundary = sum(math.hypot(xs[k] - xs[k - 1], ys[k] - ys[k - 1]) for k in range(1, n))
+        half_tr = 0.5 * (sxx + syy)
+        disc = math.sqrt(0.25 * (sxx - syy) ** 2 + sxy * sxy)
+        mx, my = 0.5 * (xs[0] + xs[-1]), 0.5 * (ys[0] + ys[-1])
+        bulge = (mx - cx) * ux + (my - cy) * uy
+        expected = width / (max(mean, 1e-6) * max(inc, 1e-9)) + 1.0
+        feats = [float(n), mean, std, width, max(d1, d2), min(d1, d2), math.hypot(ex, ey), boundary,
+                 math.sqrt(max(half_tr - disc, 0.0)), math.sqrt(half_tr + disc), bulge, mean - min(rs),
+                 n / expected]
+        out.append((first, last, feats, (cx, cy)))
+    return out
+
+
+def is_leg_by_rule(f: list[float], p: LegParams) -> bool:
+    """The paper's rule (6.1) on one feature row."""
+    return (f[0] >= p.min_points and f[1] < p.max_mean_range_m and f[2] < p.max_std_m
+            and p.min_width_m < f[3] < p.max_width_m and f[4] > p.min_jump_max_m and f[5] > p.min_jump_min_m)
+
+
+def detect_legs_reference(ranges: list[float], angles: list[float], p: LegParams = PAPER_PARAMS,
+                          classifier=None, range_min_m: float = 0.0,
+                          range_max_m: float = math.inf) -> tuple[list, list, tuple[LegPercept, ...]]:
+    """(leg centroids, pairs, percepts); `classifier` scores one feature row at a time."""
+    legs = []
+    for first, last, f, c in segment_features(ranges, angles, p, range_min_m, range_max_m):
+        if not is_leg_by_rule(f, p):
+            continue
+        score = 1.0
+        if classifier is not None:
+            score = classifier(f)
+            if score < p.score_threshold:
+                continue
+        legs.append((c, f, score))
+    cand = []
+    for i in range(len(legs)):
+        for j in range(i + 1, len(legs)):
+            d = math.hypot(legs[i][0][0] - legs[j][0][0], legs[i][0][1] - legs[j][0][1])
+            if d < p.pair_max_distance_m:
+                cand.append((d, i, j))
+    cand.sort(key=lambda t: t[0])
+    used: set[int] = set()
+    pairs = []
+    for _, i, j in cand:
+        if i not in used and j not in used:
+            used.update((i, j))
+            pairs.append((i, j))
+    percepts = []
+    covs = [_leg_cov(c[0], c[1], f[2], f[3], p) for c, f, _ in legs]
+    for i, j in pairs:
+        (xi, yi), (xj, yj) = legs[i][0], legs[j][0]
+        cov = tuple(0.25 * (a + b) for a, b in zip(covs[i], covs[j]))
+        percepts.append(_percept(0.5 * (xi + xj), 0.5 * (yi + yj), cov, True,  # type: ignore[arg-type]
+                                 math.hypot(xi - xj, yi - yj), min(legs[i][2], legs[j][2])))
+    for i, (c, f, s) in enumerate(legs):
+        if i not in used:
+            percepts.append(_percept(c[0], c[1], covs[i], False, f[3], s))
+    return [c for c, _, _ in legs], pairs, tuple(percepts)
+
+
+def oblivious_score(model) -> "callable":
+    """A per-row scorer with loops over the trees of an ObliviousBoost (the reference's classifier)."""
+    feats = model.feature.tolist()
+    thr = model.threshold.tolist()
+    leaf = model.leaf.tolist()
+    bias = float(model.bias)
+
+    def score(f: list[float]) -> float:
+        z = bias
+        for t in range(len(feats)):
+            k = 0
+            for d in range(len(feats[t])):
+                k = 2 * k + (1 if f[feats[t][d]] > thr[t][d] else 0)
+            z += leaf[t][k]
+        return 1.0 / (1.0 + math.exp(-z))
+
+    return score
