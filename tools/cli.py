@@ -1,19 +1,28 @@
 """The `anchorbot` command: one subcommand per service and tool, imported lazily."""
 from __future__ import annotations
+
 import importlib
 import sys
 
-# subcommand -> (module with main(argv) -> int, one-line help)
+# subcommand -> ("module" or "module:function" taking argv -> int, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "up": ("tools.up", "run the main job (all services on one machine)"),
-    "base": ("services.base.__main__", "motor/laser/pan-tilt service: leg percepts"),
-    "vision": ("services.vision.__main__", "image-processing service: face percepts"),
-    "anchoring": ("services.anchoring.__main__", "composite anchors and the supervisor"),
-    "sim": ("services.sim.__main__", "the simulated world"),
-    "eval": ("tools.evaluate", "evaluations on real data (eval legs|faces ...)"),
-    "bench": ("tools.bench", "benchmarks (bench legs|faces|supervisor ...)"),
+    "up": ("tools.up", "run the main job (the simulated robot with all services, on this machine)"),
+    "base": ("services.base.__main__", "pc1 service: laser -> leg percepts, wheel drives, pan-tilt, following"),
+    "vision": ("services.vision.__main__", "pc2 service: camera -> face percepts"),
+    "anchoring": ("services.anchoring.__main__", "person anchors, fusion list and the supervisor"),
+    "sim": ("services.sim.__main__", "the simulated office, people, sensors and drives"),
+    "record": ("tools.record", "record anchorbot/<robot>/** to MCAP (raw + Foxglove channels)"),
+    "replay": ("tools.replay", "publish an MCAP recording back (timing, speed, latency, reordering)"),
+    "mcap-info": ("tools.mcap_info", "channels, counts and rates of an MCAP recording"),
+    "dashboard": ("tools.dashboard", "read-only web dashboard (top-down view, camera, timeline)"),
+    "foxglove": ("tools.foxglove_bridge", "Foxglove live bridge (WebSocket) fed from Zenoh"),
+    "follow": ("tools.operator:follow_main", "operator: follow <name> | nearest | tallest | none"),
+    "enrol": ("tools.operator:enrol_main", "operator: enrol the face of the person of interest as <name>"),
+    "eval": ("tools.evaluate", "evaluations on real data (eval legs|faces|track ...)"),
+    "bench": ("tools.bench", "benchmarks (bench legs|faces|supervisor|can|sim ...)"),
     "train-faces": ("tools.train_faces", "build the eigenface model from face images"),
     "train-legs": ("tools.train_legs", "train the leg classifier from labelled scans"),
+    "sim-preview": ("tools.sim_preview", "draw the simulated office, people and a scan to a PNG"),
 }
 
 
@@ -33,8 +42,15 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"anchorbot: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
-    module = importlib.import_module(COMMANDS[name][0])
-    return int(module.main(rest) or 0)
+    module_name, _, function = COMMANDS[name][0].partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name and module_name.startswith(exc.name):
+            print(f"anchorbot {name}: not available in this build ({exc})", file=sys.stderr)
+            return 2
+        raise
+    return int(getattr(module, function or "main")(rest) or 0)
 
 
 if __name__ == "__main__":
