@@ -1,0 +1,70 @@
+"""Run-time enrolment of a person's face (paper 6.2, identification): collect identification samples
+of one face over the next n frames, then fit that person's mixture.
+
+Pure: detections, grey frames, times and the random generator come in as arguments.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from services.vision.eigenface import FaceSpace, identity_box, jittered_samples
+
+
+def choose_face(bearings_rad: Sequence[float], sizes_px: Sequence[float], target_bearing_rad: float | None,
+                max_offset_rad: float) -> int | None:
+    """Index of the face to enrol: the one closest in bearing to the target (the anchor of interest
+    or the named anchor), if within max_offset_rad; with no target, the largest (nearest) face."""
+    if not bearings_rad:
+        return None
+    if target_bearing_rad is None:
+        return int(np.argmax(sizes_px))
+    off = [abs(math.atan2(math.sin(b - target_bearing_rad), math.cos(b - target_bearing_rad)))
+           for b in bearings_rad]
+    i = int(np.argmin(off))
+    return i if off[i] <= max_offset_rad else None
+
+
+def identity_samples(grey: np.ndarray, centre_px: tuple[float, float], window_w_px: float, space: FaceSpace,
+                     n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, k) face-space coefficients of the identification window of a detected face: the window
+    itself and n-1 jittered/mirrored copies (more samples from few frames, up to 50 per person)."""
+    box = identity_box(centre_px[0], centre_px[1], window_w_px)
+    vecs = jittered_samples(grey, box, max(1, n), rng, mode=space.preprocessing)
+    return np.atleast_2d(space.project(vecs))
+
+
+@dataclass
+class EnrolmentSession:
+    """One pending enrolment: name, whom to look at, how many frames, when it gives up."""
+
+    name: str
+    anchor_id: int | None
+    n_frames: int
+    started_ns: int
+    timeout_ns: int
+    samples: list[np.ndarray] = field(default_factory=list)
+    frames_seen: int = 0
+    frames_used: int = 0
+
+    @property
+    def done(self) -> bool:
+        return self.frames_used >= self.n_frames
+
+    def expired(self, now_ns: int) -> bool:
+        return not self.done and now_ns - self.started_ns > self.timeout_ns
+
+    def add(self, coeffs: np.ndarray) -> None:
+        self.samples.append(np.atleast_2d(coeffs))
+        self.frames_used += 1
+
+    def coefficients(self) -> np.ndarray:
+        return np.vstack(self.samples) if self.samples else np.zeros((0, 0))
+
+
+def samples_per_frame(n_frames: int, max_samples: int = 50) -> int:
+    """Jittered samples per frame so n_frames frames give about max_samples samples."""
+    return max(1, math.ceil(max_samples / max(n_frames, 1)))
