@@ -55,3 +55,43 @@ class ManualClock:
             raise ValueError("dt_ns must be >= 0")
         with self._lock:
             self._t += int(dt_ns)
+
+
+class BusClock:
+    """The simulator's clock as heard on the bus (keys.SIM_CLOCK ticks): now_ns is the newest tick.
+
+    For services started with [runtime].clock = "sim": their stamps follow the simulated time
+    (in lockstep it runs faster or slower than the wall), while monotonic_ns stays the real
+    monotonic clock, so timers, rates and heartbeat safety keep working on wall time. now_ns is 0
+    until the first tick; a tick older than the newest is ignored (ticks never go back).
+    """
+
+    def __init__(self) -> None:
+        self._t = 0
+        self._ticks = 0
+        self._cond = threading.Condition()
+
+    def now_ns(self) -> int:
+        with self._cond:
+            return self._t
+
+    def monotonic_ns(self) -> int:
+        return time.monotonic_ns()
+
+    def set_ns(self, t_ns: int) -> None:
+        """A tick arrived (transport thread)."""
+        with self._cond:
+            if t_ns > self._t or self._ticks == 0:
+                self._t = int(t_ns)
+            self._ticks += 1
+            self._cond.notify_all()
+
+    @property
+    def ticks(self) -> int:
+        with self._cond:
+            return self._ticks
+
+    def wait_for_tick(self, timeout_s: float) -> bool:
+        """Block until the first tick (or timeout); True if one has arrived."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self._ticks > 0, timeout_s)

@@ -92,3 +92,7 @@ def topic_for_key(robot: str, key: str) -> Topic | None:
         if topic.suffix == suffix:
             return topic
     return None
+
+# Simulation only: the simulator's clock (common.clock.BusClock follows it when [runtime].clock = "sim").
+SIM_CLOCK = Topic("sim/clock", m.ClockTick)
+TOPICS = TOPICS + (SIM_CLOCK,)

@@ -373,3 +373,15 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     Health,
     GroundTruth,
 )
+
+
+class ClockTick(Message):
+    """Simulation only: the simulator's time, published on sim/clock at every world step.
+
+    Services started with [runtime].clock = "sim" stamp their outputs with the newest tick
+    (common.clock.BusClock); timers, rates and heartbeat safety stay on the monotonic clock.
+    Not in MESSAGE_TYPES (that tuple lists the robot's wire families; the lead may add it there).
+    """
+
+    kind: ClassVar[str] = "clock_tick"
+    stamp_ns: Stamp

@@ -11,6 +11,12 @@ SIGINT and SIGTERM stop it within a loop tick (<= 0.1 s) plus the shutdown (toke
 
 Handlers get `(service, message)`; time comes from `service.clock` (the runtime is the shell that
 reads the real clock; cores get it as an argument).
+
+Simulated time: with `[runtime].clock = "sim"` (RuntimeOptions.clock) a Service built without an
+explicit clock gets a `common.clock.BusClock`, and `start()` subscribes keys.SIM_CLOCK directly on
+the transport (not through a queue, so the tick is set before the sensor data published after it
+is handled): `service.now_ns()` and every stamp then follow the simulator. Timers, Health periods,
+the systemd watchdog and heartbeat safety stay on `time.monotonic` (wall time) in both modes.
 """
 from __future__ import annotations
 
@@ -25,7 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
 from common import keys
-from common.clock import Clock, SystemClock
+from common.clock import BusClock, Clock, SystemClock
 from common.codec import CodecError, decode, encode
 from common.keys import Topic
 from common.messages import Health, Message
@@ -71,12 +77,18 @@ class RuntimeOptions:
     command_queue_depth: int = 64
     command_block_s: float = 0.5
     reject_log_period_s: float = 5.0
+    clock: str = "system"  # "sim": stamps from the simulator's sim/clock ticks (BusClock)
 
     @classmethod
     def from_settings(cls, settings: Any) -> "RuntimeOptions":
         rt, lg = settings.runtime, settings.log
         return cls(rt.health_period_s, rt.sensor_queue_depth, rt.command_queue_depth,
-                   rt.command_block_s, lg.reject_log_period_s)
+                   rt.command_block_s, lg.reject_log_period_s, getattr(rt, "clock", "system"))
+
+
+def make_clock(options: "RuntimeOptions") -> Clock:
+    """The clock a service stamps with: SystemClock, or a BusClock when options.clock == "sim"."""
+    return BusClock() if options.clock == "sim" else SystemClock()
 
 
 class _Inbox:
@@ -131,8 +143,8 @@ class Service:
         self.spec = spec
         self.transport = transport
         self.robot = robot
-        self.clock: Clock = clock if clock is not None else SystemClock()
         self.options = options if options is not None else RuntimeOptions()
+        self.clock: Clock = clock if clock is not None else make_clock(self.options)
         self.notifier = notifier if notifier is not None else SystemdNotifier()
         self.name = spec.name
         self.health_key = keys.health_status(robot, spec.name)
@@ -338,6 +350,8 @@ class Service:
 
     def start(self) -> None:
         """Declare subscriptions, the liveliness token and the runtime timers (called by run())."""
+        if isinstance(self.clock, BusClock):
+            self._subs.append(follow_sim_clock(self.transport, self.robot, self.clock))
         for inbox in self._inboxes:
             self._subs.append(self.transport.subscribe(
                 inbox.key, lambda key, payload, _i=inbox: self._on_payload(_i, payload)))
@@ -397,6 +411,20 @@ class Service:
         log.info("service %s stopped in %.3f s; handled %s, rejected %s, dropped %s%s", self.name,
                  self.stopped_in_s, dict(self.handled), dict(self.rejected), self.dropped,
                  f", discarded queued {left}" if left else "")
+
+
+def follow_sim_clock(transport: Transport, robot: str, clock: BusClock) -> Subscription:
+    """Subscribe keys.SIM_CLOCK and set `clock` from every tick (on the transport thread)."""
+    key = keys.SIM_CLOCK.key(robot)
+
+    def on_tick(k: str, payload: bytes) -> None:
+        try:
+            clock.set_ns(decode(payload, keys.SIM_CLOCK.message, key=k).stamp_ns)
+        except CodecError as exc:
+            log.warning("bad sim clock tick on %s: %s", k, exc.reason)
+
+    log.info("stamping with the simulator's clock from %s", key)
+    return transport.subscribe(key, on_tick)
 
 
 def configure_logging(level: str = "INFO") -> None:

@@ -2,6 +2,11 @@
 
 A service's __main__ names its settings class, a build(settings, transport, args) -> Service and
 any extra arguments; this module does the rest the same way for all of them.
+
+With `[runtime].clock = "sim"` the service stamps with the simulator's clock: a Service built with
+RuntimeOptions.from_settings and no explicit clock already has a BusClock; one built with another
+clock gets it replaced here before it runs (build code should read `service.clock` lazily, not
+capture `clock.now_ns` of a SystemClock of its own).
 """
 from __future__ import annotations
 
@@ -9,6 +14,7 @@ import argparse
 import sys
 from typing import Callable
 
+from common.clock import BusClock
 from common.runtime import Service, configure_logging
 from common.settings import CONFIG_ENV, DEFAULT_CONFIG, SettingsError, load_settings
 from common.transport import TransportError, ZenohTransport
@@ -51,4 +57,6 @@ def run_service(parser: argparse.ArgumentParser, settings_cls: type,
         except StartupError as exc:
             print(f"{parser.prog}: {exc}", file=sys.stderr)
             return 2
+        if getattr(settings.runtime, "clock", "system") == "sim" and not isinstance(service.clock, BusClock):
+            service.clock = BusClock()  # Service.start() subscribes the sim clock for it
         return service.run()

@@ -67,6 +67,9 @@ class RuntimeSection(Section):
     command_block_s: float = Field(
         0.5, ge=0.0, le=10.0, description="how long a full command queue holds the transport thread "
                                          "before the command is dropped (and counted)")
+    clock: Literal["system", "sim"] = Field(
+        "system", description='stamps from the system clock, or "sim": from the simulator\'s sim/clock '
+                              'ticks (common.clock.BusClock; timers and heartbeats stay on wall time)')
 
 
 class LogSection(Section):
