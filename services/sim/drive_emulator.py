@@ -134,17 +134,22 @@ class DriveModel:
             self.fault_reason = reason
 
     # --- time ---------------------------------------------------------------------------------
-    def step(self, dt_s: float) -> None:
-        """Advance the drive by dt_s seconds: heartbeat watch, velocity ramp, encoder."""
-        if dt_s <= 0.0:
-            return
-        self.time_s += dt_s
-        if self._since_master_beat_s is not None:
-            self._since_master_beat_s += dt_s
+    def step(self, dt_s: float, watch_dt_s: float | None = None) -> None:
+        """Advance the drive by dt_s seconds: heartbeat watch, velocity ramp, encoder.
+
+        watch_dt_s (default dt_s) advances the master heartbeat watch alone: the lockstep simulator
+        passes wall time there, so a simulated second that takes longer or shorter than a real one
+        neither faults a live master nor hides a dead one."""
+        watch = dt_s if watch_dt_s is None else watch_dt_s
+        if self._since_master_beat_s is not None and watch > 0.0:
+            self._since_master_beat_s += watch
             if self.heartbeat_consumer_s > 0.0 and self._since_master_beat_s > self.heartbeat_consumer_s:
                 if self.state not in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
                     self.fault("master heartbeat lost")
                 self._since_master_beat_s = None  # re-armed by the next beat
+        if dt_s <= 0.0:
+            return
+        self.time_s += dt_s
         if self.state is DriveState.OPERATION_ENABLED and self.mode_of_operation == cia402.PROFILE_VELOCITY_MODE \
                 and not self.controlword & cia402.CW_HALT:
             target = max(-self.max_velocity_cps, min(self.max_velocity_cps, float(self.target_velocity_cps)))
@@ -232,11 +237,15 @@ class DriveEmulator:
             self._thread.start()
 
     # --- time -------------------------------------------------------------------------------
-    def step(self, dt_s: float) -> None:
+    def step(self, dt_s: float, wall_dt_s: float | None = None) -> None:
+        """Advance the drive by dt_s; heartbeat production and the master watch by wall_dt_s
+        (default dt_s; the lockstep simulator passes the wall time elapsed, and may pass dt_s=0
+        while it waits, to keep the heartbeats going without moving)."""
+        wall = dt_s if wall_dt_s is None else wall_dt_s
         with self._lock:
-            self.model.step(dt_s)
+            self.model.step(dt_s, wall)
             if self._heartbeat_period_s > 0.0 and self._heartbeat_enabled:
-                self._since_heartbeat_s += dt_s
+                self._since_heartbeat_s += wall
                 if self._since_heartbeat_s >= self._heartbeat_period_s:
                     self._since_heartbeat_s = 0.0
                     self._send(0x700 + self.node_id, bytes([self.node.nmt._state & 0x7F]))
