@@ -57,7 +57,10 @@ def write_config(tmp_path: Path, robot: str, listen: list[str], connect: list[st
     p = tmp_path / "base.toml"
     p.write_text(f'[robot]\nname = "{robot}"\n[zenoh]\nmode = "peer"\nlisten = {json.dumps(listen)}\n'
                  f'connect = {json.dumps(connect)}\nmulticast_scouting = false\n'
-                 f'[runtime]\nhealth_period_s = 0.2\nsensor_queue_depth = 16\n[log]\nlevel = "INFO"\n')
+                 f'[runtime]\nhealth_period_s = 0.2\nsensor_queue_depth = 16\n[log]\nlevel = "INFO"\n'
+                 # the synthetic legs are clean circles, like the simulator's: the paper rule finds
+                 # them, the learned preset (trained on real scans) does not; legs only, no hardware
+                 f'[base]\nleg_preset = "paper"\n[base.can]\nenabled = false\n[base.ptz]\nenabled = false\n')
     return p
 
 

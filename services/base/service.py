@@ -1,15 +1,19 @@
-"""The base service's composition root: settings, transport, leg detector, runtime.
+"""The base service of pc1: laser -> leg percepts, wheel drives over CAN, odometry, pan-tilt, following.
 
-Inputs: LaserScan on LASER_SCAN (from the laser driver or the simulator), or a recorded scan
-folder / CARMEN log replayed at the recorded rate and published on LASER_SCAN as a laser driver
-would. Output: one LegPercepts per scan, with processing_ns. A scan the detector refuses
-(ScanError) is skipped and counted in Health.rejected; it never stops the service.
+Inputs: LaserScan on LASER_SCAN (laser driver or simulator; or a recorded scan folder / CARMEN log
+replayed at the recorded rate and published on LASER_SCAN as a driver would), AnchorOfInterest
+(what to follow), PanTiltCommand (where to look). Outputs: LegPercepts per scan (processing_ns);
+Odometry from the wheel encoders at the SYNC rate, stamped with the SYNC; PanTiltState polled over
+VISCA (stamp: midpoint of inquiry and reply); VelocityCommand, the follow controller's output as
+sent to the drives. A scan the detector refuses (ScanError) is skipped and counted in
+Health.rejected; it never stops the service. Health.detail reports drives, camera and follow state;
+Health.state is "degraded" while the drives are faulted or not enabled, or the camera is silent.
 """
 from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator, Literal
 
 from pydantic import Field, ValidationError
 
@@ -17,9 +21,14 @@ from common import keys
 from common.clock import Clock, SystemClock
 from common.messages import LaserScan, LegPercepts
 from common.runtime import RuntimeOptions, Service, ServiceSpec
-from common.settings import Section, service_settings
+from common.settings import PROJECT_ROOT, Section, service_settings
 from common.transport import Transport
-from services.base.leg_detection import LegDetector, LegParams, ScanError
+from services.base.drive_link import CanSection, DriveLink
+from services.base.follow import FollowParams
+from services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES, LegDetector, LegParams, ScanError
+from services.base.leg_model_file import MODEL_PATH, make_detector
+from services.base.motion_control import MotionControl
+from services.base.pan_tilt_link import PanTiltLink, PtzSection
 from services.base.scan_file import ScanSet, read_scans
 
 log = logging.getLogger(__name__)
@@ -29,14 +38,33 @@ SERVICE_NAME = "base"
 class BaseSection(Section):
     """[base] in the settings file."""
 
-    legs: LegParams = Field(default_factory=LegParams, description="leg detector thresholds (paper 6.1)")
+    legs: LegParams = Field(default_factory=LegParams,
+                            description="leg detector thresholds (paper 6.1); keys set here override the preset's")
+    leg_preset: Literal[PRESET_NAMES] = Field(  # type: ignore[valid-type]
+        DEFAULT_PRESET, description="leg detector: 'paper' (the paper's rule) or 'learned' (shipped classifier)")
+    leg_model: Path = Field(MODEL_PATH, description="learned preset's model file (relative: to the project root)")
     replay_scans: Path | None = Field(None, description="scan folder or CARMEN .log to replay instead of a laser")
     replay_rate: float = Field(1.0, gt=0.0, le=1000.0, description="replay speed; 1.0 = as recorded")
     replay_loop: bool = False
     replay_restamp: bool = Field(True, description="stamp replayed scans with the current time, as a driver")
+    can: CanSection = Field(default_factory=CanSection, description="wheel drives (CANopen over python-can)")
+    ptz: PtzSection = Field(default_factory=PtzSection, description="pan-tilt camera (VISCA)")
+    follow: FollowParams = Field(default_factory=FollowParams, description="follow controller, obstacle avoidance")
+    follow_enabled: bool = Field(True, description="false: drives and odometry only, the robot never moves")
+    compensate_motion: bool = Field(True, description="move the target from its stamp to now by odometry")
+    interest_timeout_s: float = Field(0.5, gt=0.0, le=10.0, description="no anchor of interest this long: stop")
+    scan_timeout_s: float = Field(1.0, gt=0.0, le=10.0, description="no laser scan this long: stop")
+    watchdog_period_s: float = Field(0.05, gt=0.0, le=1.0, description="how often staleness is checked")
 
 
 BaseSettings = service_settings(SERVICE_NAME, BaseSection)
+
+
+def make_leg_detector(section: BaseSection) -> LegDetector:
+    """The configured preset, with the [base.legs] keys the file sets as overrides."""
+    overrides = {k: getattr(section.legs, k) for k in section.legs.model_fields_set}
+    model = section.leg_model if section.leg_model.is_absolute() else PROJECT_ROOT / section.leg_model
+    return make_detector(section.leg_preset, model, **overrides)
 
 
 class LegPerception:
@@ -120,14 +148,101 @@ class ScanReplay:
         return 0.1
 
 
+class BaseService(Service):
+    """The runtime Service plus the hardware links it starts with and closes after its loop."""
+
+    motion: MotionControl | None = None
+    drives: DriveLink | None = None
+    pan_tilt: PanTiltLink | None = None
+
+    def start(self) -> None:
+        super().start()
+        for link in (self.drives, self.pan_tilt):
+            if link is not None:
+                link.start()
+
+    def run(self, install_signals: bool = True) -> int:
+        try:
+            return super().run(install_signals)
+        finally:
+            if self.motion is not None:
+                self.motion.shutdown(self)
+            for link in (self.pan_tilt, self.drives):
+                if link is not None:
+                    link.close()
+
+    def refresh_health(self) -> None:
+        """Health.detail and state from the links (called by the watchdog tick)."""
+        parts = []
+        degraded = False
+        if self.drives is not None:
+            parts.append(f"drives {self.drives.status}")
+            if self.drives.last_fault:
+                parts.append(f"last drive fault: {self.drives.last_fault}")
+            degraded |= not self.drives.enabled
+        if self.pan_tilt is not None:
+            parts.append(f"ptz {self.pan_tilt.status}")
+            degraded |= self.pan_tilt.status != "ok"
+        if self.motion is not None:
+            parts.append(f"follow {self.motion.describe()}")
+        if parts:
+            self.detail = "; ".join(parts)
+        if self.state in ("running", "degraded"):
+            self.state = "degraded" if degraded else "running"
+
+
 def build_service(settings: BaseSettings, transport: Transport, clock: Clock | None = None,  # type: ignore[valid-type]
-                  replay: ScanReplay | None = None) -> Service:
-    """The base service's ServiceSpec on `transport` (leg perception; replay publishes scans too)."""
-    perception = LegPerception(LegDetector(settings.base.legs))  # type: ignore[attr-defined]
+                  replay: ScanReplay | None = None) -> BaseService:
+    """The base service on `transport`: leg perception, and (per settings) drives, pan-tilt, following."""
+    b: BaseSection = settings.base  # type: ignore[attr-defined]
+    clock = clock or SystemClock()
+    perception = LegPerception(make_leg_detector(b))
+    inputs: dict[Any, Any] = {}
     outputs = [keys.LEG_PERCEPTS] + ([keys.LASER_SCAN] if replay is not None else [])
-    spec = ServiceSpec(SERVICE_NAME, inputs={keys.LASER_SCAN: perception.on_scan}, outputs=outputs)
-    service = Service(spec, transport, settings.robot.name, clock=clock or SystemClock(),  # type: ignore[attr-defined]
-                      options=RuntimeOptions.from_settings(settings))
+    holder: dict[str, BaseService] = {}
+    drives = motion = pan_tilt = None
+    if b.can.enabled:
+        motion_ref: list[MotionControl] = []
+        drives = DriveLink(b.can, clock, on_fault=lambda n, r: motion_ref[0].on_fault(n, r))
+        motion = MotionControl(b.follow, drives, b.interest_timeout_s, b.scan_timeout_s, b.follow_enabled,
+                               b.compensate_motion)
+        motion_ref.append(motion)
+        inputs[keys.ANCHOR_OF_INTEREST] = motion.on_interest
+        outputs += [keys.ODOMETRY, keys.VELOCITY_COMMAND]
+    else:
+        log.warning("[base.can] enabled = false: no wheel drives, no odometry, no velocity output; the "
+                    "robot will not move (leg percepts only)")
+
+    def on_scan(service: Service, scan: LaserScan) -> None:
+        perception.on_scan(service, scan)
+        if motion is not None:
+            motion.on_scan(service, scan)
+
+    inputs[keys.LASER_SCAN] = on_scan
+    if b.ptz.enabled:
+        pan_tilt = PanTiltLink(b.ptz, clock, lambda st: holder["s"].publish(keys.PAN_TILT_STATE, st))
+        inputs[keys.PAN_TILT_COMMAND] = lambda service, cmd: pan_tilt.command(cmd)
+        outputs.append(keys.PAN_TILT_STATE)
+    else:
+        log.warning("[base.ptz] enabled = false: no pan-tilt camera; PanTiltCommands are not received")
+    spec = ServiceSpec(SERVICE_NAME, inputs=inputs, outputs=outputs)
+    service = BaseService(spec, transport, settings.robot.name, clock=clock,  # type: ignore[attr-defined]
+                          options=RuntimeOptions.from_settings(settings))
+    holder["s"] = service
+    service.drives, service.motion, service.pan_tilt = drives, motion, pan_tilt
+    if drives is not None and motion is not None:
+        def poll_odometry(s: Service) -> None:
+            odom = drives.poll_odometry()
+            if odom is not None:
+                motion.on_odometry(odom)
+                s.publish(keys.ODOMETRY, odom)
+        service.every(b.can.sync_period_s, poll_odometry, name="odometry")
+
+    def watchdog(s: Service) -> None:
+        if motion is not None:
+            motion.tick(s)
+        service.refresh_health()
+    service.every(b.watchdog_period_s, watchdog, name="motion-watchdog")
     if replay is not None:
         replay.start(service)
     return service

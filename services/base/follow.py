@@ -1,0 +1,277 @@
+"""Following the anchor of interest: a bearing/distance controller with laser obstacle avoidance.
+
+Pure (no clock, no IO): the target, the laser points, the previous command and the elapsed time come
+in as arguments. Each step chooses among candidate arcs (a small dynamic-window choice): every
+candidate angular velocity is scored by the heading to the target after a short horizon, by the
+free path along its arc (the swept circle of the robot footprint against the laser points, the
+followed person's own legs excluded) and by its closeness to the plain controller's wish. The
+speed along the chosen arc is scaled down within `slow_distance_m` of free path and is zero when
+the free path is shorter than `stop_distance_m`; the robot never reverses (the laser looks forward).
+Speed and acceleration limits are applied last; safety stops bypass the deceleration limit.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class FollowParams(BaseModel):
+    """[base.follow]: follow distance, gains, limits and the obstacle-avoidance geometry."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    follow_distance_m: float = Field(1.0, gt=0.0, le=5.0, description="distance kept to the person")
+    distance_deadband_m: float = Field(0.05, ge=0.0, description="no forward motion closer than this to the goal")
+    distance_gain_per_s: float = Field(0.8, gt=0.0, description="linear speed per metre of distance error")
+    bearing_gain_per_s: float = Field(1.5, gt=0.0, description="angular speed per radian of bearing")
+    bearing_deadband_rad: float = Field(0.03, ge=0.0)
+    turn_in_place_bearing_rad: float = Field(
+        1.0, gt=0.0, le=math.pi, description="linear speed falls linearly to zero at this bearing (turn first)")
+    max_linear_mps: float = Field(0.5, gt=0.0, le=2.0)
+    max_angular_radps: float = Field(1.2, gt=0.0, le=4.0)
+    max_linear_accel_mps2: float = Field(0.6, gt=0.0)
+    max_linear_decel_mps2: float = Field(1.2, gt=0.0, description="ordinary slowing; safety stops are immediate")
+    max_angular_accel_radps2: float = Field(3.0, gt=0.0)
+    robot_radius_m: float = Field(0.26, gt=0.0, description="footprint circle (simulated robot: 0.26 m)")
+    clearance_margin_m: float = Field(0.05, ge=0.0, description="added to the footprint for the swept corridor")
+    stop_distance_m: float = Field(0.25, ge=0.0, description="free path shorter than this: no forward motion")
+    slow_distance_m: float = Field(1.0, gt=0.0, description="free path shorter than this: slow down linearly")
+    lookahead_m: float = Field(2.5, gt=0.0, description="free path is evaluated up to this arc length")
+    horizon_s: float = Field(1.0, gt=0.0, description="time ahead at which the heading to the target is scored")
+    n_arcs: int = Field(21, ge=3, le=201, description="candidate angular velocities in [-max, +max]")
+    person_exclusion_radius_m: float = Field(
+        0.45, ge=0.0, description="laser points this close to the target are its legs, not obstacles")
+    laser_x_m: float = Field(0.10, description="laser ahead of the axle centre (simulated robot: 0.10 m)")
+    heading_weight: float = Field(1.0, ge=0.0)
+    clearance_weight: float = Field(0.6, ge=0.0)
+    smooth_weight: float = Field(0.3, ge=0.0)
+
+    @model_validator(mode="after")
+    def _zones(self) -> "FollowParams":
+        if self.stop_distance_m >= self.slow_distance_m:
+            raise ValueError("stop_distance_m must be below slow_distance_m")
+        return self
+
+    @property
+    def corridor_radius_m(self) -> float:
+        return self.robot_radius_m + self.clearance_margin_m
+
+
+@dataclass(frozen=True)
+class Target:
+    """The followed person relative to the robot now (REP 103: bearing CCW, 0 straight ahead)."""
+
+    bearing_rad: float
+    distance_m: float
+
+    @property
+    def xy(self) -> tuple[float, float]:
+        return self.distance_m * math.cos(self.bearing_rad), self.distance_m * math.sin(self.bearing_rad)
+
+
+@dataclass(frozen=True)
+class FollowCommand:
+    """One controller output, with why (for the record and Health)."""
+
+    linear_mps: float
+    angular_radps: float
+    reason: str  # "follow", "slow", "blocked", "at-distance", "no-target", "turn"
+    free_path_m: float = math.inf
+
+
+STOP = FollowCommand(0.0, 0.0, "no-target")
+SAFETY_REASONS = ("blocked", "slow", "no-target")
+
+
+def scan_points(ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float, range_max_m: float,
+                laser_x_m: float = 0.0) -> np.ndarray:
+    """(N, 2) obstacle points in the robot frame from one scan; no-return beams dropped."""
+    r = np.asarray(ranges_m, dtype=np.float64)
+    a = np.asarray(angles_rad, dtype=np.float64)
+    ok = np.isfinite(r) & (r > max(range_min_m, 1e-3)) & (r < range_max_m)
+    r, a = r[ok], a[ok]
+    return np.stack([r * np.cos(a) + laser_x_m, r * np.sin(a)], axis=1)
+
+
+def exclude_target(points: np.ndarray, target: Target | None, radius_m: float) -> np.ndarray:
+    """The points that are not the followed person's own legs."""
+    if target is None or radius_m <= 0 or len(points) == 0:
+        return points
+    tx, ty = target.xy
+    return points[np.hypot(points[:, 0] - tx, points[:, 1] - ty) > radius_m]
+
+
+def free_paths(points: np.ndarray, curvatures: np.ndarray, radius_m: float, horizon_m: float) -> np.ndarray:
+    """Arc length each forward arc (curvature 1/m, + left) can travel before the footprint circle of
+    radius_m touches a point, capped at horizon_m. A point already inside the footprint in the
+    front half blocks every arc; one in the rear half is ignored (moving forward leaves it)."""
+    k = np.atleast_1d(np.asarray(curvatures, dtype=np.float64))
+    out = np.full(k.shape, float(horizon_m))
+    if len(points) == 0:
+        return out
+    x, y = points[:, 0], points[:, 1]
+    inside = np.hypot(x, y) <= radius_m
+    if np.any(inside & (x > 0)):
+        return np.zeros(k.shape)
+    x, y = x[~inside], y[~inside]
+    r2 = radius_m * radius_m
+    for i, kappa in enumerate(k):
+        if abs(kappa) < 1e-3:  # straight
+            hit = (np.abs(y) < radius_m) & (x > 0)
+            if np.any(hit):
+                s = x[hit] - np.sqrt(r2 - y[hit] ** 2)
+                out[i] = min(out[i], float(np.min(s)))
+            continue
+        big_r = 1.0 / kappa
+        a = abs(big_r)
+        rho = np.hypot(x, y - big_r)
+        hit = np.abs(rho - a) < radius_m
+        if not np.any(hit):
+            continue
+        phi = np.arctan2(y[hit] - big_r, x[hit])
+        if big_r > 0:  # left turn: counter-clockwise about the centre, start at -pi/2
+            travelled = np.mod(phi + math.pi / 2, 2 * math.pi)
+        else:
+            travelled = np.mod(math.pi / 2 - phi, 2 * math.pi)
+        rh = rho[hit]
+        cos_d = np.clip((a * a + rh * rh - r2) / (2 * a * np.maximum(rh, 1e-9)), -1.0, 1.0)
+        s = (travelled - np.arccos(cos_d)) * a
+        s = s[s >= 0]
+        if len(s):
+            out[i] = min(out[i], float(np.min(s)))
+    return np.clip(out, 0.0, horizon_m)
+
+
+def _arc_pose(v: float, w: float, t: float) -> tuple[float, float, float]:
+    if abs(w) < 1e-9:
+        return v * t, 0.0, 0.0
+    th = w * t
+    return v / w * math.sin(th), v / w * (1 - math.cos(th)), th
+
+
+def _bearing_from(pose: tuple[float, float, float], tx: float, ty: float) -> float:
+    x, y, th = pose
+    b = math.atan2(ty - y, tx - x) - th
+    return math.atan2(math.sin(b), math.cos(b))
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else hi if v > hi else v
+
+
+def desired_twist(target: Target, p: FollowParams) -> tuple[float, float]:
+    """The plain controller: proportional on distance error and bearing, turning first when far off."""
+    b = target.bearing_rad
+    err = target.distance_m - p.follow_distance_m
+    v = p.distance_gain_per_s * err if err > p.distance_deadband_m else 0.0
+    v *= _clip(1.0 - abs(b) / p.turn_in_place_bearing_rad, 0.0, 1.0)
+    w = p.bearing_gain_per_s * b if abs(b) > p.bearing_deadband_rad else 0.0
+    return _clip(v, 0.0, p.max_linear_mps), _clip(w, -p.max_angular_radps, p.max_angular_radps)
+
+
+def choose_arc(target: Target, points: np.ndarray, p: FollowParams) -> FollowCommand:
+    """The best candidate arc toward the target among the obstacles (before acceleration limits)."""
+    v_des, w_des = desired_twist(target, p)
+    obstacles = exclude_target(points, target, p.person_exclusion_radius_m)
+    radius = p.corridor_radius_m
+    if v_des <= 0.0:
+        free = float(free_paths(obstacles, np.array([0.0]), radius, p.lookahead_m)[0])
+        return FollowCommand(0.0, w_des, "at-distance" if w_des == 0.0 else "turn", free)
+    ws = np.unique(np.append(np.linspace(-p.max_angular_radps, p.max_angular_radps, p.n_arcs), w_des))
+    free = free_paths(obstacles, ws / v_des, radius, p.lookahead_m)
+    tx, ty = target.xy
+    best: tuple[float, FollowCommand] | None = None
+    span = p.slow_distance_m - p.stop_distance_m
+    for w, f in zip(ws, free):
+        scale = _clip((f - p.stop_distance_m) / span, 0.0, 1.0)
+        # also never faster than what stops within the free path beyond the stop distance
+        v = min(v_des * scale, math.sqrt(2 * p.max_linear_decel_mps2 * max(f - p.stop_distance_m, 0.0)))
+        t = p.horizon_s if v <= 0 else min(p.horizon_s, f / max(v, 1e-9))
+        heading = 1.0 - abs(_bearing_from(_arc_pose(v, float(w), t), tx, ty)) / math.pi
+        clearance = min(f, p.lookahead_m) / p.lookahead_m
+        smooth = 1.0 - abs(float(w) - w_des) / (2 * p.max_angular_radps)
+        progress = v / p.max_linear_mps  # prefer arcs that let us move
+        score = (p.heading_weight * heading + p.clearance_weight * clearance + p.smooth_weight * smooth
+                 + 0.5 * progress)
+        reason = "follow" if scale >= 1.0 else "slow" if v > 0 else "blocked"
+        cmd = FollowCommand(v, float(w), reason, float(f))
+        if best is None or score > best[0] + 1e-12:
+            best = (score, cmd)
+    assert best is not None
+    return best[1]
+
+
+def limit(cmd: FollowCommand, prev_linear: float, prev_angular: float, dt_s: float,
+          p: FollowParams) -> FollowCommand:
+    """Speed and acceleration limits against the previous command; a blocked path stops at once."""
+    dt = _clip(dt_s, 0.0, 0.5)
+    v = _clip(cmd.linear_mps, 0.0, p.max_linear_mps)
+    w = _clip(cmd.angular_radps, -p.max_angular_radps, p.max_angular_radps)
+    if cmd.reason in SAFETY_REASONS:  # slowing for an obstacle or nobody to follow: at once
+        v = min(v, max(prev_linear + p.max_linear_accel_mps2 * dt, 0.0))
+    else:
+        v = _clip(v, prev_linear - p.max_linear_decel_mps2 * dt, prev_linear + p.max_linear_accel_mps2 * dt)
+        v = _clip(v, 0.0, p.max_linear_mps)
+    w = _clip(w, prev_angular - p.max_angular_accel_radps2 * dt, prev_angular + p.max_angular_accel_radps2 * dt)
+    return FollowCommand(v, w, cmd.reason, cmd.free_path_m)
+
+
+def follow_step(target: Target | None, points: np.ndarray, prev_linear: float, prev_angular: float,
+                dt_s: float, p: FollowParams) -> FollowCommand:
+    """One control step: no target -> stop; else the best arc, limited."""
+    if target is None:
+        return limit(STOP, prev_linear, prev_angular, dt_s, p)
+    return limit(choose_arc(target, points, p), prev_linear, prev_angular, dt_s, p)
+
+
+# ---------------------------------------------------------------- robot motion since the stamp
+
+
+class PoseHistory:
+    """Recent odometry poses (stamp_ns, x, y, yaw), to move a target seen at its stamp to now."""
+
+    def __init__(self, horizon_ns: int = 3_000_000_000):
+        self.horizon_ns = horizon_ns
+        self._poses: deque[tuple[int, float, float, float]] = deque()
+
+    def add(self, stamp_ns: int, x_m: float, y_m: float, yaw_rad: float) -> None:
+        if self._poses and stamp_ns <= self._poses[-1][0]:
+            return
+        self._poses.append((stamp_ns, x_m, y_m, yaw_rad))
+        while self._poses and self._poses[0][0] < stamp_ns - self.horizon_ns:
+            self._poses.popleft()
+
+    def latest(self) -> tuple[int, float, float, float] | None:
+        return self._poses[-1] if self._poses else None
+
+    def at(self, stamp_ns: int) -> tuple[float, float, float] | None:
+        """Pose at stamp_ns (linear interpolation; the ends are held); None if empty or too old."""
+        if not self._poses or stamp_ns < self._poses[0][0]:
+            return None
+        if stamp_ns >= self._poses[-1][0]:
+            return self._poses[-1][1:]
+        prev = self._poses[0]
+        for cur in self._poses:
+            if cur[0] >= stamp_ns:
+                f = (stamp_ns - prev[0]) / max(cur[0] - prev[0], 1)
+                dyaw = math.atan2(math.sin(cur[3] - prev[3]), math.cos(cur[3] - prev[3]))
+                return (prev[1] + f * (cur[1] - prev[1]), prev[2] + f * (cur[2] - prev[2]), prev[3] + f * dyaw)
+            prev = cur
+        return self._poses[-1][1:]
+
+
+def target_now(bearing_rad: float, distance_m: float, pose_then: tuple[float, float, float] | None,
+               pose_now: tuple[float, float, float] | None) -> Target:
+    """The target seen at pose_then (robot frame), expressed relative to the robot at pose_now."""
+    if pose_then is None or pose_now is None:
+        return Target(bearing_rad, distance_m)
+    x0, y0, th0 = pose_then
+    x1, y1, th1 = pose_now
+    lx, ly = distance_m * math.cos(bearing_rad), distance_m * math.sin(bearing_rad)
+    ox, oy = x0 + lx * math.cos(th0) - ly * math.sin(th0), y0 + lx * math.sin(th0) + ly * math.cos(th0)
+    dx, dy = ox - x1, oy - y1
+    rx, ry = dx * math.cos(th1) + dy * math.sin(th1), -dx * math.sin(th1) + dy * math.cos(th1)
+    return Target(math.atan2(ry, rx), math.hypot(rx, ry))

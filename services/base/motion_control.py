@@ -1,0 +1,156 @@
+"""The base service's follow behaviour and motion watchdog (shell around services/base/follow.py).
+
+Event-driven: a new AnchorOfInterest or LaserScan computes a command (follow.follow_step) that goes
+to the drives and, for the record, onto VELOCITY_COMMAND. A watchdog timer on the runtime clock
+stops the robot when no anchor of interest arrived for `interest_timeout_s`, when no scan arrived
+for `scan_timeout_s` (never drive blind), and when the drives report a fault (lost heartbeat or
+drive FAULT: WheelDrives has already quick-stopped them). The target is moved from its acquisition
+time to now with the odometry (PoseHistory), since the anchor is relative to the robot at its stamp.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+
+import numpy as np
+
+from common import keys
+from common.messages import AnchorOfInterest, LaserScan, Odometry, VelocityCommand
+from common.runtime import Service
+from services.base.drive_link import DriveLink
+from services.base.follow import FollowParams, PoseHistory, follow_step, scan_points, target_now
+
+log = logging.getLogger(__name__)
+
+
+class MotionControl:
+    """Handlers and the watchdog tick; all but on_fault run on the service loop thread."""
+
+    def __init__(self, params: FollowParams, drives: DriveLink, interest_timeout_s: float = 0.5,
+                 scan_timeout_s: float = 1.0, follow_enabled: bool = True, compensate_motion: bool = True):
+        self.params = params
+        self.drives = drives
+        self.interest_timeout_ns = int(interest_timeout_s * 1e9)
+        self.scan_timeout_ns = int(scan_timeout_s * 1e9)
+        self.follow_enabled = follow_enabled
+        self.compensate_motion = compensate_motion
+        self.history = PoseHistory()
+        self.interest: AnchorOfInterest | None = None
+        self.interest_mono_ns: int | None = None
+        self.points = np.zeros((0, 2))
+        self.scan_mono_ns: int | None = None
+        self.prev = (0.0, 0.0)
+        self.prev_mono_ns: int | None = None
+        self.reason = "idle"
+        self.stop_reason: str | None = "no anchor of interest yet"
+        self._published_stop: str | None = None
+        self._fault_lock = threading.Lock()
+        self._faults: list[str] = []
+        self.stops = 0
+
+    # ------------------------------------------------------------------ inputs
+    def on_interest(self, service: Service, msg: AnchorOfInterest) -> None:
+        self.interest = msg
+        self.interest_mono_ns = service.clock.monotonic_ns()
+        self._control(service)
+
+    def on_scan(self, service: Service, scan: LaserScan) -> None:
+        self.points = scan_points(scan.ranges_m, scan.angles_rad(), scan.range_min_m, scan.range_max_m,
+                                  self.params.laser_x_m)
+        self.scan_mono_ns = service.clock.monotonic_ns()
+        if self.interest is not None:
+            self._control(service)
+
+    def on_odometry(self, odom: Odometry) -> None:
+        self.history.add(odom.stamp_ns, odom.x_m, odom.y_m, odom.yaw_rad)
+
+    def on_fault(self, node_id: int, reason: str) -> None:
+        """WheelDrives' loop thread: remembered, acted on in the next tick (drives already stopped)."""
+        with self._fault_lock:
+            self._faults.append(f"node {node_id}: {reason}")
+
+    # ------------------------------------------------------------------ control
+    def _stale(self, service: Service) -> str | None:
+        now = service.clock.monotonic_ns()
+        if self.interest_mono_ns is None:
+            return "no anchor of interest yet"
+        age = now - self.interest_mono_ns
+        if age > self.interest_timeout_ns:
+            return f"no anchor of interest for {age * 1e-9:.2f} s"
+        if self.scan_mono_ns is None or now - self.scan_mono_ns > self.scan_timeout_ns:
+            return "no fresh laser scan"
+        return None
+
+    def _control(self, service: Service) -> None:
+        if not self.follow_enabled:
+            return
+        stale = self._stale(service)
+        if stale is not None:
+            self._stop(service, stale)
+            return
+        msg = self.interest
+        assert msg is not None
+        if msg.anchor_id is None:
+            self._stop(service, "searching" if msg.searching else "nobody to follow")
+            return
+        target = None
+        latest = self.history.latest()
+        if self.compensate_motion and latest is not None:
+            target = target_now(msg.bearing_rad, msg.distance_m, self.history.at(msg.stamp_ns), latest[1:])
+        else:
+            target = target_now(msg.bearing_rad, msg.distance_m, None, None)
+        now = service.clock.monotonic_ns()
+        dt = 0.0 if self.prev_mono_ns is None else (now - self.prev_mono_ns) * 1e-9
+        cmd = follow_step(target, self.points, self.prev[0], self.prev[1], dt, self.params)
+        self.reason = cmd.reason
+        if not self.drives.send(cmd.linear_mps, cmd.angular_radps):
+            self._stop(service, f"drives not enabled ({self.drives.status})", send=False)
+            return
+        self.prev, self.prev_mono_ns = (cmd.linear_mps, cmd.angular_radps), now
+        self.stop_reason = self._published_stop = None
+        service.publish(keys.VELOCITY_COMMAND, VelocityCommand(
+            stamp_ns=service.now_ns(), linear_mps=cmd.linear_mps, angular_radps=cmd.angular_radps,
+            source=f"follow:{cmd.reason} free={min(cmd.free_path_m, 99.0):.2f}m anchor={msg.anchor_id}"))
+
+    def _stop(self, service: Service, reason: str, send: bool = True) -> None:
+        """Zero velocity to the drives; VELOCITY_COMMAND zero once per stop reason."""
+        moving = self.prev != (0.0, 0.0)
+        self.prev, self.prev_mono_ns = (0.0, 0.0), service.clock.monotonic_ns()
+        self.stop_reason = reason
+        if send:
+            self.drives.send(0.0, 0.0)
+        if moving:
+            self.stops += 1
+            log.info("robot stopped: %s", reason)
+        if reason != self._published_stop:
+            self._published_stop = reason
+            service.publish(keys.VELOCITY_COMMAND, VelocityCommand(
+                stamp_ns=service.now_ns(), linear_mps=0.0, angular_radps=0.0, source=f"stop: {reason}"))
+
+    def tick(self, service: Service) -> None:
+        """Watchdog (every watchdog_period_s): faults, stale inputs; keeps a stopped robot at zero."""
+        with self._fault_lock:
+            faults, self._faults = self._faults, []
+        for fault in faults:
+            self._stop(service, f"drive fault ({fault})", send=False)  # already quick-stopped
+        if not self.follow_enabled:
+            return
+        stale = self._stale(service)
+        if stale is not None:
+            self._stop(service, stale)
+        elif self.stop_reason is not None and self.stop_reason.startswith("drive fault") and self.drives.enabled:
+            self.stop_reason = None  # re-enabled: the next event drives again, from zero
+
+    def shutdown(self, service: Service) -> None:
+        """Last word for the record: zero (the drive link then quick-stops and closes)."""
+        try:
+            self._stop(service, "base service stopping")
+        except Exception as exc:  # the transport may be closing
+            log.debug("final stop publish failed: %s", exc)
+
+    def describe(self) -> str:
+        if self.stop_reason is not None:
+            return f"stopped ({self.stop_reason})"
+        v, w = self.prev
+        return f"{self.reason} v={v:.2f} m/s w={w:.2f} rad/s"
+
