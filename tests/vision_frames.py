@@ -48,7 +48,8 @@ def synthetic_face() -> np.ndarray:
 
     space = load_face_model()["detect"]
     mean = np.clip(space.mean.reshape(FACE_H, FACE_W), 0, 255).astype(np.uint8)
-    frame = np.full((112, 92), int(np.median(mean)), np.uint8)
+    frame = np.full((112, 92), 45, np.uint8)                     # dark hair and background, as in ORL
+    cv2.ellipse(frame, (46, 66), (34, 46), 0, 0, 360, int(np.median(mean)), -1)
     frame[36:101, 18:74] = cv2.resize(mean, (56, 65), interpolation=cv2.INTER_LINEAR)
     return frame
 
