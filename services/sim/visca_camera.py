@@ -116,6 +116,7 @@ class ViscaCameraServer:
         self._sock.bind((host, port))
         self._sock.setblocking(False)
         self.host, self.port = self._sock.getsockname()
+        self.datagrams = 0  # VISCA over IP datagrams served (the lockstep sim waits on a camera only once used)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = None
@@ -140,6 +141,7 @@ class ViscaCameraServer:
             kind, sequence, payload = visca.decode_ip(datagram)
         except visca.ViscaError:
             return
+        self.datagrams += 1
         if kind == visca.IP_CONTROL:
             self._sock.sendto(visca.encode_ip(visca.IP_CONTROL_REPLY, sequence, b"\x01"), peer)
             return

@@ -1,0 +1,35 @@
+"""`anchorbot sim` / `python -m services.sim`: the simulated office, people, robot and its hardware."""
+from __future__ import annotations
+
+import sys
+
+from common.service_main import run_service, service_parser
+from services.sim.service import NAME, SimSettings, build
+
+
+def parser():
+    p = service_parser(
+        "anchorbot sim",
+        "The simulated world (paper 7): the office, P1..P5, the robot. Serves the robot's hardware on "
+        "the real wires: two CiA 402 wheel drives on the CAN bus ([sim].can_*; the robot moves from the "
+        "drives' wheel velocities), the pan-tilt camera over VISCA over IP ([sim].visca_host/port), and "
+        "publishes anchorbot/<robot>/sensor/laser/scan (4.6 Hz), sensor/camera/image (JPEG), sim/truth "
+        "and sim/clock. realtime: paced by the wall clock, stamps are wall time. lockstep: fixed steps "
+        "as fast as the services keep up (run them with [runtime].clock = \"sim\"), the same result "
+        "every run; see services/sim/service.py for what it waits for.")
+    p.add_argument("--setup", choices=("setup1", "setup2"), help="default [sim].setup")
+    p.add_argument("--seed", type=int, help="default [sim].seed")
+    p.add_argument("--mode", choices=("realtime", "lockstep"), help="default [sim].mode")
+    p.add_argument("--duration", dest="duration_s", type=float, metavar="S",
+                   help="stop after S simulated seconds (default [sim].duration_s, 0 = never)")
+    p.add_argument("--stop-when-done", action="store_true", default=None,
+                   help="stop once P1 has left through the door")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service(parser(), SimSettings, build, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

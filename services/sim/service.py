@@ -1,0 +1,459 @@
+"""The simulator service: runs the World and stands in for the robot's hardware on the real wires.
+
+What it serves: the two CiA 402 wheel drives on the CAN bus (DriveEmulator, stepped with the sim's
+dt; the robot moves from the drives' actual wheel velocities, so the base's odometry comes from
+encoders as on the robot), the pan-tilt camera over VISCA over IP (ViscaCameraServer polled with
+the sim's dt; its head angles are the renderer's), and on Zenoh LASER_SCAN (4.6 Hz), CAMERA_IMAGE
+(JPEG, stamped with the exposure's time), GROUND_TRUTH and the sim clock (SIM_CLOCK, every step).
+It publishes neither odometry nor pan-tilt state: the base service reads those from the hardware.
+
+Modes ([sim].mode):
+
+- "realtime": world steps of step_s paced by the wall clock; stamps are wall time (epoch = the
+  system clock at start + sim time), so the other services keep [runtime].clock = "system".
+- "lockstep": as fast as the services keep up, the same result on every run. Sim time starts at
+  lockstep_epoch_ns and advances in fixed steps of step_s; services run with [runtime].clock =
+  "sim". Every step publishes a ClockTick before any sensor data of that step. After publishing a
+  scan or an image stamped t, the sim does not step until (each only while its producer holds its
+  liveliness token, keys.liveliness):
+    scan  t: base's LEG_PERCEPTS with stamp >= t; anchoring's PERSON_ANCHORS with stamp >= t
+             (if base and anchoring are alive);
+    image t: vision's FACE_PERCEPTS with stamp >= t; anchoring's PERSON_ANCHORS with stamp >= t
+             (if vision and anchoring are alive);
+    then, for a scan (or an image that went through vision and anchoring), base's VELOCITY_COMMAND
+             with stamp >= t ("auto": once the base has sent one; "always"; "never"), and then both
+             drive emulators holding that command's wheel targets (v, omega -> wheel speeds clipped
+             together to max_wheel_speed_mps -> counts/s, +-1 count), unless a drive is not in
+             OPERATION ENABLED;
+    and if a PAN_TILT_COMMAND with stamp >= t has arrived by then and a VISCA client has talked to
+             the camera, until the camera's target is that command (+-1 unit).
+  Each wait gives up after lockstep_timeout_s of wall time (counted per kind in Health.detail and
+  logged), so a dead or slow service does not hang the sim. While waiting the drives' heartbeats and
+  the VISCA server keep running on wall time (CAN safety is wall-clock in both modes).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import replace
+from typing import Any, Literal
+
+import can
+import canopen
+import cv2
+from pydantic import Field, model_validator
+
+from common import keys
+from common import messages as m
+from common.cia402 import DriveState
+from common.codec import CodecError, decode
+from common.runtime import RuntimeOptions, Service, ServiceSpec
+from common.settings import Section, service_settings
+from common.transport import Transport, TransportClosedError
+from services.base import visca
+from services.sim import camera_geometry as cg
+from services.sim.drive_emulator import DriveEmulator
+from services.sim.laser_model import LaserParams
+from services.sim.robot_model import RobotParams, WheelCommand
+from services.sim.visca_camera import PanTiltDevice, ViscaCameraServer
+from services.sim.world import World, WorldConfig
+
+log = logging.getLogger(__name__)
+NAME = "sim"
+WAIT_KINDS = ("legs", "faces", "anchors", "velocity", "drives", "pan_tilt")
+
+
+class SimSection(Section):
+    """[sim] in the settings file. CAN and wheel values must match the base service's [base.can]."""
+
+    setup: Literal["setup1", "setup2"] = "setup1"
+    seed: int = Field(0, ge=0, description="draws P1's speed, gaze and route variation")
+    mode: Literal["realtime", "lockstep"] = "realtime"
+    step_s: float = Field(0.01, gt=0.0, le=0.05, description="world step (drives, robot, people, head)")
+    duration_s: float = Field(0.0, ge=0.0, description="simulated seconds to run; 0 = until stopped")
+    stop_when_done: bool = Field(False, description="stop once P1 has left through the door")
+    camera_width_px: int = 189
+    camera_height_px: int = 139
+    camera_rate_hz: float = Field(10.0, gt=0.0, le=30.0)
+    jpeg_quality: int = Field(90, ge=10, le=100)
+    laser_rate_hz: float = Field(4.6, gt=0.0, le=50.0)
+    truth_rate_hz: float = Field(10.0, gt=0.0, le=100.0)
+    can_interface: str = Field("udp_multicast", description="python-can interface (udp_multicast, virtual, socketcan)")
+    can_channel: str = Field("239.74.163.2", description="multicast group for udp_multicast")
+    can_port: int = Field(43113, ge=1, le=65535, description="UDP port (udp_multicast only)")
+    node_ids: tuple[int, int] = Field((1, 2), description="CANopen node ids of the left and right drive")
+    counts_per_rev: int = Field(4096, gt=0, description="encoder counts per wheel revolution")
+    wheel_radius_m: float = Field(0.0825, gt=0.0)
+    wheel_base_m: float = Field(0.33, gt=0.0)
+    max_wheel_speed_mps: float = Field(1.5, gt=0.0, description="the master's wheel-speed clip")
+    visca_host: str = "127.0.0.1"
+    visca_port: int = Field(visca.VISCA_IP_PORT, ge=0, le=65535, description="VISCA over IP UDP port; 0 = free")
+    lockstep_epoch_ns: int = Field(1_000_000_000_000_000_000, ge=0, description="sim time 0 in lockstep stamps")
+    lockstep_timeout_s: float = Field(2.0, gt=0.0, le=60.0, description="wall-clock limit of each wait")
+    lockstep_velocity: Literal["auto", "always", "never"] = "auto"
+    lockstep_start_services: list[str] = Field(
+        default_factory=list, description="lockstep: services whose liveliness token the sim waits for "
+                                          "before time 0 (with 'base', also for both drives enabled)")
+    lockstep_start_timeout_s: float = Field(30.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _resolution(self) -> "SimSection":
+        if (self.camera_width_px, self.camera_height_px) not in cg.RESOLUTIONS.values():
+            raise ValueError(f"camera {self.camera_width_px}x{self.camera_height_px} is not one of "
+                             f"{', '.join(cg.RESOLUTIONS)}")
+        return self
+
+
+SimSettings = service_settings(NAME, SimSection)
+
+
+def world_config(s: SimSection) -> WorldConfig:
+    """The world of the settings. The drives ramp the wheels, so the robot model's own acceleration
+    limits are lifted: the robot moves at the drives' mean wheel speed of each step."""
+    robot = replace(RobotParams(), wheel_radius_m=s.wheel_radius_m, wheel_base_m=s.wheel_base_m,
+                    max_wheel_mps=s.max_wheel_speed_mps, max_linear_mps=s.max_wheel_speed_mps,
+                    max_angular_radps=2.0 * s.max_wheel_speed_mps / s.wheel_base_m,
+                    max_linear_accel_mps2=1e6, max_angular_accel_radps2=1e6)
+    return WorldConfig(setup=s.setup, laser=replace(LaserParams(), rate_hz=s.laser_rate_hz),
+                       camera=cg.CameraParams(s.camera_width_px, s.camera_height_px), robot=robot)
+
+
+def expected_wheel_targets(cmd: m.VelocityCommand, s: SimSection) -> tuple[int, int]:
+    """The counts/s the base's master sends for cmd (services/base/wheel_drives.py's conversion)."""
+    half = 0.5 * s.wheel_base_m * cmd.angular_radps
+    left, right = cmd.linear_mps - half, cmd.linear_mps + half
+    peak = max(abs(left), abs(right))
+    if peak > s.max_wheel_speed_mps:
+        left, right = left * s.max_wheel_speed_mps / peak, right * s.max_wheel_speed_mps / peak
+    k = s.counts_per_rev / (2.0 * math.pi * s.wheel_radius_m)
+    return int(round(left * k)), int(round(right * k))
+
+
+class Downstream:
+    """What the lockstep gate hears from the services (transport threads): newest output stamps,
+    the last velocity and pan-tilt commands, and who holds a liveliness token."""
+
+    def __init__(self, transport: Transport, robot: str):
+        self.cond = threading.Condition()
+        self.alive: set[str] = set()
+        self.stamps: dict[str, int] = {"legs": -1, "faces": -1, "anchors": -1, "velocity": -1}
+        self.velocity: m.VelocityCommand | None = None
+        self.pan_tilt: m.PanTiltCommand | None = None
+        self.rejected = 0
+        self._subs = [transport.subscribe_liveliness(keys.liveliness_all(robot), self._on_alive)]
+        for name, topic in (("legs", keys.LEG_PERCEPTS), ("faces", keys.FACE_PERCEPTS),
+                            ("anchors", keys.PERSON_ANCHORS), ("velocity", keys.VELOCITY_COMMAND),
+                            ("pan_tilt", keys.PAN_TILT_COMMAND)):
+            self._subs.append(transport.subscribe(topic.key(robot),
+                                                  lambda k, p, n=name, t=topic: self._on(n, t, k, p)))
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        with self.cond:
+            (self.alive.add if alive else self.alive.discard)(key.rsplit("/", 1)[-1])
+            self.cond.notify_all()
+
+    def _on(self, name: str, topic: keys.Topic, key: str, payload: bytes) -> None:
+        try:
+            msg = decode(payload, topic.message, key=key)
+        except CodecError:
+            with self.cond:
+                self.rejected += 1
+            return
+        with self.cond:
+            if name == "pan_tilt":
+                self.pan_tilt = msg
+            else:
+                if name == "velocity":
+                    self.velocity = msg
+                self.stamps[name] = max(self.stamps[name], msg.stamp_ns)
+            self.cond.notify_all()
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.close()
+
+
+class Simulator:
+    """World + drives + camera server + the stepping loop (its own thread) of one run."""
+
+    def __init__(self, section: SimSection, service: Service, downstream: Downstream | None):
+        self.s = section
+        self.service = service
+        self.downstream = downstream
+        self.world = World(world_config(section), seed=section.seed)
+        kwargs: dict[str, Any] = {"port": section.can_port} if section.can_interface == "udp_multicast" else {}
+        self.bus = can.Bus(interface=section.can_interface, channel=section.can_channel, **kwargs)
+        self.network = canopen.Network(self.bus)
+        self.network.NOTIFIER_CYCLE = 0.1
+        self.network.connect()
+        self.drives = [DriveEmulator(self.network, n, start_thread=False) for n in section.node_ids]
+        self.camera = ViscaCameraServer(PanTiltDevice(), host=section.visca_host, port=section.visca_port,
+                                        start_thread=False)
+        self.metres_per_count = 2.0 * math.pi * section.wheel_radius_m / section.counts_per_rev
+        self.step_ns = int(round(section.step_s * 1e9))
+        self.epoch_ns = section.lockstep_epoch_ns if section.mode == "lockstep" else 0
+        self.timeouts = {k: 0 for k in WAIT_KINDS}
+        self.steps = 0
+        self.published = {"scan": 0, "image": 0, "truth": 0}
+        self.wall_s = 0.0
+        self._wall_last = time.monotonic()
+        self._last_timeout_log = 0.0
+        self._next = {"scan": 0, "image": 0, "truth": 0}
+        self._periods = {"scan": 1e9 / section.laser_rate_hz, "image": 1e9 / section.camera_rate_hz,
+                         "truth": 1e9 / section.truth_rate_hz}
+        self._counts = {"scan": 0, "image": 0, "truth": 0}
+        self._image_seq = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sim-loop")
+        self.finished = threading.Event()
+        log.info("sim %s, %s, seed %d: CAN %s %s:%s nodes %s, VISCA udp %s:%d, camera %dx%d at %.1f Hz",
+                 section.mode, section.setup, section.seed, section.can_interface, section.can_channel,
+                 section.can_port, section.node_ids, self.camera.host, self.camera.port,
+                 section.camera_width_px, section.camera_height_px, section.camera_rate_hz)
+
+    # ------------------------------------------------------------------ time
+    def stamp(self) -> int:
+        return self.epoch_ns + self.world.time_ns
+
+    def _wall_dt(self) -> float:
+        now = time.monotonic()
+        dt, self._wall_last = now - self._wall_last, now
+        return dt
+
+    def keepalive(self) -> None:
+        """Heartbeats and VISCA on wall time without moving the world (lockstep waits)."""
+        wall = self._wall_dt()
+        for d in self.drives:
+            d.step(0.0, wall)
+        self.camera.poll(0.0)
+
+    def step(self) -> None:
+        """One world step: drives ramp and count, the robot moves at their mean wheel speeds, the
+        head moves at its VISCA speed, people walk."""
+        dt = self.s.step_s
+        wall = self._wall_dt() if self.s.mode == "lockstep" else dt
+        p0 = [d.model.position_counts for d in self.drives]
+        for d in self.drives:
+            d.step(dt, wall)
+        left, right = ((d.model.position_counts - p) * self.metres_per_count / dt for d, p in zip(self.drives, p0))
+        self.camera.poll(dt)
+        dev, lim = self.camera.device, self.world.config.pan_tilt
+        pan = min(max(dev.pan_rad, lim.pan_min_rad), lim.pan_max_rad)
+        tilt = min(max(dev.tilt_rad, lim.tilt_min_rad), lim.tilt_max_rad)
+        self.world.pan_tilt = cg.PanTilt(pan, tilt, pan, tilt)
+        self.world.step(dt, WheelCommand(left, right))
+        self.steps += 1
+
+    # ------------------------------------------------------------------ sensors
+    def _due(self, what: str) -> bool:
+        if self.world.time_ns + self.step_ns // 2 < self._next[what]:
+            return False
+        self._counts[what] += 1
+        self._next[what] = int(round(self._counts[what] * self._periods[what]))
+        return True
+
+    def events(self) -> None:
+        svc, stamp = self.service, self.stamp()
+        svc.publish(keys.SIM_CLOCK, m.ClockTick(stamp_ns=stamp))
+        if self._due("truth"):
+            svc.publish(keys.GROUND_TRUTH, self.world.truth(stamp))
+            self.published["truth"] += 1
+        if self._due("scan"):
+            svc.publish(keys.LASER_SCAN, self.world.scan(stamp))
+            self.published["scan"] += 1
+            self.gate("scan", stamp)
+        if self._due("image"):
+            frame = self.world.render(stamp)
+            ok, jpeg = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, self.s.jpeg_quality])
+            if ok:
+                svc.publish(keys.CAMERA_IMAGE, m.CameraImage(
+                    stamp_ns=stamp, seq=self._image_seq, width_px=frame.shape[1], height_px=frame.shape[0],
+                    jpeg=jpeg.tobytes()))
+                self._image_seq += 1
+                self.published["image"] += 1
+                self.gate("image", stamp)
+
+    # ------------------------------------------------------------------ lockstep
+    def _wait(self, kind: str, pred) -> bool:
+        """Wait (keeping heartbeats alive) until pred() or lockstep_timeout_s of wall time."""
+        ds = self.downstream
+        deadline = time.monotonic() + self.s.lockstep_timeout_s
+        while True:
+            with ds.cond:
+                if pred():
+                    return True
+                left = deadline - time.monotonic()
+                if left <= 0 or self._stop.is_set() or self.service.stopping:
+                    break
+                ds.cond.wait(min(left, 0.002))
+            self.keepalive()
+        if not (self._stop.is_set() or self.service.stopping):
+            self.timeouts[kind] += 1
+            now = time.monotonic()
+            if now - self._last_timeout_log > 5.0:
+                self._last_timeout_log = now
+                log.warning("lockstep: no %s output at sim %.3f s within %.1f s (timeouts so far %s)", kind,
+                            self.world.time_ns / 1e9, self.s.lockstep_timeout_s,
+                            {k: v for k, v in self.timeouts.items() if v})
+        return False
+
+    def gate(self, event: str, stamp: int) -> None:
+        """The lockstep protocol of the module docstring for one scan or image stamped `stamp`."""
+        if self.s.mode != "lockstep" or self.downstream is None:
+            return
+        ds = self.downstream
+        with ds.cond:
+            alive = set(ds.alive)
+        producer = "base" if event == "scan" else "vision"
+        kind = "legs" if event == "scan" else "faces"
+        if producer not in alive:
+            return
+        self._wait(kind, lambda: ds.stamps[kind] >= stamp)
+        if "anchoring" not in alive:
+            return
+        self._wait("anchors", lambda: ds.stamps["anchors"] >= stamp)
+        if "base" in alive:
+            policy = self.s.lockstep_velocity
+            if policy == "always" or (policy == "auto" and ds.velocity is not None):
+                if self._wait("velocity", lambda: ds.stamps["velocity"] >= stamp):
+                    self._wait("drives", self._drives_hold_command)
+        cmd = ds.pan_tilt
+        if cmd is not None and cmd.stamp_ns >= stamp and self.camera_clients() > 0:
+            u = self.camera.device.units
+            want = (u.pan_to_units(cmd.pan_rad), u.tilt_to_units(cmd.tilt_rad))
+            self._wait("pan_tilt", lambda: self._camera_target_is(want))
+
+    def _drives_hold_command(self) -> bool:
+        cmd = self.downstream.velocity
+        if cmd is None:
+            return True
+        if any(d.model.state is not DriveState.OPERATION_ENABLED for d in self.drives):
+            return True
+        want = expected_wheel_targets(cmd, self.s)
+        return all(abs(d.model.target_velocity_cps - w) <= 1 for d, w in zip(self.drives, want))
+
+    def _camera_target_is(self, want: tuple[int, int]) -> bool:
+        self.camera.poll(0.0)  # serve the base's VISCA datagram if it is there
+        dev = self.camera.device
+        target = dev._target if dev._target is not None else (dev.pan_units, dev.tilt_units)
+        return abs(target[0] - want[0]) <= 1 and abs(target[1] - want[1]) <= 1
+
+    def camera_clients(self) -> int:
+        return getattr(self.camera, "datagrams", 0)
+
+    def wait_for_start(self) -> None:
+        """Lockstep: hold time 0 until the listed services are alive (and, with base, the drives enabled)."""
+        wanted = set(self.s.lockstep_start_services)
+        if self.s.mode != "lockstep" or not wanted or self.downstream is None:
+            return
+        ds = self.downstream
+        deadline = time.monotonic() + self.s.lockstep_start_timeout_s
+        log.info("lockstep: waiting for %s before time 0", sorted(wanted))
+        while time.monotonic() < deadline and not self.service.stopping:
+            with ds.cond:
+                ready = wanted <= ds.alive
+            if ready and ("base" not in wanted or all(d.model.state is DriveState.OPERATION_ENABLED
+                                                      for d in self.drives)):
+                log.info("lockstep: %s alive, starting", sorted(wanted))
+                return
+            self.keepalive()
+            time.sleep(0.002)
+        log.warning("lockstep: %s not all alive after %.0f s; starting anyway (alive: %s)", sorted(wanted),
+                    self.s.lockstep_start_timeout_s, sorted(ds.alive))
+
+    # ------------------------------------------------------------------ loop
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        s = self.s
+        try:
+            self.wait_for_start()
+            if s.mode == "realtime":
+                self.epoch_ns = time.time_ns()
+            t0 = time.monotonic()
+            self._wall_last = t0
+            next_report = t0 + 1.0
+            pace0, k = t0, 0
+            while not (self._stop.is_set() or self.service.stopping):
+                self.events()
+                if s.duration_s and self.world.time_ns >= s.duration_s * 1e9:
+                    log.info("sim: duration %.1f s reached", s.duration_s)
+                    break
+                if s.stop_when_done and self.world.done:
+                    log.info("sim: P1 has left through the door")
+                    break
+                self.step()
+                now = time.monotonic()
+                if s.mode == "realtime":
+                    k += 1
+                    delay = pace0 + k * s.step_s - now
+                    if delay > 0:
+                        time.sleep(delay)
+                    elif delay < -0.5:  # far behind (machine loaded): do not burst to catch up
+                        pace0, k = now, 0
+                if now >= next_report:
+                    next_report = now + 1.0
+                    self.wall_s = now - t0
+                    self.service.detail = self.summary()
+            self.wall_s = time.monotonic() - t0
+            self.service.detail = self.summary()
+            log.info("sim finished: %s", self.summary())
+        except TransportClosedError:
+            pass
+        except Exception:
+            log.exception("sim loop failed")
+            self.service.errors += 1
+        finally:
+            self.finished.set()
+            self.service.stop()
+
+    def summary(self) -> str:
+        rate = self.steps / self.wall_s if self.wall_s > 0 else 0.0
+        t = {k: v for k, v in self.timeouts.items() if v}
+        return (f"sim {self.world.time_ns / 1e9:.2f} s, {self.steps} steps in {self.wall_s:.2f} s wall "
+                f"({rate:.0f} steps/s), scans {self.published['scan']}, images {self.published['image']}, "
+                f"P1 {self.world.guide_state}, lockstep timeouts {t or 0}")
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(5.0)
+        if self.downstream is not None:
+            self.downstream.close()
+        for d in self.drives:
+            d.close()
+        self.camera.close()
+        if self.network.notifier is not None:
+            self.network.notifier.stop(2.0)
+        self.bus.shutdown()
+
+
+class SimService(Service):
+    """The runtime Service of the sim: starts the loop thread once running, closes the hardware after."""
+
+    simulator: Simulator
+
+    def run(self, install_signals: bool = True) -> int:
+        self.after(0.0, lambda s: self.simulator.start(), name="sim-start")
+        try:
+            return super().run(install_signals)
+        finally:
+            self.simulator.close()
+
+
+def build(settings, transport: Transport, args=None) -> SimService:
+    """Composition: settings (with --setup/--seed/--mode/--duration overrides) -> world, drives, camera."""
+    section: SimSection = settings.sim
+    overrides = {k: v for k, v in vars(args or object()).items()
+                 if k in ("setup", "seed", "mode", "duration_s", "stop_when_done") and v is not None}
+    if overrides:
+        section = SimSection(**{**section.model_dump(), **overrides})
+    spec = ServiceSpec(NAME, inputs={}, outputs=[keys.SIM_CLOCK, keys.LASER_SCAN, keys.CAMERA_IMAGE,
+                                                 keys.GROUND_TRUTH])
+    service = SimService(spec, transport, settings.robot.name, options=RuntimeOptions.from_settings(settings))
+    downstream = Downstream(transport, settings.robot.name) if section.mode == "lockstep" else None
+    service.simulator = Simulator(section, service, downstream)
+    return service
