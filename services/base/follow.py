@@ -7,7 +7,7 @@ free path along its arc (the swept circle of the robot footprint against the las
 followed person's own legs excluded) and by its closeness to the plain controller's wish. The
 speed along the chosen arc is scaled down within `slow_distance_m` of free path and is zero when
 the free path is shorter than `stop_distance_m`; the robot never reverses (the laser looks forward).
-Speed and acceleration limits are applied last; safety stops bypass the deceleration limit.
+Speed and acceleration limits are applied last, scaling the command along the chosen arc.
 """
 from __future__ import annotations
 
@@ -33,7 +33,8 @@ class FollowParams(BaseModel):
     max_linear_mps: float = Field(0.5, gt=0.0, le=2.0)
     max_angular_radps: float = Field(1.2, gt=0.0, le=4.0)
     max_linear_accel_mps2: float = Field(0.6, gt=0.0)
-    max_linear_decel_mps2: float = Field(1.2, gt=0.0, description="ordinary slowing; safety stops are immediate")
+    max_linear_decel_mps2: float = Field(
+        1.2, gt=0.0, description="braking assumed when capping the speed to stop within the free path")
     max_angular_accel_radps2: float = Field(3.0, gt=0.0)
     robot_radius_m: float = Field(0.26, gt=0.0, description="footprint circle (simulated robot: 0.26 m)")
     clearance_margin_m: float = Field(0.05, ge=0.0, description="added to the footprint for the swept corridor")
@@ -83,7 +84,6 @@ class FollowCommand:
 
 
 STOP = FollowCommand(0.0, 0.0, "no-target")
-SAFETY_REASONS = ("blocked", "slow", "no-target")
 
 
 def scan_points(ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float, range_max_m: float,
@@ -104,21 +104,37 @@ def exclude_target(points: np.ndarray, target: Target | None, radius_m: float) -
     return points[np.hypot(points[:, 0] - tx, points[:, 1] - ty) > radius_m]
 
 
-def free_paths(points: np.ndarray, curvatures: np.ndarray, radius_m: float, horizon_m: float) -> np.ndarray:
-    """Arc length each forward arc (curvature 1/m, + left) can travel before the footprint circle of
-    radius_m touches a point, capped at horizon_m. A point already inside the footprint in the
-    front half blocks every arc; one in the rear half is ignored (moving forward leaves it)."""
+def free_paths(points: np.ndarray, curvatures: np.ndarray, radius_m: float, horizon_m: float,
+               contact_radius_m: float | None = None) -> np.ndarray:
+    """Arc length each forward arc (curvature 1/m, + left) can travel before the corridor circle of
+    radius_m touches a point, capped at horizon_m. A point within contact_radius_m (the bare
+    footprint; default radius_m) blocks every arc; a point already within the corridor margin
+    blocks the arcs that bring the robot closer to it and not those leading away."""
     k = np.atleast_1d(np.asarray(curvatures, dtype=np.float64))
     out = np.full(k.shape, float(horizon_m))
     if len(points) == 0:
         return out
+    contact = radius_m if contact_radius_m is None else min(contact_radius_m, radius_m)
     x, y = points[:, 0], points[:, 1]
-    inside = np.hypot(x, y) <= radius_m
-    if np.any(inside & (x > 0)):
+    dist = np.hypot(x, y)
+    if np.any(dist <= contact):
         return np.zeros(k.shape)
-    x, y = x[~inside], y[~inside]
+    band = dist <= radius_m
+    if np.any(band):
+        bx, by, bd = x[band], y[band], dist[band]
+        step_m = 0.02
+        for i, kappa in enumerate(k):
+            if abs(kappa) < 1e-9:
+                px, py = step_m, 0.0
+            else:
+                px, py = math.sin(kappa * step_m) / kappa, (1 - math.cos(kappa * step_m)) / kappa
+            if np.any(np.hypot(bx - px, by - py) < bd):
+                out[i] = 0.0
+        x, y = x[~band], y[~band]
     r2 = radius_m * radius_m
     for i, kappa in enumerate(k):
+        if out[i] == 0.0:
+            continue
         if abs(kappa) < 1e-3:  # straight
             hit = (np.abs(y) < radius_m) & (x > 0)
             if np.any(hit):
@@ -178,10 +194,10 @@ def choose_arc(target: Target, points: np.ndarray, p: FollowParams) -> FollowCom
     obstacles = exclude_target(points, target, p.person_exclusion_radius_m)
     radius = p.corridor_radius_m
     if v_des <= 0.0:
-        free = float(free_paths(obstacles, np.array([0.0]), radius, p.lookahead_m)[0])
+        free = float(free_paths(obstacles, np.array([0.0]), radius, p.lookahead_m, p.robot_radius_m)[0])
         return FollowCommand(0.0, w_des, "at-distance" if w_des == 0.0 else "turn", free)
     ws = np.unique(np.append(np.linspace(-p.max_angular_radps, p.max_angular_radps, p.n_arcs), w_des))
-    free = free_paths(obstacles, ws / v_des, radius, p.lookahead_m)
+    free = free_paths(obstacles, ws / v_des, radius, p.lookahead_m, p.robot_radius_m)
     tx, ty = target.xy
     best: tuple[float, FollowCommand] | None = None
     span = p.slow_distance_m - p.stop_distance_m
@@ -206,17 +222,33 @@ def choose_arc(target: Target, points: np.ndarray, p: FollowParams) -> FollowCom
 
 def limit(cmd: FollowCommand, prev_linear: float, prev_angular: float, dt_s: float,
           p: FollowParams) -> FollowCommand:
-    """Speed and acceleration limits against the previous command; a blocked path stops at once."""
+    """Speed and acceleration limits against the previous command, keeping the chosen arc.
+
+    The command is scaled along its own curvature (v and w together) until the linear and angular
+    acceleration limits hold, so the robot drives the arc whose free path was checked; if no
+    forward speed fits (the previous turn was the other way), it turns in place (always collision
+    free for a circular footprint). Slowing down is never limited: the drives ramp it themselves.
+    """
     dt = _clip(dt_s, 0.0, 0.5)
     v = _clip(cmd.linear_mps, 0.0, p.max_linear_mps)
     w = _clip(cmd.angular_radps, -p.max_angular_radps, p.max_angular_radps)
-    if cmd.reason in SAFETY_REASONS:  # slowing for an obstacle or nobody to follow: at once
-        v = min(v, max(prev_linear + p.max_linear_accel_mps2 * dt, 0.0))
-    else:
-        v = _clip(v, prev_linear - p.max_linear_decel_mps2 * dt, prev_linear + p.max_linear_accel_mps2 * dt)
-        v = _clip(v, 0.0, p.max_linear_mps)
-    w = _clip(w, prev_angular - p.max_angular_accel_radps2 * dt, prev_angular + p.max_angular_accel_radps2 * dt)
-    return FollowCommand(v, w, cmd.reason, cmd.free_path_m)
+    dw = p.max_angular_accel_radps2 * dt
+    if v > 0.0:
+        hi = 1.0
+        v_cap = max(prev_linear, 0.0) + p.max_linear_accel_mps2 * dt
+        if v > v_cap:
+            hi = v_cap / v
+        lo = 0.0
+        if w != 0.0:
+            a, b = (prev_angular - dw) / w, (prev_angular + dw) / w
+            lo, hi = max(lo, min(a, b)), min(hi, max(a, b))
+        elif abs(prev_angular) > dw:
+            hi = 0.0  # cannot stop turning in one step: do not drive straight yet
+        if hi > 0.0 and lo <= hi:
+            return FollowCommand(v * hi, w * hi, cmd.reason, cmd.free_path_m)
+        v = 0.0
+    return FollowCommand(0.0, _clip(w, prev_angular - dw, prev_angular + dw),
+                         cmd.reason if v > 0 or cmd.linear_mps == 0.0 else "turn", cmd.free_path_m)
 
 
 def follow_step(target: Target | None, points: np.ndarray, prev_linear: float, prev_angular: float,
