@@ -1,0 +1,156 @@
+"""Helpers for the sim service tests: free ports, per-test CAN bus, config files, subprocesses, and a
+stand-in for the base service (`python -m tests.sim_harness base CONFIG`) that plays its lockstep
+role until the real base has its CANopen master and follow behaviour: leg percepts of each scan
+(the real detector), a VelocityCommand per scan (a fixed pattern of the scan's seq, stamped with
+the scan's stamp) sent to the drives over CAN by services/base/wheel_drives.py's WheelDrives.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        return s.getsockname()[1]
+
+
+def can_channel() -> dict:
+    """A unique udp_multicast bus (the port keeps parallel tests apart)."""
+    return {"interface": "udp_multicast", "channel": f"239.74.{random.randint(0, 255)}.{random.randint(1, 254)}",
+            "port": free_udp_port()}
+
+
+def write_config(path: Path, robot: str, listen: list[str], connect: list[str], can: dict, sim: dict | None = None,
+                 extra: str = "") -> Path:
+    sim = dict(sim or {})
+    lines = [f'[robot]\nname = "{robot}"', f'[zenoh]\nmode = "peer"\nlisten = {json.dumps(listen)}\n'
+             f'connect = {json.dumps(connect)}\nmulticast_scouting = false',
+             '[runtime]\nhealth_period_s = 0.5\nsensor_queue_depth = 16', '[log]\nlevel = "INFO"']
+    sim.setdefault("can_interface", can["interface"])
+    sim.setdefault("can_channel", can["channel"])
+    sim.setdefault("can_port", can["port"])
+    lines.append("[sim]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in sim.items()))
+    path.write_text("\n".join(lines) + "\n" + extra)
+    return path
+
+
+def spawn(args: list[str], log_path: Path, env: dict | None = None) -> subprocess.Popen:
+    out = open(log_path, "wb")
+    return subprocess.Popen([sys.executable, *args], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT,
+                            env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})})
+
+
+def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+class Inbox:
+    """Decoded messages of one key, collected on the transport thread."""
+
+    def __init__(self):
+        self.items = []
+        self.cond = threading.Condition()
+
+    def add(self, x):
+        with self.cond:
+            self.items.append(x)
+            self.cond.notify_all()
+
+    def wait(self, pred, timeout=10.0) -> bool:
+        with self.cond:
+            return self.cond.wait_for(lambda: pred(self.items), timeout)
+
+    def snapshot(self) -> list:
+        with self.cond:
+            return list(self.items)
+
+
+def subscribe(transport, topic, robot: str) -> Inbox:
+    from common.codec import decode
+    inbox = Inbox()
+    transport.subscribe(topic.key(robot), lambda k, p: inbox.add(decode(p, topic.message, key=k)))
+    return inbox
+
+
+# ---------------------------------------------------------------- the base stand-in
+
+WHEEL = dict(wheel_radius_m=0.0825, wheel_base_m=0.33, counts_per_rev=4096)  # [sim] defaults
+
+
+def velocity_pattern(seq: int) -> tuple[float, float]:
+    """The stand-in's deterministic command for scan `seq` (still for two scans, then a slow S)."""
+    if seq < 2:
+        return 0.0, 0.0
+    return 0.15, 0.4 * math.sin(0.5 * seq)
+
+
+def _standin_main(config: str) -> int:
+    import can
+
+    from common import keys
+    from common.messages import LaserScan, LegPercepts, VelocityCommand
+    from common.runtime import RuntimeOptions, Service, ServiceSpec, configure_logging
+    from common.settings import load_settings
+    from common.transport import ZenohTransport
+    from services.base.leg_detection import LegDetector
+    from services.base.wheel_drives import WheelDrives
+    from services.sim.service import SimSettings
+
+    settings = load_settings(SimSettings, config)
+    configure_logging("INFO")
+    s = settings.sim
+    bus = can.Bus(interface=s.can_interface, channel=s.can_channel, port=s.can_port)
+    drives = WheelDrives(bus, tuple(s.node_ids), **WHEEL)
+    drives.enable(timeout_s=10.0)
+    detector = LegDetector()
+
+    def on_scan(service: Service, scan: LaserScan) -> None:
+        service.publish(keys.LEG_PERCEPTS, LegPercepts(stamp_ns=scan.stamp_ns, scan_seq=scan.seq,
+                                                       percepts=detector.detect(scan)))
+        v, w = velocity_pattern(scan.seq)
+        drives.set_velocity(v, w)  # the CAN frames go out before the command is announced
+        service.publish(keys.VELOCITY_COMMAND, VelocityCommand(stamp_ns=scan.stamp_ns, linear_mps=v,
+                                                               angular_radps=w, source="standin"))
+
+    spec = ServiceSpec("base", inputs={keys.LASER_SCAN: on_scan},
+                       outputs=[keys.LEG_PERCEPTS, keys.VELOCITY_COMMAND])
+    with ZenohTransport.from_settings(settings.zenoh) as transport:
+        service = Service(spec, transport, settings.robot.name, options=RuntimeOptions.from_settings(settings))
+        try:
+            return service.run()
+        finally:
+            drives.close()
+            bus.shutdown()
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "base":
+        sys.exit(_standin_main(sys.argv[2]))
+    print("usage: python -m tests.sim_harness base CONFIG", file=sys.stderr)
+    sys.exit(2)
