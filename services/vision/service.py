@@ -37,7 +37,7 @@ from services.vision.enrolment import EnrolmentSession, choose_face, identity_sa
 from services.vision.face_attributes import CameraModel
 from services.vision.face_model_file import SHIPPED_MODEL, load_face_model, load_skin_prior
 from services.vision.face_pipeline import BadFrame, FaceDetection, FacePipeline, PipelineConfig
-from services.vision.identification import FaceIdentifier
+from services.vision.identification import UNKNOWN, FaceIdentifier
 from services.vision.identity_store import load_identities, save_identities
 from services.vision.pan_tilt_history import PanTiltHistory
 from services.vision.skin_model import SkinSegmenter
@@ -199,6 +199,9 @@ class VisionService:
         self.anchor_bearings = {a.anchor_id: a.bearing_rad for a in msg.anchors}
 
     def on_enrol(self, service: Service, msg: m.EnrolCommand) -> None:
+        if msg.name.strip().lower() == UNKNOWN:
+            service.reject(keys.ENROL_COMMAND.key(service.robot), f"{msg.name!r} is the rejection class's name")
+            return
         if self.enrolment is not None:
             log.warning("enrolment of %r abandoned: a new enrol command for %r arrived", self.enrolment.name,
                         msg.name)
