@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import pytest
 
+from common import keys
 from common.codec import encode
 from tests.dashboard_scene import PERSON_A, PERSON_B, ROBOT_POSE, T0, key_of, scene
 from tools.dashboard import PAGE, BusFeed, DashboardServer, RunningDashboard
@@ -54,9 +55,21 @@ def blob_near(m: np.ndarray, x: float, y: float, r: int = 9) -> int:
 
 def test_screenshot_shows_the_robot_and_both_persons(tmp_path):
     robot = "sim"
-    feed = BusFeed(robot, clock_ns=lambda: T0 + 50_000_000)
+    now = [T0]
+    feed = BusFeed(robot, clock_ns=lambda: now[0])
+    # 20 s of history at 2 Hz for the timeline: both persons on legs, #2's face grounded in the last 10 s
+    for i in range(40):
+        stamp = T0 - (40 - i) * 500_000_000
+        persons = dict(scene(stamp))[keys.PERSON_ANCHORS]
+        if i < 20:
+            persons = persons.model_copy(update={"anchors": tuple(
+                a.model_copy(update={"face_grounded": False}) for a in persons.anchors)})
+        now[0] = stamp + 20_000_000
+        feed.on_sample(keys.PERSON_ANCHORS.key(robot), encode(persons))
+    now[0] = T0 + 20_000_000
     for topic, msg in scene(T0):
         feed.on_sample(key_of(robot, topic), encode(msg))
+    now[0] = T0 + 50_000_000
     running = RunningDashboard(DashboardServer(feed, port=0))
     port = running.start()
     out = Path(__file__).resolve().parents[1] / "build" / "dashboard-screenshot.png"
@@ -90,3 +103,10 @@ def test_screenshot_shows_the_robot_and_both_persons(tmp_path):
     # the camera panel (right column) shows the JPEG: its skin-ish patch and the face box in #4f8cff
     face_box = mask(img, (0xFF, 0x8C, 0x4F), tol=20)
     assert face_box[:, 860:].sum() > 100, "no face box on the camera image"
+    # the timeline (bottom left) has legs stripes over the last 20 s of its 60 s: a third of its width
+    timeline = img[650:780, :848]
+    legs_cols = mask(timeline, (0x84, 0xDC, 0x3D)).any(axis=0).sum()
+    face_cols = mask(timeline, (0xFF, 0x8C, 0x4F)).any(axis=0).sum()
+    axis_px = 848 - 10 - 110 - 6  # page: left margin 110, right margin 10, panel border
+    assert 0.25 * axis_px < legs_cols < 0.42 * axis_px, legs_cols
+    assert 0.1 * axis_px < face_cols < 0.25 * axis_px, face_cols

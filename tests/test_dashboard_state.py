@@ -122,8 +122,14 @@ def test_timeline_runs_merge_and_expire():
     assert row["id"] == 5
     assert [r[2] for r in row["runs"]] == [0b101, 0b111]
     assert row["runs"][0][0] == pytest.approx(-3.0) and row["runs"][1][1] == pytest.approx(-0.1)
+    assert row["runs"][0][1] == row["runs"][1][0] == pytest.approx(-1.5)  # no gap where the state changes
+    # unseen for more than 2 s: a gap
+    t = T0 + 6 * sec
+    view.ingest("anchor/persons", m.PersonAnchors(stamp_ns=t, anchors=(person(5, True, True),)), t)
+    runs = build_snapshot(view, t)["timeline"]["persons"][0]["runs"]
+    assert len(runs) == 3 and runs[1][1] == pytest.approx(-3.1) and runs[2][0] == 0.0
     # 61 s later the person has gone from the anchors; its runs expire out of the window
-    late = T0 + int((TIMELINE_WINDOW_S + 4) * sec)
+    late = T0 + int((TIMELINE_WINDOW_S + 7) * sec)
     view.ingest("anchor/persons", m.PersonAnchors(stamp_ns=late, anchors=(person(6, True, False),)), late)
     snap = build_snapshot(view, late)
     assert [r["id"] for r in snap["timeline"]["persons"]] == [6]

@@ -23,7 +23,8 @@ TIMELINE_WINDOW_S = 60.0
 MAX_LASER_POINTS = 720
 ODOM_HISTORY = 400  # samples kept to find the pose at a percept's acquisition time (~8 s at 50 Hz)
 RATE_WINDOW_S = 2.0
-SIGMAS = 2.0  # covariance ellipses drawn at 2 sigma
+SIGMAS = 2.0
+MAX_GAP_NS = 2_000_000_000  # a person unseen for longer leaves a gap in its timeline  # covariance ellipses drawn at 2 sigma
 
 
 @dataclass(frozen=True)
@@ -117,9 +118,10 @@ class DashboardView:
             track.name = best_name(a) or track.name
             code = int(a.legs_grounded) | int(a.face_grounded) << 1 | int(a.grounded) << 2
             runs = track.runs
-            if runs and runs[-1][2] == code and 0 <= t - runs[-1][1] <= 2_000_000_000:
-                runs[-1][1] = max(runs[-1][1], t)
-            else:
+            contiguous = bool(runs) and 0 <= t - runs[-1][1] <= MAX_GAP_NS
+            if contiguous:
+                runs[-1][1] = max(runs[-1][1], t)  # the previous state lasted until now
+            if not contiguous or runs[-1][2] != code:
                 runs.append([t, t, code])
         horizon = t - int(TIMELINE_WINDOW_S * 1e9)
         for anchor_id in list(self.timeline):
