@@ -434,5 +434,10 @@ class FoxgloveConverter:
         return [FoxgloveMessage(TOPIC_TRUTH, "foxglove.SceneUpdate", {"deletions": [], "entities": [entity]})]
 
 
-SCHEMAS_USED = ("foxglove.LaserScan", "foxglove.CompressedImage", "foxglove.ImageAnnotations",
-                "foxglove.SceneUpdate", "foxglove.FrameTransform")
+CHANNELS: dict[str, str] = {  # every topic the converter writes -> its schema
+    TOPIC_LASER: "foxglove.LaserScan", TOPIC_IMAGE: "foxglove.CompressedImage",
+    TOPIC_FACE_BOXES: "foxglove.ImageAnnotations", TOPIC_PERSONS: "foxglove.SceneUpdate",
+    TOPIC_INTEREST: "foxglove.SceneUpdate", TOPIC_LEGS: "foxglove.SceneUpdate",
+    TOPIC_FACES: "foxglove.SceneUpdate", TOPIC_TF: "foxglove.FrameTransform",
+    TOPIC_TRUTH: "foxglove.SceneUpdate",
+}
