@@ -54,11 +54,12 @@ PAN_TILT_COMMAND = Topic("cmd/ptz", m.PanTiltCommand, sensor_stream=False)
 INTEREST_COMMAND = Topic("op/interest", m.InterestCommand, sensor_stream=False)
 ENROL_COMMAND = Topic("op/enrol", m.EnrolCommand, sensor_stream=False)
 GROUND_TRUTH = Topic("sim/truth", m.GroundTruth)
+DEBUG_IMAGE = Topic("debug/vision/image", m.CameraImage)  # the vision service's frames with boxes and names
 
 TOPICS: tuple[Topic, ...] = (
     LASER_SCAN, ODOMETRY, PAN_TILT_STATE, CAMERA_IMAGE, LEG_PERCEPTS, FACE_PERCEPTS,
     PERSON_ANCHORS, ANCHOR_OF_INTEREST, VELOCITY_COMMAND, PAN_TILT_COMMAND, INTEREST_COMMAND,
-    ENROL_COMMAND, GROUND_TRUTH,
+    ENROL_COMMAND, GROUND_TRUTH, DEBUG_IMAGE,
 )
 
 

@@ -46,7 +46,7 @@ log = logging.getLogger(__name__)
 
 NAME = "vision"
 # The debug image with face boxes and names. TODO(lead): move into common/keys.py.
-DEBUG_IMAGE = Topic("debug/vision/image", m.CameraImage)
+DEBUG_IMAGE = keys.DEBUG_IMAGE
 DEFAULT_IDENTITIES = Path("~/.local/share/anchorbot/identities.npz")
 
 
