@@ -361,7 +361,8 @@ class FoxgloveConverter:
                             "color": color(0.2, 0.5, 1.0, 0.8)})
             if name:
                 texts.append(_text(x, y, f.height_m + 0.15, name, rgba=(0.6, 0.8, 1.0, 1.0)))
-        annotations = {"circles": [], "points": boxes, "labels": labels}
+        # "texts", as in the SDK's current schema (older JSON schemas of Foxglove called it "labels")
+        annotations = {"timestamp": t, "circles": [], "points": boxes, "texts": labels}
         scene = {"deletions": [], "entities": [
             _entity(msg.stamp_ns, "base_link", "faces", spheres=spheres, texts=texts)]}
         return [FoxgloveMessage(TOPIC_FACE_BOXES, "foxglove.ImageAnnotations", annotations),
