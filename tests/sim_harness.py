@@ -40,17 +40,30 @@ def can_channel() -> dict:
 
 
 def write_config(path: Path, robot: str, listen: list[str], connect: list[str], can: dict, sim: dict | None = None,
-                 extra: str = "") -> Path:
+                 extra: str = "", clock: str = "system") -> Path:
     sim = dict(sim or {})
     lines = [f'[robot]\nname = "{robot}"', f'[zenoh]\nmode = "peer"\nlisten = {json.dumps(listen)}\n'
              f'connect = {json.dumps(connect)}\nmulticast_scouting = false',
-             '[runtime]\nhealth_period_s = 0.5\nsensor_queue_depth = 16', '[log]\nlevel = "INFO"']
+             f'[runtime]\nhealth_period_s = 0.5\nsensor_queue_depth = 16\nclock = "{clock}"',
+             '[log]\nlevel = "INFO"']
     sim.setdefault("can_interface", can["interface"])
     sim.setdefault("can_channel", can["channel"])
     sim.setdefault("can_port", can["port"])
     lines.append("[sim]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in sim.items()))
     path.write_text("\n".join(lines) + "\n" + extra)
     return path
+
+
+def wait_listening(port: int, timeout_s: float = 15.0) -> None:
+    """Until something accepts TCP connections on 127.0.0.1:port (a Zenoh peer's listen endpoint)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise AssertionError(f"nothing listens on 127.0.0.1:{port} after {timeout_s} s")
 
 
 def spawn(args: list[str], log_path: Path, env: dict | None = None) -> subprocess.Popen:

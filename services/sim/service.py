@@ -447,7 +447,7 @@ class SimService(Service):
 def build(settings, transport: Transport, args=None) -> SimService:
     """Composition: settings (with --setup/--seed/--mode/--duration overrides) -> world, drives, camera."""
     section: SimSection = settings.sim
-    overrides = {k: v for k, v in vars(args or object()).items()
+    overrides = {k: v for k, v in (vars(args) if args is not None else {}).items()
                  if k in ("setup", "seed", "mode", "duration_s", "stop_when_done") and v is not None}
     if overrides:
         section = SimSection(**{**section.model_dump(), **overrides})

@@ -22,11 +22,40 @@ def _time(fn, n: int) -> float:
     return (time.perf_counter() - t) / n
 
 
+def _service_run(setup: str, mode: str, duration_s: float) -> tuple[float, int]:
+    """Run the sim service in-process (memory transport, virtual CAN, nobody downstream) and return
+    (wall seconds, steps); lockstep with nobody alive never waits, so it is the sim's own speed."""
+    import uuid
+
+    from common.transport import MemoryTransport
+    from services.sim.service import SimSection, SimSettings, build
+
+    section = SimSection(setup=setup, mode=mode, duration_s=duration_s, can_interface="virtual",
+                         can_channel=f"bench-{uuid.uuid4().hex}", visca_port=0)
+    service = build(SimSettings(sim=section), MemoryTransport())
+    service.run(install_signals=False)
+    return service.simulator.wall_s, service.simulator.steps
+
+
+def _service_rows(setup: str, duration_s: float) -> list[dict]:
+    import logging
+    logging.getLogger().setLevel(logging.WARNING)
+    print("measuring sim service (realtime, then lockstep) ...", file=sys.stderr)
+    rt_wall, rt_steps = _service_run(setup, "realtime", min(duration_s, 3.0))
+    ls_wall, ls_steps = _service_run(setup, "lockstep", duration_s)
+    rt_ms = rt_wall / (rt_steps * 0.01) * 1e3
+    ls_ms = ls_wall / (ls_steps * 0.01) * 1e3
+    return [dict(what=f"sim service lockstep: wall ms / sim s ({ls_steps / ls_wall:.0f} steps/s)", ms=ls_ms,
+                 baseline=f"realtime ({rt_steps / rt_wall:.0f} st/s)", baseline_ms=rt_ms)]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="anchorbot bench sim", description=__doc__.splitlines()[0])
     ap.add_argument("--setup", choices=("1", "2"), default="2", help="setup 2 has five people (worst case)")
     ap.add_argument("--repeat", type=int, default=200, help="repetitions per measurement")
     ap.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    ap.add_argument("--service-s", type=float, default=5.0, help="simulated seconds of each sim service run")
+    ap.add_argument("--no-service", action="store_true", help="skip the sim service rows")
     args = ap.parse_args(argv)
 
     import cv2
@@ -61,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
         blur_s = _time(lambda: cv2.GaussianBlur(img, (15, 15), 0), n)
         rows.append(dict(what=f"camera frame {name}", ms=frame_s * 1e3, baseline="cv2.GaussianBlur 15x15",
                          baseline_ms=blur_s * 1e3))
+    if not args.no_service:
+        rows.extend(_service_rows(f"setup{args.setup}", args.service_s))
     if args.json:
         print(json.dumps(rows, indent=1))
         return 0
