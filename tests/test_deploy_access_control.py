@@ -1,0 +1,196 @@
+"""Zenoh access control and user/password authentication of deploy/, enforced by real zenoh 1.x sessions.
+
+A "service" peer (the base service's composed configuration: deploy ACL, user base, its fixed id)
+listens on loopback with a subscriber on anchorbot/**. Dashboards' and unauthenticated clients'
+puts never reach it; the operator's `anchorbot follow` does; two service peers exchange commands
+in both directions (the side that opened the link matches the other by its fixed id).
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.zenoh
+zenoh = pytest.importorskip("zenoh")
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "deploy"))
+from zenoh_secure_config import secure_config_text  # noqa: E402
+
+from common import keys  # noqa: E402
+from common import messages as m  # noqa: E402
+from common.codec import decode, encode  # noqa: E402
+
+ACL = ROOT / "deploy" / "zenoh-access-control.json5"
+USERS = ("base", "anchoring", "vision", "sim", "operator", "dashboard", "recorder")
+ROBOT = "acl"
+CMD = keys.VELOCITY_COMMAND.key(ROBOT)
+INTEREST = keys.INTEREST_COMMAND.key(ROBOT)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture()
+def robot(tmp_path):
+    """Passwords, the dictionary and a listening base-service peer recording what reaches it."""
+    passwords = {u: f"{u}-secret-{os.getpid()}" for u in USERS}
+    dictionary = tmp_path / "zenoh-users.txt"
+    dictionary.write_text("".join(f"{u}:{p}\n" for u, p in passwords.items()))
+    port = free_port()
+
+    def peer(user: str, listen: bool):
+        text = secure_config_text(ROOT / "config" / "zenoh-sim.json5", ACL, user, passwords[user], dictionary, {
+            "listen/endpoints": [f"tcp/127.0.0.1:{port}"] if listen else [],
+            "connect/endpoints": [] if listen else [f"tcp/127.0.0.1:{port}"]})
+        return zenoh.open(zenoh.Config.from_json5(text))
+
+    service = peer("base", listen=True)
+    received: list[tuple[str, bytes]] = []
+    lock = threading.Lock()
+
+    def on_sample(sample) -> None:
+        with lock:
+            received.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    sub = service.declare_subscriber(f"anchorbot/{ROBOT}/**", on_sample)
+    state = {"port": port, "passwords": passwords, "dictionary": dictionary, "service": service,
+             "received": received, "peer": peer, "tmp": tmp_path}
+    try:
+        yield state
+    finally:
+        sub.undeclare()
+        service.close()
+
+
+def client(state, user: str | None, password: str | None = None):
+    config = zenoh.Config.from_file(str(ROOT / "config" / "zenoh-dashboard.json5"))
+    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{state['port']}"]))
+    config.insert_json5("connect/timeout_ms", "1500")
+    if user:
+        config.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        config.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+    return zenoh.open(config)
+
+
+def velocity() -> bytes:
+    return encode(m.VelocityCommand(stamp_ns=1, linear_mps=0.5, angular_radps=0.0, source="intruder"))
+
+
+def interest(text: str) -> bytes:
+    return encode(m.InterestCommand(stamp_ns=1, description=text, operator="intruder"))
+
+
+def wait_for(pred, timeout_s: float = 3.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return pred()
+
+
+def test_a_dashboard_can_subscribe_but_its_puts_never_reach_the_service(robot):
+    dash = client(robot, "dashboard", robot["passwords"]["dashboard"])
+    try:
+        seen: list[str] = []
+        dash.declare_subscriber(f"anchorbot/{ROBOT}/**", lambda s: seen.append(str(s.key_expr)))
+        persons = keys.PERSON_ANCHORS.key(ROBOT)
+        # connected and authenticated: it receives what the service publishes
+        assert wait_for(lambda: (robot["service"].put(persons, b"x"), persons in seen)[1])
+        for _ in range(5):
+            dash.put(CMD, velocity())
+            dash.put(INTEREST, interest("follow the dashboard"))
+            dash.put(keys.LEG_PERCEPTS.key(ROBOT), b"forged")
+            time.sleep(0.05)
+        time.sleep(0.5)
+        forged = [k for k, _ in robot["received"] if k != persons]  # the service's own put is local
+        assert forged == [], "a dashboard's put got through the ACL"
+    finally:
+        dash.close()
+
+
+@pytest.mark.parametrize("user,password", [(None, None), ("operator", "wrong"), ("mallory", "x")])
+def test_unauthenticated_clients_are_refused_and_nothing_reaches_the_service(robot, user, password):
+    with pytest.raises(zenoh.ZError):
+        session = client(robot, user, password)
+        try:  # should not get here; if it does, its puts must still not arrive
+            session.put(CMD, velocity())
+            session.put(INTEREST, interest("follow me"))
+            time.sleep(0.5)
+        finally:
+            session.close()
+    assert robot["received"] == []
+
+
+def test_the_operator_command_reaches_the_service_but_not_its_velocity_put(robot):
+    pw = robot["tmp"] / "operator.pw"
+    pw.write_text(robot["passwords"]["operator"] + "\n")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = subprocess.run(
+        [sys.executable, "-m", "tools.operator", "follow", "the", "tallest", "person", "--robot", ROBOT,
+         "--connect", f"tcp/127.0.0.1:{robot['port']}", "--user", "operator", "--password-file", str(pw),
+         "--operator", "alice", "--timeout", "5"],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    assert wait_for(lambda: any(k == INTEREST for k, _ in robot["received"]))
+    [(key, payload)] = robot["received"]
+    msg = decode(payload, m.InterestCommand, key=key)
+    assert (msg.description, msg.operator) == ("the tallest person", "alice")
+
+    op = client(robot, "operator", robot["passwords"]["operator"])
+    try:
+        op.put(CMD, velocity())
+        time.sleep(0.5)
+    finally:
+        op.close()
+    assert [k for k, _ in robot["received"]] == [INTEREST], "an operator moved the robot directly"
+
+
+def test_enrol_reaches_the_service(robot):
+    pw = robot["tmp"] / "operator.pw"
+    pw.write_text(robot["passwords"]["operator"])
+    out = subprocess.run(
+        [sys.executable, "-m", "tools.operator", "enrol", "Alice", "--anchor-id", "3", "--robot", ROBOT,
+         "--connect", f"tcp/127.0.0.1:{robot['port']}", "--user", "operator", "--password-file", str(pw)],
+        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    key = keys.ENROL_COMMAND.key(ROBOT)
+    assert wait_for(lambda: any(k == key for k, _ in robot["received"]))
+    msg = decode(robot["received"][0][1], m.EnrolCommand, key=key)
+    assert (msg.name, msg.anchor_id) == ("Alice", 3)
+
+
+def test_service_peers_exchange_commands_both_ways(robot):
+    """anchoring opens the link to base: base knows its user, anchoring knows base only by its id."""
+    anchoring = robot["peer"]("anchoring", listen=False)
+    try:
+        got: list[str] = []
+        anchoring.declare_subscriber(f"anchorbot/{ROBOT}/**", lambda s: got.append(str(s.key_expr)))
+        ptz = keys.PAN_TILT_COMMAND.key(ROBOT)
+        assert wait_for(lambda: (anchoring.put(ptz, b"p"), any(k == ptz for k, _ in robot["received"]))[1])
+        assert wait_for(lambda: (robot["service"].put(CMD, b"v"), CMD in got)[1])
+    finally:
+        anchoring.close()
+
+
+def test_without_a_password_the_operator_tool_fails_clearly(robot):
+    out = subprocess.run(
+        [sys.executable, "-m", "tools.operator", "follow", "nearest", "--robot", ROBOT,
+         "--connect", f"tcp/127.0.0.1:{robot['port']}", "--timeout", "1.5"],
+        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=30,
+        stdin=subprocess.DEVNULL)
+    assert out.returncode == 1
+    assert "cannot reach the robot" in out.stderr
+    assert robot["received"] == []

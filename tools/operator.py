@@ -1,0 +1,190 @@
+"""Operator commands from any machine: `anchorbot follow <description>` and `anchorbot enrol <name>`.
+
+Each opens a Zenoh *client* session to the robot (pc1 by default, config/zenoh-dashboard.json5),
+authenticated with the operator's user and password (deploy/: only authenticated operators may put
+on anchorbot/<robot>/op/**), publishes one InterestCommand or EnrolCommand, and waits until a
+service subscribes the key so the command is not lost into an empty network. Entry points for
+tools/cli.py: follow_main(argv), enrol_main(argv); main(argv) dispatches on argv[0].
+"""
+from __future__ import annotations
+
+import argparse
+import getpass
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from common import keys
+from common import messages as m
+from common.codec import encode
+from common.settings import PROJECT_ROOT, SettingsError, RobotSettings, load_settings
+
+DEFAULT_ZENOH_CONFIG = PROJECT_ROOT / "config" / "zenoh-dashboard.json5"
+USER_ENV = "ANCHORBOT_OPERATOR_USER"
+PASSWORD_ENV = "ANCHORBOT_OPERATOR_PASSWORD"
+PASSWORD_FILE_ENV = "ANCHORBOT_OPERATOR_PASSWORD_FILE"
+
+
+class OperatorError(RuntimeError):
+    """A command that could not be sent (bad arguments, no robot, no service listening)."""
+
+
+def _common_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", help="robot name (default: [robot].name of --config)")
+    p.add_argument("--config", metavar="PATH", help="settings TOML that names the robot (default: $ANCHORBOT_CONFIG "
+                                                   "or config/sim.toml)")
+    p.add_argument("--zenoh-config", metavar="PATH", type=Path,
+                   help=f"client json5 (default {DEFAULT_ZENOH_CONFIG.relative_to(PROJECT_ROOT)})")
+    p.add_argument("--connect", metavar="ENDPOINT", action="append",
+                   help="robot endpoint, e.g. tcp/10.77.0.1:7447 (repeatable; overrides the json5)")
+    p.add_argument("--user", help=f"zenoh user (default ${USER_ENV}; none: unauthenticated)")
+    p.add_argument("--password-file", metavar="PATH", type=Path,
+                   help=f"file with the password on its first line (default ${PASSWORD_FILE_ENV}, "
+                        f"else ${PASSWORD_ENV}, else asked on the terminal)")
+    p.add_argument("--operator", default=None, help="who sends it, logged by the services (default: login name)")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                   help="give up if no service subscribes the command key within S seconds (default 5)")
+
+
+def follow_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="anchorbot follow",
+        description="Tell the robot whom to follow: an enrolled name ('follow alice'), 'nearest', "
+                    "'tallest', 'anchor:3', or 'none' to stop. Publishes an InterestCommand on "
+                    "anchorbot/<robot>/op/interest over an authenticated Zenoh client session.")
+    p.add_argument("description", nargs="+", help="the person, in words")
+    _common_arguments(p)
+    return p
+
+
+def enrol_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="anchorbot enrol",
+        description="Enrol the face of the person of interest (or of --anchor-id) under NAME, so "
+                    "'anchorbot follow NAME' finds them later. Publishes an EnrolCommand on "
+                    "anchorbot/<robot>/op/enrol over an authenticated Zenoh client session.")
+    p.add_argument("name", help="the person's name (letters, digits, space, _ . -)")
+    p.add_argument("--anchor-id", type=int, help="enrol this person anchor instead of the anchor of interest")
+    p.add_argument("--frames", type=int, default=10, help="face images to collect (1-50, default 10)")
+    _common_arguments(p)
+    return p
+
+
+def _password(args: argparse.Namespace) -> str:
+    path = args.password_file or (Path(os.environ[PASSWORD_FILE_ENV]) if os.environ.get(PASSWORD_FILE_ENV) else None)
+    if path is not None:
+        try:
+            lines = path.read_text().splitlines()
+        except OSError as exc:
+            raise OperatorError(f"cannot read the password file {path}: {exc.strerror}") from None
+        return lines[0].strip() if lines else ""
+    if os.environ.get(PASSWORD_ENV):
+        return os.environ[PASSWORD_ENV]
+    if sys.stdin.isatty():
+        return getpass.getpass(f"zenoh password for {args.user}: ")
+    raise OperatorError(f"user {args.user!r} needs a password: --password-file, ${PASSWORD_FILE_ENV} or ${PASSWORD_ENV}")
+
+
+def client_config(args: argparse.Namespace):
+    """The zenoh.Config of the operator's client session."""
+    import zenoh
+
+    from common.transport import TransportError, zenoh_config
+    path = args.zenoh_config or DEFAULT_ZENOH_CONFIG
+    try:
+        config = zenoh_config("client", connect=args.connect or (), config_file=path)
+        config.insert_json5("connect/timeout_ms", json.dumps(int(args.timeout * 1000)))
+        user = args.user or os.environ.get(USER_ENV)
+        if user:
+            config.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+            config.insert_json5("transport/auth/usrpwd/password", json.dumps(_password(argparse.Namespace(
+                **{**vars(args), "user": user}))))
+    except (TransportError, zenoh.ZError) as exc:
+        raise OperatorError(str(exc)) from None
+    return config
+
+
+def robot_name(args: argparse.Namespace) -> str:
+    if args.robot:
+        keys.robot_prefix(args.robot)  # validates
+        return args.robot
+    try:
+        return load_settings(RobotSettings, args.config).robot.name
+    except SettingsError as exc:
+        raise OperatorError(str(exc)) from None
+
+
+def send(args: argparse.Namespace, topic: keys.Topic, msg: m.Message) -> str:
+    """Open the client session, wait for a subscriber of the key, put the command once, close."""
+    import zenoh
+
+    key = topic.key(robot_name(args))
+    config = client_config(args)
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise OperatorError(f"cannot reach the robot (is the user/password right?): {exc}") from None
+    try:
+        publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        deadline = time.monotonic() + args.timeout
+        while not publisher.matching_status.matching:
+            if time.monotonic() > deadline:
+                raise OperatorError(f"no service subscribes {key} after {args.timeout:.1f} s: is the robot up?")
+            time.sleep(0.02)
+        publisher.put(encode(msg))
+        time.sleep(0.1)  # let the batch leave before the session closes
+        publisher.undeclare()
+    finally:
+        session.close()
+    return key
+
+
+def _run(parser: argparse.ArgumentParser, argv: list[str] | None, make) -> int:
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    if not args.timeout > 0:
+        parser.error("--timeout must be > 0")
+    args.operator = args.operator or getpass.getuser()
+    try:
+        topic, msg = make(args)
+        key = send(args, topic, msg)
+    except OperatorError as exc:
+        print(f"{parser.prog}: {exc}", file=sys.stderr)
+        return 1
+    except ValueError as exc:  # pydantic: a name the message refuses
+        print(f"{parser.prog}: invalid command: {exc}", file=sys.stderr)
+        return 2
+    print(f"{parser.prog}: sent to {key}", file=sys.stderr)
+    return 0
+
+
+def follow_main(argv: list[str] | None = None) -> int:
+    def make(args):
+        text = " ".join(args.description).strip()
+        return keys.INTEREST_COMMAND, m.InterestCommand(stamp_ns=time.time_ns(), description=text,
+                                                        operator=args.operator)
+    return _run(follow_parser(), argv, make)
+
+
+def enrol_main(argv: list[str] | None = None) -> int:
+    def make(args):
+        return keys.ENROL_COMMAND, m.EnrolCommand(stamp_ns=time.time_ns(), name=args.name,
+                                                  anchor_id=args.anchor_id, n_frames=args.frames,
+                                                  operator=args.operator)
+    return _run(enrol_parser(), argv, make)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m tools.operator follow|enrol ...`."""
+    argv = sys.argv[1:] if argv is None else argv
+    commands = {"follow": follow_main, "enrol": enrol_main}
+    if not argv or argv[0] not in commands:
+        print("usage: python -m tools.operator follow <description> | enrol <name>  (--help on each)",
+              file=sys.stderr)
+        return 2
+    return commands[argv[0]](argv[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
