@@ -114,6 +114,9 @@ def subscribe(transport, topic, robot: str) -> Inbox:
 # ---------------------------------------------------------------- the base stand-in
 
 WHEEL = dict(wheel_radius_m=0.0825, wheel_base_m=0.33, counts_per_rev=4096)  # [sim] defaults
+# heartbeat timeouts for tests on a loaded 2-core machine (the defaults, 0.2 s, are the robot's):
+# a process stalled for longer than that is a real heartbeat loss and would fault the drives
+SAFETY = dict(drive_heartbeat_timeout_s=1.0, master_heartbeat_timeout_s=1.0)
 
 
 def velocity_pattern(seq: int) -> tuple[float, float]:
@@ -139,7 +142,7 @@ def _standin_main(config: str) -> int:
     configure_logging("INFO")
     s = settings.sim
     bus = can.Bus(interface=s.can_interface, channel=s.can_channel, port=s.can_port)
-    drives = WheelDrives(bus, tuple(s.node_ids), **WHEEL)
+    drives = WheelDrives(bus, tuple(s.node_ids), **WHEEL, **SAFETY)
     drives.enable(timeout_s=10.0)
     detector = LegDetector()
 

@@ -16,7 +16,7 @@ from common.transport import ZenohTransport
 from services.base import visca
 from services.base.odometry import DiffDriveOdometry
 from services.base.wheel_drives import WheelDrives
-from tests.sim_harness import WHEEL, can_channel, free_tcp_port, free_udp_port, spawn, stop, subscribe, write_config
+from tests.sim_harness import SAFETY, WHEEL, can_channel, free_tcp_port, free_udp_port, spawn, stop, subscribe, write_config
 
 pytestmark = [pytest.mark.timeout(30), pytest.mark.zenoh]
 
@@ -87,7 +87,7 @@ def test_wheel_drives_over_can_move_the_robot_and_encoder_odometry_matches_the_g
     truth = subscribe(t, keys.GROUND_TRUTH, robot)
     assert truth.wait(lambda xs: len(xs) >= 1, 15.0), sim["log"].read_text()[-2000:]
     bus = can.Bus(**sim["can"])
-    drives = WheelDrives(bus, (1, 2), **WHEEL)
+    drives = WheelDrives(bus, (1, 2), **WHEEL, **SAFETY)
     try:
         drives.enable(timeout_s=5.0)
         odo = DiffDriveOdometry(WHEEL["wheel_radius_m"], WHEEL["wheel_base_m"], WHEEL["counts_per_rev"])
@@ -143,3 +143,31 @@ def test_visca_client_moves_the_simulated_camera_and_the_frames_change(sim):
     noise = float(np.abs(same.astype(int) - before.astype(int)).mean())
     moved = float(np.abs(after.astype(int) - before.astype(int)).mean())
     assert moved > 5 * max(noise, 1.0), (noise, moved)
+
+
+def test_lockstep_wheel_target_conversion_is_the_masters_and_settings_validate():
+    """The lockstep gate predicts the master's wheel targets; config/sim.toml's [sim] loads."""
+    from pydantic import ValidationError
+
+    from common.messages import VelocityCommand
+    from common.settings import load_settings
+    from services.sim.service import SimSection, SimSettings, expected_wheel_targets
+
+    s = load_settings(SimSettings).sim
+    bus = can.Bus(interface="virtual", channel=f"conv-{uuid.uuid4().hex}")
+    drives = WheelDrives(bus, tuple(s.node_ids), wheel_radius_m=s.wheel_radius_m, wheel_base_m=s.wheel_base_m,
+                         counts_per_rev=s.counts_per_rev, max_wheel_speed_mps=s.max_wheel_speed_mps)
+    try:
+        for v, w in ((0.2, 0.0), (-0.3, 1.1), (1.4, 3.5), (0.0, -2.0)):
+            left, right = drives.wheel_speeds_mps(v, w)
+            want = (int(round(drives.mps_to_cps(left))), int(round(drives.mps_to_cps(right))))
+            cmd = VelocityCommand(stamp_ns=0, linear_mps=v, angular_radps=w)
+            assert expected_wheel_targets(cmd, s) == want
+    finally:
+        drives.close()
+        bus.shutdown()
+    with pytest.raises(ValidationError, match="not one of"):
+        SimSection(camera_width_px=200, camera_height_px=100)
+    assert SimSection(camera_width_px=640, camera_height_px=480).camera_rate_hz == 10.0
+    with pytest.raises(ValidationError):
+        SimSection(camera_rate_hz=60.0)

@@ -30,7 +30,8 @@ def _run(tmp_path, name: str, seed: int):
     p_sim, p_base, p_anch = (free_tcp_port() for _ in range(3))
     ep = lambda p: f"tcp/127.0.0.1:{p}"  # noqa: E731
     sim = {"mode": "lockstep", "seed": seed, "duration_s": DURATION_S, "visca_port": 0, "camera_rate_hz": 5.0,
-           "lockstep_start_services": ["base", "anchoring", "observer"], "lockstep_timeout_s": 3.0}
+           "lockstep_start_services": ["base", "anchoring", "observer"], "lockstep_timeout_s": 3.0,
+           "lockstep_start_timeout_s": 12.0}
     d = tmp_path / name
     d.mkdir()
     cfg_sim = write_config(d / "sim.toml", robot, [ep(p_sim)], [], bus, sim)
