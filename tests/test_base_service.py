@@ -123,7 +123,8 @@ def test_base_process_publishes_leg_percepts_counts_garbage_and_stops_on_sigterm
     assert [m.scan_seq for m in msgs] == [1, 2, 3, 4, 5]
     for m in msgs:
         pairs = [p for p in m.percepts if p.is_pair]
-        assert len(pairs) == 1 and abs(pairs[0].x_m - 1.45) < 0.1 and abs(pairs[0].y_m) < 0.05
+        # the pair stands 1.45 m ahead of the laser, which is mounted 0.10 m ahead of the axle
+        assert len(pairs) == 1 and abs(pairs[0].x_m - 1.55) < 0.1 and abs(pairs[0].y_m) < 0.05
         assert m.processing_ns > 0 and m.stamp_ns == 1_000 + m.scan_seq
     final = health.items[-1]
     assert final.service == "base" and final.state == "stopping"

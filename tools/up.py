@@ -184,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     py = sys.executable
     children = [
         ChildProcess("anchoring", [py, "-m", "services.anchoring"], log_dir / "anchoring.log"),
-        ChildProcess("base", [py, "-m", "services.base", "--scans", str(scans), "--rate", str(args.rate)],
+        ChildProcess("base", [py, "-m", "services.base", "--scans", str(scans), "--rate", str(args.rate),
+                                     "--no-drives", "--no-ptz"],
                      log_dir / "base.log"),
     ]
     try:

@@ -12,6 +12,7 @@ Health.state is "degraded" while the drives are faulted or not enabled, or the c
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 from typing import Any, Iterator, Literal
 
@@ -68,10 +69,19 @@ def make_leg_detector(section: BaseSection) -> LegDetector:
 
 
 class LegPerception:
-    """LASER_SCAN handler: leg percepts of each scan, published on LEG_PERCEPTS."""
+    """LASER_SCAN handler: leg percepts of each scan, published on LEG_PERCEPTS.
 
-    def __init__(self, detector: LegDetector):
+    The detector works in the laser's frame; percepts are published in the robot frame (axle
+    centre, REP 103), shifted by the laser's mounting offset `laser_x_m` ahead of the axle.
+    """
+
+    def __init__(self, detector: LegDetector, laser_x_m: float = 0.0):
         self.detector = detector
+        self.laser_x_m = laser_x_m
+
+    def _to_robot_frame(self, p):
+        x, y = p.x_m + self.laser_x_m, p.y_m
+        return p.model_copy(update={"x_m": x, "bearing_rad": math.atan2(y, x), "range_m": math.hypot(x, y)})
 
     def on_scan(self, service: Service, scan: LaserScan) -> None:
         t0 = service.clock.monotonic_ns()
@@ -80,6 +90,8 @@ class LegPerception:
         except ScanError as exc:
             service.reject(keys.LASER_SCAN.key(service.robot), f"scan {scan.seq} skipped: {exc}")
             return
+        if self.laser_x_m:
+            percepts = tuple(self._to_robot_frame(p) for p in percepts)
         service.publish(keys.LEG_PERCEPTS, LegPercepts(
             stamp_ns=scan.stamp_ns, scan_seq=scan.seq, percepts=percepts,
             processing_ns=max(service.clock.monotonic_ns() - t0, 0)))
@@ -196,7 +208,7 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
     """The base service on `transport`: leg perception, and (per settings) drives, pan-tilt, following."""
     b: BaseSection = settings.base  # type: ignore[attr-defined]
     clock = clock or SystemClock()
-    perception = LegPerception(make_leg_detector(b))
+    perception = LegPerception(make_leg_detector(b), b.follow.laser_x_m)
     inputs: dict[Any, Any] = {}
     outputs = [keys.LEG_PERCEPTS] + ([keys.LASER_SCAN] if replay is not None else [])
     holder: dict[str, BaseService] = {}
