@@ -1,0 +1,79 @@
+"""Per-machine configuration: every zenoh json5 loads in zenoh 1.x with the settings the deployment
+relies on, and the robot TOMLs validate with each service's settings class."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from common.settings import RobotSettings, load_settings
+from common.transport import zenoh_config
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config"
+zenoh = pytest.importorskip("zenoh")
+
+
+def get(config, key):
+    return json.loads(config.get_json(key))
+
+
+@pytest.mark.parametrize("name", ["pc1", "pc2", "sim"])
+def test_machine_zenoh_files(name):
+    c = zenoh.Config.from_file(str(CONFIG / f"zenoh-{name}.json5"))
+    assert get(c, "mode") == "peer"
+    assert get(c, "scouting/multicast/enabled") is False
+    assert get(c, "scouting/gossip/enabled") is True
+    assert get(c, "timestamping/enabled") == {"router": True, "peer": True, "client": True}
+    lease, keep_alive = get(c, "transport/link/tx/lease"), get(c, "transport/link/tx/keep_alive")
+    assert 1000 <= lease <= 2000 and lease / keep_alive <= 500  # loss seen within 1-2 s
+    assert get(c, "listen/endpoints") and get(c, "connect/endpoints")
+    assert get(c, "listen/exit_on_failure") is False  # two services per machine share the file
+
+
+def test_the_machines_reach_each_other():
+    pc1 = zenoh.Config.from_file(str(CONFIG / "zenoh-pc1.json5"))
+    pc2 = zenoh.Config.from_file(str(CONFIG / "zenoh-pc2.json5"))
+    assert "tcp/10.77.0.2:7447" in get(pc1, "connect/endpoints")
+    assert "tcp/10.77.0.1:7447" in get(pc2, "connect/endpoints")
+    assert "tcp/10.77.0.2:7447" in get(pc2, "listen/endpoints")
+
+
+def test_dashboard_is_a_client_of_pc1():
+    c = zenoh.Config.from_file(str(CONFIG / "zenoh-dashboard.json5"))
+    assert get(c, "mode") == "client"
+    assert get(c, "connect/endpoints") == ["tcp/10.77.0.1:7447"]
+    assert get(c, "scouting/multicast/enabled") is False
+
+
+@pytest.mark.parametrize("machine", ["pc1", "pc2"])
+def test_robot_settings_load_and_build_a_zenoh_config(machine, monkeypatch):
+    monkeypatch.chdir(ROOT)  # [zenoh].config_file is relative to the working directory
+    s = load_settings(RobotSettings, CONFIG / f"robot-{machine}.toml", env={})
+    assert s.robot.name == "peoplebot" and s.zenoh.mode == "peer" and not s.zenoh.listen_exit_on_failure
+    c = zenoh_config(s.zenoh.mode, s.zenoh.listen, s.zenoh.connect, s.zenoh.multicast_scouting,
+                     s.zenoh.config_file, s.zenoh.listen_exit_on_failure)
+    assert get(c, "transport/link/tx/lease") == 1000
+    assert f"tcp/10.77.0.{2 if machine == 'pc1' else 1}:7447" in get(c, "connect/endpoints")
+
+
+def test_pc1_settings_for_base_and_anchoring():
+    from services.anchoring.__main__ import AnchoringSettings
+    from services.base.service import BaseSettings
+    base = load_settings(BaseSettings, CONFIG / "robot-pc1.toml", env={}).base
+    if not hasattr(base, "can"):
+        pytest.skip("the base service's [base.can] section has not landed")
+    assert (base.can.interface, base.can.channel) == ("socketcan", "can0")
+    assert base.ptz.serial_device == "/dev/ttyS0"
+    assert load_settings(AnchoringSettings, CONFIG / "robot-pc1.toml", env={}).anchoring.idle_step_s == 0.5
+
+
+def test_pc2_settings_for_vision():
+    try:
+        from services.vision.service import VisionSection
+    except ImportError as exc:
+        pytest.skip(f"the vision service has not landed: {exc}")
+    from common.settings import service_settings
+    vision = load_settings(service_settings("vision", VisionSection), CONFIG / "robot-pc2.toml", env={}).vision
+    assert (vision.source, vision.device) == ("v4l2", "/dev/video0")

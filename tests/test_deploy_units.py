@@ -1,0 +1,165 @@
+"""systemd units and targets of deploy/: `systemd-analyze verify` accepts them, the hardening and
+notify settings are there, targets and units agree, and install.sh stages the files.
+
+`systemd-analyze verify` checks that ExecStart's binary exists, so it runs on temporary copies whose
+ExecStart points to an executable that exists here (the project's .venv/bin/anchorbot if present,
+else /bin/true); --man=no skips the Documentation= man-page lookup. Any line it prints (an unknown
+key is only a warning with exit code 0) fails the test. Nothing here starts systemd or a unit.
+"""
+from __future__ import annotations
+
+import configparser
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DEPLOY = ROOT / "deploy"
+SERVICES = ("base", "vision", "anchoring", "sim")
+TARGETS = {"pc1": ("base", "anchoring"), "pc2": ("vision",)}
+ANALYZE = shutil.which("systemd-analyze") or ("/usr/bin/systemd-analyze" if Path("/usr/bin/systemd-analyze").exists() else None)
+needs_analyze = pytest.mark.skipif(ANALYZE is None, reason="systemd-analyze is not installed (apt install systemd)")
+
+
+def unit(path: Path) -> configparser.ConfigParser:
+    cp = configparser.ConfigParser(strict=False, interpolation=None, delimiters=("=",))
+    cp.optionxform = str  # keys are case-sensitive
+    cp.read(path)
+    return cp
+
+
+def multi(path: Path, section: str, key: str) -> list[str]:
+    """Every value of a key that may repeat (configparser keeps only the last)."""
+    out, current = [], None
+    for line in path.read_text().splitlines():
+        if line.startswith("["):
+            current = line.strip("[]")
+        elif current == section and line.startswith(key + "="):
+            out.append(line[len(key) + 1:])
+    return out
+
+
+@pytest.fixture(scope="module")
+def verify_copies(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("units")
+    exe = ROOT / ".venv" / "bin" / "anchorbot"
+    target = str(exe) if exe.exists() and os.access(exe, os.X_OK) else "/bin/true"
+    for src in DEPLOY.glob("anchorbot-*"):
+        (d / src.name).write_text(src.read_text().replace("/opt/anchorbot/venv/bin/anchorbot", target))
+    return d
+
+
+@needs_analyze
+@pytest.mark.parametrize("name", [f"anchorbot-{s}.service" for s in SERVICES] +
+                         [f"anchorbot-{m}.target" for m in TARGETS])
+def test_systemd_analyze_verify_accepts_the_unit(verify_copies, name):
+    out = subprocess.run([ANALYZE, "verify", "--man=no", f"./{name}"], cwd=verify_copies,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and not (out.stdout + out.stderr).strip(), out.stdout + out.stderr
+
+
+@needs_analyze
+def test_verify_would_catch_a_typo(verify_copies):
+    """The check above can fail: an unknown key is reported."""
+    bad = verify_copies / "anchorbot-typo.service"
+    bad.write_text((verify_copies / "anchorbot-base.service").read_text().replace("Restart=", "Restartt="))
+    out = subprocess.run([ANALYZE, "verify", "--man=no", "./anchorbot-typo.service"], cwd=verify_copies,
+                         capture_output=True, text=True, timeout=60)
+    assert "Unknown key" in out.stdout + out.stderr
+
+
+@needs_analyze
+@pytest.mark.parametrize("service", SERVICES)
+def test_security_exposure_is_low(verify_copies, service):
+    out = subprocess.run([ANALYZE, "security", "--offline=yes", "--no-pager", f"./anchorbot-{service}.service"],
+                         cwd=verify_copies, capture_output=True, text=True, timeout=60)
+    found = re.search(r"Overall exposure level for \S+: ([0-9.]+)", out.stdout + out.stderr)
+    if found is None:
+        pytest.skip(f"this systemd-analyze has no offline security report: {out.stderr.strip()[:200]}")
+    assert float(found.group(1)) <= 2.5  # measured 1.8 (anchoring, sim), 2.0 (base, vision: devices)
+
+
+@pytest.mark.parametrize("service", SERVICES)
+def test_unit_settings(service):
+    path = DEPLOY / f"anchorbot-{service}.service"
+    s = unit(path)["Service"]
+    assert (s["Type"], s["NotifyAccess"], s["Restart"], s["User"]) == ("notify", "main", "on-failure", "anchorbot")
+    assert s["WatchdogSec"] == "5s" and s["RestartSec"]
+    assert s["ExecStart"] == f"/opt/anchorbot/venv/bin/anchorbot {service}"
+    sys.path.insert(0, str(ROOT))
+    from tools.cli import COMMANDS
+    assert service in COMMANDS
+    assert s["StateDirectory"] == "anchorbot" and "/var/lib/anchorbot" in s["ReadWritePaths"]
+    for key, value in {"NoNewPrivileges": "yes", "ProtectSystem": "strict", "ProtectHome": "yes",
+                       "PrivateTmp": "yes", "CapabilityBoundingSet": ""}.items():
+        assert s[key] == value, key
+    assert set(s["RestrictAddressFamilies"].split()) == {"AF_UNIX", "AF_INET", "AF_INET6", "AF_CAN", "AF_NETLINK"}
+    assert "@system-service" in multi(path, "Service", "SystemCallFilter")
+    env = dict(e.split("=", 1) for e in multi(path, "Service", "Environment"))
+    machine = {"base": "pc1", "anchoring": "pc1", "vision": "pc2", "sim": "sim"}[service]
+    toml = "sim.toml" if machine == "sim" else f"robot-{machine}.toml"
+    assert env["ANCHORBOT_CONFIG"] == f"/etc/anchorbot/{toml}" and (ROOT / "config" / toml).exists()
+    assert env["ANCHORBOT_ZENOH__CONFIG_FILE"] == f"/etc/anchorbot/zenoh-{service}.json5"
+
+
+def test_devices_only_where_hardware_is():
+    allow = {s: multi(DEPLOY / f"anchorbot-{s}.service", "Service", "DeviceAllow") for s in SERVICES}
+    assert any("tty" in a for a in allow["base"]) and any("video" in a for a in allow["vision"])
+    assert allow["anchoring"] == [] and allow["sim"] == []
+    assert unit(DEPLOY / "anchorbot-anchoring.service")["Service"]["PrivateDevices"] == "yes"
+
+
+@pytest.mark.parametrize("machine", TARGETS)
+def test_targets_want_their_services_and_the_services_are_part_of_them(machine):
+    t = unit(DEPLOY / f"anchorbot-{machine}.target")
+    assert set(t["Unit"]["Wants"].split()) == {f"anchorbot-{s}.service" for s in TARGETS[machine]}
+    assert t["Install"]["WantedBy"] == "multi-user.target"
+    for s in TARGETS[machine]:
+        u = unit(DEPLOY / f"anchorbot-{s}.service")
+        assert u["Unit"]["PartOf"] == f"anchorbot-{machine}.target"
+        assert u["Install"]["WantedBy"] == f"anchorbot-{machine}.target"
+
+
+def test_install_dry_run_prints_the_steps_and_changes_nothing(tmp_path):
+    out = subprocess.run(["sh", str(DEPLOY / "install.sh"), "--machine", "pc1", "--dry-run", "--destdir",
+                          str(tmp_path / "root")], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    text = out.stdout
+    for step in ("useradd --system", "--require-hashes -r", "requirements.lock", "robot-pc1.toml",
+                 "zenoh-base.json5", "zenoh-anchoring.json5", "anchorbot-pc1.target",
+                 "systemctl daemon-reload", "systemctl enable anchorbot-pc1.target"):
+        assert step in text, step
+    assert "anchorbot-vision.service" not in text
+    assert list((tmp_path / "root").rglob("*")) == []
+
+
+def test_install_stages_the_files_for_pc2(tmp_path):
+    zenoh = pytest.importorskip("zenoh")
+    root = tmp_path / "root"
+    out = subprocess.run(["sh", str(DEPLOY / "install.sh"), "--machine", "pc2", "--destdir", str(root),
+                          "--skip-venv"], capture_output=True, text=True, timeout=120,
+                         env=dict(os.environ, PYTHON=sys.executable))
+    assert out.returncode == 0, out.stdout + out.stderr
+    etc = root / "etc" / "anchorbot"
+    assert (etc / "robot-pc2.toml").read_text() == (ROOT / "config" / "robot-pc2.toml").read_text()
+    assert (root / "etc/systemd/system/anchorbot-vision.service").exists()
+    assert (root / "etc/systemd/system/anchorbot-pc2.target").exists()
+    assert not (root / "etc/systemd/system/anchorbot-base.service").exists()
+    users = dict(line.split(":", 1) for line in (etc / "zenoh-users.txt").read_text().splitlines())
+    assert set(users) >= {"base", "anchoring", "vision", "operator", "dashboard"} and all(users.values())
+    assert (etc / "zenoh-users.txt").stat().st_mode & 0o077 == 0o040  # group anchorbot reads, others not
+    config = zenoh.Config.from_file(str(etc / "zenoh-vision.json5"))
+    assert config.get_json("transport/auth/usrpwd/user") == '"vision"'
+    assert config.get_json("access_control/enabled") == "true"
+    assert config.get_json("id") == '"ab0003"'
+    assert config.get_json("transport/link/tx/lease") == "1000"
+    assert "systemctl enable anchorbot-pc2.target" in out.stdout  # printed, not run, under --destdir
+    # a second run keeps the passwords (pc1 and pc2 must share them)
+    subprocess.run(["sh", str(DEPLOY / "install.sh"), "--machine", "pc2", "--destdir", str(root), "--skip-venv"],
+                   capture_output=True, text=True, timeout=120, env=dict(os.environ, PYTHON=sys.executable), check=True)
+    assert dict(line.split(":", 1) for line in (etc / "zenoh-users.txt").read_text().splitlines()) == users
