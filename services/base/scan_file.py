@@ -202,3 +202,37 @@ def read_scans(path: Path | str) -> list[ScanSet]:
     if path.is_file():
         return [read_carmen_log(path)]
     raise ScanFileError(path, "does not exist")
+
+
+def write_scan_folder(folder: Path | str, ranges_m: np.ndarray, stamps_s: np.ndarray, *,
+                      angle_min_rad: float, angle_increment_rad: float, range_min_m: float,
+                      range_max_m: float, bag_times_s: np.ndarray | None = None, frame_id: str = "laser",
+                      extra_meta: dict | None = None, range_decimals: int = 4) -> Path:
+    """Write scans in the ../shared/data format read_scan_folder reads back: scans.csv (idx, stamp,
+    bag_time, r0..rN-1; no return written as inf) and meta.json (geometry under 'scans', plus
+    `extra_meta` at the top level, e.g. a labelled sequence's 'target')."""
+    folder = Path(folder)
+    r = np.asarray(ranges_m, dtype=np.float64)
+    if r.ndim != 2 or r.shape[0] == 0 or r.shape[1] < 2:
+        raise ScanFileError(folder, f"ranges must be n_scans x n_beams (>= 1 x 2), got shape {r.shape}")
+    stamps = np.asarray(stamps_s, dtype=np.float64).reshape(-1)
+    bag = stamps if bag_times_s is None else np.asarray(bag_times_s, dtype=np.float64).reshape(-1)
+    if len(stamps) != r.shape[0] or len(bag) != r.shape[0]:
+        raise ScanFileError(folder, f"{r.shape[0]} scans but {len(stamps)} stamps / {len(bag)} bag times")
+    _geometry({"angle_min": angle_min_rad, "angle_increment": angle_increment_rad, "range_min": range_min_m,
+               "range_max": range_max_m}, folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    n_scans, n = r.shape
+    r = np.where(np.isfinite(r) & (r > 0), r, np.inf)
+    rows = np.column_stack([np.arange(n_scans, dtype=np.float64), stamps, bag, r])
+    header = "idx,stamp,bag_time," + ",".join(f"r{k}" for k in range(n))
+    fmt = ["%d", "%.9f", "%.9f"] + [f"%.{int(range_decimals)}f"] * n
+    np.savetxt(folder / "scans.csv", rows, delimiter=",", header=header, comments="", fmt=fmt)
+    entry = {"frame_id": frame_id, "angle_min": float(angle_min_rad),
+             "angle_max": float(angle_min_rad + angle_increment_rad * (n - 1)),
+             "angle_increment": float(angle_increment_rad), "range_min": float(range_min_m),
+             "range_max": float(range_max_m), "n_ranges": int(n), "n_scans": int(n_scans), "file": "scans.csv"}
+    meta = dict(extra_meta or {})
+    meta["scans"] = entry
+    (folder / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+    return folder
