@@ -15,6 +15,7 @@ from pydantic import create_model
 
 from common import keys
 from common import messages as m
+from common.clock_offset import ClockProbe
 from common.runtime import Service, ServiceSpec
 from common.settings import Section
 from services.anchoring import message_mapping as mm
@@ -28,6 +29,8 @@ NAME = "anchoring"
 AnchoringSection = create_model(  # [anchoring] in the TOML file: every AnchoringParameters field
     "AnchoringSection", __base__=Section,
     idle_step_s=(float, 0.5),
+    clock_probe_period_s=(float, 1.0),  # ping the other services' clocks (common.clock_offset)
+    clock_correction=(bool, True),      # shift face stamps by vision's measured clock offset
     **{f.name: (typing.get_type_hints(AnchoringParameters)[f.name], f.default)
        for f in dataclasses.fields(AnchoringParameters)},
 )
@@ -35,7 +38,8 @@ AnchoringSection = create_model(  # [anchoring] in the TOML file: every Anchorin
 
 def parameters_from_section(section) -> AnchoringParameters:
     values = section.model_dump()
-    values.pop("idle_step_s")
+    for shell_only in ("idle_step_s", "clock_probe_period_s", "clock_correction"):
+        values.pop(shell_only)
     return AnchoringParameters(**values)
 
 
@@ -49,6 +53,8 @@ class AnchoringService:
         self.idle_step_s = idle_step_s
         self.latest_ns = 0  # newest acquisition time seen on any percept input
         self._idle_since_mono_ns: int | None = None
+        self.clock_probe: ClockProbe | None = None  # set by build(); reports offsets in Health
+        self.clock_correction = True
 
     def spec(self) -> ServiceSpec:
         return ServiceSpec(NAME, inputs={
@@ -71,6 +77,10 @@ class AnchoringService:
         self._step(service, msg.stamp_ns)
 
     def on_faces(self, service: Service, msg: m.FacePercepts) -> None:
+        if self.clock_probe is not None and self.clock_correction:  # vision's clock -> ours
+            offset = round(self.clock_probe.offset_ns("vision"))
+            if offset:
+                msg = msg.model_copy(update={"stamp_ns": max(msg.stamp_ns - offset, 0)})
         stamp, faces, pan_tilt = mm.faces_from_message(msg, self.core.pan_tilts.latest())
         self.core.on_faces(stamp, faces, pan_tilt=pan_tilt)
         self._step(service, msg.stamp_ns)
@@ -92,6 +102,8 @@ class AnchoringService:
         if out.pan_tilt_request is not None:
             service.publish(keys.PAN_TILT_COMMAND, mm.pan_tilt_command(out.pan_tilt_request, out.stamp_ns))
         service.detail = ", ".join(f"{k}={v}" for k, v in sorted(out.counters.items()) if v)
+        if self.clock_probe is not None and (clock := self.clock_probe.summary()):
+            service.detail = f"{service.detail}, {clock}" if service.detail else clock
 
     def idle_step(self, service: Service) -> None:
         """No percept for idle_step_s: step on the wall clock so stale persons unground and go."""
@@ -110,5 +122,7 @@ def build(settings, transport, clock=None) -> Service:
     service = Service(shell.spec(), transport, settings.robot.name, clock=clock,
                       options=RuntimeOptions.from_settings(settings))
     service.every(section.idle_step_s / 2, shell.idle_step, name="idle-step")
+    shell.clock_probe = ClockProbe.attach(service, section.clock_probe_period_s)
+    shell.clock_correction = section.clock_correction
     service.shell = shell  # type: ignore[attr-defined]
     return service
