@@ -1,8 +1,9 @@
 """Helpers for the sim service tests: free ports, per-test CAN bus, config files, subprocesses, and a
 stand-in for the base service (`python -m tests.sim_harness base CONFIG`) that plays its lockstep
-role until the real base has its CANopen master and follow behaviour: leg percepts of each scan
-(the real detector), a VelocityCommand per scan (a fixed pattern of the scan's seq, stamped with
-the scan's stamp) sent to the drives over CAN by services/base/wheel_drives.py's WheelDrives.
+role with the real base's follow contract (services/base/motion_control.py) but a motion that does
+not depend on wall time: leg percepts of each scan (the real detector); on each anchor of interest
+with an anchor_id, a fixed velocity pattern of the last scan's seq sent to the drives over CAN by
+services/base/wheel_drives.py's WheelDrives, then published; without one, zero to the drives.
 """
 from __future__ import annotations
 
@@ -130,7 +131,7 @@ def _standin_main(config: str) -> int:
     import can
 
     from common import keys
-    from common.messages import LaserScan, LegPercepts, VelocityCommand
+    from common.messages import AnchorOfInterest, LaserScan, LegPercepts, VelocityCommand
     from common.runtime import RuntimeOptions, Service, ServiceSpec, configure_logging
     from common.settings import load_settings
     from common.transport import ZenohTransport
@@ -145,16 +146,23 @@ def _standin_main(config: str) -> int:
     drives = WheelDrives(bus, tuple(s.node_ids), **WHEEL, **SAFETY)
     drives.enable(timeout_s=10.0)
     detector = LegDetector()
+    last_seq = [0]
 
     def on_scan(service: Service, scan: LaserScan) -> None:
+        last_seq[0] = scan.seq
         service.publish(keys.LEG_PERCEPTS, LegPercepts(stamp_ns=scan.stamp_ns, scan_seq=scan.seq,
                                                        percepts=detector.detect(scan)))
-        v, w = velocity_pattern(scan.seq)
+
+    def on_interest(service: Service, aoi: AnchorOfInterest) -> None:
+        if aoi.anchor_id is None:
+            drives.set_velocity(0.0, 0.0)
+            return
+        v, w = velocity_pattern(last_seq[0])
         drives.set_velocity(v, w)  # the CAN frames go out before the command is announced
-        service.publish(keys.VELOCITY_COMMAND, VelocityCommand(stamp_ns=scan.stamp_ns, linear_mps=v,
+        service.publish(keys.VELOCITY_COMMAND, VelocityCommand(stamp_ns=service.now_ns(), linear_mps=v,
                                                                angular_radps=w, source="standin"))
 
-    spec = ServiceSpec("base", inputs={keys.LASER_SCAN: on_scan},
+    spec = ServiceSpec("base", inputs={keys.LASER_SCAN: on_scan, keys.ANCHOR_OF_INTEREST: on_interest},
                        outputs=[keys.LEG_PERCEPTS, keys.VELOCITY_COMMAND])
     with ZenohTransport.from_settings(settings.zenoh) as transport:
         service = Service(spec, transport, settings.robot.name, options=RuntimeOptions.from_settings(settings))

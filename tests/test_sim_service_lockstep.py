@@ -16,12 +16,14 @@ import can
 import pytest
 
 from common import keys
+from common.codec import encode
+from common.messages import InterestCommand
 from common.transport import ZenohTransport
 from tests.sim_harness import can_channel, free_tcp_port, spawn, stop, subscribe, wait_listening, write_config
 
 pytestmark = [pytest.mark.timeout(60), pytest.mark.zenoh]
 
-DURATION_S = 2.5
+DURATION_S = 4.0
 
 
 def _run(tmp_path, name: str, seed: int):
@@ -31,7 +33,8 @@ def _run(tmp_path, name: str, seed: int):
     ep = lambda p: f"tcp/127.0.0.1:{p}"  # noqa: E731
     sim = {"mode": "lockstep", "seed": seed, "duration_s": DURATION_S, "visca_port": 0, "camera_rate_hz": 5.0,
            "lockstep_start_services": ["base", "anchoring", "observer"], "lockstep_timeout_s": 3.0,
-           "lockstep_start_timeout_s": 12.0}
+           "lockstep_start_timeout_s": 12.0,
+           "lockstep_velocity_per_scan": False}  # the stand-in answers anchors of interest only
     d = tmp_path / name
     d.mkdir()
     cfg_sim = write_config(d / "sim.toml", robot, [ep(p_sim)], [], bus, sim)
@@ -48,6 +51,15 @@ def _run(tmp_path, name: str, seed: int):
     truth = subscribe(transport, keys.GROUND_TRUTH, robot)
     anchors = subscribe(transport, keys.PERSON_ANCHORS, robot)
     velocity = subscribe(transport, keys.VELOCITY_COMMAND, robot)
+    interest = subscribe(transport, keys.ANCHOR_OF_INTEREST, robot)
+    # follow the nearest person: handled by anchoring (it answers with an anchor of interest) before
+    # time 0, so the choice is the same in every run; stamp 0, before any simulated time
+    deadline = time.monotonic() + 15.0
+    while not interest.snapshot() and time.monotonic() < deadline:
+        transport.publish(keys.INTEREST_COMMAND.key(robot),
+                          encode(InterestCommand(stamp_ns=0, description="nearest", operator="test")))
+        interest.wait(lambda xs: xs, 0.5)
+    assert interest.snapshot(), "anchoring never answered the interest command"
     transport.declare_liveliness(keys.liveliness(robot, "observer"))  # the sim holds time 0 for it
     t0 = time.monotonic()
     try:
@@ -83,8 +95,10 @@ def test_two_lockstep_runs_with_the_same_seed_give_identical_truth_and_person_an
     # the robot really moved under the velocity pattern (not a trivially still world)
     moved = math.hypot(truth_a[-1].robot_x_m - truth_a[0].robot_x_m, truth_a[-1].robot_y_m - truth_a[0].robot_y_m)
     assert moved > 0.2, moved
-    assert len(vel_a) == len(vel_b) >= int(DURATION_S * 4.6)
-    n_scans = len(vel_a)
-    assert len(anchors_a) == len(anchors_b) == n_scans  # one PersonAnchors per leg percepts message
+    assert [(v.stamp_ns, v.linear_mps, v.angular_radps) for v in vel_a] == \
+        [(v.stamp_ns, v.linear_mps, v.angular_radps) for v in vel_b]
+    n_scans = int(DURATION_S * 4.6) + 1
+    # one PersonAnchors for the interest command before time 0, then one per leg percepts message
+    assert len(anchors_a) == len(anchors_b) == n_scans + 1
     assert anchors_a == anchors_b
     assert any(a.anchors for a in anchors_a)  # someone was anchored

@@ -20,11 +20,19 @@ Modes ([sim].mode):
              (if base and anchoring are alive);
     image t: vision's FACE_PERCEPTS with stamp >= t; anchoring's PERSON_ANCHORS with stamp >= t
              (if vision and anchoring are alive);
-    then, for a scan (or an image that went through vision and anchoring), base's VELOCITY_COMMAND
-             with stamp >= t ("auto": once the base has sent one; "always"; "never"), and then both
-             drive emulators holding that command's wheel targets (v, omega -> wheel speeds clipped
-             together to max_wheel_speed_mps -> counts/s, +-1 count), unless a drive is not in
-             OPERATION ENABLED;
+    then anchoring's ANCHOR_OF_INTEREST with stamp >= t (published right after the anchors);
+    then the base's answer to it (services/base/motion_control.py: the base follows on every anchor
+             of interest with an anchor_id and stops, drives at zero, on one without; while following
+             it also answers each scan, lockstep_velocity_per_scan): with an anchor_id, n
+             VELOCITY_COMMANDs with stamp >= t (the base stamps with the sim clock, which stands at
+             t while the sim waits), n = 1 + (a scan, the base answers scans, and the previous
+             anchor of interest had an anchor_id); then both drive emulators holding the last
+             command's wheel targets (v, omega ->
+             wheel speeds clipped together to max_wheel_speed_mps -> counts/s, +-1 count); without
+             an anchor_id, both drives at target 0. Policy lockstep_velocity: "auto" (once the base
+             has published any VelocityCommand), "always", "never". No drive wait while a drive is
+             not in OPERATION ENABLED. Without anchoring, for a scan: a VELOCITY_COMMAND with
+             stamp >= t after the leg percepts, and the drives holding it;
     and if a PAN_TILT_COMMAND with stamp >= t has arrived by then and a VISCA client has talked to
              the camera, until the camera's target is that command (+-1 unit).
   Each wait gives up after lockstep_timeout_s of wall time (counted per kind in Health.detail and
@@ -62,7 +70,7 @@ from services.sim.world import World, WorldConfig
 
 log = logging.getLogger(__name__)
 NAME = "sim"
-WAIT_KINDS = ("legs", "faces", "anchors", "velocity", "drives", "pan_tilt")
+WAIT_KINDS = ("legs", "faces", "anchors", "interest", "velocity", "drives", "pan_tilt")
 
 
 class SimSection(Section):
@@ -87,12 +95,14 @@ class SimSection(Section):
     counts_per_rev: int = Field(4096, gt=0, description="encoder counts per wheel revolution")
     wheel_radius_m: float = Field(0.0825, gt=0.0)
     wheel_base_m: float = Field(0.33, gt=0.0)
-    max_wheel_speed_mps: float = Field(1.5, gt=0.0, description="the master's wheel-speed clip")
+    max_wheel_speed_mps: float = Field(0.9, gt=0.0, description="the master's wheel-speed clip ([base.can])")
     visca_host: str = "127.0.0.1"
     visca_port: int = Field(visca.VISCA_IP_PORT, ge=0, le=65535, description="VISCA over IP UDP port; 0 = free")
     lockstep_epoch_ns: int = Field(1_000_000_000_000_000_000, ge=0, description="sim time 0 in lockstep stamps")
     lockstep_timeout_s: float = Field(2.0, gt=0.0, le=60.0, description="wall-clock limit of each wait")
     lockstep_velocity: Literal["auto", "always", "never"] = "auto"
+    lockstep_velocity_per_scan: bool = Field(True, description="the base also sends a command per scan "
+                                                               "while following (services/base/motion_control.py)")
     lockstep_start_services: list[str] = Field(
         default_factory=list, description="lockstep: services whose liveliness token the sim waits for "
                                           "before time 0 (with 'base', also for both drives enabled)")
@@ -138,13 +148,16 @@ class Downstream:
     def __init__(self, transport: Transport, robot: str):
         self.cond = threading.Condition()
         self.alive: set[str] = set()
-        self.stamps: dict[str, int] = {"legs": -1, "faces": -1, "anchors": -1, "velocity": -1}
+        self.stamps: dict[str, int] = {"legs": -1, "faces": -1, "anchors": -1, "interest": -1, "velocity": -1}
         self.velocity: m.VelocityCommand | None = None
+        self.velocity_stamps: list[int] = []
+        self.interest: m.AnchorOfInterest | None = None
         self.pan_tilt: m.PanTiltCommand | None = None
         self.rejected = 0
         self._subs = [transport.subscribe_liveliness(keys.liveliness_all(robot), self._on_alive)]
         for name, topic in (("legs", keys.LEG_PERCEPTS), ("faces", keys.FACE_PERCEPTS),
-                            ("anchors", keys.PERSON_ANCHORS), ("velocity", keys.VELOCITY_COMMAND),
+                            ("anchors", keys.PERSON_ANCHORS), ("interest", keys.ANCHOR_OF_INTEREST),
+                            ("velocity", keys.VELOCITY_COMMAND),
                             ("pan_tilt", keys.PAN_TILT_COMMAND)):
             self._subs.append(transport.subscribe(topic.key(robot),
                                                   lambda k, p, n=name, t=topic: self._on(n, t, k, p)))
@@ -167,6 +180,10 @@ class Downstream:
             else:
                 if name == "velocity":
                     self.velocity = msg
+                    self.velocity_stamps.append(msg.stamp_ns)
+                    del self.velocity_stamps[:-64]
+                elif name == "interest":
+                    self.interest = msg
                 self.stamps[name] = max(self.stamps[name], msg.stamp_ns)
             self.cond.notify_all()
 
@@ -205,6 +222,7 @@ class Simulator:
                          "truth": 1e9 / section.truth_rate_hz}
         self._counts = {"scan": 0, "image": 0, "truth": 0}
         self._image_seq = 0
+        self._following = False  # the newest anchor of interest named someone (lockstep)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sim-loop")
         self.finished = threading.Event()
@@ -311,27 +329,39 @@ class Simulator:
         if producer not in alive:
             return
         self._wait(kind, lambda: ds.stamps[kind] >= stamp)
+        policy = self.s.lockstep_velocity
+        wait_velocity = "base" in alive and (policy == "always" or (policy == "auto" and ds.velocity is not None))
         if "anchoring" not in alive:
+            if wait_velocity and event == "scan":
+                self._wait_velocity(stamp, 1)
             return
         self._wait("anchors", lambda: ds.stamps["anchors"] >= stamp)
-        if "base" in alive:
-            policy = self.s.lockstep_velocity
-            if policy == "always" or (policy == "auto" and ds.velocity is not None):
-                if self._wait("velocity", lambda: ds.stamps["velocity"] >= stamp):
-                    self._wait("drives", self._drives_hold_command)
+        self._wait("interest", lambda: ds.stamps["interest"] >= stamp)
+        if wait_velocity:
+            with ds.cond:
+                following = ds.interest is not None and ds.interest.anchor_id is not None
+            if following:
+                n = 1 + (event == "scan" and self.s.lockstep_velocity_per_scan and self._following)
+                self._wait_velocity(stamp, n)
+            else:
+                self._wait("drives", lambda: self._drives_hold((0, 0)))
+            self._following = following
         cmd = ds.pan_tilt
         if cmd is not None and cmd.stamp_ns >= stamp and self.camera_clients() > 0:
             u = self.camera.device.units
             want = (u.pan_to_units(cmd.pan_rad), u.tilt_to_units(cmd.tilt_rad))
             self._wait("pan_tilt", lambda: self._camera_target_is(want))
 
-    def _drives_hold_command(self) -> bool:
-        cmd = self.downstream.velocity
-        if cmd is None:
-            return True
+    def _wait_velocity(self, stamp: int, n: int) -> None:
+        """n VelocityCommands stamped >= stamp, then the drives holding the last one's targets (the
+        base sends on CAN before it publishes the command)."""
+        ds = self.downstream
+        if self._wait("velocity", lambda: sum(v >= stamp for v in ds.velocity_stamps) >= n):
+            self._wait("drives", lambda: self._drives_hold(expected_wheel_targets(ds.velocity, self.s)))
+
+    def _drives_hold(self, want: tuple[int, int]) -> bool:
         if any(d.model.state is not DriveState.OPERATION_ENABLED for d in self.drives):
             return True
-        want = expected_wheel_targets(cmd, self.s)
         return all(abs(d.model.target_velocity_cps - w) <= 1 for d, w in zip(self.drives, want))
 
     def _camera_target_is(self, want: tuple[int, int]) -> bool:
