@@ -154,3 +154,17 @@ def test_help_explains(capsys):
 def test_bad_rate_is_refused(capsys):
     assert dashboard.main(["--rate-hz", "0"]) == 2
     assert "--rate-hz" in capsys.readouterr().err
+
+
+def test_an_idle_http_connection_does_not_hold_the_shutdown():
+    running = RunningDashboard(DashboardServer(BusFeed("x"), port=0))
+    port = running.start()
+    idle = socket.create_connection(("127.0.0.1", port))
+    try:
+        idle.sendall(b"GET /nope HTTP/1.1\r\nHost: x\r\n\r\n")  # answered, then left open by the client
+        assert idle.recv(100).startswith(b"HTTP/1.1 404")
+        t0 = time.monotonic()
+        running.stop()
+        assert not running._thread.is_alive() and time.monotonic() - t0 < 4.0
+    finally:
+        idle.close()

@@ -161,12 +161,21 @@ class DashboardServer:
         self._changed = asyncio.Condition()
         builder = asyncio.create_task(self._builder())
         try:
-            async with serve(self._handler, self.host, self.port, process_request=self.process_request,
-                             compression=None, max_size=2 ** 16, write_limit=2 ** 18) as server:
+            server = await serve(self._handler, self.host, self.port, process_request=self.process_request,
+                                 compression=None, max_size=2 ** 16, write_limit=2 ** 18, close_timeout=1.0)
+            try:
                 self.bound_port = server.sockets[0].getsockname()[1] if server.sockets else self.port
                 if ready is not None:
                     ready(self.bound_port)
                 await stop.wait()
+            finally:
+                server.close()
+                try:  # a browser's idle keep-alive connection must not hold the shutdown
+                    await asyncio.wait_for(server.wait_closed(), 1.5)
+                except asyncio.TimeoutError:
+                    for connection in list(server.connections):
+                        connection.transport.abort()
+                    log.debug("aborted %d lingering connection(s) at shutdown", len(server.connections))
         finally:
             builder.cancel()
 
