@@ -1,0 +1,484 @@
+"""`anchorbot eval track DIR...`: CLEAR-MOT scores of the laser-only pipeline on labelled sequences.
+
+A sequence folder holds scans.csv + meta.json (the ../shared/data format), gt_people.csv
+(scan_idx,bag_time,person_id,x,y: people in metres in the laser frame) and optionally odom.csv
+(stamp,x,y,yaw: the robot base in the odometry frame, stamps on the scans' clock). meta.json may
+give "laser_x_m" (laser mounted ahead of the base, default 0) and "target" (the person to follow).
+
+Each scan goes through the leg detector (--preset), is shifted into the robot frame by the laser
+offset (as the base service does) and feeds the pure AnchoringCore (legs only, no faces, no Zenoh);
+the person anchors after each scan are the hypotheses. With odom.csv the anchors live in the
+odometry frame and the labels are moved there with the robot pose at each scan; without it
+everything stays in the robot frame of a standing robot.
+
+Matching: CLEAR-MOT (py-motmetrics' events, see tools/mot_accumulator.py) with a 0.75 m gate.
+  --mode general    MOTA, MOTP (m), ID switches, misses, false positives, IDF1 over all labels.
+  --mode following  only the target's labels count and false positives are ignored: ID switches,
+                    misses, MOTP, valid frames (scans with the target labelled), as in Leigh et al.,
+                    "Person Tracking and Following with 2D Laser Scanners", ICRA 2015, Table III.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+GT_COLUMNS = ("scan_idx", "bag_time", "person_id", "x", "y")
+ODOM_COLUMNS = ("stamp", "x", "y", "yaw")
+MATCH_RADIUS_M = 0.75
+TARGET_FRAMES = 5  # "the person closest to the robot in the first labelled frames"
+MODES = ("general", "following")
+GENERAL_METRICS = ("mota", "motp", "num_switches", "num_misses", "num_false_positives", "idf1",
+                   "num_objects", "num_matches", "num_frames", "num_unique_objects")
+FOLLOWING_METRICS = ("num_switches", "num_misses", "motp", "num_objects", "num_matches")
+
+
+class TrackDataError(ValueError):
+    """A sequence folder that cannot be evaluated, with the file and the reason."""
+
+
+@dataclass
+class LabelledSequence:
+    name: str
+    folder: Path
+    scans: object  # services.base.scan_file.ScanSet
+    gt_scan: np.ndarray  # (k,) scan index of each label
+    gt_pid: list[str]  # (k,) person ids
+    gt_xy: np.ndarray  # (k, 2) laser frame
+    odom: np.ndarray | None  # (m, 4) stamp, x, y, yaw
+    laser_x_m: float
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_scans(self) -> int:
+        return self.scans.n_scans
+
+
+# ---------------------------------------------------------------------------------------- loading
+def _read_table(path: Path, columns: tuple[str, ...], what: str) -> list[list[str]]:
+    if not path.is_file():
+        raise TrackDataError(f"{path}: missing ({what} with columns {','.join(columns)})")
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TrackDataError(f"{path}: cannot read ({exc})") from None
+    if not rows:
+        raise TrackDataError(f"{path}: empty (expected a header {','.join(columns)})")
+    header = tuple(c.strip() for c in rows[0])
+    if header != columns:
+        raise TrackDataError(f"{path}: columns {','.join(header)!s}; expected {','.join(columns)}")
+    body = [r for r in rows[1:] if r and any(c.strip() for c in r)]
+    for n, r in enumerate(body, 2):
+        if len(r) != len(columns):
+            raise TrackDataError(f"{path}: line {n} has {len(r)} fields, expected {len(columns)}")
+    return body
+
+
+def _float(path: Path, line: int, name: str, text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise TrackDataError(f"{path}: line {line}: {name} {text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise TrackDataError(f"{path}: line {line}: {name} is {text}")
+    return v
+
+
+def read_gt(path: Path, n_scans: int) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """gt_people.csv -> scan indices, person ids, laser-frame positions; duplicate labels refused."""
+    body = _read_table(path, GT_COLUMNS, "person labels")
+    idx = np.empty(len(body), dtype=np.int64)
+    xy = np.empty((len(body), 2))
+    pids: list[str] = []
+    seen: set[tuple[int, str]] = set()
+    for n, r in enumerate(body):
+        line = n + 2
+        k = _float(path, line, "scan_idx", r[0])
+        if k != int(k) or not (0 <= k < n_scans):
+            raise TrackDataError(f"{path}: line {line}: scan_idx {r[0]} outside the {n_scans} scans of scans.csv")
+        pid = r[2].strip()
+        if not pid:
+            raise TrackDataError(f"{path}: line {line}: empty person_id")
+        if (int(k), pid) in seen:
+            raise TrackDataError(f"{path}: line {line}: person {pid} labelled twice in scan {int(k)}")
+        seen.add((int(k), pid))
+        idx[n] = int(k)
+        pids.append(pid)
+        xy[n] = (_float(path, line, "x", r[3]), _float(path, line, "y", r[4]))
+    return idx, pids, xy
+
+
+def read_odom(path: Path) -> np.ndarray:
+    body = _read_table(path, ODOM_COLUMNS, "odometry")
+    if not body:
+        raise TrackDataError(f"{path}: no rows")
+    out = np.array([[_float(path, n + 2, c, v) for c, v in zip(ODOM_COLUMNS, r)] for n, r in enumerate(body)])
+    if np.any(np.diff(out[:, 0]) < 0):
+        raise TrackDataError(f"{path}: stamps go backwards")
+    return out
+
+
+def load_sequence(folder: Path | str) -> LabelledSequence:
+    from services.base.scan_file import ScanFileError, read_scan_folder
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise TrackDataError(f"{folder}: not a folder (expected scans.csv, meta.json, gt_people.csv)")
+    try:
+        sets = read_scan_folder(folder)
+    except ScanFileError as exc:
+        raise TrackDataError(str(exc)) from None
+    if len(sets) != 1:
+        raise TrackDataError(f"{folder}: meta.json lists {len(sets)} scan files; a sequence has one ('scans')")
+    meta = json.loads((folder / "meta.json").read_text())
+    scans = sets[0]
+    gt_scan, gt_pid, gt_xy = read_gt(folder / meta.get("gt", {}).get("file", "gt_people.csv"), scans.n_scans)
+    odom_path = folder / meta.get("odom", {}).get("file", "odom.csv")
+    odom = read_odom(odom_path) if odom_path.exists() else None
+    try:
+        laser_x = float(meta.get("laser_x_m", 0.0))
+    except (TypeError, ValueError):
+        raise TrackDataError(f"{folder / 'meta.json'}: laser_x_m is not a number") from None
+    return LabelledSequence(folder.name or str(folder), folder, scans, gt_scan, gt_pid, gt_xy, odom, laser_x, meta)
+
+
+# ---------------------------------------------------------------------------------------- frames
+def robot_poses(seq: LabelledSequence) -> np.ndarray:
+    """(n_scans, 3) robot pose in the odometry frame at each scan stamp (zeros without odom)."""
+    n = seq.n_scans
+    if seq.odom is None:
+        return np.zeros((n, 3))
+    t = seq.scans.stamps_s
+    o = seq.odom
+    yaw = np.unwrap(o[:, 3])
+    out = np.column_stack([np.interp(t, o[:, 0], o[:, 1]), np.interp(t, o[:, 0], o[:, 2]),
+                           np.interp(t, o[:, 0], yaw)])
+    out[:, 2] = (out[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    return out
+
+
+def laser_to_eval(xy: np.ndarray, poses: np.ndarray, laser_x_m: float) -> np.ndarray:
+    """Laser-frame points (k, 2) at poses (k, 3) into the evaluation (odometry) frame."""
+    x = xy[:, 0] + laser_x_m
+    y = xy[:, 1]
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    return np.column_stack([poses[:, 0] + c * x - s * y, poses[:, 1] + s * x + c * y])
+
+
+def choose_target(seq: LabelledSequence) -> str:
+    """meta.json's "target", else the person closest to the robot over the first labelled scans."""
+    t = seq.meta.get("target")
+    if t is not None:
+        if str(t) not in set(seq.gt_pid):
+            raise TrackDataError(f"{seq.folder}: meta.json target {t!r} has no labels in gt_people.csv")
+        return str(t)
+    if not seq.gt_pid:
+        raise TrackDataError(f"{seq.folder}: gt_people.csv has no labels, so no target to follow")
+    first = np.unique(seq.gt_scan)[:TARGET_FRAMES]
+    sel = np.isin(seq.gt_scan, first)
+    dist = np.hypot(seq.gt_xy[sel, 0] + seq.laser_x_m, seq.gt_xy[sel, 1])
+    pids = [p for p, s in zip(seq.gt_pid, sel) if s]
+    best = {}
+    for p, d in zip(pids, dist):
+        best.setdefault(p, []).append(float(d))
+    return min(best, key=lambda p: (float(np.mean(best[p])), p))
+
+
+# ---------------------------------------------------------------------------------------- pipeline
+@dataclass
+class TrackRun:
+    """Hypotheses per scan (anchor ids and eval-frame positions) and where the time went."""
+
+    hyp_ids: list[list[int]]
+    hyp_xy: list[np.ndarray]
+    percepts: int
+    detect_s: float
+    anchor_s: float
+    anchors_created: int
+
+
+def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float = math.inf,
+                 progress=None) -> TrackRun:
+    """Leg detector -> AnchoringCore.on_legs -> step, scan by scan, with the poses of robot_poses."""
+    from services.anchoring.anchoring_core import AnchoringCore
+    from services.anchoring.percept import LegPercept, Pose2D
+
+    core = AnchoringCore(params)
+    s = seq.scans
+    angles = s.angles_rad()
+    poses = robot_poses(seq)
+    lx = seq.laser_x_m
+    max_age_ns = max_age_s * 1e9
+    hyp_ids: list[list[int]] = []
+    hyp_xy: list[np.ndarray] = []
+    n_perc = 0
+    t_det = t_anc = 0.0
+    clock = time.perf_counter
+    for i in range(s.n_scans):
+        stamp_ns = int(round(float(s.stamps_s[i]) * 1e9))
+        t0 = clock()
+        det = detector.detect_arrays(s.ranges_m[i], angles, s.range_min_m, s.range_max_m)
+        t1 = clock()
+        percepts = []
+        for p in det:
+            c = p.covariance
+            percepts.append(LegPercept(p.x_m + lx, p.y_m, ((c.xx_m2, c.xy_m2), (c.xy_m2, c.yy_m2)), p.is_pair))
+        n_perc += len(percepts)
+        pose = Pose2D(float(poses[i, 0]), float(poses[i, 1]), float(poses[i, 2]))
+        if seq.odom is not None:
+            core.on_odometry(stamp_ns, pose)
+        core.on_legs(stamp_ns, percepts, pose)
+        out = core.step(stamp_ns)
+        ids, xy = [], []
+        for v in out.persons:
+            last = v.legs_last_stamp_ns
+            if last is None or stamp_ns - last > max_age_ns:
+                continue
+            ids.append(v.anchor_id)
+            xy.append((v.x_m, v.y_m))
+        hyp_ids.append(ids)
+        hyp_xy.append(np.array(xy).reshape(-1, 2))
+        t_det += t1 - t0
+        t_anc += clock() - t1
+        if progress is not None:
+            progress(i + 1)
+    return TrackRun(hyp_ids, hyp_xy, n_perc, t_det, t_anc, core.supervisor.counters.anchors_created)
+
+
+# ---------------------------------------------------------------------------------------- scoring
+def gt_frames(seq: LabelledSequence, only: str | None = None) -> list[tuple[list[str], np.ndarray]]:
+    """Per scan: the labelled person ids and their eval-frame positions (only one person if given)."""
+    poses = robot_poses(seq)
+    xy = laser_to_eval(seq.gt_xy, poses[seq.gt_scan], seq.laser_x_m) if len(seq.gt_scan) else np.zeros((0, 2))
+    frames: list[tuple[list[str], list]] = [([], []) for _ in range(seq.n_scans)]
+    for k, p, q in zip(seq.gt_scan.tolist(), seq.gt_pid, xy.tolist()):
+        if only is None or p == only:
+            frames[k][0].append(p)
+            frames[k][1].append(q)
+    return [(ids, np.array(q).reshape(-1, 2)) for ids, q in frames]
+
+
+def accumulate(gt: list[tuple[list[str], np.ndarray]], run: TrackRun, radius_m: float = MATCH_RADIUS_M):
+    """CLEAR-MOT events of every scan (person ids mapped to integers for motmetrics)."""
+    from tools.mot_accumulator import FastMOTAccumulator
+
+    acc = FastMOTAccumulator(auto_id=True)
+    code: dict[str, int] = {}
+    for (ids, gxy), hids, hxy in zip(gt, run.hyp_ids, run.hyp_xy):
+        oids = [code.setdefault(p, len(code)) for p in ids]
+        if oids and hids:
+            d = np.hypot(gxy[:, None, 0] - hxy[None, :, 0], gxy[:, None, 1] - hxy[None, :, 1])
+            d[d > radius_m] = np.nan
+        else:
+            d = np.zeros((len(oids), len(hids)))
+        acc.update(oids, hids, d)
+    return acc, {v: k for k, v in code.items()}
+
+
+def compute_metrics(acc, mode: str) -> dict:
+    import motmetrics as mm
+
+    names = GENERAL_METRICS if mode == "general" else FOLLOWING_METRICS
+    row = mm.metrics.create().compute(acc, metrics=list(names), name="seq").iloc[0]
+    out: dict = {}
+    for k in names:
+        v = float(row[k])
+        out[k] = None if not math.isfinite(v) else (int(round(v)) if k.startswith("num_") else v)
+    if mode == "following":
+        valid = out.pop("num_objects")
+        out.pop("num_matches")
+        out["valid_frames"] = valid
+        out["misses_pct"] = 100.0 * out["num_misses"] / valid if valid else None
+    return out
+
+
+def evaluate(seq: LabelledSequence, detector, mode: str = "general", target: str | None = None,
+             params=None, max_age_s: float = math.inf, radius_m: float = MATCH_RADIUS_M, progress=None) -> dict:
+    """One sequence: pipeline, matching, metrics and timings (plus what draw_png needs, under '_')."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}")
+    import motmetrics  # noqa: F401  (imports outside the timed part)
+    import scipy.optimize  # noqa: F401
+
+    from tools import mot_accumulator  # noqa: F401
+    t0 = time.perf_counter()
+    run = run_pipeline(seq, detector, params, max_age_s, progress)
+    t1 = time.perf_counter()
+    tgt = (target or choose_target(seq)) if mode == "following" else None
+    if tgt is not None and tgt not in set(seq.gt_pid):
+        raise TrackDataError(f"{seq.folder}: target {tgt!r} has no labels (ids: {', '.join(sorted(set(seq.gt_pid)))})")
+    gt = gt_frames(seq, tgt)
+    acc, _ = accumulate(gt, run, radius_m)
+    t2 = time.perf_counter()
+    metrics = compute_metrics(acc, mode)
+    t3 = time.perf_counter()
+    n = seq.n_scans
+    pipeline_s = t1 - t0 + (t2 - t1)
+    return {"sequence": seq.name, "mode": mode, "target": tgt, "scans": n, "labels": len(seq.gt_pid),
+            "odom": seq.odom is not None, "percepts_per_scan": run.percepts / max(n, 1),
+            "anchors_created": run.anchors_created, **metrics,
+            "timing": {"detect_ms_per_scan": 1e3 * run.detect_s / max(n, 1),
+                       "anchoring_ms_per_scan": 1e3 * run.anchor_s / max(n, 1),
+                       "matching_ms_per_scan": 1e3 * (t2 - t1) / max(n, 1),
+                       "metrics_s": t3 - t2, "pipeline_scans_per_s": n / pipeline_s if pipeline_s > 0 else None,
+                       "total_scans_per_s": n / (t3 - t0) if t3 > t0 else None},
+            "_": {"gt": gt_frames(seq), "run": run, "poses": robot_poses(seq), "events": acc}}
+
+
+# ---------------------------------------------------------------------------------------- output
+class ProgressBar:
+    """A one-line bar on stderr, redrawn at most every 0.1 s."""
+
+    def __init__(self, total: int, label: str, enabled: bool = True):
+        self.total, self.label, self.enabled = max(total, 1), label, enabled
+        self.t0 = self.last = time.perf_counter()
+
+    def __call__(self, done: int) -> None:
+        now = time.perf_counter()
+        if not self.enabled or (now - self.last < 0.1 and done < self.total):
+            return
+        self.last = now
+        k = int(30 * done / self.total)
+        rate = done / (now - self.t0) if now > self.t0 else 0.0
+        print(f"\r{self.label} [{'#' * k}{'.' * (30 - k)}] {done}/{self.total} scans {rate:,.0f}/s",
+              end="\n" if done >= self.total else "", file=sys.stderr, flush=True)
+
+
+def _fmt(v, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def format_table(results: list[dict], mode: str) -> str:
+    lines = []
+    if mode == "general":
+        lines.append(f"{'sequence':<24} {'scans':>6} {'MOTA':>7} {'MOTP m':>7} {'IDsw':>5} {'miss':>6} "
+                     f"{'FP':>6} {'IDF1':>6} {'scans/s':>8}")
+        for r in results:
+            lines.append(f"{r['sequence'][:24]:<24} {r['scans']:>6} {_fmt(r['mota'], '.3f'):>7} "
+                         f"{_fmt(r['motp'], '.3f'):>7} {r['num_switches']:>5} {r['num_misses']:>6} "
+                         f"{r['num_false_positives']:>6} {_fmt(r['idf1'], '.3f'):>6} "
+                         f"{_fmt(r['timing']['pipeline_scans_per_s'], ',.0f'):>8}")
+    else:
+        lines.append(f"{'sequence':<24} {'target':>6} {'valid':>6} {'IDsw':>5} {'miss':>6} {'miss %':>7} "
+                     f"{'MOTP m':>7} {'scans/s':>8}")
+        for r in results:
+            lines.append(f"{r['sequence'][:24]:<24} {r['target']:>6} {r['valid_frames']:>6} {r['num_switches']:>5} "
+                         f"{r['num_misses']:>6} {_fmt(r['misses_pct'], '.1f'):>7} {_fmt(r['motp'], '.3f'):>7} "
+                         f"{_fmt(r['timing']['pipeline_scans_per_s'], ',.0f'):>8}")
+    for r in results:
+        t = r["timing"]
+        lines.append(f"  {r['sequence']}: detect {t['detect_ms_per_scan']:.3f} ms/scan, anchoring "
+                     f"{t['anchoring_ms_per_scan']:.3f} ms/scan, matching {t['matching_ms_per_scan']:.3f} ms/scan, "
+                     f"metrics {t['metrics_s']:.2f} s; {r['percepts_per_scan']:.2f} leg percepts/scan, "
+                     f"{r['anchors_created']} anchors created")
+    return "\n".join(lines)
+
+
+def draw_png(path: Path, results: list[dict]) -> None:
+    """Top-down tracks per sequence: labels as lines (one colour per person), anchors as dots."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(results), figsize=(7 * len(results), 6.5), squeeze=False)
+    for ax, r in zip(axes[0], results):
+        gt, run, poses = r["_"]["gt"], r["_"]["run"], r["_"]["poses"]
+        tracks: dict[str, list] = {}
+        for ids, xy in gt:
+            for p, q in zip(ids, xy.tolist()):
+                tracks.setdefault(p, []).append(q)
+        cmap = plt.get_cmap("tab10")
+        for n, (p, pts) in enumerate(sorted(tracks.items())):
+            a = np.array(pts)
+            lw = 3.0 if p == r.get("target") else 1.5
+            ax.plot(a[:, 0], a[:, 1], "-", color=cmap(n % 10), lw=lw, alpha=0.6, label=f"GT {p}")
+        hx = [xy for xy in run.hyp_xy if len(xy)]
+        hi = [ids for ids, xy in zip(run.hyp_ids, run.hyp_xy) if len(xy)]
+        if hx:
+            a = np.vstack(hx)
+            c = np.concatenate([np.array(i) for i in hi])
+            ax.scatter(a[:, 0], a[:, 1], c=c % 20, cmap="tab20", vmin=0, vmax=19, s=5, marker=".",
+                       label="person anchors (colour = id)")
+        if r["odom"]:
+            ax.plot(poses[:, 0], poses[:, 1], "k--", lw=1, label="robot")
+        else:
+            ax.plot([0], [0], "k^", ms=8, label="robot")
+        if r["mode"] == "general":
+            title = (f"{r['sequence']}: MOTA {_fmt(r['mota'], '.2f')}, MOTP {_fmt(r['motp'], '.2f')} m, "
+                     f"IDsw {r['num_switches']}, IDF1 {_fmt(r['idf1'], '.2f')}")
+        else:
+            title = (f"{r['sequence']}: follow {r['target']}: IDsw {r['num_switches']}, misses {r['num_misses']}/"
+                     f"{r['valid_frames']}, MOTP {_fmt(r['motp'], '.2f')} m")
+        ax.set_title(title, fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m, odometry frame)" if r["odom"] else "x (m, robot frame)")
+        ax.set_ylabel("y (m)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def public(r: dict) -> dict:
+    return {k: v for k, v in r.items() if k != "_"}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="anchorbot eval track", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("dirs", nargs="+", type=Path, help="sequence folders (scans.csv, meta.json, gt_people.csv "
+                                                       "[, odom.csv]); `tools.export_sequence` writes them")
+    ap.add_argument("--mode", choices=MODES, default="general", help="general (all people) or following (the target)")
+    ap.add_argument("--target", help="following mode: the person id to follow (default: meta.json 'target', "
+                                     "else the person closest to the robot in the first labelled scans)")
+    from services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES
+    ap.add_argument("--preset", choices=PRESET_NAMES, default=DEFAULT_PRESET,
+                    help=f"leg detector preset (default {DEFAULT_PRESET})")
+    ap.add_argument("--max-age", type=float, default=math.inf, metavar="S",
+                    help="count an anchor as a hypothesis only if its legs were seen within S seconds "
+                         "(default: every anchor the core publishes; 0 = grounded in this scan only)")
+    ap.add_argument("--radius", type=float, default=MATCH_RADIUS_M, help="match gate in metres (default 0.75)")
+    ap.add_argument("--json", action="store_true", help="print a machine-readable summary instead of the table")
+    ap.add_argument("--png", type=Path, help="write the tracks top-down (labels vs anchors) to this PNG")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    from services.base.leg_model_file import LegModelError, make_detector
+
+    try:
+        seqs = [load_sequence(d) for d in args.dirs]
+        detector = make_detector(args.preset)
+    except (TrackDataError, LegModelError) as exc:
+        print(f"eval track: {exc}", file=sys.stderr)
+        return 2
+    results = []
+    for seq in seqs:
+        bar = ProgressBar(seq.n_scans, seq.name, enabled=not args.quiet)
+        try:
+            results.append(evaluate(seq, detector, args.mode, args.target, None, args.max_age, args.radius, bar))
+        except TrackDataError as exc:
+            print(f"eval track: {exc}", file=sys.stderr)
+            return 2
+    if args.png:
+        draw_png(args.png, results)
+        print(f"wrote {args.png}", file=sys.stderr)
+    summary = {"mode": args.mode, "preset": args.preset, "match_radius_m": args.radius,
+               "max_age_s": None if math.isinf(args.max_age) else args.max_age,
+               "sequences": [public(r) for r in results]}
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        print(format_table(results, args.mode))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
