@@ -152,15 +152,27 @@ def test_replayed_recording_gives_the_same_person_anchors_as_live(tmp_path):
             wait_alive(hub, fresh)
             hub.subscribe("anchorbot/sim/anchor/**", got)
             time.sleep(0.5)
-            replay.run(hub, replay.plan(inputs, speed=1.0))
+            # Flow control only: after each replayed percept, wait for its anchors. On this shared
+            # 2-core machine a stalled service would otherwise find two percepts queued together,
+            # and the runtime's round-robin over inputs, not their arrival order, would pick one.
+            sent = [0]
+
+            def keep_pace(msg):
+                if msg.key in PERCEPT_KEYS:
+                    sent[0] += 1
+                    assert _wait(lambda: got.count(lambda k: k == PERSONS) >= sent[0], 5), \
+                        f"no anchors after replayed percept {sent[0]}"
+
+            replay.run(hub, replay.plan(inputs, speed=1.0), on_publish=keep_pace)
             assert _wait(lambda: got.count(lambda k: k == PERSONS) >= n_percepts, 10)
             time.sleep(0.1)
         finally:
             stop(fresh)
         replayed = persons_in(got.items, last_stamp)
 
+    ms = lambda seq: [(a.stamp_ns - min(x.stamp_ns for x in live_persons)) // 1_000_000 for a in seq]
     assert [summary(a) for a in replayed] == [summary(a) for a in live_persons], \
-        "same sequence of anchor ids and grounded states"
+        f"same sequence of anchor ids and grounded states; stamps (ms) live {ms(live_persons)}, replay {ms(replayed)}"
     for r, l in zip(replayed, live_persons):
         for a, b in zip(r.anchors, l.anchors):
             assert abs(a.x_m - b.x_m) <= 1e-6 and abs(a.y_m - b.y_m) <= 1e-6
