@@ -3,7 +3,10 @@ WebSocket push (snapshots with the persons, the camera JPEG, throttled)."""
 from __future__ import annotations
 
 import json
+import os
 import socket
+import subprocess
+import sys
 import threading
 import time
 import urllib.error
@@ -16,6 +19,7 @@ from common import keys
 from common.codec import encode
 from common.transport import ZenohTransport
 from tests.dashboard_scene import key_of, scene
+from common.settings import PROJECT_ROOT
 from tools import dashboard
 from tools.dashboard import BusFeed, DashboardServer, RunningDashboard, attach
 
@@ -168,3 +172,51 @@ def test_an_idle_http_connection_does_not_hold_the_shutdown():
         assert not running._thread.is_alive() and time.monotonic() - t0 < 4.0
     finally:
         idle.close()
+
+
+def _state(port: int) -> dict:
+    return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/state.json", timeout=5).read())
+
+
+@pytest.mark.zenoh
+def test_cli_waits_for_the_robot_and_follows_its_restart():
+    """`python -m tools.dashboard` as a Zenoh client started before the robot; the robot's peer then
+    restarts on the same endpoint: the dashboard shows the persons both times."""
+    robot = f"dash{uuid.uuid4().hex[:8]}"
+    endpoint, http_port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "tools.dashboard", "--robot", robot, "--connect", endpoint,
+                             "--port", str(http_port), "--wait-s", "20", "--duration", "30"],
+                            cwd=PROJECT_ROOT, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "ANCHORBOT_CONFIG": str(PROJECT_ROOT / "config" / "sim.toml")})
+    try:
+        time.sleep(1.5)
+        assert proc.poll() is None, proc.stderr.read()
+        for attempt in range(2):
+            stamp_seen = None
+            robot_side = ZenohTransport(mode="peer", listen=[endpoint])
+            try:
+                with Publisher(robot_side, robot, rate_hz=20.0):
+                    deadline = time.monotonic() + 10.0
+                    while time.monotonic() < deadline:
+                        try:
+                            state = _state(http_port)
+                        except OSError:
+                            state = None  # not serving yet
+                        if state and len(state["persons"]) == 2 and state["pose"] and \
+                                state["pose"]["stamp_ns"] > time.time_ns() - 1_000_000_000:
+                            stamp_seen = state["pose"]["stamp_ns"]
+                            break
+                        time.sleep(0.2)
+            finally:
+                robot_side.close()
+            assert stamp_seen, f"attempt {attempt}: no fresh persons on the dashboard"
+            time.sleep(0.5)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    err = proc.stderr.read()
+    assert "retrying" in err and "open http://127.0.0.1" in err, err

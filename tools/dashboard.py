@@ -226,6 +226,27 @@ def attach(transport: Transport, feed: BusFeed) -> None:
     transport.subscribe_liveliness(keys.liveliness_all(robot), feed.on_alive, history=True)
 
 
+def open_session(mode: str, listen: list[str], connect: list[str], wait_s: float,
+                 sleep: Callable[[float], None] = time.sleep) -> ZenohTransport | None:
+    """Open the Zenoh session, retrying every second for up to wait_s while the robot is not reachable
+    (a remote dashboard may start before the robot does). None: gave up (reason on stderr)."""
+    deadline = time.monotonic() + wait_s
+    said = False
+    while True:
+        try:
+            return ZenohTransport(mode=mode, listen=listen, connect=connect, multicast_scouting=False,
+                                  listen_exit_on_failure=False)
+        except TransportError as exc:
+            if time.monotonic() >= deadline:
+                print(f"anchorbot dashboard: {exc}", file=sys.stderr)
+                return None
+            if not said:
+                print(f"anchorbot dashboard: nothing reachable at {connect} yet; retrying every second for "
+                      f"up to {wait_s:.0f} s (--wait-s)", file=sys.stderr, flush=True)
+                said = True
+            sleep(1.0)
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="anchorbot dashboard",
@@ -249,6 +270,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8080, help="HTTP/WebSocket port (default 8080; 0 = any free)")
     p.add_argument("--rate-hz", type=float, default=10.0, help="snapshot push rate (default 10)")
     p.add_argument("--image-rate-hz", type=float, default=5.0, help="camera image push rate cap (default 5)")
+    p.add_argument("--wait-s", type=float, default=300.0, metavar="S",
+                   help="keep retrying the Zenoh connection this long when the robot is not up yet (default 300)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop by itself after S seconds")
     return p
 
@@ -272,11 +295,8 @@ def main(argv: list[str] | None = None) -> int:
     connect = args.connect or list(settings.zenoh.connect) or ["tcp/127.0.0.1:7447"]
     listen = (args.listen or []) if args.mode == "peer" else []
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        transport = ZenohTransport(mode=args.mode, listen=listen, connect=connect,
-                                   multicast_scouting=False, listen_exit_on_failure=False)
-    except TransportError as exc:
-        print(f"anchorbot dashboard: {exc}", file=sys.stderr)
+    transport = open_session(args.mode, listen, connect, args.wait_s)
+    if transport is None:
         return 1
     feed = BusFeed(robot)
     server = DashboardServer(feed, args.host, args.port, args.rate_hz, args.image_rate_hz)
