@@ -146,3 +146,16 @@ def test_rates_rejects_and_message_types():
     assert message_type("health/status/base") is m.Health
     assert message_type("anchor/persons") is m.PersonAnchors
     assert message_type("nothing/here") is None
+
+
+def test_without_odometry_the_simulators_true_robot_pose_is_used():
+    view = DashboardView("sim")
+    view.ingest("sim/truth", m.GroundTruth(stamp_ns=T0, robot_x_m=2.0, robot_y_m=1.0, robot_yaw_rad=math.pi / 2), T0)
+    view.ingest("sensor/laser/scan", m.LaserScan(stamp_ns=T0, angle_min_rad=0.0, angle_increment_rad=0.1,
+                                                  range_max_m=5.0, ranges_m=[1.0]), T0)
+    snap = build_snapshot(view, T0)
+    assert snap["pose"]["source"] == "truth" and snap["pose"]["x_m"] == 2.0
+    assert snap["laser"]["points"] == [[2.0, 2.0]]  # 1 m ahead of a robot facing +y
+    view.ingest("sensor/odom", m.Odometry(stamp_ns=T0, x_m=0.0, y_m=0.0, yaw_rad=0.0), T0)
+    snap = build_snapshot(view, T0)
+    assert snap["pose"]["source"] == "odometry" and snap["laser"]["points"] == [[1.0, 0.0]]

@@ -134,9 +134,11 @@ class DashboardView:
     # ------------------------------------------------------------ queries
 
     def pose_at(self, stamp_ns: int) -> Pose | None:
-        """The robot pose of the odometry sample nearest in time to stamp_ns (None: no odometry yet)."""
+        """The robot pose of the odometry sample nearest in time to stamp_ns; without odometry, the
+        simulator's true robot pose (its world frame is odom at start); None: neither yet."""
         if not self.odometry:
-            return None
+            t = self.truth
+            return None if t is None else Pose(t.robot_x_m, t.robot_y_m, t.robot_yaw_rad)
         stamps = [o.stamp_ns for o in self.odometry]
         i = bisect.bisect_left(stamps, stamp_ns)
         best = min((j for j in (i - 1, i) if 0 <= j < len(stamps)), key=lambda j: abs(stamps[j] - stamp_ns))
@@ -196,7 +198,13 @@ def _r(v: float, nd: int = 3) -> float:
 def build_snapshot(view: DashboardView, now_ns: int) -> dict[str, Any]:
     """Everything the page draws at now_ns, as plain JSON types (the image travels separately)."""
     latest = view.odometry[-1] if view.odometry else None
-    pose = Pose(latest.x_m, latest.y_m, latest.yaw_rad) if latest else None
+    if latest is not None:
+        pose, pose_stamp, pose_source = Pose(latest.x_m, latest.y_m, latest.yaw_rad), latest.stamp_ns, "odometry"
+    elif view.truth is not None:
+        t = view.truth
+        pose, pose_stamp, pose_source = Pose(t.robot_x_m, t.robot_y_m, t.robot_yaw_rad), t.stamp_ns, "truth"
+    else:
+        pose, pose_stamp, pose_source = None, None, None
     interest_id = view.interest.anchor_id if view.interest is not None else None
 
     persons = []
@@ -281,7 +289,7 @@ def build_snapshot(view: DashboardView, now_ns: int) -> dict[str, Any]:
         "robot": view.robot,
         "now_ns": now_ns,
         "pose": None if pose is None else {"x_m": _r(pose.x_m), "y_m": _r(pose.y_m), "yaw_rad": _r(pose.yaw_rad),
-                                           "stamp_ns": latest.stamp_ns},
+                                           "stamp_ns": pose_stamp, "source": pose_source},
         "persons": persons,
         "interest": interest,
         "laser": laser,
