@@ -100,6 +100,7 @@ class _Inbox:
         self.handler = handler
         self.depth = depth
         self.items: collections.deque[bytes] = collections.deque()
+        self.seqs: collections.deque[int] = collections.deque()  # arrival order, parallel to items
         self.dropped = 0
 
 
@@ -155,7 +156,7 @@ class Service:
         for topic, handler in spec.inputs.items():
             depth = self.options.sensor_queue_depth if topic.sensor_stream else self.options.command_queue_depth
             self._inboxes.append(_Inbox(topic, topic.key(robot), handler, depth))
-        self._next_inbox = 0
+        self._arrival = itertools.count()
         self._timers: list[tuple[float, int, _Timer]] = []
         self._timer_seq = itertools.count()
         self._stop = threading.Event()
@@ -256,6 +257,7 @@ class Service:
             if inbox.topic.sensor_stream:
                 if len(inbox.items) >= inbox.depth:
                     inbox.items.popleft()
+                    inbox.seqs.popleft()
                     inbox.dropped += 1
             elif len(inbox.items) >= inbox.depth:
                 deadline = time.monotonic() + self.options.command_block_s
@@ -270,6 +272,7 @@ class Service:
                               inbox.key, self.options.command_block_s, inbox.dropped)
                     return
             inbox.items.append(payload)
+            inbox.seqs.append(next(self._arrival))
             self._cond.notify_all()
 
     def inject(self, topic: Topic, payload: bytes) -> None:
@@ -281,16 +284,19 @@ class Service:
         raise KeyError(f"{topic.suffix} is not an input of {self.name}")
 
     def _pop(self) -> tuple[_Inbox, bytes] | None:
-        n = len(self._inboxes)
-        for k in range(n):
-            inbox = self._inboxes[(self._next_inbox + k) % n]
-            if inbox.items:
-                self._next_inbox = (self._next_inbox + k + 1) % n
-                payload = inbox.items.popleft()
-                if not inbox.topic.sensor_stream:
-                    self._cond.notify_all()  # a transport thread may wait for room
-                return inbox, payload
-        return None
+        """The oldest queued message over all inputs: handled in arrival order, so a replay of the
+        same stream gives the same outputs even when the loop falls behind."""
+        best: _Inbox | None = None
+        for inbox in self._inboxes:
+            if inbox.seqs and (best is None or inbox.seqs[0] < best.seqs[0]):
+                best = inbox
+        if best is None:
+            return None
+        best.seqs.popleft()
+        payload = best.items.popleft()
+        if not best.topic.sensor_stream:
+            self._cond.notify_all()  # a transport thread may wait for room
+        return best, payload
 
     def _process(self, inbox: _Inbox, payload: bytes) -> None:
         try:
@@ -406,6 +412,7 @@ class Service:
             left = {i.key: len(i.items) for i in self._inboxes if i.items}
             for i in self._inboxes:
                 i.items.clear()
+                i.seqs.clear()
             self._cond.notify_all()
         self.stopped_in_s = time.monotonic() - t0
         log.info("service %s stopped in %.3f s; handled %s, rejected %s, dropped %s%s", self.name,

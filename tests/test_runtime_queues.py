@@ -217,3 +217,34 @@ def test_stop_from_another_thread_is_quick():
     h.thread.join(2)
     assert not h.thread.is_alive() and time.monotonic() - t0 < 0.5
     h.stop()
+
+
+def test_queued_messages_of_different_inputs_are_handled_in_arrival_order():
+    """A loop that fell behind must not reorder inputs (replays must give the same outputs)."""
+    order: list[tuple[str, int]] = []
+    gate = threading.Event()
+
+    def on_scan(service, msg):
+        gate.wait(5)  # hold the loop while the other messages queue up behind this one
+        order.append(("scan", msg.seq))
+
+    spec = ServiceSpec("order", inputs={keys.LASER_SCAN: on_scan,
+                                        keys.ODOMETRY: lambda s, m: order.append(("odom", m.stamp_ns)),
+                                        keys.INTEREST_COMMAND: lambda s, m: order.append(("cmd", m.stamp_ns))})
+    h = Harness(spec, sensor_queue_depth=8)
+    h.run_in_thread()
+    try:
+        h.peer.publish(keys.LASER_SCAN.key(ROBOT), encode(scan(0)))
+        assert wait_until(lambda: h.service.queue_lengths()[keys.LASER_SCAN.key(ROBOT)] == 0)
+        sequence = [(keys.ODOMETRY, Odometry(stamp_ns=1, x_m=0, y_m=0, yaw_rad=0)),
+                    (keys.INTEREST_COMMAND, interest(2)), (keys.LASER_SCAN, scan(3)),
+                    (keys.ODOMETRY, Odometry(stamp_ns=4, x_m=0, y_m=0, yaw_rad=0)),
+                    (keys.INTEREST_COMMAND, interest(5)), (keys.LASER_SCAN, scan(6))]
+        for topic, msg in sequence:
+            h.peer.publish(topic.key(ROBOT), encode(msg))
+        gate.set()
+        assert wait_until(lambda: len(order) == 7)
+        assert order == [("scan", 0), ("odom", 1), ("cmd", 2), ("scan", 3), ("odom", 4), ("cmd", 5), ("scan", 6)]
+    finally:
+        gate.set()
+        h.stop()

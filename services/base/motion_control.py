@@ -23,6 +23,15 @@ from services.base.follow import FollowParams, PoseHistory, follow_step, scan_po
 log = logging.getLogger(__name__)
 
 
+def _control_ns(service: Service) -> int:
+    """The time base of the controller and its watchdog: the real monotonic clock on a robot (a
+    wall-clock step must never delay a stop), the simulated time when the service runs on the sim
+    clock (lockstep: the same commands on every run, however fast the machine is)."""
+    if service.options.clock == "sim":
+        return service.now_ns()
+    return service.clock.monotonic_ns()
+
+
 class MotionControl:
     """Handlers and the watchdog tick; all but on_fault run on the service loop thread."""
 
@@ -51,13 +60,13 @@ class MotionControl:
     # ------------------------------------------------------------------ inputs
     def on_interest(self, service: Service, msg: AnchorOfInterest) -> None:
         self.interest = msg
-        self.interest_mono_ns = service.clock.monotonic_ns()
+        self.interest_mono_ns = _control_ns(service)
         self._control(service)
 
     def on_scan(self, service: Service, scan: LaserScan) -> None:
         self.points = scan_points(scan.ranges_m, scan.angles_rad(), scan.range_min_m, scan.range_max_m,
                                   self.params.laser_x_m)
-        self.scan_mono_ns = service.clock.monotonic_ns()
+        self.scan_mono_ns = _control_ns(service)
         if self.interest is not None:
             self._control(service)
 
@@ -71,7 +80,7 @@ class MotionControl:
 
     # ------------------------------------------------------------------ control
     def _stale(self, service: Service) -> str | None:
-        now = service.clock.monotonic_ns()
+        now = _control_ns(service)
         if self.interest_mono_ns is None:
             return "no anchor of interest yet"
         age = now - self.interest_mono_ns
@@ -99,7 +108,7 @@ class MotionControl:
             target = target_now(msg.bearing_rad, msg.distance_m, self.history.at(msg.stamp_ns), latest[1:])
         else:
             target = target_now(msg.bearing_rad, msg.distance_m, None, None)
-        now = service.clock.monotonic_ns()
+        now = _control_ns(service)
         dt = 0.0 if self.prev_mono_ns is None else (now - self.prev_mono_ns) * 1e-9
         cmd = follow_step(target, self.points, self.prev[0], self.prev[1], dt, self.params)
         self.reason = cmd.reason
@@ -115,7 +124,7 @@ class MotionControl:
     def _stop(self, service: Service, reason: str, send: bool = True) -> None:
         """Zero velocity to the drives; VELOCITY_COMMAND zero once per stop reason."""
         moving = self.prev != (0.0, 0.0)
-        self.prev, self.prev_mono_ns = (0.0, 0.0), service.clock.monotonic_ns()
+        self.prev, self.prev_mono_ns = (0.0, 0.0), _control_ns(service)
         self.stop_reason = reason
         if send:
             self.drives.send(0.0, 0.0)

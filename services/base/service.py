@@ -21,7 +21,7 @@ from pydantic import Field, ValidationError
 from common import keys
 from common.clock import Clock, SystemClock
 from common.messages import LaserScan, LegPercepts
-from common.runtime import RuntimeOptions, Service, ServiceSpec
+from common.runtime import make_clock, RuntimeOptions, Service, ServiceSpec
 from common.settings import PROJECT_ROOT, Section, service_settings
 from common.transport import Transport
 from services.base.drive_link import CanSection, DriveLink
@@ -207,7 +207,7 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
                   replay: ScanReplay | None = None) -> BaseService:
     """The base service on `transport`: leg perception, and (per settings) drives, pan-tilt, following."""
     b: BaseSection = settings.base  # type: ignore[attr-defined]
-    clock = clock or SystemClock()
+    clock = clock or make_clock(RuntimeOptions.from_settings(settings))
     perception = LegPerception(make_leg_detector(b), b.follow.laser_x_m)
     inputs: dict[Any, Any] = {}
     outputs = [keys.LEG_PERCEPTS] + ([keys.LASER_SCAN] if replay is not None else [])
