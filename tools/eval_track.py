@@ -201,8 +201,9 @@ class TrackRun:
     hyp_xy: list[np.ndarray]
     percepts: int
     detect_s: float
-    anchor_s: float
+    anchor_s: float  # AnchoringCore.on_odometry + on_legs + step
     anchors_created: int
+    glue_s: float = 0.0  # this tool's conversions: percepts into the robot frame, anchors out
 
 
 def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float = math.inf,
@@ -220,7 +221,7 @@ def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float 
     hyp_ids: list[list[int]] = []
     hyp_xy: list[np.ndarray] = []
     n_perc = 0
-    t_det = t_anc = 0.0
+    t_det = t_anc = t_glue = 0.0
     clock = time.perf_counter
     for i in range(s.n_scans):
         stamp_ns = int(round(float(s.stamps_s[i]) * 1e9))
@@ -233,10 +234,12 @@ def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float 
             percepts.append(LegPercept(p.x_m + lx, p.y_m, ((c.xx_m2, c.xy_m2), (c.xy_m2, c.yy_m2)), p.is_pair))
         n_perc += len(percepts)
         pose = Pose2D(float(poses[i, 0]), float(poses[i, 1]), float(poses[i, 2]))
+        t2 = clock()
         if seq.odom is not None:
             core.on_odometry(stamp_ns, pose)
         core.on_legs(stamp_ns, percepts, pose)
         out = core.step(stamp_ns)
+        t3 = clock()
         ids, xy = [], []
         for v in out.persons:
             last = v.legs_last_stamp_ns
@@ -247,10 +250,11 @@ def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float 
         hyp_ids.append(ids)
         hyp_xy.append(np.array(xy).reshape(-1, 2))
         t_det += t1 - t0
-        t_anc += clock() - t1
+        t_anc += t3 - t2
+        t_glue += (t2 - t1) + (clock() - t3)
         if progress is not None:
             progress(i + 1)
-    return TrackRun(hyp_ids, hyp_xy, n_perc, t_det, t_anc, core.supervisor.counters.anchors_created)
+    return TrackRun(hyp_ids, hyp_xy, n_perc, t_det, t_anc, core.supervisor.counters.anchors_created, t_glue)
 
 
 # ---------------------------------------------------------------------------------------- scoring
@@ -308,6 +312,7 @@ def evaluate(seq: LabelledSequence, detector, mode: str = "general", target: str
     import motmetrics  # noqa: F401  (imports outside the timed part)
     import scipy.optimize  # noqa: F401
 
+    from services.anchoring import anchoring_core  # noqa: F401
     from tools import mot_accumulator  # noqa: F401
     t0 = time.perf_counter()
     run = run_pipeline(seq, detector, params, max_age_s, progress)
@@ -327,7 +332,10 @@ def evaluate(seq: LabelledSequence, detector, mode: str = "general", target: str
             "anchors_created": run.anchors_created, **metrics,
             "timing": {"detect_ms_per_scan": 1e3 * run.detect_s / max(n, 1),
                        "anchoring_ms_per_scan": 1e3 * run.anchor_s / max(n, 1),
+                       "eval_glue_ms_per_scan": 1e3 * run.glue_s / max(n, 1),
                        "matching_ms_per_scan": 1e3 * (t2 - t1) / max(n, 1),
+                       "pipeline_only_scans_per_s": (n / (run.detect_s + run.anchor_s)
+                                                     if run.detect_s + run.anchor_s > 0 else None),
                        "metrics_s": t3 - t2, "pipeline_scans_per_s": n / pipeline_s if pipeline_s > 0 else None,
                        "total_scans_per_s": n / (t3 - t0) if t3 > t0 else None},
             "_": {"gt": gt_frames(seq), "run": run, "poses": robot_poses(seq), "events": acc}}
@@ -375,8 +383,10 @@ def format_table(results: list[dict], mode: str) -> str:
                          f"{_fmt(r['timing']['pipeline_scans_per_s'], ',.0f'):>8}")
     for r in results:
         t = r["timing"]
-        lines.append(f"  {r['sequence']}: detect {t['detect_ms_per_scan']:.3f} ms/scan, anchoring "
-                     f"{t['anchoring_ms_per_scan']:.3f} ms/scan, matching {t['matching_ms_per_scan']:.3f} ms/scan, "
+        lines.append(f"  {r['sequence']}: per scan: detect {t['detect_ms_per_scan']:.3f} ms, anchoring core "
+                     f"{t['anchoring_ms_per_scan']:.3f} ms (detector + core alone: "
+                     f"{_fmt(t['pipeline_only_scans_per_s'], ',.0f')} scans/s), eval glue "
+                     f"{t['eval_glue_ms_per_scan']:.3f} ms, matching {t['matching_ms_per_scan']:.3f} ms; "
                      f"metrics {t['metrics_s']:.2f} s; {r['percepts_per_scan']:.2f} leg percepts/scan, "
                      f"{r['anchors_created']} anchors created")
     return "\n".join(lines)
