@@ -408,15 +408,20 @@ def draw_png(path: Path, results: list[dict]) -> None:
         cmap = plt.get_cmap("tab10")
         for n, (p, pts) in enumerate(sorted(tracks.items())):
             a = np.array(pts)
-            lw = 3.0 if p == r.get("target") else 1.5
-            ax.plot(a[:, 0], a[:, 1], "-", color=cmap(n % 10), lw=lw, alpha=0.6, label=f"GT {p}")
+            lw = 6.0 if p == r.get("target") else 4.0
+            ax.plot(a[:, 0], a[:, 1], "-", color=cmap(n % 10), lw=lw, alpha=0.3, solid_capstyle="round",
+                    label=f"label {p}")
+            ax.scatter(a[-1:, 0], a[-1:, 1], color=cmap(n % 10), s=60, alpha=0.5)
         hx = [xy for xy in run.hyp_xy if len(xy)]
         hi = [ids for ids, xy in zip(run.hyp_ids, run.hyp_xy) if len(xy)]
         if hx:
             a = np.vstack(hx)
             c = np.concatenate([np.array(i) for i in hi])
-            ax.scatter(a[:, 0], a[:, 1], c=c % 20, cmap="tab20", vmin=0, vmax=19, s=5, marker=".",
-                       label="person anchors (colour = id)")
+            ax.scatter(a[:, 0], a[:, 1], c=c % 20, cmap="tab20", vmin=0, vmax=19, s=7, marker="x", lw=0.8,
+                       label="person anchors (colour = id, 'a<id>' where it starts)")
+            for aid in np.unique(c):
+                first = a[np.flatnonzero(c == aid)[0]]
+                ax.annotate(f"a{aid}", first, fontsize=7, xytext=(3, 3), textcoords="offset points")
         if r["odom"]:
             ax.plot(poses[:, 0], poses[:, 1], "k--", lw=1, label="robot")
         else:

@@ -103,8 +103,8 @@ def export_sequence(out: Path, setup: int = 1, seed: int = 0, duration_s: float 
         world.step(step_ns / 1e9, cmd)
         odom_row()
     if progress:
-        _progress(duration_s, duration_s, "export")
-        print(file=sys.stderr)
+        _progress(world.time_ns / 1e9, duration_s, "export")
+        print(f"  ({len(scans)} scans, P1 {world.guide_state})", file=sys.stderr)
     out = Path(out)
     meta = {"target": "P1", "laser_x_m": float(world.config.robot.laser_x_m),
             "gt": {"file": "gt_people.csv", "frame": "laser", "position": "body centre", "labels": labels,
