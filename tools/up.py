@@ -1,13 +1,15 @@
-"""`anchorbot up`: the main job. Starts the services on this machine as child processes, watches
-the bus and prints a live summary; Ctrl-C (or --duration) stops everything cleanly.
+"""`anchorbot up`: the main job. Starts the simulated robot and its services on this machine as
+child processes (sim, base, vision, anchoring; optionally the MCAP recorder and the web
+dashboard), watches the bus and prints a live summary; Ctrl-C (or --duration) stops everything.
 
-Until the simulated world runs everything, `--scans PATH` (a recorded scan folder or CARMEN log)
-drives the laser side: the base service replays it and the anchoring service anchors the legs.
+`--scans PATH` instead replays a recorded laser scan folder or CARMEN log through the base and
+anchoring services (legs only, no simulator).
 """
 from __future__ import annotations
 
 import argparse
 import collections
+import json
 import math
 import os
 import signal
@@ -24,10 +26,6 @@ from common import messages as m
 from common.codec import CodecError, decode
 from common.settings import DEFAULT_CONFIG, PROJECT_ROOT, RobotSettings, SettingsError, load_settings
 from common.transport import TransportError, ZenohTransport
-
-DEFAULT_SCANS = PROJECT_ROOT.parent / "shared" / "data" / "laser" / "leg_tracker" / "demos" / \
-    "demo_stationary_simple_environment"
-
 
 @dataclass
 class ChildProcess:
@@ -111,7 +109,8 @@ class Watch:
             lat = sorted(self.latency_ms)
         out = []
         procs = " ".join(f"{c.name}:{'up' if c.alive() else 'DOWN'}"
-                         f"{'' if alive.get(c.name) else '(no token)'}" for c in children)
+                         f"{'' if alive.get(c.name) or c.name in ('record', 'dashboard') else '(no token)'}"
+                         for c in children)
         out.append(f"services  {procs}")
         shown = {k: v for k, v in rates.items() if not k.startswith("health/") and v > 0}
         out.append("rates Hz  " + ("  ".join(f"{k}={v:.1f}" for k, v in shown.items()) or "(nothing yet)"))
@@ -134,6 +133,39 @@ class Watch:
         return out
 
 
+def plan_children(args: argparse.Namespace, scans: Path | None, log_dir: Path, hub: str,
+                  env: dict[str, str]) -> list[ChildProcess]:
+    """The processes of this run, in start order (the world first, so the drives answer the base)."""
+    py = sys.executable
+    kids: list[ChildProcess] = []
+    if scans is not None:
+        kids.append(ChildProcess("anchoring", [py, "-m", "services.anchoring"], log_dir / "anchoring.log"))
+        kids.append(ChildProcess("base", [py, "-m", "services.base", "--scans", str(scans), "--rate",
+                                          str(args.rate), "--no-drives", "--no-ptz"], log_dir / "base.log"))
+    else:
+        sim = [py, "-m", "services.sim"]
+        if args.setup is not None:
+            sim += ["--setup", f"setup{args.setup}"]
+        if args.seed is not None:
+            sim += ["--seed", str(args.seed)]
+        services = ["base", "anchoring"] + ([] if args.no_vision else ["vision"])
+        if args.lockstep:
+            sim += ["--mode", "lockstep"]
+            env["ANCHORBOT_RUNTIME__CLOCK"] = "sim"
+            env["ANCHORBOT_SIM__LOCKSTEP_START_SERVICES"] = json.dumps(services)
+            env["ANCHORBOT_ANCHORING__IDLE_STEP_S"] = "3600"
+        kids.append(ChildProcess("sim", sim, log_dir / "sim.log"))
+        for name in services:
+            kids.append(ChildProcess(name, [py, "-m", f"services.{name}"], log_dir / f"{name}.log"))
+    if args.record is not None:
+        kids.append(ChildProcess("record", [py, "-m", "tools.record", "-o", str(args.record.resolve()),
+                                            "--connect", hub, "--progress-s", "0"], log_dir / "record.log"))
+    if args.dashboard:
+        kids.append(ChildProcess("dashboard", [py, "-m", "tools.dashboard", "--mode", "client", "--connect", hub,
+                                               "--port", str(args.dashboard_port)], log_dir / "dashboard.log"))
+    return kids
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="anchorbot up",
@@ -141,9 +173,20 @@ def parser() -> argparse.ArgumentParser:
                     "summary of the persons, the anchor of interest, message rates and latency, and stop "
                     "everything on Ctrl-C. Service logs go to --log-dir.")
     p.add_argument("--config", metavar="PATH", default=None, help=f"settings TOML (default {DEFAULT_CONFIG})")
+    p.add_argument("--setup", type=int, choices=(1, 2), default=None,
+                   help="the paper's experiment setup: 1 = P1 and P2, 2 = P1..P5 (default: [sim].setup)")
+    p.add_argument("--seed", type=int, default=None, help="world seed (default: [sim].seed)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="run the simulation in lockstep (as fast as the services keep up, the same result "
+                        "on every run) instead of real time")
+    p.add_argument("--no-vision", action="store_true", help="do not start the vision service (legs only)")
+    p.add_argument("--record", metavar="FILE.mcap", type=Path, default=None,
+                   help="also record everything to this MCAP file (anchorbot mcap-info / replay read it)")
+    p.add_argument("--dashboard", action="store_true", help="also serve the web dashboard")
+    p.add_argument("--dashboard-port", type=int, default=8080, help="dashboard HTTP port (default 8080)")
     p.add_argument("--scans", metavar="PATH", default=None,
-                   help="replay a recorded laser scan folder (scans.csv + meta.json) or CARMEN .log through "
-                        f"the base and anchoring services (default {DEFAULT_SCANS}, if present)")
+                   help="no simulator: replay a recorded laser scan folder (scans.csv + meta.json) or CARMEN "
+                        ".log through the base and anchoring services (legs only)")
     p.add_argument("--rate", type=float, default=1.0, help="replay speed factor for --scans (default 1)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop by itself after S seconds")
     p.add_argument("--headless", action="store_true", help="print the summary as plain lines (for logs)")
@@ -161,8 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     except SettingsError as exc:
         print(f"anchorbot up: {exc}", file=sys.stderr)
         return 2
-    scans = Path(args.scans) if args.scans else DEFAULT_SCANS
-    if not scans.exists():
+    scans = Path(args.scans) if args.scans else None
+    if scans is not None and not scans.exists():
         print(f"anchorbot up: no scans to replay at {scans}; pass --scans PATH (a folder with scans.csv "
               "and meta.json, or a CARMEN .log)", file=sys.stderr)
         return 2
@@ -181,13 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         listen, connect = [hub], [hub]
         env["ANCHORBOT_ZENOH__LISTEN"] = '["tcp/127.0.0.1:0"]'
         env["ANCHORBOT_ZENOH__CONNECT"] = f'["{hub}"]'
-    py = sys.executable
-    children = [
-        ChildProcess("anchoring", [py, "-m", "services.anchoring"], log_dir / "anchoring.log"),
-        ChildProcess("base", [py, "-m", "services.base", "--scans", str(scans), "--rate", str(args.rate),
-                                     "--no-drives", "--no-ptz"],
-                     log_dir / "base.log"),
-    ]
+    children = plan_children(args, scans, log_dir, connect[0] if connect else "tcp/127.0.0.1:7447", env)
     try:
         hub_transport = ZenohTransport(mode="peer", listen=listen, connect=[],
                                        multicast_scouting=settings.zenoh.multicast_scouting,
@@ -203,8 +240,11 @@ def main(argv: list[str] | None = None) -> int:
     with hub_transport:
         hub_transport.subscribe(keys.everything(robot), watch.on_sample)
         hub_transport.subscribe_liveliness(keys.liveliness_all(robot), watch.on_alive)
-        print(f"anchorbot up: robot {robot!r}, replaying {scans} at {args.rate}x; logs in {log_dir}; "
-              "Ctrl-C stops", file=sys.stderr)
+        what = (f"replaying {scans} at {args.rate}x" if scans is not None else
+                f"simulated office{' in lockstep' if args.lockstep else ''}")
+        print(f"anchorbot up: robot {robot!r}, {what}; logs in {log_dir}; Ctrl-C stops", file=sys.stderr)
+        if args.dashboard:
+            print(f"anchorbot up: dashboard on http://127.0.0.1:{args.dashboard_port}/", file=sys.stderr)
         for child in children:
             child.start(env)
         t_start = time.monotonic()
@@ -221,6 +261,9 @@ def main(argv: list[str] | None = None) -> int:
                     print("\x1b[2J\x1b[H" + f"anchorbot up  {now - t_start:6.1f} s   (Ctrl-C stops)\n"
                           + "\n".join(lines), flush=True)
                 dead = [c for c in children if not c.alive()]
+                if dead and all(c.name == "sim" and c.proc.returncode == 0 for c in dead):
+                    print("anchorbot up: the simulated run is over; stopping", file=sys.stderr)
+                    break
                 if dead:
                     print(f"anchorbot up: {', '.join(c.name for c in dead)} exited "
                           f"(see {log_dir}); stopping", file=sys.stderr)
