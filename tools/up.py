@@ -272,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
                 if args.duration is not None and now - t_start >= args.duration:
                     break
         finally:
-            for child in children:
+            for child in reversed(children):  # the world last, so the base never sees its drives vanish
                 rc = child.stop()
                 if rc not in (0, None, -signal.SIGTERM):
                     print(f"anchorbot up: {child.name} exited with {rc} (log {child.log_path})", file=sys.stderr)
