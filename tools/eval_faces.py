@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.vision.eigenface import STANDARDIZE, fit_face_space, preprocess
+from services.vision.eigenface import STANDARDIZE, fit_identity_space, preprocess
 from services.vision.identification import FaceIdentifier, IdentifierConfig
 from tools.face_images import DATA_DIR, load_people
 
@@ -41,7 +41,7 @@ def ours_fit(people, train, rng, cfg: IdentifierConfig, components: int):
             y.append(n)
     x = np.stack(x)
     y = np.array(y)
-    space = fit_face_space(x, components, STANDARDIZE)
+    space = fit_identity_space(x, y, components, STANDARDIZE)
     ident = FaceIdentifier(space.eigenvalues, cfg)
     c = space.project(x)
     for n in train:

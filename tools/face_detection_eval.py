@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.vision.face_model_file import SHIPPED_MODEL, load_face_model, load_skin_prior
+from services.vision.face_model_file import SHIPPED_MODEL, load_face_model, load_face_verifier, load_skin_prior
 from services.vision.face_pipeline import FacePipeline, PipelineConfig
 from services.vision.skin_model import SkinSegmenter
 from tools.face_images import load_boxes
@@ -31,7 +31,8 @@ def haar_detector():
 def make_pipeline(model_path: Path | None, preset: str) -> FacePipeline:
     spaces = load_face_model(model_path or SHIPPED_MODEL)
     locus, glob = load_skin_prior()
-    return FacePipeline(spaces["detect"], SkinSegmenter(locus, glob), config=PipelineConfig(preset=preset))
+    return FacePipeline(spaces["detect"], SkinSegmenter(locus, glob), config=PipelineConfig(preset=preset),
+                        verifier=load_face_verifier(model_path or SHIPPED_MODEL))
 
 
 def match(dets, boxes, ignore):
@@ -49,7 +50,7 @@ def match(dets, boxes, ignore):
 def evaluate_detection(root: Path, model_path: Path | None, log) -> dict:
     images = load_boxes(root)
     methods = {}
-    for preset in ("paper", "scan"):
+    for preset in ("paper", "scan", "verified"):
         def det(bgr, preset=preset):
             pipe = make_pipeline(model_path, preset)     # fresh skin models per photo
             return [d.box for d in pipe.process(bgr, 0.0, 0.0, 0)]

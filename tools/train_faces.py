@@ -10,9 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from services.vision.eigenface import (EQUALIZE, ORL_CENTRAL_BOX, STANDARDIZE, fit_face_space,
-                                       jittered_samples, preprocess, crop_orl_central)
+                                       fit_identity_space, preprocess)
+from services.vision.eigenface import jittered_samples
 from services.vision.face_model_file import SHIPPED_MODEL, save_face_model
 from tools.face_images import DATA_DIR, load_people
+from tools.face_verifier_training import train_verifier
 
 ORL_CREDIT = ("AT&T Laboratories Cambridge (Olivetti Research Laboratory) Database of Faces; "
               "F. Samaria and A. Harter, 'Parameterisation of a stochastic model for human face "
@@ -80,19 +82,23 @@ def build(people: dict[str, list[np.ndarray]], args, rng: np.random.Generator, l
                                                    for p in (1, 5, 50)},
         "off_centre_below_threshold": float(np.mean(neg_res < threshold)),
     }
-    ids = []
-    for imgs in people.values():
+    ids, owners = [], []
+    for pi, imgs in enumerate(people.values()):
         for img in imgs:
-            full = (0.0, 0.0, float(img.shape[1]), float(img.shape[0]))
-            ids.append(jittered_samples(img, full, 2, rng, shift_frac=0.0, scale_frac=0.0,
-                                        mirror=False, mode=STANDARDIZE)[0])
-            ids.append(preprocess(np.ascontiguousarray(img[:, ::-1]), STANDARDIZE))
-    identify = fit_face_space(np.stack(ids), args.identify_components, STANDARDIZE)
+            ids.append(preprocess(img, STANDARDIZE))
+            owners.append(pi)
+    identify = fit_identity_space(np.stack(ids), np.array(owners), args.identify_components, STANDARDIZE)
     detect = type(detect)(detect.mean, detect.basis, detect.eigenvalues, detect.residual_threshold,
                           detect.preprocessing, {"window": "central face", **stats})
     identify = type(identify)(identify.mean, identify.basis, identify.eigenvalues, np.inf,
-                              identify.preprocessing, {"window": "whole ORL frame"})
-    return {"detect": detect, "identify": identify}, stats
+                              identify.preprocessing, {"window": "whole ORL frame", **identify.meta})
+    verifier = None
+    if args.verifier:
+        log("  detection verifier (HOG + face-space statistics, logistic; hard-negative mining)")
+        verifier, vstats = train_verifier(detect, people, rng, false_accept=args.verifier_false_accept,
+                                          log=log)
+        stats["verifier"] = vstats
+    return {"detect": detect, "identify": identify}, stats, verifier
 
 
 def main(argv: list[str]) -> int:
@@ -103,7 +109,7 @@ def main(argv: list[str]) -> int:
                     "space: the central face (eyes, nose, mouth) cropped at "
                     f"{ORL_CENTRAL_BOX} (left, top, w, h of a 92x112 frame, scaled for other sizes), "
                     "37x43, histogram-equalised, with mirrored and slightly jittered copies. "
-                    "Identification space: the whole frame at 37x43, standardised. Threshold: a "
+                    "Identification space: the whole frame at 37x43, standardised, PCA then LDA (Fisherfaces) over the people. Detection verifier: HOG + face-space statistics, logistic regression, ORL faces vs non-face windows of package sample photos and textures, with hard-negative mining. Threshold: a "
                     "percentile of the residuals of faces of people left out of the space.")
     p.add_argument("--faces", type=Path, default=DATA_DIR / "faces" / "orl",
                    help="folder of person sub-folders (default ../shared/data/faces/orl)")
@@ -117,10 +123,15 @@ def main(argv: list[str]) -> int:
     p.add_argument("--face-percentile", type=float, default=95.0,
                    help="threshold = this percentile of held-out face residuals")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-verifier", dest="verifier", action="store_false",
+                   help="skip the second-stage detection verifier (faster; 'verified' preset unavailable)")
+    p.add_argument("--verifier-false-accept", type=float, default=1e-4,
+                   help="verifier threshold: this share of the non-face window pool (package photos, "
+                        "textures) still accepted")
     args = p.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     people = load_people(args.faces)
-    spaces, stats = build(people, args, rng)
+    spaces, stats, verifier = build(people, args, rng)
     prov = {
         "source": str(args.faces.name if args.faces.name else args.faces),
         "source_credit": ORL_CREDIT,
@@ -135,7 +146,13 @@ def main(argv: list[str]) -> int:
         "identify": {"components": spaces["identify"].n_components},
     }
     prov["parameters"]["faces"] = prov["source"]
-    save_face_model(args.out, spaces, prov)
+    prov["identify"]["projection"] = spaces["identify"].meta.get("projection")
+    if verifier is not None:
+        prov["verifier"] = stats.pop("verifier")
+        prov["detect"].pop("verifier", None)
+        prov["skin_prior"] = ("services/vision/skin_locus.json: published locus (Soriano et al. 2000); "
+                              "see its own provenance for the global model")
+    save_face_model(args.out, spaces, prov, verifier)
     size = args.out.stat().st_size
     print(f"wrote {args.out} ({size / 1024:.0f} kB): detect {spaces['detect'].n_components} comps, "
           f"threshold {spaces['detect'].residual_threshold:.2f}; identify "

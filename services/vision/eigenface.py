@@ -39,6 +39,24 @@ EQUALIZE = "equalize"
 STANDARDIZE = "standardize"
 
 
+def equalize_rows(windows: np.ndarray) -> np.ndarray:
+    """Histogram equalisation of each row of uint8 windows (n, pixels) at once, as cv2.equalizeHist
+    does per image (within one grey level of rounding); float32 (n, pixels)."""
+    win = np.asarray(windows)
+    n, npx = win.shape
+    if n == 0:
+        return np.zeros((0, npx), np.float32)
+    w64 = win.astype(np.int64)
+    hist = np.bincount((w64 + 256 * np.arange(n)[:, None]).ravel(), minlength=256 * n).reshape(n, 256)
+    cdf = np.cumsum(hist, 1)
+    h0 = hist[np.arange(n), win.min(1)]
+    flat = h0 >= npx
+    lut = np.rint((cdf - h0[:, None]) * (255.0 / np.maximum(npx - h0, 1)[:, None])).clip(0, 255)
+    out = np.take_along_axis(lut, w64, 1).astype(np.float32)
+    out[flat] = win[flat]          # a constant window stays as it is (as OpenCV does)
+    return out
+
+
 def preprocess(patch: np.ndarray, mode: str = EQUALIZE) -> np.ndarray:
     """Rescale a grey uint8 patch to 37x43 and normalise it; float32 vector of 1591.
 
@@ -127,6 +145,33 @@ def fit_face_space(samples: np.ndarray, n_components: int, preprocessing: str = 
     ev = (s[:k] ** 2) / max(len(x) - 1, 1)
     return FaceSpace(mean.astype(np.float32), vt[:k].astype(np.float32), ev.astype(np.float32),
                      preprocessing=preprocessing)
+
+
+def fit_identity_space(samples: np.ndarray, labels: np.ndarray, n_components: int,
+                       preprocessing: str = STANDARDIZE, min_lda_people: int = 20) -> FaceSpace:
+    """The space the identification mixtures live in: PCA to `n_components`, then, with at least
+    `min_lda_people` people, Fisher's linear discriminant (people - 1 dimensions) on top, which
+    spreads people apart relative to each person's own variation (Belhumeur et al.; on ORL, 40
+    people, 5 images each: 0.964 vs 0.932 in PCA space). With few people LDA has too few dimensions
+    (8 for 9 people) and PCA stays. The result is a FaceSpace whose `basis` rows are not orthonormal
+    (project() is exact; residual() is meaningless); `eigenvalues` are the training variances."""
+    from sklearn.discriminant_analysis import LinearDiscriminantAnalysis   # fitting only
+
+    pca = fit_face_space(samples, n_components, preprocessing)
+    labels = np.asarray(labels)
+    people = len(np.unique(labels))
+    if people < min_lda_people:
+        return FaceSpace(pca.mean, pca.basis, pca.eigenvalues, np.inf, preprocessing,
+                         {"projection": "pca"})
+    c = pca.project(samples).astype(np.float64)
+    lda = LinearDiscriminantAnalysis(solver="svd").fit(c, labels)
+    k = min(people - 1, c.shape[1])
+    sc = lda.scalings_[:, :k]                                  # (pca k, lda k)
+    mean = pca.mean.astype(np.float64) + lda.xbar_ @ pca.basis.astype(np.float64)
+    basis = (sc.T @ pca.basis.astype(np.float64)).astype(np.float32)
+    proj = (np.asarray(samples, np.float64) - mean) @ basis.T.astype(np.float64)
+    return FaceSpace(mean.astype(np.float32), basis, proj.var(0).astype(np.float32), np.inf,
+                     preprocessing, {"projection": "pca+lda", "pca_components": int(pca.n_components)})
 
 
 def coefficients_to_image(space: FaceSpace, coeffs: np.ndarray) -> np.ndarray:

@@ -8,14 +8,23 @@ from pathlib import Path
 import numpy as np
 
 from services.vision.eigenface import FaceSpace
+from services.vision.face_verifier import FaceVerifier
 
 SHIPPED_MODEL = Path(__file__).with_name("face_model.npz")
 SPACES = ("detect", "identify")
 
 
-def save_face_model(path: Path, spaces: dict[str, FaceSpace], provenance: dict) -> None:
-    """Write the face spaces to `path` (npz, compressed) and the provenance next to it (.json)."""
+def save_face_model(path: Path, spaces: dict[str, FaceSpace], provenance: dict,
+                    verifier: FaceVerifier | None = None) -> None:
+    """Write the face spaces (and the detection verifier) to `path` (npz, compressed) and the
+    provenance next to it (.json)."""
     arrays = {}
+    if verifier is not None:
+        arrays["verifier_weights"] = verifier.weights.astype(np.float32)
+        arrays["verifier_bias"] = np.float64(verifier.bias)
+        arrays["verifier_feature_mean"] = verifier.feature_mean.astype(np.float32)
+        arrays["verifier_feature_scale"] = verifier.feature_scale.astype(np.float32)
+        arrays["verifier_threshold"] = np.float64(verifier.threshold)
     for name, s in spaces.items():
         arrays[f"{name}_mean"] = s.mean.astype(np.float32)
         arrays[f"{name}_basis"] = s.basis.astype(np.float32)
@@ -41,6 +50,15 @@ def load_face_model(path: Path = SHIPPED_MODEL) -> dict[str, FaceSpace]:
                 preprocessing=str(z[f"{n}_preprocessing"]),
                 meta=json.loads(str(z[f"{n}_meta"])))
     return out
+
+
+def load_face_verifier(path: Path = SHIPPED_MODEL) -> FaceVerifier | None:
+    """The second-stage detection verifier stored in a model file (None for older files)."""
+    with np.load(Path(path), allow_pickle=False) as z:
+        if "verifier_weights" not in z.files:
+            return None
+        return FaceVerifier(z["verifier_weights"], float(z["verifier_bias"]), z["verifier_feature_mean"],
+                            z["verifier_feature_scale"], float(z["verifier_threshold"]))
 
 
 SHIPPED_SKIN = Path(__file__).with_name("skin_locus.json")

@@ -3,8 +3,12 @@ verification per skin region, skin-model adaptation at verified faces, attribute
 
 Pure: state (the skin models) lives in the FacePipeline object; time comes in with the frame.
 Presets: "paper" verifies each region by the steepest-descent search from its centre of mass;
-"scan" (an improvement for crowded scenes, where one skin region holds several faces and necks or
-arms) scans windows over the skin regions at several sizes and keeps the local residual minima.
+"scan" (for crowded scenes, where one skin region holds several faces and necks or arms) scans
+windows over the skin regions at several sizes and keeps every window under the residual threshold;
+"verified" (the default when a FaceVerifier is given) scans like "scan" but at window sizes plausible
+for the region, gates windows by a loose residual (DFFS) threshold, accepts them by the second-stage
+verifier (HOG + face-space statistics, logistic), refines each accepted window over neighbouring
+positions and sizes (+-7.5 %), and merges overlapping detections (non-maximum suppression).
 """
 from __future__ import annotations
 
@@ -13,8 +17,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from services.vision.eigenface import (FACE_H, FACE_W, FaceHit, FaceSpace, identity_box, search_face,
-                                       window_vectors)
+from services.vision.eigenface import (FACE_H, FACE_W, FaceHit, FaceSpace, equalize_rows, identity_box,
+                                       search_face, window_vectors)
+from services.vision.face_verifier import FaceVerifier
 from services.vision.face_attributes import CameraModel, FaceAttributes, face_attributes
 from services.vision.identification import FaceIdentifier, Identity
 from services.vision.skin_model import SkinRegion, SkinSegmenter
@@ -36,11 +41,21 @@ class FaceDetection:
     identity: Identity | None
     skin_model_id: int | None
     stamp_ns: int
+    verifier_log_odds: float | None = None   # "verified" preset: the second-stage score
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    preset: str = "paper"              # "paper" or "scan"
+    preset: str = "auto"               # "paper", "scan", "verified"; "auto": verified if a verifier is given
+    verify_min_window_px: int = 16     # "verified": smallest central-face window
+    verify_scale_step: float = 1.25    # "verified": window sizes differ by this factor
+    verify_stride: float = 0.3         # "verified": grid stride as a fraction of the window
+    verify_min_skin: float = 0.4       # "verified": skin fraction a window needs
+    verify_min_region_ratio: float = 0.3   # window width >= this * min(region w, region h / 1.1)
+    verify_max_region_ratio: float = 1.15   # window width <= this * min(region w, region h / 1.1)
+    verify_dffs_gate: float = 1.25     # windows with residual > gate * residual_threshold are skipped
+    verify_margin: float = 0.0         # added to the verifier's threshold (log-odds)
+    nms_overlap: float = 0.3           # detections overlapping more (intersection / smaller) merge
     min_window_px: int = 12            # smallest central-face window considered
     window_per_region: float = 0.8     # initial window width / min(region w, region h / 1.1)
     scan_scale_step: float = 1.25      # "scan": window sizes differ by this factor
@@ -60,6 +75,16 @@ class FacePipeline:
     identify_space: FaceSpace | None = None
     identifier: FaceIdentifier | None = None
     config: PipelineConfig = field(default_factory=PipelineConfig)
+    verifier: FaceVerifier | None = None
+
+    @property
+    def preset(self) -> str:
+        p = self.config.preset
+        if p == "auto":
+            return "verified" if self.verifier is not None else "paper"
+        if p == "verified" and self.verifier is None:
+            raise ValueError("preset 'verified' needs a FaceVerifier (face_model_file.load_face_verifier)")
+        return p
 
     def process(self, bgr: np.ndarray, pan_rad: float, tilt_rad: float, stamp_ns: int) -> list[FaceDetection]:
         """Faces in one BGR uint8 frame taken at stamp_ns with the given pan/tilt."""
@@ -77,14 +102,17 @@ class FacePipeline:
             return []
         mask, labels, regions = self.segmenter.segment(bgr)
         hits: list[tuple[FaceHit, SkinRegion]] = []
-        for reg in regions:
-            if self.config.preset == "scan":
+        preset = self.preset
+        if preset == "verified":
+            hits = self._verified(grey, mask, regions)
+        for reg in regions if preset != "verified" else []:
+            if preset == "scan":
                 hits += [(hh, reg) for hh in self._scan_region(grey, mask, reg)]
             else:
                 hh = self._search_region(grey, reg)
                 if hh is not None and hh.is_face:
                     hits.append((hh, reg))
-        hits = _suppress(hits)
+        hits = _nms(hits, self.config.nms_overlap) if preset == "verified" else _suppress(hits)
         out = []
         for hit, reg in hits:
             box = hit.face_box()
@@ -92,8 +120,13 @@ class FacePipeline:
                                              (hit.width_px * 0.5, hit.height_px * 0.55))
             attrs = face_attributes(self.camera, hit.cx, hit.cy, hit.width_px, w, h, pan_rad, tilt_rad)
             ident = self._identify(grey, hit)
-            out.append(FaceDetection(box, (hit.cx, hit.cy), hit.width_px, hit.residual, attrs, ident,
-                                     mid, stamp_ns))
+            residual, score = hit.residual, None
+            if preset == "verified":        # hit.residual carries the negated verifier score
+                score = -hit.residual
+                v = self._windows(grey, [(int(hit.cx), int(hit.cy))], hit.width_px)
+                residual = float(self.detect_space.residual(v)[0])
+            out.append(FaceDetection(box, (hit.cx, hit.cy), hit.width_px, residual, attrs, ident,
+                                     mid, stamp_ns, score))
         self.segmenter.end_frame()
         return out
 
@@ -143,6 +176,91 @@ class FacePipeline:
             wpx *= cfg.scan_scale_step
         return out
 
+    # ---- "verified" preset
+    def _verified(self, grey: np.ndarray, mask: np.ndarray,
+                  regions: list[SkinRegion]) -> list[tuple[FaceHit, SkinRegion]]:
+        cfg = self.config
+        space, ver = self.detect_space, self.verifier
+        gate = space.residual_threshold * cfg.verify_dffs_gate
+        thr = ver.threshold + cfg.verify_margin
+        integ = cv2.integral(mask)
+        out = []
+        for reg in regions:
+            wmax = min(reg.width, reg.height / 1.1) * cfg.verify_max_region_ratio
+            wpx = max(float(cfg.verify_min_window_px),
+                      cfg.verify_min_region_ratio * wmax / cfg.verify_max_region_ratio)
+            while wpx <= wmax:
+                cands = self._grid(reg, wpx, integ, mask.shape)
+                if cands:
+                    vecs = self._windows(grey, cands, wpx)
+                    res = space.residual(vecs)
+                    ok = res <= gate
+                    if ok.any():
+                        sc = ver.score(space, vecs[ok])
+                        for (x, y), r, v in zip([c for c, k in zip(cands, ok) if k], res[ok], sc):
+                            if v >= thr:
+                                out.append((FaceHit(float(x), float(y), wpx, -float(v), True, 0), reg))
+                wpx *= cfg.verify_scale_step
+        # merge the grid's overlapping hits first, refine the survivors, merge again
+        out = _nms(out, cfg.nms_overlap)
+        return [(self._refine(grey, h, -h.residual), reg) for h, reg in out]
+
+    def _grid(self, reg: SkinRegion, wpx: float, integ: np.ndarray, shape) -> list[tuple[int, int]]:
+        cfg = self.config
+        hpx = wpx * FACE_H / FACE_W
+        stride = max(1.0, wpx * cfg.verify_stride)
+        xs = np.arange(reg.left + wpx / 2, reg.left + reg.width - wpx / 2 + 1, stride)
+        ys = np.arange(reg.top + hpx / 2, reg.top + reg.height - hpx / 2 + 1, stride)
+        if len(xs) == 0 or len(ys) == 0:
+            return []
+        gx, gy = np.meshgrid(xs.astype(int), ys.astype(int))
+        x0 = gx - int(wpx) // 2
+        y0 = gy - int(round(hpx)) // 2
+        x1, y1 = x0 + int(wpx), y0 + int(round(hpx))
+        inside = (x0 >= 0) & (y0 >= 0) & (x1 <= shape[1]) & (y1 <= shape[0])
+        x0, y0, x1, y1 = (np.clip(a, 0, lim) for a, lim in ((x0, shape[1]), (y0, shape[0]),
+                                                              (x1, shape[1]), (y1, shape[0])))
+        skin = integ[y1, x1] - integ[y0, x1] - integ[y1, x0] + integ[y0, x0]
+        keep = inside & (skin >= cfg.verify_min_skin * np.maximum((x1 - x0) * (y1 - y0), 1))
+        return list(zip(gx[keep].tolist(), gy[keep].tolist()))
+
+    @staticmethod
+    def _windows(grey: np.ndarray, centres: list[tuple[int, int]], wpx: float) -> np.ndarray:
+        """Equalised 37x43 vectors of same-size windows (all inside the image) at the centres."""
+        ww = max(int(round(wpx)), 4)
+        wh = max(int(round(wpx * FACE_H / FACE_W)), 4)
+        raw = np.empty((len(centres), FACE_H * FACE_W), np.uint8)
+        for i, (cx, cy) in enumerate(centres):
+            x0, y0 = int(cx) - ww // 2, int(cy) - wh // 2
+            x0 = min(max(x0, 0), grey.shape[1] - ww)
+            y0 = min(max(y0, 0), grey.shape[0] - wh)
+            raw[i] = cv2.resize(grey[y0:y0 + wh, x0:x0 + ww], (FACE_W, FACE_H),
+                                interpolation=cv2.INTER_AREA).reshape(-1)
+        return equalize_rows(raw)
+
+    def _refine(self, grey: np.ndarray, hit: FaceHit, score: float) -> FaceHit:
+        """Hill-climb the verifier score over +-1 step positions and +-7.5 % sizes (paper 6.2 search,
+        on the verifier's log-odds instead of the residual). `residual` of the result carries the
+        negated score so that lower is better everywhere."""
+        space, ver = self.detect_space, self.verifier
+        cx, cy, w = hit.cx, hit.cy, hit.width_px
+        h_img, w_img = grey.shape
+        for _ in range(3):
+            step = max(1.0, w / FACE_W * 2)
+            cand = [(cx + step, cy, w), (cx - step, cy, w), (cx, cy + step, w), (cx, cy - step, w),
+                    (cx, cy, w * 1.075), (cx, cy, w / 1.075)]
+            cand = [c for c in cand if c[0] - c[2] / 2 >= 0 and c[1] - c[2] * FACE_H / FACE_W / 2 >= 0
+                    and c[0] + c[2] / 2 <= w_img and c[1] + c[2] * FACE_H / FACE_W / 2 <= h_img]
+            if not cand:
+                break
+            vecs = np.vstack([self._windows(grey, [(int(x), int(y))], ww) for x, y, ww in cand])
+            sc = ver.score(space, vecs)
+            j = int(np.argmax(sc))
+            if sc[j] <= score:
+                break
+            (cx, cy, w), score = cand[j], float(sc[j])
+        return FaceHit(float(cx), float(cy), float(w), -score, True, 0)
+
     def _identify(self, grey: np.ndarray, hit: FaceHit) -> Identity | None:
         if not (self.config.identify and self.identifier is not None and self.identify_space is not None
                 and self.identifier.names):
@@ -154,6 +272,32 @@ class FacePipeline:
             return None
         v = self.identify_space.prepare(np.ascontiguousarray(grey[y0:y1, x0:x1]))
         return self.identifier.identify(self.identify_space.project(v))
+
+
+def _nms(hits: list[tuple[FaceHit, SkinRegion]], overlap: float) -> list[tuple[FaceHit, SkinRegion]]:
+    """Non-maximum suppression: best first (lowest `residual`, here the negated verifier score); a hit
+    whose window overlaps a kept one by more than `overlap` of the smaller window, or whose centre
+    lies inside a kept window, is merged into it."""
+    kept: list[tuple[FaceHit, SkinRegion]] = []
+
+    def box(h: FaceHit):
+        return h.cx - h.width_px / 2, h.cy - h.height_px / 2, h.cx + h.width_px / 2, h.cy + h.height_px / 2
+
+    for hit, reg in sorted(hits, key=lambda t: t[0].residual):
+        a = box(hit)
+        merged = False
+        for k, _ in kept:
+            b = box(k)
+            iw = min(a[2], b[2]) - max(a[0], b[0])
+            ih = min(a[3], b[3]) - max(a[1], b[1])
+            inter = max(iw, 0) * max(ih, 0)
+            small = min((a[2] - a[0]) * (a[3] - a[1]), (b[2] - b[0]) * (b[3] - b[1]))
+            if inter > overlap * small or (b[0] <= hit.cx <= b[2] and b[1] <= hit.cy <= b[3]):
+                merged = True
+                break
+        if not merged:
+            kept.append((hit, reg))
+    return kept
 
 
 def _suppress(hits: list[tuple[FaceHit, SkinRegion]]) -> list[tuple[FaceHit, SkinRegion]]:

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from services.vision.eigenface import STANDARDIZE, preprocess
-from services.vision.face_model_file import load_face_model, load_skin_prior
+from services.vision.face_model_file import load_face_model, load_face_verifier, load_skin_prior
 from services.vision.face_pipeline import FacePipeline, PipelineConfig
 from services.vision.identification import FaceIdentifier
 from services.vision.skin_model import SkinSegmenter
@@ -44,7 +44,7 @@ def compose_frame(w: int, h: int, faces: list[np.ndarray], seed: int) -> np.ndar
     return img
 
 
-def build_pipeline(people) -> FacePipeline:
+def build_pipeline(people, preset: str = "auto") -> FacePipeline:
     spaces = load_face_model()
     locus, glob = load_skin_prior()
     ident = FaceIdentifier(spaces["identify"].eigenvalues)
@@ -53,7 +53,7 @@ def build_pipeline(people) -> FacePipeline:
         x = np.stack([preprocess(im, STANDARDIZE) for im in people[name][:5]])
         ident.enrol(name, spaces["identify"].project(x), rng)
     return FacePipeline(spaces["detect"], SkinSegmenter(locus, glob), identify_space=spaces["identify"],
-                        identifier=ident, config=PipelineConfig(preset="paper"))
+                        identifier=ident, config=PipelineConfig(preset=preset), verifier=load_face_verifier())
 
 
 def time_it(fn, frames, repeats: int) -> float:
@@ -70,28 +70,32 @@ def main(argv: list[str]) -> int:
     p.add_argument("--faces", default=str(DATA_DIR / "faces" / "orl"), help="ORL-layout face folder")
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--preset", default="auto", choices=("auto", "paper", "scan", "verified"),
+                   help="pipeline preset (auto: both paper and verified)")
     args = p.parse_args(argv)
     people = load_people(args.faces)
     crops = [people[n][0] for n in list(people)[:3]]
-    pipe = build_pipeline(people)
+    presets = ["paper", "verified"] if args.preset == "auto" else [args.preset]
     haar = haar_detector()
     rows = []
     for (w, h) in SIZES:
         for nf in (0, 1, 3):
             frames = [compose_frame(w, h, crops[:nf], seed) for seed in range(3)]
             print(f"bench faces: {w}x{h}, {nf} faces", file=sys.stderr, flush=True)
-            ours = time_it(lambda f: pipe.process(f, 0.0, 0.0, 0), frames, args.repeats)
-            found = len(pipe.process(frames[0], 0.0, 0.0, 0))
             base = time_it(haar, frames, max(1, args.repeats // 3))
-            rows.append({"size": f"{w}x{h}", "faces": nf, "pipeline_ms": ours, "haar_ms": base,
-                         "speedup": base / ours, "pipeline_found": found})
+            for preset in presets:
+                pipe = build_pipeline(people, preset)
+                ours = time_it(lambda f: pipe.process(f, 0.0, 0.0, 0), frames, args.repeats)
+                found = len(pipe.process(frames[0], 0.0, 0.0, 0))
+                rows.append({"size": f"{w}x{h}", "faces": nf, "preset": preset, "pipeline_ms": ours,
+                             "haar_ms": base, "speedup": base / ours, "pipeline_found": found})
     if args.json:
         print(json.dumps({"rows": rows, "targets": {"320x240_3faces_ms": 5, "640x480_ms": 15,
                                                     "speedup": 5}}, indent=2))
         return 0
-    print(f"{'frame':>8} {'faces':>5} {'pipeline ms':>12} {'Haar ms':>9} {'speedup':>8} {'found':>6}")
+    print(f"{'frame':>8} {'faces':>5} {'preset':>9} {'pipeline ms':>12} {'Haar ms':>9} {'speedup':>8} {'found':>6}")
     for r in rows:
-        print(f"{r['size']:>8} {r['faces']:>5} {r['pipeline_ms']:>12.2f} {r['haar_ms']:>9.2f} "
+        print(f"{r['size']:>8} {r['faces']:>5} {r['preset']:>9} {r['pipeline_ms']:>12.2f} {r['haar_ms']:>9.2f} "
               f"{r['speedup']:>7.1f}x {r['pipeline_found']:>6}")
     print("targets: <= 5 ms at 320x240 with 3 faces, <= 15 ms at 640x480, >= 5x Haar")
     return 0
