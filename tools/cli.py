@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("tools.bench", "benchmarks (bench legs|faces|supervisor|can|sim ...)"),
     "train-faces": ("tools.train_faces", "build the eigenface model from face images"),
     "train-legs": ("tools.train_legs", "train the leg classifier from labelled scans"),
+    "export-sequence": ("tools.export_sequence", "export a simulated run as a labelled laser sequence (for eval track)"),
     "sim-preview": ("tools.sim_preview", "draw the simulated office, people and a scan to a PNG"),
 }
 

@@ -11,6 +11,7 @@ TOPICS = {
     "legs": "leg detection us/scan vs a plain-Python reference; codec messages/s",
     "faces": "face pipeline ms/frame vs OpenCV's Haar cascade",
     "vision_service": "vision service per-frame latency (decode, pipeline, message) by frame size",
+    "dashboard": "web dashboard CPU and push rates under sensor-rate load",
     "supervisor": "supervisor step time vs scipy's linear_sum_assignment; fusion-list late inserts",
     "can": "CANopen drives: heartbeat loss to standstill, fault detection",
     "sim": "simulator: laser ray casting and camera rendering cost",
