@@ -211,3 +211,79 @@ def test_identity_store_round_trip(tmp_path):
     np.testing.assert_allclose(a.posteriors(x)[1], b.posteriors(x)[1])
     with pytest.raises(ValueError):
         load_identities(tmp_path / "people.npz", FaceIdentifier(ev * 2, IdentifierConfig(n_dims=10)))
+
+
+# ---- second-stage verifier, batched equalisation, NMS, identity space
+def test_equalize_rows_matches_opencv_within_one_level():
+    import cv2
+    from services.vision.eigenface import equalize_rows
+    rng = np.random.default_rng(3)
+    w = cv2.GaussianBlur(rng.integers(0, 256, (60, FACE_H, FACE_W)).astype(np.uint8), (5, 5), 1)
+    w = w.reshape(60, -1)
+    w[0] = 77                                                  # constant window stays constant
+    ref = np.stack([cv2.equalizeHist(x.reshape(FACE_H, FACE_W)).ravel() for x in w])
+    out = equalize_rows(w)
+    assert np.abs(out - ref).max() <= 1 and np.mean(out != ref) < 0.01
+
+
+@given(st.floats(0.3, 3.0), st.floats(-40, 40))
+@settings(max_examples=20, deadline=None)
+def test_hog_is_invariant_to_contrast(gain, offset):
+    from services.vision.face_verifier import N_HOG, hog_features
+    rng = np.random.default_rng(0)
+    x = rng.uniform(60, 180, (2, FACE_PIXELS)).astype(np.float32)
+    h = hog_features(x)
+    assert h.shape == (2, N_HOG) and np.isfinite(h).all()
+    np.testing.assert_allclose(hog_features(x * gain + offset), h, atol=0.02)
+
+
+def test_shipped_verifier_scores_faces_above_nonfaces(spaces):
+    from services.vision.face_model_file import load_face_verifier
+    from services.vision.eigenface import crop_orl_central
+    ver = load_face_verifier()
+    assert ver is not None and np.isfinite(ver.threshold)
+    if not ORL.is_dir():
+        pytest.skip("../shared/data/faces/orl absent")
+    import cv2
+    faces = np.stack([preprocess(crop_orl_central(cv2.imread(str(ORL / f"s{i}" / "1.pgm"), 0)))
+                      for i in range(1, 11)])
+    rng = np.random.default_rng(0)
+    noise = np.stack([preprocess(cv2.GaussianBlur(rng.integers(0, 256, (43, 37)).astype(np.uint8), (0, 0), 2))
+                      for _ in range(10)])
+    s = spaces["detect"]
+    assert np.median(ver.score(s, faces)) > ver.threshold > np.median(ver.score(s, noise))
+
+
+def test_nms_merges_overlapping_hits_keeping_the_best():
+    from services.vision.eigenface import FaceHit
+    from services.vision.face_pipeline import _nms
+    a = FaceHit(50, 50, 30, -5.0, True, 0)
+    b = FaceHit(55, 52, 33, -3.0, True, 0)        # overlaps a, worse
+    c = FaceHit(150, 50, 30, -1.0, True, 0)       # elsewhere
+    kept = [h for h, _ in _nms([(b, None), (c, None), (a, None)], 0.3)]
+    assert kept == [a, c]
+
+
+def test_auto_preset_is_verified_with_a_verifier_and_paper_without(spaces):
+    from services.vision.face_model_file import load_face_verifier
+    from services.vision.face_pipeline import PipelineConfig
+    locus, glob = load_skin_prior()
+    assert FacePipeline(spaces["detect"], SkinSegmenter(locus, glob)).preset == "paper"
+    assert FacePipeline(spaces["detect"], SkinSegmenter(locus, glob),
+                        verifier=load_face_verifier()).preset == "verified"
+    with pytest.raises(ValueError):
+        _ = FacePipeline(spaces["detect"], SkinSegmenter(locus, glob),
+                         config=PipelineConfig(preset="verified")).preset
+
+
+def test_identity_space_lda_projection_is_consistent():
+    from services.vision.eigenface import fit_identity_space
+    rng = np.random.default_rng(0)
+    centres = rng.normal(0, 30, (25, FACE_PIXELS))
+    x = np.vstack([c + rng.normal(0, 5, (4, FACE_PIXELS)) for c in centres]).astype(np.float32)
+    y = np.repeat(np.arange(25), 4)
+    s = fit_identity_space(x, y, 40)
+    assert s.meta["projection"] == "pca+lda" and s.n_components == 24
+    p = s.project(x)
+    np.testing.assert_allclose(p.var(0), s.eigenvalues, rtol=1e-3)
+    assert fit_identity_space(x[:36], y[:36], 20).meta["projection"] == "pca"     # 9 people: PCA

@@ -26,27 +26,32 @@ def test_identification_orl_regression():
     from tools.face_images import load_people
     people = load_people(ORL)
     names = list(people)
-    methods = ["anchorbot GMM", "cv2 Eigenface"]
-    # measured (splits seeds 0,1): 9 people 0.98 / 1.00 at 20 % rejection; 40 people ~0.93
+    methods = ["anchorbot GMM", "cv2 Eigenface", "cv2 LBPH"]
+    # measured (5 splits): 9 people 0.982 / 1.00 at 20 % rejection (PCA space); 40 people 0.962
+    # (PCA+LDA space; split seed 0: 0.960 vs LBPH 0.955, Eigenface 0.925)
     nine, _ = eval_closed_set(people, names[:9], _args(), IdentifierConfig(), methods)
     assert nine["anchorbot GMM"]["accuracy"]["mean"] >= 0.95             # paper: 0.89
     assert nine["anchorbot GMM"]["accepted_correct_at_20pct_rejection"]["mean"] >= 0.98   # paper: >0.96
     allp, _ = eval_closed_set(people, names, _args(splits=1), IdentifierConfig(), methods)
-    assert allp["anchorbot GMM"]["accuracy"]["mean"] >= 0.91
-    assert allp["anchorbot GMM"]["accuracy"]["mean"] >= allp["cv2 Eigenface"]["accuracy"]["mean"] - 0.03
+    assert allp["anchorbot GMM"]["accuracy"]["mean"] >= 0.95
+    assert allp["anchorbot GMM"]["accuracy"]["mean"] >= allp["cv2 LBPH"]["accuracy"]["mean"]
+    assert allp["anchorbot GMM"]["accuracy"]["mean"] >= allp["cv2 Eigenface"]["accuracy"]["mean"] + 0.02
 
 
 @pytest.mark.skipif(not DLIB.is_dir(), reason="../shared/data/faces/dlib_train absent")
-def test_detection_dlib_regression():
+@pytest.mark.parametrize("preset, min_found, max_fp", [
+    ("paper", 13, 45),        # measured: 14/18 found, 39 false positives
+    ("verified", 16, 2),      # measured: 16/18 found, 1 false positive (Haar: 17/18, 1)
+])
+def test_detection_dlib_regression(preset, min_found, max_fp):
     from tools.face_detection_eval import make_pipeline, match
     from tools.face_images import load_boxes
     tp = fp = n = 0
     for li in load_boxes(DLIB):
-        dets = [d.box for d in make_pipeline(None, "paper").process(li.bgr, 0.0, 0.0, 0)]
+        dets = [d.box for d in make_pipeline(None, preset).process(li.bgr, 0.0, 0.0, 0)]
         found, f = match(dets, li.boxes, li.ignore)
         tp += len(found)
         fp += f
         n += sum(not i for i in li.ignore)
-    # measured: 14/18 found, 39 false positives (Haar: 17/18, 1)
-    assert tp >= 13
-    assert fp <= 45
+    assert tp >= min_found
+    assert fp <= max_fp
