@@ -19,6 +19,8 @@ from pathlib import Path
 
 # Fixed zenoh ids of the services: deploy/zenoh-access-control.json5 matches them on the links a
 # service opened (usrpwd only tells the accepting side who the remote is).
+# Services that share a machine with another one get their own fixed port (config/zenoh-pc1.json5).
+SERVICE_LISTEN = {"anchoring": ["tcp/0.0.0.0:7448"]}
 SERVICE_ZIDS = {"base": "ab0001", "anchoring": "ab0002", "vision": "ab0003", "sim": "ab0004"}
 
 
@@ -33,6 +35,8 @@ def secure_config_text(machine_config: str | Path, access_control: str | Path | 
         config.insert_json5("access_control", Path(access_control).read_text())
     if user in SERVICE_ZIDS:
         config.insert_json5("id", json.dumps(SERVICE_ZIDS[user]))
+    if user in SERVICE_LISTEN:
+        config.insert_json5("listen/endpoints", json.dumps(SERVICE_LISTEN[user]))
     if user is not None:
         config.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
         config.insert_json5("transport/auth/usrpwd/password", json.dumps(password or ""))
