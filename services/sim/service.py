@@ -107,6 +107,9 @@ class SimSection(Section):
         default_factory=list, description="lockstep: services whose liveliness token the sim waits for "
                                           "before time 0 (with 'base', also for both drives enabled)")
     lockstep_start_timeout_s: float = Field(30.0, gt=0.0)
+    faces: Literal["eigenface", "placeholder"] = Field(
+        "eigenface", description="face textures: from the shipped eigenface model (per person fixed "
+                                 "coefficients, services/sim/face_texture.py) or the procedural placeholder")
 
     @model_validator(mode="after")
     def _resolution(self) -> "SimSection":
@@ -195,11 +198,13 @@ class Downstream:
 class Simulator:
     """World + drives + camera server + the stepping loop (its own thread) of one run."""
 
-    def __init__(self, section: SimSection, service: Service, downstream: Downstream | None):
+    def __init__(self, section: SimSection, service: Service, downstream: Downstream | None,
+                 face_texture=None):
         self.s = section
         self.service = service
         self.downstream = downstream
-        self.world = World(world_config(section), seed=section.seed)
+        self.world = World(world_config(section), seed=section.seed,
+                           **({"face_texture": face_texture} if face_texture is not None else {}))
         kwargs: dict[str, Any] = {"port": section.can_port} if section.can_interface == "udp_multicast" else {}
         self.bus = can.Bus(interface=section.can_interface, channel=section.can_channel, **kwargs)
         self.network = canopen.Network(self.bus)
@@ -474,6 +479,15 @@ class SimService(Service):
             self.simulator.close()
 
 
+def load_face_texture(section: SimSection):
+    """The renderer's face textures per [sim].faces (the model file is read here, in the shell)."""
+    if section.faces == "placeholder":
+        return None
+    from services.sim.face_texture import eigenface_texture
+    from services.vision.face_model_file import load_face_model
+    return eigenface_texture(load_face_model()["detect"])
+
+
 def build(settings, transport: Transport, args=None) -> SimService:
     """Composition: settings (with --setup/--seed/--mode/--duration overrides) -> world, drives, camera."""
     section: SimSection = settings.sim
@@ -485,5 +499,5 @@ def build(settings, transport: Transport, args=None) -> SimService:
                                                  keys.GROUND_TRUTH])
     service = SimService(spec, transport, settings.robot.name, options=RuntimeOptions.from_settings(settings))
     downstream = Downstream(transport, settings.robot.name) if section.mode == "lockstep" else None
-    service.simulator = Simulator(section, service, downstream)
+    service.simulator = Simulator(section, service, downstream, face_texture=load_face_texture(section))
     return service
