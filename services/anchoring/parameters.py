@@ -35,11 +35,14 @@ class AnchoringParameters:
     remove_after_s: float = 4.0
     interest_approach_m: float = 1.0  # paper, section 7: "approaching the robot (<1 m)"
     interest_front_half_angle_rad: float = math.radians(30.0)
+    interest_needs_legs: bool = True  # approach counts only with legs grounded (a real person in front)
+    face_founds_person: bool = False  # a face alone does not start a person (skin-coloured wood, posters)
     # camera
     camera_height_m: float = 1.40  # paper, section 6
     default_head_height_m: float = 1.60
     keep_in_view_fraction: float = 0.5  # re-point when the target leaves this part of the half FOV
     # active search and descriptions (beyond the paper)
+    active_search: bool = True  # search for the named person of interest when lost or contradicted
     aoi_lost_after_s: float = 1.5
     identity_confident_p: float = 0.6
     identity_contradiction_p: float = 0.2

@@ -150,7 +150,8 @@ class Supervisor:
             for j in range(m):
                 if j in taken or not findable[j] or near_known[j]:
                     continue
-                if component == FACE and not self.composition.plausible_face_height(percepts[j].height_m):
+                if component == FACE and (not self.p.face_founds_person
+                                          or not self.composition.plausible_face_height(percepts[j].height_m)):
                     continue
                 person = self._new_person(stamp_ns)
                 self._anchor(person, component, stamp_ns, j, percepts[j], z[j], r[j],
@@ -239,7 +240,7 @@ class Supervisor:
             if lost or wrong:
                 old = self.aoi_id
                 self.aoi_id = None
-                if self.target_name is not None:
+                if self.target_name is not None and self.p.active_search:
                     self.search.start(now_ns, self.target_name, "contradiction" if wrong else "lost",
                                       exclude=[old] if wrong else [])
                     self.aoi_reason = "search"
@@ -259,7 +260,8 @@ class Supervisor:
 
         if self.aoi_id is None and not self.search.active and self.pending is None:
             near = [v for v in views if v.grounded and v.distance_m < self.p.interest_approach_m
-                    and abs(v.bearing_rad) <= self.p.interest_front_half_angle_rad]
+                    and abs(v.bearing_rad) <= self.p.interest_front_half_angle_rad
+                    and (v.legs_grounded or not self.p.interest_needs_legs)]
             if near:
                 self._bind(min(near, key=lambda v: (v.distance_m, v.anchor_id)).anchor_id, "approach", by_id)
 
