@@ -49,6 +49,11 @@ class FollowParams(BaseModel):
     heading_weight: float = Field(1.0, ge=0.0)
     clearance_weight: float = Field(0.6, ge=0.0)
     smooth_weight: float = Field(0.3, ge=0.0)
+    trail: bool = Field(True, description="steer along the person's own trail (around what they walked "
+                                          "around) instead of straight at them")
+    trail_lookahead_m: float = Field(0.6, gt=0.0, description="steer at the trail point this far ahead")
+    trail_spacing_m: float = Field(0.05, gt=0.0, description="distance between two trail points")
+    trail_jump_m: float = Field(1.0, gt=0.0, description="a target this far from the trail's end restarts it")
 
     @model_validator(mode="after")
     def _zones(self) -> "FollowParams":
@@ -178,9 +183,10 @@ def _clip(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
 
 
-def desired_twist(target: Target, p: FollowParams) -> tuple[float, float]:
-    """The plain controller: proportional on distance error and bearing, turning first when far off."""
-    b = target.bearing_rad
+def desired_twist(target: Target, p: FollowParams, steer: Target | None = None) -> tuple[float, float]:
+    """The plain controller: proportional on distance error (to the target) and bearing (to the
+    steering point, default the target), turning first when far off."""
+    b = (steer or target).bearing_rad
     err = target.distance_m - p.follow_distance_m
     v = p.distance_gain_per_s * err if err > p.distance_deadband_m else 0.0
     v *= _clip(1.0 - abs(b) / p.turn_in_place_bearing_rad, 0.0, 1.0)
@@ -188,9 +194,10 @@ def desired_twist(target: Target, p: FollowParams) -> tuple[float, float]:
     return _clip(v, 0.0, p.max_linear_mps), _clip(w, -p.max_angular_radps, p.max_angular_radps)
 
 
-def choose_arc(target: Target, points: np.ndarray, p: FollowParams) -> FollowCommand:
-    """The best candidate arc toward the target among the obstacles (before acceleration limits)."""
-    v_des, w_des = desired_twist(target, p)
+def choose_arc(target: Target, points: np.ndarray, p: FollowParams, steer: Target | None = None) -> FollowCommand:
+    """The best candidate arc toward the target (heading scored at the steering point, default the
+    target) among the obstacles (before acceleration limits)."""
+    v_des, w_des = desired_twist(target, p, steer)
     obstacles = exclude_target(points, target, p.person_exclusion_radius_m)
     radius = p.corridor_radius_m
     if v_des <= 0.0:
@@ -198,7 +205,7 @@ def choose_arc(target: Target, points: np.ndarray, p: FollowParams) -> FollowCom
         return FollowCommand(0.0, w_des, "at-distance" if w_des == 0.0 else "turn", free)
     ws = np.unique(np.append(np.linspace(-p.max_angular_radps, p.max_angular_radps, p.n_arcs), w_des))
     free = free_paths(obstacles, ws / v_des, radius, p.lookahead_m, p.robot_radius_m)
-    tx, ty = target.xy
+    tx, ty = (steer or target).xy
     best: tuple[float, FollowCommand] | None = None
     span = p.slow_distance_m - p.stop_distance_m
     for w, f in zip(ws, free):
@@ -252,11 +259,49 @@ def limit(cmd: FollowCommand, prev_linear: float, prev_angular: float, dt_s: flo
 
 
 def follow_step(target: Target | None, points: np.ndarray, prev_linear: float, prev_angular: float,
-                dt_s: float, p: FollowParams) -> FollowCommand:
-    """One control step: no target -> stop; else the best arc, limited."""
+                dt_s: float, p: FollowParams, steer: Target | None = None) -> FollowCommand:
+    """One control step: no target -> stop; else the best arc (steering at `steer` if given), limited."""
     if target is None:
         return limit(STOP, prev_linear, prev_angular, dt_s, p)
-    return limit(choose_arc(target, points, p), prev_linear, prev_angular, dt_s, p)
+    return limit(choose_arc(target, points, p, steer), prev_linear, prev_angular, dt_s, p)
+
+
+class Trail:
+    """The followed person's recent positions (odometry frame), so the robot drives where the
+    person walked (around P2, through the door) instead of cutting the corner straight at them."""
+
+    def __init__(self, spacing_m: float = 0.05, jump_m: float = 1.0, max_points: int = 400):
+        self.spacing_m, self.jump_m, self.max_points = spacing_m, jump_m, max_points
+        self.points: list[tuple[float, float]] = []
+
+    def add(self, x_m: float, y_m: float) -> None:
+        if self.points:
+            lx, ly = self.points[-1]
+            d = math.hypot(x_m - lx, y_m - ly)
+            if d > self.jump_m:
+                self.points = []
+            elif d < self.spacing_m:
+                return
+        self.points.append((x_m, y_m))
+        del self.points[:-self.max_points]
+
+    def clear(self) -> None:
+        self.points = []
+
+    def steer_point(self, robot_x_m: float, robot_y_m: float, lookahead_m: float) -> tuple[float, float] | None:
+        """The first trail point at least lookahead_m from the robot after the nearest one (points
+        before the nearest are dropped: the robot has passed them); None when the trail is empty."""
+        if not self.points:
+            return None
+        pts = np.asarray(self.points)
+        d = np.hypot(pts[:, 0] - robot_x_m, pts[:, 1] - robot_y_m)
+        nearest = int(np.argmin(d))
+        if nearest > 0:
+            del self.points[:nearest]
+            d = d[nearest:]
+            pts = pts[nearest:]
+        ahead = np.nonzero(d >= lookahead_m)[0]
+        return tuple(pts[ahead[0]]) if len(ahead) else tuple(pts[-1])
 
 
 # ---------------------------------------------------------------- robot motion since the stamp

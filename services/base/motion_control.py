@@ -10,6 +10,7 @@ time to now with the odometry (PoseHistory), since the anchor is relative to the
 from __future__ import annotations
 
 import logging
+import math
 import threading
 
 import numpy as np
@@ -18,7 +19,7 @@ from common import keys
 from common.messages import AnchorOfInterest, LaserScan, Odometry, VelocityCommand
 from common.runtime import Service
 from services.base.drive_link import DriveLink
-from services.base.follow import FollowParams, PoseHistory, follow_step, scan_points, target_now
+from services.base.follow import FollowParams, PoseHistory, Target, Trail, follow_step, scan_points, target_now
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +45,7 @@ class MotionControl:
         self.follow_enabled = follow_enabled
         self.compensate_motion = compensate_motion
         self.history = PoseHistory()
+        self.trail = Trail(params.trail_spacing_m, params.trail_jump_m)
         self.interest: AnchorOfInterest | None = None
         self.interest_mono_ns: int | None = None
         self.points = np.zeros((0, 2))
@@ -100,6 +102,7 @@ class MotionControl:
         msg = self.interest
         assert msg is not None
         if msg.anchor_id is None:
+            self.trail.clear()
             self._stop(service, "searching" if msg.searching else "nobody to follow")
             return
         target = None
@@ -108,9 +111,10 @@ class MotionControl:
             target = target_now(msg.bearing_rad, msg.distance_m, self.history.at(msg.stamp_ns), latest[1:])
         else:
             target = target_now(msg.bearing_rad, msg.distance_m, None, None)
+        steer = self._steer(msg, latest)
         now = _control_ns(service)
         dt = 0.0 if self.prev_mono_ns is None else (now - self.prev_mono_ns) * 1e-9
-        cmd = follow_step(target, self.points, self.prev[0], self.prev[1], dt, self.params)
+        cmd = follow_step(target, self.points, self.prev[0], self.prev[1], dt, self.params, steer)
         self.reason = cmd.reason
         if not self.drives.send(cmd.linear_mps, cmd.angular_radps):
             self._stop(service, f"drives not enabled ({self.drives.status})", send=False)
@@ -120,6 +124,25 @@ class MotionControl:
         service.publish(keys.VELOCITY_COMMAND, VelocityCommand(
             stamp_ns=service.now_ns(), linear_mps=cmd.linear_mps, angular_radps=cmd.angular_radps,
             source=f"follow:{cmd.reason} free={min(cmd.free_path_m, 99.0):.2f}m anchor={msg.anchor_id}"))
+
+    def _steer(self, msg: AnchorOfInterest, latest) -> Target | None:
+        """The trail point to steer at (robot frame now); None: steer at the person."""
+        if not self.params.trail or latest is None:
+            return None
+        then = self.history.at(msg.stamp_ns)
+        if then is None:
+            return None
+        # the person in the odometry frame, from the anchor's bearing and distance at its stamp
+        tx, ty, tyaw = then
+        ang = tyaw + msg.bearing_rad
+        self.trail.add(tx + msg.distance_m * math.cos(ang), ty + msg.distance_m * math.sin(ang))
+        _, x, y, yaw = latest
+        pt = self.trail.steer_point(x, y, self.params.trail_lookahead_m)
+        if pt is None:
+            return None
+        dx, dy = pt[0] - x, pt[1] - y
+        rx, ry = dx * math.cos(yaw) + dy * math.sin(yaw), -dx * math.sin(yaw) + dy * math.cos(yaw)
+        return Target(math.atan2(ry, rx), math.hypot(rx, ry))
 
     def _stop(self, service: Service, reason: str, send: bool = True) -> None:
         """Zero velocity to the drives; VELOCITY_COMMAND zero once per stop reason."""
