@@ -26,17 +26,7 @@ from common.clock import Clock
 log = logging.getLogger(__name__)
 
 
-def ping_key(robot: str) -> str:
-    return f"{keys.robot_prefix(robot)}/health/clock/ping"
-
-
-def pong_key(robot: str, service: str) -> str:
-    keys.liveliness(robot, service)  # validates the name
-    return f"{keys.robot_prefix(robot)}/health/clock/pong/{service}"
-
-
-def pong_key_all(robot: str) -> str:
-    return f"{keys.robot_prefix(robot)}/health/clock/pong/*"
+ping_key, pong_key, pong_key_all = keys.clock_ping, keys.clock_pong, keys.clock_pong_all
 
 
 def ntp_offset(t0_ns: int, t1_ns: int, t2_ns: int, t3_ns: int) -> tuple[float, int]:

@@ -77,6 +77,20 @@ def liveliness_all(robot: str) -> str:
     return f"{robot_prefix(robot)}/health/alive/*"
 
 
+def clock_ping(robot: str) -> str:
+    """Where a service measuring clock offsets sends its pings (common.clock_offset)."""
+    return f"{robot_prefix(robot)}/health/clock/ping"
+
+
+def clock_pong(robot: str, service: str) -> str:
+    """Where `service` answers clock pings."""
+    return f"{robot_prefix(robot)}/health/clock/pong/{_checked(service)}"
+
+
+def clock_pong_all(robot: str) -> str:
+    return f"{robot_prefix(robot)}/health/clock/pong/*"
+
+
 def _checked(name: str) -> str:
     if not _NAME.match(name):
         raise ValueError(f"name {name!r} must match {_NAME.pattern}")

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
 from common import keys
+from common.clock_offset import ClockResponder
 from common.clock import BusClock, Clock, SystemClock
 from common.codec import CodecError, decode, encode
 from common.keys import Topic
@@ -362,6 +363,7 @@ class Service:
             self._subs.append(self.transport.subscribe(
                 inbox.key, lambda key, payload, _i=inbox: self._on_payload(_i, payload)))
         self._token = self.transport.declare_liveliness(self.liveliness_key)
+        self._clock_responder = ClockResponder.attach(self)  # every service answers clock-offset pings
         self.every(self.options.health_period_s, lambda s: s.publish_health(), name="health", first_in_s=0.0)
         if self.notifier.watchdog_interval_s:
             self.every(self.notifier.watchdog_interval_s, lambda s: s.notifier.watchdog(), name="watchdog",
@@ -406,6 +408,8 @@ class Service:
         self.publish_health()
         for sub in self._subs:
             sub.close()
+        if getattr(self, "_clock_responder", None) is not None:
+            self._clock_responder.close()
         if self._token is not None:
             self._token.close()
         with self._cond:

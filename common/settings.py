@@ -55,7 +55,8 @@ class ZenohSection(Section):
     listen_exit_on_failure: bool = Field(
         True, description="false: a listen endpoint that cannot be bound is skipped (several services "
                           "on one machine sharing one file: the first binds the well-known port)")
-    config_file: Path | None = Field(None, description="zenoh json5 file; the keys above override it")
+    config_file: Path | None = Field(None, description="zenoh json5 file (relative: to the settings file's "
+                                                        "folder); the keys above override it")
 
 
 class RuntimeSection(Section):
@@ -225,9 +226,14 @@ def load_settings(cls: type[S] = RobotSettings, path: str | Path | None = None, 
             del data[name]  # another service's section
     toml_token, env_token = _toml_data.set(data), _env_data.set(env)
     try:
-        return cls()
+        settings = cls()
     except ValidationError as exc:
         raise SettingsError(_explain(exc, cls, file, data, env)) from None
     finally:
         _toml_data.reset(toml_token)
         _env_data.reset(env_token)
+    zenoh_file = settings.zenoh.config_file
+    if zenoh_file is not None and not zenoh_file.is_absolute():  # relative to the settings file, not the CWD
+        zenoh = settings.zenoh.model_copy(update={"config_file": (file.parent / zenoh_file).resolve()})
+        settings = settings.model_copy(update={"zenoh": zenoh})
+    return settings

@@ -15,7 +15,7 @@ import sys
 from common import keys
 from common import messages as m
 from common.clock import SystemClock
-from common.clock_offset import ClockResponder, OffsetClock
+from common.clock_offset import OffsetClock
 from common.runtime import RuntimeOptions, Service, ServiceSpec, configure_logging
 from common.settings import RobotSettings, load_settings
 from common.transport import ZenohTransport
@@ -42,7 +42,6 @@ def main() -> int:
         spec = ServiceSpec("vision", inputs={keys.LEG_PERCEPTS: on_legs}, outputs=[keys.FACE_PERCEPTS])
         service = Service(spec, transport, settings.robot.name, clock=clock,
                           options=RuntimeOptions.from_settings(settings))
-        ClockResponder.attach(service)
         return service.run()
 
 
