@@ -11,6 +11,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "vision": ("services.vision.__main__", "pc2 service: camera -> face percepts"),
     "anchoring": ("services.anchoring.__main__", "person anchors, fusion list and the supervisor"),
     "sim": ("services.sim.__main__", "the simulated office, people, sensors and drives"),
+    "router": ("tools.router", "this machine's Zenoh router (the services and dashboards connect to it)"),
+    "experiment": ("tools.experiment", "the paper's experiment (Tables 1 and 2) in the simulator, with tracking metrics"),
     "record": ("tools.record", "record anchorbot/<robot>/** to MCAP (raw + Foxglove channels)"),
     "replay": ("tools.replay", "publish an MCAP recording back (timing, speed, latency, reordering)"),
     "mcap-info": ("tools.mcap_info", "channels, counts and rates of an MCAP recording"),
