@@ -330,6 +330,7 @@ class Health(Message):
     handled: dict[str, int] = Field(default_factory=dict)
     rejected: dict[str, int] = Field(default_factory=dict)
     dropped: dict[str, int] = Field(default_factory=dict)
+    queued: dict[str, int] = Field(default_factory=dict, description="input queue lengths when sent")
     detail: str = ""
 
 

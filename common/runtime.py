@@ -238,7 +238,7 @@ class Service:
         state = self.state if self.state != "running" or not degraded else "degraded"
         return Health(stamp_ns=self.clock.now_ns(), service=self.name, state=state,  # type: ignore[arg-type]
                       handled=dict(self.handled), rejected=dict(self.rejected), dropped=self.dropped,
-                      detail=self.detail)
+                      queued=self.queue_lengths(), detail=self.detail)
 
     def publish_health(self) -> None:
         msg = self.health()
