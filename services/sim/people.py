@@ -254,20 +254,95 @@ SKIN_COLOURS = ((205, 150, 122), (190, 135, 105), (215, 165, 140), (170, 118, 90
 
 
 @dataclass
+class Wanderer:
+    """An extra person of a crowded scene: walks slowly round a small circle about a home place
+    (radius 0 stands still), looking along the way or at the robot now and then."""
+
+    person: Person
+    home_xy_m: tuple[float, float]
+    radius_m: float
+    angular_radps: float  # signed: the direction round the circle
+    angle_rad: float
+    gaze_times_s: np.ndarray
+    looks_at_robot: np.ndarray  # after each gaze change: look at the robot (True) or ahead
+    t_s: float = 0.0
+
+    def step(self, dt_s: float, robot_xy) -> None:
+        p = self.person
+        self.t_s += dt_s
+        if self.radius_m > 0 and self.angular_radps:
+            self.angle_rad = wrap(self.angle_rad + self.angular_radps * dt_s)
+            p.x_m = self.home_xy_m[0] + self.radius_m * math.cos(self.angle_rad)
+            p.y_m = self.home_xy_m[1] + self.radius_m * math.sin(self.angle_rad)
+            p.yaw_rad = wrap(self.angle_rad + math.copysign(math.pi / 2, self.angular_radps))
+            p.move_dir_rad = p.yaw_rad
+            p.speed_mps = abs(self.angular_radps) * self.radius_m
+        i = max(int(np.searchsorted(self.gaze_times_s, self.t_s, side="right")) - 1, 0)
+        p.gaze_rad = bearing(p.xy, robot_xy) if self.looks_at_robot[i] else p.yaw_rad
+        _advance_gait(p, dt_s)
+        update_looking(p, robot_xy)
+
+
+def make_extra_people(rng: np.random.Generator, n: int, bounds_xy_m: tuple[float, float, float, float],
+                      taken_xy_m, free, *, robot_xy=(0.0, 0.0), min_separation_m: float = 0.6,
+                      robot_clear_m: float = 1.0, wander_fraction: float = 0.5,
+                      first_number: int = 6) -> list[Wanderer]:
+    """n extra people (P<first_number>...) at places drawn from rng inside bounds (x0, y0, x1, y1),
+    at least min_separation_m from each other and from taken_xy_m, robot_clear_m from the robot and
+    where free(x, y) holds (not in furniture); about wander_fraction of them walk a small circle.
+    When the room is too full for the separation, it shrinks step by step (never an endless loop)."""
+    x0, y0, x1, y1 = bounds_xy_m
+    placed = [tuple(map(float, xy)) for xy in taken_xy_m]
+    out: list[Wanderer] = []
+    sep = min_separation_m
+    for k in range(n):
+        home = None
+        for attempt in range(4000):
+            if attempt and attempt % 400 == 0:
+                sep *= 0.85
+            x, y = float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1))
+            if math.hypot(x - robot_xy[0], y - robot_xy[1]) < robot_clear_m or not free(x, y):
+                continue
+            if all(math.hypot(x - a, y - b) >= sep for a, b in placed):
+                home = (x, y)
+                break
+        if home is None:
+            home = (x, y)
+        placed.append(home)
+        wanders = bool(rng.uniform() < wander_fraction)
+        radius = float(rng.uniform(0.12, 0.25)) if wanders else 0.0
+        speed = float(rng.uniform(0.08, 0.25))
+        omega = (speed / radius if radius else 0.0) * (1 if rng.uniform() < 0.5 else -1)
+        angle = float(rng.uniform(-math.pi, math.pi))
+        number = first_number + k
+        hx, hy = home
+        person = Person(f"P{number}", f"Extra{number}", hx + radius * math.cos(angle), hy + radius * math.sin(angle),
+                        float(rng.uniform(-math.pi, math.pi)), height_m=float(rng.uniform(1.55, 1.95)),
+                        leg_half_sep_m=float(rng.uniform(0.06, 0.10)), phase_rad=float(rng.uniform(0, 2 * math.pi)),
+                        torso_rgb=TORSO_COLOURS[number % 5], skin_rgb=SKIN_COLOURS[number % 5])
+        times = np.concatenate([[0.0], np.cumsum(rng.uniform(2.0, 8.0, size=200))])
+        out.append(Wanderer(person, home, radius, omega, angle, times, rng.uniform(size=201) < 0.4))
+    return out
+
+
+@dataclass
 class Crowd:
-    """Everyone in the room: the guide first, then the bystanders."""
+    """Everyone in the room: the guide first, then the bystanders, then any extra people."""
 
     guide: Guide
     bystanders: list[Bystander] = field(default_factory=list)
+    extras: list[Wanderer] = field(default_factory=list)
 
     @property
     def people(self) -> list[Person]:
-        return [self.guide.person] + [b.person for b in self.bystanders]
+        return [self.guide.person] + [b.person for b in self.bystanders] + [w.person for w in self.extras]
 
     def step(self, dt_s: float, robot_xy) -> None:
         self.guide.step(dt_s, robot_xy)
         for b in self.bystanders:
             b.step(dt_s, robot_xy)
+        for w in self.extras:
+            w.step(dt_s, robot_xy)
 
 
 def make_crowd(rng: np.random.Generator, route_xy_m, p1_start_xy_m, standing_xy_m: dict,

@@ -84,10 +84,12 @@ class SimSection(Section):
     stop_when_done: bool = Field(False, description="stop once P1 has left through the door")
     camera_width_px: int = 189
     camera_height_px: int = 139
-    camera_rate_hz: float = Field(10.0, gt=0.0, le=30.0)
+    camera_rate_hz: float = Field(10.0, gt=0.0, le=40.0, description="up to 40 (load tests: 10x the paper's 3.1)")
     jpeg_quality: int = Field(90, ge=10, le=100)
     laser_rate_hz: float = Field(4.6, gt=0.0, le=50.0)
     truth_rate_hz: float = Field(10.0, gt=0.0, le=100.0)
+    extra_people: int = Field(0, ge=0, le=40, description="a crowded scene: this many more people standing or "
+                                                          "wandering at seeded places (setups unchanged)")
     can_interface: str = Field("udp_multicast", description="python-can interface (udp_multicast, virtual, socketcan)")
     can_channel: str = Field("239.74.163.2", description="multicast group for udp_multicast")
     can_port: int = Field(43113, ge=1, le=65535, description="UDP port (udp_multicast only)")
@@ -130,7 +132,8 @@ def world_config(s: SimSection) -> WorldConfig:
                     max_angular_radps=2.0 * s.max_wheel_speed_mps / s.wheel_base_m,
                     max_linear_accel_mps2=1e6, max_angular_accel_radps2=1e6)
     return WorldConfig(setup=s.setup, laser=replace(LaserParams(), rate_hz=s.laser_rate_hz),
-                       camera=cg.CameraParams(s.camera_width_px, s.camera_height_px), robot=robot)
+                       camera=cg.CameraParams(s.camera_width_px, s.camera_height_px), robot=robot,
+                       extra_people=s.extra_people)
 
 
 def expected_wheel_targets(cmd: m.VelocityCommand, s: SimSection) -> tuple[int, int]:

@@ -17,7 +17,7 @@ from common.messages import GroundTruth, LaserScan, Odometry, PanTiltState, True
 from services.sim import camera_geometry as cg
 from services.sim import laser_model, robot_model
 from services.sim.camera_render import FaceTexture, Renderer, placeholder_face
-from services.sim.people import BODY_RADIUS_M, LEG_RADIUS_M, Crowd, make_crowd
+from services.sim.people import BODY_RADIUS_M, LEG_RADIUS_M, Crowd, make_crowd, make_extra_people
 from services.sim.robot_model import RobotParams, RobotState, TwistCommand, WheelCommand
 from services.sim.room import Room, office, segment_distance
 
@@ -35,6 +35,7 @@ class WorldConfig:
     robot: RobotParams = field(default_factory=RobotParams)
     look_fraction_range: tuple[float, float] | None = None  # None: by setup (setup 2 looks less)
     cruise_range_mps: tuple[float, float] = (0.12, 0.30)
+    extra_people: int = 0  # a crowded scene: standing and wandering people at seeded places (load tests)
 
 
 class World:
@@ -56,6 +57,14 @@ class World:
         self.crowd: Crowd = make_crowd(np.random.default_rng(people_ss), self.room.route_xy_m, self.room.p1_start_xy_m,
                                        self.room.standing_xy_m, SETUP_PEOPLE[config.setup], robot_xy=(x0, y0),
                                        look_fraction_range=look, cruise_range_mps=config.cruise_range_mps)
+        if config.extra_people:  # a stream of its own: setups 1 and 2 draw exactly what they drew before
+            extra_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(3,)))
+            r, margin = self.room, 0.35
+            taken = [self.room.p1_start_xy_m] + [self.room.standing_xy_m[p.person_id]
+                                                 for p in self.crowd.people[1:]]
+            self.crowd.extras = make_extra_people(
+                extra_rng, config.extra_people, (r.x_min_m + margin, r.y_min_m + margin, r.x_max_m - margin,
+                                                 r.y_max_m - margin), taken, self._free_floor, robot_xy=(x0, y0))
         self.robot = RobotState(x0, y0, yaw0)
         self.pan_tilt = cg.PanTilt()
         self.time_ns = 0
@@ -86,6 +95,11 @@ class World:
     @property
     def people(self):
         return self.crowd.people
+
+    def _free_floor(self, x_m: float, y_m: float, margin_m: float = 0.3) -> bool:
+        """No furniture footprint within margin_m of (x, y): a place a person can stand."""
+        return not any(b.z_min_m < 1.5 and b.x_min_m - margin_m <= x_m <= b.x_max_m + margin_m
+                       and b.y_min_m - margin_m <= y_m <= b.y_max_m + margin_m for b in self.room.boxes)
 
     def clearance(self, x_m: float, y_m: float) -> float:
         """Distance from a point to the nearest wall, furniture footprint or person's body edge."""
