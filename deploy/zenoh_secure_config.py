@@ -1,8 +1,12 @@
-"""Write a service's zenoh configuration for a secured robot: the machine's json5 + access control + its user.
+"""Write a zenoh configuration for a secured robot: a machine's json5 + (for a router) access control + its user.
 
-    python deploy/zenoh_secure_config.py --machine-config config/zenoh-pc1.json5 \
-        --access-control deploy/zenoh-access-control.json5 --user base --password-file PW \
-        --dictionary /etc/anchorbot/zenoh-users.txt --out /etc/anchorbot/zenoh-base.json5
+    # the machine's router: access control, the user dictionary, its own user and fixed id
+    python deploy/zenoh_secure_config.py --machine-config config/zenoh-router-pc1.json5 \
+        --access-control deploy/zenoh-access-control.json5 --user router --zid ab00a1 \
+        --password-file PW --dictionary /etc/anchorbot/zenoh-users.txt --out /etc/anchorbot/zenoh-router.json5
+    # a service (a client of the router): its user only
+    python deploy/zenoh_secure_config.py --machine-config config/zenoh-pc1.json5 --user base \
+        --password-file PW --out /etc/anchorbot/zenoh-base.json5
 
 Zenoh json5 has no include, so install.sh composes one file per service with zenoh itself (the
 result is what zenoh parsed, written back as JSON, so a file that is written also loads). The
@@ -17,26 +21,22 @@ import sys
 from pathlib import Path
 
 
-# Fixed zenoh ids of the services: deploy/zenoh-access-control.json5 matches them on the links a
-# service opened (usrpwd only tells the accepting side who the remote is).
-# Services that share a machine with another one get their own fixed port (config/zenoh-pc1.json5).
-SERVICE_LISTEN = {"anchoring": ["tcp/0.0.0.0:7448"]}
-SERVICE_ZIDS = {"base": "ab0001", "anchoring": "ab0002", "vision": "ab0003", "sim": "ab0004"}
+# Fixed zenoh ids of the routers: deploy/zenoh-access-control.json5 matches pc1's router by it on
+# the link pc2's router opened (usrpwd only tells the accepting side who the remote is).
+ROUTER_ZIDS = {"pc1": "ab00a1", "pc2": "ab00a2"}
 
 
 def secure_config_text(machine_config: str | Path, access_control: str | Path | None, user: str | None,
                        password: str | None, dictionary: str | Path | None,
-                       overrides: dict[str, object] | None = None) -> str:
+                       overrides: dict[str, object] | None = None, zid: str | None = None) -> str:
     """The composed configuration as JSON text (loads with zenoh.Config.from_json5)."""
     import zenoh
 
     config = zenoh.Config.from_file(str(machine_config))
     if access_control is not None:
         config.insert_json5("access_control", Path(access_control).read_text())
-    if user in SERVICE_ZIDS:
-        config.insert_json5("id", json.dumps(SERVICE_ZIDS[user]))
-    if user in SERVICE_LISTEN:
-        config.insert_json5("listen/endpoints", json.dumps(SERVICE_LISTEN[user]))
+    if zid is not None:
+        config.insert_json5("id", json.dumps(zid))
     if user is not None:
         config.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
         config.insert_json5("transport/auth/usrpwd/password", json.dumps(password or ""))
@@ -53,9 +53,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="zenoh_secure_config.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--machine-config", required=True, help="config/zenoh-pcN.json5")
     p.add_argument("--access-control", help="deploy/zenoh-access-control.json5 (omit: no ACL)")
-    p.add_argument("--user", help="the zenoh user this service authenticates as")
+    p.add_argument("--user", help="the zenoh user this process authenticates as")
+    p.add_argument("--zid", help="a fixed zenoh id (hex), for the routers (see ROUTER_ZIDS)")
     p.add_argument("--password-file", help="file whose first line is the user's password")
-    p.add_argument("--dictionary", help="user:password file the peer checks remotes against")
+    p.add_argument("--dictionary", help="user:password file a router checks its clients against")
     p.add_argument("--out", required=True, help="where to write the composed json5 (mode 0640)")
     args = p.parse_args(argv)
     password = None
@@ -63,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         password = Path(args.password_file).read_text().splitlines()[0].strip()
     try:
         text = secure_config_text(args.machine_config, args.access_control, args.user, password,
-                                  args.dictionary)
+                                  args.dictionary, zid=args.zid)
     except Exception as exc:  # zenoh.ZError, OSError: one line, not a traceback
         print(f"zenoh_secure_config.py: {exc}", file=sys.stderr)
         return 1

@@ -1,11 +1,17 @@
 """pc1 and pc2 as two network namespaces joined by a veth pair, running the deployment's own files.
 
-pc1 (10.77.0.1): the base service replaying a synthetic walking person (tests/synthetic_scans.py)
-and the anchoring service, with config/robot-pc1.toml and config/zenoh-pc1.json5 unchanged;
-pc2 (10.77.0.2): a face-percept publisher standing in for the vision service
-(tests/two_machines_faces.py), with config/robot-pc2.toml and config/zenoh-pc2.json5. A monitor in
-each namespace (tests/two_machines_monitor.py) reports liveliness, person anchors and health with
-CLOCK_MONOTONIC times, which all namespaces share.
+The router topology of deploy/: one `anchorbot router` per machine (config/zenoh-router-pcN.json5
+with the access control of deploy/zenoh-access-control.json5 and user/password authentication,
+composed by deploy/zenoh_secure_config.py as install.sh does); every service is an authenticated
+client of its machine's router (config/zenoh-pcN.json5, robot-pcN.toml); pc2's router connects to
+pc1's over the veth link.
+
+pc1 (10.77.0.1): its router, the base service replaying a synthetic walking person
+(tests/synthetic_scans.py) and the anchoring service; pc2 (10.77.0.2): its router and a
+face-percept publisher standing in for the vision service (tests/two_machines_faces.py). A monitor
+in each namespace (tests/two_machines_monitor.py), a client of that machine's router with the
+*dashboard* user, reports liveliness, person anchors, health and which machine's percepts it
+receives, with CLOCK_MONOTONIC times, which all namespaces share.
 
 Needs root and `ip netns`; skips otherwise. Namespaces are unique per run and always deleted.
 """
@@ -27,7 +33,12 @@ import pytest
 from tests.synthetic_scans import write_scan_folder
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "deploy"))
+from zenoh_secure_config import ROUTER_ZIDS, secure_config_text  # noqa: E402
+
 IP = shutil.which("ip")
+ACL = ROOT / "deploy" / "zenoh-access-control.json5"
+USERS = ("router", "base", "anchoring", "vision", "operator", "dashboard")
 
 
 def _netns_usable() -> str | None:
@@ -94,6 +105,26 @@ class Robot:
         self.tmp = tmp
         self.procs: dict[str, Proc] = {}
         self.scans = write_scan_folder(tmp / "scans", n_scans=60)
+        self.zenoh_files = self._compose_zenoh_files()
+
+    def _compose_zenoh_files(self) -> dict[str, Path]:
+        """What install.sh writes to /etc/anchorbot: the routers' and each client's zenoh file."""
+        passwords = {u: f"{u}-{uuid.uuid4().hex[:12]}" for u in USERS}
+        dictionary = self.tmp / "zenoh-users.txt"
+        dictionary.write_text("".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
+        files = {}
+        for machine in ("pc1", "pc2"):
+            files[f"router-{machine}"] = (ROOT / "config" / f"zenoh-router-{machine}.json5", ACL, "router",
+                                          dictionary, ROUTER_ZIDS[machine])
+        for user, machine in (("base", "pc1"), ("anchoring", "pc1"), ("vision", "pc2"),
+                              ("dashboard", "pc1")):
+            files[user] = (ROOT / "config" / f"zenoh-{machine}.json5", None, user, None, None)
+        out = {}
+        for name, (source, acl, user, dic, zid) in files.items():
+            path = self.tmp / f"zenoh-{name}.json5"
+            path.write_text(secure_config_text(source, acl, user, passwords[user], dic, zid=zid))
+            out[name] = path
+        return out
 
     def net_up(self) -> None:
         sh("netns", "add", self.ns1)
@@ -111,15 +142,20 @@ class Robot:
         for ns in (self.ns1, self.ns2):
             subprocess.run([IP, "netns", "del", ns], capture_output=True)
 
-    def env(self, machine: str, **extra: str) -> dict[str, str]:
+    def env(self, machine: str, user: str, **extra: str) -> dict[str, str]:
         env = {k: v for k, v in os.environ.items() if not k.startswith(("ANCHORBOT_", "NOTIFY_SOCKET", "WATCHDOG"))}
         env.update(PYTHONPATH=str(ROOT), ANCHORBOT_CONFIG=str(ROOT / "config" / f"robot-{machine}.toml"),
+                   ANCHORBOT_ZENOH__CONFIG_FILE=str(self.zenoh_files[user]),
                    ANCHORBOT_ROBOT__NAME=self.robot, ANCHORBOT_LOG__LEVEL="INFO", **extra)
         return env
 
     def start(self, name: str) -> Proc:
         ns1 = self.ns1
-        if name == "base":
+        if name in ("router1", "router2"):
+            ns, machine = (ns1, "pc1") if name == "router1" else (self.ns2, "pc2")
+            proc = Proc(ns, name, ["-m", "tools.router", "--config", str(self.zenoh_files[f"router-{machine}"])],
+                        self.env(machine, "base"), self.tmp)
+        elif name == "base":
             from services.base.service import BaseSection
             extra = {}
             fields = BaseSection.model_fields
@@ -130,20 +166,18 @@ class Robot:
             if "ptz" in fields:
                 extra["ANCHORBOT_BASE__PTZ__ENABLED"] = "false"
             proc = Proc(ns1, name, ["-m", "services.base", "--scans", str(self.scans), "--loop"],
-                        self.env("pc1", **extra), self.tmp)
+                        self.env("pc1", "base", **extra), self.tmp)
         elif name.startswith("anchoring"):
             correction = "false" if name.endswith("-uncorrected") else "true"
             proc = Proc(ns1, name, ["-m", "services.anchoring"],
-                        self.env("pc1", ANCHORBOT_ANCHORING__CLOCK_CORRECTION=correction,
-                                 ANCHORBOT_ZENOH__LISTEN='["tcp/10.77.0.1:7448"]'), self.tmp)
+                        self.env("pc1", "anchoring", ANCHORBOT_ANCHORING__CLOCK_CORRECTION=correction), self.tmp)
         elif name.startswith("vision"):
             offset = name.split("+", 1)[1] if "+" in name else "0"
             proc = Proc(self.ns2, name, ["-m", "tests.two_machines_faces"],
-                        self.env("pc2", ANCHORBOT_TEST_CLOCK_OFFSET_NS=offset), self.tmp)
-        elif name in ("monitor1", "monitor2"):
-            ns, addr, machine = (ns1, "10.77.0.1", "pc1") if name == "monitor1" else (self.ns2, "10.77.0.2", "pc2")
-            proc = Proc(ns, name, ["-m", "tests.two_machines_monitor"],
-                        self.env(machine, ANCHORBOT_ZENOH__LISTEN=f'["tcp/{addr}:0"]'), self.tmp)
+                        self.env("pc2", "vision", ANCHORBOT_TEST_CLOCK_OFFSET_NS=offset), self.tmp)
+        elif name in ("monitor1", "monitor2"):  # dashboards: clients of their machine's router
+            ns, machine = (ns1, "pc1") if name == "monitor1" else (self.ns2, "pc2")
+            proc = Proc(ns, name, ["-m", "tests.two_machines_monitor"], self.env(machine, "dashboard"), self.tmp)
         else:
             raise ValueError(name)
         self.procs[name] = proc
@@ -167,9 +201,9 @@ def robot(tmp_path_factory):
     r = Robot(tmp_path_factory.mktemp("two_machines"))
     try:
         r.net_up()
-        for name in ("base", "anchoring", "vision", "monitor1", "monitor2"):
+        for name in ("router1", "router2", "base", "anchoring", "vision", "monitor1", "monitor2"):
             r.start(name)
-            time.sleep(0.3)
+            time.sleep(0.2)
         yield r
     finally:
         r.stop_all()
@@ -199,58 +233,67 @@ def tracked(mon: Proc, t0: float, face: bool = True) -> bool:
     return len(recent) >= 3 and all(e["legs"] and (e["face"] or not face) for e in recent[-3:])
 
 
+def data_since(mon: Proc, kind: str, t0: float) -> int:
+    return sum(1 for e in list(mon.events) if e.get("data") == kind and e["t"] >= t0)
+
+
 def test_a_person_is_tracked_end_to_end_across_the_link(robot):
-    mon = robot.procs["monitor1"]
+    mon1, mon2 = robot.procs["monitor1"], robot.procs["monitor2"]
     t0 = time.monotonic()
-    wait(lambda: tracked(mon, t0), 30.0, "a person with legs and face grounded on pc1", robot)
-    wait(lambda: liveliness(robot.procs["monitor2"], "base", True, 0.0), 10.0, "pc2 to see pc1's base", robot)
+    wait(lambda: tracked(mon1, t0), 30.0, "a person with legs and face grounded on pc1", robot)
+    wait(lambda: liveliness(mon2, "base", True, 0.0) and liveliness(mon2, "anchoring", True, 0.0), 10.0,
+         "pc2 to see pc1's services", robot)
+    # a dashboard client of either router receives both machines' data
+    t1 = time.monotonic()
+    for mon in (mon1, mon2):
+        wait(lambda: data_since(mon, "legs", t1) >= 3 and data_since(mon, "faces", t1) >= 3, 5.0,
+             f"{mon.name} to receive pc1's legs and pc2's faces", robot)
+    assert persons_since(mon2, t1), "pc2's dashboard gets no person anchors"
 
 
-@pytest.mark.xfail(strict=False, reason="flaky: the pc1/pc2 peer mesh does not always re-form the same "
-                   "way in zenoh 1.10 (see the report); the assertions are real")
+def _first_loss(mon: Proc, services: tuple[str, ...], t0: float) -> dict | None:
+    found = [e for s in services if (e := liveliness(mon, s, False, t0))]
+    return min(found, key=lambda e: e["t"]) if found else None
+
+
 def test_link_cut_for_five_seconds(robot, record_property):
-    """Runs before the vision restart: after a restart, zenoh 1.10 sometimes keeps the restarted
-    peer's token on pc1 through a cut (known weakness, see the report)."""
+    """Both routers see the cut within the 1 s lease; pc2's router reconnects by itself."""
     mon1, mon2 = robot.procs["monitor1"], robot.procs["monitor2"]
     wait(lambda: tracked(mon1, time.monotonic() - 1.0), 30.0, "tracking before the cut", robot)
     t_cut = time.monotonic()
     sh("-n", robot.ns1, "link", "set", robot.if1, "down")
     try:
         lost1 = wait(lambda: liveliness(mon1, "vision", False, t_cut), 4.0, "pc1 to notice", robot)
-        d1 = lost1["t"] - t_cut
+        lost2 = wait(lambda: _first_loss(mon2, ("base", "anchoring"), t_cut), 4.0, "pc2 to notice", robot)
+        d1, d2 = lost1["t"] - t_cut, lost2["t"] - t_cut
         record_property("cut_detected_pc1_s", round(d1, 3))
-        # pc2's view is recorded, not asserted: in some runs zenoh 1.10 keeps a pc1 peer's token on
-        # pc2 through the whole cut (reported as a weakness); pc1, where motion safety lives, must see it
-        lost2 = None
-        end = time.monotonic() + 2.5
-        while lost2 is None and time.monotonic() < end:
-            lost2 = liveliness(mon2, "anchoring", False, t_cut) or liveliness(mon2, "base", False, t_cut)
-            time.sleep(0.02)
-        d2 = lost2["t"] - t_cut if lost2 else None
-        record_property("cut_detected_pc2_s", None if d2 is None else round(d2, 3))
-        print(f"link cut seen by pc1 after {d1 * 1e3:.0f} ms, by pc2 after "
-              f"{'never (within 2.5 s)' if d2 is None else f'{d2 * 1e3:.0f} ms'}")
-        assert d1 < 2.0
+        record_property("cut_detected_pc2_s", round(d2, 3))
+        print(f"link cut seen by pc1 after {d1 * 1e3:.0f} ms, by pc2 after {d2 * 1e3:.0f} ms")
+        assert d1 < 2.0 and d2 < 2.0
         time.sleep(max(0.0, t_cut + 5.0 - time.monotonic()))
         assert all(p.alive() for p in robot.procs.values()), robot.logs()
         legs_only = persons_since(mon1, t_cut + 2.0)
         # >= 90%: the scan replay loops every 13 s and the person jumps back to the start
         assert legs_only and sum(e["legs"] for e in legs_only) >= 0.9 * len(legs_only), "pc1 lost the person on legs"
+        # pc2 keeps running on its side: vision's health still reaches pc2's dashboard
+        assert any(e.get("health") == "vision" and e["t"] > t_cut + 2.0 for e in list(mon2.events)), \
+            "pc2 stopped running during the cut"
     finally:
         sh("-n", robot.ns1, "link", "set", robot.if1, "up")
     t_up = time.monotonic()
-    back = wait(lambda: liveliness(mon1, "vision", True, t_up), 5.0, "vision back on pc1", robot)
+    back1 = wait(lambda: liveliness(mon1, "vision", True, t_up), 5.0, "vision back on pc1", robot)
+    back2 = wait(lambda: liveliness(mon2, "anchoring", True, t_up), 5.0, "anchoring back on pc2", robot)
     wait(lambda: tracked(mon1, t_up), 5.0, "faces fused again", robot)
     resumed = time.monotonic() - t_up
-    record_property("link_resume_liveliness_s", round(back["t"] - t_up, 3))
+    r1, r2 = back1["t"] - t_up, back2["t"] - t_up
+    record_property("link_resume_liveliness_pc1_s", round(r1, 3))
+    record_property("link_resume_liveliness_pc2_s", round(r2, 3))
     record_property("link_resume_tracking_s", round(resumed, 3))
-    print(f"after the link came back: vision alive in {(back['t'] - t_up) * 1e3:.0f} ms, "
-          f"face fused again in {resumed * 1e3:.0f} ms")
-    assert back["t"] - t_up < 2.0
+    print(f"after the link came back: vision alive on pc1 in {r1 * 1e3:.0f} ms, anchoring on pc2 in "
+          f"{r2 * 1e3:.0f} ms, face fused again within {resumed * 1e3:.0f} ms")
+    assert r1 < 2.0 and r2 < 2.0
 
 
-@pytest.mark.xfail(strict=False, reason="flaky after a link cut: vision's token sometimes survives on pc1 "
-                   "(zenoh 1.10 peer routing, see the report); the assertions are real")
 def test_vision_dies_legs_keep_the_person_and_faces_resume_after_restart(robot, record_property):
     mon = robot.procs["monitor1"]
     wait(lambda: tracked(mon, time.monotonic() - 1.0), 30.0, "tracking before the kill", robot)
@@ -270,7 +313,10 @@ def test_vision_dies_legs_keep_the_person_and_faces_resume_after_restart(robot, 
     robot.procs["vision"].stop()
     t_restart = time.monotonic()
     robot.start("vision")
-    wait(lambda: tracked(mon, t_restart), 20.0, "face anchoring to resume", robot)
+    wait(lambda: liveliness(mon, "vision", True, t_restart), 10.0, "vision's token back on pc1", robot)
+    wait(lambda: data_since(mon, "faces", t_restart) >= 3, 10.0, "the restarted vision's faces on pc1", robot)
+    t_faces = time.monotonic()
+    wait(lambda: tracked(mon, t_faces), 20.0, "face anchoring to resume", robot)
     record_property("face_resumed_after_restart_s", round(time.monotonic() - t_restart, 2))
 
 

@@ -2,7 +2,8 @@
 
 {"t": monotonic s, "alive": service, "up": bool} for liveliness changes; {"t", "persons": n,
 "legs": bool, "face": bool, "face_minus_legs_ms": float|null} per PersonAnchors; {"t", "health":
-service, "detail": str} per Health. CLOCK_MONOTONIC is shared by all network namespaces, so the
+service, "detail": str} per Health; {"t", "data": "legs"|"faces"} per leg or face percepts message
+(pc1's and pc2's data, to show that a client of either router gets both). CLOCK_MONOTONIC is shared by all network namespaces, so the
 test compares these times with its own.
 """
 from __future__ import annotations
@@ -41,6 +42,8 @@ def main() -> int:
             emit(health=h.service, detail=h.detail)
 
         t.subscribe(keys.PERSON_ANCHORS.key(robot), on_persons)
+        t.subscribe(keys.LEG_PERCEPTS.key(robot), lambda k, p: emit(data="legs"))
+        t.subscribe(keys.FACE_PERCEPTS.key(robot), lambda k, p: emit(data="faces"))
         t.subscribe(f"{keys.robot_prefix(robot)}/health/status/*", on_health)
         emit(monitor="ready")
         try:
