@@ -43,6 +43,9 @@ class AnchoringParameters:
     keep_in_view_fraction: float = 0.5  # re-point when the target leaves this part of the half FOV
     # active search and descriptions (beyond the paper)
     active_search: bool = True  # search for the named person of interest when lost or contradicted
+    # on a contradicting face: False drops the anchor of interest and searches (camera visits the
+    # candidates); True keeps following the tracked person while faces in view are checked
+    keep_following_on_contradiction: bool = False
     aoi_lost_after_s: float = 1.5
     identity_confident_p: float = 0.6
     identity_contradiction_p: float = 0.2

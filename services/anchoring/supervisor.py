@@ -237,7 +237,7 @@ class Supervisor:
             if v is not None and self.target_name is not None:
                 self.search.target_name = self.target_name
                 wrong = self.search.contradicts(v)
-            if lost or wrong:
+            if lost or (wrong and not self.p.keep_following_on_contradiction):
                 old = self.aoi_id
                 self.aoi_id = None
                 if self.target_name is not None and self.p.active_search:
@@ -246,11 +246,19 @@ class Supervisor:
                     self.aoi_reason = "search"
                 else:
                     self.aoi_reason = "lost"
+            elif wrong and self.p.active_search and not self.search.active:
+                # the face says someone else: search for the target among everyone (this anchor
+                # included, a misidentified face may recover) but keep following the tracked
+                # person meanwhile; a flaky identification must not stop the robot
+                self.search.start(now_ns, self.target_name, "contradiction")
 
         if self.search.active:
             status = self.search.step(now_ns, views)
             if status.found_id is not None:
-                self._bind(status.found_id, f"search: {status.reason}", by_id)
+                if status.found_id != self.aoi_id:
+                    self._bind(status.found_id, f"search: {status.reason}", by_id)
+                else:
+                    self.search.stop()
             elif status.gave_up:
                 self.aoi_reason = "search failed"
                 self.target_name = None
