@@ -1,16 +1,17 @@
 #!/bin/sh
 # Install anchorbot on one of the robot's computers (Debian/Ubuntu with systemd), as root:
 #
-#   deploy/install.sh --machine pc1            # base + anchoring, enables anchorbot-pc1.target
-#   deploy/install.sh --machine pc2 --secrets /root/anchorbot-secrets   # vision, same passwords as pc1
+#   deploy/install.sh --machine pc1            # router + base + anchoring, enables anchorbot-pc1.target
+#   deploy/install.sh --machine pc2 --secrets /root/anchorbot-secrets   # router + vision, pc1's passwords
 #   deploy/install.sh --machine pc1 --dry-run  # print every step, change nothing
 #   deploy/install.sh --machine pc1 --destdir /tmp/stage --skip-venv   # stage the files only
 #
 # Steps: the system user `anchorbot`; /opt/anchorbot/venv from requirements.lock (pip
 # --require-hashes) plus the project itself; /etc/anchorbot with the machine's settings, zenoh
-# json5, the zenoh passwords (generated once, in /etc/anchorbot/secrets, mode 0640 root:anchorbot)
-# and one composed zenoh file per service (endpoints + access control + its user); the systemd
-# units and the machine's target in /etc/systemd/system; daemon-reload; enable the target.
+# json5, the zenoh passwords (generated once, in /etc/anchorbot/secrets, mode 0640 root:anchorbot),
+# the machine's router file zenoh-router.json5 (endpoints + access control + user dictionary + the
+# router's user and fixed id) and one client file per service (its user); the systemd units
+# (anchorbot-router.service + the services) and the machine's target; daemon-reload; enable.
 # With --destdir everything is written below that directory, and the user, ownership and
 # systemctl steps are skipped (printed only).
 set -eu
@@ -43,9 +44,9 @@ while [ $# -gt 0 ]; do
 done
 
 case "$MACHINE" in
-    pc1) SERVICES="base anchoring"; TOML=robot-pc1.toml; ZENOH=zenoh-pc1.json5 ;;
-    pc2) SERVICES="vision"; TOML=robot-pc2.toml; ZENOH=zenoh-pc2.json5 ;;
-    sim) SERVICES="sim"; TOML=sim.toml; ZENOH=zenoh-sim.json5 ;;
+    pc1) SERVICES="base anchoring"; TOML=robot-pc1.toml; ZENOH=zenoh-pc1.json5; ROUTER=zenoh-router-pc1.json5; ZID=ab00a1 ;;
+    pc2) SERVICES="vision"; TOML=robot-pc2.toml; ZENOH=zenoh-pc2.json5; ROUTER=zenoh-router-pc2.json5; ZID=ab00a2 ;;
+    sim) SERVICES="sim"; TOML=sim.toml; ZENOH=zenoh-sim.json5; ROUTER=""; ZID="" ;;
     *) echo "install.sh: --machine must be pc1, pc2 or sim" >&2; usage 2 ;;
 esac
 if [ -n "$DESTDIR" ]; then
@@ -59,7 +60,7 @@ fi
 OPT=$DESTDIR/opt/anchorbot
 ETC=$DESTDIR/etc/anchorbot
 UNITS=$DESTDIR/etc/systemd/system
-USERS="base anchoring vision sim operator dashboard recorder"
+USERS="router base anchoring vision sim operator dashboard recorder"
 
 say() { printf '+ %s\n' "$*"; }
 # run CMD...: print it; execute it unless --dry-run
@@ -93,6 +94,7 @@ fi
 run install -d -m 0755 "$ETC"
 run install -m 0644 "$SRC/config/$TOML" "$ETC/$TOML"
 run install -m 0644 "$SRC/config/$ZENOH" "$ETC/$ZENOH"
+[ -n "$ROUTER" ] && run install -m 0644 "$SRC/config/$ROUTER" "$ETC/$ROUTER"
 run install -m 0644 "$SRC/deploy/zenoh-access-control.json5" "$ETC/zenoh-access-control.json5"
 run install -d -m 0750 "$ETC/secrets"
 if [ -n "$SECRETS_FROM" ]; then
@@ -112,19 +114,31 @@ if [ "$DRY_RUN" = 0 ]; then
     (umask 027; : >"$ETC/zenoh-users.txt"; for u in $USERS; do
         printf '%s:%s\n' "$u" "$(head -n 1 "$ETC/secrets/$u.pw")" >>"$ETC/zenoh-users.txt"; done)
 fi
-for s in $SERVICES; do
-    # the unit points ANCHORBOT_ZENOH__CONFIG_FILE here (absolute: no dependence on the working directory)
+if [ -n "$ROUTER" ]; then
+    # the machine's router enforces access control and checks every client's password
+    run "$VENV_PY" "$SRC/deploy/zenoh_secure_config.py" --machine-config "$ETC/$ROUTER" \
+        --access-control "$ETC/zenoh-access-control.json5" --user router --zid "$ZID" \
+        --password-file "$ETC/secrets/router.pw" --dictionary /etc/anchorbot/zenoh-users.txt \
+        --out "$ETC/zenoh-router.json5"
+    for s in $SERVICES; do
+        # a client of the local router with its own user; the unit points ANCHORBOT_ZENOH__CONFIG_FILE here
+        run "$VENV_PY" "$SRC/deploy/zenoh_secure_config.py" --machine-config "$ETC/$ZENOH" --user "$s" \
+            --password-file "$ETC/secrets/$s.pw" --out "$ETC/zenoh-$s.json5"
+    done
+else
+    # the simulated robot: one peer, which applies the access control itself
     run "$VENV_PY" "$SRC/deploy/zenoh_secure_config.py" --machine-config "$ETC/$ZENOH" \
-        --access-control "$ETC/zenoh-access-control.json5" --user "$s" \
-        --password-file "$ETC/secrets/$s.pw" --dictionary /etc/anchorbot/zenoh-users.txt \
-        --out "$ETC/zenoh-$s.json5"
-done
+        --access-control "$ETC/zenoh-access-control.json5" --user sim \
+        --password-file "$ETC/secrets/sim.pw" --dictionary /etc/anchorbot/zenoh-users.txt \
+        --out "$ETC/zenoh-sim.json5.composed"
+    run mv "$ETC/zenoh-sim.json5.composed" "$ETC/zenoh-sim.json5"
+fi
 system chown -R root:anchorbot /etc/anchorbot/secrets /etc/anchorbot/zenoh-users.txt
-for s in $SERVICES; do system chown root:anchorbot "/etc/anchorbot/zenoh-$s.json5"; done
+for s in $SERVICES ${ROUTER:+router}; do system chown root:anchorbot "/etc/anchorbot/zenoh-$s.json5"; done
 
 # 4. systemd
 run install -d -m 0755 "$UNITS"
-for s in $SERVICES; do
+for s in ${ROUTER:+router} $SERVICES; do
     run install -m 0644 "$SRC/deploy/anchorbot-$s.service" "$UNITS/anchorbot-$s.service"
 done
 if [ "$MACHINE" = sim ]; then
@@ -134,8 +148,8 @@ else
     run install -m 0644 "$SRC/deploy/anchorbot-$MACHINE.target" "$UNITS/anchorbot-$MACHINE.target"
     system systemctl daemon-reload
     system systemctl enable "anchorbot-$MACHINE.target"
-    for s in $SERVICES; do system systemctl enable "anchorbot-$s.service"; done
+    for s in router $SERVICES; do system systemctl enable "anchorbot-$s.service"; done
 fi
-echo "done: systemctl start anchorbot-$MACHINE.target; journalctl -u 'anchorbot-*' -f"
+echo "done: systemctl start anchorbot-$MACHINE.target; journalctl -u 'anchorbot-*' -f (the router logs links up/down)"
 [ "$MACHINE" = pc1 ] && echo "copy $ETC/secrets to pc2 and run install.sh --machine pc2 --secrets DIR there (one dictionary for the robot)"
 exit 0

@@ -19,25 +19,47 @@ def get(config, key):
     return json.loads(config.get_json(key))
 
 
-@pytest.mark.parametrize("name", ["pc1", "pc2", "sim"])
-def test_machine_zenoh_files(name):
-    c = zenoh.Config.from_file(str(CONFIG / f"zenoh-{name}.json5"))
-    assert get(c, "mode") == "peer"
-    assert get(c, "scouting/multicast/enabled") is False
-    assert get(c, "scouting/gossip/enabled") is True
-    assert get(c, "timestamping/enabled") == {"router": True, "peer": True, "client": True}
+def _lease_ok(c) -> None:
     lease, keep_alive = get(c, "transport/link/tx/lease"), get(c, "transport/link/tx/keep_alive")
     assert 1000 <= lease <= 2000 and lease / keep_alive <= 500  # loss seen within 1-2 s
-    assert get(c, "listen/endpoints") and get(c, "connect/endpoints")
-    assert get(c, "listen/exit_on_failure") is False  # two services per machine share the file
 
 
-def test_the_machines_reach_each_other():
-    pc1 = zenoh.Config.from_file(str(CONFIG / "zenoh-pc1.json5"))
-    pc2 = zenoh.Config.from_file(str(CONFIG / "zenoh-pc2.json5"))
-    assert "tcp/10.77.0.2:7447" in get(pc1, "connect/endpoints")
-    assert "tcp/10.77.0.1:7447" in get(pc2, "connect/endpoints")
-    assert "tcp/10.77.0.2:7447" in get(pc2, "listen/endpoints")
+def _common(c) -> None:
+    assert get(c, "scouting/multicast/enabled") is False
+    assert get(c, "timestamping/enabled") == {"router": True, "peer": True, "client": True}
+    _lease_ok(c)
+
+
+@pytest.mark.parametrize("machine", ["pc1", "pc2"])
+def test_router_files(machine):
+    c = zenoh.Config.from_file(str(CONFIG / f"zenoh-router-{machine}.json5"))
+    assert get(c, "mode") == "router"
+    assert get(c, "scouting/gossip/enabled") is False  # no learned back-links: one link between the machines
+    assert get(c, "listen/endpoints") == ["tcp/0.0.0.0:7447"]
+    assert get(c, "transport/unicast/open_timeout") <= 1000  # a lost SYN is retried after 1 s, not 3-7
+    _common(c)
+
+
+def test_only_pc2s_router_connects_to_pc1s():
+    pc1 = zenoh.Config.from_file(str(CONFIG / "zenoh-router-pc1.json5"))
+    pc2 = zenoh.Config.from_file(str(CONFIG / "zenoh-router-pc2.json5"))
+    assert get(pc1, "connect/endpoints") == []
+    assert get(pc2, "connect/endpoints") == ["tcp/10.77.0.1:7447"]
+    assert get(pc2, "connect/timeout_ms") == -1 and get(pc2, "connect/retry")["period_max_ms"] <= 1000
+
+
+@pytest.mark.parametrize("machine", ["pc1", "pc2"])
+def test_services_are_clients_of_the_local_router(machine):
+    c = zenoh.Config.from_file(str(CONFIG / f"zenoh-{machine}.json5"))
+    assert get(c, "mode") == "client"
+    assert get(c, "connect/endpoints") == ["tcp/127.0.0.1:7447"] and get(c, "listen/endpoints") == []
+    _common(c)
+
+
+def test_sim_file():
+    c = zenoh.Config.from_file(str(CONFIG / "zenoh-sim.json5"))
+    assert get(c, "mode") == "peer"
+    _common(c)
 
 
 def test_dashboard_is_a_client_of_pc1():
@@ -51,11 +73,11 @@ def test_dashboard_is_a_client_of_pc1():
 def test_robot_settings_load_and_build_a_zenoh_config(machine, monkeypatch):
     monkeypatch.chdir(ROOT)  # [zenoh].config_file is relative to the working directory
     s = load_settings(RobotSettings, CONFIG / f"robot-{machine}.toml", env={})
-    assert s.robot.name == "peoplebot" and s.zenoh.mode == "peer" and not s.zenoh.listen_exit_on_failure
+    assert s.robot.name == "peoplebot" and s.zenoh.mode == "client"
     c = zenoh_config(s.zenoh.mode, s.zenoh.listen, s.zenoh.connect, s.zenoh.multicast_scouting,
                      s.zenoh.config_file, s.zenoh.listen_exit_on_failure)
     assert get(c, "transport/link/tx/lease") == 1000
-    assert f"tcp/10.77.0.{2 if machine == 'pc1' else 1}:7447" in get(c, "connect/endpoints")
+    assert get(c, "mode") == "client" and get(c, "connect/endpoints") == ["tcp/127.0.0.1:7447"]
 
 
 def test_pc1_settings_for_base_and_anchoring():

@@ -55,7 +55,7 @@ def verify_copies(tmp_path_factory) -> Path:
 
 
 @needs_analyze
-@pytest.mark.parametrize("name", [f"anchorbot-{s}.service" for s in SERVICES] +
+@pytest.mark.parametrize("name", [f"anchorbot-{s}.service" for s in (*SERVICES, "router")] +
                          [f"anchorbot-{m}.target" for m in TARGETS])
 def test_systemd_analyze_verify_accepts_the_unit(verify_copies, name):
     out = subprocess.run([ANALYZE, "verify", "--man=no", f"./{name}"], cwd=verify_copies,
@@ -74,7 +74,7 @@ def test_verify_would_catch_a_typo(verify_copies):
 
 
 @needs_analyze
-@pytest.mark.parametrize("service", SERVICES)
+@pytest.mark.parametrize("service", (*SERVICES, "router"))
 def test_security_exposure_is_low(verify_copies, service):
     out = subprocess.run([ANALYZE, "security", "--offline=yes", "--no-pager", f"./anchorbot-{service}.service"],
                          cwd=verify_copies, capture_output=True, text=True, timeout=60)
@@ -107,10 +107,31 @@ def test_unit_settings(service):
     assert env["ANCHORBOT_ZENOH__CONFIG_FILE"] == f"/etc/anchorbot/zenoh-{service}.json5"
 
 
+def test_router_unit():
+    """The router: Type=notify like the services, runs `anchorbot router` on the composed file, and
+    every pc1/pc2 service and target requires it and starts after it."""
+    path = DEPLOY / "anchorbot-router.service"
+    s = unit(path)["Service"]
+    assert (s["Type"], s["NotifyAccess"], s["Restart"], s["User"], s["WatchdogSec"]) == \
+        ("notify", "main", "on-failure", "anchorbot", "5s")
+    assert s["ExecStart"] == "/opt/anchorbot/venv/bin/anchorbot router --config /etc/anchorbot/zenoh-router.json5"
+    assert s["PrivateDevices"] == "yes" and s["CapabilityBoundingSet"] == "" and s["ProtectSystem"] == "strict"
+    sys.path.insert(0, str(ROOT))
+    from tools.cli import COMMANDS
+    assert "router" in COMMANDS
+    for machine, services in TARGETS.items():
+        t = unit(DEPLOY / f"anchorbot-{machine}.target")["Unit"]
+        assert "anchorbot-router.service" in t["Requires"].split() and "anchorbot-router.service" in t["After"].split()
+        for svc in services:
+            u = unit(DEPLOY / f"anchorbot-{svc}.service")["Unit"]
+            assert u["Requires"] == "anchorbot-router.service" and "anchorbot-router.service" in u["After"].split()
+
+
 def test_devices_only_where_hardware_is():
     allow = {s: multi(DEPLOY / f"anchorbot-{s}.service", "Service", "DeviceAllow") for s in SERVICES}
     assert any("tty" in a for a in allow["base"]) and any("video" in a for a in allow["vision"])
     assert allow["anchoring"] == [] and allow["sim"] == []
+    assert multi(DEPLOY / "anchorbot-router.service", "Service", "DeviceAllow") == []
     assert unit(DEPLOY / "anchorbot-anchoring.service")["Service"]["PrivateDevices"] == "yes"
 
 
@@ -131,7 +152,8 @@ def test_install_dry_run_prints_the_steps_and_changes_nothing(tmp_path):
     assert out.returncode == 0, out.stderr
     text = out.stdout
     for step in ("useradd --system", "--require-hashes -r", "requirements.lock", "robot-pc1.toml",
-                 "zenoh-base.json5", "zenoh-anchoring.json5", "anchorbot-pc1.target",
+                 "zenoh-base.json5", "zenoh-anchoring.json5", "zenoh-router.json5", "anchorbot-router.service",
+                 "anchorbot-pc1.target",
                  "systemctl daemon-reload", "systemctl enable anchorbot-pc1.target"):
         assert step in text, step
     assert "anchorbot-vision.service" not in text
@@ -149,15 +171,21 @@ def test_install_stages_the_files_for_pc2(tmp_path):
     assert (etc / "robot-pc2.toml").read_text() == (ROOT / "config" / "robot-pc2.toml").read_text()
     assert (root / "etc/systemd/system/anchorbot-vision.service").exists()
     assert (root / "etc/systemd/system/anchorbot-pc2.target").exists()
+    assert (root / "etc/systemd/system/anchorbot-router.service").exists()
     assert not (root / "etc/systemd/system/anchorbot-base.service").exists()
     users = dict(line.split(":", 1) for line in (etc / "zenoh-users.txt").read_text().splitlines())
     assert set(users) >= {"base", "anchoring", "vision", "operator", "dashboard"} and all(users.values())
     assert (etc / "zenoh-users.txt").stat().st_mode & 0o077 == 0o040  # group anchorbot reads, others not
-    config = zenoh.Config.from_file(str(etc / "zenoh-vision.json5"))
+    config = zenoh.Config.from_file(str(etc / "zenoh-vision.json5"))  # a client of the local router
     assert config.get_json("transport/auth/usrpwd/user") == '"vision"'
-    assert config.get_json("access_control/enabled") == "true"
-    assert config.get_json("id") == '"ab0003"'
-    assert config.get_json("transport/link/tx/lease") == "1000"
+    assert config.get_json("mode") == '"client"' and config.get_json("connect/endpoints") == '["tcp/127.0.0.1:7447"]'
+    router = zenoh.Config.from_file(str(etc / "zenoh-router.json5"))  # ACL, dictionary, its user and id
+    assert router.get_json("mode") == '"router"' and router.get_json("access_control/enabled") == "true"
+    assert router.get_json("transport/auth/usrpwd/user") == '"router"'
+    assert router.get_json("transport/auth/usrpwd/dictionary_file") == '"/etc/anchorbot/zenoh-users.txt"'
+    assert router.get_json("id") == '"ab00a2"'
+    assert router.get_json("connect/endpoints") == '["tcp/10.77.0.1:7447"]'
+    assert router.get_json("transport/link/tx/lease") == "1000"
     assert "systemctl enable anchorbot-pc2.target" in out.stdout  # printed, not run, under --destdir
     # a second run keeps the passwords (pc1 and pc2 must share them)
     subprocess.run(["sh", str(DEPLOY / "install.sh"), "--machine", "pc2", "--destdir", str(root), "--skip-venv"],
