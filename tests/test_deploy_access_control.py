@@ -1,9 +1,11 @@
 """Zenoh access control and user/password authentication of deploy/, enforced by real zenoh 1.x sessions.
 
-A "service" peer (the base service's composed configuration: deploy ACL, user base, its fixed id)
-listens on loopback with a subscriber on anchorbot/**. Dashboards' and unauthenticated clients'
-puts never reach it; the operator's `anchorbot follow` does; two service peers exchange commands
-in both directions (the side that opened the link matches the other by its fixed id).
+pc1's router (tools/router.py on config/zenoh-router-pc1.json5 composed as install.sh does: deploy
+ACL, user dictionary, user router, its fixed id) listens on loopback; the base service is a client
+of it (config/zenoh-pc1.json5 + user base) with a subscriber on anchorbot/**. Dashboards' and
+unauthenticated clients' puts never reach it; the operator's `anchorbot follow` does; base and
+anchoring exchange commands both ways; vision publishes percepts but no commands; with pc2's router
+connected to pc1's, a dashboard on pc2's side still cannot command and an operator there can.
 """
 from __future__ import annotations
 
@@ -23,14 +25,15 @@ zenoh = pytest.importorskip("zenoh")
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "deploy"))
-from zenoh_secure_config import secure_config_text  # noqa: E402
+from zenoh_secure_config import ROUTER_ZIDS, secure_config_text  # noqa: E402
 
 from common import keys  # noqa: E402
 from common import messages as m  # noqa: E402
 from common.codec import decode, encode  # noqa: E402
+from tools.router import Router, router_config  # noqa: E402
 
 ACL = ROOT / "deploy" / "zenoh-access-control.json5"
-USERS = ("base", "anchoring", "vision", "sim", "operator", "dashboard", "recorder")
+USERS = ("router", "base", "anchoring", "vision", "sim", "operator", "dashboard", "recorder")
 ROBOT = "acl"
 CMD = keys.VELOCITY_COMMAND.key(ROBOT)
 INTEREST = keys.INTEREST_COMMAND.key(ROBOT)
@@ -44,19 +47,28 @@ def free_port() -> int:
 
 @pytest.fixture()
 def robot(tmp_path):
-    """Passwords, the dictionary and a listening base-service peer recording what reaches it."""
+    """Passwords, the dictionary, pc1's router and the base service (a client) recording what reaches it."""
     passwords = {u: f"{u}-secret-{os.getpid()}" for u in USERS}
     dictionary = tmp_path / "zenoh-users.txt"
     dictionary.write_text("".join(f"{u}:{p}\n" for u, p in passwords.items()))
     port = free_port()
 
-    def peer(user: str, listen: bool):
-        text = secure_config_text(ROOT / "config" / "zenoh-sim.json5", ACL, user, passwords[user], dictionary, {
-            "listen/endpoints": [f"tcp/127.0.0.1:{port}"] if listen else [],
-            "connect/endpoints": [] if listen else [f"tcp/127.0.0.1:{port}"]})
+    def router(machine: str, listen_port: int, connect: list[str]) -> Router:
+        text = secure_config_text(ROOT / "config" / f"zenoh-router-{machine}.json5", ACL, "router",
+                                  passwords["router"], dictionary, {"connect/endpoints": connect},
+                                  zid=ROUTER_ZIDS[machine])
+        path = tmp_path / f"zenoh-router-{machine}.json5"
+        path.write_text(text)
+        return Router(router_config(path, listen=[f"tcp/127.0.0.1:{listen_port}"]), watch="")
+
+    def service(user: str, at_port: int = port):
+        """A service as deployed: a client of the router with its own user (install.sh's file)."""
+        text = secure_config_text(ROOT / "config" / "zenoh-pc1.json5", None, user, passwords[user], None,
+                                  {"connect/endpoints": [f"tcp/127.0.0.1:{at_port}"]})
         return zenoh.open(zenoh.Config.from_json5(text))
 
-    service = peer("base", listen=True)
+    routers = [router("pc1", port, [])]
+    base = service("base")
     received: list[tuple[str, bytes]] = []
     lock = threading.Lock()
 
@@ -64,19 +76,22 @@ def robot(tmp_path):
         with lock:
             received.append((str(sample.key_expr), sample.payload.to_bytes()))
 
-    sub = service.declare_subscriber(f"anchorbot/{ROBOT}/**", on_sample)
-    state = {"port": port, "passwords": passwords, "dictionary": dictionary, "service": service,
-             "received": received, "peer": peer, "tmp": tmp_path}
+    sub = base.declare_subscriber(f"anchorbot/{ROBOT}/**", on_sample)
+    state = {"port": port, "passwords": passwords, "dictionary": dictionary, "service": base,
+             "received": received, "peer": service, "router": router, "routers": routers, "tmp": tmp_path}
     try:
         yield state
     finally:
         sub.undeclare()
-        service.close()
+        base.close()
+        for r in routers:
+            r.close()
 
 
-def client(state, user: str | None, password: str | None = None):
+def client(state, user: str | None, password: str | None = None, port: int | None = None):
+    """A remote dashboard / operator console (config/zenoh-dashboard.json5) at a router."""
     config = zenoh.Config.from_file(str(ROOT / "config" / "zenoh-dashboard.json5"))
-    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{state['port']}"]))
+    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port or state['port']}"]))
     config.insert_json5("connect/timeout_ms", "1500")
     if user:
         config.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
@@ -172,9 +187,9 @@ def test_enrol_reaches_the_service(robot):
     assert (msg.name, msg.anchor_id) == ("Alice", 3)
 
 
-def test_service_peers_exchange_commands_both_ways(robot):
-    """anchoring opens the link to base: base knows its user, anchoring knows base only by its id."""
-    anchoring = robot["peer"]("anchoring", listen=False)
+def test_base_and_anchoring_exchange_commands_both_ways(robot):
+    """Both are clients of the router: it knows each by the user it authenticated as."""
+    anchoring = robot["peer"]("anchoring")
     try:
         got: list[str] = []
         anchoring.declare_subscriber(f"anchorbot/{ROBOT}/**", lambda s: got.append(str(s.key_expr)))
@@ -194,3 +209,47 @@ def test_without_a_password_the_operator_tool_fails_clearly(robot):
     assert out.returncode == 1
     assert "cannot reach the robot" in out.stderr
     assert robot["received"] == []
+
+
+def test_vision_publishes_percepts_but_no_commands(robot):
+    vision = robot["peer"]("vision")
+    try:
+        faces = keys.FACE_PERCEPTS.key(ROBOT)
+        assert wait_for(lambda: (vision.put(faces, b"f"), any(k == faces for k, _ in robot["received"]))[1])
+        for _ in range(5):
+            vision.put(CMD, velocity())
+            vision.put(keys.PAN_TILT_COMMAND.key(ROBOT), b"p")
+            vision.put(INTEREST, interest("follow whoever vision likes"))
+            time.sleep(0.05)
+        time.sleep(0.5)
+        assert {k for k, _ in robot["received"]} == {faces}, "vision got a command through"
+    finally:
+        vision.close()
+
+
+def test_across_the_two_routers_the_rules_hold(robot):
+    """pc2's router connects to pc1's (user router; pc1's known to pc2 by its fixed id): an operator
+    at pc2's router reaches base on pc1, a dashboard there does not, and base's commands reach
+    a subscriber on pc2's side."""
+    port2 = free_port()
+    robot["routers"].append(robot["router"]("pc2", port2, [f"tcp/127.0.0.1:{robot['port']}"]))
+    dash = client(robot, "dashboard", robot["passwords"]["dashboard"], port=port2)
+    op = client(robot, "operator", robot["passwords"]["operator"], port=port2)
+    try:
+        seen: list[str] = []
+        dash.declare_subscriber(f"anchorbot/{ROBOT}/**", lambda s: seen.append(str(s.key_expr)))
+        assert wait_for(lambda: (robot["service"].put(CMD, b"v"), CMD in seen)[1], 5.0), \
+            "pc2's side does not get pc1's data"
+        for _ in range(5):
+            dash.put(CMD, velocity())
+            dash.put(INTEREST, interest("follow the dashboard"))
+            time.sleep(0.05)
+        assert wait_for(lambda: (op.put(INTEREST, interest("me")), any(k == INTEREST for k, _ in robot["received"]))[1])
+        time.sleep(0.5)
+        msgs = [decode(p, m.InterestCommand, key=k).description for k, p in robot["received"] if k == INTEREST]
+        assert set(msgs) == {"me"}, "a dashboard's interest crossed the routers"
+        assert not [k for k, _ in robot["received"] if k not in (INTEREST, CMD)]
+        assert all(p == b"v" for k, p in robot["received"] if k == CMD), "a dashboard's velocity crossed the routers"
+    finally:
+        dash.close()
+        op.close()
