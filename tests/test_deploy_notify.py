@@ -1,7 +1,7 @@
 """A harness that plays systemd's side of the notify protocol for a real service process.
 
-The test binds a unix datagram socket, starts `python -m services.anchoring` (and the base service)
-with NOTIFY_SOCKET pointing at it and WATCHDOG_USEC set, as systemd would for the units in deploy/,
+The test binds a unix datagram socket, starts `python -m services.anchoring` (and the base service,
+and the machine's router `python -m tools.router`) with NOTIFY_SOCKET pointing at it and WATCHDOG_USEC set, as systemd would for the units in deploy/,
 and checks READY=1, WATCHDOG=1 at half the watchdog period, and STOPPING=1 plus exit code 0 on
 SIGTERM. systemd itself never runs.
 """
@@ -77,10 +77,12 @@ def scans(tmp_path) -> Path:
     return write_scan_folder(tmp_path / "scans", n_scans=20)
 
 
-@pytest.mark.parametrize("service", ["anchoring", "base"])
+@pytest.mark.parametrize("service", ["anchoring", "base", "router"])
 def test_ready_watchdog_and_clean_stop(tmp_path, scans, service):
     notify = NotifySocket(tmp_path / "notify.sock")
-    argv = ["services.anchoring"] if service == "anchoring" else ["services.base", "--scans", str(scans), "--loop"]
+    argv = {"anchoring": ["services.anchoring"], "base": ["services.base", "--scans", str(scans), "--loop"],
+            "router": ["tools.router", "--config", str(ROOT / "config" / "zenoh-router-pc1.json5"),
+                       "--listen", f"tcp/127.0.0.1:{free_port()}"]}[service]
     child = start(argv, notify.path, {})
     try:
         assert notify.pump(lambda n: n.times("READY=1"), 30.0), f"no READY=1: {child.stderr.read() if child.poll() is not None else ''}"
@@ -112,6 +114,39 @@ def test_no_watchdog_pings_for_another_pid(tmp_path):
         assert notify.times("WATCHDOG=1") == []
         child.send_signal(signal.SIGTERM)
         assert child.wait(timeout=10) == 0
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+        notify.close()
+
+
+def test_the_router_logs_links_and_tokens_up_and_down(tmp_path):
+    """A client connecting and leaving shows in the router's log (journal) as link and token lines."""
+    zenoh = pytest.importorskip("zenoh")
+    import json
+    port = free_port()
+    notify = NotifySocket(tmp_path / "notify.sock")
+    child = start(["tools.router", "--config", str(ROOT / "config" / "zenoh-router-pc1.json5"),
+                   "--listen", f"tcp/127.0.0.1:{port}"], notify.path, {})
+    try:
+        assert notify.pump(lambda n: n.times("READY=1"), 30.0)
+        c = zenoh.Config()
+        c.insert_json5("mode", '"client"')
+        c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        s = zenoh.open(c)
+        token = s.liveliness().declare_token("anchorbot/notify/health/alive/probe")
+        time.sleep(0.3)
+        token.undeclare()
+        s.close()
+        time.sleep(0.3)
+        child.send_signal(signal.SIGTERM)
+        assert child.wait(timeout=10) == 0
+        log = child.stderr.read()
+        for line in ("link up: ", "link down: ", "transport up: ", "transport down: ",
+                     "liveliness up: anchorbot/notify/health/alive/probe",
+                     "liveliness down: anchorbot/notify/health/alive/probe", "stopped"):
+            assert line in log, f"{line!r} not in the router's log:\n{log}"
     finally:
         if child.poll() is None:
             child.kill()
