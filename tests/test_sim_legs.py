@@ -27,13 +27,10 @@ def _pairs_near(percepts, truth_xy, tol):
     return [p for p in percepts if p.is_pair and math.hypot(p.x_m - truth_xy[0], p.y_m - truth_xy[1]) < tol]
 
 
-# The shipped learned model (trained on leg_tracker / Intel-log segments) scores the simulator's clean
-# 0.06 m leg circles at 0.05..0.5, below its threshold 0.73: a domain gap between the simulated and
-# the real scans, reported to the lead. Strict xfail: the day the model (or the sim) closes the gap,
-# these turn into XPASS failures and the marker must go.
-_LEARNED_GAP = pytest.mark.xfail(strict=True, reason="learned leg model does not fire on simulated legs (domain gap)")
-PRESETS = ["paper"] + ([pytest.param(leg_model_file.DEFAULT_PRESET, marks=_LEARNED_GAP)]
-                       if leg_model_file.DEFAULT_PRESET != "paper" else [])
+# Both presets must find the simulator's legs (the learned model was once trained on real scans only
+# and scored the sim's clean 0.06 m leg circles below its threshold; it now sees scanner-independent
+# features and simulated scans in training).
+PRESETS = ["paper"] + ([leg_model_file.DEFAULT_PRESET] if leg_model_file.DEFAULT_PRESET != "paper" else [])
 
 
 @pytest.mark.parametrize("preset", PRESETS)

@@ -20,9 +20,10 @@ import numpy as np
 from services.base.leg_detection import LEARNED_GATES, PRESET_NAMES, LegDetector
 from services.base.leg_model_file import MODEL_PATH, load_model, make_detector
 from services.base.scan_file import ScanSet
-from tools.leg_dataset import collect, default_paths, load_sets
+from tools.leg_dataset import collect, default_paths, load_sets, simulated_set
 
 MATCH_RADIUS_M = 0.15
+SIM_EVAL_SEED = 1
 
 
 def evaluate_set(det: LegDetector, s: ScanSet, stride: int = 1) -> dict:
@@ -53,11 +54,15 @@ def evaluate_set(det: LegDetector, s: ScanSet, stride: int = 1) -> dict:
 
 def summarise(rows: list[dict]) -> dict:
     """Totals: recall over all labelled sets, FP/scan per unlabelled group (negative_2, Intel...)."""
-    lab = [r for r in rows if r["labelled"]]
+    lab = [r for r in rows if r["labelled"] and r["group"] != "sim"]
     summary: dict = {}
     if lab:
         nl = sum(r["labels"] for r in lab)
         summary["recall_all_labelled"] = sum(r["found"] for r in lab) / nl if nl else float("nan")
+    sim = [r for r in rows if r["labelled"] and r["group"] == "sim"]
+    if sim:
+        nl = sum(r["labels"] for r in sim)
+        summary["recall[sim]"] = sum(r["found"] for r in sim) / nl if nl else float("nan")
     groups: dict[str, list[dict]] = {}
     for r in rows:
         if not r["labelled"]:
@@ -69,15 +74,21 @@ def summarise(rows: list[dict]) -> dict:
     return summary
 
 
-def cross_validated(sets: list[ScanSet], stride: int, progress: bool) -> list[dict]:
-    """Learned preset retrained per fold; returns per-set rows measured only on held-out scans."""
+def cross_validated(sets: list[ScanSet], stride: int, progress: bool,
+                    extra_train: list[ScanSet] = ()) -> list[dict]:
+    """Learned preset retrained per fold; returns per-set rows measured only on held-out scans.
+
+    Leave-one-labelled-set-out, unlabelled sets split in halves (train on one, test on the other);
+    `extra_train` sets (simulated scans) are in every fold's training data and never tested."""
     from tools.train_legs import BoostConfig, fit_oblivious, held_out_folds, split_for_training
 
     _, shipped_params = load_model(MODEL_PATH)
-    parts, pos, neg_halves = split_for_training(sets)
+    parts, pos, neg_halves = split_for_training(list(sets) + list(extra_train))
+    extra = list(range(len(parts) - len(extra_train), len(parts)))
+    pos = [k for k in pos if k not in extra]
     rows_data = collect(parts, LEARNED_GATES, progress=progress)
     acc: dict[int, list[dict]] = {}
-    folds = list(held_out_folds(pos, neg_halves))
+    folds = [(train + extra, test) for train, test in held_out_folds(pos, neg_halves)]
     for f, (train, test) in enumerate(folds):
         if progress:
             print(f"cross-validate fold {f + 1}/{len(folds)}: hold out {parts[test[0]].name}", file=sys.stderr)
@@ -126,7 +137,7 @@ def format_table(results: dict[str, list[dict]]) -> str:
     sums = {p: summarise(results[p]) for p in presets}
     for key in sums[presets[0]]:
         label = key.replace("fp_legs_per_scan", "FP legs/scan").replace("fp_pairs_per_scan", "FP pairs/scan")
-        label = label.replace("recall_all_labelled", "recall, all labelled")
+        label = label.replace("recall_all_labelled", "recall, all real labelled")
         cells = [f"{sums[p].get(key, float('nan')) * (100 if key.startswith('recall') else 1):.3f}"
                  + ("%" if key.startswith("recall") else "") for p in presets]
         lines.append(f"{label:<36}" + "".join(f"{c:>24}" for c in cells))
@@ -196,6 +207,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cross-validate", action="store_true",
                     help="also evaluate the learned preset retrained per fold on held-out scans only")
     ap.add_argument("--stride", type=int, default=1, help="use every N-th scan (faster, default 1)")
+    ap.add_argument("--sim-scans", type=int, default=200,
+                    help=f"also evaluate on this many simulated labelled scans (seed {SIM_EVAL_SEED}; "
+                         "0 = none; default 200)")
+    ap.add_argument("--cv-sim", choices=("with", "without", "both"), default="both",
+                    help="cross-validation: train each fold with the simulated training scans (as "
+                         "train-legs does by default), without them, or report both (default)")
     args = ap.parse_args(argv)
     paths = args.paths or default_paths()
     presets = args.preset or list(PRESET_NAMES)
@@ -204,6 +221,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"eval legs: {exc}", file=sys.stderr)
         return 2
+    if args.sim_scans > 0:
+        print(f"simulating {args.sim_scans} scans", file=sys.stderr)
+        sets.append(simulated_set(args.sim_scans, SIM_EVAL_SEED, "sim (held-out seed)"))
     detectors = {p: make_detector(p) for p in presets}
     results: dict[str, list[dict]] = {}
     for p, det in detectors.items():
@@ -212,9 +232,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{p}: {s.name}", file=sys.stderr)
             results[p].append(evaluate_set(det, s, args.stride))
     if args.cross_validate:
-        cv = cross_validated(sets, args.stride, progress=True)
-        order = {r["set"]: r for r in cv}
-        results["learned (held-out)"] = [order[r["set"]] for r in results[presets[0]]]
+        from tools.train_legs import SIM_SCANS, SIM_TRAIN_SEED
+        modes = ["with", "without"] if args.cv_sim == "both" else [args.cv_sim]
+        for mode in modes:
+            extra = [simulated_set(SIM_SCANS, SIM_TRAIN_SEED, "sim-train")] if mode == "with" else []
+            cv = cross_validated(sets, args.stride, progress=True, extra_train=extra)
+            order = {r["set"]: r for r in cv}
+            results[f"held-out, {mode} sim"] = [order[r["set"]] for r in results[presets[0]]]
     if args.png:
         draw_png(args.png, sets, detectors)
         print(f"wrote {args.png}", file=sys.stderr)

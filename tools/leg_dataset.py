@@ -81,3 +81,55 @@ def collect(sets: list[ScanSet], gates: LegParams = LEARNED_GATES, progress: boo
     if not X:
         return Rows(np.zeros((0, N_FEATURES)), np.zeros(0, int), np.zeros(0, int))
     return Rows(np.vstack(X), np.concatenate(y), np.concatenate(g))
+
+
+def simulated_set(n_scans: int = 300, seed: int = 0, name: str = "sim") -> ScanSet:
+    """Labelled scans of the simulator (services/sim: the office, 5 people, 0.5 deg beams, 1 cm noise).
+
+    Every scan puts the robot and the people at random places (people facing anywhere, random gait
+    phase and stride), so walls, furniture legs and people legs are seen from many ranges and sides.
+    A leg is labelled (its circle centre, laser frame) when >= 3 beams hit it; the rest of each scan
+    gives the negatives. Randomness: numpy Generator from `seed`."""
+    import math
+
+    from services.sim.people import LEG_RADIUS_M
+    from services.sim.robot_model import RobotState
+    from services.sim.world import World, WorldConfig
+
+    rng = np.random.default_rng(seed)
+    world = World(WorldConfig(setup="setup2"), seed=seed)
+    room = world.room
+    lp = world.config.laser
+    ang = lp.angles_rad()
+    ranges = np.empty((n_scans, lp.n_beams))
+    legs: list[tuple[float, float, float]] = []
+    for i in range(n_scans):
+        while True:
+            x, y = rng.uniform(room.x_min_m + 0.3, room.x_max_m - 0.3), rng.uniform(room.y_min_m + 0.3, room.y_max_m - 0.3)
+            if world.clearance(x, y) > 0.35:
+                break
+        world.robot = RobotState(x, y, rng.uniform(-math.pi, math.pi))
+        for p in world.people:
+            p.x_m = rng.uniform(room.x_min_m + 0.2, room.x_max_m - 0.2)
+            p.y_m = rng.uniform(room.y_min_m + 0.2, room.y_max_m - 0.2)
+            p.yaw_rad = rng.uniform(-math.pi, math.pi)
+            p.move_dir_rad = p.yaw_rad
+            p.speed_mps = rng.choice([0.0, rng.uniform(0.2, 1.2)])
+            p.phase_rad = rng.uniform(-math.pi, math.pi)
+            p.leg_half_sep_m = rng.uniform(0.06, 0.12)
+            p.sway_m = (0.0, 0.0)
+        r = world.scan_ranges().astype(np.float64)
+        ranges[i] = r
+        lx, ly, yaw = world.laser_pose()
+        c, s_ = math.cos(yaw), math.sin(yaw)
+        ok = np.isfinite(r)
+        px, py = np.where(ok, r, 0.0) * np.cos(ang), np.where(ok, r, 0.0) * np.sin(ang)
+        for cx, cy, _ in world.leg_circles():
+            dx, dy = cx - lx, cy - ly
+            lxm, lym = c * dx + s_ * dy, -s_ * dx + c * dy
+            hits = int((ok & (np.hypot(px - lxm, py - lym) < LEG_RADIUS_M + 0.03)).sum())
+            if hits >= 3:
+                legs.append((i, lxm, lym))
+    return ScanSet(name, f"sim(seed={seed})", ranges, np.arange(n_scans) / lp.rate_hz, lp.angle_min_rad,
+                   lp.angle_increment_rad, lp.range_min_m, lp.range_max_m, "laser",
+                   np.array(legs, dtype=np.float64).reshape(-1, 3), "sim")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import hashlib
 import json
 import sys
 from dataclasses import dataclass
@@ -21,7 +20,15 @@ from services.base.leg_classifier import ObliviousBoost
 from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, LegParams
 from services.base.leg_model_file import MODEL_PATH, save_model
 from services.base.scan_file import ScanSet
-from tools.leg_dataset import Rows, collect, default_paths, load_sets, split_halves
+from tools.leg_dataset import Rows, collect, default_paths, load_sets, simulated_set, split_halves
+
+SIM_SCANS = 600        # simulated scans added to the training data by default
+SIM_TRAIN_SEED = 0     # evaluation simulates with other seeds
+
+
+# Columns the classifier may use: everything but the raw beam count n and `fill` (both depend on the
+# scanner's angular step; arc_m is the step- and range-normalised count).
+MODEL_FEATURES: tuple[str, ...] = tuple(f for f in FEATURE_NAMES if f not in ("n", "fill"))
 
 
 @dataclass(frozen=True)
@@ -34,8 +41,11 @@ class BoostConfig:
     positive_weight: float = 4.0
 
 
-def fit_oblivious(X: np.ndarray, y: np.ndarray, cfg: BoostConfig = BoostConfig()) -> ObliviousBoost:
-    """Deterministic gradient boosting of oblivious trees on the logistic loss."""
+def fit_oblivious(X: np.ndarray, y: np.ndarray, cfg: BoostConfig = BoostConfig(),
+                  columns: tuple[str, ...] = MODEL_FEATURES) -> ObliviousBoost:
+    """Deterministic gradient boosting of oblivious trees on the logistic loss, over `columns` of X."""
+    cols = np.array([FEATURE_NAMES.index(c) for c in columns], np.intp)
+    X = X[:, cols]
     n, nf = X.shape
     w = np.where(y == 1, cfg.positive_weight, 1.0)
     qs = np.linspace(0, 1, cfg.n_bins + 2)[1:-1]
@@ -80,7 +90,7 @@ def fit_oblivious(X: np.ndarray, y: np.ndarray, cfg: BoostConfig = BoostConfig()
         vals = -cfg.learning_rate * G / (H + cfg.l2)
         leaves[t] = vals
         F += vals[leaf]
-    return ObliviousBoost(feats, thrs, leaves, bias, FEATURE_NAMES)
+    return ObliviousBoost(cols[feats], thrs, leaves, bias, FEATURE_NAMES)
 
 
 def split_for_training(sets: list[ScanSet]) -> tuple[list[ScanSet], list[int], list[tuple[int, int]]]:
@@ -108,13 +118,17 @@ def held_out_folds(pos: list[int], neg_halves: list[tuple[int, int]]):
             yield train, test
 
 
-def choose_threshold(scores: np.ndarray, y: np.ndarray, neg_scans: int, target_fp: float) -> float:
-    """Smallest threshold whose held-out false positives per negative scan stay <= target."""
-    neg = np.sort(scores[y == 0])[::-1]
-    allowed = int(np.floor(target_fp * neg_scans))
-    if allowed >= len(neg):
-        return 0.05
-    return float(min(max(neg[allowed] + 1e-9, 0.05), 0.99))
+def choose_threshold(scores: np.ndarray, y: np.ndarray, group_rows: list[np.ndarray], group_scans: list[int],
+                     target_fp: float) -> float:
+    """Smallest threshold whose held-out false positives per scan stay <= target in every unlabelled
+    group (negative_2, the Intel log, ...): the largest of the per-group thresholds."""
+    best = 0.05
+    for rows, n_scans in zip(group_rows, group_scans):
+        neg = np.sort(scores[rows & (y == 0)])[::-1]
+        allowed = int(np.floor(target_fp * n_scans))
+        if allowed < len(neg):
+            best = max(best, float(neg[allowed]) + 1e-9)
+    return float(min(best, 0.99))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -129,10 +143,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--target-fp", type=float, default=0.3,
                     help="held-out false positives per negative scan the threshold aims at (default 0.3)")
     ap.add_argument("--no-cv", action="store_true", help="skip the held-out threshold choice (use 0.5)")
+    ap.add_argument("--sim-scans", type=int, default=SIM_SCANS,
+                    help=f"add this many simulated labelled scans (services/sim, seed {SIM_TRAIN_SEED}) "
+                         f"to the training data (default {SIM_SCANS}; 0 = real scans only)")
     args = ap.parse_args(argv)
     paths = args.paths or default_paths()
     cfg = BoostConfig(n_trees=args.trees, depth=args.depth)
     sets = load_sets(paths)
+    if args.sim_scans > 0:
+        print(f"simulating {args.sim_scans} scans", file=sys.stderr)
+        sets.append(simulated_set(args.sim_scans, SIM_TRAIN_SEED, "sim-train"))
     parts, pos, neg_halves = split_for_training(sets)
     rows: Rows = collect(parts, LEARNED_GATES)
     print(f"{len(rows.y)} gated segments, {int(rows.y.sum())} legs", file=sys.stderr)
@@ -148,14 +168,13 @@ def main(argv: list[str] | None = None) -> int:
             scores[te] += m.predict_proba(rows.X[te])
             counts[te] += 1
         scores /= np.maximum(counts, 1)
-        neg_scans = sum(parts[i].n_scans for pair in neg_halves for i in pair)
-        threshold = choose_threshold(scores, rows.y, neg_scans, args.target_fp)
+        groups = sorted({parts[i].group for pair in neg_halves for i in pair})
+        members = [[i for pair in neg_halves for i in pair if parts[i].group == g] for g in groups]
+        threshold = choose_threshold(scores, rows.y, [np.isin(rows.group, m) for m in members],
+                                     [sum(parts[i].n_scans for i in m) for m in members], args.target_fp)
         print(f"threshold {threshold:.3f} for <= {args.target_fp} held-out FP/scan", file=sys.stderr)
     model = fit_oblivious(rows.X, rows.y, cfg)
     params = LEARNED_GATES.model_copy(update={"score_threshold": threshold})
-    digest = hashlib.sha256()
-    for p in paths:
-        digest.update(str(Path(p).name).encode())
     provenance = {
         "what": "anchorbot learned leg preset: boosted oblivious trees over segment features",
         "trained_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
@@ -165,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         "n_rows": int(len(rows.y)), "n_legs": int(rows.y.sum()),
         "config": cfg.__dict__, "score_threshold": threshold, "target_fp_per_scan": args.target_fp,
         "gates": LEARNED_GATES.model_dump(), "feature_names": list(FEATURE_NAMES),
+        "model_features": list(MODEL_FEATURES), "sim_scans": args.sim_scans, "sim_seed": SIM_TRAIN_SEED,
     }
     save_model(args.out, model, params, provenance)
     print(f"wrote {args.out} ({args.out.stat().st_size} bytes) and {args.out.with_suffix('.json')}",

@@ -33,6 +33,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from common.messages import Covariance2, LaserScan, LegPercept
+from services.base import leg_segments
+from services.base.leg_segments import gate_kernel, oblivious_kernel, segment_features_kernel
 
 MAX_INCREMENT_RAD = math.radians(10.0)
 # Jumps to the neighbours are capped: "open space behind" looks the same whether the background
@@ -54,8 +56,16 @@ FEATURE_NAMES: tuple[str, ...] = (
     "bulge_m",      # centroid distance in front of the chord (towards the sensor): convexity
     "depth_m",      # mean range minus the nearest range
     "fill",         # n / beams an object of this width would cover at this range
+    "arc_m",        # n * mean * angle increment: the count normalised by range and beam step
+    "radius_m",     # algebraic (Kasa) circle-fit radius, capped at 1 m (lines)
+    "circle_rms_m",  # rms distance of the points to that circle
+    "step_std_m",   # standard deviation of the consecutive point distances (boundary regularity)
+    "iav_mean_rad",  # mean inscribed angle at interior points between first and last point
+    "iav_std_rad",  # its standard deviation (a circle arc has a constant inscribed angle)
+    "context_m",    # distance to the nearest other leg-sized segment centroid (a second leg), capped 1 m
 )
 N_FEATURES = len(FEATURE_NAMES)
+assert N_FEATURES == leg_segments.N_FEATURES
 
 
 class ScanError(ValueError):
@@ -67,6 +77,9 @@ class LegParams(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
     jump_m: float = Field(0.075, gt=0.0, description="segment break when consecutive ranges differ more")
+    euclid_m: float = Field(0.0, ge=0.0, description="also break when consecutive valid points are farther "
+                            "apart (0 = off; Leigh et al.'s cluster_dist_euclid is 0.13)")
+    max_gap_beams: int = Field(0, ge=0, description="no-return beams a segment may bridge (paper: 0)")
     min_points: int = Field(5, ge=1, description="n > 4  ->  n >= 5")
     max_mean_range_m: float = Field(3.0, gt=0.0)
     max_std_m: float = Field(0.04, gt=0.0)
@@ -82,8 +95,10 @@ class LegParams(BaseModel):
 
 PAPER_PARAMS = LegParams()
 # Loose gates for the learned preset: the classifier decides, the gates only drop the hopeless.
-LEARNED_GATES = LegParams(min_points=3, max_mean_range_m=8.0, max_std_m=0.2, min_width_m=0.02,
-                          max_width_m=0.45, min_jump_max_m=0.05, min_jump_min_m=-0.6)
+# Segmentation as the labels were made (Leigh et al.: Euclidean 0.13 m, no-return beams skipped).
+LEARNED_GATES = LegParams(jump_m=10.0, euclid_m=0.13, max_gap_beams=3, min_points=3, max_mean_range_m=8.0,
+                          max_std_m=0.2, min_width_m=0.02, max_width_m=0.45, min_jump_max_m=-1.0,
+                          min_jump_min_m=-2.0)
 
 PRESET_NAMES: tuple[str, ...] = ("paper", "learned")
 DEFAULT_PRESET = "learned"
@@ -141,91 +156,19 @@ def check_geometry(n_ranges: int, angles_rad: np.ndarray) -> None:
 
 def segment_scan(ranges_m: np.ndarray, cos_a: np.ndarray, sin_a: np.ndarray, params: LegParams,
                  range_min_m: float = 0.0, range_max_m: float = math.inf, extras: bool = True) -> Segments:
-    """Paper 6.1 segmentation and per-segment features, vectorised over all segments.
+    """Paper 6.1 segmentation and every per-segment feature (compiled loop, leg_segments).
 
-    extras=False computes only the paper's features (columns 0-5, the rest are left zero).
+    `extras` is kept for callers of the former numpy version; every feature is always computed.
     """
-    r_all = ranges_m
+    r = ranges_m if ranges_m.dtype == np.float64 else ranges_m.astype(np.float64)
     lo = range_min_m if range_min_m > 0.0 else 0.0
-    with np.errstate(invalid="ignore"):
-        if math.isfinite(range_max_m):
-            valid = (r_all > lo) & (r_all <= range_max_m)
-        else:
-            valid = (r_all > lo) & (r_all < math.inf)
-    idx = np.flatnonzero(valid)
-    m = idx.size
-    if m == 0:
-        return _EMPTY_SEGMENTS
-    r = r_all[idx]
-    # cumulative sums of r, r^2, x, y, x^2, y^2, xy (+ step lengths) give every segment statistic
-    k = 8 if extras else 4
-    cols = np.empty((m + 1, k))
-    cols[0] = 0.0
-    body = cols[1:]
-    body[:, 0] = r
-    np.multiply(r, cos_a[idx], out=body[:, 2])
-    np.multiply(r, sin_a[idx], out=body[:, 3])
-    xy = body[:, 2:4].copy()
-    np.multiply(r, r, out=body[:, 1])
-    if extras:
-        body[:, 4] = body[:, 2] * body[:, 2]
-        body[:, 5] = body[:, 3] * body[:, 3]
-        body[:, 6] = body[:, 2] * body[:, 3]
-        d = np.diff(xy, axis=0)
-        body[0, 7] = 0.0
-        body[1:, 7] = np.sqrt(np.einsum("ij,ij->i", d, d))
-    brk = np.flatnonzero((np.abs(np.diff(r)) > params.jump_m) | (np.diff(idx) > 1))
-    s = np.empty(brk.size + 1, np.intp)          # first point (compressed index)
-    s[0] = 0
-    s[1:] = brk + 1
-    e = np.empty_like(s)                          # last point (inclusive)
-    e[:-1] = brk
-    e[-1] = m - 1
-    np.cumsum(cols, axis=0, out=cols)
-    n = (e - s + 1).astype(np.float64)
-    M = (cols[e + 1] - cols[s]) / n[:, None]      # per-segment means of the columns
-    mean = M[:, 0]
-    cx = M[:, 2]
-    cy = M[:, 3]
-    fe = xy[np.concatenate((s, e))]               # first and last points
-    ns = s.size
-    ex = fe[ns:, 0] - fe[:ns, 0]
-    ey = fe[ns:, 1] - fe[:ns, 1]
-    cnorm = np.hypot(cx, cy)
-    cnorm[cnorm == 0.0] = 1.0
-    ux = cx / cnorm
-    uy = cy / cnorm
-    # neighbour ranges: no return / scan edge = range_max (open space)
     far = range_max_m if math.isfinite(range_max_m) else 1e3
-    rp = np.full(r_all.size + 2, far)
-    rp[1:-1][valid] = r
-    gi = idx[s]
-    gl = idx[e]
-    dd = np.minimum(rp[np.concatenate((gi, gl + 2))] - r[np.concatenate((s, e))], JUMP_CAP_M)
-    feats = np.zeros((ns, N_FEATURES))
-    feats[:, 0] = n
-    feats[:, 1] = mean
-    feats[:, 2] = np.sqrt(np.maximum(M[:, 1] - mean * mean, 0.0))
-    feats[:, 3] = np.abs(ex * uy - ey * ux)
-    np.maximum(dd[:ns], dd[ns:], out=feats[:, 4])
-    np.minimum(dd[:ns], dd[ns:], out=feats[:, 5])
-    if extras:
-        sxx = np.maximum(M[:, 4] - cx * cx, 0.0)
-        syy = np.maximum(M[:, 5] - cy * cy, 0.0)
-        sxy = M[:, 6] - cx * cy
-        half_tr = 0.5 * (sxx + syy)
-        disc = np.sqrt(0.25 * (sxx - syy) ** 2 + sxy * sxy)
-        feats[:, 6] = np.hypot(ex, ey)
-        feats[:, 7] = (M[:, 7] * n) - (cols[s + 1, 7] - cols[s, 7])  # steps s+1..e only
-        feats[:, 8] = np.sqrt(np.maximum(half_tr - disc, 0.0))
-        feats[:, 9] = np.sqrt(half_tr + disc)
-        # bulge: signed distance of the centroid in front of the chord (towards the sensor)
-        feats[:, 10] = (0.5 * (fe[:ns, 0] + fe[ns:, 0]) - cx) * ux + (0.5 * (fe[:ns, 1] + fe[ns:, 1]) - cy) * uy
-        feats[:, 11] = mean - np.minimum.reduceat(r, s)
-        # the angle increment is |sin(step)| up to O(step^3): fine for steps up to 10 deg
-        inc = abs(cos_a[1] * sin_a[0] - sin_a[1] * cos_a[0]) if cos_a.size > 1 else 1.0
-        feats[:, 12] = n / (feats[:, 3] / (np.maximum(mean, 1e-6) * max(float(inc), 1e-9)) + 1.0)
-    return Segments(gi, gl, feats, M[:, 2:4])
+    # the angle increment is |sin(step)| up to O(step^3): fine for steps up to 10 deg
+    inc = abs(cos_a[1] * sin_a[0] - sin_a[1] * cos_a[0]) if cos_a.size > 1 else 1.0
+    first, last, feats, centre = segment_features_kernel(
+        r, cos_a, sin_a, float(inc), float(lo), float(range_max_m), float(far), params.jump_m, params.euclid_m,
+        params.max_gap_beams, JUMP_CAP_M)
+    return Segments(first, last, feats, centre)
 
 
 def gate(features: np.ndarray, p: LegParams) -> np.ndarray:
@@ -234,6 +177,12 @@ def gate(features: np.ndarray, p: LegParams) -> np.ndarray:
     return ((f[:, 0] >= p.min_points) & (f[:, 1] < p.max_mean_range_m) & (f[:, 2] < p.max_std_m)
             & (f[:, 3] > p.min_width_m) & (f[:, 3] < p.max_width_m)
             & (f[:, 4] > p.min_jump_max_m) & (f[:, 5] > p.min_jump_min_m))
+
+
+def gate_rows(features: np.ndarray, p: LegParams) -> np.ndarray:
+    """Indices of the rows passing the rule (same as flatnonzero(gate(...)), compiled)."""
+    return gate_kernel(features, float(p.min_points), p.max_mean_range_m, p.max_std_m, p.min_width_m,
+                       p.max_width_m, p.min_jump_max_m, p.min_jump_min_m)
 
 
 def pair_legs(leg_xy: np.ndarray, max_distance_m: float) -> tuple[tuple[int, int], ...]:
@@ -331,6 +280,14 @@ class LegDetector:
         self._geom_key: tuple | None = None
         self._angles_ref: np.ndarray | None = None
         self._cos = self._sin = np.zeros(0)
+        # compiled classifier arrays when the classifier is boosted oblivious trees
+        self._trees = None
+        if classifier is not None and hasattr(classifier, "feature") and hasattr(classifier, "leaf"):
+            self._trees = (np.ascontiguousarray(classifier.feature, np.int64),
+                           np.ascontiguousarray(classifier.threshold, np.float64),
+                           np.ascontiguousarray(classifier.leaf, np.float64), float(classifier.bias))
+        # compile (or load numba's cache) now, not on the first scan; seconds, 0.0 if already done
+        self.compile_s = leg_segments.compile_kernels()
 
     # ------------------------------------------------------------------ geometry cache
     def _trig_for_scan(self, n: int, angle_min: float, inc: float) -> None:
@@ -375,11 +332,14 @@ class LegDetector:
         p = self.params
         if r.size == 0:
             return LegDetection(_EMPTY_SEGMENTS, np.zeros(0, np.intp), np.zeros((0, 2)), np.zeros(0), (), ())
-        seg = segment_scan(r, self._cos, self._sin, p, range_min_m, range_max_m,
-                           extras=self.classifier is not None or self.all_features)
-        cand = np.flatnonzero(gate(seg.features, p))
+        seg = segment_scan(r, self._cos, self._sin, p, range_min_m, range_max_m)
+        cand = gate_rows(seg.features, p)
         if cand.size and self.classifier is not None:
-            prob = self.classifier.predict_proba(seg.features[cand])
+            if self._trees is not None:
+                z = oblivious_kernel(seg.features, cand, *self._trees)
+                prob = 1.0 / (1.0 + np.exp(-z))
+            else:
+                prob = self.classifier.predict_proba(seg.features[cand])
             keep = prob >= p.score_threshold
             cand, score = cand[keep], prob[keep]
         else:

@@ -9,6 +9,35 @@ import math
 
 from common.messages import LegPercept
 from services.base.leg_detection import (JUMP_CAP_M, LegParams, _leg_cov, _percept, PAPER_PARAMS)
+from services.base.leg_segments import CONTEXT_CAP_M, CONTEXT_MAX_WIDTH_M, RADIUS_CAP_M
+
+
+def _kasa_circle(xs: list[float], ys: list[float]) -> tuple[float, float, float] | None:
+    """Algebraic circle fit (x^2 + y^2 + a x + b y + c = 0) by Cramer's rule: (cx, cy, r^2) or None."""
+    n = float(len(xs))
+    sx, sy = sum(xs), sum(ys)
+    sxx = sum(x * x for x in xs)
+    syy = sum(y * y for y in ys)
+    sxy = sum(x * y for x, y in zip(xs, ys))
+    zs = [x * x + y * y for x, y in zip(xs, ys)]
+    b = (-sum(x * z for x, z in zip(xs, zs)), -sum(y * z for y, z in zip(ys, zs)), -sum(zs))
+    A = ((sxx, sxy, sx), (sxy, syy, sy), (sx, sy, n))
+
+    def det3(M):
+        return (M[0][0] * (M[1][1] * M[2][2] - M[1][2] * M[2][1]) - M[0][1] * (M[1][0] * M[2][2] - M[1][2] * M[2][0])
+                + M[0][2] * (M[1][0] * M[2][1] - M[1][1] * M[2][0]))
+
+    d = det3(A)
+    if abs(d) <= 1e-18:
+        return None
+    sol = []
+    for c in range(3):
+        M = [list(row) for row in A]
+        for r in range(3):
+            M[r][c] = b[r]
+        sol.append(det3(M) / d)
+    cx, cy = -0.5 * sol[0], -0.5 * sol[1]
+    return cx, cy, cx * cx + cy * cy - sol[2]
 
 
 def segment_features(ranges: list[float], angles: list[float], p: LegParams, range_min_m: float = 0.0,
@@ -22,13 +51,16 @@ def segment_features(ranges: list[float], angles: list[float], p: LegParams, ran
     prev = None
     for i, r in enumerate(ranges):
         if not valid[i]:
-            if cur:
-                segs.append(cur)
-            cur, prev = [], None
             continue
-        if prev is not None and abs(r - ranges[prev]) > p.jump_m:
-            segs.append(cur)
-            cur = []
+        if prev is not None:
+            brk = i - prev - 1 > p.max_gap_beams or abs(r - ranges[prev]) > p.jump_m
+            if not brk and p.euclid_m > 0:
+                dx = r * math.cos(angles[i]) - ranges[prev] * math.cos(angles[prev])
+                dy = r * math.sin(angles[i]) - ranges[prev] * math.sin(angles[prev])
+                brk = math.hypot(dx, dy) > p.euclid_m
+            if brk:
+                segs.append(cur)
+                cur = []
         cur.append(i)
         prev = i
     if cur:
@@ -43,9 +75,13 @@ def segment_features(ranges: list[float], angles: list[float], p: LegParams, ran
         mean = sum(rs) / n
         std = math.sqrt(max(sum(r * r for r in rs) / n - mean * mean, 0.0))
         cx, cy = sum(xs) / n, sum(ys) / n
-        sxx = max(sum(x * x for x in xs) / n - cx * cx, 0.0)
-        syy = max(sum(y * y for y in ys) / n - cy * cy, 0.0)
-        sxy = sum(x * y for x, y in zip(xs, ys)) / n - cx * cy
+        # second moments about the first point, as the compiled version (same rounding regime)
+        rx = [x - xs[0] for x in xs]
+        ry = [y - ys[0] for y in ys]
+        mx_, my_ = cx - xs[0], cy - ys[0]
+        sxx = max(sum(x * x for x in rx) / n - mx_ * mx_, 0.0)
+        syy = max(sum(y * y for y in ry) / n - my_ * my_, 0.0)
+        sxy = sum(x * y for x, y in zip(rx, ry)) / n - mx_ * my_
         cn = math.hypot(cx, cy) or 1.0
         ux, uy = cx / cn, cy / cn
         ex, ey = xs[-1] - xs[0], ys[-1] - ys[0]
@@ -55,16 +91,40 @@ def segment_features(ranges: list[float], angles: list[float], p: LegParams, ran
         ra = ranges[last + 1] if last + 1 < len(ranges) and valid[last + 1] else far
         d1 = min(rb - rs[0], JUMP_CAP_M)
         d2 = min(ra - rs[-1], JUMP_CAP_M)
-        boundary = sum(math.hypot(xs[k] - xs[k - 1], ys[k] - ys[k - 1]) for k in range(1, n))
+        steps = [math.hypot(xs[k] - xs[k - 1], ys[k] - ys[k - 1]) for k in range(1, n)]
+        boundary = sum(steps)
         half_tr = 0.5 * (sxx + syy)
         disc = math.sqrt(0.25 * (sxx - syy) ** 2 + sxy * sxy)
+        line_rms = math.sqrt(max(half_tr - disc, 0.0))
         mx, my = 0.5 * (xs[0] + xs[-1]), 0.5 * (ys[0] + ys[-1])
         bulge = (mx - cx) * ux + (my - cy) * uy
         expected = width / (max(mean, 1e-6) * max(inc, 1e-9)) + 1.0
+        radius, crms = RADIUS_CAP_M, line_rms
+        fit = _kasa_circle(rx, ry) if n >= 3 else None
+        if fit is not None and 0.0 < fit[2] < RADIUS_CAP_M ** 2:
+            radius = math.sqrt(fit[2])
+            crms = math.sqrt(sum((math.hypot(x - fit[0], y - fit[1]) - radius) ** 2 for x, y in zip(rx, ry)) / n)
+        step_std = 0.0
+        if n > 1:
+            ms = boundary / (n - 1)
+            step_std = math.sqrt(max(sum(t * t for t in steps) / (n - 1) - ms * ms, 0.0))
+        iav_mean, iav_std = math.pi, 0.0
+        if n >= 3:
+            ang = []
+            for k in range(1, n - 1):
+                ax_, ay_ = xs[0] - xs[k], ys[0] - ys[k]
+                bx_, by_ = xs[-1] - xs[k], ys[-1] - ys[k]
+                ang.append(abs(math.atan2(ax_ * by_ - ay_ * bx_, ax_ * bx_ + ay_ * by_)))
+            iav_mean = sum(ang) / len(ang)
+            iav_std = math.sqrt(max(sum(t * t for t in ang) / len(ang) - iav_mean ** 2, 0.0))
         feats = [float(n), mean, std, width, max(d1, d2), min(d1, d2), math.hypot(ex, ey), boundary,
-                 math.sqrt(max(half_tr - disc, 0.0)), math.sqrt(half_tr + disc), bulge, mean - min(rs),
-                 n / expected]
+                 line_rms, math.sqrt(half_tr + disc), bulge, mean - min(rs), n / expected,
+                 n * mean * inc, radius, crms, step_std, iav_mean, iav_std, CONTEXT_CAP_M]
         out.append((first, last, feats, (cx, cy)))
+    for k, (_, _, f, c) in enumerate(out):
+        for j, (_, _, g, d) in enumerate(out):
+            if j != k and g[3] < CONTEXT_MAX_WIDTH_M and g[0] >= 3:
+                f[19] = min(f[19], math.hypot(c[0] - d[0], c[1] - d[1]))
     return out
 
 

@@ -66,14 +66,16 @@ def real_scans(n_beams: int, limit: int = 200) -> tuple[np.ndarray, float, float
 
 
 def _time(fn, items, min_s: float) -> float:
-    """Seconds per item: repeat passes over items until min_s elapsed, best of the passes."""
+    """CPU seconds (this process, one core) per item: repeat passes over items until min_s of CPU
+    time, best of the passes. CPU time, not wall time: the machine is shared, and a busy neighbour
+    would otherwise inflate the figures several-fold."""
     best = math.inf
     total = 0.0
     while total < min_s:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for it in items:
             fn(it)
-        dt = time.perf_counter() - t0
+        dt = time.process_time() - t0
         total += dt
         best = min(best, dt / len(items))
     return best
@@ -116,12 +118,34 @@ def bench(min_s: float = 1.0, progress: bool = True) -> dict:
         dec = _time(lambda b: decode(b, LaserScan, key="bench"), payloads, min_s / 2)
         results["codec"].append({"beams": n_beams, "encode_us": enc * 1e6, "decode_us": dec * 1e6,
                                  "msgs_per_s": 1.0 / (enc + dec), "bytes": len(payloads[0])})
+    if progress:
+        print("timing numba compile (fresh cache dir) and cached load", file=sys.stderr)
+    results["compile"] = compile_times()
     results["targets"] = {"us_per_361_beam_scan": 40.0, "codec_msgs_per_s": 50000.0}
     return results
 
 
+def compile_times() -> dict:
+    """Seconds to compile the leg kernels in a fresh process with an empty NUMBA_CACHE_DIR, then to
+    load them from that cache in a second process (what a service start costs after the first)."""
+    import os
+    import subprocess
+    import tempfile
+
+    code = "from services.base.leg_segments import compile_kernels; print(compile_kernels())"
+    root = Path(__file__).resolve().parents[2]
+    out = {}
+    with tempfile.TemporaryDirectory() as d:
+        env = {**os.environ, "NUMBA_CACHE_DIR": d}
+        for key in ("cold_s", "cached_s"):
+            r = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True)
+            out[key] = float(r.stdout.strip().splitlines()[-1]) if r.returncode == 0 else float("nan")
+    return out
+
+
 def format_table(res: dict) -> str:
-    lines = [f"{'preset':<9}{'beams':>6} {'source':<10}{'us/scan':>10}{'reference us':>14}{'speedup':>9}"]
+    lines = ["CPU microseconds per scan on one core (process time), detect(LaserScan) -> percepts",
+             f"{'preset':<9}{'beams':>6} {'source':<10}{'us/scan':>10}{'reference us':>14}{'speedup':>9}"]
     for r in res["detector"]:
         lines.append(f"{r['preset']:<9}{r['beams']:>6} {r['source']:<10}{r['us_per_scan']:>10.1f}"
                      f"{r['reference_us_per_scan']:>14.1f}{r['speedup']:>8.1f}x")
@@ -130,6 +154,10 @@ def format_table(res: dict) -> str:
     for c in res["codec"]:
         lines.append(f"{'LaserScan':<9}{c['beams']:>6}{c['encode_us']:>11.1f}{c['decode_us']:>11.1f}"
                      f"{c['msgs_per_s']:>10.0f}{c['bytes']:>7}")
+    if "compile" in res:
+        c = res["compile"]
+        lines.append(f"numba kernels: compile {c['cold_s']:.2f} s (first run, empty cache), "
+                     f"load from cache {c['cached_s']:.2f} s (later processes)")
     lines.append(f"targets: <= {res['targets']['us_per_361_beam_scan']:.0f} us per 361-beam scan, "
                  f">= {res['targets']['codec_msgs_per_s']:.0f} LaserScan msgs/s")
     return "\n".join(lines)
