@@ -152,7 +152,7 @@ def run_env(cfg: RunConfig, hub: str, slot: int) -> dict[str, str]:
         "ANCHORBOT_SIM__CAMERA_RATE_HZ": str(cfg.camera_rate_hz),
         "ANCHORBOT_ANCHORING__ACTIVE_SEARCH": "true" if cfg.active_search else "false",
         "ANCHORBOT_ANCHORING__MOTION_MODEL": cfg.motion_model,
-        "ANCHORBOT_LOG__LEVEL": "WARNING",
+        "ANCHORBOT_LOG__LEVEL": os.environ.get("ANCHORBOT_EXPERIMENT_LOG_LEVEL", "WARNING"),
     })
     if cfg.identities is not None:
         env["ANCHORBOT_VISION__IDENTITIES_FILE"] = str(cfg.identities)
@@ -461,7 +461,9 @@ def plot_run(r: dict, path: Path) -> None:
 
     from services.sim.room import office
 
-    d = r["_plot"]
+    d = r.get("_plot")
+    if d is None:  # no anchor of interest: nothing to draw
+        return
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5.2), gridspec_kw={"width_ratios": [1.1, 1]})
     room = office()
     for w in room.walls:
