@@ -190,3 +190,28 @@ def test_no_return_beams_never_produce_percepts(values):
     r = np.array(values, dtype=float)
     a = INC * np.arange(len(r)) - 1.0
     assert LegDetector().detect_arrays(r, a, 0.02, 30.0) == ()
+
+
+def test_euclidean_segmentation_bridges_dropouts_and_matches_reference():
+    """Learned-preset segmentation: a no-return beam inside a leg does not split it (max_gap_beams),
+    a 0.2 m step does (euclid_m 0.13), and the compiled features equal the plain-Python ones."""
+    from services.base.leg_detection import LEARNED_GATES
+    r, a = scene([(0.0, 1.5)], noise=0.002, seed=3)
+    on_leg = np.flatnonzero(r < 2.0)
+    r[on_leg[len(on_leg) // 2]] = np.nan
+    paper = segment_scan(r, np.cos(a), np.sin(a), PAPER_PARAMS)
+    learned = segment_scan(r, np.cos(a), np.sin(a), LEARNED_GATES)
+    assert len(paper.first) == 4 and len(learned.first) == 3     # wall | leg | wall; paper splits the leg
+    leg = learned.features[1]
+    assert leg[FEATURE_NAMES.index("radius_m")] == pytest.approx(0.06, abs=0.02)
+    assert leg[FEATURE_NAMES.index("circle_rms_m")] < 0.005
+    ref = segment_features(r.tolist(), a.tolist(), LEARNED_GATES)
+    assert [s[0] for s in ref] == learned.first.tolist()
+    np.testing.assert_allclose(np.array([s[2] for s in ref]), learned.features, atol=1e-9)
+
+
+def test_detector_compiles_at_construction():
+    det = LegDetector()
+    assert det.compile_s >= 0.0
+    from services.base import leg_segments
+    assert leg_segments.COMPILE_S is not None and leg_segments.COMPILE_S > 0.0

@@ -18,6 +18,8 @@ from services.base.leg_model_file import LegModelError, load_model, make_detecto
 from services.base.scan_file import ScanFileError, read_carmen_log, read_scan_folder, read_scans
 from tests.test_legs_detection import assert_same_percepts
 from tools.eval_legs import evaluate_set, summarise
+from tools.leg_dataset import collect, split_halves
+from tools.train_legs import BoostConfig, fit_oblivious
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 TRAIN = DATA / "laser" / "leg_tracker" / "training"
@@ -31,14 +33,14 @@ MIN_RECALL = {
               "positive_4_extracted": 0.77, "positive_6_extracted": 0.58, "positive_7_extracted": 0.48},
     "learned": {},  # filled from LEARNED_RECALL below
 }
-# measured (shipped model, in-sample): 0.358, 0.276, 0.369, 0.600, 0.356, 0.462
-LEARNED_RECALL = {"positive_1_extracted": 0.33, "positive_2_extracted": 0.25, "positive_3_extracted": 0.34,
-                  "positive_4_extracted": 0.57, "positive_6_extracted": 0.33, "positive_7_extracted": 0.43}
+# measured (shipped model, in-sample): 0.349, 0.336, 0.301, 0.627, 0.624, 0.403
+LEARNED_RECALL = {"positive_1_extracted": 0.33, "positive_2_extracted": 0.31, "positive_3_extracted": 0.28,
+                  "positive_4_extracted": 0.60, "positive_6_extracted": 0.60, "positive_7_extracted": 0.38}
 MIN_RECALL["learned"] = LEARNED_RECALL
 # preset -> unlabelled group -> maximum leg-classified segments per scan
 MAX_FP = {
     "paper": {"negative_2": 2.52, "intel-corrected": 0.27},      # measured 2.462, 0.240
-    "learned": {"negative_2": 0.21, "intel-corrected": 0.03},    # measured 0.162, 0.009
+    "learned": {"negative_2": 0.20, "intel-corrected": 0.045},   # measured 0.180, 0.033
 }
 
 
@@ -148,3 +150,22 @@ def test_shipped_model_loads_and_bad_model_is_a_clear_error(tmp_path):
     x = np.zeros((3, model.feature.max() + 1))
     p = model.predict_proba(x)
     assert p.shape == (3,) and np.all((p >= 0) & (p <= 1))
+
+
+@needs_data
+def test_one_held_out_fold_does_not_regress(sets):
+    """Leave-one-set-out, one fold: train on five positive sets + the first half of every negative
+    file (no sim; 60 trees to stay fast), test on positive_2 + the second halves.
+    Measured 0.345 recall, FP 0.262 (negative_2) / 0.026 (Intel) per scan."""
+    held = "positive_2_extracted"
+    negs = [split_halves(s) for s in sets if s.legs is None]
+    train = [s for s in sets if s.legs is not None and s.name != held] + [a for a, _ in negs]
+    test = [s for s in sets if s.name == held] + [b for _, b in negs]
+    rows = collect(train, make_detector("learned").params, progress=False)
+    assert len(rows.y) > 10000
+    _, params = load_model()
+    det = LegDetector(params, fit_oblivious(rows.X, rows.y, BoostConfig(n_trees=60, learning_rate=0.3, n_bins=32)))
+    summary = summarise([evaluate_set(det, s) for s in test])
+    assert summary["recall_all_labelled"] >= 0.32, summary
+    assert summary["fp_legs_per_scan[negative_2]"] <= 0.29, summary
+    assert summary["fp_legs_per_scan[intel-corrected]"] <= 0.04, summary
