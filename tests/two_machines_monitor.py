@@ -1,8 +1,9 @@
 """Observer for tests/test_two_machines.py: prints one JSON line per event on stdout.
 
 {"t": monotonic s, "alive": service, "up": bool} for liveliness changes; {"t", "persons": n,
-"legs": bool, "face": bool, "face_minus_legs_ms": float|null} per PersonAnchors; {"t", "health":
-service, "detail": str} per Health; {"t", "data": "legs"|"faces"} per leg or face percepts message
+"legs": bool, "face": bool, "both": bool (one person with both), "face_minus_legs_ms": float|null}
+per PersonAnchors; {"t", "health":
+service, "detail": str} per Health; {"t", "data": "legs"|"faces"[, "n": faces]} per leg or face percepts message
 (pc1's and pc2's data, to show that a client of either router gets both). CLOCK_MONOTONIC is shared by all network namespaces, so the
 test compares these times with its own.
 """
@@ -35,7 +36,8 @@ def main() -> int:
             both = [a for a in msg.anchors if a.legs_last_stamp_ns and a.face_last_stamp_ns]
             gap = (both[0].face_last_stamp_ns - both[0].legs_last_stamp_ns) / 1e6 if both else None
             emit(persons=len(msg.anchors), legs=any(a.legs_grounded for a in msg.anchors),
-                 face=any(a.face_grounded for a in msg.anchors), face_minus_legs_ms=gap)
+                 face=any(a.face_grounded for a in msg.anchors), face_minus_legs_ms=gap,
+                 both=any(a.legs_grounded and a.face_grounded for a in msg.anchors))
 
         def on_health(key: str, payload: bytes) -> None:
             h = decode(payload, m.Health, key=key)
@@ -43,7 +45,8 @@ def main() -> int:
 
         t.subscribe(keys.PERSON_ANCHORS.key(robot), on_persons)
         t.subscribe(keys.LEG_PERCEPTS.key(robot), lambda k, p: emit(data="legs"))
-        t.subscribe(keys.FACE_PERCEPTS.key(robot), lambda k, p: emit(data="faces"))
+        t.subscribe(keys.FACE_PERCEPTS.key(robot),
+                    lambda k, p: emit(data="faces", n=len(decode(p, m.FacePercepts, key=k).percepts)))
         t.subscribe(f"{keys.robot_prefix(robot)}/health/status/*", on_health)
         emit(monitor="ready")
         try:
