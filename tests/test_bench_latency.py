@@ -1,0 +1,45 @@
+"""tools/bench/latency.py's analysis on synthetic probe records: each latency is attributed to the
+right scan or image (face stamps shifted by a few us of clock correction still match), phases are
+split by acquisition time, and the percentiles are what was put in."""
+from __future__ import annotations
+
+from tools.bench.latency import _pct, analyse
+
+GO = 1_000.0  # s
+MS = 1_000_000
+
+
+def test_analyse_attributes_latencies_to_scans_and_images():
+    phases = [("1x", 1.0, 11.0, 4.6, 3.1)]
+    t0 = int((GO + 2.0) * 1e9)
+    legs, faces, anchors = [], [], []
+    for i in range(50):
+        s = t0 + i * 100 * MS  # scans every 100 ms
+        legs.append((s + 1 * MS, s, 200_000, 1))
+        anchors.append((s + (2 + i % 2) * MS, s, [], 1, 0))  # 2 or 3 ms
+        anchors.append((s + 9 * MS, s, [], 1, 0))  # a repeat of the same stamp: not counted again
+    for j in range(20):
+        img = t0 + 50 * MS + j * 300 * MS
+        faces.append((img + 5 * MS, img, 4 * MS, 1))
+        # anchoring's clock correction moved the stamp by 3 us; first seen 12 ms after acquisition
+        anchors.append((img + 12 * MS, img + 60 * MS, [img - 3_000], 1, 1))
+        anchors.append((img + 20 * MS, img + 70 * MS, [img - 3_000], 1, 1))
+    anchors.append((t0 + 99 * MS, t0 + 98 * MS, [t0 + 97 * MS], 1, 1))  # a face stamp of no image: ignored
+    out = analyse({"legs": legs, "faces": faces, "anchors": anchors}, phases, GO)["1x"]
+    assert out["scans"] == 50 and out["laser_to_person_n"] == 50
+    assert out["laser_to_person_p50_ms"] in (2.0, 3.0) and out["laser_to_person_p99_ms"] == 3.0
+    assert out["laser_to_legs_p50_ms"] == 1.0 and out["detect_p50_ms"] == 0.2
+    assert out["face_updates"] == 20 and out["image_to_face_update_p50_ms"] == 12.0
+    assert out["image_to_faces_p99_ms"] == 5.0 and out["vision_processing_p50_ms"] == 4.0
+
+
+def test_percentiles_and_the_settling_half_second():
+    assert _pct([], 0.5) is None
+    assert _pct([5.0, 1.0, 3.0], 0.5) == 3.0 and _pct(list(map(float, range(101))), 0.99) == 99.0
+    phases = [("10x", 0.0, 2.0, 46.0, 31.0)]
+    s_early, s_late = int((GO + 0.2) * 1e9), int((GO + 1.0) * 1e9)
+    probe = {"legs": [(s_early + MS, s_early, 0, 1), (s_late + MS, s_late, 0, 1)], "faces": [],
+             "anchors": [(s_early + 2 * MS, s_early, [], 1, 0), (s_late + 4 * MS, s_late, [], 1, 0)]}
+    out = analyse(probe, phases, GO)["10x"]
+    assert out["laser_to_person_n"] == 1 and out["laser_to_person_p50_ms"] == 4.0
+    assert out["face_updates"] == 0 and out["image_to_face_update_p50_ms"] is None
