@@ -52,3 +52,29 @@ def test_up_explains_a_missing_scan_folder(tmp_path):
                          cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert res.returncode == 2
     assert "no scans to replay" in res.stderr
+
+
+def test_up_runs_the_simulated_robot_and_chooses_an_anchor_of_interest(tmp_path):
+    """The whole stack in real time (sim, base, vision, anchoring): P1's legs are grounded and P1,
+    approaching closer than 1 m, becomes the anchor of interest."""
+    import socket as _socket
+
+    def udp_port() -> int:
+        with _socket.socket(_socket.AF_INET, _socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    can, visca = udp_port(), udp_port()
+    env = dict(os.environ, ANCHORBOT_SIM__CAN_PORT=str(can), ANCHORBOT_BASE__CAN__PORT=str(can),
+               ANCHORBOT_SIM__CAN_CHANNEL="239.74.165.9", ANCHORBOT_BASE__CAN__CHANNEL="239.74.165.9",
+               ANCHORBOT_SIM__VISCA_PORT=str(visca), ANCHORBOT_BASE__PTZ__PORT=str(visca),
+               ANCHORBOT_VISION__IDENTITIES_FILE=str(tmp_path / "ids.npz"))
+    cmd = [sys.executable, "-m", "tools.cli", "up", "--setup", "1", "--seed", "0", "--duration", "24", "--headless",
+           "--port", str(free_port()), "--log-dir", str(tmp_path / "logs")]
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=90, env=env)
+    assert res.returncode == 0, res.stderr + res.stdout
+    lines = res.stdout.splitlines()
+    assert any("percept/legs=" in ln and "percept/faces=" in ln for ln in lines), res.stdout[-3000:]
+    assert any("legs G" in ln for ln in lines), res.stdout[-3000:]
+    chosen = [ln for ln in lines if "interest  " in ln and "(approach)" in ln]
+    assert chosen, res.stdout[-3000:]
