@@ -305,6 +305,7 @@ class Service:
         except CodecError as exc:
             self.reject(inbox.key, exc.reason)
             return
+        rejected_before = self.rejected[inbox.key]
         try:
             inbox.handler(self, msg)
         except Exception as exc:
@@ -316,7 +317,8 @@ class Service:
                 self._reject_log.warn(inbox.key, f"handler raised {type(exc).__name__}: {exc}",
                                       time.monotonic(), self.rejected[inbox.key])
             return
-        self.handled[inbox.key] += 1
+        if self.rejected[inbox.key] == rejected_before:  # a handler that rejected it did not handle it
+            self.handled[inbox.key] += 1
 
     # ------------------------------------------------------------------ timers
 

@@ -31,6 +31,7 @@ AnchoringSection = create_model(  # [anchoring] in the TOML file: every Anchorin
     idle_step_s=(float, 0.5),
     clock_probe_period_s=(float, 1.0),  # ping the other services' clocks (common.clock_offset)
     clock_correction=(bool, True),      # shift face stamps by vision's measured clock offset
+    clock_deadband_s=(float, 0.002),    # ...only when it exceeds this (on one clock the estimate is noise)
     **{f.name: (typing.get_type_hints(AnchoringParameters)[f.name], f.default)
        for f in dataclasses.fields(AnchoringParameters)},
 )
@@ -38,7 +39,7 @@ AnchoringSection = create_model(  # [anchoring] in the TOML file: every Anchorin
 
 def parameters_from_section(section) -> AnchoringParameters:
     values = section.model_dump()
-    for shell_only in ("idle_step_s", "clock_probe_period_s", "clock_correction"):
+    for shell_only in ("idle_step_s", "clock_probe_period_s", "clock_correction", "clock_deadband_s"):
         values.pop(shell_only)
     return AnchoringParameters(**values)
 
@@ -55,6 +56,7 @@ class AnchoringService:
         self._idle_since_mono_ns: int | None = None
         self.clock_probe: ClockProbe | None = None  # set by build(); reports offsets in Health
         self.clock_correction = True
+        self.clock_deadband_ns = 2_000_000
 
     def spec(self) -> ServiceSpec:
         return ServiceSpec(NAME, inputs={
@@ -79,7 +81,7 @@ class AnchoringService:
     def on_faces(self, service: Service, msg: m.FacePercepts) -> None:
         if self.clock_probe is not None and self.clock_correction:  # vision's clock -> ours
             offset = round(self.clock_probe.offset_ns("vision"))
-            if offset:
+            if abs(offset) > self.clock_deadband_ns:
                 msg = msg.model_copy(update={"stamp_ns": max(msg.stamp_ns - offset, 0)})
         stamp, faces, pan_tilt = mm.faces_from_message(msg, self.core.pan_tilts.latest())
         self.core.on_faces(stamp, faces, pan_tilt=pan_tilt)
@@ -124,5 +126,6 @@ def build(settings, transport, clock=None) -> Service:
     service.every(section.idle_step_s / 2, shell.idle_step, name="idle-step")
     shell.clock_probe = ClockProbe.attach(service, section.clock_probe_period_s)
     shell.clock_correction = section.clock_correction
+    shell.clock_deadband_ns = int(section.clock_deadband_s * 1e9)
     service.shell = shell  # type: ignore[attr-defined]
     return service
