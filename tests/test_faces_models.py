@@ -238,20 +238,48 @@ def test_hog_is_invariant_to_contrast(gain, offset):
 
 
 def test_shipped_verifier_scores_faces_above_nonfaces(spaces):
+    import cv2
     from services.vision.face_model_file import load_face_verifier
     from services.vision.eigenface import crop_orl_central
     ver = load_face_verifier()
-    assert ver is not None and np.isfinite(ver.threshold)
+    assert ver is not None and np.isfinite(ver.threshold) and ver.gate_weights is not None
     if not ORL.is_dir():
         pytest.skip("../shared/data/faces/orl absent")
-    import cv2
-    faces = np.stack([preprocess(crop_orl_central(cv2.imread(str(ORL / f"s{i}" / "1.pgm"), 0)))
-                      for i in range(1, 11)])
+
+    def raw(p):
+        return cv2.resize(p, (FACE_W, FACE_H), interpolation=cv2.INTER_AREA).reshape(-1)
+    faces = np.stack([raw(crop_orl_central(cv2.imread(str(ORL / f"s{i}" / "1.pgm"), 0))) for i in range(1, 11)])
     rng = np.random.default_rng(0)
-    noise = np.stack([preprocess(cv2.GaussianBlur(rng.integers(0, 256, (43, 37)).astype(np.uint8), (0, 0), 2))
+    noise = np.stack([raw(cv2.GaussianBlur(rng.integers(0, 256, (43, 37)).astype(np.uint8), (0, 0), 2))
                       for _ in range(10)])
     s = spaces["detect"]
     assert np.median(ver.score(s, faces)) > ver.threshold > np.median(ver.score(s, noise))
+    from services.vision.face_verifier import N_HOG, hog_features
+    assert np.mean(ver.gate(hog_features(faces)) >= ver.gate_threshold) >= 0.8
+
+
+def test_dense_hog_of_a_window_equals_the_window_hog():
+    """The cell grid over an image is the per-window HOG where the window is the whole image (the
+    [-1, 0, 1] gradient with reflected borders is zero on the border, as for a cut window)."""
+    import cv2
+    from services.vision.face_verifier import HOG_H, HOG_W, hog_blocks_image, hog_features
+    rng = np.random.default_rng(1)
+    w = cv2.GaussianBlur(rng.integers(0, 256, (FACE_H, FACE_W)).astype(np.uint8), (0, 0), 1.5)
+    half = cv2.resize(w.astype(np.float32), (HOG_W, HOG_H), interpolation=cv2.INTER_AREA)
+    np.testing.assert_allclose(hog_blocks_image(half).reshape(-1), hog_features(w.reshape(1, -1))[0], atol=1e-5)
+
+
+def test_dense_scores_equal_gathered_window_features():
+    import cv2
+    from services.vision.face_verifier import (N_HOG, dense_hog_scores, hog_blocks_image,
+                                               window_hog_from_blocks)
+    rng = np.random.default_rng(2)
+    img = cv2.GaussianBlur(rng.integers(0, 256, (90, 70)).astype(np.uint8), (0, 0), 2)
+    blocks = hog_blocks_image(img)
+    w = rng.normal(0, 1, N_HOG).astype(np.float32)
+    s = dense_hog_scores(blocks, w, 0.5)
+    ys, xs = np.nonzero(np.ones_like(s, bool))
+    np.testing.assert_allclose(s[ys, xs], window_hog_from_blocks(blocks, ys, xs) @ w + 0.5, rtol=1e-4, atol=1e-4)
 
 
 def test_nms_merges_overlapping_hits_keeping_the_best():

@@ -7,6 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_blas_thread():
+    """Small products: a BLAS thread pool on a shared, loaded machine only slows them (up to 100x)."""
+    with threadpool_limits(1):
+        yield
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces"
 ORL = DATA / "orl"
@@ -41,7 +49,7 @@ def test_identification_orl_regression():
 @pytest.mark.skipif(not DLIB.is_dir(), reason="../shared/data/faces/dlib_train absent")
 @pytest.mark.parametrize("preset, min_found, max_fp", [
     ("paper", 13, 45),        # measured: 14/18 found, 39 false positives
-    ("verified", 16, 2),      # measured: 16/18 found, 1 false positive (Haar: 17/18, 1)
+    ("verified", 17, 1),      # measured: 17/18 found, 0 false positives (Haar: 17/18, 1)
 ])
 def test_detection_dlib_regression(preset, min_found, max_fp):
     from tools.face_detection_eval import make_pipeline, match

@@ -221,7 +221,7 @@ def print_identify(res: dict) -> None:
 # ----------------------------------------------------------------------------- detection
 def run_detect(args) -> dict:
     from tools.face_detection_eval import evaluate_detection
-    return evaluate_detection(args.detect, args.model, log)
+    return evaluate_detection(args.detect, args.model, log, args.skin)
 
 
 def print_detect(res: dict) -> None:
@@ -246,9 +246,13 @@ def main(argv: list[str]) -> int:
     p.add_argument("--components", type=int, default=60, help="identification face-space size")
     p.add_argument("--all-only", action="store_true", help="only the all-people closed-set table")
     p.add_argument("--model", type=Path, default=None, help="face model file (default: shipped)")
+    p.add_argument("--skin", type=Path, default=None,
+                   help="skin prior json (default: the shipped services/vision/skin_locus.json)")
     p.add_argument("--png", type=Path, help="write the open-set accuracy/rejection curve here")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary instead")
     args = p.parse_args(argv)
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(1)     # small products; a BLAS thread pool on a loaded machine only slows them
     if not args.identify and not args.detect:
         p.error("give --identify DIR and/or --detect DIR")
     out = {}

@@ -28,9 +28,9 @@ def haar_detector():
     return detect
 
 
-def make_pipeline(model_path: Path | None, preset: str) -> FacePipeline:
+def make_pipeline(model_path: Path | None, preset: str, skin_path: Path | None = None) -> FacePipeline:
     spaces = load_face_model(model_path or SHIPPED_MODEL)
-    locus, glob = load_skin_prior()
+    locus, glob = load_skin_prior(skin_path) if skin_path else load_skin_prior()
     return FacePipeline(spaces["detect"], SkinSegmenter(locus, glob), config=PipelineConfig(preset=preset),
                         verifier=load_face_verifier(model_path or SHIPPED_MODEL))
 
@@ -47,12 +47,12 @@ def match(dets, boxes, ignore):
     return found, fp
 
 
-def evaluate_detection(root: Path, model_path: Path | None, log) -> dict:
+def evaluate_detection(root: Path, model_path: Path | None, log, skin_path: Path | None = None) -> dict:
     images = load_boxes(root)
     methods = {}
     for preset in ("paper", "scan", "verified"):
         def det(bgr, preset=preset):
-            pipe = make_pipeline(model_path, preset)     # fresh skin models per photo
+            pipe = make_pipeline(model_path, preset, skin_path)     # fresh skin models per photo
             return [d.box for d in pipe.process(bgr, 0.0, 0.0, 0)]
         methods[f"skin+eigenface ({preset})"] = det
     methods["Haar cascade"] = haar_detector()

@@ -10,9 +10,8 @@ import sys
 import cv2
 import numpy as np
 
-from services.vision.eigenface import (FACE_H, FACE_W, ORL_CENTRAL_BOX, FaceSpace, crop_orl_central,
-                                       preprocess)
-from services.vision.face_verifier import FaceVerifier, window_features
+from services.vision.eigenface import FACE_H, FACE_W, ORL_CENTRAL_BOX, FaceSpace, crop_orl_central
+from services.vision.face_verifier import N_HOG, FaceVerifier, window_features
 from tools.nonface_images import package_photos, synthetic_textures
 
 
@@ -34,6 +33,11 @@ def warp_patch(grey: np.ndarray, cx: float, cy: float, w: float, angle_deg: floa
         rw = max(int(round(res_w)), 8)
         p = cv2.resize(p, (rw, max(int(round(rw * FACE_H / FACE_W)), 8)), interpolation=cv2.INTER_AREA)
     return np.ascontiguousarray(p)
+
+
+def raw_window(p: np.ndarray) -> np.ndarray:
+    """A patch resized to 37x43 (not equalised; the verifier equalises for its face-space part)."""
+    return cv2.resize(p, (FACE_W, FACE_H), interpolation=cv2.INTER_AREA).reshape(-1)
 
 
 def _photometric(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -62,7 +66,7 @@ def face_windows(people: dict[str, list[np.ndarray]], per_image: int,
                                w, rng.uniform(-10, 10), res_w=rng.uniform(18, 60))
                 if p is None:
                     continue
-                out.append(preprocess(_photometric(p, rng)))
+                out.append(raw_window(_photometric(p, rng)))
                 owner.append(pi)
     return np.stack(out), np.array(owner)
 
@@ -87,7 +91,7 @@ def orl_nonface_windows(people: dict[str, list[np.ndarray]], per_image: int,
                     cx, cy = cx0 + rng.uniform(-0.1, 0.1) * w0, cy0 + rng.uniform(-0.1, 0.1) * w0
                 p = warp_patch(img, cx, cy, w, rng.uniform(-10, 10))
                 if p is not None:
-                    out.append(preprocess(p))
+                    out.append(raw_window(p))
     return np.stack(out)
 
 
@@ -104,7 +108,7 @@ def random_windows(images: list[np.ndarray], n: int, rng: np.random.Generator) -
         cy = rng.uniform(h / 2, img.shape[0] - h / 2)
         p = warp_patch(img, cx, cy, w, res_w=rng.uniform(18, 60) if rng.random() < 0.5 else None)
         if p is not None:
-            out.append(preprocess(p))
+            out.append(raw_window(p))
     return np.stack(out)
 
 
@@ -127,7 +131,7 @@ def dense_windows(images: list[np.ndarray], rng: np.random.Generator, step_frac:
         for cx, cy, w in grid:
             p = warp_patch(img, cx, cy, w)
             if p is not None:
-                out.append(preprocess(p))
+                out.append(raw_window(p))
     return np.stack(out)
 
 
@@ -139,23 +143,46 @@ def features(space: FaceSpace, x: np.ndarray, chunk: int = 2000) -> np.ndarray:
     return np.vstack([window_features(space, x[i:i + chunk]) for i in range(0, len(x), chunk)])
 
 
-def fit_logistic(space: FaceSpace, pos: np.ndarray, neg: np.ndarray, c: float = 0.05) -> FaceVerifier:
+def fit_logistic(space: FaceSpace, pos: np.ndarray, neg: np.ndarray, c: float = 0.05,
+                 gate_miss: float | None = None) -> FaceVerifier:
+    """The full logistic on `window_features`; with `gate_miss`, also the HOG-only gate, its
+    threshold letting all but `gate_miss` of the face windows `pos` through."""
     from sklearn.linear_model import LogisticRegression
 
     f = np.vstack([features(space, pos), features(space, neg)])
     y = np.r_[np.ones(len(pos)), np.zeros(len(neg))]
     mu = f.mean(0)
     sd = f.std(0) + 1e-6
+    z = (f - mu) / sd
     lr = LogisticRegression(C=c, class_weight="balanced", max_iter=2000)
-    lr.fit((f - mu) / sd, y)
-    return FaceVerifier(lr.coef_[0].astype(np.float32), float(lr.intercept_[0]), mu.astype(np.float32),
-                        sd.astype(np.float32), 0.0)
+    lr.fit(z, y)
+    ver = FaceVerifier(lr.coef_[0].astype(np.float32), float(lr.intercept_[0]), mu.astype(np.float32),
+                       sd.astype(np.float32), 0.0)
+    if gate_miss is None:
+        return ver
+    g = LogisticRegression(C=c, class_weight="balanced", max_iter=2000).fit(z[:, :N_HOG], y)
+    gw = g.coef_[0].astype(np.float32)
+    gs = z[: len(pos), :N_HOG] @ gw + float(g.intercept_[0])
+    return FaceVerifier(ver.weights, ver.bias, ver.feature_mean, ver.feature_scale, 0.0, gw,
+                        float(g.intercept_[0]), float(np.quantile(gs, gate_miss)))
+
+
+def cascade_scores(ver: FaceVerifier, space: FaceSpace, x: np.ndarray, chunk: int = 2000) -> np.ndarray:
+    """Full log-odds, -inf where the HOG gate rejects (what the pipeline sees)."""
+    out = []
+    for i in range(0, len(x), chunk):
+        f = window_features(space, x[i:i + chunk])
+        s = ver.decision(f)
+        if ver.gate_weights is not None:
+            s = np.where(ver.gate(f[:, :N_HOG]) >= ver.gate_threshold, s, -np.inf)
+        out.append(s)
+    return np.concatenate(out)
 
 
 def train_verifier(space: FaceSpace, people: dict[str, list[np.ndarray]], rng: np.random.Generator,
                    faces_per_image: int = 6, orl_nonfaces_per_image: int = 6, random_nonfaces: int = 12000,
                    textures: int = 60, mine_rounds: int = 2, mine_keep: int = 6000,
-                   false_accept: float = 1e-4, c: float = 0.05, log=None):
+                   false_accept: float = 1e-5, c: float = 0.05, gate_miss: float = 0.01, log=None):
     """Fit the verifier; its threshold lets `false_accept` of a fresh pool of non-face windows (other
     windows of the same non-face pictures) pass. Returns (verifier, statistics, including the recall
     of jittered and of clean central windows of people held out of the fit)."""
@@ -183,18 +210,26 @@ def train_verifier(space: FaceSpace, people: dict[str, list[np.ndarray]], rng: n
             f"score as faces; adding the {len(hard)} hardest")
         neg = np.vstack([neg, hard])
         ver = fit_logistic(space, pos, neg, c)
-    fresh = dense_windows(pictures, np.random.default_rng(int(rng.integers(2**31 - 1))), max_per_image=3000)
-    s_fresh = scores(ver, space, fresh)
+    ver = fit_logistic(space, pos, neg, c, gate_miss)
+    # the threshold's pool: windows at the pipeline's stride (one 6-px cell of 37, 0.16) over sizes
+    fresh = dense_windows(pictures, np.random.default_rng(int(rng.integers(2**31 - 1))), step_frac=0.16,
+                          max_per_image=6000)
+    s_fresh = cascade_scores(ver, space, fresh)
     thr = float(np.quantile(s_fresh, 1 - false_accept))
-    ver = FaceVerifier(ver.weights, ver.bias, ver.feature_mean, ver.feature_scale, thr)
-    sh = scores(ver, space, pos_held)
-    clean = np.stack([preprocess(crop_orl_central(im)) for v in held_people.values() for im in v])
-    sc = scores(ver, space, clean)
+    gate_pass = float(np.mean(np.isfinite(s_fresh)))
+    ver = FaceVerifier(ver.weights, ver.bias, ver.feature_mean, ver.feature_scale, thr, ver.gate_weights,
+                       ver.gate_bias, ver.gate_threshold)
+    sh = cascade_scores(ver, space, pos_held)
+    clean = np.stack([raw_window(crop_orl_central(im)) for v in held_people.values() for im in v])
+    sc = cascade_scores(ver, space, clean)
     stats = {"face_windows": int(len(pos)), "nonface_windows": int(len(neg)),
              "held_out_people": sorted(held), "threshold_log_odds": thr,
              "threshold_rule": f"{false_accept:g} of {len(fresh)} fresh non-face pool windows accepted",
              "held_out_jittered_face_recall": float(np.mean(sh >= thr)),
              "held_out_clean_face_recall": float(np.mean(sc >= thr)),
+             "gate_rule": f"HOG-only logistic; threshold passes {1 - gate_miss:g} of the fit face windows",
+             "gate_threshold_log_odds": ver.gate_threshold,
+             "gate_pass_rate_fresh_nonface": gate_pass,
              "package_photos": len(photos), "textures": len(tex), "mine_rounds": mine_rounds, "C": c}
     face_recall = stats["held_out_clean_face_recall"]
     log(f"  verifier: threshold {thr:.2f} ({stats['threshold_rule']}) keeps {face_recall:.1%} of "

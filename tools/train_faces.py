@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from services.vision.eigenface import (EQUALIZE, ORL_CENTRAL_BOX, STANDARDIZE, f
                                        fit_identity_space, preprocess)
 from services.vision.eigenface import jittered_samples
 from services.vision.face_model_file import SHIPPED_MODEL, save_face_model
+from services.vision.identification import UNKNOWN, FaceIdentifier, fit_background
 from tools.face_images import DATA_DIR, load_people
 from tools.face_verifier_training import train_verifier
 
@@ -65,6 +67,79 @@ def held_out_residuals(x: np.ndarray, owner: np.ndarray, n_components: int, fold
     return np.concatenate(res)
 
 
+def identity_vectors(people: dict[str, list[np.ndarray]], names: list[str]):
+    """Standardised whole-frame vectors and owner indices of the named people's images."""
+    x = [preprocess(im, STANDARDIZE) for n in names for im in people[n]]
+    y = [i for i, n in enumerate(names) for _ in people[n]]
+    return np.stack(x), np.array(y)
+
+
+def fit_identity_with_background(people: dict[str, list[np.ndarray]], names: list[str], components: int,
+                                 rng: np.random.Generator, ubm_components: int = 16):
+    """(identity space, universal background model) from the named people (their jittered frames
+    as run-time enrolment produces them), the unknown class for stranger rejection."""
+    x, y = identity_vectors(people, names)
+    space = fit_identity_space(x, y, components, STANDARDIZE)
+    ident = FaceIdentifier(space.eigenvalues)
+    jit = np.vstack([jittered_samples(im, (0, 0, im.shape[1], im.shape[0]), 4, rng, mode=STANDARDIZE)
+                     for n in names for im in people[n]])
+    ubm = fit_background(space.project(jit), ident.n_dims, ubm_components, ident._floor(), rng)
+    return space, ubm
+
+
+def enrol_from_images(ident: FaceIdentifier, space, name: str, imgs: list[np.ndarray],
+                      rng: np.random.Generator, per_image: int = 10) -> None:
+    """Enrol as the vision service does: each image jittered and mirrored into `per_image` samples."""
+    v = np.vstack([jittered_samples(im, (0, 0, im.shape[1], im.shape[0]), per_image, rng, mode=STANDARDIZE)
+                   for im in imgs])
+    ident.enrol(name, space.project(v), rng)
+
+
+def calibrate_background_offset(people: dict[str, list[np.ndarray]], components: int,
+                                rng: np.random.Generator, folds: int = 4, enrolled: int = 3,
+                                train_images: int = 5, log=None) -> tuple[float, dict]:
+    """The unknown hypothesis' log-likelihood offset, calibrated on people held out of the face space
+    and the background model: per fold a quarter of the people is held out; `enrolled` of them are
+    enrolled from `train_images` images, their other images are the genuine trials, every image of
+    the other held-out people a stranger trial. The offset maximises the mean of (genuine accepted
+    and correct) and (strangers rejected) over the folds."""
+    names = list(people)
+    order = [names[i] for i in rng.permutation(len(names))]
+    offsets = np.linspace(-6, 6, 49)
+    gen = np.zeros((folds, len(offsets)))
+    rej = np.zeros((folds, len(offsets)))
+    for f in range(folds):
+        held = order[f::folds]
+        space, ubm = fit_identity_with_background(people, [n for n in names if n not in held], components,
+                                                  rng)
+        enr, strangers = held[:enrolled], held[enrolled:]
+        ident = FaceIdentifier(space.eigenvalues, background=ubm)
+        gx, gy = [], []
+        for n in enr:
+            idx = rng.permutation(len(people[n]))
+            enrol_from_images(ident, space, n, [people[n][k] for k in idx[:train_images]], rng)
+            gx += [people[n][k] for k in idx[train_images:]]
+            gy += [n] * (len(idx) - train_images)
+        gc = space.project(np.stack([preprocess(im, STANDARDIZE) for im in gx]))
+        sc = space.project(np.stack([preprocess(im, STANDARDIZE) for n in strangers for im in people[n]]))
+        for j, off in enumerate(offsets):
+            ident.config = replace(ident.config, background_offset=float(off))
+            gp = [r.name for r in ident.identify_many(gc)]
+            sp = [r.name for r in ident.identify_many(sc)]
+            gen[f, j] = np.mean([a == b for a, b in zip(gp, gy)])
+            rej[f, j] = np.mean([a == UNKNOWN for a in sp])
+        if log:
+            log(f"  background calibration fold {f + 1}/{folds}: held out {', '.join(held)}")
+    obj = (gen.mean(0) + rej.mean(0)) / 2
+    j = int(np.argmax(obj))
+    return float(offsets[j]), {"rule": "offset maximising the mean of (held-out enrolled people's other images accepted "
+                                       "and correct) and (held-out never-enrolled people's images "
+                                       "rejected), people-disjoint folds",
+                               "folds": folds, "enrolled_per_fold": enrolled, "train_images": train_images,
+                               "offset": float(offsets[j]), "genuine_correct": float(gen.mean(0)[j]),
+                               "strangers_rejected": float(rej.mean(0)[j])}
+
+
 def build(people: dict[str, list[np.ndarray]], args, rng: np.random.Generator, log=None):
     log = log or (lambda m: print(m, file=sys.stderr))
     log(f"train-faces: {len(people)} people, {sum(map(len, people.values()))} images")
@@ -98,6 +173,16 @@ def build(people: dict[str, list[np.ndarray]], args, rng: np.random.Generator, l
         verifier, vstats = train_verifier(detect, people, rng, false_accept=args.verifier_false_accept,
                                           log=log)
         stats["verifier"] = vstats
+    log("  universal background model (unknown class) and its offset, calibrated on held-out people")
+    # the shipped space itself is fitted on un-jittered frames (above); refit the UBM in it
+    ident = FaceIdentifier(identify.eigenvalues)
+    jit = np.vstack([jittered_samples(im, (0, 0, im.shape[1], im.shape[0]), 4, rng, mode=STANDARDIZE)
+                     for imgs in people.values() for im in imgs])
+    ubm = fit_background(identify.project(jit), ident.n_dims, args.ubm_components, ident._floor(), rng)
+    offset, bstats = calibrate_background_offset(people, args.identify_components, rng, log=log)
+    stats["background"] = {"components": args.ubm_components, "people": len(people), **bstats}
+    identify.meta["background"] = ubm
+    identify.meta["background_offset"] = offset
     return {"detect": detect, "identify": identify}, stats, verifier
 
 
@@ -118,6 +203,8 @@ def main(argv: list[str]) -> int:
                    help="date recorded in the provenance (an argument, so the output is reproducible)")
     p.add_argument("--detect-components", type=int, default=20)
     p.add_argument("--identify-components", type=int, default=60)
+    p.add_argument("--ubm-components", type=int, default=16,
+                   help="components of the universal background model (the 'unknown' class)")
     p.add_argument("--jitter", type=int, default=3, help="jittered copies per detection sample")
     p.add_argument("--folds", type=int, default=4, help="person-disjoint folds for the threshold")
     p.add_argument("--face-percentile", type=float, default=95.0,
@@ -125,13 +212,18 @@ def main(argv: list[str]) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-verifier", dest="verifier", action="store_false",
                    help="skip the second-stage detection verifier (faster; 'verified' preset unavailable)")
-    p.add_argument("--verifier-false-accept", type=float, default=1e-4,
+    p.add_argument("--verifier-false-accept", type=float, default=1e-5,
                    help="verifier threshold: this share of the non-face window pool (package photos, "
                         "textures) still accepted")
     args = p.parse_args(argv)
+    # one BLAS thread: the products here are small, and on a shared (loaded) machine OpenBLAS's
+    # thread pool made them up to 100x slower
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(1)
     rng = np.random.default_rng(args.seed)
     people = load_people(args.faces)
     spaces, stats, verifier = build(people, args, rng)
+    background = stats.pop("background")
     prov = {
         "source": str(args.faces.name if args.faces.name else args.faces),
         "source_credit": ORL_CREDIT,
@@ -143,15 +235,17 @@ def main(argv: list[str]) -> int:
         "orl_central_box_left_top_w_h_of_92x112": list(ORL_CENTRAL_BOX),
         "detect": {"components": spaces["detect"].n_components,
                    "residual_threshold": spaces["detect"].residual_threshold, **stats},
-        "identify": {"components": spaces["identify"].n_components},
+        "identify": {"components": spaces["identify"].n_components,
+                     "background": background},
     }
     prov["parameters"]["faces"] = prov["source"]
     prov["identify"]["projection"] = spaces["identify"].meta.get("projection")
     if verifier is not None:
         prov["verifier"] = stats.pop("verifier")
         prov["detect"].pop("verifier", None)
-        prov["skin_prior"] = ("services/vision/skin_locus.json: published locus (Soriano et al. 2000); "
-                              "see its own provenance for the global model")
+        prov["skin_prior"] = ("services/vision/skin_locus.json: published locus (Soriano et al. 2000) and "
+                              "a global model from grace_hopper.jpg's face (tools/derive_skin_locus.py); "
+                              "not used in training")
     save_face_model(args.out, spaces, prov, verifier)
     size = args.out.stat().st_size
     print(f"wrote {args.out} ({size / 1024:.0f} kB): detect {spaces['detect'].n_components} comps, "

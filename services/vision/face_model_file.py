@@ -25,13 +25,24 @@ def save_face_model(path: Path, spaces: dict[str, FaceSpace], provenance: dict,
         arrays["verifier_feature_mean"] = verifier.feature_mean.astype(np.float32)
         arrays["verifier_feature_scale"] = verifier.feature_scale.astype(np.float32)
         arrays["verifier_threshold"] = np.float64(verifier.threshold)
+        if verifier.gate_weights is not None:
+            arrays["verifier_gate_weights"] = verifier.gate_weights.astype(np.float32)
+            arrays["verifier_gate_bias"] = np.float64(verifier.gate_bias)
+            arrays["verifier_gate_threshold"] = np.float64(verifier.gate_threshold)
     for name, s in spaces.items():
+        meta = dict(s.meta)
+        bg = meta.pop("background", None)
+        if bg is not None:     # the identification space's universal background model
+            arrays[f"{name}_background_weights"] = np.asarray(bg.weights, np.float32)
+            arrays[f"{name}_background_means"] = np.asarray(bg.means, np.float32)
+            arrays[f"{name}_background_variances"] = np.asarray(bg.variances, np.float32)
+            arrays[f"{name}_background_offset"] = np.float64(meta.pop("background_offset", 0.0))
         arrays[f"{name}_mean"] = s.mean.astype(np.float32)
         arrays[f"{name}_basis"] = s.basis.astype(np.float32)
         arrays[f"{name}_eigenvalues"] = s.eigenvalues.astype(np.float32)
         arrays[f"{name}_threshold"] = np.float64(s.residual_threshold)
         arrays[f"{name}_preprocessing"] = np.array(s.preprocessing)
-        arrays[f"{name}_meta"] = np.array(json.dumps(s.meta))
+        arrays[f"{name}_meta"] = np.array(json.dumps(meta))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **arrays)
@@ -39,7 +50,11 @@ def save_face_model(path: Path, spaces: dict[str, FaceSpace], provenance: dict,
 
 
 def load_face_model(path: Path = SHIPPED_MODEL) -> dict[str, FaceSpace]:
-    """The face spaces in a model file, by name ("detect", "identify")."""
+    """The face spaces in a model file, by name ("detect", "identify"); an identification space's
+    universal background model comes in its meta as "background" (PersonModel) and
+    "background_offset"."""
+    from services.vision.identification import PersonModel
+
     with np.load(Path(path), allow_pickle=False) as z:
         names = sorted({k.rsplit("_", 1)[0] for k in z.files if k.endswith("_basis")})
         out = {}
@@ -49,6 +64,12 @@ def load_face_model(path: Path = SHIPPED_MODEL) -> dict[str, FaceSpace]:
                 residual_threshold=float(z[f"{n}_threshold"]),
                 preprocessing=str(z[f"{n}_preprocessing"]),
                 meta=json.loads(str(z[f"{n}_meta"])))
+            if f"{n}_background_means" in z.files:
+                out[n].meta["background"] = PersonModel(
+                    "background", z[f"{n}_background_weights"].astype(np.float64),
+                    z[f"{n}_background_means"].astype(np.float64),
+                    z[f"{n}_background_variances"].astype(np.float64))
+                out[n].meta["background_offset"] = float(z[f"{n}_background_offset"])
     return out
 
 
@@ -57,8 +78,12 @@ def load_face_verifier(path: Path = SHIPPED_MODEL) -> FaceVerifier | None:
     with np.load(Path(path), allow_pickle=False) as z:
         if "verifier_weights" not in z.files:
             return None
+        gate = {}
+        if "verifier_gate_weights" in z.files:
+            gate = dict(gate_weights=z["verifier_gate_weights"], gate_bias=float(z["verifier_gate_bias"]),
+                        gate_threshold=float(z["verifier_gate_threshold"]))
         return FaceVerifier(z["verifier_weights"], float(z["verifier_bias"]), z["verifier_feature_mean"],
-                            z["verifier_feature_scale"], float(z["verifier_threshold"]))
+                            z["verifier_feature_scale"], float(z["verifier_threshold"]), **gate)
 
 
 SHIPPED_SKIN = Path(__file__).with_name("skin_locus.json")

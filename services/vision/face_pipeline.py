@@ -5,21 +5,23 @@ Pure: state (the skin models) lives in the FacePipeline object; time comes in wi
 Presets: "paper" verifies each region by the steepest-descent search from its centre of mass;
 "scan" (for crowded scenes, where one skin region holds several faces and necks or arms) scans
 windows over the skin regions at several sizes and keeps every window under the residual threshold;
-"verified" (the default when a FaceVerifier is given) scans like "scan" but at window sizes plausible
-for the region, gates windows by a loose residual (DFFS) threshold, accepts them by the second-stage
-verifier (HOG + face-space statistics, logistic), refines each accepted window over neighbouring
-positions and sizes (+-7.5 %), and merges overlapping detections (non-maximum suppression).
+"verified" (the default when a FaceVerifier is given) scans each skin region at window sizes plausible
+for it: per size the region is rescaled once, its HOG cell grid computed once, and every cell-aligned
+window scored by a HOG-only linear gate in one product; the few survivors get the eigenface statistics
+(DFFS, DIFS, whitened coefficients) and the full verifier score; accepted windows are merged
+(non-maximum suppression) and refined over neighbouring positions and sizes (+-7.5 %).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
 from services.vision.eigenface import (FACE_H, FACE_W, FaceHit, FaceSpace, equalize_rows, identity_box,
                                        search_face, window_vectors)
-from services.vision.face_verifier import FaceVerifier
+from services.vision.face_verifier import (CELL, HOG_H, HOG_PER_WINDOW, HOG_W, N_HOG, FaceVerifier, dense_hog_scores, hog_blocks_image,
+                                           space_features, window_hog_from_blocks)
 from services.vision.face_attributes import CameraModel, FaceAttributes, face_attributes
 from services.vision.identification import FaceIdentifier, Identity
 from services.vision.skin_model import SkinRegion, SkinSegmenter
@@ -49,12 +51,13 @@ class PipelineConfig:
     preset: str = "auto"               # "paper", "scan", "verified"; "auto": verified if a verifier is given
     verify_min_window_px: int = 16     # "verified": smallest central-face window
     verify_scale_step: float = 1.25    # "verified": window sizes differ by this factor
-    verify_stride: float = 0.3         # "verified": grid stride as a fraction of the window
     verify_min_skin: float = 0.4       # "verified": skin fraction a window needs
     verify_min_region_ratio: float = 0.3   # window width >= this * min(region w, region h / 1.1)
     verify_max_region_ratio: float = 1.15   # window width <= this * min(region w, region h / 1.1)
-    verify_dffs_gate: float = 1.25     # windows with residual > gate * residual_threshold are skipped
     verify_margin: float = 0.0         # added to the verifier's threshold (log-odds)
+    verify_pad: float = 0.15           # "verified": region box grown by this * window on each side
+    verify_max_survivors: int = 400    # "verified": per region and size, the best gated windows kept
+    verify_refine: bool = True         # "verified": hill-climb accepted windows (+-1 step, +-7.5 %)
     nms_overlap: float = 0.3           # detections overlapping more (intersection / smaller) merge
     min_window_px: int = 12            # smallest central-face window considered
     window_per_region: float = 0.8     # initial window width / min(region w, region h / 1.1)
@@ -76,6 +79,18 @@ class FacePipeline:
     identifier: FaceIdentifier | None = None
     config: PipelineConfig = field(default_factory=PipelineConfig)
     verifier: FaceVerifier | None = None
+
+    def __post_init__(self) -> None:
+        # the identification space's universal background model is the identifier's unknown class
+        # (stranger rejection), unless the caller gave the identifier one of its own
+        ident, space = self.identifier, self.identify_space
+        if ident is not None and space is not None and ident.background is None:
+            bg = space.meta.get("background")
+            if bg is not None:
+                ident.background = bg
+                ident.config = replace(ident.config,
+                                       background_offset=float(space.meta.get("background_offset", 0.0)))
+                ident._stack = None
 
     @property
     def preset(self) -> str:
@@ -123,7 +138,7 @@ class FacePipeline:
             residual, score = hit.residual, None
             if preset == "verified":        # hit.residual carries the negated verifier score
                 score = -hit.residual
-                v = self._windows(grey, [(int(hit.cx), int(hit.cy))], hit.width_px)
+                v = equalize_rows(self._windows(grey, [(int(hit.cx), int(hit.cy))], hit.width_px))
                 residual = float(self.detect_space.residual(v)[0])
             out.append(FaceDetection(box, (hit.cx, hit.cy), hit.width_px, residual, attrs, ident,
                                      mid, stamp_ns, score))
@@ -179,10 +194,14 @@ class FacePipeline:
     # ---- "verified" preset
     def _verified(self, grey: np.ndarray, mask: np.ndarray,
                   regions: list[SkinRegion]) -> list[tuple[FaceHit, SkinRegion]]:
+        """Scan each skin region at window sizes plausible for it: per size the region is rescaled
+        once so that windows are 37x43, its HOG cell grid is computed once and every cell-aligned
+        window (stride one 6-px cell, 1/6 of the window) is scored by the HOG gate in one product;
+        the few survivors get the face-space statistics and the full verifier score."""
         cfg = self.config
-        space, ver = self.detect_space, self.verifier
-        gate = space.residual_threshold * cfg.verify_dffs_gate
+        ver = self.verifier
         thr = ver.threshold + cfg.verify_margin
+        gate = self._gate()
         integ = cv2.integral(mask)
         out = []
         for reg in regions:
@@ -190,43 +209,91 @@ class FacePipeline:
             wpx = max(float(cfg.verify_min_window_px),
                       cfg.verify_min_region_ratio * wmax / cfg.verify_max_region_ratio)
             while wpx <= wmax:
-                cands = self._grid(reg, wpx, integ, mask.shape)
-                if cands:
-                    vecs = self._windows(grey, cands, wpx)
-                    res = space.residual(vecs)
-                    ok = res <= gate
-                    if ok.any():
-                        sc = ver.score(space, vecs[ok])
-                        for (x, y), r, v in zip([c for c, k in zip(cands, ok) if k], res[ok], sc):
-                            if v >= thr:
-                                out.append((FaceHit(float(x), float(y), wpx, -float(v), True, 0), reg))
+                for cx, cy, ww, sc in self._dense_scale(grey, integ, reg, wpx, gate):
+                    if sc >= thr:
+                        out.append((FaceHit(cx, cy, ww, -sc, True, 0), reg))
                 wpx *= cfg.verify_scale_step
-        # merge the grid's overlapping hits first, refine the survivors, merge again
         out = _nms(out, cfg.nms_overlap)
-        return [(self._refine(grey, h, -h.residual), reg) for h, reg in out]
+        if cfg.verify_refine:
+            out = _nms([(self._refine(grey, h, -h.residual), reg) for h, reg in out], cfg.nms_overlap)
+        return out
 
-    def _grid(self, reg: SkinRegion, wpx: float, integ: np.ndarray, shape) -> list[tuple[int, int]]:
+    def _gate(self):
+        ver = self.verifier
+        cached = self.__dict__.get("_gate_cache")
+        if cached is None or cached[0] is not ver:
+            if ver.gate_weights is not None:
+                w, b = ver.gate_linear()
+                cached = (ver, w, b, ver.gate_threshold)
+            else:   # no gate: the HOG part of the full verifier, nothing rejected by it
+                w = (ver.weights[:N_HOG] / ver.feature_scale[:N_HOG]).astype(np.float32)
+                cached = (ver, w, 0.0, -np.inf)
+            self.__dict__["_gate_cache"] = cached
+        return cached[1:]
+
+    def _dense_scale(self, grey: np.ndarray, integ: np.ndarray, reg: SkinRegion, wpx: float, gate):
+        """(centre x, centre y, window width, verifier log-odds) of the windows of width ~wpx over a
+        region that pass the gate and the skin-fraction test."""
         cfg = self.config
+        gw, gb, gthr = gate
+        img_h, img_w = grey.shape
         hpx = wpx * FACE_H / FACE_W
-        stride = max(1.0, wpx * cfg.verify_stride)
-        xs = np.arange(reg.left + wpx / 2, reg.left + reg.width - wpx / 2 + 1, stride)
-        ys = np.arange(reg.top + hpx / 2, reg.top + reg.height - hpx / 2 + 1, stride)
-        if len(xs) == 0 or len(ys) == 0:
+        pad = cfg.verify_pad * wpx
+        x0, y0 = max(0, int(reg.left - pad)), max(0, int(reg.top - pad))
+        x1 = min(img_w, int(np.ceil(reg.left + reg.width + pad)))
+        y1 = min(img_h, int(np.ceil(reg.top + reg.height + pad)))
+        if x1 - x0 < wpx or y1 - y0 < hpx:
             return []
-        gx, gy = np.meshgrid(xs.astype(int), ys.astype(int))
-        x0 = gx - int(wpx) // 2
-        y0 = gy - int(round(hpx)) // 2
-        x1, y1 = x0 + int(wpx), y0 + int(round(hpx))
-        inside = (x0 >= 0) & (y0 >= 0) & (x1 <= shape[1]) & (y1 <= shape[0])
-        x0, y0, x1, y1 = (np.clip(a, 0, lim) for a, lim in ((x0, shape[1]), (y0, shape[0]),
-                                                              (x1, shape[1]), (y1, shape[0])))
-        skin = integ[y1, x1] - integ[y0, x1] - integ[y1, x0] + integ[y0, x0]
-        keep = inside & (skin >= cfg.verify_min_skin * np.maximum((x1 - x0) * (y1 - y0), 1))
-        return list(zip(gx[keep].tolist(), gy[keep].tolist()))
+        s = FACE_W / wpx                      # the 37x43-window scale
+        sh = s * HOG_PER_WINDOW                # the HOG image scale
+        hw, hh = max(HOG_W, int(round((x1 - x0) * sh))), max(HOG_H, int(round((y1 - y0) * sh)))
+        patch = grey[y0:y1, x0:x1]
+        himg = cv2.resize(patch, (hw, hh), interpolation=cv2.INTER_AREA if sh < 1 else cv2.INTER_LINEAR)
+        blocks = hog_blocks_image(himg)
+        score = dense_hog_scores(blocks, gw, gb)
+        ny = min(score.shape[0], (hh - HOG_H) // CELL + 1)
+        nx = min(score.shape[1], (hw - HOG_W) // CELL + 1)
+        if ny <= 0 or nx <= 0:
+            return []
+        score = score[:ny, :nx]
+        ys, xs = np.nonzero(score >= gthr)
+        if len(ys) == 0:
+            return []
+        sx, sy = hw / (x1 - x0), hh / (y1 - y0)          # HOG px per image px
+        win_w, win_h = FACE_W / (sx / HOG_PER_WINDOW), FACE_H / (sy / HOG_PER_WINDOW)
+        # skin fraction of each window (original pixels)
+        lx, ty = x0 + xs * CELL / sx, y0 + ys * CELL / sy
+        wx0 = np.clip(lx.astype(int), 0, img_w)
+        wy0 = np.clip(ty.astype(int), 0, img_h)
+        wx1 = np.clip((lx + win_w).astype(int), 0, img_w)
+        wy1 = np.clip((ty + win_h).astype(int), 0, img_h)
+        skin = integ[wy1, wx1] - integ[wy0, wx1] - integ[wy1, wx0] + integ[wy0, wx0]
+        ok = skin >= cfg.verify_min_skin * np.maximum((wx1 - wx0) * (wy1 - wy0), 1)
+        ys, xs, lx, ty = ys[ok], xs[ok], lx[ok], ty[ok]
+        if len(ys) > cfg.verify_max_survivors:
+            best = np.argsort(-score[ys, xs])[: cfg.verify_max_survivors]
+            ys, xs, lx, ty = ys[best], xs[best], lx[best], ty[best]
+        if len(ys) == 0:
+            return []
+        # the survivors' 37x43 windows from the region at the window scale (one resize)
+        fw, fh = max(FACE_W, int(round((x1 - x0) * s))), max(FACE_H, int(round((y1 - y0) * s)))
+        full = himg if (fw, fh) == (hw, hh) else cv2.resize(
+            patch, (fw, fh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+        fx = np.clip(np.rint((lx - x0) * fw / (x1 - x0)).astype(int), 0, fw - FACE_W)
+        fy = np.clip(np.rint((ty - y0) * fh / (y1 - y0)).astype(int), 0, fh - FACE_H)
+        oy, ox = np.mgrid[0:FACE_H, 0:FACE_W]
+        raw = full[fy[:, None, None] + oy[None], fx[:, None, None] + ox[None]]
+        feats = np.hstack([window_hog_from_blocks(blocks, ys, xs),
+                           space_features(self.detect_space, equalize_rows(raw.reshape(len(ys), -1)))])
+        lo = self.verifier.decision(feats)
+        cxs = lx + win_w / 2
+        cys = ty + win_h / 2
+        return [(float(a), float(b), float(win_w), float(c)) for a, b, c in zip(cxs, cys, lo)]
 
     @staticmethod
     def _windows(grey: np.ndarray, centres: list[tuple[int, int]], wpx: float) -> np.ndarray:
-        """Equalised 37x43 vectors of same-size windows (all inside the image) at the centres."""
+        """Raw (resized, not equalised) uint8 37x43 vectors of same-size windows at the centres
+        (windows leaving the image are shifted inside)."""
         ww = max(int(round(wpx)), 4)
         wh = max(int(round(wpx * FACE_H / FACE_W)), 4)
         raw = np.empty((len(centres), FACE_H * FACE_W), np.uint8)
@@ -236,16 +303,16 @@ class FacePipeline:
             y0 = min(max(y0, 0), grey.shape[0] - wh)
             raw[i] = cv2.resize(grey[y0:y0 + wh, x0:x0 + ww], (FACE_W, FACE_H),
                                 interpolation=cv2.INTER_AREA).reshape(-1)
-        return equalize_rows(raw)
+        return raw
 
-    def _refine(self, grey: np.ndarray, hit: FaceHit, score: float) -> FaceHit:
+    def _refine(self, grey: np.ndarray, hit: FaceHit, score: float, iterations: int = 3) -> FaceHit:
         """Hill-climb the verifier score over +-1 step positions and +-7.5 % sizes (paper 6.2 search,
         on the verifier's log-odds instead of the residual). `residual` of the result carries the
         negated score so that lower is better everywhere."""
         space, ver = self.detect_space, self.verifier
         cx, cy, w = hit.cx, hit.cy, hit.width_px
         h_img, w_img = grey.shape
-        for _ in range(3):
+        for _ in range(iterations):
             step = max(1.0, w / FACE_W * 2)
             cand = [(cx + step, cy, w), (cx - step, cy, w), (cx, cy + step, w), (cx, cy - step, w),
                     (cx, cy, w * 1.075), (cx, cy, w / 1.075)]

@@ -4,6 +4,11 @@ face-space coefficients, the distance from face space (DFFS, the paper's residua
 in face space (DIFS, Moghaddam & Pentland's Mahalanobis term). The residual alone separates faces
 from skin-coloured clutter poorly (paper 6.2 verification, improved).
 
+Speed: HOG is computed on the raw (not equalised) window, so one cell grid computed over a rescaled
+image region serves every cell-aligned window in it (`hog_blocks_image` + `dense_hog_scores`); a
+HOG-only linear gate (`gate_*`) drops most windows before the eigenface statistics (which need the
+per-window histogram equalisation) are computed.
+
 Pure: arrays in, arrays out; the weights are fitted by `anchorbot train-faces` and shipped in the
 face model file.
 """
@@ -11,51 +16,86 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
-from services.vision.eigenface import FACE_H, FACE_PIXELS, FACE_W, FaceSpace
+from services.vision.eigenface import FACE_H, FACE_PIXELS, FACE_W, FaceSpace, equalize_rows
 
-CELL = 6
+CELL = 6                                               # px, at HOG resolution
 BINS = 9
-_CH, _CW = (FACE_H // CELL), (FACE_W // CELL)          # 7 x 6 cells on the 42x36 core of the window
-N_HOG = (_CH - 1) * (_CW - 1) * 4 * BINS              # 2x2-cell blocks, L2-Hys normalised
+# HOG resolution of the 37x43 window (at half resolution, 18x21 with 3-px cells, scanning cost a
+# quarter but the verifier was much weaker: 4.4 % instead of 0.1 % of non-face windows through the
+# gate, 0.53 instead of 0.75 held-out face recall)
+HOG_W, HOG_H = FACE_W, FACE_H
+HOG_PER_WINDOW = HOG_W / FACE_W                        # HOG image scale relative to the 37x43 window
+WIN_CELLS = (HOG_H // CELL, HOG_W // CELL)             # 7 x 6 cells on the top-left 42x36 core
+WIN_BLOCKS = (WIN_CELLS[0] - 1, WIN_CELLS[1] - 1)      # 6 x 5 blocks of 2x2 cells
+BLOCK_DIM = 4 * BINS
+N_HOG = WIN_BLOCKS[0] * WIN_BLOCKS[1] * BLOCK_DIM      # L2-Hys normalised blocks
+
+
+def _cells(mag: np.ndarray, ang: np.ndarray) -> np.ndarray:
+    """Cell histograms (..., hc, wc, BINS) from gradient magnitude and angle (radians) images
+    (..., h, w); soft (linear) binning of unsigned orientation."""
+    *lead, h, w = mag.shape
+    hc, wc = h // CELL, w // CELL
+    mag = mag[..., : hc * CELL, : wc * CELL]
+    a = np.mod(ang[..., : hc * CELL, : wc * CELL], np.pi) * (BINS / np.pi)
+    f0 = np.floor(a)
+    frac = a - f0
+    b0 = f0.astype(np.int32) % BINS
+    b1 = (b0 + 1) % BINS
+    n = int(np.prod(lead)) if lead else 1
+    cell = (np.arange(hc * CELL)[:, None] // CELL) * wc + np.arange(wc * CELL)[None, :] // CELL
+    base = ((np.arange(n)[:, None, None] * (hc * wc) + cell[None]) * BINS).reshape(mag.shape)
+    size = n * hc * wc * BINS
+    hist = (np.bincount((base + b0).ravel(), (mag * (1 - frac)).ravel(), size)
+            + np.bincount((base + b1).ravel(), (mag * frac).ravel(), size))
+    return hist.reshape(*lead, hc, wc, BINS).astype(np.float32)
+
+
+def _blocks(cells: np.ndarray) -> np.ndarray:
+    """2x2-cell blocks with L2-Hys normalisation (Dalal & Triggs): (..., hc-1, wc-1, 36)."""
+    b = np.concatenate([cells[..., :-1, :-1, :], cells[..., 1:, :-1, :], cells[..., :-1, 1:, :],
+                        cells[..., 1:, 1:, :]], -1)
+    b = b / np.sqrt((b * b).sum(-1, keepdims=True) + 1e-3)
+    b = np.minimum(b, 0.2)
+    return b / np.sqrt((b * b).sum(-1, keepdims=True) + 1e-3)
+
+
+def hog_blocks_image(img: np.ndarray) -> np.ndarray:
+    """Normalised HOG blocks (hc-1, wc-1, 36) of a whole grey image: gradients [-1, 0, 1] with the
+    image's own neighbours (a window cut from the image sees its zero-padded version instead, so
+    dense and per-window features differ only along window borders)."""
+    x = np.asarray(img, np.float32)
+    gx = cv2.Sobel(x, cv2.CV_32F, 1, 0, ksize=1)
+    gy = cv2.Sobel(x, cv2.CV_32F, 0, 1, ksize=1)
+    mag, ang = cv2.cartToPolar(gx, gy)
+    return _blocks(_cells(mag, ang))
 
 
 def hog_features(vectors: np.ndarray) -> np.ndarray:
-    """HOG of preprocessed windows (n, 1591) -> (n, N_HOG): unsigned orientations in 9 bins, 6x6-px
-    cells, 2x2-cell blocks with L2-Hys normalisation (Dalal & Triggs), on the window's 42x36 core."""
-    x = np.asarray(vectors, np.float32).reshape(-1, FACE_H, FACE_W)
+    """HOG of 37x43 windows (n, 1591) -> (n, N_HOG): each window at HOG resolution (HOG_W x HOG_H),
+    unsigned orientations in 9 bins, CELL-px cells, 2x2-cell blocks, L2-Hys; gradients zero on the
+    border."""
+    v = np.asarray(vectors, np.float32).reshape(-1, FACE_H, FACE_W)
+    if (HOG_W, HOG_H) == (FACE_W, FACE_H):
+        x = v
+    else:
+        x = np.stack([cv2.resize(w, (HOG_W, HOG_H), interpolation=cv2.INTER_AREA) for w in v]) if len(v) \
+            else np.zeros((0, HOG_H, HOG_W), np.float32)
     gx = np.zeros_like(x)
     gy = np.zeros_like(x)
     gx[:, :, 1:-1] = x[:, :, 2:] - x[:, :, :-2]
     gy[:, 1:-1, :] = x[:, 2:, :] - x[:, :-2, :]
-    mag = np.sqrt(gx * gx + gy * gy)
-    ang = np.mod(np.arctan2(gy, gx), np.pi) * (BINS / np.pi)       # [0, BINS)
-    b0 = np.floor(ang).astype(np.int32) % BINS
-    frac = ang - np.floor(ang)
-    b1 = (b0 + 1) % BINS
-    n = len(x)
-    hh, ww = _CH * CELL, _CW * CELL
-    oy, ox = (FACE_H - hh) // 2, (FACE_W - ww) // 2
-    sl = (slice(None), slice(oy, oy + hh), slice(ox, ox + ww))
-    mag, b0, b1, frac = mag[sl], b0[sl], b1[sl], frac[sl]
-    ncell = _CH * _CW
-    cell = ((np.arange(hh)[:, None] // CELL) * _CW + np.arange(ww)[None, :] // CELL)
-    base = (np.arange(n)[:, None, None] * ncell + cell[None]) * BINS
-    size = n * ncell * BINS
-    hist = (np.bincount((base + b0).ravel(), (mag * (1 - frac)).ravel(), size)
-            + np.bincount((base + b1).ravel(), (mag * frac).ravel(), size))
-    cells = hist.reshape(n, _CH, _CW, BINS).astype(np.float32)
-    blocks = np.concatenate([cells[:, :-1, :-1], cells[:, 1:, :-1], cells[:, :-1, 1:], cells[:, 1:, 1:]],
-                            -1).reshape(n, -1, 4 * BINS)
-    blocks = blocks / np.sqrt((blocks ** 2).sum(-1, keepdims=True) + 1e-3)
-    blocks = np.minimum(blocks, 0.2)
-    blocks = blocks / np.sqrt((blocks ** 2).sum(-1, keepdims=True) + 1e-3)
-    return blocks.reshape(n, -1)
+    mag, ang = cv2.cartToPolar(gx.reshape(-1, HOG_W), gy.reshape(-1, HOG_W))
+    cells = _cells(mag.reshape(x.shape), ang.reshape(x.shape))
+    return _blocks(cells).reshape(len(x), -1)
 
 
 def space_features(space: FaceSpace, vectors: np.ndarray) -> np.ndarray:
-    """(n, k + 2): whitened coefficients, DFFS (RMS residual per pixel) and log DIFS."""
+    """(n, k + 2): whitened coefficients, DFFS (RMS residual per pixel) and log DIFS of equalised
+    windows."""
     d = np.asarray(vectors, np.float32) - space.mean
     c = d @ space.basis.T
     r2 = np.maximum((d * d).sum(-1) - (c * c).sum(-1), 0.0)
@@ -65,28 +105,73 @@ def space_features(space: FaceSpace, vectors: np.ndarray) -> np.ndarray:
     return np.column_stack([w, dffs, difs]).astype(np.float32)
 
 
-def window_features(space: FaceSpace, vectors: np.ndarray) -> np.ndarray:
-    """Verifier input for preprocessed windows (n, 1591): HOG then face-space statistics."""
-    v = np.atleast_2d(np.asarray(vectors, np.float32))
-    return np.hstack([hog_features(v), space_features(space, v)])
+def window_features(space: FaceSpace, raw: np.ndarray) -> np.ndarray:
+    """Verifier input for raw (resized, not equalised) uint8 windows (n, 1591): HOG of the raw
+    window, then the face-space statistics of its histogram-equalised version."""
+    r = np.atleast_2d(np.asarray(raw)).astype(np.uint8)
+    return np.hstack([hog_features(r), space_features(space, equalize_rows(r))])
 
 
 @dataclass(frozen=True)
 class FaceVerifier:
     """Logistic face/non-face classifier on standardised `window_features`; `threshold` on the
-    log-odds (0 = posterior 0.5) chosen at training time."""
+    log-odds (0 = posterior 0.5) chosen at training time. Optional gate: a HOG-only logistic
+    (`gate_weights` over the standardised HOG part, `gate_bias`) whose log-odds below
+    `gate_threshold` reject a window before its face-space statistics are computed."""
 
     weights: np.ndarray      # (f,)
     bias: float
     feature_mean: np.ndarray  # (f,)
     feature_scale: np.ndarray  # (f,)
     threshold: float = 0.0
+    gate_weights: np.ndarray | None = None   # (N_HOG,)
+    gate_bias: float = 0.0
+    gate_threshold: float = -np.inf
 
     def decision(self, features: np.ndarray) -> np.ndarray:
         """Log-odds of face for feature rows (n, f)."""
         z = (np.asarray(features, np.float32) - self.feature_mean) / self.feature_scale
         return z @ self.weights + self.bias
 
-    def score(self, space: FaceSpace, vectors: np.ndarray) -> np.ndarray:
-        """Log-odds of face for preprocessed windows (n, 1591)."""
-        return self.decision(window_features(space, vectors))
+    def score(self, space: FaceSpace, raw: np.ndarray) -> np.ndarray:
+        """Log-odds of face for raw uint8 windows (n, 1591)."""
+        return self.decision(window_features(space, raw))
+
+    def gate_linear(self) -> tuple[np.ndarray, float]:
+        """The gate folded onto raw HOG features: (w (N_HOG,), b) with log-odds = hog @ w + b."""
+        if self.gate_weights is None:
+            raise ValueError("this verifier has no HOG gate")
+        s, m = self.feature_scale[:N_HOG], self.feature_mean[:N_HOG]
+        w = (self.gate_weights / s).astype(np.float32)
+        return w, float(self.gate_bias - (m * w).sum())
+
+    def gate(self, hog: np.ndarray) -> np.ndarray:
+        """Gate log-odds of HOG feature rows (n, N_HOG)."""
+        w, b = self.gate_linear()
+        return np.asarray(hog, np.float32) @ w + b
+
+
+def dense_hog_scores(blocks: np.ndarray, w: np.ndarray, b: float) -> np.ndarray:
+    """Linear HOG score of every cell-aligned window over a block grid (hb, wb, 36): (hb-5, wb-4)
+    array, entry (Y, X) the window whose top-left cell is (Y, X); w is (N_HOG,) as `gate_linear`."""
+    hb, wb, _ = blocks.shape
+    ny, nx = hb - WIN_BLOCKS[0] + 1, wb - WIN_BLOCKS[1] + 1
+    if ny <= 0 or nx <= 0:
+        return np.zeros((max(ny, 0), max(nx, 0)), np.float32)
+    wm = w.reshape(WIN_BLOCKS[0] * WIN_BLOCKS[1], BLOCK_DIM).T          # (36, 30), k = by * 5 + bx
+    p = (blocks.reshape(-1, BLOCK_DIM) @ wm).reshape(hb, wb, WIN_BLOCKS[0], WIN_BLOCKS[1])
+    # sum over bx first (5 shifted adds), then over by (6): 11 array operations instead of 30
+    q = p[:, 0:nx, :, 0].copy()
+    for bx in range(1, WIN_BLOCKS[1]):
+        q += p[:, bx:bx + nx, :, bx]
+    out = np.full((ny, nx), b, np.float32)
+    for by in range(WIN_BLOCKS[0]):
+        out += q[by:by + ny, :, by]
+    return out
+
+
+def window_hog_from_blocks(blocks: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+    """HOG feature rows (n, N_HOG) of the windows with top-left cells (ys, xs) in a block grid."""
+    oy, ox = np.meshgrid(np.arange(WIN_BLOCKS[0]), np.arange(WIN_BLOCKS[1]), indexing="ij")
+    g = blocks[ys[:, None, None] + oy[None], xs[:, None, None] + ox[None]]    # (n, 6, 5, 36)
+    return g.reshape(len(ys), -1)

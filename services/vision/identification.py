@@ -1,9 +1,12 @@
 """Face identification: one diagonal Gaussian mixture per person in face space (paper 6.2).
 
 Fitting uses scikit-learn's GaussianMixture; scoring is plain numpy over all people's components
-stacked, so identifying a face costs one (C x d) product. Rejection: a broad "unknown" hypothesis
-(the distribution of all faces in face space) competes with the enrolled people, and a face whose best
-posterior is below `reject_below` is "unknown". File I/O lives in `identity_store.py`.
+stacked, so identifying a face costs one (C x d) product. Rejection: an "unknown" hypothesis competes
+with the enrolled people, and a face whose best posterior is below `reject_below` is "unknown". The
+unknown hypothesis is a universal background model when one is given (a mixture fitted to the face
+samples of many people, e.g. the shipped model's training people, plus a log-likelihood offset
+calibrated on people held out of it: a likelihood-ratio test, as in speaker verification), else a
+broad Gaussian (the distribution of all faces in face space). File I/O lives in `identity_store.py`.
 """
 from __future__ import annotations
 
@@ -48,6 +51,7 @@ class IdentifierConfig:
     unknown_prior: float = 0.2       # prior weight of the "unknown" hypothesis (rest shared by people)
     unknown_scale: float = 1.0       # the unknown hypothesis' spread relative to all faces
     reject_below: float = 0.5        # best posterior below this -> "unknown"
+    background_offset: float = 0.0   # added to the background model's tempered log-likelihood
 
 
 def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
@@ -64,6 +68,7 @@ class FaceIdentifier:
     config: IdentifierConfig = field(default_factory=IdentifierConfig)
     samples: dict[str, np.ndarray] = field(default_factory=dict)   # name -> (n, d) coefficients
     models: dict[str, PersonModel] = field(default_factory=dict)
+    background: PersonModel | None = None         # universal background model (the unknown class)
 
     def __post_init__(self) -> None:
         self._stack = None
@@ -158,8 +163,11 @@ class FaceIdentifier:
         """Per-sample, per-person mixture log-likelihoods (n, P) and the unknown one as last column."""
         x = self.features(coeffs)
         names, mu, ivar, const, owner = self._stacked()
-        gvar = self._global_var() * self.config.unknown_scale ** 2
-        ll_unknown = -0.5 * ((x * x) / gvar).sum(1) - 0.5 * np.log(2 * np.pi * gvar).sum()
+        if self.background is not None:
+            ll_unknown = mixture_log_likelihood(self.background, x)
+        else:
+            gvar = self._global_var() * self.config.unknown_scale ** 2
+            ll_unknown = -0.5 * ((x * x) / gvar).sum(1) - 0.5 * np.log(2 * np.pi * gvar).sum()
         if not names:
             return names, ll_unknown[:, None]
         # (n, C): -0.5 sum (x-mu)^2 ivar = -0.5 (x^2 ivar - 2 x mu ivar + mu^2 ivar)
@@ -179,6 +187,8 @@ class FaceIdentifier:
         prior = np.full(p + 1, (1.0 - cfg.unknown_prior) / max(p, 1))
         prior[-1] = cfg.unknown_prior if p else 1.0
         a = ll / t + np.log(np.maximum(prior, 1e-300))
+        if self.background is not None:
+            a[:, -1] += cfg.background_offset
         a = a - _logsumexp(a, axis=1)[:, None]
         return names + [UNKNOWN], np.exp(a)
 
@@ -195,3 +205,35 @@ class FaceIdentifier:
 
     def identify(self, coeffs: np.ndarray) -> Identity:
         return self.identify_many(np.atleast_2d(coeffs))[0]
+
+    def log_likelihood_ratio(self, coeffs: np.ndarray) -> np.ndarray:
+        """Best enrolled person's tempered log-likelihood minus the unknown hypothesis' (n,); the
+        calibration statistic for `background_offset`."""
+        names, ll = self.log_likelihoods(coeffs)
+        t = self.config.temperature if self.config.temperature > 0 else np.sqrt(self.n_dims)
+        return (ll[:, :-1].max(1) - ll[:, -1]) / t if names else np.full(len(ll), -np.inf)
+
+
+def mixture_log_likelihood(model: PersonModel, x: np.ndarray) -> np.ndarray:
+    """Log-likelihood (n,) of rows x (n, d) under a diagonal Gaussian mixture."""
+    d = min(x.shape[1], model.means.shape[1])
+    x = x[:, :d]
+    mu, var = model.means[:, :d], model.variances[:, :d]
+    ivar = 1.0 / var
+    q = (x * x) @ ivar.T - 2.0 * x @ (mu * ivar).T + (mu * mu * ivar).sum(1)
+    lc = np.log(model.weights) - 0.5 * np.log(2 * np.pi * var).sum(1) - 0.5 * q
+    return _logsumexp(lc, axis=1)
+
+
+def fit_background(coeffs: np.ndarray, n_dims: int, n_components: int, var_floor: np.ndarray,
+                   rng: np.random.Generator) -> PersonModel:
+    """Universal background model: a diagonal mixture over the face-space samples of many people
+    (fitting only; the shell stores it in the model file)."""
+    from sklearn.mixture import GaussianMixture
+
+    x = np.asarray(coeffs, np.float64)[:, :n_dims]
+    s = np.sqrt(var_floor[:n_dims])
+    gm = GaussianMixture(n_components=n_components, covariance_type="diag", reg_covar=1e-3,
+                         random_state=int(rng.integers(2**31 - 1)), max_iter=300).fit(x / s)
+    var = np.maximum(gm.covariances_ * s * s, var_floor[:n_dims])
+    return PersonModel("background", gm.weights_.copy(), gm.means_ * s, var)

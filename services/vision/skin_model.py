@@ -186,10 +186,14 @@ class SkinSegmenter:
                        axes: tuple[float, float]) -> SkinGaussian | None:
         """Mean and covariance of the pixels in the ellipse (centre, half-axes) inside the skin locus."""
         h, w = bgr.shape[:2]
-        m = np.zeros((h, w), np.uint8)
-        cv2.ellipse(m, (int(round(centre[0])), int(round(centre[1]))),
-                    (max(1, int(round(axes[0]))), max(1, int(round(axes[1])))), 0, 0, 360, 1, -1)
-        px = bgr[m > 0]
+        cx, cy = int(round(centre[0])), int(round(centre[1]))
+        ax, ay = max(1, int(round(axes[0]))), max(1, int(round(axes[1])))
+        x0, y0, x1, y1 = max(0, cx - ax), max(0, cy - ay), min(w, cx + ax + 1), min(h, cy + ay + 1)
+        if x1 <= x0 or y1 <= y0:
+            return None
+        m = np.zeros((y1 - y0, x1 - x0), np.uint8)       # the ellipse's bounding box only
+        cv2.ellipse(m, (cx - x0, cy - y0), (ax, ay), 0, 0, 360, 1, -1)
+        px = bgr[y0:y1, x0:x1][m > 0]
         if len(px) == 0:
             return None
         rg = chromaticity(px)

@@ -73,6 +73,10 @@ def main(argv: list[str]) -> int:
     p.add_argument("--preset", default="auto", choices=("auto", "paper", "scan", "verified"),
                    help="pipeline preset (auto: both paper and verified)")
     args = p.parse_args(argv)
+    # one BLAS thread: the products here are small, and on a shared (loaded) machine OpenBLAS's
+    # thread pool made them up to 100x slower
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(1)
     people = load_people(args.faces)
     crops = [people[n][0] for n in list(people)[:3]]
     presets = ["paper", "verified"] if args.preset == "auto" else [args.preset]

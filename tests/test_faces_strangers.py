@@ -1,0 +1,79 @@
+"""Stranger rejection at run-time enrolment on real data (ORL): a universal background model is the
+"unknown" class. Honest protocol: the identification space and the background model come from
+s4..s29 only; s1..s3 are enrolled at run time from 5 images each (jittered as the vision service
+does); their other 5 images must be recognised and the never-seen s30..s40 (110 images) rejected.
+The offset of the unknown class is the shipped model's, calibrated by train-faces on held-out folds."""
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from threadpoolctl import threadpool_limits
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_blas_thread():
+    """Small products: a BLAS thread pool on a shared, loaded machine only slows them (up to 100x)."""
+    with threadpool_limits(1):
+        yield
+
+ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" / "orl"
+
+
+@pytest.fixture(scope="module")
+def people():
+    if not ORL.is_dir():
+        pytest.skip("../shared/data/faces/orl absent")
+    from tools.face_images import load_people
+    return load_people(ORL)
+
+
+def _identify(ident, space, imgs):
+    from services.vision.eigenface import STANDARDIZE, preprocess
+    return [r.name for r in ident.identify_many(space.project(np.stack([preprocess(im, STANDARDIZE)
+                                                                         for im in imgs])))]
+
+
+def test_strangers_rejected_with_background_model_from_other_people(people):
+    from services.vision.face_model_file import load_face_model
+    from services.vision.identification import UNKNOWN, FaceIdentifier
+    from tools.train_faces import enrol_from_images, fit_identity_with_background
+
+    offset = load_face_model()["identify"].meta["background_offset"]
+    rng = np.random.default_rng(0)
+    space, ubm = fit_identity_with_background(people, [f"s{i}" for i in range(4, 30)], 60, rng, ubm_components=16)
+    ident = FaceIdentifier(space.eigenvalues, background=ubm)
+    ident.config = replace(ident.config, background_offset=offset)
+    for n in ("s1", "s2", "s3"):
+        enrol_from_images(ident, space, n, people[n][:5], rng)
+    genuine = [(n, got) for n in ("s1", "s2", "s3") for got in _identify(ident, space, people[n][5:])]
+    strangers = _identify(ident, space, [im for i in range(30, 41) for im in people[f"s{i}"]])
+    correct = np.mean([n == got for n, got in genuine])
+    rejected = np.mean([got == UNKNOWN for got in strangers])
+    # measured: 14/15 enrolled images correct, 108/110 strangers rejected (offset -1.75)
+    assert correct >= 0.85, genuine
+    assert rejected >= 0.95, strangers
+    # the broad-Gaussian unknown class (no background model) is worse on the balance of the two
+    broad = FaceIdentifier(space.eigenvalues, samples=ident.samples, models=ident.models)
+    b_correct = np.mean([n == got for n, got in
+                         [(n, g) for n in ("s1", "s2", "s3") for g in _identify(broad, space, people[n][5:])]])
+    b_rejected = np.mean([got == UNKNOWN for got in _identify(broad, space, [im for i in range(30, 41)
+                                                                              for im in people[f"s{i}"]])])
+    assert (correct + rejected) / 2 > (b_correct + b_rejected) / 2 + 0.05, (b_correct, b_rejected)
+
+
+def test_shipped_model_carries_a_background_model_that_the_pipeline_attaches():
+    from services.vision.face_model_file import load_face_model, load_skin_prior
+    from services.vision.face_pipeline import FacePipeline
+    from services.vision.identification import FaceIdentifier
+    from services.vision.skin_model import SkinSegmenter
+    spaces = load_face_model()
+    bg = spaces["identify"].meta["background"]
+    assert bg.means.shape[0] >= 4 and np.isfinite(spaces["identify"].meta["background_offset"])
+    ident = FaceIdentifier(spaces["identify"].eigenvalues)
+    locus, glob = load_skin_prior()
+    FacePipeline(spaces["detect"], SkinSegmenter(locus, glob), identify_space=spaces["identify"], identifier=ident)
+    assert ident.background is bg
+    assert ident.config.background_offset == spaces["identify"].meta["background_offset"]
