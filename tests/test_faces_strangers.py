@@ -52,7 +52,7 @@ def test_strangers_rejected_with_background_model_from_other_people(people):
     strangers = _identify(ident, space, [im for i in range(30, 41) for im in people[f"s{i}"]])
     correct = np.mean([n == got for n, got in genuine])
     rejected = np.mean([got == UNKNOWN for got in strangers])
-    # measured: 14/15 enrolled images correct, 108/110 strangers rejected (offset -1.75)
+    # measured: 14/15 enrolled images correct, 108/110 strangers rejected (shipped offset -2.0)
     assert correct >= 0.85, genuine
     assert rejected >= 0.95, strangers
     # the broad-Gaussian unknown class (no background model) is worse on the balance of the two
