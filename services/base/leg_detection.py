@@ -1,14 +1,16 @@
 """Leg percepts from one planar laser scan (paper 6.1): segmentation, classification, grouping.
 
-Pure: no file, clock or bus. Everything is vectorised over the segments of a scan (one cumulative
-sum gives every per-segment statistic), so a 361-beam scan costs a few dozen numpy calls.
+Pure: no file, clock or bus. The per-beam work (segmentation, the features of every segment, the
+rule, the tree scores) is one numba-compiled loop in leg_segments; pairing and percepts stay Python.
 
 Definitions (all lengths in metres, angles in radians, REP 103 laser frame):
 
 * no return: a range that is NaN, inf, <= 0, < range_min or > range_max. Such beams are skipped
   and always end the segment they interrupt.
 * segment: a maximal run of consecutive valid beams whose consecutive ranges differ by at most
-  ``jump_m`` (paper: 75 mm).
+  ``jump_m`` (paper: 75 mm); with ``euclid_m`` > 0 also consecutive points at most that far apart
+  (learned preset: 0.13 m, as the labels were clustered), bridging up to ``max_gap_beams`` no-return
+  beams (paper: 0, every no-return beam ends a segment).
 * n: number of beams; mean, std: mean and (population) standard deviation of the ranges.
 * width: end-to-end extent perpendicular to the beam, |(p_last - p_first) x u| with u the unit
   vector towards the segment's centroid.
