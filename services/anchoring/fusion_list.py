@@ -3,11 +3,11 @@ place with the fusion recomputed for every later entry, bounded by a time horizo
 from __future__ import annotations
 
 import bisect
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from services.anchoring.fusion_model import fuse_gaussian, fuse_names, fuse_scalar
+from services.anchoring.fusion_model import Flat2, fuse_gaussian, fuse_gaussian_2d, fuse_names, fuse_scalar
 from services.anchoring.motion_model import NS_PER_S, MotionModel, RandomWalkModel
 
 LEGS = "legs"
@@ -33,16 +33,60 @@ class Signature:
         return (self.stamp_ns, self.source, self.key)
 
 
-@dataclass(frozen=True)
 class PersonState:
-    """The composite signature at one time: position Gaussian (model state), height, name."""
+    """The composite signature at one time: position Gaussian (model state), height, name.
 
-    stamp_ns: int
-    mean: np.ndarray = field(compare=False)
-    cov: np.ndarray = field(compare=False)
-    height_m: float | None = None
-    height_var_m2: float | None = None
-    names: dict[str, float] | None = field(default=None, compare=False)
+    A 2-D random-walk state is held as plain floats (`flat`: x, y, cov xx, xy, yx, yy), the arrays
+    `mean` and `cov` are built from it on first use: the supervisor's per-step maths runs on the
+    floats (numpy calls on 2-vectors cost more than the arithmetic). Equality as before: stamp and
+    height only; `same_as` compares every attribute."""
+
+    __slots__ = ("stamp_ns", "_mean", "_cov", "height_m", "height_var_m2", "names", "flat")
+
+    def __init__(self, stamp_ns: int, mean: np.ndarray | None = None, cov: np.ndarray | None = None,
+                 height_m: float | None = None, height_var_m2: float | None = None,
+                 names: dict[str, float] | None = None, flat: Flat2 | None = None) -> None:
+        if flat is None and (mean is None or cov is None):
+            raise ValueError("PersonState needs mean and cov, or flat")
+        self.stamp_ns = stamp_ns
+        self._mean = mean
+        self._cov = cov
+        self.height_m = height_m
+        self.height_var_m2 = height_var_m2
+        self.names = names
+        self.flat = flat
+
+    @property
+    def mean(self) -> np.ndarray:
+        if self._mean is None:
+            self._mean = np.array(self.flat[:2])
+        return self._mean
+
+    @property
+    def cov(self) -> np.ndarray:
+        if self._cov is None:
+            f = self.flat
+            self._cov = np.array(((f[2], f[3]), (f[4], f[5])))
+        return self._cov
+
+    def position_flat(self) -> Flat2:
+        """(x, y, cov xx, xy, yx, yy) of the position part, as floats."""
+        if self.flat is not None:
+            return self.flat
+        (x, y), ((a, b), (c, d)) = self.mean[:2].tolist(), self.cov[:2, :2].tolist()
+        return (x, y, a, b, c, d)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, PersonState):
+            return NotImplemented
+        return (self.stamp_ns, self.height_m, self.height_var_m2) == (other.stamp_ns, other.height_m,
+                                                                      other.height_var_m2)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return (f"PersonState(stamp_ns={self.stamp_ns!r}, mean={self.mean!r}, cov={self.cov!r}, "
+                f"height_m={self.height_m!r}, height_var_m2={self.height_var_m2!r}, names={self.names!r})")
 
     def position(self) -> tuple[np.ndarray, np.ndarray]:
         return self.mean[:2], self.cov[:2, :2]
@@ -54,20 +98,43 @@ class PersonState:
                 and self.height_var_m2 == other.height_var_m2 and self.names == other.names)
 
 
+def _flat_model(model: MotionModel) -> bool:
+    """The paper's 2-D random walk runs on plain floats; other models on numpy arrays."""
+    return type(model) is RandomWalkModel and model.dim == 2
+
+
 def fuse_signature(state: PersonState | None, sig: Signature, model: MotionModel,
                    name_floor: float) -> PersonState:
     """One step of the fusion model: predict the previous state to the signature's time with the
     motion model, then multiply the Gaussians (paper, section 6.4); initialise what is missing."""
-    z = np.asarray(sig.position_m, dtype=float)
-    r = np.asarray(sig.position_cov_m2, dtype=float)
-    if state is None:
-        mean, cov = model.initial(z, r)
-        height, height_var, names = None, None, None
+    if _flat_model(model):
+        (zx, zy), ((r00, r01), (r10, r11)) = sig.position_m, sig.position_cov_m2
+        z = (float(zx), float(zy), float(r00), float(r01), float(r10), float(r11))
+        if state is None:
+            flat: Flat2 | None = z
+            height, height_var, names = None, None, None
+        else:
+            q = model.q_m2_per_s * abs((sig.stamp_ns - state.stamp_ns) / NS_PER_S)
+            mx, my, p00, p01, p10, p11 = state.position_flat()
+            flat = fuse_gaussian_2d((mx, my, p00 + q, p01, p10, p11 + q), z)
+            if flat is None:  # singular: the matrix form reports it
+                m_, c_ = fuse_gaussian(np.array((mx, my)), np.array(((p00 + q, p01), (p10, p11 + q))),
+                                       np.array(z[:2]), np.array(((r00, r01), (r10, r11)), dtype=float))
+                flat = (*m_.tolist(), *c_.ravel().tolist())
+            height, height_var, names = state.height_m, state.height_var_m2, state.names
+        mean = cov = None
     else:
-        dt_s = (sig.stamp_ns - state.stamp_ns) / NS_PER_S
-        mean, cov = model.predict(state.mean, state.cov, dt_s)
-        mean, cov = fuse_gaussian(mean, cov, z, r, model.observation_matrix())
-        height, height_var, names = state.height_m, state.height_var_m2, state.names
+        flat = None
+        z_a = np.asarray(sig.position_m, dtype=float)
+        r_a = np.asarray(sig.position_cov_m2, dtype=float)
+        if state is None:
+            mean, cov = model.initial(z_a, r_a)
+            height, height_var, names = None, None, None
+        else:
+            dt_s = (sig.stamp_ns - state.stamp_ns) / NS_PER_S
+            mean, cov = model.predict(state.mean, state.cov, dt_s)
+            mean, cov = fuse_gaussian(mean, cov, z_a, r_a, model.observation_matrix())
+            height, height_var, names = state.height_m, state.height_var_m2, state.names
     if sig.height_m is not None and sig.height_var_m2 is not None:
         if height is None or height_var is None:
             height, height_var = float(sig.height_m), float(sig.height_var_m2)
@@ -75,7 +142,7 @@ def fuse_signature(state: PersonState | None, sig: Signature, model: MotionModel
             height, height_var = fuse_scalar(height, height_var, sig.height_m, sig.height_var_m2)
     if sig.names is not None:
         names = fuse_names(names, dict(sig.names), name_floor)
-    return PersonState(sig.stamp_ns, mean, cov, height, height_var, names)
+    return PersonState(sig.stamp_ns, mean, cov, height, height_var, names, flat)
 
 
 class FusionList:
@@ -98,6 +165,9 @@ class FusionList:
         self.rejected_count = 0
         self.duplicate_count = 0
         self.recomputed_count = 0
+        self._flat = _flat_model(self.model)
+        self._version = 0  # bumped by every change, for the state_at cache
+        self._cached: tuple[int, int, PersonState | None] | None = None
 
     def __len__(self) -> int:
         return len(self._entries)
@@ -125,6 +195,7 @@ class FusionList:
         self._states.insert(i, self._states[i - 1] if i > 0 else self._base)  # placeholder
         self._recompute_from(i)
         self._prune()
+        self._version += 1
         return True
 
     def _recompute_from(self, i: int) -> None:
@@ -151,14 +222,26 @@ class FusionList:
 
     def state_at(self, stamp_ns: int) -> PersonState | None:
         """The state predicted to `stamp_ns` from the last signature at or before it (or from the
-        earliest one if `stamp_ns` precedes them all); None if nothing was fused yet."""
+        earliest one if `stamp_ns` precedes them all); None if nothing was fused yet. The last
+        answer is kept until the list changes (the supervisor asks again for the same time)."""
+        cached = self._cached
+        if cached is not None and cached[0] == stamp_ns and cached[1] == self._version:
+            return cached[2]
         i = bisect.bisect_right(self._keys, (stamp_ns, "\U0010ffff", 2**63)) - 1
         base = self._states[i] if i >= 0 else (self._base if self._base is not None else
                                                 (self._states[0] if self._states else None))
         if base is None:
             return None
-        mean, cov = self.model.predict(base.mean, base.cov, (stamp_ns - base.stamp_ns) / NS_PER_S)
-        return PersonState(stamp_ns, mean, cov, base.height_m, base.height_var_m2, base.names)
+        if self._flat:
+            q = self.model.q_m2_per_s * abs((stamp_ns - base.stamp_ns) / NS_PER_S)
+            mx, my, p00, p01, p10, p11 = base.position_flat()
+            out = PersonState(stamp_ns, None, None, base.height_m, base.height_var_m2, base.names,
+                              (mx, my, p00 + q, p01, p10, p11 + q))
+        else:
+            mean, cov = self.model.predict(base.mean, base.cov, (stamp_ns - base.stamp_ns) / NS_PER_S)
+            out = PersonState(stamp_ns, mean, cov, base.height_m, base.height_var_m2, base.names)
+        self._cached = (stamp_ns, self._version, out)
+        return out
 
     def last_stamp_ns(self, source: str | None = None) -> int | None:
         for sig in reversed(self._entries):

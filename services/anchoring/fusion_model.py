@@ -38,6 +38,33 @@ def fuse_gaussian(mean: np.ndarray, cov: np.ndarray, z: np.ndarray, r: np.ndarra
     return new_mean, new_cov
 
 
+Flat2 = tuple[float, float, float, float, float, float]  # (x, y, cov_xx, cov_xy, cov_yx, cov_yy)
+
+
+def fuse_gaussian_2d(p: Flat2, z: Flat2) -> Flat2 | None:
+    """fuse_gaussian for a 2-D state and H = I in closed form on plain floats (the paper's product of
+    Gaussians, section 6.4): S = P + R, K = P S^-1 with the 2x2 inverse [[d, -b], [-c, a]] / det,
+    mean + K (z - mean), P - K P, symmetrised. None if S is singular (the caller falls back to
+    fuse_gaussian, which reports it). Equal to fuse_gaussian up to rounding in the last bits."""
+    mx, my, p00, p01, p10, p11 = p
+    zx, zy, r00, r01, r10, r11 = z
+    s00, s01, s10, s11 = p00 + r00, p01 + r01, p10 + r10, p11 + r11
+    det = s00 * s11 - s01 * s10
+    if not det > 0.0 or det == float("inf"):
+        return None
+    k00 = (p00 * s11 - p01 * s10) / det
+    k01 = (p01 * s00 - p00 * s01) / det
+    k10 = (p10 * s11 - p11 * s10) / det
+    k11 = (p11 * s00 - p10 * s01) / det
+    dx, dy = zx - mx, zy - my
+    n00 = p00 - (k00 * p00 + k01 * p10)
+    n01 = p01 - (k00 * p01 + k01 * p11)
+    n10 = p10 - (k10 * p00 + k11 * p10)
+    n11 = p11 - (k10 * p01 + k11 * p11)
+    off = 0.5 * (n01 + n10)
+    return (mx + (k00 * dx + k01 * dy), my + (k10 * dx + k11 * dy), n00, off, off, n11)
+
+
 def fuse_names(prior: Mapping[str, float] | None, observed: Mapping[str, float],
                floor: float = 0.05) -> dict[str, float]:
     """Fuse a face identification (distribution over enrolled people plus "unknown") into the
