@@ -53,6 +53,7 @@ class ComponentAnchor:
         self.last_mean: np.ndarray | None = None
         self.last_cov: np.ndarray | None = None
         self.last_stamp_ns: int | None = None
+        self.last_flat: tuple[float, float, float, float, float, float] | None = None
 
     @property
     def grounded(self) -> bool:
@@ -80,11 +81,31 @@ class ComponentAnchor:
             return None
         return self.predict(person, composition)
 
-    def update(self, stamp_ns: int, percept: object, mean: np.ndarray, cov: np.ndarray) -> Anchor:
+    def prediction_flat(self, stamp_ns: int, person: PersonState | None, offset_var_m2: float,
+                        q_m2_per_s: float) -> tuple[Functionality, tuple[float, ...]] | None:
+        """`prediction` on plain floats: (functionality, (x, y, cov xx, xy, yx, yy)); the same
+        arithmetic as one_step_predict and predict with the composition model's isotropic offset
+        variance `offset_var_m2` (the supervisor's per-person step, without 2x2 numpy calls)."""
+        if self.functionality == Functionality.TRACK and self.last_flat is not None:
+            q = q_m2_per_s * (abs(stamp_ns - self.last_stamp_ns) / NS_PER_S)
+            x, y, a, b, c, d = self.last_flat
+            return Functionality.TRACK, (x, y, a + q, b + 0.0, c + 0.0, d + q)
+        if person is None:
+            return None
+        x, y, a, b, c, d = person.position_flat()
+        o = offset_var_m2
+        return (self.functionality if self.functionality != Functionality.TRACK else Functionality.REACQUIRE,
+                (x, y, a + o, b + 0.0, c + 0.0, d + o))
+
+    def update(self, stamp_ns: int, percept: object, mean: np.ndarray, cov: np.ndarray,
+               flat: tuple[float, float, float, float, float, float] | None = None) -> Anchor:
         """Update (paper, 3): the anchor becomes grounded with the selected percept; find and
-        reacquire switch to track."""
-        self.last_mean, self.last_cov, self.last_stamp_ns = mean, cov, stamp_ns
-        self.anchor = Anchor(self.symbol, stamp_ns, percept, (tuple(mean), tuple(map(tuple, cov))))
+        reacquire switch to track. `flat`: mean and cov as floats, if the caller has them."""
+        if flat is None:
+            (x, y), ((a, b), (c, d)) = np.asarray(mean, dtype=float).tolist(), np.asarray(cov, dtype=float).tolist()
+            flat = (x, y, a, b, c, d)
+        self.last_mean, self.last_cov, self.last_stamp_ns, self.last_flat = mean, cov, stamp_ns, flat
+        self.anchor = Anchor(self.symbol, stamp_ns, percept, ((flat[0], flat[1]), ((flat[2], flat[3]), (flat[4], flat[5]))))
         self.functionality = Functionality.TRACK
         return self.anchor
 
@@ -101,6 +122,17 @@ def find_matches(percepts: Sequence[LegPercept] | Sequence[FacePercept], compone
     """match of each percept against the component's find description (without part-of-S)."""
     description = LEGS_FIND_DESCRIPTION if component == LEGS else FACE_FIND_DESCRIPTION
     return np.array([match(description, p.attributes(), g) for p in percepts], dtype=bool)
+
+
+def find_matches_fast(component: str, bearing_rad: Sequence[float], range_m: Sequence[float],
+                      is_pair: Sequence[bool] | None, params: AnchoringParameters) -> list[bool]:
+    """find_matches under grounding_relation(params) without building attribute dicts: in-front,
+    near and (legs) is-pair tested directly on the percepts' bearings, ranges and pair flags."""
+    half, far = params.find_half_angle_rad, params.find_max_range_m
+    if component == LEGS:
+        assert is_pair is not None
+        return [bool(p) and abs(b) <= half and r < far for b, r, p in zip(bearing_rad, range_m, is_pair)]
+    return [abs(b) <= half and r < far for b, r in zip(bearing_rad, range_m)]
 
 
 def in_view(bearing_rad: np.ndarray, pan_tilt: PanTilt | None) -> np.ndarray:
@@ -128,19 +160,32 @@ def score_percepts(preds: Sequence[Prediction | None], z: np.ndarray, r: np.ndar
     """Score matrix (anchors x percepts) for the supervisor (paper, section 5): gate - d^2 inside the
     gate and the composition model's tolerances, -inf elsewhere; a component still in find may
     only take percepts that match its find description."""
-    n, m = len(preds), len(z)
-    scores = np.full((n, m), -np.inf)
     rows = [i for i, p in enumerate(preds) if p is not None]
-    if not rows or m == 0:
-        return scores
+    if not rows or len(z) == 0:
+        return np.full((len(preds), len(z)), -np.inf)
     mean = np.stack([preds[i].mean for i in rows])
     cov = np.stack([preds[i].cov for i in rows])
-    d2 = mahalanobis2(mean, cov, z, r)
+    finding = np.array([preds[i].functionality == Functionality.FIND for i in rows])
+    return score_matrix(len(preds), rows, mean, cov, finding, z, r, consistent, findable, gate_chi2,
+                        identity_bonus)
+
+
+def score_matrix(n: int, rows: Sequence[int], pred_mean: np.ndarray, pred_cov: np.ndarray,
+                 finding: np.ndarray, z: np.ndarray, r: np.ndarray, consistent: np.ndarray,
+                 findable: np.ndarray, gate_chi2: float, identity_bonus: np.ndarray | None = None
+                 ) -> np.ndarray:
+    """score_percepts on stacked predictions: `rows` are the anchors with a prediction (their
+    means (k, 2), covariances (k, 2, 2), whether each is in find); every Mahalanobis distance of
+    all anchors x percepts in one array operation."""
+    m = len(z)
+    scores = np.full((n, m), -np.inf)
+    if len(rows) == 0 or m == 0:
+        return scores
+    d2 = mahalanobis2(pred_mean, pred_cov, z, r)
     s = gate_chi2 - d2
     if identity_bonus is not None:
         s = s + identity_bonus[rows]
     ok = (d2 < gate_chi2) & consistent[rows]
-    finding = np.array([preds[i].functionality == Functionality.FIND for i in rows])
     ok &= ~finding[:, None] | findable[None, :]
     scores[rows] = np.where(ok, np.maximum(s, 1e-6), -np.inf)
     return scores

@@ -116,7 +116,7 @@ def fuse_signature(state: PersonState | None, sig: Signature, model: MotionModel
         else:
             q = model.q_m2_per_s * abs((sig.stamp_ns - state.stamp_ns) / NS_PER_S)
             mx, my, p00, p01, p10, p11 = state.position_flat()
-            flat = fuse_gaussian_2d((mx, my, p00 + q, p01, p10, p11 + q), z)
+            flat = fuse_gaussian_2d((mx, my, p00 + q, p01 + 0.0, p10 + 0.0, p11 + q), z)
             if flat is None:  # singular: the matrix form reports it
                 m_, c_ = fuse_gaussian(np.array((mx, my)), np.array(((p00 + q, p01), (p10, p11 + q))),
                                        np.array(z[:2]), np.array(((r00, r01), (r10, r11)), dtype=float))
@@ -236,7 +236,7 @@ class FusionList:
             q = self.model.q_m2_per_s * abs((stamp_ns - base.stamp_ns) / NS_PER_S)
             mx, my, p00, p01, p10, p11 = base.position_flat()
             out = PersonState(stamp_ns, None, None, base.height_m, base.height_var_m2, base.names,
-                              (mx, my, p00 + q, p01, p10, p11 + q))
+                              (mx, my, p00 + q, p01 + 0.0, p10 + 0.0, p11 + q))
         else:
             mean, cov = self.model.predict(base.mean, base.cov, (stamp_ns - base.stamp_ns) / NS_PER_S)
             out = PersonState(stamp_ns, mean, cov, base.height_m, base.height_var_m2, base.names)

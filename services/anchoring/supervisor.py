@@ -12,11 +12,10 @@ import numpy as np
 from services.anchoring.active_search import ActiveSearch
 from services.anchoring.anchor import Functionality
 from services.anchoring.assignment import NO_PERCEPT, Assignment, assign
-from services.anchoring.component_anchor import (Prediction, find_matches, grounding_relation, in_view,
-                                                 score_percepts)
+from services.anchoring.component_anchor import find_matches_fast, grounding_relation, in_view, score_matrix
 from services.anchoring.composition_model import CompositionModel
 from services.anchoring.description import Description, parse_description, resolve_description
-from services.anchoring.frame import odom_to_polar, odom_to_polar_many, robot_to_odom
+from services.anchoring.frame import odom_to_polar, odom_to_polar_many, robot_to_odom_many
 from services.anchoring.fusion_list import FACE, LEGS, Signature
 from services.anchoring.fusion_model import UNKNOWN, most_likely_name
 from services.anchoring.motion_model import NS_PER_S, motion_model_named
@@ -66,6 +65,8 @@ class Supervisor:
         self.search = ActiveSearch(self.p)
         self.counters = SupervisorCounters()
         self._horizon_ns = int(self.p.fusion_horizon_s * NS_PER_S)
+        # composition model's offset variance per component (its offset_cov is this times I)
+        self._offset_var = {c: float(self.composition.offset_cov(c)[0, 0]) for c in (LEGS, FACE)}
 
     # ------------------------------------------------------------------ selection
     def _new_person(self, stamp_ns: int) -> PersonAnchorProcess:
@@ -77,11 +78,15 @@ class Supervisor:
         return person
 
     def _anchor(self, person: PersonAnchorProcess, component: str, stamp_ns: int, key: int, percept: object,
-                mean: np.ndarray, cov: np.ndarray, face: FacePercept | None) -> None:
-        person.component(component).update(stamp_ns, percept, mean, cov)
-        r = cov + self.composition.offset_cov(component)
-        sig = Signature(stamp_ns, component, key, (float(mean[0]), float(mean[1])),
-                        ((float(r[0, 0]), float(r[0, 1])), (float(r[1, 0]), float(r[1, 1]))),
+                mean: np.ndarray, cov: np.ndarray, face: FacePercept | None,
+                flat: tuple[float, float, float, float, float, float] | None = None) -> None:
+        """Update the component with its percept and insert the person's signature: the
+        percept's Gaussian widened by the composition model's offset (isotropic, std^2 I)."""
+        comp = person.component(component)
+        comp.update(stamp_ns, percept, mean, cov, flat)
+        x, y, a, b, c, d = comp.last_flat
+        o = self._offset_var[component]
+        sig = Signature(stamp_ns, component, key, (x, y), ((a + o, b + 0.0), (c + 0.0, d + o)),
                         face.height_m if face else None, face.height_var_m2 if face else None,
                         tuple(sorted(face.identity)) if face and face.identity else None)
         person.fusion.insert(sig)
@@ -89,42 +94,68 @@ class Supervisor:
 
     def _process(self, component: str, stamp_ns: int, percepts: Sequence, pose: Pose2D,
                  pan_tilt: PanTilt | None) -> Assignment:
-        """Score every percept for every person's component, select globally, update, found."""
+        """Score every percept for every person's component, select globally, update, found.
+
+        Per person the maths is closed-form on plain floats (predictions, states); the scores of
+        all persons x percepts are one array operation (paper, section 5)."""
         persons = list(self.persons.values())
         m = len(percepts)
         if component == LEGS:
-            z_r = [robot_to_odom((pc.x_m, pc.y_m), pc.cov_m2, pose) for pc in percepts]
-            bearings = np.array([pc.bearing_rad for pc in percepts])
-            ranges = np.array([pc.range_m for pc in percepts])
+            xy = [(pc.x_m, pc.y_m) for pc in percepts]
+            covs = [pc.cov_m2 for pc in percepts]
+            bearing_l = [math.atan2(y_, x_) for x_, y_ in xy]
+            range_l = [math.hypot(x_, y_) for x_, y_ in xy]
+            findable_l = find_matches_fast(LEGS, bearing_l, range_l, [pc.is_pair for pc in percepts], self.p)
             heights = None
         else:
-            z_r = [robot_to_odom(pc.xy_m(), pc.cov_m2(), pose) for pc in percepts]
-            bearings = np.array([pc.bearing_rad for pc in percepts])
-            ranges = np.array([pc.distance_m for pc in percepts])
+            xy = [pc.xy_m() for pc in percepts]
+            covs = [pc.cov_m2() for pc in percepts]
+            bearing_l = [pc.bearing_rad for pc in percepts]
+            range_l = [pc.distance_m for pc in percepts]
+            findable_l = find_matches_fast(FACE, bearing_l, range_l, None, self.p)
             heights = np.array([pc.height_m for pc in percepts])
-        z = np.array([a for a, _ in z_r]).reshape(m, 2)
-        r = np.array([b for _, b in z_r]).reshape(m, 2, 2)
-        findable = find_matches(percepts, component, self.g) if m else np.zeros(0, dtype=bool)
+        if m:
+            z, r = robot_to_odom_many(xy, covs, pose)
+            zr_flat = np.hstack([z, r.reshape(m, 4)]).tolist()
+        else:
+            z, r, zr_flat = np.zeros((0, 2)), np.zeros((0, 2, 2)), []
+        findable = np.array(findable_l, dtype=bool)
 
-        states = [pp.fusion.state_at(stamp_ns) for pp in persons]
-        preds: list[Prediction | None] = []
-        for pp, st in zip(persons, states):
-            comp = pp.component(component)
-            pred = comp.prediction(stamp_ns, st, self.composition, self.p.motion_q_m2_per_s)
-            if pred is not None and component == FACE and comp.functionality == Functionality.FIND:
-                # face find (paper 6.3): only if the camera's field of view covers the person
-                b, _ = odom_to_polar(st.mean, pose) if st is not None else (0.0, 0.0)
-                if not bool(in_view(np.array([b]), pan_tilt)[0]):
-                    pred = None
-            preds.append(pred)
         n = len(persons)
+        states = [pp.fusion.state_at(stamp_ns) for pp in persons]
+        q = self.p.motion_q_m2_per_s
+        offset_var = self._offset_var[component]
+        rows: list[int] = []
+        pred_flat: list[tuple[float, ...]] = []
+        finding: list[bool] = []
+        if m:
+            for i, (pp, st) in enumerate(zip(persons, states)):
+                comp = pp.component(component)
+                pred = comp.prediction_flat(stamp_ns, st, offset_var, q)
+                if pred is None:
+                    continue
+                if component == FACE and comp.functionality == Functionality.FIND:
+                    # face find (paper 6.3): only if the camera's field of view covers the person
+                    b, _ = odom_to_polar(st.position_flat(), pose) if st is not None else (0.0, 0.0)
+                    if not bool(in_view(np.array([b]), pan_tilt)[0]):
+                        continue
+                rows.append(i)
+                pred_flat.append(pred[1])
+                finding.append(pred[0] == Functionality.FIND)
         if n and m:
-            pmeans = np.array([st.mean[:2] if st is not None else (np.nan, np.nan) for st in states])
-            pb, pd = odom_to_polar_many(pmeans, pose)
+            nan2 = (np.nan, np.nan)
+            pm_flat = [st.position_flat()[:2] if st is not None else nan2 for st in states]
+            pb, pd = odom_to_polar_many(np.array(pm_flat), pose)
             ph = np.array([st.height_m if st is not None and st.height_m is not None else np.nan for st in states])
-            consistent = self.composition.consistent(component, pb, pd, ph, bearings, ranges, heights)
+            consistent = self.composition.consistent(component, pb, pd, ph, np.array(bearing_l),
+                                                     np.array(range_l), heights)
             bonus = self._identity_bonus(states, percepts) if component == FACE else None
-            scores = score_percepts(preds, z, r, consistent, findable, self.p.gate_chi2, bonus)
+            if rows:
+                pf = np.array(pred_flat)
+                scores = score_matrix(n, rows, pf[:, :2], pf[:, 2:].reshape(-1, 2, 2), np.array(finding),
+                                      z, r, consistent, findable, self.p.gate_chi2, bonus)
+            else:
+                scores = np.full((n, m), -np.inf)
         else:
             scores = np.full((n, m), -np.inf)
         result = assign(scores, self.p.assignment_node_budget)
@@ -137,25 +168,26 @@ class Supervisor:
             else:
                 taken.add(j)
                 self._anchor(pp, component, stamp_ns, j, percepts[j], z[j], r[j],
-                             percepts[j] if component == FACE else None)
+                             percepts[j] if component == FACE else None, tuple(zr_flat[j]))
         # left-over percepts found new anchors (paper 5) if they match the find description
         # (paper 6.3) and lie near no existing person (a second percept of someone known)
-        if m:
+        left = [j for j in range(m) if j not in taken and findable_l[j]]
+        if left:
             near_known = np.zeros(m, dtype=bool)
             if n:
-                pm = np.array([st.mean[:2] for st in states if st is not None]).reshape(-1, 2)
+                pm = np.array([st.position_flat()[:2] for st in states if st is not None]).reshape(-1, 2)
                 if len(pm):
                     dist = np.hypot(z[None, :, 0] - pm[:, None, 0], z[None, :, 1] - pm[:, None, 1])
                     near_known = (dist < self.p.legs_lateral_tol_m).any(axis=0)
-            for j in range(m):
-                if j in taken or not findable[j] or near_known[j]:
+            for j in left:
+                if near_known[j]:
                     continue
                 if component == FACE and (not self.p.face_founds_person
                                           or not self.composition.plausible_face_height(percepts[j].height_m)):
                     continue
                 person = self._new_person(stamp_ns)
                 self._anchor(person, component, stamp_ns, j, percepts[j], z[j], r[j],
-                             percepts[j] if component == FACE else None)
+                             percepts[j] if component == FACE else None, tuple(zr_flat[j]))
         return result
 
     def _identity_bonus(self, states, percepts: Sequence[FacePercept]) -> np.ndarray:
