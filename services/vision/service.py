@@ -35,7 +35,7 @@ from services.vision.camera_source import (BusSource, CaptureSource, Frame, Fram
                                            decode_camera_image, encode_camera_image, parse_device)
 from services.vision.enrolment import EnrolmentSession, choose_face, identity_samples, samples_per_frame
 from services.vision.face_attributes import CameraModel
-from services.vision.face_model_file import SHIPPED_MODEL, load_face_model, load_skin_prior
+from services.vision.face_model_file import SHIPPED_MODEL, load_face_model, load_face_verifier, load_skin_prior
 from services.vision.face_pipeline import BadFrame, FaceDetection, FacePipeline, PipelineConfig
 from services.vision.identification import UNKNOWN, FaceIdentifier
 from services.vision.identity_store import load_identities, save_identities
@@ -68,7 +68,9 @@ class VisionSection(Section):
     camera_height_m: float = Field(1.40, ge=0.0, le=5.0, description="camera above the ground")
     face_width_m: float = Field(0.115, gt=0.0, le=0.5,
                                 description="calibrated width of the central-face window (distance ~ 1/size)")
-    preset: Literal["paper", "scan"] = Field("paper", description="face search: paper (steepest descent) or scan")
+    preset: Literal["paper", "scan", "verified"] = Field(
+        "paper", description="face search: paper (steepest descent from the skin region's centre, "
+                                "residual threshold), scan, or verified (paper + a second-stage verifier)")
     skin_gamma: float = Field(0.6, gt=0.0, le=1.0, description="skin model adaptation weight (paper: 0.6)")
     skin_threshold: float = Field(0.2, gt=0.0, lt=1.0, description="skin probability binarisation (paper: 0.2)")
     face_model: Path | None = Field(None, description="face model npz (default: the shipped one)")
@@ -104,8 +106,11 @@ def build_pipeline(section: VisionSection) -> tuple[FacePipeline, FaceIdentifier
     segmenter = SkinSegmenter(locus, glob, threshold=section.skin_threshold, gamma=section.skin_gamma)
     camera = CameraModel(math.radians(section.camera_hfov_deg), section.camera_height_m, section.face_width_m)
     identifier = FaceIdentifier(spaces["identify"].eigenvalues)
+    verifier = load_face_verifier(model) if section.preset == "verified" else None
+    if section.preset == "verified" and verifier is None:
+        raise StartupError(f"face model {model} has no verifier; use preset = \"paper\" or retrain (train-faces)")
     pipeline = FacePipeline(spaces["detect"], segmenter, camera=camera, identify_space=spaces["identify"],
-                            identifier=identifier,
+                            identifier=identifier, verifier=verifier,
                             config=PipelineConfig(preset=section.preset, identify=section.identify))
     return pipeline, identifier
 
