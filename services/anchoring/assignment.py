@@ -44,11 +44,12 @@ def _clusters(feasible: np.ndarray) -> list[tuple[list[int], list[int]]]:
         if ra != rb:
             parent[rb] = ra
     groups: dict[int, tuple[list[int], list[int]]] = {}
+    row_any, col_any = feasible.any(axis=1).tolist(), feasible.any(axis=0).tolist()
     for i in range(n):
-        if feasible[i].any():
+        if row_any[i]:
             groups.setdefault(root(i), ([], []))[0].append(i)
     for j in range(m):
-        if feasible[:, j].any():
+        if col_any[j]:
             groups.setdefault(root(n + j), ([], []))[1].append(j)
     return [groups[k] for k in sorted(groups, key=lambda k: groups[k][0][0])]
 
@@ -106,22 +107,27 @@ def assign(scores: np.ndarray, node_budget: int = 50_000) -> Assignment:
     if s.ndim != 2:
         raise ValueError("scores must be a 2-D anchors x percepts array")
     n, m = s.shape
-    feasible = np.nan_to_num(s, nan=-np.inf) > 0.0
+    feasible = s > 0.0  # NaN compares False: impossible, as -inf
     result = [NO_PERCEPT] * n
     total = 0.0
     expanded = fallbacks = 0
     clusters = _clusters(feasible) if n and m else []
+    if clusters:
+        sl = s.tolist()  # the same floats, read without numpy scalar indexing
+        fl = feasible.tolist()
+        counts = feasible.sum(axis=1).tolist()
     for anchors, percepts in clusters:
-        local = {p: i for i, p in enumerate(percepts)}
         if len(anchors) == 1:  # trivial cluster: its best percept
             a = anchors[0]
-            j = max(percepts, key=lambda p: (s[a, p], -p))
+            row = sl[a]
+            j = max(percepts, key=lambda p: (row[p], -p))
             result[a] = j
-            total += float(s[a, j])
+            total += row[j]
             continue
+        local = {p: i for i, p in enumerate(percepts)}
         # fewest candidates first keeps the tree narrow at the top
-        order = sorted(anchors, key=lambda a: (int(feasible[a].sum()), a))
-        cands = [sorted(((float(s[a, p]), local[p]) for p in percepts if feasible[a, p]),
+        order = sorted(anchors, key=lambda a: (counts[a], a))
+        cands = [sorted(((sl[a][p], local[p]) for p in percepts if fl[a][p]),
                         key=lambda t: (-t[0], t[1])) for a in order]
         found = _astar_cluster(cands, node_budget)
         if found is None:

@@ -3,7 +3,7 @@ component scoring percepts for the supervisor instead of selecting (paper, secti
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -144,9 +144,14 @@ def in_view(bearing_rad: np.ndarray, pan_tilt: PanTilt | None) -> np.ndarray:
 
 
 def mahalanobis2(pred_mean: np.ndarray, pred_cov: np.ndarray, z: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Squared Mahalanobis distances (n, m) between predictions (n,2),(n,2,2) and percepts (m,2),(m,2,2)."""
-    s = pred_cov[:, None, :, :] + r[None, :, :, :]
-    a, b, c, d = s[..., 0, 0], s[..., 0, 1], s[..., 1, 0], s[..., 1, 1]
+    """Squared Mahalanobis distances (n, m) between predictions (n,2),(n,2,2) and percepts (m,2),(m,2,2):
+    the closed-form 2x2 inverse of S = P + R for every pair in one array operation."""
+    pc = np.asarray(pred_cov, dtype=float).reshape(-1, 4)
+    rc = np.asarray(r, dtype=float).reshape(-1, 4)
+    a = pc[:, 0, None] + rc[None, :, 0]
+    b = pc[:, 1, None] + rc[None, :, 1]
+    c = pc[:, 2, None] + rc[None, :, 2]
+    d = pc[:, 3, None] + rc[None, :, 3]
     det = a * d - b * c
     det = np.where(det > 1e-12, det, 1e-12)
     dx = z[None, :, 0] - pred_mean[:, None, 0]
@@ -171,21 +176,30 @@ def score_percepts(preds: Sequence[Prediction | None], z: np.ndarray, r: np.ndar
 
 
 def score_matrix(n: int, rows: Sequence[int], pred_mean: np.ndarray, pred_cov: np.ndarray,
-                 finding: np.ndarray, z: np.ndarray, r: np.ndarray, consistent: np.ndarray,
+                 finding: np.ndarray, z: np.ndarray, r: np.ndarray,
+                 consistent: np.ndarray | Callable[[np.ndarray, np.ndarray], np.ndarray],
                  findable: np.ndarray, gate_chi2: float, identity_bonus: np.ndarray | None = None
                  ) -> np.ndarray:
     """score_percepts on stacked predictions: `rows` are the anchors with a prediction (their
     means (k, 2), covariances (k, 2, 2), whether each is in find); every Mahalanobis distance of
-    all anchors x percepts in one array operation."""
+    all anchors x percepts in one array operation. `consistent` is the (n, m) part-of-S matrix, or
+    a function of (anchor indices, percept indices) evaluated only on the pairs inside the gate
+    (the composition test costs more than the distance; outside the gate it cannot matter)."""
     m = len(z)
     scores = np.full((n, m), -np.inf)
     if len(rows) == 0 or m == 0:
         return scores
+    rows_a = np.asarray(rows, dtype=np.intp)
     d2 = mahalanobis2(pred_mean, pred_cov, z, r)
-    s = gate_chi2 - d2
+    ok = (d2 < gate_chi2) & (~finding[:, None] | findable[None, :])
+    if callable(consistent):
+        pi, pj = np.nonzero(ok)
+        keep = np.asarray(consistent(rows_a[pi], pj), dtype=bool)
+        pi, pj = pi[keep], pj[keep]
+    else:
+        pi, pj = np.nonzero(ok & consistent[rows_a])
+    s = gate_chi2 - d2[pi, pj]
     if identity_bonus is not None:
-        s = s + identity_bonus[rows]
-    ok = (d2 < gate_chi2) & consistent[rows]
-    ok &= ~finding[:, None] | findable[None, :]
-    scores[rows] = np.where(ok, np.maximum(s, 1e-6), -np.inf)
+        s = s + identity_bonus[rows_a[pi], pj]
+    scores[rows_a[pi], pj] = np.maximum(s, 1e-6)
     return scores

@@ -30,17 +30,28 @@ class CompositionModel:
                    percept_range_m: np.ndarray, percept_height_m: np.ndarray | None = None) -> np.ndarray:
         """The part-of-S test (paper, section 4) for every person x percept pair (n, m), relative
         to the robot at the percepts' acquisition time. Person height NaN: not known yet."""
-        db = (percept_bearing_rad[None, :] - person_bearing_rad[:, None] + np.pi) % (2 * np.pi) - np.pi
-        dd = np.abs(percept_range_m[None, :] - person_distance_m[:, None])
+        return self.consistent_pairs(
+            component, np.asarray(person_bearing_rad)[:, None], np.asarray(person_distance_m)[:, None],
+            np.asarray(person_height_m)[:, None], np.asarray(percept_bearing_rad)[None, :],
+            np.asarray(percept_range_m)[None, :],
+            None if percept_height_m is None else np.asarray(percept_height_m)[None, :])
+
+    def consistent_pairs(self, component: str, person_bearing_rad: np.ndarray, person_distance_m: np.ndarray,
+                         person_height_m: np.ndarray, percept_bearing_rad: np.ndarray,
+                         percept_range_m: np.ndarray, percept_height_m: np.ndarray | None = None) -> np.ndarray:
+        """consistent for broadcastable arrays of persons and percepts (elementwise: the supervisor
+        passes only the pairs inside the gate)."""
+        db = (percept_bearing_rad - person_bearing_rad + np.pi) % (2 * np.pi) - np.pi
+        dd = np.abs(percept_range_m - person_distance_m)
         if component == LEGS:
-            lateral = np.abs(np.sin(db)) * person_distance_m[:, None]
+            lateral = np.abs(np.sin(db)) * person_distance_m
             return (dd <= self.p.legs_distance_tol_m) & (lateral <= self.p.legs_lateral_tol_m) & (np.cos(db) > 0)
         ok = (np.abs(db) <= self.p.face_bearing_tol_rad) & (dd <= self.p.face_distance_tol_m)
         if percept_height_m is not None:
-            h = percept_height_m[None, :]
+            h = percept_height_m
             ok &= (h >= self.p.face_height_min_m) & (h <= self.p.face_height_max_m)
-            known = ~np.isnan(person_height_m)[:, None]
-            ok &= ~known | (np.abs(h - np.nan_to_num(person_height_m)[:, None]) <= self.p.face_height_tol_m)
+            known = ~np.isnan(person_height_m)
+            ok &= ~known | (np.abs(h - np.nan_to_num(person_height_m)) <= self.p.face_height_tol_m)
         return ok
 
     def plausible_face_height(self, height_m: float) -> bool:

@@ -142,20 +142,21 @@ class Supervisor:
                 rows.append(i)
                 pred_flat.append(pred[1])
                 finding.append(pred[0] == Functionality.FIND)
-        if n and m:
+        if rows:
             nan2 = (np.nan, np.nan)
             pm_flat = [st.position_flat()[:2] if st is not None else nan2 for st in states]
             pb, pd = odom_to_polar_many(np.array(pm_flat), pose)
             ph = np.array([st.height_m if st is not None and st.height_m is not None else np.nan for st in states])
-            consistent = self.composition.consistent(component, pb, pd, ph, np.array(bearing_l),
-                                                     np.array(range_l), heights)
+            pcb, pcr = np.array(bearing_l), np.array(range_l)
+
+            def consistent(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+                return self.composition.consistent_pairs(component, pb[i], pd[i], ph[i], pcb[j], pcr[j],
+                                                         None if heights is None else heights[j])
+
             bonus = self._identity_bonus(states, percepts) if component == FACE else None
-            if rows:
-                pf = np.array(pred_flat)
-                scores = score_matrix(n, rows, pf[:, :2], pf[:, 2:].reshape(-1, 2, 2), np.array(finding),
-                                      z, r, consistent, findable, self.p.gate_chi2, bonus)
-            else:
-                scores = np.full((n, m), -np.inf)
+            pf = np.array(pred_flat)
+            scores = score_matrix(n, rows, pf[:, :2], pf[:, 2:].reshape(-1, 2, 2), np.array(finding),
+                                  z, r, consistent, findable, self.p.gate_chi2, bonus)
         else:
             scores = np.full((n, m), -np.inf)
         result = assign(scores, self.p.assignment_node_budget)
