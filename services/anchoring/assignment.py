@@ -27,9 +27,14 @@ class Assignment:
     fallback_clusters: int = 0  # clusters solved by linear_sum_assignment after the node budget
 
 
-def _clusters(feasible: np.ndarray) -> list[tuple[list[int], list[int]]]:
-    """Connected components of the bipartite graph anchors--percepts with an edge per feasible pair."""
+def _clusters(feasible: np.ndarray, pairs: list[tuple[int, int]] | None = None
+              ) -> list[tuple[list[int], list[int]]]:
+    """Connected components of the bipartite graph anchors--percepts with an edge per feasible pair
+    (`pairs`: the feasible (anchor, percept) pairs in np.nonzero order, if already at hand)."""
     n, m = feasible.shape
+    if pairs is None:
+        rows, cols = np.nonzero(feasible)
+        pairs = list(zip(rows.tolist(), cols.tolist()))
     parent = list(range(n + m))
 
     def root(a: int) -> int:
@@ -38,19 +43,15 @@ def _clusters(feasible: np.ndarray) -> list[tuple[list[int], list[int]]]:
             a = parent[a]
         return a
 
-    rows, cols = np.nonzero(feasible)
-    for i, j in zip(rows.tolist(), cols.tolist()):
+    for i, j in pairs:
         ra, rb = root(i), root(n + j)
         if ra != rb:
             parent[rb] = ra
     groups: dict[int, tuple[list[int], list[int]]] = {}
-    row_any, col_any = feasible.any(axis=1).tolist(), feasible.any(axis=0).tolist()
-    for i in range(n):
-        if row_any[i]:
-            groups.setdefault(root(i), ([], []))[0].append(i)
-    for j in range(m):
-        if col_any[j]:
-            groups.setdefault(root(n + j), ([], []))[1].append(j)
+    for i in sorted({i for i, _ in pairs}):
+        groups.setdefault(root(i), ([], []))[0].append(i)
+    for j in sorted({j for _, j in pairs}):
+        groups.setdefault(root(n + j), ([], []))[1].append(j)
     return [groups[k] for k in sorted(groups, key=lambda k: groups[k][0][0])]
 
 
@@ -111,11 +112,16 @@ def assign(scores: np.ndarray, node_budget: int = 50_000) -> Assignment:
     result = [NO_PERCEPT] * n
     total = 0.0
     expanded = fallbacks = 0
-    clusters = _clusters(feasible) if n and m else []
+    pairs: list[tuple[int, int]] = []
+    if n and m:
+        rows, cols = np.nonzero(feasible)
+        pairs = list(zip(rows.tolist(), cols.tolist()))
+    clusters = _clusters(feasible, pairs) if pairs else []
     if clusters:
         sl = s.tolist()  # the same floats, read without numpy scalar indexing
-        fl = feasible.tolist()
-        counts = feasible.sum(axis=1).tolist()
+        feasible_of: dict[int, set[int]] = {}
+        for i, j in pairs:
+            feasible_of.setdefault(i, set()).add(j)
     for anchors, percepts in clusters:
         if len(anchors) == 1:  # trivial cluster: its best percept
             a = anchors[0]
@@ -126,8 +132,8 @@ def assign(scores: np.ndarray, node_budget: int = 50_000) -> Assignment:
             continue
         local = {p: i for i, p in enumerate(percepts)}
         # fewest candidates first keeps the tree narrow at the top
-        order = sorted(anchors, key=lambda a: (counts[a], a))
-        cands = [sorted(((sl[a][p], local[p]) for p in percepts if fl[a][p]),
+        order = sorted(anchors, key=lambda a: (len(feasible_of[a]), a))
+        cands = [sorted(((sl[a][p], local[p]) for p in percepts if p in feasible_of[a]),
                         key=lambda t: (-t[0], t[1])) for a in order]
         found = _astar_cluster(cands, node_budget)
         if found is None:

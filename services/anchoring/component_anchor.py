@@ -11,6 +11,7 @@ import numpy as np
 from services.anchoring.anchor import Anchor, Functionality
 from services.anchoring.composition_model import CompositionModel
 from services.anchoring.fusion_list import FACE, LEGS, PersonState
+from services.anchoring.gating import gated_pairs_kernel
 from services.anchoring.motion_model import NS_PER_S, MotionModel
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.percept import FacePercept, LegPercept, PanTilt
@@ -171,35 +172,36 @@ def score_percepts(preds: Sequence[Prediction | None], z: np.ndarray, r: np.ndar
     mean = np.stack([preds[i].mean for i in rows])
     cov = np.stack([preds[i].cov for i in rows])
     finding = np.array([preds[i].functionality == Functionality.FIND for i in rows])
-    return score_matrix(len(preds), rows, mean, cov, finding, z, r, consistent, findable, gate_chi2,
-                        identity_bonus)
+    return score_matrix(len(preds), rows, np.hstack([mean, cov.reshape(-1, 4)]), finding, z, r, consistent,
+                        findable, gate_chi2, identity_bonus)
 
 
-def score_matrix(n: int, rows: Sequence[int], pred_mean: np.ndarray, pred_cov: np.ndarray,
-                 finding: np.ndarray, z: np.ndarray, r: np.ndarray,
-                 consistent: np.ndarray | Callable[[np.ndarray, np.ndarray], np.ndarray],
+def score_matrix(n: int, rows: Sequence[int], pred: np.ndarray, finding: np.ndarray, z: np.ndarray,
+                 r: np.ndarray, consistent: np.ndarray | Callable[[np.ndarray, np.ndarray], np.ndarray],
                  findable: np.ndarray, gate_chi2: float, identity_bonus: np.ndarray | None = None
                  ) -> np.ndarray:
-    """score_percepts on stacked predictions: `rows` are the anchors with a prediction (their
-    means (k, 2), covariances (k, 2, 2), whether each is in find); every Mahalanobis distance of
-    all anchors x percepts in one array operation. `consistent` is the (n, m) part-of-S matrix, or
-    a function of (anchor indices, percept indices) evaluated only on the pairs inside the gate
-    (the composition test costs more than the distance; outside the gate it cannot matter)."""
+    """score_percepts on stacked predictions: `rows` are the anchors with a prediction, `pred`
+    their (x, y, cov xx, xy, yx, yy) (k, 6), `finding` whether each is in find. The Mahalanobis
+    distances of all anchors x percepts and the gate are one compiled loop (gating.py, the same
+    arithmetic as mahalanobis2). `consistent` is the (n, m) part-of-S matrix, or a function of
+    (anchor indices, percept indices) evaluated only on the pairs inside the gate (the
+    composition test costs more than the distance; outside the gate it cannot matter)."""
     m = len(z)
     scores = np.full((n, m), -np.inf)
     if len(rows) == 0 or m == 0:
         return scores
     rows_a = np.asarray(rows, dtype=np.intp)
-    d2 = mahalanobis2(pred_mean, pred_cov, z, r)
-    ok = (d2 < gate_chi2) & (~finding[:, None] | findable[None, :])
-    if callable(consistent):
-        pi, pj = np.nonzero(ok)
-        keep = np.asarray(consistent(rows_a[pi], pj), dtype=bool)
-        pi, pj = pi[keep], pj[keep]
-    else:
-        pi, pj = np.nonzero(ok & consistent[rows_a])
-    s = gate_chi2 - d2[pi, pj]
+    pi, pj, d2 = gated_pairs_kernel(np.ascontiguousarray(pred, dtype=float), np.asarray(finding, dtype=np.bool_),
+                                    np.ascontiguousarray(z, dtype=float),
+                                    np.ascontiguousarray(np.reshape(r, (-1, 4)), dtype=float),
+                                    np.asarray(findable, dtype=np.bool_), float(gate_chi2))
+    if len(pi) == 0:
+        return scores
+    ai = rows_a[pi]
+    keep = np.asarray(consistent(ai, pj) if callable(consistent) else consistent[ai, pj], dtype=bool)
+    ai, pj, d2 = ai[keep], pj[keep], d2[keep]
+    s = gate_chi2 - d2
     if identity_bonus is not None:
-        s = s + identity_bonus[rows_a[pi], pj]
-    scores[rows_a[pi], pj] = np.maximum(s, 1e-6)
+        s = s + identity_bonus[ai, pj]
+    scores[ai, pj] = np.maximum(s, 1e-6)
     return scores

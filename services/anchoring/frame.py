@@ -22,25 +22,15 @@ def robot_to_odom(xy_m: tuple[float, float], cov_m2, pose: Pose2D) -> tuple[np.n
     return mean, 0.5 * (cov + cov.T)
 
 
-def robot_to_odom_many(xy_m: np.ndarray, cov_m2: np.ndarray, pose: Pose2D) -> tuple[np.ndarray, np.ndarray]:
-    """robot_to_odom for m percepts at once: means (m, 2) and covariances (m, 2, 2), with R C R^T
-    written out per element (the same products and sums as the matrix form)."""
-    c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+def robot_to_odom_many(xy_m, cov_m2, pose: Pose2D) -> tuple[np.ndarray, np.ndarray]:
+    """robot_to_odom for m percepts at once (means (m, 2), covariances (m, 2, 2)): the same 2x2
+    products, stacked, so each result equals robot_to_odom's bit for bit."""
+    r = rotation(pose.yaw_rad)
     xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
-    cv = np.asarray(cov_m2, dtype=float).reshape(-1, 4)
-    x, y = xy[:, 0], xy[:, 1]
-    mean = np.empty_like(xy)
-    mean[:, 0] = (c * x + -s * y) + pose.x_m
-    mean[:, 1] = (s * x + c * y) + pose.y_m
-    c00, c01, c10, c11 = cv[:, 0], cv[:, 1], cv[:, 2], cv[:, 3]
-    a00, a01 = c * c00 + -s * c10, c * c01 + -s * c11
-    a10, a11 = s * c00 + c * c10, s * c01 + c * c11
-    out = np.empty_like(cv)
-    b01, b10 = a00 * s + a01 * c, a10 * c + a11 * -s
-    out[:, 0] = a00 * c + a01 * -s
-    out[:, 1] = out[:, 2] = 0.5 * (b01 + b10)
-    out[:, 3] = a10 * s + a11 * c
-    return mean, out.reshape(-1, 2, 2)
+    cv = np.asarray(cov_m2, dtype=float).reshape(-1, 2, 2)
+    mean = (r @ xy[:, :, None])[:, :, 0] + np.array([pose.x_m, pose.y_m])
+    cov = r @ cv @ r.T
+    return mean, 0.5 * (cov + cov.transpose(0, 2, 1))
 
 
 def odom_to_polar(xy_odom: np.ndarray, pose: Pose2D) -> tuple[float, float]:

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.anchoring import gating
 from services.anchoring.active_search import ActiveSearch
 from services.anchoring.anchor import Functionality
 from services.anchoring.assignment import NO_PERCEPT, Assignment, assign
@@ -66,6 +67,7 @@ class Supervisor:
         self.counters = SupervisorCounters()
         self._horizon_ns = int(self.p.fusion_horizon_s * NS_PER_S)
         # composition model's offset variance per component (its offset_cov is this times I)
+        gating.warm_up()  # compile (or load numba's cache) now, not on the first scan
         self._offset_var = {c: float(self.composition.offset_cov(c)[0, 0]) for c in (LEGS, FACE)}
 
     # ------------------------------------------------------------------ selection
@@ -154,9 +156,8 @@ class Supervisor:
                                                          None if heights is None else heights[j])
 
             bonus = self._identity_bonus(states, percepts) if component == FACE else None
-            pf = np.array(pred_flat)
-            scores = score_matrix(n, rows, pf[:, :2], pf[:, 2:].reshape(-1, 2, 2), np.array(finding),
-                                  z, r, consistent, findable, self.p.gate_chi2, bonus)
+            scores = score_matrix(n, rows, np.array(pred_flat), np.array(finding), z, r, consistent,
+                                  findable, self.p.gate_chi2, bonus)
         else:
             scores = np.full((n, m), -np.inf)
         result = assign(scores, self.p.assignment_node_budget)
