@@ -2,7 +2,6 @@
 subscriber, a strict JSON-schema check, the scenario stream as (arrival, key, payload)."""
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from contextlib import contextmanager
@@ -11,12 +10,7 @@ from typing import Any, Iterator
 from common.codec import encode
 from common.transport import ZenohTransport
 from tests import anchoring_scenario as scenario
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.net_support import free_port
 
 
 @contextmanager

@@ -5,10 +5,8 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from pathlib import Path
@@ -22,14 +20,9 @@ from common.messages import Health, LaserScan, LegPercepts
 from common.settings import load_settings
 from common.transport import MemoryBus, MemoryTransport, ZenohTransport
 from services.base.service import BaseSettings, build_service, make_replay
+from tests.net_support import free_port, Inbox
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def leg_ranges(legs=((1.5, 0.15), (1.5, -0.15)), radius=0.06, n=361, inc=math.radians(0.5), bg=6.0):
@@ -64,19 +57,6 @@ def write_config(tmp_path: Path, robot: str, listen: list[str], connect: list[st
     return p
 
 
-class Inbox:
-    def __init__(self):
-        self.items = []
-        self.cond = threading.Condition()
-
-    def add(self, x):
-        with self.cond:
-            self.items.append(x)
-            self.cond.notify_all()
-
-    def wait(self, pred, timeout=10.0):
-        with self.cond:
-            return self.cond.wait_for(lambda: pred(self.items), timeout)
 
 
 @pytest.mark.zenoh

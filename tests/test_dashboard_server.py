@@ -22,12 +22,7 @@ from tests.dashboard_scene import key_of, scene
 from common.settings import PROJECT_ROOT
 from tools import dashboard
 from tools.dashboard import BusFeed, DashboardServer, RunningDashboard, attach
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.net_support import free_port
 
 
 class Publisher:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -31,18 +30,13 @@ from common import keys  # noqa: E402
 from common import messages as m  # noqa: E402
 from common.codec import decode, encode  # noqa: E402
 from tools.router import Router, router_config  # noqa: E402
+from tests.net_support import free_port
 
 ACL = ROOT / "deploy" / "zenoh-access-control.json5"
 USERS = ("router", "base", "anchoring", "vision", "sim", "operator", "dashboard", "recorder")
 ROBOT = "acl"
 CMD = keys.VELOCITY_COMMAND.key(ROBOT)
 INTEREST = keys.INTEREST_COMMAND.key(ROBOT)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture()

@@ -19,16 +19,11 @@ from pathlib import Path
 import pytest
 
 from tests.synthetic_scans import write_scan_folder
+from tests.net_support import free_port
 
 pytestmark = pytest.mark.zenoh
 ROOT = Path(__file__).resolve().parents[1]
 WATCHDOG_USEC = 400_000  # -> a ping every 0.2 s
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class NotifySocket:

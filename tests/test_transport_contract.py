@@ -5,7 +5,6 @@ port with multicast scouting off (so parallel test runs on one machine do not se
 """
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from typing import Callable
@@ -14,14 +13,9 @@ import pytest
 
 from common.transport import (MemoryBus, MemoryTransport, Transport, TransportClosedError,
                               ZenohTransport)
+from tests.net_support import free_port
 
 WAIT_S = 5.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Recorder:

@@ -1,7 +1,6 @@
 """Cross-process delivery: a second Python process with its own Zenoh session talks to this one."""
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import textwrap
@@ -12,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from common.transport import ZenohTransport
+from tests.net_support import free_port
 
 pytestmark = pytest.mark.zenoh
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,12 +33,6 @@ CHILD = textwrap.dedent("""
             acked.wait(0.05)
     sys.exit(0 if acked.is_set() else 3)
 """)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_second_process_publishes_and_its_token_dies_with_it():

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,15 +20,11 @@ from common.codec import decode, encode
 from common.messages import CameraImage, FacePercepts, Health
 from common.transport import ZenohTransport
 from services.vision.camera_source import encode_camera_image
-from tests.vision_frames import Inbox, synthetic_frame
+from tests.net_support import Inbox
+from tests.vision_frames import synthetic_frame
+from tests.net_support import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def write_config(tmp_path: Path, robot: str, endpoint: str, listen: bool = True) -> Path:
@@ -71,7 +66,7 @@ def test_vision_process_publishes_face_percepts_counts_bad_frames_and_stops(tmp_
                 time.sleep(0.05)
             assert faces.wait(lambda xs: len(xs) >= 4, timeout=10), faces.items
             assert health.wait(lambda xs: xs[-1].rejected.get(image_key) == 1 and
-                               xs[-1].handled.get(image_key) == 5, timeout=5), health.items[-1:]
+                               xs[-1].handled.get(image_key) == 4, timeout=5), health.items[-1:]  # the corrupt one is not handled
             child.send_signal(signal.SIGTERM)
             rc = child.wait(10)
     finally:

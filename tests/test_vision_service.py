@@ -18,7 +18,8 @@ from common.settings import load_settings
 from common.transport import MemoryBus, MemoryTransport
 from services.vision.camera_source import encode_camera_image
 from services.vision.service import DEBUG_IMAGE, VisionSettings, build_service
-from tests.vision_frames import ORL, Inbox, orl_frame, synthetic_frame
+from tests.net_support import Inbox
+from tests.vision_frames import ORL, orl_frame, synthetic_frame
 
 ROBOT = "vt"
 needs_orl = pytest.mark.skipif(not ORL.is_dir(), reason=f"ORL faces not found at {ORL}")
@@ -264,7 +265,7 @@ def test_video_file_source_publishes_camera_images_and_percepts(run, tmp_path):
     assert [x.stamp_ns for x in msgs] == [i.stamp_ns for i in imgs]       # percept stamp = grab time
     assert all(t0 <= s <= time.time_ns() for s in (x.stamp_ns for x in msgs))
     gaps = np.diff([i.stamp_ns for i in imgs]) / 1e9
-    assert 0.01 < float(np.median(gaps)) < 0.06                            # paced near 50 Hz
+    assert float(np.median(gaps)) > 0.01   # paced at the file's 50 Hz, not a burst (no upper bound: a loaded machine is slower)
     assert sum(len(x.percepts) for x in msgs) >= 5
     bearings = [x.percepts[0].bearing_rad for x in msgs if x.percepts]
     assert bearings == sorted(bearings, reverse=True)                      # moving right

@@ -2,7 +2,6 @@
 colour pasted in, or (without data) the shipped model's mean face; and a service harness."""
 from __future__ import annotations
 
-import threading
 from pathlib import Path
 
 import cv2
@@ -59,16 +58,3 @@ def synthetic_frame(w: int = 320, h: int = 240, centre_x: int | None = None, fac
                       int(h * 0.15), face_w)
 
 
-class Inbox:
-    def __init__(self):
-        self.items = []
-        self.cond = threading.Condition()
-
-    def add(self, x):
-        with self.cond:
-            self.items.append(x)
-            self.cond.notify_all()
-
-    def wait(self, pred, timeout=10.0):
-        with self.cond:
-            return self.cond.wait_for(lambda: pred(self.items), timeout)
