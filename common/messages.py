@@ -170,6 +170,9 @@ class VelocityCommand(Message):
     linear_mps: float = Field(ge=-2.0, le=2.0, allow_inf_nan=False)
     angular_radps: float = Field(ge=-4.0, le=4.0, allow_inf_nan=False)
     source: str = ""
+    #: stamp of the input this command answers (the AnchorOfInterest or LaserScan it was computed
+    #: for); None for commands of the base's own (watchdog stops). The lockstep sim waits on it.
+    responds_to_ns: Stamp | None = None
 
 
 class PanTiltCommand(Message):

@@ -3,7 +3,10 @@ stand-in for the base service (`python -m tests.sim_harness base CONFIG`) that p
 role with the real base's follow contract (services/base/motion_control.py) but a motion that does
 not depend on wall time: leg percepts of each scan (the real detector); on each anchor of interest
 with an anchor_id, a fixed velocity pattern of the last scan's seq sent to the drives over CAN by
-services/base/wheel_drives.py's WheelDrives, then published; without one, zero to the drives.
+services/base/wheel_drives.py's WheelDrives, then published; without one, zero to the drives and
+published; each command answers its anchor of interest (responds_to_ns). It does not answer scans
+and publishes no odometry (run the sim with lockstep_velocity_per_scan and
+lockstep_odometry_period_s off).
 """
 from __future__ import annotations
 
@@ -154,13 +157,11 @@ def _standin_main(config: str) -> int:
                                                        percepts=detector.detect(scan)))
 
     def on_interest(service: Service, aoi: AnchorOfInterest) -> None:
-        if aoi.anchor_id is None:
-            drives.set_velocity(0.0, 0.0)
-            return
-        v, w = velocity_pattern(last_seq[0])
+        v, w = velocity_pattern(last_seq[0]) if aoi.anchor_id is not None else (0.0, 0.0)
         drives.set_velocity(v, w)  # the CAN frames go out before the command is announced
         service.publish(keys.VELOCITY_COMMAND, VelocityCommand(stamp_ns=service.now_ns(), linear_mps=v,
-                                                               angular_radps=w, source="standin"))
+                                                               angular_radps=w, source="standin",
+                                                               responds_to_ns=aoi.stamp_ns))
 
     spec = ServiceSpec("base", inputs={keys.LASER_SCAN: on_scan, keys.ANCHOR_OF_INTEREST: on_interest},
                        outputs=[keys.LEG_PERCEPTS, keys.VELOCITY_COMMAND])

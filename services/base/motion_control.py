@@ -6,6 +6,11 @@ stops the robot when no anchor of interest arrived for `interest_timeout_s`, whe
 for `scan_timeout_s` (never drive blind), and when the drives report a fault (lost heartbeat or
 drive FAULT: WheelDrives has already quick-stopped them). The target is moved from its acquisition
 time to now with the odometry (PoseHistory), since the anchor is relative to the robot at its stamp.
+
+Answers: every AnchorOfInterest, and every LaserScan once an anchor of interest has arrived (in
+lockstep, [runtime].clock = "sim": every scan), gets exactly one VelocityCommand (a follow command
+or a stop) whose responds_to_ns is that input's stamp; the lockstep simulator waits for these.
+Stops of the watchdog's own (responds_to_ns None) are published once per reason.
 """
 from __future__ import annotations
 
@@ -24,12 +29,13 @@ from services.base.follow import FollowParams, PoseHistory, Target, Trail, follo
 log = logging.getLogger(__name__)
 
 
-def _control_ns(service: Service) -> int:
+def _control_ns(service: Service, input_stamp_ns: int | None = None) -> int:
     """The time base of the controller and its watchdog: the real monotonic clock on a robot (a
     wall-clock step must never delay a stop), the simulated time when the service runs on the sim
-    clock (lockstep: the same commands on every run, however fast the machine is)."""
+    clock (lockstep: the same commands on every run, however fast the machine is; never before the
+    stamp of the input being answered, which is the sim time the sim holds while it waits)."""
     if service.options.clock == "sim":
-        return service.now_ns()
+        return max(service.now_ns(), input_stamp_ns or 0)
     return service.clock.monotonic_ns()
 
 
@@ -62,15 +68,15 @@ class MotionControl:
     # ------------------------------------------------------------------ inputs
     def on_interest(self, service: Service, msg: AnchorOfInterest) -> None:
         self.interest = msg
-        self.interest_mono_ns = _control_ns(service)
-        self._control(service)
+        self.interest_mono_ns = _control_ns(service, msg.stamp_ns)
+        self._control(service, msg.stamp_ns)
 
     def on_scan(self, service: Service, scan: LaserScan) -> None:
         self.points = scan_points(scan.ranges_m, scan.angles_rad(), scan.range_min_m, scan.range_max_m,
                                   self.params.laser_x_m)
-        self.scan_mono_ns = _control_ns(service)
-        if self.interest is not None:
-            self._control(service)
+        self.scan_mono_ns = _control_ns(service, scan.stamp_ns)
+        if self.interest is not None or service.options.clock == "sim":
+            self._control(service, scan.stamp_ns)
 
     def on_odometry(self, odom: Odometry) -> None:
         self.history.add(odom.stamp_ns, odom.x_m, odom.y_m, odom.yaw_rad)
@@ -81,8 +87,8 @@ class MotionControl:
             self._faults.append(f"node {node_id}: {reason}")
 
     # ------------------------------------------------------------------ control
-    def _stale(self, service: Service) -> str | None:
-        now = _control_ns(service)
+    def _stale(self, service: Service, input_stamp_ns: int | None = None) -> str | None:
+        now = _control_ns(service, input_stamp_ns)
         if self.interest_mono_ns is None:
             return "no anchor of interest yet"
         age = now - self.interest_mono_ns
@@ -92,18 +98,19 @@ class MotionControl:
             return "no fresh laser scan"
         return None
 
-    def _control(self, service: Service) -> None:
+    def _control(self, service: Service, responds_to_ns: int) -> None:
+        """One answer (command or stop) to the input stamped responds_to_ns."""
         if not self.follow_enabled:
             return
-        stale = self._stale(service)
+        stale = self._stale(service, responds_to_ns)
         if stale is not None:
-            self._stop(service, stale)
+            self._stop(service, stale, responds_to_ns=responds_to_ns)
             return
         msg = self.interest
         assert msg is not None
         if msg.anchor_id is None:
             self.trail.clear()
-            self._stop(service, "searching" if msg.searching else "nobody to follow")
+            self._stop(service, "searching" if msg.searching else "nobody to follow", responds_to_ns=responds_to_ns)
             return
         target = None
         latest = self.history.latest()
@@ -112,18 +119,20 @@ class MotionControl:
         else:
             target = target_now(msg.bearing_rad, msg.distance_m, None, None)
         steer = self._steer(msg, latest)
-        now = _control_ns(service)
+        now = _control_ns(service, responds_to_ns)
         dt = 0.0 if self.prev_mono_ns is None else (now - self.prev_mono_ns) * 1e-9
         cmd = follow_step(target, self.points, self.prev[0], self.prev[1], dt, self.params, steer)
         self.reason = cmd.reason
         if not self.drives.send(cmd.linear_mps, cmd.angular_radps):
-            self._stop(service, f"drives not enabled ({self.drives.status})", send=False)
+            self._stop(service, f"drives not enabled ({self.drives.status})", send=False,
+                       responds_to_ns=responds_to_ns)
             return
         self.prev, self.prev_mono_ns = (cmd.linear_mps, cmd.angular_radps), now
         self.stop_reason = self._published_stop = None
         service.publish(keys.VELOCITY_COMMAND, VelocityCommand(
-            stamp_ns=service.now_ns(), linear_mps=cmd.linear_mps, angular_radps=cmd.angular_radps,
-            source=f"follow:{cmd.reason} free={min(cmd.free_path_m, 99.0):.2f}m anchor={msg.anchor_id}"))
+            stamp_ns=max(service.now_ns(), responds_to_ns), linear_mps=cmd.linear_mps, angular_radps=cmd.angular_radps,
+            source=f"follow:{cmd.reason} free={min(cmd.free_path_m, 99.0):.2f}m anchor={msg.anchor_id}",
+            responds_to_ns=responds_to_ns))
 
     def _steer(self, msg: AnchorOfInterest, latest) -> Target | None:
         """The trail point to steer at (robot frame now); None: steer at the person."""
@@ -144,20 +153,23 @@ class MotionControl:
         rx, ry = dx * math.cos(yaw) + dy * math.sin(yaw), -dx * math.sin(yaw) + dy * math.cos(yaw)
         return Target(math.atan2(ry, rx), math.hypot(rx, ry))
 
-    def _stop(self, service: Service, reason: str, send: bool = True) -> None:
-        """Zero velocity to the drives; VELOCITY_COMMAND zero once per stop reason."""
+    def _stop(self, service: Service, reason: str, send: bool = True, responds_to_ns: int | None = None) -> None:
+        """Zero velocity to the drives; VELOCITY_COMMAND zero as the answer to an input, or (the
+        watchdog's own) once per stop reason."""
         moving = self.prev != (0.0, 0.0)
-        self.prev, self.prev_mono_ns = (0.0, 0.0), _control_ns(service)
+        self.prev, self.prev_mono_ns = (0.0, 0.0), _control_ns(service, responds_to_ns)
         self.stop_reason = reason
         if send:
             self.drives.send(0.0, 0.0)
         if moving:
             self.stops += 1
             log.info("robot stopped: %s", reason)
-        if reason != self._published_stop:
+        if reason != self._published_stop or responds_to_ns is not None:
             self._published_stop = reason
             service.publish(keys.VELOCITY_COMMAND, VelocityCommand(
-                stamp_ns=service.now_ns(), linear_mps=0.0, angular_radps=0.0, source=f"stop: {reason}"))
+                stamp_ns=max(service.now_ns(), responds_to_ns or 0), linear_mps=0.0, angular_radps=0.0,
+                source=f"stop: {reason}",
+                responds_to_ns=responds_to_ns))
 
     def tick(self, service: Service) -> None:
         """Watchdog (every watchdog_period_s): faults, stale inputs; keeps a stopped robot at zero."""
