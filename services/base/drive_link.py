@@ -5,11 +5,14 @@ the drives and, after a fault (lost heartbeat, drive FAULT), re-enables them whe
 (`auto_reenable`), so the service loop never blocks on SDO timeouts. The loop sends velocities with
 `send()` (refused, not raised, while the drives are not enabled) and calls `poll_odometry()` at the
 SYNC rate: encoder positions -> DiffDriveOdometry, stamped with the SYNC the drives sampled at.
+In lockstep (`sync_on_request`) the loop calls `sample_odometry(stamp_ns)` at the simulator's
+sample times instead: one SYNC, stamped with that sim time, answered while the sim holds it.
 """
 from __future__ import annotations
 
 import logging
 import threading
+import time
 from typing import Callable, Literal
 
 import can
@@ -69,10 +72,11 @@ class DriveLink:
     """Owns the bus and WheelDrives; thread-safe status for the loop and Health."""
 
     def __init__(self, section: CanSection, clock: Clock, on_fault: Callable[[int, str], None] | None = None,
-                 bus_factory: Callable[[], can.BusABC] | None = None):
+                 bus_factory: Callable[[], can.BusABC] | None = None, sync_on_request: bool = False):
         self.section = section
         self.clock = clock
         self.on_fault = on_fault
+        self.sync_on_request = sync_on_request
         self._bus_factory = bus_factory or (lambda: can.Bus(**section.bus_kwargs()))
         self.bus: can.BusABC | None = None
         self.drives: WheelDrives | None = None
@@ -123,7 +127,7 @@ class DriveLink:
                         acceleration_mps2=s.acceleration_mps2,
                         quick_stop_deceleration_mps2=s.quick_stop_deceleration_mps2,
                         max_wheel_speed_mps=s.max_wheel_speed_mps, on_fault=self._fault,
-                        clock_ns=self.clock.now_ns)
+                        clock_ns=self.clock.now_ns, sync_on_request=self.sync_on_request)
                     log.info("CANopen master on %s %s (nodes %s)", s.interface, s.channel, s.node_ids)
                 if not self.drives.enabled and (self.state != "fault" or s.auto_reenable):
                     self.drives.enable()
@@ -180,6 +184,27 @@ class DriveLink:
             left, right, stamp_ns = drives.read_encoders()
         except DriveError:
             return None
+        return self._odometry_of(left, right, stamp_ns)
+
+    def sample_odometry(self, stamp_ns: int, timeout_s: float = 1.0) -> Odometry | None:
+        """Lockstep: the odometry of an encoder sample taken now by a SYNC stamped `stamp_ns`
+        (None while the drives are not enabled or do not answer)."""
+        drives = self.drives
+        if drives is not None and not drives.enabled and self.enable_count == 0:
+            # the sim starts once its drives are enabled, which the master may notice a SYNC later
+            deadline = time.monotonic() + timeout_s
+            while not drives.enabled and self.enable_count == 0 and time.monotonic() < deadline:
+                time.sleep(0.0005)
+        if drives is None or not drives.enabled:
+            return None
+        try:
+            left, right, stamp_ns = drives.sample(stamp_ns, timeout_s)
+        except (DriveError, can.CanError, OSError) as exc:
+            log.warning("encoder sample at %d failed: %s", stamp_ns, exc)
+            return None
+        return self._odometry_of(left, right, stamp_ns)
+
+    def _odometry_of(self, left: int, right: int, stamp_ns: int) -> Odometry | None:
         if stamp_ns <= self._last_stamp_ns:
             return None
         s = self.section

@@ -7,6 +7,10 @@ last target sent) as an AbsolutePosition, then asks Pan-tiltPosInq and hands a P
 `publish`. Its stamp_ns is the midpoint of the inquiry's request and reply on the service clock
 (the camera reports no time of its own; the error is at most half the round trip, ~0.1 ms on
 loopback). A silent camera is retried with back-off and reported in `status`.
+
+Triggered mode (lockstep, `triggered=True`): no periodic cycle; a command is sent as soon as it
+arrives, and an inquiry is made only on `sample(stamp_ns)` (the base calls it at the simulator's
+sample times, while the sim holds its time), published with that stamp.
 """
 from __future__ import annotations
 
@@ -45,7 +49,7 @@ class PanTiltLink:
     """The VISCA thread: newest command in, PanTiltState out through `publish` (called on this thread)."""
 
     def __init__(self, section: PtzSection, clock: Clock, publish: Callable[[PanTiltState], None],
-                 camera_factory: Callable[[], visca.ViscaCamera] | None = None):
+                 camera_factory: Callable[[], visca.ViscaCamera] | None = None, triggered: bool = False):
         self.section = section
         self.clock = clock
         self.publish = publish
@@ -56,6 +60,9 @@ class PanTiltLink:
         self.states_published = 0
         self.errors = 0
         self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self.triggered = triggered
+        self._samples: list[int] = []
         self._pending: PanTiltCommand | None = None
         self._target: tuple[float, float] | None = None
         self._sent_units: tuple[int, int] | None = None
@@ -73,6 +80,13 @@ class PanTiltLink:
         """From the loop: the newest target wins (older pending ones are superseded)."""
         with self._lock:
             self._pending = cmd
+            self._wake.notify_all()
+
+    def sample(self, stamp_ns: int) -> None:
+        """Triggered mode: inquire the position now and publish it stamped `stamp_ns`."""
+        with self._lock:
+            self._samples.append(int(stamp_ns))
+            self._wake.notify_all()
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="pan-tilt", daemon=True)
@@ -80,6 +94,8 @@ class PanTiltLink:
 
     def close(self) -> None:
         self._stop.set()
+        with self._lock:
+            self._wake.notify_all()
         if self._thread is not None:
             self._thread.join(2.0)
         if self.camera is not None:
@@ -100,7 +116,10 @@ class PanTiltLink:
                     if reset is not None:
                         reset(self.section.reply_timeout_s)
                     log.info("VISCA camera %s", self.section.serial_device or f"{self.section.host}:{self.section.port}")
-                self._cycle(self.camera)
+                if self.triggered:
+                    self._triggered_cycle(self.camera)
+                else:
+                    self._cycle(self.camera)
                 if self.status != "ok":
                     log.info("pan-tilt camera answering")
                 self.status, last_error = "ok", ""
@@ -113,12 +132,32 @@ class PanTiltLink:
                 self._sent_units = None  # resend the target once it answers again
                 self._stop.wait(self.section.retry_period_s)
                 continue
-            elapsed = (self.clock.monotonic_ns() - t0) * 1e-9
-            self._stop.wait(max(period - elapsed, 0.0))
+            if not self.triggered:
+                elapsed = (self.clock.monotonic_ns() - t0) * 1e-9
+                self._stop.wait(max(period - elapsed, 0.0))
+
+    def _triggered_cycle(self, camera: visca.ViscaCamera) -> None:
+        """Wait for a command or a sample request; serve the command first, then the inquiry."""
+        with self._lock:
+            self._wake.wait_for(lambda: self._pending is not None or self._samples or self._stop.is_set(), 0.1)
+            cmd, self._pending = self._pending, None
+            samples, self._samples = self._samples, []
+        self._send(camera, cmd)
+        if samples:
+            try:
+                self._inquire(camera, samples[-1])
+            except visca.ViscaError:
+                with self._lock:  # ask again once the camera answers
+                    self._samples = samples[-1:] + self._samples
+                raise
 
     def _cycle(self, camera: visca.ViscaCamera) -> None:
         with self._lock:
             cmd, self._pending = self._pending, None
+        self._send(camera, cmd)
+        self._inquire(camera, None)
+
+    def _send(self, camera: visca.ViscaCamera, cmd: PanTiltCommand | None) -> None:
         if cmd is not None:
             units = (camera.units.pan_to_units(cmd.pan_rad), camera.units.tilt_to_units(cmd.tilt_rad))
             self._target = (camera.units.units_to_pan(units[0]), camera.units.units_to_tilt(units[1]))
@@ -131,7 +170,11 @@ class PanTiltLink:
                     raise
                 self._sent_units = units
                 self.commands_sent += 1
-        pan, tilt, stamp_ns = camera.position()
+
+    def _inquire(self, camera: visca.ViscaCamera, stamp_ns: int | None) -> None:
+        """Pan-tiltPosInq -> PanTiltState (stamp: the inquiry's midpoint, or the given sample time)."""
+        pan, tilt, mid_ns = camera.position()
+        stamp_ns = mid_ns if stamp_ns is None else stamp_ns
         moving = self._target is not None and (abs(pan - self._target[0]) > self.section.moving_tolerance_rad
                                                or abs(tilt - self._target[1]) > self.section.moving_tolerance_rad)
         self.publish(PanTiltState(stamp_ns=stamp_ns, pan_rad=pan, tilt_rad=tilt,

@@ -8,6 +8,13 @@ VISCA (stamp: midpoint of inquiry and reply); VelocityCommand, the follow contro
 sent to the drives. A scan the detector refuses (ScanError) is skipped and counted in
 Health.rejected; it never stops the service. Health.detail reports drives, camera and follow state;
 Health.state is "degraded" while the drives are faulted or not enabled, or the camera is silent.
+
+Lockstep ([runtime].clock = "sim"): sampling follows the simulated time, not wall timers. The
+base reads SIM_CLOCK as an input (LockstepSampler) and, on the first tick of every sync_period_s
+of sim time, sends one SYNC and publishes the odometry of its answer stamped with that tick; on
+the first tick of every 1/poll_hz it has the camera inquired and publishes the PanTiltState
+stamped with that tick. The sim holds its time at those ticks until both arrived
+(services/sim/service.py), so a sample is the world at its stamp on every run.
 """
 from __future__ import annotations
 
@@ -160,6 +167,43 @@ class ScanReplay:
         return 0.1
 
 
+def grid_index(stamp_ns: int, period_ns: int) -> int:
+    """Which sample period of sim time a tick falls in (the sim's gate uses the same rule)."""
+    return stamp_ns // period_ns
+
+
+class LockstepSampler:
+    """SIM_CLOCK handler (lockstep): encoder SYNC + odometry and the pan-tilt inquiry on the first
+    tick of every sampling period of sim time, stamped with that tick."""
+
+    def __init__(self, drives: DriveLink | None, motion: MotionControl | None, pan_tilt: PanTiltLink | None,
+                 odometry_period_s: float, pan_tilt_period_s: float):
+        self.drives, self.motion, self.pan_tilt = drives, motion, pan_tilt
+        self.odometry_period_ns = int(round(odometry_period_s * 1e9))
+        self.pan_tilt_period_ns = int(round(pan_tilt_period_s * 1e9))
+        self._last: dict[str, int | None] = {"odometry": None, "pan_tilt": None}
+        self.samples = {"odometry": 0, "pan_tilt": 0}
+
+    def _due(self, what: str, stamp_ns: int, period_ns: int) -> bool:
+        last = self._last[what]
+        if last is not None and grid_index(stamp_ns, period_ns) <= grid_index(last, period_ns):
+            return False
+        self._last[what] = stamp_ns
+        self.samples[what] += 1
+        return True
+
+    def on_tick(self, service: Service, tick) -> None:
+        t = tick.stamp_ns
+        if self.pan_tilt is not None and self._due("pan_tilt", t, self.pan_tilt_period_ns):
+            self.pan_tilt.sample(t)  # the VISCA thread inquires while the SYNC goes out
+        if self.drives is not None and self._due("odometry", t, self.odometry_period_ns):
+            odom = self.drives.sample_odometry(t)
+            if odom is not None:
+                if self.motion is not None:
+                    self.motion.on_odometry(odom)
+                service.publish(keys.ODOMETRY, odom)
+
+
 class BaseService(Service):
     """The runtime Service plus the hardware links it starts with and closes after its loop."""
 
@@ -207,7 +251,9 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
                   replay: ScanReplay | None = None) -> BaseService:
     """The base service on `transport`: leg perception, and (per settings) drives, pan-tilt, following."""
     b: BaseSection = settings.base  # type: ignore[attr-defined]
-    clock = clock or make_clock(RuntimeOptions.from_settings(settings))
+    options = RuntimeOptions.from_settings(settings)
+    clock = clock or make_clock(options)
+    lockstep = options.clock == "sim"
     perception = LegPerception(make_leg_detector(b), b.follow.laser_x_m)
     inputs: dict[Any, Any] = {}
     outputs = [keys.LEG_PERCEPTS] + ([keys.LASER_SCAN] if replay is not None else [])
@@ -215,7 +261,8 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
     drives = motion = pan_tilt = None
     if b.can.enabled:
         motion_ref: list[MotionControl] = []
-        drives = DriveLink(b.can, clock, on_fault=lambda n, r: motion_ref[0].on_fault(n, r))
+        drives = DriveLink(b.can, clock, on_fault=lambda n, r: motion_ref[0].on_fault(n, r),
+                           sync_on_request=lockstep)
         motion = MotionControl(b.follow, drives, b.interest_timeout_s, b.scan_timeout_s, b.follow_enabled,
                                b.compensate_motion)
         motion_ref.append(motion)
@@ -232,17 +279,22 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
 
     inputs[keys.LASER_SCAN] = on_scan
     if b.ptz.enabled:
-        pan_tilt = PanTiltLink(b.ptz, clock, lambda st: holder["s"].publish(keys.PAN_TILT_STATE, st))
+        pan_tilt = PanTiltLink(b.ptz, clock, lambda st: holder["s"].publish(keys.PAN_TILT_STATE, st),
+                               triggered=lockstep)
         inputs[keys.PAN_TILT_COMMAND] = lambda service, cmd: pan_tilt.command(cmd)
         outputs.append(keys.PAN_TILT_STATE)
     else:
         log.warning("[base.ptz] enabled = false: no pan-tilt camera; PanTiltCommands are not received")
+    sampler = None
+    if lockstep and (drives is not None or pan_tilt is not None):
+        sampler = LockstepSampler(drives, motion, pan_tilt, b.can.sync_period_s, 1.0 / b.ptz.poll_hz)
+        inputs[keys.SIM_CLOCK] = sampler.on_tick
     spec = ServiceSpec(SERVICE_NAME, inputs=inputs, outputs=outputs)
     service = BaseService(spec, transport, settings.robot.name, clock=clock,  # type: ignore[attr-defined]
                           options=RuntimeOptions.from_settings(settings))
     holder["s"] = service
     service.drives, service.motion, service.pan_tilt = drives, motion, pan_tilt
-    if drives is not None and motion is not None:
+    if drives is not None and motion is not None and sampler is None:
         def poll_odometry(s: Service) -> None:
             odom = drives.poll_odometry()
             if odom is not None:

@@ -47,6 +47,7 @@ class _DriveView:
     velocity_cps: int | None = None
     sample_stamp_ns: int | None = None  # stamp of the SYNC the TPDO answered
     sync_seq: int = 0  # number of that SYNC (the master's count)
+    position_updates: int = 0  # TPDOs with the position received (sample() waits for the next one)
     heartbeat_monotonic_s: float | None = None
     nmt_state: int | None = None
     emcy_codes: list[int] = field(default_factory=list)
@@ -71,7 +72,7 @@ class WheelDrives:
                  quick_stop_deceleration_mps2: float = 4.0, max_wheel_speed_mps: float = 1.5,
                  object_dictionary: Callable[[int], object] = cia402.object_dictionary,
                  on_fault: Callable[[int, str], None] | None = None,
-                 clock_ns: Callable[[], int] = time.time_ns):
+                 clock_ns: Callable[[], int] = time.time_ns, sync_on_request: bool = False):
         if len(node_ids) != 2:
             raise ValueError("node_ids must be (left, right)")
         if wheel_radius_m <= 0 or wheel_base_m <= 0 or counts_per_rev <= 0:
@@ -91,6 +92,9 @@ class WheelDrives:
         self.max_wheel_speed_mps = max_wheel_speed_mps
         self.on_fault = on_fault
         self._clock_ns = clock_ns
+        #: lockstep: while enabled, SYNC only goes out from sample() (at the simulator's sample
+        #: times), not on the loop's wall-clock period (which still runs while enabling)
+        self.sync_on_request = sync_on_request
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._views = {n: _DriveView(n) for n in self.node_ids}
@@ -189,6 +193,25 @@ class WheelDrives:
             stamp = min(left.sample_stamp_ns or 0, right.sample_stamp_ns or 0)
             return left.position_counts, right.position_counts, stamp
 
+    def sample(self, stamp_ns: int, timeout_s: float = 1.0) -> tuple[int, int, int]:
+        """Send one SYNC stamped `stamp_ns` now and wait until both drives answered it: (left_counts,
+        right_counts, stamp_ns). For sampling at given times (lockstep: the sim holds its time while
+        the drives answer); DriveError if a drive does not answer within timeout_s."""
+        with self._lock:
+            self._last_sync_stamp_ns = int(stamp_ns)
+            self._sync_count += 1
+            seq = self._sync_count
+            before = {n: v.position_updates for n, v in self._views.items()}
+        self._network.send_message(0x80, b"")
+        deadline = time.monotonic() + timeout_s
+        # the next position TPDO is this SYNC's answer: the one of the previous sample was waited for
+        # (a TPDO's sync_seq is the count at its arrival, so a late frame of an earlier SYNC would pass)
+        for n in self.node_ids:
+            self._wait(lambda v, b=before[n]: v.position_updates > b, n, deadline, f"the answer to SYNC {seq}")
+        with self._lock:
+            left, right = (self._views[n] for n in self.node_ids)
+            return left.position_counts, right.position_counts, int(stamp_ns)
+
     def read_velocities_cps(self) -> tuple[int | None, int | None]:
         with self._lock:
             return tuple(self._views[n].velocity_cps for n in self.node_ids)
@@ -278,6 +301,7 @@ class WheelDrives:
                     view.statusword = var.raw
                 elif var.index == cia402.POSITION_ACTUAL:
                     view.position_counts = var.raw
+                    view.position_updates += 1
                 elif var.index == cia402.VELOCITY_ACTUAL:
                     view.velocity_cps = var.raw
             view.sample_stamp_ns = self._last_sync_stamp_ns
@@ -311,7 +335,9 @@ class WheelDrives:
         while not self._stop.is_set():
             now = time.monotonic()
             try:
-                if now >= next_sync:
+                if now >= next_sync and self.sync_on_request and self._enabled:
+                    next_sync = now + self.sync_period_s  # sample() sends the SYNCs
+                elif now >= next_sync:
                     with self._lock:
                         self._last_sync_stamp_ns = self._clock_ns()
                         self._sync_count += 1
