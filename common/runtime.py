@@ -17,6 +17,13 @@ explicit clock gets a `common.clock.BusClock`, and `start()` subscribes keys.SIM
 the transport (not through a queue, so the tick is set before the sensor data published after it
 is handled): `service.now_ns()` and every stamp then follow the simulator. Timers, Health periods,
 the systemd watchdog and heartbeat safety stay on `time.monotonic` (wall time) in both modes.
+On the sim clock sensor queues hold LOCKSTEP_SENSOR_DEPTH messages at least: a lockstep run must
+not depend on whether a loaded machine made a queue drop a sample (the sim's gate bounds the backlog).
+A service may also take SIM_CLOCK as an input of its own (queued like any sensor stream). And on
+the sim clock all inputs and the ticks come through ONE subscription of the robot's keys: Zenoh
+runs each subscriber's callback on a thread of its own, so with one subscription per key two
+messages of one publisher (a tick and the scan after it, odometry and the leg percepts after it)
+could be queued out of order; through one subscription they keep the order they were sent in.
 """
 from __future__ import annotations
 
@@ -44,6 +51,7 @@ log = logging.getLogger(__name__)
 Handler = Callable[["Service", Any], None]
 TimerFn = Callable[["Service"], None]
 
+LOCKSTEP_SENSOR_DEPTH = 1024
 MAX_WAIT_S = 0.1  # the loop wakes at least this often, so a stop request is seen quickly
 
 
@@ -156,6 +164,8 @@ class Service:
         self._inboxes: list[_Inbox] = []
         for topic, handler in spec.inputs.items():
             depth = self.options.sensor_queue_depth if topic.sensor_stream else self.options.command_queue_depth
+            if topic.sensor_stream and self.options.clock == "sim":
+                depth = max(depth, LOCKSTEP_SENSOR_DEPTH)
             self._inboxes.append(_Inbox(topic, topic.key(robot), handler, depth))
         self._arrival = itertools.count()
         self._timers: list[tuple[float, int, _Timer]] = []
@@ -359,11 +369,14 @@ class Service:
 
     def start(self) -> None:
         """Declare subscriptions, the liveliness token and the runtime timers (called by run())."""
-        if isinstance(self.clock, BusClock):
-            self._subs.append(follow_sim_clock(self.transport, self.robot, self.clock))
-        for inbox in self._inboxes:
-            self._subs.append(self.transport.subscribe(
-                inbox.key, lambda key, payload, _i=inbox: self._on_payload(_i, payload)))
+        if self.options.clock == "sim":
+            self._subs.append(self._subscribe_ordered())
+        else:
+            if isinstance(self.clock, BusClock):
+                self._subs.append(follow_sim_clock(self.transport, self.robot, self.clock))
+            for inbox in self._inboxes:
+                self._subs.append(self.transport.subscribe(
+                    inbox.key, lambda key, payload, _i=inbox: self._on_payload(_i, payload)))
         self._token = self.transport.declare_liveliness(self.liveliness_key)
         self._clock_responder = ClockResponder.attach(self)  # every service answers clock-offset pings
         self.every(self.options.health_period_s, lambda s: s.publish_health(), name="health", first_in_s=0.0)
@@ -374,6 +387,26 @@ class Service:
         self.notifier.ready(f"{self.name} running")
         log.info("service %s running on robot %s: inputs %s, outputs %s", self.name, self.robot,
                  [i.key for i in self._inboxes], sorted(self._outputs.values()))
+
+    def _subscribe_ordered(self) -> Subscription:
+        """Sim clock: one subscription of all the robot's keys, ticks and inputs in sending order."""
+        by_key = {i.key: i for i in self._inboxes}
+        tick_key = keys.SIM_CLOCK.key(self.robot)
+        bus_clock = self.clock if isinstance(self.clock, BusClock) else None
+
+        def on_any(key: str, payload: bytes) -> None:
+            if key == tick_key and bus_clock is not None:
+                try:
+                    bus_clock.set_ns(decode(payload, keys.SIM_CLOCK.message, key=key).stamp_ns)
+                except CodecError as exc:
+                    log.warning("bad sim clock tick on %s: %s", key, exc.reason)
+            inbox = by_key.get(key)
+            if inbox is not None:
+                self._on_payload(inbox, payload)
+
+        if bus_clock is not None:
+            log.info("stamping with the simulator's clock from %s", tick_key)
+        return self.transport.subscribe(keys.robot_prefix(self.robot) + "/**", on_any)
 
     def run(self, install_signals: bool = True) -> int:
         """Run until stop(), SIGINT or SIGTERM; return 0. Only the main thread installs signal handlers."""
