@@ -99,10 +99,12 @@ class AnchoringService:
         self._publish(service, self.core.step(self.latest_ns))
 
     def _publish(self, service: Service, out) -> None:
-        service.publish(keys.PERSON_ANCHORS, mm.anchors_message(out))
-        service.publish(keys.ANCHOR_OF_INTEREST, mm.interest_message(out))
+        # the pan-tilt command first: whoever has the anchor of interest of a step (the lockstep
+        # sim) has also heard that step's pan-tilt command, if any (one publisher: in order)
         if out.pan_tilt_request is not None:
             service.publish(keys.PAN_TILT_COMMAND, mm.pan_tilt_command(out.pan_tilt_request, out.stamp_ns))
+        service.publish(keys.PERSON_ANCHORS, mm.anchors_message(out))
+        service.publish(keys.ANCHOR_OF_INTEREST, mm.interest_message(out))
         service.detail = ", ".join(f"{k}={v}" for k, v in sorted(out.counters.items()) if v)
         if self.clock_probe is not None and (clock := self.clock_probe.summary()):
             service.detail = f"{service.detail}, {clock}" if service.detail else clock
@@ -125,7 +127,9 @@ def build(settings, transport, clock=None) -> Service:
                       options=RuntimeOptions.from_settings(settings))
     service.every(section.idle_step_s / 2, shell.idle_step, name="idle-step")
     shell.clock_probe = ClockProbe.attach(service, section.clock_probe_period_s)
-    shell.clock_correction = section.clock_correction
+    # on the sim clock every service stamps with the same ticks: a measured "offset" would only be
+    # the ticks that passed during a ping, and shifting face stamps by it would make runs differ
+    shell.clock_correction = section.clock_correction and service.options.clock != "sim"
     shell.clock_deadband_ns = int(section.clock_deadband_s * 1e9)
     service.shell = shell  # type: ignore[attr-defined]
     return service
