@@ -41,6 +41,7 @@ Modes ([sim].mode):
 """
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import threading
@@ -70,7 +71,8 @@ from services.sim.world import World, WorldConfig
 
 log = logging.getLogger(__name__)
 NAME = "sim"
-WAIT_KINDS = ("legs", "faces", "anchors", "interest", "velocity", "drives", "pan_tilt")
+WAIT_KINDS = ("odometry", "pan_tilt_state", "legs", "faces", "anchors", "interest", "velocity", "drives",
+              "pan_tilt")
 
 
 class SimSection(Section):
@@ -103,8 +105,13 @@ class SimSection(Section):
     lockstep_epoch_ns: int = Field(1_000_000_000_000_000_000, ge=0, description="sim time 0 in lockstep stamps")
     lockstep_timeout_s: float = Field(2.0, gt=0.0, le=60.0, description="wall-clock limit of each wait")
     lockstep_velocity: Literal["auto", "always", "never"] = "auto"
-    lockstep_velocity_per_scan: bool = Field(True, description="the base also sends a command per scan "
-                                                               "while following (services/base/motion_control.py)")
+    lockstep_velocity_per_scan: bool = Field(True, description="the base also answers every scan with a command "
+                                                               "(services/base/motion_control.py)")
+    lockstep_odometry_period_s: float = Field(0.02, ge=0.0, le=1.0, description=(
+        "lockstep: hold the first step of every period until the base's odometry of it arrived; must be "
+        "[base.can].sync_period_s; 0 = do not wait (a base without drives)"))
+    lockstep_pan_tilt_period_s: float = Field(0.05, ge=0.0, le=1.0, description=(
+        "lockstep: the same for the base's PanTiltState; must be 1 / [base.ptz].poll_hz; 0 = do not wait"))
     lockstep_start_services: list[str] = Field(
         default_factory=list, description="lockstep: services whose liveliness token the sim waits for "
                                           "before time 0 (with 'base', also for both drives enabled)")
@@ -154,24 +161,37 @@ class Downstream:
     def __init__(self, transport: Transport, robot: str):
         self.cond = threading.Condition()
         self.alive: set[str] = set()
-        self.stamps: dict[str, int] = {"legs": -1, "faces": -1, "anchors": -1, "interest": -1, "velocity": -1}
+        self.stamps: dict[str, int] = {"legs": -1, "faces": -1, "anchors": -1, "interest": -1, "velocity": -1,
+                                       "odometry": -1, "pan_tilt_state": -1}
+        #: messages per stamp (legs, faces, anchors, interest): one per percept message of a step
+        self.counts: dict[str, collections.Counter] = {k: collections.Counter()
+                                                       for k in ("legs", "faces", "anchors", "interest")}
         self.velocity: m.VelocityCommand | None = None
-        self.velocity_stamps: list[int] = []
+        #: the base's answers by the stamp of the input they answer (responds_to_ns), in arrival order
+        self.answers: dict[int, list[m.VelocityCommand]] = collections.defaultdict(list)
         self.interest: m.AnchorOfInterest | None = None
         self.pan_tilt: m.PanTiltCommand | None = None
         self.rejected = 0
         self._subs = [transport.subscribe_liveliness(keys.liveliness_all(robot), self._on_alive)]
-        for name, topic in (("legs", keys.LEG_PERCEPTS), ("faces", keys.FACE_PERCEPTS),
-                            ("anchors", keys.PERSON_ANCHORS), ("interest", keys.ANCHOR_OF_INTEREST),
-                            ("velocity", keys.VELOCITY_COMMAND),
-                            ("pan_tilt", keys.PAN_TILT_COMMAND)):
-            self._subs.append(transport.subscribe(topic.key(robot),
-                                                  lambda k, p, n=name, t=topic: self._on(n, t, k, p)))
+        # one subscription for all: each Zenoh subscriber has a callback thread of its own, so
+        # only one keeps a publisher's order across keys (anchoring's pan-tilt command, then its
+        # anchor of interest; the base's answers in the order it sent them)
+        self._topics = {topic.key(robot): (name, topic) for name, topic in (
+            ("legs", keys.LEG_PERCEPTS), ("faces", keys.FACE_PERCEPTS), ("anchors", keys.PERSON_ANCHORS),
+            ("interest", keys.ANCHOR_OF_INTEREST), ("velocity", keys.VELOCITY_COMMAND),
+            ("pan_tilt", keys.PAN_TILT_COMMAND), ("odometry", keys.ODOMETRY),
+            ("pan_tilt_state", keys.PAN_TILT_STATE))}
+        self._subs.append(transport.subscribe(keys.robot_prefix(robot) + "/**", self._on_any))
 
     def _on_alive(self, key: str, alive: bool) -> None:
         with self.cond:
             (self.alive.add if alive else self.alive.discard)(key.rsplit("/", 1)[-1])
             self.cond.notify_all()
+
+    def _on_any(self, key: str, payload: bytes) -> None:
+        entry = self._topics.get(key)
+        if entry is not None:
+            self._on(entry[0], entry[1], key, payload)
 
     def _on(self, name: str, topic: keys.Topic, key: str, payload: bytes) -> None:
         try:
@@ -186,12 +206,23 @@ class Downstream:
             else:
                 if name == "velocity":
                     self.velocity = msg
-                    self.velocity_stamps.append(msg.stamp_ns)
-                    del self.velocity_stamps[:-64]
+                    if msg.responds_to_ns is not None:
+                        self.answers[msg.responds_to_ns].append(msg)
                 elif name == "interest":
                     self.interest = msg
+                if name in self.counts:
+                    self.counts[name][msg.stamp_ns] += 1
                 self.stamps[name] = max(self.stamps[name], msg.stamp_ns)
             self.cond.notify_all()
+
+    def forget_before(self, stamp_ns: int) -> None:
+        """Drop the per-stamp records older than stamp_ns (the gate is done with them)."""
+        with self.cond:
+            for c in self.counts.values():
+                for k in [k for k in c if k < stamp_ns]:
+                    del c[k]
+            for k in [k for k in self.answers if k < stamp_ns]:
+                del self.answers[k]
 
     def close(self) -> None:
         for sub in self._subs:
@@ -215,7 +246,7 @@ class Simulator:
         self.network.connect()
         self.drives = [DriveEmulator(self.network, n, start_thread=False) for n in section.node_ids]
         self.camera = ViscaCameraServer(PanTiltDevice(), host=section.visca_host, port=section.visca_port,
-                                        start_thread=False)
+                                        start_thread=False, serve_thread=section.mode == "lockstep")
         self.metres_per_count = 2.0 * math.pi * section.wheel_radius_m / section.counts_per_rev
         self.step_ns = int(round(section.step_s * 1e9))
         self.epoch_ns = section.lockstep_epoch_ns if section.mode == "lockstep" else 0
@@ -230,7 +261,10 @@ class Simulator:
                          "truth": 1e9 / section.truth_rate_hz}
         self._counts = {"scan": 0, "image": 0, "truth": 0}
         self._image_seq = 0
-        self._following = False  # the newest anchor of interest named someone (lockstep)
+        self._sample_ns = {"odometry": int(round(section.lockstep_odometry_period_s * 1e9)),
+                           "pan_tilt_state": int(round(section.lockstep_pan_tilt_period_s * 1e9))}
+        self._last_sample: dict[str, int | None] = {"odometry": None, "pan_tilt_state": None}
+        self._at: dict[int, list[int]] = {}  # stamp -> [scans, percept messages] published at it (lockstep)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sim-loop")
         self.finished = threading.Event()
@@ -283,6 +317,7 @@ class Simulator:
     def events(self) -> None:
         svc, stamp = self.service, self.stamp()
         svc.publish(keys.SIM_CLOCK, m.ClockTick(stamp_ns=stamp))
+        self.sample_gate(stamp)
         if self._due("truth"):
             svc.publish(keys.GROUND_TRUTH, self.world.truth(stamp))
             self.published["truth"] += 1
@@ -325,6 +360,29 @@ class Simulator:
                             {k: v for k, v in self.timeouts.items() if v})
         return False
 
+    def sample_gate(self, stamp: int) -> None:
+        """Lockstep: on the first step of every sampling period, hold until the base's odometry and
+        pan-tilt state sampled at this step's time have arrived (module docstring)."""
+        if self.s.mode != "lockstep" or self.downstream is None:
+            return
+        ds = self.downstream
+        with ds.cond:
+            base_alive = "base" in ds.alive
+        for kind, period_ns in self._sample_ns.items():
+            if not period_ns:
+                continue
+            last = self._last_sample[kind]
+            if last is not None and stamp // period_ns <= last // period_ns:
+                continue
+            self._last_sample[kind] = stamp
+            if not base_alive:
+                continue
+            if kind == "odometry" and any(d.model.state is not DriveState.OPERATION_ENABLED for d in self.drives):
+                continue  # the base samples only enabled drives
+            if kind == "pan_tilt_state" and self.camera_clients() == 0:
+                continue  # no VISCA client: nobody samples the camera
+            self._wait(kind, lambda k=kind: ds.stamps[k] >= stamp)
+
     def gate(self, event: str, stamp: int) -> None:
         """The lockstep protocol of the module docstring for one scan or image stamped `stamp`."""
         if self.s.mode != "lockstep" or self.downstream is None:
@@ -336,24 +394,25 @@ class Simulator:
         kind = "legs" if event == "scan" else "faces"
         if producer not in alive:
             return
-        self._wait(kind, lambda: ds.stamps[kind] >= stamp)
+        if len(self._at) > 64:  # forget the stamps the gate is done with
+            old = sorted(self._at)[:-8]
+            for k in old:
+                del self._at[k]
+            ds.forget_before(old[-1] + 1)
+        at = self._at.setdefault(stamp, [0, 0])
+        at[0] += event == "scan"
+        at[1] += 1  # percept messages of this stamp (a scan and an image may share a step)
+        self._wait(kind, lambda: ds.counts[kind][stamp] >= 1)
         policy = self.s.lockstep_velocity
         wait_velocity = "base" in alive and (policy == "always" or (policy == "auto" and ds.velocity is not None))
-        if "anchoring" not in alive:
-            if wait_velocity and event == "scan":
-                self._wait_velocity(stamp, 1)
-            return
-        self._wait("anchors", lambda: ds.stamps["anchors"] >= stamp)
-        self._wait("interest", lambda: ds.stamps["interest"] >= stamp)
-        if wait_velocity:
-            with ds.cond:
-                following = ds.interest is not None and ds.interest.anchor_id is not None
-            if following:
-                n = 1 + (event == "scan" and self.s.lockstep_velocity_per_scan and self._following)
-                self._wait_velocity(stamp, n)
-            else:
-                self._wait("drives", lambda: self._drives_hold((0, 0)))
-            self._following = following
+        answers = at[0] if self.s.lockstep_velocity_per_scan else 0
+        if "anchoring" in alive:
+            n = at[1]
+            self._wait("anchors", lambda: ds.counts["anchors"][stamp] >= n)
+            self._wait("interest", lambda: ds.counts["interest"][stamp] >= n)
+            answers += n
+        if wait_velocity and answers:
+            self._wait_velocity(stamp, answers)
         cmd = ds.pan_tilt
         if cmd is not None and cmd.stamp_ns >= stamp and self.camera_clients() > 0:
             u = self.camera.device.units
@@ -361,11 +420,11 @@ class Simulator:
             self._wait("pan_tilt", lambda: self._camera_target_is(want))
 
     def _wait_velocity(self, stamp: int, n: int) -> None:
-        """n VelocityCommands stamped >= stamp, then the drives holding the last one's targets (the
-        base sends on CAN before it publishes the command)."""
+        """n VelocityCommands answering inputs stamped `stamp` (responds_to_ns), then the drives
+        holding the last one's targets (the base sends on CAN before it publishes the command)."""
         ds = self.downstream
-        if self._wait("velocity", lambda: sum(v >= stamp for v in ds.velocity_stamps) >= n):
-            self._wait("drives", lambda: self._drives_hold(expected_wheel_targets(ds.velocity, self.s)))
+        if self._wait("velocity", lambda: len(ds.answers.get(stamp, ())) >= n):
+            self._wait("drives", lambda: self._drives_hold(expected_wheel_targets(ds.answers[stamp][-1], self.s)))
 
     def _drives_hold(self, want: tuple[int, int]) -> bool:
         if any(d.model.state is not DriveState.OPERATION_ENABLED for d in self.drives):
@@ -382,7 +441,8 @@ class Simulator:
         return getattr(self.camera, "datagrams", 0)
 
     def wait_for_start(self) -> None:
-        """Lockstep: hold time 0 until the listed services are alive (and, with base, the drives enabled)."""
+        """Lockstep: hold time 0 until the listed services are alive (and, with base, the drives enabled
+        and, if pan-tilt states are sampled, the camera contacted over VISCA)."""
         wanted = set(self.s.lockstep_start_services)
         if self.s.mode != "lockstep" or not wanted or self.downstream is None:
             return
@@ -392,8 +452,9 @@ class Simulator:
         while time.monotonic() < deadline and not self.service.stopping:
             with ds.cond:
                 ready = wanted <= ds.alive
-            if ready and ("base" not in wanted or all(d.model.state is DriveState.OPERATION_ENABLED
-                                                      for d in self.drives)):
+            if ready and ("base" not in wanted or (
+                    all(d.model.state is DriveState.OPERATION_ENABLED for d in self.drives)
+                    and (not self._sample_ns["pan_tilt_state"] or self.camera_clients() > 0))):
                 log.info("lockstep: %s alive, starting", sorted(wanted))
                 return
             self.keepalive()

@@ -9,6 +9,7 @@ command replaces the running one (its completion is not sent). `ViscaCameraServe
 from __future__ import annotations
 
 import math
+import select
 import socket
 import threading
 import time
@@ -106,11 +107,13 @@ class ViscaCameraServer:
     """VISCA over IP server on UDP for one PanTiltDevice; steps the device on the monotonic clock.
 
     `port=0` picks a free port (see `.port`). With `start_thread=False` the simulator calls
-    `poll(dt_s)` itself (lockstep): it serves pending datagrams and steps the device by dt_s.
+    `poll(dt_s)` itself (lockstep): it serves pending datagrams and steps the device by dt_s; with
+    `serve_thread=True` besides, a thread answers datagrams as they arrive (the device's state
+    of the moment; it moves only in poll), so a lockstep inquiry is not delayed to the next poll.
     """
 
     def __init__(self, device: PanTiltDevice | None = None, host: str = "127.0.0.1", port: int = visca.VISCA_IP_PORT,
-                 start_thread: bool = True, loop_period_s: float = 0.005):
+                 start_thread: bool = True, loop_period_s: float = 0.005, serve_thread: bool = False):
         self.device = device or PanTiltDevice()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, port))
@@ -124,6 +127,31 @@ class ViscaCameraServer:
             self._loop_period_s = loop_period_s
             self._thread = threading.Thread(target=self._run, name="visca-camera", daemon=True)
             self._thread.start()
+        elif serve_thread:
+            self._thread = threading.Thread(target=self._serve_loop, name="visca-serve", daemon=True)
+            self._thread.start()
+
+    def serve(self) -> None:
+        """Answer the datagrams waiting on the socket without moving the device."""
+        with self._lock:
+            while True:
+                try:
+                    datagram, peer = self._sock.recvfrom(1024)
+                except (BlockingIOError, InterruptedError):
+                    break
+                self._serve(datagram, peer)
+
+    def _serve_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                ready, _, _ = select.select([self._sock], [], [], 0.1)
+            except (OSError, ValueError):  # closed
+                return
+            if ready:
+                try:
+                    self.serve()
+                except OSError:
+                    return
 
     def poll(self, dt_s: float) -> None:
         with self._lock:
