@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import math
 
+from concurrent.futures import ThreadPoolExecutor
+
 import pytest
 
+from common.messages import PanTiltState
 from tools.experiment import RunConfig, analyse, enrol_people, run_once
 
 pytestmark = pytest.mark.timeout(120)
@@ -22,6 +25,7 @@ def test_short_run_follows_p1(setup, identities, tmp_path):
     rec = run_once(cfg)
     r = analyse(rec, cfg)
     assert r["sim_s"] >= 34.0, r
+    assert r["lockstep_timeouts"] == 0, rec.sim_detail
     assert r.get("t_s") is not None, f"no anchor of interest: {r.get('failure')}"
     timeline = r["aoi_timeline"]
     assert any(who == "P1" for _, _, who in timeline), "P1 never became the anchor of interest"
@@ -38,15 +42,36 @@ def test_short_run_follows_p1(setup, identities, tmp_path):
     assert r["mota"] > 0.5, r["mota"]
 
 
+WALL_CLOCK_FIGURES = ("wall_s", "latency_scan_p50_ms", "latency_scan_p95_ms", "latency_image_p50_ms",
+                      "latency_image_p95_ms")
+
+
 def test_reruns_give_the_same_numbers(identities, tmp_path):
-    """Lockstep: the same events and counts; continuous figures within 2 % (odometry and pan-tilt
-    state reach anchoring and base outside the lockstep gate, so a pose can be interpolated from
-    one more or one fewer sample)."""
-    cfg = RunConfig(setup=1, seed=5, max_duration_s=20.0, identities=identities, log_dir=tmp_path / "a")
-    a = analyse(run_once(cfg), cfg)
-    b = analyse(run_once(cfg), cfg)
-    for k in ("lost", "id_switches", "ok", "anchors_created"):
-        assert a.get(k) == b.get(k), (k, a.get(k), b.get(k))
-    for k in ("t_s", "v0_mps", "person_grounded_pct", "legs_grounded_pct", "face_grounded_pct",
-              "legs_per_step", "faces_per_step", "mota"):
-        assert a[k] == pytest.approx(b[k], rel=0.02, abs=0.02), (k, a[k], b[k])
+    """Lockstep, all four services, the same seed, two runs side by side: the same ground truth,
+    the same velocity commands value by value, the same person anchors, every figure exactly equal
+    (the wall-clock latencies aside), and no lockstep wait timed out."""
+    cfgs = [RunConfig(setup=1, seed=5, max_duration_s=20.0, identities=identities, log_dir=tmp_path / n)
+            for n in ("a", "b")]
+    with ThreadPoolExecutor(2) as pool:
+        recs = list(pool.map(run_once, cfgs))
+    a, b = (analyse(r, c) for r, c in zip(recs, cfgs))
+    assert a["lockstep_timeouts"] == 0 and b["lockstep_timeouts"] == 0, (recs[0].sim_detail, recs[1].sim_detail)
+    ta, tb = (sorted(r.truth, key=lambda g: g.stamp_ns) for r in recs)
+    assert len(ta) >= 200 and ta == tb
+    # every answer of the base (responds_to_ns: the scan or anchor of interest it answers); the
+    # others are its watchdog's zero stops (before the first anchor of interest; after the sim has
+    # gone, the wall-clock heartbeat), which do not move the robot
+    va, vb = ([(v.stamp_ns, v.responds_to_ns, v.linear_mps, v.angular_radps, v.source) for v in r.velocity
+               if v.responds_to_ns is not None] for r in recs)
+    assert len(va) > 100 and any(v[2] != 0.0 for v in va), "the robot never drove"
+    assert va == vb
+    others = [v for r in recs for v in r.velocity if v.responds_to_ns is None]
+    assert all(v.source.startswith("stop:") and v.linear_mps == v.angular_radps == 0.0 for v in others), others
+    oa, ob = (sorted(r.odometry, key=lambda o: o.stamp_ns) for r in recs)
+    assert len(oa) > 900 and oa == ob  # sampled at every 20 ms of sim time
+    pa, pb = ([p for p in r.pan_tilt if isinstance(p, PanTiltState)] for r in recs)
+    assert len(pa) > 350 and sorted(pa, key=lambda p: p.stamp_ns) == sorted(pb, key=lambda p: p.stamp_ns)
+    aa, ab = (sorted(r.anchors, key=lambda x: x.stamp_ns) for r in recs)
+    assert len(aa) > 100 and aa == ab
+    fa, fb = ({k: v for k, v in x.items() if k not in WALL_CLOCK_FIGURES and not k.startswith("_")} for x in (a, b))
+    assert fa == fb

@@ -34,7 +34,8 @@ def _run(tmp_path, name: str, seed: int):
     sim = {"mode": "lockstep", "seed": seed, "duration_s": DURATION_S, "visca_port": 0, "camera_rate_hz": 5.0,
            "lockstep_start_services": ["base", "anchoring", "observer"], "lockstep_timeout_s": 3.0,
            "lockstep_start_timeout_s": 12.0,
-           "lockstep_velocity_per_scan": False}  # the stand-in answers anchors of interest only
+           "lockstep_velocity_per_scan": False,  # the stand-in answers anchors of interest only
+           "lockstep_odometry_period_s": 0.0}  # and publishes no odometry
     d = tmp_path / name
     d.mkdir()
     cfg_sim = write_config(d / "sim.toml", robot, [ep(p_sim)], [], bus, sim)

@@ -107,6 +107,10 @@ class Recording:
     interest: list = field(default_factory=list)
     legs: list = field(default_factory=list)
     faces: list = field(default_factory=list)
+    velocity: list = field(default_factory=list)
+    odometry: list = field(default_factory=list)
+    pan_tilt: list = field(default_factory=list)  # PanTiltState and PanTiltCommand, in arrival order
+    sim_detail: str = ""  # the sim's last Health.detail (its summary, with the lockstep timeouts)
     scan_arrival: dict = field(default_factory=dict)
     image_arrival: dict = field(default_factory=dict)
     anchors_arrival: dict = field(default_factory=dict)
@@ -146,6 +150,9 @@ def run_env(cfg: RunConfig, hub: str, slot: int) -> dict[str, str]:
         "ANCHORBOT_ZENOH__LISTEN": '["tcp/127.0.0.1:0"]', "ANCHORBOT_ZENOH__CONNECT": f'["{hub}"]',
         "ANCHORBOT_RUNTIME__CLOCK": "sim", "ANCHORBOT_SIM__LOCKSTEP_START_SERVICES": json.dumps(services),
         "ANCHORBOT_ANCHORING__IDLE_STEP_S": "3600",
+        "ANCHORBOT_SIM__LOCKSTEP_VELOCITY": "always",  # the base answers every scan and anchor of interest
+        # set and dict iteration of str keys follows the hash seed: one seed for every process and run
+        "PYTHONHASHSEED": os.environ.get("PYTHONHASHSEED", "0"),
         "ANCHORBOT_SIM__CAN_CHANNEL": group, "ANCHORBOT_BASE__CAN__CHANNEL": group,
         "ANCHORBOT_SIM__CAN_PORT": str(can_port), "ANCHORBOT_BASE__CAN__PORT": str(can_port),
         "ANCHORBOT_SIM__VISCA_PORT": str(visca_port), "ANCHORBOT_BASE__PTZ__PORT": str(visca_port),
@@ -176,6 +183,7 @@ def run_once(cfg: RunConfig, on_progress=None) -> Recording:
             "base": [py, "-m", "services.base"], "anchoring": [py, "-m", "services.anchoring"],
             "vision": [py, "-m", "services.vision"]}
     prefix = keys.robot_prefix(ROBOT) + "/"
+    sim_health = keys.health_status(ROBOT, "sim")
 
     def on_sample(key: str, payload: bytes) -> None:
         now = time.monotonic_ns()
@@ -204,6 +212,24 @@ def run_once(cfg: RunConfig, on_progress=None) -> Recording:
                 msg = decode(payload, m.FacePercepts, key)
                 with rec.lock:
                     rec.faces.append(msg)
+            elif suffix == keys.VELOCITY_COMMAND.suffix:
+                msg = decode(payload, m.VelocityCommand, key)
+                with rec.lock:
+                    rec.velocity.append(msg)
+            elif suffix == keys.ODOMETRY.suffix:
+                msg = decode(payload, m.Odometry, key)
+                with rec.lock:
+                    rec.odometry.append(msg)
+            elif suffix in (keys.PAN_TILT_STATE.suffix, keys.PAN_TILT_COMMAND.suffix):
+                cls = m.PanTiltState if suffix == keys.PAN_TILT_STATE.suffix else m.PanTiltCommand
+                msg = decode(payload, cls, key)
+                with rec.lock:
+                    rec.pan_tilt.append(msg)
+            elif key == sim_health:
+                detail = decode(payload, m.Health, key).detail
+                if detail:
+                    with rec.lock:
+                        rec.sim_detail = detail
             elif suffix == keys.LASER_SCAN.suffix:
                 st = int(decode(payload, m.LaserScan, key).stamp_ns)
                 with rec.lock:
@@ -221,8 +247,10 @@ def run_once(cfg: RunConfig, on_progress=None) -> Recording:
     try:
         with ZenohTransport(mode="peer", listen=[hub], connect=[], multicast_scouting=False) as hub_t:
             for topic in (keys.GROUND_TRUTH, keys.PERSON_ANCHORS, keys.ANCHOR_OF_INTEREST, keys.LEG_PERCEPTS,
-                          keys.FACE_PERCEPTS, keys.LASER_SCAN, keys.CAMERA_IMAGE):
+                          keys.FACE_PERCEPTS, keys.LASER_SCAN, keys.CAMERA_IMAGE, keys.VELOCITY_COMMAND,
+                          keys.ODOMETRY, keys.PAN_TILT_STATE, keys.PAN_TILT_COMMAND):
                 hub_t.subscribe(topic.key(ROBOT), on_sample)
+            hub_t.subscribe(sim_health, on_sample)
             for name, a in argv.items():
                 f = open(log_dir / f"{name}.log", "wb", buffering=0)
                 logs.append(f)
@@ -292,6 +320,21 @@ def associate(anchors: m.PersonAnchors, g: m.GroundTruth) -> dict[int, str]:
     return {anchors.anchors[i].anchor_id: g.people[j].person_id for i, j in zip(rows, cols) if d[i, j] <= MATCH_RADIUS_M}
 
 
+def lockstep_timeouts(sim_detail: str) -> int | None:
+    """The number of lockstep waits that timed out, from the sim's summary ("... lockstep timeouts
+    {'velocity': 2}" or "... lockstep timeouts 0"); None if the sim did not report."""
+    import ast
+
+    _, sep, rest = sim_detail.rpartition("lockstep timeouts ")
+    if not sep:
+        return None
+    try:
+        v = ast.literal_eval(rest.strip())
+    except (ValueError, SyntaxError):
+        return None
+    return sum(v.values()) if isinstance(v, dict) else int(v)
+
+
 def _pct(x: list[bool]) -> float:
     return 100.0 * sum(x) / len(x) if x else 0.0
 
@@ -325,7 +368,7 @@ def analyse(rec: Recording, cfg: RunConfig) -> dict:
     done = p1_last is not None and p1_last.y_m <= DOOR_DONE_Y_M
     out: dict = {"setup": cfg.setup, "seed": cfg.seed, "active_search": cfg.active_search,
                  "motion_model": cfg.motion_model, "sim_s": (t_end - t_first) / 1e9, "wall_s": rec.wall_s,
-                 "p1_done": done}
+                 "p1_done": done, "lockstep_timeouts": lockstep_timeouts(rec.sim_detail)}
     if t_start is None:
         out.update({"failure": "no anchor of interest", "ok": False})
         return out
