@@ -11,33 +11,43 @@ Modes ([sim].mode):
 
 - "realtime": world steps of step_s paced by the wall clock; stamps are wall time (epoch = the
   system clock at start + sim time), so the other services keep [runtime].clock = "system".
-- "lockstep": as fast as the services keep up, the same result on every run. Sim time starts at
-  lockstep_epoch_ns and advances in fixed steps of step_s; services run with [runtime].clock =
-  "sim". Every step publishes a ClockTick before any sensor data of that step. After publishing a
-  scan or an image stamped t, the sim does not step until (each only while its producer holds its
-  liveliness token, keys.liveliness):
-    scan  t: base's LEG_PERCEPTS with stamp >= t; anchoring's PERSON_ANCHORS with stamp >= t
-             (if base and anchoring are alive);
-    image t: vision's FACE_PERCEPTS with stamp >= t; anchoring's PERSON_ANCHORS with stamp >= t
-             (if vision and anchoring are alive);
-    then anchoring's ANCHOR_OF_INTEREST with stamp >= t (published right after the anchors);
-    then the base's answer to it (services/base/motion_control.py: the base follows on every anchor
-             of interest with an anchor_id and stops, drives at zero, on one without; while following
-             it also answers each scan, lockstep_velocity_per_scan): with an anchor_id, n
-             VELOCITY_COMMANDs with stamp >= t (the base stamps with the sim clock, which stands at
-             t while the sim waits), n = 1 + (a scan, the base answers scans, and the previous
-             anchor of interest had an anchor_id); then both drive emulators holding the last
-             command's wheel targets (v, omega ->
-             wheel speeds clipped together to max_wheel_speed_mps -> counts/s, +-1 count); without
-             an anchor_id, both drives at target 0. Policy lockstep_velocity: "auto" (once the base
-             has published any VelocityCommand), "always", "never". No drive wait while a drive is
-             not in OPERATION ENABLED. Without anchoring, for a scan: a VELOCITY_COMMAND with
-             stamp >= t after the leg percepts, and the drives holding it;
-    and if a PAN_TILT_COMMAND with stamp >= t has arrived by then and a VISCA client has talked to
-             the camera, until the camera's target is that command (+-1 unit).
-  Each wait gives up after lockstep_timeout_s of wall time (counted per kind in Health.detail and
-  logged), so a dead or slow service does not hang the sim. While waiting the drives' heartbeats and
-  the VISCA server keep running on wall time (CAN safety is wall-clock in both modes).
+- "lockstep": as fast as the services keep up, the same result on every run (bit-exact for the same
+  seed). Sim time starts at lockstep_epoch_ns and advances in fixed steps of step_s; services run
+  with [runtime].clock = "sim". Every step publishes a ClockTick before anything else of that step.
+  The gate (each wait only while its producer holds its liveliness token, keys.liveliness):
+
+  1. Sampling (the base's state reaches everyone at sim times, never at wall times). On the first
+     step of every lockstep_odometry_period_s (= [base.can].sync_period_s, the grid index
+     stamp // period changes; services/base/service.py LockstepSampler uses the same rule) the sim
+     holds until the base's ODOMETRY stamped with this tick has arrived: the base, on that tick,
+     sends one SYNC, the drives (here, frozen) answer, the base publishes the pose. The same on
+     every lockstep_pan_tilt_period_s (= 1 / [base.ptz].poll_hz) for PAN_TILT_STATE: a VISCA
+     inquiry answered by the camera server's thread with the head at this tick. (Not while a drive
+     is not enabled / no VISCA client has talked to the camera; time 0 waits for the camera.)
+  2. After publishing a scan or an image stamped t (a scan and an image may share a step; the sim
+     counts messages per stamp): legs: one LEG_PERCEPTS stamped t; faces: one FACE_PERCEPTS stamped
+     t; then (anchoring alive) as many PERSON_ANCHORS and ANCHOR_OF_INTEREST stamped t as percept
+     messages of t so far.
+  3. The base's answers (services/base/motion_control.py): the base answers every scan (lockstep,
+     lockstep_velocity_per_scan) and every anchor of interest with exactly one VelocityCommand,
+     follow or stop, with responds_to_ns = that input's stamp. The sim waits for (scans at t) +
+     (anchors of interest at t) answers with responds_to_ns == t, then for both drive emulators to
+     hold the last one's wheel targets (v, omega -> wheel speeds clipped together to
+     max_wheel_speed_mps -> counts/s, +-1 count). Policy lockstep_velocity: "auto" (once the base
+     has published any VelocityCommand), "always" (the experiment), "never". No drive wait while
+     a drive is not in OPERATION ENABLED.
+  4. If a PAN_TILT_COMMAND stamped >= t has arrived (anchoring publishes it before the anchors, so
+     it is here once the anchor of interest is) and a VISCA client has talked to the camera: until
+     the camera's target is that command (+-1 unit).
+
+  Ordering: the sim and every service on the sim clock receive through ONE Zenoh subscription
+  (common/runtime.py), so one publisher's messages keep their order across keys (odometry before
+  the leg percepts after it, a tick before the scan after it). Each wait gives up after
+  lockstep_timeout_s of wall time (counted per kind in Health.detail, "lockstep timeouts", and
+  logged), so a dead or slow service does not hang the sim. While waiting the drives' heartbeats
+  and the VISCA server keep running on wall time (CAN safety is wall-clock in both modes).
+  Determinism also needs one PYTHONHASHSEED for all processes (tools/experiment.py sets it): the
+  anchoring's results depend on str-set iteration order.
 """
 from __future__ import annotations
 
