@@ -35,7 +35,7 @@ def _run(tmp_path, name: str, seed: int):
            "lockstep_start_services": ["base", "anchoring", "observer"], "lockstep_timeout_s": 3.0,
            "lockstep_start_timeout_s": 12.0,
            "lockstep_velocity_per_scan": False,  # the stand-in answers anchors of interest only
-           "lockstep_odometry_period_s": 0.0}  # and publishes no odometry
+           "lockstep_sample_period_s": 0.0}  # and samples nothing
     d = tmp_path / name
     d.mkdir()
     cfg_sim = write_config(d / "sim.toml", robot, [ep(p_sim)], [], bus, sim)

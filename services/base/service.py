@@ -10,11 +10,12 @@ Health.rejected; it never stops the service. Health.detail reports drives, camer
 Health.state is "degraded" while the drives are faulted or not enabled, or the camera is silent.
 
 Lockstep ([runtime].clock = "sim"): sampling follows the simulated time, not wall timers. The
-base reads SIM_CLOCK as an input (LockstepSampler) and, on the first tick of every sync_period_s
-of sim time, sends one SYNC and publishes the odometry of its answer stamped with that tick; on
-the first tick of every 1/poll_hz it has the camera inquired and publishes the PanTiltState
-stamped with that tick. The sim holds its time at those ticks until both arrived
-(services/sim/service.py), so a sample is the world at its stamp on every run.
+base reads SIM_CLOCK as an input (LockstepSampler) and, on the first tick of every
+lockstep_sample_period_s of sim time, sends one SYNC and publishes the odometry of its answer
+stamped with that tick, and has the camera inquired and publishes the PanTiltState stamped with
+that tick; it also samples the odometry at each scan's stamp before the leg percepts. The sim
+holds its time at those ticks and scans until they arrived (services/sim/service.py), so a sample
+is the world at its stamp on every run.
 """
 from __future__ import annotations
 
@@ -63,6 +64,9 @@ class BaseSection(Section):
     interest_timeout_s: float = Field(0.5, gt=0.0, le=10.0, description="no anchor of interest this long: stop")
     scan_timeout_s: float = Field(1.0, gt=0.0, le=10.0, description="no laser scan this long: stop")
     watchdog_period_s: float = Field(0.05, gt=0.0, le=1.0, description="how often staleness is checked")
+    lockstep_sample_period_s: float = Field(0.05, gt=0.0, le=1.0, description=(
+        "lockstep ([runtime].clock = 'sim'): odometry and pan-tilt state every this much sim time (and "
+        "the odometry at every scan); must be [sim].lockstep_sample_period_s"))
 
 
 BaseSettings = service_settings(SERVICE_NAME, BaseSection)
@@ -197,11 +201,17 @@ class LockstepSampler:
         if self.pan_tilt is not None and self._due("pan_tilt", t, self.pan_tilt_period_ns):
             self.pan_tilt.sample(t)  # the VISCA thread inquires while the SYNC goes out
         if self.drives is not None and self._due("odometry", t, self.odometry_period_ns):
-            odom = self.drives.sample_odometry(t)
-            if odom is not None:
-                if self.motion is not None:
-                    self.motion.on_odometry(odom)
-                service.publish(keys.ODOMETRY, odom)
+            self.sample_odometry(service, t)
+
+    def sample_odometry(self, service: Service, stamp_ns: int) -> None:
+        """One encoder sample now, stamped stamp_ns, to the follow controller and ODOMETRY."""
+        if self.drives is None:
+            return
+        odom = self.drives.sample_odometry(stamp_ns)
+        if odom is not None:
+            if self.motion is not None:
+                self.motion.on_odometry(odom)
+            service.publish(keys.ODOMETRY, odom)
 
 
 class BaseService(Service):
@@ -272,7 +282,11 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
         log.warning("[base.can] enabled = false: no wheel drives, no odometry, no velocity output; the "
                     "robot will not move (leg percepts only)")
 
+    sampler: LockstepSampler | None = None
+
     def on_scan(service: Service, scan: LaserScan) -> None:
+        if sampler is not None:  # the pose at the scan's time, before the percepts that need it
+            sampler.sample_odometry(service, scan.stamp_ns)
         perception.on_scan(service, scan)
         if motion is not None:
             motion.on_scan(service, scan)
@@ -285,9 +299,8 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
         outputs.append(keys.PAN_TILT_STATE)
     else:
         log.warning("[base.ptz] enabled = false: no pan-tilt camera; PanTiltCommands are not received")
-    sampler = None
     if lockstep and (drives is not None or pan_tilt is not None):
-        sampler = LockstepSampler(drives, motion, pan_tilt, b.can.sync_period_s, 1.0 / b.ptz.poll_hz)
+        sampler = LockstepSampler(drives, motion, pan_tilt, b.lockstep_sample_period_s, b.lockstep_sample_period_s)
         inputs[keys.SIM_CLOCK] = sampler.on_tick
     spec = ServiceSpec(SERVICE_NAME, inputs=inputs, outputs=outputs)
     service = BaseService(spec, transport, settings.robot.name, clock=clock,  # type: ignore[attr-defined]

@@ -17,13 +17,15 @@ Modes ([sim].mode):
   The gate (each wait only while its producer holds its liveliness token, keys.liveliness):
 
   1. Sampling (the base's state reaches everyone at sim times, never at wall times). On the first
-     step of every lockstep_odometry_period_s (= [base.can].sync_period_s, the grid index
+     step of every lockstep_sample_period_s (= [base].lockstep_sample_period_s; the grid index
      stamp // period changes; services/base/service.py LockstepSampler uses the same rule) the sim
-     holds until the base's ODOMETRY stamped with this tick has arrived: the base, on that tick,
-     sends one SYNC, the drives (here, frozen) answer, the base publishes the pose. The same on
-     every lockstep_pan_tilt_period_s (= 1 / [base.ptz].poll_hz) for PAN_TILT_STATE: a VISCA
-     inquiry answered by the camera server's thread with the head at this tick. (Not while a drive
-     is not enabled / no VISCA client has talked to the camera; time 0 waits for the camera.)
+     holds until the base's ODOMETRY and PAN_TILT_STATE stamped with this tick have arrived: the
+     base, on that tick, sends one SYNC (the drives, frozen, answer) and has the camera inquired
+     over VISCA (the camera server's thread answers with the head at this tick). The base also
+     samples the odometry at every scan's stamp before its leg percepts (the sim waits for those
+     anyway), so poses at scan times are exact, not held from the last tick. (No odometry wait
+     while a drive is not enabled, no pan-tilt wait before a VISCA client has talked to the
+     camera; time 0 waits for the camera.)
   2. After publishing a scan or an image stamped t (a scan and an image may share a step; the sim
      counts messages per stamp): legs: one LEG_PERCEPTS stamped t; faces: one FACE_PERCEPTS stamped
      t; then (anchoring alive) as many PERSON_ANCHORS and ANCHOR_OF_INTEREST stamped t as percept
@@ -117,11 +119,9 @@ class SimSection(Section):
     lockstep_velocity: Literal["auto", "always", "never"] = "auto"
     lockstep_velocity_per_scan: bool = Field(True, description="the base also answers every scan with a command "
                                                                "(services/base/motion_control.py)")
-    lockstep_odometry_period_s: float = Field(0.02, ge=0.0, le=1.0, description=(
-        "lockstep: hold the first step of every period until the base's odometry of it arrived; must be "
-        "[base.can].sync_period_s; 0 = do not wait (a base without drives)"))
-    lockstep_pan_tilt_period_s: float = Field(0.05, ge=0.0, le=1.0, description=(
-        "lockstep: the same for the base's PanTiltState; must be 1 / [base.ptz].poll_hz; 0 = do not wait"))
+    lockstep_sample_period_s: float = Field(0.05, ge=0.0, le=1.0, description=(
+        "lockstep: hold the first step of every period until the base's odometry and pan-tilt state of "
+        "it arrived; must be [base].lockstep_sample_period_s; 0 = do not wait (a base stand-in)"))
     lockstep_start_services: list[str] = Field(
         default_factory=list, description="lockstep: services whose liveliness token the sim waits for "
                                           "before time 0 (with 'base', also for both drives enabled)")
@@ -271,8 +271,8 @@ class Simulator:
                          "truth": 1e9 / section.truth_rate_hz}
         self._counts = {"scan": 0, "image": 0, "truth": 0}
         self._image_seq = 0
-        self._sample_ns = {"odometry": int(round(section.lockstep_odometry_period_s * 1e9)),
-                           "pan_tilt_state": int(round(section.lockstep_pan_tilt_period_s * 1e9))}
+        period_ns = int(round(section.lockstep_sample_period_s * 1e9))
+        self._sample_ns = {"odometry": period_ns, "pan_tilt_state": period_ns}
         self._last_sample: dict[str, int | None] = {"odometry": None, "pan_tilt_state": None}
         self._at: dict[int, list[int]] = {}  # stamp -> [scans, percept messages] published at it (lockstep)
         self._stop = threading.Event()
