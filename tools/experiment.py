@@ -147,7 +147,11 @@ def run_env(cfg: RunConfig, hub: str, slot: int) -> dict[str, str]:
     group = f"239.74.164.{10 + slot}"
     services = ["base", "anchoring", "vision"]
     env.update({
-        "ANCHORBOT_ZENOH__LISTEN": '["tcp/127.0.0.1:0"]', "ANCHORBOT_ZENOH__CONNECT": f'["{hub}"]',
+        # a star: every process a client of this tool's hub, so everything one process publishes
+        # reaches the others through one link, in order, before anything it causes (odometry sampled
+        # at t before the faces of an image taken after t); a peer mesh has no such order across links
+        "ANCHORBOT_ZENOH__MODE": "client", "ANCHORBOT_ZENOH__LISTEN": "[]",
+        "ANCHORBOT_ZENOH__CONNECT": f'["{hub}"]',
         "ANCHORBOT_RUNTIME__CLOCK": "sim", "ANCHORBOT_SIM__LOCKSTEP_START_SERVICES": json.dumps(services),
         "ANCHORBOT_ANCHORING__IDLE_STEP_S": "3600",
         "ANCHORBOT_SIM__LOCKSTEP_VELOCITY": "always",  # the base answers every scan and anchor of interest

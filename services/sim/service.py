@@ -34,13 +34,13 @@ Modes ([sim].mode):
      lockstep_velocity_per_scan) and every anchor of interest with exactly one VelocityCommand,
      follow or stop, with responds_to_ns = that input's stamp. The sim waits for (scans at t) +
      (anchors of interest at t) answers with responds_to_ns == t, then for both drive emulators to
-     hold the last one's wheel targets (v, omega -> wheel speeds clipped together to
-     max_wheel_speed_mps -> counts/s, +-1 count). Policy lockstep_velocity: "auto" (once the base
+     hold the last one's wheel targets exactly (v, omega -> wheel speeds clipped together to
+     max_wheel_speed_mps -> counts/s, the master's arithmetic). Policy lockstep_velocity: "auto" (once the base
      has published any VelocityCommand), "always" (the experiment), "never". No drive wait while
      a drive is not in OPERATION ENABLED.
   4. If a PAN_TILT_COMMAND stamped >= t has arrived (anchoring publishes it before the anchors, so
      it is here once the anchor of interest is) and a VISCA client has talked to the camera: until
-     the camera's target is that command (+-1 unit).
+     the camera's target is exactly that command.
 
   Ordering: the sim and every service on the sim clock receive through ONE Zenoh subscription
   (common/runtime.py), so one publisher's messages keep their order across keys (odometry before
@@ -160,8 +160,9 @@ def expected_wheel_targets(cmd: m.VelocityCommand, s: SimSection) -> tuple[int, 
     peak = max(abs(left), abs(right))
     if peak > s.max_wheel_speed_mps:
         left, right = left * s.max_wheel_speed_mps / peak, right * s.max_wheel_speed_mps / peak
-    k = s.counts_per_rev / (2.0 * math.pi * s.wheel_radius_m)
-    return int(round(left * k)), int(round(right * k))
+    circumference_m = 2.0 * math.pi * s.wheel_radius_m  # the master's arithmetic, operation by operation
+    return (int(round(left / circumference_m * s.counts_per_rev)),
+            int(round(right / circumference_m * s.counts_per_rev)))
 
 
 class Downstream:
@@ -437,15 +438,16 @@ class Simulator:
             self._wait("drives", lambda: self._drives_hold(expected_wheel_targets(ds.answers[stamp][-1], self.s)))
 
     def _drives_hold(self, want: tuple[int, int]) -> bool:
+        """Exactly: a +-1 count tolerance would pass before a command one count off the last arrived."""
         if any(d.model.state is not DriveState.OPERATION_ENABLED for d in self.drives):
             return True
-        return all(abs(d.model.target_velocity_cps - w) <= 1 for d, w in zip(self.drives, want))
+        return all(d.model.target_velocity_cps == w for d, w in zip(self.drives, want))
 
     def _camera_target_is(self, want: tuple[int, int]) -> bool:
         self.camera.poll(0.0)  # serve the base's VISCA datagram if it is there
         dev = self.camera.device
         target = dev._target if dev._target is not None else (dev.pan_units, dev.tilt_units)
-        return abs(target[0] - want[0]) <= 1 and abs(target[1] - want[1]) <= 1
+        return target[0] == want[0] and target[1] == want[1]  # exactly, as the drives
 
     def camera_clients(self) -> int:
         return getattr(self.camera, "datagrams", 0)
