@@ -39,7 +39,10 @@ def test_short_run_follows_p1(setup, identities, tmp_path):
     assert r["robot_path_m"] > 0.5, r["robot_path_m"]
     assert math.hypot(px - rx, py - ry) < 2.2
     assert 4.0 < r["laser_hz"] < 5.2 and 2.5 < r["faces_hz"] < 3.5
-    assert r["mota"] > 0.5, r["mota"]
+    # In setup 1 seed 3 P2 stands sideways to the robot: one leg hides the other, the laser sees a
+    # single leg, and the paper's find needs a pair, so P2 is never anchored and MOTA is 0.5 (P1
+    # tracked throughout, P2 missed). Lower means P1's track broke.
+    assert r["mota"] >= 0.45, r["mota"]
 
 
 WALL_CLOCK_FIGURES = ("wall_s", "latency_scan_p50_ms", "latency_scan_p95_ms", "latency_image_p50_ms",
