@@ -83,7 +83,8 @@ class Watch:
                 msg = decode(payload, m.PersonAnchors, key)
                 with self.lock:
                     self.persons = msg
-                    self.latency_ms.append((now - msg.stamp_ns) / 1e6)
+                    if abs(now - msg.stamp_ns) < 60e9:  # stamps on the wall clock (not lockstep sim time)
+                        self.latency_ms.append((now - msg.stamp_ns) / 1e6)
             elif suffix == keys.ANCHOR_OF_INTEREST.suffix:
                 self.interest = decode(payload, m.AnchorOfInterest, key)
             elif suffix.startswith("health/status/"):
@@ -149,9 +150,13 @@ def plan_children(args: argparse.Namespace, scans: Path | None, log_dir: Path, h
         if args.seed is not None:
             sim += ["--seed", str(args.seed)]
         services = ["base", "anchoring"] + ([] if args.no_vision else ["vision"])
-        if args.lockstep:
+        if args.lockstep:  # exactly reproducible: sim clock, a star around this hub, fixed hash seed
             sim += ["--mode", "lockstep"]
             env["ANCHORBOT_RUNTIME__CLOCK"] = "sim"
+            env["ANCHORBOT_ZENOH__MODE"] = "client"
+            env["ANCHORBOT_ZENOH__LISTEN"] = "[]"
+            env["ANCHORBOT_ZENOH__CONNECT"] = json.dumps([hub])
+            env["PYTHONHASHSEED"] = "0"
             env["ANCHORBOT_SIM__LOCKSTEP_START_SERVICES"] = json.dumps(services)
             env["ANCHORBOT_ANCHORING__IDLE_STEP_S"] = "3600"
         kids.append(ChildProcess("sim", sim, log_dir / "sim.log"))
