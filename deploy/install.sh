@@ -83,7 +83,7 @@ run mkdir -p "$OPT"
 if [ "$SKIP_VENV" = 0 ]; then
     run "$PYTHON" -m venv "$OPT/venv"
     run "$OPT/venv/bin/pip" install --no-input --require-hashes -r "$SRC/requirements.lock"
-    run "$OPT/venv/bin/pip" install --no-input --no-deps --no-build-isolation "$SRC"
+    run "$OPT/venv/bin/pip" install --no-input --no-deps "$SRC"
     VENV_PY=$OPT/venv/bin/python
 else
     say "skipping the virtual environment (--skip-venv); composing with $PYTHON"
