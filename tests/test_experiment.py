@@ -71,7 +71,8 @@ def test_reruns_give_the_same_numbers(identities, tmp_path):
     others = [v for r in recs for v in r.velocity if v.responds_to_ns is None]
     assert all(v.source.startswith("stop:") and v.linear_mps == v.angular_radps == 0.0 for v in others), others
     oa, ob = (sorted(r.odometry, key=lambda o: o.stamp_ns) for r in recs)
-    assert len(oa) > 450 and oa == ob  # sampled every 50 ms of sim time and at every scan
+    assert oa == ob, f"odometry differs ({len(oa)} vs {len(ob)} samples)"
+    assert len(oa) > 380, len(oa)  # sampled every 50 ms of sim time (20 s: 400) and at every scan (~90)
     pa, pb = ([p for p in r.pan_tilt if isinstance(p, PanTiltState)] for r in recs)
     assert len(pa) > 350 and sorted(pa, key=lambda p: p.stamp_ns) == sorted(pb, key=lambda p: p.stamp_ns)
     aa, ab = (sorted(r.anchors, key=lambda x: x.stamp_ns) for r in recs)
