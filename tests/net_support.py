@@ -28,3 +28,7 @@ class Inbox:
     def wait(self, pred, timeout=10.0) -> bool:
         with self.cond:
             return self.cond.wait_for(lambda: pred(self.items), timeout)
+
+    def snapshot(self) -> list:
+        with self.cond:
+            return list(self.items)

@@ -18,9 +18,9 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
+from tests.net_support import Inbox
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,27 +85,6 @@ def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> int:
             proc.kill()
             proc.wait()
     return proc.returncode
-
-
-class Inbox:
-    """Decoded messages of one key, collected on the transport thread."""
-
-    def __init__(self):
-        self.items = []
-        self.cond = threading.Condition()
-
-    def add(self, x):
-        with self.cond:
-            self.items.append(x)
-            self.cond.notify_all()
-
-    def wait(self, pred, timeout=10.0) -> bool:
-        with self.cond:
-            return self.cond.wait_for(lambda: pred(self.items), timeout)
-
-    def snapshot(self) -> list:
-        with self.cond:
-            return list(self.items)
 
 
 def subscribe(transport, topic, robot: str) -> Inbox:
