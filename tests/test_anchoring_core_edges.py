@@ -4,7 +4,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
 from services.anchoring.anchoring_core import AnchoringCore
 from services.anchoring.description import parse_description, resolve_description

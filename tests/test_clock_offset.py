@@ -1,7 +1,6 @@
 """common.clock_offset: the NTP offset formula, the minimum-delay filter, and probe/responder over a bus."""
 from __future__ import annotations
 
-import time
 
 from hypothesis import given, strategies as st
 

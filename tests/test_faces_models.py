@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from services.vision.eigenface import (FACE_H, FACE_W, FACE_PIXELS, FaceSpace, coefficients_to_image,
-                                       fit_face_space, preprocess, search_face)
+from services.vision.eigenface import (FACE_H, FACE_W, FACE_PIXELS, coefficients_to_image, preprocess,
+                                       search_face)
 from services.vision.face_attributes import CameraModel, face_attributes
 from services.vision.face_model_file import load_face_model, load_skin_prior
 from services.vision.face_pipeline import BadFrame, FacePipeline
@@ -254,7 +254,7 @@ def test_shipped_verifier_scores_faces_above_nonfaces(spaces):
                       for _ in range(10)])
     s = spaces["detect"]
     assert np.median(ver.score(s, faces)) > ver.threshold > np.median(ver.score(s, noise))
-    from services.vision.face_verifier import N_HOG, hog_features
+    from services.vision.face_verifier import hog_features
     assert np.mean(ver.gate(hog_features(faces)) >= ver.gate_threshold) >= 0.8
 
 

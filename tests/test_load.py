@@ -11,7 +11,6 @@ Also the crowded scene itself ([sim].extra_people): seeded, separated, setups 1 
 from __future__ import annotations
 
 import collections
-import math
 import os
 import signal
 import socket

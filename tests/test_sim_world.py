@@ -7,7 +7,6 @@ import pytest
 
 from services.sim.oracle_follower import OracleFollower
 from services.sim.people import cadence_hz, gaze_schedule, in_schedule, stride_amplitude_m
-from services.sim.robot_model import TwistCommand
 from services.sim.room import WOOD_RGB, office, rg_chromaticity
 from services.sim.world import World, WorldConfig
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from services.vision.eigenface import STANDARDIZE, fit_identity_space, preprocess
 from services.vision.identification import FaceIdentifier, IdentifierConfig
-from tools.face_images import DATA_DIR, load_people
+from tools.face_images import load_people
 
 PAPER = {"accuracy_9": 0.89, "accepted_correct_at_20pct_rejection_9": 0.96}
 HAAR_FILE = "haarcascade_frontalface_default.xml"

@@ -16,7 +16,6 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common import keys
 from common import messages as m
 
 # ---------------------------------------------------------------- protobuf descriptors -> JSON schema

@@ -14,7 +14,6 @@ import argparse
 import collections
 import datetime
 import json
-import os
 import queue
 import signal
 import socket

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from services.base.leg_classifier import ObliviousBoost
-from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, LegParams
+from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES
 from services.base.leg_model_file import MODEL_PATH, save_model
 from services.base.scan_file import ScanSet
 from tools.leg_dataset import Rows, collect, default_paths, load_sets, simulated_set, split_halves

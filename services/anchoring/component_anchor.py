@@ -10,9 +10,9 @@ import numpy as np
 
 from services.anchoring.anchor import Anchor, Functionality
 from services.anchoring.composition_model import CompositionModel
-from services.anchoring.fusion_list import FACE, LEGS, PersonState
+from services.anchoring.fusion_list import LEGS, PersonState
 from services.anchoring.gating import gated_pairs_kernel
-from services.anchoring.motion_model import NS_PER_S, MotionModel
+from services.anchoring.motion_model import NS_PER_S
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.percept import FacePercept, LegPercept, PanTilt
 from services.anchoring.symbol import Attributes, GroundingRelation, Symbol, match, part_of

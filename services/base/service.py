@@ -27,7 +27,7 @@ from typing import Any, Iterator, Literal
 from pydantic import Field, ValidationError
 
 from common import keys
-from common.clock import Clock, SystemClock
+from common.clock import Clock
 from common.messages import LaserScan, LegPercepts
 from common.runtime import make_clock, RuntimeOptions, Service, ServiceSpec
 from common.settings import PROJECT_ROOT, Section, service_settings

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 
 from common.service_main import run_service, service_parser
-from services.sim.service import NAME, SimSettings, build
+from services.sim.service import SimSettings, build
 
 
 def parser():

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 
 from common.service_main import run_service, service_parser
-from services.vision.service import NAME, VisionSettings, build_service
+from services.vision.service import VisionSettings, build_service
 
 
 def parser():

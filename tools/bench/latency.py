@@ -251,7 +251,6 @@ def role_probe(args) -> int:
 
 def stage_costs(n: int = 200) -> dict[str, float]:
     """Median µs of each step of the laser path on the scene's scans, in this process."""
-    from common import keys
     from common.codec import decode, encode
     from common.messages import LaserScan, LegPercepts, PersonAnchors
     from services.anchoring.parameters import AnchoringParameters

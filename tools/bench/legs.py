@@ -18,7 +18,6 @@ import numpy as np
 
 from common.codec import decode, encode
 from common.messages import LaserScan
-from services.base.leg_detection import LegDetector
 from services.base.leg_detection_reference import detect_legs_reference, oblivious_score
 from services.base.leg_model_file import make_detector
 from tools.leg_dataset import DATA_ROOT
