@@ -1,4 +1,4 @@
-"""What the integration tests share: free ports, and an inbox that collects messages from transport
+"""What the integration tests share: free TCP and UDP ports, and an inbox that collects messages from transport
 threads and waits for a condition on them."""
 from __future__ import annotations
 
@@ -11,6 +11,13 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def free_udp_port() -> int:
+    """A UDP port nothing is bound to right now (CAN over udp_multicast, VISCA over IP)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("", 0))
+        return sock.getsockname()[1]
 
 
 class Inbox:

@@ -20,21 +20,10 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from tests.net_support import Inbox
+from tests.net_support import Inbox, free_udp_port
+from tests.net_support import free_port as free_tcp_port  # noqa: F401  (re-exported for the sim tests)
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("", 0))
-        return s.getsockname()[1]
 
 
 def can_channel() -> dict:

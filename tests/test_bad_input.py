@@ -18,7 +18,6 @@ import collections
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -36,6 +35,7 @@ from common.transport import ZenohTransport
 from services.vision.camera_source import FrameError, decode_camera_image, encode_camera_image
 from tests.synthetic_scans import leg_scan
 from tests.vision_frames import synthetic_frame
+from tests.net_support import free_port, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 N_PER_KEY = 10_000
@@ -43,16 +43,6 @@ POOL = 1_000       # distinct payloads per key, each checked to be invalid, sent
 HUGE_EVERY = 500  # one payload in 500 is a huge array or string
 
 
-def _tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 # ---------------------------------------------------------------- valid templates and bad mutations
@@ -244,7 +234,7 @@ def test_ten_thousand_bad_payloads_per_input_key(tmp_path, record_property):
 
     tag = f"{os.getpid()}"
     robots = {name: f"bad{name[:4]}{tag}" for name in SERVICES}
-    hub = f"tcp/127.0.0.1:{_tcp_port()}"
+    hub = f"tcp/127.0.0.1:{free_port()}"
     base_env = {k: v for k, v in os.environ.items() if not k.startswith("ANCHORBOT_")}
     base_env.update(PYTHONPATH=str(ROOT), ANCHORBOT_CONFIG=str(ROOT / "config" / "sim.toml"),
                     ANCHORBOT_ZENOH__LISTEN='["tcp/127.0.0.1:0"]', ANCHORBOT_ZENOH__CONNECT=f'["{hub}"]',
@@ -252,7 +242,7 @@ def test_ten_thousand_bad_payloads_per_input_key(tmp_path, record_property):
                     # queues deep enough for the whole flood: every payload reaches the decoder
                     ANCHORBOT_RUNTIME__SENSOR_QUEUE_DEPTH=str(N_PER_KEY),
                     ANCHORBOT_RUNTIME__COMMAND_QUEUE_DEPTH=str(N_PER_KEY),
-                    ANCHORBOT_BASE__CAN__PORT=str(_udp_port()), ANCHORBOT_BASE__PTZ__PORT=str(_udp_port()),
+                    ANCHORBOT_BASE__CAN__PORT=str(free_udp_port()), ANCHORBOT_BASE__PTZ__PORT=str(free_udp_port()),
                     ANCHORBOT_BASE__CAN__CHANNEL="239.74.201.7",  # nobody answers: drives retried, degraded
                     ANCHORBOT_VISION__IDENTITIES_FILE=str(tmp_path / "ids.npz"))
     watch = HealthWatch()

@@ -13,7 +13,6 @@ from __future__ import annotations
 import collections
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -28,6 +27,7 @@ from common import messages as m
 from common.codec import CodecError, decode, encode
 from common.transport import ZenohTransport
 from services.sim.world import World, WorldConfig
+from tests.net_support import free_port, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 LOAD_S = 25.0          # seconds of load once every service is alive
@@ -73,16 +73,6 @@ def test_extra_people_are_seeded_separated_and_leave_the_setups_unchanged():
 # ---------------------------------------------------------------- the load run
 
 
-def _tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Monitor:
@@ -128,8 +118,8 @@ def _is_command(key: str) -> bool:
 @pytest.mark.timeout(150)
 def test_twenty_people_at_ten_times_the_sensor_rates(tmp_path, record_property):
     robot = f"load{os.getpid()}"
-    hub = f"tcp/127.0.0.1:{_tcp_port()}"
-    can, visca = _udp_port(), _udp_port()
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    can, visca = free_udp_port(), free_udp_port()
     group = f"239.74.{os.getpid() % 250}.{(os.getpid() // 250) % 250 + 1}"
     env = {k: v for k, v in os.environ.items() if not k.startswith("ANCHORBOT_")}
     env.update(PYTHONPATH=str(ROOT), ANCHORBOT_CONFIG=str(ROOT / "config" / "sim.toml"),
