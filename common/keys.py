@@ -55,11 +55,13 @@ INTEREST_COMMAND = Topic("op/interest", m.InterestCommand, sensor_stream=False)
 ENROL_COMMAND = Topic("op/enrol", m.EnrolCommand, sensor_stream=False)
 GROUND_TRUTH = Topic("sim/truth", m.GroundTruth)
 DEBUG_IMAGE = Topic("debug/vision/image", m.CameraImage)  # the vision service's frames with boxes and names
+# Simulation only: the simulator's clock (common.clock.BusClock follows it when [runtime].clock = "sim").
+SIM_CLOCK = Topic("sim/clock", m.ClockTick)
 
 TOPICS: tuple[Topic, ...] = (
     LASER_SCAN, ODOMETRY, PAN_TILT_STATE, CAMERA_IMAGE, LEG_PERCEPTS, FACE_PERCEPTS,
     PERSON_ANCHORS, ANCHOR_OF_INTEREST, VELOCITY_COMMAND, PAN_TILT_COMMAND, INTEREST_COMMAND,
-    ENROL_COMMAND, GROUND_TRUTH, DEBUG_IMAGE,
+    ENROL_COMMAND, GROUND_TRUTH, DEBUG_IMAGE, SIM_CLOCK,
 )
 
 
@@ -107,7 +109,3 @@ def topic_for_key(robot: str, key: str) -> Topic | None:
         if topic.suffix == suffix:
             return topic
     return None
-
-# Simulation only: the simulator's clock (common.clock.BusClock follows it when [runtime].clock = "sim").
-SIM_CLOCK = Topic("sim/clock", m.ClockTick)
-TOPICS = TOPICS + (SIM_CLOCK,)

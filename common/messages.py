@@ -361,6 +361,17 @@ class GroundTruth(Message):
     people: tuple[TruePerson, ...] = ()
 
 
+class ClockTick(Message):
+    """Simulation only: the simulator's time, published on sim/clock at every world step.
+
+    Services started with [runtime].clock = "sim" stamp their outputs with the newest tick
+    (common.clock.BusClock); timers, rates and heartbeat safety stay on the monotonic clock.
+    """
+
+    kind: ClassVar[str] = "clock_tick"
+    stamp_ns: Stamp
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     LaserScan,
     Odometry,
@@ -376,16 +387,6 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     AnchorOfInterest,
     Health,
     GroundTruth,
+    ClockTick,
 )
 
-
-class ClockTick(Message):
-    """Simulation only: the simulator's time, published on sim/clock at every world step.
-
-    Services started with [runtime].clock = "sim" stamp their outputs with the newest tick
-    (common.clock.BusClock); timers, rates and heartbeat safety stay on the monotonic clock.
-    Not in MESSAGE_TYPES (that tuple lists the robot's wire families; the lead may add it there).
-    """
-
-    kind: ClassVar[str] = "clock_tick"
-    stamp_ns: Stamp

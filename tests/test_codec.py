@@ -11,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 from common import keys
 from common.codec import CodecError, decode, encode
 from common.messages import (
-    MESSAGE_TYPES, SCHEMA_VERSION, AnchorOfInterest, CameraImage, Covariance2, EnrolCommand,
+    MESSAGE_TYPES, SCHEMA_VERSION, AnchorOfInterest, CameraImage, ClockTick, Covariance2, EnrolCommand,
     FacePercept, FacePercepts, GroundTruth, Health, IdentityScore, InterestCommand, LaserScan,
     LegPercept, LegPercepts, Odometry, PanTiltCommand, PanTiltState, PersonAnchor, PersonAnchors,
     TruePerson, VelocityCommand,
@@ -48,6 +48,7 @@ SAMPLES = [
     Health(stamp_ns=22, service="base", handled={"k": 3}, rejected={"k": 1}),
     GroundTruth(stamp_ns=23, robot_x_m=0, robot_y_m=0, robot_yaw_rad=0,
                 people=(TruePerson(person_id="P1", x_m=1, y_m=0, yaw_rad=3.1, height_m=1.7),)),
+    ClockTick(stamp_ns=24),
 ]
 
 
