@@ -188,6 +188,11 @@ def run_once(cfg: RunConfig, on_progress=None) -> Recording:
             "vision": [py, "-m", "services.vision"]}
     prefix = keys.robot_prefix(ROBOT) + "/"
     sim_health = keys.health_status(ROBOT, "sim")
+    # key suffix -> (Topic, Recording list it goes to), for the keys that are only collected
+    collected = {t.suffix: (t, name) for t, name in (
+        (keys.ANCHOR_OF_INTEREST, "interest"), (keys.LEG_PERCEPTS, "legs"), (keys.FACE_PERCEPTS, "faces"),
+        (keys.VELOCITY_COMMAND, "velocity"), (keys.ODOMETRY, "odometry"),
+        (keys.PAN_TILT_STATE, "pan_tilt"), (keys.PAN_TILT_COMMAND, "pan_tilt"))}
 
     def on_sample(key: str, payload: bytes) -> None:
         now = time.monotonic_ns()
@@ -204,31 +209,11 @@ def run_once(cfg: RunConfig, on_progress=None) -> Recording:
                 with rec.lock:
                     rec.anchors.append(msg)
                     rec.anchors_arrival.setdefault(msg.stamp_ns, now)
-            elif suffix == keys.ANCHOR_OF_INTEREST.suffix:
-                msg = decode(payload, m.AnchorOfInterest, key)
+            elif suffix in collected:
+                topic, name = collected[suffix]
+                msg = decode(payload, topic.message, key)
                 with rec.lock:
-                    rec.interest.append(msg)
-            elif suffix == keys.LEG_PERCEPTS.suffix:
-                msg = decode(payload, m.LegPercepts, key)
-                with rec.lock:
-                    rec.legs.append(msg)
-            elif suffix == keys.FACE_PERCEPTS.suffix:
-                msg = decode(payload, m.FacePercepts, key)
-                with rec.lock:
-                    rec.faces.append(msg)
-            elif suffix == keys.VELOCITY_COMMAND.suffix:
-                msg = decode(payload, m.VelocityCommand, key)
-                with rec.lock:
-                    rec.velocity.append(msg)
-            elif suffix == keys.ODOMETRY.suffix:
-                msg = decode(payload, m.Odometry, key)
-                with rec.lock:
-                    rec.odometry.append(msg)
-            elif suffix in (keys.PAN_TILT_STATE.suffix, keys.PAN_TILT_COMMAND.suffix):
-                cls = m.PanTiltState if suffix == keys.PAN_TILT_STATE.suffix else m.PanTiltCommand
-                msg = decode(payload, cls, key)
-                with rec.lock:
-                    rec.pan_tilt.append(msg)
+                    getattr(rec, name).append(msg)
             elif key == sim_health:
                 detail = decode(payload, m.Health, key).detail
                 if detail:
