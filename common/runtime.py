@@ -180,6 +180,7 @@ class Service:
         self._errors_at_last_health = 0
         self.state: str = "starting"
         self.detail = ""
+        self.degraded = ""  # set by a handler: Health says "degraded" with this reason until cleared
         self._reject_log = _RateLimitedLog(self.options.reject_log_period_s)
         self.stopped_in_s: float | None = None
         self._stop_requested_at: float | None = None
@@ -244,11 +245,12 @@ class Service:
             return {i.key: len(i.items) for i in self._inboxes}
 
     def health(self) -> Health:
-        degraded = self.errors > self._errors_at_last_health
+        degraded = self.errors > self._errors_at_last_health or bool(self.degraded)
         state = self.state if self.state != "running" or not degraded else "degraded"
+        detail = f"{self.degraded}; {self.detail}" if self.degraded and self.detail else (self.degraded or self.detail)
         return Health(stamp_ns=self.clock.now_ns(), service=self.name, state=state,  # type: ignore[arg-type]
                       handled=dict(self.handled), rejected=dict(self.rejected), dropped=self.dropped,
-                      queued=self.queue_lengths(), detail=self.detail)
+                      queued=self.queue_lengths(), detail=detail)
 
     def publish_health(self) -> None:
         msg = self.health()

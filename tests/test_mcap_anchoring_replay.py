@@ -41,7 +41,8 @@ def start_anchoring(tmp_path: Path, endpoint: str, tag: str) -> subprocess.Popen
     cfg = tmp_path / f"anchoring-{tag}.toml"
     cfg.write_text(f'[robot]\nname = "sim"\n[zenoh]\nmode = "peer"\nlisten = ["tcp/127.0.0.1:0"]\n'
                    f'connect = {json.dumps([endpoint])}\nmulticast_scouting = false\n'
-                   f'[runtime]\nhealth_period_s = 0.5\n[log]\nlevel = "WARNING"\n')
+                   f'[runtime]\nhealth_period_s = 0.5\n[log]\nlevel = "WARNING"\n'
+                   f'[anchoring]\nstamp_window = false\n')  # the scenario's stamps are from 1970
     return subprocess.Popen([sys.executable, "-m", "services.anchoring", "--config", str(cfg)], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 

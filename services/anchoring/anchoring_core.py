@@ -11,6 +11,7 @@ from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
 from services.anchoring.person_anchor import PersonView
 from services.anchoring.pose_history import PanTiltHistory, PoseHistory
+from services.anchoring.stamp_window import StampWindow
 from services.anchoring.supervisor import PanTiltRequest, Supervisor
 
 
@@ -36,15 +37,51 @@ class AnchoringOutput:
 class AnchoringCore:
     """Legs + face anchoring of persons with the supervisor; no clock, no I/O."""
 
-    def __init__(self, params: AnchoringParameters | None = None) -> None:
+    def __init__(self, params: AnchoringParameters | None = None, window: StampWindow | None = None) -> None:
         self.params = params or AnchoringParameters()
+        self.window = window or StampWindow(past_s=self.params.fusion_horizon_s)
+        self.newest_ns: int | None = None  # the newest admitted stamp: the time the shell steps at
         span = int(self.params.pose_history_s * NS_PER_S)
         self.poses = PoseHistory(span)
         self.pan_tilts = PanTiltHistory(span)
         self.supervisor = Supervisor(self.params)
         self._last_scan_ns: dict[str, int] = {}
         self.counts: dict[str, int] = {"duplicate_scans": 0, "stale_scans": 0, "time_resets": 0,
-                                       "no_pose": 0}
+                                       "no_pose": 0, "clock_steps_back": 0}
+
+    # ------------------------------------------------------------------ time
+    def admit(self, source: str, stamp_ns: int, now_ns: int, percept: bool = True) -> str | None:
+        """Check stamp_ns against the window around the receiving clock's now_ns: None if the
+        message may go in (newest_ns follows a percept's stamp), else the reason (counted per source). When the
+        receiving clock has stepped back behind what the core holds, the core starts afresh."""
+        self.observe_clock(now_ns)
+        reason = self.window.reason(stamp_ns, now_ns)
+        if reason is not None:
+            key = f"stamps_rejected_{source}"
+            self.counts[key] = self.counts.get(key, 0) + 1
+            return reason
+        if percept:
+            self.newest_ns = stamp_ns if self.newest_ns is None else max(self.newest_ns, stamp_ns)
+        return None
+
+    def observe_clock(self, now_ns: int) -> None:
+        """The receiving clock reads now_ns: if it is behind what the core holds by more than the
+        window's tolerance, it stepped back, and the core starts afresh (counted)."""
+        if self.newest_ns is not None and self.newest_ns > now_ns + self.window.future_ns:
+            self.reset()
+            self.counts["clock_steps_back"] += 1
+
+    def on_source_lost(self, component: str, now_ns: int) -> None:
+        """A percept source went away (its service's liveliness token is gone): every person's
+        `component` ("faces" or "legs") is ungrounded now instead of when the fusion horizon runs
+        out; the persons stay tracked on their other component (paper, section 4)."""
+        name = {"faces": "face", "legs": "legs"}.get(component, component)
+        for person in self.supervisor.persons.values():
+            comp = person.component(name)
+            if comp.grounded:
+                comp.miss(now_ns)
+        key = f"{component}_lost"
+        self.counts[key] = self.counts.get(key, 0) + 1
 
     # ------------------------------------------------------------------ inputs
     def on_odometry(self, stamp_ns: int, pose: Pose2D) -> None:
@@ -68,6 +105,7 @@ class AnchoringCore:
         self.pan_tilts.clear()
         self.supervisor = Supervisor(self.params)
         self._last_scan_ns.clear()
+        self.newest_ns = None
 
     def _accept_scan(self, source: str, stamp_ns: int) -> bool:
         """A scan of the same stamp again is a duplicate; one older than the last of its sensor is

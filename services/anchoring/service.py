@@ -21,6 +21,7 @@ from common.settings import Section
 from services.anchoring import message_mapping as mm
 from services.anchoring.anchoring_core import AnchoringCore
 from services.anchoring.parameters import AnchoringParameters
+from services.anchoring.stamp_window import StampWindow
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +33,9 @@ AnchoringSection = create_model(  # [anchoring] in the TOML file: every Anchorin
     clock_probe_period_s=(float, 1.0),  # ping the other services' clocks (common.clock_offset)
     clock_correction=(bool, True),      # shift face stamps by vision's measured clock offset
     clock_deadband_s=(float, 0.002),    # ...only when it exceeds this (on one clock the estimate is noise)
+    stamp_window=(bool, True),          # reject stamps outside [now - fusion horizon, now + tolerance]
+    stamp_tolerance_s=(float, 0.5),     # ...how far ahead of this computer's clock a stamp may be
+    stamp_degraded_s=(float, 5.0),      # Health says degraded this long after a rejected stamp
     **{f.name: (typing.get_type_hints(AnchoringParameters)[f.name], f.default)
        for f in dataclasses.fields(AnchoringParameters)},
 )
@@ -39,7 +43,8 @@ AnchoringSection = create_model(  # [anchoring] in the TOML file: every Anchorin
 
 def parameters_from_section(section) -> AnchoringParameters:
     values = section.model_dump()
-    for shell_only in ("idle_step_s", "clock_probe_period_s", "clock_correction", "clock_deadband_s"):
+    for shell_only in ("idle_step_s", "clock_probe_period_s", "clock_correction", "clock_deadband_s",
+                       "stamp_window", "stamp_tolerance_s", "stamp_degraded_s"):
         values.pop(shell_only)
     return AnchoringParameters(**values)
 
@@ -49,10 +54,10 @@ class AnchoringService:
 
     OUTPUTS = (keys.PERSON_ANCHORS, keys.ANCHOR_OF_INTEREST, keys.PAN_TILT_COMMAND)
 
-    def __init__(self, params: AnchoringParameters, idle_step_s: float = 0.5):
-        self.core = AnchoringCore(params)
+    def __init__(self, params: AnchoringParameters, idle_step_s: float = 0.5, window: StampWindow | None = None):
+        self.core = AnchoringCore(params, window)
         self.idle_step_s = idle_step_s
-        self.latest_ns = 0  # newest acquisition time seen on any percept input
+        self._degraded_since_ns = 0  # receiving clock at the last rejected stamp
         self._idle_since_mono_ns: int | None = None
         self.clock_probe: ClockProbe | None = None  # set by build(); reports offsets in Health
         self.clock_correction = True
@@ -67,36 +72,65 @@ class AnchoringService:
             keys.INTEREST_COMMAND: self.on_interest,
         }, outputs=self.OUTPUTS)
 
+    @property
+    def latest_ns(self) -> int:
+        """The newest acquisition time admitted on any input (0 before the first)."""
+        return self.core.newest_ns or 0
+
     # ------------------------------------------------------------------ inputs
+    def _admit(self, service: Service, topic, source: str, stamp_ns: int, percept: bool = True) -> bool:
+        """The stamp window on the receiving clock: a stamp outside it is rejected, counted on
+        its key, and Health says degraded with the reason for stamp_degraded_s (receiving clock)."""
+        reason = self.core.admit(source, stamp_ns, service.clock.now_ns(), percept)
+        if reason is None:
+            return True
+        service.degraded = f"{source} {reason}"
+        self._degraded_since_ns = service.clock.now_ns()
+        service.reject(topic.key(service.robot), f"{source}: {reason}")  # last: tests wait on the count
+        return False
+
     def on_odometry(self, service: Service, msg: m.Odometry) -> None:
-        self.core.on_odometry(*mm.pose_from_odometry(msg))
+        if self._admit(service, keys.ODOMETRY, "odometry", msg.stamp_ns, percept=False):
+            self.core.on_odometry(*mm.pose_from_odometry(msg))
 
     def on_pan_tilt(self, service: Service, msg: m.PanTiltState) -> None:
-        self.core.on_pan_tilt(*mm.pan_tilt_from_state(msg))
+        if self._admit(service, keys.PAN_TILT_STATE, "pan_tilt", msg.stamp_ns, percept=False):
+            self.core.on_pan_tilt(*mm.pan_tilt_from_state(msg))
 
     def on_legs(self, service: Service, msg: m.LegPercepts) -> None:
+        if not self._admit(service, keys.LEG_PERCEPTS, "legs", msg.stamp_ns):
+            return
         self.core.on_legs(*mm.legs_from_message(msg))
-        self._step(service, msg.stamp_ns)
+        self._step(service)
 
     def on_faces(self, service: Service, msg: m.FacePercepts) -> None:
         if self.clock_probe is not None and self.clock_correction:  # vision's clock -> ours
             offset = round(self.clock_probe.offset_ns("vision"))
             if abs(offset) > self.clock_deadband_ns:
                 msg = msg.model_copy(update={"stamp_ns": max(msg.stamp_ns - offset, 0)})
+        if not self._admit(service, keys.FACE_PERCEPTS, "faces", msg.stamp_ns):
+            return
         stamp, faces, pan_tilt = mm.faces_from_message(msg, self.core.pan_tilts.latest())
         self.core.on_faces(stamp, faces, pan_tilt=pan_tilt)
-        self._step(service, msg.stamp_ns)
+        self._step(service)
 
     def on_interest(self, service: Service, msg: m.InterestCommand) -> None:
+        """An operator's command; its stamp (another computer's clock) counts only inside the window."""
         log.info("interest command from %r: %r", msg.operator, msg.description)
-        self.core.on_interest_command(max(msg.stamp_ns, self.latest_ns), msg.description)
-        self._step(service, self.latest_ns)
+        now = service.clock.now_ns()
+        self.core.observe_clock(now)
+        stamp = self.core.newest_ns if self.core.newest_ns is not None else now
+        if self.core.window.reason(msg.stamp_ns, now) is None:
+            stamp = max(stamp, msg.stamp_ns)
+        self.core.on_interest_command(stamp, msg.description)
+        self._step(service, stamp)
 
     # ------------------------------------------------------------------ outputs
-    def _step(self, service: Service, stamp_ns: int) -> None:
-        self.latest_ns = max(self.latest_ns, stamp_ns)
+    def _step(self, service: Service, stamp_ns: int | None = None) -> None:
+        """Step the core at the newest admitted stamp (or `stamp_ns` before the first)."""
         self._idle_since_mono_ns = service.clock.monotonic_ns()
-        self._publish(service, self.core.step(self.latest_ns))
+        at = self.core.newest_ns if self.core.newest_ns is not None else (stamp_ns or 0)
+        self._publish(service, self.core.step(at))
 
     def _publish(self, service: Service, out) -> None:
         # the pan-tilt command first: whoever has the anchor of interest of a step (the lockstep
@@ -106,6 +140,9 @@ class AnchoringService:
         service.publish(keys.PERSON_ANCHORS, mm.anchors_message(out))
         service.publish(keys.ANCHOR_OF_INTEREST, mm.interest_message(out))
         service.detail = ", ".join(f"{k}={v}" for k, v in sorted(out.counters.items()) if v)
+        if service.degraded and not 0 <= service.clock.now_ns() - self._degraded_since_ns \
+                < self.core.window.degraded_for_s * 1e9:  # (or the clock stepped back)
+            service.degraded = ""
         if self.clock_probe is not None and (clock := self.clock_probe.summary()):
             service.detail = f"{service.detail}, {clock}" if service.detail else clock
 
@@ -114,15 +151,19 @@ class AnchoringService:
         mono = service.clock.monotonic_ns()
         if self._idle_since_mono_ns is None or mono - self._idle_since_mono_ns < self.idle_step_s * 1e9:
             return
-        now = max(service.clock.now_ns(), self.latest_ns)
-        self._publish(service, self.core.step(now))
+        now = service.clock.now_ns()
+        self.core.observe_clock(now)  # a clock stepped back while idle: start afresh
+        self._publish(service, self.core.step(max(now, self.latest_ns)))
 
 
 def build(settings, transport, clock=None) -> Service:
     """Composition: settings -> core -> runtime Service (not yet running)."""
     from common.runtime import RuntimeOptions
     section = settings.anchoring
-    shell = AnchoringService(parameters_from_section(section), section.idle_step_s)
+    params = parameters_from_section(section)
+    window = (StampWindow(params.fusion_horizon_s, section.stamp_tolerance_s, section.stamp_degraded_s)
+              if section.stamp_window else StampWindow(float("inf"), float("inf"), section.stamp_degraded_s))
+    shell = AnchoringService(params, section.idle_step_s, window)
     service = Service(shell.spec(), transport, settings.robot.name, clock=clock,
                       options=RuntimeOptions.from_settings(settings))
     service.every(section.idle_step_s / 2, shell.idle_step, name="idle-step")
