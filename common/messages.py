@@ -213,7 +213,12 @@ class EnrolCommand(Message):
 
 
 class LegPercept(Message):
-    """A pair of legs or a single leg not in a pair (paper 6.1), relative to the robot."""
+    """A pair of legs or a single leg not in a pair (paper 6.1), relative to the robot.
+
+    `is_pair` means "a person candidate": a leg pair seen in one scan (the detector), or a confirmed
+    person track (services/base/leg_tracker.py); the anchoring core's find founds persons only from
+    these (paper 6.3). `score`: the detector's leg probability, or the person track's confidence.
+    """
 
     kind: ClassVar[str] = "leg_percept"
     bearing_rad: float = Field(ge=-math.pi, le=math.pi, allow_inf_nan=False)
@@ -294,6 +299,10 @@ class PersonAnchor(Message):
     face_last_stamp_ns: int | None = None
     legs_state: Literal["find", "track", "reacquire"] = "find"
     face_state: Literal["find", "track", "reacquire"] = "find"
+    #: how sure the laser pipeline is that this is a person: the score of the newest leg percept
+    #: anchored (the leg tracker's person confidence; 1.0 with the paper's rule, or without legs yet).
+    #: Always on the wire; JSON dumps leave out the default 1.0 (records of the paper's pipeline stay as they were)
+    confidence: Probability = Field(1.0, exclude_if=lambda v: v == 1.0)
 
 
 class PersonAnchors(Message):

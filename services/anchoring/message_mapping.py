@@ -21,7 +21,7 @@ def legs_from_message(m: msg.LegPercepts) -> tuple[int, list[LegPercept]]:
     out = []
     for p in m.percepts:
         c = p.covariance
-        out.append(LegPercept(p.x_m, p.y_m, ((c.xx_m2, c.xy_m2), (c.xy_m2, c.yy_m2)), p.is_pair))
+        out.append(LegPercept(p.x_m, p.y_m, ((c.xx_m2, c.xy_m2), (c.xy_m2, c.yy_m2)), p.is_pair, p.score))
     return m.stamp_ns, out
 
 
@@ -50,7 +50,8 @@ def anchors_message(out: AnchoringOutput) -> msg.PersonAnchors:
             name=tuple(msg.IdentityScore(name=n, probability=min(max(p, 0.0), 1.0)) for n, p in v.names),
             grounded=v.grounded, legs_grounded=v.legs_grounded, face_grounded=v.face_grounded,
             legs_last_stamp_ns=v.legs_last_stamp_ns, face_last_stamp_ns=v.face_last_stamp_ns,
-            legs_state=v.legs_state.value, face_state=v.face_state.value))
+            legs_state=v.legs_state.value, face_state=v.face_state.value,
+            confidence=min(max(v.confidence, 0.0), 1.0)))
     return msg.PersonAnchors(stamp_ns=out.stamp_ns, anchors=tuple(anchors),
                              dropped_late_total=out.counters.get("fusion_rejected_late", 0))
 

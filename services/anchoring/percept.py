@@ -36,6 +36,7 @@ class LegPercept:
     y_m: float
     cov_m2: Cov2 = ((0.01, 0.0), (0.0, 0.01))
     is_pair: bool = True
+    score: float = 1.0  # how sure the detector / leg tracker is that this is a person, in [0, 1]
 
     @property
     def bearing_rad(self) -> float:

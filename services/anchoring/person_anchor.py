@@ -25,6 +25,7 @@ class PersonAnchorProcess:
         self.fusion = FusionList(model, horizon_ns, name_floor)
         self.last_update_ns = 0
         self.created_ns = 0
+        self.confidence = 1.0  # the score of the newest leg percept anchored (1.0: the paper's detector)
 
     @property
     def grounded(self) -> bool:
@@ -55,6 +56,7 @@ class PersonView:
     face_last_stamp_ns: int | None
     legs_state: Functionality
     face_state: Functionality
+    confidence: float = 1.0
 
     def attributes(self) -> dict[str, object]:
         """The perceptual signature used by the grounding relation of user descriptions."""
@@ -72,5 +74,5 @@ def person_view(person: PersonAnchorProcess, state: PersonState, pose: Pose2D) -
         bearing, distance, state.height_m, tuple(sorted((state.names or {}).items())),
         person.grounded, person.legs.grounded, person.face.grounded,
         person.legs.last_stamp_ns, person.face.last_stamp_ns,
-        person.legs.functionality, person.face.functionality)
+        person.legs.functionality, person.face.functionality, person.confidence)
 

@@ -86,6 +86,8 @@ class Supervisor:
         percept's Gaussian widened by the composition model's offset (isotropic, std^2 I)."""
         comp = person.component(component)
         comp.update(stamp_ns, percept, mean, cov, flat)
+        if component == LEGS:
+            person.confidence = getattr(percept, "score", 1.0)
         x, y, a, b, c, d = comp.last_flat
         o = self._offset_var[component]
         sig = Signature(stamp_ns, component, key, (x, y), ((a + o, b + 0.0), (c + 0.0, d + o)),
