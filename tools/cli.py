@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train-faces": ("tools.train_faces", "build the eigenface model from face images"),
     "train-legs": ("tools.train_legs", "train the leg classifier from labelled scans"),
     "export-sequence": ("tools.export_sequence", "export a simulated run as a labelled laser sequence (for eval track)"),
+    "dev-suite": ("tools.dev_suite", "build the real-data multi-person laser sequences (for eval track --suite dev)"),
     "sim-preview": ("tools.sim_preview", "draw the simulated office, people and a scan to a PNG"),
 }
 
