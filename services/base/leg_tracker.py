@@ -1,0 +1,427 @@
+"""Leg tracks and persons from leg tracks in the odometry frame, after Leigh et al.'s joint leg tracker
+(ICRA 2015): the stage between the leg detector (paper 6.1) and the anchoring core (paper 5-6).
+
+Every scan: a constant-velocity Kalman filter per leg in the odometry frame (ego-motion is removed
+by working in odom), one global assignment of the scan's legs to the leg tracks (Hungarian, gated
+by the Mahalanobis distance and a distance cap), new leg tracks from the left-over legs, deletion
+after misses or when a track's confidence (a running mean of its legs' scores) sinks. A leg track
+may found a person only if it started in cells the local occupancy grid (occupancy_grid.py) had
+seen free, or it has moved away from where it started: table legs and bins do not found persons
+when the robot moves. Persons are founded from two such tracks closer than a pair distance whose
+velocities agree, or from one confident track that moves like a person (a person seen sideways
+shows one leg); a person keeps its id while it has legs and coasts a while without. The output is
+one LegPercept per person seen in this scan, in the base frame: `is_pair=True` (a confirmed person
+candidate, which the core's find takes), `score` = the person's confidence.
+Pure: no clock, no file; time and poses come in as arguments.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.optimize import linear_sum_assignment
+
+from common.messages import Covariance2, LegPercept
+from services.base.occupancy_grid import OccupancyGrid, OccupancyGridParams
+
+NS_PER_S = 1e9
+_BIG = 1e9
+
+
+class LegTrackerParams(BaseModel):
+    """Leg filter, assignment, founding and confidence of the leg tracker (defaults measured on the
+    real positive sets and the simulator; Leigh et al.'s values where they give them)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    # detections
+    candidate_score_min: float = Field(0.2, ge=0.0, le=1.0, description=(
+        "legs scoring below this are ignored; may be below the detector's decision threshold (the "
+        "base lowers the learned detector's threshold to it)"))
+    measurement_sigma_m: float = Field(0.06, gt=0.0, description="std of a leg centre about the true leg")
+    # leg filter (constant velocity, white-noise acceleration)
+    accel_sigma_mps2: float = Field(4.0, gt=0.0, description="white-noise acceleration std of a leg")
+    initial_speed_sigma_mps: float = Field(1.0, gt=0.0, description="velocity std of a new leg track")
+    max_speed_mps: float = Field(3.0, gt=0.0, description="leg speeds are clipped to this (a swinging leg)")
+    gate_chi2: float = Field(13.8, gt=0.0, description="Mahalanobis gate of leg assignment (99.9 %, 2 dof)")
+    max_assoc_distance_m: float = Field(0.5, gt=0.0, description="no leg is assigned farther than this")
+    leg_coast_s: float = Field(0.5, gt=0.0, description="a leg track without a detection this long is deleted")
+    leg_confidence_rate: float = Field(0.3, gt=0.0, le=1.0, description=(
+        "confidence += rate * (score - confidence) per detection; -= rate * confidence per miss"))
+    leg_min_confidence: float = Field(0.1, ge=0.0, le=1.0, description="a leg track below this is deleted")
+    # founding (occupancy grid, motion)
+    grid: OccupancyGridParams = Field(default_factory=OccupancyGridParams, description="local occupancy grid")
+    free_log_odds_max: float = Field(-0.7, description=(
+        "a leg track starts in free space if every cell around it had log-odds below this (two beams "
+        "through it, none hit it) before the scan"))
+    min_displacement_m: float = Field(0.4, ge=0.0, description=(
+        "a leg track farther than this from where it started may found a person anywhere"))
+    found_confidence_min: float = Field(0.4, ge=0.0, le=1.0, description="a leg track founds only above this")
+    # persons
+    pair_max_distance_m: float = Field(0.7, gt=0.0, description="two leg tracks closer than this are one person")
+    pair_velocity_tol_mps: float = Field(1.2, gt=0.0, description="...if their velocities differ by less")
+    single_min_age_s: float = Field(0.4, ge=0.0, description="a lone leg track founds a person after this age")
+    single_min_speed_mps: float = Field(0.25, ge=0.0, description=(
+        "...if it moves at least this fast (mean since it started) or started in free space"))
+    single_needs_motion: bool = Field(True, description=(
+        "a lone leg track founds only if it moved (displacement and speed), even if it started free"))
+    pair_founds_in_free_space: bool = Field(True, description=(
+        "two fresh leg tracks that started free found a person at once (a pair seen in one scan)"))
+    person_break_distance_m: float = Field(1.0, gt=0.0, description="a person's legs farther apart: one is dropped")
+    person_adopt_distance_m: float = Field(0.6, gt=0.0, description=(
+        "a person with fewer than two legs takes a free leg track this close to its position"))
+    person_coast_s: float = Field(1.0, ge=0.0, description="a person without legs this long is deleted")
+    person_velocity_rate: float = Field(0.3, gt=0.0, le=1.0, description="smoothing of a person's velocity")
+    person_sigma_m: float = Field(0.1, ge=0.0, description="std of the person centre about its legs' mean")
+    confidence_age_s: float = Field(1.0, gt=0.0, description="a person's confidence reaches its legs' after this")
+    emit_candidates: bool = Field(False, description=(
+        "also emit leg tracks not in a person (is_pair=False: the core only tracks with them)"))
+    reset_after_backwards_s: float = Field(1.0, gt=0.0, description="time going back more than this resets")
+
+
+@dataclass
+class LegTrack:
+    """One leg: state (x, y, vx, vy) in odom with covariance, its confidence and founding evidence."""
+
+    track_id: int
+    x: np.ndarray
+    p: np.ndarray
+    created_ns: int
+    last_seen_ns: int
+    start_xy: tuple[float, float]
+    started_free: bool
+    confidence: float
+    max_displacement_m: float = 0.0
+    seen: int = 1
+    person_id: int | None = None
+    seen_now: bool = True
+
+    def displacement(self) -> float:
+        return math.hypot(self.x[0] - self.start_xy[0], self.x[1] - self.start_xy[1])
+
+
+@dataclass
+class PersonTrack:
+    """A person: up to two leg tracks, a smoothed velocity for coasting, its id kept across scans."""
+
+    person_id: int
+    legs: list[int]
+    xy: tuple[float, float]
+    created_ns: int
+    last_seen_ns: int
+    velocity: tuple[float, float] = (0.0, 0.0)
+    confidence: float = 0.0
+    history: list = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class PersonEstimate:
+    """A person seen in this scan in odom (for tests and drawing): id, position, covariance, confidence."""
+
+    person_id: int
+    x_m: float
+    y_m: float
+    cov: tuple[float, float, float]
+    confidence: float
+    n_legs: int
+
+
+class LegTracker:
+    """Leg tracks -> person tracks; `update` once per scan, in stamp order."""
+
+    def __init__(self, params: LegTrackerParams | None = None) -> None:
+        self.params = params or LegTrackerParams()
+        self.grid = OccupancyGrid(self.params.grid)
+        self.legs: dict[int, LegTrack] = {}
+        self.persons: dict[int, PersonTrack] = {}
+        self._next_leg = 0
+        self._next_person = 0
+        self._last_ns: int | None = None
+        self.estimates: tuple[PersonEstimate, ...] = ()
+        self.counters = {"scans": 0, "legs_created": 0, "persons_created": 0, "resets": 0}
+
+    def reset(self) -> None:
+        self.grid = OccupancyGrid(self.params.grid)
+        self.legs.clear()
+        self.persons.clear()
+        self._last_ns = None
+
+    # ------------------------------------------------------------------ leg filter
+    def _predict(self, dt: float) -> None:
+        p = self.params
+        q = p.accel_sigma_mps2 ** 2
+        f = np.array([[1, 0, dt, 0], [0, 1, 0, dt], [0, 0, 1, 0], [0, 0, 0, 1]], float)
+        d3, d2 = dt ** 3 / 3.0, dt ** 2 / 2.0
+        qm = q * np.array([[d3, 0, d2, 0], [0, d3, 0, d2], [d2, 0, dt, 0], [0, d2, 0, dt]])
+        for t in self.legs.values():
+            t.x = f @ t.x
+            t.p = f @ t.p @ f.T + qm
+            t.seen_now = False
+
+    def _associate(self, z: np.ndarray, r: np.ndarray) -> tuple[dict[int, int], list[int]]:
+        """Detection index of each assigned track id, and the unassigned detections."""
+        ids = list(self.legs)
+        k, m = len(ids), len(z)
+        if k == 0 or m == 0:
+            return {}, list(range(m))
+        p = self.params
+        mean = np.array([self.legs[i].x[:2] for i in ids])
+        cov = np.array([self.legs[i].p[:2, :2] for i in ids])
+        s = cov[:, None, :, :] + r[None, :, :, :]  # (k, m, 2, 2)
+        a, b, d = s[..., 0, 0], s[..., 0, 1], s[..., 1, 1]
+        det = np.maximum(a * d - b * b, 1e-12)
+        dx = z[None, :, 0] - mean[:, None, 0]
+        dy = z[None, :, 1] - mean[:, None, 1]
+        d2 = (d * dx * dx - 2 * b * dx * dy + a * dy * dy) / det
+        ok = (d2 < p.gate_chi2) & (np.hypot(dx, dy) < p.max_assoc_distance_m)
+        cost = np.where(ok, d2 + np.log(det), _BIG)
+        rows, cols = linear_sum_assignment(cost)
+        out = {ids[i]: int(j) for i, j in zip(rows, cols) if ok[i, j]}
+        used = set(out.values())
+        return out, [j for j in range(m) if j not in used]
+
+    def _correct(self, t: LegTrack, z: np.ndarray, r: np.ndarray, score: float, stamp_ns: int) -> None:
+        p = self.params
+        s = t.p[:2, :2] + r
+        k = t.p[:, :2] @ np.linalg.inv(s)
+        t.x = t.x + k @ (z - t.x[:2])
+        t.p = (np.eye(4) - k[:, :2] @ np.eye(2, 4)) @ t.p
+        t.p = 0.5 * (t.p + t.p.T)
+        sp = math.hypot(t.x[2], t.x[3])
+        if sp > p.max_speed_mps:
+            t.x[2:] *= p.max_speed_mps / sp
+        t.confidence += p.leg_confidence_rate * (score - t.confidence)
+        t.last_seen_ns = stamp_ns
+        t.seen += 1
+        t.seen_now = True
+        t.max_displacement_m = max(t.max_displacement_m, t.displacement())
+
+    # ------------------------------------------------------------------ founding evidence
+    def _eligible(self, t: LegTrack) -> bool:
+        """May this leg track found a person: confident, and started free or moved away."""
+        p = self.params
+        return t.confidence >= p.found_confidence_min and (t.started_free or t.max_displacement_m >= p.min_displacement_m)
+
+    def _moves_like_person(self, t: LegTrack, stamp_ns: int) -> bool:
+        p = self.params
+        age = (stamp_ns - t.created_ns) / NS_PER_S
+        if age < p.single_min_age_s:
+            return False
+        moved = t.max_displacement_m >= p.min_displacement_m and \
+            t.displacement() / max(age, 1e-3) >= p.single_min_speed_mps
+        if p.single_needs_motion:
+            return moved
+        return moved or t.started_free
+
+    # ------------------------------------------------------------------ persons
+    def _person_xy(self, pt: PersonTrack) -> tuple[float, float]:
+        legs = [self.legs[i] for i in pt.legs]
+        if not legs:
+            return pt.xy
+        return (float(np.mean([t.x[0] for t in legs])), float(np.mean([t.x[1] for t in legs])))
+
+    def _update_persons(self, stamp_ns: int, dt: float) -> None:
+        p = self.params
+        # legs that died leave their persons; far-apart legs: the one moving unlike the person leaves
+        for pt in self.persons.values():
+            pt.legs = [i for i in pt.legs if i in self.legs]
+            if len(pt.legs) == 2:
+                a, b = self.legs[pt.legs[0]], self.legs[pt.legs[1]]
+                if math.hypot(a.x[0] - b.x[0], a.x[1] - b.x[1]) > p.person_break_distance_m:
+                    v = np.array(pt.velocity)
+                    drop = max((a, b), key=lambda t: float(np.hypot(*(t.x[2:] - v))))
+                    pt.legs.remove(drop.track_id)
+                    drop.person_id = None
+        # persons coast on their velocity; those with fewer than two legs adopt free leg tracks
+        free = [t for t in self.legs.values() if t.person_id is None and t.seen_now
+                and t.confidence >= p.candidate_score_min]
+        cand = []
+        for pt in self.persons.values():
+            if len(pt.legs) >= 2:
+                continue
+            if pt.legs:
+                ref = self.legs[pt.legs[0]].x[:2]
+                lim = p.pair_max_distance_m
+            else:
+                ref = np.array(pt.xy) + np.array(pt.velocity) * dt
+                lim = p.person_adopt_distance_m
+            for t in free:
+                d = math.hypot(t.x[0] - ref[0], t.x[1] - ref[1])
+                if d < lim:
+                    cand.append((d, pt.person_id, t.track_id))
+        cand.sort()
+        for _, pid, tid in cand:
+            pt, t = self.persons[pid], self.legs[tid]
+            if t.person_id is not None or len(pt.legs) >= 2:
+                continue
+            pt.legs.append(tid)
+            t.person_id = pid
+        # new persons: pairs of eligible free leg tracks, closest first, then single movers
+        free = [t for t in self.legs.values() if t.person_id is None and t.seen_now and self._eligible(t)]
+        pairs = []
+        for i, a in enumerate(free):
+            for b in free[i + 1:]:
+                d = math.hypot(a.x[0] - b.x[0], a.x[1] - b.x[1])
+                if d >= p.pair_max_distance_m:
+                    continue
+                if float(np.hypot(*(a.x[2:] - b.x[2:]))) >= p.pair_velocity_tol_mps:
+                    continue
+                fresh_free = a.started_free and b.started_free
+                if not (fresh_free and p.pair_founds_in_free_space) and not (
+                        self._settled(a, stamp_ns) and self._settled(b, stamp_ns)):
+                    continue
+                pairs.append((d, a.track_id, b.track_id))
+        pairs.sort()
+        for _, ia, ib in pairs:
+            a, b = self.legs[ia], self.legs[ib]
+            if a.person_id is None and b.person_id is None:
+                self._found(stamp_ns, [a, b])
+        for t in free:
+            if t.person_id is None and self._moves_like_person(t, stamp_ns):
+                self._found(stamp_ns, [t])
+        # positions, velocities, confidences; delete persons coasting too long
+        gone = []
+        for pt in self.persons.values():
+            if any(self.legs[i].seen_now for i in pt.legs):
+                xy = self._person_xy(pt)
+                if dt > 0 and pt.last_seen_ns < stamp_ns:
+                    gap = (stamp_ns - pt.last_seen_ns) / NS_PER_S
+                    v = ((xy[0] - pt.xy[0]) / gap, (xy[1] - pt.xy[1]) / gap)
+                    w = p.person_velocity_rate
+                    pt.velocity = (pt.velocity[0] + w * (v[0] - pt.velocity[0]),
+                                   pt.velocity[1] + w * (v[1] - pt.velocity[1]))
+                pt.xy = xy
+                pt.last_seen_ns = stamp_ns
+            elif (stamp_ns - pt.last_seen_ns) / NS_PER_S > p.person_coast_s:
+                gone.append(pt.person_id)
+            else:
+                pt.xy = (pt.xy[0] + pt.velocity[0] * dt, pt.xy[1] + pt.velocity[1] * dt)
+            legs_c = [self.legs[i].confidence for i in pt.legs]
+            c_legs = 1.0 - float(np.prod([1.0 - c for c in legs_c])) if legs_c else 0.0
+            age = (stamp_ns - pt.created_ns) / NS_PER_S + max(dt, 0.0)
+            pt.confidence = min(max(c_legs * min(1.0, age / p.confidence_age_s), 0.0), 1.0)
+        for pid in gone:
+            for i in self.persons[pid].legs:
+                self.legs[i].person_id = None
+            del self.persons[pid]
+
+    def _settled(self, t: LegTrack, stamp_ns: int) -> bool:
+        """Seen in two scans at least (a pair of tracks that both moved or started free keeps founding)."""
+        return t.seen >= 2
+
+    def _found(self, stamp_ns: int, legs: list[LegTrack]) -> None:
+        pid = self._next_person
+        self._next_person += 1
+        self.counters["persons_created"] += 1
+        xy = (float(np.mean([t.x[0] for t in legs])), float(np.mean([t.x[1] for t in legs])))
+        v = (float(np.mean([t.x[2] for t in legs])), float(np.mean([t.x[3] for t in legs])))
+        self.persons[pid] = PersonTrack(pid, [t.track_id for t in legs], xy, stamp_ns, stamp_ns, v)
+        for t in legs:
+            t.person_id = pid
+
+    # ------------------------------------------------------------------ one scan
+    def update(self, stamp_ns: int, base_pose_odom: tuple[float, float, float], leg_xy_base: np.ndarray,
+               leg_score: np.ndarray, scan_points_base: np.ndarray,
+               origin_base: tuple[float, float] = (0.0, 0.0)) -> tuple[LegPercept, ...]:
+        """One scan: legs (k, 2) with scores (k,) and every return (n, 2), all in the base frame at
+        `base_pose_odom` (x, y, yaw in odom) at stamp_ns; `origin_base`: where the beams start (the
+        laser on the base). Returns a percept per person seen in this scan, in the base frame."""
+        p = self.params
+        if self._last_ns is not None and stamp_ns < self._last_ns - p.reset_after_backwards_s * NS_PER_S:
+            self.reset()
+            self.counters["resets"] += 1
+        if self._last_ns is not None and stamp_ns <= self._last_ns:
+            return ()  # a duplicate or slightly stale scan: nothing new
+        dt = 0.0 if self._last_ns is None else (stamp_ns - self._last_ns) / NS_PER_S
+        self._last_ns = stamp_ns
+        self.counters["scans"] += 1
+        px, py, yaw = (float(v) for v in base_pose_odom)
+        c, s = math.cos(yaw), math.sin(yaw)
+        rot = np.array([[c, -s], [s, c]])
+        lxy = np.asarray(leg_xy_base, dtype=np.float64).reshape(-1, 2)
+        lsc = np.asarray(leg_score, dtype=np.float64).reshape(-1)
+        keep = (lsc >= p.candidate_score_min) & np.isfinite(lxy).all(axis=1)
+        lxy, lsc = lxy[keep], lsc[keep]
+        z = lxy @ rot.T + np.array([px, py])
+        r = np.broadcast_to(p.measurement_sigma_m ** 2 * np.eye(2), (len(z), 2, 2))
+        # legs: predict, assign, correct; new tracks from the rest; delete the stale
+        self._predict(dt)
+        assigned, rest = self._associate(z, r)
+        for tid, j in assigned.items():
+            self._correct(self.legs[tid], z[j], r[j], float(lsc[j]), stamp_ns)
+        if rest:
+            occ = self.grid.max_log_odds_near(z[rest], 1)
+            for j, lo in zip(rest, occ.tolist()):
+                self._new_leg(stamp_ns, z[j], float(lsc[j]), lo < p.free_log_odds_max)
+        for t in self.legs.values():
+            if not t.seen_now:
+                t.confidence -= p.leg_confidence_rate * t.confidence
+        dead = [i for i, t in self.legs.items()
+                if (stamp_ns - t.last_seen_ns) / NS_PER_S > p.leg_coast_s or t.confidence < p.leg_min_confidence]
+        for i in dead:
+            del self.legs[i]
+        self._update_persons(stamp_ns, dt)
+        # grid: every return ends its ray; returns at legs of persons or of movers add no hit
+        pts = np.asarray(scan_points_base, dtype=np.float64).reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        hit = np.ones(len(pts), np.bool_)
+        movers = np.array([t.x[:2] for t in self.legs.values()
+                           if t.seen_now and (t.person_id is not None or t.max_displacement_m >= p.min_displacement_m)])
+        if len(movers) and len(pts):
+            mb = (movers - np.array([px, py])) @ rot  # odom -> base
+            d2 = ((pts[:, None, :] - mb[None, :, :]) ** 2).sum(axis=2)
+            hit = d2.min(axis=1) > 0.25 ** 2
+        self.grid.update((px, py, yaw), pts, origin_base, hit)
+        return self._percepts(stamp_ns, (px, py, yaw), rot)
+
+    def _new_leg(self, stamp_ns: int, z: np.ndarray, score: float, started_free: bool) -> None:
+        p = self.params
+        v0 = p.initial_speed_sigma_mps ** 2
+        m0 = p.measurement_sigma_m ** 2
+        t = LegTrack(self._next_leg, np.array([z[0], z[1], 0.0, 0.0]), np.diag([m0, m0, v0, v0]), stamp_ns,
+                     stamp_ns, (float(z[0]), float(z[1])), started_free, score)
+        self.legs[t.track_id] = t
+        self._next_leg += 1
+        self.counters["legs_created"] += 1
+
+    def _percepts(self, stamp_ns: int, pose: tuple[float, float, float], rot: np.ndarray) -> tuple[LegPercept, ...]:
+        p = self.params
+        out, est = [], []
+        org = np.array(pose[:2])
+        for pt in self.persons.values():
+            legs = [self.legs[i] for i in pt.legs if self.legs[i].seen_now]
+            if not legs:
+                continue
+            allp = [self.legs[i] for i in pt.legs]
+            cov = sum(t.p[:2, :2] for t in allp) / (len(allp) ** 2) + p.person_sigma_m ** 2 * np.eye(2)
+            est.append(PersonEstimate(pt.person_id, pt.xy[0], pt.xy[1], (cov[0, 0], cov[0, 1], cov[1, 1]),
+                                      pt.confidence, len(allp)))
+            out.append(self._percept(np.array(pt.xy), cov, True, pt.confidence, org, rot,
+                                     self._width(allp)))
+        if p.emit_candidates:
+            for t in self.legs.values():
+                if t.person_id is None and t.seen_now:
+                    cov = t.p[:2, :2] + p.person_sigma_m ** 2 * np.eye(2)
+                    out.append(self._percept(t.x[:2], cov, False, min(t.confidence, 1.0), org, rot, 0.0))
+        self.estimates = tuple(est)
+        return tuple(out)
+
+    @staticmethod
+    def _width(legs: list[LegTrack]) -> float:
+        if len(legs) < 2:
+            return 0.0
+        return float(math.hypot(legs[0].x[0] - legs[1].x[0], legs[0].x[1] - legs[1].x[1]))
+
+    @staticmethod
+    def _percept(xy_odom: np.ndarray, cov_odom: np.ndarray, is_pair: bool, score: float, org: np.ndarray,
+                 rot: np.ndarray, width: float) -> LegPercept:
+        x, y = ((xy_odom - org) @ rot).tolist()  # odom -> base
+        cb = rot.T @ cov_odom @ rot
+        xx, xy_, yy = float(max(cb[0, 0], 0.0)), float(cb[0, 1]), float(max(cb[1, 1], 0.0))
+        lim = math.sqrt(xx * yy)
+        xy_ = min(max(xy_, -lim), lim)
+        return LegPercept.model_construct(
+            bearing_rad=math.atan2(y, x), range_m=math.hypot(x, y), is_pair=is_pair, x_m=x, y_m=y,
+            covariance=Covariance2.model_construct(xx_m2=xx, xy_m2=xy_, yy_m2=yy), width_m=width,
+            score=min(max(float(score), 0.0), 1.0))

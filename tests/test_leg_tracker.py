@@ -1,0 +1,174 @@
+"""The leg tracker (services/base/leg_tracker.py) and its occupancy grid on synthetic worlds."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.anchoring.anchoring_core import AnchoringCore
+from services.anchoring.percept import LegPercept, Pose2D
+from services.base.leg_tracker import LegTracker, LegTrackerParams
+from services.base.occupancy_grid import OccupancyGrid, OccupancyGridParams
+from tests.leg_world import Walker, World
+
+RATE_HZ = 7.5
+
+
+def run(world: World, n_scans: int, pose_of=lambda t: (0.0, 0.0, 0.0), params: LegTrackerParams | None = None,
+        seed: int = 0, score: float = 0.8, core: AnchoringCore | None = None):
+    """Scan by scan through the tracker (and the core if given): per scan (t, percepts, estimates, truth)."""
+    rng = np.random.default_rng(seed)
+    tracker = LegTracker(params)
+    out = []
+    for i in range(n_scans):
+        t = i / RATE_HZ
+        pose = pose_of(t)
+        pts, legs, _, truth = world.scan(t, pose, rng)
+        legs = legs + rng.normal(0.0, 0.01, legs.shape)
+        percepts = tracker.update(int(t * 1e9), pose, legs, np.full(len(legs), score), pts)
+        if core is not None:
+            stamp = int(t * 1e9)
+            core.on_legs(stamp, [LegPercept(p.x_m, p.y_m, ((p.covariance.xx_m2, p.covariance.xy_m2),
+                                                            (p.covariance.xy_m2, p.covariance.yy_m2)),
+                                            p.is_pair, p.score) for p in percepts], Pose2D(*pose))
+            core.step(stamp)
+        out.append((t, percepts, tracker.estimates, truth))
+    return tracker, out
+
+
+# ---------------------------------------------------------------------------------------- grid
+def test_grid_marks_beams_free_and_returns_occupied():
+    g = OccupancyGrid(OccupancyGridParams(resolution_m=0.1, size_m=10.0))
+    pts = np.array([[3.0, 0.0], [0.0, 2.0]])
+    for _ in range(3):
+        g.update((0.0, 0.0, 0.0), pts)
+    lo = g.log_odds_at(np.array([[1.5, 0.0], [3.05, 0.05], [0.05, 1.0], [4.0, 0.0], [-2.0, -2.0]]))
+    assert lo[0] < -1.0 and lo[2] < -1.0  # along the beams
+    assert lo[1] > 1.0  # the return
+    assert lo[3] == 0.0 and lo[4] == 0.0  # behind the return, and never seen: unknown
+
+
+def test_grid_keeps_its_evidence_in_the_odometry_frame_when_recentred():
+    g = OccupancyGrid(OccupancyGridParams(resolution_m=0.1, size_m=10.0, recentre_m=1.0))
+    for _ in range(3):
+        g.update((0.0, 0.0, 0.0), np.array([[3.0, 0.0]]))
+    before = g.log_odds_at(np.array([[3.05, 0.05], [1.5, 0.05]]))
+    g.update((2.5, 1.2, math.pi / 2), np.zeros((0, 2)))  # moved: the grid shifts by whole cells
+    after = g.log_odds_at(np.array([[3.05, 0.05], [1.5, 0.05]]))
+    assert np.allclose(before, after)
+
+
+def test_grid_ignores_points_outside_and_rays_longer_than_the_cap():
+    g = OccupancyGrid(OccupancyGridParams(resolution_m=0.1, size_m=4.0, max_ray_m=1.0))
+    g.update((0.0, 0.0, 0.0), np.array([[50.0, 0.0], [1.5, 0.0]]))
+    lo = g.log_odds_at(np.array([[0.5, 0.05], [1.3, 0.05]]))
+    assert lo[0] < 0.0 and lo[1] == 0.0
+
+
+# ---------------------------------------------------------------------------------------- tracker
+def test_static_leg_like_objects_never_found_persons_while_the_robot_moves():
+    posts = [(3.0, 0.5), (3.3, 0.55), (4.0, -1.0), (5.0, 1.2), (5.25, 1.2), (2.5, -0.4), (2.7, -0.5)]
+    world = World(posts=posts)
+    tracker, out = run(world, 150, pose_of=lambda t: (0.15 * t, 0.3 * math.sin(0.3 * t), 0.2 * math.sin(0.5 * t)))
+    assert tracker.counters["persons_created"] == 0
+    assert all(not percepts for _, percepts, _, _ in out)
+
+
+def test_a_person_walking_in_founds_within_a_few_scans_with_both_legs():
+    world = World(walkers=[Walker((4.0, -2.0), (2.0, 1.0), 1.0)])
+    tracker, out = run(world, 30)
+    first = next(i for i, (_, p, _, _) in enumerate(out) if p)
+    assert first <= 3
+    for t, percepts, est, truth in out[first:]:
+        assert len(percepts) == 1 and percepts[0].is_pair
+        assert math.hypot(est[0].x_m - truth[0][0], est[0].y_m - truth[0][1]) < 0.3
+    assert tracker.counters["persons_created"] == 1
+    assert 0.5 < out[-1][1][0].score <= 1.0
+
+
+def test_a_person_seen_sideways_with_one_leg_walking_is_anchored():
+    world = World(walkers=[Walker((3.0, -2.0), (3.0, 2.0), 1.0, sideways_one_leg=True)])
+    core = AnchoringCore()
+    tracker, out = run(world, 30, core=core)
+    assert tracker.counters["persons_created"] == 1
+    views = core.step(int(29 / RATE_HZ * 1e9)).persons
+    assert len(views) == 1 and views[0].legs_grounded
+    assert math.hypot(views[0].x_m - out[-1][3][0][0], views[0].y_m - out[-1][3][0][1]) < 0.4
+    assert 0.0 < views[0].confidence < 1.0
+
+
+def test_the_paper_core_alone_never_anchors_that_person():
+    """The baseline the tracker fixes: single-leg percepts never match the core's find (is-pair)."""
+    world = World(walkers=[Walker((3.0, -2.0), (3.0, 2.0), 1.0, sideways_one_leg=True)])
+    core = AnchoringCore()
+    rng = np.random.default_rng(0)
+    for i in range(30):
+        t = i / RATE_HZ
+        _, legs, _, _ = world.scan(t, (0.0, 0.0, 0.0), rng)
+        core.on_legs(int(t * 1e9), [LegPercept(x, y, is_pair=False) for x, y in legs.tolist()], Pose2D(0, 0, 0))
+    assert not core.step(int(29 / RATE_HZ * 1e9)).persons
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_two_people_crossing_keep_their_ids(seed):
+    world = World(walkers=[Walker((3.0, -2.5), (3.0, 2.5), 1.0), Walker((2.0, 2.5), (4.0, -2.5), 1.1)])
+    tracker, out = run(world, 45, seed=seed)
+    ids: list[set[int]] = [set(), set()]
+    for _, _, est, truth in out[3:]:
+        for k, (tx, ty) in enumerate(truth):
+            best = min(est, key=lambda e: math.hypot(e.x_m - tx, e.y_m - ty), default=None)
+            if best is not None and math.hypot(best.x_m - tx, best.y_m - ty) < 0.5:
+                ids[k].add(best.person_id)
+    assert len(ids[0]) == 1 and len(ids[1]) == 1 and ids[0] != ids[1]
+    assert tracker.counters["persons_created"] == 2
+
+
+def test_a_person_among_static_objects_while_the_robot_drives():
+    posts = [(3.0, 0.8), (3.3, 0.8), (4.5, -1.0)]
+    world = World(posts=posts, walkers=[Walker((4.5, 2.5), (3.5, -2.5), 0.8, t0_s=1.0)])
+    tracker, out = run(world, 80, pose_of=lambda t: (0.2 * t, 0.0, 0.1 * math.sin(0.4 * t)))
+    assert tracker.counters["persons_created"] == 1
+    for _, _, est, truth in out:
+        for e in est:  # whatever is emitted is the walker
+            assert math.hypot(e.x_m - truth[0][0], e.y_m - truth[0][1]) < 0.5
+
+
+def test_only_persons_seen_in_this_scan_are_emitted():
+    world = World(walkers=[Walker((3.0, -1.5), (3.0, 1.5), 1.0)])
+    tracker = LegTracker()
+    rng = np.random.default_rng(0)
+    for i in range(10):
+        t = i / RATE_HZ
+        pts, legs, _, _ = world.scan(t, (0.0, 0.0, 0.0), rng)
+        out = tracker.update(int(t * 1e9), (0.0, 0.0, 0.0), legs, np.full(len(legs), 0.9), pts)
+    assert len(out) == 1
+    out = tracker.update(int(10 / RATE_HZ * 1e9), (0.0, 0.0, 0.0), np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)))
+    assert out == () and len(tracker.persons) == 1  # coasting, not emitted
+
+
+def test_candidates_below_the_score_floor_and_nan_legs_are_ignored_and_time_back_resets():
+    world = World(walkers=[Walker((3.0, -1.5), (3.0, 1.5), 1.0)])
+    tracker = LegTracker(LegTrackerParams(candidate_score_min=0.3))
+    rng = np.random.default_rng(0)
+    for i in range(10):
+        t = i / RATE_HZ
+        pts, legs, _, _ = world.scan(t, (0.0, 0.0, 0.0), rng)
+        tracker.update(int(t * 1e9), (0.0, 0.0, 0.0), legs, np.full(len(legs), 0.2), pts)
+    assert not tracker.legs
+    tracker.update(int(2e9), (0.0, 0.0, 0.0), np.array([[np.nan, 1.0], [1.0, 0.0]]), np.array([0.9, 0.9]),
+                   np.array([[np.inf, 0.0], [1.0, 0.0]]))
+    assert len(tracker.legs) == 1
+    tracker.update(int(0.5e9), (0.0, 0.0, 0.0), np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)))
+    assert tracker.counters["resets"] == 1 and not tracker.legs
+
+
+def test_percepts_are_in_the_base_frame_of_the_pose_given():
+    world = World(walkers=[Walker((4.0, -1.5), (4.0, 1.5), 1.0)])
+    pose = (1.0, 0.5, 0.4)
+    _, out = run(world, 12, pose_of=lambda t: pose)
+    (p,), (e,) = out[-1][1], out[-1][2]
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    assert math.isclose(p.x_m, c * (e.x_m - pose[0]) + s * (e.y_m - pose[1]), abs_tol=1e-9)
+    assert math.isclose(p.y_m, -s * (e.x_m - pose[0]) + c * (e.y_m - pose[1]), abs_tol=1e-9)
+    assert math.isclose(p.bearing_rad, math.atan2(p.y_m, p.x_m)) and p.covariance.xx_m2 > 0
