@@ -6,7 +6,8 @@ sensor streams drop their oldest message when the service lags, commands are FIF
 silently (a full command queue holds the transport thread up to `command_block_s`, then the command
 is dropped and counted). The loop thread decodes (common.codec; a `CodecError` is counted per key
 and logged rate-limited, the service keeps running), calls the handler, runs the timers (`every`,
-`after`), publishes Health, pings the systemd watchdog, and holds the service's liveliness token.
+`after`), publishes Health, pings the systemd watchdog, and holds the service's liveliness token;
+`watch_liveliness` hands other services' tokens coming and going to a handler in the loop.
 SIGINT and SIGTERM stop it within a loop tick (<= 0.1 s) plus the shutdown (token, subscriptions).
 
 Handlers get `(service, message)`; time comes from `service.clock` (the runtime is the shell that
@@ -172,6 +173,7 @@ class Service:
         self._timer_seq = itertools.count()
         self._stop = threading.Event()
         self._subs: list[Subscription] = []
+        self._liveliness_watches: list[tuple[str, Callable[["Service", str, bool], None]]] = []
         self._token: Token | None = None
         self.handled: dict[str, int] = collections.defaultdict(int)
         self.rejected: dict[str, int] = collections.defaultdict(int)
@@ -219,6 +221,19 @@ class Service:
         """Call fn(service) once, delay_s seconds from now, in the loop."""
         return self._schedule(_Timer(time.monotonic() + max(delay_s, 0.0), None, fn,
                                      name or getattr(fn, "__name__", "once")))
+
+    def watch_liveliness(self, key_expr: str, fn: Callable[["Service", str, bool], None]) -> None:
+        """Call fn(service, key, alive) in the loop when a liveliness token matching key_expr
+        appears or goes (another service started or died); subscribed by start(), with history."""
+        self._liveliness_watches.append((key_expr, fn))
+        if self.state != "starting":
+            self._subs.append(self._subscribe_liveliness(key_expr, fn))
+
+    def _subscribe_liveliness(self, key_expr: str, fn: Callable[["Service", str, bool], None]) -> Subscription:
+        def on_token(key: str, alive: bool) -> None:  # transport thread: hand over to the loop
+            if not self._stop.is_set():
+                self.after(0.0, lambda s: fn(s, key, alive), name=f"liveliness {key}")
+        return self.transport.subscribe_liveliness(key_expr, on_token, history=True)
 
     def stop(self) -> None:
         """Ask the loop to finish (thread-safe and safe in a signal handler)."""
@@ -380,6 +395,8 @@ class Service:
                 self._subs.append(self.transport.subscribe(
                     inbox.key, lambda key, payload, _i=inbox: self._on_payload(_i, payload)))
         self._token = self.transport.declare_liveliness(self.liveliness_key)
+        for key_expr, fn in self._liveliness_watches:
+            self._subs.append(self._subscribe_liveliness(key_expr, fn))
         self._clock_responder = ClockResponder.attach(self)  # every service answers clock-offset pings
         self.every(self.options.health_period_s, lambda s: s.publish_health(), name="health", first_in_s=0.0)
         if self.notifier.watchdog_interval_s:

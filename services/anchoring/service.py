@@ -53,6 +53,7 @@ class AnchoringService:
     """Feeds messages to the core and publishes what each step returns."""
 
     OUTPUTS = (keys.PERSON_ANCHORS, keys.ANCHOR_OF_INTEREST, keys.PAN_TILT_COMMAND)
+    SOURCES = {"vision": "faces", "base": "legs"}  # service -> the component its percepts ground
 
     def __init__(self, params: AnchoringParameters, idle_step_s: float = 0.5, window: StampWindow | None = None):
         self.core = AnchoringCore(params, window)
@@ -62,6 +63,7 @@ class AnchoringService:
         self.clock_probe: ClockProbe | None = None  # set by build(); reports offsets in Health
         self.clock_correction = True
         self.clock_deadband_ns = 2_000_000
+        self.alive: dict[str, bool] = {}  # percept sources by liveliness token (watch_liveliness)
 
     def spec(self) -> ServiceSpec:
         return ServiceSpec(NAME, inputs={
@@ -125,6 +127,21 @@ class AnchoringService:
         self.core.on_interest_command(stamp, msg.description)
         self._step(service, stamp)
 
+    def on_liveliness(self, service: Service, key: str, alive: bool) -> None:
+        """A percept source's token came or went: when vision dies its faces are ungrounded at once
+        (not when the fusion horizon runs out), the persons stay tracked on legs (issue 11, item 4)."""
+        source = key.rsplit("/", 1)[-1]
+        was = self.alive.get(source)
+        self.alive[source] = alive
+        component = self.SOURCES.get(source)
+        if alive or component is None or was is False:
+            return
+        now = self.latest_ns or service.clock.now_ns()
+        log.warning("%s's liveliness token is gone: %s components ungrounded", source, component)
+        self.core.on_source_lost(component, now)
+        if service.options.clock != "sim":  # lockstep counts the anchors per stamp: the next step shows it
+            self._publish(service, self.core.step(now))
+
     # ------------------------------------------------------------------ outputs
     def _step(self, service: Service, stamp_ns: int | None = None) -> None:
         """Step the core at the newest admitted stamp (or `stamp_ns` before the first)."""
@@ -168,6 +185,8 @@ def build(settings, transport, clock=None) -> Service:
                       options=RuntimeOptions.from_settings(settings))
     service.every(section.idle_step_s / 2, shell.idle_step, name="idle-step")
     shell.clock_probe = ClockProbe.attach(service, section.clock_probe_period_s)
+    for source in shell.SOURCES:
+        service.watch_liveliness(keys.liveliness(settings.robot.name, source), shell.on_liveliness)
     # on the sim clock every service stamps with the same ticks: a measured "offset" would only be
     # the ticks that passed during a ping, and shifting face stamps by it would make runs differ
     shell.clock_correction = section.clock_correction and service.options.clock != "sim"
