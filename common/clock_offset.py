@@ -45,19 +45,29 @@ class OffsetEstimate:
     samples: int
 
 
+STEP_MARGIN_NS = 10_000_000  # drift allowance before two samples' error bounds count as a step
+
+
 class OffsetFilter:
-    """The offset of the sample with the smallest round trip among the last `window` ones."""
+    """The offset of the sample with the smallest round trip among the last `window` ones; a
+    sample whose offset lies outside the best one's error bound (half the round trips, plus a
+    margin) means a clock stepped, and the older samples are dropped (issue 15: recover at once)."""
 
     def __init__(self, window: int = 8):
         if window < 1:
             raise ValueError("window must be >= 1")
         self._samples: collections.deque[tuple[int, float]] = collections.deque(maxlen=window)
         self.total = 0
+        self.steps = 0  # clock steps seen (a sample outside every older one's error bound)
 
     def add(self, t0_ns: int, t1_ns: int, t2_ns: int, t3_ns: int) -> OffsetEstimate | None:
         offset, delay = ntp_offset(t0_ns, t1_ns, t2_ns, t3_ns)
         if delay < 0:  # the local clock stepped back during the exchange: useless sample
             return self.estimate()
+        best = self.estimate()
+        if best is not None and abs(offset - best.offset_ns) > (delay + best.delay_ns) / 2 + STEP_MARGIN_NS:
+            self._samples.clear()  # the two can't both hold: a clock stepped; older samples are void
+            self.steps += 1
         self._samples.append((delay, offset))
         self.total += 1
         return self.estimate()

@@ -14,6 +14,7 @@ import pytest
 
 from common import keys
 from common import messages as m
+from common.clock_offset import OffsetFilter
 from common.codec import decode, encode
 from common.settings import load_settings
 from common.transport import MemoryBus, MemoryTransport
@@ -200,3 +201,15 @@ def test_core_admit_counts_per_source_and_resets_on_a_step_back():
     assert core.admit("legs", NOW - 3600 * S, NOW - 3600 * S) is None
     assert core.newest_ns == NOW - 3600 * S
     assert core.counts["clock_steps_back"] == 1
+
+
+def test_the_offset_estimate_follows_a_clock_step_of_the_other_computer_at_once():
+    """pc2's clock steps by +60 s: the next ping's sample replaces the older ones (their round
+    trips were shorter, so the filter used to keep the pre-step offset for its whole window)."""
+    f = OffsetFilter(window=8)
+    for k in range(8):  # 0.2 ms round trips, offset 0
+        t0 = k * S
+        f.add(t0, t0 + 100_000, t0 + 100_000, t0 + 200_000)
+    t0 = 9 * S  # a slower exchange after the step
+    e = f.add(t0, t0 + 60 * S + 500_000, t0 + 60 * S + 500_000, t0 + 1_000_000)
+    assert abs(e.offset_ns - 60 * S) < 1_000_000 and f.steps == 1
