@@ -3,13 +3,36 @@
 A sequence folder holds scans.csv + meta.json (the ../shared/data format), gt_people.csv
 (scan_idx,bag_time,person_id,x,y: people in metres in the laser frame) and optionally odom.csv
 (stamp,x,y,yaw: the robot base in the odometry frame, stamps on the scans' clock). meta.json may
-give "laser_x_m" (laser mounted ahead of the base, default 0) and "target" (the person to follow).
+give the laser's 2D mounting pose on the base, "laser_pose": {"x_m": .., "y_m": .., "yaw_rad": ..}
+(or the older "laser_x_m": mounted that far ahead of the base; default 0) and "target" (the person
+to follow).
 
-Each scan goes through the leg detector (--preset), is shifted into the robot frame by the laser
-offset (as the base service does) and feeds the pure AnchoringCore (legs only, no faces, no Zenoh);
-the person anchors after each scan are the hypotheses. With odom.csv the anchors live in the
-odometry frame and the labels are moved there with the robot pose at each scan; without it
-everything stays in the robot frame of a standing robot.
+Each scan goes through the leg detector (--preset); its laser-frame percepts (positions and
+covariances) are moved into the robot frame with the full mounting pose (as the base service does)
+and feed the pure AnchoringCore (legs only, no faces, no Zenoh); the person anchors after each scan
+are the hypotheses. With odom.csv the anchors live in the odometry frame and the labels are moved
+there with the robot pose at each scan; without it everything stays in the robot frame of a
+standing robot.
+
+--bearing-deg MIN MAX keeps only labels and hypotheses whose bearing in the LASER frame at that
+scan lies in [MIN, MAX] degrees (both dropped before matching). --max-age S counts an anchor only if
+its legs were seen within S seconds; `--max-age scan` means one scan period of each sequence (the
+median stamp step). Scans without a single valid return are counted ("empty_scans").
+
+Leigh et al.'s conventions (their clear_mot scoring of the ICRA 2015 benchmark, 0.75 m gate):
+  moving robot, general tracking:  --mode general --bearing-deg -80 12 --max-age scan
+                                   (only tracks seen in the current scan are published; with a
+                                   fixed rate give the period, e.g. --max-age 0.133 at 7.5 Hz)
+  following:                       --mode following   (every anchor counted, publish_occluded)
+                                   --mode following --max-age 0.5   (legs seen in the last 0.5 s)
+The JSON (--json) carries "results": {sequence: {mota, motp, idf1, num_switches, num_misses,
+num_false_positives, ...}} beside the full per-sequence records under "sequences" (in following
+mode mota, idf1 and num_false_positives are null: false positives are not counted there).
+
+--suite dev runs the real-data development suite (tools/dev_suite.py: multi-person sequences
+composited from the shared recordings, plus two simulator sequences), generating it into
+--suite-dir (default build/dev-suite) first when it is missing or stale; in following mode only
+its sequences with a target run.
 
 Matching: CLEAR-MOT (py-motmetrics' events, see tools/mot_accumulator.py) with a 0.75 m gate.
   --mode general    MOTA, MOTP (m), ID switches, misses, false positives, IDF1 over all labels.
@@ -55,10 +78,22 @@ class LabelledSequence:
     odom: np.ndarray | None  # (m, 4) stamp, x, y, yaw
     laser_x_m: float
     meta: dict = field(default_factory=dict)
+    laser_pose: tuple[float, float, float] | None = None  # on the base: x, y, yaw; None = (laser_x_m, 0, 0)
+
+    def __post_init__(self) -> None:
+        if self.laser_pose is None:
+            self.laser_pose = (float(self.laser_x_m), 0.0, 0.0)
+        self.laser_x_m = float(self.laser_pose[0])
 
     @property
     def n_scans(self) -> int:
         return self.scans.n_scans
+
+    @property
+    def scan_period_s(self) -> float:
+        """The median stamp step (0.1 s for a single scan)."""
+        d = np.diff(self.scans.stamps_s)
+        return float(np.median(d)) if len(d) else 0.1
 
 
 # ---------------------------------------------------------------------------------------- loading
@@ -132,6 +167,11 @@ def load_sequence(folder: Path | str) -> LabelledSequence:
     folder = Path(folder)
     if not folder.is_dir():
         raise TrackDataError(f"{folder}: not a folder (expected scans.csv, meta.json, gt_people.csv)")
+    try:  # an object, before the scan reader looks inside it
+        if not isinstance(json.loads((folder / "meta.json").read_text()), dict):
+            raise TrackDataError(f"{folder / 'meta.json'}: not a JSON object")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        pass  # the scan reader says what is wrong
     try:
         sets = read_scan_folder(folder)
     except ScanFileError as exc:
@@ -139,15 +179,46 @@ def load_sequence(folder: Path | str) -> LabelledSequence:
     if len(sets) != 1:
         raise TrackDataError(f"{folder}: meta.json lists {len(sets)} scan files; a sequence has one ('scans')")
     meta = json.loads((folder / "meta.json").read_text())
+    if not isinstance(meta, dict):
+        raise TrackDataError(f"{folder / 'meta.json'}: not a JSON object")
     scans = sets[0]
-    gt_scan, gt_pid, gt_xy = read_gt(folder / meta.get("gt", {}).get("file", "gt_people.csv"), scans.n_scans)
-    odom_path = folder / meta.get("odom", {}).get("file", "odom.csv")
+    if scans.n_beams < 2:
+        raise TrackDataError(f"{scans.path}: {scans.n_beams} beams per scan (a scan needs at least 2)")
+    st = scans.stamps_s
+    if not np.all(np.isfinite(st)):
+        bad = int(np.flatnonzero(~np.isfinite(st))[0])
+        raise TrackDataError(f"{scans.path}: scan {bad} has stamp {st[bad]} (stamps must be finite seconds)")
+    if np.any(np.diff(st) < 0):
+        bad = int(np.flatnonzero(np.diff(st) < 0)[0]) + 1
+        raise TrackDataError(f"{scans.path}: stamps go backwards at scan {bad}")
+    gt_meta = meta.get("gt", {}) if isinstance(meta.get("gt", {}), dict) else {}
+    odom_meta = meta.get("odom", {}) if isinstance(meta.get("odom", {}), dict) else {}
+    gt_scan, gt_pid, gt_xy = read_gt(folder / gt_meta.get("file", "gt_people.csv"), scans.n_scans)
+    odom_path = folder / odom_meta.get("file", "odom.csv")
     odom = read_odom(odom_path) if odom_path.exists() else None
-    try:
-        laser_x = float(meta.get("laser_x_m", 0.0))
-    except (TypeError, ValueError):
-        raise TrackDataError(f"{folder / 'meta.json'}: laser_x_m is not a number") from None
-    return LabelledSequence(folder.name or str(folder), folder, scans, gt_scan, gt_pid, gt_xy, odom, laser_x, meta)
+    pose = read_laser_pose(meta, folder / "meta.json")
+    return LabelledSequence(folder.name or str(folder), folder, scans, gt_scan, gt_pid, gt_xy, odom, pose[0], meta,
+                            pose)
+
+
+def read_laser_pose(meta: dict, where: Path) -> tuple[float, float, float]:
+    """meta.json's "laser_pose" {x_m, y_m, yaw_rad} (missing keys 0), else "laser_x_m", else zeros."""
+    if "laser_pose" in meta:
+        lp = meta["laser_pose"]
+        if not isinstance(lp, dict) or not set(lp) <= {"x_m", "y_m", "yaw_rad"}:
+            raise TrackDataError(f"{where}: laser_pose must be an object with x_m, y_m, yaw_rad")
+        try:
+            pose = tuple(float(lp.get(k, 0.0)) for k in ("x_m", "y_m", "yaw_rad"))
+        except (TypeError, ValueError):
+            raise TrackDataError(f"{where}: laser_pose values must be numbers") from None
+    else:
+        try:
+            pose = (float(meta.get("laser_x_m", 0.0)), 0.0, 0.0)
+        except (TypeError, ValueError):
+            raise TrackDataError(f"{where}: laser_x_m is not a number") from None
+    if not all(math.isfinite(v) for v in pose):
+        raise TrackDataError(f"{where}: laser pose {pose} is not finite")
+    return pose  # type: ignore[return-value]
 
 
 # ---------------------------------------------------------------------------------------- frames
@@ -165,12 +236,38 @@ def robot_poses(seq: LabelledSequence) -> np.ndarray:
     return out
 
 
-def laser_to_eval(xy: np.ndarray, poses: np.ndarray, laser_x_m: float) -> np.ndarray:
+def _mount(laser_pose) -> tuple[float, float, float]:
+    if isinstance(laser_pose, (int, float)):
+        return (float(laser_pose), 0.0, 0.0)
+    return (float(laser_pose[0]), float(laser_pose[1]), float(laser_pose[2]))
+
+
+def laser_to_base(xy: np.ndarray, laser_pose) -> np.ndarray:
+    """Laser-frame points (k, 2) into the robot base frame (laser_pose: x, y, yaw on the base, or
+    a forward offset in metres)."""
+    mx, my, myaw = _mount(laser_pose)
+    c, s = math.cos(myaw), math.sin(myaw)
+    return np.column_stack([mx + c * xy[:, 0] - s * xy[:, 1], my + s * xy[:, 0] + c * xy[:, 1]])
+
+
+def laser_to_eval(xy: np.ndarray, poses: np.ndarray, laser_pose) -> np.ndarray:
     """Laser-frame points (k, 2) at poses (k, 3) into the evaluation (odometry) frame."""
-    x = xy[:, 0] + laser_x_m
-    y = xy[:, 1]
+    b = laser_to_base(np.asarray(xy, dtype=np.float64).reshape(-1, 2), laser_pose)
+    x, y = b[:, 0], b[:, 1]
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     return np.column_stack([poses[:, 0] + c * x - s * y, poses[:, 1] + s * x + c * y])
+
+
+def eval_to_laser_bearing(xy: np.ndarray, pose, laser_pose) -> np.ndarray:
+    """Bearings (k,) in the laser frame of evaluation-frame points seen from the robot at pose."""
+    mx, my, myaw = _mount(laser_pose)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    lx, ly = pose[0] + c * mx - s * my, pose[1] + s * mx + c * my
+    return wrap_angle(np.arctan2(xy[:, 1] - ly, xy[:, 0] - lx) - pose[2] - myaw)
+
+
+def wrap_angle(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def choose_target(seq: LabelledSequence) -> str:
@@ -184,7 +281,8 @@ def choose_target(seq: LabelledSequence) -> str:
         raise TrackDataError(f"{seq.folder}: gt_people.csv has no labels, so no target to follow")
     first = np.unique(seq.gt_scan)[:TARGET_FRAMES]
     sel = np.isin(seq.gt_scan, first)
-    dist = np.hypot(seq.gt_xy[sel, 0] + seq.laser_x_m, seq.gt_xy[sel, 1])
+    base = laser_to_base(seq.gt_xy[sel], seq.laser_pose)
+    dist = np.hypot(base[:, 0], base[:, 1])
     pids = [p for p, s in zip(seq.gt_pid, sel) if s]
     best = {}
     for p, d in zip(pids, dist):
@@ -207,16 +305,20 @@ class TrackRun:
 
 
 def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float = math.inf,
-                 progress=None) -> TrackRun:
-    """Leg detector -> AnchoringCore.on_legs -> step, scan by scan, with the poses of robot_poses."""
+                 progress=None, tracker_params=None) -> TrackRun:
+    """Leg detector [-> leg tracker] -> AnchoringCore.on_legs -> step, scan by scan, with the poses
+    of robot_poses; tracker_params (LegTrackerParams) puts the leg tracker in between, as the base does."""
     from services.anchoring.anchoring_core import AnchoringCore
     from services.anchoring.percept import LegPercept, Pose2D
+    from services.base.leg_tracker import LegTracker, scan_points
 
     core = AnchoringCore(params)
+    tracker = LegTracker(tracker_params) if tracker_params is not None else None
     s = seq.scans
     angles = s.angles_rad()
     poses = robot_poses(seq)
-    lx = seq.laser_x_m
+    mx, my, myaw = _mount(seq.laser_pose)
+    mc, ms = math.cos(myaw), math.sin(myaw)
     max_age_ns = max_age_s * 1e9
     hyp_ids: list[list[int]] = []
     hyp_xy: list[np.ndarray] = []
@@ -226,12 +328,27 @@ def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float 
     for i in range(s.n_scans):
         stamp_ns = int(round(float(s.stamps_s[i]) * 1e9))
         t0 = clock()
-        det = detector.detect_arrays(s.ranges_m[i], angles, s.range_min_m, s.range_max_m)
-        t1 = clock()
-        percepts = []
-        for p in det:
+        det, tracked = (), []
+        if tracker is None:
+            det = detector.detect_arrays(s.ranges_m[i], angles, s.range_min_m, s.range_max_m)
+        else:  # the leg tracker (services/base/leg_tracker.py): legs and returns in the base frame at the
+            # scan's pose in, person percepts in the base frame out
+            d = detector.detect_detail(s.ranges_m[i], angles, s.range_min_m, s.range_max_m)
+            rot = np.array([[mc, -ms], [ms, mc]])
+            pts = scan_points(s.ranges_m[i], angles, s.range_min_m, s.range_max_m) @ rot.T + (mx, my)
+            for p in tracker.update(stamp_ns, tuple(poses[i].tolist()), d.leg_xy @ rot.T + (mx, my), d.leg_score,
+                                    pts, (mx, my)):
+                c = p.covariance
+                tracked.append(LegPercept(p.x_m, p.y_m, ((c.xx_m2, c.xy_m2), (c.xy_m2, c.yy_m2)), p.is_pair, p.score))
+        t1 = clock()  # detection (and tracking) time
+        percepts = tracked
+        for p in det:  # laser frame -> base frame with the full mounting pose: x' = t + R x, C' = R C R^T
             c = p.covariance
-            percepts.append(LegPercept(p.x_m + lx, p.y_m, ((c.xx_m2, c.xy_m2), (c.xy_m2, c.yy_m2)), p.is_pair))
+            xx = mc * mc * c.xx_m2 - 2 * mc * ms * c.xy_m2 + ms * ms * c.yy_m2
+            yy = ms * ms * c.xx_m2 + 2 * mc * ms * c.xy_m2 + mc * mc * c.yy_m2
+            xy = mc * ms * (c.xx_m2 - c.yy_m2) + (mc * mc - ms * ms) * c.xy_m2
+            percepts.append(LegPercept(mx + mc * p.x_m - ms * p.y_m, my + ms * p.x_m + mc * p.y_m,
+                                       ((xx, xy), (xy, yy)), p.is_pair, p.score))
         n_perc += len(percepts)
         pose = Pose2D(float(poses[i, 0]), float(poses[i, 1]), float(poses[i, 2]))
         t2 = clock()
@@ -261,13 +378,32 @@ def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float 
 def gt_frames(seq: LabelledSequence, only: str | None = None) -> list[tuple[list[str], np.ndarray]]:
     """Per scan: the labelled person ids and their eval-frame positions (only one person if given)."""
     poses = robot_poses(seq)
-    xy = laser_to_eval(seq.gt_xy, poses[seq.gt_scan], seq.laser_x_m) if len(seq.gt_scan) else np.zeros((0, 2))
+    xy = laser_to_eval(seq.gt_xy, poses[seq.gt_scan], seq.laser_pose) if len(seq.gt_scan) else np.zeros((0, 2))
     frames: list[tuple[list[str], list]] = [([], []) for _ in range(seq.n_scans)]
     for k, p, q in zip(seq.gt_scan.tolist(), seq.gt_pid, xy.tolist()):
         if only is None or p == only:
             frames[k][0].append(p)
             frames[k][1].append(q)
     return [(ids, np.array(q).reshape(-1, 2)) for ids, q in frames]
+
+
+def in_sector(seq: LabelledSequence, gt: list[tuple[list[str], np.ndarray]], run: TrackRun,
+              bearing_deg: tuple[float, float]) -> tuple[list[tuple[list[str], np.ndarray]], TrackRun]:
+    """Labels and hypotheses whose bearing in the laser frame at their scan is in [lo, hi] degrees."""
+    lo, hi = (math.radians(v) for v in bearing_deg)
+    poses = robot_poses(seq)
+    gt_out = []
+    hyp_ids, hyp_xy = [], []
+    for i, ((ids, gxy), hids, hxy) in enumerate(zip(gt, run.hyp_ids, run.hyp_xy)):
+        bg = eval_to_laser_bearing(gxy, poses[i], seq.laser_pose)
+        keep = (bg >= lo) & (bg <= hi)
+        gt_out.append(([p for p, k in zip(ids, keep) if k], gxy[keep].reshape(-1, 2)))
+        bh = eval_to_laser_bearing(hxy, poses[i], seq.laser_pose)
+        kh = (bh >= lo) & (bh <= hi)
+        hyp_ids.append([h for h, k in zip(hids, kh) if k])
+        hyp_xy.append(hxy[kh].reshape(-1, 2))
+    return gt_out, TrackRun(hyp_ids, hyp_xy, run.percepts, run.detect_s, run.anchor_s, run.anchors_created,
+                            run.glue_s)
 
 
 def accumulate(gt: list[tuple[list[str], np.ndarray]], run: TrackRun, radius_m: float = MATCH_RADIUS_M):
@@ -305,29 +441,41 @@ def compute_metrics(acc, mode: str) -> dict:
 
 
 def evaluate(seq: LabelledSequence, detector, mode: str = "general", target: str | None = None,
-             params=None, max_age_s: float = math.inf, radius_m: float = MATCH_RADIUS_M, progress=None) -> dict:
-    """One sequence: pipeline, matching, metrics and timings (plus what draw_png needs, under '_')."""
+             params=None, max_age_s: float = math.inf, radius_m: float = MATCH_RADIUS_M, progress=None,
+             bearing_deg: tuple[float, float] | None = None, tracker_params=None) -> dict:
+    """One sequence: pipeline, matching, metrics and timings (plus what draw_png needs, under '_');
+    bearing_deg: only labels and hypotheses in that laser-frame sector are matched."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}")
+    if bearing_deg is not None and not (bearing_deg[0] <= bearing_deg[1]):
+        raise ValueError(f"bearing sector {bearing_deg}: MIN must not exceed MAX")
     import motmetrics  # noqa: F401  (imports outside the timed part)
     import scipy.optimize  # noqa: F401
 
     from services.anchoring import anchoring_core  # noqa: F401
     from tools import mot_accumulator  # noqa: F401
     t0 = time.perf_counter()
-    run = run_pipeline(seq, detector, params, max_age_s, progress)
+    run = run_pipeline(seq, detector, params, max_age_s, progress, tracker_params)
     t1 = time.perf_counter()
     tgt = (target or choose_target(seq)) if mode == "following" else None
     if tgt is not None and tgt not in set(seq.gt_pid):
         raise TrackDataError(f"{seq.folder}: target {tgt!r} has no labels (ids: {', '.join(sorted(set(seq.gt_pid)))})")
     gt = gt_frames(seq, tgt)
-    acc, _ = accumulate(gt, run, radius_m)
+    scored = run
+    if bearing_deg is not None:
+        gt, scored = in_sector(seq, gt, run, bearing_deg)
+    acc, _ = accumulate(gt, scored, radius_m)
     t2 = time.perf_counter()
     metrics = compute_metrics(acc, mode)
     t3 = time.perf_counter()
     n = seq.n_scans
     pipeline_s = t1 - t0 + (t2 - t1)
+    empty = int(np.sum(~np.any(np.isfinite(seq.scans.ranges_m) & (seq.scans.ranges_m > 0), axis=1)))
     return {"sequence": seq.name, "mode": mode, "target": tgt, "scans": n, "labels": len(seq.gt_pid),
+            "labels_scored": int(sum(len(ids) for ids, _ in gt)), "empty_scans": empty,
+            "bearing_deg": list(bearing_deg) if bearing_deg is not None else None,
+            "max_age_s": None if math.isinf(max_age_s) else max_age_s,
+            "laser_pose": list(seq.laser_pose),
             "odom": seq.odom is not None, "percepts_per_scan": run.percepts / max(n, 1),
             "anchors_created": run.anchors_created, **metrics,
             "timing": {"detect_ms_per_scan": 1e3 * run.detect_s / max(n, 1),
@@ -447,20 +595,70 @@ def public(r: dict) -> dict:
     return {k: v for k, v in r.items() if k != "_"}
 
 
+RESULT_KEYS = ("mota", "motp", "idf1", "num_switches", "num_misses", "num_false_positives", "num_objects",
+               "num_matches", "num_frames", "num_unique_objects", "valid_frames", "misses_pct", "labels_scored",
+               "scans", "target", "mode")
+
+
+def results_by_name(results: list[dict]) -> dict:
+    """{sequence: the CLEAR-MOT figures} (keys missing in a mode are null)."""
+    out: dict = {}
+    for r in results:
+        name, n = r["sequence"], 2
+        while name in out:  # two folders of one name
+            name, n = f"{r['sequence']}#{n}", n + 1
+        out[name] = {k: r.get(k) for k in RESULT_KEYS}
+    return out
+
+
+def parse_max_age(text: str) -> float | str:
+    """Seconds (>= 0, 'inf' allowed) or 'scan' (one scan period of each sequence)."""
+    if text.strip().lower() == "scan":
+        return "scan"
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is neither seconds nor 'scan'") from None
+    if math.isnan(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: the age must be >= 0 seconds")
+    return v
+
+
+def _finite_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not finite")
+    return v
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="anchorbot eval track", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("dirs", nargs="+", type=Path, help="sequence folders (scans.csv, meta.json, gt_people.csv "
-                                                       "[, odom.csv]); `tools.export_sequence` writes them")
+    ap.add_argument("dirs", nargs="*", type=Path, help="sequence folders (scans.csv, meta.json, gt_people.csv "
+                                                       "[, odom.csv]); `tools.export_sequence` and "
+                                                       "`anchorbot dev-suite` write them")
+    ap.add_argument("--suite", choices=("dev",), help="run the real-data development suite (tools/dev_suite.py), "
+                                                      "generated first if missing or stale")
+    ap.add_argument("--suite-dir", type=Path, help="where the suite lives (default build/dev-suite)")
+    ap.add_argument("--bearing-deg", nargs=2, type=_finite_float, metavar=("MIN", "MAX"),
+                    help="only labels and hypotheses at these bearings in the laser frame count "
+                         "(Leigh's moving-robot convention: -80 12)")
     ap.add_argument("--mode", choices=MODES, default="general", help="general (all people) or following (the target)")
     ap.add_argument("--target", help="following mode: the person id to follow (default: meta.json 'target', "
                                      "else the person closest to the robot in the first labelled scans)")
     from services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES
     ap.add_argument("--preset", choices=PRESET_NAMES, default=DEFAULT_PRESET,
                     help=f"leg detector preset (default {DEFAULT_PRESET})")
-    ap.add_argument("--max-age", type=float, default=math.inf, metavar="S",
+    ap.add_argument("--max-age", type=parse_max_age, default=math.inf, metavar="S",
                     help="count an anchor as a hypothesis only if its legs were seen within S seconds "
-                         "(default: every anchor the core publishes; 0 = grounded in this scan only)")
+                         "(default: every anchor the core publishes; 0 = grounded in this scan only; "
+                         "'scan' = one scan period of each sequence, Leigh's moving-robot convention)")
+    ap.add_argument("--tracker", choices=("on", "off"), default="on",
+                    help="the leg tracker between detector and anchoring core (services/base/leg_tracker.py), "
+                         "as config/robot-pc1.toml runs it (default on); its time counts as detection")
     ap.add_argument("--radius", type=float, default=MATCH_RADIUS_M, help="match gate in metres (default 0.75)")
     ap.add_argument("--json", action="store_true", help="print a machine-readable summary instead of the table")
     ap.add_argument("--png", type=Path, help="write the tracks top-down (labels vs anchors) to this PNG")
@@ -468,25 +666,51 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from services.base.leg_model_file import LegModelError, make_detector
 
+    if not args.dirs and not args.suite:
+        print("eval track: give sequence folders or --suite dev", file=sys.stderr)
+        return 2
+    if args.bearing_deg is not None and args.bearing_deg[0] > args.bearing_deg[1]:
+        print(f"eval track: --bearing-deg {args.bearing_deg[0]:g} {args.bearing_deg[1]:g}: MIN exceeds MAX",
+              file=sys.stderr)
+        return 2
     try:
-        seqs = [load_sequence(d) for d in args.dirs]
+        dirs = list(args.dirs)
+        if args.suite == "dev":
+            from tools import dev_suite
+            try:
+                suite = dev_suite.ensure(args.suite_dir or dev_suite.DEFAULT_OUT, progress=not args.quiet)
+            except (dev_suite.DevSuiteError, OSError) as exc:
+                raise TrackDataError(f"dev suite: {exc}") from None
+            if args.mode == "following":
+                suite = [d for d in suite if "target" in json.loads((d / "meta.json").read_text())]
+            dirs += suite
+        seqs = [load_sequence(d) for d in dirs]
         detector = make_detector(args.preset)
+        from services.base.leg_tracker import LegTrackerParams, with_candidate_threshold
+        tracker_params = LegTrackerParams() if args.tracker == "on" else None
+        if tracker_params is not None:
+            detector = with_candidate_threshold(detector, tracker_params)
     except (TrackDataError, LegModelError) as exc:
         print(f"eval track: {exc}", file=sys.stderr)
         return 2
     results = []
+    sector = tuple(args.bearing_deg) if args.bearing_deg is not None else None
     for seq in seqs:
         bar = ProgressBar(seq.n_scans, seq.name, enabled=not args.quiet)
+        max_age = seq.scan_period_s if args.max_age == "scan" else args.max_age
         try:
-            results.append(evaluate(seq, detector, args.mode, args.target, None, args.max_age, args.radius, bar))
+            results.append(evaluate(seq, detector, args.mode, args.target, None, max_age, args.radius, bar, sector,
+                                    tracker_params))
         except TrackDataError as exc:
             print(f"eval track: {exc}", file=sys.stderr)
             return 2
     if args.png:
         draw_png(args.png, results)
         print(f"wrote {args.png}", file=sys.stderr)
-    summary = {"mode": args.mode, "preset": args.preset, "match_radius_m": args.radius,
-               "max_age_s": None if math.isinf(args.max_age) else args.max_age,
+    summary = {"mode": args.mode, "preset": args.preset, "tracker": args.tracker, "match_radius_m": args.radius,
+               "max_age_s": args.max_age if args.max_age == "scan" or not math.isinf(args.max_age) else None,
+               "bearing_deg": list(sector) if sector is not None else None,
+               "results": results_by_name(results),
                "sequences": [public(r) for r in results]}
     if args.json:
         print(json.dumps(summary, indent=1))
