@@ -57,6 +57,10 @@ class LegTrackerParams(BaseModel):
         "through it, none hit it) before the scan"))
     min_displacement_m: float = Field(0.4, ge=0.0, description=(
         "a leg track farther than this from where it started may found a person anywhere"))
+    unknown_founds_within_m: float = Field(2.5, ge=0.0, description=(
+        "a leg track that starts this close to the robot in cells never hit (unknown: nothing seen there "
+        "yet, e.g. at start-up) may found too; static objects are seen from farther before they come this "
+        "close (0: off)"))
     found_confidence_min: float = Field(0.4, ge=0.0, le=1.0, description="a leg track founds only above this")
     # persons
     pair_max_distance_m: float = Field(0.7, gt=0.0, description="two leg tracks closer than this are one person")
@@ -91,6 +95,7 @@ class LegTrack:
     last_seen_ns: int
     start_xy: tuple[float, float]
     started_free: bool
+    started_unknown_near: bool
     confidence: float
     max_displacement_m: float = 0.0
     seen: int = 1
@@ -201,7 +206,8 @@ class LegTracker:
     def _eligible(self, t: LegTrack) -> bool:
         """May this leg track found a person: confident, and started free or moved away."""
         p = self.params
-        return t.confidence >= p.found_confidence_min and (t.started_free or t.max_displacement_m >= p.min_displacement_m)
+        return t.confidence >= p.found_confidence_min and (
+            t.started_free or t.started_unknown_near or t.max_displacement_m >= p.min_displacement_m)
 
     def _moves_like_person(self, t: LegTrack, stamp_ns: int) -> bool:
         p = self.params
@@ -212,7 +218,7 @@ class LegTracker:
             t.displacement() / max(age, 1e-3) >= p.single_min_speed_mps
         if p.single_needs_motion:
             return moved
-        return moved or t.started_free
+        return moved or t.started_free or t.started_unknown_near
 
     # ------------------------------------------------------------------ persons
     def _person_xy(self, pt: PersonTrack) -> tuple[float, float]:
@@ -267,7 +273,7 @@ class LegTracker:
                     continue
                 if float(np.hypot(*(a.x[2:] - b.x[2:]))) >= p.pair_velocity_tol_mps:
                     continue
-                fresh_free = a.started_free and b.started_free
+                fresh_free = (a.started_free or a.started_unknown_near) and (b.started_free or b.started_unknown_near)
                 if not (fresh_free and p.pair_founds_in_free_space) and not (
                         self._settled(a, stamp_ns) and self._settled(b, stamp_ns)):
                     continue
@@ -351,9 +357,10 @@ class LegTracker:
         for tid, j in assigned.items():
             self._correct(self.legs[tid], z[j], r[j], float(lsc[j]), stamp_ns)
         if rest:
-            occ = self.grid.max_log_odds_near(z[rest], 1)
-            for j, lo in zip(rest, occ.tolist()):
-                self._new_leg(stamp_ns, z[j], float(lsc[j]), lo < p.free_log_odds_max)
+            occ = self.grid.max_log_odds_near(z[rest], 1).tolist()
+            near = (np.hypot(lxy[rest, 0], lxy[rest, 1]) < p.unknown_founds_within_m).tolist()
+            for j, lo, close in zip(rest, occ, near):
+                self._new_leg(stamp_ns, z[j], float(lsc[j]), lo < p.free_log_odds_max, close and lo <= 0.0)
         for t in self.legs.values():
             if not t.seen_now:
                 t.confidence -= p.leg_confidence_rate * t.confidence
@@ -375,12 +382,14 @@ class LegTracker:
         self.grid.update((px, py, yaw), pts, origin_base, hit)
         return self._percepts(stamp_ns, (px, py, yaw), rot)
 
-    def _new_leg(self, stamp_ns: int, z: np.ndarray, score: float, started_free: bool) -> None:
+    def _new_leg(self, stamp_ns: int, z: np.ndarray, score: float, started_free: bool,
+                 started_unknown_near: bool) -> None:
         p = self.params
         v0 = p.initial_speed_sigma_mps ** 2
         m0 = p.measurement_sigma_m ** 2
         t = LegTrack(self._next_leg, np.array([z[0], z[1], 0.0, 0.0]), np.diag([m0, m0, v0, v0]), stamp_ns,
-                     stamp_ns, (float(z[0]), float(z[1])), started_free, score)
+                     stamp_ns, (float(z[0]), float(z[1])), started_free,
+                     started_unknown_near, score)
         self.legs[t.track_id] = t
         self._next_leg += 1
         self.counters["legs_created"] += 1
@@ -425,3 +434,23 @@ class LegTracker:
             bearing_rad=math.atan2(y, x), range_m=math.hypot(x, y), is_pair=is_pair, x_m=x, y_m=y,
             covariance=Covariance2.model_construct(xx_m2=xx, xy_m2=xy_, yy_m2=yy), width_m=width,
             score=min(max(float(score), 0.0), 1.0))
+
+
+def scan_points(ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float = 0.0,
+                range_max_m: float = math.inf) -> np.ndarray:
+    """(n, 2) laser-frame points of the beams with a return (NaN, inf, 0 and out-of-range: none)."""
+    r = np.asarray(ranges_m, dtype=np.float64)
+    a = np.asarray(angles_rad, dtype=np.float64)
+    ok = np.isfinite(r) & (r > max(range_min_m, 0.0)) & (r < range_max_m)
+    return np.column_stack([r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok])])
+
+
+def with_candidate_threshold(detector, params: LegTrackerParams):
+    """The detector with its decision threshold lowered to the tracker's candidate floor (only a
+    learned detector has one): the tracker weighs low-scoring legs by their scores instead."""
+    p = getattr(detector, "params", None)
+    if getattr(detector, "classifier", None) is None or p is None or not hasattr(p, "score_threshold"):
+        return detector
+    if params.candidate_score_min < p.score_threshold:
+        detector.params = p.model_copy(update={"score_threshold": params.candidate_score_min})
+    return detector
