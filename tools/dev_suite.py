@@ -38,8 +38,10 @@ Sequences (N = --scans per sequence):
                         interpolated between scans by casting the robot laser's beams (361 over
                         180 deg, 0.5 deg) against the polylines of the 3 recorded scans nearest in
                         time, moved into the laser frame at that pose. People are placed in the world
-                        frame near the robot's path (in free space: placements that put a person
-                        behind walls most of the time are rejected); odom.csv carries the poses.
+                        frame near the robot's path, 3-5 of them, walking along the robot's heading
+                        (towards or away) or now and then across it (in free space: placements that
+                        put a person behind walls most of the time are rejected); odom.csv carries
+                        the poses.
   stationary-demo-<k>   demo_stationary_simple_environment (512 beams over 180 deg, 10 Hz). It has
                         real unlabelled people walking past and eval track has no "don't care", so
                         the window of N scans with the fewest foreground returns is used and every
@@ -97,6 +99,9 @@ class SuiteConfig(BaseModel):
     stationary_demo: int = Field(1, ge=0, le=9)
     following: int = Field(2, ge=0, le=9)
     sim_duration_s: float = Field(40.0, ge=0.0)  # 0 = no simulator sequences
+
+
+DEFAULT_CONFIG = SuiteConfig()
 
 
 class DevSuiteError(ValueError):
@@ -352,15 +357,23 @@ def _timeline(track: Track, n: int, period_s: float, start: int, freeze_at: int 
     return fr
 
 
-def _rigid(track: Track, rng: np.random.Generator, centre: np.ndarray) -> np.ndarray:
+def _rigid(track: Track, rng: np.random.Generator, centre: np.ndarray, heading: float | None = None) -> np.ndarray:
+    """The track's labels rotated about their centroid and moved to centre: at random, or (heading
+    given) with the walking direction along the heading, either way, or now and then across it."""
     phi = rng.uniform(-math.pi, math.pi)
+    if heading is not None:
+        q = track.labels - track.labels.mean(axis=0)
+        w, v = np.linalg.eigh(q.T @ q)
+        axis = math.atan2(v[1, -1], v[0, -1])
+        turn = float(rng.choice([0.0, math.pi, math.pi / 2, -math.pi / 2], p=[0.35, 0.35, 0.15, 0.15]))
+        phi = heading - axis + turn + rng.normal(0.0, 0.15)
     c, s = math.cos(phi), math.sin(phi)
     q = track.labels - track.labels.mean(axis=0)
     return np.column_stack([c * q[:, 0] - s * q[:, 1], s * q[:, 0] + c * q[:, 1]]) + centre
 
 
 def place_people(rng: np.random.Generator, tracks: list[Track], n_people: int, bg: Background, period_s: float,
-                 ids: list[str], around=None, tries: int = 60) -> list[Person]:
+                 ids: list[str], around=None, tries: int = 60, heading=None) -> list[Person]:
     """Placements of n_people different tracks: in range 0.5-8 m, in view, in free space, crossing."""
     n = len(bg.ranges)
     fov_lo, fov_hi = bg.angles[0] + 0.1, bg.angles[-1] - 0.1
@@ -391,7 +404,7 @@ def place_people(rng: np.random.Generator, tracks: list[Track], n_people: int, b
             else:
                 rr, bb = rng.uniform(1.5, 5.0), rng.uniform(fov_lo + 0.3, fov_hi - 0.3)
                 centre = np.array([rr * math.cos(bb), rr * math.sin(bb)])
-            placed = _rigid(tr, rng, centre)
+            placed = _rigid(tr, rng, centre, None if heading is None else heading(mid))
             world = np.full((n, 2), np.nan)
             world[act] = placed[frames[act]]
             local = _local(world[act], bg, act)
@@ -551,7 +564,8 @@ def build_moving(out: Path, cfg: SuiteConfig, k: int, tracks, log: IntelLog) -> 
         raise DevSuiteError(f"{log.path}: no stretch of {cfg.scans_per_sequence} scans where the robot drives")
     start = int(rng.choice(_chunk(wins, k, cfg.moving_intel)))
     bg = intel_background(log, start, cfg.scans_per_sequence)
-    people = place_people(rng, tracks, int(rng.integers(2, 5)), bg, INTEL_PERIOD_S, _ids(4), around=_ahead(bg))
+    people = place_people(rng, tracks, int(rng.integers(3, 6)), bg, INTEL_PERIOD_S, _ids(5), around=_ahead(bg),
+                          heading=lambda i: float(bg.laser_poses[i, 2]))
     ranges, labels, stats = composite(bg, people)
     meta = {"source": {"generator": "anchorbot dev-suite", "seed": cfg.seed, "background": bg.source,
                        "people": [p.note for p in people], **stats}}
@@ -599,7 +613,7 @@ def build_following(out: Path, cfg: SuiteConfig, k: int, tracks, log: IntelLog) 
         return target_world[mid] + rng.normal(0, 0.5, 2)
 
     others = place_people(rng, [t for t in tracks if t is not tr], int(rng.integers(1, 3)), bg, INTEL_PERIOD_S,
-                          ["P1", "P2"], around=near_target)
+                          ["P1", "P2"], around=near_target, heading=lambda i: float(bg.laser_poses[i, 2]))
     ranges, labels, stats = composite(bg, [target] + others)
     meta = {"target": "T", "source": {"generator": "anchorbot dev-suite", "seed": cfg.seed, "background": bg.source,
                                       "people": [target.note] + [p.note for p in others], **stats}}
@@ -617,18 +631,16 @@ def build_sim(out: Path, cfg: SuiteConfig, setup: int) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- suite
-def generate(out: Path = DEFAULT_OUT, cfg: SuiteConfig = SuiteConfig(), data: Path = DATA,
+def generate(out: Path = DEFAULT_OUT, cfg: SuiteConfig | None = None, data: Path = DATA,
              progress: bool = True) -> dict:
     """Write every sequence of cfg into out (replacing what was there) and the manifest suite.json."""
+    cfg = cfg or DEFAULT_CONFIG
     out = Path(out)
     data = Path(data)
     if not (data / "laser").is_dir():
         raise DevSuiteError(f"{data}: the shared real data is not there (see ../shared/data/README.md)")
     out.mkdir(parents=True, exist_ok=True)
     (out / MANIFEST).unlink(missing_ok=True)
-    for old in out.iterdir():
-        if old.is_dir() and (old / "meta.json").is_file():
-            shutil.rmtree(old)
     t0 = time.perf_counter()
     jobs: list[tuple[str, object]] = []
     tracks = load_tracks(data)
@@ -641,6 +653,9 @@ def generate(out: Path = DEFAULT_OUT, cfg: SuiteConfig = SuiteConfig(), data: Pa
     jobs += [(f"following-{k + 1}", lambda k=k: build_following(out, cfg, k, tracks, log)) for k in range(cfg.following)]
     if cfg.sim_duration_s > 0:
         jobs += [(f"sim-setup{s}", lambda s=s: build_sim(out, cfg, s)) for s in (1, 2)]
+    for name, _ in jobs:  # only the suite's own folders are replaced; anything else in out is left alone
+        if (out / name).is_dir():
+            shutil.rmtree(out / name)
     made = []
     for n, (name, job) in enumerate(jobs, 1):
         if progress:
@@ -655,9 +670,10 @@ def generate(out: Path = DEFAULT_OUT, cfg: SuiteConfig = SuiteConfig(), data: Pa
     return manifest
 
 
-def ensure(out: Path = DEFAULT_OUT, cfg: SuiteConfig = SuiteConfig(), data: Path = DATA,
+def ensure(out: Path = DEFAULT_OUT, cfg: SuiteConfig | None = None, data: Path = DATA,
            progress: bool = True) -> list[Path]:
     """The suite's sequence folders, generated first if out is missing or was made otherwise."""
+    cfg = cfg or DEFAULT_CONFIG
     out = Path(out)
     try:
         manifest = json.loads((out / MANIFEST).read_text())
@@ -675,17 +691,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     ap.add_argument("--data", type=Path, default=DATA, help="the shared real data (default ../shared/data)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--scans", type=int, default=SuiteConfig().scans_per_sequence, help="scans per sequence")
+    ap.add_argument("--scans", type=int, default=DEFAULT_CONFIG.scans_per_sequence, help="scans per sequence")
     ap.add_argument("--force", action="store_true", help="regenerate even if the folder is up to date")
     args = ap.parse_args(argv)
-    import resource
-    resource.setrlimit(resource.RLIMIT_AS, (4 << 30, resource.RLIM_INFINITY))
     try:
-        cfg = SuiteConfig(seed=args.seed, scans_per_sequence=args.scans)
+        cfg = DEFAULT_CONFIG.model_copy(update={"seed": args.seed, "scans_per_sequence": args.scans})
+        cfg = SuiteConfig(**cfg.model_dump())  # validated
     except ValidationError as exc:
         e = exc.errors()[0]
         print(f"dev-suite: {'.'.join(str(x) for x in e['loc'])}: {e['msg']}", file=sys.stderr)
         return 2
+    if not (args.data / "laser").is_dir():
+        print(f"dev-suite: {args.data}: the shared real data is not there (see ../shared/data/README.md)",
+              file=sys.stderr)
+        return 2
+    import resource
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    cap = 4 << 30  # generation needs well under 1 GB; a runaway is stopped, not the machine
+    if soft == resource.RLIM_INFINITY or soft > cap:
+        resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
     try:
         if args.force:
             generate(args.out, cfg, args.data)

@@ -1,0 +1,111 @@
+"""tools/dev_suite.py on the shared real data: a small suite (few scans per sequence) whose labels
+lie on composited returns, is the same per seed, is regenerated only when stale, and runs under
+`eval track --suite dev`."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.base.scan_file import read_scan_folder
+from tools import dev_suite, eval_track
+from tools.dev_suite import SuiteConfig
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+needs_data = pytest.mark.skipif(not (DATA / "laser" / "leg_tracker" / "training").is_dir()
+                                or not (DATA / "laser" / "carmen" / "intel-corrected.log").is_file(),
+                                reason=f"real laser data not found at {DATA} (developer machines only)")
+SMALL = SuiteConfig(seed=5, scans_per_sequence=60, static_negative2=1, moving_intel=1, stationary_demo=1,
+                    following=1, sim_duration_s=4.0)
+REAL = ("static-negative2-1", "moving-intel-1", "stationary-demo-1", "following-1")
+
+
+@pytest.fixture(scope="module")
+def suite(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dev-suite")
+    return out, dev_suite.ensure(out, SMALL, DATA, progress=False)
+
+
+@needs_data
+def test_suite_has_every_kind_with_provenance(suite):
+    out, paths = suite
+    assert [p.name for p in paths] == [*REAL, "sim-setup1", "sim-setup2"]
+    for p in paths[:4]:
+        meta = json.loads((p / "meta.json").read_text())
+        assert meta["source"]["seed"] == 5 and meta["source"]["background"]
+        assert all(q["source"].startswith("laser/leg_tracker/training/positive_") for q in meta["source"]["people"])
+        seq = eval_track.load_sequence(p)
+        assert seq.n_scans == 60 and len(seq.gt_pid) > 0
+        assert (seq.odom is not None) == p.name.startswith(("moving", "following"))
+    meta = json.loads((out / "following-1" / "meta.json").read_text())
+    assert meta["target"] == "T" and set(meta["laser_pose"]) == {"x_m", "y_m", "yaw_rad"}
+
+
+@needs_data
+def test_labels_lie_on_composited_returns(suite):
+    _, paths = suite
+    for p in paths[:4]:
+        s = read_scan_folder(p)[0]
+        a = s.angles_rad()
+        seq = eval_track.load_sequence(p)
+        for k, xy in zip(seq.gt_scan, seq.gt_xy):
+            r = s.ranges_m[k]
+            ok = np.isfinite(r)
+            pts = np.column_stack([r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok])])
+            d = np.hypot(pts[:, 0] - xy[0], pts[:, 1] - xy[1])
+            assert np.sum(d < 0.35) >= 3, f"{p.name} scan {k}: label {xy} has {np.sum(d < 0.35)} returns near it"
+
+
+@needs_data
+def test_same_seed_same_suite_other_seed_other_people(suite, tmp_path):
+    out, _ = suite
+    again = dev_suite.generate(tmp_path / "again", SMALL.model_copy(update={"sim_duration_s": 0.0}), DATA,
+                               progress=False)
+    for s in again["sequences"]:
+        for f in ("scans.csv", "gt_people.csv", "meta.json"):
+            assert (tmp_path / "again" / s["name"] / f).read_bytes() == (out / s["name"] / f).read_bytes()
+    other = dev_suite.generate(tmp_path / "other", SMALL.model_copy(update={"seed": 6, "sim_duration_s": 0.0,
+                                                                           "moving_intel": 0, "following": 0,
+                                                                           "stationary_demo": 0}),
+                               DATA, progress=False)
+    name = other["sequences"][0]["name"]
+    assert (tmp_path / "other" / name / "gt_people.csv").read_bytes() != (out / name / "gt_people.csv").read_bytes()
+
+
+@needs_data
+def test_regenerated_only_when_stale(suite):
+    out, paths = suite
+    stamp = (out / "suite.json").stat().st_mtime_ns
+    assert dev_suite.ensure(out, SMALL, DATA, progress=False) == paths
+    assert (out / "suite.json").stat().st_mtime_ns == stamp
+    manifest = json.loads((out / "suite.json").read_text())
+    manifest["hash"] = "stale"
+    (out / "suite.json").write_text(json.dumps(manifest))
+    assert dev_suite.ensure(out, SMALL, DATA, progress=False) == paths
+    assert json.loads((out / "suite.json").read_text())["hash"] == dev_suite.config_hash(SMALL)
+
+
+@needs_data
+def test_eval_track_runs_the_suite(suite, monkeypatch, capsys):
+    out, paths = suite
+    monkeypatch.setattr(dev_suite, "DEFAULT_CONFIG", SMALL)
+    code = eval_track.main(["--suite", "dev", "--suite-dir", str(out), "--json", "--quiet", "--preset", "paper",
+                            "--bearing-deg", "-80", "12", "--max-age", "scan"])
+    res = json.loads(capsys.readouterr().out)["results"]
+    assert code == 0 and set(res) == {p.name for p in paths}
+    assert all(r["num_misses"] is not None for r in res.values())
+    code = eval_track.main(["--suite", "dev", "--suite-dir", str(out), "--json", "--quiet", "--preset", "paper",
+                            "--mode", "following"])
+    res = json.loads(capsys.readouterr().out)["results"]
+    assert code == 0 and set(res) == {"following-1", "sim-setup1", "sim-setup2"}
+    assert res["following-1"]["target"] == "T" and res["following-1"]["valid_frames"] > 0
+
+
+def test_missing_data_is_a_one_line_error(tmp_path, capsys):
+    assert dev_suite.main(["--out", str(tmp_path / "s"), "--data", str(tmp_path / "nope")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "shared real data is not there" in err
+    assert dev_suite.main(["--out", str(tmp_path / "s"), "--scans", "3"]) == 2
+    assert "scans_per_sequence" in capsys.readouterr().err
