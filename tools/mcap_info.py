@@ -1,7 +1,9 @@
 """`anchorbot mcap-info FILE`: what a recording holds: channels, counts, rates, times, metadata.
 
 Reads every message record once (per-channel first/last times are not in the MCAP summary), so it
-also works on a file whose summary is missing (a recorder that was killed with SIGKILL).
+also works on a file whose summary is missing or that ends in the middle of a record (a recorder
+killed with SIGKILL, a power cut): tools/mcap_recovery reads it up to the damage, and the output
+says how many messages were recovered and that the rest was lost.
 """
 from __future__ import annotations
 
@@ -14,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from mcap.reader import make_reader
+
+from tools.mcap_recovery import MessageRecovery
 
 
 @dataclass
@@ -48,6 +52,10 @@ class RecordingInfo:
     last_ns: int | None
     messages: int
     finalised: bool
+    complete: bool = True   # read to the end; False: recovered up to the damage, the rest lost
+    read_bytes: int = 0
+    damage: str = ""
+    recovery: str = ""      # the one-line account of a damaged file
 
     @property
     def duration_s(self) -> float:
@@ -67,15 +75,13 @@ def read_info(path: str | Path) -> RecordingInfo:
     metadata: dict[str, dict[str, str]] = {}
     first = last = None
     total = 0
+    recovery = MessageRecovery(path)
     with open(path, "rb") as f:
-        reader = make_reader(f)
         try:
-            summary = reader.get_summary()
+            summary = make_reader(f).get_summary()
         except Exception:
             summary = None
-        f.seek(0)
-        reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
+        for schema, channel, message in recovery.messages():
             info = channels.get(channel.id)
             if info is None:
                 info = channels[channel.id] = ChannelInfo(
@@ -95,14 +101,13 @@ def read_info(path: str | Path) -> RecordingInfo:
                     sc = summary.schemas.get(ch.schema_id)
                     channels[cid] = ChannelInfo(cid, ch.topic, ch.message_encoding, sc.name if sc else "",
                                                 sc.encoding if sc else "", metadata=dict(ch.metadata))
-        f.seek(0)
-        try:
-            for rec in make_reader(f).iter_metadata():
-                metadata[rec.name] = dict(rec.metadata)
-        except Exception:
-            pass
+    rep = recovery.report
+    if not rep.complete and total == 0 and rep.read_bytes == 0:  # not even a header: not MCAP
+        raise ValueError(f"no MCAP records in it ({rep.damage})")
+    metadata.update(rep.metadata)
     return RecordingInfo(str(path), path.stat().st_size, sorted(channels.values(), key=lambda c: c.topic),
-                         metadata, first, last, total, summary is not None)
+                         metadata, first, last, total, summary is not None, rep.complete, rep.read_bytes,
+                         rep.damage, rep.lost_line())
 
 
 def _iso(ns: int | None) -> str:
@@ -117,6 +122,8 @@ def format_info(info: RecordingInfo) -> str:
              f"start:     {_iso(info.first_ns)}",
              f"end:       {_iso(info.last_ns)}",
              f"duration:  {info.duration_s:.3f} s", ""]
+    if not info.complete:
+        lines[1:1] = [f"DAMAGED:   {info.recovery}"]
     w = max([len(c.topic) for c in info.channels] + [7])
     lines.append(f"{'channel':<{w}}  {'encoding':<8}  {'schema':<30}  {'msgs':>7}  {'Hz':>7}  {'KiB':>8}  first -> last (s)")
     t0 = info.first_ns or 0
@@ -156,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 1
     print(json.dumps(info.to_json(), indent=2) if args.json else format_info(info))
+    if not info.complete:
+        print(f"anchorbot mcap-info: {args.file}: {info.recovery}", file=sys.stderr)
     return 0
 
 

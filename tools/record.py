@@ -6,7 +6,11 @@ tools/foxglove_schema.py) that Foxglove shows. log_time is the receive time, pub
 message's stamp_ns (the receive time if the payload does not decode; such payloads are still
 recorded, and counted). Metadata: the settings TOML, the anchorbot version, robot and start time.
 Zenoh callbacks only queue; one writer thread converts and writes, and the file is finalised
-(summary and indexes) on --duration, SIGINT or SIGTERM.
+(summary and indexes) on --duration, SIGINT or SIGTERM. Crashes (SIGKILL, power cut) lose at most
+the last --flush-s of data: chunks are bounded (chunk_size) and the open chunk is closed, written
+and fsync'ed every flush_s; the file is unbuffered, so every closed chunk is in the kernel at once.
+Such a file has no summary; `anchorbot mcap-info` and `replay` read it up to the damage
+(tools/mcap_recovery.py).
 """
 from __future__ import annotations
 
@@ -14,6 +18,7 @@ import argparse
 import collections
 import datetime
 import json
+import os
 import queue
 import signal
 import socket
@@ -60,7 +65,8 @@ class McapRecorder:
     """Queue samples from transport threads; write them to `path` from one writer thread."""
 
     def __init__(self, path: str | Path, robot: str, *, foxglove: bool = True, compression: str = "zstd",
-                 config_text: str = "", config_file: str = "", chunk_size: int = 1 << 20):
+                 config_text: str = "", config_file: str = "", chunk_size: int = 1 << 20,
+                 flush_s: float = 1.0, fsync: bool = True):
         self.path = Path(path)
         self.robot = robot
         self.foxglove = foxglove
@@ -69,6 +75,10 @@ class McapRecorder:
         self.config_text = config_text
         self.config_file = config_file
         self.chunk_size = chunk_size
+        self.flush_s = flush_s  # close the open chunk at least this often (what a crash may lose)
+        self.fsync = fsync
+        self.on_disk = 0  # messages in closed chunks flushed to the file (and fsync'ed)
+        self.flushes = 0
         self._queue: queue.SimpleQueue[tuple[int, str, bytes] | None] = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
         self._file: Any = None
@@ -92,7 +102,7 @@ class McapRecorder:
 
     def start(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
+        self._file = open(self.path, "wb", buffering=0)  # a closed chunk goes to the kernel at once
         self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=self.compression)
         self._writer.start(profile="", library=f"anchorbot {anchorbot_version()} (mcap python)")
         self.start_ns = time.time_ns()
@@ -137,17 +147,41 @@ class McapRecorder:
     # ---------------------------------------------------------------- writing
 
     def _run(self) -> None:
+        last_flush = time.monotonic()
         while True:
-            item = self._queue.get()
+            wait = max(last_flush + self.flush_s - time.monotonic(), 0.0) if self.flush_s > 0 else None
+            try:
+                item = self._queue.get(timeout=wait)
+            except queue.Empty:
+                item = ()
             if item is None:
                 return
-            try:
-                self._write(*item)
-            except Exception as exc:  # one bad sample must not end the recording
-                print(f"anchorbot record: could not write a sample on {item[1]}: {exc}", file=sys.stderr)
-            finally:
-                with self._lock:
-                    self.written += 1
+            if item:
+                try:
+                    self._write(*item)
+                except Exception as exc:  # one bad sample must not end the recording
+                    print(f"anchorbot record: could not write a sample on {item[1]}: {exc}", file=sys.stderr)
+                finally:
+                    with self._lock:
+                        self.written += 1
+            if self.flush_s > 0 and time.monotonic() - last_flush >= self.flush_s:
+                self._flush()
+                last_flush = time.monotonic()
+
+    def _flush(self) -> None:
+        """Close the open chunk and write it out: what a crash can lose ends here."""
+        if self.on_disk == self.written:
+            return
+        written = self.written
+        try:
+            self._writer.flush()
+            if self.fsync:
+                os.fsync(self._file.fileno())
+        except Exception as exc:
+            print(f"anchorbot record: flush failed: {exc}", file=sys.stderr)
+            return
+        self.flushes += 1
+        self.on_disk = written
 
     def _schema_id(self, name: str, encoding: str, data: bytes) -> int:
         sid = self._schemas.get(name)
@@ -208,7 +242,8 @@ class McapRecorder:
         size = self._file.tell() if self._file and not self._file.closed else self.path.stat().st_size
         bad = sum(self.undecodable.values())
         return (f"recording {self.path.name}: {dt:6.1f} s, {self.received} msgs ({self.received / dt:.0f}/s), "
-                f"{size / 1e6:.2f} MB, {len(self._channels)} channels, queued {self.pending()}"
+                f"{size / 1e6:.2f} MB, {len(self._channels)} channels, queued {self.pending()}, "
+                f"on disk {self.on_disk}"
                 + (f", undecodable {bad}" if bad else ""))
 
     def summary(self) -> str:
@@ -237,6 +272,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--no-foxglove", action="store_true", help="raw channels only")
     p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd")
+    p.add_argument("--flush-s", type=float, default=1.0, metavar="S",
+                   help="close and fsync the open chunk every S seconds: at most this much is lost if the "
+                        "recorder is killed or the power fails (0: only when a chunk is full)")
     p.add_argument("--progress-s", type=float, default=2.0, metavar="S",
                    help="progress line period on stderr (0: none)")
     bus_session.add_arguments(p)
@@ -260,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"anchorbot record: {exc}", file=sys.stderr)
         return 1
     recorder = McapRecorder(out, robot, foxglove=not args.no_foxglove, compression=args.compression,
-                            config_text=cfg_text, config_file=str(cfg_path))
+                            config_text=cfg_text, config_file=str(cfg_path), flush_s=max(args.flush_s, 0.0))
     try:
         recorder.start()
         transport.subscribe(keys.everything(robot), recorder.on_sample)

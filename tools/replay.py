@@ -24,6 +24,7 @@ from common import keys
 from common.settings import SettingsError
 from common.transport import Transport, TransportError, key_matches, validate_key_expr
 from tools import bus_session
+from tools.mcap_recovery import MessageRecovery, RecoveryReport
 from tools.record import RAW_ENCODING
 
 
@@ -41,8 +42,12 @@ def recorded_robot(path: str | Path) -> str | None:
             for rec in make_reader(f).iter_metadata():
                 if rec.name == "anchorbot" and rec.metadata.get("robot"):
                     return rec.metadata["robot"]
-        except Exception:
-            return None
+        except Exception:  # no summary (a crashed recorder): the metadata record is near the start
+            recovery = MessageRecovery(path)
+            for _ in recovery.messages():
+                if "anchorbot" in recovery.report.metadata:
+                    break
+            return recovery.report.metadata.get("anchorbot", {}).get("robot") or None
     return None
 
 
@@ -55,16 +60,39 @@ def full_pattern(pattern: str, robot: str) -> str:
 def load_raw(path: str | Path, patterns: Sequence[str] = ()) -> list[RawMessage]:
     """The raw (msgpack) messages of a recording in log-time order, those on keys matching any of
     `patterns` (full key expressions) if given."""
+    return load_raw_report(path, patterns)[0]
+
+
+def load_raw_report(path: str | Path, patterns: Sequence[str] = ()) -> tuple[list[RawMessage], RecoveryReport]:
+    """load_raw and how the reading went: a damaged recording (a crashed recorder) is read up to
+    the damage (tools/mcap_recovery.py), its messages sorted by log time (stable)."""
+    def wanted(channel) -> bool:
+        return channel.message_encoding == RAW_ENCODING and (
+            not patterns or any(key_matches(p, channel.topic) for p in patterns))
+
+    recovery = MessageRecovery(path)
     out: list[RawMessage] = []
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _, channel, message in reader.iter_messages(log_time_order=True):
-            if channel.message_encoding != RAW_ENCODING:
-                continue
-            if patterns and not any(key_matches(p, channel.topic) for p in patterns):
-                continue
-            out.append(RawMessage(message.log_time, channel.topic, bytes(message.data), len(out)))
-    return out
+        try:
+            indexed = make_reader(f).get_summary() is not None
+        except Exception:
+            indexed = False
+        if indexed:
+            try:
+                f.seek(0)
+                for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
+                    if wanted(channel):
+                        out.append(RawMessage(message.log_time, channel.topic, bytes(message.data), len(out)))
+                recovery.report.finalised = recovery.report.complete = True
+                recovery.report.messages = len(out)
+                recovery.report.read_bytes = recovery.report.size_bytes
+                return out, recovery.report
+            except Exception:
+                out = []
+    found = [(message.log_time, channel.topic, bytes(message.data))
+             for _, channel, message in recovery.messages() if wanted(channel)]
+    found.sort(key=lambda e: e[0])  # stable: file order among equal log times
+    return [RawMessage(t, k, d, i) for i, (t, k, d) in enumerate(found)], recovery.report
 
 
 def parse_key_ms(items: Iterable[str], robot: str, what: str) -> list[tuple[str, float]]:
@@ -247,10 +275,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"anchorbot replay: {exc}", file=sys.stderr)
         return 2
     try:
-        messages = load_raw(args.file, patterns)
+        messages, report = load_raw_report(args.file, patterns)
     except Exception as exc:
         print(f"anchorbot replay: {args.file}: cannot read ({type(exc).__name__}: {exc})", file=sys.stderr)
         return 1
+    if not report.complete:
+        print(f"anchorbot replay: {args.file}: {report.lost_line()}", file=sys.stderr)
     schedule = plan(messages, args.speed, args.as_fast_as_possible, delays, reorder,
                     np.random.default_rng(args.seed))
     if not schedule:
