@@ -167,3 +167,15 @@ def test_cli_argument_errors(tmp_path, capsys):
         eval_track.main([str(f), "--max-age", "soon", "--quiet"])
     assert e.value.code == 2
     assert "neither seconds nor 'scan'" in capsys.readouterr().err
+
+
+def test_pooled_totals_sum_the_events():
+    rs = [{"sequence": "a", "scans": 10, "num_switches": 1, "num_misses": 2, "num_false_positives": 3,
+           "num_objects": 20, "num_matches": 17, "motp": 0.1},
+          {"sequence": "sim-b", "scans": 5, "num_switches": 0, "num_misses": 0, "num_false_positives": 1,
+           "num_objects": 10, "num_matches": 10, "motp": 0.4}]
+    t = eval_track.totals(rs, "general")
+    assert t["all"]["mota"] == pytest.approx(1 - 7 / 30) and t["real"]["mota"] == pytest.approx(1 - 6 / 20)
+    assert t["all"]["motp"] == pytest.approx((0.1 * 17 + 0.4 * 10) / 27)
+    f = eval_track.totals([{"sequence": "a", "num_switches": 2, "num_misses": 5, "valid_frames": 50}], "following")
+    assert f == {"all": {"sequences": 1, "valid_frames": 50, "num_switches": 2, "num_misses": 5, "misses_pct": 10.0}}

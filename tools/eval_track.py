@@ -27,7 +27,9 @@ Leigh et al.'s conventions (their clear_mot scoring of the ICRA 2015 benchmark, 
                                    --mode following --max-age 0.5   (legs seen in the last 0.5 s)
 The JSON (--json) carries "results": {sequence: {mota, motp, idf1, num_switches, num_misses,
 num_false_positives, ...}} beside the full per-sequence records under "sequences" (in following
-mode mota, idf1 and num_false_positives are null: false positives are not counted there).
+mode mota, idf1 and num_false_positives are null: false positives are not counted there), and
+"totals": the events pooled over all sequences and over the real ones (not sim-*), also printed
+as "(all, pooled)" / "(real, pooled)" rows.
 
 --suite dev runs the real-data development suite (tools/dev_suite.py: multi-person sequences
 composited from the shared recordings, plus two simulator sequences), generating it into
@@ -512,8 +514,35 @@ def _fmt(v, spec: str) -> str:
     return "-" if v is None else format(v, spec)
 
 
+def totals(results: list[dict], mode: str) -> dict:
+    """Pooled figures over sequences: "all", and "real" (without the simulator's sim-* sequences)
+    when both kinds are there. MOTA from the summed events, MOTP weighted by matches; IDF1 is not
+    poolable from per-sequence figures and stays null."""
+    groups = {"all": results}
+    real = [r for r in results if not r["sequence"].startswith("sim-")]
+    if real and len(real) < len(results):
+        groups["real"] = real
+    out = {}
+    for name, rs in groups.items():
+        sw, mi = sum(r["num_switches"] or 0 for r in rs), sum(r["num_misses"] or 0 for r in rs)
+        if mode == "general":
+            fp = sum(r["num_false_positives"] or 0 for r in rs)
+            obj = sum(r["num_objects"] or 0 for r in rs)
+            mat = sum(r["num_matches"] or 0 for r in rs)
+            motp = sum((r["motp"] or 0.0) * (r["num_matches"] or 0) for r in rs) / mat if mat else None
+            out[name] = {"sequences": len(rs), "scans": sum(r["scans"] for r in rs), "num_objects": obj,
+                         "num_matches": mat, "num_switches": sw, "num_misses": mi, "num_false_positives": fp,
+                         "mota": 1.0 - (mi + fp + sw) / obj if obj else None, "motp": motp, "idf1": None}
+        else:
+            valid = sum(r["valid_frames"] or 0 for r in rs)
+            out[name] = {"sequences": len(rs), "valid_frames": valid, "num_switches": sw, "num_misses": mi,
+                         "misses_pct": 100.0 * mi / valid if valid else None}
+    return out
+
+
 def format_table(results: list[dict], mode: str) -> str:
     lines = []
+    pooled = totals(results, mode) if len(results) > 1 else {}
     if mode == "general":
         lines.append(f"{'sequence':<24} {'scans':>6} {'MOTA':>7} {'MOTP m':>7} {'IDsw':>5} {'miss':>6} "
                      f"{'FP':>6} {'IDF1':>6} {'scans/s':>8}")
@@ -522,6 +551,10 @@ def format_table(results: list[dict], mode: str) -> str:
                          f"{_fmt(r['motp'], '.3f'):>7} {r['num_switches']:>5} {r['num_misses']:>6} "
                          f"{r['num_false_positives']:>6} {_fmt(r['idf1'], '.3f'):>6} "
                          f"{_fmt(r['timing']['pipeline_scans_per_s'], ',.0f'):>8}")
+        for name, t in pooled.items():
+            lines.append(f"{'(' + name + ', pooled)':<24} {t['scans']:>6} {_fmt(t['mota'], '.3f'):>7} "
+                         f"{_fmt(t['motp'], '.3f'):>7} {t['num_switches']:>5} {t['num_misses']:>6} "
+                         f"{t['num_false_positives']:>6} {'-':>6}")
     else:
         lines.append(f"{'sequence':<24} {'target':>6} {'valid':>6} {'IDsw':>5} {'miss':>6} {'miss %':>7} "
                      f"{'MOTP m':>7} {'scans/s':>8}")
@@ -529,6 +562,9 @@ def format_table(results: list[dict], mode: str) -> str:
             lines.append(f"{r['sequence'][:24]:<24} {r['target']:>6} {r['valid_frames']:>6} {r['num_switches']:>5} "
                          f"{r['num_misses']:>6} {_fmt(r['misses_pct'], '.1f'):>7} {_fmt(r['motp'], '.3f'):>7} "
                          f"{_fmt(r['timing']['pipeline_scans_per_s'], ',.0f'):>8}")
+        for name, t in pooled.items():
+            lines.append(f"{'(' + name + ', pooled)':<24} {'':>6} {t['valid_frames']:>6} {t['num_switches']:>5} "
+                         f"{t['num_misses']:>6} {_fmt(t['misses_pct'], '.1f'):>7}")
     for r in results:
         t = r["timing"]
         lines.append(f"  {r['sequence']}: per scan: detect {t['detect_ms_per_scan']:.3f} ms, anchoring core "
@@ -710,7 +746,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = {"mode": args.mode, "preset": args.preset, "tracker": args.tracker, "match_radius_m": args.radius,
                "max_age_s": args.max_age if args.max_age == "scan" or not math.isinf(args.max_age) else None,
                "bearing_deg": list(sector) if sector is not None else None,
-               "results": results_by_name(results),
+               "results": results_by_name(results), "totals": totals(results, args.mode),
                "sequences": [public(r) for r in results]}
     if args.json:
         print(json.dumps(summary, indent=1))
