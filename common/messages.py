@@ -327,6 +327,10 @@ class AnchorOfInterest(Message):
     y_m: Finite = 0.0
     bearing_rad: float = Field(ge=-math.pi, le=math.pi, default=0.0, allow_inf_nan=False)
     distance_m: NonNegative = 0.0
+    # when the anchor's legs / face were last seen (acquisition stamps, as in PersonAnchor): how
+    # fresh the position is, for the follow controller; None: never, or an older publisher
+    legs_last_stamp_ns: int | None = None
+    face_last_stamp_ns: int | None = None
 
 
 # ---------------------------------------------------------------- health and simulation

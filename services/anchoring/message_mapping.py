@@ -64,7 +64,8 @@ def interest_message(out: AnchoringOutput) -> msg.AnchorOfInterest:
                                     searching=aoi.searching, target_name=aoi.target_name)
     return msg.AnchorOfInterest(stamp_ns=out.stamp_ns, anchor_id=v.anchor_id, reason=aoi.reason,
                                 searching=aoi.searching, target_name=aoi.target_name, x_m=v.x_m,
-                                y_m=v.y_m, bearing_rad=_wrap(v.bearing_rad), distance_m=v.distance_m)
+                                y_m=v.y_m, bearing_rad=_wrap(v.bearing_rad), distance_m=v.distance_m,
+                                legs_last_stamp_ns=v.legs_last_stamp_ns, face_last_stamp_ns=v.face_last_stamp_ns)
 
 
 def pan_tilt_command(req: PanTiltRequest, stamp_ns: int) -> msg.PanTiltCommand:

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from services.base.laser_mount import DEFAULT_LASER_X_M, LaserMount
+
 
 class FollowParams(BaseModel):
     """[base.follow]: follow distance, gains, limits and the obstacle-avoidance geometry."""
@@ -45,7 +47,8 @@ class FollowParams(BaseModel):
     n_arcs: int = Field(21, ge=3, le=201, description="candidate angular velocities in [-max, +max]")
     person_exclusion_radius_m: float = Field(
         0.45, ge=0.0, description="laser points this close to the target are its legs, not obstacles")
-    laser_x_m: float = Field(0.10, description="laser ahead of the axle centre (simulated robot: 0.10 m)")
+    laser_x_m: float = Field(DEFAULT_LASER_X_M, description=(
+        "deprecated alias of [base.laser].x_m (the laser's full pose on the base lives there)"))
     heading_weight: float = Field(1.0, ge=0.0)
     clearance_weight: float = Field(0.6, ge=0.0)
     smooth_weight: float = Field(0.3, ge=0.0)
@@ -54,11 +57,19 @@ class FollowParams(BaseModel):
     trail_lookahead_m: float = Field(0.6, gt=0.0, description="steer at the trail point this far ahead")
     trail_spacing_m: float = Field(0.05, gt=0.0, description="distance between two trail points")
     trail_jump_m: float = Field(1.0, gt=0.0, description="a target this far from the trail's end restarts it")
+    stale_legs_slowdown: bool = Field(False, description=(
+        "slow down, then stop, when the followed person's legs were last seen long ago (the anchor's "
+        "position is then a prediction, not a measurement)"))
+    legs_slow_after_s: float = Field(0.5, ge=0.0, le=10.0, description=(
+        "legs unseen longer than this: the speed falls linearly from full ..."))
+    legs_stop_after_s: float = Field(1.5, gt=0.0, le=30.0, description="... to zero at this age: stopped")
 
     @model_validator(mode="after")
     def _zones(self) -> "FollowParams":
         if self.stop_distance_m >= self.slow_distance_m:
             raise ValueError("stop_distance_m must be below slow_distance_m")
+        if self.legs_slow_after_s >= self.legs_stop_after_s:
+            raise ValueError("legs_slow_after_s must be below legs_stop_after_s")
         return self
 
     @property
@@ -84,7 +95,7 @@ class FollowCommand:
 
     linear_mps: float
     angular_radps: float
-    reason: str  # "follow", "slow", "blocked", "at-distance", "no-target", "turn"
+    reason: str  # "follow", "slow", "blocked", "at-distance", "no-target", "turn", "stale"
     free_path_m: float = math.inf
 
 
@@ -92,13 +103,17 @@ STOP = FollowCommand(0.0, 0.0, "no-target")
 
 
 def scan_points(ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float, range_max_m: float,
-                laser_x_m: float = 0.0) -> np.ndarray:
-    """(N, 2) obstacle points in the robot frame from one scan; no-return beams dropped."""
+                laser_x_m: float = 0.0, mount: LaserMount | None = None) -> np.ndarray:
+    """(N, 2) obstacle points in the robot frame from one scan; no-return beams dropped. The laser
+    sits at `mount` on the base (its full pose); without one, `laser_x_m` straight ahead."""
     r = np.asarray(ranges_m, dtype=np.float64)
     a = np.asarray(angles_rad, dtype=np.float64)
     ok = np.isfinite(r) & (r > max(range_min_m, 1e-3)) & (r < range_max_m)
     r, a = r[ok], a[ok]
-    return np.stack([r * np.cos(a) + laser_x_m, r * np.sin(a)], axis=1)
+    if mount is None:
+        mount = LaserMount(x_m=laser_x_m)
+    x, y = mount.points_to_base(r * np.cos(a), r * np.sin(a))
+    return np.stack([x, y], axis=1)
 
 
 def exclude_target(points: np.ndarray, target: Target | None, radius_m: float) -> np.ndarray:
@@ -258,12 +273,30 @@ def limit(cmd: FollowCommand, prev_linear: float, prev_angular: float, dt_s: flo
                          cmd.reason if v > 0 or cmd.linear_mps == 0.0 else "turn", cmd.free_path_m)
 
 
+def freshness_scale(legs_age_s: float | None, p: FollowParams) -> float:
+    """Speed factor for a target whose legs were last seen legs_age_s ago: 1 up to legs_slow_after_s,
+    falling linearly to 0 at legs_stop_after_s. 1 when the slowdown is off or the age is unknown
+    (None: the anchor carries no legs stamp)."""
+    if not p.stale_legs_slowdown or legs_age_s is None or legs_age_s <= p.legs_slow_after_s:
+        return 1.0
+    return _clip((p.legs_stop_after_s - legs_age_s) / (p.legs_stop_after_s - p.legs_slow_after_s), 0.0, 1.0)
+
+
 def follow_step(target: Target | None, points: np.ndarray, prev_linear: float, prev_angular: float,
-                dt_s: float, p: FollowParams, steer: Target | None = None) -> FollowCommand:
-    """One control step: no target -> stop; else the best arc (steering at `steer` if given), limited."""
+                dt_s: float, p: FollowParams, steer: Target | None = None,
+                legs_age_s: float | None = None) -> FollowCommand:
+    """One control step: no target -> stop; else the best arc (steering at `steer` if given), limited.
+    A target whose legs were last seen legs_age_s ago is approached slower along the same arc (v and
+    w scaled together), and not at all once stale (freshness_scale); reason "stale"."""
     if target is None:
         return limit(STOP, prev_linear, prev_angular, dt_s, p)
-    return limit(choose_arc(target, points, p, steer), prev_linear, prev_angular, dt_s, p)
+    scale = freshness_scale(legs_age_s, p)
+    if scale <= 0.0:
+        return limit(FollowCommand(0.0, 0.0, "stale"), prev_linear, prev_angular, dt_s, p)
+    cmd = choose_arc(target, points, p, steer)
+    if scale < 1.0:
+        cmd = FollowCommand(cmd.linear_mps * scale, cmd.angular_radps * scale, "stale", cmd.free_path_m)
+    return limit(cmd, prev_linear, prev_angular, dt_s, p)
 
 
 class Trail:

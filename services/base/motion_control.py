@@ -6,6 +6,9 @@ stops the robot when no anchor of interest arrived for `interest_timeout_s`, whe
 for `scan_timeout_s` (never drive blind), and when the drives report a fault (lost heartbeat or
 drive FAULT: WheelDrives has already quick-stopped them). The target is moved from its acquisition
 time to now with the odometry (PoseHistory), since the anchor is relative to the robot at its stamp.
+With [base.follow].stale_legs_slowdown, the robot slows and then stops when the anchor's legs were
+last seen long ago (AnchorOfInterest.legs_last_stamp_ns against the stamp time of the answered input).
+The laser's obstacle points are moved into the base frame with the laser's full mounting pose.
 
 Answers: every AnchorOfInterest, and every LaserScan once an anchor of interest has arrived (in
 lockstep, [runtime].clock = "sim": every scan), gets exactly one VelocityCommand (a follow command
@@ -25,6 +28,7 @@ from common.messages import AnchorOfInterest, LaserScan, Odometry, VelocityComma
 from common.runtime import Service
 from services.base.drive_link import DriveLink
 from services.base.follow import FollowParams, PoseHistory, Target, Trail, follow_step, scan_points, target_now
+from services.base.laser_mount import LaserMount
 
 log = logging.getLogger(__name__)
 
@@ -43,8 +47,10 @@ class MotionControl:
     """Handlers and the watchdog tick; all but on_fault run on the service loop thread."""
 
     def __init__(self, params: FollowParams, drives: DriveLink, interest_timeout_s: float = 0.5,
-                 scan_timeout_s: float = 1.0, follow_enabled: bool = True, compensate_motion: bool = True):
+                 scan_timeout_s: float = 1.0, follow_enabled: bool = True, compensate_motion: bool = True,
+                 laser: LaserMount | None = None):
         self.params = params
+        self.laser = laser if laser is not None else LaserMount(x_m=params.laser_x_m)
         self.drives = drives
         self.interest_timeout_ns = int(interest_timeout_s * 1e9)
         self.scan_timeout_ns = int(scan_timeout_s * 1e9)
@@ -73,7 +79,7 @@ class MotionControl:
 
     def on_scan(self, service: Service, scan: LaserScan) -> None:
         self.points = scan_points(scan.ranges_m, scan.angles_rad(), scan.range_min_m, scan.range_max_m,
-                                  self.params.laser_x_m)
+                                  mount=self.laser)
         self.scan_mono_ns = _control_ns(service, scan.stamp_ns)
         if self.interest is not None or service.options.clock == "sim":
             self._control(service, scan.stamp_ns)
@@ -121,7 +127,8 @@ class MotionControl:
         steer = self._steer(msg, latest)
         now = _control_ns(service, responds_to_ns)
         dt = 0.0 if self.prev_mono_ns is None else (now - self.prev_mono_ns) * 1e-9
-        cmd = follow_step(target, self.points, self.prev[0], self.prev[1], dt, self.params, steer)
+        cmd = follow_step(target, self.points, self.prev[0], self.prev[1], dt, self.params, steer,
+                          self.legs_age_s(service, msg, responds_to_ns))
         self.reason = cmd.reason
         if not self.drives.send(cmd.linear_mps, cmd.angular_radps):
             self._stop(service, f"drives not enabled ({self.drives.status})", send=False,
@@ -133,6 +140,14 @@ class MotionControl:
             stamp_ns=max(service.now_ns(), responds_to_ns), linear_mps=cmd.linear_mps, angular_radps=cmd.angular_radps,
             source=f"follow:{cmd.reason} free={min(cmd.free_path_m, 99.0):.2f}m anchor={msg.anchor_id}",
             responds_to_ns=responds_to_ns))
+
+    @staticmethod
+    def legs_age_s(service: Service, msg: AnchorOfInterest, responds_to_ns: int) -> float | None:
+        """How long ago the anchor's legs were seen, on the stamp clock (never before the answered
+        input's stamp: the sim time in lockstep); None when the anchor carries no legs stamp."""
+        if msg.legs_last_stamp_ns is None:
+            return None
+        return max(max(service.now_ns(), responds_to_ns) - msg.legs_last_stamp_ns, 0) * 1e-9
 
     def _steer(self, msg: AnchorOfInterest, latest) -> Target | None:
         """The trail point to steer at (robot frame now); None: steer at the person."""

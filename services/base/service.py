@@ -20,20 +20,20 @@ is the world at its stamp on every run.
 from __future__ import annotations
 
 import logging
-import math
 from pathlib import Path
 from typing import Any, Iterator, Literal
 
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, model_validator
 
 from common import keys
 from common.clock import Clock
-from common.messages import LaserScan, LegPercepts
+from common.messages import LaserScan, LegPercept, LegPercepts
 from common.runtime import make_clock, RuntimeOptions, Service, ServiceSpec
 from common.settings import PROJECT_ROOT, Section, service_settings
 from common.transport import Transport
 from services.base.drive_link import CanSection, DriveLink
 from services.base.follow import FollowParams
+from services.base.laser_mount import LaserMount
 from services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES, LegDetector, LegParams, ScanError
 from services.base.leg_model_file import MODEL_PATH, make_detector
 from services.base.motion_control import MotionControl
@@ -59,6 +59,8 @@ class BaseSection(Section):
     can: CanSection = Field(default_factory=CanSection, description="wheel drives (CANopen over python-can)")
     ptz: PtzSection = Field(default_factory=PtzSection, description="pan-tilt camera (VISCA)")
     follow: FollowParams = Field(default_factory=FollowParams, description="follow controller, obstacle avoidance")
+    laser: LaserMount = Field(default_factory=LaserMount, description=(
+        "the laser's pose on the base (x_m, y_m, yaw_rad); [base.follow].laser_x_m is a deprecated alias of x_m"))
     follow_enabled: bool = Field(True, description="false: drives and odometry only, the robot never moves")
     compensate_motion: bool = Field(True, description="move the target from its stamp to now by odometry")
     interest_timeout_s: float = Field(0.5, gt=0.0, le=10.0, description="no anchor of interest this long: stop")
@@ -67,6 +69,21 @@ class BaseSection(Section):
     lockstep_sample_period_s: float = Field(0.05, gt=0.0, le=1.0, description=(
         "lockstep ([runtime].clock = 'sim'): odometry and pan-tilt state every this much sim time (and "
         "the odometry at every scan); must be [sim].lockstep_sample_period_s"))
+
+    @model_validator(mode="after")
+    def _one_laser_x(self) -> "BaseSection":
+        if ("laser_x_m" in self.follow.model_fields_set and "x_m" in self.laser.model_fields_set
+                and self.follow.laser_x_m != self.laser.x_m):
+            raise ValueError(f"[base.follow].laser_x_m = {self.follow.laser_x_m} contradicts [base.laser].x_m = "
+                             f"{self.laser.x_m}; set the laser's pose in [base.laser] only (laser_x_m is deprecated)")
+        return self
+
+    @property
+    def laser_mount(self) -> LaserMount:
+        """The laser's pose: [base.laser], its x from the deprecated [base.follow].laser_x_m when only that is set."""
+        if "laser_x_m" in self.follow.model_fields_set and "x_m" not in self.laser.model_fields_set:
+            return self.laser.model_copy(update={"x_m": self.follow.laser_x_m})
+        return self.laser
 
 
 BaseSettings = service_settings(SERVICE_NAME, BaseSection)
@@ -83,16 +100,19 @@ class LegPerception:
     """LASER_SCAN handler: leg percepts of each scan, published on LEG_PERCEPTS.
 
     The detector works in the laser's frame; percepts are published in the robot frame (axle
-    centre, REP 103), shifted by the laser's mounting offset `laser_x_m` ahead of the axle.
+    centre, REP 103), moved by the laser's mounting pose `mount` on the base (a float: an x offset
+    straight ahead, as before [base.laser]).
     """
 
-    def __init__(self, detector: LegDetector, laser_x_m: float = 0.0):
+    def __init__(self, detector: LegDetector, mount: LaserMount | float = 0.0):
         self.detector = detector
-        self.laser_x_m = laser_x_m
+        self.mount = mount if isinstance(mount, LaserMount) else LaserMount(x_m=float(mount))
 
-    def _to_robot_frame(self, p):
-        x, y = p.x_m + self.laser_x_m, p.y_m
-        return p.model_copy(update={"x_m": x, "bearing_rad": math.atan2(y, x), "range_m": math.hypot(x, y)})
+    def to_base_frame(self, percepts: tuple[LegPercept, ...]) -> tuple[LegPercept, ...]:
+        """Laser-frame percepts in the base frame: position, bearing, range, covariance rotated by yaw."""
+        if self.mount.is_identity:
+            return tuple(percepts)
+        return tuple(self.mount.percept_to_base(p) for p in percepts)
 
     def on_scan(self, service: Service, scan: LaserScan) -> None:
         t0 = service.clock.monotonic_ns()
@@ -101,8 +121,7 @@ class LegPerception:
         except ScanError as exc:
             service.reject(keys.LASER_SCAN.key(service.robot), f"scan {scan.seq} skipped: {exc}")
             return
-        if self.laser_x_m:
-            percepts = tuple(self._to_robot_frame(p) for p in percepts)
+        percepts = self.to_base_frame(percepts)
         service.publish(keys.LEG_PERCEPTS, LegPercepts(
             stamp_ns=scan.stamp_ns, scan_seq=scan.seq, percepts=percepts,
             processing_ns=max(service.clock.monotonic_ns() - t0, 0)))
@@ -264,7 +283,10 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
     options = RuntimeOptions.from_settings(settings)
     clock = clock or make_clock(options)
     lockstep = options.clock == "sim"
-    perception = LegPerception(make_leg_detector(b), b.follow.laser_x_m)
+    mount = b.laser_mount
+    if "laser_x_m" in b.follow.model_fields_set:
+        log.warning("[base.follow].laser_x_m is deprecated: set the laser's pose as [base.laser] x_m, y_m, yaw_rad")
+    perception = LegPerception(make_leg_detector(b), mount)
     inputs: dict[Any, Any] = {}
     outputs = [keys.LEG_PERCEPTS] + ([keys.LASER_SCAN] if replay is not None else [])
     holder: dict[str, BaseService] = {}
@@ -274,7 +296,7 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
         drives = DriveLink(b.can, clock, on_fault=lambda n, r: motion_ref[0].on_fault(n, r),
                            sync_on_request=lockstep)
         motion = MotionControl(b.follow, drives, b.interest_timeout_s, b.scan_timeout_s, b.follow_enabled,
-                               b.compensate_motion)
+                               b.compensate_motion, mount)
         motion_ref.append(motion)
         inputs[keys.ANCHOR_OF_INTEREST] = motion.on_interest
         outputs += [keys.ODOMETRY, keys.VELOCITY_COMMAND]

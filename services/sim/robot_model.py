@@ -23,6 +23,8 @@ class RobotParams:
     max_linear_accel_mps2: float = 0.8
     max_angular_accel_radps2: float = 3.0
     laser_x_m: float = 0.10  # laser ahead of the axle centre
+    laser_y_m: float = 0.0  # laser left of the axle centre
+    laser_yaw_rad: float = 0.0  # laser's 0-degree beam, counter-clockwise from the robot's heading
     laser_z_m: float = 0.30
     camera_x_m: float = 0.0
     camera_z_m: float = 1.40

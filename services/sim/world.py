@@ -113,8 +113,13 @@ class World:
         return d
 
     def laser_pose(self) -> tuple[float, float, float]:
+        """The laser's world pose: the robot's, moved by the laser's mounting pose on the base."""
         r, p = self.robot, self.config.robot
-        return r.x_m + p.laser_x_m * math.cos(r.yaw_rad), r.y_m + p.laser_x_m * math.sin(r.yaw_rad), r.yaw_rad
+        c, s = math.cos(r.yaw_rad), math.sin(r.yaw_rad)
+        if p.laser_y_m == 0.0 and p.laser_yaw_rad == 0.0:  # the experiment's mounting, as always computed
+            return r.x_m + p.laser_x_m * c, r.y_m + p.laser_x_m * s, r.yaw_rad
+        return (r.x_m + p.laser_x_m * c - p.laser_y_m * s, r.y_m + p.laser_x_m * s + p.laser_y_m * c,
+                r.yaw_rad + p.laser_yaw_rad)
 
     def camera_xyz(self) -> np.ndarray:
         r, p = self.robot, self.config.robot
