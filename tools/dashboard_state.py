@@ -4,7 +4,8 @@ Pure: no zenoh, no clock. The server feeds `DashboardView.ingest(suffix, msg, re
 the transport threads and calls `build_snapshot(view, now_ns)` at its push rate; times come in as
 arguments. Everything spatial in the snapshot is in the odometry frame (metres, x, y), so the
 page only scales and draws: laser points and percepts are moved from the robot frame with the
-robot pose at their own acquisition time (nearest odometry sample), as the anchors are.
+robot pose at their own acquisition time (nearest odometry sample), as the anchors are. Each person
+says how fresh it is: how long before the anchors' stamp its legs and face were last seen.
 """
 from __future__ import annotations
 
@@ -180,6 +181,24 @@ def laser_points(scan: m.LaserScan, pose: Pose, max_points: int = MAX_LASER_POIN
     return np.round(np.stack([x, y], axis=1), 3).tolist()
 
 
+def age_s(last_stamp_ns: int | None, at_ns: int) -> float | None:
+    """Seconds from a component's last sighting to at_ns (0.1 s precision); None: never seen."""
+    return None if last_stamp_ns is None else round(max(at_ns - last_stamp_ns, 0) / 1e9, 1)
+
+
+def freshness_text(legs_age_s: float | None, face_age_s: float | None) -> str:
+    """'legs 0.2 s ago, face 3.1 s ago' ('never' for a component not seen yet)."""
+    def one(what: str, age: float | None) -> str:
+        return f"{what} never" if age is None else f"{what} {age:.1f} s ago"
+    return f"{one('legs', legs_age_s)}, {one('face', face_age_s)}"
+
+
+def anchor_ages(anchor: m.PersonAnchor, at_ns: int) -> tuple[float | None, float | None]:
+    """How long ago the anchor's legs and face were seen, at the anchors' own stamp (the newest
+    percept fused: the same reading on the simulator's time and a robot's wall clock)."""
+    return age_s(anchor.legs_last_stamp_ns, at_ns), age_s(anchor.face_last_stamp_ns, at_ns)
+
+
 def _face_point(f: m.FacePercept, pose: Pose) -> tuple[float, float]:
     x, y = pose.to_odom(f.distance_m * math.cos(f.bearing_rad), f.distance_m * math.sin(f.bearing_rad))
     return float(x), float(y)
@@ -210,6 +229,7 @@ def build_snapshot(view: DashboardView, now_ns: int) -> dict[str, Any]:
     persons = []
     if view.persons is not None:
         for a in view.persons.anchors:
+            legs_age, face_age = anchor_ages(a, view.persons.stamp_ns)
             persons.append({
                 "id": a.anchor_id, "x_m": _r(a.x_m), "y_m": _r(a.y_m), "ellipse": ellipse(a.covariance),
                 "name": best_name(a),
@@ -219,6 +239,7 @@ def build_snapshot(view: DashboardView, now_ns: int) -> dict[str, Any]:
                 "height_m": None if a.height_m is None else _r(a.height_m, 2),
                 "distance_m": _r(a.distance_m, 2), "bearing_rad": _r(a.bearing_rad),
                 "interest": a.anchor_id == interest_id,
+                "legs_age_s": legs_age, "face_age_s": face_age, "seen": freshness_text(legs_age, face_age),
             })
 
     laser = None
@@ -255,7 +276,9 @@ def build_snapshot(view: DashboardView, now_ns: int) -> dict[str, Any]:
     if view.interest is not None:
         i = view.interest
         interest = {"id": i.anchor_id, "reason": i.reason, "searching": i.searching,
-                    "target_name": i.target_name, "x_m": _r(i.x_m), "y_m": _r(i.y_m)}
+                    "target_name": i.target_name, "x_m": _r(i.x_m), "y_m": _r(i.y_m),
+                    "legs_age_s": age_s(i.legs_last_stamp_ns, i.stamp_ns),
+                    "face_age_s": age_s(i.face_last_stamp_ns, i.stamp_ns)}
 
     image = None
     if view.image is not None:

@@ -26,6 +26,7 @@ from common import messages as m
 from common.codec import CodecError, decode
 from common.settings import DEFAULT_CONFIG, PROJECT_ROOT, RobotSettings, SettingsError, load_settings
 from common.transport import TransportError, ZenohTransport
+from tools.dashboard_state import age_s, anchor_ages, freshness_text
 
 @dataclass
 class ChildProcess:
@@ -128,9 +129,12 @@ class Watch:
                 out.append(f"person {mark}{p.anchor_id:<3} at {p.distance_m:4.2f} m {math.degrees(p.bearing_rad):+6.1f} deg"
                            f"  legs {'G' if p.legs_grounded else '-'} ({p.legs_state:<9})"
                            f" face {'G' if p.face_grounded else '-'} ({p.face_state:<9})"
-                           f" height {p.height_m if p.height_m is None else round(p.height_m, 2)}  name {name}")
+                           f" height {p.height_m if p.height_m is None else round(p.height_m, 2)}  name {name}"
+                           f"  {freshness_text(*anchor_ages(p, persons.stamp_ns))}")
         if interest is not None:
-            out.append(f"interest  {aoi if aoi is not None else 'nobody'} ({interest.reason or '-'})")
+            legs_age = age_s(interest.legs_last_stamp_ns, interest.stamp_ns) if aoi is not None else None
+            out.append(f"interest  {aoi if aoi is not None else 'nobody'} ({interest.reason or '-'})"
+                       + ("" if legs_age is None else f", legs {legs_age:.1f} s ago"))
         return out
 
 
