@@ -169,13 +169,31 @@ def test_the_real_robot_finds_people_out_to_8_m_and_the_simulator_keeps_the_pape
     from services.anchoring.service import parameters_from_section
     pc1, sim = PROJECT_ROOT / "config" / "robot-pc1.toml", PROJECT_ROOT / "config" / "sim.toml"
     base = load_settings(BaseSettings, pc1, env={}).base
+    assert "max_mean_range_m" in base.legs.model_fields_set and base.legs.max_mean_range_m >= 8.0  # any preset
     try:
         detector = make_leg_detector(base)
-    except ValueError as exc:  # the learned preset's model file
-        pytest.skip(f"robot-pc1's leg preset {base.leg_preset!r} is not available: {exc}")
-    assert detector.params.max_mean_range_m >= 8.0
+    except ValueError:  # the learned preset's model file not loadable here: the override above is what counts
+        detector = None
+    assert detector is None or detector.params.max_mean_range_m >= 8.0
     assert parameters_from_section(load_settings(AnchoringSettings, pc1, env={}).anchoring).find_max_range_m >= 8.0
     assert base.follow.stale_legs_slowdown
     sim_base = load_settings(BaseSettings, sim, env={}).base
     assert make_leg_detector(sim_base).params.max_mean_range_m == 3.0
     assert parameters_from_section(load_settings(AnchoringSettings, sim, env={}).anchoring).find_max_range_m == 3.0
+
+
+def test_the_dashboard_draws_the_scan_from_the_laser_mount(tmp_path):
+    from tools.dashboard import laser_mount
+    from tools.dashboard_state import Pose, laser_points
+    bx, by = 1.5, 0.6  # a return at this base-frame point, the robot at (2, 1) facing +y
+    lx, ly = _laser_frame(YAWED, bx, by)
+    bearing = math.atan2(ly, lx)
+    ranges = np.full(361, np.inf)
+    i = int(round((bearing - ANGLES[0]) / math.radians(0.5)))
+    ranges[i] = math.hypot(lx, ly)  # on the beam nearest the point
+    scan = _scan(ranges)
+    ((x, y),) = laser_points(scan, Pose(2.0, 1.0, math.pi / 2), mount=YAWED)
+    assert (x, y) == pytest.approx((2.0 - by, 1.0 + bx), abs=0.02)
+    path = _write(tmp_path, "[base.laser]\nx_m = 0.2\ny_m = -0.15\nyaw_rad = 0.7\n")
+    assert laser_mount(str(path)) == YAWED
+    assert laser_mount(str(_write(tmp_path, "[base.laser]\nyaw_rad = 9.0\n"))) == LaserMount()  # still runs

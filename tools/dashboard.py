@@ -24,6 +24,7 @@ from common import keys
 from common.codec import CodecError, decode
 from common.settings import DEFAULT_CONFIG, RobotSettings, SettingsError, load_settings
 from common.transport import Transport, TransportError, ZenohTransport
+from services.base.laser_mount import LaserMount
 from tools.dashboard_state import DashboardView, build_snapshot, message_type, suffix_of
 
 log = logging.getLogger("anchorbot.dashboard")
@@ -247,6 +248,18 @@ def open_session(mode: str, listen: list[str], connect: list[str], wait_s: float
             sleep(1.0)
 
 
+def laser_mount(config: str | None):
+    """The laser's pose on the base from the settings' [base.laser] (laser points are drawn from
+    it); the default mount when the file's [base] section does not load (the dashboard still runs)."""
+    from services.base.service import BaseSettings  # here: the leg detector's imports only when serving
+    try:
+        return load_settings(BaseSettings, config).base.laser_mount  # type: ignore[attr-defined]
+    except SettingsError as exc:
+        print(f"anchorbot dashboard: laser pose from [base.laser] unavailable ({exc}); drawing the scan "
+              f"from the default mount", file=sys.stderr)
+        return LaserMount()
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="anchorbot dashboard",
@@ -299,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     if transport is None:
         return 1
     feed = BusFeed(robot)
+    feed.view.laser_mount = laser_mount(args.config)
     server = DashboardServer(feed, args.host, args.port, args.rate_hz, args.image_rate_hz)
     try:
         attach(transport, feed)

@@ -19,6 +19,7 @@ import numpy as np
 
 from common import keys
 from common import messages as m
+from services.base.laser_mount import LaserMount
 
 TIMELINE_WINDOW_S = 60.0
 MAX_LASER_POINTS = 720
@@ -72,6 +73,7 @@ class DashboardView:
     counts: collections.Counter = field(default_factory=collections.Counter)
     rejected: collections.Counter = field(default_factory=collections.Counter)
     latency_ms: collections.deque = field(default_factory=lambda: collections.deque(maxlen=100))
+    laser_mount: LaserMount | None = None  # the laser's pose on the base ([base.laser]); None: at the base origin
 
     # ------------------------------------------------------------ input
 
@@ -168,8 +170,10 @@ def ellipse(cov: m.Covariance2, sigmas: float = SIGMAS) -> dict[str, float]:
             "angle_rad": round(float(math.atan2(major[1], major[0])), 4)}
 
 
-def laser_points(scan: m.LaserScan, pose: Pose, max_points: int = MAX_LASER_POINTS) -> list[list[float]]:
-    """Valid returns of `scan` in the odometry frame, at most max_points (evenly subsampled), in cm precision."""
+def laser_points(scan: m.LaserScan, pose: Pose, max_points: int = MAX_LASER_POINTS,
+                 mount: LaserMount | None = None) -> list[list[float]]:
+    """Valid returns of `scan` in the odometry frame (from the laser at `mount` on the base), at most
+    max_points (evenly subsampled), in cm precision."""
     r = np.asarray(scan.ranges_m, dtype=np.float64)
     ang = scan.angles_rad()
     ok = np.isfinite(r) & (r > max(scan.range_min_m, 1e-6)) & (r <= scan.range_max_m)
@@ -177,7 +181,10 @@ def laser_points(scan: m.LaserScan, pose: Pose, max_points: int = MAX_LASER_POIN
     if len(r) > max_points:
         idx = np.linspace(0, len(r) - 1, max_points).round().astype(int)
         r, ang = r[idx], ang[idx]
-    x, y = pose.to_odom(r * np.cos(ang), r * np.sin(ang))
+    bx, by = r * np.cos(ang), r * np.sin(ang)
+    if mount is not None:
+        bx, by = mount.points_to_base(bx, by)
+    x, y = pose.to_odom(bx, by)
     return np.round(np.stack([x, y], axis=1), 3).tolist()
 
 
@@ -246,7 +253,7 @@ def build_snapshot(view: DashboardView, now_ns: int) -> dict[str, Any]:
     if view.scan is not None:
         scan_pose = view.pose_at(view.scan.stamp_ns) or IDENTITY
         laser = {"stamp_ns": view.scan.stamp_ns, "seq": view.scan.seq,
-                 "points": laser_points(view.scan, scan_pose)}
+                 "points": laser_points(view.scan, scan_pose, mount=view.laser_mount)}
 
     legs = []
     if view.legs is not None:
