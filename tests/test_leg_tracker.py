@@ -70,21 +70,25 @@ def test_grid_ignores_points_outside_and_rays_longer_than_the_cap():
 def test_static_leg_like_objects_never_found_persons_while_the_robot_moves():
     posts = [(3.0, 0.5), (3.3, 0.55), (4.0, -1.0), (5.0, 1.2), (5.25, 1.2), (2.5, -0.4), (2.7, -0.5)]
     world = World(posts=posts)
-    tracker, out = run(world, 150, pose_of=lambda t: (0.15 * t, 0.3 * math.sin(0.3 * t), 0.2 * math.sin(0.5 * t)))
+    core = AnchoringCore()
+    tracker, out = run(world, 150, pose_of=lambda t: (0.15 * t, 0.3 * math.sin(0.3 * t), 0.2 * math.sin(0.5 * t)),
+                       core=core)
     assert tracker.counters["persons_created"] == 0
-    assert all(not percepts for _, percepts, _, _ in out)
+    assert not any(p.is_pair for _, percepts, _, _ in out for p in percepts)
+    assert core.supervisor.counters.anchors_created == 0
 
 
 def test_a_person_walking_in_founds_within_a_few_scans_with_both_legs():
     world = World(walkers=[Walker((4.0, -2.0), (2.0, 1.0), 1.0)])
     tracker, out = run(world, 30)
-    first = next(i for i, (_, p, _, _) in enumerate(out) if p)
+    first = next(i for i, (_, p, _, _) in enumerate(out) if any(q.is_pair for q in p))
     assert first <= 3
     for t, percepts, est, truth in out[first:]:
-        assert len(percepts) == 1 and percepts[0].is_pair
+        percepts = [p for p in percepts if p.is_pair]
+        assert len(percepts) == 1 and len(est) == 1
         assert math.hypot(est[0].x_m - truth[0][0], est[0].y_m - truth[0][1]) < 0.3
     assert tracker.counters["persons_created"] == 1
-    assert 0.5 < out[-1][1][0].score <= 1.0
+    assert 0.5 < max(p.score for p in out[-1][1] if p.is_pair) <= 1.0
 
 
 def test_a_person_seen_sideways_with_one_leg_walking_is_anchored():
@@ -142,7 +146,7 @@ def test_only_persons_seen_in_this_scan_are_emitted():
         t = i / RATE_HZ
         pts, legs, _, _ = world.scan(t, (0.0, 0.0, 0.0), rng)
         out = tracker.update(int(t * 1e9), (0.0, 0.0, 0.0), legs, np.full(len(legs), 0.9), pts)
-    assert len(out) == 1
+    assert len([p for p in out if p.is_pair]) == 1
     out = tracker.update(int(10 / RATE_HZ * 1e9), (0.0, 0.0, 0.0), np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)))
     assert out == () and len(tracker.persons) == 1  # coasting, not emitted
 
@@ -167,8 +171,67 @@ def test_percepts_are_in_the_base_frame_of_the_pose_given():
     world = World(walkers=[Walker((4.0, -1.5), (4.0, 1.5), 1.0)])
     pose = (1.0, 0.5, 0.4)
     _, out = run(world, 12, pose_of=lambda t: pose)
-    (p,), (e,) = out[-1][1], out[-1][2]
+    (p,), (e,) = [p for p in out[-1][1] if p.is_pair], out[-1][2]
     c, s = math.cos(pose[2]), math.sin(pose[2])
     assert math.isclose(p.x_m, c * (e.x_m - pose[0]) + s * (e.y_m - pose[1]), abs_tol=1e-9)
     assert math.isclose(p.y_m, -s * (e.x_m - pose[0]) + c * (e.y_m - pose[1]), abs_tol=1e-9)
     assert math.isclose(p.bearing_rad, math.atan2(p.y_m, p.x_m)) and p.covariance.xx_m2 > 0
+
+
+# ---------------------------------------------------------------------------------------- base service
+class _Service:
+    """What LegPerception.on_scan uses of a Service: a clock, publish and reject."""
+
+    class clock:  # noqa: N801
+        @staticmethod
+        def monotonic_ns() -> int:
+            return 0
+
+    robot = "r"
+
+    def __init__(self):
+        self.published, self.rejected = [], []
+
+    def publish(self, key, msg):
+        self.published.append(msg)
+
+    def reject(self, key, reason):
+        self.rejected.append(reason)
+
+
+def test_base_perception_runs_the_tracker_at_the_odometry_pose_with_the_laser_mount():
+    from common.messages import LaserScan
+    from services.base.laser_mount import LaserMount
+    from services.base.leg_detection import LegDetector
+    from services.base.service import BaseSection, LegPerception
+
+    section = BaseSection(tracker={"enabled": True, "gate_chi2": 12.0})
+    assert section.tracker.params().gate_chi2 == 12.0 and not BaseSection().tracker.enabled
+    mount = LaserMount(x_m=0.2, y_m=0.1, yaw_rad=0.3)
+    perception = LegPerception(LegDetector(), mount, LegTracker(section.tracker.params()))
+    pose = (1.0, -0.5, 0.2)
+    perception.pose_at = lambda stamp_ns: pose
+    world = World(walkers=[Walker((3.5, -1.5), (3.5, 1.5), 1.0)], posts=[(2.5, 1.0)])
+    service = _Service()
+    c, s = math.cos(pose[2] + mount.yaw_rad), math.sin(pose[2] + mount.yaw_rad)
+    lx, ly = pose[0] + math.cos(pose[2]) * 0.2 - math.sin(pose[2]) * 0.1, pose[1] + math.sin(pose[2]) * 0.2 + math.cos(pose[2]) * 0.1
+    for i in range(15):  # the world seen from the laser: ranges to the circles from (lx, ly) at heading
+        t = i / RATE_HZ
+        _, _, _, truth = world.scan(t, (lx, ly, pose[2] + mount.yaw_rad))
+        a = -math.pi / 2 + math.radians(0.5) * np.arange(361)
+        ranges = np.full(361, np.inf)
+        for cx, cy in world.posts + world.walkers[0].legs(t):
+            ox, oy = c * (cx - lx) + s * (cy - ly), -s * (cx - lx) + c * (cy - ly)
+            b = np.cos(a) * ox + np.sin(a) * oy
+            disc = b * b - (ox * ox + oy * oy - 0.06 ** 2)
+            hit = (disc >= 0) & (b > 0)
+            ranges = np.where(hit, np.minimum(ranges, b - np.sqrt(np.where(hit, disc, 0.0))), ranges)
+        perception.on_scan(service, LaserScan(stamp_ns=int(t * 1e9) + 1, seq=i, angle_min_rad=-math.pi / 2,
+                                              angle_increment_rad=math.radians(0.5), range_max_m=20.0,
+                                              ranges_m=np.where(np.isfinite(ranges), ranges, 0.0)))
+    persons = [p for p in service.published[-1].percepts if p.is_pair]
+    assert len(persons) == 1 and not service.rejected
+    tx, ty = truth[0]  # the walker's centre in odom, into the base frame at the pose
+    bx = math.cos(pose[2]) * (tx - pose[0]) + math.sin(pose[2]) * (ty - pose[1])
+    by = -math.sin(pose[2]) * (tx - pose[0]) + math.cos(pose[2]) * (ty - pose[1])
+    assert math.hypot(persons[0].x_m - bx, persons[0].y_m - by) < 0.25

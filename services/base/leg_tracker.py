@@ -17,14 +17,14 @@ Pure: no clock, no file; time and poses come in as arguments.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.optimize import linear_sum_assignment
 
 from common.messages import Covariance2, LegPercept
-from services.base.occupancy_grid import OccupancyGrid, OccupancyGridParams
+from services.base.occupancy_grid import OccupancyGrid, OccupancyGridParams, warm_up
 
 NS_PER_S = 1e9
 _BIG = 1e9
@@ -57,7 +57,7 @@ class LegTrackerParams(BaseModel):
         "through it, none hit it) before the scan"))
     min_displacement_m: float = Field(0.4, ge=0.0, description=(
         "a leg track farther than this from where it started may found a person anywhere"))
-    unknown_founds_within_m: float = Field(2.5, ge=0.0, description=(
+    unknown_founds_within_m: float = Field(0.0, ge=0.0, description=(
         "a leg track that starts this close to the robot in cells never hit (unknown: nothing seen there "
         "yet, e.g. at start-up) may found too; static objects are seen from farther before they come this "
         "close (0: off)"))
@@ -66,10 +66,13 @@ class LegTrackerParams(BaseModel):
     pair_max_distance_m: float = Field(0.7, gt=0.0, description="two leg tracks closer than this are one person")
     pair_velocity_tol_mps: float = Field(1.2, gt=0.0, description="...if their velocities differ by less")
     single_min_age_s: float = Field(0.4, ge=0.0, description="a lone leg track founds a person after this age")
-    single_min_speed_mps: float = Field(0.25, ge=0.0, description=(
+    single_min_speed_mps: float = Field(0.1, ge=0.0, description=(
         "...if it moves at least this fast (mean since it started) or started in free space"))
     single_needs_motion: bool = Field(True, description=(
         "a lone leg track founds only if it moved (displacement and speed), even if it started free"))
+    pair_partner_founds: bool = Field(True, description=(
+        "a pair founds if one of its leg tracks may found and the other is confident and seen twice (the "
+        "second leg of a walker who moved; static objects do not move)"))
     pair_founds_in_free_space: bool = Field(True, description=(
         "two fresh leg tracks that started free found a person at once (a pair seen in one scan)"))
     person_break_distance_m: float = Field(1.0, gt=0.0, description="a person's legs farther apart: one is dropped")
@@ -79,7 +82,7 @@ class LegTrackerParams(BaseModel):
     person_velocity_rate: float = Field(0.3, gt=0.0, le=1.0, description="smoothing of a person's velocity")
     person_sigma_m: float = Field(0.1, ge=0.0, description="std of the person centre about its legs' mean")
     confidence_age_s: float = Field(1.0, gt=0.0, description="a person's confidence reaches its legs' after this")
-    emit_candidates: bool = Field(False, description=(
+    emit_candidates: bool = Field(True, description=(
         "also emit leg tracks not in a person (is_pair=False: the core only tracks with them)"))
     reset_after_backwards_s: float = Field(1.0, gt=0.0, description="time going back more than this resets")
 
@@ -117,7 +120,7 @@ class PersonTrack:
     last_seen_ns: int
     velocity: tuple[float, float] = (0.0, 0.0)
     confidence: float = 0.0
-    history: list = field(default_factory=list)
+    founded_by: str = ""  # "pair" or "single", and what made its legs eligible (for diagnosis)
 
 
 @dataclass(frozen=True)
@@ -138,6 +141,7 @@ class LegTracker:
     def __init__(self, params: LegTrackerParams | None = None) -> None:
         self.params = params or LegTrackerParams()
         self.grid = OccupancyGrid(self.params.grid)
+        warm_up()  # compile (or load numba's cache) now, not on the first scan
         self.legs: dict[int, LegTrack] = {}
         self.persons: dict[int, PersonTrack] = {}
         self._next_leg = 0
@@ -264,10 +268,15 @@ class LegTracker:
             pt.legs.append(tid)
             t.person_id = pid
         # new persons: pairs of eligible free leg tracks, closest first, then single movers
-        free = [t for t in self.legs.values() if t.person_id is None and t.seen_now and self._eligible(t)]
+        free = [t for t in self.legs.values() if t.person_id is None and t.seen_now
+                and t.confidence >= p.found_confidence_min]
+        eligible = {t.track_id: self._eligible(t) for t in free}
         pairs = []
         for i, a in enumerate(free):
             for b in free[i + 1:]:
+                n_eligible = eligible[a.track_id] + eligible[b.track_id]
+                if n_eligible == 0 or (n_eligible == 1 and not p.pair_partner_founds):
+                    continue
                 d = math.hypot(a.x[0] - b.x[0], a.x[1] - b.x[1])
                 if d >= p.pair_max_distance_m:
                     continue
@@ -284,7 +293,7 @@ class LegTracker:
             if a.person_id is None and b.person_id is None:
                 self._found(stamp_ns, [a, b])
         for t in free:
-            if t.person_id is None and self._moves_like_person(t, stamp_ns):
+            if t.person_id is None and eligible[t.track_id] and self._moves_like_person(t, stamp_ns):
                 self._found(stamp_ns, [t])
         # positions, velocities, confidences; delete persons coasting too long
         gone = []
@@ -317,12 +326,15 @@ class LegTracker:
         return t.seen >= 2
 
     def _found(self, stamp_ns: int, legs: list[LegTrack]) -> None:
+        why = ",".join("free" if t.started_free else "unknown-near" if t.started_unknown_near else
+                       f"moved {t.max_displacement_m:.2f} m" for t in legs)
         pid = self._next_person
         self._next_person += 1
         self.counters["persons_created"] += 1
         xy = (float(np.mean([t.x[0] for t in legs])), float(np.mean([t.x[1] for t in legs])))
         v = (float(np.mean([t.x[2] for t in legs])), float(np.mean([t.x[3] for t in legs])))
-        self.persons[pid] = PersonTrack(pid, [t.track_id for t in legs], xy, stamp_ns, stamp_ns, v)
+        self.persons[pid] = PersonTrack(pid, [t.track_id for t in legs], xy, stamp_ns, stamp_ns, v,
+                                        founded_by=("pair: " if len(legs) == 2 else "single: ") + why)
         for t in legs:
             t.person_id = pid
 

@@ -36,12 +36,24 @@ from services.base.follow import FollowParams
 from services.base.laser_mount import LaserMount
 from services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES, LegDetector, LegParams, ScanError
 from services.base.leg_model_file import MODEL_PATH, make_detector
+from services.base.leg_tracker import LegTracker, LegTrackerParams, scan_points, with_candidate_threshold
 from services.base.motion_control import MotionControl
 from services.base.pan_tilt_link import PanTiltLink, PtzSection
 from services.base.scan_file import ScanSet, read_scans
 
 log = logging.getLogger(__name__)
 SERVICE_NAME = "base"
+
+
+class TrackerSection(LegTrackerParams):
+    """[base.tracker]: the leg tracker between the detector and the published percepts."""
+
+    enabled: bool = Field(False, description=(
+        "publish a percept per person track (services/base/leg_tracker.py) instead of the detector's "
+        "pairs and single legs; off: the paper's percepts (the simulator's experiment)"))
+
+    def params(self) -> LegTrackerParams:
+        return LegTrackerParams.model_validate(self.model_dump(exclude={"enabled"}))
 
 
 class BaseSection(Section):
@@ -59,6 +71,7 @@ class BaseSection(Section):
     can: CanSection = Field(default_factory=CanSection, description="wheel drives (CANopen over python-can)")
     ptz: PtzSection = Field(default_factory=PtzSection, description="pan-tilt camera (VISCA)")
     follow: FollowParams = Field(default_factory=FollowParams, description="follow controller, obstacle avoidance")
+    tracker: TrackerSection = Field(default_factory=TrackerSection, description="leg tracker (off by default)")
     laser: LaserMount = Field(default_factory=LaserMount, description=(
         "the laser's pose on the base (x_m, y_m, yaw_rad); [base.follow].laser_x_m is a deprecated alias of x_m"))
     follow_enabled: bool = Field(True, description="false: drives and odometry only, the robot never moves")
@@ -104,9 +117,11 @@ class LegPerception:
     straight ahead, as before [base.laser]).
     """
 
-    def __init__(self, detector: LegDetector, mount: LaserMount | float = 0.0):
+    def __init__(self, detector: LegDetector, mount: LaserMount | float = 0.0, tracker: LegTracker | None = None):
         self.detector = detector
         self.mount = mount if isinstance(mount, LaserMount) else LaserMount(x_m=float(mount))
+        self.tracker = tracker  # with a tracker: one percept per person track seen in the scan
+        self.pose_at = None  # stamp_ns -> base pose (x, y, yaw) in odom or None; None: a standing robot
 
     def to_base_frame(self, percepts: tuple[LegPercept, ...]) -> tuple[LegPercept, ...]:
         """Laser-frame percepts in the base frame: position, bearing, range, covariance rotated by yaw."""
@@ -117,14 +132,25 @@ class LegPerception:
     def on_scan(self, service: Service, scan: LaserScan) -> None:
         t0 = service.clock.monotonic_ns()
         try:
-            percepts = self.detector.detect(scan)
+            percepts = self.detector.detect(scan) if self.tracker is None else self._track(scan)
         except ScanError as exc:
             service.reject(keys.LASER_SCAN.key(service.robot), f"scan {scan.seq} skipped: {exc}")
             return
-        percepts = self.to_base_frame(percepts)
+        if self.tracker is None:
+            percepts = self.to_base_frame(percepts)
         service.publish(keys.LEG_PERCEPTS, LegPercepts(
             stamp_ns=scan.stamp_ns, scan_seq=scan.seq, percepts=percepts,
             processing_ns=max(service.clock.monotonic_ns() - t0, 0)))
+
+
+    def _track(self, scan: LaserScan) -> tuple[LegPercept, ...]:
+        """Detector -> legs and returns in the base frame -> the tracker at the base pose of the scan's stamp."""
+        det = self.detector.detect_scan(scan)
+        pts = scan_points(scan.ranges_m, scan.angles_rad(), scan.range_min_m, scan.range_max_m)
+        pose = self.pose_at(scan.stamp_ns) if self.pose_at is not None else None
+        return self.tracker.update(scan.stamp_ns, tuple(pose) if pose is not None else (0.0, 0.0, 0.0),
+                                   self.mount.scan_points_to_base(det.leg_xy), det.leg_score,
+                                   self.mount.scan_points_to_base(pts), (self.mount.x_m, self.mount.y_m))
 
 
 class ScanReplay:
@@ -286,7 +312,9 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
     mount = b.laser_mount
     if "laser_x_m" in b.follow.model_fields_set:
         log.warning("[base.follow].laser_x_m is deprecated: set the laser's pose as [base.laser] x_m, y_m, yaw_rad")
-    perception = LegPerception(make_leg_detector(b), mount)
+    tracker = LegTracker(b.tracker.params()) if b.tracker.enabled else None
+    detector = make_leg_detector(b)
+    perception = LegPerception(with_candidate_threshold(detector, b.tracker) if tracker else detector, mount, tracker)
     inputs: dict[Any, Any] = {}
     outputs = [keys.LEG_PERCEPTS] + ([keys.LASER_SCAN] if replay is not None else [])
     holder: dict[str, BaseService] = {}
@@ -298,6 +326,7 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
         motion = MotionControl(b.follow, drives, b.interest_timeout_s, b.scan_timeout_s, b.follow_enabled,
                                b.compensate_motion, mount)
         motion_ref.append(motion)
+        perception.pose_at = motion.history.at  # the tracker's pose at each scan's stamp (odometry)
         inputs[keys.ANCHOR_OF_INTEREST] = motion.on_interest
         outputs += [keys.ODOMETRY, keys.VELOCITY_COMMAND]
     else:
