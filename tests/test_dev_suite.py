@@ -17,9 +17,9 @@ DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 needs_data = pytest.mark.skipif(not (DATA / "laser" / "leg_tracker" / "training").is_dir()
                                 or not (DATA / "laser" / "carmen" / "intel-corrected.log").is_file(),
                                 reason=f"real laser data not found at {DATA} (developer machines only)")
-SMALL = SuiteConfig(seed=5, scans_per_sequence=60, static_negative2=1, moving_intel=1, stationary_demo=1,
+SMALL = SuiteConfig(seed=5, scans_per_sequence=60, static_negative2=1, moving_negative2=1, moving_intel=1, stationary_demo=1,
                     following=1, sim_duration_s=4.0)
-REAL = ("static-negative2-1", "moving-intel-1", "stationary-demo-1", "following-1")
+REAL = ("static-negative2-1", "moving-negative2-1", "moving-intel-1", "stationary-demo-1", "following-1")
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def suite(tmp_path_factory):
 def test_suite_has_every_kind_with_provenance(suite):
     out, paths = suite
     assert [p.name for p in paths] == [*REAL, "sim-setup1", "sim-setup2"]
-    for p in paths[:4]:
+    for p in paths[:len(REAL)]:
         meta = json.loads((p / "meta.json").read_text())
         assert meta["source"]["seed"] == 5 and meta["source"]["background"]
         assert all(q["source"].startswith("laser/leg_tracker/training/positive_") for q in meta["source"]["people"])
@@ -46,7 +46,7 @@ def test_suite_has_every_kind_with_provenance(suite):
 @needs_data
 def test_labels_lie_on_composited_returns(suite):
     _, paths = suite
-    for p in paths[:4]:
+    for p in paths[:len(REAL)]:
         s = read_scan_folder(p)[0]
         a = s.angles_rad()
         seq = eval_track.load_sequence(p)
@@ -109,3 +109,30 @@ def test_missing_data_is_a_one_line_error(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "shared real data is not there" in err
     assert dev_suite.main(["--out", str(tmp_path / "s"), "--scans", "3"]) == 2
     assert "scans_per_sequence" in capsys.readouterr().err
+
+
+def test_scan_matching_recovers_a_drive_through_a_room_despite_self_returns():
+    """tools/scan_matcher.py on scans rendered (scan_composite.cast) along a known arc through a
+    room with pillars; 20 beams see the robot's own body at 0.2 m and must not hold it still."""
+    from tools import scan_composite as sc
+    from tools.scan_matcher import laser_odometry
+
+    angles = -2.356194496154785 + 0.006135923322290182 * np.arange(768)
+    corners = np.array([[-3, -2.5], [6, -2.5], [6, 3], [-3, 3], [-3, -2.5]], dtype=float)
+    walls = np.vstack([np.linspace(corners[k], corners[k + 1], 200) for k in range(4)])
+    pillars = [np.column_stack([x + 0.2 * np.cos(t), y + 0.2 * np.sin(t)])
+               for x, y in ((2, 1), (4, -1), (0, -1.5)) for t in [np.linspace(0, 2 * np.pi, 60)]]
+    n = 40
+    truth = np.array([(0.05 * i, 0.01 * i, 0.03 * i) for i in range(n)])
+    rows = []
+    for pose in truth:
+        r = np.full(768, np.inf)
+        for shape in [walls, *pillars]:
+            q = sc.to_local(shape, tuple(pose))
+            r = np.minimum(r, sc.cast(angles, q, sc.contour_links(q, 0.2), 11.0))
+        r[:20] = 0.2
+        rows.append(r)
+    poses, resid = laser_odometry(np.array(rows), angles, 0.03, 11.0)
+    assert np.median(resid[1:]) < 0.02
+    assert np.abs(poses[-1, :2] - (truth[-1, :2] - truth[0, :2])).max() < 0.05
+    assert abs(poses[-1, 2] - truth[-1, 2]) < np.radians(1.0)

@@ -33,6 +33,10 @@ Sequences (N = --scans per sequence):
                         > 5 cm (it drives/turns), and there is no odometry. So the scenery sweeps
                         through the laser frame while the people walk as from a standing robot; no
                         odom.csv (the evaluation frame is the laser frame, labels and anchors alike).
+  moving-negative2-<k>  the same backgrounds with the laser's own motion estimated by scan matching
+                        (tools/scan_matcher.py, ICP scan to scan: median residual 1-2 cm), 3-5 people
+                        placed in that world frame near the laser's path as on the Intel log; odom.csv
+                        carries the scan-matched laser poses (a real robot's odometry would be worse).
   moving-intel-<k>      the Intel CARMEN log with its corrected poses (robot driving): the log has a
                         scan every ~3 s, so the background at 7.5 Hz is re-rendered at poses
                         interpolated between scans by casting the robot laser's beams (361 over
@@ -95,6 +99,7 @@ class SuiteConfig(BaseModel):
     seed: int = 0
     scans_per_sequence: int = Field(300, ge=10, le=5000)
     static_negative2: int = Field(2, ge=0, le=9)
+    moving_negative2: int = Field(2, ge=0, le=9)
     moving_intel: int = Field(2, ge=0, le=9)
     stationary_demo: int = Field(1, ge=0, le=9)
     following: int = Field(2, ge=0, le=9)
@@ -109,7 +114,8 @@ class DevSuiteError(ValueError):
 
 
 def config_hash(cfg: SuiteConfig) -> str:
-    src = b"".join((REPO / "tools" / f).read_bytes() for f in ("dev_suite.py", "scan_composite.py"))
+    src = b"".join((REPO / "tools" / f).read_bytes() for f in ("dev_suite.py", "scan_composite.py",
+                                                                       "scan_matcher.py"))
     blob = json.dumps({"config": cfg.model_dump(), "version": GENERATOR_VERSION}, sort_keys=True).encode()
     return hashlib.sha256(blob + hashlib.sha256(src).digest()).hexdigest()[:16]
 
@@ -530,6 +536,25 @@ def build_static(out: Path, cfg: SuiteConfig, k: int, tracks, data: Path) -> dic
     return write_sequence(out / f"static-negative2-{k + 1}", bg, ranges, labels, meta)
 
 
+def build_moving_negative2(out: Path, cfg: SuiteConfig, k: int, tracks, data: Path) -> dict:
+    from tools.scan_matcher import laser_odometry
+
+    rng = np.random.default_rng([cfg.seed, 5, k])
+    bg = negative2_background(data, k + 1, int(rng.integers(0, 130)), cfg.scans_per_sequence)
+    poses, resid = laser_odometry(bg.ranges, bg.angles, bg.range_min_m, bg.range_max_m)
+    bg.laser_poses = poses
+    period = float(np.median(np.diff(bg.stamps))) if len(bg.stamps) > 1 else 0.1333
+    people = place_people(rng, tracks, int(rng.integers(3, 6)), bg, period, _ids(5), around=_ahead(bg),
+                          heading=lambda i: float(bg.laser_poses[i, 2]))
+    ranges, labels, stats = composite(bg, people)
+    fin = resid[np.isfinite(resid)]
+    meta = {"source": {"generator": "anchorbot dev-suite", "seed": cfg.seed, "background": bg.source,
+                       "odometry": "scan matching (tools/scan_matcher.py), laser poses",
+                       "scan_match_median_residual_m": round(float(np.median(fin[1:])) if len(fin) > 1 else 0.0, 4),
+                       "people": [p.note for p in people], **stats}}
+    return write_sequence(out / f"moving-negative2-{k + 1}", bg, ranges, labels, meta)
+
+
 def build_demo(out: Path, cfg: SuiteConfig, k: int, tracks, data: Path) -> dict:
     rng = np.random.default_rng([cfg.seed, 3, k])
     bg = demo_background(data, cfg.scans_per_sequence, k)
@@ -647,6 +672,8 @@ def generate(out: Path = DEFAULT_OUT, cfg: SuiteConfig | None = None, data: Path
     log = read_intel(data) if cfg.moving_intel or cfg.following else None
     jobs += [(f"static-negative2-{k + 1}", lambda k=k: build_static(out, cfg, k, tracks, data))
              for k in range(cfg.static_negative2)]
+    jobs += [(f"moving-negative2-{k + 1}", lambda k=k: build_moving_negative2(out, cfg, k, tracks, data))
+             for k in range(cfg.moving_negative2)]
     jobs += [(f"moving-intel-{k + 1}", lambda k=k: build_moving(out, cfg, k, tracks, log)) for k in range(cfg.moving_intel)]
     jobs += [(f"stationary-demo-{k + 1}", lambda k=k: build_demo(out, cfg, k, tracks, data))
              for k in range(cfg.stationary_demo)]
