@@ -2,7 +2,9 @@
 
 Payload: a msgpack map {"v": schema version, "t": message kind, "d": fields}; float arrays travel
 as little-endian float32 bytes. Anything that does not decode or validate raises CodecError,
-which names the key and the reason.
+which names the key and the reason. A payload longer than its kind's maximum (MAX_PAYLOAD_BYTES,
+from the bounds in common.messages) is refused before msgpack sees it: no allocation or loop grows
+with what a sender puts on the bus.
 """
 from __future__ import annotations
 
@@ -12,9 +14,38 @@ import msgpack
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
+from common import messages as m
 from common.messages import SCHEMA_VERSION, Message
 
 M = TypeVar("M", bound=Message)
+
+
+KIB = 1024
+#: The longest payload of each message kind: its largest valid message (every array and string at
+#: its bound in common.messages) with room to spare; tests/test_bounds.py encodes those messages.
+MAX_PAYLOAD_BYTES: dict[str, int] = {
+    m.LaserScan.kind: 64 * KIB,           # MAX_BEAMS float32 ranges = 16 KiB
+    m.Odometry.kind: 4 * KIB,
+    m.PanTiltState.kind: 4 * KIB,
+    m.CameraImage.kind: m.MAX_JPEG_BYTES + 4 * KIB,
+    m.VelocityCommand.kind: 4 * KIB,
+    m.PanTiltCommand.kind: 4 * KIB,
+    m.InterestCommand.kind: 4 * KIB,
+    m.EnrolCommand.kind: 4 * KIB,
+    m.LegPercepts.kind: 256 * KIB,        # MAX_LEG_PERCEPTS percepts of ~250 bytes
+    m.FacePercepts.kind: 2048 * KIB,      # MAX_FACES faces with MAX_NAMES names of MAX_NAME chars
+    m.PersonAnchors.kind: 2048 * KIB,     # MAX_ANCHORS anchors with MAX_NAMES names
+    m.AnchorOfInterest.kind: 4 * KIB,
+    m.Health.kind: 512 * KIB,             # 4 maps of MAX_HEALTH_KEYS keys of MAX_TEXT chars
+    m.GroundTruth.kind: 128 * KIB,        # MAX_PEOPLE people
+    m.ClockTick.kind: 1 * KIB,
+}
+DEFAULT_MAX_PAYLOAD_BYTES = 1024 * KIB  # a kind not listed above
+
+
+def max_payload_bytes(cls: type[Message]) -> int:
+    """The longest payload a `cls` message may have on the wire."""
+    return MAX_PAYLOAD_BYTES.get(cls.kind, DEFAULT_MAX_PAYLOAD_BYTES)
 
 
 class CodecError(ValueError):
@@ -45,6 +76,9 @@ def encode(msg: Message) -> bytes:
 
 def decode(payload: bytes | bytearray | memoryview, cls: type[M], key: str = "?") -> M:
     """Parse and validate a payload expected to hold a `cls`; raise CodecError otherwise."""
+    limit = max_payload_bytes(cls)
+    if len(payload) > limit:
+        raise CodecError(key, f"payload of {len(payload)} bytes, a {cls.kind} has at most {limit}")
     try:
         obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types for garbage
@@ -66,3 +100,5 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M], key: str = "?"
         where = ".".join(str(p) for p in first.get("loc", ())) or "<root>"
         raise CodecError(key, f"invalid {cls.kind}: {where}: {first.get('msg')} "
                               f"({exc.error_count()} error(s))") from None
+    except Exception as exc:  # a validator that raised something else: still a bad payload
+        raise CodecError(key, f"invalid {cls.kind}: {type(exc).__name__}: {exc}") from None

@@ -4,6 +4,15 @@ Conventions: SI units in field names; `stamp_ns` is the acquisition time of the 
 message came from (nanoseconds, one clock shared by both computers); the robot frame is ROS REP 103
 (x forward, y left, angles counter-clockwise, 0 straight ahead); the odometry frame is "odom".
 Float arrays are read-only float32 numpy arrays; the codec sends them as little-endian bytes.
+
+Bounds (issue 15): every array and string has a maximum, so no payload can make a service allocate
+or loop without limit: at most MAX_BEAMS beams per scan, MAX_LEG_PERCEPTS leg percepts,
+MAX_FACES faces per image, MAX_NAMES identity scores per face or anchor (the enrolled gallery and
+'unknown'), MAX_ANCHORS person anchors, MAX_PEOPLE simulated people, names and ids of MAX_NAME
+characters, free text of MAX_TEXT characters, and JPEG bytes of at most width * height * 3 plus
+MAX_JPEG_OVERHEAD (a JPEG is never larger than its raw pixels plus headers) within a resolution
+of MAX_IMAGE_SIDE pixels and MAX_JPEG_BYTES. The codec also refuses a payload longer than its
+kind's maximum before decoding it (common.codec.max_payload_bytes).
 """
 from __future__ import annotations
 
@@ -12,19 +21,39 @@ from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
-from pydantic.functional_validators import BeforeValidator
+from pydantic.functional_validators import AfterValidator, BeforeValidator
 
 SCHEMA_VERSION = 1
 
+MAX_BEAMS = 4096          # laser beams per scan (the robot's scanners have 361-1081)
+MAX_LEG_PERCEPTS = 256    # leg percepts per scan
+MAX_FACES = 64            # face percepts per image
+MAX_NAMES = 256           # identity scores per face / person anchor
+MAX_ANCHORS = 64          # person anchors per message
+MAX_PEOPLE = 256          # simulated people in a ground-truth message
+MAX_NAME = 64             # characters of a name, id, frame or operator
+MAX_TEXT = 256            # characters of free text (reasons, sources, descriptions)
+MAX_DETAIL = 4096         # characters of Health.detail
+MAX_HEALTH_KEYS = 256     # entries of each Health counter map
+MAX_IMAGE_SIDE = 4096     # pixels
+MAX_JPEG_BYTES = 8 << 20  # bytes of one JPEG
+MAX_JPEG_OVERHEAD = 4096  # header bytes beyond width * height * 3
+
 
 def _to_float32_array(value: Any) -> np.ndarray:
-    """Accept an ndarray, a sequence of numbers or little-endian float32 bytes; return read-only f4."""
+    """Accept an ndarray, a sequence of numbers or little-endian float32 bytes; return read-only f4.
+    Anything else (a map, strings, nested lists) is a ValueError, i.e. a validation error."""
     if isinstance(value, (bytes, bytearray, memoryview)):
         if len(value) % 4:
             raise ValueError(f"float32 array bytes must be a multiple of 4 long, got {len(value)}")
         arr = np.frombuffer(value, dtype="<f4")
     else:
-        arr = np.asarray(value, dtype=np.float32)
+        if not isinstance(value, (np.ndarray, list, tuple)):
+            raise ValueError(f"expected a float32 array (bytes or a list of numbers), got {type(value).__name__}")
+        try:
+            arr = np.asarray(value, dtype=np.float32)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ValueError(f"expected a list of numbers: {exc}") from None
         if arr.ndim != 1:
             raise ValueError(f"expected a 1-D array, got shape {arr.shape}")
         if not arr.flags.writeable and arr.dtype == np.dtype("<f4"):
@@ -35,6 +64,15 @@ def _to_float32_array(value: Any) -> np.ndarray:
 
 
 Float32Array = Annotated[np.ndarray, BeforeValidator(_to_float32_array)]
+
+
+def _at_most_beams(arr: np.ndarray) -> np.ndarray:
+    if len(arr) > MAX_BEAMS:
+        raise ValueError(f"{len(arr)} beams, at most {MAX_BEAMS}")
+    return arr
+
+
+Ranges = Annotated[np.ndarray, BeforeValidator(_to_float32_array), AfterValidator(_at_most_beams)]
 
 Stamp = Annotated[int, Field(ge=0, description="acquisition time, ns")]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -93,12 +131,12 @@ class LaserScan(Message):
     kind: ClassVar[str] = "laser_scan"
     stamp_ns: Stamp
     seq: int = Field(ge=0, default=0)
-    frame_id: str = "laser"
+    frame_id: str = Field("laser", max_length=MAX_NAME)
     angle_min_rad: Finite
     angle_increment_rad: float = Field(gt=0.0, le=math.radians(10.0), allow_inf_nan=False)
     range_min_m: NonNegative = 0.0
     range_max_m: float = Field(gt=0.0, le=1000.0, allow_inf_nan=False)
-    ranges_m: Float32Array
+    ranges_m: Ranges  # at most MAX_BEAMS
 
     @model_validator(mode="after")
     def _span(self) -> "LaserScan":
@@ -147,9 +185,9 @@ class CameraImage(Message):
     kind: ClassVar[str] = "camera_image"
     stamp_ns: Stamp
     seq: int = Field(ge=0, default=0)
-    width_px: int = Field(gt=0, le=8192)
-    height_px: int = Field(gt=0, le=8192)
-    jpeg: bytes = Field(min_length=4)
+    width_px: int = Field(gt=0, le=MAX_IMAGE_SIDE)
+    height_px: int = Field(gt=0, le=MAX_IMAGE_SIDE)
+    jpeg: bytes = Field(min_length=4, max_length=MAX_JPEG_BYTES)  # and <= width * height * 3 + overhead
 
     @field_validator("jpeg")
     @classmethod
@@ -157,6 +195,14 @@ class CameraImage(Message):
         if v[:2] != b"\xff\xd8":
             raise ValueError("not a JPEG (no SOI marker)")
         return v
+
+    @model_validator(mode="after")
+    def _jpeg_fits(self) -> "CameraImage":
+        most = self.width_px * self.height_px * 3 + MAX_JPEG_OVERHEAD
+        if len(self.jpeg) > most:
+            raise ValueError(f"{len(self.jpeg)} JPEG bytes for {self.width_px}x{self.height_px} pixels "
+                             f"(at most {most})")
+        return self
 
 
 # ---------------------------------------------------------------- commands (move hardware)
@@ -169,7 +215,7 @@ class VelocityCommand(Message):
     stamp_ns: Stamp
     linear_mps: float = Field(ge=-2.0, le=2.0, allow_inf_nan=False)
     angular_radps: float = Field(ge=-4.0, le=4.0, allow_inf_nan=False)
-    source: str = ""
+    source: str = Field("", max_length=MAX_TEXT)
     #: stamp of the input this command answers (the AnchorOfInterest or LaserScan it was computed
     #: for); None for commands of the base's own (watchdog stops). The lockstep sim waits on it.
     responds_to_ns: Stamp | None = None
@@ -195,7 +241,7 @@ class InterestCommand(Message):
     kind: ClassVar[str] = "interest_command"
     stamp_ns: Stamp
     description: str = Field(min_length=1, max_length=200)
-    operator: str = ""
+    operator: str = Field("", max_length=MAX_NAME)
 
 
 class EnrolCommand(Message):
@@ -206,7 +252,7 @@ class EnrolCommand(Message):
     name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9 _.\-]+$")
     anchor_id: int | None = None
     n_frames: int = Field(default=10, ge=1, le=50)
-    operator: str = ""
+    operator: str = Field("", max_length=MAX_NAME)
 
 
 # ---------------------------------------------------------------- percepts
@@ -237,7 +283,7 @@ class LegPercepts(Message):
     kind: ClassVar[str] = "leg_percepts"
     stamp_ns: Stamp
     scan_seq: int = Field(ge=0, default=0)
-    percepts: tuple[LegPercept, ...] = ()
+    percepts: tuple[LegPercept, ...] = Field((), max_length=MAX_LEG_PERCEPTS)
     processing_ns: int = Field(ge=0, default=0)
 
 
@@ -245,7 +291,7 @@ class IdentityScore(BaseModel):
     """Posterior probability of one enrolled name ('unknown' for the rejection class)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
-    name: str = Field(min_length=1, max_length=64)
+    name: str = Field(min_length=1, max_length=MAX_NAME)
     probability: Probability
 
 
@@ -261,7 +307,7 @@ class FacePercept(Message):
     distance_var_m2: NonNegative = 0.09
     box_px: tuple[int, int, int, int] = Field(description="left, top, width, height")
     residual: NonNegative = 0.0
-    identity: tuple[IdentityScore, ...] = ()
+    identity: tuple[IdentityScore, ...] = Field((), max_length=MAX_NAMES)
 
 
 class FacePercepts(Message):
@@ -273,7 +319,7 @@ class FacePercepts(Message):
     pan_rad: Finite = 0.0
     tilt_rad: Finite = 0.0
     fov_h_rad: float = Field(gt=0.0, lt=math.pi, default=math.radians(48.0))
-    percepts: tuple[FacePercept, ...] = ()
+    percepts: tuple[FacePercept, ...] = Field((), max_length=MAX_FACES)
     processing_ns: int = Field(ge=0, default=0)
 
 
@@ -291,7 +337,7 @@ class PersonAnchor(Message):
     bearing_rad: float = Field(ge=-math.pi, le=math.pi, allow_inf_nan=False)
     distance_m: NonNegative
     height_m: float | None = None
-    name: tuple[IdentityScore, ...] = ()
+    name: tuple[IdentityScore, ...] = Field((), max_length=MAX_NAMES)
     grounded: bool
     legs_grounded: bool
     face_grounded: bool
@@ -310,7 +356,7 @@ class PersonAnchors(Message):
 
     kind: ClassVar[str] = "person_anchors"
     stamp_ns: Stamp
-    anchors: tuple[PersonAnchor, ...] = ()
+    anchors: tuple[PersonAnchor, ...] = Field((), max_length=MAX_ANCHORS)
     dropped_late_total: int = Field(ge=0, default=0)
 
 
@@ -320,9 +366,9 @@ class AnchorOfInterest(Message):
     kind: ClassVar[str] = "anchor_of_interest"
     stamp_ns: Stamp
     anchor_id: int | None = None
-    reason: str = ""
+    reason: str = Field("", max_length=MAX_TEXT)
     searching: bool = False
-    target_name: str | None = None
+    target_name: str | None = Field(None, max_length=MAX_TEXT)  # from a description (<= 200 chars)
     x_m: Finite = 0.0
     y_m: Finite = 0.0
     bearing_rad: float = Field(ge=-math.pi, le=math.pi, default=0.0, allow_inf_nan=False)
@@ -336,26 +382,30 @@ class AnchorOfInterest(Message):
 # ---------------------------------------------------------------- health and simulation
 
 
+HealthKey = Annotated[str, Field(max_length=MAX_TEXT)]
+
+
 class Health(Message):
     """A service's periodic status: counters of handled and rejected messages per key."""
 
     kind: ClassVar[str] = "health"
     stamp_ns: Stamp
-    service: str = Field(min_length=1)
+    service: str = Field(min_length=1, max_length=MAX_NAME)
     state: Literal["starting", "running", "degraded", "stopping"] = "running"
-    handled: dict[str, int] = Field(default_factory=dict)
-    rejected: dict[str, int] = Field(default_factory=dict)
-    dropped: dict[str, int] = Field(default_factory=dict)
-    queued: dict[str, int] = Field(default_factory=dict, description="input queue lengths when sent")
-    detail: str = ""
+    handled: dict[HealthKey, int] = Field(default_factory=dict, max_length=MAX_HEALTH_KEYS)
+    rejected: dict[HealthKey, int] = Field(default_factory=dict, max_length=MAX_HEALTH_KEYS)
+    dropped: dict[HealthKey, int] = Field(default_factory=dict, max_length=MAX_HEALTH_KEYS)
+    queued: dict[HealthKey, int] = Field(default_factory=dict, max_length=MAX_HEALTH_KEYS,
+                                         description="input queue lengths when sent")
+    detail: str = Field("", max_length=MAX_DETAIL)
 
 
 class TruePerson(BaseModel):
     """Ground truth of one simulated person in the world frame (= odom at start)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
-    person_id: str
-    name: str = ""
+    person_id: str = Field(max_length=MAX_NAME)
+    name: str = Field("", max_length=MAX_NAME)
     x_m: Finite
     y_m: Finite
     yaw_rad: Finite
@@ -371,7 +421,7 @@ class GroundTruth(Message):
     robot_x_m: Finite
     robot_y_m: Finite
     robot_yaw_rad: Finite
-    people: tuple[TruePerson, ...] = ()
+    people: tuple[TruePerson, ...] = Field((), max_length=MAX_PEOPLE)
 
 
 class ClockTick(Message):

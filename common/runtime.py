@@ -4,7 +4,8 @@ A service declares once what it reads and writes (`ServiceSpec(name, inputs={Top
 outputs=[Topic, ...])`). Transport threads only put raw payloads into one bounded queue per input:
 sensor streams drop their oldest message when the service lags, commands are FIFO and never dropped
 silently (a full command queue holds the transport thread up to `command_block_s`, then the command
-is dropped and counted). The loop thread decodes (common.codec; a `CodecError` is counted per key
+is dropped and counted). A payload longer than its kind's maximum (common.codec.max_payload_bytes)
+is counted as rejected on the transport thread and never queued. The loop thread decodes (common.codec; a `CodecError` is counted per key
 and logged rate-limited, the service keeps running), calls the handler, runs the timers (`every`,
 `after`), publishes Health, pings the systemd watchdog, and holds the service's liveliness token;
 `watch_liveliness` hands other services' tokens coming and going to a handler in the loop.
@@ -41,9 +42,9 @@ from typing import Any, Callable, Mapping, Sequence
 from common import keys
 from common.clock_offset import ClockResponder
 from common.clock import BusClock, Clock, SystemClock
-from common.codec import CodecError, decode, encode
+from common.codec import CodecError, decode, encode, max_payload_bytes
 from common.keys import Topic
-from common.messages import Health, Message
+from common.messages import MAX_DETAIL, Health, Message
 from common.systemd_notifier import SystemdNotifier
 from common.transport import Subscription, Token, Transport
 
@@ -109,6 +110,7 @@ class _Inbox:
         self.key = key
         self.handler = handler
         self.depth = depth
+        self.max_bytes = max_payload_bytes(topic.message)  # longer payloads are refused unqueued
         self.items: collections.deque[bytes] = collections.deque()
         self.seqs: collections.deque[int] = collections.deque()  # arrival order, parallel to items
         self.dropped = 0
@@ -263,6 +265,8 @@ class Service:
         degraded = self.errors > self._errors_at_last_health or bool(self.degraded)
         state = self.state if self.state != "running" or not degraded else "degraded"
         detail = f"{self.degraded}; {self.detail}" if self.degraded and self.detail else (self.degraded or self.detail)
+        if len(detail) > MAX_DETAIL:
+            detail = detail[:MAX_DETAIL - 3] + "..."
         return Health(stamp_ns=self.clock.now_ns(), service=self.name, state=state,  # type: ignore[arg-type]
                       handled=dict(self.handled), rejected=dict(self.rejected), dropped=self.dropped,
                       queued=self.queue_lengths(), detail=detail)
@@ -278,9 +282,16 @@ class Service:
     # ------------------------------------------------------------------ receiving
 
     def _on_payload(self, inbox: _Inbox, payload: bytes) -> None:
-        """Transport thread: queue the raw payload according to the Topic's policy."""
+        """Transport thread: queue the raw payload according to the Topic's policy; one longer
+        than its kind's maximum is counted as rejected here, never queued nor decoded."""
         with self._cond:
             if self._stop.is_set():
+                return
+            if len(payload) > inbox.max_bytes:
+                self.rejected[inbox.key] += 1
+                self._reject_log.warn(inbox.key, f"payload of {len(payload)} bytes, a {inbox.topic.message.kind} "
+                                                 f"has at most {inbox.max_bytes}", time.monotonic(),
+                                      self.rejected[inbox.key])
                 return
             if inbox.topic.sensor_stream:
                 if len(inbox.items) >= inbox.depth:

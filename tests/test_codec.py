@@ -120,7 +120,7 @@ def _scan_fields(**over):
     ({"ranges_m": b"\x00\x01\x02"}, "ranges_m"),
     ({"stamp_ns": -5}, "stamp_ns"),
     ({"extra_field": 1}, "extra_field"),
-    ({"ranges_m": np.ones(5000, "<f4").tobytes()}, "360 deg"),
+    ({"ranges_m": np.ones(4000, "<f4").tobytes()}, "360 deg"),  # within MAX_BEAMS, 40 rad
 ])
 def test_invalid_scans_are_rejected_with_the_field(over, where):
     with pytest.raises(CodecError) as info:

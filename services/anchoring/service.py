@@ -150,6 +150,10 @@ class AnchoringService:
         self._publish(service, self.core.step(at))
 
     def _publish(self, service: Service, out) -> None:
+        if len(out.persons) > m.MAX_ANCHORS:  # the message's bound: the nearest ones, the one of interest first
+            keep = sorted(out.persons, key=lambda v: (v.anchor_id != out.interest.anchor_id, v.distance_m))
+            out = dataclasses.replace(out, persons=tuple(keep[:m.MAX_ANCHORS]),
+                                      counters=dict(out.counters, anchors_not_published=len(keep) - m.MAX_ANCHORS))
         # the pan-tilt command first: whoever has the anchor of interest of a step (the lockstep
         # sim) has also heard that step's pan-tilt command, if any (one publisher: in order)
         if out.pan_tilt_request is not None:
