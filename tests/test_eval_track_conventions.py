@@ -25,7 +25,9 @@ def polar(r, deg):
 
 
 def run_cli(capsys, *args) -> tuple[int, dict | None, str]:
-    code = eval_track.main([*map(str, args), "--quiet", "--preset", "paper"])
+    """The CLI with the detector straight into the core (--tracker off): these tests are about the
+    scoring conventions, not about how soon the leg tracker founds a person."""
+    code = eval_track.main([*map(str, args), "--quiet", "--preset", "paper", "--tracker", "off"])
     cap = capsys.readouterr()
     return code, (json.loads(cap.out) if code == 0 and "--json" in args else None), cap.err
 
