@@ -139,3 +139,16 @@ def test_resample_keeps_a_wall_continuous_at_finer_beams():
     assert np.allclose(out[inside] * np.cos(ANG_180[inside]), 3.0, atol=1e-6)
     p, con = scan_points(wall, ang1, 0.0, 30.0, 0.2, 0.05)
     assert len(con) == len(p) - 1 and con.all()
+
+
+def test_transform_scan_sees_the_same_wall_from_another_pose():
+    from tools.scan_composite import transform_scan
+
+    wall = 3.0 / np.maximum(np.cos(ANG_180), 1e-3)
+    wall[np.abs(ANG_180) > 1.2] = np.inf
+    ahead = transform_scan(wall, ANG_180, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.0, 30.0)
+    mid = np.abs(ANG_180) < 0.9
+    assert np.allclose(ahead[mid] * np.cos(ANG_180[mid]), 2.0, atol=1e-6)
+    turned = transform_scan(wall, ANG_180, (0.0, 0.0, 0.0), (0.0, 0.0, 0.2), 0.0, 30.0)
+    b = np.argmin(np.abs(ANG_180 + 0.2))  # straight ahead of the old laser is now at -0.2 rad
+    assert turned[b] == pytest.approx(3.0, abs=1e-6)

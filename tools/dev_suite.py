@@ -312,19 +312,15 @@ def intel_background(log: IntelLog, start: int, n: int, period_s: float = INTEL_
     t0 = log.stamps[start]
     stamps = t0 + period_s * np.arange(n)
     poses = np.column_stack([np.interp(stamps, log.stamps, log.poses[:, k]) for k in range(3)])
-    polys = {}
     ranges = np.empty((n, len(INTEL_ANGLES)))
+    gap_per_m = 3 * (log.angles[1] - log.angles[0])
     for i in range(n):
         near = np.argsort(np.abs(log.stamps - stamps[i]))[:neighbours]
-        pose = tuple(poses[i])
         best = np.full(len(INTEL_ANGLES), np.inf)
         for j in near:
-            if j not in polys:
-                polys[j] = sc.scan_points(log.ranges[j], log.angles, 0.0, min(log.range_max_m, 80.0),
-                                          max_gap_m=0.2, gap_per_m=3 * (log.angles[1] - log.angles[0]))
-            p, con = polys[j]
-            q = sc.transform_points(p, tuple(log.poses[j]), pose)
-            best = np.minimum(best, sc.cast(INTEL_ANGLES, q, con, INTEL_RANGE_MAX_M))
+            seen = sc.transform_scan(log.ranges[j], log.angles, tuple(log.poses[j]), tuple(poses[i]), 0.0,
+                                     min(log.range_max_m, 80.0), INTEL_ANGLES, 0.2, gap_per_m)
+            best = np.minimum(best, np.where(seen < INTEL_RANGE_MAX_M, seen, np.inf))
         ranges[i] = best
     last = int(np.searchsorted(log.stamps, stamps[-1]))
     return Background("intel", f"{_rel(log.path)} scans {start}-{min(last, len(log.stamps) - 1)} "

@@ -29,6 +29,11 @@ API (others import it; keep it stable):
       (adjacent beams, both valid, apart less than max_gap_m + gap_per_m * range).
   resample(ranges_m, angles_rad, new_angles_rad, range_min_m, range_max_m, ...) -> ranges
       a scan in another beam layout by casting the new beams against its polyline.
+  transform_scan(ranges_m, angles_rad, from_pose, to_pose, range_min_m, range_max_m,
+                 new_angles_rad=None, max_gap_m=0.2, gap_per_m=0) -> ranges
+      a scan recorded by the laser at from_pose as the laser at to_pose (and new_angles_rad) would
+      see the same surfaces: its polyline moved into the new frame and cast (surfaces it did not
+      see stay empty; combine several neighbouring scans with np.minimum to fill them).
   to_world(xy, pose) / to_local(xy, pose) / transform_points(xy, from_pose, to_pose)
       2D rigid transforms with poses (x_m, y_m, yaw_rad) of the laser in the world/odometry frame:
       the moving-robot sequences place people in the world frame and convert them into the laser
@@ -213,3 +218,12 @@ def resample(ranges_m: np.ndarray, angles_rad: np.ndarray, new_angles_rad: np.nd
     """The scan seen along other beams (its polyline cast along new_angles_rad); inf = no return."""
     p, con = scan_points(ranges_m, angles_rad, range_min_m, range_max_m, max_gap_m, gap_per_m)
     return cast(new_angles_rad, p, con, range_max_m)
+
+
+def transform_scan(ranges_m: np.ndarray, angles_rad: np.ndarray, from_pose: Pose, to_pose: Pose,
+                   range_min_m: float, range_max_m: float, new_angles_rad: np.ndarray | None = None,
+                   max_gap_m: float = 0.2, gap_per_m: float = 0.0) -> np.ndarray:
+    """The scan taken at from_pose re-rendered at to_pose (world-frame laser poses); inf = none."""
+    p, con = scan_points(ranges_m, angles_rad, range_min_m, range_max_m, max_gap_m, gap_per_m)
+    beams = angles_rad if new_angles_rad is None else new_angles_rad
+    return cast(beams, transform_points(p, from_pose, to_pose), con, range_max_m)
