@@ -148,7 +148,8 @@ def test_transform_scan_sees_the_same_wall_from_another_pose():
     wall[np.abs(ANG_180) > 1.2] = np.inf
     ahead = transform_scan(wall, ANG_180, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.0, 30.0)
     mid = np.abs(ANG_180) < 0.9
-    assert np.allclose(ahead[mid] * np.cos(ANG_180[mid]), 2.0, atol=1e-6)
+    # points go to the beam their bearing falls in: off the beam centre by up to half a beam
+    assert np.allclose(ahead[mid] * np.cos(ANG_180[mid]), 2.0, atol=0.02)
     turned = transform_scan(wall, ANG_180, (0.0, 0.0, 0.0), (0.0, 0.0, 0.2), 0.0, 30.0)
     b = np.argmin(np.abs(ANG_180 + 0.2))  # straight ahead of the old laser is now at -0.2 rad
-    assert turned[b] == pytest.approx(3.0, abs=1e-6)
+    assert turned[b] == pytest.approx(3.0, abs=0.02)
