@@ -18,6 +18,7 @@ class Walker:
     t0_s: float = 0.0
     stance_m: float = 0.2  # lateral distance between the legs
     sideways_one_leg: bool = False  # the second leg hidden behind the first (seen from the side)
+    appears_s: float = 0.0  # not in the world before this time (walks in from out of sight)
 
     def centre(self, t: float) -> tuple[float, float, float]:
         dx, dy = self.end[0] - self.start[0], self.end[1] - self.start[1]
@@ -26,6 +27,8 @@ class Walker:
         return self.start[0] + a * dx, self.start[1] + a * dy, math.atan2(dy, dx)
 
     def legs(self, t: float) -> list[tuple[float, float]]:
+        if t < self.appears_s:
+            return []
         x, y, h = self.centre(t)
         moving = 0.0 < (t - self.t0_s) * self.speed_mps < math.hypot(self.end[0] - self.start[0],
                                                                      self.end[1] - self.start[1])
@@ -78,5 +81,5 @@ class World:
                 ox, oy = cx - px, cy - py
                 legs.append((cy_ * ox + sy_ * oy, -sy_ * ox + cy_ * oy))
                 person.append(is_p)
-        truth = [w.centre(t)[:2] for w in self.walkers]
+        truth = [w.centre(t)[:2] for w in self.walkers]  # (also before a walker appears)
         return pts, np.array(legs).reshape(-1, 2), np.array(person, bool), truth

@@ -79,10 +79,11 @@ def test_static_leg_like_objects_never_found_persons_while_the_robot_moves():
 
 
 def test_a_person_walking_in_founds_within_a_few_scans_with_both_legs():
-    world = World(walkers=[Walker((4.0, -2.0), (2.0, 1.0), 1.0)])
-    tracker, out = run(world, 30)
+    """Into space the laser saw free: both legs start free, a pair in one scan founds at once."""
+    world = World(walkers=[Walker((4.0, -2.0), (2.0, 1.0), 1.0, t0_s=1.0, appears_s=1.0)])
+    tracker, out = run(world, 38)
     first = next(i for i, (_, p, _, _) in enumerate(out) if any(q.is_pair for q in p))
-    assert first <= 3
+    assert first <= 8 + 2
     for t, percepts, est, truth in out[first:]:
         percepts = [p for p in percepts if p.is_pair]
         assert len(percepts) == 1 and len(est) == 1

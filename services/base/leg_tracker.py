@@ -65,7 +65,10 @@ class LegTrackerParams(BaseModel):
     # persons
     pair_max_distance_m: float = Field(0.7, gt=0.0, description="two leg tracks closer than this are one person")
     pair_velocity_tol_mps: float = Field(1.2, gt=0.0, description="...if their velocities differ by less")
-    single_min_age_s: float = Field(0.4, ge=0.0, description="a lone leg track founds a person after this age")
+    single_min_age_s: float = Field(0.8, ge=0.0, description="a lone leg track founds a person after this age")
+    single_min_displacement_m: float = Field(0.7, ge=0.0, description=(
+        "...if it moved at least this far from where it started (more than min_displacement_m: a lone "
+        "track that jumps between clutter must not found)"))
     single_min_speed_mps: float = Field(0.1, ge=0.0, description=(
         "...if it moves at least this fast (mean since it started) or started in free space"))
     single_needs_motion: bool = Field(True, description=(
@@ -73,11 +76,15 @@ class LegTrackerParams(BaseModel):
     pair_partner_founds: bool = Field(True, description=(
         "a pair founds if one of its leg tracks may found and the other is confident and seen twice (the "
         "second leg of a walker who moved; static objects do not move)"))
+    pair_partner_max_distance_m: float = Field(0.5, gt=0.0, description=(
+        "...if the two are closer than this (a moved clutter track next to a static one is farther)"))
     pair_founds_in_free_space: bool = Field(True, description=(
         "two fresh leg tracks that started free found a person at once (a pair seen in one scan)"))
     person_break_distance_m: float = Field(1.0, gt=0.0, description="a person's legs farther apart: one is dropped")
     person_adopt_distance_m: float = Field(0.6, gt=0.0, description=(
         "a person with fewer than two legs takes a free leg track this close to its position"))
+    person_leg_hold_s: float = Field(0.3, ge=0.0, description=(
+        "a person's position is the mean of its legs where last seen within this (one leg hidden behind the other)"))
     person_coast_s: float = Field(1.0, ge=0.0, description="a person without legs this long is deleted")
     person_velocity_rate: float = Field(0.3, gt=0.0, le=1.0, description="smoothing of a person's velocity")
     person_sigma_m: float = Field(0.1, ge=0.0, description="std of the person centre about its legs' mean")
@@ -104,6 +111,7 @@ class LegTrack:
     seen: int = 1
     person_id: int | None = None
     seen_now: bool = True
+    last_xy: tuple[float, float] = (0.0, 0.0)  # filtered position at the last detection
 
     def displacement(self) -> float:
         return math.hypot(self.x[0] - self.start_xy[0], self.x[1] - self.start_xy[1])
@@ -202,6 +210,7 @@ class LegTracker:
             t.x[2:] *= p.max_speed_mps / sp
         t.confidence += p.leg_confidence_rate * (score - t.confidence)
         t.last_seen_ns = stamp_ns
+        t.last_xy = (float(t.x[0]), float(t.x[1]))
         t.seen += 1
         t.seen_now = True
         t.max_displacement_m = max(t.max_displacement_m, t.displacement())
@@ -218,18 +227,21 @@ class LegTracker:
         age = (stamp_ns - t.created_ns) / NS_PER_S
         if age < p.single_min_age_s:
             return False
-        moved = t.max_displacement_m >= p.min_displacement_m and \
+        moved = t.max_displacement_m >= max(p.single_min_displacement_m, p.min_displacement_m) and \
             t.displacement() / max(age, 1e-3) >= p.single_min_speed_mps
         if p.single_needs_motion:
             return moved
         return moved or t.started_free or t.started_unknown_near
 
     # ------------------------------------------------------------------ persons
-    def _person_xy(self, pt: PersonTrack) -> tuple[float, float]:
-        legs = [self.legs[i] for i in pt.legs]
-        if not legs:
+    def _person_xy(self, pt: PersonTrack, stamp_ns: int) -> tuple[float, float]:
+        """The mean of its legs: where each was last seen, if within person_leg_hold_s (a coasting
+        leg's prediction drifts with its last swing)."""
+        hold = self.params.person_leg_hold_s * NS_PER_S
+        xy = [t.last_xy for t in (self.legs[i] for i in pt.legs) if stamp_ns - t.last_seen_ns <= hold]
+        if not xy:
             return pt.xy
-        return (float(np.mean([t.x[0] for t in legs])), float(np.mean([t.x[1] for t in legs])))
+        return (float(np.mean([q[0] for q in xy])), float(np.mean([q[1] for q in xy])))
 
     def _update_persons(self, stamp_ns: int, dt: float) -> None:
         p = self.params
@@ -278,7 +290,7 @@ class LegTracker:
                 if n_eligible == 0 or (n_eligible == 1 and not p.pair_partner_founds):
                     continue
                 d = math.hypot(a.x[0] - b.x[0], a.x[1] - b.x[1])
-                if d >= p.pair_max_distance_m:
+                if d >= (p.pair_max_distance_m if n_eligible == 2 else p.pair_partner_max_distance_m):
                     continue
                 if float(np.hypot(*(a.x[2:] - b.x[2:]))) >= p.pair_velocity_tol_mps:
                     continue
@@ -299,7 +311,7 @@ class LegTracker:
         gone = []
         for pt in self.persons.values():
             if any(self.legs[i].seen_now for i in pt.legs):
-                xy = self._person_xy(pt)
+                xy = self._person_xy(pt, stamp_ns)
                 if dt > 0 and pt.last_seen_ns < stamp_ns:
                     gap = (stamp_ns - pt.last_seen_ns) / NS_PER_S
                     v = ((xy[0] - pt.xy[0]) / gap, (xy[1] - pt.xy[1]) / gap)
@@ -401,7 +413,7 @@ class LegTracker:
         m0 = p.measurement_sigma_m ** 2
         t = LegTrack(self._next_leg, np.array([z[0], z[1], 0.0, 0.0]), np.diag([m0, m0, v0, v0]), stamp_ns,
                      stamp_ns, (float(z[0]), float(z[1])), started_free,
-                     started_unknown_near, score)
+                     started_unknown_near, score, last_xy=(float(z[0]), float(z[1])))
         self.legs[t.track_id] = t
         self._next_leg += 1
         self.counters["legs_created"] += 1
