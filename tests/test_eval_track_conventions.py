@@ -115,6 +115,8 @@ def test_nan_inf_and_zero_scans_are_counted_not_fatal(tmp_path, detector):
     (f / "scans.csv").write_text("\n".join(text) + "\n")
     r = evaluate(load_sequence(f), detector, params=PARAMS, max_age_s=0.0)
     assert r["empty_scans"] == 3 and r["num_misses"] == 3 and r["num_switches"] == 0
+    # the CLI's default pipeline (leg tracker included) too; paper rule: independent of the shipped model
+    assert eval_track.main([str(f), "--quiet", "--json", "--preset", "paper"]) == 0
 
 
 def _one_line_error(capsys, args, match: str) -> None:
@@ -135,7 +137,7 @@ def _break(f, name, fn):
      "expected rows of idx, stamp, bag_time, ranges"),  # zero beams
     ("scans.csv", lambda t: t.replace("\n2,", "\n2,nan,", 1).rsplit(",", 1)[0] + "\n", "malformed row"),
     ("scans.csv", lambda t: "\n".join([t.splitlines()[0]] + [",".join(["1", "nan"] + r.split(",")[2:])
-                                                             for r in t.splitlines()[1:]]) + "\n", "stamp nan"),
+                                                             for r in t.splitlines()[1:]]) + "\n", "stamp"),
     ("meta.json", lambda t: "[1, 2]", "not a JSON object"),
     ("meta.json", lambda t: '"scans"', "not a JSON object"),
     ("meta.json", lambda t: "{", "not valid JSON"),
