@@ -696,15 +696,20 @@ def generate(out: Path = DEFAULT_OUT, cfg: SuiteConfig | None = None, data: Path
 def ensure(out: Path = DEFAULT_OUT, cfg: SuiteConfig | None = None, data: Path = DATA,
            progress: bool = True) -> list[Path]:
     """The suite's sequence folders, generated first if out is missing or was made otherwise."""
+    import fcntl
+
     cfg = cfg or DEFAULT_CONFIG
     out = Path(out)
-    try:
-        manifest = json.loads((out / MANIFEST).read_text())
-    except (OSError, json.JSONDecodeError):
-        manifest = None
-    if manifest is None or manifest.get("hash") != config_hash(cfg) or not all(
-            (out / s["name"] / "meta.json").is_file() for s in manifest.get("sequences", [])):
-        manifest = generate(out, cfg, data, progress)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / ".lock", "w") as lock:  # engineers running the suite at once: one generates, the rest wait
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            manifest = json.loads((out / MANIFEST).read_text())
+        except (OSError, json.JSONDecodeError):
+            manifest = None
+        if manifest is None or manifest.get("hash") != config_hash(cfg) or not all(
+                (out / s["name"] / "meta.json").is_file() for s in manifest.get("sequences", [])):
+            manifest = generate(out, cfg, data, progress)
     return [out / s["name"] for s in manifest["sequences"]]
 
 
@@ -735,7 +740,7 @@ def main(argv: list[str] | None = None) -> int:
         resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
     try:
         if args.force:
-            generate(args.out, cfg, args.data)
+            (args.out / MANIFEST).unlink(missing_ok=True)  # stale: ensure regenerates under its lock
         paths = ensure(args.out, cfg, args.data)
     except (DevSuiteError, OSError) as exc:
         print(f"dev-suite: {exc}", file=sys.stderr)
