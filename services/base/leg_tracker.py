@@ -201,7 +201,8 @@ class LegTracker:
     def _correct(self, t: LegTrack, z: np.ndarray, r: np.ndarray, score: float, stamp_ns: int) -> None:
         p = self.params
         s = t.p[:2, :2] + r
-        k = t.p[:, :2] @ np.linalg.inv(s)
+        det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
+        k = t.p[:, :2] @ (np.array([[s[1, 1], -s[0, 1]], [-s[1, 0], s[0, 0]]]) / det)  # 2x2 inverse
         t.x = t.x + k @ (z - t.x[:2])
         t.p = (np.eye(4) - k[:, :2] @ np.eye(2, 4)) @ t.p
         t.p = 0.5 * (t.p + t.p.T)

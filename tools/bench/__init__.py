@@ -12,6 +12,7 @@ TOPICS = {
     "faces": "face pipeline ms/frame vs OpenCV's Haar cascade",
     "vision_service": "vision service per-frame latency (decode, pipeline, message) by frame size",
     "dashboard": "web dashboard CPU and push rates under sensor-rate load",
+    "tracker": "leg tracker and occupancy grid us/scan beside the leg detector",
     "supervisor": "supervisor step time vs scipy's linear_sum_assignment; fusion-list late inserts",
     "can": "CANopen drives: heartbeat loss to standstill, fault detection",
     "sim": "simulator: laser ray casting and camera rendering cost",
