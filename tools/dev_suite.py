@@ -12,9 +12,12 @@ People: a person track is a clean stretch of one positive set (1-2 labelled legs
 most 0.8 m apart, the person centre moving < 0.4 m between scans, >= 20 scans). Per scan its points
 are the returns within 0.25 m of the labelled legs minus the recording's static background (returns
 within 4 cm of that beam's median range over the set). A track is placed by a rigid 2D transform of
-its labels (rotation about its centroid, a shift), played from a start time, and optionally frozen
-on one scan for a few seconds (a standing person). Each scan's points are moved with
+its labels (rotation about its centroid, a shift), played from a start time, and optionally stands
+still for 3-8 s. Each scan's points are moved with
 scan_composite.place (same side towards the sensor) to the transformed label and inserted.
+A standing person: where the track has a stretch of >= 6 scans moving < 3 cm per scan (positive_1,
+3, 4, 7 have such), the person stands there going back and forth over those real frames (real
+jitter); elsewhere one scan's points are held.
 The walking direction relative to the line of sight is that of the recording (legs are not
 re-rendered), a documented limitation.
 
@@ -133,6 +136,19 @@ class Track:
 
     def __len__(self) -> int:
         return len(self.labels)
+
+    def still_stretches(self, step_m: float = 0.03, min_scans: int = 6) -> list[tuple[int, int]]:
+        """(first, last) frames of runs where the person moves < step_m per scan: really standing."""
+        slow = np.hypot(*np.diff(self.labels, axis=0).T) < step_m
+        out, a = [], None
+        for k, v in enumerate(np.append(slow, False)):
+            if v and a is None:
+                a = k
+            elif not v and a is not None:
+                if k - a >= min_scans:
+                    out.append((a, k))
+                a = None
+        return out
 
 
 def _rel(p: Path) -> str:
@@ -345,16 +361,25 @@ def _timeline(track: Track, n: int, period_s: float, start: int, freeze_at: int 
     step = period_s / track.period_s
     held = 0
     pos = 0.0
+    # standing: inside a stretch where the recorded person really stood, go back and forth over it
+    # (real jitter of legs and label); elsewhere hold the one frame
+    still = next(((a, b) for a, b in track.still_stretches() if a <= (freeze_at or 0) <= b), None)
     for i in range(start, n):
         j = int(round(pos))
         if loop:
             j %= m
         if j >= m:
             break
-        fr[i] = j
         if freeze_at is not None and j == freeze_at and held < freeze_scans:
+            if still is not None:
+                a, b = still
+                k = (j - a + held) % (2 * (b - a))
+                fr[i] = a + (k if k <= b - a else 2 * (b - a) - k)
+            else:
+                fr[i] = j
             held += 1
             continue
+        fr[i] = j
         pos += step
     return fr
 
@@ -390,7 +415,12 @@ def place_people(rng: np.random.Generator, tracks: list[Track], n_people: int, b
             span = min(len(tr) * tr.period_s / period_s, n)
             start = int(rng.integers(0, max(int(n - span), 1)))
             freeze = rng.random() < 0.5
-            fz_at = int(rng.integers(0, len(tr))) if freeze else None
+            stills = tr.still_stretches()
+            if freeze and stills and rng.random() < 0.7:  # where the recorded person stood, if anywhere
+                a, b = stills[int(rng.integers(len(stills)))]
+                fz_at = int(rng.integers(a, b + 1))
+            else:
+                fz_at = int(rng.integers(0, len(tr))) if freeze else None
             fz_n = int(rng.uniform(3.0, 8.0) / period_s) if freeze else 0
             frames = _timeline(tr, n, period_s, start, fz_at, fz_n)
             act = np.flatnonzero(frames >= 0)
