@@ -9,8 +9,9 @@
 # Steps: the system user `anchorbot`; /opt/anchorbot/venv from requirements.lock (pip
 # --require-hashes) plus the project itself; /etc/anchorbot with the machine's settings, zenoh
 # json5, the zenoh passwords (generated once, in /etc/anchorbot/secrets, mode 0640 root:anchorbot),
-# the machine's router file zenoh-router.json5 (endpoints + access control + user dictionary + the
-# router's user and fixed id) and one client file per service (its user); the systemd units
+# the routers' TLS certificates (the robot's own CA, made on pc1: deploy/router_certificates.py), the
+# machine's router file zenoh-router.json5 (endpoints + access control of deploy/access_matrix.py +
+# user dictionary + the router's user and certificate) and one client file per service (its user); the systemd units
 # (anchorbot-router.service + the services) and the machine's target; daemon-reload; enable.
 # With --destdir everything is written below that directory, and the user, ownership and
 # systemctl steps are skipped (printed only).
@@ -44,9 +45,9 @@ while [ $# -gt 0 ]; do
 done
 
 case "$MACHINE" in
-    pc1) SERVICES="base anchoring"; TOML=robot-pc1.toml; ZENOH=zenoh-pc1.json5; ROUTER=zenoh-router-pc1.json5; ZID=ab00a1 ;;
-    pc2) SERVICES="vision"; TOML=robot-pc2.toml; ZENOH=zenoh-pc2.json5; ROUTER=zenoh-router-pc2.json5; ZID=ab00a2 ;;
-    sim) SERVICES="sim"; TOML=sim.toml; ZENOH=zenoh-sim.json5; ROUTER=""; ZID="" ;;
+    pc1) SERVICES="base anchoring"; TOML=robot-pc1.toml; ZENOH=zenoh-pc1.json5; ROUTER=zenoh-router-pc1.json5 ;;
+    pc2) SERVICES="vision"; TOML=robot-pc2.toml; ZENOH=zenoh-pc2.json5; ROUTER=zenoh-router-pc2.json5 ;;
+    sim) SERVICES="sim"; TOML=sim.toml; ZENOH=zenoh-sim.json5; ROUTER="" ;;
     *) echo "install.sh: --machine must be pc1, pc2 or sim" >&2; usage 2 ;;
 esac
 if [ -n "$DESTDIR" ]; then
@@ -60,7 +61,8 @@ fi
 OPT=$DESTDIR/opt/anchorbot
 ETC=$DESTDIR/etc/anchorbot
 UNITS=$DESTDIR/etc/systemd/system
-USERS="router base anchoring vision sim operator dashboard recorder"
+USERS="router-pc1 router-pc2 base anchoring vision sim operator dashboard recorder"
+TLS=$ETC/secrets/tls
 
 say() { printf '+ %s\n' "$*"; }
 # run CMD...: print it; execute it unless --dry-run
@@ -95,10 +97,13 @@ run install -d -m 0755 "$ETC"
 run install -m 0644 "$SRC/config/$TOML" "$ETC/$TOML"
 run install -m 0644 "$SRC/config/$ZENOH" "$ETC/$ZENOH"
 [ -n "$ROUTER" ] && run install -m 0644 "$SRC/config/$ROUTER" "$ETC/$ROUTER"
-run install -m 0644 "$SRC/deploy/zenoh-access-control.json5" "$ETC/zenoh-access-control.json5"
 run install -d -m 0750 "$ETC/secrets"
 if [ -n "$SECRETS_FROM" ]; then
     for u in $USERS; do run install -m 0640 "$SECRETS_FROM/$u.pw" "$ETC/secrets/$u.pw"; done
+    if [ "$MACHINE" = pc2 ]; then  # pc2's router: its own key and certificate and the CA's certificate, never the CA's key
+        run install -d -m 0750 "$TLS"
+        for f in ca.pem router-pc2.pem router-pc2.key; do run install -m 0640 "$SECRETS_FROM/tls/$f" "$TLS/$f"; done
+    fi
 else
     for u in $USERS; do
         if [ ! -s "$ETC/secrets/$u.pw" ]; then
@@ -114,11 +119,20 @@ if [ "$DRY_RUN" = 0 ]; then
     (umask 027; : >"$ETC/zenoh-users.txt"; for u in $USERS; do
         printf '%s:%s\n' "$u" "$(head -n 1 "$ETC/secrets/$u.pw")" >>"$ETC/zenoh-users.txt"; done)
 fi
+if [ -n "$ROUTER" ] && [ ! -s "$TLS/router-$MACHINE.pem" ]; then
+    # the routers know each other by certificate (mutual TLS), not by a zenoh id any client may claim.
+    # On pc1 this makes the robot's CA and both routers' certificates; pc2 gets its files by --secrets
+    # (without it, a CA of its own: pc2 then cannot join pc1 until pc1's files are installed).
+    [ "$MACHINE" = pc1 ] && IPS="--ip 10.77.0.1 --ip 127.0.0.1" || IPS="--ip 10.77.0.2 --ip 127.0.0.1"
+    run "$PYTHON" "$SRC/deploy/router_certificates.py" --dir "$TLS" --machine "$MACHINE" $IPS
+    [ "$MACHINE" = pc1 ] && run "$PYTHON" "$SRC/deploy/router_certificates.py" --dir "$TLS" --machine pc2 \
+        --ip 10.77.0.2 --ip 127.0.0.1
+fi
 if [ -n "$ROUTER" ]; then
     # the machine's router enforces access control and checks every client's password
-    run "$VENV_PY" "$SRC/deploy/zenoh_secure_config.py" --machine-config "$ETC/$ROUTER" \
-        --access-control "$ETC/zenoh-access-control.json5" --user router --zid "$ZID" \
-        --password-file "$ETC/secrets/router.pw" --dictionary /etc/anchorbot/zenoh-users.txt \
+    run "$VENV_PY" "$SRC/deploy/zenoh_secure_config.py" --machine-config "$ETC/$ROUTER" --acl \
+        --user "router-$MACHINE" --tls-dir /etc/anchorbot/secrets/tls --router-of "$MACHINE" \
+        --password-file "$ETC/secrets/router-$MACHINE.pw" --dictionary /etc/anchorbot/zenoh-users.txt \
         --out "$ETC/zenoh-router.json5"
     for s in $SERVICES; do
         # a client of the local router with its own user; the unit points ANCHORBOT_ZENOH__CONFIG_FILE here
@@ -127,13 +141,14 @@ if [ -n "$ROUTER" ]; then
     done
 else
     # the simulated robot: one peer, which applies the access control itself
-    run "$VENV_PY" "$SRC/deploy/zenoh_secure_config.py" --machine-config "$ETC/$ZENOH" \
-        --access-control "$ETC/zenoh-access-control.json5" --user sim \
+    run "$VENV_PY" "$SRC/deploy/zenoh_secure_config.py" --machine-config "$ETC/$ZENOH" --acl --user sim \
         --password-file "$ETC/secrets/sim.pw" --dictionary /etc/anchorbot/zenoh-users.txt \
         --out "$ETC/zenoh-sim.json5.composed"
     run mv "$ETC/zenoh-sim.json5.composed" "$ETC/zenoh-sim.json5"
 fi
 system chown -R root:anchorbot /etc/anchorbot/secrets /etc/anchorbot/zenoh-users.txt
+# the router reads its own key; the CA's key (pc1) stays root's
+[ -n "$ROUTER" ] && system chmod 0640 "/etc/anchorbot/secrets/tls/router-$MACHINE.key"
 for s in $SERVICES ${ROUTER:+router}; do system chown root:anchorbot "/etc/anchorbot/zenoh-$s.json5"; done
 
 # 4. systemd
@@ -151,5 +166,5 @@ else
     for s in router $SERVICES; do system systemctl enable "anchorbot-$s.service"; done
 fi
 echo "done: systemctl start anchorbot-$MACHINE.target; journalctl -u 'anchorbot-*' -f (the router logs links up/down)"
-[ "$MACHINE" = pc1 ] && echo "copy $ETC/secrets to pc2 and run install.sh --machine pc2 --secrets DIR there (one dictionary for the robot)"
+[ "$MACHINE" = pc1 ] && echo "copy $ETC/secrets (without tls/ca.key, tls/router-pc1.*) to pc2 and run install.sh --machine pc2 --secrets DIR there"
 exit 0

@@ -1,8 +1,9 @@
 """Write a zenoh configuration for a secured robot: a machine's json5 + (for a router) access control + its user.
 
-    # the machine's router: access control, the user dictionary, its own user and fixed id
-    python deploy/zenoh_secure_config.py --machine-config config/zenoh-router-pc1.json5 \
-        --access-control deploy/zenoh-access-control.json5 --user router --zid ab00a1 \
+    # the machine's router: access control (deploy/access_matrix.py), the user dictionary, its own
+    # user and its TLS certificate for the link between the routers (deploy/router_certificates.py)
+    python deploy/zenoh_secure_config.py --machine-config config/zenoh-router-pc1.json5 --acl \
+        --user router-pc1 --tls-dir /etc/anchorbot/secrets/tls --router-of pc1 \
         --password-file PW --dictionary /etc/anchorbot/zenoh-users.txt --out /etc/anchorbot/zenoh-router.json5
     # a service (a client of the router): its user only
     python deploy/zenoh_secure_config.py --machine-config config/zenoh-pc1.json5 --user base \
@@ -20,21 +21,36 @@ import os
 import sys
 from pathlib import Path
 
-
-# Fixed zenoh ids of the routers: deploy/zenoh-access-control.json5 matches pc1's router by it on
-# the link pc2's router opened (usrpwd only tells the accepting side who the remote is).
-ROUTER_ZIDS = {"pc1": "ab00a1", "pc2": "ab00a2"}
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import access_matrix  # noqa: E402  (deploy/access_matrix.py, beside this file)
 
 
-def secure_config_text(machine_config: str | Path, access_control: str | Path | None, user: str | None,
+def router_tls(tls_dir: str | Path, machine: str) -> dict[str, object]:
+    """transport/link/tls of a router: mutual TLS with its own certificate and the robot's CA. A
+    Zenoh id proves nothing (any client may set any id); usrpwd only authenticates the side that
+    opens a link; the certificate proves either side to the other (deploy/router_certificates.py)."""
+    d = Path(tls_dir)
+    key, pem = str(d / f"router-{machine}.key"), str(d / f"router-{machine}.pem")
+    return {"root_ca_certificate": str(d / "ca.pem"), "enable_mtls": True, "verify_name_on_connect": True,
+            "listen_private_key": key, "listen_certificate": pem,
+            "connect_private_key": key, "connect_certificate": pem}
+
+
+def secure_config_text(machine_config: str | Path, access_control: str | Path | dict | None, user: str | None,
                        password: str | None, dictionary: str | Path | None,
-                       overrides: dict[str, object] | None = None, zid: str | None = None) -> str:
-    """The composed configuration as JSON text (loads with zenoh.Config.from_json5)."""
+                       overrides: dict[str, object] | None = None, zid: str | None = None,
+                       tls: dict[str, object] | None = None) -> str:
+    """The composed configuration as JSON text (loads with zenoh.Config.from_json5). access_control:
+    a json5 file or the section itself (deploy/access_matrix.access_control())."""
     import zenoh
 
     config = zenoh.Config.from_file(str(machine_config))
-    if access_control is not None:
+    if isinstance(access_control, dict):
+        config.insert_json5("access_control", json.dumps(access_control))
+    elif access_control is not None:
         config.insert_json5("access_control", Path(access_control).read_text())
+    if tls is not None:
+        config.insert_json5("transport/link/tls", json.dumps(tls))
     if zid is not None:
         config.insert_json5("id", json.dumps(zid))
     if user is not None:
@@ -52,9 +68,12 @@ def secure_config_text(machine_config: str | Path, access_control: str | Path | 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="zenoh_secure_config.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--machine-config", required=True, help="config/zenoh-pcN.json5")
-    p.add_argument("--access-control", help="deploy/zenoh-access-control.json5 (omit: no ACL)")
+    p.add_argument("--access-control", help="an access_control json5 file (omit, and no --acl: no ACL)")
+    p.add_argument("--acl", action="store_true", help="the access control of deploy/access_matrix.py")
     p.add_argument("--user", help="the zenoh user this process authenticates as")
-    p.add_argument("--zid", help="a fixed zenoh id (hex), for the routers (see ROUTER_ZIDS)")
+    p.add_argument("--zid", help="a fixed zenoh id (hex); identifies nothing, only for logs")
+    p.add_argument("--tls-dir", help="ca.pem and router-<machine>.key/.pem (deploy/router_certificates.py)")
+    p.add_argument("--router-of", choices=["pc1", "pc2"], help="with --tls-dir: whose router this is")
     p.add_argument("--password-file", help="file whose first line is the user's password")
     p.add_argument("--dictionary", help="user:password file a router checks its clients against")
     p.add_argument("--out", required=True, help="where to write the composed json5 (mode 0640)")
@@ -62,9 +81,13 @@ def main(argv: list[str] | None = None) -> int:
     password = None
     if args.password_file:
         password = Path(args.password_file).read_text().splitlines()[0].strip()
+    if bool(args.tls_dir) != bool(args.router_of):
+        p.error("--tls-dir and --router-of go together")
     try:
-        text = secure_config_text(args.machine_config, args.access_control, args.user, password,
-                                  args.dictionary, zid=args.zid)
+        acl = access_matrix.access_control() if args.acl else args.access_control
+        tls = router_tls(args.tls_dir, args.router_of) if args.tls_dir else None
+        text = secure_config_text(args.machine_config, acl, args.user, password, args.dictionary,
+                                  zid=args.zid, tls=tls)
     except Exception as exc:  # zenoh.ZError, OSError: one line, not a traceback
         print(f"zenoh_secure_config.py: {exc}", file=sys.stderr)
         return 1

@@ -1,7 +1,7 @@
 """Zenoh access control and user/password authentication of deploy/, enforced by real zenoh 1.x sessions.
 
-pc1's router (tools/router.py on config/zenoh-router-pc1.json5 composed as install.sh does: deploy
-ACL, user dictionary, user router, its fixed id) listens on loopback; the base service is a client
+pc1's router (tools/router.py on config/zenoh-router-pc1.json5 composed as install.sh does: the ACL
+of deploy/access_matrix.py, user dictionary, its user and certificate) listens on loopback; the base service is a client
 of it (config/zenoh-pc1.json5 + user base) with a subscriber on anchorbot/**. Dashboards' and
 unauthenticated clients' puts never reach it; the operator's `anchorbot follow` does; base and
 anchoring exchange commands both ways; vision publishes percepts but no commands; with pc2's router
@@ -23,17 +23,15 @@ pytestmark = pytest.mark.zenoh
 zenoh = pytest.importorskip("zenoh")
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "deploy"))
-from zenoh_secure_config import ROUTER_ZIDS, secure_config_text  # noqa: E402
 
 from common import keys  # noqa: E402
 from common import messages as m  # noqa: E402
 from common.codec import decode, encode  # noqa: E402
-from tools.router import Router, router_config  # noqa: E402
-from tests.net_support import free_port
+from tests.security_robot import OPENSSL, SecureRobot, secure_config_text  # noqa: E402
 
-ACL = ROOT / "deploy" / "zenoh-access-control.json5"
-USERS = ("router", "base", "anchoring", "vision", "sim", "operator", "dashboard", "recorder")
+if OPENSSL is None:
+    pytest.skip("needs openssl for the routers' certificates", allow_module_level=True)
+
 ROBOT = "acl"
 CMD = keys.VELOCITY_COMMAND.key(ROBOT)
 INTEREST = keys.INTEREST_COMMAND.key(ROBOT)
@@ -41,27 +39,17 @@ INTEREST = keys.INTEREST_COMMAND.key(ROBOT)
 
 @pytest.fixture()
 def robot(tmp_path):
-    """Passwords, the dictionary, pc1's router and the base service (a client) recording what reaches it."""
-    passwords = {u: f"{u}-secret-{os.getpid()}" for u in USERS}
-    dictionary = tmp_path / "zenoh-users.txt"
-    dictionary.write_text("".join(f"{u}:{p}\n" for u, p in passwords.items()))
-    port = free_port()
-
-    def router(machine: str, listen_port: int, connect: list[str]) -> Router:
-        text = secure_config_text(ROOT / "config" / f"zenoh-router-{machine}.json5", ACL, "router",
-                                  passwords["router"], dictionary, {"connect/endpoints": connect},
-                                  zid=ROUTER_ZIDS[machine])
-        path = tmp_path / f"zenoh-router-{machine}.json5"
-        path.write_text(text)
-        return Router(router_config(path, listen=[f"tcp/127.0.0.1:{listen_port}"]), watch="")
+    """Passwords, the dictionary, pc1's and pc2's routers (tests/security_robot.py) and the base
+    service (a client of pc1's) recording what reaches it."""
+    secure = SecureRobot(tmp_path)
+    port = secure.port["pc1"]
 
     def service(user: str, at_port: int = port):
         """A service as deployed: a client of the router with its own user (install.sh's file)."""
-        text = secure_config_text(ROOT / "config" / "zenoh-pc1.json5", None, user, passwords[user], None,
+        text = secure_config_text(ROOT / "config" / "zenoh-pc1.json5", None, user, secure.passwords[user], None,
                                   {"connect/endpoints": [f"tcp/127.0.0.1:{at_port}"]})
         return zenoh.open(zenoh.Config.from_json5(text))
 
-    routers = [router("pc1", port, [])]
     base = service("base")
     received: list[tuple[str, bytes]] = []
     lock = threading.Lock()
@@ -71,15 +59,14 @@ def robot(tmp_path):
             received.append((str(sample.key_expr), sample.payload.to_bytes()))
 
     sub = base.declare_subscriber(f"anchorbot/{ROBOT}/**", on_sample)
-    state = {"port": port, "passwords": passwords, "dictionary": dictionary, "service": base,
-             "received": received, "peer": service, "router": router, "routers": routers, "tmp": tmp_path}
+    state = {"port": port, "passwords": secure.passwords, "service": base, "received": received,
+             "peer": service, "secure": secure, "tmp": tmp_path}
     try:
         yield state
     finally:
         sub.undeclare()
         base.close()
-        for r in routers:
-            r.close()
+        secure.close()
 
 
 def client(state, user: str | None, password: str | None = None, port: int | None = None):
@@ -115,7 +102,7 @@ def test_a_dashboard_can_subscribe_but_its_puts_never_reach_the_service(robot):
     try:
         seen: list[str] = []
         dash.declare_subscriber(f"anchorbot/{ROBOT}/**", lambda s: seen.append(str(s.key_expr)))
-        persons = keys.PERSON_ANCHORS.key(ROBOT)
+        persons = keys.ODOMETRY.key(ROBOT)  # the base publishes odometry
         # connected and authenticated: it receives what the service publishes
         assert wait_for(lambda: (robot["service"].put(persons, b"x"), persons in seen)[1])
         for _ in range(5):
@@ -222,11 +209,10 @@ def test_vision_publishes_percepts_but_no_commands(robot):
 
 
 def test_across_the_two_routers_the_rules_hold(robot):
-    """pc2's router connects to pc1's (user router; pc1's known to pc2 by its fixed id): an operator
-    at pc2's router reaches base on pc1, a dashboard there does not, and base's commands reach
-    a subscriber on pc2's side."""
-    port2 = free_port()
-    robot["routers"].append(robot["router"]("pc2", port2, [f"tcp/127.0.0.1:{robot['port']}"]))
+    """pc2's router connects to pc1's (mutual TLS, user router-pc2): an operator at pc2's router
+    reaches base on pc1, a dashboard there does not, and base's commands reach a subscriber on pc2's side."""
+    assert robot["secure"].linked()
+    port2 = robot["secure"].port["pc2"]
     dash = client(robot, "dashboard", robot["passwords"]["dashboard"], port=port2)
     op = client(robot, "operator", robot["passwords"]["operator"], port=port2)
     try:

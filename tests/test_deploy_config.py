@@ -35,7 +35,8 @@ def test_router_files(machine):
     c = zenoh.Config.from_file(str(CONFIG / f"zenoh-router-{machine}.json5"))
     assert get(c, "mode") == "router"
     assert get(c, "scouting/gossip/enabled") is False  # no learned back-links: one link between the machines
-    assert get(c, "listen/endpoints") == ["tcp/0.0.0.0:7447"]
+    # 7447 for clients (usrpwd); pc1 also 7448, mutual TLS, for pc2's router only
+    assert get(c, "listen/endpoints") == ["tcp/0.0.0.0:7447"] + (["tls/0.0.0.0:7448"] if machine == "pc1" else [])
     assert get(c, "transport/unicast/open_timeout") <= 1000  # a lost SYN is retried after 1 s, not 3-7
     _common(c)
 
@@ -44,7 +45,7 @@ def test_only_pc2s_router_connects_to_pc1s():
     pc1 = zenoh.Config.from_file(str(CONFIG / "zenoh-router-pc1.json5"))
     pc2 = zenoh.Config.from_file(str(CONFIG / "zenoh-router-pc2.json5"))
     assert get(pc1, "connect/endpoints") == []
-    assert get(pc2, "connect/endpoints") == ["tcp/10.77.0.1:7447"]
+    assert get(pc2, "connect/endpoints") == ["tls/10.77.0.1:7448"]
     assert get(pc2, "connect/timeout_ms") == -1 and get(pc2, "connect/retry")["period_max_ms"] <= 1000
 
 

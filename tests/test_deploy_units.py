@@ -179,12 +179,12 @@ def test_install_stages_the_files_for_pc2(tmp_path):
     config = zenoh.Config.from_file(str(etc / "zenoh-vision.json5"))  # a client of the local router
     assert config.get_json("transport/auth/usrpwd/user") == '"vision"'
     assert config.get_json("mode") == '"client"' and config.get_json("connect/endpoints") == '["tcp/127.0.0.1:7447"]'
-    router = zenoh.Config.from_file(str(etc / "zenoh-router.json5"))  # ACL, dictionary, its user and id
+    router = zenoh.Config.from_file(str(etc / "zenoh-router.json5"))  # ACL, dictionary, its user and certificate
     assert router.get_json("mode") == '"router"' and router.get_json("access_control/enabled") == "true"
-    assert router.get_json("transport/auth/usrpwd/user") == '"router"'
+    assert router.get_json("transport/auth/usrpwd/user") == '"router-pc2"'
     assert router.get_json("transport/auth/usrpwd/dictionary_file") == '"/etc/anchorbot/zenoh-users.txt"'
-    assert router.get_json("id") == '"ab00a2"'
-    assert router.get_json("connect/endpoints") == '["tcp/10.77.0.1:7447"]'
+    assert router.get_json("transport/link/tls/connect_certificate") == '"/etc/anchorbot/secrets/tls/router-pc2.pem"'
+    assert router.get_json("connect/endpoints") == '["tls/10.77.0.1:7448"]'
     assert router.get_json("transport/link/tx/lease") == "1000"
     assert "systemctl enable anchorbot-pc2.target" in out.stdout  # printed, not run, under --destdir
     # a second run keeps the passwords (pc1 and pc2 must share them)

@@ -1,7 +1,7 @@
 """pc1 and pc2 as two network namespaces joined by a veth pair, running the deployment's own files.
 
 The router topology of deploy/: one `anchorbot router` per machine (config/zenoh-router-pcN.json5
-with the access control of deploy/zenoh-access-control.json5 and user/password authentication,
+with the access control of deploy/access_matrix.py and user/password authentication,
 composed by deploy/zenoh_secure_config.py as install.sh does); every service is an authenticated
 client of its machine's router (config/zenoh-pcN.json5, robot-pcN.toml); pc2's router connects to
 pc1's over the veth link.

@@ -1,8 +1,8 @@
 """The two-machine harness of tests/test_two_machines*.py: pc1 and pc2 as network namespaces joined by
 a veth pair (pc1 10.77.0.1, pc2 10.77.0.2), with the deployment's router topology and files.
 
-One `anchorbot router` per namespace (config/zenoh-router-pcN.json5 + deploy/zenoh-access-control.json5
-+ usrpwd, composed by deploy/zenoh_secure_config.py as install.sh does); every service an
+One `anchorbot router` per namespace (config/zenoh-router-pcN.json5 + deploy/access_matrix.py
++ usrpwd + the routers' certificates, composed by deploy/zenoh_secure_config.py as install.sh does); every service an
 authenticated client of its namespace's router; monitors (tests/two_machines_monitor.py) are
 dashboard-user clients printing JSON events with CLOCK_MONOTONIC times, which namespaces share.
 """
@@ -25,11 +25,12 @@ from tests.synthetic_scans import write_scan_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "deploy"))
-from zenoh_secure_config import ROUTER_ZIDS, secure_config_text  # noqa: E402
+import access_matrix  # noqa: E402
+import router_certificates  # noqa: E402
+from zenoh_secure_config import router_tls, secure_config_text  # noqa: E402
 
 IP = shutil.which("ip")
-ACL = ROOT / "deploy" / "zenoh-access-control.json5"
-USERS = ("router", "base", "anchoring", "vision", "sim", "operator", "dashboard")
+USERS = ("router-pc1", "router-pc2", "base", "anchoring", "vision", "sim", "operator", "dashboard")
 
 
 def netns_unusable() -> str | None:
@@ -105,16 +106,20 @@ class Robot:
         dictionary = self.tmp / "zenoh-users.txt"
         dictionary.write_text("".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
         files = {}
-        for machine in ("pc1", "pc2"):
-            files[f"router-{machine}"] = (ROOT / "config" / f"zenoh-router-{machine}.json5", ACL, "router",
-                                          dictionary, ROUTER_ZIDS[machine])
+        tls = self.tmp / "tls"
+        ca_key, ca_pem = router_certificates.ensure_ca(tls)
+        for machine, ip in (("pc1", "10.77.0.1"), ("pc2", "10.77.0.2")):
+            router_certificates.make_certificate(tls, f"router-{machine}", [ip], ca_key, ca_pem)
+            files[f"router-{machine}"] = (ROOT / "config" / f"zenoh-router-{machine}.json5",
+                                          access_matrix.access_control(), f"router-{machine}", dictionary,
+                                          router_tls(tls, machine))
         for user, machine in (("base", "pc1"), ("anchoring", "pc1"), ("vision", "pc2"), ("sim", "pc1"),
                               ("dashboard", "pc1")):
             files[user] = (ROOT / "config" / f"zenoh-{machine}.json5", None, user, None, None)
         out = {}
-        for name, (source, acl, user, dic, zid) in files.items():
+        for name, (source, acl, user, dic, tls_files) in files.items():
             path = self.tmp / f"zenoh-{name}.json5"
-            path.write_text(secure_config_text(source, acl, user, passwords[user], dic, zid=zid))
+            path.write_text(secure_config_text(source, acl, user, passwords[user], dic, tls=tls_files))
             out[name] = path
         return out
 

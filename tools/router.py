@@ -11,7 +11,8 @@ and the robot has exactly one link between its computers (pc2's router connects 
 control and user/password authentication are applied here, at the routers, to every client.
 
 The json5 file is a normal zenoh configuration (deploy/install.sh composes it from
-config/zenoh-router-pcN.json5 + deploy/zenoh-access-control.json5 + the router's user); the mode
+config/zenoh-router-pcN.json5 + the access control of deploy/access_matrix.py + the router's user and
+TLS certificate: the two routers know each other by certificate, never by Zenoh id); the mode
 is forced to "router". The process speaks systemd's notify protocol (READY=1 once the session is
 open, WATCHDOG=1 at half $WATCHDOG_USEC, STOPPING=1), logs every link and transport that comes or
 goes and every anchorbot liveliness token, and stops cleanly on SIGTERM or SIGINT.

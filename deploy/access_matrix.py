@@ -1,0 +1,116 @@
+"""Who may put what on the robot's bus: the one declaration the routers' access control is built from
+and the access tests check against (tests/test_security_access_matrix.py).
+
+Every process is a client of its machine's router and authenticates with its own user (usrpwd);
+the two routers know each other by their TLS certificates (the robot's own CA, mutual TLS on the
+link pc2's router opens to pc1's), never by a Zenoh id, which any client may choose. Everyone
+authenticated may subscribe (and query) anything below anchorbot/**; puts, deletes, replies,
+liveliness tokens and queryables are allowed only on the keys listed here, per user.
+
+    python deploy/access_matrix.py            # the access_control section as JSON (what the routers get)
+    python deploy/access_matrix.py --table    # the matrix, one row per user
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as deploy/access_matrix.py from install.sh
+    sys.path.insert(0, str(ROOT))
+
+from common import keys  # noqa: E402
+
+# The routers' users (usrpwd: pc2's router presents router-pc2 when it opens the link to pc1) and the
+# common names of their certificates (deploy/router_certificates.py): the same word for both.
+ROUTER_USERS = {"pc1": "router-pc1", "pc2": "router-pc2"}
+# Which clients' data each router forwards to the other: the users that connect at that machine.
+MACHINE_USERS = {"pc1": ("base", "anchoring", "sim", "operator", "dashboard", "recorder"),
+                 "pc2": ("vision", "operator", "dashboard", "recorder")}
+SERVICES = ("base", "anchoring", "vision", "sim")  # runtime services: health, liveliness, clock pongs
+CLIENT_USERS = (*SERVICES, "operator", "dashboard", "recorder")
+USERS = (*CLIENT_USERS, *ROUTER_USERS.values())
+
+# What each client user may put (key suffixes below anchorbot/<robot>/). Only keys under cmd/ and
+# anchor/interest move hardware: only base and anchoring may put those, and anchor/interest only
+# anchoring. op/ is the operator's.
+PUTS: dict[str, tuple[str, ...]] = {
+    "base": (keys.LASER_SCAN.suffix, keys.ODOMETRY.suffix, keys.PAN_TILT_STATE.suffix,
+             keys.LEG_PERCEPTS.suffix, keys.VELOCITY_COMMAND.suffix),
+    "anchoring": (keys.PERSON_ANCHORS.suffix, keys.ANCHOR_OF_INTEREST.suffix, keys.PAN_TILT_COMMAND.suffix,
+                  "health/clock/ping"),
+    "vision": (keys.CAMERA_IMAGE.suffix, keys.FACE_PERCEPTS.suffix, keys.DEBUG_IMAGE.suffix),
+    "sim": (keys.SIM_CLOCK.suffix, keys.GROUND_TRUTH.suffix, keys.LASER_SCAN.suffix, keys.CAMERA_IMAGE.suffix),
+    "operator": (keys.INTEREST_COMMAND.suffix, keys.ENROL_COMMAND.suffix),
+    "dashboard": (),
+    "recorder": (),
+}
+for _service in SERVICES:  # its own health status, liveliness token, clock pong, command outcomes
+    PUTS[_service] = (*PUTS[_service], f"health/**/{_service}")
+for _machine, _router in ROUTER_USERS.items():  # a router forwards what its machine's clients may put
+    PUTS[_router] = tuple(dict.fromkeys(s for u in MACHINE_USERS[_machine] for s in PUTS[u]))
+SUBSCRIBES: dict[str, tuple[str, ...]] = {u: ("**",) for u in USERS}
+
+
+def key_exprs(suffixes: tuple[str, ...]) -> list[str]:
+    return [f"{keys.PREFIX}/*/{s}" for s in suffixes]
+
+
+def may_put(user: str, key: str) -> bool:
+    """Whether the declared matrix lets `user` put on the concrete key `key` (anchorbot/<robot>/...)."""
+    import zenoh
+
+    k = zenoh.KeyExpr(key)
+    return any(zenoh.KeyExpr(e).includes(k) for e in key_exprs(PUTS.get(user, ())))
+
+
+def access_control() -> dict:
+    """The `access_control` section of both routers (eclipse-zenoh 1.x), default deny."""
+    rules = [
+        {"id": "observe", "permission": "allow", "flows": ["ingress", "egress"],
+         "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query"],
+         "key_exprs": key_exprs(("**",))},
+        {"id": "receive", "permission": "allow", "flows": ["egress"],
+         "messages": ["put", "delete", "reply", "liveliness_token", "declare_queryable"],
+         "key_exprs": key_exprs(("**",))},
+    ]
+    subjects, policies = [], []
+    for user in USERS:
+        if PUTS[user]:
+            rules.append({"id": f"put-{user}", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["put", "delete", "reply", "liveliness_token", "declare_queryable"],
+                          "key_exprs": key_exprs(PUTS[user])})
+        if user in ROUTER_USERS.values():
+            # pc2's router opens the link, so pc1 also checks its password; pc1's router is known to
+            # pc2's by its certificate alone. A client with a router's password but no certificate
+            # matches neither subject and may do nothing.
+            subject = {"id": user, "cert_common_names": [user]}
+            if user == ROUTER_USERS["pc2"]:
+                subject["usernames"] = [user]
+        else:
+            subject = {"id": user, "usernames": [user]}
+        subjects.append(subject)
+        policies.append({"id": user, "subjects": [user],
+                         "rules": ["observe", "receive"] + ([f"put-{user}"] if PUTS[user] else [])})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def table() -> str:
+    width = max(map(len, USERS))
+    return "\n".join(f"{u:<{width}}  puts: {', '.join(PUTS[u]) or '-'}" for u in USERS) + \
+        f"\n{'everyone':<{width}}  subscribes: {keys.PREFIX}/**"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="access_matrix.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--table", action="store_true", help="print the matrix instead of the ACL")
+    args = p.parse_args(argv)
+    print(table() if args.table else json.dumps(access_control(), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
