@@ -236,3 +236,27 @@ def test_base_perception_runs_the_tracker_at_the_odometry_pose_with_the_laser_mo
     bx = math.cos(pose[2]) * (tx - pose[0]) + math.sin(pose[2]) * (ty - pose[1])
     by = -math.sin(pose[2]) * (tx - pose[0]) + math.cos(pose[2]) * (ty - pose[1])
     assert math.hypot(persons[0].x_m - bx, persons[0].y_m - by) < 0.25
+
+
+def test_base_service_with_the_tracker_enabled_replays_a_walker(tmp_path):
+    from common import keys
+    from common.codec import decode
+    from common.messages import LegPercepts
+    from common.settings import load_settings
+    from common.transport import MemoryBus, MemoryTransport
+    from services.base.service import BaseSettings, build_service, make_replay
+    from tests.synthetic_scans import write_scan_folder
+
+    folder = write_scan_folder(tmp_path / "scans", n_scans=40)
+    config = tmp_path / "base.toml"
+    config.write_text('[robot]\nname = "tk"\n[base]\nleg_preset = "paper"\n[base.can]\nenabled = false\n'
+                      '[base.ptz]\nenabled = false\n[base.tracker]\nenabled = true\n')
+    settings = load_settings(BaseSettings, config, env={})
+    got = []
+    with MemoryTransport(MemoryBus()) as t:
+        t.subscribe(keys.LEG_PERCEPTS.key("tk"), lambda k, p: got.append(decode(p, LegPercepts, k)))
+        service = build_service(settings, t, replay=make_replay(settings, folder, rate=50.0, stop_when_done=True))
+        assert service.run(install_signals=False) == 0
+    assert [m.scan_seq for m in got] == list(range(40))
+    persons = [p for m in got[20:] for p in m.percepts if p.is_pair]
+    assert len(persons) >= 15 and all(0.0 < p.score < 1.0 for p in persons)  # the walker, confidence from scores
