@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from services.anchoring.anchoring_core import AnchoringCore
 from services.anchoring.percept import LegPercept, Pose2D
@@ -260,3 +262,31 @@ def test_base_service_with_the_tracker_enabled_replays_a_walker(tmp_path):
     assert [m.scan_seq for m in got] == list(range(40))
     persons = [p for m in got[20:] for p in m.percepts if p.is_pair]
     assert len(persons) >= 15 and all(0.0 < p.score < 1.0 for p in persons)  # the walker, confidence from scores
+
+
+# ---------------------------------------------------------------------------------------- properties
+_xy = st.tuples(st.floats(-12, 12), st.floats(-12, 12))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.lists(_xy, max_size=6), min_size=1, max_size=12), st.lists(_xy, max_size=40),
+       st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3.1, 3.1)))
+def test_any_input_gives_valid_percepts_and_a_bounded_grid(scans, points, pose):
+    tracker = LegTracker()
+    pts = np.array(points, float).reshape(-1, 2)
+    for k, legs in enumerate(scans):
+        xy = np.array(legs, float).reshape(-1, 2)
+        out = tracker.update(k * 100_000_000, pose, xy, np.full(len(xy), 0.9), pts)
+        for p in out:  # validate as the wire would
+            type(p).model_validate(p.model_dump())
+            assert 0.0 <= p.score <= 1.0
+    g = tracker.grid
+    assert g.log_odds.min() >= g.params.min_log_odds - 1e-6 and g.log_odds.max() <= g.params.max_log_odds + 1e-6
+    if len(pts):  # a return that hit is never freed in the same scan
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        odom = np.column_stack([pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]])
+        before = g.log_odds_at(odom)
+        g.update(pose, pts)
+        after = g.log_odds_at(odom)
+        inside = np.abs(odom - (g.origin + 0.5 * g.n * g.params.resolution_m)).max(axis=1) < 0.45 * g.n * g.params.resolution_m
+        assert np.all(after[inside] >= before[inside] - 1e-6)
