@@ -29,9 +29,9 @@ labels what is visible.
 
 Sequences (N = --scans per sequence):
   static-negative2-<k>  one of negative_2's three lasers (768 beams over 270 deg), 2-4 people at
-                        0.5-8 m placed in the laser frame as seen from a standing robot, paths
-                        crossing (later people are placed through an earlier person's path), some
-                        standing still. NOTE: the robot that recorded negative_2 was not standing:
+                        0.5-8 m placed in the laser frame as seen from a standing robot (the first
+                        mostly in Leigh's scored sector, -80..12 deg), paths crossing (later people
+                        are placed through an earlier person's path), some standing still. NOTE: the robot that recorded negative_2 was not standing:
                         in ~400 of its 435 scans the median range change to the previous scan is
                         > 5 cm (it drives/turns), and there is no odometry. So the scenery sweeps
                         through the laser frame while the people walk as from a standing robot; no
@@ -89,6 +89,7 @@ POSITIVE_SETS = (1, 2, 3, 4, 6, 7)
 GT_HEADER = "scan_idx,bag_time,person_id,x,y"
 ODOM_HEADER = "stamp,x,y,yaw"
 MIN_RETURNS = 3
+SECTOR_RAD = (math.radians(-80.0), math.radians(12.0))  # Leigh's moving-robot scoring sector
 DEMO_FOREGROUND_M = 0.12  # a demo return this much nearer than its beam's usual range is a walker
 INTEL_PERIOD_S = 0.1333  # output rate of the moving sequences (the positive sets' 7.5 Hz)
 INTEL_ANGLES = np.linspace(-math.pi / 2, math.pi / 2, 361)
@@ -104,7 +105,7 @@ class SuiteConfig(BaseModel):
     static_negative2: int = Field(2, ge=0, le=9)
     moving_negative2: int = Field(2, ge=0, le=9)
     moving_intel: int = Field(2, ge=0, le=9)
-    stationary_demo: int = Field(1, ge=0, le=9)
+    stationary_demo: int = Field(2, ge=0, le=9)
     following: int = Field(2, ge=0, le=9)
     sim_duration_s: float = Field(40.0, ge=0.0)  # 0 = no simulator sequences
 
@@ -434,7 +435,10 @@ def place_people(rng: np.random.Generator, tracks: list[Track], n_people: int, b
                 oa = np.flatnonzero(other.frames >= 0)
                 centre = other.world[oa[int(rng.integers(len(oa)))]] + rng.normal(0, 0.6, 2)
             else:
-                rr, bb = rng.uniform(1.5, 5.0), rng.uniform(fov_lo + 0.3, fov_hi - 0.3)
+                # mostly in Leigh's scored sector (-80..12 deg), else anywhere in view
+                lo, hi = (max(fov_lo + 0.3, SECTOR_RAD[0]), min(fov_hi - 0.3, SECTOR_RAD[1])) \
+                    if rng.random() < 0.7 else (fov_lo + 0.3, fov_hi - 0.3)
+                rr, bb = rng.uniform(1.5, 5.0), rng.uniform(lo, hi)
                 centre = np.array([rr * math.cos(bb), rr * math.sin(bb)])
             placed = _rigid(tr, rng, centre, None if heading is None else heading(mid))
             world = np.full((n, 2), np.nan)
