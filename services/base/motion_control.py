@@ -53,6 +53,7 @@ class MotionControl:
         self.laser = laser if laser is not None else LaserMount(x_m=params.laser_x_m)
         self.drives = drives
         self.interest_timeout_ns = int(interest_timeout_s * 1e9)
+        self.interest_clock_offset_ns = 0  # anchoring's clock minus the base's (both on pc1: 0)
         self.scan_timeout_ns = int(scan_timeout_s * 1e9)
         self.follow_enabled = follow_enabled
         self.compensate_motion = compensate_motion
@@ -73,9 +74,26 @@ class MotionControl:
 
     # ------------------------------------------------------------------ inputs
     def on_interest(self, service: Service, msg: AnchorOfInterest) -> None:
+        refusal = self.interest_refusal(service, msg)
+        if refusal is not None:  # never acted on, never an answer: counted in Health, logged rate-limited
+            service.reject(keys.ANCHOR_OF_INTEREST.key(service.robot), refusal)
+            return
         self.interest = msg
         self.interest_mono_ns = _control_ns(service, msg.stamp_ns)
         self._control(service, msg.stamp_ns)
+
+    def interest_refusal(self, service: Service, msg: AnchorOfInterest) -> str | None:
+        """Why an anchor of interest must not move the robot (None: it may). Only fresh data moves
+        it (issue 14): the stamp must lie within the watchdog window (interest_timeout_s) of the
+        base's stamp clock (the sim clock in lockstep), after removing interest_clock_offset_ns, the
+        anchoring computer's clock minus the base's where one is measured (same computer: 0). That
+        it comes from the anchoring service is the routers' access control (deploy/access_matrix.py)."""
+        age_ns = service.now_ns() - (msg.stamp_ns - self.interest_clock_offset_ns)
+        if abs(age_ns) <= self.interest_timeout_ns:
+            return None
+        when = "old" if age_ns > 0 else "in the future"
+        return (f"anchor of interest stamped {abs(age_ns) * 1e-9:.3g} s {when} on the base's clock "
+                f"(window {self.interest_timeout_ns * 1e-9:.2f} s): not acted on")
 
     def on_scan(self, service: Service, scan: LaserScan) -> None:
         self.points = scan_points(scan.ranges_m, scan.angles_rad(), scan.range_min_m, scan.range_max_m,
