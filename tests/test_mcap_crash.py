@@ -84,7 +84,7 @@ def test_cli_on_a_cut_file_says_what_was_recovered_and_lost(finalised, tmp_path)
     garbage.write_bytes(b"this is not an mcap file at all")
     done = subprocess.run([sys.executable, "-m", "tools.mcap_info", str(garbage)], cwd=ROOT, capture_output=True,
                           text=True, timeout=60)
-    assert done.returncode == 1 and "not a readable MCAP file" in done.stderr and "Traceback" not in done.stderr
+    assert done.returncode == 2 and "not a readable MCAP file" in done.stderr and "Traceback" not in done.stderr
 
 
 class _Lines:

@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
-        print(f"anchorbot: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        print(f"anchorbot: unknown command {name!r} (`anchorbot --help` lists the commands)", file=sys.stderr)
         return 2
     module_name, _, function = COMMANDS[name][0].partition(":")
     try:
@@ -54,7 +54,39 @@ def main(argv: list[str] | None = None) -> int:
             print(f"anchorbot {name}: not available in this build ({exc})", file=sys.stderr)
             return 2
         raise
-    return int(getattr(module, function or "main")(rest) or 0)
+    try:
+        return int(getattr(module, function or "main")(rest) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:
+        line = input_error(exc)
+        if line is None:
+            raise  # a bug: its traceback is what a report needs
+        print(f"anchorbot {name}: {line}", file=sys.stderr)
+        return 2
+
+
+# errors that mean "the input given is wrong" wherever a subcommand raises them (by name: the
+# modules defining them are imported lazily, if at all)
+INPUT_ERRORS = {"SettingsError", "ScanFileError", "LegModelError", "DevSuiteError", "TrackDataError",
+                "CodecError", "ValidationError"}
+
+
+def input_error(exc: BaseException) -> str | None:
+    """One line for an exception caused by the user's input (a missing or unreadable file, a value
+    that does not validate), None for anything else."""
+    if isinstance(exc, (FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError)):
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        return f"{where}{exc.strerror or exc}"
+    if type(exc).__name__ not in INPUT_ERRORS:
+        return None
+    errors = getattr(exc, "errors", None)
+    if callable(errors) and type(exc).__name__ == "ValidationError":  # pydantic: the first error in one line
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())) or "value"
+        more = exc.error_count() - 1
+        return f"invalid {where}: {first.get('msg')}" + (f" (and {more} more)" if more else "")
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
 if __name__ == "__main__":

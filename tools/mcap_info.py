@@ -153,15 +153,15 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(sys.argv[1:] if argv is None else argv)
+    if not Path(args.file).is_file():
+        print(f"anchorbot mcap-info: {args.file!r}: no such file", file=sys.stderr)
+        return 2
     try:
         info = read_info(args.file)
-    except FileNotFoundError:
-        print(f"anchorbot mcap-info: {args.file}: no such file", file=sys.stderr)
-        return 2
-    except Exception as exc:
+    except Exception as exc:  # the user's file, not our bug: one line, exit 2
         print(f"anchorbot mcap-info: {args.file}: not a readable MCAP file ({type(exc).__name__}: {exc})",
               file=sys.stderr)
-        return 1
+        return 2
     print(json.dumps(info.to_json(), indent=2) if args.json else format_info(info))
     if not info.complete:
         print(f"anchorbot mcap-info: {args.file}: {info.recovery}", file=sys.stderr)

@@ -153,7 +153,8 @@ def _run(parser: argparse.ArgumentParser, argv: list[str] | None, make) -> int:
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 1
     except ValueError as exc:  # pydantic: a name the message refuses
-        print(f"{parser.prog}: invalid command: {exc}", file=sys.stderr)
+        from tools.cli import input_error
+        print(f"{parser.prog}: invalid command: {input_error(exc) or exc}", file=sys.stderr)
         return 2
     print(f"{parser.prog}: sent to {key}", file=sys.stderr)
     return 0

@@ -279,6 +279,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:
         print(f"anchorbot replay: {args.file}: cannot read ({type(exc).__name__}: {exc})", file=sys.stderr)
         return 1
+    if not report.complete and report.read_bytes == 0:
+        print(f"anchorbot replay: {args.file}: not a readable MCAP file ({report.damage})", file=sys.stderr)
+        return 2
     if not report.complete:
         print(f"anchorbot replay: {args.file}: {report.lost_line()}", file=sys.stderr)
     schedule = plan(messages, args.speed, args.as_fast_as_possible, delays, reorder,

@@ -221,6 +221,16 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 < args.rate <= 1000:
         print("anchorbot up: --rate must be in (0, 1000]", file=sys.stderr)
         return 2
+    if not 0.01 <= args.period <= 3600 or (args.duration is not None and not 0 < args.duration < 1e9):
+        print("anchorbot up: --period must be in [0.01, 3600] s and --duration > 0 s", file=sys.stderr)
+        return 2
+    if scans is not None:  # a bad file is the user's to fix: say so here, not as "base exited"
+        from services.base.scan_file import ScanFileError, read_scans
+        try:
+            read_scans(scans)
+        except ScanFileError as exc:
+            print(f"anchorbot up: --scans: {exc}", file=sys.stderr)
+            return 2
     log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="anchorbot-up-"))
     log_dir.mkdir(parents=True, exist_ok=True)
 

@@ -115,10 +115,19 @@ def read_scan_csv(path: Path, meta: dict, name: str, group: str = "",
     if n_expected is not None and rows.shape[1] - 3 != int(n_expected):
         raise ScanFileError(path, f"{rows.shape[1] - 3} ranges per row, meta.json says {n_expected}")
     ranges = np.ascontiguousarray(rows[:, 3:])
+    _check_stamps(path, rows[:, 1])
     return ScanSet(name=name, path=str(path), ranges_m=ranges, stamps_s=rows[:, 1].copy(),
                    angle_min_rad=g["angle_min"], angle_increment_rad=g["angle_increment"],
                    range_min_m=g["range_min"], range_max_m=g["range_max"],
                    frame_id=str(meta.get("frame_id", "laser")), legs=legs, group=group or name)
+
+
+def _check_stamps(path: Path, stamps_s: np.ndarray) -> None:
+    """A NaN or infinite stamp would stall a timed replay without a word (issue 15)."""
+    bad = np.flatnonzero(~np.isfinite(stamps_s))
+    if len(bad):
+        raise ScanFileError(path, f"{len(bad)} scan stamps are not finite numbers (the first in scan {bad[0]}: "
+                                  f"{stamps_s[bad[0]]})")
 
 
 def read_scan_folder(folder: Path) -> list[ScanSet]:
@@ -186,6 +195,7 @@ def read_carmen_log(path: Path, fov_rad: float = math.pi) -> ScanSet:
         raise ScanFileError(path, "no FLASER lines (not a CARMEN log?)")
     assert n_beams is not None
     ranges = np.vstack(scans)
+    _check_stamps(path, np.array(stamps))
     inc = fov_rad / n_beams
     # CARMEN writes the sensor's maximum range for "no return"; treat >= 80 m as absent
     return ScanSet(name=path.stem, path=str(path), ranges_m=ranges, stamps_s=np.array(stamps),
