@@ -28,8 +28,8 @@ Leigh et al.'s conventions (their clear_mot scoring of the ICRA 2015 benchmark, 
 The JSON (--json) carries "results": {sequence: {mota, motp, idf1, num_switches, num_misses,
 num_false_positives, ...}} beside the full per-sequence records under "sequences" (in following
 mode mota, idf1 and num_false_positives are null: false positives are not counted there), and
-"totals": the events pooled over all sequences and over the real ones (not sim-*), also printed
-as "(all, pooled)" / "(real, pooled)" rows.
+"totals": the events pooled over all sequences, the real ones (not sim-*) and the moving-robot
+ones (moving-*), also printed as "(all, pooled)", "(real, pooled)", "(moving, pooled)" rows.
 
 --suite dev runs the real-data development suite (tools/dev_suite.py: multi-person sequences
 composited from the shared recordings, plus two simulator sequences), generating it into
@@ -515,13 +515,16 @@ def _fmt(v, spec: str) -> str:
 
 
 def totals(results: list[dict], mode: str) -> dict:
-    """Pooled figures over sequences: "all", and "real" (without the simulator's sim-* sequences)
-    when both kinds are there. MOTA from the summed events, MOTP weighted by matches; IDF1 is not
+    """Pooled figures over sequences: "all", "real" (without the simulator's sim-* sequences) and
+    "moving" (the moving-* sequences) when there are others beside them. MOTA from the summed events, MOTP weighted by matches; IDF1 is not
     poolable from per-sequence figures and stays null."""
     groups = {"all": results}
     real = [r for r in results if not r["sequence"].startswith("sim-")]
     if real and len(real) < len(results):
         groups["real"] = real
+    moving = [r for r in results if r["sequence"].startswith("moving-")]
+    if moving and len(moving) < len(results):
+        groups["moving"] = moving  # the dev suite's moving-robot sequences (Leigh's moving convention)
     out = {}
     for name, rs in groups.items():
         sw, mi = sum(r["num_switches"] or 0 for r in rs), sum(r["num_misses"] or 0 for r in rs)
