@@ -3,7 +3,8 @@
 Timing follows the recorded receive times (log_time deltas), scaled by --speed or dropped with
 --as-fast-as-possible. Chosen keys can get an extra fixed latency (--delay) or a random extra
 latency up to a bound (--reorder, seeded), which reorders them against the rest. Payloads are
-published bit-exact unless --restamp shifts every stamp_ns to the replay's clock.
+published bit-exact unless --restamp shifts every stamp_ns to the replay's clock. Commands (cmd/**,
+anchor/interest, op/**) are skipped, and counted on stderr, unless --publish-motion-commands.
 """
 from __future__ import annotations
 
@@ -155,6 +156,23 @@ def restamp(payload: bytes, offset_ns: int) -> bytes:
     return payload
 
 
+# Keys that move the robot or command it (issue 14): a recording replayed next to a live robot
+# would drive it. Never published unless --publish-motion-commands.
+COMMAND_PATTERNS = tuple(f"{keys.PREFIX}/*/{s}" for s in ("cmd/**", keys.ANCHOR_OF_INTEREST.suffix, "op/**"))
+
+
+def without_commands(messages: Sequence[RawMessage]) -> tuple[list[RawMessage], dict[str, int]]:
+    """(the messages not on a command key, {skipped key: count})."""
+    kept: list[RawMessage] = []
+    skipped: dict[str, int] = {}
+    for msg in messages:
+        if any(key_matches(p, msg.key) for p in COMMAND_PATTERNS):
+            skipped[msg.key] = skipped.get(msg.key, 0) + 1
+        else:
+            kept.append(msg)
+    return kept, skipped
+
+
 def rename_robot(key: str, robot: str | None) -> str:
     if robot is None:
         return key
@@ -246,6 +264,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--restamp", action="store_true",
                    help="shift every stamp_ns by (now - first receive time), so live consumers see fresh "
                         "stamps (payloads are then re-encoded; off by default: bit-exact)")
+    p.add_argument("--publish-motion-commands", action="store_true",
+                   help="also publish the recorded cmd/**, anchor/interest and op/** messages: velocity, "
+                        "pan-tilt and operator commands that MOVE a live robot on the same bus (off by "
+                        "default: they are skipped and counted on stderr)")
     p.add_argument("--as-robot", metavar="NAME", help="publish under anchorbot/NAME/... instead of the recorded robot")
     p.add_argument("--wait-s", type=float, default=0.5, metavar="S",
                    help="wait after joining Zenoh before the first message, so subscribers are known (default 0.5)")
@@ -284,6 +306,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if not report.complete:
         print(f"anchorbot replay: {args.file}: {report.lost_line()}", file=sys.stderr)
+    if not args.publish_motion_commands:
+        messages, skipped = without_commands(messages)
+        if skipped:
+            print(f"anchorbot replay: skipped {sum(skipped.values())} messages on "
+                  f"{', '.join(sorted(skipped))}: commands that would move a live robot "
+                  f"(--publish-motion-commands to replay them)", file=sys.stderr)
     schedule = plan(messages, args.speed, args.as_fast_as_possible, delays, reorder,
                     np.random.default_rng(args.seed))
     if not schedule:
