@@ -4,15 +4,20 @@
 Every scan: a constant-velocity Kalman filter per leg in the odometry frame (ego-motion is removed
 by working in odom), one global assignment of the scan's legs to the leg tracks (Hungarian, gated
 by the Mahalanobis distance and a distance cap), new leg tracks from the left-over legs, deletion
-after misses or when a track's confidence (a running mean of its legs' scores) sinks. A leg track
-may found a person only if it started in cells the local occupancy grid (occupancy_grid.py) had
-seen free, or it has moved away from where it started: table legs and bins do not found persons
-when the robot moves. Persons are founded from two such tracks closer than a pair distance whose
-velocities agree, or from one confident track that moves like a person (a person seen sideways
-shows one leg); a person keeps its id while it has legs and coasts a while without. The output is
-one LegPercept per person seen in this scan, in the base frame: `is_pair=True` (a confirmed person
-candidate, which the core's find takes), `score` = the person's confidence.
-Pure: no clock, no file; time and poses come in as arguments.
+after misses or when a track's confidence (a running mean of its legs' scores, which the detector
+gives as probabilities) sinks. A leg track may found a person only if it started in cells the local
+occupancy grid (occupancy_grid.py) had seen free, or it has moved away from where it started: table
+legs and bins do not found persons when the robot moves. Founding: two such tracks closer than a
+pair distance whose velocities agree (both fresh in free space: a pair seen in one scan founds at
+once); one such track and a confident partner within 0.5 m (the other leg of a walker); or one
+track alone that moved like a person for a while (a person seen sideways shows one leg). A person
+keeps its id while it has legs, adopts free leg tracks near it, and coasts a while without. People
+who stand still since the robot started are not founded until they move (as in Leigh's trackers).
+Output: one LegPercept per person with a leg seen in this scan, in the base frame, `is_pair=True`
+(a confirmed person candidate, which the core's find takes), `score` = the person's confidence (its
+legs' confidences, ramped up over its first second); with `emit_candidates`, the leg tracks in no
+person too, `is_pair=False` (the core only tracks with them). Pure: no clock, no file; time and
+poses come in as arguments.
 """
 from __future__ import annotations
 
