@@ -290,3 +290,26 @@ def test_any_input_gives_valid_percepts_and_a_bounded_grid(scans, points, pose):
         after = g.log_odds_at(odom)
         inside = np.abs(odom - (g.origin + 0.5 * g.n * g.params.resolution_m)).max(axis=1) < 0.45 * g.n * g.params.resolution_m
         assert np.all(after[inside] >= before[inside] - 1e-6)
+
+
+def test_candidate_floor_goes_to_the_detectors_candidate_field_or_its_threshold():
+    from pydantic import BaseModel
+
+    from services.base.leg_tracker import with_candidate_threshold
+
+    class WithField(BaseModel):
+        score_threshold: float = 0.5
+        candidate_min_score: float = 1.0
+
+    class Without(BaseModel):
+        score_threshold: float = 0.5
+
+    class Detector:
+        def __init__(self, params, classifier=object()):
+            self.params, self.classifier = params, classifier
+
+    params = LegTrackerParams(candidate_score_min=0.2)
+    a = with_candidate_threshold(Detector(WithField()), params).params
+    assert a.candidate_min_score == 0.2 and a.score_threshold == 0.5  # the decision stays
+    assert with_candidate_threshold(Detector(Without()), params).params.score_threshold == 0.2
+    assert with_candidate_threshold(Detector(Without(), None), params).params.score_threshold == 0.5  # paper rule
