@@ -122,6 +122,7 @@ class LegPerception:
         self.mount = mount if isinstance(mount, LaserMount) else LaserMount(x_m=float(mount))
         self.tracker = tracker  # with a tracker: one percept per person track seen in the scan
         self.pose_at = None  # stamp_ns -> base pose (x, y, yaw) in odom or None; None: a standing robot
+        self._last_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def to_base_frame(self, percepts: tuple[LegPercept, ...]) -> tuple[LegPercept, ...]:
         """Laser-frame percepts in the base frame: position, bearing, range, covariance rotated by yaw."""
@@ -148,7 +149,10 @@ class LegPerception:
         det = self.detector.detect_scan(scan)
         pts = scan_points(scan.ranges_m, scan.angles_rad(), scan.range_min_m, scan.range_max_m)
         pose = self.pose_at(scan.stamp_ns) if self.pose_at is not None else None
-        return self.tracker.update(scan.stamp_ns, tuple(pose) if pose is not None else (0.0, 0.0, 0.0),
+        if pose is not None:
+            self._last_pose = tuple(pose)
+        # no odometry (yet, or older than the history): the last pose known, else a standing robot
+        return self.tracker.update(scan.stamp_ns, self._last_pose,
                                    self.mount.scan_points_to_base(det.leg_xy), det.leg_score,
                                    self.mount.scan_points_to_base(pts), (self.mount.x_m, self.mount.y_m))
 
