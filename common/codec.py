@@ -27,7 +27,7 @@ MAX_PAYLOAD_BYTES: dict[str, int] = {
     m.LaserScan.kind: 64 * KIB,           # MAX_BEAMS float32 ranges = 16 KiB
     m.Odometry.kind: 4 * KIB,
     m.PanTiltState.kind: 4 * KIB,
-    m.CameraImage.kind: m.MAX_JPEG_BYTES + 4 * KIB,
+    m.CameraImage.kind: m.MAX_JPEG_BYTES + 4 * KIB,  # the JPEG bytes dominate
     m.VelocityCommand.kind: 4 * KIB,
     m.PanTiltCommand.kind: 4 * KIB,
     m.InterestCommand.kind: 4 * KIB,

@@ -10,7 +10,7 @@ or loop without limit: at most MAX_BEAMS beams per scan, MAX_LEG_PERCEPTS leg pe
 MAX_FACES faces per image, MAX_NAMES identity scores per face or anchor (the enrolled gallery and
 'unknown'), MAX_ANCHORS person anchors, MAX_PEOPLE simulated people, names and ids of MAX_NAME
 characters, free text of MAX_TEXT characters, and JPEG bytes of at most width * height * 3 plus
-MAX_JPEG_OVERHEAD (a JPEG is never larger than its raw pixels plus headers) within a resolution
+MAX_JPEG_OVERHEAD (camera JPEGs take well under a byte per pixel) within a resolution
 of MAX_IMAGE_SIDE pixels and MAX_JPEG_BYTES. The codec also refuses a payload longer than its
 kind's maximum before decoding it (common.codec.max_payload_bytes).
 """
@@ -37,7 +37,7 @@ MAX_DETAIL = 4096         # characters of Health.detail
 MAX_HEALTH_KEYS = 256     # entries of each Health counter map
 MAX_IMAGE_SIDE = 4096     # pixels
 MAX_JPEG_BYTES = 8 << 20  # bytes of one JPEG
-MAX_JPEG_OVERHEAD = 4096  # header bytes beyond width * height * 3
+MAX_JPEG_OVERHEAD = 64 << 10  # header bytes beyond width * height * 3 (EXIF, tables, tiny images)
 
 
 def _to_float32_array(value: Any) -> np.ndarray:
