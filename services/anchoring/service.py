@@ -4,6 +4,14 @@ Inputs: leg percepts, face percepts, odometry, pan-tilt state, interest commands
 person anchors, the anchor of interest and pan-tilt commands. The core steps at the acquisition
 time of each percept message, so replaying the same inputs gives the same outputs; a timer steps
 it on the wall clock only while no percept arrives (a dead sensor must unground the persons).
+
+Time that cannot be poisoned (issue 15): a stamp outside [now - fusion horizon, now +
+stamp_tolerance_s] of this computer's clock (face stamps after vision's measured offset) is
+rejected, counted on its key, and Health says degraded with the reason for stamp_degraded_s; the
+core steps at the newest admitted stamp and starts afresh when the clock stepped back behind it
+(services/anchoring/stamp_window.py). [anchoring].stamp_window = false for replays of old stamps.
+Vision's and the base's liveliness tokens are watched: when one goes, that component of every
+person is ungrounded at once (AnchoringCore.on_source_lost) and the persons stay on the other.
 """
 from __future__ import annotations
 
@@ -15,11 +23,13 @@ from pydantic import create_model
 
 from common import keys
 from common import messages as m
+from common import command_outcome
 from common.clock_offset import ClockProbe
 from common.runtime import Service, ServiceSpec
 from common.settings import Section
 from services.anchoring import message_mapping as mm
 from services.anchoring.anchoring_core import AnchoringCore
+from services.anchoring.description import description_refusal
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.stamp_window import StampWindow
 
@@ -64,6 +74,7 @@ class AnchoringService:
         self.clock_correction = True
         self.clock_deadband_ns = 2_000_000
         self.alive: dict[str, bool] = {}  # percept sources by liveliness token (watch_liveliness)
+        self.known_names: set[str] = set()  # enrolled names, from the faces' identity scores
 
     def spec(self) -> ServiceSpec:
         return ServiceSpec(NAME, inputs={
@@ -112,13 +123,22 @@ class AnchoringService:
                 msg = msg.model_copy(update={"stamp_ns": max(msg.stamp_ns - offset, 0)})
         if not self._admit(service, keys.FACE_PERCEPTS, "faces", msg.stamp_ns):
             return
+        self.known_names.update(s.name for f in msg.faces for s in f.identity if s.name != "unknown")
         stamp, faces, pan_tilt = mm.faces_from_message(msg, self.core.pan_tilts.latest())
         self.core.on_faces(stamp, faces, pan_tilt=pan_tilt)
         self._step(service)
 
     def on_interest(self, service: Service, msg: m.InterestCommand) -> None:
-        """An operator's command; its stamp (another computer's clock) counts only inside the window."""
+        """An operator's command; its stamp (another computer's clock) counts only inside the window.
+        A description that is not understood, names nobody enrolled or an anchor that does not
+        exist is refused with the reason (common/command_outcome.py)."""
         log.info("interest command from %r: %r", msg.operator, msg.description)
+        refusal = description_refusal(msg.description, self.known_names or None,
+                                      set(self.core.supervisor.persons))
+        command_outcome.report(service, keys.INTEREST_COMMAND.key(service.robot), msg.stamp_ns, msg.operator,
+                               refusal)
+        if refusal is not None:
+            return
         now = service.clock.now_ns()
         self.core.observe_clock(now)
         stamp = self.core.newest_ns if self.core.newest_ns is not None else now
