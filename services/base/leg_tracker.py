@@ -209,7 +209,7 @@ class LegTracker:
         det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
         k = t.p[:, :2] @ (np.array([[s[1, 1], -s[0, 1]], [-s[1, 0], s[0, 0]]]) / det)  # 2x2 inverse
         t.x = t.x + k @ (z - t.x[:2])
-        t.p = (np.eye(4) - k[:, :2] @ np.eye(2, 4)) @ t.p
+        t.p = t.p - k @ t.p[:2, :]  # (I - K H) P with H = [I 0]
         t.p = 0.5 * (t.p + t.p.T)
         sp = math.hypot(t.x[2], t.x[3])
         if sp > p.max_speed_mps:

@@ -159,12 +159,12 @@ class OccupancyGrid:
         """The most occupied cell within radius_cells (a square) of each point: 'seen free' must hold
         around the point, not only in the one cell a leg centre falls in."""
         q = np.asarray(xy_odom, dtype=np.float64).reshape(-1, 2)
+        if not len(q):
+            return np.zeros(0)
         res = self.params.resolution_m
-        best = np.full(len(q), -np.inf)
-        for dy in range(-radius_cells, radius_cells + 1):
-            for dx in range(-radius_cells, radius_cells + 1):
-                best = np.maximum(best, self.log_odds_at(q + np.array([dx * res, dy * res])))
-        return best
+        d = np.arange(-radius_cells, radius_cells + 1) * res
+        offsets = np.stack(np.meshgrid(d, d), axis=-1).reshape(-1, 2)
+        return self.log_odds_at((q[:, None, :] + offsets[None, :, :]).reshape(-1, 2)).reshape(len(q), -1).max(axis=1)
 
 
 def warm_up() -> None:
