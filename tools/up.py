@@ -2,6 +2,13 @@
 child processes (sim, base, vision, anchoring; optionally the MCAP recorder and the web
 dashboard), watches the bus and prints a live summary; Ctrl-C (or --duration) stops everything.
 
+Supervision (tools/launcher.py): a service that dies is shown DOWN and restarted with back-off
+while the others keep running (without vision the robot follows on legs alone); a child's settings
+error is printed as its own paragraph and ends the run with exit code 2 (never restarted). The
+children die with `up` (SIGINT, SIGTERM, SIGHUP stop them cleanly; on SIGKILL the kernel's death
+signal does). One `up` per robot name and Zenoh network: a second one refuses to start (a lock in
+the runtime dir), as does a run whose ports are taken.
+
 `--scans PATH` instead replays a recorded laser scan folder or CARMEN log through the base and
 anchoring services (legs only, no simulator).
 """
@@ -9,11 +16,13 @@ from __future__ import annotations
 
 import argparse
 import collections
+import errno
+import fcntl
 import json
 import math
 import os
 import signal
-import subprocess
+import socket
 import sys
 import tempfile
 import threading
@@ -27,37 +36,9 @@ from common.codec import CodecError, decode
 from common.settings import DEFAULT_CONFIG, PROJECT_ROOT, RobotSettings, SettingsError, load_settings
 from common.transport import TransportError, ZenohTransport
 from tools.dashboard_state import age_s, anchor_ages, freshness_text
+from tools.launcher import Child, Supervisor
 
-@dataclass
-class ChildProcess:
-    name: str
-    argv: list[str]
-    log_path: Path
-    proc: subprocess.Popen | None = None
-    log_file: object | None = None
-
-    def start(self, env: dict[str, str]) -> None:
-        self.log_file = open(self.log_path, "ab", buffering=0)
-        self.proc = subprocess.Popen(self.argv, env=env, stdout=self.log_file, stderr=subprocess.STDOUT,
-                                     cwd=PROJECT_ROOT, start_new_session=True)
-
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    def stop(self, timeout_s: float = 3.0) -> int | None:
-        if self.proc is None:
-            return None
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        if self.log_file is not None:
-            self.log_file.close()
-        return self.proc.returncode
-
+UNSUPERVISED_TOKENS = ("record", "dashboard")  # tools without a liveliness token
 
 @dataclass
 class Watch:
@@ -105,14 +86,14 @@ class Watch:
             now = collections.Counter(self.counts)
         return {k: (now[k] - previous.get(k, 0)) / dt_s for k in sorted(now)}, now
 
-    def lines(self, rates: dict[str, float], children: list[ChildProcess]) -> list[str]:
+    def lines(self, rates: dict[str, float], children: list[Child], now_s: float | None = None) -> list[str]:
         with self.lock:
             persons, interest, alive = self.persons, self.interest, dict(self.alive)
             lat = sorted(self.latency_ms)
         out = []
-        procs = " ".join(f"{c.name}:{'up' if c.alive() else 'DOWN'}"
-                         f"{'' if alive.get(c.name) or c.name in ('record', 'dashboard') else '(no token)'}"
-                         for c in children)
+        now_s = time.monotonic() if now_s is None else now_s
+        procs = " ".join(child_state(c, now_s) + ("" if alive.get(c.name) or c.name in UNSUPERVISED_TOKENS
+                                                  else "(no token)") for c in children)
         out.append(f"services  {procs}")
         shown = {k: v for k, v in rates.items() if not k.startswith("health/") and v > 0}
         out.append("rates Hz  " + ("  ".join(f"{k}={v:.1f}" for k, v in shown.items()) or "(nothing yet)"))
@@ -138,14 +119,26 @@ class Watch:
         return out
 
 
+def child_state(c: Child, now_s: float) -> str:
+    """'vision:up', 'vision:up[1 restart, last killed by SIGKILL]', 'vision:DOWN[restart 2 in 0.8 s,
+    last exit 1]' or 'base:DOWN[exit 2]' (given up) for the summary."""
+    if c.alive():
+        more = f"[{c.restarts} restart{'s' if c.restarts != 1 else ''}, last {c.last_reason}]" if c.restarts else ""
+        return f"{c.name}:up{more}"
+    if c.restart_at_s is not None:
+        return (f"{c.name}:DOWN[restart {c.restarts + 1} in {max(c.restart_at_s - now_s, 0.0):.1f} s, "
+                f"last {c.last_reason}]")
+    return f"{c.name}:DOWN" + (f"[{c.last_reason}]" if c.last_reason else "")
+
+
 def plan_children(args: argparse.Namespace, scans: Path | None, log_dir: Path, hub: str,
-                  env: dict[str, str]) -> list[ChildProcess]:
+                  env: dict[str, str]) -> list[Child]:
     """The processes of this run, in start order (the world first, so the drives answer the base)."""
     py = sys.executable
-    kids: list[ChildProcess] = []
+    kids: list[Child] = []
     if scans is not None:
-        kids.append(ChildProcess("anchoring", [py, "-m", "services.anchoring"], log_dir / "anchoring.log"))
-        kids.append(ChildProcess("base", [py, "-m", "services.base", "--scans", str(scans), "--rate",
+        kids.append(Child("anchoring", [py, "-m", "services.anchoring"], log_dir / "anchoring.log"))
+        kids.append(Child("base", [py, "-m", "services.base", "--scans", str(scans), "--rate",
                                           str(args.rate), "--no-drives", "--no-ptz"], log_dir / "base.log"))
     else:
         sim = [py, "-m", "services.sim"]
@@ -163,16 +156,107 @@ def plan_children(args: argparse.Namespace, scans: Path | None, log_dir: Path, h
             env["PYTHONHASHSEED"] = "0"
             env["ANCHORBOT_SIM__LOCKSTEP_START_SERVICES"] = json.dumps(services)
             env["ANCHORBOT_ANCHORING__IDLE_STEP_S"] = "3600"
-        kids.append(ChildProcess("sim", sim, log_dir / "sim.log"))
+        kids.append(Child("sim", sim, log_dir / "sim.log", done_on_success=True))
         for name in services:
-            kids.append(ChildProcess(name, [py, "-m", f"services.{name}"], log_dir / f"{name}.log"))
+            kids.append(Child(name, [py, "-m", f"services.{name}"], log_dir / f"{name}.log"))
     if args.record is not None:
-        kids.append(ChildProcess("record", [py, "-m", "tools.record", "-o", str(args.record.resolve()),
+        kids.append(Child("record", [py, "-m", "tools.record", "-o", str(args.record.resolve()),
                                             "--connect", hub, "--progress-s", "0"], log_dir / "record.log"))
     if args.dashboard:
-        kids.append(ChildProcess("dashboard", [py, "-m", "tools.dashboard", "--mode", "client", "--connect", hub,
+        kids.append(Child("dashboard", [py, "-m", "tools.dashboard", "--mode", "client", "--connect", hub,
                                                "--port", str(args.dashboard_port)], log_dir / "dashboard.log"))
     return kids
+
+
+class Refused(RuntimeError):
+    """This run cannot start next to what already runs (printed, exit code 2)."""
+
+
+def runtime_dir() -> Path:
+    """$XDG_RUNTIME_DIR/anchorbot (per user, cleared at logout), else <tmp>/anchorbot-<uid>."""
+    base = os.environ.get("XDG_RUNTIME_DIR")
+    return Path(base) / "anchorbot" if base else Path(tempfile.gettempdir()) / f"anchorbot-{os.getuid()}"
+
+
+def lock_robot(robot: str, port: int | None):
+    """Hold an flock named after the robot (and --port: a private Zenoh network of its own) for the
+    life of this process; Refused, naming the holder's pid, when another `up` holds it."""
+    folder = runtime_dir()
+    folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    path = folder / (f"up-{robot}" + (f"-port{port}" if port is not None else "") + ".lock")
+    f = open(path, "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise
+        f.seek(0)
+        holder = f.read().strip() or "?"
+        f.close()
+        raise Refused(f"robot '{robot}' is already running under anchorbot up (pid {holder}, lock {path}). "
+                      "Stop that one first (Ctrl-C in its terminal, or kill " + holder + "), or give this "
+                      "run another robot name (ANCHORBOT_ROBOT__NAME) or its own --port.") from None
+    f.seek(0)
+    f.truncate()
+    f.write(f"{os.getpid()}\n")
+    f.flush()
+    return f
+
+
+def _endpoint(ep: str) -> tuple[str, int] | None:
+    """('127.0.0.1', 7447) for tcp/127.0.0.1:7447; None for other protocols or port 0."""
+    proto, _, addr = ep.partition("/")
+    host, _, port = addr.split("?")[0].rpartition(":")
+    if proto not in ("tcp", "udp") or not port.isdigit() or int(port) == 0:
+        return None
+    return host.strip("[]"), int(port)
+
+
+def taken_ports(needed: list[tuple[str, str, int, str]]) -> list[str]:
+    """Which of (protocol, host, port, what) cannot be bound now, as readable phrases."""
+    taken = []
+    for proto, host, port, what in needed:
+        kind = socket.SOCK_STREAM if proto == "tcp" else socket.SOCK_DGRAM
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, kind) as s:
+            if proto == "tcp":
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is not "in use"
+            try:
+                s.bind((host, port))
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    taken.append(f"{proto} {host}:{port} is in use ({what})")
+    return taken
+
+
+def needed_ports(args: argparse.Namespace, scans: Path | None, listen: list[str]) -> list[tuple[str, str, int, str]]:
+    """The fixed ports this run binds: the hub's Zenoh listen endpoints, the simulator's VISCA
+    camera, the dashboard."""
+    out = [("tcp", *hp, "Zenoh") for hp in map(_endpoint, listen) if hp is not None]
+    if scans is None:
+        out.append(("udp", *sim_visca(args.config), "the simulator's VISCA camera"))
+    if args.dashboard:
+        out.append(("tcp", "127.0.0.1", args.dashboard_port, "dashboard"))
+    return out
+
+
+def sim_visca(config: str | None) -> tuple[str, int]:
+    """[sim].visca_host/visca_port as the simulator will read them (without importing the simulator)."""
+    from pydantic import BaseModel, ConfigDict
+
+    from common.settings import service_settings
+    from services.base.visca import VISCA_IP_PORT
+
+    class SimPorts(BaseModel):
+        model_config = ConfigDict(frozen=True, extra="ignore")
+        visca_host: str = "127.0.0.1"
+        visca_port: int = VISCA_IP_PORT
+
+    try:
+        sim = load_settings(service_settings("sim", SimPorts), config).sim
+    except SettingsError:
+        return "127.0.0.1", 0  # the simulator reports its own settings error
+    return sim.visca_host, sim.visca_port
 
 
 def parser() -> argparse.ArgumentParser:
@@ -231,6 +315,11 @@ def main(argv: list[str] | None = None) -> int:
         except ScanFileError as exc:
             print(f"anchorbot up: --scans: {exc}", file=sys.stderr)
             return 2
+    try:
+        lock = lock_robot(settings.robot.name, args.port)  # held until this process ends
+    except (Refused, OSError) as exc:
+        print(f"anchorbot up: {exc}", file=sys.stderr)
+        return 2
     log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="anchorbot-up-"))
     log_dir.mkdir(parents=True, exist_ok=True)
 
@@ -243,6 +332,12 @@ def main(argv: list[str] | None = None) -> int:
         listen, connect = [hub], [hub]
         env["ANCHORBOT_ZENOH__LISTEN"] = '["tcp/127.0.0.1:0"]'
         env["ANCHORBOT_ZENOH__CONNECT"] = f'["{hub}"]'
+    taken = taken_ports(needed_ports(args, scans, listen))
+    if taken:
+        print(f"anchorbot up: cannot start robot '{settings.robot.name}': {'; '.join(taken)}. Another anchorbot "
+              "(or another program) holds it: stop it, or choose other ports (--port, --dashboard-port, "
+              "ANCHORBOT_SIM__VISCA_PORT).", file=sys.stderr)
+        return 2
     children = plan_children(args, scans, log_dir, connect[0] if connect else "tcp/127.0.0.1:7447", env)
     try:
         hub_transport = ZenohTransport(mode="peer", listen=listen, connect=[],
@@ -254,49 +349,72 @@ def main(argv: list[str] | None = None) -> int:
     robot = settings.robot.name
     watch = Watch(robot)
     stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop_signals = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the terminal was closed
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in stop_signals}
+    supervisor = Supervisor(children, env, PROJECT_ROOT)
     code = 0
     with hub_transport:
         hub_transport.subscribe(keys.everything(robot), watch.on_sample)
         hub_transport.subscribe_liveliness(keys.liveliness_all(robot), watch.on_alive)
         what = (f"replaying {scans} at {args.rate}x" if scans is not None else
                 f"simulated office{' in lockstep' if args.lockstep else ''}")
-        print(f"anchorbot up: robot {robot!r}, {what}; logs in {log_dir}; Ctrl-C stops", file=sys.stderr)
+        say(f"anchorbot up: robot {robot!r}, {what}; logs in {log_dir}; Ctrl-C stops")
         if args.dashboard:
-            print(f"anchorbot up: dashboard on http://127.0.0.1:{args.dashboard_port}/", file=sys.stderr)
-        for child in children:
-            child.start(env)
+            say(f"anchorbot up: dashboard on http://127.0.0.1:{args.dashboard_port}/")
         t_start = time.monotonic()
-        last, counts = time.monotonic(), collections.Counter()
+        for event in supervisor.start_all(t_start):
+            say(f"anchorbot up: {event.text}")
+        next_summary, last, counts = t_start + args.period, t_start, collections.Counter()
         try:
-            while not stop.wait(args.period):
+            while not stop.wait(min(max(next_summary - time.monotonic(), 0.0), 0.1)):  # reap and restart at 10 Hz
                 now = time.monotonic()
+                over = False
+                for event in supervisor.tick(now):
+                    if event.kind == "config_error":
+                        say(f"anchorbot up: {event.child.name} cannot start: its configuration is wrong (exit 2, "
+                            f"not restarted); stopping. It said:\n{event.text}")
+                        code, over = 2, True
+                    elif event.kind == "ended":
+                        say("anchorbot up: the simulated run is over; stopping")
+                        over = True
+                    else:
+                        say(f"anchorbot up: {event.text}")
+                if over:
+                    break
+                if now < next_summary:
+                    continue
+                next_summary = max(next_summary + args.period, now)
                 rates, counts = watch.snapshot_rates(counts, now - last)
                 last = now
-                lines = watch.lines(rates, children)
+                lines = watch.lines(rates, children, now)
                 if args.headless or not sys.stdout.isatty():
-                    print(f"[{now - t_start:7.1f} s] " + " | ".join(lines), flush=True)
+                    say(f"[{now - t_start:7.1f} s] " + " | ".join(lines), sys.stdout)
                 else:
-                    print("\x1b[2J\x1b[H" + f"anchorbot up  {now - t_start:6.1f} s   (Ctrl-C stops)\n"
-                          + "\n".join(lines), flush=True)
-                dead = [c for c in children if not c.alive()]
-                if dead and all(c.name == "sim" and c.proc.returncode == 0 for c in dead):
-                    print("anchorbot up: the simulated run is over; stopping", file=sys.stderr)
-                    break
-                if dead:
-                    print(f"anchorbot up: {', '.join(c.name for c in dead)} exited "
-                          f"(see {log_dir}); stopping", file=sys.stderr)
-                    code = 1
-                    break
+                    say("\x1b[2J\x1b[H" + f"anchorbot up  {now - t_start:6.1f} s   (Ctrl-C stops)\n"
+                        + "\n".join(lines), sys.stdout)
                 if args.duration is not None and now - t_start >= args.duration:
                     break
         finally:
-            for child in reversed(children):  # the world last, so the base never sees its drives vanish
-                rc = child.stop()
-                if rc not in (0, None, -signal.SIGTERM):
-                    print(f"anchorbot up: {child.name} exited with {rc} (log {child.log_path})", file=sys.stderr)
-                    code = code or 1
+            for s in stop_signals:  # a second Ctrl-C while stopping must not orphan anything
+                signal.signal(s, signal.SIG_IGN)
+            running = {c.name for c in children if c.alive()}
+            codes = supervisor.stop_all(last=("sim",))  # the world last: the base never sees its drives vanish
+            for child in children:
+                rc = codes.get(child.name)
+                if child.name not in running or rc in (0, None, -signal.SIGTERM):
+                    continue
+                say(f"anchorbot up: {child.name} exited with {rc} while stopping (log {child.log_path})")
+                code = code or 1
             for s, h in previous.items():
                 signal.signal(s, h)
-    print(f"anchorbot up: stopped; {sum(watch.counts.values())} messages seen", file=sys.stderr)
+    say(f"anchorbot up: stopped; {sum(watch.counts.values())} messages seen")
+    lock.close()
     return code
+
+
+def say(text: str, stream=None) -> None:
+    """Print, ignoring a terminal that is gone (after SIGHUP the run must still stop cleanly)."""
+    try:
+        print(text, file=stream or sys.stderr, flush=True)
+    except OSError:
+        pass
