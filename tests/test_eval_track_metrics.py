@@ -233,10 +233,13 @@ def test_cli_json_summary(tmp_path, capsys):
     n = 12
     f = write_sequence(tmp_path, n, {"P1": line((2.0, 0.4), (1.5, 0.4), n)}, meta={"target": "P1"})
     png = tmp_path / "tracks.png"
+    # the detector alone: a person standing at start (0.5 m in 1.1 s) is founded by the leg tracker
+    # only once it has moved (tests/test_leg_tracker.py)
     assert eval_track.main([str(f), "--json", "--quiet", "--preset", "paper", "--mode", "following",
-                            "--png", str(png)]) == 0
+                            "--tracker", "off", "--png", str(png)]) == 0
     out = json.loads(capsys.readouterr().out)
     s = out["sequences"][0]
+    assert out["tracker"] == "off"
     assert out["mode"] == "following" and s["target"] == "P1" and s["valid_frames"] == n and s["num_misses"] == 0
     assert s["timing"]["pipeline_scans_per_s"] > 0
     assert png.stat().st_size > 10_000
