@@ -3,7 +3,9 @@
 Each opens a Zenoh *client* session to the robot (pc1 by default, config/zenoh-dashboard.json5),
 authenticated with the operator's user and password (deploy/: only authenticated operators may put
 on anchorbot/<robot>/op/**), publishes one InterestCommand or EnrolCommand, and waits until a
-service subscribes the key so the command is not lost into an empty network. Entry points for
+service subscribes the key so the command is not lost into an empty network. The command is
+validated here first (exit 2 with the reason); then the service's answer (common/command_outcome.py)
+is awaited for --reply-timeout seconds: a refusal is printed with its reason (exit 2). Entry points for
 tools/cli.py: follow_main(argv), enrol_main(argv); main(argv) dispatches on argv[0].
 """
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 
 from common import keys
 from common import messages as m
+from common.command_outcome import CommandOutcome, outcome_key_all
 from common.codec import encode
 from common.settings import PROJECT_ROOT, SettingsError, RobotSettings, load_settings
 
@@ -46,6 +49,9 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--operator", default=None, help="who sends it, logged by the services (default: login name)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
                    help="give up if no service subscribes the command key within S seconds (default 5)")
+    p.add_argument("--reply-timeout", type=float, default=2.0, metavar="S",
+                   help="wait this long for the service to accept or refuse the command (default 2; 0: "
+                        "do not wait)")
 
 
 def follow_parser() -> argparse.ArgumentParser:
@@ -116,17 +122,34 @@ def robot_name(args: argparse.Namespace) -> str:
         raise OperatorError(str(exc)) from None
 
 
-def send(args: argparse.Namespace, topic: keys.Topic, msg: m.Message) -> str:
-    """Open the client session, wait for a subscriber of the key, put the command once, close."""
+class CommandRefused(RuntimeError):
+    """A command refused here, before it is sent (the reason is the message)."""
+
+
+def send(args: argparse.Namespace, topic: keys.Topic, msg: m.Message) -> tuple[str, CommandOutcome | None]:
+    """Open the client session, wait for a subscriber of the key, put the command once, wait up to
+    --reply-timeout for the service's outcome, close. (key, outcome or None)."""
+    import threading
+
     import zenoh
 
-    key = topic.key(robot_name(args))
+    robot = robot_name(args)
+    key = topic.key(robot)
     config = client_config(args)
     try:
         session = zenoh.open(config)
     except zenoh.ZError as exc:
         raise OperatorError(f"cannot reach the robot (is the user/password right?): {exc}") from None
+    answered = threading.Event()
+    answer: list[CommandOutcome] = []
+
+    def on_outcome(sample) -> None:
+        out = CommandOutcome.decode(sample.payload.to_bytes())
+        if out is not None and (out.command_key, out.stamp_ns) == (key, msg.stamp_ns) and not answer:
+            answer.append(out)
+            answered.set()
     try:
+        outcomes = session.declare_subscriber(outcome_key_all(robot), on_outcome)  # before the put: no race
         publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
         deadline = time.monotonic() + args.timeout
         while not publisher.matching_status.matching:
@@ -134,11 +157,15 @@ def send(args: argparse.Namespace, topic: keys.Topic, msg: m.Message) -> str:
                 raise OperatorError(f"no service subscribes {key} after {args.timeout:.1f} s: is the robot up?")
             time.sleep(0.02)
         publisher.put(encode(msg))
-        time.sleep(0.1)  # let the batch leave before the session closes
+        if args.reply_timeout > 0:
+            answered.wait(args.reply_timeout)
+        else:
+            time.sleep(0.1)  # let the batch leave before the session closes
         publisher.undeclare()
+        outcomes.undeclare()
     finally:
         session.close()
-    return key
+    return key, (answer[0] if answer else None)
 
 
 def _run(parser: argparse.ArgumentParser, argv: list[str] | None, make) -> int:
@@ -146,23 +173,39 @@ def _run(parser: argparse.ArgumentParser, argv: list[str] | None, make) -> int:
     if not args.timeout > 0:
         parser.error("--timeout must be > 0")
     args.operator = args.operator or getpass.getuser()
+    if args.reply_timeout < 0:
+        parser.error("--reply-timeout must be >= 0")
     try:
         topic, msg = make(args)
-        key = send(args, topic, msg)
+        key, outcome = send(args, topic, msg)
     except OperatorError as exc:
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 1
+    except CommandRefused as exc:  # validated here: never sent
+        print(f"{parser.prog}: invalid command: {exc}", file=sys.stderr)
+        return 2
     except ValueError as exc:  # pydantic: a name the message refuses
         from tools.cli import input_error
         print(f"{parser.prog}: invalid command: {input_error(exc) or exc}", file=sys.stderr)
         return 2
-    print(f"{parser.prog}: sent to {key}", file=sys.stderr)
+    if outcome is None:
+        wait = f" (no answer from a service within {args.reply_timeout:.1f} s)" if args.reply_timeout > 0 else ""
+        print(f"{parser.prog}: sent to {key}{wait}", file=sys.stderr)
+        return 0
+    if not outcome.accepted:
+        print(f"{parser.prog}: refused by {outcome.service}: {outcome.reason}", file=sys.stderr)
+        return 2
+    print(f"{parser.prog}: sent to {key}; accepted by {outcome.service}", file=sys.stderr)
     return 0
 
 
 def follow_main(argv: list[str] | None = None) -> int:
     def make(args):
+        from services.anchoring.description import description_refusal
         text = " ".join(args.description).strip()
+        refusal = description_refusal(text)
+        if refusal is not None:
+            raise CommandRefused(refusal)
         return keys.INTEREST_COMMAND, m.InterestCommand(stamp_ns=time.time_ns(), description=text,
                                                         operator=args.operator)
     return _run(follow_parser(), argv, make)
@@ -170,6 +213,11 @@ def follow_main(argv: list[str] | None = None) -> int:
 
 def enrol_main(argv: list[str] | None = None) -> int:
     def make(args):
+        from services.vision.enrolment import anchor_id_refusal, enrol_name_refusal
+        refusal = enrol_name_refusal(args.name, reserved=("unknown",)) or \
+            anchor_id_refusal(args.anchor_id, None, check_exists=False)  # whether it exists: the service says
+        if refusal is not None:
+            raise CommandRefused(refusal)
         return keys.ENROL_COMMAND, m.EnrolCommand(stamp_ns=time.time_ns(), name=args.name,
                                                   anchor_id=args.anchor_id, n_frames=args.frames,
                                                   operator=args.operator)

@@ -4,7 +4,7 @@ with the red shirt"): "follow <name>", "follow the nearest person", "follow the 
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
 from services.anchoring.parameters import AnchoringParameters
@@ -54,6 +54,47 @@ def parse_description(text: str) -> Description:
     if name is not None:
         preds.add(f"named:{name}")
     return Description(text, frozenset(preds), sup, name)
+
+
+ALLOWED = re.compile(r"^[A-Za-z0-9 _.:\-]+$")  # what an operator types; anything else is refused
+MAX_NAME_WORDS = 3
+
+
+def description_refusal(text: str, names: Collection[str] | None = None,
+                        anchor_ids: Collection[int] | None = None) -> str | None:
+    """Why an interest command's description is refused (None: it is understood). Issue 14: a
+    command is validated for meaning, not only type. `names`: the enrolled names if known (from the
+    faces' identity scores), `anchor_ids`: the anchors that exist now, if known; None skips the check."""
+    t = text.strip()
+    if not t:
+        return "empty description"
+    if not ALLOWED.match(t):
+        bad = next(c for c in t if not ALLOWED.match(c))
+        return f"unexpected character {bad!r} in {text!r} (letters, digits, space, _ . : -)"
+    desc = parse_description(t)
+    if desc.clear:
+        return None
+    low = t.lower()
+    if desc.anchor_id is None and re.match(r"^anchor\b", low):
+        return f"{text!r}: an anchor is named anchor:<id> with a whole number id >= 0"
+    if desc.anchor_id is not None:
+        if anchor_ids is not None and desc.anchor_id not in anchor_ids:
+            now = ", ".join(map(str, sorted(anchor_ids))) or "none"
+            return f"anchor {desc.anchor_id} does not exist (anchors now: {now})"
+        return None
+    words = [w for w in re.findall(r"[a-z0-9_.\-]+", low) if w not in FILLER]
+    if sum(w in SUPERLATIVES for w in words) > 1:
+        return f"{text!r}: more than one of {', '.join(SUPERLATIVES)}"
+    if not desc.predicates and desc.superlative is None:
+        return (f"{text!r} names nobody: say a name, 'nearest', 'tallest', 'smallest', 'small', 'tall', "
+                f"'anchor:<id>' or 'none'")
+    if desc.name is not None:
+        if len(desc.name.split()) > MAX_NAME_WORDS:
+            return f"{text!r}: {desc.name!r} is not a name (words not understood)"
+        if names is not None and desc.name not in {n.lower() for n in names}:
+            known = ", ".join(sorted(names)) or "nobody"
+            return f"nobody called {desc.name!r} is enrolled (enrolled: {known})"
+    return None
 
 
 def grounding_relation(params: AnchoringParameters, names: Sequence[str] = ()) -> GroundingRelation:

@@ -123,7 +123,7 @@ class AnchoringService:
                 msg = msg.model_copy(update={"stamp_ns": max(msg.stamp_ns - offset, 0)})
         if not self._admit(service, keys.FACE_PERCEPTS, "faces", msg.stamp_ns):
             return
-        self.known_names.update(s.name for f in msg.faces for s in f.identity if s.name != "unknown")
+        self.known_names.update(s.name for f in msg.percepts for s in f.identity if s.name != "unknown")
         stamp, faces, pan_tilt = mm.faces_from_message(msg, self.core.pan_tilts.latest())
         self.core.on_faces(stamp, faces, pan_tilt=pan_tilt)
         self._step(service)

@@ -6,12 +6,52 @@ Pure: detections, grey frames, times and the random generator come in as argumen
 from __future__ import annotations
 
 import math
+import re
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
 
 from services.vision.eigenface import FaceSpace, identity_box, jittered_samples
+
+
+NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 _.\-]{0,63}$")  # a letter or digit first; no blank names
+
+
+def enrol_name_refusal(name: str, reserved: Collection[str] = ()) -> str | None:
+    """Why `name` cannot be enrolled (None: it can): bounded, allowed characters, not reserved."""
+    if not NAME.match(name) or name != name.strip():
+        return (f"name {name!r}: 1-64 letters, digits, space, _ . - starting with a letter or digit, "
+                f"no leading or trailing space")
+    if name.lower() in {r.lower() for r in reserved}:
+        return f"{name!r} is reserved (the rejection class's name)"
+    return None
+
+
+def anchor_id_refusal(anchor_id: int | None, anchor_ids: Collection[int] | None, check_exists: bool = True) -> str | None:
+    """Why an enrol command's anchor id is refused: negative, or (check_exists) not among the
+    person anchors last received (`anchor_ids`; None: none received yet)."""
+    if anchor_id is None:
+        return None
+    if anchor_id < 0:
+        return f"anchor id {anchor_id}: ids are whole numbers >= 0"
+    if not check_exists:
+        return None
+    if anchor_ids is None:
+        return f"anchor {anchor_id} does not exist (no person anchors received yet)"
+    if anchor_id not in anchor_ids:
+        now = ", ".join(map(str, sorted(anchor_ids))) or "none"
+        return f"anchor {anchor_id} does not exist (anchors now: {now})"
+    return None
+
+
+def enrol_refusal(name: str, anchor_id: int | None, anchor_ids: Collection[int] | None,
+                  reserved: Collection[str] = ()) -> str | None:
+    """Why an enrol command is refused (None: it is acted on). Issue 14: validated for meaning, not
+    only type: a bounded name of allowed characters, not a reserved one (the rejection class), and
+    an anchor id that exists among the person anchors last received (`anchor_ids`; None: none yet)."""
+    return enrol_name_refusal(name, reserved) or anchor_id_refusal(anchor_id, anchor_ids)
 
 
 def choose_face(bearings_rad: Sequence[float], sizes_px: Sequence[float], target_bearing_rad: float | None,

@@ -12,7 +12,8 @@ from services.vision.identification import FaceIdentifier, PersonModel
 
 
 def save_identities(path: Path, ident: FaceIdentifier) -> None:
-    """Write atomically (temporary file, then rename) so a crash never leaves half a file."""
+    """Write atomically (temporary file, then rename) so a crash never leaves half a file. The file
+    holds people's faces: mode 0600, and a directory it creates is 0700 (issue 14)."""
     arrays = {"eigenvalues": np.asarray(ident.eigenvalues)}
     names = ident.names
     for i, n in enumerate(names):
@@ -21,9 +22,12 @@ def save_identities(path: Path, ident: FaceIdentifier) -> None:
         arrays[f"p{i}_samples"] = ident.samples.get(n, np.zeros((0, m.means.shape[1])))
     arrays["index"] = np.array(json.dumps(names))
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.fchmod(fd, 0o600)  # an older temporary file keeps its mode otherwise
+    with os.fdopen(fd, "wb") as f:
+        np.savez(f, **arrays)
     os.replace(tmp, path)
 
 

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from common import keys
+from common import command_outcome, keys
 from common import messages as m
 from common.clock import Clock, SystemClock
 from common.keys import Topic
@@ -33,7 +33,8 @@ from common.settings import Section, service_settings
 from common.transport import Transport
 from services.vision.camera_source import (CaptureSource, Frame, FrameError, check_exposure, decode_camera_image,
                                            encode_camera_image, parse_device)
-from services.vision.enrolment import EnrolmentSession, choose_face, identity_samples, samples_per_frame
+from services.vision.enrolment import (EnrolmentSession, choose_face, enrol_refusal, identity_samples,
+                                       samples_per_frame)
 from services.vision.face_attributes import CameraModel
 from services.vision.face_model_file import SHIPPED_MODEL, load_face_model, load_face_verifier, load_skin_prior
 from services.vision.face_pipeline import BadFrame, FaceDetection, FacePipeline, PipelineConfig
@@ -47,7 +48,7 @@ log = logging.getLogger(__name__)
 NAME = "vision"
 # The debug image with face boxes and names. TODO(lead): move into common/keys.py.
 DEBUG_IMAGE = keys.DEBUG_IMAGE
-DEFAULT_IDENTITIES = Path("~/.local/share/anchorbot/identities.npz")
+DEFAULT_IDENTITIES = Path("~/.local/state/anchorbot/identities.npz")  # faces of people: 0600 in a 0700 directory
 
 
 class VisionSection(Section):
@@ -158,6 +159,7 @@ class VisionService:
         self.enrolment: EnrolmentSession | None = None
         self.interest: m.AnchorOfInterest | None = None
         self.anchor_bearings: dict[int, float] = {}
+        self.anchors_seen = False  # a PersonAnchors arrived: anchor ids of enrol commands can be checked
         self.frames = 0
         self.percepts = 0
         self.no_pan_tilt = 0         # frames processed with pan = tilt = 0 (no PanTiltState known)
@@ -202,10 +204,15 @@ class VisionService:
 
     def on_anchors(self, service: Service, msg: m.PersonAnchors) -> None:
         self.anchor_bearings = {a.anchor_id: a.bearing_rad for a in msg.anchors}
+        self.anchors_seen = True
 
     def on_enrol(self, service: Service, msg: m.EnrolCommand) -> None:
-        if msg.name.strip().lower() == UNKNOWN:
-            service.reject(keys.ENROL_COMMAND.key(service.robot), f"{msg.name!r} is the rejection class's name")
+        """Refused with the reason (a bad name, an anchor that does not exist: common/command_outcome.py)
+        or started."""
+        refusal = enrol_refusal(msg.name, msg.anchor_id, self.anchor_bearings.keys() if self.anchors_seen else None,
+                                reserved=(UNKNOWN,))
+        command_outcome.report(service, keys.ENROL_COMMAND.key(service.robot), msg.stamp_ns, msg.operator, refusal)
+        if refusal is not None:
             return
         if self.enrolment is not None:
             log.warning("enrolment of %r abandoned: a new enrol command for %r arrived", self.enrolment.name,
