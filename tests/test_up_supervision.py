@@ -138,6 +138,21 @@ def test_restart_policy_backs_off_and_forgives_a_stable_minute():
     assert exit_reason(-signal.SIGKILL) == "killed by SIGKILL" and exit_reason(1) == "exit 1"
 
 
+def test_the_dashboard_shows_a_service_without_its_token_as_down():
+    """Its last Health said 'running' for as long as the dashboard ran; the token's loss wins."""
+    from common import messages as m
+    from tools.dashboard_state import DashboardView, build_snapshot
+
+    view = DashboardView("sim")
+    view.ingest("health/status/vision", m.Health(stamp_ns=1, service="vision"), received_ns=1)
+    view.set_alive("vision", True)
+    assert build_snapshot(view, 2)["services"][0]["state"] == "running"
+    view.set_alive("vision", False)
+    assert build_snapshot(view, 3)["services"][0]["state"] == "down"
+    view.set_alive("vision", True)  # restarted
+    assert build_snapshot(view, 4)["services"][0]["state"] == "running"
+
+
 def test_sighup_to_up_leaves_no_child_running(tmp_path):
     """Closing the terminal (SIGHUP) used to kill `up` and orphan all its services."""
     robot, env = robot_env(tmp_path)
@@ -235,7 +250,8 @@ def test_a_killed_vision_is_restarted_and_the_rest_keeps_following(tmp_path):
         assert len(vision) == 1, children_of(robot, {up.proc.pid})
         os.kill(vision[0], signal.SIGKILL)
         up.wait_line(r"^err: anchorbot up: vision DOWN \(killed by SIGKILL\); restart 1 in 0.5 s", 20)
-        up.wait_line(r"^err: anchorbot up: vision started \(pid \d+", 20)
+        # legs only: person anchors keep coming while vision is down or not yet back on the bus
+        up.wait_line(r"^out: .*vision:(DOWN\[restart 1 in[^|]*|up\[1 restart[^|]*\(no token\)).*anchor/persons=", 20)
         up.wait_line(r"^out: .*vision:up\[1 restart, last killed by SIGKILL\] \|.*percept/legs=", 60)
         assert up.proc.poll() is None, "up must keep running"
         again = [pid for pid, cmd in children_of(robot, {up.proc.pid}).items() if "services.vision" in cmd]

@@ -307,7 +307,9 @@ def build_snapshot(view: DashboardView, now_ns: int) -> dict[str, Any]:
         h, received = view.health.get(name, (None, None))
         services.append({
             "name": name, "alive": view.alive.get(name),
-            "state": h.state if h else None, "detail": h.detail if h else "",
+            # its token gone (dead, or restarting under `anchorbot up`): the last Health is stale
+            "state": ("down" if view.alive.get(name) is False else h.state) if h else None,
+            "detail": h.detail if h else "",
             "age_s": None if received is None else _r((now_ns - received) / 1e9, 1),
             "handled": sum(h.handled.values()) if h else 0,
             "rejected": sum(h.rejected.values()) if h else 0,
