@@ -226,12 +226,12 @@ def test_resident_memory_of_a_service_stays_put_under_5_mb_payloads(tmp_path):
             return (h.rejected.get(key, 0), h.handled.get(key, 0)) if h else (-1, -1)
 
         def settle(deadline: float) -> None:
-            """A small valid scan after the big ones (one publisher: in order): once it is handled,
-            every payload before it has been dealt with."""
+            """A small valid scan after the big ones (one publisher: in order): once one is handled,
+            every payload before it has been dealt with (or dropped by Zenoh under congestion)."""
             handled = counts()[1]
-            hub.publish(key, encode(m.LegPercepts(stamp_ns=time.time_ns(), percepts=(LEG,))))
-            while counts()[1] <= handled:
+            while counts()[1] <= handled:  # again after each health period: a congested link drops samples
                 assert time.monotonic() < deadline and proc.poll() is None, "anchoring stopped answering"
+                hub.publish(key, encode(m.LegPercepts(stamp_ns=time.time_ns(), percepts=(LEG,))))
                 health.wait_for(len(health.items) + 1, 1)
 
         try:
