@@ -19,6 +19,7 @@ class Walker:
     stance_m: float = 0.2  # lateral distance between the legs
     sideways_one_leg: bool = False  # the second leg hidden behind the first (seen from the side)
     appears_s: float = 0.0  # not in the world before this time (walks in from out of sight)
+    sideways_from_s: float = math.inf  # from this time on one leg hides the other (stops, turns sideways)
 
     def centre(self, t: float) -> tuple[float, float, float]:
         dx, dy = self.end[0] - self.start[0], self.end[1] - self.start[1]
@@ -34,7 +35,7 @@ class Walker:
                                                                      self.end[1] - self.start[1])
         swing = 0.15 * math.sin(2 * math.pi * 0.9 * t) if moving else 0.0
         c, s = math.cos(h), math.sin(h)
-        if self.sideways_one_leg:
+        if self.sideways_one_leg or t >= self.sideways_from_s:
             return [(x + c * swing, y + s * swing)]
         half = self.stance_m / 2
         return [(x + c * swing - s * half, y + s * swing + c * half),

@@ -313,3 +313,13 @@ def test_candidate_floor_goes_to_the_detectors_candidate_field_or_its_threshold(
     assert a.candidate_min_score == 0.2 and a.score_threshold == 0.5  # the decision stays
     assert with_candidate_threshold(Detector(Without()), params).params.score_threshold == 0.2
     assert with_candidate_threshold(Detector(Without(), None), params).params.score_threshold == 0.5  # paper rule
+
+
+def test_a_person_who_walked_in_then_stands_sideways_keeps_its_track_and_id():
+    walker = Walker((4.0, -2.0), (3.0, 0.0), 1.0, t0_s=1.0, appears_s=1.0, sideways_from_s=4.0)
+    world = World(walkers=[walker], posts=[(3.0, 1.0)])
+    tracker, out = run(world, 110)  # arrives at 3.2 s, one leg from 4 s to the end (14.5 s)
+    late = [est for t, _, est, _ in out if t > 5.0]
+    assert all(len(est) == 1 for est in late) and {e.person_id for est in late for e in est} == {0}
+    assert all(math.hypot(est[0].x_m - 3.0, est[0].y_m) < 0.25 for est in late)
+    assert tracker.counters["persons_created"] == 1  # the post never founds
