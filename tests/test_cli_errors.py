@@ -22,6 +22,9 @@ NOT_AN_ERROR = {("export-sequence", "missing"), ("export-sequence", "garbage"), 
                 ("follow", "missing"), ("follow", "garbage")}
 
 
+SERVICES = {"up", "base", "vision", "anchoring", "sim", "experiment", "record", "dashboard", "foxglove"}
+
+
 def _run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
     try:
         return subprocess.run([sys.executable, "-m", "tools.cli", *argv], cwd=cwd, capture_output=True, text=True,
@@ -42,7 +45,11 @@ def _cases(tmp: Path) -> list[tuple[str, list[str]]]:
                       range_min_m=0.0, range_max_m=8.0)
     missing = str(tmp / "missing" / "file.mcap")
     args = {"empty": [""], "missing": [missing], "garbage": ["@@garbage%%\u00ff"]}
-    cases = [(f"{c} {k}", [c, *a]) for c in COMMANDS for k, a in args.items() if (c, k) not in NOT_AN_ERROR]
+    cases = [(f"{c} {k}", [c, *a]) for c in COMMANDS if c not in SERVICES for k, a in args.items()
+             if (c, k) not in NOT_AN_ERROR]
+    # the services take no positional argument: the three at once (their imports cost seconds each)
+    cases += [(f"{c} empty+missing+garbage", [c, *args["empty"], *args["missing"], *args["garbage"]])
+              for c in sorted(SERVICES)]
     cases += [
         ("eval faces --identify empty folder", ["eval", "faces", "--identify", str(tmp / "empty")]),
         ("eval faces --detect empty folder", ["eval", "faces", "--detect", str(tmp / "empty")]),
@@ -64,7 +71,7 @@ def _cases(tmp: Path) -> list[tuple[str, list[str]]]:
     return cases
 
 
-@pytest.mark.slow  # about 80 subprocesses, 4 at a time: ~30 s of CPU
+@pytest.mark.slow  # about 60 subprocesses, 4 at a time: ~20 s of CPU
 def test_every_input_error_is_a_clear_message_and_exit_code_2(tmp_path):
     cases = _cases(tmp_path)
     with concurrent.futures.ThreadPoolExecutor(4) as pool:
