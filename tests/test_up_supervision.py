@@ -168,6 +168,45 @@ def test_sighup_to_up_leaves_no_child_running(tmp_path):
         _kill_all(robot, up)
 
 
+def test_closing_the_terminal_of_up_leaves_no_child_running(tmp_path):
+    """The tester's case itself: `up` in a terminal (a pty, `up` its session leader) that is closed.
+    The kernel hangs up the session (SIGHUP) and `up`'s terminal output then fails; it must still stop
+    every child."""
+    import pty
+
+    robot, env = robot_env(tmp_path)
+    scans = write_scan_folder(tmp_path / "walk", n_scans=40)
+    argv = [sys.executable, "-m", "tools.cli", "up", "--scans", str(scans), "--period", "0.3",
+            "--port", str(free_port()), "--log-dir", str(tmp_path / "logs")]
+    pid, master = pty.fork()
+    if pid == 0:  # the child: up on the terminal
+        os.chdir(ROOT)
+        os.execve(sys.executable, argv, env)
+    try:
+        seen, deadline = b"", time.monotonic() + 40
+        while b"anchoring:up base:up\r\n" not in seen.replace(b"\x1b[2J\x1b[H", b"") and time.monotonic() < deadline:
+            ready, _, _ = select.select([master], [], [], max(deadline - time.monotonic(), 0.0))
+            if ready:
+                seen += os.read(master, 65536)
+        assert b"anchoring:up base:up\r\n" in seen, seen[-2000:].decode(errors="replace")
+        kids = children_of(robot, {pid})
+        assert len(kids) == 2, kids
+        os.close(master)  # the terminal window is closed
+        master = -1
+        assert wait_gone([pid], 20) == [], "up did not stop on the hang-up"
+        os.waitpid(pid, 0)
+        assert wait_gone(list(kids), 10) == [], f"children outlived the closed terminal: {kids}"
+    finally:
+        if master >= 0:
+            os.close(master)
+        try:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        except (ProcessLookupError, ChildProcessError):
+            pass
+        _kill_all(robot, None)
+
+
 def test_sigkill_of_up_takes_the_children_with_it(tmp_path):
     """Nothing can run in `up` after SIGKILL: the children get their death signal from the kernel."""
     robot, env = robot_env(tmp_path)

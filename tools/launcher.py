@@ -84,6 +84,9 @@ class Child:
     def start(self, env: dict[str, str], cwd: Path, now_s: float) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(self.log_path, "ab", buffering=0)
+        if self.restarts:  # the reader of the log sees where one run ends and the next begins
+            self._log.write(f"--- anchorbot: restart {self.restarts} of {self.name} "
+                            f"(the last run ended: {self.last_reason}) ---\n".encode())
         self.log_offset = self._log.tell()
         self.proc = subprocess.Popen(death_signal_argv(self.argv, os.getpid()), env=env, stdout=self._log,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=cwd,
