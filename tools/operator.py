@@ -93,14 +93,20 @@ def _password(args: argparse.Namespace) -> str:
     raise OperatorError(f"user {args.user!r} needs a password: --password-file, ${PASSWORD_FILE_ENV} or ${PASSWORD_ENV}")
 
 
-def client_config(args: argparse.Namespace):
-    """The zenoh.Config of the operator's client session."""
+def client_config(args: argparse.Namespace, robot: str | None = None):
+    """The zenoh.Config of the operator's client session. Without --connect and --zenoh-config, the
+    bus of an `anchorbot up` of this robot run by this user (tools/local_bus.py) if there is one."""
     import zenoh
 
     from common.transport import TransportError, zenoh_config
+    from tools import local_bus
     path = args.zenoh_config or DEFAULT_ZENOH_CONFIG
+    connect = args.connect
+    if not connect and args.zenoh_config is None and robot is not None:
+        local = local_bus.find(robot)
+        connect = [local] if local else None
     try:
-        config = zenoh_config("client", connect=args.connect or (), config_file=path)
+        config = zenoh_config("client", connect=connect or (), config_file=path)
         config.insert_json5("connect/timeout_ms", json.dumps(int(args.timeout * 1000)))
         user = args.user or os.environ.get(USER_ENV)
         if user:
@@ -135,7 +141,7 @@ def send(args: argparse.Namespace, topic: keys.Topic, msg: m.Message) -> tuple[s
 
     robot = robot_name(args)
     key = topic.key(robot)
-    config = client_config(args)
+    config = client_config(args, robot)
     try:
         session = zenoh.open(config)
     except zenoh.ZError as exc:

@@ -285,7 +285,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--headless", action="store_true", help="print the summary as plain lines (for logs)")
     p.add_argument("--period", type=float, default=1.0, metavar="S", help="summary period (default 1 s)")
     p.add_argument("--port", type=int, default=None,
-                   help="Zenoh port on 127.0.0.1 for this run (default: the config's endpoints)")
+                   help="Zenoh TCP port on 127.0.0.1 for this run: open to every local user (default: a Unix "
+                        "socket in this user's 0700 runtime directory, tools/local_bus.py)")
+    p.add_argument("--open-bus", action="store_true",
+                   help="use the config's TCP endpoints: any local process may then command the robot")
     p.add_argument("--log-dir", type=Path, default=None, help="where service logs go (default: a temp dir)")
     return p
 
@@ -332,6 +335,16 @@ def main(argv: list[str] | None = None) -> int:
         listen, connect = [hub], [hub]
         env["ANCHORBOT_ZENOH__LISTEN"] = '["tcp/127.0.0.1:0"]'
         env["ANCHORBOT_ZENOH__CONNECT"] = f'["{hub}"]'
+    elif not args.open_bus:  # closed by default (issue 14): a Unix socket only this user reaches
+        from tools import local_bus
+        try:
+            hub = local_bus.endpoint(settings.robot.name)
+        except (local_bus.LocalBusError, OSError) as exc:
+            print(f"anchorbot up: {exc}", file=sys.stderr)
+            return 2
+        listen, connect = [hub], [hub]
+        env.update(ANCHORBOT_ZENOH__MODE="client", ANCHORBOT_ZENOH__LISTEN="[]",
+                   ANCHORBOT_ZENOH__CONNECT=json.dumps([hub]))
     taken = taken_ports(needed_ports(args, scans, listen))
     if taken:
         print(f"anchorbot up: cannot start robot '{settings.robot.name}': {'; '.join(taken)}. Another anchorbot "
