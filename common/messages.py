@@ -264,6 +264,8 @@ class LegPercept(Message):
     `is_pair` means "a person candidate": a leg pair seen in one scan (the detector), or a confirmed
     person track (services/base/leg_tracker.py); the anchoring core's find founds persons only from
     these (paper 6.3). `score`: the detector's leg probability, or the person track's confidence.
+    `track_id`: the leg tracker's person track (None from the detector); the anchoring core keeps an
+    anchor on the same track when two people cross (JSON dumps leave out None).
     """
 
     kind: ClassVar[str] = "leg_percept"
@@ -275,6 +277,7 @@ class LegPercept(Message):
     covariance: Covariance2
     width_m: NonNegative = 0.0
     score: Probability = 1.0
+    track_id: int | None = Field(None, ge=0, exclude_if=lambda v: v is None)
 
 
 class LegPercepts(Message):

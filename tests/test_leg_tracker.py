@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from services.anchoring.anchoring_core import AnchoringCore
+from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.percept import LegPercept, Pose2D
 from services.base.leg_tracker import LegTracker, LegTrackerParams
 from services.base.occupancy_grid import OccupancyGrid, OccupancyGridParams
@@ -18,7 +19,7 @@ RATE_HZ = 7.5
 
 
 def run(world: World, n_scans: int, pose_of=lambda t: (0.0, 0.0, 0.0), params: LegTrackerParams | None = None,
-        seed: int = 0, score: float = 0.8, core: AnchoringCore | None = None):
+        seed: int = 0, score: float = 0.8, core: AnchoringCore | None = None, views: list | None = None):
     """Scan by scan through the tracker (and the core if given): per scan (t, percepts, estimates, truth)."""
     rng = np.random.default_rng(seed)
     tracker = LegTracker(params)
@@ -33,8 +34,10 @@ def run(world: World, n_scans: int, pose_of=lambda t: (0.0, 0.0, 0.0), params: L
             stamp = int(t * 1e9)
             core.on_legs(stamp, [LegPercept(p.x_m, p.y_m, ((p.covariance.xx_m2, p.covariance.xy_m2),
                                                             (p.covariance.xy_m2, p.covariance.yy_m2)),
-                                            p.is_pair, p.score) for p in percepts], Pose2D(*pose))
-            core.step(stamp)
+                                            p.is_pair, p.score, p.track_id) for p in percepts], Pose2D(*pose))
+            persons = core.step(stamp).persons
+            if views is not None:  # the anchors whose legs were seen in this scan
+                views.append([v for v in persons if v.legs_last_stamp_ns == stamp])
         out.append((t, percepts, tracker.estimates, truth))
     return tracker, out
 
@@ -117,18 +120,25 @@ def test_the_paper_core_alone_never_anchors_that_person():
     assert not core.step(int(29 / RATE_HZ * 1e9)).persons
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_two_people_crossing_keep_their_ids(seed):
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_two_people_crossing_keep_their_ids_in_the_tracker_and_the_core(seed):
+    """They pass 0.13 m apart; the core alone (a random walk per anchor) swapped them (seed 0..4)."""
     world = World(walkers=[Walker((3.0, -2.5), (3.0, 2.5), 1.0), Walker((2.0, 2.5), (4.0, -2.5), 1.1)])
-    tracker, out = run(world, 45, seed=seed)
-    ids: list[set[int]] = [set(), set()]
-    for _, _, est, truth in out[3:]:
+    core = AnchoringCore(AnchoringParameters(find_max_range_m=8.0))  # robot-pc1's find range
+    stamps = []
+    tracker, out = run(world, 45, seed=seed, core=core, views=stamps)
+    track_ids: list[set[int]] = [set(), set()]
+    anchor_ids: list[set[int]] = [set(), set()]
+    for (_, _, est, truth), views in zip(out[3:], stamps[3:]):
         for k, (tx, ty) in enumerate(truth):
             best = min(est, key=lambda e: math.hypot(e.x_m - tx, e.y_m - ty), default=None)
             if best is not None and math.hypot(best.x_m - tx, best.y_m - ty) < 0.5:
-                ids[k].add(best.person_id)
-    assert len(ids[0]) == 1 and len(ids[1]) == 1 and ids[0] != ids[1]
-    assert tracker.counters["persons_created"] == 2
+                track_ids[k].add(best.person_id)
+            near = sorted(views, key=lambda v: math.hypot(v.x_m - tx, v.y_m - ty))[:1]
+            anchor_ids[k].update(v.anchor_id for v in near if math.hypot(v.x_m - tx, v.y_m - ty) < 0.1)
+    assert len(track_ids[0]) == 1 and len(track_ids[1]) == 1 and track_ids[0] != track_ids[1]
+    assert len(anchor_ids[0]) == 1 and len(anchor_ids[1]) == 1 and anchor_ids[0] != anchor_ids[1]
+    assert tracker.counters["persons_created"] == 2 and core.supervisor.counters.anchors_created == 2
 
 
 def test_a_person_among_static_objects_while_the_robot_drives():

@@ -341,7 +341,8 @@ def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float 
             for p in tracker.update(stamp_ns, tuple(poses[i].tolist()), d.leg_xy @ rot.T + (mx, my), d.leg_score,
                                     pts, (mx, my)):
                 c = p.covariance
-                tracked.append(LegPercept(p.x_m, p.y_m, ((c.xx_m2, c.xy_m2), (c.xy_m2, c.yy_m2)), p.is_pair, p.score))
+                tracked.append(LegPercept(p.x_m, p.y_m, ((c.xx_m2, c.xy_m2), (c.xy_m2, c.yy_m2)), p.is_pair, p.score,
+                                          p.track_id))
         t1 = clock()  # detection (and tracking) time
         percepts = tracked
         for p in det:  # laser frame -> base frame with the full mounting pose: x' = t + R x, C' = R C R^T

@@ -21,7 +21,8 @@ def legs_from_message(m: msg.LegPercepts) -> tuple[int, list[LegPercept]]:
     out = []
     for p in m.percepts:
         c = p.covariance
-        out.append(LegPercept(p.x_m, p.y_m, ((c.xx_m2, c.xy_m2), (c.xy_m2, c.yy_m2)), p.is_pair, p.score))
+        out.append(LegPercept(p.x_m, p.y_m, ((c.xx_m2, c.xy_m2), (c.xy_m2, c.yy_m2)), p.is_pair, p.score,
+                              p.track_id))
     return m.stamp_ns, out
 
 

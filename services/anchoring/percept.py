@@ -37,6 +37,7 @@ class LegPercept:
     cov_m2: Cov2 = ((0.01, 0.0), (0.0, 0.01))
     is_pair: bool = True
     score: float = 1.0  # how sure the detector / leg tracker is that this is a person, in [0, 1]
+    track_id: int | None = None  # the leg tracker's person track, None from the detector
 
     @property
     def bearing_rad(self) -> float:

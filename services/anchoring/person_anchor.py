@@ -26,6 +26,7 @@ class PersonAnchorProcess:
         self.last_update_ns = 0
         self.created_ns = 0
         self.confidence = 1.0  # the score of the newest leg percept anchored (1.0: the paper's detector)
+        self.legs_track_id: int | None = None  # the leg tracker's track of the newest leg percept anchored
 
     @property
     def grounded(self) -> bool:

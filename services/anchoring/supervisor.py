@@ -88,6 +88,7 @@ class Supervisor:
         comp.update(stamp_ns, percept, mean, cov, flat)
         if component == LEGS:
             person.confidence = getattr(percept, "score", 1.0)
+            person.legs_track_id = getattr(percept, "track_id", None)
         x, y, a, b, c, d = comp.last_flat
         o = self._offset_var[component]
         sig = Signature(stamp_ns, component, key, (x, y), ((a + o, b + 0.0), (c + 0.0, d + o)),
@@ -157,7 +158,8 @@ class Supervisor:
                 return self.composition.consistent_pairs(component, pb[i], pd[i], ph[i], pcb[j], pcr[j],
                                                          None if heights is None else heights[j])
 
-            bonus = self._identity_bonus(states, percepts) if component == FACE else None
+            bonus = (self._identity_bonus(states, percepts) if component == FACE
+                     else self._track_bonus(persons, percepts))
             scores = score_matrix(n, rows, np.array(pred_flat), np.array(finding), z, r, consistent,
                                   findable, self.p.gate_chi2, bonus)
         else:
@@ -193,6 +195,21 @@ class Supervisor:
                 self._anchor(person, component, stamp_ns, j, percepts[j], z[j], r[j],
                              percepts[j] if component == FACE else None, tuple(zr_flat[j]))
         return result
+
+    def _track_bonus(self, persons: Sequence[PersonAnchorProcess], percepts: Sequence[LegPercept]
+                     ) -> np.ndarray | None:
+        """A leg percept of the person track an anchor took last scores higher (inside the gate only):
+        the leg tracker's identities survive two people crossing. None without track ids (the paper)."""
+        ids = [getattr(pc, "track_id", None) for pc in percepts]
+        if all(i is None for i in ids):
+            return None
+        out = np.zeros((len(persons), len(percepts)))
+        for a, pp in enumerate(persons):
+            if pp.legs_track_id is not None:
+                for j, tid in enumerate(ids):
+                    if tid == pp.legs_track_id:
+                        out[a, j] = self.p.track_id_bonus
+        return out
 
     def _identity_bonus(self, states, percepts: Sequence[FacePercept]) -> np.ndarray:
         """A face whose identification agrees with the person's name scores higher."""

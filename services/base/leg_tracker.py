@@ -14,7 +14,8 @@ track alone that moved like a person for a while (a person seen sideways shows o
 keeps its id while it has legs, adopts free leg tracks near it, and coasts a while without. People
 who stand still since the robot started are not founded until they move (as in Leigh's trackers).
 Output: one LegPercept per person with a leg seen in this scan, in the base frame, `is_pair=True`
-(a confirmed person candidate, which the core's find takes), `score` = the person's confidence (its
+(a confirmed person candidate, which the core's find takes), `track_id` = the person track's id (the
+core keeps an anchor on its track when people cross), `score` = the person's confidence (its
 legs' confidences, ramped up over its first second); with `emit_candidates`, the leg tracks in no
 person too, `is_pair=False` (the core only tracks with them). Pure: no clock, no file; time and
 poses come in as arguments.
@@ -437,7 +438,7 @@ class LegTracker:
             est.append(PersonEstimate(pt.person_id, pt.xy[0], pt.xy[1], (cov[0, 0], cov[0, 1], cov[1, 1]),
                                       pt.confidence, len(allp)))
             out.append(self._percept(np.array(pt.xy), cov, True, pt.confidence, org, rot,
-                                     self._width(allp)))
+                                     self._width(allp), pt.person_id))
         if p.emit_candidates:
             for t in self.legs.values():
                 if t.person_id is None and t.seen_now:
@@ -454,7 +455,7 @@ class LegTracker:
 
     @staticmethod
     def _percept(xy_odom: np.ndarray, cov_odom: np.ndarray, is_pair: bool, score: float, org: np.ndarray,
-                 rot: np.ndarray, width: float) -> LegPercept:
+                 rot: np.ndarray, width: float, track_id: int | None = None) -> LegPercept:
         x, y = ((xy_odom - org) @ rot).tolist()  # odom -> base
         cb = rot.T @ cov_odom @ rot
         xx, xy_, yy = float(max(cb[0, 0], 0.0)), float(cb[0, 1]), float(max(cb[1, 1], 0.0))
@@ -463,7 +464,7 @@ class LegTracker:
         return LegPercept.model_construct(
             bearing_rad=math.atan2(y, x), range_m=math.hypot(x, y), is_pair=is_pair, x_m=x, y_m=y,
             covariance=Covariance2.model_construct(xx_m2=xx, xy_m2=xy_, yy_m2=yy), width_m=width,
-            score=min(max(float(score), 0.0), 1.0))
+            score=min(max(float(score), 0.0), 1.0), track_id=track_id)
 
 
 def scan_points(ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float = 0.0,
