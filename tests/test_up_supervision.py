@@ -138,6 +138,32 @@ def test_restart_policy_backs_off_and_forgives_a_stable_minute():
     assert exit_reason(-signal.SIGKILL) == "killed by SIGKILL" and exit_reason(1) == "exit 1"
 
 
+def test_the_supervisor_restarts_with_back_off_and_gives_up_on_a_configuration_error(tmp_path):
+    """The launcher on its own, with the clock passed in: real processes, waited on by proc.wait."""
+    from tools.launcher import Child, Supervisor
+
+    crash = Child("crash", [sys.executable, "-c", "import sys; print('boom'); sys.exit(3)"], tmp_path / "crash.log")
+    config = Child("config", [sys.executable, "-c", "import sys; print('x: Invalid setting a.b'); sys.exit(2)"],
+                   tmp_path / "config.log")
+    sup = Supervisor([crash, config], dict(os.environ), ROOT)
+    assert [e.kind for e in sup.start_all(0.0)] == ["started", "started"]
+    crash.proc.wait(20), config.proc.wait(20)
+    events = {e.child.name: e for e in sup.tick(0.1)}
+    assert events["crash"].kind == "down" and "DOWN (exit 3); restart 1 in 0.5 s; its last line: boom" \
+        in events["crash"].text
+    assert events["config"].kind == "config_error" and events["config"].text == "x: Invalid setting a.b"
+    assert sup.tick(0.5) == [] and crash.restart_at_s == pytest.approx(0.6)
+    assert [e.kind for e in sup.tick(0.6)] == ["started"] and crash.restarts == 1
+    crash.proc.wait(20)
+    assert "restart 2 in 1.0 s" in sup.tick(0.7)[0].text  # doubled
+    assert [e.kind for e in sup.tick(1.7)] == ["started"]
+    crash.proc.wait(20)
+    assert "restart 3 in 0.5 s" in sup.tick(70.0)[0].text  # seen dead 68 s after its start: a stable minute, forgiven
+    assert "--- anchorbot: restart 2 of crash (the last run ended: exit 3) ---" in crash.log_path.read_text()
+    assert config.restarts == 0 and config.given_up
+    sup.stop_all()
+
+
 def test_the_dashboard_shows_a_service_without_its_token_as_down():
     """Its last Health said 'running' for as long as the dashboard ran; the token's loss wins."""
     from common import messages as m

@@ -264,7 +264,9 @@ def parser() -> argparse.ArgumentParser:
         prog="anchorbot up",
         description="Run anchorbot on this machine: start the services as child processes, print a live "
                     "summary of the persons, the anchor of interest, message rates and latency, and stop "
-                    "everything on Ctrl-C. Service logs go to --log-dir.")
+                    "everything on Ctrl-C (or SIGTERM, SIGHUP). A service that dies is restarted with back-off "
+                    "(0.5 s doubling to 10 s), one with a settings error (exit 2) ends the run with its message; "
+                    "the services die with up. One up per robot name (and --port). Service logs go to --log-dir.")
     p.add_argument("--config", metavar="PATH", default=None, help=f"settings TOML (default {DEFAULT_CONFIG})")
     p.add_argument("--setup", type=int, choices=(1, 2), default=None,
                    help="the paper's experiment setup: 1 = P1 and P2, 2 = P1..P5 (default: [sim].setup)")
