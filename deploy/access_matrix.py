@@ -18,20 +18,14 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # run as deploy/access_matrix.py from install.sh
-    sys.path.insert(0, str(ROOT))
+for _path in (str(ROOT), str(Path(__file__).resolve().parent)):  # run as deploy/access_matrix.py
+    if _path not in sys.path:
+        sys.path.insert(0, _path)
 
 from common import keys  # noqa: E402
 
-# The routers' users (usrpwd: pc2's router presents router-pc2 when it opens the link to pc1) and the
-# common names of their certificates (deploy/router_certificates.py): the same word for both.
-ROUTER_USERS = {"pc1": "router-pc1", "pc2": "router-pc2"}
-# Which clients' data each router forwards to the other: the users that connect at that machine.
-MACHINE_USERS = {"pc1": ("base", "anchoring", "sim", "operator", "dashboard", "recorder"),
-                 "pc2": ("vision", "operator", "dashboard", "recorder")}
-SERVICES = ("base", "anchoring", "vision", "sim")  # runtime services: health, liveliness, clock pongs
-CLIENT_USERS = (*SERVICES, "operator", "dashboard", "recorder")
-USERS = (*CLIENT_USERS, *ROUTER_USERS.values())
+from machine_users import (CLIENT_USERS, MACHINE_USERS, ROUTER_USERS, SERVICES, USERS,  # noqa: E402,F401
+                           dictionary_users)
 
 # What each client user may put (key suffixes below anchorbot/<robot>/). Only keys under cmd/ and
 # anchor/interest move hardware: only base and anchoring may put those, and anchor/interest only

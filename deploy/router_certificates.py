@@ -46,7 +46,7 @@ def _new_key(path: Path) -> None:
 
 def ensure_ca(directory: Path, common_name: str = "anchorbot-robot-ca") -> tuple[Path, Path]:
     """(ca.key, ca.pem) in `directory`, made if absent."""
-    directory.mkdir(parents=True, exist_ok=True, mode=0o750)
+    directory.mkdir(parents=True, exist_ok=True, mode=0o700)
     key, pem = directory / "ca.key", directory / "ca.pem"
     if not (key.exists() and pem.exists()):
         _new_key(key)

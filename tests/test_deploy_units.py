@@ -88,13 +88,13 @@ def test_security_exposure_is_low(verify_copies, service):
 def test_unit_settings(service):
     path = DEPLOY / f"anchorbot-{service}.service"
     s = unit(path)["Service"]
-    assert (s["Type"], s["NotifyAccess"], s["Restart"], s["User"]) == ("notify", "main", "on-failure", "anchorbot")
+    assert (s["Type"], s["NotifyAccess"], s["Restart"], s["User"]) == ("notify", "main", "on-failure", f"anchorbot-{service}")
     assert s["WatchdogSec"] == "5s" and s["RestartSec"]
     assert s["ExecStart"] == f"/opt/anchorbot/venv/bin/anchorbot {service}"
     sys.path.insert(0, str(ROOT))
     from tools.cli import COMMANDS
     assert service in COMMANDS
-    assert s["StateDirectory"] == "anchorbot" and "/var/lib/anchorbot" in s["ReadWritePaths"]
+    assert s["StateDirectory"] == f"anchorbot/{service}" and f"/var/lib/anchorbot/{service}" in s["ReadWritePaths"]
     for key, value in {"NoNewPrivileges": "yes", "ProtectSystem": "strict", "ProtectHome": "yes",
                        "PrivateTmp": "yes", "CapabilityBoundingSet": ""}.items():
         assert s[key] == value, key
@@ -104,7 +104,9 @@ def test_unit_settings(service):
     machine = {"base": "pc1", "anchoring": "pc1", "vision": "pc2", "sim": "sim"}[service]
     toml = "sim.toml" if machine == "sim" else f"robot-{machine}.toml"
     assert env["ANCHORBOT_CONFIG"] == f"/etc/anchorbot/{toml}" and (ROOT / "config" / toml).exists()
-    assert env["ANCHORBOT_ZENOH__CONFIG_FILE"] == f"/etc/anchorbot/zenoh-{service}.json5"
+    # its own zenoh file (user and password) is its credential, nobody else's (issue 14)
+    assert env["ANCHORBOT_ZENOH__CONFIG_FILE"] == "%d/zenoh.json5"
+    assert f"zenoh.json5:/etc/anchorbot/credentials/{service}/zenoh.json5" in multi(path, "Service", "LoadCredential")
 
 
 def test_router_unit():
@@ -113,8 +115,8 @@ def test_router_unit():
     path = DEPLOY / "anchorbot-router.service"
     s = unit(path)["Service"]
     assert (s["Type"], s["NotifyAccess"], s["Restart"], s["User"], s["WatchdogSec"]) == \
-        ("notify", "main", "on-failure", "anchorbot", "5s")
-    assert s["ExecStart"] == "/opt/anchorbot/venv/bin/anchorbot router --config /etc/anchorbot/zenoh-router.json5"
+        ("notify", "main", "on-failure", "anchorbot-router", "5s")
+    assert s["ExecStart"] == "/opt/anchorbot/venv/bin/anchorbot router --config %d/zenoh.json5"
     assert s["PrivateDevices"] == "yes" and s["CapabilityBoundingSet"] == "" and s["ProtectSystem"] == "strict"
     sys.path.insert(0, str(ROOT))
     from tools.cli import COMMANDS
@@ -152,7 +154,8 @@ def test_install_dry_run_prints_the_steps_and_changes_nothing(tmp_path):
     assert out.returncode == 0, out.stderr
     text = out.stdout
     for step in ("useradd --system", "--require-hashes -r", "requirements.lock", "robot-pc1.toml",
-                 "zenoh-base.json5", "zenoh-anchoring.json5", "zenoh-router.json5", "anchorbot-router.service",
+                 "credentials/base/zenoh.json5", "credentials/anchoring/zenoh.json5", "credentials/router/zenoh.json5",
+                 "anchorbot-router.service", "pc2-bundle",
                  "anchorbot-pc1.target",
                  "systemctl daemon-reload", "systemctl enable anchorbot-pc1.target"):
         assert step in text, step
@@ -173,21 +176,24 @@ def test_install_stages_the_files_for_pc2(tmp_path):
     assert (root / "etc/systemd/system/anchorbot-pc2.target").exists()
     assert (root / "etc/systemd/system/anchorbot-router.service").exists()
     assert not (root / "etc/systemd/system/anchorbot-base.service").exists()
-    users = dict(line.split(":", 1) for line in (etc / "zenoh-users.txt").read_text().splitlines())
-    assert set(users) >= {"base", "anchoring", "vision", "operator", "dashboard"} and all(users.values())
-    assert (etc / "zenoh-users.txt").stat().st_mode & 0o077 == 0o040  # group anchorbot reads, others not
-    config = zenoh.Config.from_file(str(etc / "zenoh-vision.json5"))  # a client of the local router
+    creds = etc / "credentials"
+    dictionary = creds / "router" / "zenoh-users.txt"  # pc2's router checks the users that connect at pc2
+    users = dict(line.split(":", 1) for line in dictionary.read_text().splitlines())
+    assert set(users) == {"vision", "operator", "dashboard", "recorder"} and all(users.values())
+    assert dictionary.stat().st_mode & 0o777 == 0o600  # root only: systemd hands it to the router
+    config = zenoh.Config.from_file(str(creds / "vision" / "zenoh.json5"))  # a client of the local router
     assert config.get_json("transport/auth/usrpwd/user") == '"vision"'
     assert config.get_json("mode") == '"client"' and config.get_json("connect/endpoints") == '["tcp/127.0.0.1:7447"]'
-    router = zenoh.Config.from_file(str(etc / "zenoh-router.json5"))  # ACL, dictionary, its user and certificate
+    router = zenoh.Config.from_file(str(creds / "router" / "zenoh.json5"))  # ACL, dictionary, its user and certificate
     assert router.get_json("mode") == '"router"' and router.get_json("access_control/enabled") == "true"
     assert router.get_json("transport/auth/usrpwd/user") == '"router-pc2"'
-    assert router.get_json("transport/auth/usrpwd/dictionary_file") == '"/etc/anchorbot/zenoh-users.txt"'
-    assert router.get_json("transport/link/tls/connect_certificate") == '"/etc/anchorbot/secrets/tls/router-pc2.pem"'
+    run = "/run/credentials/anchorbot-router.service"
+    assert router.get_json("transport/auth/usrpwd/dictionary_file") == f'"{run}/zenoh-users.txt"'
+    assert router.get_json("transport/link/tls/connect_certificate") == f'"{run}/router.pem"'
     assert router.get_json("connect/endpoints") == '["tls/10.77.0.1:7448"]'
     assert router.get_json("transport/link/tx/lease") == "1000"
     assert "systemctl enable anchorbot-pc2.target" in out.stdout  # printed, not run, under --destdir
     # a second run keeps the passwords (pc1 and pc2 must share them)
     subprocess.run(["sh", str(DEPLOY / "install.sh"), "--machine", "pc2", "--destdir", str(root), "--skip-venv"],
                    capture_output=True, text=True, timeout=120, env=dict(os.environ, PYTHON=sys.executable), check=True)
-    assert dict(line.split(":", 1) for line in (etc / "zenoh-users.txt").read_text().splitlines()) == users
+    assert dict(line.split(":", 1) for line in dictionary.read_text().splitlines()) == users
