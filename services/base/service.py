@@ -2,7 +2,9 @@
 
 Inputs: LaserScan on LASER_SCAN (laser driver or simulator; or a recorded scan folder / CARMEN log
 replayed at the recorded rate and published on LASER_SCAN as a driver would), AnchorOfInterest
-(what to follow), PanTiltCommand (where to look). Outputs: LegPercepts per scan (processing_ns);
+(what to follow), PanTiltCommand (where to look). Outputs: LegPercepts per scan (processing_ns;
+the detector's pairs and single legs, or with [base.tracker] enabled one percept per person track of
+services/base/leg_tracker.py, fed the odometry pose at the scan's stamp);
 Odometry from the wheel encoders at the SYNC rate, stamped with the SYNC; PanTiltState polled over
 VISCA (stamp: midpoint of inquiry and reply); VelocityCommand, the follow controller's output as
 sent to the drives. A scan the detector refuses (ScanError) is skipped and counted in
