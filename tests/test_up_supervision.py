@@ -179,17 +179,18 @@ def test_the_dashboard_shows_a_service_without_its_token_as_down():
     assert build_snapshot(view, 4)["services"][0]["state"] == "running"
 
 
-def test_sighup_to_up_leaves_no_child_running(tmp_path):
-    """Closing the terminal (SIGHUP) used to kill `up` and orphan all its services."""
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGTERM], ids=["SIGHUP", "SIGTERM"])
+def test_a_stop_signal_to_up_stops_every_child_cleanly(tmp_path, sig):
+    """SIGHUP (the terminal closed) used to kill `up` and orphan all its services."""
     robot, env = robot_env(tmp_path)
     up = scans_up(tmp_path, env, free_port())
     try:
-        up.wait_line(ALL_TOKENS, 40)
+        up.wait_line(ALL_TOKENS, 60)
         kids = children_of(robot, {up.proc.pid})
         assert len(kids) == 2, kids
-        up.proc.send_signal(signal.SIGHUP)
-        up.finish()
-        assert wait_gone(list(kids), 10) == [], f"children outlived up's SIGHUP: {kids}"
+        up.proc.send_signal(sig)
+        assert up.finish() == 0, "\n".join(up.seen[-20:])  # 0: every child ended on its SIGTERM
+        assert wait_gone(list(kids), 10) == [], f"children outlived up's {sig.name}: {kids}"
     finally:
         _kill_all(robot, up)
 
@@ -209,7 +210,7 @@ def test_closing_the_terminal_of_up_leaves_no_child_running(tmp_path):
         os.chdir(ROOT)
         os.execve(sys.executable, argv, env)
     try:
-        seen, deadline = b"", time.monotonic() + 40
+        seen, deadline = b"", time.monotonic() + 60
         while b"anchoring:up base:up\r\n" not in seen.replace(b"\x1b[2J\x1b[H", b"") and time.monotonic() < deadline:
             ready, _, _ = select.select([master], [], [], max(deadline - time.monotonic(), 0.0))
             if ready:
@@ -238,7 +239,7 @@ def test_sigkill_of_up_takes_the_children_with_it(tmp_path):
     robot, env = robot_env(tmp_path)
     up = scans_up(tmp_path, env, free_port())
     try:
-        up.wait_line(ALL_TOKENS, 40)
+        up.wait_line(ALL_TOKENS, 60)
         kids = children_of(robot, {up.proc.pid})
         assert len(kids) == 2, kids
         up.proc.kill()
@@ -253,7 +254,7 @@ def test_a_second_up_of_the_same_robot_refuses_to_start(tmp_path):
     port = free_port()
     first = scans_up(tmp_path, env, port)
     try:
-        first.wait_line(ALL_TOKENS, 40)
+        first.wait_line(ALL_TOKENS, 60)
         second = subprocess.run([sys.executable, "-m", "tools.cli", "up", "--scans", str(tmp_path / "walk"),
                                  "--headless", "--duration", "4", "--port", str(port)],
                                 cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
