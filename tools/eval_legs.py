@@ -24,41 +24,61 @@ from tools.leg_dataset import collect, default_paths, load_sets, simulated_set
 
 MATCH_RADIUS_M = 0.15
 SIM_EVAL_SEED = 1
+RANGE_BINS_M = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)   # recall per label range band
+PASTE_EVAL_SCANS = 20    # per fold and negative file: held-out people pasted into held-out backgrounds
+PASTE_EVAL_SEED = 1000
 
 
 def evaluate_set(det: LegDetector, s: ScanSet, stride: int = 1) -> dict:
     """Counts of one detector on one set (every `stride`-th scan)."""
     a = s.angles_rad()
     n_labels = found = legs = pairs = percepts = scans = 0
+    nb = len(RANGE_BINS_M) - 1
+    bin_labels, bin_found = np.zeros(nb), np.zeros(nb)
     t0 = time.perf_counter()
     for i in range(0, s.n_scans, stride):
         d = det.detect_detail(s.ranges_m[i], a, s.range_min_m, s.range_max_m)
         scans += 1
-        legs += len(d.leg_index)
+        legs += d.n_legs
         pairs += len(d.pairs)
         percepts += len(d.percepts)
         if s.legs is not None:
             L = s.legs_in_scan(i)
             n_labels += len(L)
-            if len(L) and len(d.leg_xy):
-                dist = np.hypot(L[:, None, 0] - d.leg_xy[None, :, 0], L[:, None, 1] - d.leg_xy[None, :, 1])
-                found += int((dist.min(axis=1) < MATCH_RADIUS_M).sum())
+            if len(L) == 0:
+                continue
+            b = np.clip(np.searchsorted(RANGE_BINS_M, np.hypot(L[:, 0], L[:, 1]), side="right") - 1, 0, nb - 1)
+            np.add.at(bin_labels, b, 1)
+            xy = d.leg_xy if d.is_leg is None else d.leg_xy[d.is_leg]
+            if len(xy):
+                dist = np.hypot(L[:, None, 0] - xy[None, :, 0], L[:, None, 1] - xy[None, :, 1])
+                hit = dist.min(axis=1) < MATCH_RADIUS_M
+                found += int(hit.sum())
+                np.add.at(bin_found, b[hit], 1)
     dt = time.perf_counter() - t0
     out = {"set": s.name, "group": s.group, "scans": scans, "labelled": s.legs is not None,
            "legs": legs, "pairs": pairs, "percepts": percepts, "us_per_scan": 1e6 * dt / max(scans, 1)}
     if s.legs is not None:
-        out.update(labels=n_labels, found=found, recall=found / n_labels if n_labels else float("nan"))
+        out.update(labels=n_labels, found=found, recall=found / n_labels if n_labels else float("nan"),
+                   range_labels=bin_labels.tolist(), range_found=bin_found.tolist())
     out.update(legs_per_scan=legs / max(scans, 1), pairs_per_scan=pairs / max(scans, 1))
     return out
 
 
 def summarise(rows: list[dict]) -> dict:
     """Totals: recall over all labelled sets, FP/scan per unlabelled group (negative_2, Intel...)."""
-    lab = [r for r in rows if r["labelled"] and r["group"] != "sim"]
+    lab = [r for r in rows if r["labelled"] and r["group"] not in ("sim", "pasted")]
     summary: dict = {}
     if lab:
         nl = sum(r["labels"] for r in lab)
         summary["recall_all_labelled"] = sum(r["found"] for r in lab) / nl if nl else float("nan")
+    for name, rs in (("real", lab), ("pasted", [r for r in rows if r["labelled"] and r["group"] == "pasted"])):
+        if rs and all("range_labels" in r for r in rs):
+            bl = np.sum([r["range_labels"] for r in rs], axis=0)
+            bf = np.sum([r["range_found"] for r in rs], axis=0)
+            for j in range(len(bl)):
+                if bl[j]:
+                    summary[f"recall_{name}_{RANGE_BINS_M[j]:g}-{RANGE_BINS_M[j + 1]:g}m"] = float(bf[j] / bl[j])
     sim = [r for r in rows if r["labelled"] and r["group"] == "sim"]
     if sim:
         nl = sum(r["labels"] for r in sim)
@@ -74,52 +94,78 @@ def summarise(rows: list[dict]) -> dict:
     return summary
 
 
-def cross_validated(sets: list[ScanSet], stride: int, progress: bool,
-                    extra_train: list[ScanSet] = ()) -> list[dict]:
-    """Learned preset retrained per fold; returns per-set rows measured only on held-out scans.
-
-    Leave-one-labelled-set-out, unlabelled sets split in halves (train on one, test on the other);
-    `extra_train` sets (simulated scans) are in every fold's training data and never tested."""
-    from tools.train_legs import BoostConfig, fit_oblivious, held_out_folds, split_for_training
+def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_train: list[ScanSet] = (),
+                    demo: list[ScanSet] = (), paste_scans: int | None = None,
+                    paste_eval_scans: int = PASTE_EVAL_SCANS) -> list[dict]:
+    """Learned preset retrained per fold (train-legs' folds, data and config); per-set rows measured
+    only on held-out scans. Leave-one-labelled-set-out, unlabelled sets split in halves (train on one,
+    test on the other); `extra_train` sets (simulated scans) are in every fold's training data and
+    never tested. Calibration and threshold as train-legs chooses them (held-out scores of the same
+    folds). With paste_eval_scans, each fold also tests the held-out set's people pasted into the
+    held-out negative halves at the robot's 0.5 deg (ranges 0.5-9 m): the 'pasted' rows."""
+    from tools.leg_dataset import extract_people, paste_people, robot_geometry
+    from tools.train_legs import (PASTE_SCANS, TrainConfig, build_parts, calibration_knots, choose_threshold,
+                                  cross_validate, with_calibration)
 
     _, shipped_params = load_model(MODEL_PATH)
-    parts, pos, neg_halves = split_for_training(list(sets) + list(extra_train))
-    extra = list(range(len(parts) - len(extra_train), len(parts)))
-    pos = [k for k in pos if k not in extra]
-    rows_data = collect(parts, LEARNED_GATES, progress=progress)
-    acc: dict[int, list[dict]] = {}
-    folds = [(train + extra, test) for train, test in held_out_folds(pos, neg_halves)]
-    for f, (train, test) in enumerate(folds):
+    sim_train = extra_train[0] if extra_train else None
+    parts = build_parts(list(sets), list(demo), PASTE_SCANS if paste_scans is None else paste_scans, sim_train,
+                        progress=progress)
+    rows_data = collect([p.set for p in parts], LEARNED_GATES, progress=progress)
+    cv = cross_validate(rows_data, parts, TrainConfig(), with_sim=sim_train is not None, progress=progress)
+    real = np.isfinite(cv.raw) & np.isin(rows_data.group, [i for i, p in enumerate(parts)
+                                                          if p.role in ("labelled", "negative")])
+    knots = calibration_knots(cv.raw[real], rows_data.y[real])
+    prob = np.full(len(rows_data.y), -1.0)
+    prob[np.isfinite(cv.raw)] = with_calibration(cv.models[0][2], knots).calibrate(cv.raw[np.isfinite(cv.raw)])
+    target = float(json.loads(MODEL_PATH.with_suffix(".json").read_text()).get("target_fp_per_scan", 0.095)) \
+        if MODEL_PATH.with_suffix(".json").exists() else 0.095
+    threshold = choose_threshold(prob, rows_data, parts, target)
+    params = shipped_params.model_copy(update={"score_threshold": threshold})
+    if progress:
+        print(f"held-out calibration: {len(knots[0])} knots, threshold {threshold:.3f} (target {target} FP/scan)",
+              file=sys.stderr)
+    acc: dict[str, list[dict]] = {}
+    meta: dict[str, dict] = {}
+    for f, (name, test, model) in enumerate(cv.models):
+        det = LegDetector(params, with_calibration(model, knots), name="learned-cv")
+        tests = [(parts[k].set, parts[k].set.name.split("[")[0]) for k in test]
+        held = parts[test[0]].set
+        if paste_eval_scans > 0 and held.group != "sim":
+            rng = np.random.default_rng(PASTE_EVAL_SEED + f)
+            people = extract_people(held, 0, every=2)
+            for k in test[1:]:
+                bg = robot_geometry(parts[k].set)
+                ps = paste_people(bg, people, paste_eval_scans, rng, name=f"pasted {held.name}")
+                tests.append((ScanSet(ps.name, ps.path, ps.ranges_m, ps.stamps_s, ps.angle_min_rad,
+                                      ps.angle_increment_rad, ps.range_min_m, ps.range_max_m, ps.frame_id, ps.legs,
+                                      "pasted"), "pasted people, held-out backgrounds @0.5deg"))
+        for s, key in tests:
+            acc.setdefault(key, []).append(evaluate_set(det, s, stride))
+            meta.setdefault(key, {"group": s.group, "labelled": s.legs is not None})
         if progress:
-            print(f"cross-validate fold {f + 1}/{len(folds)}: hold out {parts[test[0]].name}", file=sys.stderr)
-        tr = np.isin(rows_data.group, train)
-        model = fit_oblivious(rows_data.X[tr], rows_data.y[tr], BoostConfig())
-        det = LegDetector(shipped_params, model, name="learned-cv")
-        for k in test:
-            acc.setdefault(k, []).append(evaluate_set(det, parts[k], stride))
-    merged: dict[str, dict] = {}
-    for k, rs in acc.items():  # halves of one unlabelled file merge back into that file
-        name = parts[k].name.split("[")[0]
-        m = merged.setdefault(name, {"set": name, "group": parts[k].group, "labelled": rs[0]["labelled"],
-                                     "scans": 0, "legs": 0, "pairs": 0, "percepts": 0, "labels": 0,
-                                     "found": 0, "folds": 0, "us_per_scan": 0.0})
-        for r in rs:  # several folds test the same scans: average their counts
-            w = 1.0 / len(rs)
-            for key in ("scans", "legs", "pairs", "percepts", "labels", "found"):
-                m[key] += w * r.get(key, 0)
-            m["us_per_scan"] += w * r["us_per_scan"] / (2 if not rs[0]["labelled"] else 1)
-        m["folds"] += len(rs)
+            print(f"cross-validate fold {f + 1}/{len(cv.models)}: {name}", file=sys.stderr)
     out = []
-    for m in merged.values():
+    for key, rs in acc.items():
+        labelled = meta[key]["labelled"]
+        m = {"set": key, "group": meta[key]["group"], "labelled": labelled, "folds": len(rs), "threshold": threshold}
+        # a set tested by several folds: average its counts (negative halves: the folds testing each half)
+        w = 1.0 / len(rs) if labelled and meta[key]["group"] != "pasted" else (2.0 / len(rs) if not labelled else 1.0)
+        for k in ("scans", "legs", "pairs", "percepts", "labels", "found"):
+            m[k] = w * sum(r.get(k, 0) for r in rs)
+        if labelled:
+            m["range_labels"] = (w * np.sum([r["range_labels"] for r in rs], axis=0)).tolist()
+            m["range_found"] = (w * np.sum([r["range_found"] for r in rs], axis=0)).tolist()
+        m["us_per_scan"] = float(np.mean([r["us_per_scan"] for r in rs]))
         m["legs_per_scan"] = m["legs"] / max(m["scans"], 1)
         m["pairs_per_scan"] = m["pairs"] / max(m["scans"], 1)
-        if m["labelled"]:
+        if labelled:
             m["recall"] = m["found"] / m["labels"] if m["labels"] else float("nan")
         out.append(m)
     return out
 
 
-def format_table(results: dict[str, list[dict]]) -> str:
+def format_table(results: dict[str, list[dict]], extra_rows: dict[str, list[dict]] | None = None) -> str:
     presets = list(results)
     names = [r["set"] for r in results[presets[0]]]
     head = f"{'set':<28}{'scans':>6}  " + "".join(f"{p:>24}" for p in presets)
@@ -135,7 +181,7 @@ def format_table(results: dict[str, list[dict]]) -> str:
         lines.append(f"{name:<28}{results[presets[0]][i]['scans']:>6.0f}  " + "".join(f"{c:>24}" for c in cells))
     lines.append("-" * len(head))
     sums = {p: summarise(results[p]) for p in presets}
-    for key in sums[presets[0]]:
+    for key in [k for k in sums[presets[0]] if not k.startswith(("recall_real_", "recall_pasted_"))]:
         label = key.replace("fp_legs_per_scan", "FP legs/scan").replace("fp_pairs_per_scan", "FP pairs/scan")
         label = label.replace("recall_all_labelled", "recall, all real labelled")
         cells = [f"{sums[p].get(key, float('nan')) * (100 if key.startswith('recall') else 1):.3f}"
@@ -143,6 +189,19 @@ def format_table(results: dict[str, list[dict]]) -> str:
         lines.append(f"{label:<36}" + "".join(f"{c:>24}" for c in cells))
     lines.append("per-scan time (us): " + ", ".join(
         f"{p} {np.mean([r['us_per_scan'] for r in results[p]]):.0f}" for p in presets))
+    for p, rs in (extra_rows or {}).items():
+        for r in rs:
+            lines.append(f"{p}: {r['set']}: recall {r['recall'] * 100:.1f}% ({r['found']:.0f}/{r['labels']:.0f}) in "
+                         f"{r['scans']:.0f} scans")
+        summ = summarise(results[p] + rs)
+        bands = [f"{k.split('_')[-1]} {v * 100:.0f}%" for k, v in summ.items() if k.startswith("recall_pasted_")]
+        if bands:
+            lines.append(f"{p}: pasted recall by range: " + ", ".join(bands))
+    for p in presets:
+        bands = [f"{k.split('_')[-1]} {v * 100:.0f}%" for k, v in summarise(results[p]).items()
+                 if k.startswith("recall_real_")]
+        if bands:
+            lines.append(f"{p}: real recall by range: " + ", ".join(bands))
     return "\n".join(lines)
 
 
@@ -213,6 +272,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cv-sim", choices=("with", "without", "both"), default="both",
                     help="cross-validation: train each fold with the simulated training scans (as "
                          "train-legs does by default), without them, or report both (default)")
+    ap.add_argument("--paste-eval-scans", type=int, default=PASTE_EVAL_SCANS,
+                    help="cross-validation: per fold and negative file, scans of the held-out people pasted into "
+                         f"the held-out backgrounds at 0.5 deg, 0.5-9 m (recall by range; default {PASTE_EVAL_SCANS}, "
+                         "0 = none)")
     args = ap.parse_args(argv)
     paths = args.paths or default_paths()
     presets = args.preset or list(PRESET_NAMES)
@@ -226,6 +289,7 @@ def main(argv: list[str] | None = None) -> int:
         sets.append(simulated_set(args.sim_scans, SIM_EVAL_SEED, "sim (held-out seed)"))
     detectors = {p: make_detector(p) for p in presets}
     results: dict[str, list[dict]] = {}
+    extra_rows: dict[str, list[dict]] = {}
     for p, det in detectors.items():
         results[p] = []
         for s in sets:
@@ -234,19 +298,25 @@ def main(argv: list[str] | None = None) -> int:
     if args.cross_validate:
         from tools.train_legs import SIM_SCANS, SIM_TRAIN_SEED
         modes = ["with", "without"] if args.cv_sim == "both" else [args.cv_sim]
+        from tools.leg_dataset import DEMO_STATIONARY
+        demo = load_sets([DEMO_STATIONARY]) if DEMO_STATIONARY.exists() and not args.paths else []
         for mode in modes:
             extra = [simulated_set(SIM_SCANS, SIM_TRAIN_SEED, "sim-train")] if mode == "with" else []
-            cv = cross_validated(sets, args.stride, progress=True, extra_train=extra)
+            cv = cross_validated(sets, args.stride, progress=True, extra_train=extra, demo=demo,
+                                 paste_eval_scans=args.paste_eval_scans)
             order = {r["set"]: r for r in cv}
-            results[f"held-out, {mode} sim"] = [order[r["set"]] for r in results[presets[0]]]
+            key = f"held-out, {mode} sim"
+            results[key] = [order[r["set"]] for r in results[presets[0]]]
+            extra_rows[key] = [r for r in cv if r["set"] not in {q["set"] for q in results[presets[0]]}]
     if args.png:
         draw_png(args.png, sets, detectors)
         print(f"wrote {args.png}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"presets": {p: {"sets": rs, "summary": summarise(rs)} for p, rs in results.items()},
+        everything = {p: rs + extra_rows.get(p, []) for p, rs in results.items()}
+        print(json.dumps({"presets": {p: {"sets": rs, "summary": summarise(rs)} for p, rs in everything.items()},
                           "match_radius_m": MATCH_RADIUS_M, "stride": args.stride}, indent=1, default=float))
     else:
-        print(format_table(results))
+        print(format_table(results, extra_rows))
     return 0
 
 

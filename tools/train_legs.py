@@ -1,29 +1,44 @@
 """`anchorbot train-legs`: train the learned leg preset from labelled and leg-free scan sets.
 
-Boosted oblivious trees (Newton steps on the logistic loss, histogram splits on quantile bins)
-over the detector's segment features, fitted in numpy and shipped as arrays
-(services/base/leg_model.npz + .json provenance). The decision threshold is chosen on held-out
-scores: leave-one-set-out over the labelled sets, negatives split into first/second halves in time.
+A scikit-learn tree ensemble (HistGradientBoostingClassifier by default, or a random forest /
+extra trees) over the detector's segment features, flattened to arrays (leg_classifier.TreeEnsemble)
+and shipped as services/base/leg_model.npz + .json provenance; no scikit-learn at run time.
+
+Training data (tools/leg_dataset.py): the labelled positive sets (their background segments are
+negatives too), negative_2's three lasers, the Intel log, the static background of
+demo_stationary (its people are unlabelled), the labelled people pasted at other ranges and
+bearings into the negative scans (native geometry and resampled to the robot's 0.5 deg), and
+optionally simulated scans. Held-out folds: leave one labelled set out x train on one half in time
+of every negative file, test on the other; a pasted scan is in a fold's training data only if
+neither its person's set nor its background is tested. The held-out scores give the calibration
+(isotonic, kept as a piecewise-linear map) and the decision threshold (held-out false positives per
+scan <= target in every leg-free group). Memory is capped (RLIMIT_AS), seeds are fixed.
 """
 from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import json
+import platform
+import resource
 import sys
-from dataclasses import dataclass
+import time
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from services.base.leg_classifier import ObliviousBoost
+from services.base.leg_classifier import TreeEnsemble
 from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES
 from services.base.leg_model_file import MODEL_PATH, save_model
 from services.base.scan_file import ScanSet
-from tools.leg_dataset import Rows, collect, default_paths, load_sets, simulated_set, split_halves
+from tools.leg_dataset import (DEMO_STATIONARY, ROBOT_INCREMENT_RAD, Rows, collect, default_paths, extract_people,
+                               load_sets, paste_people, robot_geometry, simulated_set, split_halves, static_only)
 
-SIM_SCANS = 600        # simulated scans added to the training data by default
+SIM_SCANS = 300        # simulated scans added to the training data by default
 SIM_TRAIN_SEED = 0     # evaluation simulates with other seeds
-
+PASTE_SCANS = 40       # pasted scans per (person set, background half, geometry)
+MEMORY_CAP_BYTES = 6 << 30
 
 # Columns the classifier may use: everything but the raw beam count n and `fill` (both depend on the
 # scanner's angular step; arc_m is the step- and range-normalised count).
@@ -31,103 +46,289 @@ MODEL_FEATURES: tuple[str, ...] = tuple(f for f in FEATURE_NAMES if f not in ("n
 
 
 @dataclass(frozen=True)
-class BoostConfig:
-    n_trees: int = 120
-    depth: int = 4
-    learning_rate: float = 0.15
-    l2: float = 1.0
-    n_bins: int = 48
-    positive_weight: float = 4.0
+class TrainConfig:
+    kind: str = "forest"            # forest | extra | hgb (held-out recall at 0.1 FP/scan, 12 folds:
+    #                                 forest 0.50, extra trees 0.45, hgb 0.46; forest trains in a minute)
+    max_iter: int = 150             # boosting iterations (hgb)
+    learning_rate: float = 0.1
+    max_leaf_nodes: int = 15
+    min_samples_leaf: int = 40
+    l2_regularization: float = 1.0
+    max_features: float = 1.0       # fraction of the features tried per split (hgb), <1 decorrelates
+    n_estimators: int = 30          # forest / extra trees
+    max_depth: int = 12             # forest / extra trees
+    positive_weight: float = 3.0    # sample weight of legs (negatives 1)
+    pasted_weight: float = 0.3      # sample weight of the rows of pasted scans (1.0: held-out recall 0.44)
+    seed: int = 0
+    threads: int = 1                # OpenMP threads of the fit
 
 
-def fit_oblivious(X: np.ndarray, y: np.ndarray, cfg: BoostConfig = BoostConfig(),
-                  columns: tuple[str, ...] = MODEL_FEATURES) -> ObliviousBoost:
-    """Deterministic gradient boosting of oblivious trees on the logistic loss, over `columns` of X."""
-    cols = np.array([FEATURE_NAMES.index(c) for c in columns], np.intp)
-    X = X[:, cols]
-    n, nf = X.shape
-    w = np.where(y == 1, cfg.positive_weight, 1.0)
-    qs = np.linspace(0, 1, cfg.n_bins + 2)[1:-1]
-    edges = [np.unique(np.quantile(X[:, f], qs)) for f in range(nf)]
-    Xb = np.stack([np.searchsorted(edges[f], X[:, f], side="left") for f in range(nf)], axis=1)
-    # bin b means edges[b-1] < x <= edges[b]; split "x > edges[j]" sends bins > j right
-    nb = cfg.n_bins + 1
-    prior = float(np.clip(np.average(y, weights=w), 1e-6, 1 - 1e-6))
-    bias = float(np.log(prior / (1 - prior)))
-    F = np.full(n, bias)
-    feats = np.zeros((cfg.n_trees, cfg.depth), np.intp)
-    thrs = np.zeros((cfg.n_trees, cfg.depth))
-    leaves = np.zeros((cfg.n_trees, 1 << cfg.depth))
-    for t in range(cfg.n_trees):
-        p = 1.0 / (1.0 + np.exp(-F))
-        g = w * (p - y)
-        h = w * np.maximum(p * (1 - p), 1e-6)
-        leaf = np.zeros(n, np.intp)
-        for d in range(cfg.depth):
-            nl = 1 << d
-            best = (-np.inf, 0, 0)
-            for f in range(nf):
-                ne = len(edges[f])
-                if ne == 0:
-                    continue
-                key = leaf * nb + Xb[:, f]
-                G = np.bincount(key, weights=g, minlength=nl * nb).reshape(nl, nb)
-                H = np.bincount(key, weights=h, minlength=nl * nb).reshape(nl, nb)
-                GL = np.cumsum(G, axis=1)[:, :ne]
-                HL = np.cumsum(H, axis=1)[:, :ne]
-                Gt, Ht = G.sum(1, keepdims=True), H.sum(1, keepdims=True)
-                gain = (GL ** 2 / (HL + cfg.l2) + (Gt - GL) ** 2 / (Ht - HL + cfg.l2)).sum(0)
-                j = int(np.argmax(gain))
-                if gain[j] > best[0]:
-                    best = (float(gain[j]), f, j)
-            _, f, j = best
-            feats[t, d] = f
-            thrs[t, d] = edges[f][j] if len(edges[f]) else np.inf
-            leaf = leaf * 2 + (X[:, f] > thrs[t, d])
-        G = np.bincount(leaf, weights=g, minlength=1 << cfg.depth)
-        H = np.bincount(leaf, weights=h, minlength=1 << cfg.depth)
-        vals = -cfg.learning_rate * G / (H + cfg.l2)
-        leaves[t] = vals
-        F += vals[leaf]
-    return ObliviousBoost(cols[feats], thrs, leaves, bias, FEATURE_NAMES)
+def ensure_memory_cap(limit_bytes: int = MEMORY_CAP_BYTES) -> None:
+    """Cap this process's address space (a 24 GB training run was OOM-killed once)."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    want = limit_bytes if hard == resource.RLIM_INFINITY else min(limit_bytes, hard)
+    if soft == resource.RLIM_INFINITY or soft > want:
+        resource.setrlimit(resource.RLIMIT_AS, (want, hard))
 
 
-def split_for_training(sets: list[ScanSet]) -> tuple[list[ScanSet], list[int], list[tuple[int, int]]]:
-    """Labelled sets as they are; every unlabelled set as (first half, second half) in time."""
-    out: list[ScanSet] = []
-    pos: list[int] = []
-    neg_halves: list[tuple[int, int]] = []
+def _columns(columns: tuple[str, ...]) -> np.ndarray:
+    return np.array([FEATURE_NAMES.index(c) for c in columns], np.intp)
+
+
+def fit_sklearn(X: np.ndarray, y: np.ndarray, cfg: TrainConfig = TrainConfig(),
+                columns: tuple[str, ...] = MODEL_FEATURES, weight: np.ndarray | None = None):
+    """The scikit-learn estimator over `columns` of X (full feature rows); `weight` per row (1 if None)
+    times positive_weight for legs."""
+    Xc = X[:, _columns(columns)]
+    w = np.where(y == 1, cfg.positive_weight, 1.0) * (1.0 if weight is None else weight)
+    if cfg.kind == "hgb":
+        from sklearn.ensemble import HistGradientBoostingClassifier
+        est = HistGradientBoostingClassifier(
+            max_iter=cfg.max_iter, learning_rate=cfg.learning_rate, max_leaf_nodes=cfg.max_leaf_nodes,
+            min_samples_leaf=cfg.min_samples_leaf, l2_regularization=cfg.l2_regularization,
+            max_features=cfg.max_features, early_stopping=False, random_state=cfg.seed)
+    elif cfg.kind in ("forest", "extra"):
+        from sklearn.ensemble import ExtraTreesClassifier, RandomForestClassifier
+        cls = RandomForestClassifier if cfg.kind == "forest" else ExtraTreesClassifier
+        est = cls(n_estimators=cfg.n_estimators, max_depth=cfg.max_depth, min_samples_leaf=5,
+                  max_features="sqrt", random_state=cfg.seed, n_jobs=1)
+    else:
+        raise ValueError(f"unknown model kind {cfg.kind!r} (hgb, forest, extra)")
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(cfg.threads):  # the machine is shared: one core unless told otherwise
+        est.fit(Xc, y, sample_weight=w)
+    return est
+
+
+def flatten(est, columns: tuple[str, ...] = MODEL_FEATURES) -> TreeEnsemble:
+    """A fitted HistGradientBoostingClassifier / RandomForest / ExtraTrees as flattened arrays over the
+    full feature rows (uncalibrated: identity knots over the raw score)."""
+    cols = _columns(columns)
+    roots, feat, thr, left, right, value = [], [], [], [], [], []
+    off = 0
+    if hasattr(est, "_predictors"):
+        if est.n_trees_per_iteration_ != 1:
+            raise ValueError("only binary classifiers can be flattened")
+        for (pred,) in est._predictors:
+            nd = pred.nodes
+            if nd["is_categorical"].any():
+                raise ValueError("categorical splits are not supported")
+            leaf = nd["is_leaf"].astype(bool)
+            tree = _breadth_first(np.where(leaf, 0, cols[nd["feature_idx"]]), np.where(leaf, 0.0, nd["num_threshold"]),
+                                  np.where(leaf, -1, nd["left"].astype(np.int64)),
+                                  np.where(leaf, -1, nd["right"].astype(np.int64)), np.where(leaf, nd["value"], 0.0))
+            roots.append(off)
+            for acc, v in zip((feat, thr, left, right, value), tree):
+                acc.append(np.where(v >= 0, v + off, v) if acc is left or acc is right else v)
+            off += len(nd)
+        bias, mean_of_trees = float(np.ravel(est._baseline_prediction)[0]), False
+        lo, hi = -50.0, 50.0
+    else:
+        for tree in est.estimators_:
+            t = tree.tree_
+            leaf = t.children_left < 0
+            v = t.value[:, 0, :]
+            p1 = v[:, 1] / np.maximum(v.sum(axis=1), 1e-300)
+            tree = _breadth_first(np.where(leaf, 0, cols[np.maximum(t.feature, 0)]), np.where(leaf, 0.0, t.threshold),
+                                  np.where(leaf, -1, t.children_left.astype(np.int64)),
+                                  np.where(leaf, -1, t.children_right.astype(np.int64)), np.where(leaf, p1, 0.0))
+            roots.append(off)
+            for acc, v in zip((feat, thr, left, right, value), tree):
+                acc.append(np.where(v >= 0, v + off, v) if acc is left or acc is right else v)
+            off += t.node_count
+        bias, mean_of_trees = 0.0, True
+        lo, hi = 0.0, 1.0
+    knots_y = np.array([0.0, 1.0]) if mean_of_trees else 1.0 / (1.0 + np.exp(-np.array([lo, hi])))
+    return TreeEnsemble(np.array(roots, np.int64), np.concatenate(feat), np.concatenate(thr),
+                        np.concatenate(left), np.concatenate(right), np.concatenate(value), bias, mean_of_trees,
+                        np.array([lo, hi]), knots_y, FEATURE_NAMES)
+
+
+def _breadth_first(feat, thr, left, right, value, root: int = 0):
+    """One tree renumbered breadth-first from its root so that siblings are adjacent."""
+    order = [root]
+    new_left = []
+    k = 0
+    while k < len(order):
+        q = order[k]
+        if left[q] >= 0:
+            new_left.append(len(order))
+            order += [int(left[q]), int(right[q])]
+        else:
+            new_left.append(-1)
+        k += 1
+    o = np.array(order)
+    nl = np.array(new_left, np.int64)
+    return feat[o], thr[o], nl, np.where(nl >= 0, nl + 1, -1), value[o]
+
+
+def sklearn_raw(est, X: np.ndarray, columns: tuple[str, ...] = MODEL_FEATURES) -> np.ndarray:
+    """scikit-learn's own score matching TreeEnsemble.raw: decision_function (hgb) or P(leg) (forests)."""
+    Xc = X[:, _columns(columns)]
+    return est.decision_function(Xc) if hasattr(est, "_predictors") else est.predict_proba(Xc)[:, 1]
+
+
+def calibration_knots(raw: np.ndarray, y: np.ndarray, max_knots: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Isotonic regression of P(leg) on held-out raw scores, as increasing piecewise-linear knots."""
+    from sklearn.isotonic import IsotonicRegression
+    iso = IsotonicRegression(y_min=0.0, y_max=1.0, out_of_bounds="clip").fit(raw, y)
+    x, yy = iso.X_thresholds_, iso.y_thresholds_
+    if len(x) > max_knots:  # thin the knots, keeping the ends
+        keep = np.unique(np.linspace(0, len(x) - 1, max_knots).round().astype(int))
+        x, yy = x[keep], yy[keep]
+    keep = np.concatenate([[True], np.diff(x) > 1e-12])
+    x, yy = x[keep], np.maximum.accumulate(yy[keep])
+    if len(x) < 2:
+        x, yy = np.array([x[0] - 1.0, x[0] + 1.0]), np.array([yy[0], yy[0]])
+    return x.astype(np.float64), yy.astype(np.float64)
+
+
+def with_calibration(model: TreeEnsemble, knots: tuple[np.ndarray, np.ndarray]) -> TreeEnsemble:
+    return TreeEnsemble(model.roots, model.feature, model.threshold, model.left, model.right, model.value,
+                        model.bias, model.mean_of_trees, knots[0], knots[1], model.feature_names)
+
+
+# ---------------------------------------------------------------- training parts and held-out folds
+
+@dataclass(frozen=True)
+class Part:
+    """One scan set of the training data and the real recordings it is made of (for the folds)."""
+
+    set: ScanSet
+    role: str                     # labelled | negative | static | pasted | sim
+    provenance: frozenset[str]    # names of the recordings (labelled sets, negative halves) in it
+    half: int | None = None       # negative halves: 0 = first half in time, 1 = second
+
+
+def build_parts(sets: list[ScanSet], demo: list[ScanSet] = (), paste_scans: int = PASTE_SCANS,
+                sim_train: ScanSet | None = None, seed: int = 0, progress: bool = True) -> list[Part]:
+    """Labelled sets, negative halves, demo static halves, pasted people (one part per person set x
+    background half x geometry) and the optional simulated training set."""
+    rng = np.random.default_rng(seed)
+    parts: list[Part] = []
+    halves: list[tuple[ScanSet, int]] = []
     for s in sets:
         if s.legs is not None:
-            pos.append(len(out))
-            out.append(s)
+            parts.append(Part(s, "sim" if s.group == "sim" else "labelled", frozenset([s.name])))
         else:
-            a, b = split_halves(s)
-            neg_halves.append((len(out), len(out) + 1))
-            out.extend([a, b])
-    return out, pos, neg_halves
+            for h, part in enumerate(split_halves(s)):
+                parts.append(Part(part, "negative", frozenset([part.name]), h))
+                halves.append((part, h))
+    for s in demo:
+        for h, part in enumerate(split_halves(s)):
+            parts.append(Part(static_only(part), "static", frozenset([part.name]), h))
+    if paste_scans > 0:
+        for k, s in enumerate(sets):
+            if s.legs is None or s.group == "sim":
+                continue
+            people = extract_people(s, k, every=2)
+            if not people:
+                continue
+            if progress:
+                print(f"  pasting {len(people)} people of {s.name} into {len(halves)} backgrounds", file=sys.stderr)
+            for bg, h in halves:
+                geos = [bg] + ([robot_geometry(bg)] if bg.angle_increment_rad < 0.9 * ROBOT_INCREMENT_RAD else [])
+                for g in geos:
+                    ps = paste_people(g, people, paste_scans, rng, name=f"{s.name}>{g.name}")
+                    parts.append(Part(ps, "pasted", frozenset([s.name, bg.name]), h))
+    if sim_train is not None:
+        parts.append(Part(sim_train, "sim", frozenset(["sim-train"])))
+    return parts
 
 
-def held_out_folds(pos: list[int], neg_halves: list[tuple[int, int]]):
-    """(train groups, test groups) pairs: each labelled set held out once per negative half."""
-    for k in pos:
+def folds(parts: list[Part], with_sim: bool = False):
+    """(fold name, train part indices, test part indices): each labelled set (and simulated test set)
+    held out once per negative half; training never sees a recording the fold tests."""
+    tested = [i for i, p in enumerate(parts) if p.role in ("labelled", "sim") and "sim-train" not in p.provenance]
+    for k in tested:
         for h in (0, 1):
-            train = [p for p in pos if p != k] + [pair[1 - h] for pair in neg_halves]
-            test = [k] + [pair[h] for pair in neg_halves]
-            yield train, test
+            test = [k] + [i for i, p in enumerate(parts) if p.role == "negative" and p.half == h]
+            prov = set().union(*(parts[i].provenance for i in test))
+            train = [i for i, p in enumerate(parts) if not (p.provenance & prov)
+                     and (p.role != "sim" or (with_sim and "sim-train" in p.provenance))]
+            yield f"hold out {parts[k].set.name}, negatives' half {1 - h} trains", train, test
 
 
-def choose_threshold(scores: np.ndarray, y: np.ndarray, group_rows: list[np.ndarray], group_scans: list[int],
-                     target_fp: float) -> float:
-    """Smallest threshold whose held-out false positives per scan stay <= target in every unlabelled
-    group (negative_2, the Intel log, ...): the largest of the per-group thresholds."""
-    best = 0.05
-    for rows, n_scans in zip(group_rows, group_scans):
-        neg = np.sort(scores[rows & (y == 0)])[::-1]
+def choose_threshold(scores: np.ndarray, rows: Rows, parts: list[Part], target_fp: float) -> float:
+    """Smallest threshold whose held-out false positives per scan stay <= target in every leg-free
+    group (negative_2, the Intel log): the largest of the per-group thresholds."""
+    best = 0.0
+    groups: dict[str, list[int]] = {}
+    for i, p in enumerate(parts):
+        if p.role == "negative":
+            groups.setdefault(p.set.group or p.set.name, []).append(i)
+    for members in groups.values():
+        sel = np.isin(rows.group, members) & (rows.y == 0)
+        n_scans = sum(parts[i].set.n_scans for i in members)
+        neg = np.sort(scores[sel])[::-1]
         allowed = int(np.floor(target_fp * n_scans))
         if allowed < len(neg):
             best = max(best, float(neg[allowed]) + 1e-9)
-    return float(min(best, 0.99))
+    return float(min(max(best, 0.01), 0.99))
+
+
+def row_weights(rows: Rows, parts: list[Part], cfg: TrainConfig) -> np.ndarray:
+    """Per-row sample weight by the role of its part (pasted scans: cfg.pasted_weight)."""
+    pasted = [i for i, p in enumerate(parts) if p.role == "pasted"]
+    return np.where(np.isin(rows.group, pasted), cfg.pasted_weight, 1.0)
+
+
+@dataclass
+class CrossValidation:
+    raw: np.ndarray                   # held-out raw score per row (mean over the folds testing it), NaN if none
+    models: list[tuple[str, list[int], TreeEnsemble]] = field(default_factory=list)  # (name, test parts, model)
+
+
+def cross_validate(rows: Rows, parts: list[Part], cfg: TrainConfig, with_sim: bool = False,
+                   progress: bool = True) -> CrossValidation:
+    """Every fold's model (uncalibrated) and the held-out raw score of every tested row."""
+    acc = np.zeros(len(rows.y))
+    cnt = np.zeros(len(rows.y))
+    out = CrossValidation(acc)
+    fl = list(folds(parts, with_sim))
+    weight = row_weights(rows, parts, cfg)
+    for f, (name, train, test) in enumerate(fl):
+        t0 = time.perf_counter()
+        tr = np.isin(rows.group, train)
+        te = np.isin(rows.group, test)
+        est = fit_sklearn(rows.X[tr], rows.y[tr], cfg, weight=weight[tr])
+        model = flatten(est)
+        acc[te] += model.raw(rows.X[te])
+        cnt[te] += 1
+        out.models.append((name, test, model))
+        if progress:
+            print(f"  fold {f + 1}/{len(fl)} ({name}): {int(tr.sum())} rows, {time.perf_counter() - t0:.1f} s",
+                  file=sys.stderr)
+    out.raw = np.where(cnt > 0, acc / np.maximum(cnt, 1), np.nan)
+    return out
+
+
+def held_out_summary(prob: np.ndarray, rows: Rows, parts: list[Part], threshold: float) -> dict:
+    """Row-level held-out figures at the threshold: legs kept per labelled set, FP per scan per group."""
+    out: dict = {}
+    for i, p in enumerate(parts):
+        sel = (rows.group == i) & np.isfinite(prob)
+        if not sel.any():
+            continue
+        if p.role in ("labelled", "sim"):
+            pos = sel & (rows.y == 1)
+            out[f"leg_rows_kept[{p.set.name}]"] = float((prob[pos] >= threshold).mean()) if pos.any() else None
+        elif p.role == "negative":
+            key = f"fp_per_scan[{p.set.group or p.set.name}]"
+            out.setdefault(key, [0, 0])
+            out[key][0] += int((prob[sel] >= threshold).sum())
+            out[key][1] += p.set.n_scans
+    for k, v in list(out.items()):
+        if isinstance(v, list):
+            out[k] = v[0] / max(v[1], 1)
+    return out
+
+
+def library_versions() -> dict:
+    import numba
+    import sklearn
+    return {"python": platform.python_version(), "numpy": np.__version__, "scikit-learn": sklearn.__version__,
+            "numba": numba.__version__}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -137,53 +338,71 @@ def main(argv: list[str] | None = None) -> int:
                     help="scan folders / CARMEN logs (default: the six positive_*_extracted sets, "
                          "negative_2 and the Intel log under ../shared/data)")
     ap.add_argument("--out", type=Path, default=MODEL_PATH, help=f"model file (default {MODEL_PATH})")
-    ap.add_argument("--trees", type=int, default=BoostConfig.n_trees)
-    ap.add_argument("--depth", type=int, default=BoostConfig.depth)
-    ap.add_argument("--target-fp", type=float, default=0.3,
-                    help="held-out false positives per negative scan the threshold aims at (default 0.3)")
-    ap.add_argument("--no-cv", action="store_true", help="skip the held-out threshold choice (use 0.5)")
+    ap.add_argument("--kind", choices=("forest", "extra", "hgb"), default=TrainConfig.kind)
+    ap.add_argument("--depth", type=int, default=TrainConfig.max_depth, help="tree depth (forest, extra)")
+    ap.add_argument("--pasted-weight", type=float, default=TrainConfig.pasted_weight,
+                    help="sample weight of pasted scans' rows")
+    ap.add_argument("--iterations", type=int, default=TrainConfig.max_iter, help="boosting iterations (hgb)")
+    ap.add_argument("--leaves", type=int, default=TrainConfig.max_leaf_nodes, help="leaves per tree (hgb)")
+    ap.add_argument("--trees", type=int, default=TrainConfig.n_estimators, help="trees (forest, extra)")
+    ap.add_argument("--seed", type=int, default=TrainConfig.seed)
+    ap.add_argument("--target-fp", type=float, default=0.095,
+                    help="held-out false positives per leg-free scan the threshold aims at (default 0.095)")
+    ap.add_argument("--paste-scans", type=int, default=PASTE_SCANS,
+                    help=f"pasted scans per person set x background half x geometry (default {PASTE_SCANS})")
+    ap.add_argument("--no-demo", action="store_true", help="leave out demo_stationary's static background")
     ap.add_argument("--sim-scans", type=int, default=SIM_SCANS,
                     help=f"add this many simulated labelled scans (services/sim, seed {SIM_TRAIN_SEED}) "
-                         f"to the training data (default {SIM_SCANS}; 0 = real scans only)")
+                         f"to the final model's training data (default {SIM_SCANS}; 0 = real scans only)")
+    ap.add_argument("--memory-gb", type=float, default=MEMORY_CAP_BYTES / (1 << 30), help="address-space cap")
     args = ap.parse_args(argv)
+    ensure_memory_cap(int(args.memory_gb * (1 << 30)))
+    t_start = time.perf_counter()
     paths = args.paths or default_paths()
-    cfg = BoostConfig(n_trees=args.trees, depth=args.depth)
-    sets = load_sets(paths)
+    cfg = TrainConfig(kind=args.kind, max_iter=args.iterations, max_leaf_nodes=args.leaves,
+                      n_estimators=args.trees, max_depth=args.depth, pasted_weight=args.pasted_weight, seed=args.seed)
+    try:
+        sets = load_sets(paths)
+        demo = [] if args.no_demo or not DEMO_STATIONARY.exists() else load_sets([DEMO_STATIONARY])
+    except ValueError as exc:
+        print(f"train-legs: {exc}", file=sys.stderr)
+        return 2
+    sim = None
     if args.sim_scans > 0:
         print(f"simulating {args.sim_scans} scans", file=sys.stderr)
-        sets.append(simulated_set(args.sim_scans, SIM_TRAIN_SEED, "sim-train"))
-    parts, pos, neg_halves = split_for_training(sets)
-    rows: Rows = collect(parts, LEARNED_GATES)
-    print(f"{len(rows.y)} gated segments, {int(rows.y.sum())} legs", file=sys.stderr)
-    threshold = 0.5
-    if not args.no_cv and pos and neg_halves:
-        scores = np.zeros(len(rows.y))
-        counts = np.zeros(len(rows.y))
-        for fold, (train, test) in enumerate(held_out_folds(pos, neg_halves)):
-            print(f"  held-out fold {fold + 1}/{2 * len(pos)}", file=sys.stderr)
-            tr = np.isin(rows.group, train)
-            te = np.isin(rows.group, test)
-            m = fit_oblivious(rows.X[tr], rows.y[tr], cfg)
-            scores[te] += m.predict_proba(rows.X[te])
-            counts[te] += 1
-        scores /= np.maximum(counts, 1)
-        groups = sorted({parts[i].group for pair in neg_halves for i in pair})
-        members = [[i for pair in neg_halves for i in pair if parts[i].group == g] for g in groups]
-        threshold = choose_threshold(scores, rows.y, [np.isin(rows.group, m) for m in members],
-                                     [sum(parts[i].n_scans for i in m) for m in members], args.target_fp)
-        print(f"threshold {threshold:.3f} for <= {args.target_fp} held-out FP/scan", file=sys.stderr)
-    model = fit_oblivious(rows.X, rows.y, cfg)
+        sim = simulated_set(args.sim_scans, SIM_TRAIN_SEED, "sim-train")
+    parts = build_parts(sets, demo, args.paste_scans, sim, seed=args.seed)
+    rows = collect([p.set for p in parts], LEARNED_GATES)
+    print(f"{len(rows.y)} gated segments, {int(rows.y.sum())} legs, {len(parts)} parts", file=sys.stderr)
+    cv = cross_validate(rows, parts, cfg)
+    real = np.isfinite(cv.raw) & np.isin(rows.group, [i for i, p in enumerate(parts) if p.role in ("labelled", "negative")])
+    knots = calibration_knots(cv.raw[real], rows.y[real])
+    prob = np.full(len(rows.y), np.nan)
+    prob[np.isfinite(cv.raw)] = with_calibration(cv.models[0][2], knots).calibrate(cv.raw[np.isfinite(cv.raw)])
+    threshold = choose_threshold(np.where(np.isfinite(prob), prob, -1.0), rows, parts, args.target_fp)
+    held = held_out_summary(prob, rows, parts, threshold)
+    print(f"threshold {threshold:.3f} for <= {args.target_fp} held-out FP/scan; {json.dumps(held)}", file=sys.stderr)
+    print("final model on every part", file=sys.stderr)
+    est = fit_sklearn(rows.X, rows.y, cfg, weight=row_weights(rows, parts, cfg))
+    model = with_calibration(flatten(est), knots)
     params = LEARNED_GATES.model_copy(update={"score_threshold": threshold})
     provenance = {
-        "what": "anchorbot learned leg preset: boosted oblivious trees over segment features",
+        "what": f"anchorbot learned leg preset: scikit-learn {cfg.kind} over segment features, flattened to arrays, "
+                "isotonic calibration on held-out folds",
         "trained_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "sources": [str(Path(p).resolve().relative_to(Path(p).resolve().parents[2]))
-                    if len(Path(p).resolve().parents) > 2 else str(p) for p in paths],
+                    if len(Path(p).resolve().parents) > 2 else str(p) for p in paths]
+                   + ([] if not demo else ["leg_tracker/demos/demo_stationary_simple_environment (static background)"]),
         "credit": "leg_tracker data: BSD-3-Clause, A. Leigh et al., ICRA 2015; Intel log: Radish, D. Haehnel",
         "n_rows": int(len(rows.y)), "n_legs": int(rows.y.sum()),
-        "config": cfg.__dict__, "score_threshold": threshold, "target_fp_per_scan": args.target_fp,
+        "parts": {r: sum(1 for p in parts if p.role == r) for r in sorted({p.role for p in parts})},
+        "config": asdict(cfg), "seeds": {"train": args.seed, "paste": args.seed, "sim": SIM_TRAIN_SEED},
+        "paste_scans": args.paste_scans, "sim_scans": args.sim_scans,
+        "score_threshold": threshold, "target_fp_per_scan": args.target_fp, "held_out_rows": held,
+        "n_trees": model.n_trees, "n_nodes": model.n_nodes, "calibration_knots": len(knots[0]),
         "gates": LEARNED_GATES.model_dump(), "feature_names": list(FEATURE_NAMES),
-        "model_features": list(MODEL_FEATURES), "sim_scans": args.sim_scans, "sim_seed": SIM_TRAIN_SEED,
+        "model_features": list(MODEL_FEATURES), "libraries": library_versions(),
+        "train_seconds": round(time.perf_counter() - t_start, 1),
     }
     save_model(args.out, model, params, provenance)
     print(f"wrote {args.out} ({args.out.stat().st_size} bytes) and {args.out.with_suffix('.json')}",

@@ -1,44 +1,100 @@
-"""Learned leg / non-leg decision over segment features: boosted oblivious trees as numpy arrays.
+"""Learned leg / non-leg decision over segment features: a tree ensemble flattened to arrays.
 
-An oblivious tree asks the same question at every node of a level, so a depth-D tree is D
-(feature, threshold) pairs and 2**D leaf values; all trees for all segments evaluate in a handful
-of numpy calls (no per-node Python), which keeps inference inside the per-scan budget.
+Trained with scikit-learn (tools/train_legs.py: HistGradientBoostingClassifier or a random forest),
+shipped as plain arrays (every node's feature, threshold, children, leaf value) and evaluated by a
+numba loop (leg_segments.forest_kernel): no scikit-learn at run time, a few hundred bytes per tree.
+The raw score (log-odds of boosting, or the forest's vote) goes through a monotone piecewise-linear
+calibration fitted on held-out folds, so the score is a probability a tracker can use.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.base.leg_segments import calibrate_kernel, forest_kernel
+
 
 @dataclass(frozen=True)
-class ObliviousBoost:
-    """sigmoid(bias + sum_t leaf_t[bits_t(x)]), bit d of tree t = x[feature[t, d]] > threshold[t, d]."""
+class TreeEnsemble:
+    """Flattened binary trees: node q goes left if x[feature[q]] <= threshold[q]; leaves have left -1;
+    siblings are adjacent (right = left + 1, so the kernel needs one child index per node).
 
-    feature: np.ndarray     # (T, D) int
-    threshold: np.ndarray   # (T, D) float
-    leaf: np.ndarray        # (T, 2**D) float, log-odds contributions
+    raw(x) = bias + sum of the leaves reached (boosting) or their mean (forest, mean_of_trees);
+    probability = calibration(raw), linear between the knots (knots_x increasing), clamped outside.
+    """
+
+    roots: np.ndarray       # (T,) int64, node index of each tree's root
+    feature: np.ndarray     # (nodes,) int64, feature column of a split (unused at leaves)
+    threshold: np.ndarray   # (nodes,) float64
+    left: np.ndarray        # (nodes,) int64, -1 at a leaf
+    right: np.ndarray       # (nodes,) int64
+    value: np.ndarray       # (nodes,) float64, leaf contribution
     bias: float = 0.0
+    mean_of_trees: bool = False
+    knots_x: np.ndarray = field(default_factory=lambda: np.array([-1e9, 1e9]))
+    knots_y: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0]))
     feature_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        t, d = self.feature.shape
-        if self.threshold.shape != (t, d) or self.leaf.shape != (t, 1 << d):
-            raise ValueError(f"inconsistent model arrays: feature {self.feature.shape}, "
-                             f"threshold {self.threshold.shape}, leaf {self.leaf.shape}")
-        object.__setattr__(self, "_weights", (1 << np.arange(d - 1, -1, -1)).astype(np.intp))
-        object.__setattr__(self, "_offset", (np.arange(t) << d).astype(np.intp))
-        object.__setattr__(self, "_leaf_flat", np.ascontiguousarray(self.leaf).ravel())
+        n = self.feature.shape[0]
+        shapes = {a.shape for a in (self.threshold, self.left, self.right, self.value)}
+        if shapes != {(n,)} or self.roots.ndim != 1 or self.roots.size == 0:
+            raise ValueError("inconsistent tree arrays")
+        if ((self.roots < 0) | (self.roots >= n)).any():
+            raise ValueError("tree root outside the node arrays")
+        inner = self.left >= 0
+        for child in (self.left[inner], self.right[inner]):
+            if child.size and ((child <= np.flatnonzero(inner)) | (child >= n)).any():
+                raise ValueError("tree child must come after its parent and inside the node arrays")
+        if (self.right[inner] != self.left[inner] + 1).any():
+            raise ValueError("tree siblings must be adjacent (right child = left child + 1)")
+        if self.knots_x.shape != self.knots_y.shape or self.knots_x.size < 2 or (np.diff(self.knots_x) <= 0).any():
+            raise ValueError("calibration knots must be increasing and match in length")
+        for name in ("roots", "feature", "left", "right"):
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), np.int64))
+        for name in ("threshold", "value", "knots_x", "knots_y"):
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), np.float64))
+        object.__setattr__(self, "_packed", None)
 
     @property
     def n_trees(self) -> int:
-        return int(self.feature.shape[0])
+        return int(self.roots.size)
 
-    def decision(self, features: np.ndarray) -> np.ndarray:
-        """Log-odds for rows of features (m x n_features)."""
-        bits = features[:, self.feature] > self.threshold          # (m, T, D)
-        idx = bits @ self._weights + self._offset                   # (m, T)
-        return self._leaf_flat[idx].sum(axis=1) + self.bias
+    @property
+    def n_nodes(self) -> int:
+        return int(self.feature.size)
+
+    def kernel_args(self) -> tuple:
+        """Arguments of leg_segments.forest_kernel after (features, rows): roots, feature, child (the
+        left child, -1 at leaves), split (threshold, or the value at leaves), bias, mean_of_trees."""
+        if self._packed is None:
+            split = np.where(self.left >= 0, self.threshold, self.value)
+            object.__setattr__(self, "_packed", (self.roots.astype(np.int32), self.feature.astype(np.int32),
+                                                 self.left.astype(np.int32), np.ascontiguousarray(split),
+                                                 float(self.bias), bool(self.mean_of_trees)))
+        return self._packed
+
+    def raw_floor(self, probability: float) -> float:
+        """The smallest raw score whose calibrated probability can be >= `probability` (minus a margin):
+        rows below it are dropped anyway, so a forest may stop scoring them early."""
+        kx, ky = self.knots_x, self.knots_y
+        i = int(np.searchsorted(ky, probability, side="left"))
+        if i == 0:
+            return -np.inf
+        if i >= len(ky):
+            return float(kx[-1]) + 1.0
+        lo = kx[i - 1] + (probability - ky[i - 1]) / max(ky[i] - ky[i - 1], 1e-300) * (kx[i] - kx[i - 1])
+        return float(lo) - 1e-9
+
+    def raw(self, features: np.ndarray) -> np.ndarray:
+        """Uncalibrated scores for rows of features (m x n_features)."""
+        x = np.ascontiguousarray(features, np.float64)
+        return forest_kernel(x, np.arange(x.shape[0], dtype=np.int64), *self.kernel_args())
+
+    def calibrate(self, raw: np.ndarray) -> np.ndarray:
+        return calibrate_kernel(np.ascontiguousarray(raw, np.float64), self.knots_x, self.knots_y)
 
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
-        return 1.0 / (1.0 + np.exp(-self.decision(features)))
+        """Calibrated leg probability per row."""
+        return self.calibrate(self.raw(features))

@@ -1,7 +1,12 @@
 """Leg percepts from one planar laser scan (paper 6.1): segmentation, classification, grouping.
 
-Pure: no file, clock or bus. The per-beam work (segmentation, the features of every segment, the
-rule, the tree scores) is one numba-compiled loop in leg_segments; pairing and percepts stay Python.
+Pure: no file, clock or bus. The per-beam work (segmentation, the features of the segments, the
+gate, the tree scores and their calibration) is numba-compiled in leg_segments; pairing and
+percepts stay Python. The paper preset computes only the rule's features; the learned preset the
+shape and context features (after Arras et al., ICRA 2007, and Leigh et al., ICRA 2015) of the
+segments passing its loose gate, scored by a tree ensemble trained with scikit-learn
+(leg_classifier), calibrated to a probability. With ``candidate_min_score`` below the threshold,
+LegDetection also lists weaker candidates for a leg tracker (``is_leg`` False, no percepts).
 
 Definitions (all lengths in metres, angles in radians, REP 103 laser frame):
 
@@ -19,6 +24,12 @@ Definitions (all lengths in metres, angles in radians, REP 103 laser frame):
   stands in front of it). A neighbour without a return, and the edge of the scan, count as
   ``range_max`` (open space); both are capped at JUMP_CAP_M (1 m). The paper rule uses
   max(d1, d2) > 250 mm and min(d1, d2) > -50 mm.
+* curvature: mean Menger curvature 2|(p1-p0) x (p2-p1)| / (|p1-p0| |p2-p1| |p2-p0|) over consecutive
+  point triples; turn: mean signed angle between consecutive boundary vectors (Arras's mean
+  angular difference); occluded_before/after: the neighbouring beam is a nearer return (d1, d2 < 0).
+* context (shape rows only): other leg-sized segments (width < 0.45 m, >= 3 points) by centroid
+  distance (nearest, counts within 0.5, 1 and 2 m, the nearest one's width); clearance: nearest end
+  point or centroid of any other segment (walls, furniture), capped at 2 m.
 * pairing: legs whose centres are closer than ``pair_max_distance_m`` (paper: 500 mm) are paired
   greedily, closest pair first; a leg is in at most one pair.
 * leg position: centroid of the segment's points. Covariance (documented noise model): along the
@@ -36,7 +47,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from common.messages import Covariance2, LaserScan, LegPercept
 from services.base import leg_segments
-from services.base.leg_segments import gate_kernel, oblivious_kernel, segment_features_kernel
+from services.base.leg_classifier import TreeEnsemble
+from services.base.leg_segments import (SHAPE_ALL, SHAPE_GATED, SHAPE_NONE, calibrate_kernel, forest_kernel,
+                                        gate_kernel, segment_features_kernel)
 
 MAX_INCREMENT_RAD = math.radians(10.0)
 # Jumps to the neighbours are capped: "open space behind" looks the same whether the background
@@ -52,7 +65,7 @@ FEATURE_NAMES: tuple[str, ...] = (
     "jump_max_m",   # max(d1, d2)
     "jump_min_m",   # min(d1, d2)
     "length_m",     # end-to-end distance first -> last point
-    "boundary_m",   # sum of the distances between consecutive points
+    "boundary_m",   # sum of the distances between consecutive points (boundary length)
     "line_rms_m",   # rms distance of the points to their best-fit line (linearity)
     "spread_m",     # rms extent along the best-fit line
     "bulge_m",      # centroid distance in front of the chord (towards the sensor): convexity
@@ -60,11 +73,21 @@ FEATURE_NAMES: tuple[str, ...] = (
     "fill",         # n / beams an object of this width would cover at this range
     "arc_m",        # n * mean * angle increment: the count normalised by range and beam step
     "radius_m",     # algebraic (Kasa) circle-fit radius, capped at 1 m (lines)
-    "circle_rms_m",  # rms distance of the points to that circle
+    "circle_rms_m",  # rms distance of the points to that circle (circularity)
     "step_std_m",   # standard deviation of the consecutive point distances (boundary regularity)
     "iav_mean_rad",  # mean inscribed angle at interior points between first and last point
     "iav_std_rad",  # its standard deviation (a circle arc has a constant inscribed angle)
     "context_m",    # distance to the nearest other leg-sized segment centroid (a second leg), capped 1 m
+    "curvature_per_m",  # mean Menger curvature of consecutive point triples, capped 100 /m (Arras 2007)
+    "turn_mean_rad",    # mean signed angle between consecutive boundary vectors (mean angular difference)
+    "occluded_before",  # 1 if the beam before the first is a nearer return (the segment is occluded there)
+    "occluded_after",   # 1 if the beam after the last is a nearer return
+    "distance_m",       # range of the centroid
+    "near_0.5m",        # other leg-sized segments within 0.5 m (a person has one, furniture often more)
+    "near_1m",          # ... within 1 m
+    "partner_width_m",  # width of the nearest other leg-sized segment (0 if none within 1 m)
+    "clearance_m",      # nearest end point or centroid of a segment that is not leg-sized (walls), capped 2 m
+    "near_2m",          # other leg-sized segments within 2 m (clutter around)
 )
 N_FEATURES = len(FEATURE_NAMES)
 assert N_FEATURES == leg_segments.N_FEATURES
@@ -91,6 +114,10 @@ class LegParams(BaseModel):
     min_jump_min_m: float = Field(-0.05, description="min(d1, d2) must exceed this")
     pair_max_distance_m: float = Field(0.5, gt=0.0)
     score_threshold: float = Field(0.5, ge=0.0, le=1.0, description="learned classifier: leg if p >= this")
+    candidate_min_score: float = Field(1.0, ge=0.0, le=1.0, description=(
+        "learned classifier: also list segments with p >= this (below score_threshold) in LegDetection's "
+        "leg_xy / leg_score, marked is_leg False, for a leg tracker; they make no pairs or percepts "
+        "(1 = list only the legs)"))
     range_sigma_m: float = Field(0.03, ge=0.0, description="range noise of the scanner (covariance model)")
     bearing_sigma_rad: float = Field(0.01, ge=0.0, description="bearing noise (covariance model)")
 
@@ -98,7 +125,7 @@ class LegParams(BaseModel):
 PAPER_PARAMS = LegParams()
 # Loose gates for the learned preset: the classifier decides, the gates only drop the hopeless.
 # Segmentation as the labels were made (Leigh et al.: Euclidean 0.13 m, no-return beams skipped).
-LEARNED_GATES = LegParams(jump_m=10.0, euclid_m=0.13, max_gap_beams=3, min_points=3, max_mean_range_m=8.0,
+LEARNED_GATES = LegParams(jump_m=10.0, euclid_m=0.13, max_gap_beams=3, min_points=3, max_mean_range_m=9.5,
                           max_std_m=0.2, min_width_m=0.02, max_width_m=0.45, min_jump_max_m=-1.0,
                           min_jump_min_m=-2.0)
 
@@ -120,6 +147,7 @@ class Segments:
     last: np.ndarray       # raw beam index of the last point
     features: np.ndarray   # (m, N_FEATURES)
     centre_xy: np.ndarray  # (m, 2) centroid of the points
+    gated: np.ndarray | None = None  # indices of the rows passing the gate of the detector's params
 
 
 @dataclass(frozen=True)
@@ -127,11 +155,17 @@ class LegDetection:
     """Everything one scan produced: segments, which are legs, their pairing and the percepts."""
 
     segments: Segments
-    leg_index: np.ndarray      # indices into segments of the leg-classified ones
+    leg_index: np.ndarray      # indices into segments of the leg-classified ones (and candidates)
     leg_xy: np.ndarray         # (k, 2)
-    leg_score: np.ndarray      # (k,)
-    pairs: tuple[tuple[int, int], ...]  # positions into leg_index
+    leg_score: np.ndarray      # (k,) calibrated probability (learned preset) or 1 (paper rule)
+    pairs: tuple[tuple[int, int], ...]  # positions into leg_index (legs only)
     percepts: tuple[LegPercept, ...]
+    is_leg: np.ndarray | None = None  # (k,) score >= score_threshold; None = all are legs
+
+    @property
+    def n_legs(self) -> int:
+        """Legs (score >= the decision threshold), not counting listed candidates below it."""
+        return len(self.leg_index) if self.is_leg is None else int(self.is_leg.sum())
 
 
 _EMPTY_SEGMENTS = Segments(np.zeros(0, np.intp), np.zeros(0, np.intp),
@@ -156,21 +190,29 @@ def check_geometry(n_ranges: int, angles_rad: np.ndarray) -> None:
             raise ScanError("scan spans more than 360 deg")
 
 
+def _gate_array(p: LegParams) -> np.ndarray:
+    return np.array([p.min_points, p.max_mean_range_m, p.max_std_m, p.min_width_m, p.max_width_m,
+                     p.min_jump_max_m, p.min_jump_min_m], np.float64)
+
+
+def _increment(cos_a: np.ndarray, sin_a: np.ndarray) -> float:
+    # the angle increment is |sin(step)| up to O(step^3): fine for steps up to 10 deg
+    return float(abs(cos_a[1] * sin_a[0] - sin_a[1] * cos_a[0])) if cos_a.size > 1 else 1.0
+
+
 def segment_scan(ranges_m: np.ndarray, cos_a: np.ndarray, sin_a: np.ndarray, params: LegParams,
                  range_min_m: float = 0.0, range_max_m: float = math.inf, extras: bool = True) -> Segments:
-    """Paper 6.1 segmentation and every per-segment feature (compiled loop, leg_segments).
+    """Paper 6.1 segmentation and the per-segment features (compiled loop, leg_segments).
 
-    `extras` is kept for callers of the former numpy version; every feature is always computed.
-    """
+    extras: every feature of every segment; False: the shape features (columns 6+) only for the
+    segments passing the gate of `params` (the others keep zeros there)."""
     r = ranges_m if ranges_m.dtype == np.float64 else ranges_m.astype(np.float64)
     lo = range_min_m if range_min_m > 0.0 else 0.0
     far = range_max_m if math.isfinite(range_max_m) else 1e3
-    # the angle increment is |sin(step)| up to O(step^3): fine for steps up to 10 deg
-    inc = abs(cos_a[1] * sin_a[0] - sin_a[1] * cos_a[0]) if cos_a.size > 1 else 1.0
-    first, last, feats, centre = segment_features_kernel(
-        r, cos_a, sin_a, float(inc), float(lo), float(range_max_m), float(far), params.jump_m, params.euclid_m,
-        params.max_gap_beams, JUMP_CAP_M)
-    return Segments(first, last, feats, centre)
+    first, last, feats, centre, gated = segment_features_kernel(
+        r, cos_a, sin_a, _increment(cos_a, sin_a), float(lo), float(range_max_m), float(far), params.jump_m,
+        params.euclid_m, params.max_gap_beams, JUMP_CAP_M, _gate_array(params), SHAPE_ALL if extras else SHAPE_GATED)
+    return Segments(first, last, feats, centre, gated)
 
 
 def gate(features: np.ndarray, p: LegParams) -> np.ndarray:
@@ -236,14 +278,34 @@ def _leg_cov(x: float, y: float, std: float, width: float, p: LegParams) -> tupl
     return a * c * c + b * s * s, (a - b) * c * s, a * s * s + b * c * c
 
 
+_PERCEPT_FIELDS = frozenset(LegPercept.model_fields)
+_COV_FIELDS = frozenset(Covariance2.model_fields)
+# the fast path fills every field itself: only when the messages have exactly these fields
+_FAST_CONSTRUCT = (_PERCEPT_FIELDS == {"bearing_rad", "range_m", "is_pair", "x_m", "y_m", "covariance", "width_m",
+                                       "score"} and _COV_FIELDS == {"xx_m2", "xy_m2", "yy_m2"})
+
+
+def _construct(cls, fields: frozenset, values: dict):
+    """A pydantic model from a complete, already valid field dict: what model_construct does, without
+    its per-field default handling (6x faster; percepts are the detector's largest Python cost)."""
+    if not _FAST_CONSTRUCT:
+        return cls.model_construct(**values)
+    obj = cls.__new__(cls)
+    object.__setattr__(obj, "__dict__", values)
+    object.__setattr__(obj, "__pydantic_fields_set__", set(fields))
+    object.__setattr__(obj, "__pydantic_extra__", None)
+    object.__setattr__(obj, "__pydantic_private__", None)
+    return obj
+
+
 def _percept(x: float, y: float, cov: tuple[float, float, float], is_pair: bool, width: float,
              score: float) -> LegPercept:
     # values are valid by construction (atan2 in [-pi, pi], cov PSD): skip pydantic validation
     xx, xy, yy = cov
-    return LegPercept.model_construct(
-        bearing_rad=math.atan2(y, x), range_m=math.hypot(x, y), is_pair=is_pair, x_m=x, y_m=y,
-        covariance=Covariance2.model_construct(xx_m2=xx, xy_m2=xy, yy_m2=yy),
-        width_m=width, score=min(max(score, 0.0), 1.0))
+    return _construct(LegPercept, _PERCEPT_FIELDS, {
+        "bearing_rad": math.atan2(y, x), "range_m": math.hypot(x, y), "is_pair": is_pair, "x_m": x, "y_m": y,
+        "covariance": _construct(Covariance2, _COV_FIELDS, {"xx_m2": xx, "xy_m2": xy, "yy_m2": yy}),
+        "width_m": width, "score": min(max(score, 0.0), 1.0)})
 
 
 def make_percepts(leg_xy: np.ndarray, leg_feats: np.ndarray, leg_score: np.ndarray,
@@ -282,12 +344,14 @@ class LegDetector:
         self._geom_key: tuple | None = None
         self._angles_ref: np.ndarray | None = None
         self._cos = self._sin = np.zeros(0)
-        # compiled classifier arrays when the classifier is boosted oblivious trees
-        self._trees = None
-        if classifier is not None and hasattr(classifier, "feature") and hasattr(classifier, "leaf"):
-            self._trees = (np.ascontiguousarray(classifier.feature, np.int64),
-                           np.ascontiguousarray(classifier.threshold, np.float64),
-                           np.ascontiguousarray(classifier.leaf, np.float64), float(classifier.bias))
+        self._inc = 1.0
+        # compiled classifier arrays when the classifier is a flattened tree ensemble
+        self._trees = classifier.kernel_args() if isinstance(classifier, TreeEnsemble) else None
+        self._knots = (classifier.knots_x, classifier.knots_y) if isinstance(classifier, TreeEnsemble) else None
+        self._floor = min(self.params.candidate_min_score, self.params.score_threshold)
+        self._raw_floor = classifier.raw_floor(self._floor) if isinstance(classifier, TreeEnsemble) else -math.inf
+        self._gates = _gate_array(self.params)
+        self._shape = SHAPE_ALL if all_features else (SHAPE_GATED if classifier is not None else SHAPE_NONE)
         # compile (or load numba's cache) now, not on the first scan; seconds, 0.0 if already done
         self.compile_s = leg_segments.compile_kernels()
 
@@ -297,6 +361,7 @@ class LegDetector:
         if key != self._geom_key:
             a = angle_min + inc * np.arange(n)
             self._cos, self._sin = np.cos(a), np.sin(a)
+            self._inc = _increment(self._cos, self._sin)
             self._geom_key, self._angles_ref = key, None
 
     def _trig_for_angles(self, angles: np.ndarray, n: int) -> None:
@@ -304,6 +369,7 @@ class LegDetector:
             return
         check_geometry(n, angles)
         self._cos, self._sin = np.cos(angles), np.sin(angles)
+        self._inc = _increment(self._cos, self._sin)
         self._angles_ref, self._geom_key = angles, None
 
     # ------------------------------------------------------------------ entry points
@@ -334,22 +400,37 @@ class LegDetector:
         p = self.params
         if r.size == 0:
             return LegDetection(_EMPTY_SEGMENTS, np.zeros(0, np.intp), np.zeros((0, 2)), np.zeros(0), (), ())
-        seg = segment_scan(r, self._cos, self._sin, p, range_min_m, range_max_m)
-        cand = gate_rows(seg.features, p)
+        lo = range_min_m if range_min_m > 0.0 else 0.0
+        far = range_max_m if math.isfinite(range_max_m) else 1e3
+        first, last, feats, centre, cand = segment_features_kernel(
+            r, self._cos, self._sin, self._inc, float(lo), float(range_max_m), float(far), p.jump_m, p.euclid_m,
+            p.max_gap_beams, JUMP_CAP_M, self._gates, self._shape)
+        seg = Segments(first, last, feats, centre, cand)
+        is_leg = None
         if cand.size and self.classifier is not None:
+            floor = self._floor
             if self._trees is not None:
-                z = oblivious_kernel(seg.features, cand, *self._trees)
-                prob = 1.0 / (1.0 + np.exp(-z))
+                raw = forest_kernel(feats, cand, *self._trees, self._raw_floor)
+                prob = calibrate_kernel(raw, *self._knots)
+                keep = (prob >= floor) & (raw > -math.inf)
             else:
-                prob = self.classifier.predict_proba(seg.features[cand])
-            keep = prob >= p.score_threshold
+                prob = np.asarray(self.classifier.predict_proba(feats[cand]), np.float64)
+                keep = prob >= floor
             cand, score = cand[keep], prob[keep]
+            if floor < p.score_threshold:
+                is_leg = score >= p.score_threshold
         else:
             score = np.ones(cand.size)
-        leg_xy = seg.centre_xy[cand]
-        pairs = pair_legs(leg_xy, p.pair_max_distance_m)
-        percepts = make_percepts(leg_xy, seg.features[cand], score, pairs, p) if cand.size else ()
-        return LegDetection(seg, cand, leg_xy, score, pairs, percepts)
+        leg_xy = centre[cand]
+        if is_leg is None:
+            pairs = pair_legs(leg_xy, p.pair_max_distance_m)
+            percepts = make_percepts(leg_xy, feats[cand], score, pairs, p) if cand.size else ()
+        else:
+            pos = np.flatnonzero(is_leg)
+            local = pair_legs(leg_xy[pos], p.pair_max_distance_m)
+            percepts = make_percepts(leg_xy[pos], feats[cand[pos]], score[pos], local, p) if pos.size else ()
+            pairs = tuple((int(pos[i]), int(pos[j])) for i, j in local)
+        return LegDetection(seg, cand, leg_xy, score, pairs, percepts, is_leg)
 
 
 def detect_legs(ranges_m: np.ndarray, angles_rad: np.ndarray,

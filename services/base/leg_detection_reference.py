@@ -9,7 +9,8 @@ import math
 
 from common.messages import LegPercept
 from services.base.leg_detection import (JUMP_CAP_M, LegParams, _leg_cov, _percept, PAPER_PARAMS)
-from services.base.leg_segments import CONTEXT_CAP_M, CONTEXT_MAX_WIDTH_M, RADIUS_CAP_M
+from services.base.leg_segments import (CLEAR_CAP_M, CONTEXT_CAP_M, CONTEXT_MAX_WIDTH_M, CURVATURE_CAP_PER_M,
+                                        RADIUS_CAP_M)
 
 
 def _kasa_circle(xs: list[float], ys: list[float]) -> tuple[float, float, float] | None:
@@ -117,15 +118,38 @@ def segment_features(ranges: list[float], angles: list[float], p: LegParams, ran
                 ang.append(abs(math.atan2(ax_ * by_ - ay_ * bx_, ax_ * bx_ + ay_ * by_)))
             iav_mean = sum(ang) / len(ang)
             iav_std = math.sqrt(max(sum(t * t for t in ang) / len(ang) - iav_mean ** 2, 0.0))
+        curv, turn = 0.0, 0.0
+        for k in range(2, n):
+            ax_, ay_ = xs[k - 1] - xs[k - 2], ys[k - 1] - ys[k - 2]
+            bx_, by_ = xs[k] - xs[k - 1], ys[k] - ys[k - 1]
+            cr = ax_ * by_ - ay_ * bx_
+            den = steps[k - 2] * steps[k - 1] * math.hypot(xs[k] - xs[k - 2], ys[k] - ys[k - 2])
+            curv += min(2.0 * abs(cr) / den, CURVATURE_CAP_PER_M) if den > 1e-12 else CURVATURE_CAP_PER_M
+            turn += math.atan2(cr, ax_ * bx_ + ay_ * by_)
+        if n >= 3:
+            curv, turn = curv / (n - 2), turn / (n - 2)
         feats = [float(n), mean, std, width, max(d1, d2), min(d1, d2), math.hypot(ex, ey), boundary,
                  line_rms, math.sqrt(half_tr + disc), bulge, mean - min(rs), n / expected,
-                 n * mean * inc, radius, crms, step_std, iav_mean, iav_std, CONTEXT_CAP_M]
-        out.append((first, last, feats, (cx, cy)))
-    for k, (_, _, f, c) in enumerate(out):
-        for j, (_, _, g, d) in enumerate(out):
-            if j != k and g[3] < CONTEXT_MAX_WIDTH_M and g[0] >= 3:
-                f[19] = min(f[19], math.hypot(c[0] - d[0], c[1] - d[1]))
-    return out
+                 n * mean * inc, radius, crms, step_std, iav_mean, iav_std, CONTEXT_CAP_M,
+                 curv, turn, 1.0 if d1 < 0 else 0.0, 1.0 if d2 < 0 else 0.0, math.hypot(cx, cy),
+                 0.0, 0.0, 0.0, CLEAR_CAP_M, 0.0]
+        ends = ((xs[0], ys[0]), (xs[-1], ys[-1]))
+        out.append((first, last, feats, (cx, cy), ends))
+    for k, (_, _, f, c, _) in enumerate(out):
+        for j, (_, _, g, d, e) in enumerate(out):
+            if j == k:
+                continue
+            dist = math.hypot(c[0] - d[0], c[1] - d[1])
+            if g[3] < CONTEXT_MAX_WIDTH_M and g[0] >= 3:
+                if dist < f[19]:
+                    f[19], f[27] = dist, g[3]
+                f[25] += dist < 0.5 * CONTEXT_CAP_M
+                f[26] += dist < CONTEXT_CAP_M
+                f[29] += dist < 2.0 * CONTEXT_CAP_M
+            else:
+                for q in (d, *e):
+                    f[28] = min(f[28], math.hypot(c[0] - q[0], c[1] - q[1]))
+    return [(first, last, f, c) for first, last, f, c, _ in out]
 
 
 def is_leg_by_rule(f: list[float], p: LegParams) -> bool:
@@ -174,20 +198,26 @@ def detect_legs_reference(ranges: list[float], angles: list[float], p: LegParams
     return [c for c, _, _ in legs], pairs, tuple(percepts)
 
 
-def oblivious_score(model) -> "callable":
-    """A per-row scorer with loops over the trees of an ObliviousBoost (the reference's classifier)."""
-    feats = model.feature.tolist()
-    thr = model.threshold.tolist()
-    leaf = model.leaf.tolist()
-    bias = float(model.bias)
+def tree_score(model) -> "callable":
+    """A per-row scorer with loops over the nodes of a TreeEnsemble (the reference's classifier)."""
+    roots = model.roots.tolist()
+    feat, thr = model.feature.tolist(), model.threshold.tolist()
+    left, right, value = model.left.tolist(), model.right.tolist(), model.value.tolist()
+    kx, ky = model.knots_x.tolist(), model.knots_y.tolist()
+    bias, mean_of_trees = float(model.bias), bool(model.mean_of_trees)
 
     def score(f: list[float]) -> float:
-        z = bias
-        for t in range(len(feats)):
-            k = 0
-            for d in range(len(feats[t])):
-                k = 2 * k + (1 if f[feats[t][d]] > thr[t][d] else 0)
-            z += leaf[t][k]
-        return 1.0 / (1.0 + math.exp(-z))
+        z = 0.0
+        for node in roots:
+            while left[node] >= 0:
+                node = left[node] if f[feat[node]] <= thr[node] else right[node]
+            z += value[node]
+        z = z / len(roots) if mean_of_trees else z + bias
+        if z <= kx[0]:
+            return ky[0]
+        if z >= kx[-1]:
+            return ky[-1]
+        i = next(i for i in range(1, len(kx)) if kx[i] > z) - 1
+        return ky[i] + (z - kx[i]) / (kx[i + 1] - kx[i]) * (ky[i + 1] - ky[i])
 
     return score

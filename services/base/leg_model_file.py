@@ -5,43 +5,58 @@ Shell side: this reads a file; the pure detector gets the arrays.
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from services.base.leg_classifier import ObliviousBoost
+from services.base.leg_classifier import TreeEnsemble
 from services.base.leg_detection import (DEFAULT_PRESET, FEATURE_NAMES, LEARNED_GATES, PAPER_PARAMS,
                                          PRESET_NAMES, LegDetector, LegParams)
 
 MODEL_PATH = Path(__file__).with_name("leg_model.npz")
+FORMAT = "tree-ensemble-1"
+_ARRAYS = ("roots", "feature", "threshold", "left", "right", "value", "knots_x", "knots_y")
 
 
 class LegModelError(ValueError):
     """A leg model file that is missing or does not fit this detector."""
 
 
-def save_model(path: Path, model: ObliviousBoost, params: LegParams, provenance: dict) -> None:
+def save_model(path: Path, model: TreeEnsemble, params: LegParams, provenance: dict) -> None:
     """Write the model arrays + gates/threshold (npz) and a human-readable provenance json beside it."""
     path = Path(path)
-    np.savez_compressed(path, feature=model.feature.astype(np.int16),
-                        threshold=model.threshold.astype(np.float64), leaf=model.leaf.astype(np.float64),
-                        bias=np.array(model.bias), feature_names=np.array(FEATURE_NAMES),
+    np.savez_compressed(path, format=np.array(FORMAT), roots=model.roots.astype(np.int32),
+                        feature=model.feature.astype(np.int16), threshold=model.threshold,
+                        left=model.left.astype(np.int32), right=model.right.astype(np.int32), value=model.value,
+                        knots_x=model.knots_x, knots_y=model.knots_y, bias=np.array(model.bias),
+                        mean_of_trees=np.array(model.mean_of_trees), feature_names=np.array(FEATURE_NAMES),
                         params=np.array(params.model_dump_json()))
     path.with_suffix(".json").write_text(json.dumps(provenance, indent=1, sort_keys=True) + "\n")
 
 
-def load_model(path: Path = MODEL_PATH) -> tuple[ObliviousBoost, LegParams]:
+def load_model(path: Path = MODEL_PATH) -> tuple[TreeEnsemble, LegParams]:
     path = Path(path)
     try:
         z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
         raise LegModelError(f"{path}: cannot read leg model ({exc}); run `anchorbot train-legs`") from None
     with z:
+        fmt = str(z["format"]) if "format" in z.files else "oblivious (old)"
+        if fmt != FORMAT:
+            raise LegModelError(f"{path}: model format {fmt!r}, this detector reads {FORMAT!r}; "
+                                "run `anchorbot train-legs`")
         names = tuple(str(n) for n in z["feature_names"])
         if names != FEATURE_NAMES:
             raise LegModelError(f"{path}: trained on features {names}, detector computes {FEATURE_NAMES}")
-        model = ObliviousBoost(z["feature"].astype(np.intp), z["threshold"], z["leaf"],
-                               float(z["bias"]), names)
+        try:
+            model = TreeEnsemble(*(z[k] for k in _ARRAYS[:6]), bias=float(z["bias"]),
+                                 mean_of_trees=bool(z["mean_of_trees"]), knots_x=z["knots_x"], knots_y=z["knots_y"],
+                                 feature_names=names)
+        except ValueError as exc:
+            raise LegModelError(f"{path}: {exc}") from None
+        if model.n_nodes and (model.feature.max() >= len(FEATURE_NAMES) or model.feature.min() < 0):
+            raise LegModelError(f"{path}: a split uses a feature column outside 0..{len(FEATURE_NAMES) - 1}")
         params = LegParams.model_validate_json(str(z["params"]))
     return model, params
 

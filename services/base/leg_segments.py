@@ -2,9 +2,13 @@
 
 One pass over the beams cuts the scan into segments (paper 6.1: a range jump > jump_m; the learned
 preset: Euclidean gap between consecutive valid points > euclid_m, as Leigh et al.'s
-cluster_dist_euclid, bridging up to max_gap_beams no-return beams), a second pass per segment
-computes its features. numba-compiled (cache=True: the first process compiles once, ~seconds, and
-later ones load the cached machine code); `compile_kernels()` warms them up and says how long it took.
+cluster_dist_euclid, bridging up to max_gap_beams no-return beams). The cheap features (count,
+ranges, width, jumps, centroid) of every segment come from one loop over its points; the shape
+features (after Arras et al., ICRA 2007 and Leigh et al., ICRA 2015: linearity, circularity,
+radius, boundary length and regularity, curvature, angular difference, occlusion, context) only
+for the segments that pass the gate (or every segment when asked), which keeps the scan cheap.
+numba-compiled (cache=True: the first process compiles once, ~seconds, and later ones load the
+cached machine code); `compile_kernels()` warms them up and says how long it took.
 The definitions of every feature are in leg_detection's module docstring.
 """
 from __future__ import annotations
@@ -16,16 +20,169 @@ import numpy as np
 from numba import njit
 
 # Feature columns (order is the model file's contract; see leg_detection.FEATURE_NAMES)
-N_FEATURES = 20
+N_FEATURES = 30
+N_CHEAP = 6            # columns 0..5 (the paper rule's) and the centroid are computed for every segment
 # neighbour-context: nearest other leg-sized segment centroid, capped
 CONTEXT_CAP_M = 1.0
 CONTEXT_MAX_WIDTH_M = 0.45
 RADIUS_CAP_M = 1.0
+CLEAR_CAP_M = 2.0
+CURVATURE_CAP_PER_M = 100.0
+# which segments get the shape features
+SHAPE_NONE, SHAPE_GATED, SHAPE_ALL = 0, 1, 2
 
 
 @njit(cache=True, fastmath=False)
-def segment_features_kernel(r, cos_a, sin_a, inc, lo, hi, far, jump_m, euclid_m, max_gap, cap):
-    """(first, last, features (m x N_FEATURES), centre (m x 2)) of one scan; see module docstring."""
+def _shape_features(f, r, cos_a, sin_a, valid, s, e, inc, x0, y0, cx, cy, ux, uy, mean, rmin, fn):
+    """Columns 6..18 and 20, 21, 24 of one segment (points s..e, relative to point s)."""
+    n = 0
+    sx = 0.0
+    sy = 0.0
+    sxx = 0.0
+    syy = 0.0
+    sxy = 0.0
+    sxz = 0.0
+    syz = 0.0
+    sz = 0.0
+    bnd = 0.0
+    bnd2 = 0.0
+    px = 0.0
+    py = 0.0
+    dxp = 0.0
+    dyp = 0.0
+    lp = 0.0
+    ppx = 0.0
+    ppy = 0.0
+    curv = 0.0
+    turn = 0.0
+    n_tri = 0
+    for i in range(s, e + 1):
+        if not valid[i]:
+            continue
+        ri = r[i]
+        x = ri * cos_a[i] - x0
+        y = ri * sin_a[i] - y0
+        n += 1
+        z = x * x + y * y
+        sx += x
+        sy += y
+        sxx += x * x
+        syy += y * y
+        sxy += x * y
+        sxz += x * z
+        syz += y * z
+        sz += z
+        if n > 1:
+            dx = x - px
+            dy = y - py
+            st = math.sqrt(dx * dx + dy * dy)
+            bnd += st
+            bnd2 += st * st
+            if n > 2:
+                # Menger curvature of (pp, p, x) and the signed turn between consecutive boundary vectors
+                cr = dxp * dy - dyp * dx
+                dt = dxp * dx + dyp * dy
+                ch = math.sqrt((x - ppx) ** 2 + (y - ppy) ** 2)
+                den = lp * st * ch
+                k = 2.0 * abs(cr) / den if den > 1e-12 else CURVATURE_CAP_PER_M
+                curv += min(k, CURVATURE_CAP_PER_M)
+                turn += math.atan2(cr, dt)
+                n_tri += 1
+            dxp = dx
+            dyp = dy
+            lp = st
+        ppx = px
+        ppy = py
+        px = x
+        py = y
+    ex = px  # last point relative to the first
+    ey = py
+    vxx = max(sxx / fn - cx * cx, 0.0)
+    vyy = max(syy / fn - cy * cy, 0.0)
+    vxy = sxy / fn - cx * cy
+    half_tr = 0.5 * (vxx + vyy)
+    disc = math.sqrt(0.25 * (vxx - vyy) ** 2 + vxy * vxy)
+    line_rms = math.sqrt(max(half_tr - disc, 0.0))
+    width = f[3]
+    f[6] = math.sqrt(ex * ex + ey * ey)
+    f[7] = bnd
+    f[8] = line_rms
+    f[9] = math.sqrt(half_tr + disc)
+    f[10] = (0.5 * ex - cx) * ux + (0.5 * ey - cy) * uy
+    f[11] = mean - rmin
+    f[12] = fn / (width / (max(mean, 1e-6) * max(inc, 1e-9)) + 1.0)
+    f[13] = fn * mean * inc
+    # circle (Kasa algebraic fit: x^2 + y^2 + a x + b y + c = 0), radius capped (lines)
+    rad = RADIUS_CAP_M
+    crms = line_rms
+    if n >= 3:
+        a11 = sxx
+        a12 = sxy
+        a13 = sx
+        a22 = syy
+        a23 = sy
+        a33 = fn
+        b1 = -sxz
+        b2 = -syz
+        b3 = -sz
+        det = (a11 * (a22 * a33 - a23 * a23) - a12 * (a12 * a33 - a23 * a13)
+               + a13 * (a12 * a23 - a22 * a13))
+        if abs(det) > 1e-18:
+            da = (b1 * (a22 * a33 - a23 * a23) - a12 * (b2 * a33 - a23 * b3) + a13 * (b2 * a23 - a22 * b3))
+            db = (a11 * (b2 * a33 - a23 * b3) - b1 * (a12 * a33 - a23 * a13) + a13 * (a12 * b3 - b2 * a13))
+            dc = (a11 * (a22 * b3 - b2 * a23) - a12 * (a12 * b3 - b2 * a13) + b1 * (a12 * a23 - a22 * a13))
+            aa = da / det
+            bb = db / det
+            cc = dc / det
+            ccx = -0.5 * aa
+            ccy = -0.5 * bb
+            rr2 = ccx * ccx + ccy * ccy - cc
+            if rr2 > 0.0 and rr2 < RADIUS_CAP_M * RADIUS_CAP_M:
+                rad = math.sqrt(rr2)
+                acc = 0.0
+                for i in range(s, e + 1):
+                    if valid[i]:
+                        x = r[i] * cos_a[i] - x0 - ccx
+                        y = r[i] * sin_a[i] - y0 - ccy
+                        q = math.sqrt(x * x + y * y) - rad
+                        acc += q * q
+                crms = math.sqrt(acc / fn)
+    f[14] = rad
+    f[15] = crms
+    f[16] = math.sqrt(max(bnd2 / (fn - 1.0) - (bnd / (fn - 1.0)) ** 2, 0.0)) if n > 1 else 0.0
+    # inscribed angle at the interior points between the chords to the first and the last point
+    if n >= 3:
+        sa = 0.0
+        saa = 0.0
+        cnt = 0
+        for i in range(s + 1, e):
+            if valid[i]:
+                x = r[i] * cos_a[i] - x0
+                y = r[i] * sin_a[i] - y0
+                ang = abs(math.atan2(x * (ey - y) - y * (ex - x), -x * (ex - x) - y * (ey - y)))
+                sa += ang
+                saa += ang * ang
+                cnt += 1
+        ma = sa / cnt
+        f[17] = ma
+        f[18] = math.sqrt(max(saa / cnt - ma * ma, 0.0))
+        f[20] = curv / n_tri
+        f[21] = turn / n_tri
+    else:
+        f[17] = math.pi
+        f[18] = 0.0
+        f[20] = 0.0
+        f[21] = 0.0
+    f[24] = math.sqrt((cx + x0) ** 2 + (cy + y0) ** 2)
+
+
+@njit(cache=True, fastmath=False)
+def segment_features_kernel(r, cos_a, sin_a, inc, lo, hi, far, jump_m, euclid_m, max_gap, cap, gates, shape):
+    """(first, last, features (m x N_FEATURES), centre (m x 2), gated row indices) of one scan.
+
+    gates: (min_points, max_mean, max_std, min_width, max_width, min_jump_max, min_jump_min), the
+    paper rule's thresholds; shape: SHAPE_NONE / SHAPE_GATED / SHAPE_ALL (which rows get columns 6+).
+    """
     nb = r.shape[0]
     starts = np.empty(nb, np.int64)
     ends = np.empty(nb, np.int64)
@@ -57,6 +214,11 @@ def segment_features_kernel(r, cos_a, sin_a, inc, lo, hi, far, jump_m, euclid_m,
         m += 1
     feats = np.zeros((m, N_FEATURES))
     centre = np.zeros((m, 2))
+    cand = np.empty(m, np.int64)
+    shaped = np.zeros(m, np.bool_)
+    n_cand = 0
+    g_min_n, g_max_mean, g_max_std, g_min_w, g_max_w, g_min_jmax, g_min_jmin = (
+        gates[0], gates[1], gates[2], gates[3], gates[4], gates[5], gates[6])
     for k in range(m):
         s = starts[k]
         e = ends[k]
@@ -64,53 +226,29 @@ def segment_features_kernel(r, cos_a, sin_a, inc, lo, hi, far, jump_m, euclid_m,
         sr = 0.0
         srr = 0.0
         rmin = np.inf
-        # coordinates relative to the first point (numerically stable second moments)
         x0 = r[s] * cos_a[s]
         y0 = r[s] * sin_a[s]
         sx = 0.0
         sy = 0.0
-        sxx = 0.0
-        syy = 0.0
-        sxy = 0.0
-        sxz = 0.0
-        syz = 0.0
-        sz = 0.0
-        bnd = 0.0
-        bnd2 = 0.0
-        px = 0.0
-        py = 0.0
+        ex = 0.0
+        ey = 0.0
         for i in range(s, e + 1):
             if not valid[i]:
                 continue
             ri = r[i]
-            x = ri * cos_a[i] - x0
-            y = ri * sin_a[i] - y0
+            ex = ri * cos_a[i] - x0
+            ey = ri * sin_a[i] - y0
             n += 1
             sr += ri
             srr += ri * ri
             if ri < rmin:
                 rmin = ri
-            z = x * x + y * y
-            sx += x
-            sy += y
-            sxx += x * x
-            syy += y * y
-            sxy += x * y
-            sxz += x * z
-            syz += y * z
-            sz += z
-            if n > 1:
-                st = math.sqrt((x - px) ** 2 + (y - py) ** 2)
-                bnd += st
-                bnd2 += st * st
-            px = x
-            py = y
+            sx += ex
+            sy += ey
         fn = float(n)
         mean = sr / fn
         cx = sx / fn
         cy = sy / fn
-        ex = px  # last point relative to the first
-        ey = py
         gx = cx + x0
         gy = cy + y0
         cn = math.sqrt(gx * gx + gy * gy)
@@ -124,12 +262,6 @@ def segment_features_kernel(r, cos_a, sin_a, inc, lo, hi, far, jump_m, euclid_m,
         ra = r[e + 1] if e + 1 < nb and valid[e + 1] else far
         d1 = min(rb - r[s], cap)
         d2 = min(ra - r[e], cap)
-        vxx = max(sxx / fn - cx * cx, 0.0)
-        vyy = max(syy / fn - cy * cy, 0.0)
-        vxy = sxy / fn - cx * cy
-        half_tr = 0.5 * (vxx + vyy)
-        disc = math.sqrt(0.25 * (vxx - vyy) ** 2 + vxy * vxy)
-        line_rms = math.sqrt(max(half_tr - disc, 0.0))
         f = feats[k]
         f[0] = fn
         f[1] = mean
@@ -137,83 +269,65 @@ def segment_features_kernel(r, cos_a, sin_a, inc, lo, hi, far, jump_m, euclid_m,
         f[3] = width
         f[4] = max(d1, d2)
         f[5] = min(d1, d2)
-        f[6] = math.sqrt(ex * ex + ey * ey)
-        f[7] = bnd
-        f[8] = line_rms
-        f[9] = math.sqrt(half_tr + disc)
-        f[10] = (0.5 * ex - cx) * ux + (0.5 * ey - cy) * uy
-        f[11] = mean - rmin
-        f[12] = fn / (width / (max(mean, 1e-6) * max(inc, 1e-9)) + 1.0)
-        f[13] = fn * mean * inc
-        # circle (Kasa algebraic fit: x^2 + y^2 + a x + b y + c = 0), radius capped (lines)
-        rad = RADIUS_CAP_M
-        crms = line_rms
-        if n >= 3:
-            a11 = sxx
-            a12 = sxy
-            a13 = sx
-            a22 = syy
-            a23 = sy
-            a33 = fn
-            b1 = -sxz
-            b2 = -syz
-            b3 = -sz
-            det = (a11 * (a22 * a33 - a23 * a23) - a12 * (a12 * a33 - a23 * a13)
-                   + a13 * (a12 * a23 - a22 * a13))
-            if abs(det) > 1e-18:
-                da = (b1 * (a22 * a33 - a23 * a23) - a12 * (b2 * a33 - a23 * b3) + a13 * (b2 * a23 - a22 * b3))
-                db = (a11 * (b2 * a33 - a23 * b3) - b1 * (a12 * a33 - a23 * a13) + a13 * (a12 * b3 - b2 * a13))
-                dc = (a11 * (a22 * b3 - b2 * a23) - a12 * (a12 * b3 - b2 * a13) + b1 * (a12 * a23 - a22 * a13))
-                aa = da / det
-                bb = db / det
-                cc = dc / det
-                ccx = -0.5 * aa
-                ccy = -0.5 * bb
-                rr2 = ccx * ccx + ccy * ccy - cc
-                if rr2 > 0.0 and rr2 < RADIUS_CAP_M * RADIUS_CAP_M:
-                    rad = math.sqrt(rr2)
-                    acc = 0.0
-                    for i in range(s, e + 1):
-                        if valid[i]:
-                            x = r[i] * cos_a[i] - x0 - ccx
-                            y = r[i] * sin_a[i] - y0 - ccy
-                            q = math.sqrt(x * x + y * y) - rad
-                            acc += q * q
-                    crms = math.sqrt(acc / fn)
-        f[14] = rad
-        f[15] = crms
-        f[16] = math.sqrt(max(bnd2 / (fn - 1.0) - (bnd / (fn - 1.0)) ** 2, 0.0)) if n > 1 else 0.0
-        # inscribed angle at the interior points between the chords to the first and the last point
-        if n >= 3:
-            sa = 0.0
-            saa = 0.0
-            cnt = 0
-            for i in range(s + 1, e):
-                if valid[i]:
-                    x = r[i] * cos_a[i] - x0
-                    y = r[i] * sin_a[i] - y0
-                    ang = abs(math.atan2(x * (ey - y) - y * (ex - x), -x * (ex - x) - y * (ey - y)))
-                    sa += ang
-                    saa += ang * ang
-                    cnt += 1
-            ma = sa / cnt
-            f[17] = ma
-            f[18] = math.sqrt(max(saa / cnt - ma * ma, 0.0))
-        else:
-            f[17] = math.pi
-            f[18] = 0.0
+        f[19] = CONTEXT_CAP_M
+        f[22] = 1.0 if d1 < 0.0 else 0.0   # the beam before is nearer: the segment is occluded there
+        f[23] = 1.0 if d2 < 0.0 else 0.0
         centre[k, 0] = gx
         centre[k, 1] = gy
+        passed = (fn >= g_min_n and mean < g_max_mean and f[2] < g_max_std and width > g_min_w
+                  and width < g_max_w and f[4] > g_min_jmax and f[5] > g_min_jmin)
+        if passed:
+            cand[n_cand] = k
+            n_cand += 1
+        if shape == SHAPE_ALL or (shape == SHAPE_GATED and passed):
+            _shape_features(f, r, cos_a, sin_a, valid, s, e, inc, x0, y0, cx, cy, ux, uy, mean, rmin, fn)
+            shaped[k] = True
     # local context: distance to the nearest other leg-sized segment (a possible second leg)
-    for k in range(m):
-        best = CONTEXT_CAP_M
-        for j in range(m):
-            if j != k and feats[j, 3] < CONTEXT_MAX_WIDTH_M and feats[j, 0] >= 3.0:
-                d = math.sqrt((centre[k, 0] - centre[j, 0]) ** 2 + (centre[k, 1] - centre[j, 1]) ** 2)
-                if d < best:
-                    best = d
-        feats[k, 19] = best
-    return starts[:m].copy(), ends[:m].copy(), feats, centre
+    if shape != SHAPE_NONE:
+        for k in range(m):
+            if not shaped[k]:
+                continue
+            best = CONTEXT_CAP_M
+            partner_w = 0.0
+            near_half = 0.0
+            near_one = 0.0
+            for j in range(m):
+                if j != k and feats[j, 3] < CONTEXT_MAX_WIDTH_M and feats[j, 0] >= 3.0:
+                    d = math.sqrt((centre[k, 0] - centre[j, 0]) ** 2 + (centre[k, 1] - centre[j, 1]) ** 2)
+                    if d < best:
+                        best = d
+                        partner_w = feats[j, 3]
+                    if d < 0.5 * CONTEXT_CAP_M:
+                        near_half += 1.0
+                    if d < CONTEXT_CAP_M:
+                        near_one += 1.0
+            # clearance: nearest end point or centroid of a large segment (a wall, a table edge)
+            clear2 = CLEAR_CAP_M * CLEAR_CAP_M
+            near_two = 0.0
+            for j in range(m):
+                if j == k:
+                    continue
+                dxc = centre[j, 0] - centre[k, 0]
+                dyc = centre[j, 1] - centre[k, 1]
+                dc2 = dxc * dxc + dyc * dyc
+                if feats[j, 3] < CONTEXT_MAX_WIDTH_M and feats[j, 0] >= 3.0:
+                    if dc2 < 4.0 * CONTEXT_CAP_M * CONTEXT_CAP_M:
+                        near_two += 1.0
+                    continue
+                if dc2 < clear2:
+                    clear2 = dc2
+                for b in (starts[j], ends[j]):
+                    dx = r[b] * cos_a[b] - centre[k, 0]
+                    dy = r[b] * sin_a[b] - centre[k, 1]
+                    if dx * dx + dy * dy < clear2:
+                        clear2 = dx * dx + dy * dy
+            feats[k, 28] = math.sqrt(clear2)
+            feats[k, 29] = near_two
+            feats[k, 19] = best
+            feats[k, 25] = near_half
+            feats[k, 26] = near_one
+            feats[k, 27] = partner_w
+    return starts[:m].copy(), ends[:m].copy(), feats, centre, cand[:n_cand].copy()
 
 
 @njit(cache=True)
@@ -232,19 +346,63 @@ def gate_kernel(feats, min_points, max_mean, max_std, min_w, max_w, min_jmax, mi
 
 
 @njit(cache=True)
-def oblivious_kernel(feats, rows, feature, threshold, leaf, bias):
-    """Log-odds of boosted oblivious trees for feats[rows]: bias + sum_t leaf[t, bits_t(x)]."""
-    t_n, depth = feature.shape
+def forest_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, raw_floor=-np.inf):
+    """Raw score of flattened binary trees for feats[rows]. Node q: child[q] < 0 is a leaf whose value
+    is split[q]; otherwise go to child[q] if x[feature[q]] <= split[q], else to child[q] + 1 (siblings
+    are adjacent). Sum of leaves + bias (gradient boosting, log-odds) or their mean (random forest,
+    probability) when mean_of_trees; forests compare the features rounded to float32, as
+    scikit-learn's trees do. A forest's leaves are in [0, 1], so a row whose mean cannot reach
+    raw_floor any more even if every remaining tree voted 1 stops early with -inf (exact pruning)."""
+    t_n = roots.shape[0]
+    nf = feats.shape[1]
     out = np.empty(rows.shape[0])
+    f = np.empty(nf)
     for q in range(rows.shape[0]):
-        f = feats[rows[q]]
-        z = bias
+        row = feats[rows[q]]
+        for j in range(nf):
+            f[j] = np.float64(np.float32(row[j])) if mean_of_trees else row[j]
+        z = 0.0
+        pruned = False
+        need = raw_floor * t_n
         for t in range(t_n):
-            k = 0
-            for d in range(depth):
-                k = 2 * k + (1 if f[feature[t, d]] > threshold[t, d] else 0)
-            z += leaf[t, k]
-        out[q] = z
+            node = roots[t]
+            c = child[node]
+            while c >= 0:
+                node = c + (1 if f[feature[node]] > split[node] else 0)
+                c = child[node]
+            z += split[node]
+            if mean_of_trees and z + (t_n - 1 - t) < need:
+                pruned = True
+                break
+        if pruned:
+            out[q] = -np.inf
+        else:
+            out[q] = z / t_n if mean_of_trees else z + bias
+    return out
+
+
+@njit(cache=True)
+def calibrate_kernel(raw, knots_x, knots_y):
+    """Piecewise-linear monotone map raw score -> probability (clamped at the end knots)."""
+    out = np.empty(raw.shape[0])
+    nk = knots_x.shape[0]
+    for q in range(raw.shape[0]):
+        z = raw[q]
+        if z <= knots_x[0]:
+            out[q] = knots_y[0]
+        elif z >= knots_x[nk - 1]:
+            out[q] = knots_y[nk - 1]
+        else:
+            lo = 0
+            hi = nk - 1
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if knots_x[mid] <= z:
+                    lo = mid
+                else:
+                    hi = mid
+            w = (z - knots_x[lo]) / (knots_x[hi] - knots_x[lo])
+            out[q] = knots_y[lo] + w * (knots_y[hi] - knots_y[lo])
     return out
 
 
@@ -259,9 +417,12 @@ def compile_kernels() -> float:
     t0 = time.perf_counter()
     a = np.linspace(-0.5, 0.5, 16)
     r = np.full(16, 2.0)
-    first, last, feats, centre = segment_features_kernel(r, np.cos(a), np.sin(a), 0.066, 0.0, 10.0, 10.0,
-                                                         0.075, 0.0, 0, 1.0)
-    rows = gate_kernel(feats, 1.0, 8.0, 1.0, 0.0, 10.0, -10.0, -10.0)
-    oblivious_kernel(feats, rows, np.zeros((1, 1), np.int64), np.zeros((1, 1)), np.zeros((1, 2)), 0.0)
+    gates = np.array([1.0, 8.0, 1.0, 0.0, 10.0, -10.0, -10.0])
+    first, last, feats, centre, rows = segment_features_kernel(r, np.cos(a), np.sin(a), 0.066, 0.0, 10.0, 10.0,
+                                                               0.075, 0.0, 0, 1.0, gates, SHAPE_GATED)
+    gate_kernel(feats, 1.0, 8.0, 1.0, 0.0, 10.0, -10.0, -10.0)
+    z = forest_kernel(feats, rows, np.zeros(1, np.int32), np.zeros(1, np.int32), np.full(1, -1, np.int32),
+                      np.zeros(1), 0.0, False, -np.inf)
+    calibrate_kernel(z, np.array([0.0, 1.0]), np.array([0.0, 1.0]))
     COMPILE_S = time.perf_counter() - t0
     return COMPILE_S

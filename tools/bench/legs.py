@@ -18,7 +18,7 @@ import numpy as np
 
 from common.codec import decode, encode
 from common.messages import LaserScan
-from services.base.leg_detection_reference import detect_legs_reference, oblivious_score
+from services.base.leg_detection_reference import detect_legs_reference, tree_score
 from services.base.leg_model_file import make_detector
 from tools.leg_dataset import DATA_ROOT
 
@@ -104,7 +104,7 @@ def bench(min_s: float = 1.0, progress: bool = True) -> dict:
             if progress:
                 print(f"timing {name} on {n_beams}-beam {source} scans", file=sys.stderr)
             fast = _time(det.detect, scans, min_s)
-            clf = oblivious_score(det.classifier) if det.classifier is not None else None
+            clf = tree_score(det.classifier) if det.classifier is not None else None
             p = det.params
             ref = _time(lambda r: detect_legs_reference(r, angles, p, clf, rmin, rmax), lists[:40], min_s)
             results["detector"].append({"preset": name, "beams": n_beams, "source": source,

@@ -1,0 +1,159 @@
+"""Learned leg classifier: scikit-learn trees flattened to arrays (equal to predict_proba), calibration,
+the model file, candidates below the threshold for a tracker, and the pasting augmentation."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.base.leg_classifier import TreeEnsemble
+from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, N_FEATURES, LegDetector
+from services.base.leg_detection_reference import tree_score
+from services.base.leg_model_file import LegModelError, load_model, save_model
+from services.base.scan_file import ScanSet
+from tools.leg_dataset import collect, paste_people, render_polyline, Person
+from tools.train_legs import (MODEL_FEATURES, TrainConfig, calibration_knots, fit_sklearn, flatten, sklearn_raw,
+                              with_calibration)
+
+
+def toy(n: int = 600, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, N_FEATURES))
+    y = ((X[:, 3] + 0.5 * X[:, 14] - 0.3 * X[:, 25] + 0.3 * rng.normal(size=n)) > 0.2).astype(int)
+    return X, y
+
+
+@pytest.mark.parametrize("kind", ["hgb", "forest", "extra"])
+def test_flattened_trees_equal_sklearn_predict_proba(kind):
+    X, y = toy()
+    est = fit_sklearn(X, y, TrainConfig(kind=kind, max_iter=20, n_estimators=8, max_depth=6))
+    model = flatten(est)
+    Xt, _ = toy(300, seed=1)
+    cols = [FEATURE_NAMES.index(c) for c in MODEL_FEATURES]
+    p_sk = est.predict_proba(Xt[:, cols])[:, 1]
+    raw = model.raw(Xt)
+    np.testing.assert_allclose(raw, sklearn_raw(est, Xt), rtol=1e-12, atol=1e-12)
+    # uncalibrated: hgb's raw is log-odds (sigmoid = predict_proba), a forest's raw is predict_proba
+    np.testing.assert_allclose(1.0 / (1.0 + np.exp(-raw)) if kind == "hgb" else raw, p_sk, rtol=1e-9, atol=1e-12)
+    ref = tree_score(with_calibration(model, (np.array([-100.0, 100.0]), np.array([-100.0, 100.0]))))
+    np.testing.assert_allclose([ref(list(r)) for r in Xt[:20]], raw[:20], rtol=1e-9, atol=1e-9)
+
+
+def test_calibration_is_monotone_and_matches_the_knots():
+    rng = np.random.default_rng(2)
+    raw = rng.normal(size=2000)
+    y = (rng.random(2000) < 1 / (1 + np.exp(-2 * raw))).astype(int)
+    kx, ky = calibration_knots(raw, y)
+    assert (np.diff(kx) > 0).all() and (np.diff(ky) >= 0).all() and ky[0] >= 0 and ky[-1] <= 1
+    X, yy = toy()
+    m = with_calibration(flatten(fit_sklearn(X, yy, TrainConfig(max_iter=10))), (kx, ky))
+    r = m.raw(X[:50])
+    np.testing.assert_allclose(m.predict_proba(X[:50]), np.interp(r, kx, ky), atol=1e-12)
+
+
+def test_inconsistent_tree_arrays_are_rejected():
+    z = np.zeros(3)
+    i = np.array([1, -1, -1])
+    with pytest.raises(ValueError, match="inconsistent"):
+        TreeEnsemble(np.array([0]), np.zeros(3, int), z, i, i, np.zeros(2))
+    with pytest.raises(ValueError, match="child"):
+        TreeEnsemble(np.array([0]), np.zeros(3, int), z, np.array([0, -1, -1]), np.array([1, -1, -1]), z)
+    with pytest.raises(ValueError, match="knots"):
+        TreeEnsemble(np.array([0]), np.zeros(3, int), z, i, np.array([2, -1, -1]), z,
+                     knots_x=np.array([1.0, 0.0]), knots_y=np.array([0.0, 1.0]))
+
+
+def test_model_file_round_trip_and_clear_errors(tmp_path):
+    X, y = toy()
+    model = with_calibration(flatten(fit_sklearn(X, y, TrainConfig(max_iter=10))),
+                             (np.array([-3.0, 0.0, 3.0]), np.array([0.0, 0.4, 1.0])))
+    path = tmp_path / "m.npz"
+    save_model(path, model, LEARNED_GATES, {"what": "test"})
+    got, params = load_model(path)
+    assert params == LEARNED_GATES and got.n_trees == model.n_trees
+    np.testing.assert_array_equal(got.predict_proba(X), model.predict_proba(X))
+    np.savez(tmp_path / "old.npz", feature=np.zeros((2, 2), np.int16), feature_names=np.array(FEATURE_NAMES))
+    with pytest.raises(LegModelError, match="format"):
+        load_model(tmp_path / "old.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(LegModelError, match="train-legs"):
+        load_model(tmp_path / "junk.npz")
+
+
+def _two_legs_scan():
+    inc = math.radians(0.5)
+    a = -0.5 * inc * 360 + inc * np.arange(361)
+    r = np.full(361, 6.0)
+    for b, d in ((0.05, 2.0), (0.2, 2.0), (-0.6, 3.0)):
+        cx, cy = d * math.cos(b), d * math.sin(b)
+        proj = cx * np.cos(a) + cy * np.sin(a)
+        disc = proj ** 2 - (cx * cx + cy * cy - 0.06 ** 2)
+        hit = (disc > 0) & (proj > 0)
+        r[hit] = np.minimum(r[hit], proj[hit] - np.sqrt(disc[hit]))
+    return r, a
+
+
+class _ByDistance:
+    """A stand-in classifier: 0.8 for segments nearer than 2.5 m, 0.2 beyond."""
+
+    def predict_proba(self, f):
+        return np.where(f[:, FEATURE_NAMES.index("distance_m")] < 2.5, 0.8, 0.2)
+
+
+def test_candidates_below_the_threshold_are_listed_but_make_no_percepts():
+    r, a = _two_legs_scan()
+    params = LEARNED_GATES.model_copy(update={"score_threshold": 0.6})
+    legs_only = LegDetector(params, _ByDistance()).detect_detail(r, a)
+    assert legs_only.is_leg is None and len(legs_only.leg_index) == 2 and len(legs_only.pairs) == 1
+    with_cand = LegDetector(params.model_copy(update={"candidate_min_score": 0.1}), _ByDistance()).detect_detail(r, a)
+    assert len(with_cand.leg_index) == 3 and with_cand.is_leg.tolist().count(True) == 2 and with_cand.n_legs == 2
+    assert [p.is_pair for p in with_cand.percepts] == [True]
+    i, j = with_cand.pairs[0]
+    assert with_cand.is_leg[i] and with_cand.is_leg[j]
+    assert with_cand.leg_score.min() == pytest.approx(0.2)
+
+
+def test_render_polyline_and_paste_nearest_wins():
+    a = np.linspace(-0.3, 0.3, 61)
+    wall = np.column_stack([np.full(5, 2.0), np.linspace(-1, 1, 5)])
+    r = render_polyline(wall, a)
+    np.testing.assert_allclose(r, 2.0 / np.cos(a), rtol=1e-12)
+    assert np.isinf(render_polyline(wall[:2] * [1, 0.1], a)).sum() > 50   # a short polyline misses most beams
+    bg = ScanSet("bg", "", np.full((3, 61), 5.0), np.zeros(3), -0.3, 0.01, 0.0, 10.0, legs=None, group="bg")
+    leg = np.column_stack([np.full(4, 2.0), np.linspace(-0.05, 0.05, 4)])
+    person = Person((leg,), np.array([[2.05, 0.0]]), 0)
+    out = paste_people(bg, [person], 4, np.random.default_rng(0), range_m=(1.0, 3.0), max_people=1, noise_m=0.0)
+    assert out.legs.shape == (4, 3)
+    for i, x, y in out.legs:
+        d = math.hypot(x, y)
+        assert 1.0 <= d <= 3.1
+        near = np.flatnonzero(out.ranges_m[int(i)] < 4.9)
+        assert near.size >= 2 and (out.ranges_m[int(i)][near] < d).all()  # the leg's front, in front of the wall
+    rows = collect([out], LEARNED_GATES, progress=False)
+    assert rows.y.sum() >= 3 and (rows.source == 0).all()
+
+
+def test_forest_pruning_below_the_floor_is_exact():
+    """The compiled path stops scoring a forest row once it cannot reach the threshold; the legs and
+    scores equal those of plain predict_proba on every row (a classifier without the fast path)."""
+    X, y = toy(800, seed=3)
+    kx, ky = np.array([0.0, 0.3, 0.6, 1.0]), np.array([0.0, 0.2, 0.7, 1.0])
+    model = with_calibration(flatten(fit_sklearn(X, y, TrainConfig(kind="forest", n_estimators=12, max_depth=8))),
+                             (kx, ky))
+
+    class Plain:
+        def predict_proba(self, f):
+            return model.predict_proba(f)
+
+    rng = np.random.default_rng(4)
+    for thr, cand in ((0.5, 1.0), (0.7, 0.3), (0.95, 1.0)):
+        params = LEARNED_GATES.model_copy(update={"score_threshold": thr, "candidate_min_score": cand})
+        fast, plain = LegDetector(params, model), LegDetector(params, Plain())
+        for _ in range(5):
+            r, a = _two_legs_scan()
+            r = r + rng.normal(0, 0.01, r.shape)
+            d1, d2 = fast.detect_detail(r, a), plain.detect_detail(r, a)
+            assert d1.leg_index.tolist() == d2.leg_index.tolist()
+            np.testing.assert_allclose(d1.leg_score, d2.leg_score, rtol=1e-12)
+    assert model.raw_floor(0.0) == -np.inf and model.raw_floor(0.7) == pytest.approx(0.6, abs=1e-6)
