@@ -58,9 +58,10 @@ class LegTrackerParams(BaseModel):
     leg_min_confidence: float = Field(0.1, ge=0.0, le=1.0, description="a leg track below this is deleted")
     # founding (occupancy grid, motion)
     grid: OccupancyGridParams = Field(default_factory=OccupancyGridParams, description="local occupancy grid")
-    free_log_odds_max: float = Field(-0.7, description=(
-        "a leg track starts in free space if every cell around it had log-odds below this (two beams "
-        "through it, none hit it) before the scan"))
+    free_log_odds_max: float = Field(-2.5, description=(
+        "a leg track starts in free space if every cell around it had log-odds below this before the "
+        "scan (about six more beam passes through it than hits: seen free in several scans; -0.7, two "
+        "passes, let static objects that a turning robot had glimpsed past found on the dev suite)"))
     min_displacement_m: float = Field(0.4, ge=0.0, description=(
         "a leg track farther than this from where it started may found a person anywhere"))
     unknown_founds_within_m: float = Field(0.0, ge=0.0, description=(
