@@ -190,9 +190,11 @@ class Supervisor:
         return Event("down", child, f"{child.name} DOWN ({child.last_reason}); restart {child.restarts + 1} in "
                                     f"{delay:.1f} s" + (f"; its last line: {last}" if last else ""))
 
-    def stop_all(self, timeout_s: float = 5.0, last: tuple[str, ...] = ()) -> dict[str, int | None]:
+    def stop_all(self, timeout_s: float = 8.0, last: tuple[str, ...] = ()) -> dict[str, int | None]:
         """SIGTERM every child at once and wait, then the ones named in `last` (the world, so the
-        services never see their hardware vanish); SIGKILL after timeout_s. Return codes by name."""
+        services never see their hardware vanish); SIGKILL after timeout_s (generous: a service that
+        logged its stop has been seen to take over 5 s to leave its Zenoh session on a loaded
+        machine). Return codes by name."""
         codes: dict[str, int | None] = {}
         for group in ([c for c in self.children if c.name not in last], [c for c in self.children if c.name in last]):
             for child in group:
