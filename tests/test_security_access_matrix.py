@@ -10,6 +10,7 @@ ab00a2 put cmd/velocity, anchor/interest and op/interest (the routers' policy ma
 """
 from __future__ import annotations
 
+import json
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -191,8 +192,7 @@ def test_every_login_with_every_id_gets_exactly_the_declared_matrix(secure_robot
 
 def test_a_certificate_of_another_ca_is_refused_at_the_routers_tls_endpoint(secure_robot, tmp_path):
     """Someone who made their own 'router-pc2' certificate cannot open the routers' link."""
-    import access_matrix as am  # noqa: F401  (deploy/ on sys.path)
-    import router_certificates
+    import router_certificates  # deploy/ is on sys.path (tests/security_robot.py)
     from zenoh_secure_config import router_tls
 
     ca_key, ca_pem = router_certificates.ensure_ca(tmp_path / "evil", "evil-ca")
@@ -201,8 +201,8 @@ def test_a_certificate_of_another_ca_is_refused_at_the_routers_tls_endpoint(secu
     config.insert_json5("mode", '"client"')
     config.insert_json5("connect/endpoints", f'["tls/127.0.0.1:{secure_robot.tls_port}"]')
     config.insert_json5("connect/timeout_ms", "1500")
-    config.insert_json5("transport/link/tls", __import__("json").dumps(router_tls(tmp_path / "evil", "pc2")))
+    config.insert_json5("transport/link/tls", json.dumps(router_tls(tmp_path / "evil", "pc2")))
     config.insert_json5("transport/auth/usrpwd/user", '"router-pc2"')
-    config.insert_json5("transport/auth/usrpwd/password", __import__("json").dumps(secure_robot.passwords["router-pc2"]))
+    config.insert_json5("transport/auth/usrpwd/password", json.dumps(secure_robot.passwords["router-pc2"]))
     with pytest.raises(zenoh.ZError):
         zenoh.open(config).close()
