@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from services.anchoring.anchoring_core import AnchoringCore
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.percept import LegPercept, Pose2D
-from services.base.leg_tracker import LegTracker, LegTrackerParams
+from services.base.leg_tracker import LegTracker, LegTrackerParams, with_candidate_threshold
 from services.base.occupancy_grid import OccupancyGrid, OccupancyGridParams
 from tests.leg_world import Walker, World
 
@@ -305,8 +305,6 @@ def test_any_input_gives_valid_percepts_and_a_bounded_grid(scans, points, pose):
 def test_candidate_floor_goes_to_the_detectors_candidate_field_or_its_threshold():
     from pydantic import BaseModel
 
-    from services.base.leg_tracker import with_candidate_threshold
-
     class WithField(BaseModel):
         score_threshold: float = 0.5
         candidate_min_score: float = 1.0
@@ -315,14 +313,36 @@ def test_candidate_floor_goes_to_the_detectors_candidate_field_or_its_threshold(
         score_threshold: float = 0.5
 
     class Detector:
-        def __init__(self, params, classifier=object()):
-            self.params, self.classifier = params, classifier
+        def __init__(self, params, classifier=object(), name="learned"):
+            self.params, self.classifier, self.name = params, classifier, name
 
     params = LegTrackerParams(candidate_score_min=0.2)
     a = with_candidate_threshold(Detector(WithField()), params).params
     assert a.candidate_min_score == 0.2 and a.score_threshold == 0.5  # the decision stays
     assert with_candidate_threshold(Detector(Without()), params).params.score_threshold == 0.2
     assert with_candidate_threshold(Detector(Without(), None), params).params.score_threshold == 0.5  # paper rule
+
+
+def test_the_learned_detector_lists_candidates_below_its_threshold_for_the_tracker():
+    from services.base.leg_model_file import make_detector
+
+    detector = make_detector("learned")
+    if "candidate_min_score" not in type(detector.params).model_fields:
+        pytest.skip("this detector has no candidate_min_score")
+    lowered = with_candidate_threshold(detector, LegTrackerParams(candidate_score_min=0.05))
+    rng = np.random.default_rng(0)
+    world = World(walkers=[Walker((3.0, -1.5), (3.0, 1.5), 1.0)], posts=[(2.0, 0.5), (4.0, -1.0)])
+    a = -math.pi / 2 + math.radians(0.5) * np.arange(361)
+    n_before = n_after = 0
+    for i in range(20):
+        pts, _, _, _ = world.scan(i / RATE_HZ, (0.0, 0.0, 0.0), rng)
+        r = np.full(361, np.inf)
+        ang = np.arctan2(pts[:, 1], pts[:, 0])
+        r[np.clip(np.round((ang + math.pi / 2) / math.radians(0.5)).astype(int), 0, 360)] = np.hypot(pts[:, 0], pts[:, 1])
+        n_before += len(detector.detect_detail(r, a, 0.02, 20.0).leg_xy)
+        n_after += len(lowered.detect_detail(r, a, 0.02, 20.0).leg_xy)
+    assert lowered.params.score_threshold == detector.params.score_threshold
+    assert n_after > n_before  # measured: 4 legs in 20 scans at its threshold, 61 candidates down to 0.05
 
 
 def test_a_person_who_walked_in_then_stands_sideways_keeps_its_track_and_id():

@@ -479,16 +479,20 @@ def scan_points(ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float
 
 def with_candidate_threshold(detector, params: LegTrackerParams):
     """The detector listing legs down to the tracker's candidate floor (only a learned detector has
-    a decision threshold): its `candidate_min_score` where it has one (the decision threshold and
-    the detector's own percepts stay), else its threshold lowered. The tracker weighs low-scoring
-    legs by their scores instead of dropping them."""
+    a decision threshold): rebuilt with its `candidate_min_score` there where it has one (the
+    decision threshold and the detector's own percepts stay), else with its threshold lowered. The
+    tracker weighs low-scoring legs by their scores instead of dropping them. A new detector: the
+    detector derives its kernels' floors from the parameters it was built with."""
     p = getattr(detector, "params", None)
     if getattr(detector, "classifier", None) is None or p is None or not hasattr(p, "score_threshold"):
         return detector
     floor = params.candidate_score_min
     if "candidate_min_score" in type(p).model_fields:
-        if floor < p.candidate_min_score:
-            detector.params = p.model_copy(update={"candidate_min_score": floor})
+        if floor >= p.candidate_min_score:
+            return detector
+        update = {"candidate_min_score": floor}
     elif floor < p.score_threshold:
-        detector.params = p.model_copy(update={"score_threshold": floor})
-    return detector
+        update = {"score_threshold": floor}
+    else:
+        return detector
+    return type(detector)(p.model_copy(update=update), detector.classifier, name=detector.name)
