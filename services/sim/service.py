@@ -118,7 +118,7 @@ class SimSection(Section):
     visca_host: str = "127.0.0.1"
     visca_port: int = Field(visca.VISCA_IP_PORT, ge=0, le=65535, description="VISCA over IP UDP port; 0 = free")
     lockstep_epoch_ns: int = Field(1_000_000_000_000_000_000, ge=0, description="sim time 0 in lockstep stamps")
-    lockstep_timeout_s: float = Field(2.0, gt=0.0, le=60.0, description="wall-clock limit of each wait")
+    lockstep_timeout_s: float = Field(10.0, gt=0.0, le=60.0, description="wall-clock limit of each wait")
     lockstep_velocity: Literal["auto", "always", "never"] = "auto"
     lockstep_velocity_per_scan: bool = Field(True, description="the base also answers every scan with a command "
                                                                "(services/base/motion_control.py)")
