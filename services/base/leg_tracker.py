@@ -42,9 +42,9 @@ class LegTrackerParams(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
     # detections
-    candidate_score_min: float = Field(0.2, ge=0.0, le=1.0, description=(
-        "legs scoring below this are ignored; may be below the detector's decision threshold (the "
-        "base lowers the learned detector's threshold to it)"))
+    candidate_score_min: float = Field(0.02, ge=0.0, le=1.0, description=(
+        "legs scoring below this are ignored; below the detector's decision threshold (the detector "
+        "lists candidates down to it: with_candidate_threshold)"))
     measurement_sigma_m: float = Field(0.06, gt=0.0, description="std of a leg centre about the true leg")
     # leg filter (constant velocity, white-noise acceleration)
     accel_sigma_mps2: float = Field(4.0, gt=0.0, description="white-noise acceleration std of a leg")
@@ -55,7 +55,8 @@ class LegTrackerParams(BaseModel):
     leg_coast_s: float = Field(0.5, gt=0.0, description="a leg track without a detection this long is deleted")
     leg_confidence_rate: float = Field(0.3, gt=0.0, le=1.0, description=(
         "confidence += rate * (score - confidence) per detection; -= rate * confidence per miss"))
-    leg_min_confidence: float = Field(0.1, ge=0.0, le=1.0, description="a leg track below this is deleted")
+    leg_min_confidence: float = Field(0.01, ge=0.0, le=1.0, description=(
+        "a leg track below this is deleted (below candidate_score_min: weak legs are tracked, misses end them)"))
     # founding (occupancy grid, motion)
     grid: OccupancyGridParams = Field(default_factory=OccupancyGridParams, description="local occupancy grid")
     free_log_odds_max: float = Field(-2.5, description=(
@@ -68,7 +69,9 @@ class LegTrackerParams(BaseModel):
         "a leg track that starts this close to the robot in cells never hit (unknown: nothing seen there "
         "yet, e.g. at start-up) may found too; static objects are seen from farther before they come this "
         "close (0: off)"))
-    found_confidence_min: float = Field(0.4, ge=0.0, le=1.0, description="a leg track founds only above this")
+    found_confidence_min: float = Field(0.1, ge=0.0, le=1.0, description=(
+        "a leg track founds only above this (low: the calibrated detector scores real legs in moving "
+        "scans at a median 0.1; the grid and the motion decide, the score weighs)"))
     # persons
     pair_max_distance_m: float = Field(0.7, gt=0.0, description="two leg tracks closer than this are one person")
     pair_velocity_tol_mps: float = Field(1.2, gt=0.0, description="...if their velocities differ by less")
