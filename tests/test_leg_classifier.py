@@ -157,3 +157,31 @@ def test_forest_pruning_below_the_floor_is_exact():
             assert d1.leg_index.tolist() == d2.leg_index.tolist()
             np.testing.assert_allclose(d1.leg_score, d2.leg_score, rtol=1e-12)
     assert model.raw_floor(0.0) == -np.inf and model.raw_floor(0.7) == pytest.approx(0.6, abs=1e-6)
+
+
+def test_fast_percept_construction_equals_model_construct():
+    """The detector builds percepts without pydantic's per-field work; they must equal model_construct's
+    (also when the message gains fields with defaults) and validate."""
+    from common.messages import Covariance2, LegPercept
+    from services.base import leg_detection as ld
+    p = ld._percept(1.0, -0.5, (0.1, 0.01, 0.2), True, 0.3, 0.8)
+    q = LegPercept.model_construct(bearing_rad=math.atan2(-0.5, 1.0), range_m=math.hypot(1.0, 0.5), is_pair=True,
+                                   x_m=1.0, y_m=-0.5, width_m=0.3, score=0.8,
+                                   covariance=Covariance2.model_construct(xx_m2=0.1, xy_m2=0.01, yy_m2=0.2))
+    assert p == q and p.model_fields_set == q.model_fields_set and p.model_dump() == q.model_dump()
+    assert LegPercept.model_validate(p.model_dump()) == p
+
+
+def test_threshold_keeps_held_out_false_positives_per_scan_under_target():
+    """Counted as eval legs counts them: every fold's scores of the negative halves it tests."""
+    from tools.leg_dataset import Rows
+    from tools.train_legs import Part, choose_threshold
+    neg = ScanSet("n", "", np.zeros((10, 3)), np.zeros(10), 0.0, 0.1, 0.0, 5.0, legs=None, group="negative_2")
+    parts = [Part(neg, "negative", frozenset(["n[:half]"]), 0), Part(neg, "negative", frozenset(["n[half:]"]), 1)]
+    rng = np.random.default_rng(0)
+    g = np.repeat([0, 1], 50)
+    rows = Rows(np.zeros((100, N_FEATURES)), np.zeros(100, int), g)
+    folds = [(np.flatnonzero(g == h), rng.random(50)) for h in (0, 1, 0, 1)]
+    thr = choose_threshold(folds, rows, parts, 0.3)
+    fp = sum(int((s >= thr).sum()) for _, s in folds) / (4 * 10)
+    assert fp <= 0.3 and sum(int((s >= thr - 0.02).sum()) for _, s in folds) / 40 > 0.3 - 0.1

@@ -33,14 +33,14 @@ MIN_RECALL = {
               "positive_4_extracted": 0.77, "positive_6_extracted": 0.58, "positive_7_extracted": 0.48},
     "learned": {},  # filled from LEARNED_RECALL below
 }
-# measured (shipped model, in-sample): 0.802, 0.750, 0.576, 0.875, 0.944, 0.865
-LEARNED_RECALL = {"positive_1_extracted": 0.78, "positive_2_extracted": 0.72, "positive_3_extracted": 0.55,
-                  "positive_4_extracted": 0.85, "positive_6_extracted": 0.92, "positive_7_extracted": 0.84}
+# measured (shipped model, in-sample): 0.775, 0.724, 0.534, 0.841, 0.931, 0.842
+LEARNED_RECALL = {"positive_1_extracted": 0.75, "positive_2_extracted": 0.70, "positive_3_extracted": 0.51,
+                  "positive_4_extracted": 0.82, "positive_6_extracted": 0.91, "positive_7_extracted": 0.82}
 MIN_RECALL["learned"] = LEARNED_RECALL
 # preset -> unlabelled group -> maximum leg-classified segments per scan
 MAX_FP = {
     "paper": {"negative_2": 2.52, "intel-corrected": 0.27},      # measured 2.462, 0.240
-    "learned": {"negative_2": 0.07, "intel-corrected": 0.01},    # measured 0.051, 0.003
+    "learned": {"negative_2": 0.06, "intel-corrected": 0.01},    # measured 0.044, 0.003
 }
 
 

@@ -3,9 +3,14 @@
 Labelled sets (legs.csv) give recall: a labelled leg is found if a detected single leg or a member
 leg of a detected pair lies within 0.15 m. Unlabelled sets (no people) give false positives per
 scan: every leg-classified segment counts (legs/scan), and pairs/scan is shown beside it.
---cross-validate retrains the learned preset per fold (leave-one-labelled-set-out; unlabelled sets
-split into first/second half in time, train on one half, test on the other) so no figure of the
-learned preset is measured on scans it was trained on.
+--cross-validate retrains the learned preset per fold exactly as train-legs does (leave-one-labelled-
+set-out; unlabelled sets split into first/second half in time, train on one half, test on the other;
+pasted scans only from recordings the fold does not test) so no figure of the learned preset is
+measured on scans it was trained on. The calibration and the threshold come from the same folds'
+held-out scores (the threshold keeps the held-out FP/scan of the leg-free groups at the shipped
+target), as train-legs chooses them. It also reports the held-out people pasted into the held-out
+negative halves at the robot's 0.5 deg, 0.5-9 m ("pasted", recall per range band) and the recall of
+the real labels per range band.
 """
 from __future__ import annotations
 
@@ -116,11 +121,9 @@ def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_trai
     real = np.isfinite(cv.raw) & np.isin(rows_data.group, [i for i, p in enumerate(parts)
                                                           if p.role in ("labelled", "negative")])
     knots = calibration_knots(cv.raw[real], rows_data.y[real])
-    prob = np.full(len(rows_data.y), -1.0)
-    prob[np.isfinite(cv.raw)] = with_calibration(cv.models[0][2], knots).calibrate(cv.raw[np.isfinite(cv.raw)])
     target = float(json.loads(MODEL_PATH.with_suffix(".json").read_text()).get("target_fp_per_scan", 0.095)) \
         if MODEL_PATH.with_suffix(".json").exists() else 0.095
-    threshold = choose_threshold(prob, rows_data, parts, target)
+    threshold = choose_threshold(cv.fold_scores(knots), rows_data, parts, target)
     params = shipped_params.model_copy(update={"score_threshold": threshold})
     if progress:
         print(f"held-out calibration: {len(knots[0])} knots, threshold {threshold:.3f} (target {target} FP/scan)",

@@ -57,6 +57,8 @@ class TrainConfig:
     max_features: float = 1.0       # fraction of the features tried per split (hgb), <1 decorrelates
     n_estimators: int = 30          # forest / extra trees
     max_depth: int = 12             # forest / extra trees
+    forest_min_leaf: int = 5        # forest / extra trees: min samples per leaf
+    forest_max_features: float | str = "sqrt"  # forest / extra trees: features tried per split
     positive_weight: float = 3.0    # sample weight of legs (negatives 1)
     pasted_weight: float = 0.3      # sample weight of the rows of pasted scans (1.0: held-out recall 0.44)
     seed: int = 0
@@ -90,8 +92,8 @@ def fit_sklearn(X: np.ndarray, y: np.ndarray, cfg: TrainConfig = TrainConfig(),
     elif cfg.kind in ("forest", "extra"):
         from sklearn.ensemble import ExtraTreesClassifier, RandomForestClassifier
         cls = RandomForestClassifier if cfg.kind == "forest" else ExtraTreesClassifier
-        est = cls(n_estimators=cfg.n_estimators, max_depth=cfg.max_depth, min_samples_leaf=5,
-                  max_features="sqrt", random_state=cfg.seed, n_jobs=1)
+        est = cls(n_estimators=cfg.n_estimators, max_depth=cfg.max_depth, min_samples_leaf=cfg.forest_min_leaf,
+                  max_features=cfg.forest_max_features, random_state=cfg.seed, n_jobs=1)
     else:
         raise ValueError(f"unknown model kind {cfg.kind!r} (hgb, forest, extra)")
     from threadpoolctl import threadpool_limits
@@ -249,18 +251,29 @@ def folds(parts: list[Part], with_sim: bool = False):
             yield f"hold out {parts[k].set.name}, negatives' half {1 - h} trains", train, test
 
 
-def choose_threshold(scores: np.ndarray, rows: Rows, parts: list[Part], target_fp: float) -> float:
+def choose_threshold(fold_scores: list[tuple[np.ndarray, np.ndarray]], rows: Rows, parts: list[Part],
+                     target_fp: float) -> float:
     """Smallest threshold whose held-out false positives per scan stay <= target in every leg-free
-    group (negative_2, the Intel log): the largest of the per-group thresholds."""
+    group (negative_2, the Intel log), counted as `eval legs --cross-validate` counts them: every
+    fold's scores of the negative halves it tests, over all those folds' scans; the largest of the
+    per-group thresholds. fold_scores: per fold (row indices, calibrated scores)."""
     best = 0.0
     groups: dict[str, list[int]] = {}
     for i, p in enumerate(parts):
         if p.role == "negative":
             groups.setdefault(p.set.group or p.set.name, []).append(i)
     for members in groups.values():
-        sel = np.isin(rows.group, members) & (rows.y == 0)
-        n_scans = sum(parts[i].set.n_scans for i in members)
-        neg = np.sort(scores[sel])[::-1]
+        neg, n_scans = [], 0
+        for idx, score in fold_scores:
+            g = rows.group[idx]
+            sel = np.isin(g, members) & (rows.y[idx] == 0)
+            if not sel.any():
+                continue
+            neg.append(score[sel])
+            n_scans += sum(parts[i].set.n_scans for i in members if (g == i).any())
+        if not neg:
+            continue
+        neg = np.sort(np.concatenate(neg))[::-1]
         allowed = int(np.floor(target_fp * n_scans))
         if allowed < len(neg):
             best = max(best, float(neg[allowed]) + 1e-9)
@@ -277,6 +290,12 @@ def row_weights(rows: Rows, parts: list[Part], cfg: TrainConfig) -> np.ndarray:
 class CrossValidation:
     raw: np.ndarray                   # held-out raw score per row (mean over the folds testing it), NaN if none
     models: list[tuple[str, list[int], TreeEnsemble]] = field(default_factory=list)  # (name, test parts, model)
+    fold_raw: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # per fold (test rows, raw)
+
+    def fold_scores(self, knots: tuple[np.ndarray, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per fold (test rows, calibrated scores)."""
+        from services.base.leg_segments import calibrate_kernel
+        return [(idx, calibrate_kernel(raw, *knots)) for idx, raw in self.fold_raw]
 
 
 def cross_validate(rows: Rows, parts: list[Part], cfg: TrainConfig, with_sim: bool = False,
@@ -293,8 +312,10 @@ def cross_validate(rows: Rows, parts: list[Part], cfg: TrainConfig, with_sim: bo
         te = np.isin(rows.group, test)
         est = fit_sklearn(rows.X[tr], rows.y[tr], cfg, weight=weight[tr])
         model = flatten(est)
-        acc[te] += model.raw(rows.X[te])
+        raw = model.raw(rows.X[te])
+        acc[te] += raw
         cnt[te] += 1
+        out.fold_raw.append((np.flatnonzero(te), raw))
         out.models.append((name, test, model))
         if progress:
             print(f"  fold {f + 1}/{len(fl)} ({name}): {int(tr.sum())} rows, {time.perf_counter() - t0:.1f} s",
@@ -379,7 +400,7 @@ def main(argv: list[str] | None = None) -> int:
     knots = calibration_knots(cv.raw[real], rows.y[real])
     prob = np.full(len(rows.y), np.nan)
     prob[np.isfinite(cv.raw)] = with_calibration(cv.models[0][2], knots).calibrate(cv.raw[np.isfinite(cv.raw)])
-    threshold = choose_threshold(np.where(np.isfinite(prob), prob, -1.0), rows, parts, args.target_fp)
+    threshold = choose_threshold(cv.fold_scores(knots), rows, parts, args.target_fp)
     held = held_out_summary(prob, rows, parts, threshold)
     print(f"threshold {threshold:.3f} for <= {args.target_fp} held-out FP/scan; {json.dumps(held)}", file=sys.stderr)
     print("final model on every part", file=sys.stderr)

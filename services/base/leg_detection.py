@@ -48,8 +48,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from common.messages import Covariance2, LaserScan, LegPercept
 from services.base import leg_segments
 from services.base.leg_classifier import TreeEnsemble
-from services.base.leg_segments import (SHAPE_ALL, SHAPE_GATED, SHAPE_NONE, calibrate_kernel, forest_kernel,
-                                        gate_kernel, segment_features_kernel)
+from services.base.leg_segments import (SHAPE_ALL, SHAPE_GATED, SHAPE_NONE, gate_kernel, score_kernel,
+                                        segment_features_kernel)
 
 MAX_INCREMENT_RAD = math.radians(10.0)
 # Jumps to the neighbours are capped: "open space behind" looks the same whether the background
@@ -278,21 +278,37 @@ def _leg_cov(x: float, y: float, std: float, width: float, p: LegParams) -> tupl
     return a * c * c + b * s * s, (a - b) * c * s, a * s * s + b * c * c
 
 
-_PERCEPT_FIELDS = frozenset(LegPercept.model_fields)
-_COV_FIELDS = frozenset(Covariance2.model_fields)
-# the fast path fills every field itself: only when the messages have exactly these fields
-_FAST_CONSTRUCT = (_PERCEPT_FIELDS == {"bearing_rad", "range_m", "is_pair", "x_m", "y_m", "covariance", "width_m",
-                                       "score"} and _COV_FIELDS == {"xx_m2", "xy_m2", "yy_m2"})
+_PERCEPT_KEYS = frozenset({"bearing_rad", "range_m", "is_pair", "x_m", "y_m", "covariance", "width_m", "score"})
+_COV_KEYS = frozenset({"xx_m2", "xy_m2", "yy_m2"})
 
 
-def _construct(cls, fields: frozenset, values: dict):
-    """A pydantic model from a complete, already valid field dict: what model_construct does, without
-    its per-field default handling (6x faster; percepts are the detector's largest Python cost)."""
-    if not _FAST_CONSTRUCT:
+def _plain_defaults(cls, given: frozenset) -> dict | None:
+    """Defaults of the fields the detector does not set, or None if one has none or a factory."""
+    out = {}
+    for name, f in cls.model_fields.items():
+        if name in given:
+            continue
+        if f.is_required() or f.default_factory is not None:
+            return None
+        out[name] = f.default
+    return out if given <= set(cls.model_fields) else None
+
+
+_PERCEPT_DEFAULTS = _plain_defaults(LegPercept, _PERCEPT_KEYS)
+_COV_DEFAULTS = _plain_defaults(Covariance2, _COV_KEYS)
+
+
+def _construct(cls, defaults: dict | None, values: dict):
+    """A pydantic model from already valid values (+ the other fields' plain defaults): what
+    model_construct does, without its per-field work (6x faster; percepts are the detector's largest
+    Python cost). Falls back to model_construct if the message has fields this cannot fill."""
+    if defaults is None:
         return cls.model_construct(**values)
+    if defaults:
+        values = {**values, **defaults}
     obj = cls.__new__(cls)
     object.__setattr__(obj, "__dict__", values)
-    object.__setattr__(obj, "__pydantic_fields_set__", set(fields))
+    object.__setattr__(obj, "__pydantic_fields_set__", set(values) - set(defaults))
     object.__setattr__(obj, "__pydantic_extra__", None)
     object.__setattr__(obj, "__pydantic_private__", None)
     return obj
@@ -302,9 +318,9 @@ def _percept(x: float, y: float, cov: tuple[float, float, float], is_pair: bool,
              score: float) -> LegPercept:
     # values are valid by construction (atan2 in [-pi, pi], cov PSD): skip pydantic validation
     xx, xy, yy = cov
-    return _construct(LegPercept, _PERCEPT_FIELDS, {
+    return _construct(LegPercept, _PERCEPT_DEFAULTS, {
         "bearing_rad": math.atan2(y, x), "range_m": math.hypot(x, y), "is_pair": is_pair, "x_m": x, "y_m": y,
-        "covariance": _construct(Covariance2, _COV_FIELDS, {"xx_m2": xx, "xy_m2": xy, "yy_m2": yy}),
+        "covariance": _construct(Covariance2, _COV_DEFAULTS, {"xx_m2": xx, "xy_m2": xy, "yy_m2": yy}),
         "width_m": width, "score": min(max(score, 0.0), 1.0)})
 
 
@@ -410,13 +426,11 @@ class LegDetector:
         if cand.size and self.classifier is not None:
             floor = self._floor
             if self._trees is not None:
-                raw = forest_kernel(feats, cand, *self._trees, self._raw_floor)
-                prob = calibrate_kernel(raw, *self._knots)
-                keep = (prob >= floor) & (raw > -math.inf)
+                cand, score = score_kernel(feats, cand, *self._trees, self._raw_floor, *self._knots, floor)
             else:
                 prob = np.asarray(self.classifier.predict_proba(feats[cand]), np.float64)
                 keep = prob >= floor
-            cand, score = cand[keep], prob[keep]
+                cand, score = cand[keep], prob[keep]
             if floor < p.score_threshold:
                 is_leg = score >= p.score_threshold
         else:

@@ -282,51 +282,56 @@ def segment_features_kernel(r, cos_a, sin_a, inc, lo, hi, far, jump_m, euclid_m,
         if shape == SHAPE_ALL or (shape == SHAPE_GATED and passed):
             _shape_features(f, r, cos_a, sin_a, valid, s, e, inc, x0, y0, cx, cy, ux, uy, mean, rmin, fn)
             shaped[k] = True
-    # local context: distance to the nearest other leg-sized segment (a possible second leg)
+    # local context: other leg-sized segments around (a second leg, furniture), clearance to the rest
     if shape != SHAPE_NONE:
+        cap2 = CONTEXT_CAP_M * CONTEXT_CAP_M
         for k in range(m):
             if not shaped[k]:
                 continue
-            best = CONTEXT_CAP_M
+            ckx = centre[k, 0]
+            cky = centre[k, 1]
+            best2 = cap2
             partner_w = 0.0
             near_half = 0.0
             near_one = 0.0
-            for j in range(m):
-                if j != k and feats[j, 3] < CONTEXT_MAX_WIDTH_M and feats[j, 0] >= 3.0:
-                    d = math.sqrt((centre[k, 0] - centre[j, 0]) ** 2 + (centre[k, 1] - centre[j, 1]) ** 2)
-                    if d < best:
-                        best = d
-                        partner_w = feats[j, 3]
-                    if d < 0.5 * CONTEXT_CAP_M:
-                        near_half += 1.0
-                    if d < CONTEXT_CAP_M:
-                        near_one += 1.0
-            # clearance: nearest end point or centroid of a large segment (a wall, a table edge)
-            clear2 = CLEAR_CAP_M * CLEAR_CAP_M
             near_two = 0.0
+            clear2 = CLEAR_CAP_M * CLEAR_CAP_M
             for j in range(m):
                 if j == k:
                     continue
-                dxc = centre[j, 0] - centre[k, 0]
-                dyc = centre[j, 1] - centre[k, 1]
+                dxc = centre[j, 0] - ckx
+                dyc = centre[j, 1] - cky
                 dc2 = dxc * dxc + dyc * dyc
                 if feats[j, 3] < CONTEXT_MAX_WIDTH_M and feats[j, 0] >= 3.0:
-                    if dc2 < 4.0 * CONTEXT_CAP_M * CONTEXT_CAP_M:
+                    if dc2 < best2:
+                        best2 = dc2
+                        partner_w = feats[j, 3]
+                    if dc2 < 0.25 * cap2:
+                        near_half += 1.0
+                    if dc2 < cap2:
+                        near_one += 1.0
+                    if dc2 < 4.0 * cap2:
                         near_two += 1.0
                     continue
+                # clearance: nearest end point or centroid of a large segment (a wall, a table edge)
                 if dc2 < clear2:
                     clear2 = dc2
-                for b in (starts[j], ends[j]):
-                    dx = r[b] * cos_a[b] - centre[k, 0]
-                    dy = r[b] * sin_a[b] - centre[k, 1]
-                    if dx * dx + dy * dy < clear2:
-                        clear2 = dx * dx + dy * dy
-            feats[k, 28] = math.sqrt(clear2)
-            feats[k, 29] = near_two
-            feats[k, 19] = best
+                b = starts[j]
+                dx = r[b] * cos_a[b] - ckx
+                dy = r[b] * sin_a[b] - cky
+                if dx * dx + dy * dy < clear2:
+                    clear2 = dx * dx + dy * dy
+                b = ends[j]
+                dx = r[b] * cos_a[b] - ckx
+                dy = r[b] * sin_a[b] - cky
+                if dx * dx + dy * dy < clear2:
+                    clear2 = dx * dx + dy * dy
+            feats[k, 19] = math.sqrt(best2) if best2 < cap2 else CONTEXT_CAP_M
             feats[k, 25] = near_half
             feats[k, 26] = near_one
             feats[k, 27] = partner_w
+            feats[k, 28] = math.sqrt(clear2)
+            feats[k, 29] = near_two
     return starts[:m].copy(), ends[:m].copy(), feats, centre, cand[:n_cand].copy()
 
 
@@ -382,6 +387,23 @@ def forest_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees
 
 
 @njit(cache=True)
+def score_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, raw_floor, knots_x, knots_y,
+                 floor):
+    """forest_kernel + calibrate_kernel + the floor in one call: (rows kept, their probabilities)."""
+    raw = forest_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, raw_floor)
+    prob = calibrate_kernel(raw, knots_x, knots_y)
+    keep = np.empty(rows.shape[0], np.int64)
+    score = np.empty(rows.shape[0])
+    n = 0
+    for q in range(rows.shape[0]):
+        if raw[q] > -np.inf and prob[q] >= floor:
+            keep[n] = rows[q]
+            score[n] = prob[q]
+            n += 1
+    return keep[:n].copy(), score[:n].copy()
+
+
+@njit(cache=True)
 def calibrate_kernel(raw, knots_x, knots_y):
     """Piecewise-linear monotone map raw score -> probability (clamped at the end knots)."""
     out = np.empty(raw.shape[0])
@@ -424,5 +446,7 @@ def compile_kernels() -> float:
     z = forest_kernel(feats, rows, np.zeros(1, np.int32), np.zeros(1, np.int32), np.full(1, -1, np.int32),
                       np.zeros(1), 0.0, False, -np.inf)
     calibrate_kernel(z, np.array([0.0, 1.0]), np.array([0.0, 1.0]))
+    score_kernel(feats, rows, np.zeros(1, np.int32), np.zeros(1, np.int32), np.full(1, -1, np.int32), np.zeros(1), 0.0,
+                 False, -np.inf, np.array([0.0, 1.0]), np.array([0.0, 1.0]), 0.5)
     COMPILE_S = time.perf_counter() - t0
     return COMPILE_S
