@@ -353,3 +353,17 @@ def test_a_person_who_walked_in_then_stands_sideways_keeps_its_track_and_id():
     assert all(len(est) == 1 for est in late) and {e.person_id for est in late for e in est} == {0}
     assert all(math.hypot(est[0].x_m - 3.0, est[0].y_m) < 0.25 for est in late)
     assert tracker.counters["persons_created"] == 1  # the post never founds
+
+
+@pytest.mark.parametrize("drift_per_m, founds", [(0.0, True), (0.02, False)])
+def test_odometry_drift_while_driving_past_static_posts_is_not_motion(drift_per_m, founds):
+    """The robot drives 6 m; its odometry reads 8 % long, so a pair of posts creeps 0.48 m in odom."""
+    world = World(posts=[(7.5, 0.3), (7.5, 0.0)], wall_x_m=12.0)
+    rng = np.random.default_rng(0)
+    tracker = LegTracker(LegTrackerParams(odom_drift_per_m=drift_per_m))
+    for i in range(150):
+        t = i / RATE_HZ
+        true_pose = (0.04 * i, 0.0, 0.0)  # 0.04 m per scan
+        pts, legs, _, _ = world.scan(t, true_pose, rng)
+        tracker.update(int(t * 1e9), (1.08 * true_pose[0], 0.0, 0.0), legs, np.full(len(legs), 0.9), pts)
+    assert (tracker.counters["persons_created"] > 0) == founds

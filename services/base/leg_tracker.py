@@ -65,6 +65,12 @@ class LegTrackerParams(BaseModel):
         "passes, let static objects that a turning robot had glimpsed past found on the dev suite)"))
     min_displacement_m: float = Field(0.4, ge=0.0, description=(
         "a leg track farther than this from where it started may found a person anywhere"))
+    odom_drift_per_m: float = Field(0.02, ge=0.0, description=(
+        "a static object drifts in odom with the odometry's error: its track must move this much more "
+        "per metre the robot drove since the track started before it counts as moved"))
+    odom_drift_per_rad: float = Field(0.0, ge=0.0, description=(
+        "...and this fraction of the robot's net turn since then times the object's range (off: 0.02 "
+        "delayed people seen while the robot turned on the dev suite, moving MOTA 0.39 -> 0.36 at 8 m find)"))
     unknown_founds_within_m: float = Field(0.0, ge=0.0, description=(
         "a leg track that starts this close to the robot in cells never hit (unknown: nothing seen there "
         "yet, e.g. at start-up) may found too; static objects are seen from farther before they come this "
@@ -122,6 +128,7 @@ class LegTrack:
     person_id: int | None = None
     seen_now: bool = True
     last_xy: tuple[float, float] = (0.0, 0.0)  # filtered position at the last detection
+    odom_at_start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # robot travel (m), heading (rad), range (m)
 
     def displacement(self) -> float:
         return math.hypot(self.x[0] - self.start_xy[0], self.x[1] - self.start_xy[1])
@@ -165,6 +172,8 @@ class LegTracker:
         self._next_leg = 0
         self._next_person = 0
         self._last_ns: int | None = None
+        self._pose: tuple[float, float, float] | None = None
+        self._travel_m = 0.0  # the robot's path length so far (odometry drift allowance)
         self.estimates: tuple[PersonEstimate, ...] = ()
         self.counters = {"scans": 0, "legs_created": 0, "persons_created": 0, "resets": 0}
 
@@ -173,6 +182,7 @@ class LegTracker:
         self.legs.clear()
         self.persons.clear()
         self._last_ns = None
+        self._pose = None
 
     # ------------------------------------------------------------------ leg filter
     def _predict(self, dt: float) -> None:
@@ -227,18 +237,27 @@ class LegTracker:
         t.max_displacement_m = max(t.max_displacement_m, t.displacement())
 
     # ------------------------------------------------------------------ founding evidence
+    def _moved_m(self, t: LegTrack) -> float:
+        """How far the track got from where it started, less what odometry drift explains."""
+        p = self.params
+        travel0, yaw0, range0 = t.odom_at_start
+        yaw = self._pose[2] if self._pose is not None else yaw0
+        turn = abs(math.atan2(math.sin(yaw - yaw0), math.cos(yaw - yaw0)))
+        drift = p.odom_drift_per_m * (self._travel_m - travel0) + p.odom_drift_per_rad * turn * range0
+        return t.max_displacement_m - drift
+
     def _eligible(self, t: LegTrack) -> bool:
         """May this leg track found a person: confident, and started free or moved away."""
         p = self.params
         return t.confidence >= p.found_confidence_min and (
-            t.started_free or t.started_unknown_near or t.max_displacement_m >= p.min_displacement_m)
+            t.started_free or t.started_unknown_near or self._moved_m(t) >= p.min_displacement_m)
 
     def _moves_like_person(self, t: LegTrack, stamp_ns: int) -> bool:
         p = self.params
         age = (stamp_ns - t.created_ns) / NS_PER_S
         if age < p.single_min_age_s:
             return False
-        moved = t.max_displacement_m >= max(p.single_min_displacement_m, p.min_displacement_m) and \
+        moved = self._moved_m(t) >= max(p.single_min_displacement_m, p.min_displacement_m) and \
             t.displacement() / max(age, 1e-3) >= p.single_min_speed_mps
         if p.single_needs_motion:
             return moved
@@ -378,6 +397,9 @@ class LegTracker:
         self._last_ns = stamp_ns
         self.counters["scans"] += 1
         px, py, yaw = (float(v) for v in base_pose_odom)
+        if self._pose is not None:
+            self._travel_m += math.hypot(px - self._pose[0], py - self._pose[1])
+        self._pose = (px, py, yaw)
         c, s = math.cos(yaw), math.sin(yaw)
         rot = np.array([[c, -s], [s, c]])
         lxy = np.asarray(leg_xy_base, dtype=np.float64).reshape(-1, 2)
@@ -394,8 +416,9 @@ class LegTracker:
         if rest:
             occ = self.grid.max_log_odds_near(z[rest], 1).tolist()
             near = (np.hypot(lxy[rest, 0], lxy[rest, 1]) < p.unknown_founds_within_m).tolist()
-            for j, lo, close in zip(rest, occ, near):
-                self._new_leg(stamp_ns, z[j], float(lsc[j]), lo < p.free_log_odds_max, close and lo <= 0.0)
+            ranges = np.hypot(lxy[rest, 0], lxy[rest, 1]).tolist()
+            for j, lo, close, rng in zip(rest, occ, near, ranges):
+                self._new_leg(stamp_ns, z[j], float(lsc[j]), lo < p.free_log_odds_max, close and lo <= 0.0, rng)
         for t in self.legs.values():
             if not t.seen_now:
                 t.confidence -= p.leg_confidence_rate * t.confidence
@@ -409,7 +432,7 @@ class LegTracker:
         pts = pts[np.isfinite(pts).all(axis=1)]
         hit = np.ones(len(pts), np.bool_)
         movers = np.array([t.x[:2] for t in self.legs.values()
-                           if t.seen_now and (t.person_id is not None or t.max_displacement_m >= p.min_displacement_m)])
+                           if t.seen_now and (t.person_id is not None or self._moved_m(t) >= p.min_displacement_m)])
         if len(movers) and len(pts):
             mb = (movers - np.array([px, py])) @ rot  # odom -> base
             d2 = ((pts[:, None, :] - mb[None, :, :]) ** 2).sum(axis=2)
@@ -418,13 +441,14 @@ class LegTracker:
         return self._percepts(stamp_ns, (px, py, yaw), rot)
 
     def _new_leg(self, stamp_ns: int, z: np.ndarray, score: float, started_free: bool,
-                 started_unknown_near: bool) -> None:
+                 started_unknown_near: bool, range_m: float = 0.0) -> None:
         p = self.params
         v0 = p.initial_speed_sigma_mps ** 2
         m0 = p.measurement_sigma_m ** 2
         t = LegTrack(self._next_leg, np.array([z[0], z[1], 0.0, 0.0]), np.diag([m0, m0, v0, v0]), stamp_ns,
                      stamp_ns, (float(z[0]), float(z[1])), started_free,
-                     started_unknown_near, score, last_xy=(float(z[0]), float(z[1])))
+                     started_unknown_near, score, last_xy=(float(z[0]), float(z[1])),
+                     odom_at_start=(self._travel_m, self._pose[2] if self._pose is not None else 0.0, range_m))
         self.legs[t.track_id] = t
         self._next_leg += 1
         self.counters["legs_created"] += 1
