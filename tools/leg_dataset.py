@@ -224,16 +224,20 @@ def paste_people(background: ScanSet, people: list[Person], n_scans: int, rng: n
                  name: str | None = None) -> ScanSet:
     """`n_scans` scans: random background scans with 1..max_people random people pasted at random
     ranges (uniform in range_m) and bearings inside the field of view; labels are the moved label
-    centres of the people whose legs still give >= 1 return. extra: source_index of the people's set
+    centres of the people whose legs still give >= 1 return (and a labelled background's own). extra: source_index of the people's set
     (one source per output set: pass people of one set), background's name."""
     a = background.angles_rad()
     amin, amax = a[0] + 0.05, a[-1] - 0.05
     R = np.empty((n_scans, background.n_beams))
     legs_out: list[tuple[float, float, float]] = []
     for i in range(n_scans):
-        r = background.ranges_m[rng.integers(background.n_scans)].copy()
+        src_scan = int(rng.integers(background.n_scans))
+        r = background.ranges_m[src_scan].copy()
         r = np.where(_valid(r, background), r, np.inf)
         placed: list[np.ndarray] = []
+        for lab in background.legs_in_scan(src_scan):   # a labelled background keeps its own people
+            legs_out.append((i, float(lab[0]), float(lab[1])))
+            placed.append(lab)
         for _ in range(int(rng.integers(1, max_people + 1))):
             p = people[int(rng.integers(len(people)))]
             c = p.labels.mean(axis=0)

@@ -203,7 +203,8 @@ class Part:
 
 
 def build_parts(sets: list[ScanSet], demo: list[ScanSet] = (), paste_scans: int = PASTE_SCANS,
-                sim_train: ScanSet | None = None, seed: int = 0, progress: bool = True) -> list[Part]:
+                sim_train: ScanSet | None = None, seed: int = 0, progress: bool = True,
+                paste_into_labelled: bool = False) -> list[Part]:
     """Labelled sets, negative halves, demo static halves, pasted people (one part per person set x
     background half x geometry) and the optional simulated training set."""
     rng = np.random.default_rng(seed)
@@ -233,6 +234,12 @@ def build_parts(sets: list[ScanSet], demo: list[ScanSet] = (), paste_scans: int 
                 for g in geos:
                     ps = paste_people(g, people, paste_scans, rng, name=f"{s.name}>{g.name}")
                     parts.append(Part(ps, "pasted", frozenset([s.name, bg.name]), h))
+            if paste_into_labelled:  # into the other labelled sets' scans (their people stay labelled)
+                for j, other in enumerate(sets):
+                    if j != k and other.legs is not None and other.group != "sim":
+                        ps = paste_people(other, people, paste_scans // 2, rng, max_people=2,
+                                          name=f"{s.name}>{other.name}")
+                        parts.append(Part(ps, "pasted", frozenset([s.name, other.name])))
     if sim_train is not None:
         parts.append(Part(sim_train, "sim", frozenset(["sim-train"])))
     return parts
@@ -372,6 +379,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--paste-scans", type=int, default=PASTE_SCANS,
                     help=f"pasted scans per person set x background half x geometry (default {PASTE_SCANS})")
     ap.add_argument("--no-demo", action="store_true", help="leave out demo_stationary's static background")
+    ap.add_argument("--paste-into-labelled", action="store_true",
+                    help="also paste each set's people into the other labelled sets' scans (held-out recall "
+                         "0.48 vs 0.50 without, 12 folds)")
     ap.add_argument("--sim-scans", type=int, default=SIM_SCANS,
                     help=f"add this many simulated labelled scans (services/sim, seed {SIM_TRAIN_SEED}) "
                          f"to the final model's training data (default {SIM_SCANS}; 0 = real scans only)")
@@ -392,7 +402,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.sim_scans > 0:
         print(f"simulating {args.sim_scans} scans", file=sys.stderr)
         sim = simulated_set(args.sim_scans, SIM_TRAIN_SEED, "sim-train")
-    parts = build_parts(sets, demo, args.paste_scans, sim, seed=args.seed)
+    parts = build_parts(sets, demo, args.paste_scans, sim, seed=args.seed, paste_into_labelled=args.paste_into_labelled)
     rows = collect([p.set for p in parts], LEARNED_GATES)
     print(f"{len(rows.y)} gated segments, {int(rows.y.sum())} legs, {len(parts)} parts", file=sys.stderr)
     cv = cross_validate(rows, parts, cfg)
@@ -418,7 +428,7 @@ def main(argv: list[str] | None = None) -> int:
         "n_rows": int(len(rows.y)), "n_legs": int(rows.y.sum()),
         "parts": {r: sum(1 for p in parts if p.role == r) for r in sorted({p.role for p in parts})},
         "config": asdict(cfg), "seeds": {"train": args.seed, "paste": args.seed, "sim": SIM_TRAIN_SEED},
-        "paste_scans": args.paste_scans, "sim_scans": args.sim_scans,
+        "paste_scans": args.paste_scans, "paste_into_labelled": args.paste_into_labelled, "sim_scans": args.sim_scans,
         "score_threshold": threshold, "target_fp_per_scan": args.target_fp, "held_out_rows": held,
         "n_trees": model.n_trees, "n_nodes": model.n_nodes, "calibration_knots": len(knots[0]),
         "gates": LEARNED_GATES.model_dump(), "feature_names": list(FEATURE_NAMES),
