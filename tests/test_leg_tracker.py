@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from services.anchoring.anchoring_core import AnchoringCore
@@ -279,9 +279,11 @@ _xy = st.tuples(st.floats(-12, 12), st.floats(-12, 12))
 
 
 @settings(max_examples=40, deadline=None)
+@example([[]], [(0.0, 0.6)], (0.0, 0.0, 0.0))
 @given(st.lists(st.lists(_xy, max_size=6), min_size=1, max_size=12), st.lists(_xy, max_size=40),
        st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3.1, 3.1)))
 def test_any_input_gives_valid_percepts_and_a_bounded_grid(scans, points, pose):
+    """(Found: a return at (0, 0.6) looked freed: the lookup divided, the ray kernel multiplied by 1/res.)"""
     tracker = LegTracker()
     pts = np.array(points, float).reshape(-1, 2)
     for k, legs in enumerate(scans):

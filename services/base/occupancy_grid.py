@@ -148,9 +148,9 @@ class OccupancyGrid:
         out = np.zeros(len(q))
         if self.origin is None or not len(q):
             return out
-        res = self.params.resolution_m
-        cx = np.floor((q[:, 0] - self.origin[0]) / res).astype(np.int64)
-        cy = np.floor((q[:, 1] - self.origin[1]) / res).astype(np.int64)
+        inv = 1.0 / self.params.resolution_m  # as the ray kernel computes cells (same cell at boundaries)
+        cx = np.floor((q[:, 0] - self.origin[0]) * inv).astype(np.int64)
+        cy = np.floor((q[:, 1] - self.origin[1]) * inv).astype(np.int64)
         ok = (cx >= 0) & (cx < self.n) & (cy >= 0) & (cy < self.n)
         out[ok] = self.log_odds[cy[ok], cx[ok]]
         return out
