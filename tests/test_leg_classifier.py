@@ -185,3 +185,11 @@ def test_threshold_keeps_held_out_false_positives_per_scan_under_target():
     thr = choose_threshold(folds, rows, parts, 0.3)
     fp = sum(int((s >= thr).sum()) for _, s in folds) / (4 * 10)
     assert fp <= 0.3 and sum(int((s >= thr - 0.02).sum()) for _, s in folds) / 40 > 0.3 - 0.1
+
+
+def test_train_legs_bad_input_is_a_one_line_error(tmp_path, capsys):
+    from tools.train_legs import main
+    assert main([str(tmp_path / "nope"), "--out", str(tmp_path / "m.npz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("train-legs: ") and "does not exist" in err
+    assert not (tmp_path / "m.npz").exists()

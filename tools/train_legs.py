@@ -398,6 +398,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"train-legs: {exc}", file=sys.stderr)
         return 2
+    n_lab = sum(1 for s in sets if s.legs is not None)
+    if n_lab < 2 or n_lab == len(sets):
+        print(f"train-legs: need at least two labelled sets (legs.csv) and one leg-free set for the held-out "
+              f"folds; got {n_lab} labelled of {len(sets)}", file=sys.stderr)
+        return 2
     sim = None
     if args.sim_scans > 0:
         print(f"simulating {args.sim_scans} scans", file=sys.stderr)
