@@ -674,6 +674,43 @@ def _finite_float(text: str) -> float:
     return v
 
 
+ROBOT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot-pc1.toml"
+
+
+@dataclass(frozen=True)
+class RobotPipeline:
+    """The laser pipeline a robot's settings file runs: detector, leg tracker, anchoring parameters."""
+
+    preset: str
+    detector: object
+    tracker_params: object  # LegTrackerParams, or None without the tracker
+    core_params: object     # AnchoringParameters
+
+    @classmethod
+    def from_config(cls, path: Path, preset: str | None = None, tracker: str | None = None) -> "RobotPipeline":
+        """[base] leg_preset with its [base.legs] overrides (or `preset` with its own parameters),
+        [base.tracker] (or `tracker` 'on'/'off' with its parameters), [anchoring] of `path`."""
+        from common.settings import SettingsError, load_settings, service_settings
+        from services.anchoring.service import NAME, AnchoringSection, parameters_from_section
+        from services.base.leg_model_file import make_detector
+        from services.base.leg_tracker import with_candidate_threshold
+        from services.base.service import BaseSettings, make_leg_detector
+
+        if not Path(path).is_file():
+            raise TrackDataError(f"{path}: no such settings file (--config)")
+        try:
+            base = load_settings(BaseSettings, path).base  # type: ignore[attr-defined]
+            anchoring = load_settings(service_settings(NAME, AnchoringSection), path).anchoring  # type: ignore[attr-defined]
+        except SettingsError as exc:
+            raise TrackDataError(f"--config: {exc}") from None
+        detector = make_leg_detector(base) if preset is None else make_detector(preset)
+        on = base.tracker.enabled if tracker is None else tracker == "on"
+        params = base.tracker.params() if on else None
+        if params is not None:
+            detector = with_candidate_threshold(detector, params)
+        return cls(preset or base.leg_preset, detector, params, parameters_from_section(anchoring))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="anchorbot eval track", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -690,15 +727,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--target", help="following mode: the person id to follow (default: meta.json 'target', "
                                      "else the person closest to the robot in the first labelled scans)")
     from services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES
-    ap.add_argument("--preset", choices=PRESET_NAMES, default=DEFAULT_PRESET,
-                    help=f"leg detector preset (default {DEFAULT_PRESET})")
+    ap.add_argument("--preset", choices=PRESET_NAMES, default=None,
+                    help=f"leg detector preset with its own parameters (default: --config's [base] leg_preset "
+                         f"with its [base.legs] overrides; the code default is {DEFAULT_PRESET})")
     ap.add_argument("--max-age", type=parse_max_age, default=math.inf, metavar="S",
                     help="count an anchor as a hypothesis only if its legs were seen within S seconds "
                          "(default: every anchor the core publishes; 0 = grounded in this scan only; "
                          "'scan' = one scan period of each sequence, Leigh's moving-robot convention)")
-    ap.add_argument("--tracker", choices=("on", "off"), default="on",
-                    help="the leg tracker between detector and anchoring core (services/base/leg_tracker.py), "
-                         "as config/robot-pc1.toml runs it (default on); its time counts as detection")
+    ap.add_argument("--tracker", choices=("on", "off"), default=None,
+                    help="the leg tracker between detector and anchoring core (services/base/leg_tracker.py) "
+                         "with --config's [base.tracker] parameters (default: as --config sets it, on for "
+                         "robot-pc1.toml); its time counts as detection")
+    ap.add_argument("--config", type=Path, default=ROBOT_CONFIG, metavar="TOML",
+                    help="the robot settings whose pipeline is scored: [base] leg preset and [base.legs] "
+                         "overrides, [base.tracker], [anchoring] (e.g. the find range); default "
+                         "config/robot-pc1.toml, what the real robot's pc1 runs. --preset / --tracker override it")
     ap.add_argument("--radius", type=float, default=MATCH_RADIUS_M, help="match gate in metres (default 0.75)")
     ap.add_argument("--json", action="store_true", help="print a machine-readable summary instead of the table")
     ap.add_argument("--png", type=Path, help="write the tracks top-down (labels vs anchors) to this PNG")
@@ -725,11 +768,9 @@ def main(argv: list[str] | None = None) -> int:
                 suite = [d for d in suite if "target" in json.loads((d / "meta.json").read_text())]
             dirs += suite
         seqs = [load_sequence(d) for d in dirs]
-        detector = make_detector(args.preset)
-        from services.base.leg_tracker import LegTrackerParams, with_candidate_threshold
-        tracker_params = LegTrackerParams() if args.tracker == "on" else None
-        if tracker_params is not None:
-            detector = with_candidate_threshold(detector, tracker_params)
+        robot = RobotPipeline.from_config(args.config, args.preset, args.tracker)
+        detector, tracker_params, core_params = robot.detector, robot.tracker_params, robot.core_params
+        args.preset, args.tracker = robot.preset, "on" if tracker_params is not None else "off"
     except (TrackDataError, LegModelError) as exc:
         print(f"eval track: {exc}", file=sys.stderr)
         return 2
@@ -739,15 +780,16 @@ def main(argv: list[str] | None = None) -> int:
         bar = ProgressBar(seq.n_scans, seq.name, enabled=not args.quiet)
         max_age = seq.scan_period_s if args.max_age == "scan" else args.max_age
         try:
-            results.append(evaluate(seq, detector, args.mode, args.target, None, max_age, args.radius, bar, sector,
-                                    tracker_params))
+            results.append(evaluate(seq, detector, args.mode, args.target, core_params, max_age, args.radius, bar,
+                                    sector, tracker_params))
         except TrackDataError as exc:
             print(f"eval track: {exc}", file=sys.stderr)
             return 2
     if args.png:
         draw_png(args.png, results)
         print(f"wrote {args.png}", file=sys.stderr)
-    summary = {"mode": args.mode, "preset": args.preset, "tracker": args.tracker, "match_radius_m": args.radius,
+    summary = {"mode": args.mode, "config": str(args.config), "preset": args.preset, "tracker": args.tracker,
+               "find_max_range_m": core_params.find_max_range_m, "match_radius_m": args.radius,
                "max_age_s": args.max_age if args.max_age == "scan" or not math.isinf(args.max_age) else None,
                "bearing_deg": list(sector) if sector is not None else None,
                "results": results_by_name(results), "totals": totals(results, args.mode),
