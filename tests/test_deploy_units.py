@@ -22,6 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
 SERVICES = ("base", "vision", "anchoring", "sim")
 TARGETS = {"pc1": ("base", "anchoring"), "pc2": ("vision",)}
+EXPOSURE = {"anchoring": 1.6, "sim": 1.6, "router": 1.6, "vision": 1.8, "base": 2.0}  # at most today's
 ANALYZE = shutil.which("systemd-analyze") or ("/usr/bin/systemd-analyze" if Path("/usr/bin/systemd-analyze").exists() else None)
 needs_analyze = pytest.mark.skipif(ANALYZE is None, reason="systemd-analyze is not installed (apt install systemd)")
 
@@ -81,7 +82,9 @@ def test_security_exposure_is_low(verify_copies, service):
     found = re.search(r"Overall exposure level for \S+: ([0-9.]+)", out.stdout + out.stderr)
     if found is None:
         pytest.skip(f"this systemd-analyze has no offline security report: {out.stderr.strip()[:200]}")
-    assert float(found.group(1)) <= 2.5  # measured 1.8 (anchoring, sim), 2.0 (base, vision: devices)
+    # measured (systemd 252) 1.6 (anchoring, sim, router), 1.8 (vision: the camera), 2.0 (base: serial
+    # port and AF_CAN); before AF_CAN was limited to base, 1.8 / 2.0 / 2.0
+    assert float(found.group(1)) <= EXPOSURE[service]
 
 
 @pytest.mark.parametrize("service", SERVICES)
@@ -98,7 +101,9 @@ def test_unit_settings(service):
     for key, value in {"NoNewPrivileges": "yes", "ProtectSystem": "strict", "ProtectHome": "yes",
                        "PrivateTmp": "yes", "CapabilityBoundingSet": ""}.items():
         assert s[key] == value, key
-    assert set(s["RestrictAddressFamilies"].split()) == {"AF_UNIX", "AF_INET", "AF_INET6", "AF_CAN", "AF_NETLINK"}
+    # CAN sockets only for the unit that drives the wheels over SocketCAN
+    assert set(s["RestrictAddressFamilies"].split()) == {"AF_UNIX", "AF_INET", "AF_INET6", "AF_NETLINK"} | (
+        {"AF_CAN"} if service == "base" else set())
     assert "@system-service" in multi(path, "Service", "SystemCallFilter")
     env = dict(e.split("=", 1) for e in multi(path, "Service", "Environment"))
     machine = {"base": "pc1", "anchoring": "pc1", "vision": "pc2", "sim": "sim"}[service]
@@ -127,6 +132,30 @@ def test_router_unit():
         for svc in services:
             u = unit(DEPLOY / f"anchorbot-{svc}.service")["Unit"]
             assert u["Requires"] == "anchorbot-router.service" and "anchorbot-router.service" in u["After"].split()
+
+
+def test_af_can_only_where_can_is_used():
+    """Before: every unit, the router included, could open CAN sockets (AF_CAN)."""
+    families = {s: unit(DEPLOY / f"anchorbot-{s}.service")["Service"]["RestrictAddressFamilies"].split()
+                for s in (*SERVICES, "router")}
+    assert [s for s, f in families.items() if "AF_CAN" in f] == ["base"]
+
+
+@pytest.mark.parametrize("machine", TARGETS)
+def test_stopping_a_target_stops_its_router(machine):
+    """The target Requires= the router (the router's stop stops the target, not the other way): the
+    router must be PartOf= the target, or `systemctl stop anchorbot-pcN.target` leaves it running."""
+    router = unit(DEPLOY / "anchorbot-router.service")["Unit"]
+    assert f"anchorbot-{machine}.target" in router["PartOf"].split()
+
+
+def test_documentation_is_a_file_install_sh_writes():
+    """Before: file:///opt/anchorbot/src/README.md, which nothing installed."""
+    script = (DEPLOY / "install.sh").read_text()
+    for path in DEPLOY.glob("anchorbot-*"):
+        docs = unit(path)["Unit"]["Documentation"].split()
+        assert docs == ["file:///usr/share/doc/anchorbot/README.md"], path.name
+    assert "usr/share/doc/anchorbot" in script
 
 
 def test_devices_only_where_hardware_is():
