@@ -40,8 +40,8 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
 from common import keys
-from common.clock_offset import ClockResponder
 from common.clock import BusClock, Clock, SystemClock
+from common.clock_offset import ClockResponder
 from common.codec import CodecError, decode, encode, max_payload_bytes
 from common.keys import Topic
 from common.messages import MAX_DETAIL, Health, Message

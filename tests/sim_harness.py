@@ -20,6 +20,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
 from tests.net_support import Inbox, free_udp_port
 from tests.net_support import free_port as free_tcp_port  # noqa: F401  (re-exported for the sim tests)
 

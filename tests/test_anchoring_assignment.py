@@ -2,10 +2,10 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from services.anchoring.assignment import (NO_PERCEPT, assign, brute_force_assignment,
-                                           lsa_assignment)
+from services.anchoring.assignment import NO_PERCEPT, assign, brute_force_assignment, lsa_assignment
 
 
 def _matrix(seed: int, n: int, m: int, p_impossible: float) -> np.ndarray:

@@ -6,7 +6,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from services.anchoring.component_anchor import find_matches, find_matches_fast, grounding_relation, mahalanobis2
 from services.anchoring.composition_model import CompositionModel

@@ -2,7 +2,8 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from services.anchoring.fusion_list import FACE, LEGS, FusionList, Signature
 from services.anchoring.fusion_model import fuse_gaussian, fuse_names, fuse_scalar

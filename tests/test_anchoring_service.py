@@ -12,7 +12,6 @@ import pytest
 from common import keys
 from common.clock import ManualClock
 from common.codec import decode, encode
-from common.runtime import RuntimeOptions
 from common.settings import load_settings
 from common.transport import MemoryBus, MemoryTransport
 from services.anchoring.__main__ import AnchoringSettings

@@ -33,9 +33,9 @@ from common import messages as m
 from common.codec import CodecError, decode, encode
 from common.transport import ZenohTransport
 from services.vision.camera_source import FrameError, decode_camera_image, encode_camera_image
+from tests.net_support import free_port, free_udp_port
 from tests.synthetic_scans import leg_scan
 from tests.vision_frames import synthetic_frame
-from tests.net_support import free_port, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 N_PER_KEY = 10_000

@@ -8,8 +8,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.base.follow import (FollowParams, PoseHistory, Target, choose_arc, exclude_target, follow_step,
-                                  free_paths, scan_points, target_now)
+from services.base.follow import (
+    FollowParams,
+    PoseHistory,
+    Target,
+    choose_arc,
+    exclude_target,
+    follow_step,
+    free_paths,
+    scan_points,
+    target_now,
+)
 
 P = FollowParams()
 NONE = np.zeros((0, 2))

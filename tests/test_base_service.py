@@ -20,7 +20,7 @@ from common.messages import Health, LaserScan, LegPercepts
 from common.settings import load_settings
 from common.transport import MemoryBus, MemoryTransport, ZenohTransport
 from services.base.service import BaseSettings, build_service, make_replay
-from tests.net_support import free_port, Inbox
+from tests.net_support import Inbox, free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 

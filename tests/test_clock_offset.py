@@ -1,8 +1,8 @@
 """common.clock_offset: the NTP offset formula, the minimum-delay filter, and probe/responder over a bus."""
 from __future__ import annotations
 
-
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
 from common.clock import ManualClock, SystemClock
 from common.clock_offset import ClockProbe, ClockResponder, OffsetClock, OffsetFilter, ntp_offset

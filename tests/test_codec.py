@@ -6,15 +6,35 @@ import math
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from common import keys
 from common.codec import CodecError, decode, encode
 from common.messages import (
-    MESSAGE_TYPES, SCHEMA_VERSION, AnchorOfInterest, CameraImage, ClockTick, Covariance2, EnrolCommand,
-    FacePercept, FacePercepts, GroundTruth, Health, IdentityScore, InterestCommand, LaserScan,
-    LegPercept, LegPercepts, Odometry, PanTiltCommand, PanTiltState, PersonAnchor, PersonAnchors,
-    TruePerson, VelocityCommand,
+    MESSAGE_TYPES,
+    SCHEMA_VERSION,
+    AnchorOfInterest,
+    CameraImage,
+    ClockTick,
+    Covariance2,
+    EnrolCommand,
+    FacePercept,
+    FacePercepts,
+    GroundTruth,
+    Health,
+    IdentityScore,
+    InterestCommand,
+    LaserScan,
+    LegPercept,
+    LegPercepts,
+    Odometry,
+    PanTiltCommand,
+    PanTiltState,
+    PersonAnchor,
+    PersonAnchors,
+    TruePerson,
+    VelocityCommand,
 )
 
 COV = Covariance2(xx_m2=0.01, xy_m2=0.002, yy_m2=0.02)

@@ -17,12 +17,12 @@ import pytest
 
 from common import keys
 from common.codec import encode
+from common.settings import PROJECT_ROOT
 from common.transport import ZenohTransport
 from tests.dashboard_scene import key_of, scene
-from common.settings import PROJECT_ROOT
+from tests.net_support import free_port
 from tools import dashboard
 from tools.dashboard import BusFeed, DashboardServer, RunningDashboard, attach
-from tests.net_support import free_port
 
 
 class Publisher:

@@ -6,12 +6,20 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from common import messages as m
 from tests.dashboard_scene import PERSON_A, PERSON_B, ROBOT_POSE, T0, scene, suffix
-from tools.dashboard_state import (TIMELINE_WINDOW_S, DashboardView, Pose, build_snapshot, ellipse,
-                                   laser_points, message_type)
+from tools.dashboard_state import (
+    TIMELINE_WINDOW_S,
+    DashboardView,
+    Pose,
+    build_snapshot,
+    ellipse,
+    laser_points,
+    message_type,
+)
 
 
 def filled_view(stamp_ns: int = T0) -> DashboardView:

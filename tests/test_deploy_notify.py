@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.synthetic_scans import write_scan_folder
 from tests.net_support import free_port
+from tests.synthetic_scans import write_scan_folder
 
 pytestmark = pytest.mark.zenoh
 ROOT = Path(__file__).resolve().parents[1]

@@ -11,7 +11,8 @@ import pytest
 from services.base.leg_model_file import make_detector
 from services.base.scan_file import read_scan_folder
 from tools import eval_track
-from tools.export_sequence import export_sequence, main as export_main
+from tools.export_sequence import export_sequence
+from tools.export_sequence import main as export_main
 
 
 @pytest.fixture(scope="module")

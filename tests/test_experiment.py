@@ -3,7 +3,6 @@ scored against the ground truth: P1 becomes the anchor of interest, stays ground
 from __future__ import annotations
 
 import math
-
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest

@@ -7,15 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from services.vision.eigenface import (FACE_H, FACE_W, FACE_PIXELS, coefficients_to_image, preprocess,
-                                       search_face)
+from services.vision.eigenface import FACE_H, FACE_PIXELS, FACE_W, coefficients_to_image, preprocess, search_face
 from services.vision.face_attributes import CameraModel, face_attributes
 from services.vision.face_model_file import load_face_model, load_skin_prior
 from services.vision.face_pipeline import BadFrame, FacePipeline
 from services.vision.identification import UNKNOWN, FaceIdentifier, IdentifierConfig
-from services.vision.skin_model import (SkinGaussian, SkinLocus, SkinSegmenter, blend, chromaticity)
+from services.vision.skin_model import SkinGaussian, SkinLocus, SkinSegmenter, blend, chromaticity
 
 ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" / "orl"
 
@@ -216,6 +216,7 @@ def test_identity_store_round_trip(tmp_path):
 # ---- second-stage verifier, batched equalisation, NMS, identity space
 def test_equalize_rows_matches_opencv_within_one_level():
     import cv2
+
     from services.vision.eigenface import equalize_rows
     rng = np.random.default_rng(3)
     w = cv2.GaussianBlur(rng.integers(0, 256, (60, FACE_H, FACE_W)).astype(np.uint8), (5, 5), 1)
@@ -239,8 +240,9 @@ def test_hog_is_invariant_to_contrast(gain, offset):
 
 def test_shipped_verifier_scores_faces_above_nonfaces(spaces):
     import cv2
-    from services.vision.face_model_file import load_face_verifier
+
     from services.vision.eigenface import crop_orl_central
+    from services.vision.face_model_file import load_face_verifier
     ver = load_face_verifier()
     assert ver is not None and np.isfinite(ver.threshold) and ver.gate_weights is not None
     if not ORL.is_dir():
@@ -262,6 +264,7 @@ def test_dense_hog_of_a_window_equals_the_window_hog():
     """The cell grid over an image is the per-window HOG where the window is the whole image (the
     [-1, 0, 1] gradient with reflected borders is zero on the border, as for a cut window)."""
     import cv2
+
     from services.vision.face_verifier import HOG_H, HOG_W, hog_blocks_image, hog_features
     rng = np.random.default_rng(1)
     w = cv2.GaussianBlur(rng.integers(0, 256, (FACE_H, FACE_W)).astype(np.uint8), (0, 0), 1.5)
@@ -271,8 +274,8 @@ def test_dense_hog_of_a_window_equals_the_window_hog():
 
 def test_dense_scores_equal_gathered_window_features():
     import cv2
-    from services.vision.face_verifier import (N_HOG, dense_hog_scores, hog_blocks_image,
-                                               window_hog_from_blocks)
+
+    from services.vision.face_verifier import N_HOG, dense_hog_scores, hog_blocks_image, window_hog_from_blocks
     rng = np.random.default_rng(2)
     img = cv2.GaussianBlur(rng.integers(0, 256, (90, 70)).astype(np.uint8), (0, 0), 2)
     blocks = hog_blocks_image(img)

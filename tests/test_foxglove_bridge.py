@@ -9,10 +9,10 @@ import time
 import pytest
 
 from common import keys
+from common.transport import ZenohTransport
 from tests.mcap_support import scenario_payloads, validate, zenoh_hub
 from tools.foxglove_bridge import FoxgloveBridge
 from tools.foxglove_schema import CHANNELS, TOPIC_LEGS, TOPIC_TF, json_schema
-from common.transport import ZenohTransport
 
 # The Foxglove WebSocket protocol; foxglove-sdk 0.30 accepts it only under its new name foxglove.sdk.v1
 # (same ops and binary framing), so the client offers both, as Foxglove itself does.

@@ -15,7 +15,7 @@ from common.messages import Covariance2, LaserScan, LegPercept
 from common.settings import PROJECT_ROOT, SettingsError, load_settings
 from services.base.follow import FollowParams, Target, choose_arc, free_paths, scan_points
 from services.base.laser_mount import LaserMount
-from services.base.leg_detection import LegDetector, PAPER_PARAMS
+from services.base.leg_detection import PAPER_PARAMS, LegDetector
 from services.base.service import BaseSettings, LegPerception, make_leg_detector
 from services.sim.robot_model import RobotParams
 from services.sim.world import World, WorldConfig

@@ -12,9 +12,16 @@ from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, N_FEATURES
 from services.base.leg_detection_reference import tree_score
 from services.base.leg_model_file import LegModelError, load_model, save_model
 from services.base.scan_file import ScanSet
-from tools.leg_dataset import collect, paste_people, render_polyline, Person
-from tools.train_legs import (MODEL_FEATURES, TrainConfig, calibration_knots, fit_sklearn, flatten, sklearn_raw,
-                              with_calibration)
+from tools.leg_dataset import Person, collect, paste_people, render_polyline
+from tools.train_legs import (
+    MODEL_FEATURES,
+    TrainConfig,
+    calibration_knots,
+    fit_sklearn,
+    flatten,
+    sklearn_raw,
+    with_calibration,
+)
 
 
 def toy(n: int = 600, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

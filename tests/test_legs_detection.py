@@ -5,12 +5,22 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from common.messages import LaserScan, LegPercept
-from services.base.leg_detection import (FEATURE_NAMES, PAPER_PARAMS, LegDetector, LegParams, ScanError,
-                                         detect_legs, gate, pair_legs, segment_scan)
+from services.base.leg_detection import (
+    FEATURE_NAMES,
+    PAPER_PARAMS,
+    LegDetector,
+    LegParams,
+    ScanError,
+    detect_legs,
+    gate,
+    pair_legs,
+    segment_scan,
+)
 from services.base.leg_detection_reference import detect_legs_reference, segment_features
 
 INC = math.radians(0.5)

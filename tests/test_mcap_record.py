@@ -15,11 +15,11 @@ import pytest
 from mcap.reader import make_reader
 
 from common import keys
+from common.transport import ZenohTransport
 from tests.mcap_support import scenario_payloads, validate, zenoh_hub
 from tools import mcap_info
 from tools.foxglove_schema import CHANNELS, json_schema
 from tools.record import McapRecorder
-from common.transport import ZenohTransport
 
 ROOT = Path(__file__).resolve().parents[1]
 GARBAGE = b"\x93not-an-anchorbot-payload"

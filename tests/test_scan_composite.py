@@ -9,8 +9,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tools.scan_composite import (cast, insert, person_points, place, resample, scan_points, to_local,
-                                  to_world, transform_points)
+from tools.scan_composite import (
+    cast,
+    insert,
+    person_points,
+    place,
+    resample,
+    scan_points,
+    to_local,
+    to_world,
+    transform_points,
+)
 
 ANG_180 = np.linspace(-math.pi / 2, math.pi / 2, 361)
 ANG_270 = -2.356194496154785 + 0.006135923322290182 * np.arange(768)

@@ -20,8 +20,8 @@ import pytest
 pytestmark = pytest.mark.zenoh
 zenoh = pytest.importorskip("zenoh")
 
-from tests.security_robot import OPENSSL, SecureRobot, access_matrix  # noqa: E402
 from common import keys  # noqa: E402
+from tests.security_robot import OPENSSL, SecureRobot, access_matrix  # noqa: E402
 
 if OPENSSL is None:
     pytest.skip("needs openssl for the routers' certificates", allow_module_level=True)

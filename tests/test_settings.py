@@ -6,8 +6,15 @@ from pathlib import Path
 import pytest
 from pydantic import Field
 
-from common.settings import (DEFAULT_CONFIG, RobotSettings, Section, SettingsError, config_path,
-                             load_settings, service_settings)
+from common.settings import (
+    DEFAULT_CONFIG,
+    RobotSettings,
+    Section,
+    SettingsError,
+    config_path,
+    load_settings,
+    service_settings,
+)
 
 
 class DemoSection(Section):

@@ -16,7 +16,17 @@ from common.transport import ZenohTransport
 from services.base import visca
 from services.base.odometry import DiffDriveOdometry
 from services.base.wheel_drives import WheelDrives
-from tests.sim_harness import SAFETY, WHEEL, can_channel, free_tcp_port, free_udp_port, spawn, stop, subscribe, write_config
+from tests.sim_harness import (
+    SAFETY,
+    WHEEL,
+    can_channel,
+    free_tcp_port,
+    free_udp_port,
+    spawn,
+    stop,
+    subscribe,
+    write_config,
+)
 
 pytestmark = [pytest.mark.timeout(30), pytest.mark.zenoh]
 

@@ -21,8 +21,7 @@ import time
 
 import pytest
 
-from tests.two_machines_net import (Proc, Robot, data_since, liveliness, netns_unusable, persons_since, sh,
-                                    tracked, wait)
+from tests.two_machines_net import Proc, Robot, data_since, liveliness, netns_unusable, persons_since, sh, tracked, wait
 
 _why = netns_unusable()
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow,

@@ -8,8 +8,8 @@ import sys
 import time
 from pathlib import Path
 
-from tests.synthetic_scans import write_scan_folder
 from tests.net_support import free_port
+from tests.synthetic_scans import write_scan_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 

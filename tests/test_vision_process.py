@@ -20,9 +20,8 @@ from common.codec import decode, encode
 from common.messages import CameraImage, FacePercepts, Health
 from common.transport import ZenohTransport
 from services.vision.camera_source import encode_camera_image
-from tests.net_support import Inbox
+from tests.net_support import Inbox, free_port
 from tests.vision_frames import synthetic_frame
-from tests.net_support import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 

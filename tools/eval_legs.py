@@ -109,8 +109,15 @@ def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_trai
     folds). With paste_eval_scans, each fold also tests the held-out set's people pasted into the
     held-out negative halves at the robot's 0.5 deg (ranges 0.5-9 m): the 'pasted' rows."""
     from tools.leg_dataset import extract_people, paste_people, robot_geometry
-    from tools.train_legs import (PASTE_SCANS, TrainConfig, build_parts, calibration_knots, choose_threshold,
-                                  cross_validate, with_calibration)
+    from tools.train_legs import (
+        PASTE_SCANS,
+        TrainConfig,
+        build_parts,
+        calibration_knots,
+        choose_threshold,
+        cross_validate,
+        with_calibration,
+    )
 
     _, shipped_params = load_model(MODEL_PATH)
     sim_train = extra_train[0] if extra_train else None

@@ -20,9 +20,9 @@ from pathlib import Path
 
 from common import keys
 from common import messages as m
-from common.command_outcome import CommandOutcome, outcome_key_all
 from common.codec import encode
-from common.settings import PROJECT_ROOT, SettingsError, RobotSettings, load_settings
+from common.command_outcome import CommandOutcome, outcome_key_all
+from common.settings import PROJECT_ROOT, RobotSettings, SettingsError, load_settings
 
 DEFAULT_ZENOH_CONFIG = PROJECT_ROOT / "config" / "zenoh-dashboard.json5"
 USER_ENV = "ANCHORBOT_OPERATOR_USER"

@@ -10,9 +10,15 @@ from pathlib import Path
 
 import numpy as np
 
-from services.vision.eigenface import (EQUALIZE, ORL_CENTRAL_BOX, STANDARDIZE, fit_face_space,
-                                       fit_identity_space, preprocess)
-from services.vision.eigenface import jittered_samples
+from services.vision.eigenface import (
+    EQUALIZE,
+    ORL_CENTRAL_BOX,
+    STANDARDIZE,
+    fit_face_space,
+    fit_identity_space,
+    jittered_samples,
+    preprocess,
+)
 from services.vision.face_model_file import SHIPPED_MODEL, save_face_model
 from services.vision.identification import UNKNOWN, FaceIdentifier, fit_background
 from tools.face_images import DATA_DIR, load_people

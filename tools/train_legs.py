@@ -32,8 +32,20 @@ from services.base.leg_classifier import TreeEnsemble
 from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES
 from services.base.leg_model_file import MODEL_PATH, save_model
 from services.base.scan_file import ScanSet
-from tools.leg_dataset import (DEMO_STATIONARY, ROBOT_INCREMENT_RAD, Rows, collect, default_paths, extract_people,
-                               load_sets, paste_people, robot_geometry, simulated_set, split_halves, static_only)
+from tools.leg_dataset import (
+    DEMO_STATIONARY,
+    ROBOT_INCREMENT_RAD,
+    Rows,
+    collect,
+    default_paths,
+    extract_people,
+    load_sets,
+    paste_people,
+    robot_geometry,
+    simulated_set,
+    split_halves,
+    static_only,
+)
 
 SIM_SCANS = 300        # simulated scans added to the training data by default
 SIM_TRAIN_SEED = 0     # evaluation simulates with other seeds

@@ -21,9 +21,8 @@ import typing
 
 from pydantic import create_model
 
-from common import keys
+from common import command_outcome, keys
 from common import messages as m
-from common import command_outcome
 from common.clock_offset import ClockProbe
 from common.runtime import Service, ServiceSpec
 from common.settings import Section

@@ -48,8 +48,14 @@ from pydantic import BaseModel, ConfigDict, Field
 from common.messages import Covariance2, LaserScan, LegPercept
 from services.base import leg_segments
 from services.base.leg_classifier import TreeEnsemble
-from services.base.leg_segments import (SHAPE_ALL, SHAPE_GATED, SHAPE_NONE, gate_kernel, score_kernel,
-                                        segment_features_kernel)
+from services.base.leg_segments import (
+    SHAPE_ALL,
+    SHAPE_GATED,
+    SHAPE_NONE,
+    gate_kernel,
+    score_kernel,
+    segment_features_kernel,
+)
 
 MAX_INCREMENT_RAD = math.radians(10.0)
 # Jumps to the neighbours are capped: "open space behind" looks the same whether the background

@@ -8,9 +8,14 @@ from __future__ import annotations
 import math
 
 from common.messages import LegPercept
-from services.base.leg_detection import (JUMP_CAP_M, LegParams, _leg_cov, _percept, PAPER_PARAMS)
-from services.base.leg_segments import (CLEAR_CAP_M, CONTEXT_CAP_M, CONTEXT_MAX_WIDTH_M, CURVATURE_CAP_PER_M,
-                                        RADIUS_CAP_M)
+from services.base.leg_detection import JUMP_CAP_M, PAPER_PARAMS, LegParams, _leg_cov, _percept
+from services.base.leg_segments import (
+    CLEAR_CAP_M,
+    CONTEXT_CAP_M,
+    CONTEXT_MAX_WIDTH_M,
+    CURVATURE_CAP_PER_M,
+    RADIUS_CAP_M,
+)
 
 
 def _kasa_circle(xs: list[float], ys: list[float]) -> tuple[float, float, float] | None:

@@ -11,8 +11,15 @@ from pathlib import Path
 import numpy as np
 
 from services.base.leg_classifier import TreeEnsemble
-from services.base.leg_detection import (DEFAULT_PRESET, FEATURE_NAMES, LEARNED_GATES, PAPER_PARAMS,
-                                         PRESET_NAMES, LegDetector, LegParams)
+from services.base.leg_detection import (
+    DEFAULT_PRESET,
+    FEATURE_NAMES,
+    LEARNED_GATES,
+    PAPER_PARAMS,
+    PRESET_NAMES,
+    LegDetector,
+    LegParams,
+)
 
 MODEL_PATH = Path(__file__).with_name("leg_model.npz")
 FORMAT = "tree-ensemble-1"

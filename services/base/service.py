@@ -30,7 +30,7 @@ from pydantic import Field, ValidationError, model_validator
 from common import keys
 from common.clock import Clock
 from common.messages import LaserScan, LegPercept, LegPercepts
-from common.runtime import make_clock, RuntimeOptions, Service, ServiceSpec
+from common.runtime import RuntimeOptions, Service, ServiceSpec, make_clock
 from common.settings import PROJECT_ROOT, Section, service_settings
 from common.transport import Transport
 from services.base.drive_link import CanSection, DriveLink

@@ -155,7 +155,7 @@ def fit_identity_space(samples: np.ndarray, labels: np.ndarray, n_components: in
     people, 5 images each: 0.964 vs 0.932 in PCA space). With few people LDA has too few dimensions
     (8 for 9 people) and PCA stays. The result is a FaceSpace whose `basis` rows are not orthonormal
     (project() is exact; residual() is meaningless); `eigenvalues` are the training variances."""
-    from sklearn.discriminant_analysis import LinearDiscriminantAnalysis   # fitting only
+    from sklearn.discriminant_analysis import LinearDiscriminantAnalysis  # fitting only
 
     pca = fit_face_space(samples, n_components, preprocessing)
     labels = np.asarray(labels)

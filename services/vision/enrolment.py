@@ -15,7 +15,6 @@ import numpy as np
 
 from services.vision.eigenface import FaceSpace, identity_box, jittered_samples
 
-
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 _.\-]{0,63}$")  # a letter or digit first; no blank names
 
 

@@ -18,11 +18,29 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from services.vision.eigenface import (FACE_H, FACE_W, FaceHit, FaceSpace, equalize_rows, identity_box,
-                                       search_face, window_vectors)
-from services.vision.face_verifier import (CELL, HOG_H, HOG_PER_WINDOW, HOG_W, N_HOG, FaceVerifier, dense_hog_scores, hog_blocks_image,
-                                           space_features, window_hog_from_blocks)
+from services.vision.eigenface import (
+    FACE_H,
+    FACE_W,
+    FaceHit,
+    FaceSpace,
+    equalize_rows,
+    identity_box,
+    search_face,
+    window_vectors,
+)
 from services.vision.face_attributes import CameraModel, FaceAttributes, face_attributes
+from services.vision.face_verifier import (
+    CELL,
+    HOG_H,
+    HOG_PER_WINDOW,
+    HOG_W,
+    N_HOG,
+    FaceVerifier,
+    dense_hog_scores,
+    hog_blocks_image,
+    space_features,
+    window_hog_from_blocks,
+)
 from services.vision.identification import FaceIdentifier, Identity
 from services.vision.skin_model import SkinRegion, SkinSegmenter
 

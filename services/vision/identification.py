@@ -115,7 +115,7 @@ class FaceIdentifier:
         return sorted(self.models)
 
     def _fit(self, name: str, coeffs: np.ndarray, rng: np.random.Generator) -> PersonModel:
-        from sklearn.mixture import GaussianMixture   # fitting only; scoring is numpy
+        from sklearn.mixture import GaussianMixture  # fitting only; scoring is numpy
 
         cfg = self.config
         x = self.features(coeffs)

@@ -31,10 +31,16 @@ from common.runtime import RuntimeOptions, Service, ServiceSpec
 from common.service_main import StartupError
 from common.settings import Section, service_settings
 from common.transport import Transport
-from services.vision.camera_source import (CaptureSource, Frame, FrameError, check_exposure, decode_camera_image,
-                                           encode_camera_image, parse_device)
-from services.vision.enrolment import (EnrolmentSession, choose_face, enrol_refusal, identity_samples,
-                                       samples_per_frame)
+from services.vision.camera_source import (
+    CaptureSource,
+    Frame,
+    FrameError,
+    check_exposure,
+    decode_camera_image,
+    encode_camera_image,
+    parse_device,
+)
+from services.vision.enrolment import EnrolmentSession, choose_face, enrol_refusal, identity_samples, samples_per_frame
 from services.vision.face_attributes import CameraModel
 from services.vision.face_model_file import SHIPPED_MODEL, load_face_model, load_face_verifier, load_skin_prior
 from services.vision.face_pipeline import BadFrame, FaceDetection, FacePipeline, PipelineConfig

@@ -213,8 +213,8 @@ def role_camera(args) -> int:
 def role_probe(args) -> int:
     """pc2: echoes pings; records (receipt ns, stamps) of leg percepts, face percepts and anchors."""
     from common import keys
-    from common.codec import decode
     from common import messages as m
+    from common.codec import decode
 
     legs, faces, anchors = [], [], []
     with _transport("probe", args.addrs) as t:
@@ -253,9 +253,9 @@ def stage_costs(n: int = 200) -> dict[str, float]:
     """Median µs of each step of the laser path on the scene's scans, in this process."""
     from common.codec import decode, encode
     from common.messages import LaserScan, LegPercepts, PersonAnchors
+    from services.anchoring import message_mapping as mm
     from services.anchoring.parameters import AnchoringParameters
     from services.anchoring.service import AnchoringService
-    from services.anchoring import message_mapping as mm
     from services.base.service import BaseSection, LegPerception, make_leg_detector
 
     scans, _, _ = scene(40, 0, 46.0, 1.0)
