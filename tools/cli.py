@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export-sequence": ("tools.export_sequence", "export a simulated run as a labelled laser sequence (for eval track)"),
     "dev-suite": ("tools.dev_suite", "build the real-data multi-person laser sequences (for eval track --suite dev)"),
     "sim-preview": ("tools.sim_preview", "draw the simulated office, people and a scan to a PNG"),
+    "soak": ("tools.soak", "up with recording, dashboard and a fuzz load for M minutes: memory, anchors, verdict"),
 }
 
 
