@@ -96,6 +96,7 @@ class RunConfig:
     camera_rate_hz: float = 3.1
     identities: Path | None = None
     log_dir: Path | None = None
+    hash_seed: str | None = None  # the processes' PYTHONHASHSEED ("random", "0".."4294967295"); None: inherited
 
 
 @dataclass
@@ -141,6 +142,11 @@ def _free_slot(k: int) -> None:
         _SLOTS.discard(k)
 
 
+# the limits allowed ([base.can], 5 s): a process stalled for less changes nothing in a lockstep run
+LOCKSTEP_HEARTBEAT_ENV = {"ANCHORBOT_BASE__CAN__DRIVE_HEARTBEAT_TIMEOUT_S": "5",
+                          "ANCHORBOT_BASE__CAN__MASTER_HEARTBEAT_TIMEOUT_S": "5"}
+
+
 def run_env(cfg: RunConfig, hub: str, slot: int) -> dict[str, str]:
     env = dict(os.environ)
     can_port, visca_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
@@ -155,8 +161,11 @@ def run_env(cfg: RunConfig, hub: str, slot: int) -> dict[str, str]:
         "ANCHORBOT_RUNTIME__CLOCK": "sim", "ANCHORBOT_SIM__LOCKSTEP_START_SERVICES": json.dumps(services),
         "ANCHORBOT_ANCHORING__IDLE_STEP_S": "3600",
         "ANCHORBOT_SIM__LOCKSTEP_VELOCITY": "always",  # the base answers every scan and anchor of interest
+        # the CAN heartbeats are watched on wall time: a process starved for 0.2 s (a loaded machine, two
+        # runs side by side) quick-stopped the drives at a wall-clock moment, a different run each time
+        **LOCKSTEP_HEARTBEAT_ENV,
         # set and dict iteration of str keys follows the hash seed: one seed for every process and run
-        "PYTHONHASHSEED": os.environ.get("PYTHONHASHSEED", "0"),
+        "PYTHONHASHSEED": os.environ.get("PYTHONHASHSEED", "0") if cfg.hash_seed is None else cfg.hash_seed,
         "ANCHORBOT_SIM__CAN_CHANNEL": group, "ANCHORBOT_BASE__CAN__CHANNEL": group,
         "ANCHORBOT_SIM__CAN_PORT": str(can_port), "ANCHORBOT_BASE__CAN__PORT": str(can_port),
         "ANCHORBOT_SIM__VISCA_PORT": str(visca_port), "ANCHORBOT_BASE__PTZ__PORT": str(visca_port),
