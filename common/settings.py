@@ -82,7 +82,7 @@ class SettingsError(ValueError):
     """Settings that cannot be used, explained in one paragraph."""
 
 
-_toml_data: contextvars.ContextVar[dict[str, Any]] = contextvars.ContextVar("anchorbot_toml", default={})
+_toml_data: contextvars.ContextVar[dict[str, Any]] = contextvars.ContextVar("anchorbot_toml", default={})  # noqa: B039 (read as a copy)
 _env_data: contextvars.ContextVar[Mapping[str, str] | None] = contextvars.ContextVar("anchorbot_env", default=None)
 
 

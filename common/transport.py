@@ -225,7 +225,7 @@ class Transport(abc.ABC):
             handle.close()
         self._close_session()
 
-    def _close_session(self) -> None:
+    def _close_session(self) -> None:  # noqa: B027 (an optional hook, not abstract)
         pass
 
     def __enter__(self) -> "Transport":

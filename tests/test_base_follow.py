@@ -169,7 +169,10 @@ def test_closed_loop_reaches_the_follow_distance_around_an_obstacle():
     min_clear = np.inf
     for _ in range(300):
         c, s = math.cos(th), math.sin(th)
-        rel = lambda q: np.array([c * (q[0] - x) + s * (q[1] - y), -s * (q[0] - x) + c * (q[1] - y)])
+
+        def rel(q):
+            return np.array([c * (q[0] - x) + s * (q[1] - y), -s * (q[0] - x) + c * (q[1] - y)])
+
         pr = rel(person)
         target = Target(math.atan2(pr[1], pr[0]), float(np.hypot(*pr)))
         pts = np.array([rel(q) for q in box])

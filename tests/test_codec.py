@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from common import keys
 from common.codec import CodecError, decode, encode
@@ -91,7 +92,7 @@ def test_float_arrays_travel_as_little_endian_float32_bytes():
 
 def test_messages_are_frozen_and_arrays_read_only():
     scan = SAMPLES[0]
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         scan.seq = 5  # type: ignore[misc]
     with pytest.raises(ValueError):
         scan.ranges_m[0] = 1.0

@@ -92,7 +92,7 @@ def test_every_conversion_validates_strictly_against_its_schema():
 
 def test_strict_validation_catches_a_misspelt_field():
     bad = {"timestamp": {"sec": 1, "nsec": 0}, "frame_id": "laser", "start_angel": 0.0}
-    with pytest.raises(Exception):
+    with pytest.raises(Exception):  # noqa: B017 (jsonschema's error, or AssertionError without it)
         validate(bad, fs.json_schema("foxglove.LaserScan", strict=True))
 
 

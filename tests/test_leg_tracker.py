@@ -89,7 +89,7 @@ def test_a_person_walking_in_founds_within_a_few_scans_with_both_legs():
     tracker, out = run(world, 38)
     first = next(i for i, (_, p, _, _) in enumerate(out) if any(q.is_pair for q in p))
     assert first <= 8 + 2
-    for t, percepts, est, truth in out[first:]:
+    for _t, percepts, est, truth in out[first:]:
         percepts = [p for p in percepts if p.is_pair]
         assert len(percepts) == 1 and len(est) == 1
         assert math.hypot(est[0].x_m - truth[0][0], est[0].y_m - truth[0][1]) < 0.3
@@ -315,7 +315,7 @@ def test_candidate_floor_goes_to_the_detectors_candidate_field_or_its_threshold(
         score_threshold: float = 0.5
 
     class Detector:
-        def __init__(self, params, classifier=object(), name="learned"):
+        def __init__(self, params, classifier=object(), name="learned"):  # noqa: B008 (a stand-in)
             self.params, self.classifier, self.name = params, classifier, name
 
     params = LegTrackerParams(candidate_score_min=0.2)

@@ -171,7 +171,9 @@ def test_replayed_recording_gives_the_same_person_anchors_as_live(tmp_path):
             stop(fresh)
         replayed = persons_in(got.items, last_stamp)
 
-    ms = lambda seq: [(a.stamp_ns - min(x.stamp_ns for x in live_persons)) // 1_000_000 for a in seq]
+    def ms(seq):
+        return [(a.stamp_ns - min(x.stamp_ns for x in live_persons)) // 1_000_000 for a in seq]
+
     assert [summary(a) for a in replayed] == [summary(a) for a in live_persons], \
         f"same sequence of anchor ids and grounded states; stamps (ms) live {ms(live_persons)}, replay {ms(replayed)}"
     for r, l in zip(replayed, live_persons):

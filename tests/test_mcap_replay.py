@@ -67,7 +67,9 @@ def test_reorder_is_deterministic_for_a_seed_and_bounded():
     a = replay.plan(msgs(40), reorder=[(LEGS, 0.1)], rng=np.random.default_rng(3))
     b = replay.plan(msgs(40), reorder=[(LEGS, 0.1)], rng=np.random.default_rng(3))
     c = replay.plan(msgs(40), reorder=[(LEGS, 0.1)], rng=np.random.default_rng(4))
-    order = lambda p: [x.index for _, x in p]
+    def order(p):
+        return [x.index for _, x in p]
+
     assert order(a) == order(b) and order(a) != order(c)
     assert order(a) != list(range(40))
     for t, x in a:

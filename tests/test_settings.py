@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from pydantic import Field
+from pydantic import Field, ValidationError
 
 from common.settings import (
     DEFAULT_CONFIG,
@@ -108,7 +108,7 @@ def test_config_path_precedence(tmp_path):
 
 def test_settings_are_frozen(tmp_path):
     s = load_settings(DemoSettings, write(tmp_path, ""), env={})
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         s.base.rate_hz = 3.0  # type: ignore[misc]
 
 

@@ -168,7 +168,7 @@ def detect_legs_reference(ranges: list[float], angles: list[float], p: LegParams
                           range_max_m: float = math.inf) -> tuple[list, list, tuple[LegPercept, ...]]:
     """(leg centroids, pairs, percepts); `classifier` scores one feature row at a time."""
     legs = []
-    for first, last, f, c in segment_features(ranges, angles, p, range_min_m, range_max_m):
+    for _first, _last, f, c in segment_features(ranges, angles, p, range_min_m, range_max_m):
         if not is_leg_by_rule(f, p):
             continue
         score = 1.0

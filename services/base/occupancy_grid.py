@@ -70,7 +70,7 @@ def update_kernel(grid, hit_stamp, free_stamp, sid, res, sx, sy, px, py, is_hit,
         steps = int(length * 1.5)  # 2/3-cell steps: few cells skipped on diagonals
         ix, iy = dx / steps, dy / steps
         x, y = x0, y0
-        for s in range(steps):
+        for _ in range(steps):
             x += ix
             y += iy
             if x < 0.0 or y < 0.0 or x >= nx or y >= ny:

@@ -141,7 +141,7 @@ class WheelDrives:
                 self._configure(node)
             except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as exc:
                 raise DriveError(f"node {n}: SDO configuration failed ({exc}); is the drive on the bus?") from exc
-        for n, node in self._nodes.items():
+        for node in self._nodes.values():
             node.nmt.state = "OPERATIONAL"
         deadline = time.monotonic() + timeout_s
         for n in self.node_ids:

@@ -93,7 +93,6 @@ class Renderer:
                rng: np.random.Generator | None) -> np.ndarray:
         """One BGR uint8 frame (H, W, 3) seen from cam_xyz with optical axis azimuth yaw_world_rad."""
         cam = self.cam
-        H, W = cam.height_px, cam.width_px
         D = pixel_rays_world(self.rays_cam, yaw_world_rad, tilt_rad)
         dx, dy, dz = D[..., 0], D[..., 1], D[..., 2]
         cx, cy, cz = (float(v) for v in cam_xyz)

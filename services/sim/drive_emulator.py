@@ -391,7 +391,7 @@ class DriveEmulator:
             was_faulting = self.model.state is DriveState.FAULT_REACTION_ACTIVE
             for cob, _trans_type, layout in getattr(self, "_tpdos", ()):
                 payload = b""
-                for index, subindex, bits in layout:
+                for index, subindex, _bits in layout:
                     value = self._on_sdo_read(index, subindex, None)
                     obj = self.node.object_dictionary[index]
                     if not isinstance(obj, canopen.objectdictionary.ODVariable):

@@ -29,7 +29,7 @@ def compose_frame(w: int, h: int, faces: list[np.ndarray], seed: int) -> np.ndar
     img[:] = (150, 160, 165)
     img = cv2.add(img, rng.integers(0, 25, (h, w, 3), dtype=np.uint8))
     # wooden furniture: skin-coloured boxes with grain
-    for k in range(3):
+    for _ in range(3):
         x0, y0 = int(rng.uniform(0, 0.7) * w), int(rng.uniform(0.4, 0.8) * h)
         bw, bh = int(rng.uniform(0.15, 0.3) * w), int(rng.uniform(0.1, 0.2) * h)
         cv2.rectangle(img, (x0, y0), (min(w - 1, x0 + bw), min(h - 1, y0 + bh)), (70, 120, 175), -1)

@@ -164,7 +164,7 @@ def role_source(args) -> int:
                 rtts.append((time.perf_counter_ns() - t0) / 1e6)
             time.sleep(0.005)
         key, seq = keys.LASER_SCAN.key(args.robot), 0
-        for label, start, stop, laser_hz, _ in phases:
+        for _label, start, stop, laser_hz, _ in phases:
             k = 0
             while True:
                 due = args.go + start + k / laser_hz
@@ -195,7 +195,7 @@ def role_camera(args) -> int:
     with _transport("camera", args.addrs) as t:
         _watch_alive(t, args.robot, {"vision"}).wait(120)
         args.go = _ready_then_go("camera")
-        for label, start, stop, _, camera_hz in phases:
+        for _label, start, stop, _, camera_hz in phases:
             k = 0
             while True:
                 due = args.go + start + k / camera_hz

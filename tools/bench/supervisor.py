@@ -60,7 +60,7 @@ def bench_sizes(repeat: int, scans: int) -> list[dict]:
             percepts = [LegPercept(float(x), float(y), is_pair=i < n) for i, (x, y) in enumerate(pts)]
             stamp = k * 200 * MS
             t0 = time.perf_counter()
-            result = sup.process_legs(stamp, percepts, Pose2D(0.0, 0.0, 0.0))
+            sup.process_legs(stamp, percepts, Pose2D(0.0, 0.0, 0.0))
             step_times.append(time.perf_counter() - t0)
             # the score matrix of this step, re-solved by both solvers
             scores = _last_scores(sup, stamp, percepts)

@@ -58,7 +58,6 @@ def measure(w: int, h: int, with_face: bool, n: int) -> dict:
             th = threading.Thread(target=service.run, kwargs={"install_signals": False}, daemon=True)
             th.start()
             msgs = [encode_camera_image(f, i + 1, i) for i, f in enumerate(frames(w, h, with_face, n))]
-            t0 = time.perf_counter()
             dec = []
             for msg in msgs:
                 a = time.perf_counter()
