@@ -349,6 +349,7 @@ class BusWatch:
         self.anchor_log: list[tuple[float, int, tuple[int, ...], bool, bool, int | None]] = []
         self.t0 = time.monotonic()
         self.ignored_anchors = 0
+        self.sim_lag_s: float | None = None  # how far the simulator's stamps are behind this clock
 
     def on_health(self, key: str, payload: bytes) -> None:
         try:
@@ -364,8 +365,10 @@ class BusWatch:
             g = decode(payload, m.GroundTruth, key)
         except CodecError:
             return
+        lag_s = (self.clock_ns() - g.stamp_ns) / S
         with self.lock:
             self.truth.append(g)
+            self.sim_lag_s = lag_s
 
     def on_anchors(self, key: str, payload: bytes) -> None:
         try:
@@ -374,7 +377,7 @@ class BusWatch:
             return  # the fuzz load's
         now = self.clock_ns()
         with self.lock:
-            if abs(now - msg.stamp_ns) > 10 * S or not self.truth:  # not on this clock: not anchoring's
+            if abs(now - msg.stamp_ns) > 600 * S or not self.truth:  # not on this clock: the fuzz load's
                 self.ignored_anchors += 1
                 return
             g = min(self.truth, key=lambda t: abs(t.stamp_ns - msg.stamp_ns))
@@ -469,7 +472,12 @@ def plot(path: Path, samples: list[dict], memory: dict, warmup_end_s: float, tit
         v = memory.get(name, {})
         label = name + (f" ({v['first_mb']:.0f} -> {v['last_mb']:.0f} MB)" if v.get("first_mb") else "")
         ax1.plot(t, y, label=label, lw=1.4)
-    ax1.axvspan(0, warmup_end_s / 60.0, color="0.9", label="warm-up")
+    ax1.axvspan(0, warmup_end_s / 60.0, color="0.9", label="warm-up (not judged)")
+    after = t[t >= warmup_end_s / 60.0]
+    if len(after) >= 2:  # the windows compared: first and last 20 % of the samples after warm-up
+        n = max(1, int(round(len(after) * WINDOW_FRACTION)))
+        ax1.axvspan(after[0], after[n - 1], color="C2", alpha=0.08, label="first / last 20 %")
+        ax1.axvspan(after[-n], after[-1], color="C2", alpha=0.08)
     ax1.set_ylabel("resident memory (MB)")
     ax1.legend(fontsize=8, ncol=2, loc="upper left")
     ax1.set_title(title, fontsize=10)
@@ -478,7 +486,15 @@ def plot(path: Path, samples: list[dict], memory: dict, warmup_end_s: float, tit
     tracked = np.array([s["p1_tracked_fraction"] if s["p1_tracked_fraction"] is not None else np.nan
                         for s in samples])
     ax2.step(t, tracked, where="post", label="P1 tracked (fraction of anchor messages)", color="C2")
+    lag = [s.get("sim_lag_s") for s in samples]
+    if any(v is not None for v in lag):
+        ax2b = ax2.twinx()
+        ax2b.plot(t, [np.nan if v is None else v for v in lag], color="C4", ls="--", lw=1,
+                  label="sim stamps behind the wall clock (s)")
+        ax2b.set_ylabel("sim lag (s)")
+        ax2b.legend(fontsize=8, loc="upper right")
     ax2.set_ylabel("anchors / P1")
+    ax2.set_ylim(-0.1, max([s["anchors"] for s in samples] + [1]) + 0.5)
     ax2.legend(fontsize=8, loc="upper left")
     ax2.grid(alpha=0.3)
     ax3.step(t, [s["fuzz_hz"] for s in samples], where="post", label="fuzz messages/s", color="C3")
@@ -720,12 +736,13 @@ class Soak:
                 rows = self.watch.anchor_log[last_log:]
                 last_log = len(self.watch.anchor_log)
                 newest = self.watch.anchor_log[-1] if self.watch.anchor_log else None
+                sim_lag = self.watch.sim_lag_s
             dt = self.samples and (now - self.t0 - self.samples[-1]["t_s"]) or self.args.sample_s
             sample = {"t_s": round(now - self.t0, 2), "rss_mb": {n: round(r, 1) for n, (_, r) in procs.items()},
                       "pids": {n: p for n, (p, _) in procs.items()},
                       "anchors": newest[1] if newest else 0, "anchor_ids": list(newest[2]) if newest else [],
                       "p1_tracked_fraction": (sum(r[3] for r in rows) / len(rows)) if rows else None,
-                      "anchor_messages": len(rows),
+                      "anchor_messages": len(rows), "sim_lag_s": None if sim_lag is None else round(sim_lag, 3),
                       "fuzz_hz": round((sent - last_sent) / dt, 2), "fuzz_mbps": round((nbytes - last_bytes) / dt / 1e6, 3),
                       "dashboard_ok": self.poll_dashboard()}
             last_sent, last_bytes = sent, nbytes
@@ -734,8 +751,9 @@ class Soak:
                 last_progress = now
                 rss = " ".join(f"{n} {r:.0f}" for n, (_, r) in sorted(procs.items()))
                 p1 = sample["p1_tracked_fraction"]
+                lag = "-" if sim_lag is None else f"{sim_lag:.1f} s"
                 say(f"[{now - self.t0:6.0f}/{self.duration_s:.0f} s] RSS MB: {rss or '-'} | anchors {sample['anchors']} "
-                    f"P1 {'-' if p1 is None else f'{p1:.0%}'} | fuzz {sample['fuzz_hz']:.0f}/s, {sent} sent")
+                    f"P1 {'-' if p1 is None else f'{p1:.0%}'} (sim lag {lag}) | fuzz {sample['fuzz_hz']:.0f}/s, {sent} sent")
 
     def poll_dashboard(self) -> bool | None:
         try:
@@ -804,6 +822,7 @@ class Soak:
                      "malformed": sum(self.fuzz.malformed_sent.values()), "bytes": self.fuzz.bytes_sent,
                      "kinds": dict(self.fuzz.kinds)},
             "warmup_end_s": round(warmup_end, 1), "memory": memory, "anchors": anchors,
+            "sim_lag_max_s": max((s["sim_lag_s"] for s in self.samples if s.get("sim_lag_s") is not None), default=None),
             "services": {n: {"pids": sorted(self.pids.get(n, ())), "samples_missing": missing.get(n)} for n in expected},
             "down_events": down_lines, "stop_problems": stop_lines, "rejects": rejects,
             "health_states_seen": states,
@@ -839,7 +858,9 @@ def verdict_text(summary: dict, out: Path) -> str:
              f"  no lost anchors: {'yes' if c['no_lost_anchors'] else 'NO'} ("
              + (a.get("reason") or f"P1 tracked from {a['p1_first_tracked_s']} s, {a['tracked_fraction']:.1%} of "
                 f"anchor messages, longest gap in view {a['longest_gap_in_region_s']} s, lost {len(a['lost'])}x, "
-                f"P1 anchor ids {a['p1_anchor_ids']}") + ")",
+                f"P1 anchor ids {a['p1_anchor_ids']}")
+             + (f"; the simulator's stamps fell up to {summary['sim_lag_max_s']:.1f} s behind the wall clock"
+                if (summary.get("sim_lag_max_s") or 0) > 1.0 else "") + ")",
              f"  every service stayed up: {'yes' if c['services_stayed_up'] else 'NO'} (up exit {summary['up_exit_code']}"
              + (f", {len(summary['down_events'])} DOWN events" if summary["down_events"] else "")
              + (f", {len(summary['stop_problems'])} not stopped in time" if summary["stop_problems"] else "")
