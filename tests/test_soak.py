@@ -124,3 +124,11 @@ def test_a_half_minute_soak_writes_its_plot_summary_and_verdict(tmp_path):
     assert (out / "soak.mcap").stat().st_size > 0
     left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)  # up and record name it
     assert left.stdout.strip() == "", "a process of the soak outlived it"
+
+
+def test_cpu_use_is_measured_per_process_that_kept_its_pid():
+    samples = [{"t_s": 0.0, "pids": {"a": 1, "b": 2}, "cpu_s": {"a": 0.0, "b": 0.0}},
+               {"t_s": 10.0, "pids": {"a": 1, "b": 2}, "cpu_s": {"a": 1.0, "b": 3.0}},
+               {"t_s": 20.0, "pids": {"a": 1, "b": 3}, "cpu_s": {"a": 3.0, "b": 0.5}}]
+    assert soak.cpu_percent(samples, 5.0) == {"a": 20.0}
+    assert soak.cpu_percent(samples, 25.0) == {}

@@ -291,8 +291,17 @@ def _parent(pid: int) -> int | None:
         return None
 
 
-def children_rss(up_pid: int) -> dict[str, tuple[int, float]]:
-    """name -> (pid, RSS MB) of up and its descendants (a second process of one name: 'name.1').
+def cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds a process has used (/proc/<pid>/stat utime, stime)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def children_rss(up_pid: int) -> dict[str, tuple[int, float, float | None]]:
+    """name -> (pid, RSS MB, CPU s) of up and its descendants (a second process of one name: 'name.1').
     A fork not yet exec'd (its command line still its parent's) is not a process of its own yet."""
     out: dict[str, tuple[int, float]] = {}
     for pid in [up_pid] + descendants(up_pid):
@@ -306,7 +315,7 @@ def children_rss(up_pid: int) -> dict[str, tuple[int, float]]:
         while unique in out:
             k += 1
             unique = f"{name}.{k}"
-        out[unique] = (pid, rss)
+        out[unique] = (pid, rss, cpu_s(pid))
     return out
 
 
@@ -406,6 +415,18 @@ def memory_verdict(times_s: list[float], rss: dict[str, list[float | None]], war
                      "ratio": round(ratio, 3), "peak_mb": round(max(v for _, v in vals), 1),
                      "flat": abs(ratio - 1.0) <= FLAT_TOLERANCE}
     return out
+
+
+def cpu_percent(samples: list[dict], from_s: float) -> dict[str, float]:
+    """Mean CPU use per process (% of one core) from the first sample after from_s to the last,
+    for the processes that kept their pid."""
+    after = [s for s in samples if s["t_s"] >= from_s and "cpu_s" in s]
+    if len(after) < 2:
+        return {}
+    a, b = after[0], after[-1]
+    dt = b["t_s"] - a["t_s"]
+    return {n: round(100 * (b["cpu_s"][n] - a["cpu_s"][n]) / dt, 1) for n in sorted(b["cpu_s"])
+            if n in a["cpu_s"] and a["pids"].get(n) == b["pids"].get(n) and dt > 0}
 
 
 def anchor_verdict(log: list[tuple], end_s: float) -> dict:
@@ -728,7 +749,7 @@ class Soak:
                 continue
             next_at += self.args.sample_s
             procs = children_rss(up.pid)
-            for name, (pid, _) in procs.items():
+            for name, (pid, _, _) in procs.items():
                 self.pids[name].add(pid)
             with self.fuzz_lock:
                 sent, nbytes = sum(self.fuzz.sent.values()), self.fuzz.bytes_sent
@@ -738,8 +759,9 @@ class Soak:
                 newest = self.watch.anchor_log[-1] if self.watch.anchor_log else None
                 sim_lag = self.watch.sim_lag_s
             dt = self.samples and (now - self.t0 - self.samples[-1]["t_s"]) or self.args.sample_s
-            sample = {"t_s": round(now - self.t0, 2), "rss_mb": {n: round(r, 1) for n, (_, r) in procs.items()},
-                      "pids": {n: p for n, (p, _) in procs.items()},
+            sample = {"t_s": round(now - self.t0, 2), "rss_mb": {n: round(r, 1) for n, (_, r, _) in procs.items()},
+                      "pids": {n: p for n, (p, _, _) in procs.items()},
+                      "cpu_s": {n: c for n, (_, _, c) in procs.items() if c is not None},
                       "anchors": newest[1] if newest else 0, "anchor_ids": list(newest[2]) if newest else [],
                       "p1_tracked_fraction": (sum(r[3] for r in rows) / len(rows)) if rows else None,
                       "anchor_messages": len(rows), "sim_lag_s": None if sim_lag is None else round(sim_lag, 3),
@@ -749,7 +771,7 @@ class Soak:
             self.samples.append(sample)
             if now - last_progress >= 15 or len(self.samples) == 1:
                 last_progress = now
-                rss = " ".join(f"{n} {r:.0f}" for n, (_, r) in sorted(procs.items()))
+                rss = " ".join(f"{n} {r:.0f}" for n, (_, r, _) in sorted(procs.items()))
                 p1 = sample["p1_tracked_fraction"]
                 lag = "-" if sim_lag is None else f"{sim_lag:.1f} s"
                 say(f"[{now - self.t0:6.0f}/{self.duration_s:.0f} s] RSS MB: {rss or '-'} | anchors {sample['anchors']} "
@@ -822,6 +844,7 @@ class Soak:
                      "malformed": sum(self.fuzz.malformed_sent.values()), "bytes": self.fuzz.bytes_sent,
                      "kinds": dict(self.fuzz.kinds)},
             "warmup_end_s": round(warmup_end, 1), "memory": memory, "anchors": anchors,
+            "cpu_percent_after_warmup": cpu_percent(self.samples, warmup_end),
             "sim_lag_max_s": max((s["sim_lag_s"] for s in self.samples if s.get("sim_lag_s") is not None), default=None),
             "services": {n: {"pids": sorted(self.pids.get(n, ())), "samples_missing": missing.get(n)} for n in expected},
             "down_events": down_lines, "stop_problems": stop_lines, "rejects": rejects,
@@ -835,7 +858,8 @@ class Soak:
         t_plot = time.monotonic()
         try:
             plot(self.out / "soak.png", self.samples, memory, warmup_end,
-                 f"anchorbot soak {self.args.minutes:g} min, fuzz {self.args.fuzz_hz:g} msg/s: "
+                 f"anchorbot soak {self.args.minutes:g} min{' (interrupted)' if interrupted else ''}, "
+                 f"fuzz {self.args.fuzz_hz:g} msg/s: "
                  f"{'GOOD' if good else 'BAD'} ({', '.join(k for k, v in checks.items() if not v) or 'all checks hold'})")
         except Exception as exc:  # the summary is written; a plot that fails must not hide it
             say(f"anchorbot soak: plot failed: {exc}")
@@ -855,6 +879,8 @@ def verdict_text(summary: dict, out: Path) -> str:
              f"  memory flat: {'yes' if c['memory_flat'] else 'NO'} ("
              + ", ".join(f"{n} {v['first_mb']:.0f}->{v['last_mb']:.0f} MB" for n, v in mem.items() if v.get("first_mb"))
              + (f"; worst {worst_name} x{worst['ratio']:.3f}" if worst else "") + ")",
+             "  CPU after warm-up (% of one core): " + (", ".join(
+                 f"{n} {v:.0f}" for n, v in summary.get("cpu_percent_after_warmup", {}).items()) or "-"),
              f"  no lost anchors: {'yes' if c['no_lost_anchors'] else 'NO'} ("
              + (a.get("reason") or f"P1 tracked from {a['p1_first_tracked_s']} s, {a['tracked_fraction']:.1%} of "
                 f"anchor messages, longest gap in view {a['longest_gap_in_region_s']} s, lost {len(a['lost'])}x, "
