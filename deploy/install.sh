@@ -87,10 +87,12 @@ say() { printf '+ %s\n' "$*"; }
 run() { say "$@"; [ "$DRY_RUN" = 1 ] || "$@"; }
 # system CMD...: a step on the real system (user, ownership, systemctl): skipped with --destdir
 system() { if [ -n "$DESTDIR" ] || [ "$DRY_RUN" = 1 ]; then say "$@"; else say "$@"; "$@"; fi; }
-# zenoh_python PY...: the first interpreter that imports zenoh (the composition needs it)
+# zenoh_python PY...: the first interpreter that imports what the composition needs (zenoh, and
+# common.keys by deploy/access_matrix.py: the project or the checkout beside it, numpy, pydantic)
 zenoh_python() {
     for py in "$@"; do
-        if "$py" -c 'import zenoh' >/dev/null 2>&1; then printf '%s\n' "$py"; return 0; fi
+        if "$py" -c 'import sys; sys.path.insert(0, sys.argv[1]); import zenoh, access_matrix' "$SRC/deploy" \
+            >/dev/null 2>&1; then printf '%s\n' "$py"; return 0; fi
     done
     return 1
 }
@@ -100,8 +102,10 @@ zenoh_python() {
 if [ "$SKIP_VENV" = 1 ]; then
     if [ -n "${PYTHON:-}" ]; then set -- "$PYTHON"; else
         set -- "$SRC/.venv/bin/python" "$OPT/venv/bin/python" /opt/anchorbot/venv/bin/python python3; fi
-    if ! VENV_PY=$(zenoh_python "$@"); then
-        echo "install.sh: --skip-venv needs a Python with zenoh to compose the zenoh files; none of: $*" \
+    if ! VENV_PY=$(zenoh_python "$@") && [ "$DRY_RUN" = 1 ]; then
+        VENV_PY=$1; echo "install.sh: note: none of $* has zenoh; a real run would stop here" >&2
+    elif [ -z "$VENV_PY" ]; then
+        echo "install.sh: --skip-venv needs a Python with zenoh and the project's dependencies to compose the zenoh files; none of: $*" \
              "(make the checkout's venv, or set PYTHON=/path/to/python); nothing was written" >&2
         exit 1
     fi
@@ -195,14 +199,19 @@ if [ -n "$SECRETS_FROM" ]; then
         done
     fi
 else
+    MISSING=""
     for u in $ALL_USERS; do
         if [ ! -s "$SECRETS/$u.pw" ]; then
             say "generate a password into $SECRETS/$u.pw"
-            if [ "$DRY_RUN" = 0 ]; then
-                (umask 077; "$BASE_PY" -c 'import secrets; print(secrets.token_urlsafe(24))' >"$SECRETS/$u.pw")
-            fi
+            MISSING="$MISSING $SECRETS/$u.pw"
         fi
     done
+    if [ "$DRY_RUN" = 0 ] && [ -n "$MISSING" ]; then  # one interpreter for all of them
+        # shellcheck disable=SC2086  # the stage's paths have no spaces (mktemp)
+        (umask 077; "$BASE_PY" -c 'import secrets, sys
+for path in sys.argv[1:]:
+    open(path, "w").write(secrets.token_urlsafe(24) + "\n")' $MISSING)
+    fi
 fi
 if [ -n "$ROUTER" ] && [ ! -s "$TLS/router-$MACHINE.pem" ]; then
     # the routers know each other by certificate (mutual TLS), not by a zenoh id any client may claim.
