@@ -141,7 +141,7 @@ finish() {
     exit "$rc"
 }
 trap finish EXIT
-trap 'exit 130' HUP INT TERM
+trap 'exit 130' HUP INT TERM PIPE
 
 echo "installing anchorbot for $MACHINE from $SRC${DESTDIR:+ into $DESTDIR}$( [ "$DRY_RUN" = 1 ] && echo ' (dry run)')"
 echo "composing in $STAGE; moved into place below ${DESTDIR:-/} once everything is composed"
