@@ -117,6 +117,8 @@ class Recording:
     anchors_arrival: dict = field(default_factory=dict)
     wall_s: float = 0.0
     sim_rc: int | None = None
+    died: str | None = None  # a process that exited on its own ("sim exited with 1"); the run is failed
+    log_dir: Path | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -164,8 +166,6 @@ def run_env(cfg: RunConfig, hub: str, slot: int) -> dict[str, str]:
         # the CAN heartbeats are watched on wall time: a process starved for 0.2 s (a loaded machine, two
         # runs side by side) quick-stopped the drives at a wall-clock moment, a different run each time
         **LOCKSTEP_HEARTBEAT_ENV,
-        # set and dict iteration of str keys follows the hash seed: one seed for every process and run
-        "PYTHONHASHSEED": os.environ.get("PYTHONHASHSEED", "0") if cfg.hash_seed is None else cfg.hash_seed,
         "ANCHORBOT_SIM__CAN_CHANNEL": group, "ANCHORBOT_BASE__CAN__CHANNEL": group,
         "ANCHORBOT_SIM__CAN_PORT": str(can_port), "ANCHORBOT_BASE__CAN__PORT": str(can_port),
         "ANCHORBOT_SIM__VISCA_PORT": str(visca_port), "ANCHORBOT_BASE__PTZ__PORT": str(visca_port),
@@ -176,6 +176,8 @@ def run_env(cfg: RunConfig, hub: str, slot: int) -> dict[str, str]:
     })
     if cfg.identities is not None:
         env["ANCHORBOT_VISION__IDENTITIES_FILE"] = str(cfg.identities)
+    if cfg.hash_seed is not None:  # no pin otherwise: results do not depend on it (tests/test_determinism.py)
+        env["PYTHONHASHSEED"] = cfg.hash_seed
     return env
 
 
@@ -259,10 +261,13 @@ def run_once(cfg: RunConfig, on_progress=None) -> Recording:
                 rc = procs["sim"].poll()
                 if rc is not None:
                     rec.sim_rc = rc
+                    if rc != 0:
+                        rec.died = f"sim exited with {rc}"
                     break
                 dead = [n for n, p in procs.items() if p.poll() is not None]
-                if dead:
-                    raise RuntimeError(f"run {cfg.index} (seed {cfg.seed}): {', '.join(dead)} exited; logs in {log_dir}")
+                if dead:  # the run is over (recorded as failed); the other runs go on
+                    rec.died = ", ".join(f"{n} exited with {procs[n].returncode}" for n in dead)
+                    break
                 time.sleep(0.1)
             time.sleep(0.3)  # the last anchors in flight
     finally:
@@ -280,7 +285,26 @@ def run_once(cfg: RunConfig, on_progress=None) -> Recording:
             f.close()
         _free_slot(slot)
     rec.wall_s = time.monotonic() - t0
+    rec.log_dir = log_dir
     return rec
+
+
+def log_tail(path: Path, lines: int = 5) -> list[str]:
+    """The last lines of a process log (what a failed run's report shows)."""
+    try:
+        text = path.read_bytes()[-8192:].decode("utf-8", "replace")
+    except OSError as exc:
+        return [f"({path}: {exc.strerror})"]
+    return [ln for ln in text.splitlines() if ln.strip()][-lines:]
+
+
+def died_result(cfg: RunConfig, what: str, log_dir: Path | None) -> dict:
+    """A run one of whose processes died (or that raised): failed, with the dead process's log."""
+    name = what.split(" ", 1)[0]
+    log = log_dir / f"{name}.log" if log_dir is not None and name in ("sim", "base", "anchoring", "vision") else None
+    return {"setup": cfg.setup, "seed": cfg.seed, "active_search": cfg.active_search, "motion_model": cfg.motion_model,
+            "ok": False, "failure": what + (f" (log {log})" if log is not None else ""),
+            "log": str(log) if log is not None else None, "log_tail": log_tail(log) if log is not None else []}
 
 
 # --------------------------------------------------------------------------- analysis
@@ -342,9 +366,12 @@ def analyse(rec: Recording, cfg: RunConfig) -> dict:
     from tools.mot_accumulator import FastMOTAccumulator
     import motmetrics as mmx
 
+    if rec.died is not None:
+        return died_result(cfg, rec.died, rec.log_dir)
     truth, tstamps = _truth_index(rec)
     if not truth:
-        return {"seed": cfg.seed, "failure": "no ground truth received", "ok": False}
+        return {"setup": cfg.setup, "seed": cfg.seed, "active_search": cfg.active_search,
+                "motion_model": cfg.motion_model, "failure": "no ground truth received", "ok": False}
     anchors = sorted(rec.anchors, key=lambda a: a.stamp_ns)
     interest = sorted(rec.interest, key=lambda a: a.stamp_ns)
     leg_stamps = {x.stamp_ns for x in rec.legs}
@@ -653,6 +680,8 @@ class Progress:
                 print(f"\rrun setup {r['setup']} seed {r['seed']}: {'ok' if r.get('ok') else r.get('failure')} "
                       f"({r.get('sim_s', 0):.0f} sim s in {r.get('wall_s', 0):.0f} s)" + " " * 20,
                       file=sys.stderr, flush=True)
+                for line in r.get("log_tail", []):
+                    print(f"    | {line}", file=sys.stderr, flush=True)
             self.draw(force=True)
 
     def draw(self, force: bool = False) -> None:
@@ -719,8 +748,10 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
 
     def one(c: RunConfig) -> dict:
-        rec = run_once(c, prog.tick)
-        r = analyse(rec, c)
+        try:
+            r = analyse(run_once(c, prog.tick), c)
+        except Exception as exc:  # noqa: BLE001 - one broken run is a failed run, the others go on
+            r = died_result(c, f"run raised {type(exc).__name__}: {exc}", None)
         r["_index"] = c.index
         prog.finish(r)
         return r
@@ -743,10 +774,14 @@ def main(argv: list[str] | None = None) -> int:
                 plot_run(r, out / f"setup{s}-{'as' if a else 'noas'}-{mo}-seed{r['seed']}.png")
     if len(variants) > 1:
         texts.append(comparison(summary["variants"]))
+    for r in results:
+        if r.get("log"):
+            texts.append(f"run setup {r['setup']} seed {r['seed']} failed: {r['failure']}\n"
+                         + "\n".join(f"    | {ln}" for ln in r["log_tail"]))
     texts.append(f"{len(cfgs)} runs in {wall:.0f} s wall ({args.jobs} side by side)")
     fields = ["setup", "active_search", "motion_model", "seed", *COLUMNS, "failure", "ok", "mota", "motp_m",
               "id_switches", "idf1", "anchors_created", "p1_anchor_ids", "aoi_switches", "laser_hz", "faces_hz",
-              "person_hz", "latency_scan_p50_ms", "latency_image_p50_ms", "sim_s", "wall_s"]
+              "person_hz", "latency_scan_p50_ms", "latency_image_p50_ms", "sim_s", "wall_s", "log"]
     with open(out / "results.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         w.writeheader()

@@ -147,13 +147,14 @@ def plan_children(args: argparse.Namespace, scans: Path | None, log_dir: Path, h
         if args.seed is not None:
             sim += ["--seed", str(args.seed)]
         services = ["base", "anchoring"] + ([] if args.no_vision else ["vision"])
-        if args.lockstep:  # exactly reproducible: sim clock, a star around this hub, fixed hash seed
+        if args.lockstep:  # exactly reproducible: sim clock, a star around this hub, 5 s CAN heartbeats
+            from tools.experiment import LOCKSTEP_HEARTBEAT_ENV
             sim += ["--mode", "lockstep"]
             env["ANCHORBOT_RUNTIME__CLOCK"] = "sim"
             env["ANCHORBOT_ZENOH__MODE"] = "client"
             env["ANCHORBOT_ZENOH__LISTEN"] = "[]"
             env["ANCHORBOT_ZENOH__CONNECT"] = json.dumps([hub])
-            env["PYTHONHASHSEED"] = "0"
+            env.update(LOCKSTEP_HEARTBEAT_ENV)
             env["ANCHORBOT_SIM__LOCKSTEP_START_SERVICES"] = json.dumps(services)
             env["ANCHORBOT_ANCHORING__IDLE_STEP_S"] = "3600"
         kids.append(Child("sim", sim, log_dir / "sim.log", done_on_success=True))

@@ -51,8 +51,8 @@ Modes ([sim].mode):
   lockstep_timeout_s of wall time (counted per kind in Health.detail, "lockstep timeouts", and
   logged), so a dead or slow service does not hang the sim. While waiting the drives' heartbeats
   and the VISCA server keep running on wall time (CAN safety is wall-clock in both modes).
-  Determinism also needs one PYTHONHASHSEED for all processes (tools/experiment.py sets it): the
-  anchoring's results depend on str-set iteration order.
+  The hash seed does not matter (tests/test_determinism.py: PYTHONHASHSEED 1, 2 and random give the
+  same bus); the wall-clock CAN heartbeat limits do: lockstep runs use 5 s (tools/experiment.py).
 """
 from __future__ import annotations
 
