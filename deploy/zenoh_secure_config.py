@@ -91,8 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         tls = router_tls(args.tls_dir, args.router_of, args.tls_stem) if args.tls_dir else None
         text = secure_config_text(args.machine_config, acl, args.user, password, args.dictionary,
                                   zid=args.zid, tls=tls)
-    except Exception as exc:  # zenoh.ZError, OSError: one line, not a traceback
-        print(f"zenoh_secure_config.py: {exc}", file=sys.stderr)
+    except Exception as exc:  # zenoh.ZError, OSError: one line, not a traceback (zenoh's own spans lines)
+        print(f"zenoh_secure_config.py: {args.machine_config}: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
     out = Path(args.out)
     fd = os.open(out, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)

@@ -107,6 +107,7 @@ def test_a_failed_reinstall_leaves_the_installed_files_as_they_were(bare_path, p
     out = install(bare_path, "--machine", "pc1", "--destdir", str(root), "--skip-venv")
     assert out.returncode != 0
     assert "as it was" in out.stderr and "zenoh-pc1.json5" in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 2, out.stderr  # zenoh's error in one line, then install.sh's
     assert tree(root) == before
 
 
