@@ -51,7 +51,7 @@ from common.transport import Subscription, Token, Transport
 log = logging.getLogger(__name__)
 
 Handler = Callable[["Service", Any], None]
-TimerFn = Callable[["Service"], None]
+TimerFn = Callable[["Service"], object]
 
 LOCKSTEP_SENSOR_DEPTH = 1024
 MAX_WAIT_S = 0.1  # the loop wakes at least this often, so a stop request is seen quickly
@@ -267,7 +267,7 @@ class Service:
         detail = f"{self.degraded}; {self.detail}" if self.degraded and self.detail else (self.degraded or self.detail)
         if len(detail) > MAX_DETAIL:
             detail = detail[:MAX_DETAIL - 3] + "..."
-        return Health(stamp_ns=self.clock.now_ns(), service=self.name, state=state,  # type: ignore[arg-type]
+        return Health(stamp_ns=self.clock.now_ns(), service=self.name, state=state,
                       handled=dict(self.handled), rejected=dict(self.rejected), dropped=self.dropped,
                       queued=self.queue_lengths(), detail=detail)
 
@@ -404,7 +404,7 @@ class Service:
                 self._subs.append(follow_sim_clock(self.transport, self.robot, self.clock))
             for inbox in self._inboxes:
                 self._subs.append(self.transport.subscribe(
-                    inbox.key, lambda key, payload, _i=inbox: self._on_payload(_i, payload)))
+                    inbox.key, lambda key, payload, _i=inbox: self._on_payload(_i, payload)))  # type: ignore[misc]
         self._token = self.transport.declare_liveliness(self.liveliness_key)
         for key_expr, fn in self._liveliness_watches:
             self._subs.append(self._subscribe_liveliness(key_expr, fn))
@@ -456,8 +456,8 @@ class Service:
                     self._process(*item)
         finally:
             self._shutdown()
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
         return 0
 
     def _on_signal(self, signum: int, frame: Any) -> None:

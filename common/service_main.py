@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Callable
+from typing import Any, Callable
 
 from common.clock import BusClock
 from common.runtime import Service, configure_logging
@@ -41,7 +41,7 @@ def run_service(parser: argparse.ArgumentParser, settings_cls: type,
     """Parse, load and validate settings, open Zenoh, build the service, run it, always close."""
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        settings = load_settings(settings_cls, args.config)
+        settings: Any = load_settings(settings_cls, args.config)
     except SettingsError as exc:
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 2

@@ -101,7 +101,7 @@ def key_matches(key_expr: str, key: str) -> bool:
 class Subscription:
     """A declared subscriber; `close()` stops delivery (idempotent, safe from inside the callback)."""
 
-    def __init__(self, key_expr: str, deliver: Callable[..., None], undeclare: Callable[[], None]):
+    def __init__(self, key_expr: str, deliver: Callable[..., None], undeclare: Callable[[], object]):
         self.key_expr = key_expr
         self._deliver = deliver
         self._undeclare = undeclare

@@ -65,7 +65,7 @@ class ActiveSearch:
             return SearchStatus(False, self.target_name, None, None, False, "")
         found = [v for v in persons if v.anchor_id not in self.excluded and self.identifies(v)]
         if found:
-            best = max(found, key=lambda v: (dict(v.names)[self.target_name], -v.anchor_id))
+            best = max(found, key=lambda v: (dict(v.names)[self.target_name], -v.anchor_id))  # type: ignore[index]
             self.stop()
             return SearchStatus(False, self.target_name, None, best.anchor_id, False, self.reason)
         if (now_ns - self._started_ns) / NS_PER_S > self.p.search_timeout_s:

@@ -75,7 +75,7 @@ def _astar_cluster(cands: list[list[tuple[float, int]]], node_budget: int
 
     counter = itertools.count()
     best_g: dict[tuple[int, int], float] = {(0, 0): 0.0}
-    heap = [(-h(0, 0), next(counter), 0, 0, 0.0, ())]
+    heap: list[tuple[float, int, int, int, float, tuple[int, ...]]] = [(-h(0, 0), next(counter), 0, 0, 0.0, ())]
     expanded = 0
     while heap:
         neg_f, _, level, used, g, picks = heapq.heappop(heap)

@@ -88,7 +88,7 @@ class ComponentAnchor:
         arithmetic as one_step_predict and predict with the composition model's isotropic offset
         variance `offset_var_m2` (the supervisor's per-person step, without 2x2 numpy calls)."""
         if self.functionality == Functionality.TRACK and self.last_flat is not None:
-            q = q_m2_per_s * (abs(stamp_ns - self.last_stamp_ns) / NS_PER_S)
+            q = q_m2_per_s * (abs(stamp_ns - self.last_stamp_ns) / NS_PER_S)  # type: ignore[operator]  # set with last_flat
             x, y, a, b, c, d = self.last_flat
             return Functionality.TRACK, (x, y, a + q, b + 0.0, c + 0.0, d + q)
         if person is None:
@@ -169,9 +169,10 @@ def score_percepts(preds: Sequence[Prediction | None], z: np.ndarray, r: np.ndar
     rows = [i for i, p in enumerate(preds) if p is not None]
     if not rows or len(z) == 0:
         return np.full((len(preds), len(z)), -np.inf)
-    mean = np.stack([preds[i].mean for i in rows])
-    cov = np.stack([preds[i].cov for i in rows])
-    finding = np.array([preds[i].functionality == Functionality.FIND for i in rows])
+    known = [p for p in preds if p is not None]  # the predictions of `rows`, in order
+    mean = np.stack([p.mean for p in known])
+    cov = np.stack([p.cov for p in known])
+    finding = np.array([p.functionality == Functionality.FIND for p in known])
     return score_matrix(len(preds), rows, np.hstack([mean, cov.reshape(-1, 4)]), finding, z, r, consistent,
                         findable, gate_chi2, identity_bonus)
 

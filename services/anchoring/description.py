@@ -123,7 +123,7 @@ def resolve_description(desc: Description, persons: Sequence[PersonView],
         matching = [p for p in matching if p.attributes()[attr] is not None]
         if not matching:
             return None
-        value = pick(p.attributes()[attr] for p in matching)
+        value = pick(p.attributes()[attr] for p in matching)  # type: ignore[type-var]  # numbers, None filtered
         return min(p.anchor_id for p in matching if p.attributes()[attr] == value)
     if not matching or not desc.predicates:
         return None

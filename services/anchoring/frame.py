@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -33,7 +34,7 @@ def robot_to_odom_many(xy_m, cov_m2, pose: Pose2D) -> tuple[np.ndarray, np.ndarr
     return mean, 0.5 * (cov + cov.transpose(0, 2, 1))
 
 
-def odom_to_polar(xy_odom: np.ndarray, pose: Pose2D) -> tuple[float, float]:
+def odom_to_polar(xy_odom: np.ndarray | Sequence[float], pose: Pose2D) -> tuple[float, float]:
     """Bearing (rad, counter-clockwise from the robot's heading) and distance (m) of an odom point."""
     dx, dy = float(xy_odom[0]) - pose.x_m, float(xy_odom[1]) - pose.y_m
     return wrap_angle(math.atan2(dy, dx) - pose.yaw_rad), math.hypot(dx, dy)

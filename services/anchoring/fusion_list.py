@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import bisect
 from dataclasses import dataclass
+from typing import TypeGuard
 
 import numpy as np
 
@@ -59,14 +60,14 @@ class PersonState:
     @property
     def mean(self) -> np.ndarray:
         if self._mean is None:
-            self._mean = np.array(self.flat[:2])
+            self._mean = np.array(self.flat[:2])  # type: ignore[index]  # no mean: flat is set
         return self._mean
 
     @property
     def cov(self) -> np.ndarray:
         if self._cov is None:
             f = self.flat
-            self._cov = np.array(((f[2], f[3]), (f[4], f[5])))
+            self._cov = np.array(((f[2], f[3]), (f[4], f[5])))  # type: ignore[index,arg-type]  # as mean
         return self._cov
 
     def position_flat(self) -> Flat2:
@@ -98,7 +99,7 @@ class PersonState:
                 and self.height_var_m2 == other.height_var_m2 and self.names == other.names)
 
 
-def _flat_model(model: MotionModel) -> bool:
+def _flat_model(model: MotionModel) -> TypeGuard[RandomWalkModel]:
     """The paper's 2-D random walk runs on plain floats; other models on numpy arrays."""
     return type(model) is RandomWalkModel and model.dim == 2
 
@@ -192,7 +193,7 @@ class FusionList:
             return False
         self._keys.insert(i, key)
         self._entries.insert(i, sig)
-        self._states.insert(i, self._states[i - 1] if i > 0 else self._base)  # placeholder
+        self._states.insert(i, self._states[i - 1] if i > 0 else self._base)  # type: ignore[arg-type]  # placeholder
         self._recompute_from(i)
         self._prune()
         self._version += 1
@@ -233,7 +234,7 @@ class FusionList:
         if base is None:
             return None
         if self._flat:
-            q = self.model.q_m2_per_s * abs((stamp_ns - base.stamp_ns) / NS_PER_S)
+            q = self.model.q_m2_per_s * abs((stamp_ns - base.stamp_ns) / NS_PER_S)  # type: ignore[union-attr]  # _flat
             mx, my, p00, p01, p10, p11 = base.position_flat()
             out = PersonState(stamp_ns, None, None, base.height_m, base.height_var_m2, base.names,
                               (mx, my, p00 + q, p01 + 0.0, p10 + 0.0, p11 + q))

@@ -7,6 +7,7 @@ explicitly, never substituted.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -66,7 +67,7 @@ class ConstantVelocityModel:
 MotionModel = RandomWalkModel | ConstantVelocityModel
 
 
-def motion_model_named(name: str, **kwargs: float) -> MotionModel:
+def motion_model_named(name: str, **kwargs: Any) -> MotionModel:
     """Build a motion model from its configured name ("random_walk" or "constant_velocity")."""
     if name == "random_walk":
         return RandomWalkModel(**kwargs)

@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 
 NAME = "anchoring"
 
-AnchoringSection = create_model(  # [anchoring] in the TOML file: every AnchoringParameters field
+AnchoringSection = create_model(  # type: ignore[call-overload]  # [anchoring] in the TOML file: every AnchoringParameters field
     "AnchoringSection", __base__=Section,
     idle_step_s=(float, 0.5),
     clock_probe_period_s=(float, 1.0),  # ping the other services' clocks (common.clock_offset)

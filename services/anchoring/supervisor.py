@@ -89,7 +89,7 @@ class Supervisor:
         if component == LEGS:
             person.confidence = getattr(percept, "score", 1.0)
             person.legs_track_id = getattr(percept, "track_id", None)
-        x, y, a, b, c, d = comp.last_flat
+        x, y, a, b, c, d = comp.last_flat  # type: ignore[misc]  # set by update
         o = self._offset_var[component]
         sig = Signature(stamp_ns, component, key, (x, y), ((a + o, b + 0.0), (c + 0.0, d + o)),
                         face.height_m if face else None, face.height_var_m2 if face else None,
@@ -303,7 +303,7 @@ class Supervisor:
                 # the face says someone else: search for the target among everyone (this anchor
                 # included, a misidentified face may recover) but keep following the tracked
                 # person meanwhile; a flaky identification must not stop the robot
-                self.search.start(now_ns, self.target_name, "contradiction")
+                self.search.start(now_ns, self.target_name, "contradiction")  # type: ignore[arg-type]
 
         if self.search.active:
             status = self.search.step(now_ns, views)

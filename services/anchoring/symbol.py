@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
-Attributes = Mapping[str, object]
+Attributes = Mapping[str, Any]
 """A perceptual signature: attribute name -> value."""
 
 GroundingRelation = Mapping[str, Callable[[Attributes], bool]]

@@ -68,12 +68,12 @@ class TreeEnsemble:
     def kernel_args(self) -> tuple:
         """Arguments of leg_segments.forest_kernel after (features, rows): roots, feature, child (the
         left child, -1 at leaves), split (threshold, or the value at leaves), bias, mean_of_trees."""
-        if self._packed is None:
+        if self._packed is None:  # type: ignore[attr-defined]  # set in __post_init__
             split = np.where(self.left >= 0, self.threshold, self.value)
             object.__setattr__(self, "_packed", (self.roots.astype(np.int32), self.feature.astype(np.int32),
                                                  self.left.astype(np.int32), np.ascontiguousarray(split),
                                                  float(self.bias), bool(self.mean_of_trees)))
-        return self._packed
+        return self._packed  # type: ignore[attr-defined]
 
     def raw_floor(self, probability: float) -> float:
         """The smallest raw score whose calibrated probability can be >= `probability` (minus a margin):

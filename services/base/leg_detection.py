@@ -432,7 +432,8 @@ class LegDetector:
         if cand.size and self.classifier is not None:
             floor = self._floor
             if self._trees is not None:
-                cand, score = score_kernel(feats, cand, *self._trees, self._raw_floor, *self._knots, floor)
+                cand, score = score_kernel(feats, cand, *self._trees, self._raw_floor, *self._knots,  # type: ignore[call-arg,misc]
+                                           floor)
             else:
                 prob = np.asarray(self.classifier.predict_proba(feats[cand]), np.float64)
                 keep = prob >= floor

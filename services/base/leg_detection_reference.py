@@ -6,6 +6,7 @@ leg_detection's module docstring for the definitions (paper 6.1).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from common.messages import LegPercept
 from services.base.leg_detection import JUMP_CAP_M, PAPER_PARAMS, LegParams, _leg_cov, _percept
@@ -203,7 +204,7 @@ def detect_legs_reference(ranges: list[float], angles: list[float], p: LegParams
     return [c for c, _, _ in legs], pairs, tuple(percepts)
 
 
-def tree_score(model) -> "callable":
+def tree_score(model) -> Callable[..., float]:
     """A per-row scorer with loops over the nodes of a TreeEnsemble (the reference's classifier)."""
     roots = model.roots.tolist()
     feat, thr = model.feature.tolist(), model.threshold.tolist()

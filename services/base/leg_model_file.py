@@ -57,7 +57,7 @@ def load_model(path: Path = MODEL_PATH) -> tuple[TreeEnsemble, LegParams]:
         if names != FEATURE_NAMES:
             raise LegModelError(f"{path}: trained on features {names}, detector computes {FEATURE_NAMES}")
         try:
-            model = TreeEnsemble(*(z[k] for k in _ARRAYS[:6]), bias=float(z["bias"]),
+            model = TreeEnsemble(*(z[k] for k in _ARRAYS[:6]), bias=float(z["bias"]),  # type: ignore[misc]
                                  mean_of_trees=bool(z["mean_of_trees"]), knots_x=z["knots_x"], knots_y=z["knots_y"],
                                  feature_names=names)
         except ValueError as exc:

@@ -344,7 +344,7 @@ class LegTracker:
                 xy = self._person_xy(pt, stamp_ns)
                 if dt > 0 and pt.last_seen_ns < stamp_ns:
                     gap = (stamp_ns - pt.last_seen_ns) / NS_PER_S
-                    v = ((xy[0] - pt.xy[0]) / gap, (xy[1] - pt.xy[1]) / gap)
+                    v = ((xy[0] - pt.xy[0]) / gap, (xy[1] - pt.xy[1]) / gap)  # type: ignore[assignment]
                     w = p.person_velocity_rate
                     pt.velocity = (pt.velocity[0] + w * (v[0] - pt.velocity[0]),
                                    pt.velocity[1] + w * (v[1] - pt.velocity[1]))
