@@ -11,7 +11,9 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 
 from common.messages import PanTiltCommand, PanTiltState
-from tools.experiment import RunConfig, Recording, enrol_people, lockstep_timeouts, run_once
+from services.base.drive_link import CanSection
+from tools.experiment import (LOCKSTEP_HEARTBEAT_ENV, RunConfig, Recording, enrol_people, lockstep_timeouts,
+                              run_env, run_once)
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -109,3 +111,24 @@ def test_hash_seed_and_a_pause_do_not_change_a_lockstep_run(identities, tmp_path
             f"{k}: {d}" for k, d in diffs.items())
     for r, c in zip(recs, cfgs):  # no wait of the sim gave up (a wall-clock limit): all ran in lockstep
         assert lockstep_timeouts(r.sim_detail) == 0, (c.hash_seed, r.sim_detail)
+
+
+def test_run_env_sets_the_lockstep_heartbeat_limits_and_no_hash_seed(monkeypatch):
+    """The spot of the fix: the wall-clock CAN heartbeat limits at their 5 s maximum (a process
+    stalled 0.2 s quick-stopped the drives at a wall-clock moment), and no PYTHONHASHSEED pin."""
+    monkeypatch.delenv("PYTHONHASHSEED", raising=False)
+    env = run_env(RunConfig(setup=2, seed=3), "tcp/127.0.0.1:1", 0)
+    assert env["ANCHORBOT_BASE__CAN__DRIVE_HEARTBEAT_TIMEOUT_S"] == "5"
+    assert env["ANCHORBOT_BASE__CAN__MASTER_HEARTBEAT_TIMEOUT_S"] == "5"
+    assert "PYTHONHASHSEED" not in env
+    assert run_env(RunConfig(setup=2, seed=3, hash_seed="7"), "tcp/127.0.0.1:1", 0)["PYTHONHASHSEED"] == "7"
+    CanSection(drive_heartbeat_timeout_s=5.0, master_heartbeat_timeout_s=5.0)  # within the settings' limits
+
+
+def test_up_lockstep_uses_the_same_limits_and_no_hash_seed(tmp_path):
+    from tools.up import parser, plan_children
+
+    env: dict[str, str] = {}
+    plan_children(parser().parse_args(["--lockstep"]), None, tmp_path, "tcp/127.0.0.1:1", env)
+    assert env["ANCHORBOT_RUNTIME__CLOCK"] == "sim" and "PYTHONHASHSEED" not in env
+    assert {k: env[k] for k in LOCKSTEP_HEARTBEAT_ENV} == LOCKSTEP_HEARTBEAT_ENV
