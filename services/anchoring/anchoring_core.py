@@ -85,14 +85,14 @@ class AnchoringCore:
 
     # ------------------------------------------------------------------ inputs
     def on_odometry(self, stamp_ns: int, pose: Pose2D) -> None:
-        self._check_backwards("odometry", stamp_ns)
+        self._check_backwards(stamp_ns)
         self._last_scan_ns["odometry"] = max(stamp_ns, self._last_scan_ns.get("odometry", stamp_ns))
         self.poses.add(stamp_ns, pose)
 
     def on_pan_tilt(self, stamp_ns: int, state: PanTilt) -> None:
         self.pan_tilts.add(stamp_ns, state)
 
-    def _check_backwards(self, source: str, stamp_ns: int) -> None:
+    def _check_backwards(self, stamp_ns: int) -> None:
         """A jump back in time larger than the reset threshold (a restarted replay, a clock step)
         resets every anchor and history instead of mixing two timelines."""
         newest = max(self._last_scan_ns.values(), default=None)
@@ -110,7 +110,7 @@ class AnchoringCore:
     def _accept_scan(self, source: str, stamp_ns: int) -> bool:
         """A scan of the same stamp again is a duplicate; one older than the last of its sensor is
         stale (small backward steps); both are counted and ignored."""
-        self._check_backwards(source, stamp_ns)
+        self._check_backwards(stamp_ns)
         last = self._last_scan_ns.get(source)
         if last is not None and stamp_ns == last:
             self.counts["duplicate_scans"] += 1

@@ -30,7 +30,6 @@ class AnchoringParameters:
     gate_chi2: float = 9.21  # 99 % for 2 degrees of freedom
     identity_weight: float = 2.0
     track_id_bonus: float = 20.0  # a leg percept of the person track an anchor took last (leg tracker)
-    find_score: float = 1.0  # a find of a person's missing component without a prediction
     assignment_node_budget: int = 50_000
     # supervisor (paper 5)
     remove_after_s: float = 4.0

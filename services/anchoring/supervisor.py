@@ -13,7 +13,7 @@ from services.anchoring import gating
 from services.anchoring.active_search import ActiveSearch
 from services.anchoring.anchor import Functionality
 from services.anchoring.assignment import NO_PERCEPT, Assignment, assign
-from services.anchoring.component_anchor import find_matches_fast, grounding_relation, in_view, score_matrix
+from services.anchoring.component_anchor import find_matches_fast, in_view, score_matrix
 from services.anchoring.composition_model import CompositionModel
 from services.anchoring.description import Description, parse_description, resolve_description
 from services.anchoring.frame import odom_to_polar, odom_to_polar_many, robot_to_odom_many
@@ -56,7 +56,6 @@ class Supervisor:
         self.model = (motion_model_named("random_walk", q_m2_per_s=q) if self.p.motion_model == "random_walk"
                       else motion_model_named(self.p.motion_model))
         self.composition = CompositionModel(self.p)
-        self.g = grounding_relation(self.p)
         self.persons: dict[int, PersonAnchorProcess] = {}
         self.next_id = 0
         self.aoi_id: int | None = None
@@ -272,7 +271,7 @@ class Supervisor:
         if self.pending is not None:
             chosen = resolve_description(self.pending, views, self.p)
             if chosen is not None:
-                self._bind(chosen, f"command: {self.pending.text}", by_id)
+                self._bind(chosen, f"command: {self.pending.text}")
                 self.pending = None
             elif self.pending.name and not self.search.active:
                 self.search.start(now_ns, self.pending.name, "command")
@@ -309,7 +308,7 @@ class Supervisor:
             status = self.search.step(now_ns, views)
             if status.found_id is not None:
                 if status.found_id != self.aoi_id:
-                    self._bind(status.found_id, f"search: {status.reason}", by_id)
+                    self._bind(status.found_id, f"search: {status.reason}")
                 else:
                     self.search.stop()
             elif status.gave_up:
@@ -324,13 +323,13 @@ class Supervisor:
                     and abs(v.bearing_rad) <= self.p.interest_front_half_angle_rad
                     and (v.legs_grounded or not self.p.interest_needs_legs)]
             if near:
-                self._bind(min(near, key=lambda v: (v.distance_m, v.anchor_id)).anchor_id, "approach", by_id)
+                self._bind(min(near, key=lambda v: (v.distance_m, v.anchor_id)).anchor_id, "approach")
 
         if self.aoi_id is not None and self.aoi_id in by_id:
             request = self._keep_in_view(by_id[self.aoi_id], pan_tilt)
         return views, request
 
-    def _bind(self, anchor_id: int, reason: str, by_id: dict[int, PersonView]) -> None:
+    def _bind(self, anchor_id: int, reason: str) -> None:
         self.aoi_id, self.aoi_reason = anchor_id, reason
         self.search.stop()
 

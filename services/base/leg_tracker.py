@@ -326,7 +326,7 @@ class LegTracker:
                     continue
                 fresh_free = (a.started_free or a.started_unknown_near) and (b.started_free or b.started_unknown_near)
                 if not (fresh_free and p.pair_founds_in_free_space) and not (
-                        self._settled(a, stamp_ns) and self._settled(b, stamp_ns)):
+                        self._settled(a) and self._settled(b)):
                     continue
                 pairs.append((d, a.track_id, b.track_id))
         pairs.sort()
@@ -363,7 +363,7 @@ class LegTracker:
                 self.legs[i].person_id = None
             del self.persons[pid]
 
-    def _settled(self, t: LegTrack, stamp_ns: int) -> bool:
+    def _settled(self, t: LegTrack) -> bool:
         """Seen in two scans at least (a pair of tracks that both moved or started free keeps founding)."""
         return t.seen >= 2
 
@@ -438,7 +438,7 @@ class LegTracker:
             d2 = ((pts[:, None, :] - mb[None, :, :]) ** 2).sum(axis=2)
             hit = d2.min(axis=1) > 0.25 ** 2
         self.grid.update((px, py, yaw), pts, origin_base, hit)
-        return self._percepts(stamp_ns, (px, py, yaw), rot)
+        return self._percepts((px, py, yaw), rot)
 
     def _new_leg(self, stamp_ns: int, z: np.ndarray, score: float, started_free: bool,
                  started_unknown_near: bool, range_m: float = 0.0) -> None:
@@ -453,7 +453,7 @@ class LegTracker:
         self._next_leg += 1
         self.counters["legs_created"] += 1
 
-    def _percepts(self, stamp_ns: int, pose: tuple[float, float, float], rot: np.ndarray) -> tuple[LegPercept, ...]:
+    def _percepts(self, pose: tuple[float, float, float], rot: np.ndarray) -> tuple[LegPercept, ...]:
         p = self.params
         out, est = [], []
         org = np.array(pose[:2])

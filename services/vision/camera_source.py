@@ -1,11 +1,11 @@
-"""Camera sources of the vision service, behind one small interface that hands out Frames
-(stamp_ns, BGR image, seq): CameraImages from the bus (simulator, recording, a camera driver
-elsewhere), a V4L2 camera and a video file through cv2.VideoCapture.
+"""Camera frames of the vision service (Frames: stamp_ns, BGR image, seq): the CameraImage codec
+(JPEG in a bus message; the service's CAMERA_IMAGE handler decodes what the simulator, a recording or
+a camera driver elsewhere publishes) and the capture source, a V4L2 camera or a video file through
+cv2.VideoCapture.
 
-The bus source is event-driven: the service's CAMERA_IMAGE handler calls `feed(msg)`. The capture
-sources run a reader thread that grabs, stamps with the clock at grab time (the acquisition time),
-publishes a CameraImage as a camera driver would (so recorders and dashboards see the frames) and
-calls the sink on that thread; the service moves the frame into its own loop.
+The capture source runs a reader thread that grabs, stamps with the clock at grab time (the
+acquisition time), publishes a CameraImage as a camera driver would (so recorders and dashboards see
+the frames) and calls the sink on that thread; the service moves the frame into its own loop.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import Any, Callable
 
 import cv2
 import numpy as np
@@ -39,16 +39,6 @@ class FrameError(ValueError):
 
 
 Sink = Callable[[Frame], None]
-
-
-class CameraSource(Protocol):
-    """Where frames come from; `start(sink)` makes the source call sink(frame) for every frame."""
-
-    description: str
-
-    def start(self, sink: Sink) -> None: ...
-
-    def stop(self) -> None: ...
 
 
 # ---------------------------------------------------------------- frames <-> messages
@@ -86,30 +76,6 @@ def encode_camera_image(bgr: np.ndarray, stamp_ns: int, seq: int, quality: int =
         raise FrameError(f"frame {seq}: JPEG encoding failed")
     h, w = bgr.shape[:2]
     return CameraImage(stamp_ns=stamp_ns, seq=seq, width_px=w, height_px=h, jpeg=jpg.tobytes())
-
-
-# ---------------------------------------------------------------- the bus
-
-
-class BusSource:
-    """CameraImages received on the bus; the service's input handler calls feed()."""
-
-    description = "bus (CameraImage on sensor/camera/image)"
-
-    def __init__(self) -> None:
-        self._sink: Sink | None = None
-
-    def start(self, sink: Sink) -> None:
-        self._sink = sink
-
-    def stop(self) -> None:
-        self._sink = None
-
-    def feed(self, msg: CameraImage) -> None:
-        """Decode and hand on; FrameError propagates to the caller (which counts it)."""
-        frame = Frame(msg.stamp_ns, decode_camera_image(msg), msg.seq)
-        if self._sink is not None:
-            self._sink(frame)
 
 
 # ---------------------------------------------------------------- cv2.VideoCapture

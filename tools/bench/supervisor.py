@@ -80,7 +80,7 @@ def bench_sizes(repeat: int, scans: int) -> list[dict]:
 
 def _last_scores(sup: Supervisor, stamp: int, percepts: list[LegPercept]) -> np.ndarray:
     """Recompute the score matrix the last step used (same code path, no state change)."""
-    from services.anchoring.component_anchor import find_matches, score_percepts
+    from services.anchoring.component_anchor import find_matches, grounding_relation, score_percepts
     from services.anchoring.frame import odom_to_polar_many, robot_to_odom
     pose = Pose2D(0.0, 0.0, 0.0)
     persons = list(sup.persons.values())
@@ -94,7 +94,7 @@ def _last_scores(sup: Supervisor, stamp: int, percepts: list[LegPercept]) -> np.
     cons = sup.composition.consistent(LEGS, pb, pd, np.full(len(states), np.nan),
                                       np.array([p.bearing_rad for p in percepts]),
                                       np.array([p.range_m for p in percepts]))
-    return score_percepts(preds, z, r, cons, find_matches(percepts, LEGS, sup.g), sup.p.gate_chi2)
+    return score_percepts(preds, z, r, cons, find_matches(percepts, LEGS, grounding_relation(sup.p)), sup.p.gate_chi2)
 
 
 def bench_late_inserts(repeat: int) -> list[dict]:
