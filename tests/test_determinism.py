@@ -12,8 +12,15 @@ import pytest
 
 from common.messages import PanTiltCommand, PanTiltState
 from services.base.drive_link import CanSection
-from tools.experiment import (LOCKSTEP_HEARTBEAT_ENV, RunConfig, Recording, enrol_people, lockstep_timeouts,
-                              run_env, run_once)
+from tools.experiment import (
+    LOCKSTEP_HEARTBEAT_ENV,
+    Recording,
+    RunConfig,
+    enrol_people,
+    lockstep_timeouts,
+    run_env,
+    run_once,
+)
 
 pytestmark = pytest.mark.timeout(300)
 
