@@ -22,10 +22,9 @@ for _path in (str(ROOT), str(Path(__file__).resolve().parent)):  # run as deploy
     if _path not in sys.path:
         sys.path.insert(0, _path)
 
-from common import keys  # noqa: E402
+from machine_users import CLIENT_USERS, MACHINE_USERS, ROUTER_USERS, SERVICES, USERS, dictionary_users  # noqa: E402,F401
 
-from machine_users import (CLIENT_USERS, MACHINE_USERS, ROUTER_USERS, SERVICES, USERS,  # noqa: E402,F401
-                           dictionary_users)
+from common import keys  # noqa: E402
 
 # What each client user may put (key suffixes below anchorbot/<robot>/). Only keys under cmd/ and
 # anchor/interest move hardware: only base and anchoring may put those, and anchor/interest only

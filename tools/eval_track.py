@@ -747,7 +747,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--png", type=Path, help="write the tracks top-down (labels vs anchors) to this PNG")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
-    from services.base.leg_model_file import LegModelError, make_detector
+    from services.base.leg_model_file import LegModelError
 
     if not args.dirs and not args.suite:
         print("eval track: give sequence folders or --suite dev", file=sys.stderr)

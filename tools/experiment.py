@@ -363,8 +363,9 @@ def _pct(x: list[bool]) -> float:
 
 def analyse(rec: Recording, cfg: RunConfig) -> dict:
     """The paper's columns and the tracking metrics of one run (definitions: module docstring)."""
-    from tools.mot_accumulator import FastMOTAccumulator
     import motmetrics as mmx
+
+    from tools.mot_accumulator import FastMOTAccumulator
 
     if rec.died is not None:
         return died_result(cfg, rec.died, rec.log_dir)
@@ -577,6 +578,8 @@ def plot_run(r: dict, path: Path) -> None:
 def enrol_people(path: Path, names: list[str], seed: int = 0) -> Path:
     """Pre-enrol the simulated people from faces rendered with the sim's renderer (frontal, at
     1.0-2.0 m, under the room's lighting) through the vision pipeline, into an identities file."""
+    import cv2
+
     from services.sim import camera_geometry as cg
     from services.sim.camera_render import Renderer
     from services.sim.face_texture import eigenface_texture
@@ -586,7 +589,6 @@ def enrol_people(path: Path, names: list[str], seed: int = 0) -> Path:
     from services.vision.face_model_file import load_face_model
     from services.vision.identity_store import save_identities
     from services.vision.service import VisionSection, build_pipeline
-    import cv2
 
     rng = np.random.default_rng(seed)
     renderer = Renderer(office(), cg.CameraParams(), eigenface_texture(load_face_model()["detect"]))
