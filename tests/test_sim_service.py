@@ -181,3 +181,23 @@ def test_lockstep_wheel_target_conversion_is_the_masters_and_settings_validate()
     assert SimSection(camera_width_px=640, camera_height_px=480).camera_rate_hz == 10.0
     with pytest.raises(ValidationError):
         SimSection(camera_rate_hz=60.0)
+
+
+def test_stamps_stay_wall_time_after_the_sim_process_stalls(sim):
+    """A stalled realtime sim does not burst to catch up; its stamps must still be wall time (they
+    fell behind for good before, and anchoring's stamp window then rejected every percept)."""
+    import os
+    import signal
+
+    t, robot = sim["transport"], sim["robot"]
+    scans = subscribe(t, keys.LASER_SCAN, robot)
+    assert scans.wait(lambda xs: len(xs) >= 2, 15.0), sim["log"].read_text()[-2000:]
+    os.kill(sim["proc"].pid, signal.SIGSTOP)
+    try:
+        time.sleep(2.0)  # the stall itself (not a synchronisation)
+    finally:
+        os.kill(sim["proc"].pid, signal.SIGCONT)
+    n = len(scans.snapshot())
+    assert scans.wait(lambda xs: len(xs) >= n + 3, 15.0), sim["log"].read_text()[-2000:]
+    last = scans.snapshot()[-1]
+    assert abs(last.stamp_ns - time.time_ns()) < 1.0e9, (last.stamp_ns - time.time_ns()) / 1e9

@@ -10,7 +10,8 @@ It publishes neither odometry nor pan-tilt state: the base service reads those f
 Modes ([sim].mode):
 
 - "realtime": world steps of step_s paced by the wall clock; stamps are wall time (epoch = the
-  system clock at start + sim time), so the other services keep [runtime].clock = "system".
+  system clock at start + sim time; when the world falls more than 0.5 s behind, the epoch moves
+  on by the time not made up), so the other services keep [runtime].clock = "system".
 - "lockstep": as fast as the services keep up, the same result on every run (bit-exact for the same
   seed). Sim time starts at lockstep_epoch_ns and advances in fixed steps of step_s; services run
   with [runtime].clock = "sim". Every step publishes a ClockTick before anything else of that step.
@@ -506,7 +507,11 @@ class Simulator:
                     delay = pace0 + k * s.step_s - now
                     if delay > 0:
                         time.sleep(delay)
-                    elif delay < -0.5:  # far behind (machine loaded): do not burst to catch up
+                    elif delay < -0.5:  # far behind (machine loaded): do not burst to catch up, and
+                        # move the epoch by the time not made up, so stamps stay wall time (a sim
+                        # falling ever further behind had every percept outside anchoring's stamp
+                        # window after a minute of a loaded machine)
+                        self.epoch_ns += int(-delay * 1e9)
                         pace0, k = now, 0
                 if now >= next_report:
                     next_report = now + 1.0
