@@ -31,7 +31,7 @@ from common import keys  # noqa: E402
 # anchoring. op/ is the operator's.
 PUTS: dict[str, tuple[str, ...]] = {
     "base": (keys.LASER_SCAN.suffix, keys.ODOMETRY.suffix, keys.PAN_TILT_STATE.suffix,
-             keys.LEG_PERCEPTS.suffix, keys.VELOCITY_COMMAND.suffix),
+             keys.LEG_PERCEPTS.suffix, keys.VELOCITY_COMMAND.suffix, "health/clock/ping"),
     "anchoring": (keys.PERSON_ANCHORS.suffix, keys.ANCHOR_OF_INTEREST.suffix, keys.PAN_TILT_COMMAND.suffix,
                   "health/clock/ping"),
     "vision": (keys.CAMERA_IMAGE.suffix, keys.FACE_PERCEPTS.suffix, keys.DEBUG_IMAGE.suffix),

@@ -75,3 +75,22 @@ def test_the_window_is_the_watchdogs_on_the_stamp_clock_less_a_measured_offset()
     motion.interest_clock_offset_ns = 2_000_000_000  # anchoring's clock 2 s ahead of the base's
     assert ok(now + 2_000_000_000) and not ok(now)
     assert "old" in motion.interest_refusal(service, AnchorOfInterest(stamp_ns=1, anchor_id=1))
+
+
+def test_the_base_measures_anchorings_clock_offset(rig):
+    """Anchoring may run on the other computer: the base pings its clock (NTP-style) and checks the
+    anchor of interest's stamp after the measured offset (a skewed anchoring 3 s ahead)."""
+    from common.clock import SystemClock
+    from common.clock_offset import ClockResponder, OffsetClock
+
+    responder = ClockResponder(rig.t, rig.robot, "anchoring", OffsetClock(SystemClock(), 3_000_000_000))
+    try:
+        motion = rig.service.motion
+        assert _wait_for(lambda: abs(motion.interest_clock_offset_ns - 3_000_000_000) < 20_000_000, 15), \
+            motion.interest_clock_offset_ns
+        # an anchor stamped on anchoring's clock is fresh; one stamped on the base's is 3 s old
+        fresh = AnchorOfInterest(stamp_ns=time.time_ns() + 3_000_000_000, anchor_id=1)
+        assert motion.interest_refusal(rig.service, fresh) is None
+        assert "old" in motion.interest_refusal(rig.service, AnchorOfInterest(stamp_ns=time.time_ns(), anchor_id=1))
+    finally:
+        responder.close()

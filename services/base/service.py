@@ -29,6 +29,7 @@ from pydantic import Field, ValidationError, model_validator
 
 from common import keys
 from common.clock import Clock
+from common.clock_offset import ClockProbe
 from common.messages import LaserScan, LegPercept, LegPercepts
 from common.runtime import RuntimeOptions, Service, ServiceSpec, make_clock
 from common.settings import PROJECT_ROOT, Section, service_settings
@@ -102,6 +103,8 @@ class BaseSection(Section):
 
 
 BaseSettings = service_settings(SERVICE_NAME, BaseSection)
+CLOCK_PROBE_PERIOD_S = 1.0  # how often the base pings anchoring's clock
+CLOCK_DEADBAND_NS = 2_000_000  # offsets below this are measurement noise on one computer
 
 
 def make_leg_detector(section: BaseSection) -> LegDetector:
@@ -372,8 +375,16 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
                 s.publish(keys.ODOMETRY, odom)
         service.every(b.can.sync_period_s, poll_odometry, name="odometry")
 
+    # anchoring may run on the other computer: the anchor of interest's stamp is checked on the base's
+    # clock after anchoring's measured offset (NTP-style pings, beyond a 2 ms dead-band as anchoring
+    # corrects faces); on the sim clock both share one clock
+    probe = ClockProbe.attach(service, CLOCK_PROBE_PERIOD_S) if motion is not None and not lockstep else None
+
     def watchdog(s: Service) -> None:
         if motion is not None:
+            if probe is not None:
+                off = probe.offset_ns("anchoring")
+                motion.interest_clock_offset_ns = int(off) if abs(off) > CLOCK_DEADBAND_NS else 0
             motion.tick(s)
         service.refresh_health()
     service.every(b.watchdog_period_s, watchdog, name="motion-watchdog")
