@@ -36,6 +36,7 @@ from services.vision.camera_source import FrameError, decode_camera_image, encod
 from tests.net_support import free_port, free_udp_port
 from tests.synthetic_scans import leg_scan
 from tests.vision_frames import synthetic_frame
+from tools.soak import FACE, LEG, PERSON  # the valid templates the soak fuzzes too
 
 ROOT = Path(__file__).resolve().parents[1]
 N_PER_KEY = 10_000
@@ -47,12 +48,6 @@ HUGE_EVERY = 500  # one payload in 500 is a huge array or string
 
 # ---------------------------------------------------------------- valid templates and bad mutations
 
-COV = m.Covariance2(xx_m2=0.01, yy_m2=0.01)
-LEG = m.LegPercept(bearing_rad=0.1, range_m=1.2, is_pair=True, x_m=1.19, y_m=0.12, covariance=COV)
-FACE = m.FacePercept(bearing_rad=0.1, distance_m=1.5, height_m=1.7, box_px=(10, 10, 30, 36),
-                     identity=(m.IdentityScore(name="unknown", probability=1.0),))
-PERSON = m.PersonAnchor(anchor_id=1, x_m=1.0, y_m=0.0, covariance=COV, bearing_rad=0.0, distance_m=1.0,
-                        grounded=True, legs_grounded=True, face_grounded=False)
 TEMPLATES: dict[type, m.Message] = {
     m.LaserScan: m.LaserScan(stamp_ns=5, angle_min_rad=-1.5, angle_increment_rad=0.01, range_max_m=8.0,
                              ranges_m=np.ones(300, np.float32)),
