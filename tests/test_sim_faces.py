@@ -1,25 +1,32 @@
 """A face in the simulated camera image is found by the vision pipeline (issue 5, item 6): the
-simulator renders its people's faces from the shipped eigenface model, and the vision service's
-own pipeline, built from the same settings, finds them at the right bearing."""
+simulator renders its people's faces (real photos of people the face model never saw, issue 11, or
+the shipped eigenface model's reconstructions), and the vision service's own pipeline, built from
+the same settings, finds them at the right bearing."""
 from __future__ import annotations
 
 import math
 
 import pytest
 
+from common.face_split import ORL_DIR
 from common.settings import load_settings
-from services.sim.face_texture import eigenface_texture
+from services.sim.face_photos import read_sim_photos
+from services.sim.face_texture import eigenface_texture, photo_texture
 from services.sim.oracle_follower import OracleFollower
 from services.sim.world import World, WorldConfig
 from services.vision.face_model_file import load_face_model
 from services.vision.service import VisionSettings, build_pipeline
 
 
-@pytest.fixture(scope="module")
-def pipeline_and_world():
+@pytest.fixture(scope="module", params=["photo", "eigenface"])
+def pipeline_and_world(request):
+    if request.param == "photo" and not read_sim_photos():
+        pytest.skip(f"ORL photos of the simulator's people not found at {ORL_DIR}")
     settings = load_settings(VisionSettings, env={})  # config/sim.toml: the simulator's calibration
     pipeline, _ = build_pipeline(settings.vision)
-    world = World(WorldConfig(setup="setup1"), seed=0, face_texture=eigenface_texture(load_face_model()["detect"]))
+    texture = (photo_texture(read_sim_photos()) if request.param == "photo"
+               else eigenface_texture(load_face_model()["detect"]))
+    world = World(WorldConfig(setup="setup1"), seed=0, face_texture=texture)
     return pipeline, world
 
 

@@ -5,9 +5,9 @@ Each run is a fresh set of processes (sim in lockstep, base, vision, anchoring, 
 VISCA port, so `--jobs` runs go side by side on the cores); this tool is the hub and records the
 bus. The sim stops when P1 has left through the door (or after --max-duration simulated seconds).
 Run k uses seed S + k; lockstep makes a re-run give the same numbers (the wall-clock latencies
-aside). The people's faces are rendered from the shipped eigenface model (services/sim/
-face_texture.py) and every person (P1..P5) is pre-enrolled once from rendered faces, as the
-paper's subjects were trained into the identification beforehand.
+aside). The people's faces are real photos of people the face model never saw (services/sim/
+face_texture.py, common/face_split.py) and every person (P1..P5) is pre-enrolled once from rendered
+faces, as the paper's subjects were trained into the identification beforehand.
 
 How each column is measured (all on the simulator's ground truth, GroundTruth at 10 Hz, the
 nearest one in time to each message):
@@ -575,23 +575,23 @@ def plot_run(r: dict, path: Path) -> None:
 
 
 # --------------------------------------------------------------------------- enrolment
-def enrol_people(path: Path, names: list[str], seed: int = 0) -> Path:
+def enrol_people(path: Path, names: list[str], seed: int = 0, faces: str = "photo") -> Path:
     """Pre-enrol the simulated people from faces rendered with the sim's renderer (frontal, at
     1.0-2.0 m, under the room's lighting) through the vision pipeline, into an identities file."""
     import cv2
 
     from services.sim import camera_geometry as cg
     from services.sim.camera_render import Renderer
-    from services.sim.face_texture import eigenface_texture
+    from services.sim.face_photos import load_face_texture
     from services.sim.people import Person
     from services.sim.room import office
     from services.vision.enrolment import identity_samples
-    from services.vision.face_model_file import load_face_model
     from services.vision.identity_store import save_identities
     from services.vision.service import VisionSection, build_pipeline
 
     rng = np.random.default_rng(seed)
-    renderer = Renderer(office(), cg.CameraParams(), eigenface_texture(load_face_model()["detect"]))
+    texture = load_face_texture(faces)
+    renderer = Renderer(office(), cg.CameraParams(), *([texture] if texture is not None else []))
     pipeline, identifier = build_pipeline(VisionSection(face_width_m=0.126))
     space = pipeline.identify_space
     for name in names:

@@ -130,9 +130,11 @@ class SimSection(Section):
         default_factory=list, description="lockstep: services whose liveliness token the sim waits for "
                                           "before time 0 (with 'base', also for both drives enabled)")
     lockstep_start_timeout_s: float = Field(30.0, gt=0.0)
-    faces: Literal["eigenface", "placeholder"] = Field(
-        "eigenface", description="face textures: from the shipped eigenface model (per person fixed "
-                                 "coefficients, services/sim/face_texture.py) or the procedural placeholder")
+    faces: Literal["photo", "eigenface", "placeholder"] = Field(
+        "photo", description="face textures: real photos of people the face model never saw "
+                             "(common/face_split.py; eigenface when the photos are absent), the shipped "
+                             "eigenface model's reconstructions (services/sim/face_texture.py) or the "
+                             "procedural placeholder")
 
     @model_validator(mode="after")
     def _resolution(self) -> "SimSection":
@@ -565,11 +567,8 @@ class SimService(Service):
 
 def load_face_texture(section: SimSection):
     """The renderer's face textures per [sim].faces (the model file is read here, in the shell)."""
-    if section.faces == "placeholder":
-        return None
-    from services.sim.face_texture import eigenface_texture
-    from services.vision.face_model_file import load_face_model
-    return eigenface_texture(load_face_model()["detect"])
+    from services.sim.face_photos import load_face_texture as load
+    return load(section.faces)
 
 
 def build(settings, transport: Transport, args=None) -> SimService:
