@@ -1,5 +1,5 @@
-"""The supervisor's fast paths equal the reference formulas: the compiled gate vs mahalanobis2
-(bit for bit), closed-form 2x2 fusion vs the matrix form (to rounding), stacked frame changes vs
+"""The supervisor's fast paths equal the reference formulas: the gate (float loop and arrays) vs
+mahalanobis2 (bit for bit), closed-form 2x2 fusion vs the matrix form (to rounding), stacked frame changes vs
 robot_to_odom (bit for bit), the find test on floats vs match over the grounding relation."""
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from services.anchoring.composition_model import CompositionModel
 from services.anchoring.frame import robot_to_odom, robot_to_odom_many
 from services.anchoring.fusion_list import FACE, LEGS
 from services.anchoring.fusion_model import fuse_gaussian, fuse_gaussian_2d
-from services.anchoring.gating import gated_pairs_kernel
+from services.anchoring import gating
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.percept import FacePercept, LegPercept, Pose2D
 
@@ -27,7 +27,7 @@ def _spd(rng: np.random.Generator, scale: float) -> np.ndarray:
 
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 8), st.integers(1, 12))
-def test_compiled_gate_equals_mahalanobis2_bit_for_bit(seed, k, m):
+def test_gate_equals_mahalanobis2_bit_for_bit(seed, k, m):
     rng = np.random.default_rng(seed)
     pred = np.hstack([rng.normal(size=(k, 2)), np.stack([_spd(rng, 0.3).ravel() for _ in range(k)])])
     z = rng.normal(size=(m, 2))
@@ -35,8 +35,9 @@ def test_compiled_gate_equals_mahalanobis2_bit_for_bit(seed, k, m):
     finding, findable = rng.random(k) < 0.3, rng.random(m) < 0.5
     d2 = mahalanobis2(pred[:, :2], pred[:, 2:].reshape(-1, 2, 2), z, r.reshape(-1, 2, 2))
     ri, rj = np.nonzero((d2 < 9.21) & (~finding[:, None] | findable[None, :]))
-    pi, pj, dv = gated_pairs_kernel(pred, finding, z, r, findable, 9.21)
-    assert np.array_equal(pi, ri) and np.array_equal(pj, rj) and np.array_equal(dv, d2[ri, rj])
+    for kernel in (gating.gated_pairs_kernel, gating._gated_pairs_loop, gating._gated_pairs_arrays):
+        pi, pj, dv = kernel(pred, finding, z, r, findable, 9.21)
+        assert np.array_equal(pi, ri) and np.array_equal(pj, rj) and np.array_equal(dv, d2[ri, rj])
 
 
 @settings(max_examples=200, deadline=None)

@@ -11,7 +11,6 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 NO_PERCEPT = -1
 
@@ -154,6 +153,11 @@ def assign(scores: np.ndarray, node_budget: int = 50_000) -> Assignment:
 
 
 def _lsa_cluster(sub: np.ndarray) -> list[int]:
+    """linear_sum_assignment with a "no percept" column per anchor; scipy is imported here only, as
+    the service needs it only after a cluster exceeded the node budget (scipy.optimize costs the
+    process ~45 MB resident, issue 15)."""
+    from scipy.optimize import linear_sum_assignment
+
     n, m = sub.shape
     benefit = np.where(np.nan_to_num(sub, nan=-np.inf) > 0.0, sub, 0.0)
     cost = np.hstack([-benefit, np.zeros((n, n))])

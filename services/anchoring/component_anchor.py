@@ -183,7 +183,7 @@ def score_matrix(n: int, rows: Sequence[int], pred: np.ndarray, finding: np.ndar
                  ) -> np.ndarray:
     """score_percepts on stacked predictions: `rows` are the anchors with a prediction, `pred`
     their (x, y, cov xx, xy, yx, yy) (k, 6), `finding` whether each is in find. The Mahalanobis
-    distances of all anchors x percepts and the gate are one compiled loop (gating.py, the same
+    distances of all anchors x percepts and the gate are one loop (gating.py, the same
     arithmetic as mahalanobis2). `consistent` is the (n, m) part-of-S matrix, or a function of
     (anchor indices, percept indices) evaluated only on the pairs inside the gate (the
     composition test costs more than the distance; outside the gate it cannot matter)."""

@@ -9,7 +9,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.anchoring import gating
 from services.anchoring.active_search import ActiveSearch
 from services.anchoring.anchor import Functionality
 from services.anchoring.assignment import NO_PERCEPT, Assignment, assign
@@ -66,7 +65,6 @@ class Supervisor:
         self.counters = SupervisorCounters()
         self._horizon_ns = int(self.p.fusion_horizon_s * NS_PER_S)
         # composition model's offset variance per component (its offset_cov is this times I)
-        gating.warm_up()  # compile (or load numba's cache) now, not on the first scan
         self._offset_var = {c: float(self.composition.offset_cov(c)[0, 0]) for c in (LEGS, FACE)}
 
     # ------------------------------------------------------------------ selection

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.optimize import linear_sum_assignment
 
 from common.messages import Covariance2, LegPercept
 from services.base.occupancy_grid import OccupancyGrid, OccupancyGridParams, warm_up
@@ -213,6 +212,7 @@ class LegTracker:
         d2 = (d * dx * dx - 2 * b * dx * dy + a * dy * dy) / det
         ok = (d2 < p.gate_chi2) & (np.hypot(dx, dy) < p.max_assoc_distance_m)
         cost = np.where(ok, d2 + np.log(det), _BIG)
+        from scipy.optimize import linear_sum_assignment  # here: only with [base.tracker] on (~45 MB, issue 15)
         rows, cols = linear_sum_assignment(cost)
         out = {ids[i]: int(j) for i, j in zip(rows, cols) if ok[i, j]}
         used = set(out.values())

@@ -1,0 +1,49 @@
+"""Resident memory (issue 15): the anchoring service imports neither numba (its LLVM JIT) nor scipy,
+and the base, which needs numba for the leg detector, not scipy.optimize (only the leg tracker's
+assignment needs it, imported when the tracker is on). Each costs a process tens of MB. Checked on
+sys.modules of a fresh interpreter after the service is built, which cannot flake (the resident
+memory figures themselves are in `anchorbot bench latency`)."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BUILD = {
+    "anchoring": """
+from common.settings import load_settings
+from common.transport import MemoryTransport
+from services.anchoring.__main__ import AnchoringSettings
+from services.anchoring.service import build
+build(load_settings(AnchoringSettings, env={}), MemoryTransport())
+""",
+    "base": """
+from common.settings import load_settings
+from common.transport import MemoryTransport
+from services.base.service import BaseSettings, build_service
+build_service(load_settings(BaseSettings, env={"ANCHORBOT_BASE__CAN__ENABLED": "false",
+                                               "ANCHORBOT_BASE__PTZ__ENABLED": "false"}), MemoryTransport())
+""",
+}
+
+
+def _modules_after(code: str) -> set[str]:
+    out = subprocess.run([sys.executable, "-c", code + "\nimport json, sys\nprint(json.dumps(sorted(sys.modules)))"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return set(json.loads(out.stdout.splitlines()[-1]))
+
+
+def test_anchoring_imports_neither_numba_nor_scipy():
+    mods = _modules_after(BUILD["anchoring"])
+    assert "services.anchoring.supervisor" in mods
+    assert sorted(m for m in mods if m.split(".")[0] in ("numba", "llvmlite", "scipy")) == []
+
+
+def test_base_does_not_import_scipy_optimize():
+    mods = _modules_after(BUILD["base"])
+    assert "services.base.leg_detection" in mods
+    assert sorted(m for m in mods if m.startswith("scipy.optimize")) == []
