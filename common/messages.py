@@ -380,6 +380,13 @@ class AnchorOfInterest(Message):
     # fresh the position is, for the follow controller; None: never, or an older publisher
     legs_last_stamp_ns: int | None = None
     face_last_stamp_ns: int | None = None
+    # why the robot follows whom (issue 12): the enrolled identity followed, the mean identification
+    # of this anchor's faces as that person and the newest of those faces' stamp; wanted_name: a lost
+    # person's identity a face may re-identify. Left out of JSON dumps when None (older records)
+    identity_name: str | None = Field(None, max_length=MAX_NAME, exclude_if=lambda v: v is None)
+    identity_p: Probability | None = Field(None, exclude_if=lambda v: v is None)
+    identity_face_ns: int | None = Field(None, ge=0, exclude_if=lambda v: v is None)
+    wanted_name: str | None = Field(None, max_length=MAX_NAME, exclude_if=lambda v: v is None)
 
 
 # ---------------------------------------------------------------- health and simulation

@@ -139,10 +139,10 @@ def test_active_search_rebinds_to_the_named_person():
     core.on_interest_command(30 * MS, f"anchor:{ids[1]}")  # bound again; its face says bob
     core.step(30 * MS)
     core.supervisor.target_name = "alice"
-    t = 100 * MS
-    core.on_legs(t, [LegPercept(*p) for p in people])
-    core.on_faces(t, [FacePercept(0.0, 1.5, 1.7, identity=(("bob", 0.95), ("alice", 0.02)))])
-    out = core.step(t)
+    for t in (90 * MS, 100 * MS):  # two faces (identity_min_faces) say bob
+        core.on_legs(t, [LegPercept(*p) for p in people])
+        core.on_faces(t, [FacePercept(0.0, 1.5, 1.7, identity=(("bob", 0.95), ("alice", 0.02)))])
+        out = core.step(t)
     assert out.interest.anchor_id is None and out.interest.searching  # contradiction -> search
     looked_at = []
     for k in range(1, 40):

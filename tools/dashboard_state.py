@@ -193,6 +193,20 @@ def age_s(last_stamp_ns: int | None, at_ns: int) -> float | None:
     return None if last_stamp_ns is None else round(max(at_ns - last_stamp_ns, 0) / 1e9, 1)
 
 
+def interest_why(i: m.AnchorOfInterest) -> str:
+    """Why the robot follows whom (issue 12): 'following Anna: face 0.97, 2.1 s ago', 'searching for
+    Anna (jump)', 'waiting for Anna (lost)', or '' when the message says nothing about identity."""
+    if i.anchor_id is not None and i.identity_name:
+        age = age_s(i.identity_face_ns, i.stamp_ns)
+        face = "no face yet" if age is None else f"face {i.identity_p or 0.0:.2f}, {age:.1f} s ago"
+        return f"following {i.identity_name}: {face}" + (" (checking faces)" if i.searching else "")
+    if i.searching and i.target_name:
+        return f"searching for {i.target_name}"
+    if i.anchor_id is None and i.wanted_name:
+        return f"waiting for {i.wanted_name} (lost)"
+    return ""
+
+
 def freshness_text(legs_age_s: float | None, face_age_s: float | None) -> str:
     """'legs 0.2 s ago, face 3.1 s ago' ('never' for a component not seen yet)."""
     def one(what: str, age: float | None) -> str:
@@ -285,7 +299,7 @@ def build_snapshot(view: DashboardView, now_ns: int) -> dict[str, Any]:
         interest = {"id": i.anchor_id, "reason": i.reason, "searching": i.searching,
                     "target_name": i.target_name, "x_m": _r(i.x_m), "y_m": _r(i.y_m),
                     "legs_age_s": age_s(i.legs_last_stamp_ns, i.stamp_ns),
-                    "face_age_s": age_s(i.face_last_stamp_ns, i.stamp_ns)}
+                    "face_age_s": age_s(i.face_last_stamp_ns, i.stamp_ns), "why": interest_why(i)}
 
     image = None
     if view.image is not None:

@@ -35,7 +35,7 @@ from common import messages as m
 from common.codec import CodecError, decode
 from common.settings import DEFAULT_CONFIG, PROJECT_ROOT, RobotSettings, SettingsError, load_settings
 from common.transport import TransportError, ZenohTransport
-from tools.dashboard_state import age_s, anchor_ages, freshness_text
+from tools.dashboard_state import age_s, anchor_ages, freshness_text, interest_why
 from tools.launcher import Child, Supervisor
 
 UNSUPERVISED_TOKENS = ("record", "dashboard")  # tools without a liveliness token
@@ -114,8 +114,9 @@ class Watch:
                            f"  {freshness_text(*anchor_ages(p, persons.stamp_ns))}")
         if interest is not None:
             legs_age = age_s(interest.legs_last_stamp_ns, interest.stamp_ns) if aoi is not None else None
+            why = interest_why(interest)
             out.append(f"interest  {aoi if aoi is not None else 'nobody'} ({interest.reason or '-'})"
-                       + ("" if legs_age is None else f", legs {legs_age:.1f} s ago"))
+                       + ("" if legs_age is None else f", legs {legs_age:.1f} s ago") + (f"; {why}" if why else ""))
         return out
 
 

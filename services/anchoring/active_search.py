@@ -1,12 +1,13 @@
 """Active search for the person of interest (beyond the paper: its section 7 lists two failed runs
 where face identification showed the mistake but no search existed). The camera visits the
-candidates in turn until a face identifies the wanted person, then the supervisor re-binds."""
+candidates in turn, nearest first, until an anchor's face evidence (identity_evidence.py)
+identifies the wanted person, then the supervisor re-binds."""
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from services.anchoring.fusion_model import most_likely_name
 from services.anchoring.motion_model import NS_PER_S
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.person_anchor import PersonView
@@ -35,28 +36,41 @@ class ActiveSearch:
         self._candidate: int | None = None
         self._candidate_since_ns = 0
         self._visited: list[int] = []
+        self._near_xy: tuple[float, float] | None = None
 
-    def start(self, now_ns: int, target_name: str, reason: str, exclude: Sequence[int] = ()) -> None:
+    def start(self, now_ns: int, target_name: str, reason: str, exclude: Sequence[int] = (),
+              near_xy: tuple[float, float] | None = None) -> None:
+        """Search for target_name; candidates nearest to near_xy (odometry frame: where the person
+        was last) first, or nearest to the robot without it."""
         self.active, self.target_name, self.reason = True, target_name, reason
         self.excluded = set(exclude)
         self._started_ns = now_ns
         self._candidate = None
         self._visited = []
+        self._near_xy = near_xy
 
     def stop(self) -> None:
         self.active = False
         self._candidate = None
 
-    def identifies(self, view: PersonView) -> bool:
-        names = dict(view.names)
-        name, p = most_likely_name(names)
-        return name == self.target_name and p >= self.p.identity_confident_p
+    def identifies(self, view: PersonView, name: str | None = None) -> bool:
+        """The anchor's face evidence (at least identity_min_faces faces) says it is `name` (default
+        the target), confidently."""
+        name = name or self.target_name
+        return (name is not None and view.identity_faces >= self.p.identity_min_faces
+                and view.identity_p(name) >= self.p.identity_confident_p)
 
     def contradicts(self, view: PersonView) -> bool:
-        names = dict(view.names)
-        name, p = most_likely_name(names)
-        return (bool(names) and name not in (self.target_name, "unknown") and p >= self.p.identity_confident_p
-                and names.get(self.target_name or "", 0.0) < self.p.identity_contradiction_p)
+        """The anchor's face evidence says it is another enrolled person, confidently, and hardly the target."""
+        if view.identity_faces < self.p.identity_min_faces:
+            return False
+        other = max((p for k, p in view.identity if k not in (self.target_name, "unknown")), default=0.0)
+        return other >= self.p.identity_confident_p and view.identity_p(self.target_name) < self.p.identity_contradiction_p
+
+    def _distance(self, v: PersonView) -> float:
+        if self._near_xy is None:
+            return v.distance_m
+        return math.hypot(v.x_m - self._near_xy[0], v.y_m - self._near_xy[1])
 
     def step(self, now_ns: int, persons: Sequence[PersonView]) -> SearchStatus:
         """Bind if some person's face says it is the target; else look at the next candidate
@@ -65,14 +79,14 @@ class ActiveSearch:
             return SearchStatus(False, self.target_name, None, None, False, "")
         found = [v for v in persons if v.anchor_id not in self.excluded and self.identifies(v)]
         if found:
-            best = max(found, key=lambda v: (dict(v.names)[self.target_name], -v.anchor_id))  # type: ignore[index]
+            best = max(found, key=lambda v: (v.identity_p(self.target_name), -v.anchor_id))
             self.stop()
             return SearchStatus(False, self.target_name, None, best.anchor_id, False, self.reason)
         if (now_ns - self._started_ns) / NS_PER_S > self.p.search_timeout_s:
             self.stop()
             return SearchStatus(False, self.target_name, None, None, True, self.reason)
         cands = sorted((v for v in persons if v.anchor_id not in self.excluded and not self.contradicts(v)),
-                       key=lambda v: (v.distance_m, v.anchor_id))
+                       key=lambda v: (self._distance(v), v.anchor_id))
         ids = [v.anchor_id for v in cands]
         dwell_ns = int(self.p.search_dwell_s * NS_PER_S)
         if self._candidate not in ids or now_ns - self._candidate_since_ns >= dwell_ns or now_ns < self._candidate_since_ns:

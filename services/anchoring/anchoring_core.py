@@ -21,6 +21,7 @@ class AnchorOfInterestView:
     reason: str
     target_name: str | None
     searching: bool
+    wanted_name: str | None = None  # a lost anchor of interest's identity, re-identified by face (issue 12)
 
 
 @dataclass(frozen=True)
@@ -159,5 +160,6 @@ class AnchoringCore:
                         anchors_removed=sup.counters.anchors_removed, fusion_dropped=dropped,
                         fusion_rejected_late=rejected, assignment_fallbacks=sup.counters.assignment_fallbacks)
         return AnchoringOutput(now_ns, tuple(views),
-                               AnchorOfInterestView(sup.aoi_id, sup.aoi_reason, sup.target_name, sup.search.active),
+                               AnchorOfInterestView(sup.aoi_id, sup.aoi_reason, sup.target_name, sup.search.active,
+                                                    sup.wanted_name),
                                request, counters)

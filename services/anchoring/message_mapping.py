@@ -60,13 +60,19 @@ def anchors_message(out: AnchoringOutput) -> msg.PersonAnchors:
 def interest_message(out: AnchoringOutput) -> msg.AnchorOfInterest:
     aoi = out.interest
     v = next((p for p in out.persons if p.anchor_id == aoi.anchor_id), None)
+    wanted = getattr(aoi, "wanted_name", None)
+    wanted = wanted[:msg.MAX_NAME] if wanted else None
     if v is None:
         return msg.AnchorOfInterest(stamp_ns=out.stamp_ns, anchor_id=None, reason=aoi.reason,
-                                    searching=aoi.searching, target_name=aoi.target_name)
+                                    searching=aoi.searching, target_name=aoi.target_name, wanted_name=wanted)
+    ident = aoi.target_name[:msg.MAX_NAME] if aoi.target_name else None
     return msg.AnchorOfInterest(stamp_ns=out.stamp_ns, anchor_id=v.anchor_id, reason=aoi.reason,
                                 searching=aoi.searching, target_name=aoi.target_name, x_m=v.x_m,
                                 y_m=v.y_m, bearing_rad=_wrap(v.bearing_rad), distance_m=v.distance_m,
-                                legs_last_stamp_ns=v.legs_last_stamp_ns, face_last_stamp_ns=v.face_last_stamp_ns)
+                                legs_last_stamp_ns=v.legs_last_stamp_ns, face_last_stamp_ns=v.face_last_stamp_ns,
+                                identity_name=ident,
+                                identity_p=min(max(v.identity_p(ident), 0.0), 1.0) if ident else None,
+                                identity_face_ns=v.identity_last_face_ns if ident else None, wanted_name=wanted)
 
 
 def pan_tilt_command(req: PanTiltRequest, stamp_ns: int) -> msg.PanTiltCommand:

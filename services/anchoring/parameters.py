@@ -51,6 +51,14 @@ class AnchoringParameters:
     identity_contradiction_p: float = 0.2
     search_dwell_s: float = 1.0
     search_timeout_s: float = 20.0
+    # identity as evidence (issue 12): faces per anchor, a running mean of their identifications
+    identity_evidence_weight: float = 0.3  # the newest face's weight at least (about the last 3 faces)
+    identity_min_faces: int = 2  # faces before an anchor's evidence identifies or contradicts someone
+    identity_learn_faces: int = 3  # faces of the anchor of interest before the identity it follows is learned
+    # the anchor of interest's leg track may not move faster than a person walks (with active search)
+    jump_speed_mps: float = 1.2
+    jump_slack_m: float = 0.15
+    wanted_for_s: float = 300.0  # a lost anchor of interest's identity stays wanted this long
     small_person_max_m: float = 1.65
     tall_person_min_m: float = 1.80
     # time

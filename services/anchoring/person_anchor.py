@@ -9,6 +9,7 @@ from services.anchoring.component_anchor import ComponentAnchor
 from services.anchoring.frame import odom_to_polar
 from services.anchoring.fusion_list import FACE, LEGS, FusionList, PersonState
 from services.anchoring.fusion_model import UNKNOWN, most_likely_name
+from services.anchoring.identity_evidence import IdentityEvidence
 from services.anchoring.motion_model import MotionModel
 from services.anchoring.percept import Pose2D
 from services.anchoring.symbol import Symbol
@@ -27,6 +28,7 @@ class PersonAnchorProcess:
         self.created_ns = 0
         self.confidence = 1.0  # the score of the newest leg percept anchored (1.0: the paper's detector)
         self.legs_track_id: int | None = None  # the leg tracker's track of the newest leg percept anchored
+        self.evidence = IdentityEvidence()  # what this anchor's faces say about who it is (issue 12)
 
     @property
     def grounded(self) -> bool:
@@ -58,6 +60,14 @@ class PersonView:
     legs_state: Functionality
     face_state: Functionality
     confidence: float = 1.0
+    # identity evidence (issue 12): mean identification of the faces since identity_since_ns
+    identity: tuple[tuple[str, float], ...] = ()
+    identity_faces: int = 0
+    identity_last_face_ns: int | None = None
+    identity_since_ns: int = 0
+
+    def identity_p(self, name: str | None) -> float:
+        return dict(self.identity).get(name, 0.0) if name else 0.0
 
     def attributes(self) -> dict[str, object]:
         """The perceptual signature used by the grounding relation of user descriptions."""
@@ -75,5 +85,6 @@ def person_view(person: PersonAnchorProcess, state: PersonState, pose: Pose2D) -
         bearing, distance, state.height_m, tuple(sorted((state.names or {}).items())),
         person.grounded, person.legs.grounded, person.face.grounded,
         person.legs.last_stamp_ns, person.face.last_stamp_ns,
-        person.legs.functionality, person.face.functionality, person.confidence)
+        person.legs.functionality, person.face.functionality, person.confidence,
+        person.evidence.as_tuple(), person.evidence.faces, person.evidence.last_face_ns, person.evidence.since_ns)
 

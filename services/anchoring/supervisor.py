@@ -18,6 +18,7 @@ from services.anchoring.description import Description, parse_description, resol
 from services.anchoring.frame import odom_to_polar, odom_to_polar_many, robot_to_odom_many
 from services.anchoring.fusion_list import FACE, LEGS, Signature
 from services.anchoring.fusion_model import UNKNOWN, most_likely_name
+from services.anchoring.identity_evidence import IdentityEvidence
 from services.anchoring.motion_model import NS_PER_S, motion_model_named
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
@@ -60,6 +61,9 @@ class Supervisor:
         self.aoi_id: int | None = None
         self.aoi_reason = ""
         self.target_name: str | None = None  # the identity the anchor of interest must have
+        self.wanted_name: str | None = None  # a lost anchor of interest's identity, to re-identify (issue 12)
+        self._wanted_since_ns = 0
+        self._jump_ns: int | None = None  # a scan where the anchor of interest's track would have jumped
         self.pending: Description | None = None
         self.search = ActiveSearch(self.p)
         self.counters = SupervisorCounters()
@@ -71,6 +75,7 @@ class Supervisor:
     def _new_person(self, stamp_ns: int) -> PersonAnchorProcess:
         person = PersonAnchorProcess(self.next_id, self.model, self._horizon_ns, self.p.name_floor)
         person.created_ns = stamp_ns
+        person.evidence = IdentityEvidence(stamp_ns, self.p.identity_evidence_weight)
         self.persons[self.next_id] = person
         self.next_id += 1
         self.counters.anchors_created += 1
@@ -93,6 +98,8 @@ class Supervisor:
                         tuple(sorted(face.identity)) if face and face.identity else None)
         person.fusion.insert(sig)
         person.last_update_ns = max(person.last_update_ns, stamp_ns)
+        if face is not None and face.identity:  # identity as evidence: every face bound counts (issue 12)
+            person.evidence.add(stamp_ns, face.identity)
 
     def _process(self, component: str, stamp_ns: int, percepts: Sequence, pose: Pose2D,
                  pan_tilt: PanTilt | None) -> Assignment:
@@ -161,7 +168,12 @@ class Supervisor:
                                   findable, self.p.gate_chi2, bonus)
         else:
             scores = np.full((n, m), -np.inf)
+        aoi_row = next((i for i, pp in enumerate(persons) if pp.anchor_id == self.aoi_id), None)
+        refused = (component == LEGS and aoi_row is not None and m > 0 and self.p.active_search
+                   and self._refuse_jumps(persons[aoi_row], stamp_ns, z, scores[aoi_row]))
         result = assign(scores, self.p.assignment_node_budget)
+        if refused and aoi_row is not None and result.percept_of_anchor[aoi_row] == NO_PERCEPT:
+            self._jump_ns = stamp_ns  # the track would have jumped: the step verifies who we follow
         self.counters.assignment_fallbacks += result.fallback_clusters
         self.counters.last_assignment = result
         taken = set()
@@ -192,6 +204,24 @@ class Supervisor:
                 self._anchor(person, component, stamp_ns, j, percepts[j], z[j], r[j],
                              percepts[j] if component == FACE else None, tuple(zr_flat[j]))
         return result
+
+    def _refuse_jumps(self, person: PersonAnchorProcess, stamp_ns: int, z: np.ndarray, row: np.ndarray) -> bool:
+        """The anchor of interest's legs may not take a percept farther from their last position than a
+        person walks in the time since (jump_speed_mps, plus jump_slack_m for the percepts' noise): the
+        paper's random walk lets the gate grow around a standing bystander P1 passes close to, and the
+        track hops to them (the experiment's failed runs). Sets such scores in `row` to -inf; True if any."""
+        comp = person.legs
+        if comp.last_flat is None or comp.last_stamp_ns is None:
+            return False
+        dt_s = abs(stamp_ns - comp.last_stamp_ns) / NS_PER_S
+        limit = self.p.jump_slack_m + self.p.jump_speed_mps * dt_s
+        d = np.hypot(z[:, 0] - comp.last_flat[0], z[:, 1] - comp.last_flat[1])
+        bad = np.isfinite(row) & (d > limit)
+        if not bad.any():
+            return False
+        row[bad] = -np.inf
+        self.counters.extra["jumps_refused"] = self.counters.extra.get("jumps_refused", 0) + 1
+        return True
 
     def _track_bonus(self, persons: Sequence[PersonAnchorProcess], percepts: Sequence[LegPercept]
                      ) -> np.ndarray | None:
@@ -242,6 +272,7 @@ class Supervisor:
         desc = parse_description(text)
         self.search.stop()
         self.pending = None
+        self.wanted_name = None
         if desc.clear:
             self.aoi_id, self.aoi_reason, self.target_name = None, "command: none", None
             return
@@ -260,11 +291,18 @@ class Supervisor:
 
     def step(self, now_ns: int, pose: Pose2D, pan_tilt: PanTilt | None
              ) -> tuple[list[PersonView], PanTiltRequest | None]:
-        """Remove stale anchors, choose or keep the anchor of interest, schedule the camera."""
+        """Remove stale anchors, choose or keep the anchor of interest, schedule the camera.
+
+        Beyond the paper (issue 12): the anchor of interest carries the identity it follows (named
+        by a command or learned from its faces); when its faces' evidence turns against that
+        identity, or its leg track would have jumped, a search lets the camera visit the candidates
+        (nearest first) and re-binds to the one whose faces identify the person; a lost anchor of
+        interest's identity stays wanted, and a person whose faces identify as it is bound again."""
         self.remove_stale(now_ns)
         views = self.views(now_ns, pose)
         by_id = {v.anchor_id: v for v in views}
         request: PanTiltRequest | None = None
+        jumped, self._jump_ns = self._jump_ns, None
 
         if self.pending is not None:
             chosen = resolve_description(self.pending, views, self.p)
@@ -280,9 +318,7 @@ class Supervisor:
             lost = v is None or (not v.grounded and now_ns - self.persons[self.aoi_id].last_update_ns
                                  > self.p.aoi_lost_after_s * NS_PER_S)
             if v is not None and self.target_name is None:
-                name, p = most_likely_name(dict(v.names))
-                if name != UNKNOWN and p >= self.p.identity_confident_p:
-                    self.target_name = name  # learn who we follow, to notice a swap later
+                self.target_name = self._learned_name(v)  # learn who we follow, to notice a swap later
             wrong = False
             if v is not None and self.target_name is not None:
                 self.search.target_name = self.target_name
@@ -292,15 +328,18 @@ class Supervisor:
                 self.aoi_id = None
                 if self.target_name is not None and self.p.active_search:
                     self.search.start(now_ns, self.target_name, "contradiction" if wrong else "lost",
-                                      exclude=[old] if wrong else [])
+                                      exclude=[old] if wrong else [], near_xy=(v.x_m, v.y_m) if v else None)
                     self.aoi_reason = "search"
+                    self._want(now_ns, self.target_name)
                 else:
                     self.aoi_reason = "lost"
-            elif wrong and self.p.active_search and not self.search.active:
-                # the face says someone else: search for the target among everyone (this anchor
-                # included, a misidentified face may recover) but keep following the tracked
-                # person meanwhile; a flaky identification must not stop the robot
-                self.search.start(now_ns, self.target_name, "contradiction")  # type: ignore[arg-type]
+            elif (wrong or jumped is not None) and self.p.active_search and not self.search.active \
+                    and self.target_name is not None:
+                # the face says someone else, or the track would have jumped: search for the target
+                # among everyone (this anchor included, a misidentified face may recover) but keep
+                # following the tracked person meanwhile; a flaky identification must not stop the robot
+                self.search.start(now_ns, self.target_name, "contradiction" if wrong else "jump",
+                                  near_xy=(v.x_m, v.y_m) if v else None)
 
         if self.search.active:
             status = self.search.step(now_ns, views)
@@ -311,15 +350,27 @@ class Supervisor:
                     self.search.stop()
             elif status.gave_up:
                 self.aoi_reason = "search failed"
-                self.target_name = None
+                if self.aoi_id is None and self.target_name is not None:
+                    self._want(now_ns, self.target_name)
+                self.target_name = None if self.aoi_id is None else self.target_name
             elif status.candidate_id is not None and status.candidate_id in by_id:
                 c = by_id[status.candidate_id]
                 request = PanTiltRequest(c.bearing_rad, self._tilt_for(c), None, "search")
 
+        if self.wanted_name is not None and now_ns - self._wanted_since_ns > self.p.wanted_for_s * NS_PER_S:
+            self.wanted_name = None
+        if self.aoi_id is None and not self.search.active and self.pending is None and self.wanted_name:
+            # re-identification after leaving view: whoever's faces identify as the wanted person
+            found = [v for v in views if self.search.identifies(v, self.wanted_name)]
+            if found:
+                best = max(found, key=lambda v: (v.identity_p(self.wanted_name), -v.anchor_id))
+                self._bind(best.anchor_id, f"re-identified: {self.wanted_name}")
+
         if self.aoi_id is None and not self.search.active and self.pending is None:
             near = [v for v in views if v.grounded and v.distance_m < self.p.interest_approach_m
                     and abs(v.bearing_rad) <= self.p.interest_front_half_angle_rad
-                    and (v.legs_grounded or not self.p.interest_needs_legs)]
+                    and (v.legs_grounded or not self.p.interest_needs_legs)
+                    and (self.wanted_name is None or self.search.identifies(v, self.wanted_name))]
             if near:
                 self._bind(min(near, key=lambda v: (v.distance_m, v.anchor_id)).anchor_id, "approach")
 
@@ -327,9 +378,28 @@ class Supervisor:
             request = self._keep_in_view(by_id[self.aoi_id], pan_tilt)
         return views, request
 
+    def _learned_name(self, v: PersonView) -> str | None:
+        """The enrolled identity the anchor of interest's faces show (evidence of identity_learn_faces
+        faces, the fused name as before), or None while they do not show one confidently."""
+        name, p = (None, 0.0)
+        if v.identity_faces >= self.p.identity_learn_faces:
+            named = [(k, q) for k, q in v.identity if k != UNKNOWN]
+            if named:
+                name, p = max(sorted(named), key=lambda kq: kq[1])
+        if name is not None and p >= self.p.identity_confident_p:
+            return name
+        fused, q = most_likely_name(dict(v.names))
+        return fused if fused != UNKNOWN and q >= self.p.identity_confident_p else None
+
+    def _want(self, now_ns: int, name: str) -> None:
+        self.wanted_name, self._wanted_since_ns = name, now_ns
+
     def _bind(self, anchor_id: int, reason: str) -> None:
         self.aoi_id, self.aoi_reason = anchor_id, reason
         self.search.stop()
+        if self.wanted_name is not None:  # found again: the identity is the one followed now
+            self.target_name = self.target_name or self.wanted_name
+            self.wanted_name = None
 
     def _tilt_for(self, v: PersonView) -> float:
         h = v.height_m if v.height_m is not None else self.p.default_head_height_m

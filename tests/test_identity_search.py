@@ -1,0 +1,166 @@
+"""Issue 12: identity as evidence, the anchor of interest's leg track that may not jump onto a
+bystander, the search that re-binds by face, and re-identification of a lost person."""
+from __future__ import annotations
+
+import math
+
+from services.anchoring.anchoring_core import AnchoringCore
+from services.anchoring.identity_evidence import IdentityEvidence
+from services.anchoring.parameters import AnchoringParameters
+from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+
+MS = 1_000_000
+S = 1_000_000_000
+SCAN = 220 * MS
+
+
+def _core(**kw) -> AnchoringCore:
+    core = AnchoringCore(AnchoringParameters(**kw))
+    core.on_odometry(0, Pose2D(0.0, 0.0, 0.0))
+    core.on_pan_tilt(0, PanTilt(0.0))
+    return core
+
+
+def _face(x: float, y: float, who: str, p: float = 0.9) -> FacePercept:
+    return FacePercept(math.atan2(y, x), math.hypot(x, y), 1.7, identity=((who, p), ("unknown", 1.0 - p)))
+
+
+def test_evidence_is_a_running_mean_that_the_newest_faces_dominate_and_a_reset_forgets():
+    e = IdentityEvidence(0, min_weight=0.3)
+    e.add(1, (("anna", 0.9), ("unknown", 0.1)))
+    e.add(2, (("anna", 0.7), ("unknown", 0.3)))
+    assert math.isclose(e.p("anna"), 0.8) and e.faces == 2 and e.last_face_ns == 2
+    for k in range(6):  # someone else's faces now
+        e.add(3 + k, (("eva", 0.9), ("unknown", 0.1)))
+    name, p = e.best_enrolled()
+    assert name == "eva" and p > 0.75 and e.p("anna") < 0.1
+    e.reset(10)
+    assert e.faces == 0 and e.best_enrolled() == (None, 0.0) and e.since_ns == 10
+
+
+def _follow_walker(core: AnchoringCore, steps: int, x0: float = 0.8) -> tuple[int, float]:
+    """A person approaches to 0.8 m (anchor of interest by approach), then walks away along +x."""
+    t, x = 0, x0
+    for k in range(steps):
+        t = k * SCAN
+        core.on_legs(t, [LegPercept(x, 0.0)])
+        core.step(t)
+        if k >= 3:
+            x += 0.04  # 0.18 m/s
+    return t, x
+
+
+def test_the_followed_track_does_not_jump_onto_a_bystander_it_passes():
+    """The walker's legs are missed for a scan right next to a standing person 0.55 m to the side:
+    with the paper's random walk the anchor of interest took the bystander's legs and followed them
+    for good (seed 7 and 9 of setup 2); the jump limit keeps it, and the walker is taken again."""
+    for search, jumps in ((False, True), (True, False)):
+        core = _core(active_search=search)
+        t, x = _follow_walker(core, 10)
+        aoi = core.supervisor.aoi_id
+        assert aoi is not None
+        t += SCAN
+        bystander = LegPercept(x, 0.55)
+        core.on_legs(t, [bystander])  # only the bystander's legs are seen
+        core.step(t)
+        for _ in range(5):
+            t += SCAN
+            x += 0.04
+            core.on_legs(t, [LegPercept(x, 0.0), bystander])
+            out = core.step(t)
+        v = next(p for p in out.persons if p.anchor_id == aoi)
+        on_bystander = v.y_m > 0.3
+        assert on_bystander == jumps, (search, v)
+        if search:
+            assert core.supervisor.counters.extra.get("jumps_refused", 0) >= 1
+
+
+def test_faces_against_the_followed_identity_start_a_search_that_rebinds_to_the_face_that_identifies():
+    """The robot follows anna (learned from her faces); the track ends up on eva, whose faces now
+    say eva: the anchor of interest is dropped, the camera visits the others and binds to anna."""
+    core = _core(search_dwell_s=0.5)
+    anna = (0.8, 0.0)
+    t = 0
+    for k in range(6):  # anna approaches; her faces say anna
+        t = k * SCAN
+        core.on_legs(t, [LegPercept(*anna)])
+        core.on_faces(t + MS, [_face(*anna, "anna")], pan_tilt=PanTilt(0.0))
+        out = core.step(t + MS)
+    assert out.interest.anchor_id is not None and core.supervisor.target_name == "anna"
+    followed = out.interest.anchor_id
+    # now the followed anchor's faces say eva (its track went to eva); anna stands elsewhere
+    anna = (1.6, -0.9)
+    saw_search = False
+    for k in range(6, 60):
+        t = k * SCAN
+        ps = [LegPercept(0.8, 0.0), LegPercept(*anna)]
+        core.on_legs(t, ps)
+        pt = core.pan_tilts.latest()
+        faces = [_face(0.8, 0.0, "eva")] if abs(0.0 - pt.pan_rad) < pt.fov_h_rad / 2 else []
+        if abs(math.atan2(anna[1], anna[0]) - pt.pan_rad) < pt.fov_h_rad / 2:
+            faces.append(_face(*anna, "anna"))
+        core.on_faces(t + MS, faces, pan_tilt=pt)
+        out = core.step(t + MS)
+        saw_search |= out.interest.searching
+        if out.pan_tilt_request is not None:
+            core.on_pan_tilt(t + MS, PanTilt(out.pan_tilt_request.pan_rad))
+        if out.interest.anchor_id not in (None, followed):
+            break
+    assert saw_search
+    new = next(v for v in out.persons if v.anchor_id == out.interest.anchor_id)
+    assert new.y_m < -0.5 and out.interest.reason.startswith("search")
+    assert new.identity_p("anna") > 0.6
+
+
+def test_a_lost_person_stays_wanted_and_is_followed_again_when_a_face_identifies_them():
+    """Anna leaves (her anchor is removed); a stranger then stands in front at 0.7 m and is not
+    taken by approach; anna comes back and her face identifies her: she is followed again."""
+    core = _core(search_timeout_s=2.0)
+    anna = (0.8, 0.0)
+    t = 0
+    for k in range(6):
+        t = k * SCAN
+        core.on_legs(t, [LegPercept(*anna)])
+        core.on_faces(t + MS, [_face(*anna, "anna")], pan_tilt=PanTilt(0.0))
+        core.step(t + MS)
+    assert core.supervisor.target_name == "anna"
+    t += 8 * S  # she is gone: nothing seen; the anchor is removed, the search gives up
+    for _ in range(12):
+        t += SCAN
+        core.on_legs(t, [])
+        out = core.step(t)
+    assert out.interest.anchor_id is None and core.supervisor.wanted_name == "anna"
+    for _ in range(20):  # a stranger in front, looking at the camera
+        t += SCAN
+        core.on_legs(t, [LegPercept(0.7, 0.05)])
+        core.on_faces(t + MS, [_face(0.7, 0.05, "ben")], pan_tilt=PanTilt(0.0))
+        out = core.step(t + MS)
+        assert out.interest.anchor_id is None
+    t += 5 * S  # the stranger leaves; anna comes back
+    for _ in range(10):
+        t += SCAN
+        core.on_legs(t, [LegPercept(1.2, -0.3)])
+        core.on_faces(t + MS, [_face(1.2, -0.3, "anna")], pan_tilt=PanTilt(math.atan2(-0.3, 1.2)))
+        out = core.step(t + MS)
+    assert out.interest.anchor_id is not None and out.interest.reason == "re-identified: anna"
+    assert core.supervisor.wanted_name is None and core.supervisor.target_name == "anna"
+
+
+def test_the_summary_says_why_the_robot_follows_whom():
+    from common import messages as m
+    from services.anchoring import message_mapping as mm
+    from tools.dashboard_state import interest_why
+
+    core = _core()
+    for k in range(6):
+        t = k * SCAN
+        core.on_legs(t, [LegPercept(0.8, 0.0)])
+        core.on_faces(t + MS, [_face(0.8, 0.0, "anna", 0.97)], pan_tilt=PanTilt(0.0))
+        core.step(t + MS)
+    out = core.step(8 * SCAN)
+    msg = mm.interest_message(out)
+    assert msg.identity_name == "anna" and msg.identity_p > 0.9 and msg.identity_face_ns == 5 * SCAN + MS
+    assert interest_why(msg) == f"following anna: face {msg.identity_p:.2f}, {(3 * SCAN - MS) / 1e9:.1f} s ago"
+    lost = m.AnchorOfInterest(stamp_ns=1, anchor_id=None, wanted_name="anna")
+    assert interest_why(lost) == "waiting for anna (lost)"
+    assert interest_why(m.AnchorOfInterest(stamp_ns=1, anchor_id=2, reason="approach")) == ""
