@@ -78,6 +78,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from common.angle import wrap_angle
 from tools import scan_composite as sc
 
 REPO = Path(__file__).resolve().parents[1]
@@ -516,7 +517,7 @@ def _mount_base(laser_poses: np.ndarray, mount: tuple[float, float, float]) -> n
     yaw = laser_poses[:, 2] - myaw
     c, s = np.cos(yaw), np.sin(yaw)
     return np.column_stack([laser_poses[:, 0] - (c * mx - s * my), laser_poses[:, 1] - (s * mx + c * my),
-                            (yaw + np.pi) % (2 * np.pi) - np.pi])
+                            wrap_angle(yaw)])
 
 
 def write_sequence(folder: Path, bg: Background, ranges: np.ndarray, labels, meta: dict,

@@ -55,6 +55,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.angle import wrap_angle
+
 GT_COLUMNS = ("scan_idx", "bag_time", "person_id", "x", "y")
 ODOM_COLUMNS = ("stamp", "x", "y", "yaw")
 MATCH_RADIUS_M = 0.75
@@ -234,7 +236,7 @@ def robot_poses(seq: LabelledSequence) -> np.ndarray:
     yaw = np.unwrap(o[:, 3])
     out = np.column_stack([np.interp(t, o[:, 0], o[:, 1]), np.interp(t, o[:, 0], o[:, 2]),
                            np.interp(t, o[:, 0], yaw)])
-    out[:, 2] = (out[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    out[:, 2] = wrap_angle(out[:, 2])
     return out
 
 
@@ -266,10 +268,6 @@ def eval_to_laser_bearing(xy: np.ndarray, pose, laser_pose) -> np.ndarray:
     c, s = math.cos(pose[2]), math.sin(pose[2])
     lx, ly = pose[0] + c * mx - s * my, pose[1] + s * mx + c * my
     return wrap_angle(np.arctan2(xy[:, 1] - ly, xy[:, 0] - lx) - pose[2] - myaw)
-
-
-def wrap_angle(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def choose_target(seq: LabelledSequence) -> str:

@@ -49,13 +49,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.angle import wrap_angle
+
 Pose = tuple[float, float, float]
 
 
 # ---------------------------------------------------------------------------------------- frames
 def wrap(a):
     """Angles into [-pi, pi)."""
-    return (np.asarray(a, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
+    return wrap_angle(np.asarray(a, dtype=np.float64))
 
 
 def to_world(xy: np.ndarray, pose: Pose) -> np.ndarray:

@@ -46,6 +46,7 @@ import numpy as np
 
 from common import keys
 from common import messages as m
+from common.angle import wrap_angle
 from common.codec import CodecError, _to_wire, decode, encode, max_payload_bytes
 from common.settings import PROJECT_ROOT
 
@@ -332,7 +333,7 @@ def p1_status(anchors: m.PersonAnchors, g: m.GroundTruth) -> tuple[bool, bool, i
         return False, False, None, None
     dx, dy = p1.x_m - g.robot_x_m, p1.y_m - g.robot_y_m
     dist = math.hypot(dx, dy)
-    rel = (math.atan2(dy, dx) - g.robot_yaw_rad + math.pi) % (2 * math.pi) - math.pi
+    rel = wrap_angle(math.atan2(dy, dx) - g.robot_yaw_rad)
     in_region = dist <= FIND_RANGE_M and abs(rel) <= math.pi / 2
     best, best_d = None, MATCH_RADIUS_M
     for a in anchors.anchors:

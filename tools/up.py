@@ -247,7 +247,7 @@ def sim_visca(config: str | None) -> tuple[str, int]:
     from pydantic import BaseModel, ConfigDict
 
     from common.settings import service_settings
-    from services.base.visca import VISCA_IP_PORT
+    from common.visca import VISCA_IP_PORT
 
     class SimPorts(BaseModel):
         model_config = ConfigDict(frozen=True, extra="ignore")

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.angle import wrap_angle
 from services.sim.robot_model import TwistCommand
 
 
@@ -37,7 +38,7 @@ class OracleFollower:
         ahead = np.nonzero(d[nearest:] >= self.lookahead_m)[0]
         gx, gy = pts[nearest + ahead[0]] if len(ahead) else (tx, ty)
         dist = math.hypot(tx - rx, ty - ry)
-        err = (math.atan2(gy - ry, gx - rx) - robot_yaw_rad + math.pi) % (2 * math.pi) - math.pi
+        err = wrap_angle(math.atan2(gy - ry, gx - rx) - robot_yaw_rad)
         v = max(0.0, min(self.max_linear_mps, 0.8 * (dist - self.follow_m)))
         if abs(err) > math.radians(50):
             v = 0.0

@@ -9,6 +9,8 @@ import math
 from dataclasses import dataclass, replace
 from typing import Callable
 
+from common.angle import wrap_angle
+
 
 @dataclass(frozen=True)
 class RobotParams:
@@ -99,11 +101,7 @@ def integrate(x: float, y: float, yaw: float, v: float, w: float, dt_s: float) -
         return x + v * dt_s * math.cos(yaw), y + v * dt_s * math.sin(yaw), yaw
     yaw2 = yaw + w * dt_s
     r = v / w
-    return x + r * (math.sin(yaw2) - math.sin(yaw)), y - r * (math.cos(yaw2) - math.cos(yaw)), _wrap(yaw2)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+    return x + r * (math.sin(yaw2) - math.sin(yaw)), y - r * (math.cos(yaw2) - math.cos(yaw)), wrap_angle(yaw2)
 
 
 def step(state: RobotState, cmd: WheelCommand | TwistCommand | None, dt_s: float, params: RobotParams,

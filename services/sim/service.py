@@ -70,14 +70,13 @@ import canopen
 import cv2
 from pydantic import Field, model_validator
 
-from common import keys
+from common import keys, visca
 from common import messages as m
 from common.cia402 import DriveState
 from common.codec import CodecError, decode
 from common.runtime import RuntimeOptions, Service, ServiceSpec
 from common.settings import Section, service_settings
 from common.transport import Transport, TransportClosedError
-from services.base import visca
 from services.sim import camera_geometry as cg
 from services.sim.drive_emulator import DriveEmulator
 from services.sim.laser_model import LaserParams

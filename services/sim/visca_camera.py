@@ -14,8 +14,8 @@ import socket
 import threading
 import time
 
-from services.base import visca
-from services.base.visca import PanTiltUnits
+from common import visca
+from common.visca import PanTiltUnits
 
 
 class PanTiltDevice:
