@@ -14,6 +14,7 @@ import argparse
 import sys
 from typing import Any, Callable
 
+from common import system_graph
 from common.clock import BusClock
 from common.runtime import Service, configure_logging
 from common.settings import CONFIG_ENV, DEFAULT_CONFIG, SettingsError, load_settings
@@ -38,7 +39,8 @@ def service_parser(prog: str, description: str) -> argparse.ArgumentParser:
 def run_service(parser: argparse.ArgumentParser, settings_cls: type,
                 build: Callable[[object, ZenohTransport, argparse.Namespace], Service],
                 argv: list[str] | None = None) -> int:
-    """Parse, load and validate settings, open Zenoh, build the service, run it, always close."""
+    """Parse, load and validate settings, open Zenoh, build the service, check its spec against the
+    system graph, run it, always close."""
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     try:
         settings: Any = load_settings(settings_cls, args.config)
@@ -54,7 +56,9 @@ def run_service(parser: argparse.ArgumentParser, settings_cls: type,
     with transport:
         try:
             service = build(settings, transport, args)
-        except StartupError as exc:
+            # publishing or subscribing outside the system graph (common/system.toml) is an error
+            system_graph.load().check_spec(service.spec.name, service.spec.inputs, service.spec.outputs)
+        except (StartupError, system_graph.SystemGraphError) as exc:
             print(f"{parser.prog}: {exc}", file=sys.stderr)
             return 2
         if getattr(settings.runtime, "clock", "system") == "sim" and not isinstance(service.clock, BusClock):

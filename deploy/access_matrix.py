@@ -1,5 +1,5 @@
-"""Who may put what on the robot's bus: the one declaration the routers' access control is built from
-and the access tests check against (tests/test_security_access_matrix.py).
+"""Who may put what on the robot's bus: the routers' access control, built from the system graph's
+puts (common/system.toml), and what the access tests check against (tests/test_security_access_matrix.py).
 
 Every process is a client of its machine's router and authenticates with its own user (usrpwd);
 the two routers know each other by their TLS certificates (the robot's own CA, mutual TLS on the
@@ -24,26 +24,14 @@ for _path in (str(ROOT), str(Path(__file__).resolve().parent)):  # run as deploy
 
 from machine_users import CLIENT_USERS, MACHINE_USERS, ROUTER_USERS, SERVICES, USERS, dictionary_users  # noqa: E402,F401
 
-from common import keys  # noqa: E402
+from common import keys, system_graph  # noqa: E402
 
-# What each client user may put (key suffixes below anchorbot/<robot>/). Only keys under cmd/ and
-# anchor/interest move hardware: only base and anchoring may put those, and anchor/interest only
+# What each user may put (key suffixes below anchorbot/<robot>/), from the system graph
+# (common/system.toml): a node's published topics and side channels, a service's own health keys
+# (health/**/<service>), a router what its machine's clients may put. Only keys under cmd/ and
+# anchor/interest move hardware: only base and anchoring publish those, and anchor/interest only
 # anchoring. op/ is the operator's.
-PUTS: dict[str, tuple[str, ...]] = {
-    "base": (keys.LASER_SCAN.suffix, keys.ODOMETRY.suffix, keys.PAN_TILT_STATE.suffix,
-             keys.LEG_PERCEPTS.suffix, keys.VELOCITY_COMMAND.suffix, "health/clock/ping"),
-    "anchoring": (keys.PERSON_ANCHORS.suffix, keys.ANCHOR_OF_INTEREST.suffix, keys.PAN_TILT_COMMAND.suffix,
-                  "health/clock/ping"),
-    "vision": (keys.CAMERA_IMAGE.suffix, keys.FACE_PERCEPTS.suffix, keys.DEBUG_IMAGE.suffix),
-    "sim": (keys.SIM_CLOCK.suffix, keys.GROUND_TRUTH.suffix, keys.LASER_SCAN.suffix, keys.CAMERA_IMAGE.suffix),
-    "operator": (keys.INTEREST_COMMAND.suffix, keys.ENROL_COMMAND.suffix),
-    "dashboard": (),
-    "recorder": (),
-}
-for _service in SERVICES:  # its own health status, liveliness token, clock pong, command outcomes
-    PUTS[_service] = (*PUTS[_service], f"health/**/{_service}")
-for _machine, _router in ROUTER_USERS.items():  # a router forwards what its machine's clients may put
-    PUTS[_router] = tuple(dict.fromkeys(s for u in MACHINE_USERS[_machine] for s in PUTS[u]))
+PUTS: dict[str, tuple[str, ...]] = {u: system_graph.load().puts(u) for u in USERS}
 SUBSCRIBES: dict[str, tuple[str, ...]] = {u: ("**",) for u in USERS}
 
 

@@ -11,6 +11,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "vision": ("services.vision.__main__", "pc2 service: camera -> face percepts"),
     "anchoring": ("services.anchoring.__main__", "person anchors, fusion list and the supervisor"),
     "sim": ("services.sim.__main__", "the simulated office, people, sensors and drives"),
+    "system": ("tools.system", "the system graph: README's service table, the access control, launch profiles"),
     "router": ("tools.router", "this machine's Zenoh router (the services and dashboards connect to it)"),
     "experiment": ("tools.experiment", "the paper's experiment (Tables 1 and 2) in the simulator, with tracking metrics"),
     "record": ("tools.record", "record anchorbot/<robot>/** to MCAP (raw + Foxglove channels)"),

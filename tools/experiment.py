@@ -42,9 +42,7 @@ import csv
 import json
 import math
 import os
-import signal
 import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -55,10 +53,11 @@ from pathlib import Path
 
 import numpy as np
 
-from common import keys
+from common import keys, system_graph
 from common import messages as m
 from common.codec import CodecError, decode
 from common.settings import PROJECT_ROOT
+from tools.launcher import Child, Supervisor, service_argv
 
 MATCH_RADIUS_M = 0.75
 LOST_DEBOUNCE_S = 1.0
@@ -153,7 +152,7 @@ def run_env(cfg: RunConfig, hub: str, slot: int) -> dict[str, str]:
     env = dict(os.environ)
     can_port, visca_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
     group = f"239.74.164.{10 + slot}"
-    services = ["base", "anchoring", "vision"]
+    services = [n for n in system_graph.load().profile("lockstep") if n != "sim"]
     env.update({
         # a star: every process a client of this tool's hub, so everything one process publishes
         # reaches the others through one link, in order, before anything it causes (odometry sampled
@@ -181,6 +180,14 @@ def run_env(cfg: RunConfig, hub: str, slot: int) -> dict[str, str]:
     return env
 
 
+def service_children(cfg: RunConfig, log_dir: Path) -> list[Child]:
+    """The processes of one run: the system graph's lockstep profile, each with its log in log_dir."""
+    sim = ["--mode", "lockstep", "--setup", str(cfg.setup), "--seed", str(cfg.seed), "--duration",
+           str(cfg.max_duration_s), "--stop-when-done"]
+    return [Child(name, service_argv(name, *(sim if name == "sim" else [])), log_dir / f"{name}.log",
+                  done_on_success=name == "sim") for name in system_graph.load().profile("lockstep")]
+
+
 def run_once(cfg: RunConfig, on_progress=None) -> Recording:
     """Start the four services for one run, record the bus until the sim stops, stop them."""
     from common.transport import ZenohTransport
@@ -192,11 +199,8 @@ def run_once(cfg: RunConfig, on_progress=None) -> Recording:
     env = run_env(cfg, hub, slot)
     log_dir = cfg.log_dir or Path(tempfile.mkdtemp(prefix="anchorbot-exp-"))
     log_dir.mkdir(parents=True, exist_ok=True)
-    py = sys.executable
-    argv = {"sim": [py, "-m", "services.sim", "--mode", "lockstep", "--setup", f"setup{cfg.setup}", "--seed",
-                    str(cfg.seed), "--duration", str(cfg.max_duration_s), "--stop-when-done"],
-            "base": [py, "-m", "services.base"], "anchoring": [py, "-m", "services.anchoring"],
-            "vision": [py, "-m", "services.vision"]}
+    children = service_children(cfg, log_dir)
+    procs = {c.name: c for c in children}
     prefix = keys.robot_prefix(ROBOT) + "/"
     sim_health = keys.health_status(ROBOT, "sim")
     # key suffix -> (Topic, Recording list it goes to), for the keys that are only collected
@@ -241,8 +245,6 @@ def run_once(cfg: RunConfig, on_progress=None) -> Recording:
         except CodecError:
             pass
 
-    procs: dict[str, subprocess.Popen] = {}
-    logs = []
     t0 = time.monotonic()
     try:
         with ZenohTransport(mode="peer", listen=[hub], connect=[], multicast_scouting=False) as hub_t:
@@ -251,38 +253,25 @@ def run_once(cfg: RunConfig, on_progress=None) -> Recording:
                           keys.ODOMETRY, keys.PAN_TILT_STATE, keys.PAN_TILT_COMMAND):
                 hub_t.subscribe(topic.key(ROBOT), on_sample)
             hub_t.subscribe(sim_health, on_sample)
-            for name, a in argv.items():
-                f = open(log_dir / f"{name}.log", "wb", buffering=0)
-                logs.append(f)
-                procs[name] = subprocess.Popen(a, env=env, stdout=f, stderr=subprocess.STDOUT, cwd=PROJECT_ROOT,
-                                               start_new_session=True)
+            for child in children:  # tools/launcher.py: its own log, dies with this process
+                child.log_path.unlink(missing_ok=True)  # this run's output only (the launcher appends)
+                child.start(env, PROJECT_ROOT, time.monotonic())
             limit = 60.0 + 20.0 * cfg.max_duration_s  # wall-clock safety net
             while time.monotonic() - t0 < limit:
-                rc = procs["sim"].poll()
+                rc = procs["sim"].proc.poll()
                 if rc is not None:
                     rec.sim_rc = rc
                     if rc != 0:
                         rec.died = f"sim exited with {rc}"
                     break
-                dead = [n for n, p in procs.items() if p.poll() is not None]
+                dead = [n for n, c in procs.items() if not c.alive()]
                 if dead:  # the run is over (recorded as failed); the other runs go on
-                    rec.died = ", ".join(f"{n} exited with {procs[n].returncode}" for n in dead)
+                    rec.died = ", ".join(f"{n} exited with {procs[n].proc.returncode}" for n in dead)
                     break
                 time.sleep(0.1)
             time.sleep(0.3)  # the last anchors in flight
     finally:
-        for name in ("vision", "anchoring", "base", "sim"):
-            p = procs.get(name)
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs.values():
-            try:
-                p.wait(5.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        for f in logs:
-            f.close()
+        Supervisor([c for c in children if c.proc is not None], env, PROJECT_ROOT).stop_all(timeout_s=5.0)
         _free_slot(slot)
     rec.wall_s = time.monotonic() - t0
     rec.log_dir = log_dir

@@ -63,6 +63,17 @@ def death_signal_argv(argv: list[str], parent_pid: int) -> list[str]:
     return [sys.executable, "-m", "tools.launcher", "--die-with", str(parent_pid), "--", *argv]
 
 
+def service_argv(name: str, *args: str) -> list[str]:
+    """`python -m services.<name> ARGS...` for a service of the system graph (common/system.toml);
+    SystemGraphError for any other name."""
+    from common import system_graph  # not at import: the death-signal wrapper stays light
+
+    graph = system_graph.load()
+    if graph.node(name).kind != "service":
+        raise system_graph.SystemGraphError(f"{name!r} is not a service of the system graph")
+    return [sys.executable, "-m", f"services.{name}", *args]
+
+
 @dataclass
 class Child:
     """One supervised process: how to start it, its log, its state across restarts."""

@@ -30,13 +30,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common import keys
+from common import keys, system_graph
 from common import messages as m
 from common.codec import CodecError, decode
 from common.settings import DEFAULT_CONFIG, PROJECT_ROOT, RobotSettings, SettingsError, load_settings
 from common.transport import TransportError, ZenohTransport
 from tools.dashboard_state import age_s, anchor_ages, freshness_text, interest_why
-from tools.launcher import Child, Supervisor
+from tools.launcher import Child, Supervisor, service_argv
 
 UNSUPERVISED_TOKENS = ("record", "dashboard")  # tools without a liveliness token
 
@@ -137,17 +137,19 @@ def plan_children(args: argparse.Namespace, scans: Path | None, log_dir: Path, h
     """The processes of this run, in start order (the world first, so the drives answer the base)."""
     py = sys.executable
     kids: list[Child] = []
+    graph = system_graph.load()
     if scans is not None:
-        kids.append(Child("anchoring", [py, "-m", "services.anchoring"], log_dir / "anchoring.log"))
-        kids.append(Child("base", [py, "-m", "services.base", "--scans", str(scans), "--rate",
-                                          str(args.rate), "--no-drives", "--no-ptz"], log_dir / "base.log"))
+        replay = {"base": ["--scans", str(scans), "--rate", str(args.rate), "--no-drives", "--no-ptz"]}
+        for name in graph.profile("replay"):
+            kids.append(Child(name, service_argv(name, *replay.get(name, [])), log_dir / f"{name}.log"))
     else:
-        sim = [py, "-m", "services.sim"]
+        sim: list[str] = []
         if args.setup is not None:
-            sim += ["--setup", f"setup{args.setup}"]
+            sim += ["--setup", str(args.setup)]
         if args.seed is not None:
             sim += ["--seed", str(args.seed)]
-        services = ["base", "anchoring"] + ([] if args.no_vision else ["vision"])
+        profile = graph.profile("lockstep" if args.lockstep else "sim")
+        services = [n for n in profile if n != "sim" and not (args.no_vision and n == "vision")]
         if args.lockstep:  # exactly reproducible: sim clock, a star around this hub, 5 s CAN heartbeats
             from tools.experiment import LOCKSTEP_HEARTBEAT_ENV
             sim += ["--mode", "lockstep"]
@@ -158,9 +160,11 @@ def plan_children(args: argparse.Namespace, scans: Path | None, log_dir: Path, h
             env.update(LOCKSTEP_HEARTBEAT_ENV)
             env["ANCHORBOT_SIM__LOCKSTEP_START_SERVICES"] = json.dumps(services)
             env["ANCHORBOT_ANCHORING__IDLE_STEP_S"] = "3600"
-        kids.append(Child("sim", sim, log_dir / "sim.log", done_on_success=True))
-        for name in services:
-            kids.append(Child(name, [py, "-m", f"services.{name}"], log_dir / f"{name}.log"))
+        for name in (n for n in profile if n == "sim" or n in services):  # in the profile's order
+            if name == "sim":
+                kids.append(Child("sim", service_argv("sim", *sim), log_dir / "sim.log", done_on_success=True))
+            else:
+                kids.append(Child(name, service_argv(name), log_dir / f"{name}.log"))
     if args.record is not None:
         kids.append(Child("record", [py, "-m", "tools.record", "-o", str(args.record.resolve()),
                                             "--connect", hub, "--progress-s", "0"], log_dir / "record.log"))
