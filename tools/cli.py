@@ -32,8 +32,23 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def version() -> str:
+    """The installed distribution's version, else pyproject.toml's (a checkout without an install)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("anchorbot")
+    except metadata.PackageNotFoundError:
+        import tomllib
+        from pathlib import Path
+
+        with open(Path(__file__).resolve().parents[1] / "pyproject.toml", "rb") as f:
+            return tomllib.load(f)["project"]["version"]
+
+
 def usage() -> str:
-    lines = ["usage: anchorbot <command> [options]   (anchorbot <command> --help)", "", "commands:"]
+    lines = ["usage: anchorbot <command> [options]   (anchorbot <command> --help)",
+             "       anchorbot --version", "", "commands:"]
     for name, (_, text) in COMMANDS.items():
         lines.append(f"  {name:<12} {text}")
     return "\n".join(lines)
@@ -43,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(usage())
+        return 0
+    if argv[0] in ("-V", "--version"):
+        print(f"anchorbot {version()}")
         return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:

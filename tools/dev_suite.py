@@ -80,6 +80,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from common.angle import wrap_angle
 from tools import scan_composite as sc
+from tools.progress_line import ProgressLine
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / ".." / "shared" / "data"
@@ -715,13 +716,11 @@ def generate(out: Path = DEFAULT_OUT, cfg: SuiteConfig | None = None, data: Path
         if (out / name).is_dir():
             shutil.rmtree(out / name)
     made = []
+    line = ProgressLine(enabled=progress, tty_period_s=0.0, plain_period_s=0.0)  # a line per sequence
     for n, (name, job) in enumerate(jobs, 1):
-        if progress:
-            print(f"\rdev-suite: [{n}/{len(jobs)}] {name:<22}", end="", file=sys.stderr, flush=True)
+        line.update(f"dev-suite: [{n}/{len(jobs)}] {name}")
         made.append(job())
-    if progress:
-        print(f"\rdev-suite: {len(jobs)} sequences in {out} ({time.perf_counter() - t0:.1f} s){' ' * 10}",
-              file=sys.stderr)
+    line.close(f"dev-suite: {len(jobs)} sequences in {out} ({time.perf_counter() - t0:.1f} s)")
     manifest = {"hash": config_hash(cfg), "config": cfg.model_dump(), "generator_version": GENERATOR_VERSION,
                 "data": str(data), "sequences": made}
     (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")

@@ -56,6 +56,7 @@ from pathlib import Path
 import numpy as np
 
 from common.angle import wrap_angle
+from tools.progress_line import ProgressLine
 
 GT_COLUMNS = ("scan_idx", "bag_time", "person_id", "x", "y")
 ODOM_COLUMNS = ("stamp", "x", "y", "yaw")
@@ -492,21 +493,25 @@ def evaluate(seq: LabelledSequence, detector, mode: str = "general", target: str
 
 # ---------------------------------------------------------------------------------------- output
 class ProgressBar:
-    """A one-line bar on stderr, redrawn at most every 0.1 s."""
+    """A bar of scans done on stderr (tools/progress_line.py: redrawn at most every 0.1 s on a
+    terminal, a plain line every 10 s in a log)."""
 
     def __init__(self, total: int, label: str, enabled: bool = True):
         self.total, self.label, self.enabled = max(total, 1), label, enabled
-        self.t0 = self.last = time.perf_counter()
+        self.t0 = time.perf_counter()
+        self.line = ProgressLine(enabled=enabled, tty_period_s=0.1)
 
     def __call__(self, done: int) -> None:
-        now = time.perf_counter()
-        if not self.enabled or (now - self.last < 0.1 and done < self.total):
+        if not self.enabled:
             return
-        self.last = now
-        k = int(30 * done / self.total)
+        now = time.perf_counter()
+        k = int(30 * min(done, self.total) / self.total)
         rate = done / (now - self.t0) if now > self.t0 else 0.0
-        print(f"\r{self.label} [{'#' * k}{'.' * (30 - k)}] {done}/{self.total} scans {rate:,.0f}/s",
-              end="\n" if done >= self.total else "", file=sys.stderr, flush=True)
+        text = f"{self.label} [{'#' * k}{'.' * (30 - k)}] {done}/{self.total} scans {rate:,.0f}/s"
+        if done >= self.total:
+            self.line.close(text)
+        else:
+            self.line.update(text)
 
 
 def _fmt(v, spec: str) -> str:

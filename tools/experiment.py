@@ -58,6 +58,7 @@ from common import messages as m
 from common.codec import CodecError, decode
 from common.settings import PROJECT_ROOT
 from tools.launcher import Child, Supervisor, service_argv
+from tools.progress_line import ProgressLine
 
 MATCH_RADIUS_M = 0.75
 LOST_DEBOUNCE_S = 1.0
@@ -650,13 +651,16 @@ def average(results: list[dict]) -> dict:
 
 # --------------------------------------------------------------------------- CLI
 class Progress:
+    """The runs' progress on stderr (tools/progress_line.py: redrawn on a terminal, plain lines every
+    10 s in a log), a line per finished run with a failed run's last log lines."""
+
     def __init__(self, total_runs: int, max_s: float, enabled: bool):
         self.total, self.max_s, self.enabled = total_runs, max_s, enabled
         self.done = 0
         self.sim: dict[int, float] = {}
         self.t0 = time.monotonic()
         self.lock = threading.Lock()
-        self._last = 0.0
+        self.line = ProgressLine(enabled=enabled)
 
     def tick(self, cfg: RunConfig, stamp_ns: int) -> None:
         with self.lock:
@@ -667,23 +671,19 @@ class Progress:
         with self.lock:
             self.done += 1
             self.sim.pop(r.get("_index", -1), None)
-            if self.enabled:
-                print(f"\rrun setup {r['setup']} seed {r['seed']}: {'ok' if r.get('ok') else r.get('failure')} "
-                      f"({r.get('sim_s', 0):.0f} sim s in {r.get('wall_s', 0):.0f} s)" + " " * 20,
-                      file=sys.stderr, flush=True)
-                for line in r.get("log_tail", []):
-                    print(f"    | {line}", file=sys.stderr, flush=True)
+            self.line.message(f"run setup {r['setup']} seed {r['seed']}: {'ok' if r.get('ok') else r.get('failure')} "
+                              f"({r.get('sim_s', 0):.0f} sim s in {r.get('wall_s', 0):.0f} s)")
+            for line in r.get("log_tail", []):
+                self.line.message(f"    | {line}")
             self.draw(force=True)
 
     def draw(self, force: bool = False) -> None:
-        now = time.monotonic()
-        if not self.enabled or (not force and now - self._last < 0.25):
+        if not self.enabled:
             return
-        self._last = now
         k = int(30 * self.done / max(self.total, 1))
         running = " ".join(f"#{i + 1}:{t:.0f}s" for i, t in sorted(self.sim.items()))
-        print(f"\rexperiment [{'#' * k}{'.' * (30 - k)}] {self.done}/{self.total} runs, {now - self.t0:.0f} s "
-              f"wall; running {running}   ", end="", file=sys.stderr, flush=True)
+        self.line.update(f"experiment [{'#' * k}{'.' * (30 - k)}] {self.done}/{self.total} runs, "
+                         f"{time.monotonic() - self.t0:.0f} s wall; running {running}", force=force)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -701,7 +701,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--active-search", choices=("on", "off", "both"), default="on",
                    help="active search for the person of interest when lost or contradicted (default on)")
     p.add_argument("--motion-model", default="random_walk",
-                   help="random_walk (paper), constant_velocity, or a comma list to compare")
+                   help="random_walk (paper), constant_velocity (or random-walk, constant-velocity), or a comma "
+                        "list to compare")
     p.add_argument("--max-duration", type=float, default=150.0, metavar="S", help="simulated seconds per run at most")
     p.add_argument("--camera-rate", type=float, default=3.1, metavar="HZ",
                    help="camera frame rate (default 3.1 Hz, the paper's face rate)")
@@ -717,7 +718,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setups = [1, 2] if args.setup == "both" else [int(args.setup)]
     searches = {"on": [True], "off": [False], "both": [False, True]}[args.active_search]
-    models = [s.strip() for s in args.motion_model.split(",") if s.strip()]
+    models = [s.strip().replace("-", "_") for s in args.motion_model.split(",") if s.strip()]  # random-walk too
     for mm_ in models:
         if mm_ not in ("random_walk", "constant_velocity"):
             print(f"anchorbot experiment: unknown motion model {mm_!r}", file=sys.stderr)
@@ -750,8 +751,7 @@ def main(argv: list[str] | None = None) -> int:
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         results = list(pool.map(one, cfgs))
     wall = time.monotonic() - t0
-    if not args.quiet:
-        print(file=sys.stderr)
+    prog.line.close()
     summary: dict = {"wall_s": wall, "variants": []}
     texts = []
     for s, a, mo in variants:

@@ -20,14 +20,20 @@ from pathlib import Path
 
 import numpy as np
 
+from tools.progress_line import ProgressLine
+
 GT_HEADER = "scan_idx,bag_time,person_id,x,y"
 ODOM_HEADER = "stamp,x,y,yaw"
 
 
-def _progress(done: float, total: float, label: str) -> None:
+def _progress(line: ProgressLine, done: float, total: float, label: str, final: bool = False) -> None:
     n = 30
     k = int(n * min(done / total, 1.0)) if total > 0 else n
-    print(f"\r{label} [{'#' * k}{'.' * (n - k)}] {done:6.1f}/{total:.0f} s", end="", file=sys.stderr, flush=True)
+    text = f"{label} [{'#' * k}{'.' * (n - k)}] {done:6.1f}/{total:.0f} s"
+    if final:
+        line.close(text)
+    else:
+        line.update(text)
 
 
 def seen_points(ranges_m: np.ndarray, angles_rad: np.ndarray, legs_laser_xy: np.ndarray, radius_m: float) -> int:
@@ -50,6 +56,7 @@ def export_sequence(out: Path, setup: int = 1, seed: int = 0, duration_s: float 
     from services.sim.people import LEG_RADIUS_M
     from services.sim.world import World, WorldConfig
 
+    line = ProgressLine(enabled=progress, tty_period_s=0.0)
     if setup not in (1, 2):
         raise ValueError(f"setup must be 1 or 2, got {setup}")
     if robot not in ("follow", "static"):
@@ -94,7 +101,7 @@ def export_sequence(out: Path, setup: int = 1, seed: int = 0, duration_s: float 
                 gt_rows.append((k, t_s, p.person_id, gx, gy))
             next_scan_ns += period_ns
             if progress and k % 20 == 0:
-                _progress(t_s, duration_s, "export")
+                _progress(line, t_s, duration_s, "export")
         cmd = None
         if follower is not None and world.guide_state not in ("approach", "pause"):
             p1 = world.people[0]
@@ -103,7 +110,7 @@ def export_sequence(out: Path, setup: int = 1, seed: int = 0, duration_s: float 
         world.step(step_ns / 1e9, cmd)
         odom_row()
     if progress:
-        _progress(world.time_ns / 1e9, duration_s, "export")
+        _progress(line, world.time_ns / 1e9, duration_s, "export", final=True)
         print(f"  ({len(scans)} scans, P1 {world.guide_state})", file=sys.stderr)
     out = Path(out)
     meta = {"target": "P1", "laser_x_m": float(world.config.robot.laser_x_m),

@@ -1,4 +1,4 @@
-"""`anchorbot bench vision_service` (to be listed in tools/bench TOPICS): per-frame processing_ns of
+"""`anchorbot bench vision-service`: per-frame processing_ns of
 the running vision service (JPEG decode, exposure check, face pipeline, percept assembly) over an
 in-memory bus, at 189x139, 320x240 and 640x480 with 0 and 1 face, beside the JPEG decode alone
 (the baseline measured in the same run)."""
@@ -77,7 +77,7 @@ def measure(w: int, h: int, with_face: bool, n: int) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="anchorbot bench vision_service", description=__doc__)
+    p = argparse.ArgumentParser(prog="anchorbot bench vision-service", description=__doc__)
     p.add_argument("--frames", type=int, default=40)
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
