@@ -75,6 +75,32 @@ def test_the_followed_track_does_not_jump_onto_a_bystander_it_passes():
             assert core.supervisor.counters.extra.get("jumps_refused", 0) >= 1
 
 
+def test_the_followed_track_does_not_take_the_place_of_someone_seen_beside_it():
+    """Setup 2 seed 19: the walker passes 0.5 m from a standing person whose legs were seen beside
+    the walker's, then is hidden for 1.3 s: by then even a walking speed allows the distance, but
+    the place was someone else's, so the anchor of interest waits and takes the walker again."""
+    for search, jumps in ((False, True), (True, False)):
+        core = _core(active_search=search)
+        t, x = _follow_walker(core, 8)
+        aoi = core.supervisor.aoi_id
+        bystander = LegPercept(x + 0.1, 0.5, is_pair=False)
+        for _ in range(3):
+            t += SCAN
+            x += 0.04
+            core.on_legs(t, [LegPercept(x, 0.0), bystander])
+            core.step(t)
+        for _ in range(6):  # the walker's legs are hidden
+            t += SCAN
+            x += 0.04
+            core.on_legs(t, [bystander])
+            core.step(t)
+        t += SCAN
+        core.on_legs(t, [LegPercept(x, 0.0), bystander])
+        out = core.step(t)
+        v = next(p for p in out.persons if p.anchor_id == aoi)
+        assert (v.y_m > 0.3) == jumps, (search, v)
+
+
 def test_faces_against_the_followed_identity_start_a_search_that_rebinds_to_the_face_that_identifies():
     """The robot follows anna (learned from her faces); the track ends up on eva, whose faces now
     say eva: the anchor of interest is dropped, the camera visits the others and binds to anna."""

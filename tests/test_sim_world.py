@@ -90,7 +90,7 @@ def test_setups_have_the_paper_people():
     truth = w2.truth(42)
     assert truth.stamp_ns == 42 and len(truth.people) == 5
     with pytest.raises(ValueError):
-        World(WorldConfig(setup="setup3"), seed=0)  # type: ignore[arg-type]
+        World(WorldConfig(setup="setup4"), seed=0)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("seed", [0, 3])

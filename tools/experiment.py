@@ -26,7 +26,10 @@ nearest one in time to each message):
 - legs per step: leg percepts per scan; faces per step: face percepts per image (guiding phase).
 - failure: the anchor of interest was another true person's anchor for more than 5 s in a row
   ("The robot lost P1 and tried to follow Pk"), or P1 did not leave through the door within the
-  time limit ("timeout").
+  time limit ("timeout"). Setup 3 (beyond the paper: P1 leaves through the door for 10-20 s and
+  comes back among three others who cross its way): more than 2 s on someone else, or P1 not
+  followed again after coming back; reid_s is the time from P1's return into the room to the
+  first anchor of interest that is P1's.
 - CLEAR-MOT (MOTA, MOTP in metres, ID switches) and IDF1 (py-motmetrics events through
   tools/mot_accumulator.py) over the laser steps of the whole run: objects are the true people in
   front of the robot closer than 3 m (the paper's find region), hypotheses the grounded anchors.
@@ -63,6 +66,8 @@ from tools.progress_line import ProgressLine
 MATCH_RADIUS_M = 0.75
 LOST_DEBOUNCE_S = 1.0
 FAILURE_FOLLOW_S = 5.0
+SETUP3_FOLLOW_S = 2.0  # setup 3 (beyond the paper): never follow someone else for more than 2 s
+SETUP3_BACK_Y_M = -1.60  # P1 is back in the room (north of the door) after having been out
 DOOR_DONE_Y_M = -2.40  # P1 beyond the door, in the corridor (the route's last point is y = -2.60)
 ROBOT = "sim"
 
@@ -418,7 +423,7 @@ def analyse(rec: Recording, cfg: RunConfig) -> dict:
                 was_p1 = False
         if who is not None and who != "P1":
             first = other_since.setdefault(who, s)
-            if failure is None and s - first >= FAILURE_FOLLOW_S * 1e9:
+            if failure is None and s - first >= (SETUP3_FOLLOW_S if cfg.setup == 3 else FAILURE_FOLLOW_S) * 1e9:
                 failure = f"The robot lost P1 and tried to follow {who}"
         else:
             other_since.clear()
@@ -426,6 +431,10 @@ def analyse(rec: Recording, cfg: RunConfig) -> dict:
                 pass
         if who is None or who == "P1":
             other_since = {k: v for k, v in other_since.items() if k == who}
+    if cfg.setup == 3:  # P1 left and came back: the time until the anchor of interest is P1's again
+        out["reid_s"] = _reidentified_after_s(truth, aoi_seq)
+        if failure is None and out["reid_s"] is None:
+            failure = "P1 came back and was not followed again"
     if failure is None and not done:
         failure = f"timeout: P1 not through the door after {out['sim_s']:.0f} s"
     out.update({"lost": lost, "aoi_switches": switches, "failure": failure, "ok": failure is None})
@@ -487,6 +496,25 @@ def analyse(rec: Recording, cfg: RunConfig) -> dict:
     out["aoi_timeline"] = [((s - t_first) / 1e9, aid, who) for s, aid, who, _ in aoi_seq]
     out["_plot"] = _plot_data(truth, anchors, assoc, aoi_seq, t_first, leg_stamps)
     return out
+
+
+def _reidentified_after_s(truth, aoi_seq) -> float | None:
+    """Setup 3: seconds from P1's return into the room (north of the door after having been out in
+    the corridor) to the first anchor of interest that is P1's; None if never (or P1 never returned)."""
+    out_seen, back_ns = False, None
+    for g in truth:
+        p1 = next((p for p in g.people if p.person_id == "P1"), None)
+        if p1 is None:
+            continue
+        if p1.y_m < DOOR_DONE_Y_M + 0.3:
+            out_seen = True
+        elif out_seen and p1.y_m > SETUP3_BACK_Y_M:
+            back_ns = g.stamp_ns
+            break
+    if back_ns is None:
+        return None
+    first = next((s for s, _, who, _ in aoi_seq if s >= back_ns and who == "P1"), None)
+    return None if first is None else (first - back_ns) / 1e9
 
 
 def _plot_data(truth, anchors, assoc, aoi_seq, t0, leg_stamps) -> dict:
@@ -615,7 +643,7 @@ def table(setup: int, results: list[dict]) -> str:
              f"{'run':>3} {'seed':>5} | " + " ".join(f"{h:>7}" for h in HEAD) + " | failure"
              + " " * 26 + "| paper: " + " ".join(f"{h:>7}" for h in HEAD)]
     for i, r in enumerate(results):
-        paper = PAPER[setup][i] if i < 10 else None
+        paper = PAPER[setup][i] if i < 10 and setup in PAPER else None
         mine = " ".join(f"{_f(r.get(c), s):>7}" for c, s in zip(COLUMNS, SPECS))
         fail = (r.get("failure") or "-")[:33]
         ptxt = (paper if isinstance(paper, str) else
@@ -623,7 +651,7 @@ def table(setup: int, results: list[dict]) -> str:
         lines.append(f"{i + 1:>3} {r['seed']:>5} | {mine} | {fail:<33}| paper: {ptxt}")
     avg = average(results)
     mine = " ".join(f"{_f(avg.get(c), s if c != 'lost' else '.1f'):>7}" for c, s in zip(COLUMNS, SPECS))
-    ptxt = " ".join(f"{_f(v, s):>7}" for v, s in zip(PAPER_AVG[setup], SPECS))
+    ptxt = " ".join(f"{_f(v, s):>7}" for v, s in zip(PAPER_AVG[setup], SPECS)) if setup in PAPER_AVG else "(beyond the paper)"
     lines.append(f"{'avg':>3} {'':>5} | {mine} | {avg['failures']} failures{'':<22}| paper: {ptxt}")
     lines.append(f"    CLEAR-MOT: MOTA {_f(avg.get('mota'), '.3f')}, MOTP {_f(avg.get('motp_m'), '.3f')} m, "
                  f"ID switches {_f(avg.get('id_switches'), '.1f')}/run, IDF1 {_f(avg.get('idf1'), '.3f')}; "
@@ -695,7 +723,9 @@ def parser() -> argparse.ArgumentParser:
                     "average the paper's columns beside its table, CLEAR-MOT and IDF1 against the ground truth, "
                     "update rates and latency; writes CSV, JSON and PNG plots to --out. Column definitions: "
                     "tools/experiment.py's docstring.")
-    p.add_argument("--setup", default="1", choices=("1", "2", "both"), help="1: P1, P2; 2: P1..P5; both")
+    p.add_argument("--setup", default="1", choices=("1", "2", "3", "both"),
+                   help="1: P1, P2; 2: P1..P5; both (1 and 2); 3 (beyond the paper): P1 leaves through the door "
+                        "for 10-20 s and comes back among P2..P4 who cross its way")
     p.add_argument("--runs", type=int, default=10, help="runs per setup (default 10)")
     p.add_argument("--seed", type=int, default=0, help="run k uses seed S + k (default 0)")
     p.add_argument("--active-search", choices=("on", "off", "both"), default="on",

@@ -8,6 +8,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from services.anchoring.identity_evidence import says
 from services.anchoring.motion_model import NS_PER_S
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.person_anchor import PersonView
@@ -21,6 +22,7 @@ class SearchStatus:
     found_id: int | None
     gave_up: bool
     reason: str
+    near_xy: tuple[float, float] | None = None  # where the candidates are sorted from
 
 
 class ActiveSearch:
@@ -54,18 +56,14 @@ class ActiveSearch:
         self._candidate = None
 
     def identifies(self, view: PersonView, name: str | None = None) -> bool:
-        """The anchor's face evidence (at least identity_min_faces faces) says it is `name` (default
-        the target), confidently."""
-        name = name or self.target_name
-        return (name is not None and view.identity_faces >= self.p.identity_min_faces
-                and view.identity_p(name) >= self.p.identity_confident_p)
+        """The anchor's face evidence says it is `name` (default the target): identity_min_faces
+        confident identifications as that person (decaying), twice as many as for anyone else."""
+        return says(view.identity_counts, name or self.target_name, self.p.identity_min_faces, 2.0)
 
     def contradicts(self, view: PersonView) -> bool:
-        """The anchor's face evidence says it is another enrolled person, confidently, and hardly the target."""
-        if view.identity_faces < self.p.identity_min_faces:
-            return False
-        other = max((p for k, p in view.identity if k not in (self.target_name, "unknown")), default=0.0)
-        return other >= self.p.identity_confident_p and view.identity_p(self.target_name) < self.p.identity_contradiction_p
+        """The anchor's face evidence says it is another enrolled person (as `identifies` says a name)."""
+        others = {k for k, _ in view.identity_counts if k != self.target_name}
+        return any(says(view.identity_counts, k, self.p.identity_min_faces, 2.0) for k in sorted(others))
 
     def _distance(self, v: PersonView) -> float:
         if self._near_xy is None:
@@ -77,14 +75,16 @@ class ActiveSearch:
         (persons whose faces do not contradict the target, nearest first) for a dwell time."""
         if not self.active:
             return SearchStatus(False, self.target_name, None, None, False, "")
-        found = [v for v in persons if v.anchor_id not in self.excluded and self.identifies(v)]
+        fresh_ns = self._started_ns - int(self.p.identity_fresh_s * NS_PER_S)
+        found = [v for v in persons if v.anchor_id not in self.excluded and v.grounded and self.identifies(v)
+                 and v.identity_last_face_ns is not None and v.identity_last_face_ns >= fresh_ns]
         if found:
-            best = max(found, key=lambda v: (v.identity_p(self.target_name), -v.anchor_id))
+            best = max(found, key=lambda v: (dict(v.identity_counts).get(self.target_name or "", 0.0), -v.anchor_id))
             self.stop()
-            return SearchStatus(False, self.target_name, None, best.anchor_id, False, self.reason)
+            return SearchStatus(False, self.target_name, None, best.anchor_id, False, self.reason, self._near_xy)
         if (now_ns - self._started_ns) / NS_PER_S > self.p.search_timeout_s:
             self.stop()
-            return SearchStatus(False, self.target_name, None, None, True, self.reason)
+            return SearchStatus(False, self.target_name, None, None, True, self.reason, self._near_xy)
         cands = sorted((v for v in persons if v.anchor_id not in self.excluded and not self.contradicts(v)),
                        key=lambda v: (self._distance(v), v.anchor_id))
         ids = [v.anchor_id for v in cands]
@@ -98,5 +98,5 @@ class ActiveSearch:
                 fresh = ids
             self._candidate = fresh[0] if fresh else None
             self._candidate_since_ns = now_ns
-        return SearchStatus(True, self.target_name, self._candidate, None, False, self.reason)
+        return SearchStatus(True, self.target_name, self._candidate, None, False, self.reason, self._near_xy)
 

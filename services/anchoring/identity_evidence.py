@@ -1,7 +1,8 @@
 """Identity as evidence (beyond the paper; issue 12): what the faces bound to one person anchor say
 about who it is, kept apart from the fused name (paper 6.4) because it must be able to change: a
-running mean of the face identifications that lets the newest faces dominate, started afresh when
-the anchor's leg track jumped (its older faces may be someone else's)."""
+running mean of the face identifications (shown to the operator) and decaying counts of the
+confident ones (a face whose best name has p >= confident_p), which decide. A face the identifier
+calls 'unknown' says nothing against anyone; the newest faces dominate."""
 from __future__ import annotations
 
 from collections.abc import Iterable
@@ -13,14 +14,18 @@ class IdentityEvidence:
     """Mean identification per name over this anchor's faces since `since_ns`, the newest weighted
     at least `min_weight` (about the last 1/min_weight faces count)."""
 
-    __slots__ = ("scores", "faces", "last_face_ns", "since_ns", "min_weight")
+    __slots__ = ("scores", "counts", "faces", "last_face_ns", "since_ns", "min_weight", "decay", "confident_p")
 
-    def __init__(self, since_ns: int = 0, min_weight: float = 0.3) -> None:
+    def __init__(self, since_ns: int = 0, min_weight: float = 0.3, decay: float = 0.85,
+                 confident_p: float = 0.6) -> None:
         self.scores: dict[str, float] = {}
+        self.counts: dict[str, float] = {}  # confident identifications per name, each face decays them
         self.faces = 0
         self.last_face_ns: int | None = None
         self.since_ns = since_ns
         self.min_weight = min_weight
+        self.decay = decay
+        self.confident_p = confident_p
 
     def add(self, stamp_ns: int, identity: Iterable[tuple[str, float]]) -> None:
         """One face bound to the anchor: its identification (name -> probability, 'unknown' included)."""
@@ -30,12 +35,20 @@ class IdentityEvidence:
         w = max(1.0 / (self.faces + 1), self.min_weight)
         for k in sorted(set(obs) | set(self.scores)):
             self.scores[k] = (1.0 - w) * self.scores.get(k, 0.0) + w * obs.get(k, 0.0)
+        for k in self.counts:
+            self.counts[k] *= self.decay
+        best = max(sorted(obs), key=lambda k: obs[k])
+        if obs[best] >= self.confident_p and best != UNKNOWN:
+            self.counts[best] = self.counts.get(best, 0.0) + 1.0
         self.faces += 1
         self.last_face_ns = stamp_ns if self.last_face_ns is None else max(self.last_face_ns, stamp_ns)
 
     def reset(self, since_ns: int) -> None:
         """Forget every face: from now on the anchor may be someone else."""
-        self.scores, self.faces, self.last_face_ns, self.since_ns = {}, 0, None, since_ns
+        self.scores, self.counts, self.faces, self.last_face_ns, self.since_ns = {}, {}, 0, None, since_ns
+
+    def count(self, name: str | None) -> float:
+        return self.counts.get(name, 0.0) if name else 0.0
 
     def p(self, name: str | None) -> float:
         return self.scores.get(name, 0.0) if name else 0.0
@@ -50,3 +63,15 @@ class IdentityEvidence:
 
     def as_tuple(self) -> tuple[tuple[str, float], ...]:
         return tuple(sorted(self.scores.items()))
+
+    def counts_tuple(self) -> tuple[tuple[str, float], ...]:
+        return tuple(sorted(self.counts.items()))
+
+
+def says(counts: Iterable[tuple[str, float]], name: str | None, min_count: float, ratio: float) -> bool:
+    """Do the confident identifications say `name`: at least min_count (decayed) of them, and
+    `ratio` times as many as for anyone else enrolled?"""
+    c = dict(counts)
+    mine = c.get(name, 0.0) if name else 0.0
+    other = max((v for k, v in c.items() if k != name), default=0.0)
+    return mine >= min_count and mine >= ratio * other

@@ -53,11 +53,15 @@ class AnchoringParameters:
     search_timeout_s: float = 20.0
     # identity as evidence (issue 12): faces per anchor, a running mean of their identifications
     identity_evidence_weight: float = 0.3  # the newest face's weight at least (about the last 3 faces)
-    identity_min_faces: int = 2  # faces before an anchor's evidence identifies or contradicts someone
-    identity_learn_faces: int = 3  # faces of the anchor of interest before the identity it follows is learned
+    identity_decay: float = 0.85  # each face decays the counts of confident identifications by this
+    identity_min_faces: float = 1.5  # confident identifications (decayed) before an anchor's evidence says someone
+    identity_learn_faces: float = 2.5  # ... before the identity the anchor of interest follows is learned
+    identity_fresh_s: float = 3.0  # a search binds on faces from at most this long before it started
     # the anchor of interest's leg track may not move faster than a person walks (with active search)
     jump_speed_mps: float = 1.2
     jump_slack_m: float = 0.15
+    jump_beside_m: float = 0.35  # a percept this far from the followed legs in the same scan is someone else's
+    jump_beside_for_s: float = 3.0  # ... and its place stays refused to them this long after
     wanted_for_s: float = 300.0  # a lost anchor of interest's identity stays wanted this long
     small_person_max_m: float = 1.65
     tall_person_min_m: float = 1.80

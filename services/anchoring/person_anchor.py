@@ -65,6 +65,7 @@ class PersonView:
     identity_faces: int = 0
     identity_last_face_ns: int | None = None
     identity_since_ns: int = 0
+    identity_counts: tuple[tuple[str, float], ...] = ()  # decaying counts of confident identifications
 
     def identity_p(self, name: str | None) -> float:
         return dict(self.identity).get(name, 0.0) if name else 0.0
@@ -86,5 +87,6 @@ def person_view(person: PersonAnchorProcess, state: PersonState, pose: Pose2D) -
         person.grounded, person.legs.grounded, person.face.grounded,
         person.legs.last_stamp_ns, person.face.last_stamp_ns,
         person.legs.functionality, person.face.functionality, person.confidence,
-        person.evidence.as_tuple(), person.evidence.faces, person.evidence.last_face_ns, person.evidence.since_ns)
+        person.evidence.as_tuple(), person.evidence.faces, person.evidence.last_face_ns, person.evidence.since_ns,
+        person.evidence.counts_tuple())
 

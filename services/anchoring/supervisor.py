@@ -18,7 +18,7 @@ from services.anchoring.description import Description, parse_description, resol
 from services.anchoring.frame import odom_to_polar, odom_to_polar_many, robot_to_odom_many
 from services.anchoring.fusion_list import FACE, LEGS, Signature
 from services.anchoring.fusion_model import UNKNOWN, most_likely_name
-from services.anchoring.identity_evidence import IdentityEvidence
+from services.anchoring.identity_evidence import IdentityEvidence, says
 from services.anchoring.motion_model import NS_PER_S, motion_model_named
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
@@ -64,6 +64,8 @@ class Supervisor:
         self.wanted_name: str | None = None  # a lost anchor of interest's identity, to re-identify (issue 12)
         self._wanted_since_ns = 0
         self._jump_ns: int | None = None  # a scan where the anchor of interest's track would have jumped
+        # (anchor of interest, stamp, odometry xy (k, 2)) of the leg percepts beside its legs in the last scan
+        self._aoi_beside: tuple[int | None, int, np.ndarray] = (None, 0, np.zeros((0, 2)))
         self.pending: Description | None = None
         self.search = ActiveSearch(self.p)
         self.counters = SupervisorCounters()
@@ -75,7 +77,8 @@ class Supervisor:
     def _new_person(self, stamp_ns: int) -> PersonAnchorProcess:
         person = PersonAnchorProcess(self.next_id, self.model, self._horizon_ns, self.p.name_floor)
         person.created_ns = stamp_ns
-        person.evidence = IdentityEvidence(stamp_ns, self.p.identity_evidence_weight)
+        person.evidence = IdentityEvidence(stamp_ns, self.p.identity_evidence_weight, self.p.identity_decay,
+                                           self.p.identity_confident_p)
         self.persons[self.next_id] = person
         self.next_id += 1
         self.counters.anchors_created += 1
@@ -174,6 +177,11 @@ class Supervisor:
         result = assign(scores, self.p.assignment_node_budget)
         if refused and aoi_row is not None and result.percept_of_anchor[aoi_row] == NO_PERCEPT:
             self._jump_ns = stamp_ns  # the track would have jumped: the step verifies who we follow
+        if component == LEGS and aoi_row is not None and result.percept_of_anchor[aoi_row] != NO_PERCEPT:
+            # the others seen beside the followed legs in this scan: someone or something else
+            mine = z[result.percept_of_anchor[aoi_row]]
+            far = np.hypot(z[:, 0] - mine[0], z[:, 1] - mine[1]) > self.p.jump_beside_m
+            self._aoi_beside = (self.aoi_id, stamp_ns, z[far].copy())
         self.counters.assignment_fallbacks += result.fallback_clusters
         self.counters.last_assignment = result
         taken = set()
@@ -207,9 +215,11 @@ class Supervisor:
 
     def _refuse_jumps(self, person: PersonAnchorProcess, stamp_ns: int, z: np.ndarray, row: np.ndarray) -> bool:
         """The anchor of interest's legs may not take a percept farther from their last position than a
-        person walks in the time since (jump_speed_mps, plus jump_slack_m for the percepts' noise): the
-        paper's random walk lets the gate grow around a standing bystander P1 passes close to, and the
-        track hops to them (the experiment's failed runs). Sets such scores in `row` to -inf; True if any."""
+        person walks in the time since (jump_speed_mps, plus jump_slack_m for the percepts' noise), nor
+        one where another percept was seen beside them (jump_beside_m away) in the last scan they were
+        seen: the paper's random walk lets the gate grow around a standing bystander P1 passes close
+        to, and the track hops to them (the experiment's failed runs). Sets such scores in `row` to
+        -inf; True if any."""
         comp = person.legs
         if comp.last_flat is None or comp.last_stamp_ns is None:
             return False
@@ -217,6 +227,12 @@ class Supervisor:
         limit = self.p.jump_slack_m + self.p.jump_speed_mps * dt_s
         d = np.hypot(z[:, 0] - comp.last_flat[0], z[:, 1] - comp.last_flat[1])
         bad = np.isfinite(row) & (d > limit)
+        aid, seen_ns, beside = self._aoi_beside
+        if aid == person.anchor_id and len(beside) and 0 <= stamp_ns - seen_ns <= self.p.jump_beside_for_s * NS_PER_S:
+            # a percept where someone else stood while the followed legs were seen apart from it (a
+            # bystander the walker passes while its own legs are hidden for a scan or two)
+            db = np.hypot(z[:, None, 0] - beside[None, :, 0], z[:, None, 1] - beside[None, :, 1]).min(axis=1)
+            bad |= np.isfinite(row) & (db < self.p.jump_slack_m) & (d > self.p.jump_beside_m)
         if not bad.any():
             return False
         row[bad] = -np.inf
@@ -320,9 +336,9 @@ class Supervisor:
             if v is not None and self.target_name is None:
                 self.target_name = self._learned_name(v)  # learn who we follow, to notice a swap later
             wrong = False
-            if v is not None and self.target_name is not None:
+            if v is not None and self.target_name is not None and self.p.active_search:
                 self.search.target_name = self.target_name
-                wrong = self.search.contradicts(v)
+                wrong = self.search.contradicts(v)  # (without active search: the paper's supervisor)
             if lost or (wrong and not self.p.keep_following_on_contradiction):
                 old = self.aoi_id
                 self.aoi_id = None
@@ -345,20 +361,27 @@ class Supervisor:
             status = self.search.step(now_ns, views)
             if status.found_id is not None:
                 if status.found_id != self.aoi_id:
-                    self._bind(status.found_id, f"search: {status.reason}")
+                    self._bind(status.found_id, f"re-identified: {status.target_name}" if status.reason == "wanted"
+                               else f"search: {status.reason}")
                 else:
                     self.search.stop()
+            elif status.gave_up and self.aoi_id is None and self.target_name is not None \
+                    and (self.wanted_name is None or now_ns - self._wanted_since_ns < self.p.wanted_for_s * NS_PER_S):
+                # re-identification after leaving view: the lost person stays wanted, the camera
+                # keeps visiting whoever comes (item 2 of issue 12)
+                self._want(now_ns, self.target_name)
+                self.search.start(now_ns, self.target_name, "wanted", near_xy=status.near_xy)
+                self.aoi_reason = f"wanted: {self.target_name}"
             elif status.gave_up:
                 self.aoi_reason = "search failed"
-                if self.aoi_id is None and self.target_name is not None:
-                    self._want(now_ns, self.target_name)
                 self.target_name = None if self.aoi_id is None else self.target_name
+                self.wanted_name = None if self.aoi_id is None else self.wanted_name
             elif status.candidate_id is not None and status.candidate_id in by_id:
                 c = by_id[status.candidate_id]
                 request = PanTiltRequest(c.bearing_rad, self._tilt_for(c), None, "search")
 
         if self.wanted_name is not None and now_ns - self._wanted_since_ns > self.p.wanted_for_s * NS_PER_S:
-            self.wanted_name = None
+            self.wanted_name = None  # given up on (the search ends at its next timeout)
         if self.aoi_id is None and not self.search.active and self.pending is None and self.wanted_name:
             # re-identification after leaving view: whoever's faces identify as the wanted person
             found = [v for v in views if self.search.identifies(v, self.wanted_name)]
@@ -379,20 +402,17 @@ class Supervisor:
         return views, request
 
     def _learned_name(self, v: PersonView) -> str | None:
-        """The enrolled identity the anchor of interest's faces show (evidence of identity_learn_faces
-        faces, the fused name as before), or None while they do not show one confidently."""
-        name, p = (None, 0.0)
-        if v.identity_faces >= self.p.identity_learn_faces:
-            named = [(k, q) for k, q in v.identity if k != UNKNOWN]
-            if named:
-                name, p = max(sorted(named), key=lambda kq: kq[1])
-        if name is not None and p >= self.p.identity_confident_p:
-            return name
+        """The enrolled identity the anchor of interest's faces show (identity_learn_faces confident
+        identifications, twice as many as of anyone else; or the fused name as before), or None."""
+        for name, _ in v.identity_counts:
+            if says(v.identity_counts, name, self.p.identity_learn_faces, 2.0):
+                return name
         fused, q = most_likely_name(dict(v.names))
         return fused if fused != UNKNOWN and q >= self.p.identity_confident_p else None
 
     def _want(self, now_ns: int, name: str) -> None:
-        self.wanted_name, self._wanted_since_ns = name, now_ns
+        if self.wanted_name != name:
+            self.wanted_name, self._wanted_since_ns = name, now_ns
 
     def _bind(self, anchor_id: int, reason: str) -> None:
         self.aoi_id, self.aoi_reason = anchor_id, reason

@@ -11,8 +11,8 @@ from services.sim.service import SimSettings, build
 def setup_name(text: str) -> str:
     """--setup 1 (as everywhere else in the CLI) or the settings' own spelling setup1 -> "setup1"."""
     name = text if text.startswith("setup") else f"setup{text}"
-    if name not in ("setup1", "setup2"):
-        raise argparse.ArgumentTypeError(f"invalid setup {text!r} (choose 1 or 2)")
+    if name not in ("setup1", "setup2", "setup3"):
+        raise argparse.ArgumentTypeError(f"invalid setup {text!r} (choose 1, 2 or 3)")
     return name
 
 
@@ -26,8 +26,9 @@ def parser():
         "and sim/clock. realtime: paced by the wall clock, stamps are wall time. lockstep: fixed steps "
         "as fast as the services keep up (run them with [runtime].clock = \"sim\"), the same result "
         "every run; see services/sim/service.py for what it waits for.")
-    p.add_argument("--setup", type=setup_name, metavar="1|2",
-                   help="the paper's setup: 1 = P1 and P2, 2 = P1..P5 (default [sim].setup)")
+    p.add_argument("--setup", type=setup_name, metavar="1|2|3",
+                   help="the paper's setup: 1 = P1 and P2, 2 = P1..P5; 3 = P1 leaves and comes back among "
+                        "P2..P4 who cross (default [sim].setup)")
     p.add_argument("--seed", type=int, help="default [sim].seed")
     p.add_argument("--mode", choices=("realtime", "lockstep"), help="default [sim].mode")
     p.add_argument("--duration", dest="duration_s", type=float, metavar="S",

@@ -147,7 +147,7 @@ class Guide:
     route_xy_m: np.ndarray
     params: GuideParams
     schedule: np.ndarray
-    state: str = "approach"  # approach, pause, guide, wait, done
+    state: str = "approach"  # approach, pause, (leave, away, return,) guide, wait, done
     waypoint: int = 0
     state_since_s: float = 0.0
     t_s: float = 0.0
@@ -155,6 +155,14 @@ class Guide:
     guided_m: float = 0.0
     waits: int = 0
     wait_s: float = 0.0
+    # setup 3 (beyond the paper): after the first pause P1 walks `leave_xy_m` out of the door, stays
+    # away for away_s, walks `return_xy_m` back in, approaches the robot again and then guides it
+    leave_xy_m: np.ndarray | None = None
+    away_s: float = 0.0
+    return_xy_m: np.ndarray | None = None
+    leave_mps: float = 0.35
+    returned: bool = False
+    aux_waypoint: int = 0
 
     def step(self, dt_s: float, robot_xy) -> None:
         p, q = self.person, self.params
@@ -162,6 +170,27 @@ class Guide:
         dist_robot = float(np.hypot(*(np.asarray(robot_xy) - p.xy)))
         target_speed = 0.0
         goal = None
+        if self.state == "pause" and self.leave_xy_m is not None and not self.returned \
+                and self.t_s - self.state_since_s >= q.pause_s:
+            self._enter("leave")
+            self.aux_waypoint = 0
+        if self.state == "away" and self.t_s - self.state_since_s >= self.away_s:
+            self._enter("return")
+            self.aux_waypoint = 0
+        if self.state in ("leave", "return"):
+            route = self.leave_xy_m if self.state == "leave" else self.return_xy_m
+            assert route is not None
+            while self.aux_waypoint < len(route) and np.hypot(*(route[self.aux_waypoint] - p.xy)) <= q.waypoint_tol_m:
+                self.aux_waypoint += 1
+            if self.aux_waypoint >= len(route):
+                if self.state == "leave":
+                    self._enter("away")
+                else:
+                    self.returned = True
+                    self._enter("approach")
+            else:
+                goal = route[self.aux_waypoint]
+                target_speed = self.leave_mps
         if self.state == "approach":
             if dist_robot <= q.approach_stop_m:
                 self._enter("pause")
@@ -213,7 +242,8 @@ class Guide:
                 self.guided_m += step_m
         _advance_gait(p, dt_s)
         # gaze: at the robot when approaching, pausing, waiting or when the schedule says so
-        look = self.state in ("approach", "pause", "wait") or (self.state == "guide" and in_schedule(self.schedule, self.t_s))
+        look = self.state in ("approach", "pause", "wait") or (self.state in ("guide", "return")
+                                                               and in_schedule(self.schedule, self.t_s))
         p.gaze_rad = bearing(p.xy, robot_xy) if look else p.yaw_rad
         update_looking(p, robot_xy)
 
@@ -283,6 +313,57 @@ class Wanderer:
         update_looking(p, robot_xy)
 
 
+@dataclass
+class Crosser:
+    """Setup 3: someone who walks to and fro between two places across P1's way back, once the guide
+    has left the room (standing at the first place before), looking at the robot now and then."""
+
+    person: Person
+    a_xy_m: tuple[float, float]
+    b_xy_m: tuple[float, float]
+    speed_mps: float
+    guide: Guide
+    gaze_times_s: np.ndarray
+    looks_at_robot: np.ndarray
+    towards_b: bool = True
+    t_s: float = 0.0
+
+    def step(self, dt_s: float, robot_xy) -> None:
+        p = self.person
+        self.t_s += dt_s
+        moving = self.guide.state not in ("approach", "pause", "leave") or self.guide.returned
+        p.speed_mps = self.speed_mps if moving else 0.0
+        if moving:
+            goal = np.asarray(self.b_xy_m if self.towards_b else self.a_xy_m)
+            d = goal - np.array([p.x_m, p.y_m])
+            dist = float(np.hypot(*d))
+            if dist < 0.05:
+                self.towards_b = not self.towards_b
+            else:
+                step_m = min(dist, self.speed_mps * dt_s)
+                p.yaw_rad = math.atan2(d[1], d[0])
+                p.move_dir_rad = p.yaw_rad
+                p.x_m += step_m * math.cos(p.yaw_rad)
+                p.y_m += step_m * math.sin(p.yaw_rad)
+        i = max(int(np.searchsorted(self.gaze_times_s, self.t_s, side="right")) - 1, 0)
+        p.gaze_rad = bearing(p.xy, robot_xy) if self.looks_at_robot[i] else p.yaw_rad
+        _advance_gait(p, dt_s)
+        update_looking(p, robot_xy)
+
+
+def make_crossers(rng: np.random.Generator, guide: Guide, crossings: dict) -> list[Crosser]:
+    """Setup 3's others (P2.. in `crossings`: person id -> (a, b) places), each at a seeded speed,
+    height, start direction and gaze, named after the bystander of the same number."""
+    out = []
+    for k, (pid, (a, b)) in enumerate(crossings.items(), start=1):
+        person = Person(pid, NAMES[k % len(NAMES)], a[0], a[1], bearing(a, b), height_m=float(rng.uniform(1.58, 1.92)),
+                        leg_half_sep_m=float(rng.uniform(0.06, 0.10)), phase_rad=float(rng.uniform(0, 2 * math.pi)),
+                        torso_rgb=TORSO_COLOURS[k % 5], skin_rgb=SKIN_COLOURS[k % 5])
+        times = np.concatenate([[0.0], np.cumsum(rng.uniform(1.5, 5.0, size=300))])
+        out.append(Crosser(person, a, b, float(rng.uniform(0.25, 0.45)), guide, times, rng.uniform(size=301) < 0.5))
+    return out
+
+
 def make_extra_people(rng: np.random.Generator, n: int, bounds_xy_m: tuple[float, float, float, float],
                       taken_xy_m, free, *, robot_xy=(0.0, 0.0), min_separation_m: float = 0.6,
                       robot_clear_m: float = 1.0, wander_fraction: float = 0.5,
@@ -331,7 +412,7 @@ class Crowd:
 
     guide: Guide
     bystanders: list[Bystander] = field(default_factory=list)
-    extras: list[Wanderer] = field(default_factory=list)
+    extras: list[Wanderer | Crosser] = field(default_factory=list)
 
     @property
     def people(self) -> list[Person]:

@@ -127,6 +127,12 @@ class Room:
     p1_start_xy_m: tuple[float, float] = (2.40, 1.20)
     route_xy_m: tuple[tuple[float, float], ...] = ()
     standing_xy_m: dict[str, tuple[float, float]] = field(default_factory=dict)
+    # setup 3 (beyond the paper): P1 leaves by `leave_xy_m`, comes back by `return_xy_m`, then guides
+    # along `return_route_xy_m`; `crossings`: the others' to-and-fro places (person id -> (a, b))
+    leave_xy_m: tuple[tuple[float, float], ...] = ()
+    return_xy_m: tuple[tuple[float, float], ...] = ()
+    return_route_xy_m: tuple[tuple[float, float], ...] = ()
+    crossings: dict[str, tuple[tuple[float, float], tuple[float, float]]] = field(default_factory=dict)
     floor_rgb: tuple[int, int, int] = FLOOR_RGB
     ceiling_rgb: tuple[int, int, int] = CEILING_RGB
     ceiling_z_m: float = 2.50
@@ -195,7 +201,15 @@ def office() -> Room:
     route = ((0.80, 0.20), (1.30, 0.85), (2.40, 0.95), (3.10, 0.30), (3.00, -0.70),
              (2.20, -1.05), (1.20, -1.10), (0.90, -1.70), (0.90, -2.60))
     standing = {"P2": (1.70, 0.00), "P3": (3.72, -0.35), "P4": (0.30, 1.00), "P5": (2.65, -1.45)}
-    return Room(x0, y0, x1, y1, walls, boxes, door, y0, route_xy_m=route, standing_xy_m=standing)
+    # setup 3: out of the door to the corridor's west end (behind the wall, out of the robot's sight)
+    # and back; three others walk to and fro across the way between the door and the robot
+    leave = ((1.30, -0.50), (0.90, -1.30), (0.90, -2.20), (-1.20, -2.55))
+    back = ((0.90, -2.20), (0.90, -1.30))
+    route3 = ((0.90, -1.20), (0.90, -1.70), (0.90, -2.60))
+    crossings = {"P2": ((0.35, -1.25), (2.50, -1.25)), "P3": ((2.30, -0.60), (0.75, -0.60)),
+                 "P4": ((1.50, -1.40), (1.50, 0.30))}
+    return Room(x0, y0, x1, y1, walls, boxes, door, y0, route_xy_m=route, standing_xy_m=standing,
+                leave_xy_m=leave, return_xy_m=back, return_route_xy_m=route3, crossings=crossings)
 
 
 def rg_chromaticity(rgb: tuple[int, int, int] | np.ndarray) -> tuple[float, float]:

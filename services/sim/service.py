@@ -93,7 +93,7 @@ WAIT_KINDS = ("odometry", "pan_tilt_state", "legs", "faces", "anchors", "interes
 class SimSection(Section):
     """[sim] in the settings file. CAN and wheel values must match the base service's [base.can]."""
 
-    setup: Literal["setup1", "setup2"] = "setup1"
+    setup: Literal["setup1", "setup2", "setup3"] = "setup1"
     seed: int = Field(0, ge=0, description="draws P1's speed, gaze and route variation")
     mode: Literal["realtime", "lockstep"] = "realtime"
     step_s: float = Field(0.01, gt=0.0, le=0.05, description="world step (drives, robot, people, head)")

@@ -1,5 +1,5 @@
 """The simulated world of the experiment (paper 7): the office, its people (setup 1: P1 and P2;
-setup 2: P1..P5), the robot, the laser, the pan-tilt camera and the ground truth.
+setup 2: P1..P5; setup 3, beyond the paper: P1 leaves and comes back among P2..P4 who cross), the robot, the laser, the pan-tilt camera and the ground truth.
 
 Lockstep-friendly and deterministic: the caller drives time with step(dt_s, wheel_cmd); every
 random draw comes from streams split off the seed, one per consumer (people, laser, camera), so
@@ -17,18 +17,18 @@ from common.messages import GroundTruth, LaserScan, Odometry, PanTiltState, True
 from services.sim import camera_geometry as cg
 from services.sim import laser_model, robot_model
 from services.sim.camera_render import FaceTexture, Renderer, placeholder_face
-from services.sim.people import BODY_RADIUS_M, LEG_RADIUS_M, Crowd, make_crowd, make_extra_people
+from services.sim.people import BODY_RADIUS_M, LEG_RADIUS_M, Crowd, make_crossers, make_crowd, make_extra_people
 from services.sim.robot_model import RobotParams, RobotState, TwistCommand, WheelCommand
 from services.sim.room import Room, office, segment_distance
 
-SETUP_PEOPLE = {"setup1": ("P2",), "setup2": ("P2", "P3", "P4", "P5")}
+SETUP_PEOPLE = {"setup1": ("P2",), "setup2": ("P2", "P3", "P4", "P5"), "setup3": ()}  # setup 3: crossers
 
 
 @dataclass(frozen=True)
 class WorldConfig:
     """Everything that shapes a run; the seed draws P1's speed, gaze and route variation."""
 
-    setup: Literal["setup1", "setup2"] = "setup1"
+    setup: Literal["setup1", "setup2", "setup3"] = "setup1"
     laser: laser_model.LaserParams = field(default_factory=laser_model.LaserParams)
     camera: cg.CameraParams = field(default_factory=cg.CameraParams)
     pan_tilt: cg.PanTiltParams = field(default_factory=cg.PanTiltParams)
@@ -52,11 +52,18 @@ class World:
         people_ss, laser_ss, camera_ss = ss.spawn(3)
         self._laser_rng = np.random.default_rng(laser_ss)
         self._camera_rng = np.random.default_rng(camera_ss)
-        look = config.look_fraction_range or ((0.45, 0.85) if config.setup == "setup1" else (0.25, 0.6))
+        look = config.look_fraction_range or ((0.25, 0.6) if config.setup == "setup2" else (0.45, 0.85))
         x0, y0, yaw0 = self.room.robot_start
-        self.crowd: Crowd = make_crowd(np.random.default_rng(people_ss), self.room.route_xy_m, self.room.p1_start_xy_m,
+        route = self.room.return_route_xy_m if config.setup == "setup3" else self.room.route_xy_m
+        self.crowd: Crowd = make_crowd(np.random.default_rng(people_ss), route, self.room.p1_start_xy_m,
                                        self.room.standing_xy_m, SETUP_PEOPLE[config.setup], robot_xy=(x0, y0),
                                        look_fraction_range=look, cruise_range_mps=config.cruise_range_mps)
+        if config.setup == "setup3":  # beyond the paper: P1 leaves and comes back among crossers
+            rng3 = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(4,)))  # setups 1, 2 unchanged
+            g = self.crowd.guide
+            g.leave_xy_m, g.return_xy_m = np.asarray(self.room.leave_xy_m), np.asarray(self.room.return_xy_m)
+            g.away_s = float(rng3.uniform(10.0, 20.0))
+            self.crowd.extras = list(make_crossers(rng3, g, self.room.crossings))
         if config.extra_people:  # a stream of its own: setups 1 and 2 draw exactly what they drew before
             extra_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(3,)))
             r, margin = self.room, 0.35
