@@ -1,5 +1,6 @@
-"""`anchorbot eval faces`: face identification (--identify DIR, ORL layout) and face detection
-(--detect DIR with boxes.csv) on real data, beside OpenCV baselines (cv2.face recognisers, Haar)."""
+"""`anchorbot eval faces`: face identification (--identify DIR, ORL layout; --lighting relights the
+test images, tools/face_relighting.py) and face detection (--detect DIR with boxes.csv) on real
+data, beside OpenCV baselines (cv2.face recognisers, Haar)."""
 from __future__ import annotations
 
 import argparse
@@ -13,6 +14,7 @@ import numpy as np
 
 from services.vision.eigenface import STANDARDIZE, fit_identity_space, preprocess
 from services.vision.identification import FaceIdentifier, IdentifierConfig
+from services.vision.lighting import TAN_TRIGGS
 from tools.face_images import load_people
 
 PAPER = {"accuracy_9": 0.89, "accepted_correct_at_20pct_rejection_9": 0.96}
@@ -32,16 +34,24 @@ def split_people(people: dict, names: list[str], n_train: int, rng: np.random.Ge
     return train, test
 
 
-def ours_fit(people, train, rng, cfg: IdentifierConfig, components: int):
-    """Face space and mixtures from the training images of the split only (no test image seen)."""
+#: our identifiers: name -> (preprocessing, training images mirrored too). The paper's (standardised
+#: grey levels) and the lighting-normalised one (Tan-Triggs, services/vision/lighting.py)
+OURS = {"anchorbot GMM": (STANDARDIZE, False), "anchorbot GMM+TT": (TAN_TRIGGS, True)}
+
+
+def ours_fit(people, train, rng, cfg: IdentifierConfig, components: int, preprocessing: str = STANDARDIZE,
+             mirror: bool = False):
+    """Face space and mixtures from the training images of the split only (no test image seen);
+    `mirror`: each training image's mirror image too (a face lit from the other side)."""
     x, y = [], []
     for n, idx in train.items():
         for k in idx:
-            x.append(preprocess(people[n][k], STANDARDIZE))
-            y.append(n)
+            for im in ([people[n][k], np.ascontiguousarray(people[n][k][:, ::-1])] if mirror else [people[n][k]]):
+                x.append(preprocess(im, preprocessing))
+                y.append(n)
     x = np.stack(x)
     y = np.array(y)
-    space = fit_identity_space(x, y, components, STANDARDIZE)
+    space = fit_identity_space(x, y, components, preprocessing)
     ident = FaceIdentifier(space.eigenvalues, cfg)
     c = space.project(x)
     for n in train:
@@ -51,7 +61,7 @@ def ours_fit(people, train, rng, cfg: IdentifierConfig, components: int):
 
 def ours_predict(space, ident, imgs):
     """(predicted name, confidence) per image; confidence = best enrolled posterior."""
-    c = space.project(np.stack([preprocess(im, STANDARDIZE) for im in imgs]))
+    c = space.project(np.stack([space.prepare(im) for im in imgs]))
     labels, post = ident.posteriors(c)
     j = post[:, :-1].argmax(1)
     return [labels[i] for i in j], post[np.arange(len(j)), j]
@@ -84,18 +94,28 @@ def accepted_accuracy(correct: np.ndarray, conf: np.ndarray, reject_frac: float)
     return float(np.mean(correct[keep]))
 
 
+def relit(imgs: list, level: str, seed: int) -> list:
+    """The test images under `level` lighting (tools/face_relighting.py), seeded; as they are for none."""
+    if level == "none":
+        return imgs
+    from tools.face_relighting import relight
+    rng = np.random.default_rng(seed)
+    return [relight(im, rng, level) for im in imgs]
+
+
 def eval_closed_set(people, names, args, cfg, methods):
     rows = {m: {"accuracy": [], "accepted_correct_at_20pct_rejection": []} for m in methods}
     n_test = 0
     for split in range(args.splits):
         rng = np.random.default_rng(args.seed + split)
         train, test = split_people(people, names, args.train_per_person, rng)
-        timgs = [people[n][k] for n in names for k in test[n]]
+        timgs = relit([people[n][k] for n in names for k in test[n]], args.lighting, 5000 + args.seed + split)
         truth = np.array([n for n in names for _ in test[n]])
         n_test = len(truth)
         for m in methods:
-            if m == "anchorbot GMM":
-                space, ident = ours_fit(people, train, rng, cfg, args.components)
+            if m in OURS:
+                space, ident = ours_fit(people, train, np.random.default_rng(args.seed + split), cfg,
+                                        args.components, *OURS[m])
                 pred, conf = ours_predict(space, ident, timgs)
             else:
                 pred, conf = cv2_fit_predict(cv2_recognisers()[m], people, train, timgs)
@@ -113,16 +133,17 @@ def eval_closed_set(people, names, args, cfg, methods):
 def eval_open_set(people, enrolled, strangers, args, cfg):
     """Enrol `enrolled` (train split), test on their test images and on every image of `strangers`.
     Sweep the acceptance threshold: fraction of strangers rejected vs accuracy on enrolled people."""
-    curves = {"anchorbot GMM": [], "cv2 LBPH": [], "cv2 Eigenface": []}
+    curves: dict[str, list] = {m: [] for m in (*OURS, "cv2 LBPH", "cv2 Eigenface")}
     for split in range(args.splits):
         rng = np.random.default_rng(args.seed + 1000 + split)
         train, test = split_people(people, enrolled, args.train_per_person, rng)
-        kimgs = [people[n][k] for n in enrolled for k in test[n]]
+        kimgs = relit([people[n][k] for n in enrolled for k in test[n]], args.lighting, 6000 + args.seed + split)
         truth = np.array([n for n in enrolled for _ in test[n]])
-        simgs = [im for n in strangers for im in people[n]]
+        simgs = relit([im for n in strangers for im in people[n]], args.lighting, 7000 + args.seed + split)
         for m in curves:
-            if m == "anchorbot GMM":
-                space, ident = ours_fit(people, train, rng, cfg, args.components)
+            if m in OURS:
+                space, ident = ours_fit(people, train, np.random.default_rng(args.seed + 1000 + split), cfg,
+                                        args.components, *OURS[m])
                 kp, kc = ours_predict(space, ident, kimgs)
                 _, sc = ours_predict(space, ident, simgs)
             else:
@@ -166,9 +187,10 @@ def run_identify(args) -> dict:
     people = load_people(args.identify)
     names = list(people)
     cfg = IdentifierConfig()
-    methods = ["anchorbot GMM", *cv2_recognisers()]
+    methods = [*OURS, *cv2_recognisers()]
     protocol = (f"per person {args.train_per_person} random images for training (face space and "
-                f"mixtures from those only), the rest for testing; {args.splits} random splits, "
+                f"mixtures from those only), the rest for testing, lit: {args.lighting} "
+                f"(tools/face_relighting.py); {args.splits} random splits, "
                 f"seeds {args.seed}..{args.seed + args.splits - 1}; the same splits for every method; "
                 f"'accepted correct at 20% rejection' = accuracy over the 80% most confident test images")
     res: dict = {"protocol": protocol, "paper": PAPER, "groups": {}}
@@ -255,6 +277,9 @@ def main(argv: list[str]) -> int:
     threadpool_limits(1)     # small products; a BLAS thread pool on a loaded machine only slows them
     if not args.identify and not args.detect:
         p.error("give --identify DIR and/or --detect DIR")
+    p.add_argument("--lighting", default="none", choices=("none", "moderate", "strong", "extreme"),
+                   help="--identify: relight the test images (side or top lamp, seeded; "
+                        "tools/face_relighting.py); training images stay as they are")
     out = {}
     t0 = time.perf_counter()
     if args.identify:

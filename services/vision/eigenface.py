@@ -72,6 +72,9 @@ def preprocess(patch: np.ndarray, mode: str = EQUALIZE) -> np.ndarray:
     if mode == STANDARDIZE:
         v = small.reshape(-1).astype(np.float32)
         return (v - v.mean()) * (48.0 / (float(v.std()) + 1.0)) + 128.0
+    if mode == "tan_triggs":   # lighting-normalised identification (issue 11): services/vision/lighting.py
+        from services.vision.lighting import tan_triggs_vector
+        return tan_triggs_vector(patch)
     raise ValueError(f"unknown preprocessing {mode!r}")
 
 

@@ -1,0 +1,75 @@
+"""Identification under strong lighting (issue 11): Tan-Triggs normalisation before the face space
+removes smooth shading, the seeded relighting of the evaluation, and on real faces (ORL, the
+paper's 9 people, 5 training images each, test images under a strong side or top lamp) the
+lighting-normalised identifier beats the paper's and cv2 Fisherface in the same run."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pytest
+from threadpoolctl import threadpool_limits
+
+from services.vision.eigenface import FACE_PIXELS, STANDARDIZE, preprocess
+from services.vision.lighting import TAN_TRIGGS, tan_triggs, tan_triggs_vector
+from tools.face_relighting import relight
+
+ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" / "orl"
+
+
+def _face() -> np.ndarray:
+    rng = np.random.default_rng(1)
+    yy, xx = np.mgrid[0:112, 0:92].astype(np.float32)
+    img = 140 + 25 * np.sin(xx / 5.0) * np.cos(yy / 7.0) + rng.normal(0, 8, (112, 92))
+    for cx, cy in ((30, 45), (62, 45)):
+        img -= 70 * np.exp(-(((xx - cx) / 6) ** 2 + ((yy - cy) / 3) ** 2))
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _corr(a, b) -> float:
+    return float(np.corrcoef(np.ravel(a), np.ravel(b))[0, 1])
+
+
+def test_tan_triggs_removes_a_side_light_gradient_that_standardising_keeps():
+    img = _face()
+    gain = np.exp(np.linspace(-1.0, 1.0, 92))[None, :]          # 7x brighter on the right
+    lit = np.clip(img * gain * 0.5, 0, 255).astype(np.uint8)
+    tt, std = _corr(tan_triggs(img), tan_triggs(lit)), _corr(preprocess(img, STANDARDIZE), preprocess(lit, STANDARDIZE))
+    assert tt > 0.75 and tt > std + 0.3, (tt, std)
+    v = preprocess(img, TAN_TRIGGS)
+    assert v.shape == (FACE_PIXELS,) and v.dtype == np.float32 and np.array_equal(v, tan_triggs_vector(img))
+    assert abs(float(v.mean()) - 128) < 1 and abs(float(v.std()) - 48) < 1
+    with pytest.raises(ValueError):
+        tan_triggs(np.zeros((5, 5), np.float32))
+
+
+def test_relighting_is_seeded_and_strong():
+    img = _face()
+    a = relight(img, np.random.default_rng(3), "strong")
+    b = relight(img, np.random.default_rng(3), "strong")
+    assert np.array_equal(a, b) and a.shape == img.shape and a.dtype == np.uint8
+    assert not np.array_equal(a, relight(img, np.random.default_rng(4), "strong"))
+    assert relight(img, np.random.default_rng(3), "none") is img
+    # one side of the face much darker than the other (left/right or top/bottom)
+    h, w = a.shape
+    halves = [a[:, : w // 2].mean() / max(a[:, w // 2:].mean(), 1), a[: h // 2].mean() / max(a[h // 2:].mean(), 1)]
+    assert max(max(r, 1 / r) for r in halves) > 1.5
+
+
+@pytest.mark.skipif(not ORL.is_dir(), reason=f"ORL faces not found at {ORL}")
+def test_strong_light_identification_beats_the_paper_identifier_and_fisherface():
+    from tools.eval_faces import eval_closed_set, IdentifierConfig
+    from tools.face_images import load_people
+
+    people = load_people(ORL)
+    names = list(people)[:9]
+    args = argparse.Namespace(splits=1, seed=0, train_per_person=5, components=60, lighting="strong")
+    with threadpool_limits(1):
+        table, n_test = eval_closed_set(people, names, args, IdentifierConfig(),
+                                        ["anchorbot GMM", "anchorbot GMM+TT", "cv2 Fisherface"])
+    acc = {m: t["accuracy"]["mean"] for m, t in table.items()}
+    # measured (seed 0): TT 1.000, the paper's 0.467, Fisherface 0.622
+    assert n_test == 45
+    assert acc["anchorbot GMM+TT"] >= 0.95, acc
+    assert acc["anchorbot GMM+TT"] > acc["cv2 Fisherface"] + 0.1 and acc["anchorbot GMM+TT"] > acc["anchorbot GMM"] + 0.2, acc
