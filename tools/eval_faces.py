@@ -246,6 +246,16 @@ def run_detect(args) -> dict:
     return evaluate_detection(args.detect, args.model, log, args.skin)
 
 
+def run_detect_sim(args) -> dict:
+    from tools.face_detection_eval import evaluate_detection
+    from tools.sim_face_frames import sim_frames
+    log(f"detection: {args.detect_sim} simulator frames (setup 2, faces: {args.sim_faces})")
+    res = evaluate_detection(sim_frames(args.detect_sim, args.seed, faces=args.sim_faces), args.model, log, args.skin)
+    res["source"] = f"simulator frames 189x139, setup 2, seeds {args.seed}..{args.seed + args.detect_sim - 1}, " \
+                    f"faces: {args.sim_faces}"
+    return res
+
+
 def print_detect(res: dict) -> None:
     from tools.face_detection_eval import print_detection
     print_detection(res)
@@ -262,7 +272,14 @@ def main(argv: list[str]) -> int:
                    "../shared/data/faces/orl")
     p.add_argument("--detect", type=Path, help="folder with boxes.csv and its images, e.g. "
                    "../shared/data/faces/dlib_train")
+    p.add_argument("--detect-sim", type=int, metavar="N", help="face detection on N labelled simulator "
+                   "frames (tools/sim_face_frames.py; the simulator's people wear held-out real photos)")
+    p.add_argument("--sim-faces", default="photo", choices=("photo", "eigenface", "placeholder"),
+                   help="--detect-sim: the simulated people's face textures")
     p.add_argument("--train-per-person", type=int, default=5)
+    p.add_argument("--lighting", default="none", choices=("none", "moderate", "strong", "extreme"),
+                   help="--identify: relight the test images (side or top lamp, seeded; "
+                        "tools/face_relighting.py); training images stay as they are")
     p.add_argument("--splits", type=int, default=5, help="random train/test splits")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--components", type=int, default=60, help="identification face-space size")
@@ -275,25 +292,28 @@ def main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     from threadpoolctl import threadpool_limits
     threadpool_limits(1)     # small products; a BLAS thread pool on a loaded machine only slows them
-    if not args.identify and not args.detect:
-        p.error("give --identify DIR and/or --detect DIR")
-    p.add_argument("--lighting", default="none", choices=("none", "moderate", "strong", "extreme"),
-                   help="--identify: relight the test images (side or top lamp, seeded; "
-                        "tools/face_relighting.py); training images stay as they are")
+    if not args.identify and not args.detect and not args.detect_sim:
+        p.error("give --identify DIR, --detect DIR and/or --detect-sim N")
+    for d in (args.identify, args.detect):
+        if d is not None and not d.is_dir():
+            p.error(f"{d}: no such folder")
     out = {}
     t0 = time.perf_counter()
     if args.identify:
         out["identify"] = run_identify(args)
     if args.detect:
         out["detect"] = run_detect(args)
+    if args.detect_sim:
+        out["detect_sim"] = run_detect_sim(args)
     out["seconds"] = round(time.perf_counter() - t0, 1)
     if args.json:
         print(json.dumps(out, indent=2))
     else:
         if "identify" in out:
             print_identify(out["identify"])
-        if "detect" in out:
-            print_detect(out["detect"])
+        for k in ("detect", "detect_sim"):
+            if k in out:
+                print_detect(out[k])
     return 0
 
 

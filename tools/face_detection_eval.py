@@ -47,8 +47,9 @@ def match(dets, boxes, ignore):
     return found, fp
 
 
-def evaluate_detection(root: Path, model_path: Path | None, log, skin_path: Path | None = None) -> dict:
-    images = load_boxes(root)
+def evaluate_detection(root: Path | list, model_path: Path | None, log, skin_path: Path | None = None) -> dict:
+    """Every method on the labelled images of `root` (a folder with boxes.csv, or LabelledImages)."""
+    images = load_boxes(root) if isinstance(root, (str, Path)) else list(root)
     methods = {}
     for preset in ("paper", "scan", "verified"):
         def det(bgr, preset=preset):
@@ -56,6 +57,11 @@ def evaluate_detection(root: Path, model_path: Path | None, log, skin_path: Path
             return [d.box for d in pipe.process(bgr, 0.0, 0.0, 0)]
         methods[f"skin+eigenface ({preset})"] = det
     methods["Haar cascade"] = haar_detector()
+    try:
+        from tools.blazeface_baseline import BlazeFace, BlazeFaceUnavailable
+        methods["BlazeFace (full range)"] = BlazeFace("full")
+    except BlazeFaceUnavailable as exc:
+        log(f"  detection: BlazeFace baseline skipped: {exc}")
     res = {"rule": "detection centre inside a labelled box; ignore boxes excluded",
            "haar_parameters": {**HAAR, "cascade": "haarcascade_frontalface_default", "input": "equalised grey"},
            "images": len(images), "faces": int(sum(sum(not i for i in li.ignore) for li in images)),
@@ -80,7 +86,7 @@ def evaluate_detection(root: Path, model_path: Path | None, log, skin_path: Path
 
 
 def print_detection(res: dict) -> None:
-    print(f"\nFace detection on {res['images']} images, {res['faces']} faces ({res['rule']}); Haar "
+    print(f"\nFace detection{' (' + res['source'] + ')' if res.get('source') else ''} on {res['images']} images, {res['faces']} faces ({res['rule']}); Haar "
           f"{res['haar_parameters']}")
     print(f"  {'method':<26} {'recall':>8} {'found':>7} {'FP':>4} {'FP/img':>7} {'ms/img':>7}")
     for m, r in res["methods"].items():

@@ -1,6 +1,7 @@
 """`anchorbot bench faces`: ms per frame of the full face pipeline (skin segmentation, eigenface
 verification, identification) at 189x139, 320x240 and 640x480 with 0, 1 and 3 faces, beside the Haar
-cascade on the same frames in the same run. Frames: a deterministic textured background with
+cascade (the baseline of the speed-up) and, where its weights are installed, MediaPipe's BlazeFace on
+the same frames in the same run. Frames: a deterministic textured background with
 wooden (skin-coloured) furniture areas and real ORL faces tinted to skin colour pasted in."""
 from __future__ import annotations
 
@@ -72,6 +73,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--json", action="store_true")
     p.add_argument("--preset", default="auto", choices=("auto", "paper", "scan", "verified"),
                    help="pipeline preset (auto: both paper and verified)")
+    p.add_argument("--sizes", default=",".join(f"{w}x{h}" for w, h in SIZES),
+                   help="frame sizes, comma-separated (e.g. 320x240)")
     args = p.parse_args(argv)
     # one BLAS thread: the products here are small, and on a shared (loaded) machine OpenBLAS's
     # thread pool made them up to 100x slower
@@ -81,8 +84,18 @@ def main(argv: list[str]) -> int:
     crops = [people[n][0] for n in list(people)[:3]]
     presets = ["paper", "verified"] if args.preset == "auto" else [args.preset]
     haar = haar_detector()
+    try:
+        from tools.blazeface_baseline import BlazeFace, BlazeFaceUnavailable
+        blaze = BlazeFace("full")
+    except BlazeFaceUnavailable as exc:
+        print(f"bench faces: BlazeFace skipped: {exc}", file=sys.stderr)
+        blaze = None
     rows = []
-    for (w, h) in SIZES:
+    try:
+        sizes = [tuple(int(v) for v in t.split("x")) for t in args.sizes.split(",")]
+    except ValueError:
+        p.error(f"--sizes {args.sizes!r}: WxH[,WxH...]")
+    for (w, h) in sizes:
         for nf in (0, 1, 3):
             frames = [compose_frame(w, h, crops[:nf], seed) for seed in range(3)]
             print(f"bench faces: {w}x{h}, {nf} faces", file=sys.stderr, flush=True)
@@ -93,15 +106,20 @@ def main(argv: list[str]) -> int:
                 found = len(pipe.process(frames[0], 0.0, 0.0, 0))
                 rows.append({"size": f"{w}x{h}", "faces": nf, "preset": preset, "pipeline_ms": ours,
                              "haar_ms": base, "speedup": base / ours, "pipeline_found": found})
+            if blaze is not None:
+                ms = time_it(blaze, frames, args.repeats)
+                rows.append({"size": f"{w}x{h}", "faces": nf, "preset": "blazeface", "pipeline_ms": ms,
+                             "haar_ms": base, "speedup": base / ms, "pipeline_found": len(blaze(frames[0]))})
     if args.json:
         print(json.dumps({"rows": rows, "targets": {"320x240_3faces_ms": 5, "640x480_ms": 15,
-                                                    "speedup": 5}}, indent=2))
+                                                    "speedup": 5, "320x240_3faces_speedup": 8}}, indent=2))
         return 0
     print(f"{'frame':>8} {'faces':>5} {'preset':>9} {'pipeline ms':>12} {'Haar ms':>9} {'speedup':>8} {'found':>6}")
     for r in rows:
         print(f"{r['size']:>8} {r['faces']:>5} {r['preset']:>9} {r['pipeline_ms']:>12.2f} {r['haar_ms']:>9.2f} "
               f"{r['speedup']:>7.1f}x {r['pipeline_found']:>6}")
-    print("targets: <= 5 ms at 320x240 with 3 faces, <= 15 ms at 640x480, >= 5x Haar")
+    print("targets: <= 5 ms at 320x240 with 3 faces, <= 15 ms at 640x480, >= 5x Haar; the robot's preset "
+          ">= 8x Haar at 320x240 with 3 faces (issue 11)")
     return 0
 
 
