@@ -14,7 +14,6 @@ import json
 import math
 import os
 import random
-import signal
 import socket
 import subprocess
 import sys
@@ -23,6 +22,7 @@ from pathlib import Path
 
 from tests.net_support import Inbox, free_udp_port
 from tests.net_support import free_port as free_tcp_port  # noqa: F401  (re-exported for the sim tests)
+from tools import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,20 +61,14 @@ def wait_listening(port: int, timeout_s: float = 15.0) -> None:
 
 
 def spawn(args: list[str], log_path: Path, env: dict | None = None) -> subprocess.Popen:
-    out = open(log_path, "wb")
-    return subprocess.Popen([sys.executable, *args], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT,
-                            env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})})
+    """`python ARGS...` through tools/launcher.py (it dies with the test run), output to log_path."""
+    with open(log_path, "wb") as out:
+        return launcher.spawn([sys.executable, *args], out, {**os.environ, "PYTHONPATH": str(ROOT), **(env or {})},
+                              ROOT, new_session=False)
 
 
 def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
+    return launcher.reap(proc, timeout_s)
 
 
 def subscribe(transport, topic, robot: str) -> Inbox:

@@ -19,7 +19,6 @@ import math
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -36,6 +35,7 @@ from services.vision.camera_source import FrameError, decode_camera_image, encod
 from tests.net_support import free_port, free_udp_port
 from tests.synthetic_scans import leg_scan
 from tests.vision_frames import synthetic_frame
+from tools import launcher
 from tools.soak import FACE, LEG, PERSON  # the valid templates the soak fuzzes too
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -252,9 +252,8 @@ def test_ten_thousand_bad_payloads_per_input_key(tmp_path, record_property):
         try:
             for name, robot in robots.items():
                 logs[name] = open(tmp_path / f"{name}.log", "wb")
-                procs[name] = subprocess.Popen([sys.executable, "-m", f"services.{name}"], cwd=ROOT,
-                                               env={**base_env, "ANCHORBOT_ROBOT__NAME": robot},
-                                               stdout=logs[name], stderr=subprocess.STDOUT)
+                procs[name] = launcher.spawn(launcher.service_argv(name), logs[name],
+                                             {**base_env, "ANCHORBOT_ROBOT__NAME": robot}, ROOT, new_session=False)
             # while they start: the payloads, each checked to be really invalid
             rng = np.random.default_rng(2024)
             plan = []

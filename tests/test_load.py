@@ -14,7 +14,6 @@ import collections
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ from common.codec import CodecError, decode, encode
 from common.transport import ZenohTransport
 from services.sim.world import World, WorldConfig
 from tests.net_support import free_port, free_udp_port
+from tools import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 LOAD_S = 25.0          # seconds of load once every service is alive
@@ -144,8 +144,7 @@ def test_twenty_people_at_ten_times_the_sensor_rates(tmp_path, record_property):
         try:
             for name in SERVICES:
                 logs[name] = open(tmp_path / f"{name}.log", "wb")
-                procs[name] = subprocess.Popen([sys.executable, "-m", f"services.{name}"], cwd=ROOT, env=env,
-                                               stdout=logs[name], stderr=subprocess.STDOUT)
+                procs[name] = launcher.spawn(launcher.service_argv(name), logs[name], env, ROOT, new_session=False)
             deadline = time.monotonic() + 45.0
             while time.monotonic() < deadline and not set(SERVICES) <= mon.alive:
                 assert all(p.poll() is None for p in procs.values()), _tails(tmp_path)

@@ -63,6 +63,27 @@ def death_signal_argv(argv: list[str], parent_pid: int) -> list[str]:
     return [sys.executable, "-m", "tools.launcher", "--die-with", str(parent_pid), "--", *argv]
 
 
+def spawn(argv: list[str], stdout, env: dict[str, str], cwd: Path | str, new_session: bool = True,
+          stdin=subprocess.DEVNULL) -> subprocess.Popen:
+    """Start argv through the death-signal wrapper (it ends when this process dies), output to
+    `stdout` (an open file, or subprocess.PIPE) with stderr beside it: the one way anchorbot's
+    launchers and the test harnesses start a process."""
+    return subprocess.Popen(death_signal_argv(argv, os.getpid()), env=env, stdout=stdout,
+                            stderr=subprocess.STDOUT, stdin=stdin, cwd=cwd, start_new_session=new_session)
+
+
+def reap(proc: subprocess.Popen, timeout_s: float) -> int:
+    """SIGTERM `proc` if it runs, wait up to timeout_s, then SIGKILL; its return code."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(max(timeout_s, 0.0))
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    return proc.returncode
+
+
 def service_argv(name: str, *args: str) -> list[str]:
     """`python -m services.<name> ARGS...` for a service of the system graph (common/system.toml);
     SystemGraphError for any other name."""
@@ -99,9 +120,7 @@ class Child:
             self._log.write(f"--- anchorbot: restart {self.restarts} of {self.name} "
                             f"(the last run ended: {self.last_reason}) ---\n".encode())
         self.log_offset = self._log.tell()
-        self.proc = subprocess.Popen(death_signal_argv(self.argv, os.getpid()), env=env, stdout=self._log,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=cwd,
-                                     start_new_session=True)  # not in the terminal's group: up stops it in order
+        self.proc = spawn(self.argv, self._log, env, cwd)  # own session: up stops it in order, not the terminal
         self.started_at_s, self.restart_at_s = now_s, None
 
     def alive(self) -> bool:
