@@ -220,9 +220,6 @@ def test_enrolment_identifies_the_people_and_persists_across_a_restart(run, tmp_
 
 
 @needs_orl
-@pytest.mark.xfail(strict=True, reason="identification does not yet reject people never enrolled at "
-                                       "service window geometry (detected central window ~1.35x the "
-                                       "true one; the identity crop then holds background)")
 def test_strangers_are_rejected_as_unknown(run):
     r = run()
     enrol_ann_and_bob(r)

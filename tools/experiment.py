@@ -623,7 +623,8 @@ def enrol_people(path: Path, names: list[str], seed: int = 0, faces: str = "phot
                 if dets:
                     det = max(dets, key=lambda x: x.window_w_px)
                     grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-                    coeffs.append(identity_samples(grey, det.centre_px, det.window_w_px, space, 4, rng))
+                    coeffs.append(identity_samples(grey, det.centre_px, det.window_w_px, space, 4, rng,
+                                                    preset=pipeline.preset))
         if coeffs:
             identifier.enrol(name, np.concatenate(coeffs), rng)
     save_identities(path, identifier)

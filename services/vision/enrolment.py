@@ -13,7 +13,8 @@ from typing import Sequence
 
 import numpy as np
 
-from services.vision.eigenface import FaceSpace, identity_box, jittered_samples
+from services.vision.eigenface import FaceSpace, jittered_samples
+from services.vision.identity_crop import identity_crop_box
 
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 _.\-]{0,63}$")  # a letter or digit first; no blank names
 
@@ -68,10 +69,11 @@ def choose_face(bearings_rad: Sequence[float], sizes_px: Sequence[float], target
 
 
 def identity_samples(grey: np.ndarray, centre_px: tuple[float, float], window_w_px: float, space: FaceSpace,
-                     n: int, rng: np.random.Generator) -> np.ndarray:
-    """(n, k) face-space coefficients of the identification window of a detected face: the window
-    itself and n-1 jittered/mirrored copies (more samples from few frames, up to 50 per person)."""
-    box = identity_box(centre_px[0], centre_px[1], window_w_px)
+                     n: int, rng: np.random.Generator, preset: str | None = None) -> np.ndarray:
+    """(n, k) face-space coefficients of the identification window of a face detected by `preset`
+    (at the true face size, identity_crop.py; None: the window as detected): the window itself and
+    n-1 jittered/mirrored copies (more samples from few frames, up to 50 per person)."""
+    box = identity_crop_box(centre_px[0], centre_px[1], window_w_px, preset)
     vecs = jittered_samples(grey, box, max(1, n), rng, mode=space.preprocessing)
     return np.atleast_2d(space.project(vecs))
 

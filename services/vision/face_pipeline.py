@@ -24,7 +24,6 @@ from services.vision.eigenface import (
     FaceHit,
     FaceSpace,
     equalize_rows,
-    identity_box,
     search_face,
     window_vectors,
 )
@@ -42,6 +41,7 @@ from services.vision.face_verifier import (
     window_hog_from_blocks,
 )
 from services.vision.identification import FaceIdentifier, Identity
+from services.vision.identity_crop import identity_crop_box
 from services.vision.skin_model import SkinRegion, SkinSegmenter
 
 
@@ -350,7 +350,7 @@ class FacePipeline:
         if not (self.config.identify and self.identifier is not None and self.identify_space is not None
                 and self.identifier.names):
             return None
-        l, t, bw, bh = identity_box(hit.cx, hit.cy, hit.width_px)
+        l, t, bw, bh = identity_crop_box(hit.cx, hit.cy, hit.width_px, self.preset)  # the true face size
         h, w = grey.shape
         x0, y0, x1, y1 = int(max(0, l)), int(max(0, t)), int(min(w, l + bw)), int(min(h, t + bh))
         if x1 - x0 < 4 or y1 - y0 < 4:

@@ -331,7 +331,7 @@ class VisionService:
         space = self.pipeline.identify_space
         assert space is not None
         e.add(identity_samples(grey, d.centre_px, d.window_w_px, space, samples_per_frame(e.n_frames),
-                               self.rng))
+                               self.rng, preset=self.pipeline.preset))
         if e.done:
             self._finish_enrolment(service)
 
