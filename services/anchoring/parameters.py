@@ -62,6 +62,7 @@ class AnchoringParameters:
     jump_slack_m: float = 0.15
     jump_beside_m: float = 0.35  # a percept this far from the followed legs in the same scan is someone else's
     jump_beside_for_s: float = 3.0  # ... and its place stays refused to them this long after
+    jump_beside_near_m: float = 0.2  # ... unless it is this close to where they were last
     wanted_for_s: float = 300.0  # a lost anchor of interest's identity stays wanted this long
     small_person_max_m: float = 1.65
     tall_person_min_m: float = 1.80

@@ -64,8 +64,8 @@ class Supervisor:
         self.wanted_name: str | None = None  # a lost anchor of interest's identity, to re-identify (issue 12)
         self._wanted_since_ns = 0
         self._jump_ns: int | None = None  # a scan where the anchor of interest's track would have jumped
-        # (anchor of interest, stamp, odometry xy (k, 2)) of the leg percepts beside its legs in the last scan
-        self._aoi_beside: tuple[int | None, int, np.ndarray] = (None, 0, np.zeros((0, 2)))
+        # (anchor of interest, rows x, y (odometry), stamp) of the leg percepts seen beside its legs lately
+        self._aoi_beside: tuple[int | None, np.ndarray] = (None, np.zeros((0, 3)))
         self.pending: Description | None = None
         self.search = ActiveSearch(self.p)
         self.counters = SupervisorCounters()
@@ -178,10 +178,7 @@ class Supervisor:
         if refused and aoi_row is not None and result.percept_of_anchor[aoi_row] == NO_PERCEPT:
             self._jump_ns = stamp_ns  # the track would have jumped: the step verifies who we follow
         if component == LEGS and aoi_row is not None and result.percept_of_anchor[aoi_row] != NO_PERCEPT:
-            # the others seen beside the followed legs in this scan: someone or something else
-            mine = z[result.percept_of_anchor[aoi_row]]
-            far = np.hypot(z[:, 0] - mine[0], z[:, 1] - mine[1]) > self.p.jump_beside_m
-            self._aoi_beside = (self.aoi_id, stamp_ns, z[far].copy())
+            self._remember_beside(stamp_ns, z, result.percept_of_anchor[aoi_row])
         self.counters.assignment_fallbacks += result.fallback_clusters
         self.counters.last_assignment = result
         taken = set()
@@ -216,8 +213,8 @@ class Supervisor:
     def _refuse_jumps(self, person: PersonAnchorProcess, stamp_ns: int, z: np.ndarray, row: np.ndarray) -> bool:
         """The anchor of interest's legs may not take a percept farther from their last position than a
         person walks in the time since (jump_speed_mps, plus jump_slack_m for the percepts' noise), nor
-        one where another percept was seen beside them (jump_beside_m away) in the last scan they were
-        seen: the paper's random walk lets the gate grow around a standing bystander P1 passes close
+        one where another percept was seen beside them (jump_beside_m away) in the last
+        jump_beside_for_s, unless it is within jump_beside_near_m of them: the paper's random walk lets the gate grow around a standing bystander P1 passes close
         to, and the track hops to them (the experiment's failed runs). Sets such scores in `row` to
         -inf; True if any."""
         comp = person.legs
@@ -227,17 +224,33 @@ class Supervisor:
         limit = self.p.jump_slack_m + self.p.jump_speed_mps * dt_s
         d = np.hypot(z[:, 0] - comp.last_flat[0], z[:, 1] - comp.last_flat[1])
         bad = np.isfinite(row) & (d > limit)
-        aid, seen_ns, beside = self._aoi_beside
-        if aid == person.anchor_id and len(beside) and 0 <= stamp_ns - seen_ns <= self.p.jump_beside_for_s * NS_PER_S:
+        aid, beside = self._aoi_beside
+        if aid == person.anchor_id and len(beside):
             # a percept where someone else stood while the followed legs were seen apart from it (a
-            # bystander the walker passes while its own legs are hidden for a scan or two)
-            db = np.hypot(z[:, None, 0] - beside[None, :, 0], z[:, None, 1] - beside[None, :, 1]).min(axis=1)
-            bad |= np.isfinite(row) & (db < self.p.jump_slack_m) & (d > self.p.jump_beside_m)
+            # bystander the walker passes while its own legs are hidden or merged with theirs)
+            recent = beside[(stamp_ns - beside[:, 2]) <= self.p.jump_beside_for_s * NS_PER_S]
+            if len(recent):
+                db = np.hypot(z[:, None, 0] - recent[None, :, 0], z[:, None, 1] - recent[None, :, 1]).min(axis=1)
+                bad |= np.isfinite(row) & (db < self.p.jump_slack_m) & (d > self.p.jump_beside_near_m)
         if not bad.any():
             return False
         row[bad] = -np.inf
         self.counters.extra["jumps_refused"] = self.counters.extra.get("jumps_refused", 0) + 1
         return True
+
+    def _remember_beside(self, stamp_ns: int, z: np.ndarray, mine_j: int) -> None:
+        """The leg percepts seen beside the followed legs (farther than jump_beside_m) in this scan are
+        someone or something else: kept with their stamp for jump_beside_for_s (at most 256 places),
+        except where the followed legs are now."""
+        aid, beside = self._aoi_beside
+        if aid != self.aoi_id:
+            beside = np.zeros((0, 3))
+        mine = z[mine_j]
+        far = np.hypot(z[:, 0] - mine[0], z[:, 1] - mine[1]) > self.p.jump_beside_m
+        new = np.hstack([z[far], np.full((int(far.sum()), 1), float(stamp_ns))])
+        keep = ((stamp_ns - beside[:, 2]) <= self.p.jump_beside_for_s * NS_PER_S) & (
+            np.hypot(beside[:, 0] - mine[0], beside[:, 1] - mine[1]) >= self.p.jump_slack_m)
+        self._aoi_beside = (self.aoi_id, np.vstack([beside[keep], new])[-256:])
 
     def _track_bonus(self, persons: Sequence[PersonAnchorProcess], percepts: Sequence[LegPercept]
                      ) -> np.ndarray | None:
