@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from tests.synthetic_scans import write_scan_folder
+from tools import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "deploy"))
@@ -57,8 +58,8 @@ class Proc:
     def __init__(self, ns: str, name: str, argv: list[str], env: dict[str, str], log_dir: Path):
         self.name = name
         self.log = open(log_dir / f"{name}.log", "w")
-        self.p = subprocess.Popen([IP, "netns", "exec", ns, sys.executable, *argv], cwd=ROOT, env=env,
-                                  stdout=subprocess.PIPE, stderr=self.log, text=True)
+        self.p = launcher.spawn([sys.executable, *argv], subprocess.PIPE, env, ROOT, new_session=False,
+                                stdin=None, stderr=self.log, prefix=(IP, "netns", "exec", ns), text=True)
         self.events: list[dict] = []
         self._t = threading.Thread(target=self._read, daemon=True)
         self._t.start()

@@ -26,6 +26,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 CONFIG_EXIT_CODE = 2  # the services' exit code for settings/argument errors: do not restart
 PR_SET_PDEATHSIG = 1
@@ -64,12 +65,14 @@ def death_signal_argv(argv: list[str], parent_pid: int) -> list[str]:
 
 
 def spawn(argv: list[str], stdout, env: dict[str, str], cwd: Path | str, new_session: bool = True,
-          stdin=subprocess.DEVNULL) -> subprocess.Popen:
+          stdin=subprocess.DEVNULL, stderr=subprocess.STDOUT, prefix: Sequence[str] = (),
+          text: bool = False) -> subprocess.Popen:
     """Start argv through the death-signal wrapper (it ends when this process dies), output to
-    `stdout` (an open file, or subprocess.PIPE) with stderr beside it: the one way anchorbot's
-    launchers and the test harnesses start a process."""
-    return subprocess.Popen(death_signal_argv(argv, os.getpid()), env=env, stdout=stdout,
-                            stderr=subprocess.STDOUT, stdin=stdin, cwd=cwd, start_new_session=new_session)
+    `stdout` (an open file, or subprocess.PIPE), stderr beside it unless given: the one way
+    anchorbot's launchers and the test harnesses start a process. `prefix` runs the wrapper under
+    a command that execs it (`ip netns exec NS`: the parent stays this process)."""
+    return subprocess.Popen([*prefix, *death_signal_argv(argv, os.getpid())], env=env, stdout=stdout,
+                            stderr=stderr, stdin=stdin, cwd=cwd, start_new_session=new_session, text=text)
 
 
 def reap(proc: subprocess.Popen, timeout_s: float) -> int:

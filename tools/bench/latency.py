@@ -423,6 +423,8 @@ def analyse(probe: dict, phases, go: float) -> dict[str, dict]:
 
 
 def run(args) -> dict:
+    from tools import launcher
+
     why = None if args.loopback else _netns_ok()
     use_ns = not args.loopback and why is None
     addrs = dict(ADDR) if use_ns else {"pc1": "127.0.0.1", "pc2": "127.0.0.1"}
@@ -448,8 +450,8 @@ def run(args) -> dict:
         prefix = ["ip", "netns", "exec", net.ns[MACHINE[name]]] if net else []
         f = open(logdir / f"{name}.log", "w")
         files.append(f)
-        procs[name] = subprocess.Popen(prefix + [sys.executable, *argv], cwd=ROOT, env=e, stdout=subprocess.PIPE,
-                                       stderr=f, stdin=subprocess.PIPE, text=True)
+        procs[name] = launcher.spawn(argv, subprocess.PIPE, e, ROOT, new_session=False, stdin=subprocess.PIPE,
+                                     stderr=f, prefix=prefix, text=True)  # dies with the bench
 
     phases = _phases(args)
     rss: dict[str, dict] = {}
@@ -457,11 +459,10 @@ def run(args) -> dict:
         if net:
             net.up()
         log(f"{'namespaces pc1/pc2 over a veth pair' if net else 'loopback'}; logs in {logdir}")
-        start("base", ["-m", "services.base", "--no-drives", "--no-ptz"])
-        start("anchoring", ["-m", "services.anchoring"])
-        start("vision", ["-m", "services.vision"])
+        for name in SERVICES:  # the system graph's bench profile (tests/test_system_graph.py)
+            start(name, launcher.service_argv(name, *(("--no-drives", "--no-ptz") if name == "base" else ())))
         for role in ("probe", "source", "camera"):
-            start(role, ["-m", "tools.bench.latency", "--role", role, *common_args])
+            start(role, [sys.executable, "-m", "tools.bench.latency", "--role", role, *common_args])
         log("stage costs in this process while the services start ...")
         costs = stage_costs()
         roles = ("probe", "source", "camera")
