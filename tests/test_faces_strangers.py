@@ -77,3 +77,18 @@ def test_shipped_model_carries_a_background_model_that_the_pipeline_attaches():
     FacePipeline(spaces["detect"], SkinSegmenter(locus, glob), identify_space=spaces["identify"], identifier=ident)
     assert ident.background is bg
     assert ident.config.background_offset == spaces["identify"].meta["background_offset"]
+
+
+def test_never_enrolled_people_come_out_unknown_at_the_service_decision(people):
+    """Issue 11: the paper's 9 people (s1..s9) enrolled from 5 images each, the other 31 strangers in
+    people-disjoint folds (identity space and background model from the other folds' people): at an
+    unknown-class offset of -1.0 >= 95 % of the strangers' faces are "unknown" and >= 0.99 of the
+    enrolled faces correct at 20 % rejection (measured 0.961 and 0.991; at the shipped -2.0, 0.865)."""
+    from tools.stranger_eval import evaluate_strangers
+
+    names = list(people)
+    (r,) = evaluate_strangers(people, names[:9], names[9:], [-1.0])
+    assert r["stranger_images"] == 310 and r["enrolled_test_images"] == 135
+    assert r["strangers_unknown"] >= 0.95, r
+    assert r["correct_at_20pct_rejection"] >= 0.99, r
+    assert r["accepted_correct"] >= 0.98, r

@@ -208,11 +208,33 @@ def run_identify(args) -> dict:
         res["open_set"]["protocol"] = (f"enrol {', '.join(names[:9])} ({args.train_per_person} "
                                        f"images each); test on their other images and on all images "
                                        f"of the {len(names) - 9} others; {args.splits} splits")
+        log("identification: strangers as the service decides (the unknown class, people-disjoint folds)")
+        res["strangers"] = strangers_table(people, names, args)
         if args.png:
             write_curve_png(args.png, {k: v for k, v in res["open_set"].items() if k != "protocol"},
                             "ORL: 9 enrolled, 31 never enrolled")
             res["png"] = str(args.png)
     return res
+
+
+def strangers_table(people, names, args) -> dict:
+    """tools/stranger_eval.py for each of our identifiers at the shipped model's unknown-class offset
+    and a few others (the operating points)."""
+    from services.vision.face_model_file import SHIPPED_MODEL, load_face_model
+    from tools.stranger_eval import evaluate_strangers
+
+    shipped = float(load_face_model(args.model or SHIPPED_MODEL)["identify"].meta.get("background_offset", 0.0))
+    offsets = sorted({shipped, -1.5, -1.0, -0.5, 0.0})
+    out = {"protocol": f"enrol {', '.join(names[:9])} ({args.train_per_person} images each, jittered x10 as "
+                       f"the service enrols); strangers: the {len(names) - 9} others in 3 people-disjoint "
+                       f"folds, the identity space and background model from the other folds' people; "
+                       f"test images lit: {args.lighting}", "shipped_offset": shipped, "methods": {}}
+    for m, (prep, _) in OURS.items():
+        out["methods"][m] = evaluate_strangers(
+            people, names[:9], names[9:], offsets, preprocessing=prep, components=args.components,
+            train_per_person=args.train_per_person, seed=args.seed,
+            relight=lambda imgs, s: relit(imgs, args.lighting, 8000 + s), log=log)
+    return out
 
 
 def print_identify(res: dict) -> None:
@@ -236,6 +258,16 @@ def print_identify(res: dict) -> None:
             lv = np.array(c["stranger_rejection"])
             vals = [c["known_correct_and_accepted"][int(np.argmin(abs(lv - x)))] for x in (0.5, 0.8, 0.9, 0.95)]
             print(f"  {m:<16} " + " ".join(f"{v:>6.3f}" for v in vals))
+    if "strangers" in res:
+        st = res["strangers"]
+        print(f"\nstrangers: {st['protocol']}")
+        print(f"  {'method':<16} {'offset':>6} {'strangers unknown':>18} {'enrolled correct':>17} "
+              f"{'accepted correct':>17} {'correct @20% rej':>17}")
+        for m, rows in st["methods"].items():
+            for r in rows:
+                mark = " (shipped)" if r["offset"] == st["shipped_offset"] else ""
+                print(f"  {m:<16} {r['offset']:>6.1f} {r['strangers_unknown']:>18.3f} {r['enrolled_correct']:>17.3f} "
+                      f"{r['accepted_correct']:>17.3f} {r['correct_at_20pct_rejection']:>17.3f}{mark}")
     if "png" in res:
         print(f"\ncurve: {res['png']}")
 
