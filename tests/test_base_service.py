@@ -21,6 +21,7 @@ from common.settings import load_settings
 from common.transport import MemoryBus, MemoryTransport, ZenohTransport
 from services.base.service import BaseSettings, build_service, make_replay
 from tests.net_support import Inbox, free_port
+from tools import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -65,8 +66,8 @@ def test_base_process_publishes_leg_percepts_counts_garbage_and_stops_on_sigterm
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = write_config(tmp_path, robot, listen=[endpoint], connect=[])
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    child = subprocess.Popen([sys.executable, "-m", "services.base", "--config", str(config)], cwd=ROOT,
-                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    child = launcher.spawn(launcher.service_argv("base", "--config", str(config)), subprocess.PIPE, env, ROOT,
+                           new_session=False, stdin=None, stderr=subprocess.PIPE, text=True)
     percepts, health, alive = Inbox(), Inbox(), Inbox()
     scan_key = keys.LASER_SCAN.key(robot)
     try:

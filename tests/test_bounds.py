@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -23,6 +23,7 @@ from common.codec import CodecError, _to_wire, decode, encode, max_payload_bytes
 from common.runtime import Service, ServiceSpec
 from common.transport import MemoryBus, MemoryTransport
 from tests.mcap_support import zenoh_hub
+from tools import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 COV = m.Covariance2(xx_m2=0.01, yy_m2=0.01)
@@ -214,8 +215,8 @@ def test_resident_memory_of_a_service_stays_put_under_5_mb_payloads(tmp_path):
         cfg = tmp_path / "anchoring.toml"
         cfg.write_text(f'[robot]\nname = "sim"\n[zenoh]\nmode = "client"\nconnect = {json.dumps([endpoint])}\n'
                        f'[runtime]\nhealth_period_s = 0.2\n[log]\nlevel = "ERROR"\n')
-        proc = subprocess.Popen([sys.executable, "-m", "services.anchoring", "--config", str(cfg)], cwd=ROOT,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        proc = launcher.spawn(launcher.service_argv("anchoring", "--config", str(cfg)), subprocess.DEVNULL,
+                              dict(os.environ), ROOT, new_session=False, stdin=None, stderr=subprocess.PIPE, text=True)
         health = Collector()
         hub.subscribe(keys.health_status("sim", "anchoring"), health)
         key = keys.LEG_PERCEPTS.key("sim")

@@ -20,6 +20,7 @@ import pytest
 
 from tests.net_support import free_port
 from tests.synthetic_scans import write_scan_folder
+from tools import launcher
 
 pytestmark = pytest.mark.zenoh
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,8 +64,8 @@ def start(argv: list[str], notify: Path, extra: dict[str, str]) -> subprocess.Po
                ANCHORBOT_CONFIG=str(ROOT / "config" / "sim.toml"), ANCHORBOT_ROBOT__NAME=f"notify{os.getpid()}",
                ANCHORBOT_ZENOH__LISTEN=f'["tcp/127.0.0.1:{port}"]',
                ANCHORBOT_ZENOH__CONNECT=f'["tcp/127.0.0.1:{port}"]', **extra)
-    return subprocess.Popen([sys.executable, "-m", *argv], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    return launcher.spawn([sys.executable, "-m", *argv], subprocess.PIPE, env, ROOT, new_session=False, stdin=None,
+                          stderr=subprocess.PIPE, text=True)
 
 
 @pytest.fixture()

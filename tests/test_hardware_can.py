@@ -25,6 +25,7 @@ from common.cia402 import DriveState
 from services.base.odometry import DiffDriveOdometry
 from services.base.wheel_drives import DriveError, WheelDrives
 from services.sim.drive_emulator import DriveEmulator
+from tools import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 R, B, CPR = 0.1, 0.4, 4096
@@ -51,8 +52,8 @@ def channel():
 def _spawn(module: str, channel: dict, *args: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", module, "--interface", "udp_multicast", "--channel", channel["channel"],
            "--port", str(channel["port"]), *args]
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    return launcher.spawn(cmd, subprocess.PIPE, {**os.environ, "PYTHONPATH": str(ROOT)}, ROOT, new_session=False,
+                          stdin=None, stderr=subprocess.PIPE, text=True)
 
 
 def _wait_line(proc: subprocess.Popen, text: str, timeout_s: float = 10.0) -> None:

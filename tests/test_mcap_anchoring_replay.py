@@ -11,9 +11,9 @@ produces), so the recorded timing never floods the service's drop-oldest sensor 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -24,7 +24,7 @@ from common import keys
 from common import messages as m
 from common.codec import decode
 from tests.mcap_support import Collector, peer, scenario_payloads, zenoh_hub
-from tools import replay
+from tools import launcher, replay
 from tools.record import McapRecorder
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,8 +43,8 @@ def start_anchoring(tmp_path: Path, endpoint: str, tag: str) -> subprocess.Popen
                    f'connect = {json.dumps([endpoint])}\nmulticast_scouting = false\n'
                    f'[runtime]\nhealth_period_s = 0.5\n[log]\nlevel = "WARNING"\n'
                    f'[anchoring]\nstamp_window = false\n')  # the scenario's stamps are from 1970
-    return subprocess.Popen([sys.executable, "-m", "services.anchoring", "--config", str(cfg)], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    return launcher.spawn(launcher.service_argv("anchoring", "--config", str(cfg)), subprocess.DEVNULL,
+                          dict(os.environ), ROOT, new_session=False, stdin=None, stderr=subprocess.PIPE, text=True)
 
 
 def wait_alive(hub, proc: subprocess.Popen, alive: bool = True, timeout: float = 20.0) -> None:

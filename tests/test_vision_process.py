@@ -7,7 +7,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 import uuid
 from pathlib import Path
@@ -22,6 +21,7 @@ from common.transport import ZenohTransport
 from services.vision.camera_source import encode_camera_image
 from tests.net_support import Inbox, free_port
 from tests.vision_frames import synthetic_frame
+from tools import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,8 +38,8 @@ def write_config(tmp_path: Path, robot: str, endpoint: str, listen: bool = True)
 def start(tmp_path, robot, endpoint, *extra, listen=True):
     config = write_config(tmp_path, robot, endpoint, listen)
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.Popen([sys.executable, "-m", "services.vision", "--config", str(config), *extra],
-                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return launcher.spawn(launcher.service_argv("vision", "--config", str(config), *extra), subprocess.PIPE, env,
+                          ROOT, new_session=False, stdin=None, stderr=subprocess.PIPE, text=True)
 
 
 @pytest.mark.zenoh
