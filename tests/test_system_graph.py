@@ -4,6 +4,7 @@ the processes `up`, `experiment` and `bench latency` start, the sim's lockstep g
 liveliness watches."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -189,3 +190,14 @@ def test_experiment_and_bench_latency_start_the_profiles_services():
     assert latency.SERVICES == G.profile("bench")
     assert {n: latency.MACHINE[n] for n in latency.SERVICES} == {
         n: m for m, members in G.profiles["bench"].machines.items() for n in members}
+
+
+def test_install_sh_installs_the_graphs_services_and_users_per_machine():
+    script = (ROOT / "deploy" / "install.sh").read_text()
+    cases = dict(re.findall(r'^\s+(pc1|pc2|sim)\) (SERVICES="[^;]*"; TOML=[^;]*);', script, re.M))
+    assert set(cases) == set(G.machines)
+    for machine_name, machine in G.machines.items():
+        services = " ".join(n for n in G.services() if G.node(n).machine == machine_name)
+        assert cases[machine_name] == f'SERVICES="{services}"; TOML={Path(machine.config).name}', machine_name
+    users = re.search(r'^ALL_USERS="([^"]*)"', script, re.M).group(1).split()
+    assert sorted(users) == sorted(G.nodes)
