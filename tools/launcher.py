@@ -1,6 +1,10 @@
 """The launcher: starts anchorbot's service processes, logs each to its own file, makes them die with
 their parent, reaps them and restarts them with back-off (issue 15, supervision).
 
+The one spawn and reap of the project (issue 13): `spawn` and `reap` for a single process,
+`service_argv` for a service of the system graph (common/system.toml), `Child` and `Supervisor`
+for `up`'s supervised set; `up`, `experiment`, `bench latency` and the test harnesses use them.
+
 Death signal: every child is started through this module's own entry point
 (`python -m tools.launcher --die-with PID -- ARGV...`), which asks Linux for
 `prctl(PR_SET_PDEATHSIG, SIGTERM)` and then execs the service in the same process. So a child gets
