@@ -26,10 +26,21 @@ the sim clock all inputs and the ticks come through ONE subscription of the robo
 runs each subscriber's callback on a thread of its own, so with one subscription per key two
 messages of one publisher (a tick and the scan after it, odometry and the leg percepts after it)
 could be queued out of order; through one subscription they keep the order they were sent in.
+
+Latency (issue 15): a service whose spec says `inline=True` (base, anchoring: short handlers on the
+laser path) has a message that arrives while its loop is idle handled at once on the transport
+thread, saving the hand-over to the loop thread (a wake-up and a GIL switch per hop). Handlers and
+timers still run one at a time (the run lock) and in arrival order: whoever holds the run lock
+takes the oldest queued message, so the outputs are those of the loop alone. Meanwhile another
+message on the same key waits in the transport (a subscription delivers one at a time) instead
+of queueing, so inline suits handlers of a millisecond or so, not vision's. Not on the sim clock
+(lockstep keeps the one loop thread). After start-up the objects built so far are frozen out of the
+garbage collector (gc.freeze): a full collection over them paused a handler by tens of ms.
 """
 from __future__ import annotations
 
 import collections
+import gc
 import heapq
 import itertools
 import logging
@@ -68,6 +79,7 @@ class ServiceSpec:
     name: str
     inputs: Mapping[Topic, Handler] = field(default_factory=dict)
     outputs: Sequence[Topic] = ()
+    inline: bool = False  # handle a message arriving while the loop is idle on the transport thread
 
     def __post_init__(self) -> None:
         keys.liveliness("x", self.name)  # validates the name
@@ -164,6 +176,9 @@ class Service:
         self.liveliness_key = keys.liveliness(robot, spec.name)
         self._outputs = {t: t.key(robot) for t in spec.outputs}
         self._cond = threading.Condition()  # RLock inside: a signal handler may re-enter
+        self._run_lock = threading.Lock()  # held while a handler or timer runs: one at a time
+        self._inline = spec.inline and self.options.clock != "sim"
+        self._loop_running = False  # inline handling only while run() loops (not for inject before)
         self._inboxes: list[_Inbox] = []
         for topic, handler in spec.inputs.items():
             depth = self.options.sensor_queue_depth if topic.sensor_stream else self.options.command_queue_depth
@@ -312,7 +327,30 @@ class Service:
                     return
             inbox.items.append(payload)
             inbox.seqs.append(next(self._arrival))
-            self._cond.notify_all()
+            if not (self._inline and self._loop_running):
+                self._cond.notify_all()
+                return
+        if self._run_lock.acquire(blocking=False):  # the loop is idle: handle it here, now
+            try:
+                self._process_queued()
+            finally:
+                self._run_lock.release()
+        with self._cond:
+            if any(i.seqs for i in self._inboxes):  # not handled here (busy or stopping): the loop's
+                self._cond.notify_all()
+
+    def _process_queued(self, limit: int | None = None) -> int:
+        """Handle queued messages, oldest first, until none is left (or `limit`); the caller holds
+        the run lock, so no handler or timer runs meanwhile. Returns how many were handled."""
+        n = 0
+        while limit is None or n < limit:
+            with self._cond:
+                item = None if self._stop.is_set() else self._pop()
+            if item is None:
+                break
+            self._process(*item)
+            n += 1
+        return n
 
     def inject(self, topic: Topic, payload: bytes) -> None:
         """Queue a payload as if it had arrived on `topic` (tests, in-process feeders)."""
@@ -441,20 +479,26 @@ class Service:
     def run(self, install_signals: bool = True) -> int:
         """Run until stop(), SIGINT or SIGTERM; return 0. Only the main thread installs signal handlers."""
         previous: dict[int, Any] = {}
-        if install_signals and threading.current_thread() is threading.main_thread():
+        process_main = install_signals and threading.current_thread() is threading.main_thread()
+        if process_main:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 previous[sig] = signal.signal(sig, self._on_signal)
         try:
             self.start()
+            if process_main:  # the service's process (not a test running services in threads)
+                gc.collect()
+                gc.freeze()  # start-up objects out of every later collection (module docstring)
+            self._loop_running = True
             while not self._stop.is_set():
-                self._run_due_timers()
+                with self._run_lock:
+                    self._run_due_timers()
                 with self._cond:
-                    item = None if self._stop.is_set() else self._pop()
-                    if item is None and not self._stop.is_set():
+                    if not self._stop.is_set() and not any(i.seqs for i in self._inboxes):
                         self._cond.wait(self._wait_s())
-                if item is not None:
-                    self._process(*item)
+                with self._run_lock:
+                    self._process_queued(limit=1)
         finally:
+            self._loop_running = False
             self._shutdown()
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
@@ -468,6 +512,8 @@ class Service:
     def _shutdown(self) -> None:
         t0 = self._stop_requested_at or time.monotonic()
         self.stop()  # also wakes transport threads waiting for room in a command queue
+        with self._run_lock:  # a handler running inline on a transport thread finishes first
+            pass
         self.state = "stopping"
         self.notifier.stopping(f"{self.name} stopping")
         self.publish_health()

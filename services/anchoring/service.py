@@ -82,7 +82,7 @@ class AnchoringService:
             keys.ODOMETRY: self.on_odometry,
             keys.PAN_TILT_STATE: self.on_pan_tilt,
             keys.INTEREST_COMMAND: self.on_interest,
-        }, outputs=self.OUTPUTS)
+        }, outputs=self.OUTPUTS, inline=True)  # short handlers: no hand-over to the loop (issue 15)
 
     @property
     def latest_ns(self) -> int:

@@ -362,7 +362,7 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
     if lockstep and (drives is not None or pan_tilt is not None):
         sampler = LockstepSampler(drives, motion, pan_tilt, b.lockstep_sample_period_s, b.lockstep_sample_period_s)
         inputs[keys.SIM_CLOCK] = sampler.on_tick
-    spec = ServiceSpec(SERVICE_NAME, inputs=inputs, outputs=outputs)
+    spec = ServiceSpec(SERVICE_NAME, inputs=inputs, outputs=outputs, inline=True)  # short handlers (issue 15)
     service = BaseService(spec, transport, settings.robot.name, clock=clock,  # type: ignore[attr-defined]
                           options=RuntimeOptions.from_settings(settings))
     holder["s"] = service

@@ -277,7 +277,7 @@ def stage_costs(n: int = 200) -> dict[str, float]:
         scan = decode(payload, LaserScan)
         t2 = c()
         percepts = perception.detector.detect(scan)
-        percepts = tuple(perception._to_robot_frame(p) for p in percepts)
+        percepts = perception.to_base_frame(percepts)
         t3 = c()
         legs = LegPercepts(stamp_ns=stamp, scan_seq=i, percepts=percepts, processing_ns=t3 - t2)
         t4 = c()
@@ -490,7 +490,8 @@ def run(args) -> dict:
             time.sleep(0.5)
         for n in SERVICES:
             cur, hwm = samples[n][-1] if samples[n] else (0.0, 0.0)
-            rss[n] = {"rss_mb": cur, "peak_rss_mb": max([h for _, h in samples[n]] or [0.0])}
+            rss[n] = {"start_rss_mb": samples[n][0][0] if samples[n] else 0.0, "rss_mb": cur,
+                      "peak_rss_mb": max([h for _, h in samples[n]] or [0.0])}
         results = {}
         for role in ("source", "camera", "probe"):
             out = procs[role].stdout.read()
@@ -547,8 +548,11 @@ def table(r: dict) -> str:
     lines.append("")
     lines.append("laser path stages in one process (median us): " + ", ".join(
         f"{k} {v}" for k, v in r["stage_costs_us"].items()))
-    lines.append("resident memory (VmRSS / peak VmHWM, MB; target <= 150): " + ", ".join(
-        f"{n} {v['rss_mb']} / {v['peak_rss_mb']}" for n, v in r["rss"].items()))
+    target = r["targets"]["rss_mb"]
+    lines.append(f"resident memory (VmRSS at the start / at the end / peak VmHWM, MB; target <= {target:g} each):")
+    for n, v in r["rss"].items():
+        verdict = "ok" if v["peak_rss_mb"] <= target else f"OVER by {v['peak_rss_mb'] - target:.0f} MB"
+        lines.append(f"    {n:<10} {v.get('start_rss_mb', '-'):>7} {v['rss_mb']:>7} {v['peak_rss_mb']:>7}  {verdict}")
     return "\n".join(lines)
 
 
