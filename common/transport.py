@@ -345,7 +345,10 @@ def zenoh_config(mode: str = "peer", listen: Sequence[str] = (), connect: Sequen
                  listen_exit_on_failure: bool = True) -> Any:
     """A zenoh.Config: the json5 file (if any) overlaid with the given mode, endpoints and scouting.
 
-    Empty endpoint lists leave the file's endpoints alone.
+    Empty endpoint lists leave the file's endpoints alone. Zenoh's implicit shared-memory transport is
+    off (transport/shared_memory/transport_optimization): it gives every publisher of a payload over
+    3 KB a 16 MiB pool, mapped resident by each local receiver too, 17-51 MB per process in the soak
+    (issue 15); our payloads are small enough to copy.
     """
     import zenoh
 
@@ -363,6 +366,7 @@ def zenoh_config(mode: str = "peer", listen: Sequence[str] = (), connect: Sequen
             config.insert_json5("connect/endpoints", json.dumps(list(connect)))
         config.insert_json5("listen/exit_on_failure", json.dumps(bool(listen_exit_on_failure)))
         config.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+        config.insert_json5("transport/shared_memory/transport_optimization/enabled", "false")
     except zenoh.ZError as exc:
         raise TransportError(f"bad zenoh configuration (file {config_file or 'none'}): {exc}") from None
     return config

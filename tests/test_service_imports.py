@@ -2,7 +2,8 @@
 and the base, which needs numba for the leg detector, not scipy.optimize (only the leg tracker's
 assignment needs it, imported when the tracker is on). Each costs a process tens of MB. Checked on
 sys.modules of a fresh interpreter after the service is built, which cannot flake (the resident
-memory figures themselves are in `anchorbot bench latency`)."""
+memory figures themselves are in `anchorbot bench latency`); and Zenoh sessions open without the
+implicit shared-memory pool."""
 from __future__ import annotations
 
 import json
@@ -47,3 +48,11 @@ def test_base_does_not_import_scipy_optimize():
     mods = _modules_after(BUILD["base"])
     assert "services.base.leg_detection" in mods
     assert sorted(m for m in mods if m.startswith("scipy.optimize")) == []
+
+
+def test_zenoh_sessions_have_no_implicit_shared_memory_pool():
+    """Zenoh's transport optimisation gives each publisher of payloads over 3 KB a 16 MiB shared
+    memory pool that every local receiver maps resident too (17-51 MB per process in the soak)."""
+    from common.transport import zenoh_config
+    config = zenoh_config("peer", ["tcp/127.0.0.1:0"], [])
+    assert config.get_json("transport/shared_memory/transport_optimization/enabled") == "false"
