@@ -250,10 +250,27 @@ def open_session(mode: str, listen: list[str], connect: list[str], wait_s: float
 
 def laser_mount(config: str | None):
     """The laser's pose on the base from the settings' [base.laser] (laser points are drawn from
-    it); the default mount when the file's [base] section does not load (the dashboard still runs)."""
-    from services.base.service import BaseSettings  # here: the leg detector's imports only when serving
+    it); the default mount when the file's [base] section does not load (the dashboard still runs).
+    Only [base.laser] and the deprecated [base.follow].laser_x_m are read: the base's own settings
+    class imports the leg detector and numba, ~100 MB resident (issue 15)."""
+    from pydantic import BaseModel, ConfigDict
+
+    from common.settings import service_settings
+
+    class Follow(BaseModel):
+        model_config = ConfigDict(extra="ignore")
+        laser_x_m: float | None = None
+
+    class Base(BaseModel):
+        model_config = ConfigDict(extra="ignore")
+        laser: LaserMount = LaserMount()
+        follow: Follow = Follow()
+
     try:
-        return load_settings(BaseSettings, config).base.laser_mount  # type: ignore[attr-defined]
+        b = load_settings(service_settings("base", Base), config).base  # type: ignore[attr-defined]
+        if b.follow.laser_x_m is not None and "x_m" not in b.laser.model_fields_set:  # as BaseSection.laser_mount
+            return b.laser.model_copy(update={"x_m": b.follow.laser_x_m})
+        return b.laser
     except SettingsError as exc:
         print(f"anchorbot dashboard: laser pose from [base.laser] unavailable ({exc}); drawing the scan "
               f"from the default mount", file=sys.stderr)
