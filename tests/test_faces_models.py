@@ -256,8 +256,8 @@ def test_shipped_verifier_scores_faces_above_nonfaces(spaces):
                       for _ in range(10)])
     s = spaces["detect"]
     assert np.median(ver.score(s, faces)) > ver.threshold > np.median(ver.score(s, noise))
-    from services.vision.face_verifier import hog_features
-    assert np.mean(ver.gate(hog_features(faces)) >= ver.gate_threshold) >= 0.8
+    from services.vision.face_verifier import N_HOG, window_features
+    assert np.mean(ver.gate(window_features(s, faces, ver.features)[:, :N_HOG]) >= ver.gate_threshold) >= 0.8
 
 
 def test_dense_hog_of_a_window_equals_the_window_hog():

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.face_split import MODEL_PEOPLE, model_people
 from services.vision.eigenface import (
     EQUALIZE,
     ORL_CENTRAL_BOX,
@@ -221,13 +222,25 @@ def main(argv: list[str]) -> int:
     p.add_argument("--verifier-false-accept", type=float, default=1e-5,
                    help="verifier threshold: this share of the non-face window pool (package photos, "
                         "textures) still accepted")
+    p.add_argument("--split", choices=("model", "all"), default="model",
+                   help="model: only common/face_split.py's MODEL_PEOPLE (the simulator wears the others' "
+                        "photos); all: every person in the folder")
+    p.add_argument("--memory-gb", type=float, default=4.0, help="address-space cap of this process")
     args = p.parse_args(argv)
     # one BLAS thread: the products here are small, and on a shared (loaded) machine OpenBLAS's
     # thread pool made them up to 100x slower
     from threadpoolctl import threadpool_limits
     threadpool_limits(1)
+    import resource
+    cap = int(args.memory_gb * 2**30)
+    resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
     rng = np.random.default_rng(args.seed)
-    people = load_people(args.faces)
+    everyone = load_people(args.faces)
+    people = model_people(everyone) if args.split == "model" else everyone
+    if not people:
+        print(f"train-faces: none of the model people ({MODEL_PEOPLE[0]}..{MODEL_PEOPLE[-1]}) under "
+              f"{args.faces}; use --split all", file=sys.stderr)
+        return 2
     spaces, stats, verifier = build(people, args, rng)
     background = stats.pop("background")
     prov = {
@@ -238,6 +251,8 @@ def main(argv: list[str]) -> int:
         "parameters": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
                        if k not in ("out",)},
         "people": len(people), "images": int(sum(map(len, people.values()))),
+        "people_split": (f"common/face_split.py MODEL_PEOPLE ({', '.join(people)}); SIM_PEOPLE held out "
+                         f"for the simulator" if args.split == "model" else "every person in the folder"),
         "orl_central_box_left_top_w_h_of_92x112": list(ORL_CENTRAL_BOX),
         "detect": {"components": spaces["detect"].n_components,
                    "residual_threshold": spaces["detect"].residual_threshold, **stats},

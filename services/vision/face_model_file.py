@@ -25,6 +25,7 @@ def save_face_model(path: Path, spaces: dict[str, FaceSpace], provenance: dict,
         arrays["verifier_feature_mean"] = verifier.feature_mean.astype(np.float32)
         arrays["verifier_feature_scale"] = verifier.feature_scale.astype(np.float32)
         arrays["verifier_threshold"] = np.float64(verifier.threshold)
+        arrays["verifier_features"] = np.array(verifier.features)
         if verifier.gate_weights is not None:
             arrays["verifier_gate_weights"] = verifier.gate_weights.astype(np.float32)
             arrays["verifier_gate_bias"] = np.float64(verifier.gate_bias)
@@ -82,8 +83,9 @@ def load_face_verifier(path: Path = SHIPPED_MODEL) -> FaceVerifier | None:
         if "verifier_gate_weights" in z.files:
             gate = dict(gate_weights=z["verifier_gate_weights"], gate_bias=float(z["verifier_gate_bias"]),
                         gate_threshold=float(z["verifier_gate_threshold"]))
+        kind = str(z["verifier_features"]) if "verifier_features" in z.files else "window"
         return FaceVerifier(z["verifier_weights"], float(z["verifier_bias"]), z["verifier_feature_mean"],
-                            z["verifier_feature_scale"], float(z["verifier_threshold"]), **gate)
+                            z["verifier_feature_scale"], float(z["verifier_threshold"]), **gate, features=kind)
 
 
 SHIPPED_SKIN = Path(__file__).with_name("skin_locus.json")

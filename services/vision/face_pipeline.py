@@ -36,13 +36,20 @@ from services.vision.face_verifier import (
     N_HOG,
     FaceVerifier,
     dense_hog_scores,
+    frame_blocks,
+    frame_window_features,
     hog_blocks_image,
+    orientation_channels,
     space_features,
+    window_cell_px,
     window_hog_from_blocks,
+    windows_inside,
 )
 from services.vision.identification import FaceIdentifier, Identity
 from services.vision.identity_crop import identity_crop_box
 from services.vision.skin_model import SkinRegion, SkinSegmenter
+
+WINDOW_MAX_SURVIVORS = 400     # per-window-HOG verifiers: per region and size, the best gated windows kept
 
 
 class BadFrame(ValueError):
@@ -74,7 +81,7 @@ class PipelineConfig:
     verify_max_region_ratio: float = 1.15   # window width <= this * min(region w, region h / 1.1)
     verify_margin: float = 0.0         # added to the verifier's threshold (log-odds)
     verify_pad: float = 0.15           # "verified": region box grown by this * window on each side
-    verify_max_survivors: int = 400    # "verified": per region and size, the best gated windows kept
+    verify_max_survivors: int = 60     # "verified": per region and size, the best gated windows kept
     verify_refine: bool = True         # "verified": hill-climb accepted windows (+-1 step, +-7.5 %)
     nms_overlap: float = 0.3           # detections overlapping more (intersection / smaller) merge
     min_window_px: int = 12            # smallest central-face window considered
@@ -137,7 +144,8 @@ class FacePipeline:
         hits: list[tuple[FaceHit, SkinRegion]] = []
         preset = self.preset
         if preset == "verified":
-            hits = self._verified(grey, mask, regions)
+            hits = (self._verified(grey, mask, regions) if self.verifier.features == "frame"
+                    else self._verified_window(grey, mask, regions))
         for reg in regions if preset != "verified" else []:
             if preset == "scan":
                 hits += [(hh, reg) for hh in self._scan_region(grey, mask, reg)]
@@ -212,7 +220,82 @@ class FacePipeline:
     # ---- "verified" preset
     def _verified(self, grey: np.ndarray, mask: np.ndarray,
                   regions: list[SkinRegion]) -> list[tuple[FaceHit, SkinRegion]]:
-        """Scan each skin region at window sizes plausible for it: per size the region is rescaled
+        """Scan the skin regions at window sizes plausible for each, from one ladder of sizes for the
+        whole frame. The gradient orientation channels are computed once per frame (over the
+        regions' bounding box); per size one cell grid (an area resampling of the channels) covers
+        every region scanned at that size, and every cell-aligned window in it (stride one cell, 1/6
+        of the window) is scored by the HOG gate in one product; the survivors of all sizes then get
+        the face-space statistics and the full verifier score (calibrated log-odds) in one batch."""
+        cfg = self.config
+        ver = self.verifier
+        thr = ver.threshold + cfg.verify_margin
+        img_h, img_w = grey.shape
+        # the size ladder and, per size, the regions scanned at it (with their padded boxes)
+        by_size: dict[int, list[tuple[SkinRegion, tuple[int, int, int, int]]]] = {}
+        step = np.log(cfg.verify_scale_step)
+        for reg in regions:
+            wmax = min(reg.width, reg.height / 1.1) * cfg.verify_max_region_ratio
+            wmin = max(float(cfg.verify_min_window_px), cfg.verify_min_region_ratio * wmax / cfg.verify_max_region_ratio)
+            if wmax < cfg.verify_min_window_px:
+                continue
+            k0 = int(np.ceil(np.log(wmin / cfg.verify_min_window_px) / step - 1e-9))
+            k1 = int(np.floor(np.log(wmax / cfg.verify_min_window_px) / step + 1e-9))
+            for k in range(k0, max(k1, k0) + 1):
+                wpx = cfg.verify_min_window_px * cfg.verify_scale_step ** k
+                pad = cfg.verify_pad * wpx
+                box = (max(0, int(reg.left - pad)), max(0, int(reg.top - pad)),
+                       min(img_w, int(np.ceil(reg.left + reg.width + pad))),
+                       min(img_h, int(np.ceil(reg.top + reg.height + pad))))
+                if box[2] - box[0] >= wpx and box[3] - box[1] >= wpx * FACE_H / FACE_W:
+                    by_size.setdefault(k, []).append((reg, box))
+        self._tiles = []
+        if not by_size:
+            return []
+        # orientation channels once per frame, over tiles: the union of each group of overlapping
+        # regions' boxes at their largest padding (every per-size box lies inside one tile)
+        widest: dict[int, tuple[SkinRegion, tuple[int, int, int, int]]] = {}
+        for members in by_size.values():
+            for reg, b in members:
+                o = widest.get(reg.label)
+                if o is None:
+                    widest[reg.label] = (reg, b)
+                else:
+                    widest[reg.label] = (reg, (min(o[1][0], b[0]), min(o[1][1], b[1]),
+                                               max(o[1][2], b[2]), max(o[1][3], b[3])))
+        for group in _overlapping_groups(list(widest.values())):
+            tx0, ty0 = min(b[0] for _, b in group), min(b[1] for _, b in group)
+            tx1, ty1 = max(b[2] for _, b in group), max(b[3] for _, b in group)
+            self._tiles.append((orientation_channels(grey[ty0:ty1, tx0:tx1]), tx0, ty0, tx1, ty1))
+        integ = cv2.integral(mask)
+        gate = self._gate()
+        hogs, wins, owners, raws = [], [], [], []
+        for k, members in sorted(by_size.items()):
+            wpx = cfg.verify_min_window_px * cfg.verify_scale_step ** k
+            for group in _overlapping_groups(members):
+                h, w, o, r = self._dense_scale(grey, integ, group, wpx, gate)
+                hogs.append(h)
+                wins.append(w)
+                owners += o
+                raws.append(r)
+        hog = np.vstack(hogs)
+        win = np.vstack(wins)
+        out = []
+        if len(win):
+            feats = np.hstack([hog, space_features(self.detect_space, equalize_rows(np.vstack(raws)))])
+            lo = ver.decision(feats)
+            for j in np.nonzero(lo >= thr)[0]:
+                lx, ty, ww = win[j]
+                out.append((FaceHit(float(lx + ww / 2), float(ty + ww * FACE_H / FACE_W / 2), float(ww),
+                                    -float(lo[j]), True, 0), owners[j]))
+        out = _nms(out, cfg.nms_overlap)
+        if cfg.verify_refine and out:
+            out = _nms(list(zip(self._refine_all(grey, [h for h, _ in out]), [r for _, r in out])), cfg.nms_overlap)
+        return out
+
+    # ---- "verified" with a verifier trained on per-window HOG (face model files before issue 11)
+    def _verified_window(self, grey: np.ndarray, mask: np.ndarray,
+                  regions: list[SkinRegion]) -> list[tuple[FaceHit, SkinRegion]]:
+        """Models whose verifier was trained on per-window HOG (before issue 11): scan each skin region at window sizes plausible for it: per size the region is rescaled
         once so that windows are 37x43, its HOG cell grid is computed once and every cell-aligned
         window (stride one 6-px cell, 1/6 of the window) is scored by the HOG gate in one product;
         the few survivors get the face-space statistics and the full verifier score."""
@@ -227,29 +310,17 @@ class FacePipeline:
             wpx = max(float(cfg.verify_min_window_px),
                       cfg.verify_min_region_ratio * wmax / cfg.verify_max_region_ratio)
             while wpx <= wmax:
-                for cx, cy, ww, sc in self._dense_scale(grey, integ, reg, wpx, gate):
+                for cx, cy, ww, sc in self._dense_scale_window(grey, integ, reg, wpx, gate):
                     if sc >= thr:
                         out.append((FaceHit(cx, cy, ww, -sc, True, 0), reg))
                 wpx *= cfg.verify_scale_step
         out = _nms(out, cfg.nms_overlap)
         if cfg.verify_refine:
-            out = _nms([(self._refine(grey, h, -h.residual), reg) for h, reg in out], cfg.nms_overlap)
+            out = _nms([(self._refine_window(grey, h, -h.residual), reg) for h, reg in out], cfg.nms_overlap)
         return out
 
-    def _gate(self):
-        ver = self.verifier
-        cached = self.__dict__.get("_gate_cache")
-        if cached is None or cached[0] is not ver:
-            if ver.gate_weights is not None:
-                w, b = ver.gate_linear()
-                cached = (ver, w, b, ver.gate_threshold)
-            else:   # no gate: the HOG part of the full verifier, nothing rejected by it
-                w = (ver.weights[:N_HOG] / ver.feature_scale[:N_HOG]).astype(np.float32)
-                cached = (ver, w, 0.0, -np.inf)
-            self.__dict__["_gate_cache"] = cached
-        return cached[1:]
 
-    def _dense_scale(self, grey: np.ndarray, integ: np.ndarray, reg: SkinRegion, wpx: float, gate):
+    def _dense_scale_window(self, grey: np.ndarray, integ: np.ndarray, reg: SkinRegion, wpx: float, gate):
         """(centre x, centre y, window width, verifier log-odds) of the windows of width ~wpx over a
         region that pass the gate and the skin-fraction test."""
         cfg = self.config
@@ -288,8 +359,8 @@ class FacePipeline:
         skin = integ[wy1, wx1] - integ[wy0, wx1] - integ[wy1, wx0] + integ[wy0, wx0]
         ok = skin >= cfg.verify_min_skin * np.maximum((wx1 - wx0) * (wy1 - wy0), 1)
         ys, xs, lx, ty = ys[ok], xs[ok], lx[ok], ty[ok]
-        if len(ys) > cfg.verify_max_survivors:
-            best = np.argsort(-score[ys, xs])[: cfg.verify_max_survivors]
+        if len(ys) > WINDOW_MAX_SURVIVORS:
+            best = np.argsort(-score[ys, xs])[: WINDOW_MAX_SURVIVORS]
             ys, xs, lx, ty = ys[best], xs[best], lx[best], ty[best]
         if len(ys) == 0:
             return []
@@ -308,22 +379,8 @@ class FacePipeline:
         cys = ty + win_h / 2
         return [(float(a), float(b), float(win_w), float(c)) for a, b, c in zip(cxs, cys, lo)]
 
-    @staticmethod
-    def _windows(grey: np.ndarray, centres: list[tuple[int, int]], wpx: float) -> np.ndarray:
-        """Raw (resized, not equalised) uint8 37x43 vectors of same-size windows at the centres
-        (windows leaving the image are shifted inside)."""
-        ww = max(int(round(wpx)), 4)
-        wh = max(int(round(wpx * FACE_H / FACE_W)), 4)
-        raw = np.empty((len(centres), FACE_H * FACE_W), np.uint8)
-        for i, (cx, cy) in enumerate(centres):
-            x0, y0 = int(cx) - ww // 2, int(cy) - wh // 2
-            x0 = min(max(x0, 0), grey.shape[1] - ww)
-            y0 = min(max(y0, 0), grey.shape[0] - wh)
-            raw[i] = cv2.resize(grey[y0:y0 + wh, x0:x0 + ww], (FACE_W, FACE_H),
-                                interpolation=cv2.INTER_AREA).reshape(-1)
-        return raw
 
-    def _refine(self, grey: np.ndarray, hit: FaceHit, score: float, iterations: int = 3) -> FaceHit:
+    def _refine_window(self, grey: np.ndarray, hit: FaceHit, score: float, iterations: int = 3) -> FaceHit:
         """Hill-climb the verifier score over +-1 step positions and +-7.5 % sizes (paper 6.2 search,
         on the verifier's log-odds instead of the residual). `residual` of the result carries the
         negated score so that lower is better everywhere."""
@@ -346,6 +403,137 @@ class FacePipeline:
             (cx, cy, w), score = cand[j], float(sc[j])
         return FaceHit(float(cx), float(cy), float(w), -score, True, 0)
 
+
+    def _tile(self, x0: float, y0: float, x1: float, y1: float):
+        """The frame's orientation-channel tile (channels, x0, y0, x1, y1) holding a box."""
+        for t in self._tiles:
+            if t[1] <= x0 and t[2] <= y0 and x1 <= t[3] and y1 <= t[4]:
+                return t
+        raise AssertionError(f"no orientation tile holds ({x0}, {y0}, {x1}, {y1})")
+
+    def _gate(self):
+        ver = self.verifier
+        cached = self.__dict__.get("_gate_cache")
+        if cached is None or cached[0] is not ver:
+            if ver.gate_weights is not None:
+                w, b = ver.gate_linear()
+                cached = (ver, w, b, ver.gate_threshold)
+            else:   # no gate: the HOG part of the full verifier, nothing rejected by it
+                w = (ver.weights[:N_HOG] / ver.feature_scale[:N_HOG]).astype(np.float32)
+                cached = (ver, w, 0.0, -np.inf)
+            self.__dict__["_gate_cache"] = cached
+        return cached[1:]
+
+    def _dense_scale(self, grey: np.ndarray, integ: np.ndarray, members, wpx: float, gate):
+        """The windows of width ~wpx over the regions `members` [(region, padded box)] that pass the
+        HOG gate and the skin-fraction test: (HOG rows (n, N_HOG), windows (n, 3: left, top, width),
+        owner regions, raw 37x43 windows (n, 1591)), at most `verify_max_survivors` per region, best
+        gate scores first."""
+        cfg = self.config
+        gw, gb, gthr = gate
+        img_h, img_w = grey.shape
+        empty = (np.zeros((0, N_HOG), np.float32), np.zeros((0, 3)), [], np.zeros((0, FACE_H * FACE_W), np.uint8))
+        x0, y0 = min(b[0] for _, b in members), min(b[1] for _, b in members)
+        x1, y1 = max(b[2] for _, b in members), max(b[3] for _, b in members)
+        channels, bx0, by0, bx1, by1 = self._tile(x0, y0, x1, y1)
+        blocks, (cxp, cyp) = frame_blocks(channels, x0 - bx0, y0 - by0, x1 - bx0, y1 - by0, window_cell_px(wpx))
+        score = dense_hog_scores(blocks, gw, gb)
+        win_w, win_h = cxp * FACE_W / CELL, cyp * FACE_H / CELL
+        ny = min(score.shape[0], int((y1 - y0 - win_h) / cyp + 1e-6) + 1)
+        nx = min(score.shape[1], int((x1 - x0 - win_w) / cxp + 1e-6) + 1)
+        if ny <= 0 or nx <= 0:
+            return empty
+        score = score[:ny, :nx]
+        ys, xs = np.nonzero(score >= gthr)
+        if len(ys) == 0:
+            return empty
+        lx, ty = x0 + xs * cxp, y0 + ys * cyp
+        # skin fraction of each window (original pixels)
+        wx0 = np.clip(lx.astype(int), 0, img_w)
+        wy0 = np.clip(ty.astype(int), 0, img_h)
+        wx1 = np.clip((lx + win_w).astype(int), 0, img_w)
+        wy1 = np.clip((ty + win_h).astype(int), 0, img_h)
+        skin = integ[wy1, wx1] - integ[wy0, wx1] - integ[wy1, wx0] + integ[wy0, wx0]
+        ok = skin >= cfg.verify_min_skin * np.maximum((wx1 - wx0) * (wy1 - wy0), 1)
+        ccx, ccy = lx + win_w / 2, ty + win_h / 2
+        sel, owners = [], []
+        for reg, (rx0, ry0, rx1, ry1) in members:
+            inside = np.nonzero(ok & (ccx >= rx0) & (ccx < rx1) & (ccy >= ry0) & (ccy < ry1))[0]
+            if len(inside) > cfg.verify_max_survivors:
+                inside = inside[np.argsort(-score[ys[inside], xs[inside]])[: cfg.verify_max_survivors]]
+            ok[inside] = False                               # a window belongs to one region
+            sel.append(inside)
+            owners += [reg] * len(inside)
+        idx = np.concatenate(sel)
+        if len(idx) == 0:
+            return empty
+        lx, ty = lx[idx], ty[idx]
+        # the survivors' raw 37x43 windows: their bounding box resized once to the window scale
+        sx0, sy0 = int(lx.min()), int(ty.min())
+        sx1 = min(img_w, int(np.ceil(lx.max() + win_w)) + 1)
+        sy1 = min(img_h, int(np.ceil(ty.max() + win_h)) + 1)
+        sc = FACE_W / win_w
+        fw, fh = max(FACE_W, int(round((sx1 - sx0) * sc))), max(FACE_H, int(round((sy1 - sy0) * sc)))
+        full = cv2.resize(grey[sy0:sy1, sx0:sx1], (fw, fh),
+                          interpolation=cv2.INTER_AREA if sc < 1 else cv2.INTER_LINEAR)
+        fx = np.clip(np.rint((lx - sx0) * sc).astype(int), 0, fw - FACE_W)
+        fy = np.clip(np.rint((ty - sy0) * sc).astype(int), 0, fh - FACE_H)
+        oy, ox = np.mgrid[0:FACE_H, 0:FACE_W]
+        raw = full[fy[:, None, None] + oy[None], fx[:, None, None] + ox[None]].reshape(len(idx), -1)
+        return (window_hog_from_blocks(blocks, ys[idx], xs[idx]),
+                np.column_stack([lx, ty, np.full(len(idx), win_w)]), owners, raw)
+
+    @staticmethod
+    def _windows(grey: np.ndarray, centres: list[tuple[int, int]], wpx: float) -> np.ndarray:
+        """Raw (resized, not equalised) uint8 37x43 vectors of same-size windows at the centres
+        (windows leaving the image are shifted inside)."""
+        ww = max(int(round(wpx)), 4)
+        wh = max(int(round(wpx * FACE_H / FACE_W)), 4)
+        raw = np.empty((len(centres), FACE_H * FACE_W), np.uint8)
+        for i, (cx, cy) in enumerate(centres):
+            x0, y0 = int(cx) - ww // 2, int(cy) - wh // 2
+            x0 = min(max(x0, 0), grey.shape[1] - ww)
+            y0 = min(max(y0, 0), grey.shape[0] - wh)
+            raw[i] = cv2.resize(grey[y0:y0 + wh, x0:x0 + ww], (FACE_W, FACE_H),
+                                interpolation=cv2.INTER_AREA).reshape(-1)
+        return raw
+
+    def _refine_all(self, grey: np.ndarray, hits: list[FaceHit], iterations: int = 1) -> list[FaceHit]:
+        """Hill-climb the verifier score of every accepted window over +-1 step positions and +-7.5 %
+        sizes (paper 6.2's search, on the verifier's log-odds instead of the residual), all windows of
+        an iteration scored in one batch from the frame's orientation channels. `residual` of a
+        result carries the negated score so that lower is better everywhere."""
+        space, ver = self.detect_space, self.verifier
+        cur = [(h.cx, h.cy, h.width_px, -h.residual) for h in hits]
+        for _ in range(iterations):
+            rows, owner = [], []
+            for i, (cx, cy, w, _) in enumerate(cur):
+                step = max(1.0, w / FACE_W * 2)
+                for c in ((cx + step, cy, w), (cx - step, cy, w), (cx, cy + step, w), (cx, cy - step, w),
+                          (cx, cy, w * 1.075), (cx, cy, w / 1.075)):
+                    rows.append(c)
+                    owner.append(i)
+            cand = np.array(rows)
+            win = np.column_stack([cand[:, 0] - cand[:, 2] / 2, cand[:, 1] - cand[:, 2] * FACE_H / FACE_W / 2,
+                                   cand[:, 2]])
+            score = np.full(len(cand), -np.inf)
+            for tile in self._tiles:
+                channels, bx0, by0, bx1, by1 = tile
+                local = win - (bx0, by0, 0)
+                ok = windows_inside(local, bx1 - bx0, by1 - by0) & ~np.isfinite(score)
+                if ok.any():
+                    score[ok] = ver.decision(frame_window_features(space, grey[by0:by1, bx0:bx1], local[ok],
+                                                                   channels))
+            improved = False
+            for j in np.argsort(-score):
+                i = owner[j]
+                if np.isfinite(score[j]) and score[j] > cur[i][3]:
+                    cur[i] = (*cand[j], float(score[j]))
+                    improved = True
+            if not improved:
+                break
+        return [FaceHit(float(cx), float(cy), float(w), -sc, True, 0) for cx, cy, w, sc in cur]
+
     def _identify(self, grey: np.ndarray, hit: FaceHit) -> Identity | None:
         if not (self.config.identify and self.identifier is not None and self.identify_space is not None
                 and self.identifier.names):
@@ -357,6 +545,27 @@ class FacePipeline:
             return None
         v = self.identify_space.prepare(np.ascontiguousarray(grey[y0:y1, x0:x1]))
         return self.identifier.identify(self.identify_space.project(v))
+
+
+def _overlapping_groups(members: list) -> list[list]:
+    """[(region, box)] grouped so that boxes (x0, y0, x1, y1) that overlap share one group (one cell
+    grid covers their union; regions far apart get grids of their own, not one over the gap)."""
+    groups = [([m], m[1]) for m in members]
+    merged = True
+    while merged and len(groups) > 1:
+        merged = False
+        for i in range(len(groups)):
+            for j in range(i + 1, len(groups)):
+                a, b = groups[i][1], groups[j][1]
+                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+                    groups[i] = (groups[i][0] + groups[j][0],
+                                 (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])))
+                    del groups[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return [g for g, _ in groups]
 
 
 def _nms(hits: list[tuple[FaceHit, SkinRegion]], overlap: float) -> list[tuple[FaceHit, SkinRegion]]:

@@ -105,11 +105,23 @@ def space_features(space: FaceSpace, vectors: np.ndarray) -> np.ndarray:
     return np.column_stack([w, dffs, difs]).astype(np.float32)
 
 
-def window_features(space: FaceSpace, raw: np.ndarray) -> np.ndarray:
-    """Verifier input for raw (resized, not equalised) uint8 windows (n, 1591): HOG of the raw
-    window, then the face-space statistics of its histogram-equalised version."""
+def window_features(space: FaceSpace, raw: np.ndarray, kind: str = "frame") -> np.ndarray:
+    """Verifier input for raw (resized, not equalised) uint8 37x43 windows (n, 1591), each taken as
+    a picture of its own: its HOG ("frame": `raw_window_hog`, the features of verifiers trained since
+    issue 11; "window": `hog_features`, the older per-window HOG), then the face-space statistics of
+    its histogram-equalised version. (The pipeline describes windows inside whole frames instead:
+    `frame_window_features`; inside a window the two differ only along its border.)"""
     r = np.atleast_2d(np.asarray(raw)).astype(np.uint8)
-    return np.hstack([hog_features(r), space_features(space, equalize_rows(r))])
+    hog = raw_window_hog(r) if kind == "frame" else hog_features(r)
+    return np.hstack([hog, space_features(space, equalize_rows(r))])
+
+
+def raw_window_hog(raw: np.ndarray) -> np.ndarray:
+    """Frame-level HOG rows (n, N_HOG) of raw 37x43 windows (n, 1591), each its own picture."""
+    r = np.atleast_2d(np.asarray(raw)).astype(np.uint8).reshape(-1, FACE_H, FACE_W)
+    whole = np.array([[0.0, 0.0, float(FACE_W)]])
+    return np.vstack([frame_window_hog(orientation_channels(x), whole) for x in r]) if len(r) \
+        else np.zeros((0, N_HOG), np.float32)
 
 
 @dataclass(frozen=True)
@@ -127,6 +139,7 @@ class FaceVerifier:
     gate_weights: np.ndarray | None = None   # (N_HOG,)
     gate_bias: float = 0.0
     gate_threshold: float = -np.inf
+    features: str = "window"   # "frame": frame-level HOG (trained since issue 11); "window": per-window HOG
 
     def decision(self, features: np.ndarray) -> np.ndarray:
         """Log-odds of face for feature rows (n, f)."""
@@ -135,7 +148,7 @@ class FaceVerifier:
 
     def score(self, space: FaceSpace, raw: np.ndarray) -> np.ndarray:
         """Log-odds of face for raw uint8 windows (n, 1591)."""
-        return self.decision(window_features(space, raw))
+        return self.decision(window_features(space, raw, self.features))
 
     def gate_linear(self) -> tuple[np.ndarray, float]:
         """The gate folded onto raw HOG features: (w (N_HOG,), b) with log-odds = hog @ w + b."""
@@ -175,3 +188,95 @@ def window_hog_from_blocks(blocks: np.ndarray, ys: np.ndarray, xs: np.ndarray) -
     oy, ox = np.meshgrid(np.arange(WIN_BLOCKS[0]), np.arange(WIN_BLOCKS[1]), indexing="ij")
     g = blocks[ys[:, None, None] + oy[None], xs[:, None, None] + ox[None]]    # (n, 6, 5, 36)
     return g.reshape(len(ys), -1)
+
+
+# ---- frame-level features (issue 11): gradients and orientation channels once per frame; the cell
+# histograms of any window size are area-resized crops of those channels, so every window of a scale
+# shares one cell grid and the training windows are described exactly as the scanned ones.
+def orientation_channels(grey: np.ndarray) -> list[np.ndarray]:
+    """Gradient magnitude soft-binned (linear in angle) into BINS unsigned orientations at the
+    image's own resolution: BINS (h, w) float32 images."""
+    x = np.asarray(grey, np.float32)
+    gx = cv2.Sobel(x, cv2.CV_32F, 1, 0, ksize=1)
+    gy = cv2.Sobel(x, cv2.CV_32F, 0, 1, ksize=1)
+    mag, ang = cv2.cartToPolar(gx, gy)
+    a = ang * np.float32(BINS / np.pi)               # [0, 2 BINS): fold the signed half onto [0, BINS)
+    a = np.where(a >= BINS, a - BINS, a)
+    chans = []
+    for k in range(BINS):
+        d = np.abs(a - np.float32(k))
+        if k == 0:
+            d = np.minimum(d, np.float32(BINS) - a)
+        chans.append(np.maximum(np.float32(1) - d, np.float32(0)) * mag)
+    return chans
+
+
+def cell_grid(channels, x0: int, y0: int, x1: int, y1: int, nx: int, ny: int) -> np.ndarray:
+    """(ny, nx, BINS) cell histograms (mean magnitude per pixel and bin) of the image rectangle
+    [x0, x1) x [y0, y1) divided into nx x ny cells (area resampling of the orientation channels)."""
+    parts = [cv2.resize(c[y0:y1, x0:x1], (nx, ny), interpolation=cv2.INTER_AREA) for c in channels]
+    return np.stack(parts, -1).reshape(ny, nx, BINS)
+
+
+def frame_blocks(channels, x0: int, y0: int, x1: int, y1: int, cell_px: float):
+    """Normalised HOG blocks over an image rectangle with cells of about cell_px pixels, and the
+    actual cell size (x, y) in pixels."""
+    nx = max(int(round((x1 - x0) / cell_px)), 1)
+    ny = max(int(round((y1 - y0) / cell_px)), 1)
+    cells = cell_grid(channels, x0, y0, x1, y1, nx, ny)
+    return _blocks(cells * np.float32(cell_px * cell_px)), ((x1 - x0) / nx, (y1 - y0) / ny)
+
+
+def window_cell_px(window_w_px: float) -> float:
+    """Cell size in image pixels of a central-face window of this width (6 px of the 37-px window)."""
+    return window_w_px * CELL / FACE_W
+
+
+def frame_window_hog(channels, windows: np.ndarray) -> np.ndarray:
+    """HOG rows (n, N_HOG) of windows (n, 3: left, top, width in pixels) from the frame's
+    orientation channels: each window's 6 x 7 cells (its top-left 36 x 42 of 37 x 43) resampled
+    from the channels; windows must lie inside the image."""
+    w = np.atleast_2d(np.asarray(windows, np.float64))
+    out = np.empty((len(w), N_HOG), np.float32)
+    nx, ny = WIN_CELLS[1], WIN_CELLS[0]
+    for i, (lx, ty, ww) in enumerate(w):
+        c = window_cell_px(ww)
+        x0, y0 = int(round(lx)), int(round(ty))
+        x1, y1 = x0 + max(int(round(nx * c)), nx), y0 + max(int(round(ny * c)), ny)
+        cells = cell_grid(channels, x0, y0, x1, y1, nx, ny)
+        out[i] = _blocks(cells * np.float32(c * c)).reshape(-1)
+    return out
+
+
+def frame_window_raw(grey: np.ndarray, windows: np.ndarray) -> np.ndarray:
+    """Raw (resized, not equalised) uint8 37x43 vectors (n, 1591) of windows (n, 3: left, top,
+    width) inside the image."""
+    w = np.atleast_2d(np.asarray(windows, np.float64))
+    out = np.empty((len(w), FACE_PIXELS), np.uint8)
+    for i, (lx, ty, ww) in enumerate(w):
+        x0, y0 = int(round(lx)), int(round(ty))
+        x1 = x0 + max(int(round(ww)), 4)
+        y1 = y0 + max(int(round(ww * FACE_H / FACE_W)), 4)
+        out[i] = cv2.resize(grey[y0:y1, x0:x1], (FACE_W, FACE_H), interpolation=cv2.INTER_AREA).reshape(-1)
+    return out
+
+
+def frame_window_features(space: FaceSpace, grey: np.ndarray, windows: np.ndarray, channels=None) -> np.ndarray:
+    """Verifier input (n, N_HOG + k + 2) of windows (n, 3: left, top, width) in a grey frame: the
+    frame-level HOG, then the face-space statistics of the equalised window (what the pipeline
+    computes for the windows its gate passes)."""
+    ch = orientation_channels(grey) if channels is None else channels
+    w = np.atleast_2d(np.asarray(windows, np.float64))
+    if len(w) == 0:
+        return np.zeros((0, N_HOG + space.n_components + 2), np.float32)
+    return np.hstack([frame_window_hog(ch, w), space_features(space, equalize_rows(frame_window_raw(grey, w)))])
+
+
+def windows_inside(windows: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Mask of windows (n, 3: left, top, width) whose 37:43 box and cell area lie inside the image."""
+    w = np.atleast_2d(np.asarray(windows, np.float64))
+    if len(w) == 0:
+        return np.zeros(0, bool)
+    h = w[:, 2] * FACE_H / FACE_W
+    return ((np.rint(w[:, 0]) >= 0) & (np.rint(w[:, 1]) >= 0) & (np.rint(w[:, 0]) + np.ceil(w[:, 2]) <= width)
+            & (np.rint(w[:, 1]) + np.ceil(h) <= height) & (w[:, 2] >= 8))
