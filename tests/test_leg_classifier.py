@@ -8,17 +8,20 @@ import numpy as np
 import pytest
 
 from services.base.leg_classifier import TreeEnsemble
-from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, N_FEATURES, LegDetector
+from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, N_FEATURES, LegDetector, partnered
 from services.base.leg_detection_reference import tree_score
 from services.base.leg_model_file import LegModelError, load_model, save_model
 from services.base.scan_file import ScanSet
-from tools.leg_dataset import Person, collect, paste_people, render_polyline
+from tools.leg_dataset import Person, Rows, collect, paste_people, render_polyline
 from tools.train_legs import (
     MODEL_FEATURES,
+    Part,
     TrainConfig,
     calibration_knots,
+    choose_thresholds,
     fit_sklearn,
     flatten,
+    partner_scores,
     sklearn_raw,
     with_calibration,
 )
@@ -119,6 +122,60 @@ def test_candidates_below_the_threshold_are_listed_but_make_no_percepts():
     i, j = with_cand.pairs[0]
     assert with_cand.is_leg[i] and with_cand.is_leg[j]
     assert with_cand.leg_score.min() == pytest.approx(0.2)
+
+
+class _Weak:
+    """A stand-in classifier: every segment scores 0.4 (below the single-leg threshold)."""
+
+    def predict_proba(self, f):
+        return np.full(len(f), 0.4)
+
+
+def test_weak_legs_backed_by_a_partner_are_legs_and_a_lone_one_is_not():
+    """The pair rule: two weak segments 0.3 m apart back each other (a person's legs); the weak
+    segment alone 1 m away stays a candidate; off (pair threshold >= the single one) none is a leg."""
+    r, a = _two_legs_scan()
+    params = LEARNED_GATES.model_copy(update={"score_threshold": 0.6, "pair_score_threshold": 0.3})
+    d = LegDetector(params, _Weak()).detect_detail(r, a)
+    assert len(d.leg_index) == 3 and d.n_legs == 2
+    near = np.hypot(*d.leg_xy.T) < 2.5
+    assert d.is_leg.tolist() == near.tolist()
+    assert [p.is_pair for p in d.percepts] == [True]
+    off = LegDetector(params.model_copy(update={"pair_score_threshold": 0.6}), _Weak()).detect_detail(r, a)
+    assert off.n_legs == 0 and not off.percepts
+    assert partnered(np.array([[0.0, 0.0], [0.4, 0.0], [3.0, 0.0]]), np.array([0.5, 0.35, 0.9]), 0.3,
+                     0.5).tolist() == [True, True, False]
+
+
+def test_pair_thresholds_keep_the_false_positive_budget_from_leg_free_scans_only():
+    """choose_thresholds: single legs take half the budget, partner-backed weaker ones the rest, in
+    every leg-free group; only leg-free rows decide (labelled rows do not move the thresholds)."""
+    rng = np.random.default_rng(0)
+    parts, meta = [], []   # meta: (label, part, scan, x, y) per row
+    for k in range(2):
+        s = ScanSet(f"neg{k}", "", np.ones((100, 4)), np.zeros(100), 0.0, 0.1, 0.0, 10.0, legs=None, group="neg")
+        parts.append(Part(s, "negative", frozenset([s.name]), k))
+        for i in range(100):   # 4 segments a scan, two of them 0.3 m apart
+            meta += [(0, k, i, x, yy) for x, yy in ((0.0, 0.0), (0.3, 0.0), (3.0, 1.0), (-2.0, 4.0))]
+    lab = ScanSet("lab", "", np.ones((10, 4)), np.zeros(10), 0.0, 0.1, 0.0, 10.0, legs=np.zeros((0, 3)), group="lab")
+    parts.append(Part(lab, "labelled", frozenset(["lab"])))
+    meta += [(1, 2, i, 0.0, 0.0) for i in range(10)]
+    m = np.array(meta)
+    y = m[:, 0].astype(int)
+    rows = Rows(np.zeros((len(m), N_FEATURES)), y, m[:, 1].astype(int), np.full(len(m), -1), m[:, 2].astype(int),
+                m[:, 3:5])
+    score = rng.uniform(0.0, 1.0, len(y))
+    fold = [(np.arange(len(y)), score)]
+    hi, lo = choose_thresholds(fold, rows, parts, target_fp=0.2, pair_share=0.5)
+    assert 0.01 <= lo < hi
+    neg = rows.y == 0
+    m = np.minimum(score, partner_scores(np.arange(len(y)), score, rows, 0.5))
+    leg = (score >= hi) | (m >= lo)
+    assert (leg & neg).sum() <= 0.2 * 200 and (score[neg] >= hi).sum() <= 0.1 * 200
+    score2 = score.copy()
+    score2[~neg] = 0.0
+    assert choose_thresholds([(np.arange(len(y)), score2)], rows, parts, 0.2, 0.5) == (hi, lo)
+    assert choose_thresholds(fold, rows, parts, 0.2, 0.0)[1] == 1.0
 
 
 def test_render_polyline_and_paste_nearest_wins():

@@ -114,7 +114,7 @@ def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_trai
         TrainConfig,
         build_parts,
         calibration_knots,
-        choose_threshold,
+        choose_thresholds,
         cross_validate,
         with_calibration,
     )
@@ -130,11 +130,13 @@ def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_trai
     knots = calibration_knots(cv.raw[real], rows_data.y[real])
     target = float(json.loads(MODEL_PATH.with_suffix(".json").read_text()).get("target_fp_per_scan", 0.095)) \
         if MODEL_PATH.with_suffix(".json").exists() else 0.095
-    threshold = choose_threshold(cv.fold_scores(knots), rows_data, parts, target)
-    params = shipped_params.model_copy(update={"score_threshold": threshold})
+    meta_json = json.loads(MODEL_PATH.with_suffix(".json").read_text()) if MODEL_PATH.with_suffix(".json").exists() else {}
+    share = float(meta_json.get("pair_share", 0.0))
+    threshold, pair_threshold = choose_thresholds(cv.fold_scores(knots), rows_data, parts, target, share)
+    params = shipped_params.model_copy(update={"score_threshold": threshold, "pair_score_threshold": pair_threshold})
     if progress:
-        print(f"held-out calibration: {len(knots[0])} knots, threshold {threshold:.3f} (target {target} FP/scan)",
-              file=sys.stderr)
+        print(f"held-out calibration: {len(knots[0])} knots, threshold {threshold:.3f}, paired legs "
+              f"{pair_threshold:.3f} (target {target} FP/scan)", file=sys.stderr)
     acc: dict[str, list[dict]] = {}
     meta: dict[str, dict] = {}
     for f, (name, test, model) in enumerate(cv.models):

@@ -72,6 +72,7 @@ class Rows:
     group: np.ndarray    # (m,) index of the set each row came from
     source: np.ndarray | None = None  # (m,) index of the set the pasted person came from (-1: none)
     scan: np.ndarray | None = None    # (m,) scan index within its set
+    xy: np.ndarray | None = None      # (m, 2) segment centre, laser frame (pairs of legs within a scan)
 
 
 def _valid(r: np.ndarray, s: ScanSet) -> np.ndarray:
@@ -81,7 +82,7 @@ def _valid(r: np.ndarray, s: ScanSet) -> np.ndarray:
 
 def collect(sets: list[ScanSet], gates: LegParams = LEARNED_GATES, progress: bool = True) -> Rows:
     """Feature rows of every gated segment of every set, labelled as the module docstring says."""
-    X, y, g, src, sc = [], [], [], [], []
+    X, y, g, src, sc, cxy = [], [], [], [], [], []
     for k, s in enumerate(sets):
         if progress:
             print(f"  features of {s.name} ({s.n_scans} scans)", file=sys.stderr)
@@ -134,10 +135,12 @@ def collect(sets: list[ScanSet], gates: LegParams = LEARNED_GATES, progress: boo
             g.append(np.full(int(keep.sum()), k))
             src.append(np.full(int(keep.sum()), source))
             sc.append(np.full(int(keep.sum()), i))
+            cxy.append(seg.centre_xy[c][keep])
     if not X:
         z = np.zeros(0, int)
-        return Rows(np.zeros((0, N_FEATURES)), z, z, z, z)
-    return Rows(np.vstack(X), np.concatenate(y), np.concatenate(g), np.concatenate(src), np.concatenate(sc))
+        return Rows(np.zeros((0, N_FEATURES)), z, z, z, z, np.zeros((0, 2)))
+    return Rows(np.vstack(X), np.concatenate(y), np.concatenate(g), np.concatenate(src), np.concatenate(sc),
+                np.vstack(cxy))
 
 
 # ---------------------------------------------------------------- augmentation: people pasted into backgrounds
@@ -221,11 +224,13 @@ def robot_geometry(s: ScanSet) -> ScanSet:
 
 def paste_people(background: ScanSet, people: list[Person], n_scans: int, rng: np.random.Generator,
                  range_m: tuple[float, float] = (0.5, 9.0), max_people: int = 3, noise_m: float = 0.005,
-                 name: str | None = None) -> ScanSet:
+                 name: str | None = None, leg_scale: tuple[float, float] = (1.0, 1.0)) -> ScanSet:
     """`n_scans` scans: random background scans with 1..max_people random people pasted at random
     ranges (uniform in range_m) and bearings inside the field of view; labels are the moved label
     centres of the people whose legs still give >= 1 return (and a labelled background's own). extra: source_index of the people's set
-    (one source per output set: pass people of one set), background's name."""
+    (one source per output set: pass people of one set), background's name. `leg_scale`: each pasted
+    person's legs scaled about their own centres by a factor uniform in this range (thinner and
+    thicker legs and trousers than the few recorded people wear; (1, 1) = as recorded)."""
     a = background.angles_rad()
     amin, amax = a[0] + 0.05, a[-1] - 0.05
     R = np.empty((n_scans, background.n_beams))
@@ -258,7 +263,11 @@ def paste_people(background: ScanSet, people: list[Person], n_scans: int, rng: n
             def move(xy: np.ndarray) -> np.ndarray:
                 return xy @ np.array([[cr, sr], [-sr, cr]]) + shift
 
+            k = float(rng.uniform(*leg_scale)) if leg_scale != (1.0, 1.0) else 1.0
             for leg in p.legs:
+                if k != 1.0:
+                    m = leg.mean(axis=0)
+                    leg = m + k * (leg - m)
                 hit = render_polyline(move(leg), a)
                 hit = hit + rng.normal(0.0, noise_m, hit.shape)
                 r = np.minimum(r, hit)

@@ -11,8 +11,9 @@ bearings into the negative scans (native geometry and resampled to the robot's 0
 optionally simulated scans. Held-out folds: leave one labelled set out x train on one half in time
 of every negative file, test on the other; a pasted scan is in a fold's training data only if
 neither its person's set nor its background is tested. The held-out scores give the calibration
-(isotonic, kept as a piecewise-linear map) and the decision threshold (held-out false positives per
-scan <= target in every leg-free group). Memory is capped (RLIMIT_AS), seeds are fixed.
+(isotonic, kept as a piecewise-linear map) and the decision thresholds (held-out false positives per
+scan <= target in every leg-free group, half of the budget for weaker legs that a partner leg backs:
+choose_thresholds; only the leg-free scans' scores choose them). Memory is capped (RLIMIT_AS), seeds are fixed.
 """
 from __future__ import annotations
 
@@ -51,6 +52,10 @@ SIM_SCANS = 300        # simulated scans added to the training data by default
 SIM_TRAIN_SEED = 0     # evaluation simulates with other seeds
 PASTE_SCANS = 40       # pasted scans per (person set, background half, geometry)
 MEMORY_CAP_BYTES = 6 << 30
+# Half the false-positive budget to legs that score above the single threshold, half to weaker ones
+# backed by a partner leg (held-out recall 0.478 -> 0.51-0.52 for shares 0.3-0.7, a flat optimum: the
+# neutral half is kept rather than a share tuned on the held-out labels).
+PAIR_SHARE = 0.5
 
 # Columns the classifier may use: everything but the raw beam count n and `fill` (both depend on the
 # scanner's angular step; arc_m is the step- and range-normalised count).
@@ -299,6 +304,63 @@ def choose_threshold(fold_scores: list[tuple[np.ndarray, np.ndarray]], rows: Row
     return float(min(max(best, 0.01), 0.99))
 
 
+def partner_scores(idx: np.ndarray, score: np.ndarray, rows: Rows, max_distance_m: float) -> np.ndarray:
+    """(len(idx),) best score of another row of the same scan within max_distance_m (-inf if none):
+    the second leg a pair would take (rows: one fold's test rows and their scores)."""
+    out = np.full(len(idx), -np.inf)
+    if rows.xy is None or len(idx) < 2:
+        return out
+    key = rows.group[idx].astype(np.int64) * 1_000_000 + rows.scan[idx]
+    order = np.argsort(key, kind="stable")
+    cuts = np.flatnonzero(np.diff(key[order])) + 1
+    for g in np.split(order, cuts):
+        if len(g) < 2:
+            continue
+        xy = rows.xy[idx[g]]
+        d2 = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=2)
+        np.fill_diagonal(d2, np.inf)
+        near = d2 <= max_distance_m * max_distance_m
+        out[g] = np.where(near, score[g][None, :], -np.inf).max(axis=1)
+    return out
+
+
+def choose_thresholds(fold_scores: list[tuple[np.ndarray, np.ndarray]], rows: Rows, parts: list[Part],
+                      target_fp: float, pair_share: float = 0.5,
+                      pair_max_distance_m: float = LEARNED_GATES.pair_max_distance_m) -> tuple[float, float]:
+    """(score_threshold, pair_score_threshold) from the leg-free groups' held-out scores only (no
+    positive label is used): single legs above score_threshold take (1 - pair_share) of the false
+    positive budget, then the lowest pair threshold keeps every group's held-out FP/scan, counted
+    as LegDetector decides (p >= score_threshold, or p >= pair threshold with a partner >= it
+    within pair_max_distance_m), <= target_fp. pair_share 0: the single threshold (pair rule off)."""
+    single = choose_threshold(fold_scores, rows, parts, target_fp * (1.0 - pair_share))
+    if pair_share <= 0.0:
+        return single, 1.0
+    groups: dict[str, list[int]] = {}
+    for i, p in enumerate(parts):
+        if p.role == "negative":
+            groups.setdefault(p.set.group or p.set.name, []).append(i)
+    pair = 0.0
+    for members in groups.values():
+        above, weak, n_scans = 0, [], 0
+        for idx, score in fold_scores:
+            g = rows.group[idx]
+            sel = np.isin(g, members) & (rows.y[idx] == 0)
+            if not sel.any():
+                continue
+            m = np.minimum(score, partner_scores(idx, score, rows, pair_max_distance_m))
+            above += int((score[sel] >= single).sum())
+            weak.append(m[sel & (score < single)])
+            n_scans += sum(parts[i].set.n_scans for i in members if (g == i).any())
+        if not weak:
+            continue
+        allowed = int(np.floor(target_fp * n_scans)) - above
+        w = np.sort(np.concatenate(weak))[::-1]
+        need = single if allowed < 0 else (float(w[allowed]) + 1e-9 if allowed < len(w) else 0.0)
+        pair = max(pair, need)
+    pair = min(max(pair, 0.01), single)
+    return single, float(pair)
+
+
 def row_weights(rows: Rows, parts: list[Part], cfg: TrainConfig) -> np.ndarray:
     """Per-row sample weight by the role of its part (pasted scans: cfg.pasted_weight)."""
     pasted = [i for i, p in enumerate(parts) if p.role == "pasted"]
@@ -343,20 +405,27 @@ def cross_validate(rows: Rows, parts: list[Part], cfg: TrainConfig, with_sim: bo
     return out
 
 
-def held_out_summary(prob: np.ndarray, rows: Rows, parts: list[Part], threshold: float) -> dict:
-    """Row-level held-out figures at the threshold: legs kept per labelled set, FP per scan per group."""
+def held_out_summary(prob: np.ndarray, rows: Rows, parts: list[Part], threshold: float,
+                     pair_threshold: float = 1.0) -> dict:
+    """Row-level held-out figures at the thresholds (the pair rule as LegDetector applies it): legs
+    kept per labelled set, FP per scan per group."""
     out: dict = {}
+    p_or = np.where(np.isfinite(prob), prob, -np.inf)
+    leg = p_or >= threshold
+    if pair_threshold < threshold:
+        every = np.arange(len(prob))
+        leg |= np.minimum(p_or, partner_scores(every, p_or, rows, LEARNED_GATES.pair_max_distance_m)) >= pair_threshold
     for i, p in enumerate(parts):
         sel = (rows.group == i) & np.isfinite(prob)
         if not sel.any():
             continue
         if p.role in ("labelled", "sim"):
             pos = sel & (rows.y == 1)
-            out[f"leg_rows_kept[{p.set.name}]"] = float((prob[pos] >= threshold).mean()) if pos.any() else None
+            out[f"leg_rows_kept[{p.set.name}]"] = float(leg[pos].mean()) if pos.any() else None
         elif p.role == "negative":
             key = f"fp_per_scan[{p.set.group or p.set.name}]"
             out.setdefault(key, [0, 0])
-            out[key][0] += int((prob[sel] >= threshold).sum())
+            out[key][0] += int(leg[sel].sum())
             out[key][1] += p.set.n_scans
     for k, v in list(out.items()):
         if isinstance(v, list):
@@ -388,6 +457,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=TrainConfig.seed)
     ap.add_argument("--target-fp", type=float, default=0.095,
                     help="held-out false positives per leg-free scan the threshold aims at (default 0.095)")
+    ap.add_argument("--pair-share", type=float, default=PAIR_SHARE,
+                    help="share of the false-positive budget for legs that only a partner leg makes legs (the "
+                         f"pair rule; 0 = off; default {PAIR_SHARE})")
     ap.add_argument("--paste-scans", type=int, default=PASTE_SCANS,
                     help=f"pasted scans per person set x background half x geometry (default {PASTE_SCANS})")
     ap.add_argument("--no-demo", action="store_true", help="leave out demo_stationary's static background")
@@ -427,13 +499,14 @@ def main(argv: list[str] | None = None) -> int:
     knots = calibration_knots(cv.raw[real], rows.y[real])
     prob = np.full(len(rows.y), np.nan)
     prob[np.isfinite(cv.raw)] = with_calibration(cv.models[0][2], knots).calibrate(cv.raw[np.isfinite(cv.raw)])
-    threshold = choose_threshold(cv.fold_scores(knots), rows, parts, args.target_fp)
-    held = held_out_summary(prob, rows, parts, threshold)
-    print(f"threshold {threshold:.3f} for <= {args.target_fp} held-out FP/scan; {json.dumps(held)}", file=sys.stderr)
+    threshold, pair_threshold = choose_thresholds(cv.fold_scores(knots), rows, parts, args.target_fp, args.pair_share)
+    held = held_out_summary(prob, rows, parts, threshold, pair_threshold)
+    print(f"threshold {threshold:.3f} (paired legs {pair_threshold:.3f}) for <= {args.target_fp} held-out FP/scan; "
+          f"{json.dumps(held)}", file=sys.stderr)
     print("final model on every part", file=sys.stderr)
     est = fit_sklearn(rows.X, rows.y, cfg, weight=row_weights(rows, parts, cfg))
     model = with_calibration(flatten(est), knots)
-    params = LEARNED_GATES.model_copy(update={"score_threshold": threshold})
+    params = LEARNED_GATES.model_copy(update={"score_threshold": threshold, "pair_score_threshold": pair_threshold})
     provenance = {
         "what": f"anchorbot learned leg preset: scikit-learn {cfg.kind} over segment features, flattened to arrays, "
                 "isotonic calibration on held-out folds",
@@ -446,7 +519,8 @@ def main(argv: list[str] | None = None) -> int:
         "parts": {r: sum(1 for p in parts if p.role == r) for r in sorted({p.role for p in parts})},
         "config": asdict(cfg), "seeds": {"train": args.seed, "paste": args.seed, "sim": SIM_TRAIN_SEED},
         "paste_scans": args.paste_scans, "paste_into_labelled": args.paste_into_labelled, "sim_scans": args.sim_scans,
-        "score_threshold": threshold, "target_fp_per_scan": args.target_fp, "held_out_rows": held,
+        "score_threshold": threshold, "pair_score_threshold": pair_threshold, "pair_share": args.pair_share,
+        "target_fp_per_scan": args.target_fp, "held_out_rows": held,
         "n_trees": model.n_trees, "n_nodes": model.n_nodes, "calibration_knots": len(knots[0]),
         "gates": LEARNED_GATES.model_dump(), "feature_names": list(FEATURE_NAMES),
         "model_features": list(MODEL_FEATURES), "libraries": library_versions(),

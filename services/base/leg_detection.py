@@ -120,6 +120,10 @@ class LegParams(BaseModel):
     min_jump_min_m: float = Field(-0.05, description="min(d1, d2) must exceed this")
     pair_max_distance_m: float = Field(0.5, gt=0.0)
     score_threshold: float = Field(0.5, ge=0.0, le=1.0, description="learned classifier: leg if p >= this")
+    pair_score_threshold: float = Field(1.0, ge=0.0, le=1.0, description=(
+        "learned classifier: also a leg if p >= this and another segment with p >= this lies within "
+        "pair_max_distance_m (a person's second leg: pairs are far rarer in leg-free scans than single "
+        "leg-like segments, so a paired leg may score lower); >= score_threshold = off"))
     candidate_min_score: float = Field(1.0, ge=0.0, le=1.0, description=(
         "learned classifier: also list segments with p >= this (below score_threshold) in LegDetection's "
         "leg_xy / leg_score, marked is_leg False, for a leg tracker; they make no pairs or percepts "
@@ -370,7 +374,8 @@ class LegDetector:
         # compiled classifier arrays when the classifier is a flattened tree ensemble
         self._trees = classifier.kernel_args() if isinstance(classifier, TreeEnsemble) else None
         self._knots = (classifier.knots_x, classifier.knots_y) if isinstance(classifier, TreeEnsemble) else None
-        self._floor = min(self.params.candidate_min_score, self.params.score_threshold)
+        self._floor = min(self.params.candidate_min_score, self.params.score_threshold,
+                          self.params.pair_score_threshold)
         self._raw_floor = classifier.raw_floor(self._floor) if isinstance(classifier, TreeEnsemble) else -math.inf
         self._gates = _gate_array(self.params)
         self._shape = SHAPE_ALL if all_features else (SHAPE_GATED if classifier is not None else SHAPE_NONE)
@@ -440,6 +445,8 @@ class LegDetector:
                 cand, score = cand[keep], prob[keep]
             if floor < p.score_threshold:
                 is_leg = score >= p.score_threshold
+                if p.pair_score_threshold < p.score_threshold:
+                    is_leg |= partnered(centre[cand], score, p.pair_score_threshold, p.pair_max_distance_m)
         else:
             score = np.ones(cand.size)
         leg_xy = centre[cand]
@@ -452,6 +459,25 @@ class LegDetector:
             percepts = make_percepts(leg_xy[pos], feats[cand[pos]], score[pos], local, p) if pos.size else ()
             pairs = tuple((int(pos[i]), int(pos[j])) for i, j in local)
         return LegDetection(seg, cand, leg_xy, score, pairs, percepts, is_leg)
+
+
+def partnered(xy: np.ndarray, score: np.ndarray, threshold: float, max_distance_m: float) -> np.ndarray:
+    """(k,) True where score >= threshold and another segment scoring >= threshold lies within
+    max_distance_m (centre to centre): the two legs of one person back each other. A few candidates
+    per scan: plain Python floats (microseconds, no array temporaries)."""
+    out = np.zeros(len(score), bool)
+    idx = [i for i, s in enumerate(score.tolist()) if s >= threshold]
+    if len(idx) < 2:
+        return out
+    pts = xy.tolist()
+    lim = max_distance_m * max_distance_m
+    for a, i in enumerate(idx):
+        xi, yi = pts[i]
+        for j in idx[a + 1:]:
+            dx, dy = pts[j][0] - xi, pts[j][1] - yi
+            if dx * dx + dy * dy <= lim:
+                out[i] = out[j] = True
+    return out
 
 
 def detect_legs(ranges_m: np.ndarray, angles_rad: np.ndarray,
