@@ -28,3 +28,19 @@ def test_p1_leaves_stays_away_and_comes_back_among_crossers():
     assert out_y is not None and out_y < -2.3  # in the corridor, behind the wall
     assert crossed == {"P2", "P3", "P4"}
 
+
+
+def test_the_experiment_measures_the_time_from_p1s_return_to_following_p1_again():
+    from types import SimpleNamespace as NS
+
+    from tools.experiment import _reidentified_after_s, table
+
+    def g(t_s: float, y: float) -> NS:
+        return NS(stamp_ns=int(t_s * 1e9), people=(NS(person_id="P1", x_m=0.9, y_m=y),))
+
+    truth = [g(0, 0.5), g(10, -2.5), g(20, -2.5), g(25, -1.2), g(30, -0.8)]
+    aoi = [(int(5e9), 0, "P1", "approach"), (int(26e9), 3, "P2", "approach"), (int(28e9), 4, "P1", "re-identified: Anna")]
+    assert _reidentified_after_s(truth, aoi) == 3.0
+    assert _reidentified_after_s(truth, aoi[:2]) is None  # never P1 again
+    assert _reidentified_after_s(truth[:3], aoi) is None  # P1 never came back
+    assert table(3, [{"seed": 0, "ok": True, "failure": None}]).startswith("Setup 3 (beyond the paper)")

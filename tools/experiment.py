@@ -640,7 +640,8 @@ SPECS = (".0f", ".2f", "d", ".1f", ".1f", ".1f", ".2f", ".2f")
 
 
 def table(setup: int, results: list[dict]) -> str:
-    lines = [f"Setup {setup}: measured (left) beside the paper's Table {setup} (right)",
+    lines = [f"Setup {setup}: measured (left) beside the paper's Table {setup} (right)" if setup in PAPER
+             else f"Setup {setup} (beyond the paper): measured",
              f"{'run':>3} {'seed':>5} | " + " ".join(f"{h:>7}" for h in HEAD) + " | failure"
              + " " * 26 + "| paper: " + " ".join(f"{h:>7}" for h in HEAD)]
     for i, r in enumerate(results):
