@@ -33,14 +33,14 @@ MIN_RECALL = {
               "positive_4_extracted": 0.77, "positive_6_extracted": 0.58, "positive_7_extracted": 0.48},
     "learned": {},  # filled from LEARNED_RECALL below
 }
-# measured (shipped model, in-sample): 0.775, 0.724, 0.534, 0.841, 0.931, 0.842
-LEARNED_RECALL = {"positive_1_extracted": 0.75, "positive_2_extracted": 0.70, "positive_3_extracted": 0.51,
-                  "positive_4_extracted": 0.82, "positive_6_extracted": 0.91, "positive_7_extracted": 0.82}
+# measured (shipped model with the pair rule, in-sample): 0.815, 0.681, 0.553, 0.843, 0.931, 0.829
+LEARNED_RECALL = {"positive_1_extracted": 0.79, "positive_2_extracted": 0.66, "positive_3_extracted": 0.53,
+                  "positive_4_extracted": 0.82, "positive_6_extracted": 0.91, "positive_7_extracted": 0.81}
 MIN_RECALL["learned"] = LEARNED_RECALL
 # preset -> unlabelled group -> maximum leg-classified segments per scan
 MAX_FP = {
     "paper": {"negative_2": 2.52, "intel-corrected": 0.27},      # measured 2.462, 0.240
-    "learned": {"negative_2": 0.06, "intel-corrected": 0.01},    # measured 0.044, 0.003
+    "learned": {"negative_2": 0.06, "intel-corrected": 0.01},    # measured 0.046, 0.001
 }
 
 
@@ -169,6 +169,7 @@ def test_one_held_out_fold_does_not_regress(sets):
     assert len(rows.y) > 10000
     _, params = load_model()
     model = flatten(fit_sklearn(rows.X, rows.y, TrainConfig(kind="forest", n_estimators=10, max_depth=10)))
+    params = params.model_copy(update={"pair_score_threshold": 1.0})   # one threshold: the pair rule off
     det = LegDetector(params.model_copy(update={"score_threshold": 0.0}), model)
     neg2 = [b for _, b in negs if b.group == "negative_2"]
     scores = np.sort(np.concatenate([det.detect_detail(s.ranges_m[i], s.angles_rad(), s.range_min_m,

@@ -168,14 +168,17 @@ def detect_legs_reference(ranges: list[float], angles: list[float], p: LegParams
                           classifier=None, range_min_m: float = 0.0,
                           range_max_m: float = math.inf) -> tuple[list, list, tuple[LegPercept, ...]]:
     """(leg centroids, pairs, percepts); `classifier` scores one feature row at a time."""
-    legs = []
+    scored = []
     for _first, _last, f, c in segment_features(ranges, angles, p, range_min_m, range_max_m):
         if not is_leg_by_rule(f, p):
             continue
-        score = 1.0
-        if classifier is not None:
-            score = classifier(f)
-            if score < p.score_threshold:
+        scored.append((c, f, 1.0 if classifier is None else classifier(f)))
+    weak = min(p.score_threshold, p.pair_score_threshold)
+    legs = []
+    for i, (c, f, score) in enumerate(scored):
+        if score < p.score_threshold:   # the pair rule: a weak leg with a weak partner within reach
+            if score < weak or not any(k != i and s2 >= weak and math.hypot(c[0] - c2[0], c[1] - c2[1])
+                                       <= p.pair_max_distance_m for k, (c2, _, s2) in enumerate(scored)):
                 continue
         legs.append((c, f, score))
     cand = []
