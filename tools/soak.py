@@ -227,6 +227,19 @@ class FuzzLoad:
         return key, payload
 
 
+def publish_blocking(transport, key: str, payload: bytes) -> None:
+    """Publish with Zenoh's BLOCK congestion control (a plain Transport: its publish): a fuzz message
+    queued behind an oversize payload must wait, not be dropped here where no service can count it.
+    Without Zenoh's shared memory (common/transport.py) an 8 MB payload really crosses the socket,
+    and the default DROP lost the next 1-2 % of the fuzz (the keys after camera/image)."""
+    session = getattr(transport, "session", None)
+    if session is None:
+        transport.publish(key, payload)
+        return
+    import zenoh
+    session.put(key, bytes(payload), congestion_control=zenoh.CongestionControl.BLOCK)
+
+
 # ---------------------------------------------------------------- what is sampled
 
 def rss_mb(pid: int) -> float | None:
@@ -732,7 +745,7 @@ class Soak:
             with self.fuzz_lock:
                 key, payload = self.fuzz.next(time.time_ns(), listening)
             try:
-                transport.publish(key, payload)
+                publish_blocking(transport, key, payload)
             except Exception as exc:  # the session closed under us at the end
                 say(f"anchorbot soak: fuzz stopped: {exc}")
                 break
