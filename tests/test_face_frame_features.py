@@ -145,3 +145,15 @@ def test_frame_feature_path_scans_tiles_and_refines():
     assert pipe._tiles and dets and all(np.isfinite(d.verifier_log_odds) for d in dets)
     for t in pipe._tiles:                        # every tile inside the frame
         assert 0 <= t[1] < t[3] <= 320 and 0 <= t[2] < t[4] <= 240
+
+
+def test_the_robot_runs_the_verified_preset_with_the_shipped_verifier():
+    """config/robot-pc2.toml: the real robot's vision verifies faces (issue 11: the paper preset's
+    residual test alone passes wooden furniture as faces)."""
+    from common.settings import load_settings, service_settings
+    from services.vision.service import VisionSection, build_pipeline
+    cfg = Path(__file__).resolve().parents[1] / "config" / "robot-pc2.toml"
+    vision = load_settings(service_settings("vision", VisionSection), cfg, env={}).vision
+    assert vision.preset == "verified"
+    pipeline, _ = build_pipeline(vision)
+    assert pipeline.preset == "verified" and pipeline.verifier is not None
