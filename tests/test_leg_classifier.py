@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from services.base.leg_classifier import TreeEnsemble
-from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, N_FEATURES, LegDetector, partnered
+from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, N_FEATURES, LegDetector
 from services.base.leg_detection_reference import tree_score
 from services.base.leg_model_file import LegModelError, load_model, save_model
+from services.base.leg_segments import leg_decision_kernel
 from services.base.scan_file import ScanSet
 from tools.leg_dataset import Person, Rows, collect, paste_people, render_polyline
 from tools.train_legs import (
@@ -143,8 +144,10 @@ def test_weak_legs_backed_by_a_partner_are_legs_and_a_lone_one_is_not():
     assert [p.is_pair for p in d.percepts] == [True]
     off = LegDetector(params.model_copy(update={"pair_score_threshold": 0.6}), _Weak()).detect_detail(r, a)
     assert off.n_legs == 0 and not off.percepts
-    assert partnered(np.array([[0.0, 0.0], [0.4, 0.0], [3.0, 0.0]]), np.array([0.5, 0.35, 0.9]), 0.3,
-                     0.5).tolist() == [True, True, False]
+    centres = np.array([[0.0, 0.0], [0.4, 0.0], [3.0, 0.0], [3.5, 0.0]])
+    got = leg_decision_kernel(centres, np.arange(4), np.array([0.5, 0.35, 0.9, 0.2]), 0.6, 0.3, 0.5)
+    assert got.tolist() == [True, True, True, False]   # 3.5 m: below the pair threshold; 0.5 m apart is too far
+    assert leg_decision_kernel(centres, np.arange(2), np.array([0.5, 0.35]), 0.6, 0.3, 0.4).tolist() == [False, False]
 
 
 def test_pair_thresholds_keep_the_false_positive_budget_from_leg_free_scans_only():

@@ -319,7 +319,7 @@ def partner_scores(idx: np.ndarray, score: np.ndarray, rows: Rows, max_distance_
         xy = rows.xy[idx[g]]
         d2 = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=2)
         np.fill_diagonal(d2, np.inf)
-        near = d2 <= max_distance_m * max_distance_m
+        near = d2 < max_distance_m * max_distance_m
         out[g] = np.where(near, score[g][None, :], -np.inf).max(axis=1)
     return out
 

@@ -53,6 +53,7 @@ from services.base.leg_segments import (
     SHAPE_GATED,
     SHAPE_NONE,
     gate_kernel,
+    leg_decision_kernel,
     score_kernel,
     segment_features_kernel,
 )
@@ -121,7 +122,7 @@ class LegParams(BaseModel):
     pair_max_distance_m: float = Field(0.5, gt=0.0)
     score_threshold: float = Field(0.5, ge=0.0, le=1.0, description="learned classifier: leg if p >= this")
     pair_score_threshold: float = Field(1.0, ge=0.0, le=1.0, description=(
-        "learned classifier: also a leg if p >= this and another segment with p >= this lies within "
+        "learned classifier: also a leg if p >= this and another segment with p >= this lies nearer than "
         "pair_max_distance_m (a person's second leg: pairs are far rarer in leg-free scans than single "
         "leg-like segments, so a paired leg may score lower); >= score_threshold = off"))
     candidate_min_score: float = Field(1.0, ge=0.0, le=1.0, description=(
@@ -374,9 +375,22 @@ class LegDetector:
         # compiled classifier arrays when the classifier is a flattened tree ensemble
         self._trees = classifier.kernel_args() if isinstance(classifier, TreeEnsemble) else None
         self._knots = (classifier.knots_x, classifier.knots_y) if isinstance(classifier, TreeEnsemble) else None
-        self._floor = min(self.params.candidate_min_score, self.params.score_threshold,
-                          self.params.pair_score_threshold)
+        pp = self.params
+        self._floor = min(pp.candidate_min_score, pp.score_threshold, pp.pair_score_threshold)
         self._raw_floor = classifier.raw_floor(self._floor) if isinstance(classifier, TreeEnsemble) else -math.inf
+        # The pair rule's lower floor matters only for a segment with a possible partner: the kernel
+        # scores a segment without a leg-sized neighbour within 0.5 m (feature near_0.5m, which counts
+        # every gated segment when the gates are inside the context's leg size) only down to the
+        # higher floor, so its trees stop early (bench legs: 42 -> 30 us per 361-beam scan).
+        self._near_col = -1
+        self._floor_alone, self._raw_floor_alone = self._floor, self._raw_floor
+        if (isinstance(classifier, TreeEnsemble) and pp.pair_score_threshold < min(pp.score_threshold,
+                                                                                     pp.candidate_min_score)
+                and pp.pair_max_distance_m <= 0.5 and pp.max_width_m <= leg_segments.CONTEXT_MAX_WIDTH_M
+                and pp.min_points >= 3):
+            self._near_col = FEATURE_NAMES.index("near_0.5m")
+            self._floor_alone = min(pp.candidate_min_score, pp.score_threshold)
+            self._raw_floor_alone = classifier.raw_floor(self._floor_alone)
         self._gates = _gate_array(self.params)
         self._shape = SHAPE_ALL if all_features else (SHAPE_GATED if classifier is not None else SHAPE_NONE)
         # compile (or load numba's cache) now, not on the first scan; seconds, 0.0 if already done
@@ -437,16 +451,15 @@ class LegDetector:
         if cand.size and self.classifier is not None:
             floor = self._floor
             if self._trees is not None:
-                cand, score = score_kernel(feats, cand, *self._trees, self._raw_floor, *self._knots,  # type: ignore[call-arg,misc]
-                                           floor)
+                cand, score = score_kernel(feats, cand, *self._trees, self._raw_floor_alone,  # type: ignore[call-arg,misc]
+                                           *self._knots, self._floor_alone, self._raw_floor, floor, self._near_col)
             else:
                 prob = np.asarray(self.classifier.predict_proba(feats[cand]), np.float64)
                 keep = prob >= floor
                 cand, score = cand[keep], prob[keep]
             if floor < p.score_threshold:
-                is_leg = score >= p.score_threshold
-                if p.pair_score_threshold < p.score_threshold:
-                    is_leg |= partnered(centre[cand], score, p.pair_score_threshold, p.pair_max_distance_m)
+                is_leg = leg_decision_kernel(centre, cand, score, p.score_threshold, p.pair_score_threshold,
+                                             p.pair_max_distance_m)
         else:
             score = np.ones(cand.size)
         leg_xy = centre[cand]
@@ -459,25 +472,6 @@ class LegDetector:
             percepts = make_percepts(leg_xy[pos], feats[cand[pos]], score[pos], local, p) if pos.size else ()
             pairs = tuple((int(pos[i]), int(pos[j])) for i, j in local)
         return LegDetection(seg, cand, leg_xy, score, pairs, percepts, is_leg)
-
-
-def partnered(xy: np.ndarray, score: np.ndarray, threshold: float, max_distance_m: float) -> np.ndarray:
-    """(k,) True where score >= threshold and another segment scoring >= threshold lies within
-    max_distance_m (centre to centre): the two legs of one person back each other. A few candidates
-    per scan: plain Python floats (microseconds, no array temporaries)."""
-    out = np.zeros(len(score), bool)
-    idx = [i for i, s in enumerate(score.tolist()) if s >= threshold]
-    if len(idx) < 2:
-        return out
-    pts = xy.tolist()
-    lim = max_distance_m * max_distance_m
-    for a, i in enumerate(idx):
-        xi, yi = pts[i]
-        for j in idx[a + 1:]:
-            dx, dy = pts[j][0] - xi, pts[j][1] - yi
-            if dx * dx + dy * dy <= lim:
-                out[i] = out[j] = True
-    return out
 
 
 def detect_legs(ranges_m: np.ndarray, angles_rad: np.ndarray,

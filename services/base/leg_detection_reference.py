@@ -178,7 +178,7 @@ def detect_legs_reference(ranges: list[float], angles: list[float], p: LegParams
     for i, (c, f, score) in enumerate(scored):
         if score < p.score_threshold:   # the pair rule: a weak leg with a weak partner within reach
             if score < weak or not any(k != i and s2 >= weak and math.hypot(c[0] - c2[0], c[1] - c2[1])
-                                       <= p.pair_max_distance_m for k, (c2, _, s2) in enumerate(scored)):
+                                       < p.pair_max_distance_m for k, (c2, _, s2) in enumerate(scored)):
                 continue
         legs.append((c, f, score))
     cand = []

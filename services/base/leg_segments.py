@@ -351,13 +351,13 @@ def gate_kernel(feats, min_points, max_mean, max_std, min_w, max_w, min_jmax, mi
 
 
 @njit(cache=True)
-def forest_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, raw_floor=-np.inf):
+def forest_rows_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, raw_floors):
     """Raw score of flattened binary trees for feats[rows]. Node q: child[q] < 0 is a leaf whose value
     is split[q]; otherwise go to child[q] if x[feature[q]] <= split[q], else to child[q] + 1 (siblings
     are adjacent). Sum of leaves + bias (gradient boosting, log-odds) or their mean (random forest,
     probability) when mean_of_trees; forests compare the features rounded to float32, as
-    scikit-learn's trees do. A forest's leaves are in [0, 1], so a row whose mean cannot reach
-    raw_floor any more even if every remaining tree voted 1 stops early with -inf (exact pruning)."""
+    scikit-learn's trees do. A forest's leaves are in [0, 1], so a row whose mean cannot reach its
+    raw_floors[q] any more even if every remaining tree voted 1 stops early with -inf (exact pruning)."""
     t_n = roots.shape[0]
     nf = feats.shape[1]
     out = np.empty(rows.shape[0])
@@ -368,7 +368,7 @@ def forest_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees
             f[j] = np.float64(np.float32(row[j])) if mean_of_trees else row[j]
         z = 0.0
         pruned = False
-        need = raw_floor * t_n
+        need = raw_floors[q] * t_n
         for t in range(t_n):
             node = roots[t]
             c = child[node]
@@ -387,20 +387,59 @@ def forest_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees
 
 
 @njit(cache=True)
+def forest_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, raw_floor=-np.inf):
+    """forest_rows_kernel with one floor for every row."""
+    return forest_rows_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees,
+                              np.full(rows.shape[0], raw_floor))
+
+
+@njit(cache=True)
 def score_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, raw_floor, knots_x, knots_y,
-                 floor):
-    """forest_kernel + calibrate_kernel + the floor in one call: (rows kept, their probabilities)."""
-    raw = forest_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, raw_floor)
+                 floor, raw_floor_near=-np.inf, floor_near=2.0, near_col=-1):
+    """forest_kernel + calibrate_kernel + the floor in one call: (rows kept, their probabilities).
+    With near_col >= 0, rows whose feature near_col is >= 1 (a leg-sized neighbour: a possible
+    partner for the pair rule) have the lower floor_near (raw_floor_near) instead."""
+    floors = np.empty(rows.shape[0])
+    for q in range(rows.shape[0]):
+        floors[q] = raw_floor_near if near_col >= 0 and feats[rows[q], near_col] >= 1.0 else raw_floor
+    raw = forest_rows_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, floors)
     prob = calibrate_kernel(raw, knots_x, knots_y)
     keep = np.empty(rows.shape[0], np.int64)
     score = np.empty(rows.shape[0])
     n = 0
     for q in range(rows.shape[0]):
-        if raw[q] > -np.inf and prob[q] >= floor:
+        fl = floor_near if near_col >= 0 and feats[rows[q], near_col] >= 1.0 else floor
+        if raw[q] > -np.inf and prob[q] >= fl:
             keep[n] = rows[q]
             score[n] = prob[q]
             n += 1
     return keep[:n].copy(), score[:n].copy()
+
+
+@njit(cache=True)
+def leg_decision_kernel(centre, rows, score, threshold, pair_threshold, max_distance_m):
+    """(k,) leg or not per scored row: score >= threshold, or score >= pair_threshold with another row
+    scoring >= pair_threshold whose centre is nearer than max_distance_m (the pair rule)."""
+    k = rows.shape[0]
+    out = np.empty(k, np.bool_)
+    lim = max_distance_m * max_distance_m
+    for q in range(k):
+        out[q] = score[q] >= threshold
+    if pair_threshold >= threshold:
+        return out
+    for q in range(k):
+        if out[q] or score[q] < pair_threshold:
+            continue
+        xq = centre[rows[q], 0]
+        yq = centre[rows[q], 1]
+        for j in range(k):
+            if j != q and score[j] >= pair_threshold:
+                dx = centre[rows[j], 0] - xq
+                dy = centre[rows[j], 1] - yq
+                if dx * dx + dy * dy < lim:
+                    out[q] = True
+                    break
+    return out
 
 
 @njit(cache=True)
@@ -446,7 +485,8 @@ def compile_kernels() -> float:
     z = forest_kernel(feats, rows, np.zeros(1, np.int32), np.zeros(1, np.int32), np.full(1, -1, np.int32),
                       np.zeros(1), 0.0, False, -np.inf)
     calibrate_kernel(z, np.array([0.0, 1.0]), np.array([0.0, 1.0]))
+    leg_decision_kernel(centre, rows, np.ones(rows.shape[0]), 0.5, 0.3, 0.5)
     score_kernel(feats, rows, np.zeros(1, np.int32), np.zeros(1, np.int32), np.full(1, -1, np.int32), np.zeros(1), 0.0,
-                 False, -np.inf, np.array([0.0, 1.0]), np.array([0.0, 1.0]), 0.5)
+                 False, -np.inf, np.array([0.0, 1.0]), np.array([0.0, 1.0]), 0.5, -np.inf, 0.5, 0)
     COMPILE_S = time.perf_counter() - t0
     return COMPILE_S
