@@ -9,12 +9,12 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from services.anchoring import gating
 from services.anchoring.component_anchor import find_matches, find_matches_fast, grounding_relation, mahalanobis2
 from services.anchoring.composition_model import CompositionModel
 from services.anchoring.frame import robot_to_odom, robot_to_odom_many
 from services.anchoring.fusion_list import FACE, LEGS
 from services.anchoring.fusion_model import fuse_gaussian, fuse_gaussian_2d
-from services.anchoring import gating
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.percept import FacePercept, LegPercept, Pose2D
 

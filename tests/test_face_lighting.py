@@ -59,7 +59,7 @@ def test_relighting_is_seeded_and_strong():
 
 @pytest.mark.skipif(not ORL.is_dir(), reason=f"ORL faces not found at {ORL}")
 def test_strong_light_identification_beats_the_paper_identifier_and_fisherface():
-    from tools.eval_faces import eval_closed_set, IdentifierConfig
+    from tools.eval_faces import IdentifierConfig, eval_closed_set
     from tools.face_images import load_people
 
     people = load_people(ORL)
