@@ -21,7 +21,7 @@ DLIB = DATA / "dlib_train"
 
 
 def _args(**kw):
-    d = dict(train_per_person=5, splits=2, seed=0, components=60, all_only=False, png=None)
+    d = dict(train_per_person=5, splits=2, seed=0, components=60, all_only=False, png=None, lighting="none")
     d.update(kw)
     return argparse.Namespace(**d)
 

@@ -52,6 +52,18 @@ from services.vision.skin_model import SkinRegion, SkinSegmenter
 WINDOW_MAX_SURVIVORS = 400     # per-window-HOG verifiers: per region and size, the best gated windows kept
 
 
+
+def _skin_enough(integ: np.ndarray, lx: np.ndarray, ty: np.ndarray, win_w: float, win_h: float,
+                 img_w: int, img_h: int, min_skin: float) -> np.ndarray:
+    """Per window (left lx, top ty, size win_w x win_h in image pixels): whether at least min_skin of
+    its pixels are skin, from the skin mask's integral image (windows clipped to the image)."""
+    wx0 = np.clip(lx.astype(int), 0, img_w)
+    wy0 = np.clip(ty.astype(int), 0, img_h)
+    wx1 = np.clip((lx + win_w).astype(int), 0, img_w)
+    wy1 = np.clip((ty + win_h).astype(int), 0, img_h)
+    skin = integ[wy1, wx1] - integ[wy0, wx1] - integ[wy1, wx0] + integ[wy0, wx0]
+    return skin >= min_skin * np.maximum((wx1 - wx0) * (wy1 - wy0), 1)
+
 class BadFrame(ValueError):
     """The frame cannot be processed (wrong type, shape or size)."""
 
@@ -352,12 +364,7 @@ class FacePipeline:
         win_w, win_h = FACE_W / (sx / HOG_PER_WINDOW), FACE_H / (sy / HOG_PER_WINDOW)
         # skin fraction of each window (original pixels)
         lx, ty = x0 + xs * CELL / sx, y0 + ys * CELL / sy
-        wx0 = np.clip(lx.astype(int), 0, img_w)
-        wy0 = np.clip(ty.astype(int), 0, img_h)
-        wx1 = np.clip((lx + win_w).astype(int), 0, img_w)
-        wy1 = np.clip((ty + win_h).astype(int), 0, img_h)
-        skin = integ[wy1, wx1] - integ[wy0, wx1] - integ[wy1, wx0] + integ[wy0, wx0]
-        ok = skin >= cfg.verify_min_skin * np.maximum((wx1 - wx0) * (wy1 - wy0), 1)
+        ok = _skin_enough(integ, lx, ty, win_w, win_h, img_w, img_h, cfg.verify_min_skin)
         ys, xs, lx, ty = ys[ok], xs[ok], lx[ok], ty[ok]
         if len(ys) > WINDOW_MAX_SURVIVORS:
             best = np.argsort(-score[ys, xs])[: WINDOW_MAX_SURVIVORS]
@@ -449,12 +456,7 @@ class FacePipeline:
             return empty
         lx, ty = x0 + xs * cxp, y0 + ys * cyp
         # skin fraction of each window (original pixels)
-        wx0 = np.clip(lx.astype(int), 0, img_w)
-        wy0 = np.clip(ty.astype(int), 0, img_h)
-        wx1 = np.clip((lx + win_w).astype(int), 0, img_w)
-        wy1 = np.clip((ty + win_h).astype(int), 0, img_h)
-        skin = integ[wy1, wx1] - integ[wy0, wx1] - integ[wy1, wx0] + integ[wy0, wx0]
-        ok = skin >= cfg.verify_min_skin * np.maximum((wx1 - wx0) * (wy1 - wy0), 1)
+        ok = _skin_enough(integ, lx, ty, win_w, win_h, img_w, img_h, cfg.verify_min_skin)
         ccx, ccy = lx + win_w / 2, ty + win_h / 2
         sel, owners = [], []
         for reg, (rx0, ry0, rx1, ry1) in members:
