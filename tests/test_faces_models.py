@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from services.vision.eigenface import FACE_H, FACE_PIXELS, FACE_W, coefficients_to_image, preprocess, search_face
@@ -115,6 +115,10 @@ def test_coefficients_to_image_round_trip(z):
     c[:5] = np.array(z) * np.sqrt(s.eigenvalues[:5])
     img = coefficients_to_image(s, c)
     assert img.shape == (FACE_H, FACE_W) and img.dtype == np.uint8
+    raw = s.reconstruct(c.astype(np.float32))
+    # clipping to 0..255 loses what lies outside (z = [-1.5, 0, 1, -1.5, 0] clips 122 coefficient units
+    # away): the round trip holds for the faces the range can hold
+    assume(((raw > -0.5) & (raw < 255.5)).mean() > 0.99)
     back = s.project(img.reshape(-1).astype(np.float32))
     # rounding/clipping to uint8 costs little: coefficients come back within a few grey levels' worth
     assert np.abs(back[:5] - c[:5]).max() < 0.1 * np.sqrt(s.eigenvalues[0]) + 3
