@@ -253,7 +253,9 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float = 20.0) -> Path
 def test_video_file_source_publishes_camera_images_and_percepts(run, tmp_path):
     video = write_video(tmp_path / "walk.avi", [synthetic_frame(centre_x=100 + 10 * k) for k in range(6)])
     t0 = time.time_ns()
-    r = run(source="file", path=str(video), rate_hz=50.0, exit_when_done=True)
+    # 10 Hz: the service keeps up with the file even on a loaded machine (at 50 Hz a busy 2-core
+    # machine dropped the oldest frames from the bounded sensor queue: 4 of 6 percepts)
+    r = run(source="file", path=str(video), rate_hz=10.0, exit_when_done=True)
     msgs = wait_faces(r, 6)
     assert r.images.wait(lambda xs: len(xs) == 6)
     imgs = r.images.items
@@ -262,7 +264,7 @@ def test_video_file_source_publishes_camera_images_and_percepts(run, tmp_path):
     assert [x.stamp_ns for x in msgs] == [i.stamp_ns for i in imgs]       # percept stamp = grab time
     assert all(t0 <= s <= time.time_ns() for s in (x.stamp_ns for x in msgs))
     gaps = np.diff([i.stamp_ns for i in imgs]) / 1e9
-    assert float(np.median(gaps)) > 0.01   # paced at the file's 50 Hz, not a burst (no upper bound: a loaded machine is slower)
+    assert float(np.median(gaps)) > 0.05   # paced at 10 Hz, not a burst (no upper bound: a loaded machine is slower)
     assert sum(len(x.percepts) for x in msgs) >= 5
     bearings = [x.percepts[0].bearing_rad for x in msgs if x.percepts]
     assert bearings == sorted(bearings, reverse=True)                      # moving right
