@@ -152,3 +152,35 @@ def test_core_on_source_lost_ungrounds_faces_only():
     assert not v.face_grounded and v.legs_grounded and v.grounded
     assert core.counts["faces_lost"] == 1
     assert math.isfinite(v.x_m)
+
+
+def test_faces_arriving_after_vision_is_gone_do_not_ground_the_face_again():
+    """The race the Zenoh test above lost once at load 20: a face percept published before vision
+    died but handled after its token's loss re-grounded the face. Faces count again once vision's
+    token is back. (Fails before the fix: the late face grounds the face.)"""
+    from common.transport import MemoryTransport
+    settings = load_settings(AnchoringSettings, env={"ANCHORBOT_ROBOT__NAME": ROBOT})
+    service = build(settings, MemoryTransport())
+    shell = service.shell
+    token = keys.liveliness(ROBOT, "vision")
+    shell.on_liveliness(service, token, True)
+    now = time.time_ns() - 1_000_000_000   # every stamp below in the past of the receiving clock
+    for k in range(5):
+        shell.on_legs(service, _legs(now + k * 100_000_000))
+        shell.on_faces(service, _faces(now + k * 100_000_000))
+    s = now + 4 * 100_000_000
+    (v,) = shell.core.step(s).persons
+    assert v.face_grounded
+    shell.on_liveliness(service, token, False)
+    (v,) = shell.core.step(s).persons
+    assert not v.face_grounded and v.legs_grounded
+    shell.on_faces(service, _faces(s))              # in flight when vision died
+    shell.on_legs(service, _legs(s + 100_000_000))
+    (v,) = shell.core.step(s + 100_000_000).persons
+    assert not v.face_grounded and v.legs_grounded
+    assert service.rejected[keys.FACE_PERCEPTS.key(ROBOT)] == 1
+    shell.on_liveliness(service, token, True)        # vision is back: its faces count again
+    shell.on_faces(service, _faces(s + 200_000_000))
+    shell.on_legs(service, _legs(s + 200_000_000))
+    (v,) = shell.core.step(s + 200_000_000).persons
+    assert v.face_grounded

@@ -116,6 +116,11 @@ class AnchoringService:
         self._step(service)
 
     def on_faces(self, service: Service, msg: m.FacePercepts) -> None:
+        if self.alive.get("vision") is False:  # a face still in flight from a vision that is gone
+            # must not ground the face again that the token's loss just ungrounded; faces count
+            # again when vision's token is back
+            service.reject(keys.FACE_PERCEPTS.key(service.robot), "faces: vision's liveliness token is gone")
+            return
         if self.clock_probe is not None and self.clock_correction:  # vision's clock -> ours
             offset = round(self.clock_probe.offset_ns("vision"))
             if abs(offset) > self.clock_deadband_ns:
