@@ -154,33 +154,44 @@ def test_core_on_source_lost_ungrounds_faces_only():
     assert math.isfinite(v.x_m)
 
 
-def test_faces_arriving_after_vision_is_gone_do_not_ground_the_face_again():
-    """The race the Zenoh test above lost once at load 20: a face percept published before vision
-    died but handled after its token's loss re-grounded the face. Faces count again once vision's
-    token is back. (Fails before the fix: the late face grounds the face.)"""
+@pytest.mark.parametrize("source, component", [("vision", "faces"), ("base", "legs")])
+def test_percepts_arriving_after_their_source_is_gone_do_not_ground_it_again(source, component):
+    """The race the Zenoh test above lost once at load 8: a percept published before its source
+    died but handled after the token's loss re-grounded the component the loss had ungrounded.
+    It counts again once the token is back. (Fails before the fix: the late percept grounds it.)"""
     from common.transport import MemoryTransport
     settings = load_settings(AnchoringSettings, env={"ANCHORBOT_ROBOT__NAME": ROBOT})
     service = build(settings, MemoryTransport())
     shell = service.shell
-    token = keys.liveliness(ROBOT, "vision")
-    shell.on_liveliness(service, token, True)
+    token = keys.liveliness(ROBOT, source)
+    for src in ("vision", "base"):
+        shell.on_liveliness(service, keys.liveliness(ROBOT, src), True)
+    late = shell.on_faces if component == "faces" else shell.on_legs
+    late_msg = _faces if component == "faces" else _legs
+    other = shell.on_legs if component == "faces" else shell.on_faces
+    other_msg = _legs if component == "faces" else _faces
+    key = (keys.FACE_PERCEPTS if component == "faces" else keys.LEG_PERCEPTS).key(ROBOT)
+
+    def grounded(v) -> bool:
+        return v.face_grounded if component == "faces" else v.legs_grounded
+
     now = time.time_ns() - 1_000_000_000   # every stamp below in the past of the receiving clock
     for k in range(5):
         shell.on_legs(service, _legs(now + k * 100_000_000))
         shell.on_faces(service, _faces(now + k * 100_000_000))
     s = now + 4 * 100_000_000
     (v,) = shell.core.step(s).persons
-    assert v.face_grounded
+    assert grounded(v)
     shell.on_liveliness(service, token, False)
     (v,) = shell.core.step(s).persons
-    assert not v.face_grounded and v.legs_grounded
-    shell.on_faces(service, _faces(s))              # in flight when vision died
-    shell.on_legs(service, _legs(s + 100_000_000))
+    assert not grounded(v) and v.grounded
+    late(service, late_msg(s))                      # in flight when the source died
+    other(service, other_msg(s + 100_000_000))
     (v,) = shell.core.step(s + 100_000_000).persons
-    assert not v.face_grounded and v.legs_grounded
-    assert service.rejected[keys.FACE_PERCEPTS.key(ROBOT)] == 1
-    shell.on_liveliness(service, token, True)        # vision is back: its faces count again
-    shell.on_faces(service, _faces(s + 200_000_000))
-    shell.on_legs(service, _legs(s + 200_000_000))
+    assert not grounded(v) and v.grounded
+    assert service.rejected[key] == 1
+    shell.on_liveliness(service, token, True)        # the source is back: its percepts count again
+    late(service, late_msg(s + 200_000_000))
+    other(service, other_msg(s + 200_000_000))
     (v,) = shell.core.step(s + 200_000_000).persons
-    assert v.face_grounded
+    assert grounded(v)

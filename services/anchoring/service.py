@@ -63,6 +63,7 @@ class AnchoringService:
 
     OUTPUTS = (keys.PERSON_ANCHORS, keys.ANCHOR_OF_INTEREST, keys.PAN_TILT_COMMAND)
     SOURCES = {"vision": "faces", "base": "legs"}  # service -> the component its percepts ground
+    SOURCE_OF = {c: s for s, c in SOURCES.items()}  # component -> the service whose percepts ground it
 
     def __init__(self, params: AnchoringParameters, idle_step_s: float = 0.5, window: StampWindow | None = None):
         self.core = AnchoringCore(params, window)
@@ -109,17 +110,26 @@ class AnchoringService:
         if self._admit(service, keys.PAN_TILT_STATE, "pan_tilt", msg.stamp_ns, percept=False):
             self.core.on_pan_tilt(*mm.pan_tilt_from_state(msg))
 
+    def _source_gone(self, service: Service, topic, component: str) -> bool:
+        """A percept still in flight from a source whose liveliness token is gone must not ground
+        again the component that the token's loss ungrounded (on_liveliness): refused and counted,
+        until the token is back."""
+        source = self.SOURCE_OF[component]
+        if self.alive.get(source) is not False:
+            return False
+        service.reject(topic.key(service.robot), f"{component}: {source}'s liveliness token is gone")
+        return True
+
     def on_legs(self, service: Service, msg: m.LegPercepts) -> None:
+        if self._source_gone(service, keys.LEG_PERCEPTS, "legs"):
+            return
         if not self._admit(service, keys.LEG_PERCEPTS, "legs", msg.stamp_ns):
             return
         self.core.on_legs(*mm.legs_from_message(msg))
         self._step(service)
 
     def on_faces(self, service: Service, msg: m.FacePercepts) -> None:
-        if self.alive.get("vision") is False:  # a face still in flight from a vision that is gone
-            # must not ground the face again that the token's loss just ungrounded; faces count
-            # again when vision's token is back
-            service.reject(keys.FACE_PERCEPTS.key(service.robot), "faces: vision's liveliness token is gone")
+        if self._source_gone(service, keys.FACE_PERCEPTS, "faces"):
             return
         if self.clock_probe is not None and self.clock_correction:  # vision's clock -> ours
             offset = round(self.clock_probe.offset_ns("vision"))
