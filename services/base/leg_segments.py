@@ -400,16 +400,17 @@ def score_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees,
     With near_col >= 0, rows whose feature near_col is >= 1 (a leg-sized neighbour: a possible
     partner for the pair rule) have the lower floor_near (raw_floor_near) instead."""
     floors = np.empty(rows.shape[0])
+    near = np.zeros(rows.shape[0], np.bool_)
     for q in range(rows.shape[0]):
-        floors[q] = raw_floor_near if near_col >= 0 and feats[rows[q], near_col] >= 1.0 else raw_floor
+        near[q] = near_col >= 0 and feats[rows[q], near_col] >= 1.0
+        floors[q] = raw_floor_near if near[q] else raw_floor
     raw = forest_rows_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, floors)
     prob = calibrate_kernel(raw, knots_x, knots_y)
     keep = np.empty(rows.shape[0], np.int64)
     score = np.empty(rows.shape[0])
     n = 0
     for q in range(rows.shape[0]):
-        fl = floor_near if near_col >= 0 and feats[rows[q], near_col] >= 1.0 else floor
-        if raw[q] > -np.inf and prob[q] >= fl:
+        if raw[q] > -np.inf and prob[q] >= (floor_near if near[q] else floor):
             keep[n] = rows[q]
             score[n] = prob[q]
             n += 1
