@@ -13,6 +13,7 @@ import numpy as np
 
 from services.vision.eigenface import STANDARDIZE, fit_identity_space, jittered_samples, preprocess
 from services.vision.identification import UNKNOWN, FaceIdentifier, IdentifierConfig, fit_background
+from tools.eval_faces import accepted_accuracy
 
 
 def _frame(im: np.ndarray) -> tuple[float, float, float, float]:
@@ -68,8 +69,7 @@ def evaluate_strangers(people: dict, enrolled: list[str], strangers: list[str], 
                 ok_k += [b[0] == t for b, t in zip(best, truth)]
         if log:
             log(f"  strangers fold {f + 1}/{folds} ({preprocessing}): {len(tested)} never-enrolled people")
-    conf, ok = np.array(conf_k), np.array(ok_k)
-    keep = np.argsort(-conf, kind="stable")[: int(round(0.8 * len(conf)))]
+    at_20pct = accepted_accuracy(np.array(ok_k), np.array(conf_k), 0.2)
     out = []
     for off, d in zip(offsets, per):
         accepted = [(g, t) for g, t in d["k"] if g != UNKNOWN]
@@ -78,6 +78,6 @@ def evaluate_strangers(people: dict, enrolled: list[str], strangers: list[str], 
                     "enrolled_correct": float(np.mean([g == t for g, t in d["k"]])),
                     "enrolled_accepted": float(len(accepted) / max(len(d["k"]), 1)),
                     "accepted_correct": float(np.mean([g == t for g, t in accepted])) if accepted else 0.0,
-                    "correct_at_20pct_rejection": float(np.mean(ok[keep])),
+                    "correct_at_20pct_rejection": at_20pct,
                     "stranger_images": len(d["s"]), "enrolled_test_images": len(d["k"])})
     return out
