@@ -54,6 +54,10 @@ def test_sim_person_tracked_with_the_real_vision_across_the_link_and_vision_kill
     wait(lambda: face_and_legs(mon, t0), 30.0, "a person grounded on legs and face (pc2's vision) on pc1", robot)
     record_property("face_grounded_after_start_s", round(time.monotonic() - t0, 2))
 
+    # The token's loss can only be seen by a monitor that saw it declared: wait for that first
+    # (a kill <1 s after vision started once raced the declaration on a loaded machine).
+    seen_up = wait(lambda: liveliness(mon, "vision", True, 0.0), 10.0, "vision's token on pc1's monitor", robot)
+    record_property("vision_token_seen_before_kill_s", round(seen_up["t"] - t0, 3))
     t_kill = time.monotonic()
     robot.procs["vision"].p.kill()
     lost = wait(lambda: liveliness(mon, "vision", False, t_kill), 3.0, "vision's token to go", robot)
