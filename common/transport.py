@@ -1,7 +1,8 @@
 """The transport interface every service uses to move bytes, with a Zenoh and an in-memory implementation.
 
 Services see only `Transport`: publish bytes on a key, subscribe a key expression, hold and watch
-liveliness tokens, close. `ZenohTransport` is the real one (eclipse-zenoh 1.x); `MemoryTransport`
+liveliness tokens, answer queries and send them (a command with its replies: accepted, refused,
+done; tools/operator.py), close. `ZenohTransport` is the real one (eclipse-zenoh 1.x); `MemoryTransport`
 talks to other MemoryTransports on the same `MemoryBus` in one process, with Zenoh's key-expression
 semantics (`*` one chunk, `**` any number of chunks, `$*` inside a chunk), for tests and replay.
 Both pass the same contract suite (tests/test_transport_contract.py).
@@ -27,6 +28,8 @@ log = logging.getLogger(__name__)
 
 SampleCallback = Callable[[str, bytes], None]
 LivelinessCallback = Callable[[str, bool], None]
+QueryCallback = Callable[["Query"], None]
+ReplyCallback = Callable[[bytes], None]
 
 
 class TransportError(RuntimeError):
@@ -168,6 +171,88 @@ class Token:
         self.close()
 
 
+class Query:
+    """A query a queryable received: its concrete key and payload. `reply` may be called any number
+    of times, from any thread, until `finish` (idempotent), which ends the querier's wait; a query
+    nobody finishes ends at the querier's timeout."""
+
+    def __init__(self, key: str, payload: bytes, send: Callable[[bytes], None], end: Callable[[], None]):
+        self.key = key
+        self.payload = payload
+        self._send = send
+        self._end = end
+        self._lock = threading.RLock()
+        self._finished = False
+
+    @property
+    def finished(self) -> bool:
+        return self._finished
+
+    def reply(self, payload: bytes) -> bool:
+        """Send one reply; False (nothing sent) once finished or when the session is gone."""
+        with self._lock:
+            if self._finished:
+                return False
+            try:
+                self._send(bytes(payload))
+            except Exception as exc:  # the session may be closed, the querier gone
+                log.debug("reply to %s failed: %s", self.key, exc)
+                return False
+            return True
+
+    def finish(self) -> None:
+        with self._lock:
+            if self._finished:
+                return
+            self._finished = True
+        try:
+            self._end()
+        except Exception as exc:
+            log.debug("finishing query %s failed: %s", self.key, exc)
+
+
+class PendingGet:
+    """A query in flight (Transport.get): its replies go to the callback until every queryable
+    that received it has finished, or the timeout passed; never after `done`."""
+
+    def __init__(self, on_reply: ReplyCallback, outstanding: int = 1):
+        self._on_reply = on_reply
+        self._lock = threading.RLock()  # held while delivering: after done, no callback runs
+        self._done = threading.Event()
+        self._outstanding = outstanding
+        self.replies = 0
+        if outstanding <= 0:
+            self._done.set()
+
+    @property
+    def done(self) -> bool:
+        return self._done.is_set()
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Until done (True) or timeout_s passed (False)."""
+        return self._done.wait(timeout_s)
+
+    def _deliver(self, payload: bytes) -> None:
+        with self._lock:
+            if self._done.is_set():
+                return
+            self.replies += 1
+            try:
+                self._on_reply(payload)
+            except Exception:
+                log.exception("reply callback raised; reply dropped")
+
+    def _one_finished(self) -> None:
+        with self._lock:
+            self._outstanding -= 1
+            if self._outstanding <= 0:
+                self._done.set()
+
+    def _expire(self) -> None:
+        with self._lock:
+            self._done.set()
+
+
 # ---------------------------------------------------------------- the interface
 
 
@@ -214,6 +299,17 @@ class Transport(abc.ABC):
         """Call `callback(key, alive)` when a token matching `key_expr` appears or goes;
         with history=True also for the tokens that already exist."""
 
+    @abc.abstractmethod
+    def declare_queryable(self, key_expr: str, callback: QueryCallback) -> Subscription:
+        """Call `callback(query)` for every query on a concrete key included in `key_expr`; the
+        callback (or whoever it hands the Query to) replies and finishes it. close() undeclares."""
+
+    @abc.abstractmethod
+    def get(self, key: str, payload: bytes, on_reply: ReplyCallback, timeout_s: float) -> PendingGet:
+        """Send a query with `payload` to every queryable of the concrete `key`; each reply's payload
+        goes to `on_reply` (every reply, none merged) until all of them finished or timeout_s passed.
+        A query no queryable matches is done at once (or, over Zenoh, as soon as the network says so)."""
+
     def close(self) -> None:
         """Close every subscription and token, then the session. Idempotent."""
         with self._lock:
@@ -245,6 +341,7 @@ class MemoryBus:
         self.lock = threading.RLock()
         self.subscribers: list[Subscription] = []
         self.liveliness_subscribers: list[Subscription] = []
+        self.queryables: list[Subscription] = []
         self.tokens: dict[str, int] = {}  # key -> number of live tokens on it
 
     def _matching(self, subs: list[Subscription], key: str) -> list[Subscription]:
@@ -336,6 +433,36 @@ class MemoryTransport(Transport):
             sub._dispatch(key, True)
         return sub
 
+    def declare_queryable(self, key_expr: str, callback: QueryCallback) -> Subscription:
+        self._check_open(f"declare queryable {key_expr!r}")
+        validate_key_expr(key_expr)
+        bus = self.bus
+        sub: Subscription
+
+        def undeclare() -> None:
+            with bus.lock:
+                if sub in bus.queryables:
+                    bus.queryables.remove(sub)
+
+        sub = Subscription(key_expr, callback, undeclare)
+        with bus.lock:
+            bus.queryables.append(sub)
+        self._track(sub)
+        return sub
+
+    def get(self, key: str, payload: bytes, on_reply: ReplyCallback, timeout_s: float) -> PendingGet:
+        self._check_open(f"get {key!r}")
+        validate_key_expr(key, concrete=True)
+        matching = self.bus._matching(self.bus.queryables, key)
+        pending = PendingGet(on_reply, len(matching))
+        if matching:
+            timer = threading.Timer(max(timeout_s, 0.0), pending._expire)
+            timer.daemon = True
+            timer.start()
+        for sub in matching:
+            sub._dispatch(Query(key, bytes(payload), pending._deliver, pending._one_finished))
+        return pending
+
 
 # ---------------------------------------------------------------- zenoh
 
@@ -405,6 +532,22 @@ class ZenohTransport(Transport):
                 f"config file {config_file or 'none'}): {exc}") from None
         self.endpoints = list(listen)
         _open_zenoh.add(self)
+
+    @classmethod
+    def from_config(cls, config: Any, what: str = "a zenoh session") -> "ZenohTransport":
+        """A transport on a prepared zenoh.Config (the operator's authenticated client session)."""
+        import zenoh
+
+        self = cls.__new__(cls)
+        Transport.__init__(self)
+        self._zenoh = zenoh
+        try:
+            self._session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise TransportError(f"cannot open {what}: {exc}") from None
+        self.endpoints = []
+        _open_zenoh.add(self)
+        return self
 
     @classmethod
     def from_settings(cls, zenoh_section: Any) -> "ZenohTransport":
@@ -478,6 +621,42 @@ class ZenohTransport(Transport):
             raise self._wrap(exc, f"subscribe liveliness {key_expr!r}") from None
         self._track(sub)
         return sub
+
+    def declare_queryable(self, key_expr: str, callback: QueryCallback) -> Subscription:
+        self._check_open(f"declare queryable {key_expr!r}")
+        validate_key_expr(key_expr)
+        holder: list[Any] = []
+        sub = Subscription(key_expr, callback, lambda: holder and holder[0].undeclare())
+
+        def on_query(q: Any) -> None:
+            key = str(q.key_expr)
+            payload = q.payload.to_bytes() if q.payload is not None else b""
+            sub._dispatch(Query(key, payload, lambda p: q.reply(key, p), q.drop))
+
+        try:
+            holder.append(self._session.declare_queryable(key_expr, on_query))
+        except self._zenoh.ZError as exc:
+            raise self._wrap(exc, f"declare queryable {key_expr!r}") from None
+        self._track(sub)
+        return sub
+
+    def get(self, key: str, payload: bytes, on_reply: ReplyCallback, timeout_s: float) -> PendingGet:
+        self._check_open(f"get {key!r}")
+        validate_key_expr(key, concrete=True)
+        z = self._zenoh
+        pending = PendingGet(on_reply)
+
+        def on_zenoh_reply(reply: Any) -> None:
+            if reply.ok is not None:
+                pending._deliver(reply.ok.payload.to_bytes())
+
+        try:  # every reply of every queryable (no consolidation: "accepted" and "done" share a key)
+            self._session.get(key, z.handlers.Callback(on_zenoh_reply, pending._one_finished), payload=bytes(payload),
+                              target=z.QueryTarget.ALL, consolidation=z.ConsolidationMode.NONE,
+                              timeout=max(float(timeout_s), 0.001))
+        except z.ZError as exc:
+            raise self._wrap(exc, f"get {key!r}") from None
+        return pending
 
     def _close_session(self) -> None:
         _open_zenoh.discard(self)
