@@ -93,6 +93,11 @@ def clock_pong_all(robot: str) -> str:
     return f"{robot_prefix(robot)}/health/clock/pong/*"
 
 
+def enrolled_people(robot: str) -> str:
+    """Where vision answers queries for the names it has enrolled (common/operator_query.py)."""
+    return f"{robot_prefix(robot)}/health/people/vision"
+
+
 def _checked(name: str) -> str:
     if not _NAME.match(name):
         raise ValueError(f"name {name!r} must match {_NAME.pattern}")

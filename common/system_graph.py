@@ -51,6 +51,8 @@ class Node(_Frozen):
     publishes: tuple[TopicUse, ...] = ()
     subscribes: tuple[TopicUse, ...] = ()
     puts: tuple[str, ...] = ()  # side channels it puts beyond every service's own
+    answers: tuple[str, ...] = ()  # command topics it answers as queries (common/operator_query.py)
+    queries: tuple[str, ...] = ()  # command topics it sends as queries
     watches: tuple[str, ...] = ()  # side channels it subscribes ("alive:<service>" for one token)
 
     def routers(self) -> tuple[str, ...]:
@@ -99,6 +101,9 @@ class SystemGraph(_Frozen):
                     raise ValueError(f"node {name}: {use.topic!r} is not a topic of common/keys.py")
                 if topic.message.__name__ != use.type:
                     raise ValueError(f"node {name}: {use.topic} carries {topic.message.__name__}, not {use.type}")
+            for suffix in (*node.answers, *node.queries):
+                if suffix not in by_suffix:
+                    raise ValueError(f"node {name}: {suffix!r} (answers/queries) is not a topic of common/keys.py")
             for ch in (*node.puts, *node.watches):
                 base = ch.split(":", 1)[0]
                 if base not in self.channels:
@@ -149,6 +154,21 @@ class SystemGraph(_Frozen):
         return (*self.publishes(name), *(self.channels[c].key for c in node.puts
                                          if not self.channels[c].every_service
                                          and "{service}" not in self.channels[c].key), *own)
+
+    def answers(self, name: str) -> tuple[str, ...]:
+        """Command topics `name` declares a queryable on and replies to (a router: its clients')."""
+        return self._per_router(name, "answers")
+
+    def queries(self, name: str) -> tuple[str, ...]:
+        """Command topics `name` may send queries on (a router: what its clients may)."""
+        return self._per_router(name, "queries")
+
+    def _per_router(self, name: str, what: str) -> tuple[str, ...]:
+        node = self.node(name)
+        if node.kind == "router":
+            machine = next(m for m, mach in self.machines.items() if mach.router == name)
+            return tuple(dict.fromkeys(s for c in self.clients_at(machine) for s in getattr(self.nodes[c], what)))
+        return tuple(getattr(node, what))
 
     def clients_at(self, machine: str) -> tuple[str, ...]:
         """The non-router nodes that log in at `machine`'s router, in graph order."""

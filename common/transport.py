@@ -534,8 +534,9 @@ class ZenohTransport(Transport):
         _open_zenoh.add(self)
 
     @classmethod
-    def from_config(cls, config: Any, what: str = "a zenoh session") -> "ZenohTransport":
-        """A transport on a prepared zenoh.Config (the operator's authenticated client session)."""
+    def from_config(cls, config: Any, failure: str = "cannot open a zenoh session") -> "ZenohTransport":
+        """A transport on a prepared zenoh.Config (the operator's authenticated client session);
+        TransportError '<failure>: <zenoh's reason>' when it cannot be opened."""
         import zenoh
 
         self = cls.__new__(cls)
@@ -544,7 +545,7 @@ class ZenohTransport(Transport):
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
-            raise TransportError(f"cannot open {what}: {exc}") from None
+            raise TransportError(f"{failure}: {exc}") from None
         self.endpoints = []
         _open_zenoh.add(self)
         return self

@@ -3,7 +3,8 @@
 pc1's router (tools/router.py on config/zenoh-router-pc1.json5 composed as install.sh does: the ACL
 of deploy/access_matrix.py, user dictionary, its user and certificate) listens on loopback; the base service is a client
 of it (config/zenoh-pc1.json5 + user base) with a subscriber on anchorbot/**. Dashboards' and
-unauthenticated clients' puts never reach it; the operator's `anchorbot follow` does; base and
+unauthenticated clients' puts never reach it; the operator's `anchorbot follow` / `enrol` (queries,
+common/operator_query.py) reach the answering service and nobody else's queries on op/** do; base and
 anchoring exchange commands both ways; vision publishes percepts but no commands; with pc2's router
 connected to pc1's, a dashboard on pc2's side still cannot command and an operator there can.
 """
@@ -130,42 +131,90 @@ def test_unauthenticated_clients_are_refused_and_nothing_reaches_the_service(rob
     assert robot["received"] == []
 
 
-def test_the_operator_command_reaches_the_service_but_not_its_velocity_put(robot):
+class Answerer:
+    """A service's queryable on an operator command key (as anchoring / vision declare it): records
+    each query's payload and replies accepted, then done (common/operator_query.py)."""
+
+    def __init__(self, session, key: str, service: str):
+        from common.operator_query import CommandReply
+        self.got: list[bytes] = []
+
+        def on_query(q) -> None:
+            with q:
+                self.got.append(q.payload.to_bytes() if q.payload is not None else b"")
+                for status in ("accepted", "done"):
+                    q.reply(str(q.key_expr), CommandReply(service, status, f"{status} by the test").encode())
+        self.queryable = session.declare_queryable(key, on_query)
+
+
+def operator_cli(robot, *argv: str, port: int | None = None) -> subprocess.CompletedProcess:
     pw = robot["tmp"] / "operator.pw"
     pw.write_text(robot["passwords"]["operator"] + "\n")
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    out = subprocess.run(
-        [sys.executable, "-m", "tools.operator", "follow", "the", "tallest", "person", "--robot", ROBOT,
-         "--connect", f"tcp/127.0.0.1:{robot['port']}", "--user", "operator", "--password-file", str(pw),
-         "--operator", "alice", "--timeout", "5"],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=30)
-    assert out.returncode == 0, out.stderr
-    assert wait_for(lambda: any(k == INTEREST for k, _ in robot["received"]))
-    [(key, payload)] = robot["received"]
-    msg = decode(payload, m.InterestCommand, key=key)
-    assert (msg.description, msg.operator) == ("the tallest person", "alice")
+    return subprocess.run(
+        [sys.executable, "-m", "tools.operator", *argv, "--robot", ROBOT, "--connect",
+         f"tcp/127.0.0.1:{port or robot['port']}", "--user", "operator", "--password-file", str(pw), "--timeout", "5"],
+        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=30)
 
-    op = client(robot, "operator", robot["passwords"]["operator"])
+
+def test_the_operator_command_reaches_the_service_but_not_its_velocity_put(robot):
+    anchoring = robot["peer"]("anchoring")
     try:
-        op.put(CMD, velocity())
-        time.sleep(0.5)
+        answer = Answerer(anchoring, INTEREST, "anchoring")
+        out = operator_cli(robot, "follow", "the", "tallest", "person", "--operator", "alice")
+        assert out.returncode == 0, out.stderr
+        assert "anchoring accepted: accepted by the test" in out.stderr and "anchoring done" in out.stderr
+        [payload] = answer.got
+        msg = decode(payload, m.InterestCommand, key=INTEREST)
+        assert (msg.description, msg.operator) == ("the tallest person", "alice")
+
+        op = client(robot, "operator", robot["passwords"]["operator"])
+        try:
+            op.put(CMD, velocity())
+            op.put(INTEREST, interest("a put, not a query"))  # commands are queries: nobody may put op/**
+            time.sleep(0.5)
+        finally:
+            op.close()
+        assert robot["received"] == [], "an operator moved the robot directly"
     finally:
-        op.close()
-    assert [k for k, _ in robot["received"]] == [INTEREST], "an operator moved the robot directly"
+        anchoring.close()
 
 
 def test_enrol_reaches_the_service(robot):
-    pw = robot["tmp"] / "operator.pw"
-    pw.write_text(robot["passwords"]["operator"])
-    out = subprocess.run(
-        [sys.executable, "-m", "tools.operator", "enrol", "Alice", "--anchor-id", "3", "--robot", ROBOT,
-         "--connect", f"tcp/127.0.0.1:{robot['port']}", "--user", "operator", "--password-file", str(pw)],
-        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=30)
-    assert out.returncode == 0, out.stderr
     key = keys.ENROL_COMMAND.key(ROBOT)
-    assert wait_for(lambda: any(k == key for k, _ in robot["received"]))
-    msg = decode(robot["received"][0][1], m.EnrolCommand, key=key)
-    assert (msg.name, msg.anchor_id) == ("Alice", 3)
+    vision = robot["peer"]("vision")
+    try:
+        answer = Answerer(vision, key, "vision")
+        out = operator_cli(robot, "enrol", "Alice", "--anchor-id", "3")
+        assert out.returncode == 0, out.stderr
+        msg = decode(answer.got[0], m.EnrolCommand, key=key)
+        assert (msg.name, msg.anchor_id) == ("Alice", 3)
+    finally:
+        vision.close()
+
+
+@pytest.mark.parametrize("user", ["dashboard", "recorder", "vision"])
+def test_only_the_operator_may_query_the_command_keys_and_only_the_graphs_services_answer(robot, user):
+    """A query carries a command: a dashboard's (or vision's) query on op/interest must not reach
+    anchoring; and a queryable on op/interest by a service that does not answer it hears nothing."""
+    anchoring = robot["peer"]("anchoring")
+    impostor = robot["peer"]("base")  # base does not answer op/interest: its queryable is not declared
+    try:
+        answer = Answerer(anchoring, INTEREST, "anchoring")
+        fake = Answerer(impostor, keys.ENROL_COMMAND.key(ROBOT), "base")
+        other = robot["peer"](user) if user == "vision" else client(robot, user, robot["passwords"][user])
+        try:
+            replies = list(other.get(INTEREST, payload=interest(f"follow {user}"), timeout=1.5))
+        finally:
+            other.close()
+        assert answer.got == [] and replies == [], f"{user}'s command query reached anchoring"
+        out = operator_cli(robot, "enrol", "Alice", "--wait", "0")
+        assert fake.got == [], "base answered the operator's enrol"
+        assert out.returncode == 1 and "no service answers" in out.stderr, out.stderr
+        out = operator_cli(robot, "follow", "nearest")
+        assert out.returncode == 0 and len(answer.got) == 1, out.stderr
+    finally:
+        anchoring.close()
+        impostor.close()
 
 
 def test_base_and_anchoring_exchange_commands_both_ways(robot):
@@ -209,13 +258,15 @@ def test_vision_publishes_percepts_but_no_commands(robot):
 
 
 def test_across_the_two_routers_the_rules_hold(robot):
-    """pc2's router connects to pc1's (mutual TLS, user router-pc2): an operator at pc2's router
-    reaches base on pc1, a dashboard there does not, and base's commands reach a subscriber on pc2's side."""
+    """pc2's router connects to pc1's (mutual TLS, user router-pc2): an operator's query at pc2's
+    router reaches anchoring on pc1 and its replies come back, a dashboard's puts and queries there
+    do not, and base's commands reach a subscriber on pc2's side."""
     assert robot["secure"].linked()
     port2 = robot["secure"].port["pc2"]
     dash = client(robot, "dashboard", robot["passwords"]["dashboard"], port=port2)
-    op = client(robot, "operator", robot["passwords"]["operator"], port=port2)
+    anchoring = robot["peer"]("anchoring")
     try:
+        answer = Answerer(anchoring, INTEREST, "anchoring")
         seen: list[str] = []
         dash.declare_subscriber(f"anchorbot/{ROBOT}/**", lambda s: seen.append(str(s.key_expr)))
         assert wait_for(lambda: (robot["service"].put(CMD, b"v"), CMD in seen)[1], 5.0), \
@@ -224,12 +275,14 @@ def test_across_the_two_routers_the_rules_hold(robot):
             dash.put(CMD, velocity())
             dash.put(INTEREST, interest("follow the dashboard"))
             time.sleep(0.05)
-        assert wait_for(lambda: (op.put(INTEREST, interest("me")), any(k == INTEREST for k, _ in robot["received"]))[1])
+        assert list(dash.get(INTEREST, payload=interest("follow the dashboard"), timeout=1.0)) == []
+        out = operator_cli(robot, "follow", "me", port=port2)
+        assert out.returncode == 0 and "anchoring done" in out.stderr, out.stderr
         time.sleep(0.5)
-        msgs = [decode(p, m.InterestCommand, key=k).description for k, p in robot["received"] if k == INTEREST]
-        assert set(msgs) == {"me"}, "a dashboard's interest crossed the routers"
-        assert not [k for k, _ in robot["received"] if k not in (INTEREST, CMD)]
+        msgs = [decode(p, m.InterestCommand, key=INTEREST).description for p in answer.got]
+        assert msgs == ["me"], "a dashboard's interest crossed the routers"
+        assert not [k for k, _ in robot["received"] if k != CMD]
         assert all(p == b"v" for k, p in robot["received"] if k == CMD), "a dashboard's velocity crossed the routers"
     finally:
         dash.close()
-        op.close()
+        anchoring.close()

@@ -181,7 +181,7 @@ def test_every_login_with_every_id_gets_exactly_the_declared_matrix(secure_robot
         return {login for (_, _, login, _, key) in got if key == f"anchorbot/{ROBOT}/{suffix}"}
     assert putters("anchor/interest") == {"anchoring"}
     assert putters("cmd/velocity") == {"base"} and putters("cmd/ptz") == {"anchoring"}
-    assert putters("op/interest") == putters("op/enrol") == {"operator"}
+    assert putters("op/interest") == putters("op/enrol") == set()  # operator commands are queries (issue 12)
     assert not {login for (_, _, login, _, _) in got} & {"dashboard", "recorder", *access_matrix.ROUTER_USERS.values()}
     # and the id changes nothing
     by_id = {}

@@ -1,5 +1,5 @@
 """Issue 14: operator commands are validated for meaning, not only type, refused with a reason that
-is counted, logged, published (common/command_outcome.py) and printed by the operator CLI; the
+is counted, logged, replied to the operator's query (common/operator_query.py) and printed by the operator CLI; the
 enrolled faces are stored 0600 in a state directory.
 
 Before: an EnrolCommand with anchor id -1 started an enrolment; any text was a description (its
@@ -16,9 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from common import command_outcome, keys
+from common import keys
 from common import messages as m
 from common.codec import encode
+from common.operator_query import CommandReply
 from common.settings import load_settings
 from common.transport import MemoryBus, MemoryTransport, ZenohTransport
 from services.anchoring.description import description_refusal
@@ -63,18 +64,22 @@ def test_descriptions_are_parsed_and_refused_with_a_reason(text, refused):
 
 # ------------------------------------------------------------------ where they are received
 
+def ask(transport, key: str, msg: m.Message, outcomes: Inbox) -> None:
+    """Send `msg` as the operator's query; its replies go to `outcomes`."""
+    transport.get(key, encode(msg), lambda p: outcomes.add(CommandReply.decode(p)), 5.0)
+
+
 def test_vision_refuses_an_enrolment_of_anchor_minus_one_counts_and_answers_it(tmp_path):
     from tests.test_vision_service import Running
     r = Running(tmp_path)
     outcomes = Inbox()
-    r.peer.subscribe(command_outcome.outcome_key_all(ROBOT), lambda k, p: outcomes.add(command_outcome.CommandOutcome.decode(p)))
     key = keys.ENROL_COMMAND.key(ROBOT)
     try:
-        r.send(keys.ENROL_COMMAND, m.EnrolCommand(stamp_ns=11, name="Mallory", anchor_id=-1, operator="fuzz"))
+        ask(r.peer, key, m.EnrolCommand(stamp_ns=11, name="Mallory", anchor_id=-1, operator="fuzz"), outcomes)
         assert outcomes.wait(lambda xs: len(xs) >= 1)
         [o] = outcomes.items
-        assert (o.service, o.command_key, o.stamp_ns, o.operator, o.accepted) == ("vision", key, 11, "fuzz", False)
-        assert "anchor id -1" in o.reason
+        assert (o.service, o.status) == ("vision", "refused")
+        assert "anchor id -1" in o.text
         assert r.service.shell.enrolment is None, "an enrolment started for anchor -1"
         assert r.health.wait(lambda xs: xs[-1].rejected.get(key) == 1)
         # an anchor that does not exist among the person anchors
@@ -82,11 +87,13 @@ def test_vision_refuses_an_enrolment_of_anchor_minus_one_counts_and_answers_it(t
         r.send(keys.PERSON_ANCHORS, m.PersonAnchors(stamp_ns=2, anchors=(
             m.PersonAnchor(anchor_id=3, x_m=1.5, y_m=0.3, covariance=cov, bearing_rad=0.2, distance_m=1.5,
                            grounded=True, legs_grounded=True, face_grounded=True),)))
-        r.send(keys.ENROL_COMMAND, m.EnrolCommand(stamp_ns=12, name="Mallory", anchor_id=7))
-        r.send(keys.ENROL_COMMAND, m.EnrolCommand(stamp_ns=13, name="Ann", anchor_id=3))
+        assert r.health.wait(lambda xs: xs[-1].handled.get(keys.PERSON_ANCHORS.key(ROBOT)) == 1)
+        ask(r.peer, key, m.EnrolCommand(stamp_ns=12, name="Mallory", anchor_id=7), outcomes)
+        assert outcomes.wait(lambda xs: len(xs) >= 2)
+        ask(r.peer, key, m.EnrolCommand(stamp_ns=13, name="Ann", anchor_id=3), outcomes)
         assert outcomes.wait(lambda xs: len(xs) >= 3)
-        assert [(o.stamp_ns, o.accepted) for o in outcomes.items[1:]] == [(12, False), (13, True)]
-        assert "anchor 7 does not exist (anchors now: 3)" in outcomes.items[1].reason
+        assert [o.status for o in outcomes.items[1:]] == ["refused", "accepted"]
+        assert "anchor 7 does not exist (anchors now: 3)" in outcomes.items[1].text
         assert r.service.shell.enrolment is not None and r.service.shell.enrolment.name == "Ann"
     finally:
         r.close()
@@ -108,8 +115,6 @@ def test_anchoring_refuses_an_anchor_that_does_not_exist_and_a_name_nobody_has(t
     bus = MemoryBus()
     side, peer = MemoryTransport(bus), MemoryTransport(bus)
     service, thread = _anchoring(side)
-    outcomes = Inbox()
-    peer.subscribe(command_outcome.outcome_key_all(ROBOT), lambda k, p: outcomes.add(command_outcome.CommandOutcome.decode(p)))
     key = keys.INTEREST_COMMAND.key(ROBOT)
     try:
         now = time.time_ns()
@@ -117,13 +122,15 @@ def test_anchoring_refuses_an_anchor_that_does_not_exist_and_a_name_nobody_has(t
                              identity=(m.IdentityScore(name="Alice", probability=0.9),
                                        m.IdentityScore(name="unknown", probability=0.1)))
         peer.publish(keys.FACE_PERCEPTS.key(ROBOT), encode(m.FacePercepts(stamp_ns=now, percepts=(face,))))
+        got = []
         for i, text in enumerate(("anchor:9", "follow bob", "follow alice")):
-            peer.publish(key, encode(m.InterestCommand(stamp_ns=now + i, description=text, operator="op")))
-        assert outcomes.wait(lambda xs: len(xs) >= 3)
-        got = [(o.stamp_ns - now, o.accepted, o.reason) for o in outcomes.items]
-        assert got[0][:2] == (0, False) and "anchor 9 does not exist" in got[0][2]
-        assert got[1][:2] == (1, False) and "nobody called 'bob' is enrolled (enrolled: Alice)" in got[1][2]
-        assert got[2] == (2, True, "")
+            outcomes = Inbox()
+            ask(peer, key, m.InterestCommand(stamp_ns=now + i, description=text, operator="op"), outcomes)
+            assert outcomes.wait(lambda xs: len(xs) >= 1)
+            got.append((outcomes.items[0].status, outcomes.items[0].text))
+        assert got[0][0] == "refused" and "anchor 9 does not exist" in got[0][1]
+        assert got[1][0] == "refused" and "nobody called 'bob' is enrolled (enrolled: Alice)" in got[1][1]
+        assert got[2] == ("accepted", "looking for 'follow alice'")
         assert service.rejected[key] == 2 and service.handled[key] == 1
     finally:
         service.stop()
@@ -145,9 +152,9 @@ def test_the_operator_cli_prints_the_services_reason_and_validates_locally(tmp_p
     try:
         out = cli("follow", "anchor:9")
         assert out.returncode == 2, out.stderr
-        assert "refused by anchoring: anchor 9 does not exist" in out.stderr
-        out = cli("follow", "nearest")
-        assert out.returncode == 0 and "accepted by anchoring" in out.stderr, out.stderr
+        assert "anchoring refused: anchor 9 does not exist" in out.stderr
+        out = cli("follow", "nearest", "--wait", "0")
+        assert out.returncode == 0 and "anchoring accepted" in out.stderr, out.stderr
         out = cli("enrol", "Alice", "--anchor-id", "-1")  # refused before anything is sent
         assert out.returncode == 2 and "invalid command: anchor id -1" in out.stderr, out.stderr
         assert service.rejected[keys.INTEREST_COMMAND.key(ROBOT)] == 1

@@ -125,6 +125,22 @@ def test_the_access_control_puts_are_the_graphs_and_only_base_and_anchoring_move
     assert not any(s.startswith(("cmd/", "anchor/")) for s in access_matrix.PUTS["router-pc2"])
 
 
+def test_only_the_operator_queries_the_command_keys_and_their_services_answer_them():
+    """Operator commands are queries (common/operator_query.py): the ACL's query and answer keys
+    are the graph's, nobody else may query op/**, and each command has exactly one answering service."""
+    assert access_matrix.QUERIES == {u: G.queries(u) for u in access_matrix.USERS}
+    assert access_matrix.ANSWERS == {u: G.answers(u) for u in access_matrix.USERS}
+    commands = {keys.INTEREST_COMMAND.suffix, keys.ENROL_COMMAND.suffix}
+    assert not commands & set(access_matrix.OPEN_QUERIES)
+    for user in access_matrix.USERS:
+        for suffix in commands:
+            allowed = user == "operator" or user.startswith("router-")
+            assert access_matrix.may_query(user, f"anchorbot/r/{suffix}") == allowed, (user, suffix)
+        assert access_matrix.may_query(user, keys.enrolled_people("r"))  # anchoring asks vision
+    answering = {s: [n for n in G.services() if s in G.answers(n)] for s in commands}
+    assert answering == {"op/interest": ["anchoring"], "op/enrol": ["vision"]}
+
+
 def test_machine_users_agree_with_the_graph():
     assert machine_users.SERVICES == G.services()
     assert machine_users.CLIENT_USERS == G.clients()

@@ -7,7 +7,21 @@ import threading
 import pytest
 
 from common.transport import TransportClosedError
-from tests.test_transport_contract import WAIT_S, Recorder, net, pair  # noqa: F401  (fixtures)
+from tests.test_transport_contract import WAIT_S, Net, Recorder
+
+
+@pytest.fixture(params=["memory", pytest.param("zenoh", marks=pytest.mark.zenoh)])
+def net(request):
+    n = Net(request.param)
+    yield n
+    n.close()
+
+
+@pytest.fixture
+def pair(net):
+    a, b = net.open(), net.open()
+    net.settle()
+    return a, b
 
 
 def test_a_query_gets_every_reply_in_order_then_is_done(net, pair):

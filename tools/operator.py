@@ -1,12 +1,14 @@
 """Operator commands from any machine: `anchorbot follow <description>` and `anchorbot enrol <name>`.
 
-Each opens a Zenoh *client* session to the robot (pc1 by default, config/zenoh-dashboard.json5),
-authenticated with the operator's user and password (deploy/: only authenticated operators may put
-on anchorbot/<robot>/op/**), publishes one InterestCommand or EnrolCommand, and waits until a
-service subscribes the key so the command is not lost into an empty network. The command is
-validated here first (exit 2 with the reason); then the service's answer (common/command_outcome.py)
-is awaited for --reply-timeout seconds: a refusal is printed with its reason (exit 2). Entry points for
-tools/cli.py: follow_main(argv), enrol_main(argv); main(argv) dispatches on argv[0].
+Each opens a Zenoh *client* session to the robot (the local `anchorbot up` of this user if one
+runs, tools/local_bus.py; else pc1, config/zenoh-dashboard.json5), authenticated with the
+operator's user and password (deploy/: only authenticated operators may query anchorbot/<robot>/op/**),
+and sends one InterestCommand or EnrolCommand as a Zenoh query (common/operator_query.py). The
+command is validated here first (exit 2 with the reason); the service's replies are printed as
+they come: accepted (what it will do), refused and why (exit 2), then done (enrol: the samples
+kept; follow: the anchor followed) or failed (exit 1), waited for --wait seconds. No service
+answering within --timeout is exit 1. Entry points for tools/cli.py: follow_main(argv),
+enrol_main(argv); main(argv) dispatches on argv[0].
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ from pathlib import Path
 from common import keys
 from common import messages as m
 from common.codec import encode
-from common.command_outcome import CommandOutcome, outcome_key_all
+from common.operator_query import CommandReply, send_command
 from common.settings import PROJECT_ROOT, RobotSettings, SettingsError, load_settings
 
 DEFAULT_ZENOH_CONFIG = PROJECT_ROOT / "config" / "zenoh-dashboard.json5"
@@ -48,18 +50,19 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
                         f"else ${PASSWORD_ENV}, else asked on the terminal)")
     p.add_argument("--operator", default=None, help="who sends it, logged by the services (default: login name)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
-                   help="give up if no service subscribes the command key within S seconds (default 5)")
-    p.add_argument("--reply-timeout", type=float, default=2.0, metavar="S",
-                   help="wait this long for the service to accept or refuse the command (default 2; 0: "
-                        "do not wait)")
+                   help="give up if no service answers the command within S seconds (default 5)")
+    p.add_argument("--wait", type=float, default=20.0, metavar="S",
+                   help="after the service accepted, wait up to S seconds for the outcome (enrol: done with "
+                        "the samples kept; follow: the anchor followed), default 20; 0: return once accepted")
 
 
 def follow_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="anchorbot follow",
         description="Tell the robot whom to follow: an enrolled name ('follow alice'), 'nearest', "
-                    "'tallest', 'anchor:3', or 'none' to stop. Publishes an InterestCommand on "
-                    "anchorbot/<robot>/op/interest over an authenticated Zenoh client session.")
+                    "'tallest', 'anchor:3', or 'none' to stop. Sends an InterestCommand as a query on "
+                    "anchorbot/<robot>/op/interest and prints the answers: accepted, refused and why, "
+                    "then the anchor followed.")
     p.add_argument("description", nargs="+", help="the person, in words")
     _common_arguments(p)
     return p
@@ -69,8 +72,9 @@ def enrol_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="anchorbot enrol",
         description="Enrol the face of the person of interest (or of --anchor-id) under NAME, so "
-                    "'anchorbot follow NAME' finds them later. Publishes an EnrolCommand on "
-                    "anchorbot/<robot>/op/enrol over an authenticated Zenoh client session.")
+                    "'anchorbot follow NAME' finds them later; the person faces the camera meanwhile. Sends an "
+                    "EnrolCommand as a query on anchorbot/<robot>/op/enrol and prints the answers: accepted, "
+                    "refused and why, then done with the samples kept (or failed).")
     p.add_argument("name", help="the person's name (letters, digits, space, _ . -)")
     p.add_argument("--anchor-id", type=int, help="enrol this person anchor instead of the anchor of interest")
     p.add_argument("--frames", type=int, default=10, help="face images to collect (1-50, default 10)")
@@ -132,46 +136,27 @@ class CommandRefused(RuntimeError):
     """A command refused here, before it is sent (the reason is the message)."""
 
 
-def send(args: argparse.Namespace, topic: keys.Topic, msg: m.Message) -> tuple[str, CommandOutcome | None]:
-    """Open the client session, wait for a subscriber of the key, put the command once, wait up to
-    --reply-timeout for the service's outcome, close. (key, outcome or None)."""
-    import threading
-
-    import zenoh
+def send(args: argparse.Namespace, topic: keys.Topic, msg: m.Message, prog: str) -> CommandReply | None:
+    """Open the client session, send the command as a query (retried while no service answers, up
+    to --timeout), print each reply as it comes, close. The last reply, or None (nobody answered)."""
+    from common.transport import TransportError, ZenohTransport
 
     robot = robot_name(args)
     key = topic.key(robot)
     config = client_config(args, robot)
     try:
-        session = zenoh.open(config)
-    except zenoh.ZError as exc:
-        raise OperatorError(f"cannot reach the robot (is the user/password right?): {exc}") from None
-    answered = threading.Event()
-    answer: list[CommandOutcome] = []
+        transport = ZenohTransport.from_config(config, "cannot reach the robot (is the user/password right?)")
+    except TransportError as exc:
+        raise OperatorError(str(exc)) from None
+    replies: list[CommandReply] = []
 
-    def on_outcome(sample) -> None:
-        out = CommandOutcome.decode(sample.payload.to_bytes())
-        if out is not None and (out.command_key, out.stamp_ns) == (key, msg.stamp_ns) and not answer:
-            answer.append(out)
-            answered.set()
-    try:
-        outcomes = session.declare_subscriber(outcome_key_all(robot), on_outcome)  # before the put: no race
-        publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-        deadline = time.monotonic() + args.timeout
-        while not publisher.matching_status.matching:
-            if time.monotonic() > deadline:
-                raise OperatorError(f"no service subscribes {key} after {args.timeout:.1f} s: is the robot up?")
-            time.sleep(0.02)
-        publisher.put(encode(msg))
-        if args.reply_timeout > 0:
-            answered.wait(args.reply_timeout)
-        else:
-            time.sleep(0.1)  # let the batch leave before the session closes
-        publisher.undeclare()
-        outcomes.undeclare()
-    finally:
-        session.close()
-    return key, (answer[0] if answer else None)
+    def on_reply(reply: CommandReply) -> None:
+        replies.append(reply)
+        print(f"{prog}: {reply.service} {reply.status}: {reply.text}", file=sys.stderr, flush=True)
+    with transport:
+        send_command(transport, key, encode(msg), on_reply, timeout_s=args.timeout + args.wait,
+                     answered_within_s=args.timeout, until_final=args.wait > 0)
+    return replies[-1] if replies else None
 
 
 def _run(parser: argparse.ArgumentParser, argv: list[str] | None, make) -> int:
@@ -179,11 +164,11 @@ def _run(parser: argparse.ArgumentParser, argv: list[str] | None, make) -> int:
     if not args.timeout > 0:
         parser.error("--timeout must be > 0")
     args.operator = args.operator or getpass.getuser()
-    if args.reply_timeout < 0:
-        parser.error("--reply-timeout must be >= 0")
+    if args.wait < 0:
+        parser.error("--wait must be >= 0")
     try:
         topic, msg = make(args)
-        key, outcome = send(args, topic, msg)
+        last = send(args, topic, msg, parser.prog)
     except OperatorError as exc:
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 1
@@ -194,14 +179,16 @@ def _run(parser: argparse.ArgumentParser, argv: list[str] | None, make) -> int:
         from tools.cli import input_error
         print(f"{parser.prog}: invalid command: {input_error(exc) or exc}", file=sys.stderr)
         return 2
-    if outcome is None:
-        wait = f" (no answer from a service within {args.reply_timeout:.1f} s)" if args.reply_timeout > 0 else ""
-        print(f"{parser.prog}: sent to {key}{wait}", file=sys.stderr)
-        return 0
-    if not outcome.accepted:
-        print(f"{parser.prog}: refused by {outcome.service}: {outcome.reason}", file=sys.stderr)
+    if last is None:
+        print(f"{parser.prog}: no service answers {topic.key(robot_name(args))} after {args.timeout:.1f} s: "
+              "is the robot up (anchorbot up)?", file=sys.stderr)
+        return 1
+    if last.status == "refused":
         return 2
-    print(f"{parser.prog}: sent to {key}; accepted by {outcome.service}", file=sys.stderr)
+    if last.status == "failed":
+        return 1
+    if last.status == "accepted" and args.wait > 0:
+        print(f"{parser.prog}: no outcome within {args.wait:g} s (the command stays accepted)", file=sys.stderr)
     return 0
 
 

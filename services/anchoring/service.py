@@ -1,6 +1,8 @@
 """The anchoring service: the thin shell around AnchoringCore (paper 4-6).
 
-Inputs: leg percepts, face percepts, odometry, pan-tilt state, interest commands. Outputs: all
+Inputs: leg percepts, face percepts, odometry, pan-tilt state, interest commands (the operator's
+as queries with replies, common/operator_query.py: accepted, refused and why, then done when the
+description is bound to an anchor, or failed; recorded ones as publications). Outputs: all
 person anchors, the anchor of interest and pan-tilt commands. The core steps at the acquisition
 time of each percept message, so replaying the same inputs gives the same outputs; a timer steps
 it on the wall clock only while no percept arrives (a dead sensor must unground the persons).
@@ -17,18 +19,21 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import threading
 import typing
 
+import msgpack
 from pydantic import create_model
 
-from common import command_outcome, keys
+from common import keys
 from common import messages as m
 from common.clock_offset import ClockProbe
+from common.operator_query import Ticket, answer_commands
 from common.runtime import Service, ServiceSpec
 from common.settings import Section
 from services.anchoring import message_mapping as mm
 from services.anchoring.anchoring_core import AnchoringCore
-from services.anchoring.description import description_refusal
+from services.anchoring.description import description_refusal, parse_description
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.stamp_window import StampWindow
 
@@ -75,6 +80,9 @@ class AnchoringService:
         self.clock_deadband_ns = 2_000_000
         self.alive: dict[str, bool] = {}  # percept sources by liveliness token (watch_liveliness)
         self.known_names: set[str] = set()  # enrolled names, from the faces' identity scores
+        self.follow: tuple[Ticket, str, int] | None = None  # the follow command awaiting its anchor, deadline
+        self.follow_reply_s = 15.0  # ...after which it is answered "failed" (the search goes on)
+        self.names_query_s = 1.0  # how long to wait for vision's enrolled names
 
     def spec(self) -> ServiceSpec:
         return ServiceSpec(NAME, inputs={
@@ -142,24 +150,82 @@ class AnchoringService:
         self.core.on_faces(stamp, faces, pan_tilt=pan_tilt)
         self._step(service)
 
-    def on_interest(self, service: Service, msg: m.InterestCommand) -> None:
+    def on_interest(self, service: Service, msg: m.InterestCommand, ticket: Ticket | None = None) -> None:
         """An operator's command; its stamp (another computer's clock) counts only inside the window.
-        A description that is not understood, names nobody enrolled or an anchor that does not
-        exist is refused with the reason (common/command_outcome.py)."""
+        A description that is not understood, names nobody enrolled (the names seen in faces, else
+        asked of vision: keys.enrolled_people) or an anchor that does not exist is refused with the
+        reason; an accepted one is answered `done` once an anchor is bound to it."""
+        ticket = ticket or Ticket(service, keys.INTEREST_COMMAND.key(service.robot))
         log.info("interest command from %r: %r", msg.operator, msg.description)
-        refusal = description_refusal(msg.description, self.known_names or None,
-                                      set(self.core.supervisor.persons))
-        command_outcome.report(service, keys.INTEREST_COMMAND.key(service.robot), msg.stamp_ns, msg.operator,
-                               refusal)
-        if refusal is not None:
+        name = parse_description(msg.description).name if msg.description.strip() else None
+        if name is None or name in {n.lower() for n in self.known_names}:
+            self._decide_interest(service, msg, ticket, None)
             return
+        answers: list[list[str]] = []
+
+        def on_names(payload: bytes) -> None:
+            try:
+                answers.append([str(n) for n in msgpack.unpackb(payload, raw=False)["names"]])
+            except Exception:
+                pass
+        pending = service.transport.get(keys.enrolled_people(service.robot), b"", on_names, self.names_query_s)
+        if pending.done:  # nobody answers (in-process runs): decide now, in order
+            self._decide_interest(service, msg, ticket, answers[0] if answers else None)
+            return
+
+        def wait() -> None:  # vision answers on a transport thread: decide in the loop
+            pending.wait(self.names_query_s + 0.5)
+            service.after(0.0, lambda sv: self._decide_interest(sv, msg, ticket, answers[0] if answers else None),
+                          name="interest after names")
+        threading.Thread(target=wait, name="enrolled-names", daemon=True).start()
+
+    def _decide_interest(self, service: Service, msg: m.InterestCommand, ticket: Ticket,
+                         vision_names: list[str] | None) -> None:
+        no_source = vision_names is None and not self.known_names  # nobody can say who is enrolled
+        refusal = description_refusal(msg.description, None if no_source else self.known_names | set(vision_names or ()),
+                                      set(self.core.supervisor.persons))
+        name = parse_description(msg.description).name if refusal is None and no_source else None
+        if name is not None:
+            refusal = (f"cannot follow {name!r} by name: no enrolled face seen yet and vision does not say who "
+                       f"is enrolled (is vision running?)")
+        if refusal is not None:
+            ticket.refuse(refusal)
+            return
+        if self.follow is not None:
+            self.follow[0].fail(f"superseded by {msg.description!r}")
         now = service.clock.now_ns()
         self.core.observe_clock(now)
         stamp = self.core.newest_ns if self.core.newest_ns is not None else now
         if self.core.window.reason(msg.stamp_ns, now) is None:
             stamp = max(stamp, msg.stamp_ns)
         self.core.on_interest_command(stamp, msg.description)
+        if parse_description(msg.description).clear:
+            self.follow = None
+            ticket.accept(f"following nobody ({msg.description!r})")
+            ticket.done("following nobody: the robot stops")
+        else:
+            ticket.accept(f"looking for {msg.description!r}")
+            self.follow = (ticket, msg.description, service.clock.monotonic_ns() + int(self.follow_reply_s * 1e9))
         self._step(service, stamp)
+
+    def _answer_follow(self, service: Service) -> None:
+        """The follow command's final answer: bound to an anchor, the search given up, or no match in time."""
+        if self.follow is None:
+            return
+        ticket, text, deadline_ns = self.follow
+        sup = self.core.supervisor
+        if not ticket.open:
+            self.follow = None
+        elif sup.aoi_id is not None and sup.pending is None and not sup.search.active:
+            ticket.done(f"following anchor {sup.aoi_id} ({sup.aoi_reason})", anchor_id=sup.aoi_id)
+            self.follow = None
+        elif sup.aoi_id is None and sup.pending is None and not sup.search.active:
+            ticket.fail(f"nobody matching {text!r} found ({sup.aoi_reason or 'no match'})")
+            self.follow = None
+        elif service.clock.monotonic_ns() > deadline_ns:
+            ticket.fail(f"nobody matching {text!r} found within {self.follow_reply_s:g} s; still looking "
+                        f"({sup.aoi_reason or 'search'}); 'anchorbot follow none' stops")
+            self.follow = None
 
     def on_liveliness(self, service: Service, key: str, alive: bool) -> None:
         """A percept source's token came or went: when vision dies its faces are ungrounded at once
@@ -200,6 +266,7 @@ class AnchoringService:
             service.degraded = ""
         if self.clock_probe is not None and (clock := self.clock_probe.summary()):
             service.detail = f"{service.detail}, {clock}" if service.detail else clock
+        self._answer_follow(service)
 
     def idle_step(self, service: Service) -> None:
         """No percept for idle_step_s: step on the wall clock so stale persons unground and go."""
@@ -223,6 +290,7 @@ def build(settings, transport, clock=None) -> Service:
                       options=RuntimeOptions.from_settings(settings))
     service.every(section.idle_step_s / 2, shell.idle_step, name="idle-step")
     shell.clock_probe = ClockProbe.attach(service, section.clock_probe_period_s)
+    answer_commands(service, keys.INTEREST_COMMAND, shell.on_interest)  # the operator's queries
     for source in shell.SOURCES:
         service.watch_liveliness(keys.liveliness(settings.robot.name, source), shell.on_liveliness)
     # on the sim clock every service stamps with the same ticks: a measured "offset" would only be

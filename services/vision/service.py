@@ -4,7 +4,9 @@ the pure FacePipeline.
 Inputs: CameraImage on CAMERA_IMAGE (source "bus"), or frames grabbed from a V4L2 camera or a video
 file (then published on CAMERA_IMAGE as a driver would); PanTiltState (a short history, interpolated
 at each image's acquisition time); EnrolCommand; AnchorOfInterest and PersonAnchors (whose face to
-enrol). Output: one FacePercepts per usable frame, stamped with the frame's acquisition time, with
+enrol). Operator enrol commands come as queries (common/operator_query.py: accepted, refused and
+why, done with the samples kept, or failed) or, recorded/replayed, as publications; vision also
+answers queries for the enrolled names (keys.enrolled_people). Output: one FacePercepts per usable frame, stamped with the frame's acquisition time, with
 processing_ns; optionally a debug image with boxes and names. A corrupt JPEG, a frame of the wrong
 size, a black or a saturated frame is skipped and counted (Health.rejected), never a crash.
 Enrolled people are loaded from the identities file at start and saved to it (atomically) after
@@ -23,10 +25,11 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from common import command_outcome, keys
+from common import keys
 from common import messages as m
 from common.clock import Clock, SystemClock
 from common.keys import Topic
+from common.operator_query import Ticket, answer_commands
 from common.runtime import RuntimeOptions, Service, ServiceSpec
 from common.service_main import StartupError
 from common.settings import Section, service_settings
@@ -163,6 +166,7 @@ class VisionService:
         self.pan_tilt = PanTiltHistory(int(section.pan_tilt_history_s * 1e9), math.radians(section.camera_hfov_deg))
         self.rng = np.random.default_rng(section.seed)
         self.enrolment: EnrolmentSession | None = None
+        self.enrol_ticket: Ticket | None = None  # who to tell when the enrolment is done or failed
         self.interest: m.AnchorOfInterest | None = None
         self.anchor_bearings: dict[int, float] = {}
         self.anchors_seen = False  # a PersonAnchors arrived: anchor ids of enrol commands can be checked
@@ -212,22 +216,36 @@ class VisionService:
         self.anchor_bearings = {a.anchor_id: a.bearing_rad for a in msg.anchors}
         self.anchors_seen = True
 
-    def on_enrol(self, service: Service, msg: m.EnrolCommand) -> None:
-        """Refused with the reason (a bad name, an anchor that does not exist: common/command_outcome.py)
-        or started."""
+    def on_enrol(self, service: Service, msg: m.EnrolCommand, ticket: Ticket | None = None) -> None:
+        """Refused with the reason (a bad name, an anchor that does not exist) or started: the
+        ticket (common/operator_query.py) is told `accepted` now and `done` (samples kept) or
+        `failed` (timed out, superseded) when the enrolment ends."""
+        ticket = ticket or Ticket(service, keys.ENROL_COMMAND.key(service.robot))
         refusal = enrol_refusal(msg.name, msg.anchor_id, self.anchor_bearings.keys() if self.anchors_seen else None,
                                 reserved=(UNKNOWN,))
-        command_outcome.report(service, keys.ENROL_COMMAND.key(service.robot), msg.stamp_ns, msg.operator, refusal)
         if refusal is not None:
+            ticket.refuse(refusal)
             return
         if self.enrolment is not None:
             log.warning("enrolment of %r abandoned: a new enrol command for %r arrived", self.enrolment.name,
                         msg.name)
+            if self.enrol_ticket is not None:
+                self.enrol_ticket.fail(f"enrolment of {self.enrolment.name!r} abandoned: a new enrol command for "
+                                       f"{msg.name!r} arrived; nothing enrolled")
         who = f"anchor {msg.anchor_id}" if msg.anchor_id is not None else "the anchor of interest"
         log.info("enrolling %r (%s) from the next %d frames, operator %r", msg.name, who, msg.n_frames,
                  msg.operator)
         self.enrolment = EnrolmentSession(msg.name, msg.anchor_id, msg.n_frames, service.clock.monotonic_ns(),
                                           int(self.section.enrol_timeout_s * 1e9))
+        self.enrol_ticket = ticket
+        ticket.accept(f"enrolling {msg.name!r} ({who}) from the next {msg.n_frames} frames with a face, "
+                      f"within {self.section.enrol_timeout_s:g} s", frames=msg.n_frames)
+
+    def on_people_query(self, query) -> None:
+        """Transport thread: the enrolled names, for anchoring to refuse 'follow <nobody>'."""
+        import msgpack
+        query.reply(msgpack.packb({"names": list(self.identifier.names)}, use_bin_type=True))
+        query.finish()
 
     def on_image(self, service: Service, msg: m.CameraImage) -> None:
         """Bus source: decode (counting bad frames) and process in the loop."""
@@ -344,6 +362,11 @@ class VisionService:
                     e.n_frames, e.frames_seen)
         service.reject(f"enrol:{e.name}", "enrolment timed out")
         self.enrolment = None
+        if self.enrol_ticket is not None:
+            self.enrol_ticket.fail(f"enrolment of {e.name!r} timed out after {self.section.enrol_timeout_s:g} s: "
+                                   f"a face in {e.frames_used} of the {e.n_frames} frames needed ({e.frames_seen} "
+                                   f"frames seen); nothing enrolled. Is the person facing the camera?")
+            self.enrol_ticket = None
         return True
 
     def _finish_enrolment(self, service: Service) -> None:
@@ -359,9 +382,15 @@ class VisionService:
         except OSError as exc:
             where = f"NOT saved ({exc}); enrolled until the service stops"
             log.error("cannot write identities file %s: %s", self.store, exc)
+        kept = len(self.identifier.samples[e.name])
         log.info("enrolled %r from %d frames (%d samples, %d kept); %d people enrolled, %s", e.name,
-                 e.frames_used, len(coeffs), len(self.identifier.samples[e.name]), len(self.identifier.names),
-                 where)
+                 e.frames_used, len(coeffs), kept, len(self.identifier.names), where)
+        if self.enrol_ticket is not None:
+            self.enrol_ticket.done(f"enrolled {e.name!r} from {e.frames_used} frames: {len(coeffs)} samples, "
+                                   f"{kept} kept; {len(self.identifier.names)} people enrolled, {where}",
+                                   frames=e.frames_used, samples=len(coeffs), samples_kept=kept,
+                                   people=len(self.identifier.names))
+            self.enrol_ticket = None
         self._update_detail(service)
 
 
@@ -401,6 +430,8 @@ def build_service(settings, transport: Transport, clock: Clock | None = None, *,
     service = Service(ServiceSpec(NAME, inputs=inputs, outputs=outputs), transport, settings.robot.name,
                       clock=clock, options=RuntimeOptions.from_settings(settings))
     service.every(1.0, shell.check_enrolment_timeout, name="enrol-timeout")
+    answer_commands(service, keys.ENROL_COMMAND, shell.on_enrol)  # the operator's queries
+    transport.declare_queryable(keys.enrolled_people(settings.robot.name), shell.on_people_query)
     if s.source != "bus":
         def on_end(n: int) -> None:
             service.detail = f"end of {target} after {n} frames; " + service.detail
