@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from numba import njit
 
 FACE_W = 37
 FACE_H = 43
@@ -42,18 +43,43 @@ STANDARDIZE = "standardize"
 def equalize_rows(windows: np.ndarray) -> np.ndarray:
     """Histogram equalisation of each row of uint8 windows (n, pixels) at once, as cv2.equalizeHist
     does per image (within one grey level of rounding); float32 (n, pixels)."""
-    win = np.asarray(windows)
+    win = np.ascontiguousarray(windows)
     n, npx = win.shape
     if n == 0:
         return np.zeros((0, npx), np.float32)
-    w64 = win.astype(np.int64)
-    hist = np.bincount((w64 + 256 * np.arange(n)[:, None]).ravel(), minlength=256 * n).reshape(n, 256)
-    cdf = np.cumsum(hist, 1)
-    h0 = hist[np.arange(n), win.min(1)]
-    flat = h0 >= npx
-    lut = np.rint((cdf - h0[:, None]) * (255.0 / np.maximum(npx - h0, 1)[:, None])).clip(0, 255)
-    out = np.take_along_axis(lut, w64, 1).astype(np.float32)
-    out[flat] = win[flat]          # a constant window stays as it is (as OpenCV does)
+    if win.dtype != np.uint8:
+        win = win.astype(np.uint8)
+    return _equalize_kernel(win)
+
+
+@njit(cache=True, fastmath=False)
+def _equalize_kernel(win):
+    """Per row: grey level -> rint((cdf - h0) * 255 / (pixels - h0)) clipped to 0..255, h0 the count
+    of the row's lowest level; a constant row stays as it is (as OpenCV does)."""
+    n, npx = win.shape
+    out = np.empty((n, npx), np.float32)
+    hist = np.empty(256, np.int64)
+    lut = np.empty(256, np.float32)
+    for i in range(n):
+        hist[:] = 0
+        lo = 255
+        for j in range(npx):
+            v = win[i, j]
+            hist[v] += 1
+            if v < lo:
+                lo = v
+        h0 = hist[lo]
+        if h0 >= npx:
+            for j in range(npx):
+                out[i, j] = win[i, j]
+            continue
+        k = 255.0 / max(npx - h0, 1)
+        c = 0
+        for g in range(256):
+            c += hist[g]
+            lut[g] = min(max(np.rint((c - h0) * k), 0.0), 255.0)
+        for j in range(npx):
+            out[i, j] = lut[win[i, j]]
     return out
 
 
@@ -113,17 +139,28 @@ class FaceSpace:
 
     def project(self, x: np.ndarray) -> np.ndarray:
         """Face-space coefficients of preprocessed vectors (n, 1591) or (1591,)."""
-        return (np.asarray(x, np.float32) - self.mean) @ self.basis.T
+        return self.coefficients(x)[0]
+
+    def coefficients(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(coefficients (n, k), squared norm |x - mean|^2 (n,)) of vectors (n, 1591), or ((k,), ())
+        for one vector (1591,): one numba pass (the BLAS product was 5x slower on the robot's batches)."""
+        x = np.asarray(x, np.float32)
+        one = x.ndim == 1
+        x2 = np.ascontiguousarray(x.reshape(1, -1) if one else x)
+        if x2.shape[1] != self.mean.shape[0]:
+            raise ValueError(f"vectors of {x2.shape[1]} values, the face space has {self.mean.shape[0]}")
+        c, ss = _centred_products(x2, np.ascontiguousarray(self.mean, np.float32),
+                                  np.ascontiguousarray(self.basis, np.float32))
+        return (c[0], ss[0]) if one else (c, ss)
 
     def reconstruct(self, coeffs: np.ndarray) -> np.ndarray:
         return self.mean + np.asarray(coeffs, np.float32) @ self.basis
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         """RMS distance from face space per pixel, for vectors (n, 1591) -> (n,) or (1591,) -> ()."""
-        d = np.asarray(x, np.float32) - self.mean
-        c = d @ self.basis.T
+        c, dd = self.coefficients(x)
         # |d - c B|^2 = |d|^2 - |c|^2 for orthonormal B
-        r2 = np.maximum((d * d).sum(-1) - (c * c).sum(-1), 0.0)
+        r2 = np.maximum(dd - (c * c).sum(-1), 0.0)
         return np.sqrt(r2 / FACE_PIXELS)
 
     def truncated(self, k: int) -> "FaceSpace":
@@ -133,6 +170,29 @@ class FaceSpace:
     def with_threshold(self, threshold: float) -> "FaceSpace":
         return FaceSpace(self.mean, self.basis, self.eigenvalues, float(threshold), self.preprocessing,
                          dict(self.meta))
+
+
+@njit(cache=True, fastmath=True)
+def _centred_products(x, mean, basis):
+    """d = x - mean per row: (d @ basis.T (n, k), |d|^2 (n,)), float32."""
+    n, p = x.shape
+    k = basis.shape[0]
+    c = np.empty((n, k), np.float32)
+    ss = np.empty(n, np.float32)
+    d = np.empty(p, np.float32)
+    for i in range(n):
+        acc = np.float32(0.0)
+        for j in range(p):
+            v = x[i, j] - mean[j]
+            d[j] = v
+            acc += v * v
+        ss[i] = acc
+        for kk in range(k):
+            acc = np.float32(0.0)
+            for j in range(p):
+                acc += d[j] * basis[kk, j]
+            c[i, kk] = acc
+    return c, ss
 
 
 def fit_face_space(samples: np.ndarray, n_components: int, preprocessing: str = EQUALIZE) -> FaceSpace:

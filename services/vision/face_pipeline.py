@@ -307,34 +307,47 @@ class FacePipeline:
     # ---- "verified" with a verifier trained on per-window HOG (face model files before issue 11)
     def _verified_window(self, grey: np.ndarray, mask: np.ndarray,
                   regions: list[SkinRegion]) -> list[tuple[FaceHit, SkinRegion]]:
-        """Models whose verifier was trained on per-window HOG (before issue 11): scan each skin region at window sizes plausible for it: per size the region is rescaled
-        once so that windows are 37x43, its HOG cell grid is computed once and every cell-aligned
-        window (stride one 6-px cell, 1/6 of the window) is scored by the HOG gate in one product;
-        the few survivors get the face-space statistics and the full verifier score."""
+        """Models whose verifier was trained on per-window HOG (before issue 11): scan each skin region
+        at window sizes plausible for it: per size the region is rescaled once so that windows are
+        37x43, its HOG cell grid is computed once and every cell-aligned window (stride one 6-px cell,
+        1/6 of the window) is scored by the HOG gate in one product; the survivors of every region and
+        size then get the face-space statistics and the full verifier score in one batch, and the
+        accepted windows are refined in one batch per hill-climbing step."""
         cfg = self.config
         ver = self.verifier
         thr = ver.threshold + cfg.verify_margin
         gate = self._gate()
         integ = cv2.integral(mask)
-        out = []
+        parts = []
         for reg in regions:
             wmax = min(reg.width, reg.height / 1.1) * cfg.verify_max_region_ratio
             wpx = max(float(cfg.verify_min_window_px),
                       cfg.verify_min_region_ratio * wmax / cfg.verify_max_region_ratio)
             while wpx <= wmax:
-                for cx, cy, ww, sc in self._dense_scale_window(grey, integ, reg, wpx, gate):
-                    if sc >= thr:
-                        out.append((FaceHit(cx, cy, ww, -sc, True, 0), reg))
+                part = self._dense_scale_window(grey, integ, reg, wpx, gate)
+                if part is not None:
+                    parts.append(part)
                 wpx *= cfg.verify_scale_step
+        out = []
+        if parts:
+            hog = np.vstack([pt[0] for pt in parts])
+            raw = np.vstack([pt[1] for pt in parts])
+            cen = np.vstack([pt[2] for pt in parts])          # (n, 3): centre x, centre y, width
+            owners = [pt[3] for pt in parts for _ in range(len(pt[0]))]
+            lo = ver.decision(np.hstack([hog, space_features(self.detect_space, equalize_rows(raw))]))
+            for j in np.nonzero(lo >= thr)[0]:
+                out.append((FaceHit(float(cen[j, 0]), float(cen[j, 1]), float(cen[j, 2]), -float(lo[j]), True, 0),
+                            owners[j]))
         out = _nms(out, cfg.nms_overlap)
-        if cfg.verify_refine:
-            out = _nms([(self._refine_window(grey, h, -h.residual), reg) for h, reg in out], cfg.nms_overlap)
+        if cfg.verify_refine and out:
+            out = _nms(list(zip(self._refine_windows(grey, [h for h, _ in out]), [r for _, r in out])),
+                       cfg.nms_overlap)
         return out
 
-
     def _dense_scale_window(self, grey: np.ndarray, integ: np.ndarray, reg: SkinRegion, wpx: float, gate):
-        """(centre x, centre y, window width, verifier log-odds) of the windows of width ~wpx over a
-        region that pass the gate and the skin-fraction test."""
+        """The windows of width ~wpx over a region that pass the gate and the skin-fraction test: (HOG
+        rows (n, N_HOG), raw 37x43 windows (n, 1591), (n, 3) centre x, centre y, width, region), or
+        None."""
         cfg = self.config
         gw, gb, gthr = gate
         img_h, img_w = grey.shape
@@ -344,7 +357,7 @@ class FacePipeline:
         x1 = min(img_w, int(np.ceil(reg.left + reg.width + pad)))
         y1 = min(img_h, int(np.ceil(reg.top + reg.height + pad)))
         if x1 - x0 < wpx or y1 - y0 < hpx:
-            return []
+            return None
         s = FACE_W / wpx                      # the 37x43-window scale
         sh = s * HOG_PER_WINDOW                # the HOG image scale
         hw, hh = max(HOG_W, int(round((x1 - x0) * sh))), max(HOG_H, int(round((y1 - y0) * sh)))
@@ -355,11 +368,11 @@ class FacePipeline:
         ny = min(score.shape[0], (hh - HOG_H) // CELL + 1)
         nx = min(score.shape[1], (hw - HOG_W) // CELL + 1)
         if ny <= 0 or nx <= 0:
-            return []
+            return None
         score = score[:ny, :nx]
         ys, xs = np.nonzero(score >= gthr)
         if len(ys) == 0:
-            return []
+            return None
         sx, sy = hw / (x1 - x0), hh / (y1 - y0)          # HOG px per image px
         win_w, win_h = FACE_W / (sx / HOG_PER_WINDOW), FACE_H / (sy / HOG_PER_WINDOW)
         # skin fraction of each window (original pixels)
@@ -370,7 +383,7 @@ class FacePipeline:
             best = np.argsort(-score[ys, xs])[: WINDOW_MAX_SURVIVORS]
             ys, xs, lx, ty = ys[best], xs[best], lx[best], ty[best]
         if len(ys) == 0:
-            return []
+            return None
         # the survivors' 37x43 windows from the region at the window scale (one resize)
         fw, fh = max(FACE_W, int(round((x1 - x0) * s))), max(FACE_H, int(round((y1 - y0) * s)))
         full = himg if (fw, fh) == (hw, hh) else cv2.resize(
@@ -378,37 +391,48 @@ class FacePipeline:
         fx = np.clip(np.rint((lx - x0) * fw / (x1 - x0)).astype(int), 0, fw - FACE_W)
         fy = np.clip(np.rint((ty - y0) * fh / (y1 - y0)).astype(int), 0, fh - FACE_H)
         oy, ox = np.mgrid[0:FACE_H, 0:FACE_W]
-        raw = full[fy[:, None, None] + oy[None], fx[:, None, None] + ox[None]]
-        feats = np.hstack([window_hog_from_blocks(blocks, ys, xs),
-                           space_features(self.detect_space, equalize_rows(raw.reshape(len(ys), -1)))])
-        lo = self.verifier.decision(feats)
-        cxs = lx + win_w / 2
-        cys = ty + win_h / 2
-        return [(float(a), float(b), float(win_w), float(c)) for a, b, c in zip(cxs, cys, lo)]
+        raw = full[fy[:, None, None] + oy[None], fx[:, None, None] + ox[None]].reshape(len(ys), -1)
+        cen = np.column_stack([lx + win_w / 2, ty + win_h / 2, np.full(len(ys), float(win_w))])
+        return window_hog_from_blocks(blocks, ys, xs), raw, cen, reg
 
-
-    def _refine_window(self, grey: np.ndarray, hit: FaceHit, score: float, iterations: int = 3) -> FaceHit:
-        """Hill-climb the verifier score over +-1 step positions and +-7.5 % sizes (paper 6.2 search,
-        on the verifier's log-odds instead of the residual). `residual` of the result carries the
-        negated score so that lower is better everywhere."""
+    def _refine_windows(self, grey: np.ndarray, hits: list[FaceHit], iterations: int = 3) -> list[FaceHit]:
+        """Hill-climb the verifier score of each hit over +-1 step positions and +-7.5 % sizes (paper
+        6.2 search, on the verifier's log-odds instead of the residual), the candidates of every hit
+        still climbing scored in one batch per step. `residual` of a result carries the negated score
+        so that lower is better everywhere."""
         space, ver = self.detect_space, self.verifier
-        cx, cy, w = hit.cx, hit.cy, hit.width_px
         h_img, w_img = grey.shape
+        cur = [[h.cx, h.cy, h.width_px, -h.residual] for h in hits]
+        active = list(range(len(hits)))
         for _ in range(iterations):
-            step = max(1.0, w / FACE_W * 2)
-            cand = [(cx + step, cy, w), (cx - step, cy, w), (cx, cy + step, w), (cx, cy - step, w),
-                    (cx, cy, w * 1.075), (cx, cy, w / 1.075)]
-            cand = [c for c in cand if c[0] - c[2] / 2 >= 0 and c[1] - c[2] * FACE_H / FACE_W / 2 >= 0
-                    and c[0] + c[2] / 2 <= w_img and c[1] + c[2] * FACE_H / FACE_W / 2 <= h_img]
-            if not cand:
+            cands, owner = [], []
+            for i in active:
+                cx, cy, w, _ = cur[i]
+                step = max(1.0, w / FACE_W * 2)
+                for c in ((cx + step, cy, w), (cx - step, cy, w), (cx, cy + step, w), (cx, cy - step, w),
+                          (cx, cy, w * 1.075), (cx, cy, w / 1.075)):
+                    if (c[0] - c[2] / 2 >= 0 and c[1] - c[2] * FACE_H / FACE_W / 2 >= 0
+                            and c[0] + c[2] / 2 <= w_img and c[1] + c[2] * FACE_H / FACE_W / 2 <= h_img):
+                        cands.append(c)
+                        owner.append(i)
+            if not cands:
                 break
-            vecs = np.vstack([self._windows(grey, [(int(x), int(y))], ww) for x, y, ww in cand])
-            sc = ver.score(space, vecs)
-            j = int(np.argmax(sc))
-            if sc[j] <= score:
+            raw = np.vstack([self._windows(grey, [(int(x), int(y))], ww) for x, y, ww in cands])
+            sc = ver.score(space, raw)
+            owner_a = np.asarray(owner)
+            nxt = []
+            for i in active:
+                js = np.nonzero(owner_a == i)[0]
+                if len(js) == 0:
+                    continue
+                j = js[int(np.argmax(sc[js]))]
+                if sc[j] > cur[i][3]:
+                    cur[i] = [*cands[j], float(sc[j])]
+                    nxt.append(i)
+            active = nxt
+            if not active:
                 break
-            (cx, cy, w), score = cand[j], float(sc[j])
-        return FaceHit(float(cx), float(cy), float(w), -score, True, 0)
+        return [FaceHit(float(cx), float(cy), float(w), -sc_, True, 0) for cx, cy, w, sc_ in cur]
 
 
     def _tile(self, x0: float, y0: float, x1: float, y1: float):

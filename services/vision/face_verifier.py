@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 from services.vision.eigenface import FACE_H, FACE_PIXELS, FACE_W, FaceSpace, equalize_rows
 
@@ -36,22 +37,39 @@ N_HOG = WIN_BLOCKS[0] * WIN_BLOCKS[1] * BLOCK_DIM      # L2-Hys normalised block
 
 def _cells(mag: np.ndarray, ang: np.ndarray) -> np.ndarray:
     """Cell histograms (..., hc, wc, BINS) from gradient magnitude and angle (radians) images
-    (..., h, w); soft (linear) binning of unsigned orientation."""
+    (..., h, w); soft (linear) binning of unsigned orientation (one numba pass over the pixels)."""
     *lead, h, w = mag.shape
     hc, wc = h // CELL, w // CELL
-    mag = mag[..., : hc * CELL, : wc * CELL]
-    a = np.mod(ang[..., : hc * CELL, : wc * CELL], np.pi) * (BINS / np.pi)
-    f0 = np.floor(a)
-    frac = a - f0
-    b0 = f0.astype(np.int32) % BINS
-    b1 = (b0 + 1) % BINS
-    n = int(np.prod(lead)) if lead else 1
-    cell = (np.arange(hc * CELL)[:, None] // CELL) * wc + np.arange(wc * CELL)[None, :] // CELL
-    base = ((np.arange(n)[:, None, None] * (hc * wc) + cell[None]) * BINS).reshape(mag.shape)
-    size = n * hc * wc * BINS
-    hist = (np.bincount((base + b0).ravel(), (mag * (1 - frac)).ravel(), size)
-            + np.bincount((base + b1).ravel(), (mag * frac).ravel(), size))
-    return hist.reshape(*lead, hc, wc, BINS).astype(np.float32)
+    m3 = np.ascontiguousarray(mag, np.float32).reshape(-1, h, w)
+    a3 = np.ascontiguousarray(ang, np.float32).reshape(-1, h, w)
+    return _cells_kernel(m3, a3, hc, wc).reshape(*lead, hc, wc, BINS)
+
+
+@njit(cache=True, fastmath=False)
+def _cells_kernel(mag, ang, hc, wc):
+    """(n, hc, wc, BINS) float32 sums over CELL x CELL pixels of the magnitude, split linearly between
+    the two nearest of BINS unsigned orientation bins (float32 binning, float64 sums)."""
+    n = mag.shape[0]
+    acc = np.zeros((n, hc, wc, BINS), np.float64)
+    pi = np.float32(np.pi)
+    scale = np.float32(BINS / np.pi)
+    for k in range(n):
+        for y in range(hc * CELL):
+            cy = y // CELL
+            for x in range(wc * CELL):
+                m = mag[k, y, x]
+                a = ang[k, y, x]
+                if a >= pi:
+                    a = a - pi
+                a = a * scale
+                f0 = np.floor(a)
+                frac = a - f0
+                b0 = int(f0) % BINS
+                b1 = (b0 + 1) % BINS
+                cx = x // CELL
+                acc[k, cy, cx, b0] += m * (np.float32(1.0) - frac)
+                acc[k, cy, cx, b1] += m * frac
+    return acc.astype(np.float32)
 
 
 def _blocks(cells: np.ndarray) -> np.ndarray:
@@ -96,9 +114,8 @@ def hog_features(vectors: np.ndarray) -> np.ndarray:
 def space_features(space: FaceSpace, vectors: np.ndarray) -> np.ndarray:
     """(n, k + 2): whitened coefficients, DFFS (RMS residual per pixel) and log DIFS of equalised
     windows."""
-    d = np.asarray(vectors, np.float32) - space.mean
-    c = d @ space.basis.T
-    r2 = np.maximum((d * d).sum(-1) - (c * c).sum(-1), 0.0)
+    c, dd = space.coefficients(np.atleast_2d(np.asarray(vectors, np.float32)))
+    r2 = np.maximum(dd - (c * c).sum(-1), 0.0)
     dffs = np.sqrt(r2 / FACE_PIXELS)
     w = c / np.sqrt(np.maximum(space.eigenvalues, 1e-6))
     difs = np.log1p((w * w).sum(-1))
@@ -166,20 +183,30 @@ class FaceVerifier:
 
 def dense_hog_scores(blocks: np.ndarray, w: np.ndarray, b: float) -> np.ndarray:
     """Linear HOG score of every cell-aligned window over a block grid (hb, wb, 36): (hb-5, wb-4)
-    array, entry (Y, X) the window whose top-left cell is (Y, X); w is (N_HOG,) as `gate_linear`."""
+    array, entry (Y, X) the window whose top-left cell is (Y, X); w is (N_HOG,) as `gate_linear`.
+    One numba loop (a BLAS product of the blocks with the 30 block weights, then shifted sums, was
+    3-5x slower on these small grids)."""
     hb, wb, _ = blocks.shape
     ny, nx = hb - WIN_BLOCKS[0] + 1, wb - WIN_BLOCKS[1] + 1
     if ny <= 0 or nx <= 0:
         return np.zeros((max(ny, 0), max(nx, 0)), np.float32)
-    wm = w.reshape(WIN_BLOCKS[0] * WIN_BLOCKS[1], BLOCK_DIM).T          # (36, 30), k = by * 5 + bx
-    p = (blocks.reshape(-1, BLOCK_DIM) @ wm).reshape(hb, wb, WIN_BLOCKS[0], WIN_BLOCKS[1])
-    # sum over bx first (5 shifted adds), then over by (6): 11 array operations instead of 30
-    q = p[:, 0:nx, :, 0].copy()
-    for bx in range(1, WIN_BLOCKS[1]):
-        q += p[:, bx:bx + nx, :, bx]
-    out = np.full((ny, nx), b, np.float32)
-    for by in range(WIN_BLOCKS[0]):
-        out += q[by:by + ny, :, by]
+    w3 = np.ascontiguousarray(w, np.float32).reshape(WIN_BLOCKS[0], WIN_BLOCKS[1], BLOCK_DIM)
+    return _dense_kernel(np.ascontiguousarray(blocks, np.float32), w3, np.float32(b))
+
+
+@njit(cache=True, fastmath=True)
+def _dense_kernel(blocks, w3, b):
+    ky, kx, d = w3.shape
+    ny, nx = blocks.shape[0] - ky + 1, blocks.shape[1] - kx + 1
+    out = np.empty((ny, nx), np.float32)
+    for y in range(ny):
+        for x in range(nx):
+            acc = np.float32(0.0)
+            for by in range(ky):
+                for bx in range(kx):
+                    for k in range(d):
+                        acc += blocks[y + by, x + bx, k] * w3[by, bx, k]
+            out[y, x] = acc + b
     return out
 
 

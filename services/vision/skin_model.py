@@ -3,7 +3,9 @@
 
 Pure: the locus and the global model come in as values (`skin_locus.json` is read by the shell).
 Speed: colours are quantised to 5 bits per channel (32768 bins); the skin decision for every bin is
-a lookup table rebuilt only when the models change, so a frame costs one table lookup per pixel.
+a lookup table rebuilt only when the models change (every frame with a verified face), so a frame
+costs one table lookup per pixel; the table is built from squared Mahalanobis distances in float32
+(p >= threshold <=> d^2 <= -2 ln threshold), without the exponential.
 """
 from __future__ import annotations
 
@@ -53,6 +55,13 @@ class SkinGaussian:
         dy = rg[..., 1] - self.mean[1]
         return np.exp(-0.5 * (a * dx * dx + 2.0 * b * dx * dy + c * dy * dy))
 
+    def distance2(self, r: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Squared Mahalanobis distance d^2 (probability = exp(-d^2/2)) of float32 r, g arrays, in float32."""
+        (a, b), (_, c) = np.linalg.inv(self.cov).astype(np.float32)
+        dx = r - np.float32(self.mean[0])
+        dy = g - np.float32(self.mean[1])
+        return (a * dx) * dx + (np.float32(2.0) * b * dx) * dy + (c * dy) * dy
+
 
 def blend(old: SkinGaussian, local: SkinGaussian, gamma: float) -> SkinGaussian:
     """mu_new = gamma mu_local + (1-gamma) mu_old; Sigma likewise (paper 6.2, gamma = 0.6)."""
@@ -79,12 +88,19 @@ def _bin_centres_rg() -> np.ndarray:
 
 
 _BIN_RG = _bin_centres_rg()
+_BIN_R = np.ascontiguousarray(_BIN_RG[:, 0], np.float32)
+_BIN_G = np.ascontiguousarray(_BIN_RG[:, 1], np.float32)
 
 
 def bin_index(bgr: np.ndarray) -> np.ndarray:
     """Quantised colour index (b<<10 | g<<5 | r) per pixel, uint16."""
-    q = (bgr >> (8 - BITS)).astype(np.uint16)
-    return (q[..., 0] << (2 * BITS)) | (q[..., 1] << BITS) | q[..., 2]
+    q = bgr.reshape(-1, 3) >> (8 - BITS)
+    i = q[:, 0].astype(np.uint16)
+    i <<= BITS
+    i |= q[:, 1]
+    i <<= BITS
+    i |= q[:, 2]
+    return i.reshape(bgr.shape[:-1])
 
 
 @dataclass(frozen=True)
@@ -130,11 +146,12 @@ class SkinSegmenter:
 
     # ---- lookup table
     def _row(self, key, g: SkinGaussian) -> np.ndarray:
-        """Probability of every colour bin under one model, cached until that model changes."""
+        """Squared Mahalanobis distance of every colour bin under one model, cached until that model
+        changes."""
         cache = self.__dict__.setdefault("_rows", {})
         hit = cache.get(key)
         if hit is None or hit[0] is not g:
-            hit = (g, g.probability(_BIN_RG).astype(np.float32))
+            hit = (g, g.distance2(_BIN_R, _BIN_G))
             cache[key] = hit
         return hit[1]
 
@@ -144,9 +161,13 @@ class SkinSegmenter:
         live = {"global"} | {m.model_id for m in self.models}
         for k in [k for k in self.__dict__.get("_rows", {}) if k not in live]:
             del self.__dict__["_rows"][k]
-        p = np.stack(rows)      # (M, 32768)
-        owner = p.argmax(0).astype(np.uint8)
-        owner[p.max(0) < self.threshold] = NO_MODEL
+        owner = np.zeros(len(rows[0]), np.uint8)
+        best = rows[0].copy()
+        for k, d2 in enumerate(rows[1:], 1):      # the nearest model (first on ties, as argmax)
+            nearer = d2 < best
+            owner[nearer] = k
+            np.minimum(best, d2, out=best)
+        owner[best > np.float32(-2.0 * np.log(self.threshold))] = NO_MODEL
         return owner
 
     def _owners(self) -> np.ndarray:
@@ -163,7 +184,7 @@ class SkinSegmenter:
     def segment(self, bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[SkinRegion]]:
         """(binary mask uint8, label image int32, regions) for a whole BGR uint8 frame."""
         self.frame += 1
-        owner = self._owners()[bin_index(bgr)]
+        owner = np.take(self._owners(), bin_index(bgr))
         mask = (owner != NO_MODEL).astype(np.uint8)
         n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
         regions = []
