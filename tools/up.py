@@ -9,6 +9,12 @@ children die with `up` (SIGINT, SIGTERM, SIGHUP stop them cleanly; on SIGKILL th
 signal does). One `up` per robot name and Zenoh network: a second one refuses to start (a lock in
 the runtime dir), as does a run whose ports are taken.
 
+In the simulator `up` enrols P1 the way an operator would (issue 12, item 4; not with --lockstep,
+whose runs must not depend on when a command came, nor --no-enrol): once P1 faces the camera within
+2.5 m and a person anchor with a face stands where P1 is, it sends `enrol <P1's name> --anchor-id N`
+to vision as a query (common/operator_query.py) and shows the replies in the summary; the name then
+appears on the anchors (summary, dashboard) and `anchorbot follow Anna` finds P1.
+
 `--scans PATH` instead replays a recorded laser scan folder or CARMEN log through the base and
 anchoring services (legs only, no simulator).
 """
@@ -48,6 +54,7 @@ class Watch:
     counts: collections.Counter = field(default_factory=collections.Counter)
     persons: m.PersonAnchors | None = None
     interest: m.AnchorOfInterest | None = None
+    truth: m.GroundTruth | None = None
     health: dict[str, m.Health] = field(default_factory=dict)
     alive: dict[str, bool] = field(default_factory=dict)
     latency_ms: collections.deque = field(default_factory=lambda: collections.deque(maxlen=200))
@@ -69,6 +76,8 @@ class Watch:
                         self.latency_ms.append((now - msg.stamp_ns) / 1e6)
             elif suffix == keys.ANCHOR_OF_INTEREST.suffix:
                 self.interest = decode(payload, m.AnchorOfInterest, key)
+            elif suffix == keys.GROUND_TRUTH.suffix:
+                self.truth = decode(payload, m.GroundTruth, key)
             elif suffix.startswith("health/status/"):
                 h = decode(payload, m.Health, key)
                 with self.lock:
@@ -118,6 +127,91 @@ class Watch:
             out.append(f"interest  {aoi if aoi is not None else 'nobody'} ({interest.reason or '-'})"
                        + ("" if legs_age is None else f", legs {legs_age:.1f} s ago") + (f"; {why}" if why else ""))
         return out
+
+
+class SimEnrolment:
+    """P1 enrolled as an operator would do it (module docstring): `enrol <name> --anchor-id N` as a
+    query to vision when P1 faces the camera where an anchor with a fresh face is; the replies go to
+    the summary. A refusal or failure (P1 turned away) is tried again, at most `attempts` times."""
+
+    FACING_WITHIN_M = 2.5
+    SAME_PLACE_M = 0.7
+    FRESH_FACE_S = 0.5
+    RETRY_S = 3.0
+
+    def __init__(self, transport, robot: str, attempts: int = 3):
+        self.transport = transport
+        self.robot = robot
+        self.attempts = attempts
+        self.sent = 0
+        self.status = "waiting"  # waiting, sending, done, failed
+        self.text = "waiting for P1 to face the camera"
+        self.name = ""
+        self.busy = False
+        self.next_try_s = 0.0
+        self.lock = threading.Lock()
+
+    def target(self, truth: m.GroundTruth | None, persons: m.PersonAnchors | None) -> tuple[str, int] | None:
+        """(P1's name, the anchor where P1 stands) when P1 faces the camera close by, else None."""
+        if truth is None or persons is None:
+            return None
+        p1 = next((p for p in truth.people if p.person_id == "P1"), None)
+        if p1 is None or not p1.looking_at_robot or \
+                math.hypot(p1.x_m - truth.robot_x_m, p1.y_m - truth.robot_y_m) > self.FACING_WITHIN_M:
+            return None
+        fresh = [a for a in persons.anchors if a.face_grounded and a.face_last_stamp_ns is not None
+                 and persons.stamp_ns - a.face_last_stamp_ns <= self.FRESH_FACE_S * 1e9]
+        near = [(math.hypot(a.x_m - p1.x_m, a.y_m - p1.y_m), a.anchor_id) for a in fresh]
+        near = [n for n in near if n[0] <= self.SAME_PLACE_M]
+        return (p1.name or "P1", min(near)[1]) if near else None
+
+    def consider(self, watch: "Watch", now_s: float) -> None:
+        """Called with every summary: send the enrol command when its moment has come."""
+        with self.lock:
+            if self.busy or self.status == "done" or self.sent >= self.attempts or now_s < self.next_try_s:
+                return
+        with watch.lock:
+            truth, persons = watch.truth, watch.persons
+        who = self.target(truth, persons)
+        if who is None:
+            return
+        with self.lock:
+            self.busy, self.sent, self.status = True, self.sent + 1, "sending"
+            self.name, self.text = who[0], f"enrol {who[0]} --anchor-id {who[1]} sent to vision"
+        threading.Thread(target=self._send, args=(who, now_s), name="sim-enrolment", daemon=True).start()
+
+    def _send(self, who: tuple[str, int], now_s: float) -> None:
+        from common.codec import encode
+        from common.operator_query import CommandReply, send_command
+
+        name, anchor_id = who
+        msg = m.EnrolCommand(stamp_ns=time.time_ns(), name=name, anchor_id=anchor_id, operator="anchorbot up")
+        last: list[CommandReply] = []
+
+        def on_reply(reply: CommandReply) -> None:
+            last.append(reply)
+            with self.lock:
+                self.text = f"anchor {anchor_id}: {reply.service} {reply.status}: {reply.text}"
+        try:
+            send_command(self.transport, keys.ENROL_COMMAND.key(self.robot), encode(msg), on_reply, timeout_s=30.0)
+        except Exception as exc:  # the hub closing while up stops
+            last.clear()
+            with self.lock:
+                self.text = f"enrol not sent: {exc}"
+        with self.lock:
+            self.busy = False
+            if last and last[-1].status == "done":
+                self.status = "done"
+            else:
+                self.status = "failed" if self.sent >= self.attempts else "waiting"
+                self.next_try_s = time.monotonic() + self.RETRY_S
+                if not last:
+                    self.text = "vision does not answer enrol commands (yet)"
+
+    def line(self) -> str:
+        with self.lock:
+            tries = f" (try {self.sent} of {self.attempts})" if self.sent > 1 and self.status != "done" else ""
+            return f"enrol     {self.name or 'P1'}: {self.text}{tries}"
 
 
 def child_state(c: Child, now_s: float) -> str:
@@ -281,6 +375,9 @@ def parser() -> argparse.ArgumentParser:
                    help="run the simulation in lockstep (as fast as the services keep up, the same result "
                         "on every run) instead of real time")
     p.add_argument("--no-vision", action="store_true", help="do not start the vision service (legs only)")
+    p.add_argument("--no-enrol", action="store_true",
+                   help="do not enrol P1 (by default up enrols P1 as an operator would, once P1 faces the camera; "
+                        "never with --lockstep)")
     p.add_argument("--record", metavar="FILE.mcap", type=Path, default=None,
                    help="also record everything to this MCAP file (anchorbot mcap-info / replay read it)")
     p.add_argument("--dashboard", action="store_true", help="also serve the web dashboard")
@@ -369,6 +466,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     robot = settings.robot.name
     watch = Watch(robot)
+    enrolment = SimEnrolment(hub_transport, robot) if scans is None and not (
+        args.no_vision or args.no_enrol or args.lockstep) else None
     stop = threading.Event()
     stop_signals = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the terminal was closed
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in stop_signals}
@@ -408,6 +507,9 @@ def main(argv: list[str] | None = None) -> int:
                 rates, counts = watch.snapshot_rates(counts, now - last)
                 last = now
                 lines = watch.lines(rates, children, now)
+                if enrolment is not None:
+                    enrolment.consider(watch, now)
+                    lines.append(enrolment.line())
                 if args.headless or not sys.stdout.isatty():
                     say(f"[{now - t_start:7.1f} s] " + " | ".join(lines), sys.stdout)
                 else:

@@ -144,9 +144,10 @@ class AnchoringCore:
             pt = pan_tilt if pan_tilt is not None else self.pan_tilts.at(stamp_ns)
             self.supervisor.process_faces(stamp_ns, list(percepts), self._pose_at(stamp_ns, robot_pose), pt)
 
-    def on_interest_command(self, stamp_ns: int, description: str) -> None:
-        """'follow <name>', 'follow the nearest person', 'tallest', 'anchor:<id>', 'none'."""
-        self.supervisor.command(stamp_ns, description)
+    def on_interest_command(self, stamp_ns: int, description: str, names: Sequence[str] = ()) -> None:
+        """'follow <name>', 'follow the nearest person', 'tallest', 'anchor:<id>', 'none'; `names`:
+        the enrolled names, to match a name regardless of case."""
+        self.supervisor.command(stamp_ns, description, names)
 
     # ------------------------------------------------------------------ output
     def step(self, now_ns: int) -> AnchoringOutput:

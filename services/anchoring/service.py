@@ -198,7 +198,7 @@ class AnchoringService:
         stamp = self.core.newest_ns if self.core.newest_ns is not None else now
         if self.core.window.reason(msg.stamp_ns, now) is None:
             stamp = max(stamp, msg.stamp_ns)
-        self.core.on_interest_command(stamp, msg.description)
+        self.core.on_interest_command(stamp, msg.description, sorted(self.known_names | set(vision_names or ())))
         if parse_description(msg.description).clear:
             self.follow = None
             ticket.accept(f"following nobody ({msg.description!r})")

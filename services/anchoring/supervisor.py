@@ -3,6 +3,7 @@ new anchors from left-over percepts, removal of stale anchors, the anchor of int
 schedule of the steerable camera (only the anchor of interest may steer it)."""
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -296,9 +297,14 @@ class Supervisor:
                 out.append(person_view(pp, st, pose))
         return out
 
-    def command(self, stamp_ns: int, text: str) -> None:
-        """An interest command: a description resolved now or, if nobody matches yet, later."""
+    def command(self, stamp_ns: int, text: str, names: Sequence[str] = ()) -> None:
+        """An interest command: a description resolved now or, if nobody matches yet, later. A name is
+        matched to the enrolled `names` regardless of case ('follow anna' is Anna: the faces say 'Anna')."""
         desc = parse_description(text)
+        canon = next((n for n in sorted(names) if desc.name is not None and n.lower() == desc.name), None)
+        if canon is not None and canon != desc.name:
+            desc = dataclasses.replace(desc, name=canon, predicates=desc.predicates - {f"named:{desc.name}"}
+                                       | {f"named:{canon}"})
         self.search.stop()
         self.pending = None
         self.wanted_name = None

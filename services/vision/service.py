@@ -226,6 +226,9 @@ class VisionService:
         if refusal is not None:
             ticket.refuse(refusal)
             return
+        same = next((n for n in self.identifier.names if n.lower() == msg.name.lower()), msg.name)
+        if same != msg.name:  # 'enrol anna' adds to Anna: one person, one name
+            msg = msg.model_copy(update={"name": same})
         if self.enrolment is not None:
             log.warning("enrolment of %r abandoned: a new enrol command for %r arrived", self.enrolment.name,
                         msg.name)
