@@ -83,6 +83,22 @@ def _equalize_kernel(win):
     return out
 
 
+def gather_windows(img: np.ndarray, top: np.ndarray, left: np.ndarray) -> np.ndarray:
+    """The 37x43 windows of a uint8 image with top-left corners (top, left), as rows (n, 1591)."""
+    return _gather_kernel(np.ascontiguousarray(img, np.uint8), np.asarray(top, np.int64),
+                          np.asarray(left, np.int64), FACE_H, FACE_W)
+
+
+@njit(cache=True)
+def _gather_kernel(img, top, left, h, w):
+    out = np.empty((len(top), h * w), np.uint8)
+    for i in range(len(top)):
+        for y in range(h):
+            for x in range(w):
+                out[i, y * w + x] = img[top[i] + y, left[i] + x]
+    return out
+
+
 def preprocess(patch: np.ndarray, mode: str = EQUALIZE) -> np.ndarray:
     """Rescale a grey uint8 patch to 37x43 and normalise it; float32 vector of 1591.
 
@@ -96,8 +112,9 @@ def preprocess(patch: np.ndarray, mode: str = EQUALIZE) -> np.ndarray:
     if mode == EQUALIZE:
         return cv2.equalizeHist(small).reshape(-1).astype(np.float32)
     if mode == STANDARDIZE:
+        m, sd = cv2.meanStdDev(small)         # one pass (numpy's mean and std: two, and slower)
         v = small.reshape(-1).astype(np.float32)
-        return (v - v.mean()) * (48.0 / (float(v.std()) + 1.0)) + 128.0
+        return (v - np.float32(m[0, 0])) * np.float32(48.0 / (float(sd[0, 0]) + 1.0)) + np.float32(128.0)
     if mode == "tan_triggs":   # lighting-normalised identification (issue 11): services/vision/lighting.py
         from services.vision.lighting import tan_triggs_vector
         return tan_triggs_vector(patch)

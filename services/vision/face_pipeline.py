@@ -24,6 +24,7 @@ from services.vision.eigenface import (
     FaceHit,
     FaceSpace,
     equalize_rows,
+    gather_windows,
     search_face,
     window_vectors,
 )
@@ -390,8 +391,7 @@ class FacePipeline:
             patch, (fw, fh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
         fx = np.clip(np.rint((lx - x0) * fw / (x1 - x0)).astype(int), 0, fw - FACE_W)
         fy = np.clip(np.rint((ty - y0) * fh / (y1 - y0)).astype(int), 0, fh - FACE_H)
-        oy, ox = np.mgrid[0:FACE_H, 0:FACE_W]
-        raw = full[fy[:, None, None] + oy[None], fx[:, None, None] + ox[None]].reshape(len(ys), -1)
+        raw = gather_windows(full, fy, fx)
         cen = np.column_stack([lx + win_w / 2, ty + win_h / 2, np.full(len(ys), float(win_w))])
         return window_hog_from_blocks(blocks, ys, xs), raw, cen, reg
 

@@ -74,11 +74,41 @@ def _cells_kernel(mag, ang, hc, wc):
 
 def _blocks(cells: np.ndarray) -> np.ndarray:
     """2x2-cell blocks with L2-Hys normalisation (Dalal & Triggs): (..., hc-1, wc-1, 36)."""
-    b = np.concatenate([cells[..., :-1, :-1, :], cells[..., 1:, :-1, :], cells[..., :-1, 1:, :],
-                        cells[..., 1:, 1:, :]], -1)
-    b = b / np.sqrt((b * b).sum(-1, keepdims=True) + 1e-3)
-    b = np.minimum(b, 0.2)
-    return b / np.sqrt((b * b).sum(-1, keepdims=True) + 1e-3)
+    *lead, hc, wc, _ = cells.shape
+    c4 = np.ascontiguousarray(cells, np.float32).reshape(-1, hc, wc, BINS)
+    return _blocks_kernel(c4).reshape(*lead, max(hc - 1, 0), max(wc - 1, 0), BLOCK_DIM)
+
+
+@njit(cache=True, fastmath=False)
+def _blocks_kernel(cells):
+    """Blocks of cells (n, hc, wc, BINS) in the order (top-left, bottom-left, top-right,
+    bottom-right cell), each divided by sqrt(|b|^2 + 1e-3), clipped at 0.2 and divided again."""
+    n, hc, wc, nb = cells.shape
+    out = np.empty((n, max(hc - 1, 0), max(wc - 1, 0), 4 * nb), np.float32)
+    eps = np.float32(1e-3)
+    clip = np.float32(0.2)
+    for k in range(n):
+        for y in range(hc - 1):
+            for x in range(wc - 1):
+                o = out[k, y, x]
+                for q in range(4):
+                    yy = y + (q & 1)
+                    xx = x + (q >> 1)
+                    for b in range(nb):
+                        o[q * nb + b] = cells[k, yy, xx, b]
+                ss = np.float32(0.0)
+                for j in range(4 * nb):
+                    ss += o[j] * o[j]
+                inv = np.float32(1.0) / np.sqrt(ss + eps)
+                ss = np.float32(0.0)
+                for j in range(4 * nb):
+                    v = min(o[j] * inv, clip)
+                    o[j] = v
+                    ss += v * v
+                inv = np.float32(1.0) / np.sqrt(ss + eps)
+                for j in range(4 * nb):
+                    o[j] = o[j] * inv
+    return out
 
 
 def hog_blocks_image(img: np.ndarray) -> np.ndarray:
@@ -160,8 +190,10 @@ class FaceVerifier:
 
     def decision(self, features: np.ndarray) -> np.ndarray:
         """Log-odds of face for feature rows (n, f)."""
-        z = (np.asarray(features, np.float32) - self.feature_mean) / self.feature_scale
-        return z @ self.weights + self.bias
+        f = np.ascontiguousarray(np.atleast_2d(np.asarray(features, np.float32)))
+        return _standardised_dot(f, np.ascontiguousarray(self.feature_mean, np.float32),
+                                 np.ascontiguousarray(self.feature_scale, np.float32),
+                                 np.ascontiguousarray(self.weights, np.float32), np.float32(self.bias))
 
     def score(self, space: FaceSpace, raw: np.ndarray) -> np.ndarray:
         """Log-odds of face for raw uint8 windows (n, 1591)."""
@@ -212,9 +244,40 @@ def _dense_kernel(blocks, w3, b):
 
 def window_hog_from_blocks(blocks: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
     """HOG feature rows (n, N_HOG) of the windows with top-left cells (ys, xs) in a block grid."""
-    oy, ox = np.meshgrid(np.arange(WIN_BLOCKS[0]), np.arange(WIN_BLOCKS[1]), indexing="ij")
-    g = blocks[ys[:, None, None] + oy[None], xs[:, None, None] + ox[None]]    # (n, 6, 5, 36)
-    return g.reshape(len(ys), -1)
+    return _gather_blocks(np.ascontiguousarray(blocks, np.float32), np.asarray(ys, np.int64),
+                          np.asarray(xs, np.int64), WIN_BLOCKS[0], WIN_BLOCKS[1])
+
+
+@njit(cache=True)
+def _gather_blocks(blocks, ys, xs, ky, kx):
+    d = blocks.shape[2]
+    out = np.empty((len(ys), ky * kx * d), np.float32)
+    for i in range(len(ys)):
+        j = 0
+        for by in range(ky):
+            for bx in range(kx):
+                for k in range(d):
+                    out[i, j] = blocks[ys[i] + by, xs[i] + bx, k]
+                    j += 1
+    return out
+
+
+@njit(cache=True, fastmath=True)
+def _standardised_dot(f, mean, scale, w, b):
+    """((f - mean) / scale) @ w + b per row of f (n, d), float32."""
+    n, d = f.shape
+    wz = np.empty(d, np.float32)
+    off = np.float32(0.0)
+    for j in range(d):
+        wz[j] = w[j] / scale[j]
+        off += mean[j] * wz[j]
+    out = np.empty(n, np.float32)
+    for i in range(n):
+        acc = np.float32(0.0)
+        for j in range(d):
+            acc += f[i, j] * wz[j]
+        out[i] = acc - off + b
+    return out
 
 
 # ---- frame-level features (issue 11): gradients and orientation channels once per frame; the cell

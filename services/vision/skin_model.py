@@ -73,10 +73,11 @@ def chromaticity(bgr: np.ndarray) -> np.ndarray:
     """(..., 2) r = R/(R+G+B), g = G/(R+G+B) of uint8 BGR pixels (black gives (1/3, 1/3))."""
     x = bgr.astype(np.float32)
     s = x.sum(-1)
-    s = np.where(s > 0, s, 1.0)
-    r = np.where(x.sum(-1) > 0, x[..., 2] / s, 1 / 3)
-    g = np.where(x.sum(-1) > 0, x[..., 1] / s, 1 / 3)
-    return np.stack([r, g], -1)
+    black = s == 0
+    s[black] = 1.0
+    rg = x[..., 1:][..., ::-1] / s[..., None]
+    rg[black] = np.float32(1 / 3)
+    return rg
 
 
 def _bin_centres_rg() -> np.ndarray:
@@ -221,7 +222,8 @@ class SkinSegmenter:
         rg = rg[self.locus.contains(rg[:, 0], rg[:, 1])]
         if len(rg) < self.min_update_pixels:
             return None
-        cov = np.cov(rg.T) + np.eye(2) * 1e-6
+        d = rg - rg.mean(0, dtype=np.float64)
+        cov = (d.T @ d) / (len(rg) - 1) + np.eye(2) * 1e-6     # np.cov, without its overhead
         return SkinGaussian(rg.mean(0), cov)
 
     def update_face(self, bgr: np.ndarray, region: SkinRegion | None, centre: tuple[float, float],
