@@ -158,6 +158,26 @@ def _udp_port() -> int:
         return s.getsockname()[1]
 
 
+def _followed_is_p1(robot: str, anchor: int) -> bool:
+    """On the local up's bus: the anchor of interest is `anchor` and stands where P1 is (truth)."""
+    from common.codec import decode
+    from common.transport import ZenohTransport
+    from tools import local_bus
+
+    seen: dict[str, object] = {}
+    with ZenohTransport(mode="client", connect=[local_bus.find(robot)]) as bus:
+        for topic in (keys.ANCHOR_OF_INTEREST, keys.GROUND_TRUTH):
+            bus.subscribe(topic.key(robot), lambda k, p, t=topic: seen.__setitem__(t.suffix, decode(p, t.message, k)))
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            aoi, truth = seen.get(keys.ANCHOR_OF_INTEREST.suffix), seen.get(keys.GROUND_TRUTH.suffix)
+            if aoi is not None and truth is not None and aoi.anchor_id == anchor:
+                p1 = next(p for p in truth.people if p.person_id == "P1")
+                return math.hypot(aoi.x_m - p1.x_m, aoi.y_m - p1.y_m) < 0.7
+            time.sleep(0.1)
+    return False
+
+
 @pytest.mark.zenoh
 def test_the_operator_enrols_and_follows_anna_through_the_cli_against_a_running_up(tmp_path):
     robot = f"opw{os.getpid()}"
@@ -212,6 +232,7 @@ def test_the_operator_enrols_and_follows_anna_through_the_cli_against_a_running_
         line = out.wait_for(lambda ln: f"interest  {anchor} (" in ln and "following Anna" in ln, 10)
         assert f"person *{anchor:<3}" in line  # the anchor of interest, and why: her face
         assert "cmd/velocity=" in line  # the base follows the anchor of interest
+        assert _followed_is_p1(robot, anchor), "the robot follows someone else than P1"
         stopped, _ = cli("follow", "none")
         assert stopped.returncode == 0 and "following nobody" in stopped.stderr
     finally:
