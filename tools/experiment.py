@@ -493,8 +493,53 @@ def analyse(rec: Recording, cfg: RunConfig) -> dict:
     for name, v in (("scan", lat_scan), ("image", lat_img)):
         out[f"latency_{name}_p50_ms"] = float(np.percentile(v, 50)) if v else None
         out[f"latency_{name}_p95_ms"] = float(np.percentile(v, 95)) if v else None
+    out["face_identity"] = face_identity_counts(rec.faces, truth, tstamps)
     out["aoi_timeline"] = [((s - t_first) / 1e9, aid, who) for s, aid, who, _ in aoi_seq]
     out["_plot"] = _plot_data(truth, anchors, assoc, aoi_seq, t_first, leg_stamps)
+    return out
+
+
+FACE_MATCH_RAD = math.radians(4.0)  # a face percept is a true person's if nearest in bearing and this close
+FACE_WIDTH_BINS_PX = (0, 14, 18, 24, 32, 10_000)  # face box widths (camera pixels) of the identity counts
+
+
+def face_percept_identity(f: m.FacePercept, reject_below: float = 0.5) -> str:
+    """The name a face percept identifies (its best posterior; "unknown" below reject_below or none)."""
+    if not f.identity or f.identity[0].probability < reject_below:
+        return "unknown"
+    return f.identity[0].name
+
+
+def face_identity_counts(faces: list, truth: list, tstamps: np.ndarray) -> dict:
+    """Per true person: how many face percepts were theirs (nearest true person in bearing, within
+    FACE_MATCH_RAD, the second nearest farther) and how many of them the face identified as that
+    person ("self"), someone else ("other") or nobody ("unknown"), in all, per face width bin and
+    while the person looked at the robot ("frontal"); the diagnosis of re-identification (which
+    faces of P1 come out unknown, at which size)."""
+    out: dict = {}
+    if not truth:
+        return out
+    for fp in faces:
+        g = truth[_nearest(tstamps, fp.stamp_ns)]
+        if not g.people:
+            continue
+        for f in fp.percepts:
+            ang = [abs(math.remainder(math.atan2(p.y_m - g.robot_y_m, p.x_m - g.robot_x_m) - g.robot_yaw_rad
+                                      - f.bearing_rad, 2 * math.pi)) for p in g.people]
+            order = np.argsort(ang)
+            if ang[order[0]] > FACE_MATCH_RAD or (len(ang) > 1 and ang[order[1]] < 2 * FACE_MATCH_RAD):
+                continue
+            p = g.people[int(order[0])]
+            nm = face_percept_identity(f)
+            kind = "self" if nm == p.name else "unknown" if nm == "unknown" else "other"
+            w = f.box_px[2]
+            b = next(i for i in range(len(FACE_WIDTH_BINS_PX) - 1) if w < FACE_WIDTH_BINS_PX[i + 1])
+            label = f"{FACE_WIDTH_BINS_PX[b]}-{FACE_WIDTH_BINS_PX[b + 1]}px" if b < len(FACE_WIDTH_BINS_PX) - 2 \
+                else f">={FACE_WIDTH_BINS_PX[b]}px"
+            per = out.setdefault(p.person_id, {})
+            for k in ("all", label) + (("frontal",) if p.looking_at_robot else ()):
+                c = per.setdefault(k, {"self": 0, "other": 0, "unknown": 0})
+                c[kind] += 1
     return out
 
 
@@ -662,7 +707,27 @@ def table(setup: int, results: list[dict]) -> str:
                  f"(paper 3.1), person attributes {_f(avg.get('person_hz'), '.2f')} Hz (paper 7.7); latency "
                  f"scan->anchors p50 {_f(avg.get('latency_scan_p50_ms'), '.1f')} ms p95 {_f(avg.get('latency_scan_p95_ms'), '.1f')}, "
                  f"image->anchors p50 {_f(avg.get('latency_image_p50_ms'), '.1f')} ms p95 {_f(avg.get('latency_image_p95_ms'), '.1f')}")
+    ids = identity_summary(results, "P1")
+    if ids:
+        lines.append(f"    P1's faces (all runs), identified as P1 / someone else / unknown: {ids}")
     return "\n".join(lines)
+
+
+def identity_summary(results: list[dict], person: str) -> str:
+    """One line of a person's face identification counts over runs, in total and per face width."""
+    tot: dict[str, dict[str, int]] = {}
+    for r in results:
+        for k, c in (r.get("face_identity") or {}).get(person, {}).items():
+            t = tot.setdefault(k, {"self": 0, "other": 0, "unknown": 0})
+            for kk, v in c.items():
+                t[kk] += v
+    parts = []
+    widths = sorted((k for k in tot if k.endswith("px")), key=lambda k: int(k.strip(">=").split("-")[0].rstrip("px")))
+    for k in ["all", "frontal"] + widths:
+        if k in tot:
+            c = tot[k]
+            parts.append(f"{k} {c['self']}/{c['other']}/{c['unknown']}")
+    return ", ".join(parts)
 
 
 def average(results: list[dict]) -> dict:
