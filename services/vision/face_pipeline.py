@@ -96,6 +96,10 @@ class PipelineConfig:
     verify_pad: float = 0.15           # "verified": region box grown by this * window on each side
     verify_max_survivors: int = 60     # "verified": per region and size, the best gated windows kept
     verify_refine: bool = True         # "verified": hill-climb accepted windows (+-1 step, +-7.5 %)
+    verify_track_steps: int = 1        # "verified", video: a region holding the centres of faces verified in
+                                       # the previous frame is not scanned at sizes more than this many scale
+                                       # steps below the smallest of them (-1: always every plausible size)
+    verify_full_every: int = 5         # ... and every this many frames at every plausible size (new faces)
     nms_overlap: float = 0.3           # detections overlapping more (intersection / smaller) merge
     min_window_px: int = 12            # smallest central-face window considered
     window_per_region: float = 0.8     # initial window width / min(region w, region h / 1.1)
@@ -119,6 +123,8 @@ class FacePipeline:
     verifier: FaceVerifier | None = None
 
     def __post_init__(self) -> None:
+        self._frames = 0
+        self._recent: list[tuple[float, float, float]] = []   # last frame's faces: centre x, y, window px
         # the identification space's universal background model is the identifier's unknown class
         # (stranger rejection), unless the caller gave the identifier one of its own
         ident, space = self.identifier, self.identify_space
@@ -182,6 +188,8 @@ class FacePipeline:
             out.append(FaceDetection(box, (hit.cx, hit.cy), hit.width_px, residual, attrs, ident,
                                      mid, stamp_ns, score))
         self.segmenter.end_frame()
+        self._frames += 1
+        self._recent = [(d.centre_px[0], d.centre_px[1], d.window_w_px) for d in out]
         return out
 
     def _region_window(self, reg: SkinRegion) -> float:
@@ -320,15 +328,24 @@ class FacePipeline:
         gate = self._gate()
         integ = cv2.integral(mask)
         parts = []
+        full = cfg.verify_track_steps < 0 or self._frames % max(cfg.verify_full_every, 1) == 0
         for reg in regions:
             wmax = min(reg.width, reg.height / 1.1) * cfg.verify_max_region_ratio
             wpx = max(float(cfg.verify_min_window_px),
                       cfg.verify_min_region_ratio * wmax / cfg.verify_max_region_ratio)
+            sizes = []
             while wpx <= wmax:
+                sizes.append(wpx)
+                wpx *= cfg.verify_scale_step
+            recent = [] if full else [w for x, y, w in self._recent if reg.left <= x < reg.left + reg.width
+                                      and reg.top <= y < reg.top + reg.height]
+            if recent:   # not much smaller than every face verified here last frame (small sizes cost most)
+                span = cfg.verify_scale_step ** (cfg.verify_track_steps + 0.5)
+                sizes = [w for w in sizes if w >= min(recent) / span] or sizes
+            for wpx in sizes:
                 part = self._dense_scale_window(grey, integ, reg, wpx, gate)
                 if part is not None:
                     parts.append(part)
-                wpx *= cfg.verify_scale_step
         out = []
         if parts:
             hog = np.vstack([pt[0] for pt in parts])

@@ -2,7 +2,10 @@
 verification, identification) at 189x139, 320x240 and 640x480 with 0, 1 and 3 faces, beside the Haar
 cascade (the baseline of the speed-up) and, where its weights are installed, MediaPipe's BlazeFace on
 the same frames in the same run. Frames: a deterministic textured background with
-wooden (skin-coloured) furniture areas and real ORL faces tinted to skin colour pasted in."""
+wooden (skin-coloured) furniture areas and real ORL faces tinted to skin colour pasted in. The
+frames are a video (one pipeline, its skin models and tracked face sizes kept from frame to frame);
+"verified-untracked" is the verified preset scanning every plausible window size in every frame (its
+cost on a new face, or on a single photo)."""
 from __future__ import annotations
 
 import argparse
@@ -53,8 +56,10 @@ def build_pipeline(people, preset: str = "auto") -> FacePipeline:
     for name in list(people)[:3]:
         x = np.stack([preprocess(im, STANDARDIZE) for im in people[name][:5]])
         ident.enrol(name, spaces["identify"].project(x), rng)
+    cfg = PipelineConfig(preset="verified", verify_track_steps=-1) if preset == "verified-untracked" \
+        else PipelineConfig(preset=preset)
     return FacePipeline(spaces["detect"], SkinSegmenter(locus, glob), identify_space=spaces["identify"],
-                        identifier=ident, config=PipelineConfig(preset=preset), verifier=load_face_verifier())
+                        identifier=ident, config=cfg, verifier=load_face_verifier())
 
 
 def time_it(fn, frames, repeats: int) -> float:
@@ -71,8 +76,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--faces", default=str(DATA_DIR / "faces" / "orl"), help="ORL-layout face folder")
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--json", action="store_true")
-    p.add_argument("--preset", default="auto", choices=("auto", "paper", "scan", "verified"),
-                   help="pipeline preset (auto: both paper and verified)")
+    p.add_argument("--preset", default="auto", choices=("auto", "paper", "scan", "verified", "verified-untracked"),
+                   help="pipeline preset (auto: paper, verified and verified-untracked)")
     p.add_argument("--sizes", default=",".join(f"{w}x{h}" for w, h in SIZES),
                    help="frame sizes, comma-separated (e.g. 320x240)")
     args = p.parse_args(argv)
@@ -82,7 +87,7 @@ def main(argv: list[str]) -> int:
     threadpool_limits(1)
     people = load_people(args.faces)
     crops = [people[n][0] for n in list(people)[:3]]
-    presets = ["paper", "verified"] if args.preset == "auto" else [args.preset]
+    presets = ["paper", "verified", "verified-untracked"] if args.preset == "auto" else [args.preset]
     haar = haar_detector()
     try:
         from tools.blazeface_baseline import BlazeFace, BlazeFaceUnavailable
@@ -114,9 +119,9 @@ def main(argv: list[str]) -> int:
         print(json.dumps({"rows": rows, "targets": {"320x240_3faces_ms": 5, "640x480_ms": 15,
                                                     "speedup": 5, "320x240_3faces_speedup": 8}}, indent=2))
         return 0
-    print(f"{'frame':>8} {'faces':>5} {'preset':>9} {'pipeline ms':>12} {'Haar ms':>9} {'speedup':>8} {'found':>6}")
+    print(f"{'frame':>8} {'faces':>5} {'preset':>18} {'pipeline ms':>12} {'Haar ms':>9} {'speedup':>8} {'found':>6}")
     for r in rows:
-        print(f"{r['size']:>8} {r['faces']:>5} {r['preset']:>9} {r['pipeline_ms']:>12.2f} {r['haar_ms']:>9.2f} "
+        print(f"{r['size']:>8} {r['faces']:>5} {r['preset']:>18} {r['pipeline_ms']:>12.2f} {r['haar_ms']:>9.2f} "
               f"{r['speedup']:>7.1f}x {r['pipeline_found']:>6}")
     print("targets: <= 5 ms at 320x240 with 3 faces, <= 15 ms at 640x480, >= 5x Haar; the robot's preset "
           ">= 8x Haar at 320x240 with 3 faces (issue 11)")
