@@ -144,10 +144,15 @@ def send(args: argparse.Namespace, topic: keys.Topic, msg: m.Message, prog: str)
     robot = robot_name(args)
     key = topic.key(robot)
     config = client_config(args, robot)
+    from tools import local_bus
+    local = not args.connect and args.zenoh_config is None and local_bus.find(robot) is not None
+    hint = ("is the user/password right?" if local or args.connect or args.zenoh_config is not None else
+            f"no `anchorbot up` of robot {robot!r} runs here for this user, and the robot's router did not "
+            f"answer; is the user/password right?")
     try:
-        transport = ZenohTransport.from_config(config, "cannot reach the robot (is the user/password right?)")
+        transport = ZenohTransport.from_config(config, f"cannot reach the robot ({hint})")
     except TransportError as exc:
-        raise OperatorError(str(exc)) from None
+        raise OperatorError(str(exc).split(" at /", 1)[0]) from None  # not the Rust source location
     replies: list[CommandReply] = []
 
     def on_reply(reply: CommandReply) -> None:

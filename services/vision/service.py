@@ -247,8 +247,10 @@ class VisionService:
     def on_people_query(self, query) -> None:
         """Transport thread: the enrolled names, for anchoring to refuse 'follow <nobody>'."""
         import msgpack
-        query.reply(msgpack.packb({"names": list(self.identifier.names)}, use_bin_type=True))
-        query.finish()
+        try:
+            query.reply(msgpack.packb({"names": [str(n) for n in tuple(self.identifier.names)]}, use_bin_type=True))
+        finally:
+            query.finish()  # the asking service must not wait for its timeout
 
     def on_image(self, service: Service, msg: m.CameraImage) -> None:
         """Bus source: decode (counting bad frames) and process in the loop."""
