@@ -218,6 +218,8 @@ class SystemGraph(_Frozen):
             sub = cell(node.subscribes)
             if node.hardware:
                 sub = f"{node.hardware}; {sub}" if sub else node.hardware
+            if node.answers:
+                sub += f"; answers {', '.join(f'`{a}`' for a in node.answers)} (operator queries)"
             rows.append(f"| {name} | {node.machine_note or node.machine} | {sub} | {cell(node.publishes)} |")
         own = [c for c in self.channels.values() if c.every_service]
         extra: dict[str, list[str]] = {}
