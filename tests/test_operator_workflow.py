@@ -1,6 +1,6 @@
 """The operator workflow end to end (issue 12, item 4): `anchorbot up` on the simulator enrols P1 as
 an operator would; `anchorbot enrol anna` says when it is done and how many samples it kept;
-`anchorbot follow anna` makes the robot follow P1 within seconds; an unknown name or anchor is
+`anchorbot follow anna` makes the robot follow P1 within seconds (checked against the ground truth); an unknown name or anchor is
 refused with the reason. Commands are Zenoh queries with replies (common/operator_query.py) that
 reach the local `up` without flags (tools/local_bus.py). Plus the pieces, in process."""
 from __future__ import annotations
@@ -25,6 +25,7 @@ from common.operator_query import CommandReply, Ticket, answer_commands, send_co
 from common.transport import MemoryBus, MemoryTransport
 from services.anchoring.anchoring_core import AnchoringCore
 from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from tests.test_vision_service import ORL
 from tools.up import SimEnrolment
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -158,7 +159,31 @@ def _udp_port() -> int:
         return s.getsockname()[1]
 
 
-def _followed_is_p1(robot: str, anchor: int) -> bool:
+def _anchor_of_p1(robot: str) -> int | None:
+    """On the local up's bus: the person anchor standing where P1 is (ground truth), as an operator
+    picks her on the dashboard."""
+    from common.codec import decode
+    from common.transport import ZenohTransport
+    from tools import local_bus
+
+    seen: dict[str, object] = {}
+    with ZenohTransport(mode="client", connect=[local_bus.find(robot)]) as bus:
+        for topic in (keys.PERSON_ANCHORS, keys.GROUND_TRUTH):
+            bus.subscribe(topic.key(robot), lambda k, p, t=topic: seen.__setitem__(t.suffix, decode(p, t.message, k)))
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
+            persons, truth = seen.get(keys.PERSON_ANCHORS.suffix), seen.get(keys.GROUND_TRUTH.suffix)
+            if persons is not None and truth is not None:
+                p1 = next(p for p in truth.people if p.person_id == "P1")
+                near = [(math.hypot(a.x_m - p1.x_m, a.y_m - p1.y_m), a.anchor_id) for a in persons.anchors
+                        if a.legs_grounded]
+                if near and min(near)[0] < 0.5:
+                    return min(near)[1]
+            time.sleep(0.1)
+    return None
+
+
+def _followed_is_p1(robot: str, anchor: int) -> tuple[bool, str]:
     """On the local up's bus: the anchor of interest is `anchor` and stands where P1 is (truth)."""
     from common.codec import decode
     from common.transport import ZenohTransport
@@ -173,9 +198,11 @@ def _followed_is_p1(robot: str, anchor: int) -> bool:
             aoi, truth = seen.get(keys.ANCHOR_OF_INTEREST.suffix), seen.get(keys.GROUND_TRUTH.suffix)
             if aoi is not None and truth is not None and aoi.anchor_id == anchor:
                 p1 = next(p for p in truth.people if p.person_id == "P1")
-                return math.hypot(aoi.x_m - p1.x_m, aoi.y_m - p1.y_m) < 0.7
+                where = ", ".join(f"{p.person_id} ({p.x_m:.2f}, {p.y_m:.2f})" for p in truth.people)
+                return math.hypot(aoi.x_m - p1.x_m, aoi.y_m - p1.y_m) < 0.7, \
+                    f"anchor {anchor} at ({aoi.x_m:.2f}, {aoi.y_m:.2f}); {where}; robot ({truth.robot_x_m:.2f}, {truth.robot_y_m:.2f})"
             time.sleep(0.1)
-    return False
+    return False, f"no anchor of interest {anchor} seen: {seen.get(keys.ANCHOR_OF_INTEREST.suffix)}"
 
 
 @pytest.mark.zenoh
@@ -209,17 +236,24 @@ def test_the_operator_enrols_and_follows_anna_through_the_cli_against_a_running_
         # up enrols P1 as an operator would, and the name appears on P1's anchor
         done = out.wait_for(lambda ln: "enrol     Anna: anchor" in ln and "vision done" in ln, 60)
         assert "kept" in done
-        # her name in the summary: on her anchor once the fused faces say so, or already as the identity followed
-        out.wait_for(lambda ln: "name Anna" in ln or "following Anna" in ln, 20)
-        # the operator enrols more of her face (case-insensitively the same person) while she faces the camera
-        for attempt in range(2):
+        # the operator picks P1's anchor (as on the dashboard) and makes her the anchor of interest: the
+        # camera follows her, and her name shows in the summary
+        p1 = _anchor_of_p1(robot)
+        assert p1 is not None, "".join(out.lines[-3:])
+        chosen, _ = cli("follow", f"anchor:{p1}")
+        assert chosen.returncode == 0 and f"anchoring done: following anchor {p1}" in chosen.stderr, chosen.stderr
+        out.wait_for(lambda ln: "following Anna" in ln or "name Anna" in ln, 20)
+        # ...and enrols more of her face (case-insensitively the same person) while she faces the camera
+        for _attempt in range(2):
             enrolled, _ = cli("enrol", "anna")
             if enrolled.returncode == 0:
                 break
             assert enrolled.returncode == 1 and "vision failed: enrolment of 'Anna' timed out" in enrolled.stderr, \
                 enrolled.stderr  # P1 turned away from the camera meanwhile: said so, and tried again
-        assert "vision accepted: enrolling 'Anna'" in enrolled.stderr, enrolled.stderr
+        assert "vision accepted: enrolling 'Anna' (the anchor of interest)" in enrolled.stderr, enrolled.stderr
         assert "vision done: enrolled 'Anna' from 10 frames" in enrolled.stderr and " kept;" in enrolled.stderr
+        stopped, _ = cli("follow", "none")
+        assert stopped.returncode == 0 and "anchoring done: following nobody" in stopped.stderr
         # nobody else has been enrolled: bob is still refused, now by vision's list
         refused, _ = cli("follow", "bob")
         assert refused.returncode == 2 and "nobody called 'bob' is enrolled (enrolled: Anna)" in refused.stderr
@@ -232,9 +266,9 @@ def test_the_operator_enrols_and_follows_anna_through_the_cli_against_a_running_
         line = out.wait_for(lambda ln: f"interest  {anchor} (" in ln and "following Anna" in ln, 10)
         assert f"person *{anchor:<3}" in line  # the anchor of interest, and why: her face
         assert "cmd/velocity=" in line  # the base follows the anchor of interest
-        assert _followed_is_p1(robot, anchor), "the robot follows someone else than P1"
-        stopped, _ = cli("follow", "none")
-        assert stopped.returncode == 0 and "following nobody" in stopped.stderr
+        ok, where = _followed_is_p1(robot, anchor)
+        assert ok, f"the robot follows someone else than P1: {where}\n{enrolled.stderr}{followed.stderr}" + \
+            "".join(out.lines[-4:])
     finally:
         up.send_signal(signal.SIGINT)
         try:
@@ -243,3 +277,53 @@ def test_the_operator_enrols_and_follows_anna_through_the_cli_against_a_running_
             up.kill()
             up.wait(10)
     assert up.returncode == 0, "".join(out.lines[-20:])
+
+
+# ------------------------------------------------------------------ vision's answers to an enrol query
+
+def _ask_vision(r, msg: m.EnrolCommand) -> tuple[list[CommandReply], threading.Event]:
+    from tests.test_vision_service import ROBOT as VROBOT
+    replies: list[CommandReply] = []
+    done = threading.Event()
+
+    def on_reply(reply: CommandReply) -> None:
+        replies.append(reply)
+        if reply.final:
+            done.set()
+    threading.Thread(target=send_command, args=(r.peer, keys.ENROL_COMMAND.key(VROBOT), encode(msg), on_reply, 10.0),
+                     daemon=True).start()
+    return replies, done
+
+
+def test_an_enrolment_without_a_face_is_answered_failed_with_the_reason(tmp_path):
+    from tests.test_vision_service import Running, synthetic_frame
+    r = Running(tmp_path, enrol_timeout_s=0.3)
+    try:
+        replies, done = _ask_vision(r, m.EnrolCommand(stamp_ns=1, name="Bob", n_frames=3))
+        r.image(synthetic_frame() * 0 + 120, 5, 0)  # a flat grey frame: no face
+        assert done.wait(10), replies
+        assert [x.status for x in replies] == ["accepted", "failed"]
+        assert "enrolment of 'Bob' timed out after 0.3 s: a face in 0 of the 3 frames" in replies[1].text
+    finally:
+        r.close()
+
+
+@pytest.mark.skipif(not ORL.is_dir(), reason=f"ORL faces not found at {ORL}")
+def test_an_enrolment_is_answered_done_with_the_samples_kept(tmp_path):
+    from tests.test_vision_service import Running, two_faces, warm_up
+    r = Running(tmp_path)
+    try:
+        warm_up(r, two_faces(10))
+        r.send(keys.ANCHOR_OF_INTEREST, m.AnchorOfInterest(stamp_ns=1, anchor_id=3, bearing_rad=0.2))
+        replies, done = _ask_vision(r, m.EnrolCommand(stamp_ns=1, name="Ann", n_frames=5, operator="test"))
+        deadline = time.monotonic() + 10
+        while not replies and time.monotonic() < deadline:
+            time.sleep(0.02)
+        for k in range(1, 6):
+            r.image(two_faces(k), 1000 + k, k)
+        assert done.wait(10), replies
+        assert [x.status for x in replies] == ["accepted", "done"], replies
+        assert replies[1].detail["frames"] == 5 and replies[1].detail["samples_kept"] == 50
+        assert "enrolled 'Ann' from 5 frames: 50 samples, 50 kept" in replies[1].text
+    finally:
+        r.close()
