@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
+from numba import njit
 
 from services.vision.eigenface import (
     FACE_H,
@@ -39,7 +40,7 @@ from services.vision.face_verifier import (
     dense_hog_scores,
     frame_blocks,
     frame_window_features,
-    hog_blocks_image,
+    hog_blocks_and_scores,
     orientation_channels,
     space_features,
     window_cell_px,
@@ -64,6 +65,33 @@ def _skin_enough(integ: np.ndarray, lx: np.ndarray, ty: np.ndarray, win_w: float
     wy1 = np.clip((ty + win_h).astype(int), 0, img_h)
     skin = integ[wy1, wx1] - integ[wy0, wx1] - integ[wy1, wx0] + integ[wy0, wx0]
     return skin >= min_skin * np.maximum((wx1 - wx0) * (wy1 - wy0), 1)
+
+@njit(cache=True)
+def _gated_skin_windows(score, thr, integ, x0, y0, sx, sy, win_w, win_h, img_w, img_h, min_skin):
+    """(ys, xs, left, top) of the cell-grid windows scoring >= thr whose box (image pixels, clipped
+    to the image) is at least min_skin skin by the mask's integral image; as `_skin_enough`."""
+    ny, nx = score.shape
+    ys = np.empty(ny * nx, np.int64)
+    xs = np.empty(ny * nx, np.int64)
+    lxs = np.empty(ny * nx, np.float64)
+    tys = np.empty(ny * nx, np.float64)
+    n = 0
+    for y in range(ny):
+        for x in range(nx):
+            if score[y, x] < thr:
+                continue
+            lx = x0 + (x * CELL) / sx
+            ty = y0 + (y * CELL) / sy
+            wx0 = min(max(int(lx), 0), img_w)
+            wy0 = min(max(int(ty), 0), img_h)
+            wx1 = min(max(int(lx + win_w), 0), img_w)
+            wy1 = min(max(int(ty + win_h), 0), img_h)
+            skin = integ[wy1, wx1] - integ[wy0, wx1] - integ[wy1, wx0] + integ[wy0, wx0]
+            if skin >= min_skin * max((wx1 - wx0) * (wy1 - wy0), 1):
+                ys[n], xs[n], lxs[n], tys[n] = y, x, lx, ty
+                n += 1
+    return ys[:n], xs[:n], lxs[:n], tys[:n]
+
 
 class BadFrame(ValueError):
     """The frame cannot be processed (wrong type, shape or size)."""
@@ -381,22 +409,18 @@ class FacePipeline:
         hw, hh = max(HOG_W, int(round((x1 - x0) * sh))), max(HOG_H, int(round((y1 - y0) * sh)))
         patch = grey[y0:y1, x0:x1]
         himg = cv2.resize(patch, (hw, hh), interpolation=cv2.INTER_AREA if sh < 1 else cv2.INTER_LINEAR)
-        blocks = hog_blocks_image(himg)
-        score = dense_hog_scores(blocks, gw, gb)
+        blocks, score = hog_blocks_and_scores(himg, gw, gb)
         ny = min(score.shape[0], (hh - HOG_H) // CELL + 1)
         nx = min(score.shape[1], (hw - HOG_W) // CELL + 1)
         if ny <= 0 or nx <= 0:
             return None
         score = score[:ny, :nx]
-        ys, xs = np.nonzero(score >= gthr)
-        if len(ys) == 0:
-            return None
         sx, sy = hw / (x1 - x0), hh / (y1 - y0)          # HOG px per image px
         win_w, win_h = FACE_W / (sx / HOG_PER_WINDOW), FACE_H / (sy / HOG_PER_WINDOW)
-        # skin fraction of each window (original pixels)
-        lx, ty = x0 + xs * CELL / sx, y0 + ys * CELL / sy
-        ok = _skin_enough(integ, lx, ty, win_w, win_h, img_w, img_h, cfg.verify_min_skin)
-        ys, xs, lx, ty = ys[ok], xs[ok], lx[ok], ty[ok]
+        # gate, then the skin fraction of each window (original pixels)
+        ys, xs, lx, ty = _gated_skin_windows(np.ascontiguousarray(score), np.float32(gthr), integ, x0, y0,
+                                             float(sx), float(sy), float(win_w), float(win_h), img_w, img_h,
+                                             float(cfg.verify_min_skin))
         if len(ys) > WINDOW_MAX_SURVIVORS:
             best = np.argsort(-score[ys, xs])[: WINDOW_MAX_SURVIVORS]
             ys, xs, lx, ty = ys[best], xs[best], lx[best], ty[best]

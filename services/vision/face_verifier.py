@@ -111,6 +111,27 @@ def _blocks_kernel(cells):
     return out
 
 
+def hog_blocks_and_scores(img: np.ndarray, w: np.ndarray, b: float) -> tuple[np.ndarray, np.ndarray]:
+    """`hog_blocks_image` of a grey image and `dense_hog_scores` of its block grid, in one numba call
+    after OpenCV's gradients (the verified preset's per-size scan)."""
+    x = np.asarray(img, np.float32)
+    gx = cv2.Sobel(x, cv2.CV_32F, 1, 0, ksize=1)
+    gy = cv2.Sobel(x, cv2.CV_32F, 0, 1, ksize=1)
+    mag, ang = cv2.cartToPolar(gx, gy)
+    w3 = np.ascontiguousarray(w, np.float32).reshape(WIN_BLOCKS[0], WIN_BLOCKS[1], BLOCK_DIM)
+    return _blocks_scores_kernel(mag, ang, w3, np.float32(b))
+
+
+@njit(cache=True)
+def _blocks_scores_kernel(mag, ang, w3, b):
+    h, w = mag.shape
+    blocks = _blocks_kernel(_cells_kernel(mag.reshape(1, h, w), ang.reshape(1, h, w), h // CELL, w // CELL))[0]
+    ny, nx = blocks.shape[0] - w3.shape[0] + 1, blocks.shape[1] - w3.shape[1] + 1
+    if ny <= 0 or nx <= 0:
+        return blocks, np.zeros((max(ny, 0), max(nx, 0)), np.float32)
+    return blocks, _dense_kernel(blocks, w3, b)
+
+
 def hog_blocks_image(img: np.ndarray) -> np.ndarray:
     """Normalised HOG blocks (hc-1, wc-1, 36) of a whole grey image: gradients [-1, 0, 1] with the
     image's own neighbours (a window cut from the image sees its zero-padded version instead, so
