@@ -70,6 +70,8 @@ def evaluate_detection(root: Path | list, model_path: Path | None, log, skin_pat
         tp = fp = 0
         ms = []
         per = []
+        if images:
+            det(images[0].bgr)      # untimed: loading numba's compiled kernels, OpenCV's first-call setup
         for li in images:
             t = time.perf_counter()
             d = det(li.bgr)
