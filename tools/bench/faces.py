@@ -62,13 +62,13 @@ def build_pipeline(people, preset: str = "auto") -> FacePipeline:
                         identifier=ident, config=cfg, verifier=load_face_verifier())
 
 
-def time_it(fn, frames, repeats: int) -> float:
+def time_it(fn, frames, repeats: int, clock=time.perf_counter) -> float:
     fn(frames[0])
-    t = time.perf_counter()
+    t = clock()
     for _ in range(repeats):
         for f in frames:
             fn(f)
-    return (time.perf_counter() - t) * 1e3 / (repeats * len(frames))
+    return (clock() - t) * 1e3 / (repeats * len(frames))
 
 
 def main(argv: list[str]) -> int:
@@ -80,7 +80,11 @@ def main(argv: list[str]) -> int:
                    help="pipeline preset (auto: paper, verified and verified-untracked)")
     p.add_argument("--sizes", default=",".join(f"{w}x{h}" for w, h in SIZES),
                    help="frame sizes, comma-separated (e.g. 320x240)")
+    p.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                   help="wall: elapsed time; cpu: this process's CPU time, all threads (OpenCV's Haar "
+                        "uses several): steadier on a machine shared with other work")
     args = p.parse_args(argv)
+    clock = time.process_time if args.clock == "cpu" else time.perf_counter
     # one BLAS thread: the products here are small, and on a shared (loaded) machine OpenBLAS's
     # thread pool made them up to 100x slower
     from threadpoolctl import threadpool_limits
@@ -104,21 +108,22 @@ def main(argv: list[str]) -> int:
         for nf in (0, 1, 3):
             frames = [compose_frame(w, h, crops[:nf], seed) for seed in range(3)]
             print(f"bench faces: {w}x{h}, {nf} faces", file=sys.stderr, flush=True)
-            base = time_it(haar, frames, max(1, args.repeats // 3))
+            base = time_it(haar, frames, max(1, args.repeats // 3), clock)
             for preset in presets:
                 pipe = build_pipeline(people, preset)
-                ours = time_it(lambda f: pipe.process(f, 0.0, 0.0, 0), frames, args.repeats)
+                ours = time_it(lambda f: pipe.process(f, 0.0, 0.0, 0), frames, args.repeats, clock)
                 found = len(pipe.process(frames[0], 0.0, 0.0, 0))
                 rows.append({"size": f"{w}x{h}", "faces": nf, "preset": preset, "pipeline_ms": ours,
                              "haar_ms": base, "speedup": base / ours, "pipeline_found": found})
             if blaze is not None:
-                ms = time_it(blaze, frames, args.repeats)
+                ms = time_it(blaze, frames, args.repeats, clock)
                 rows.append({"size": f"{w}x{h}", "faces": nf, "preset": "blazeface", "pipeline_ms": ms,
                              "haar_ms": base, "speedup": base / ms, "pipeline_found": len(blaze(frames[0]))})
     if args.json:
-        print(json.dumps({"rows": rows, "targets": {"320x240_3faces_ms": 5, "640x480_ms": 15,
+        print(json.dumps({"clock": args.clock, "rows": rows, "targets": {"320x240_3faces_ms": 5, "640x480_ms": 15,
                                                     "speedup": 5, "320x240_3faces_speedup": 8}}, indent=2))
         return 0
+    print(f"{args.clock} clock")
     print(f"{'frame':>8} {'faces':>5} {'preset':>18} {'pipeline ms':>12} {'Haar ms':>9} {'speedup':>8} {'found':>6}")
     for r in rows:
         print(f"{r['size']:>8} {r['faces']:>5} {r['preset']:>18} {r['pipeline_ms']:>12.2f} {r['haar_ms']:>9.2f} "
