@@ -78,7 +78,7 @@ def test_up_is_closed_by_default_and_follow_finds_it(tmp_path):
         assert _tcp_listeners(_tree(up.pid)) == []
         out = subprocess.run([sys.executable, "-m", "tools.operator", "follow", "nearest", "--timeout", "10"],
                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
-        assert out.returncode == 0 and "accepted by anchoring" in out.stderr, out.stderr
+        assert out.returncode == 0 and "anchoring accepted" in out.stderr, out.stderr
         # another user's process cannot even reach the socket: its directory is 0700 (checked above);
         # without this user's runtime dir the CLI finds no robot
         other = dict(env, XDG_RUNTIME_DIR=str(tmp_path / "elsewhere"))
