@@ -88,6 +88,8 @@ class Ticket:
                 self.query.finish()
 
     def accept(self, text: str = "", **detail: Any) -> None:
+        if self.query is not None and self.status is None:  # counted handled once (a publication: by the runtime)
+            self.service.handled[self.key] += 1
         self._send("accepted", text, detail)
 
     def refuse(self, reason: str) -> None:
@@ -111,7 +113,8 @@ def answer_commands(service: Any, topic: Topic, handler: CommandHandler) -> Any:
     """Declare a queryable on `topic`'s key for the runtime Service: each query's payload is decoded
     as topic.message (an undecodable one is refused and counted on the transport thread) and
     handed to handler(service, message, ticket) in the service's loop, one at a time with its other
-    handlers. Returns the queryable (closed with the transport)."""
+    handlers; it counts as handled when accepted, as rejected when refused. Returns the queryable
+    (closed with the transport)."""
     key = topic.key(service.robot)
 
     def on_query(query: Any) -> None:  # transport thread
@@ -125,13 +128,7 @@ def answer_commands(service: Any, topic: Topic, handler: CommandHandler) -> Any:
             ticket.refuse(f"not a {topic.message.__name__}: {exc.reason}")
             return
 
-        def run(sv: Any) -> None:
-            before = sv.rejected[key]
-            handler(sv, msg, ticket)
-            if sv.rejected[key] == before:
-                sv.handled[key] += 1
-
-        service.after(0.0, run, name=f"query {key}")
+        service.after(0.0, lambda sv: handler(sv, msg, ticket), name=f"query {key}")
 
     return service.transport.declare_queryable(key, on_query)
 
