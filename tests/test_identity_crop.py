@@ -4,6 +4,7 @@ re-measured here on ORL faces pasted into frames at known size, so a detector ch
 windows fails this test (then re-measure DETECTED_PER_TRUE in services/vision/identity_crop.py)."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
@@ -52,3 +53,43 @@ def test_calibration_matches_the_detector(preset):
     # the calibrated crop is the true face within 12 % in size and 0.12 face widths in height
     assert abs(float(np.median(widths)) - 1) < 0.12, (preset, np.median(widths))
     assert abs(float(np.median(dys))) < 0.12, (preset, np.median(dys))
+
+
+@pytest.mark.skipif(not ORL.is_dir(), reason=f"ORL faces not found at {ORL}")
+@pytest.mark.parametrize("wrong", [0.7, 1.3])
+def test_refined_window_recovers_the_true_size_from_a_wrong_one(wrong):
+    """Issue 12: the paper preset's window is often the wrong size (a simulated tall person close to
+    the camera: 26-30 px windows for a 27-48 px face), and the crop then holds the face zoomed in or
+    out. The refined window, given a detection of `wrong` times the true size, is the true one
+    within 15 % in size and 0.12 widths in height (the calibrated window alone is off by 30 %)."""
+    from services.vision.face_model_file import load_face_model
+    from services.vision.identity_crop import REFINE_SCALES, refined_identity_box
+
+    assert min(REFINE_SCALES) < 1 / 1.3 * 1.1 and max(REFINE_SCALES) > 1 / 0.7
+    space = load_face_model()["identify"]
+    ratio, dx, dy = DETECTED_PER_TRUE["paper"]
+    errs = []
+    for person, k in (("s2", 1), ("s12", 3), ("s33", 6)):
+        fw = 80
+        grey = cv2.cvtColor(orl_frame(person, k, face_w=fw, seed=k), cv2.COLOR_BGR2GRAY)
+        true_w = 56 / 92 * fw
+        true_cx = 320 / 2
+        true_cy = int(240 * 0.15) + (36 + 65 / 2) / 112 * (fw * 112 / 92)
+        w = wrong * true_w
+        det_w, det_cx, det_cy = ratio * w, true_cx + dx * w, true_cy + dy * w
+        want = identity_box(true_cx, true_cy, true_w)
+        got = refined_identity_box(grey, det_cx, det_cy, det_w, "paper", space)
+        plain = identity_crop_box(det_cx, det_cy, det_w, "paper")
+        assert abs(plain[2] / want[2] - 1) > 0.25
+        errs.append((got[2] / want[2] - 1, (got[1] + got[3] / 2 - want[1] - want[3] / 2) / want[2]))
+    size_err, height_err = np.median(np.array(errs), axis=0)
+    assert abs(size_err) < 0.15 and abs(height_err) < 0.12, errs
+
+
+def test_refined_window_is_the_calibrated_one_when_no_candidate_fits_the_frame():
+    from services.vision.face_model_file import load_face_model
+    from services.vision.identity_crop import refined_identity_box
+
+    space = load_face_model()["identify"]
+    grey = np.full((30, 30), 128, np.uint8)
+    assert refined_identity_box(grey, 15.0, 15.0, 60.0, "paper", space) == identity_crop_box(15.0, 15.0, 60.0, "paper")

@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from services.vision.eigenface import FaceSpace, jittered_samples
-from services.vision.identity_crop import identity_crop_box
+from services.vision.identity_crop import refined_identity_box
 
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 _.\-]{0,63}$")  # a letter or digit first; no blank names
 
@@ -73,7 +73,7 @@ def identity_samples(grey: np.ndarray, centre_px: tuple[float, float], window_w_
     """(n, k) face-space coefficients of the identification window of a face detected by `preset`
     (at the true face size, identity_crop.py; None: the window as detected): the window itself and
     n-1 jittered/mirrored copies (more samples from few frames, up to 50 per person)."""
-    box = identity_crop_box(centre_px[0], centre_px[1], window_w_px, preset)
+    box = refined_identity_box(grey, centre_px[0], centre_px[1], window_w_px, preset, space)
     vecs = jittered_samples(grey, box, max(1, n), rng, mode=space.preprocessing)
     return np.atleast_2d(space.project(vecs))
 

@@ -48,7 +48,7 @@ from services.vision.face_verifier import (
     windows_inside,
 )
 from services.vision.identification import FaceIdentifier, Identity
-from services.vision.identity_crop import identity_crop_box
+from services.vision.identity_crop import refined_identity_box
 from services.vision.skin_model import SkinRegion, SkinSegmenter
 
 WINDOW_MAX_SURVIVORS = 400     # per-window-HOG verifiers: per region and size, the best gated windows kept
@@ -605,7 +605,7 @@ class FacePipeline:
         if not (self.config.identify and self.identifier is not None and self.identify_space is not None
                 and self.identifier.names):
             return None
-        l, t, bw, bh = identity_crop_box(hit.cx, hit.cy, hit.width_px, self.preset)  # the true face size
+        l, t, bw, bh = refined_identity_box(grey, hit.cx, hit.cy, hit.width_px, self.preset, self.identify_space)
         h, w = grey.shape
         x0, y0, x1, y1 = int(max(0, l)), int(max(0, t)), int(min(w, l + bw)), int(min(h, t + bh))
         if x1 - x0 < 4 or y1 - y0 < 4:

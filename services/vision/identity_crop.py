@@ -3,10 +3,14 @@ not the true central face (ORL_CENTRAL_BOX scaled to the face) but larger and hi
 that depends on the detector, so an identity crop taken around it holds background and strangers
 pass as enrolled people. The detected window is mapped back to the true one with a per-preset
 calibration, measured on ORL faces pasted at known size into frames (tests/test_identity_crop.py
-re-measures it), before the identification window (eigenface.identity_box) is cut. Pure."""
+re-measures it), before the identification window (eigenface.identity_box) is cut; then the
+window's size and height are refined in the identification face space (refined_identity_box).
+Pure."""
 from __future__ import annotations
 
-from services.vision.eigenface import identity_box
+import numpy as np
+
+from services.vision.eigenface import FaceSpace, identity_box
 
 #: preset -> (detected window width / true central width, (detected centre - true centre) / true
 #: width, x and y, image axes). Measured with the shipped model on ORL faces 48-80 px wide
@@ -31,3 +35,41 @@ def true_central_window(cx: float, cy: float, detected_w: float, preset: str | N
 def identity_crop_box(cx: float, cy: float, detected_w: float, preset: str | None) -> tuple[float, float, float, float]:
     """(left, top, w, h) of the identification window of a face detected by `preset`."""
     return identity_box(*true_central_window(cx, cy, detected_w, preset))
+
+
+#: refinement of the identification window (issue 12): sizes relative to the calibrated true window
+#: (0.8 .. 2.1, steps of 15 %) and vertical offsets in window widths. The paper preset's steepest
+#: descent often stops at a window of the wrong size: a simulated 1.88 m tall person 0.55-1.0 m from
+#: the camera got 26-30 px windows where the true central face is 27-48 px wide, so the crop was the
+#: face zoomed in, and 'unknown' or someone else
+REFINE_SCALES = tuple(0.8 * 1.15 ** k for k in range(8))
+REFINE_SHIFTS = (-0.08, 0.0, 0.08)
+#: faces whose calibrated central window is narrower than this are cut as calibrated: at 15-16 px the
+#: refinement made a simulated person's identified faces 'unknown' (6 of 24 in setup 3, seed 1),
+#: while the wrong window sizes it corrects were all at close range (26 px and more)
+REFINE_MIN_W_PX = 22.0
+
+
+def refined_identity_box(grey: np.ndarray, cx: float, cy: float, detected_w: float, preset: str | None,
+                         space: FaceSpace) -> tuple[float, float, float, float]:
+    """(left, top, w, h) of the identification window of a face detected by `preset`, at the size and
+    height (REFINE_SCALES x REFINE_SHIFTS about the calibrated true window) whose crop lies nearest
+    the identification face space (least residual, the distance from face space of Turk and Pentland
+    that the paper's detection minimises too), among those inside the frame; the calibrated window
+    when none is inside or the face is small (REFINE_MIN_W_PX). One batch of candidate crops, a (n x 1591) projection."""
+    tcx, tcy, w = true_central_window(cx, cy, detected_w, preset)
+    if w < REFINE_MIN_W_PX:
+        return identity_box(tcx, tcy, w)
+    h_img, w_img = grey.shape[:2]
+    boxes, vecs = [], []
+    for s in REFINE_SCALES:
+        for dy in REFINE_SHIFTS:
+            left, top, bw, bh = box = identity_box(tcx, tcy + dy * w * s, w * s)
+            x0, y0, x1, y1 = int(round(left)), int(round(top)), int(round(left + bw)), int(round(top + bh))
+            if x0 < 0 or y0 < 0 or x1 > w_img or y1 > h_img or x1 - x0 < 4 or y1 - y0 < 4:
+                continue
+            boxes.append(box)
+            vecs.append(space.prepare(np.ascontiguousarray(grey[y0:y1, x0:x1])))
+    if not boxes:
+        return identity_crop_box(cx, cy, detected_w, preset)
+    return boxes[int(np.argmin(space.residual(np.stack(vecs))))]
