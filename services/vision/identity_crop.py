@@ -44,10 +44,6 @@ def identity_crop_box(cx: float, cy: float, detected_w: float, preset: str | Non
 #: face zoomed in, and 'unknown' or someone else
 REFINE_SCALES = tuple(0.8 * 1.15 ** k for k in range(8))
 REFINE_SHIFTS = (-0.08, 0.0, 0.08)
-#: faces whose calibrated central window is narrower than this are cut as calibrated: at 15-16 px the
-#: refinement made a simulated person's identified faces 'unknown' (6 of 24 in setup 3, seed 1),
-#: while the wrong window sizes it corrects were all at close range (26 px and more)
-REFINE_MIN_W_PX = 22.0
 
 
 def refined_identity_box(grey: np.ndarray, cx: float, cy: float, detected_w: float, preset: str | None,
@@ -56,10 +52,11 @@ def refined_identity_box(grey: np.ndarray, cx: float, cy: float, detected_w: flo
     height (REFINE_SCALES x REFINE_SHIFTS about the calibrated true window) whose crop lies nearest
     the identification face space (least residual, the distance from face space of Turk and Pentland
     that the paper's detection minimises too), among those inside the frame; the calibrated window
-    when none is inside or the face is small (REFINE_MIN_W_PX). One batch of candidate crops, a (n x 1591) projection."""
+    when none is inside. Every face is cut this way, enrolled or identified: a person enrolled with
+    refined crops and identified with calibrated ones (or the other way round) comes out unknown
+    (rendered faces: 15 of 216 near faces identified against 147). One batch of candidate crops,
+    a (n x 1591) projection."""
     tcx, tcy, w = true_central_window(cx, cy, detected_w, preset)
-    if w < REFINE_MIN_W_PX:
-        return identity_box(tcx, tcy, w)
     h_img, w_img = grey.shape[:2]
     boxes, vecs = [], []
     for s in REFINE_SCALES:
