@@ -30,6 +30,7 @@ def test_faces_are_counted_per_true_person_as_self_other_or_unknown():
     assert c["P1"][">=32px"] == {"self": 1, "other": 0, "unknown": 0}
     assert c["P1"]["18-24px"] == {"self": 0, "other": 0, "unknown": 1}
     assert c["P2"]["all"] == {"self": 0, "other": 1, "unknown": 0} and "frontal" not in c["P2"]
+    assert c["P2"]["taken_for"] == {"Anna": 1} and "taken_for" not in c["P1"]
     assert identity_summary([{"face_identity": c}], "P1") == "all 1/0/1, frontal 1/0/1, 18-24px 0/0/1, >=32px 1/0/0"
 
 
@@ -37,3 +38,14 @@ def test_a_best_name_below_the_rejection_threshold_is_unknown():
     assert face_percept_identity(_face(0.0, 20, ("Anna", 0.45), ("unknown", 0.4))) == "unknown"
     assert face_percept_identity(_face(0.0, 20)) == "unknown"
     assert face_percept_identity(_face(0.0, 20, ("Anna", 0.55))) == "Anna"
+
+
+def test_the_pre_enrolment_keeps_every_distance():
+    """The identifier keeps only its newest max_samples: with 4 samples a frame the experiment's
+    pre-enrolment kept just the faces at 1.6-2.0 m, and P1 in front of the robot came out unknown."""
+    from services.vision.identification import IdentifierConfig
+    from tools.experiment import ENROL_DISTANCES_M, ENROL_SAMPLES_PER_FRAME
+
+    places = 5
+    assert ENROL_SAMPLES_PER_FRAME * len(ENROL_DISTANCES_M) * places <= IdentifierConfig().max_samples
+    assert min(ENROL_DISTANCES_M) <= 0.8  # where P1 stops in front of the robot (GuideParams: 0.65-0.90 m)

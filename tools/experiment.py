@@ -495,6 +495,7 @@ def analyse(rec: Recording, cfg: RunConfig) -> dict:
         out[f"latency_{name}_p95_ms"] = float(np.percentile(v, 95)) if v else None
     out["face_identity"] = face_identity_counts(rec.faces, truth, tstamps)
     out["aoi_timeline"] = [((s - t_first) / 1e9, aid, who) for s, aid, who, _ in aoi_seq]
+    out["aoi_reasons"] = _reason_changes(aoi_seq, t_first)
     out["_plot"] = _plot_data(truth, anchors, assoc, aoi_seq, t_first, leg_stamps)
     return out
 
@@ -540,6 +541,18 @@ def face_identity_counts(faces: list, truth: list, tstamps: np.ndarray) -> dict:
             for k in ("all", label) + (("frontal",) if p.looking_at_robot else ()):
                 c = per.setdefault(k, {"self": 0, "other": 0, "unknown": 0})
                 c[kind] += 1
+            if kind == "other":  # whom they were taken for
+                per.setdefault("taken_for", {})[nm] = per.get("taken_for", {}).get(nm, 0) + 1
+    return out
+
+
+def _reason_changes(aoi_seq, t0: int) -> list[tuple[float, int | None, str]]:
+    """(seconds, anchor of interest, reason) whenever either changes: why the robot followed whom."""
+    out, prev = [], None
+    for s, aid, _, why in aoi_seq:
+        if (aid, why) != prev:
+            out.append(((s - t0) / 1e9, aid, why))
+            prev = (aid, why)
     return out
 
 
@@ -638,9 +651,14 @@ def plot_run(r: dict, path: Path) -> None:
 
 
 # --------------------------------------------------------------------------- enrolment
+ENROL_DISTANCES_M = (0.7, 1.0, 1.4, 1.9, 2.4)
+ENROL_SAMPLES_PER_FRAME = 2  # 5 distances x 5 places x 2 = 50, the identifier's max_samples: all kept
 def enrol_people(path: Path, names: list[str], seed: int = 0, faces: str = "photo") -> Path:
     """Pre-enrol the simulated people from faces rendered with the sim's renderer (frontal, at
-    1.0-2.0 m, under the room's lighting) through the vision pipeline, into an identities file."""
+    0.7-2.4 m: from where P1 stops in front of the robot to where the others stand, under the
+    room's lighting) through the vision pipeline, into an identities file. Two samples per frame,
+    so the identifier's max_samples (50) keeps every distance (with four it kept only the newest
+    50, the faces at 1.6-2.0 m, and P1's faces in front of the robot came out 'unknown')."""
     import cv2
 
     from services.sim import camera_geometry as cg
@@ -659,17 +677,17 @@ def enrol_people(path: Path, names: list[str], seed: int = 0, faces: str = "phot
     space = pipeline.identify_space
     for name in names:
         coeffs = []
-        for d in (1.0, 1.3, 1.6, 2.0):
-            for k in range(6):
-                p = Person("X", name, 0.9 + d, 0.1 * (k - 3) / 3, math.pi, height_m=1.75, gaze_rad=math.pi)
+        for d in ENROL_DISTANCES_M:
+            for k in range(5):
+                p = Person("X", name, 0.9 + d, 0.1 * (k - 2) / 2, math.pi, height_m=1.75, gaze_rad=math.pi)
                 tilt = math.atan2(1.62 - 1.4, d)
                 img = renderer.render(np.array([0.9, 0.0, 1.4]), 0.0, tilt, [p], rng)
                 dets = pipeline.process(img, 0.0, tilt, k)
                 if dets:
                     det = max(dets, key=lambda x: x.window_w_px)
                     grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-                    coeffs.append(identity_samples(grey, det.centre_px, det.window_w_px, space, 4, rng,
-                                                    preset=pipeline.preset))
+                    coeffs.append(identity_samples(grey, det.centre_px, det.window_w_px, space, ENROL_SAMPLES_PER_FRAME,
+                                                    rng, preset=pipeline.preset))
         if coeffs:
             identifier.enrol(name, np.concatenate(coeffs), rng)
     save_identities(path, identifier)
@@ -718,6 +736,8 @@ def identity_summary(results: list[dict], person: str) -> str:
     tot: dict[str, dict[str, int]] = {}
     for r in results:
         for k, c in (r.get("face_identity") or {}).get(person, {}).items():
+            if k == "taken_for":
+                continue
             t = tot.setdefault(k, {"self": 0, "other": 0, "unknown": 0})
             for kk, v in c.items():
                 t[kk] += v
@@ -855,7 +875,8 @@ def main(argv: list[str] | None = None) -> int:
         rs = [r for r in results if r["setup"] == s and r["active_search"] == a and r["motion_model"] == mo]
         texts.append(f"== active search {'on' if a else 'off'}, motion model {mo}\n" + table(s, rs))
         summary["variants"].append({"setup": s, "active_search": a, "motion_model": mo, "average": average(rs),
-                                    "runs": [{k: v for k, v in r.items() if not k.startswith("_") and k != "aoi_timeline"}
+                                    "runs": [{k: v for k, v in r.items()
+                                              if not k.startswith("_") and k not in ("aoi_timeline", "aoi_reasons")}
                                              for r in rs]})
         if not args.no_plots:
             for r in rs:
@@ -877,7 +898,8 @@ def main(argv: list[str] | None = None) -> int:
             w.writerow(r)
     (out / "results.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
     (out / "aoi_timelines.json").write_text(json.dumps(
-        [{"setup": r["setup"], "seed": r["seed"], "aoi": r.get("aoi_timeline", [])} for r in results], default=str))
+        [{"setup": r["setup"], "seed": r["seed"], "aoi": r.get("aoi_timeline", []), "reasons": r.get("aoi_reasons", [])}
+         for r in results], default=str))
     if args.json:
         print(json.dumps(summary, indent=1, default=str))
     else:
