@@ -190,3 +190,81 @@ def test_the_summary_says_why_the_robot_follows_whom():
     lost = m.AnchorOfInterest(stamp_ns=1, anchor_id=None, wanted_name="anna")
     assert interest_why(lost) == "waiting for anna (lost)"
     assert interest_why(m.AnchorOfInterest(stamp_ns=1, anchor_id=2, reason="approach")) == ""
+
+
+def test_a_confirmed_contradiction_stops_following_even_when_contradictions_keep_the_robot_going():
+    """keep_following_on_contradiction (the simulator's setting): a face or two against anna keeps
+    the robot on the tracked person while it searches, but once the followed anchor's faces say eva
+    as surely as they once said anna (identity_learn_faces), the robot stops following it."""
+    def run(eva_faces: int) -> tuple[list, int | None]:
+        core = _core(keep_following_on_contradiction=True)
+        anna = (0.8, 0.0)
+        t = 0
+        for k in range(6):
+            t = k * SCAN
+            core.on_legs(t, [LegPercept(*anna)])
+            core.on_faces(t + MS, [_face(*anna, "anna")], pan_tilt=PanTilt(0.0))
+            out = core.step(t + MS)
+        followed = out.interest.anchor_id
+        assert followed is not None and core.supervisor.target_name == "anna"
+        seen = []
+        for k in range(6, 6 + 12):
+            t = k * SCAN
+            core.on_legs(t, [LegPercept(*anna)])
+            who = "eva" if k < 6 + eva_faces else "anna"
+            core.on_faces(t + MS, [_face(*anna, who)], pan_tilt=PanTilt(0.0))
+            seen.append(core.step(t + MS).interest.anchor_id)
+        return seen, followed
+
+    seen, followed = run(eva_faces=2)  # a flaky identification: followed throughout
+    assert all(a == followed for a in seen), seen
+    seen, followed = run(eva_faces=12)  # it is eva: no longer followed
+    assert seen[-1] is None and seen[0] == followed, seen
+
+
+def test_a_lost_person_is_bound_again_only_on_evidence_as_strong_as_the_identity_was_learned_on():
+    """Setup 3's failure: a crosser whose face came out as the wanted anna twice was followed. Two
+    confident faces (enough beside a followed track) do not re-bind a lost person; four do."""
+    def run(anna_faces: int) -> int | None:
+        core = _core(search_timeout_s=2.0)
+        anna = (0.8, 0.0)
+        t = 0
+        for k in range(6):
+            t = k * SCAN
+            core.on_legs(t, [LegPercept(*anna)])
+            core.on_faces(t + MS, [_face(*anna, "anna")], pan_tilt=PanTilt(0.0))
+            core.step(t + MS)
+        t += 8 * S  # she is gone: the anchor is removed, the search gives up, she is wanted
+        for _ in range(12):
+            t += SCAN
+            core.on_legs(t, [])
+            out = core.step(t)
+        assert out.interest.anchor_id is None and core.supervisor.wanted_name == "anna"
+        bearing = math.atan2(-0.3, 1.2)
+        for k in range(12):  # someone at 1.2 m: `anna_faces` faces say anna, then they look away
+            t += SCAN
+            core.on_legs(t, [LegPercept(1.2, -0.3)])
+            faces = [_face(1.2, -0.3, "anna" if k < anna_faces else "unknown", 0.9 if k < anna_faces else 1.0)]
+            core.on_faces(t + MS, faces, pan_tilt=PanTilt(bearing))
+            out = core.step(t + MS)
+        return out.interest.anchor_id
+
+    assert run(anna_faces=2) is None
+    assert run(anna_faces=4) is not None
+
+
+def test_identifications_fade_with_the_time_between_faces():
+    """An anchor's old identifications (anna's faces bound to it 10 s ago) do not name anna once
+    its next face, an unknown one, arrives; within a second they still do."""
+    from services.anchoring.identity_evidence import says
+
+    def counts(gap_s: float, fade_s: float) -> tuple:
+        e = IdentityEvidence(0, fade_s=fade_s)
+        for k in range(3):
+            e.add(k * 300 * MS, (("anna", 0.9), ("unknown", 0.1)))
+        e.add(int(600 * MS + gap_s * S), (("unknown", 1.0),))
+        return e.counts_tuple()
+
+    assert says(counts(0.3, 5.0), "anna", 1.5, 2.0)
+    assert not says(counts(10.0, 5.0), "anna", 1.5, 2.0)
+    assert says(counts(10.0, 0.0), "anna", 1.5, 2.0)  # per face only (fade_s 0): they did

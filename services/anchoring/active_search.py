@@ -55,15 +55,27 @@ class ActiveSearch:
         self.active = False
         self._candidate = None
 
-    def identifies(self, view: PersonView, name: str | None = None) -> bool:
-        """The anchor's face evidence says it is `name` (default the target): identity_min_faces
-        confident identifications as that person (decaying), twice as many as for anyone else."""
-        return says(view.identity_counts, name or self.target_name, self.p.identity_min_faces, 2.0)
+    def identifies(self, view: PersonView, name: str | None = None, min_faces: float | None = None) -> bool:
+        """The anchor's face evidence says it is `name` (default the target): min_faces (default
+        identity_min_faces) confident identifications as that person (decaying), twice as many as
+        for anyone else."""
+        n = self.p.identity_min_faces if min_faces is None else min_faces
+        return says(view.identity_counts, name or self.target_name, n, 2.0)
 
-    def contradicts(self, view: PersonView) -> bool:
-        """The anchor's face evidence says it is another enrolled person (as `identifies` says a name)."""
+    def rebind_faces(self) -> float:
+        """Confident faces a search needs to bind: a person who was lost or left (nobody followed
+        meanwhile) is bound again only on evidence as strong as the identity was learned on
+        (identity_learn_faces): someone else taken for them now and then (setup 3: crossers' faces
+        came out as the wanted person 4-16 times a run) must not be followed; a search beside the
+        followed track (contradiction, jump) or for a command binds on identity_min_faces."""
+        return self.p.identity_learn_faces if self.reason in ("lost", "wanted") else self.p.identity_min_faces
+
+    def contradicts(self, view: PersonView, min_faces: float | None = None) -> bool:
+        """The anchor's face evidence says it is another enrolled person (as `identifies` says a name;
+        min_faces confident identifications, default identity_min_faces)."""
         others = {k for k, _ in view.identity_counts if k != self.target_name}
-        return any(says(view.identity_counts, k, self.p.identity_min_faces, 2.0) for k in sorted(others))
+        n = self.p.identity_min_faces if min_faces is None else min_faces
+        return any(says(view.identity_counts, k, n, 2.0) for k in sorted(others))
 
     def _distance(self, v: PersonView) -> float:
         if self._near_xy is None:
@@ -76,7 +88,9 @@ class ActiveSearch:
         if not self.active:
             return SearchStatus(False, self.target_name, None, None, False, "")
         fresh_ns = self._started_ns - int(self.p.identity_fresh_s * NS_PER_S)
-        found = [v for v in persons if v.anchor_id not in self.excluded and v.grounded and self.identifies(v)
+        need = self.rebind_faces()
+        found = [v for v in persons if v.anchor_id not in self.excluded and v.grounded
+                 and self.identifies(v, min_faces=need)
                  and v.identity_last_face_ns is not None and v.identity_last_face_ns >= fresh_ns]
         if found:
             best = max(found, key=lambda v: (dict(v.identity_counts).get(self.target_name or "", 0.0), -v.anchor_id))

@@ -5,6 +5,7 @@ confident ones (a face whose best name has p >= confident_p), which decide. A fa
 calls 'unknown' says nothing against anyone; the newest faces dominate."""
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 from services.anchoring.fusion_model import UNKNOWN
@@ -14,10 +15,11 @@ class IdentityEvidence:
     """Mean identification per name over this anchor's faces since `since_ns`, the newest weighted
     at least `min_weight` (about the last 1/min_weight faces count)."""
 
-    __slots__ = ("scores", "counts", "faces", "last_face_ns", "since_ns", "min_weight", "decay", "confident_p")
+    __slots__ = ("scores", "counts", "faces", "last_face_ns", "since_ns", "min_weight", "decay", "confident_p",
+                 "fade_s")
 
     def __init__(self, since_ns: int = 0, min_weight: float = 0.3, decay: float = 0.85,
-                 confident_p: float = 0.6) -> None:
+                 confident_p: float = 0.6, fade_s: float = 0.0) -> None:
         self.scores: dict[str, float] = {}
         self.counts: dict[str, float] = {}  # confident identifications per name, each face decays them
         self.faces = 0
@@ -26,6 +28,11 @@ class IdentityEvidence:
         self.min_weight = min_weight
         self.decay = decay
         self.confident_p = confident_p
+        # the counts also fade with the time between faces (time constant fade_s; 0: per face only): an
+        # anchor's old identifications (faces of someone who stood at its bearing long ago) must not
+        # name a person that a face just seen says nothing about (setup 3: a crosser's anchor that
+        # once got P1's faces was bound as P1 on its next, unknown face)
+        self.fade_s = fade_s
 
     def add(self, stamp_ns: int, identity: Iterable[tuple[str, float]]) -> None:
         """One face bound to the anchor: its identification (name -> probability, 'unknown' included)."""
@@ -35,8 +42,11 @@ class IdentityEvidence:
         w = max(1.0 / (self.faces + 1), self.min_weight)
         for k in sorted(set(obs) | set(self.scores)):
             self.scores[k] = (1.0 - w) * self.scores.get(k, 0.0) + w * obs.get(k, 0.0)
+        fade = self.decay
+        if self.fade_s > 0 and self.last_face_ns is not None and stamp_ns > self.last_face_ns:
+            fade *= math.exp(-(stamp_ns - self.last_face_ns) / 1e9 / self.fade_s)
         for k in self.counts:
-            self.counts[k] *= self.decay
+            self.counts[k] *= fade
         best = max(sorted(obs), key=lambda k: obs[k])
         if obs[best] >= self.confident_p and best != UNKNOWN:
             self.counts[best] = self.counts.get(best, 0.0) + 1.0

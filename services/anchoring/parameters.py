@@ -54,6 +54,7 @@ class AnchoringParameters:
     # identity as evidence (issue 12): faces per anchor, a running mean of their identifications
     identity_evidence_weight: float = 0.3  # the newest face's weight at least (about the last 3 faces)
     identity_decay: float = 0.85  # each face decays the counts of confident identifications by this
+    identity_fade_s: float = 5.0  # ... and the time since the anchor's previous face by exp(-dt / this)
     identity_min_faces: float = 1.5  # confident identifications (decayed) before an anchor's evidence says someone
     identity_learn_faces: float = 2.5  # ... before the identity the anchor of interest follows is learned
     identity_fresh_s: float = 3.0  # a search binds on faces from at most this long before it started

@@ -79,7 +79,7 @@ class Supervisor:
         person = PersonAnchorProcess(self.next_id, self.model, self._horizon_ns, self.p.name_floor)
         person.created_ns = stamp_ns
         person.evidence = IdentityEvidence(stamp_ns, self.p.identity_evidence_weight, self.p.identity_decay,
-                                           self.p.identity_confident_p)
+                                           self.p.identity_confident_p, self.p.identity_fade_s)
         self.persons[self.next_id] = person
         self.next_id += 1
         self.counters.anchors_created += 1
@@ -354,16 +354,22 @@ class Supervisor:
                                  > self.p.aoi_lost_after_s * NS_PER_S)
             if v is not None and self.target_name is None:
                 self.target_name = self._learned_name(v)  # learn who we follow, to notice a swap later
-            wrong = False
+            wrong = confirmed = False
             if v is not None and self.target_name is not None and self.p.active_search:
                 self.search.target_name = self.target_name
                 wrong = self.search.contradicts(v)  # (without active search: the paper's supervisor)
-            if lost or (wrong and not self.p.keep_following_on_contradiction):
+                # as sure that it is someone else as we were of whom we follow: stop following it
+                # even when a contradiction alone keeps the robot going (never follow the wrong person)
+                confirmed = wrong and self.search.contradicts(v, self.p.identity_learn_faces)
+            if lost or (wrong and (confirmed or not self.p.keep_following_on_contradiction)):
                 old = self.aoi_id
                 self.aoi_id = None
                 if self.target_name is not None and self.p.active_search:
+                    # a confirmed contradiction may still be a misidentified target: its anchor stays a
+                    # candidate, bound again only when its faces identify the target once more
                     self.search.start(now_ns, self.target_name, "contradiction" if wrong else "lost",
-                                      exclude=[old] if wrong else [], near_xy=(v.x_m, v.y_m) if v else None)
+                                      exclude=[old] if wrong and not self.p.keep_following_on_contradiction else [],
+                                      near_xy=(v.x_m, v.y_m) if v else None)
                     self.aoi_reason = "search"
                     self._want(now_ns, self.target_name)
                 else:
@@ -403,7 +409,7 @@ class Supervisor:
             self.wanted_name = None  # given up on (the search ends at its next timeout)
         if self.aoi_id is None and not self.search.active and self.pending is None and self.wanted_name:
             # re-identification after leaving view: whoever's faces identify as the wanted person
-            found = [v for v in views if self.search.identifies(v, self.wanted_name)]
+            found = [v for v in views if self.search.identifies(v, self.wanted_name, self.p.identity_learn_faces)]
             if found:
                 best = max(found, key=lambda v: (v.identity_p(self.wanted_name), -v.anchor_id))
                 self._bind(best.anchor_id, f"re-identified: {self.wanted_name}")
@@ -412,7 +418,8 @@ class Supervisor:
             near = [v for v in views if v.grounded and v.distance_m < self.p.interest_approach_m
                     and abs(v.bearing_rad) <= self.p.interest_front_half_angle_rad
                     and (v.legs_grounded or not self.p.interest_needs_legs)
-                    and (self.wanted_name is None or self.search.identifies(v, self.wanted_name))]
+                    and (self.wanted_name is None
+                         or self.search.identifies(v, self.wanted_name, self.p.identity_learn_faces))]
             if near:
                 self._bind(min(near, key=lambda v: (v.distance_m, v.anchor_id)).anchor_id, "approach")
 
