@@ -93,6 +93,28 @@ def _gated_skin_windows(score, thr, integ, x0, y0, sx, sy, win_w, win_h, img_w, 
     return ys[:n], xs[:n], lxs[:n], tys[:n]
 
 
+_KERNELS_LOADED = False
+
+
+def _load_kernels(pipe: "FacePipeline") -> None:
+    """Run every numba kernel of the pipeline once on tiny inputs of the types the frames give, once
+    per process: loading (or, after a source change, compiling) them takes 0.5-1.5 s, which is due at
+    start-up, not in the first frames."""
+    global _KERNELS_LOADED
+    if _KERNELS_LOADED:
+        return
+    raw = np.zeros((1, FACE_H * FACE_W), np.uint8)
+    pipe.detect_space.coefficients(equalize_rows(gather_windows(np.zeros((FACE_H, FACE_W), np.uint8), [0], [0])))
+    if pipe.verifier is not None:
+        gw, gb, _ = pipe._gate()
+        blocks, score = hog_blocks_and_scores(np.zeros((HOG_H, HOG_W), np.uint8), gw, gb)
+        _gated_skin_windows(np.ascontiguousarray(score), np.float32(0.0), np.zeros((2, 2), np.int32), 0, 0,
+                            1.0, 1.0, 1.0, 1.0, 1, 1, 0.5)
+        window_hog_from_blocks(blocks, np.zeros(1, np.int64), np.zeros(1, np.int64))
+        pipe.verifier.score(pipe.detect_space, raw)
+    _KERNELS_LOADED = True
+
+
 class BadFrame(ValueError):
     """The frame cannot be processed (wrong type, shape or size)."""
 
@@ -151,6 +173,7 @@ class FacePipeline:
     verifier: FaceVerifier | None = None
 
     def __post_init__(self) -> None:
+        _load_kernels(self)
         self._frames = 0
         self._recent: list[tuple[float, float, float]] = []   # last frame's faces: centre x, y, window px
         # the identification space's universal background model is the identifier's unknown class
