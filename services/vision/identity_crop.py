@@ -44,6 +44,13 @@ def identity_crop_box(cx: float, cy: float, detected_w: float, preset: str | Non
 #: face zoomed in, and 'unknown' or someone else
 REFINE_SCALES = tuple(0.8 * 1.15 ** k for k in range(8))
 REFINE_SHIFTS = (-0.08, 0.0, 0.08)
+#: faces whose calibrated central window is narrower than this are cut as calibrated: the wrong window
+#: sizes the refinement corrects were all at close range (26 px and more), and on small faces it
+#: picks noise: setup 3 seeds 0-9 (experiment pre-enrolment at 0.7-2.4 m, so both kinds of crop are
+#: enrolled), P1's frontal faces identified as P1 / someone else / unknown 347/3/130 with this floor,
+#: 244/69/190 refining every face (P1 taken for Ben at 14-24 px). A person enrolled only at one kind
+#: (e.g. only closer than ~1.2 m at 189x139) is not recognised at the other: enrol over distances
+REFINE_MIN_W_PX = 22.0
 
 
 def refined_identity_box(grey: np.ndarray, cx: float, cy: float, detected_w: float, preset: str | None,
@@ -52,11 +59,10 @@ def refined_identity_box(grey: np.ndarray, cx: float, cy: float, detected_w: flo
     height (REFINE_SCALES x REFINE_SHIFTS about the calibrated true window) whose crop lies nearest
     the identification face space (least residual, the distance from face space of Turk and Pentland
     that the paper's detection minimises too), among those inside the frame; the calibrated window
-    when none is inside. Every face is cut this way, enrolled or identified: a person enrolled with
-    refined crops and identified with calibrated ones (or the other way round) comes out unknown
-    (rendered faces: 15 of 216 near faces identified against 147). One batch of candidate crops,
-    a (n x 1591) projection."""
+    when none is inside or the face is small (REFINE_MIN_W_PX). One batch of candidate crops, a (n x 1591) projection."""
     tcx, tcy, w = true_central_window(cx, cy, detected_w, preset)
+    if w < REFINE_MIN_W_PX:
+        return identity_box(tcx, tcy, w)
     h_img, w_img = grey.shape[:2]
     boxes, vecs = [], []
     for s in REFINE_SCALES:
