@@ -1,7 +1,9 @@
-"""The live Foxglove bridge: a WebSocket client speaking foxglove.websocket.v1 receives converted messages."""
+"""The live Foxglove bridge: a WebSocket client speaking foxglove.websocket.v1 receives converted messages
+(protobuf, decoded with the descriptors the server advertises)."""
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
 import struct
 import time
@@ -10,9 +12,10 @@ import pytest
 
 from common import keys
 from common.transport import ZenohTransport
-from tests.mcap_support import scenario_payloads, validate, zenoh_hub
+from tests.foxglove_protobuf import decode
+from tests.mcap_support import scenario_payloads, zenoh_hub
 from tools.foxglove_bridge import FoxgloveBridge
-from tools.foxglove_schema import CHANNELS, TOPIC_LEGS, TOPIC_TF, json_schema
+from tools.foxglove_schema import CHANNELS, TOPIC_LEGS, TOPIC_TF, schema_of
 
 # The Foxglove WebSocket protocol; foxglove-sdk 0.30 accepts it only under its new name foxglove.sdk.v1
 # (same ops and binary framing), so the client offers both, as Foxglove itself does.
@@ -46,7 +49,7 @@ async def _client(port: int, want: set[str], publish, timeout_s: float = 10.0):
             if isinstance(data, bytes):
                 assert data[0] == 0x01, "message data opcode"
                 sub_id, log_time = struct.unpack_from("<IQ", data, 1)
-                got[sub_topic[sub_id]].append((log_time, json.loads(data[13:])))
+                got[sub_topic[sub_id]].append((log_time, bytes(data[13:])))
         return by_topic, got
 
 
@@ -72,14 +75,20 @@ def test_websocket_client_subscribes_and_receives_converted_messages():
     assert set(CHANNELS) <= set(by_topic), "every foxglove channel is advertised"
     for topic in (TOPIC_LEGS, TOPIC_TF):
         ch = by_topic[topic]
-        assert ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema"
-        assert ch["schemaName"] == CHANNELS[topic]
+        sdk = schema_of(CHANNELS[topic])
+        assert ch["encoding"] == "protobuf" and ch["schemaEncoding"] == "protobuf"
+        assert ch["schemaName"] == sdk.name
+        descriptors = base64.b64decode(ch["schema"])
+        assert descriptors == bytes(sdk.data)
         assert got[topic], f"no data on {topic}"
-        strict = json_schema(CHANNELS[topic], strict=True)
+        decoded = []
         for log_time, payload in got[topic]:
             assert log_time > 1_600_000_000 * 10**9, "log time is the receive time (ns since the epoch)"
-            validate(payload, strict)
-    legs = got[TOPIC_LEGS][0][1]
-    assert legs["entities"][0]["frame_id"] == "base_link"
-    assert len(legs["entities"][0]["spheres"]) == 2, "two people's leg pairs"
-    assert {p["child_frame_id"] for _, p in got[TOPIC_TF]} <= {"base_link", "camera"}
+            msg = decode(sdk.name, payload, descriptors)
+            assert msg.SerializeToString() == payload, "no field the advertised schema does not know"
+            decoded.append(msg)
+        got[topic] = decoded
+    legs = got[TOPIC_LEGS][0]
+    assert legs.entities[0].frame_id == "base_link"
+    assert len(legs.entities[0].spheres) == 2, "two people's leg pairs"
+    assert {p.child_frame_id for p in got[TOPIC_TF]} <= {"base_link", "camera"}

@@ -1,11 +1,11 @@
-"""anchorbot -> Foxglove conversion: every output validates against the SDK-derived JSON schema
-(strictly: no unknown field), enum values match the SDK, and the geometry is right."""
+"""anchorbot -> Foxglove conversion: every output is one of foxglove-sdk's typed messages and decodes
+with the SDK's protobuf descriptors, enum values are the SDK's, and the geometry is right."""
 from __future__ import annotations
 
-import base64
 import math
 
 import cv2
+import foxglove.messages as fox
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -13,32 +13,24 @@ from hypothesis import strategies as st
 
 from common import messages as m
 from tests import anchoring_scenario as scenario
-from tests.mcap_support import validate
+from tests.foxglove_protobuf import decode
 from tools import foxglove_schema as fs
 
 
-def _enum(schema_name: str, path: list[str]) -> dict[str, int]:
-    s = fs.json_schema(schema_name)
-    for p in path:
-        s = s["properties"][p] if "properties" in s else s["items"]["properties"][p]
-    return {o["title"]: o["const"] for o in s["oneOf"]}
+def _decoded(out: list[fs.FoxgloveMessage], topic: str):
+    fm = next(o for o in out if o.topic == topic)
+    return decode(fm.schema_name, fm.message.encode())
 
 
-def test_enum_constants_match_the_sdk_descriptors():
-    assert _enum("foxglove.SceneUpdate", ["entities", "lines", "type"])["LINE_LOOP"] == fs.LINE_LOOP
-    assert _enum("foxglove.ImageAnnotations", ["points", "type"])["LINE_LOOP"] == fs.POINTS_LINE_LOOP
-    assert _enum("foxglove.SceneUpdate", ["deletions", "type"])["MATCHING_ID"] == fs.DELETE_MATCHING_ID
-
-
-def test_schemas_carry_the_official_field_names():
-    scan = fs.json_schema("foxglove.LaserScan")
-    assert scan["title"] == "foxglove.LaserScan"
-    assert set(scan["properties"]) == {"timestamp", "frame_id", "pose", "start_angle", "end_angle", "ranges",
-                                       "intensities"}
-    assert set(fs.json_schema("foxglove.CompressedImage")["properties"]) == {"timestamp", "frame_id", "data", "format"}
-    tf = fs.json_schema("foxglove.FrameTransform")["properties"]
-    assert {"parent_frame_id", "child_frame_id", "translation", "rotation"} <= set(tf)
-    assert fs.json_schema("foxglove.CompressedImage")["properties"]["data"]["contentEncoding"] == "base64"
+def test_channels_use_the_sdk_protobuf_schemas():
+    for topic, cls in fs.CHANNELS.items():
+        schema = fs.schema_of(cls)
+        assert schema.encoding == "protobuf" and schema.name == f"foxglove.{cls.__name__}", topic
+    scan = decode("foxglove.LaserScan", b"").DESCRIPTOR
+    assert {f.name for f in scan.fields} == {"timestamp", "frame_id", "pose", "start_angle", "end_angle", "ranges",
+                                             "intensities"}
+    image = decode("foxglove.CompressedImage", b"").DESCRIPTOR
+    assert image.fields_by_name["data"].type == image.fields_by_name["data"].TYPE_BYTES
 
 
 def _jpeg() -> bytes:
@@ -79,53 +71,68 @@ def sample_messages() -> list[m.Message]:
     return out
 
 
-def test_every_conversion_validates_strictly_against_its_schema():
+def test_every_conversion_decodes_with_the_sdk_descriptors():
     conv = fs.FoxgloveConverter()
     seen = set()
     for msg in sample_messages():
         for fm in conv.convert(msg):
-            assert fs.CHANNELS[fm.topic] == fm.schema
-            validate(fm.payload, fs.json_schema(fm.schema, strict=True))
+            assert isinstance(fm.message, fs.CHANNELS[fm.topic]), fm.topic
+            data = fm.message.encode()
+            decoded = decode(fm.schema_name, data)
+            assert decoded.ListFields(), f"{fm.topic}: nothing decoded"
+            assert decoded.SerializeToString() == data, f"{fm.topic}: fields the descriptors do not know"
             seen.add(fm.topic)
     assert seen == set(fs.CHANNELS), f"topics never produced: {set(fs.CHANNELS) - seen}"
 
 
-def test_strict_validation_catches_a_misspelt_field():
-    bad = {"timestamp": {"sec": 1, "nsec": 0}, "frame_id": "laser", "start_angel": 0.0}
-    with pytest.raises(Exception):  # noqa: B017 (jsonschema's error, or AssertionError without it)
-        validate(bad, fs.json_schema("foxglove.LaserScan", strict=True))
-
-
 def test_laser_scan_geometry_and_no_return_beams():
     scan = sample_messages()[0]
-    out = fs.FoxgloveConverter().convert(scan)
-    fox = next(o for o in out if o.topic == fs.TOPIC_LASER).payload
-    assert fox["start_angle"] == pytest.approx(-math.pi / 2)
-    assert fox["end_angle"] == pytest.approx(math.pi / 2)
-    assert len(fox["ranges"]) == 181
-    assert fox["ranges"][5:8] == [0.0, 0.0, 0.0]
-    assert fox["timestamp"] == {"sec": scenario.T0 // 10**9, "nsec": scenario.T0 % 10**9}
+    fox_scan = _decoded(fs.FoxgloveConverter().convert(scan), fs.TOPIC_LASER)
+    assert fox_scan.start_angle == pytest.approx(-math.pi / 2)
+    assert fox_scan.end_angle == pytest.approx(math.pi / 2)
+    assert len(fox_scan.ranges) == 181
+    assert list(fox_scan.ranges[5:8]) == [0.0, 0.0, 0.0]
+    assert fox_scan.ranges[0] == pytest.approx(3.0)
+    assert (fox_scan.timestamp.seconds, fox_scan.timestamp.nanos) == (scenario.T0 // 10**9, scenario.T0 % 10**9)
+    assert fox_scan.frame_id == "laser"
 
 
-def test_camera_image_is_the_jpeg_bytes_base64():
+def test_camera_image_is_the_jpeg_bytes():
     img = sample_messages()[1]
-    fox = fs.FoxgloveConverter().convert(img)[0].payload
-    assert fox["format"] == "jpeg" and base64.b64decode(fox["data"]) == img.jpeg
+    out = fs.FoxgloveConverter().convert(img)
+    fox_img = _decoded(out, fs.TOPIC_IMAGE)
+    assert fox_img.format == "jpeg" and fox_img.data == img.jpeg
+    assert len(out[0].message.encode()) < len(img.jpeg) + 64, "no base64: the JPEG plus a few header bytes"
 
 
 def test_persons_that_go_are_deleted_and_faces_become_boxes():
     conv = fs.FoxgloveConverter()
     msgs = sample_messages()
-    first = conv.convert(msgs[6])[0].payload
-    assert [e["id"] for e in first["entities"]] == ["person/1", "person/2"]
-    assert first["deletions"] == []
-    second = conv.convert(msgs[7])[0].payload
-    assert [d["id"] for d in second["deletions"]] == ["person/2"]
+    first = _decoded(conv.convert(msgs[6]), fs.TOPIC_PERSONS)
+    assert [e.id for e in first.entities] == ["person/1", "person/2"]
+    assert {kv.key: kv.value for kv in first.entities[0].metadata}["grounded"] == "true"
+    assert len(first.deletions) == 0
+    line = first.entities[0].lines[0]
+    assert line.type == int(fox.LinePrimitiveLineType.LineLoop) and len(line.points) == 24
+    second = _decoded(conv.convert(msgs[7]), fs.TOPIC_PERSONS)
+    assert [d.id for d in second.deletions] == ["person/2"]
+    assert second.deletions[0].type == int(fox.SceneEntityDeletionType.MatchingId)
     faces = next(msg for msg in msgs if isinstance(msg, m.FacePercepts) and msg.percepts)
-    boxes = next(o for o in conv.convert(faces) if o.topic == fs.TOPIC_FACE_BOXES).payload
+    boxes = _decoded(conv.convert(faces), fs.TOPIC_FACE_BOXES)
     left, top, w, h = faces.percepts[0].box_px
-    assert boxes["points"][0]["points"][2] == {"x": left + w, "y": top + h}
-    assert boxes["texts"][0]["text"].startswith("alice")
+    corner = boxes.points[0].points[2]
+    assert (corner.x, corner.y) == (left + w, top + h)
+    assert boxes.points[0].type == int(fox.PointsAnnotationType.LineLoop)
+    assert boxes.texts[0].text.startswith("alice")
+
+
+def test_interest_arrow_then_its_deletion():
+    conv = fs.FoxgloveConverter()
+    msgs = sample_messages()
+    shown = _decoded(conv.convert(msgs[4]), fs.TOPIC_INTEREST)
+    assert shown.entities[0].id == "interest" and shown.entities[0].texts[0].text == "following P1: nearest"
+    gone = _decoded(conv.convert(msgs[5]), fs.TOPIC_INTEREST)
+    assert [d.id for d in gone.deletions] == ["interest"] and len(gone.entities) == 0
 
 
 @settings(max_examples=50, deadline=None)
@@ -141,11 +148,10 @@ def test_covariance_ellipse_points_lie_at_two_sigma(xx, yy, rho):
 @settings(max_examples=50, deadline=None)
 @given(st.floats(-math.pi, math.pi), st.floats(-1.5, 1.5))
 def test_quaternion_is_unit_and_yaw_rotates_x_counter_clockwise(yaw, pitch):
-    q = fs.quaternion(yaw, pitch)
-    assert sum(v * v for v in q.values()) == pytest.approx(1.0)
-    qy = fs.quaternion(yaw)
+    q = fs.quaternion_xyzw(yaw, pitch)
+    assert sum(v * v for v in q) == pytest.approx(1.0)
     # rotate the x axis by a pure yaw quaternion: (cos yaw, sin yaw, 0)
-    x, y, z, w = qy["x"], qy["y"], qy["z"], qy["w"]
+    x, y, z, w = fs.quaternion_xyzw(yaw)
     rx = 1 - 2 * (y * y + z * z)
     ry = 2 * (x * y + z * w)
     assert (rx, ry) == pytest.approx((math.cos(yaw), math.sin(yaw)), abs=1e-9)

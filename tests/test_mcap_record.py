@@ -1,5 +1,5 @@
 """anchorbot record over a real Zenoh stream: mcap-info shows the channels and counts, raw channels
-read back bit-exact, foxglove channels validate against their schemas, metadata is there, and the
+read back bit-exact, foxglove channels decode with foxglove-sdk's protobuf descriptors, metadata is there, and the
 CLI finalises the file on SIGINT."""
 from __future__ import annotations
 
@@ -16,9 +16,10 @@ from mcap.reader import make_reader
 
 from common import keys
 from common.transport import ZenohTransport
-from tests.mcap_support import scenario_payloads, validate, zenoh_hub
+from tests.foxglove_protobuf import decode
+from tests.mcap_support import scenario_payloads, zenoh_hub
 from tools import mcap_info
-from tools.foxglove_schema import CHANNELS, json_schema
+from tools.foxglove_schema import CHANNELS, TOPIC_IMAGE, schema_of
 from tools.record import McapRecorder
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,9 +45,26 @@ def _record(tmp_path: Path, stream, foxglove=True) -> tuple[Path, McapRecorder]:
     return path, rec
 
 
+def _camera_payloads(n: int) -> list[tuple[int, str, bytes]]:
+    import cv2
+    import numpy as np
+
+    from common.codec import encode
+    from common.messages import CameraImage
+    from tests.anchoring_scenario import T0
+
+    out = []
+    for i in range(n):
+        img = np.full((48, 64, 3), 40 * i, np.uint8)
+        jpeg = cv2.imencode(".jpg", img)[1].tobytes()
+        msg = CameraImage(stamp_ns=T0 + i * 100_000_000, width_px=64, height_px=48, jpeg=jpeg)
+        out.append((0, keys.CAMERA_IMAGE.key("sim"), encode(msg)))
+    return out
+
+
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
-    stream = scenario_payloads(3.0) + [(0, keys.ODOMETRY.key("sim"), GARBAGE)]
+    stream = scenario_payloads(3.0) + [(0, keys.ODOMETRY.key("sim"), GARBAGE)] + _camera_payloads(3)
     path, rec = _record(tmp_path_factory.mktemp("rec"), stream)
     return stream, path, rec
 
@@ -61,7 +79,7 @@ def test_mcap_info_lists_every_key_with_its_count(recording):
     assert {k: c.count for k, c in raw.items()} == dict(want)
     assert raw[keys.LEG_PERCEPTS.key("sim")].schema == "anchorbot.leg_percepts.v1"
     assert raw[keys.LEG_PERCEPTS.key("sim")].metadata["anchorbot_kind"] == "leg_percepts"
-    fox = {c.topic: c for c in info.channels if c.message_encoding == "json"}
+    fox = {c.topic: c for c in info.channels if c.message_encoding == "protobuf"}
     assert {"/tf", "/percepts/legs", "/percepts/faces", "/camera/faces"} <= set(fox)
     assert fox["/tf"].count == want[keys.ODOMETRY.key("sim")] - 1 + want[keys.PAN_TILT_STATE.key("sim")]
     assert info.metadata["anchorbot"]["robot"] == "sim"
@@ -100,18 +118,26 @@ def test_raw_channels_read_back_bit_exact_with_stamps_as_publish_time(recording)
 
 
 @pytest.mark.zenoh
-def test_foxglove_channels_validate_against_their_json_schemas(recording):
-    _, path, _ = recording
+def test_foxglove_channels_decode_with_the_sdk_descriptors(recording):
+    stream, path, _ = recording
     n = 0
+    images = []
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
-            if channel.message_encoding != "json":
+            if channel.message_encoding != "protobuf":
                 continue
-            assert schema.encoding == "jsonschema" and schema.name == CHANNELS[channel.topic]
-            assert json.loads(schema.data) == json_schema(schema.name)
-            validate(json.loads(message.data), json_schema(schema.name, strict=True))
+            sdk = schema_of(CHANNELS[channel.topic])
+            assert (schema.encoding, schema.name, schema.data) == ("protobuf", sdk.name, bytes(sdk.data))
+            decoded = decode(schema.name, message.data, bytes(schema.data))
+            assert decoded.SerializeToString() == message.data, f"{channel.topic}: fields the schema does not know"
+            if channel.topic == TOPIC_IMAGE:
+                images.append(decoded)
             n += 1
     assert n > 100
+    import msgpack
+    sent_jpegs = [msgpack.unpackb(p)["d"]["jpeg"] for _, k, p in stream if k == keys.CAMERA_IMAGE.key("sim")]
+    assert sent_jpegs and [i.data for i in images] == sent_jpegs, "camera frames are the JPEG bytes as sent"
+    assert {i.format for i in images} == {"jpeg"}
 
 
 @pytest.mark.zenoh

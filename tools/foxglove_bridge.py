@@ -2,14 +2,13 @@
 subscription of anchorbot/<robot>/** (client mode by default: a remote dashboard joins as a client).
 
 Messages are converted by tools/foxglove_schema.py, the same module the recorder uses, so a live
-view and a recording look the same. Zenoh callbacks only queue (bounded: a viewer that falls behind
+view and a recording look the same; each topic is one of the SDK's typed channels (protobuf). Zenoh callbacks only queue (bounded: a viewer that falls behind
 drops the oldest samples, counted); one thread decodes, converts and logs to the server.
 """
 from __future__ import annotations
 
 import argparse
 import collections
-import json
 import signal
 import sys
 import threading
@@ -20,22 +19,23 @@ from common import keys
 from common.settings import SettingsError
 from common.transport import Transport, TransportError
 from tools import bus_message, bus_session
-from tools.foxglove_schema import CHANNELS, FoxgloveConverter, json_schema
+from tools.foxglove_schema import CHANNELS, FoxgloveConverter
 
 
 class FoxgloveBridge:
-    """Zenoh samples in (`on_sample`), foxglove.* JSON messages out on a WebSocket server."""
+    """Zenoh samples in (`on_sample`), foxglove.* protobuf messages out on a WebSocket server."""
 
     def __init__(self, robot: str, host: str = "127.0.0.1", port: int = 8765, queue_depth: int = 2000):
         import foxglove
+        import foxglove.channels
 
         self.robot = robot
         self.context = foxglove.Context()
         self.server = foxglove.start_server(name=f"anchorbot {robot}", host=host, port=port,
                                             context=self.context)
         self.channels: dict[str, Any] = {
-            topic: foxglove.Channel(topic, schema=json_schema(schema), context=self.context)
-            for topic, schema in CHANNELS.items()}
+            topic: getattr(foxglove.channels, f"{cls.__name__}Channel")(topic, context=self.context)
+            for topic, cls in CHANNELS.items()}
         self.converter = FoxgloveConverter()
         self._items: collections.deque[tuple[int, str, bytes]] = collections.deque()
         self._depth = queue_depth
@@ -80,7 +80,7 @@ class FoxgloveBridge:
             return
         for fm in self.converter.convert(msg):
             channel = self.channels[fm.topic]
-            channel.log(json.dumps(fm.payload, separators=(",", ":"), allow_nan=False).encode(), log_time=log_ns)
+            channel.log(fm.message, log_time=log_ns)
             self.logged[fm.topic] += 1
 
     def status_line(self) -> str:

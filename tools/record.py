@@ -1,8 +1,8 @@
 """`anchorbot record`: everything under anchorbot/<robot>/** into an MCAP file.
 
 Two kinds of channels: the raw ones (one per key, message encoding "msgpack", the payload exactly as
-received, for bit-exact replay) and foxglove.* ones (JSON with jsonschema, converted by
-tools/foxglove_schema.py) that Foxglove shows. log_time is the receive time, publish_time the
+received, for bit-exact replay) and foxglove.* ones (foxglove-sdk's typed messages as protobuf with
+the SDK's descriptors, converted by tools/foxglove_schema.py) that Foxglove shows. log_time is the receive time, publish_time the
 message's stamp_ns (the receive time if the payload does not decode; such payloads are still
 recorded, and counted). Metadata: the settings TOML, the anchorbot version, robot and start time.
 Zenoh callbacks only queue; one writer thread converts and writes, and the file is finalised
@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import collections
 import datetime
-import json
 import os
 import queue
 import signal
@@ -36,10 +35,11 @@ from common.messages import SCHEMA_VERSION
 from common.settings import PROJECT_ROOT, SettingsError
 from common.transport import TransportError
 from tools import bus_message, bus_session
-from tools.foxglove_schema import FoxgloveConverter, json_schema
+from tools.foxglove_schema import FoxgloveConverter, schema_of
 
 RAW_ENCODING = "msgpack"
 WIRE_SCHEMA_ENCODING = "jsonschema"  # the schema describes the decoded msgpack map
+FOXGLOVE_ENCODING = "protobuf"  # as Foxglove records its own schemas
 
 
 def anchorbot_version() -> str:
@@ -201,11 +201,12 @@ class McapRecorder:
             cid = self._channels[key] = self._writer.register_channel(key, RAW_ENCODING, sid, meta)
         return cid
 
-    def _foxglove_channel(self, topic: str, schema: str) -> int:
+    def _foxglove_channel(self, topic: str, message_class: type) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            sid = self._schema_id(schema, "jsonschema", json.dumps(json_schema(schema)).encode())
-            cid = self._channels[topic] = self._writer.register_channel(topic, "json", sid, {})
+            schema = schema_of(message_class)
+            sid = self._schema_id(schema.name, schema.encoding, bytes(schema.data))
+            cid = self._channels[topic] = self._writer.register_channel(topic, FOXGLOVE_ENCODING, sid, {})
         return cid
 
     def _add(self, cid: int, topic: str, log_ns: int, data: bytes, publish_ns: int) -> None:
@@ -231,8 +232,7 @@ class McapRecorder:
                 print(f"anchorbot record: foxglove conversion of {key} failed: {exc}", file=sys.stderr)
             return
         for fm in converted:
-            data = json.dumps(fm.payload, separators=(",", ":"), allow_nan=False).encode()
-            self._add(self._foxglove_channel(fm.topic, fm.schema), fm.topic, log_ns, data,
+            self._add(self._foxglove_channel(fm.topic, type(fm.message)), fm.topic, log_ns, fm.message.encode(),
                       stamp if stamp is not None else log_ns)
 
     # ---------------------------------------------------------------- reporting
@@ -263,7 +263,7 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="anchorbot record",
         description="Record everything under anchorbot/<robot>/** into MCAP: one raw channel per key "
-                    "(msgpack payloads exactly as received, for `anchorbot replay`) plus foxglove.* JSON "
+                    "(msgpack payloads exactly as received, for `anchorbot replay`) plus foxglove.* protobuf "
                     "channels (laser scan, camera image and face boxes, persons with covariance, "
                     "percepts, transforms, anchor of interest) that Foxglove opens directly. Stops on "
                     "Ctrl-C, SIGTERM or --duration and always finalises the file.")
