@@ -260,3 +260,60 @@ def test_train_legs_bad_input_is_a_one_line_error(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("train-legs: ") and "does not exist" in err
     assert not (tmp_path / "m.npz").exists()
+
+
+def test_labelled_sets_resampled_to_the_robot_laser_keep_their_people_and_stay_out_of_their_folds():
+    """A labelled set at 0.35 deg also trains at the robot's 0.5 deg (the same people as a coarser laser
+    sees them); the copy keeps the labels inside its 180 deg view and is held out with its source."""
+    from tools.leg_dataset import RESAMPLED_GROUP, robot_geometry
+    from tools.train_legs import build_parts, folds
+
+    inc = math.radians(0.3516)
+    n = int(math.radians(270) / inc)
+    a = -math.radians(135) + inc * np.arange(n)
+    legs = []
+    R = np.full((4, n), 6.0)
+    for i in range(4):
+        for b in (0.3, -2.0):   # one leg ahead, one behind the robot's view (bearing -115 deg)
+            x, y = 2.0 * math.cos(b), 2.0 * math.sin(b)
+            R[i, np.abs(a - b) < 0.06 / 2.0] = 2.0
+            legs.append((i, x, y))
+    lab = [ScanSet(f"p{k}", "", R.copy(), np.arange(4.0), float(a[0]), inc, 0.0, 10.0, legs=np.array(legs))
+           for k in range(2)]
+    coarse = robot_geometry(lab[0])
+    assert math.isclose(coarse.angle_increment_rad, math.radians(0.5)) and coarse.n_beams == 361
+    np.testing.assert_allclose(coarse.legs[:, 1:], [[2 * math.cos(0.3), 2 * math.sin(0.3)]] * 4)
+    neg = ScanSet("n", "", np.full((4, n), 6.0), np.arange(4.0), float(a[0]), inc, 0.0, 10.0, group="n")
+    parts = build_parts(lab + [neg], paste_scans=0, progress=False)
+    roles = [(p.set.name, p.role, p.set.group) for p in parts]
+    assert ("p0@0.5deg", "resampled", RESAMPLED_GROUP) in roles and ("p1@0.5deg", "resampled", RESAMPLED_GROUP) in roles
+    assert build_parts(lab + [neg], paste_scans=0, progress=False, resampled=False)[1].role != "resampled"
+    fl = list(folds(parts))
+    assert len(fl) == 4   # each labelled set x each negative half; the copies are never a fold of their own
+    for _, train, test in fl:
+        held = {parts[i].set.name for i in test if parts[i].role == "labelled"}
+        names = {parts[i].set.name for i in test}
+        assert {f"{h}@0.5deg" for h in held} <= names
+        assert not any(parts[i].set.name.split("@")[0] in held for i in train)
+
+
+def test_pasted_people_stand_in_free_space():
+    """Pasted people keep clearance_m from every background return (not inside walls or furniture);
+    with clearance 0 they land anywhere, also on the background."""
+    a = np.linspace(-0.6, 0.6, 241)
+    r = np.full(241, 2.0)
+    r[120:] = 6.0   # a wall at 2 m on the right half, open to 6 m on the left
+    bg = ScanSet("bg", "", np.tile(r, (1, 1)), np.zeros(1), -0.6, 0.005, 0.0, 10.0, legs=None, group="bg")
+    leg = np.column_stack([np.full(4, 2.0), np.linspace(-0.05, 0.05, 4)])
+    person = Person((leg,), np.array([[2.05, 0.0]]), 0)
+    wall = np.column_stack([r * np.cos(a), r * np.sin(a)])
+
+    def clearance(out):
+        return [float(np.hypot(*(wall - xy).T).min()) for xy in out.legs[:, 1:]]
+
+    free = paste_people(bg, [person], 40, np.random.default_rng(1), range_m=(1.5, 2.5), max_people=1, noise_m=0.0,
+                        clearance_m=0.4, tries=20)
+    assert len(free.legs) >= 10 and min(clearance(free)) >= 0.4 - 0.06   # label = leg centre, 5 cm off the person's
+    anywhere = paste_people(bg, [person], 40, np.random.default_rng(1), range_m=(1.5, 2.5), max_people=1,
+                            noise_m=0.0)   # the default: anywhere
+    assert min(clearance(anywhere)) < 0.3

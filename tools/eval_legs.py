@@ -9,8 +9,9 @@ pasted scans only from recordings the fold does not test) so no figure of the le
 measured on scans it was trained on. The calibration and the threshold come from the same folds'
 held-out scores (the threshold keeps the held-out FP/scan of the leg-free groups at the shipped
 target), as train-legs chooses them. It also reports the held-out people pasted into the held-out
-negative halves at the robot's 0.5 deg, 0.5-9 m ("pasted", recall per range band) and the recall of
-the real labels per range band.
+negative halves at the robot's 0.5 deg, 0.5-9 m, in free space ("pasted", recall per range band),
+the held-out labelled sets resampled to the robot's 0.5 deg ("@0.5deg": the same people as a
+coarser laser sees them) and the recall of the real labels per range band.
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ import numpy as np
 from services.base.leg_detection import LEARNED_GATES, PRESET_NAMES, LegDetector
 from services.base.leg_model_file import MODEL_PATH, load_model, make_detector
 from services.base.scan_file import ScanSet
-from tools.leg_dataset import collect, default_paths, load_sets, simulated_set
+from tools.leg_dataset import PASTE_EVAL_CLEARANCE_M, RESAMPLED_GROUP, collect, default_paths, load_sets, simulated_set
 
 MATCH_RADIUS_M = 0.15
 SIM_EVAL_SEED = 1
@@ -72,7 +73,7 @@ def evaluate_set(det: LegDetector, s: ScanSet, stride: int = 1) -> dict:
 
 def summarise(rows: list[dict]) -> dict:
     """Totals: recall over all labelled sets, FP/scan per unlabelled group (negative_2, Intel...)."""
-    lab = [r for r in rows if r["labelled"] and r["group"] not in ("sim", "pasted")]
+    lab = [r for r in rows if r["labelled"] and r["group"] not in ("sim", "pasted", RESAMPLED_GROUP)]
     summary: dict = {}
     if lab:
         nl = sum(r["labels"] for r in lab)
@@ -84,6 +85,10 @@ def summarise(rows: list[dict]) -> dict:
             for j in range(len(bl)):
                 if bl[j]:
                     summary[f"recall_{name}_{RANGE_BINS_M[j]:g}-{RANGE_BINS_M[j + 1]:g}m"] = float(bf[j] / bl[j])
+    coarse = [r for r in rows if r["labelled"] and r["group"] == RESAMPLED_GROUP]
+    if coarse:
+        nl = sum(r["labels"] for r in coarse)
+        summary["recall[labelled sets @0.5deg]"] = sum(r["found"] for r in coarse) / nl if nl else float("nan")
     sim = [r for r in rows if r["labelled"] and r["group"] == "sim"]
     if sim:
         nl = sum(r["labels"] for r in sim)
@@ -147,8 +152,11 @@ def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_trai
             rng = np.random.default_rng(PASTE_EVAL_SEED + f)
             people = extract_people(held, 0, every=2)
             for k in test[1:]:
+                if parts[k].role != "negative":
+                    continue
                 bg = robot_geometry(parts[k].set)
-                ps = paste_people(bg, people, paste_eval_scans, rng, name=f"pasted {held.name}")
+                ps = paste_people(bg, people, paste_eval_scans, rng, name=f"pasted {held.name}",
+                                  clearance_m=PASTE_EVAL_CLEARANCE_M, tries=20)
                 tests.append((ScanSet(ps.name, ps.path, ps.ranges_m, ps.stamps_s, ps.angle_min_rad,
                                       ps.angle_increment_rad, ps.range_min_m, ps.range_max_m, ps.frame_id, ps.legs,
                                       "pasted"), "pasted people, held-out backgrounds @0.5deg"))
@@ -206,6 +214,9 @@ def format_table(results: dict[str, list[dict]], extra_rows: dict[str, list[dict
             lines.append(f"{p}: {r['set']}: recall {r['recall'] * 100:.1f}% ({r['found']:.0f}/{r['labels']:.0f}) in "
                          f"{r['scans']:.0f} scans")
         summ = summarise(results[p] + rs)
+        if "recall[labelled sets @0.5deg]" in summ:
+            lines.append(f"{p}: recall, all real labelled sets resampled to the robot's 0.5 deg: "
+                         f"{summ['recall[labelled sets @0.5deg]'] * 100:.1f}%")
         bands = [f"{k.split('_')[-1]} {v * 100:.0f}%" for k, v in summ.items() if k.startswith("recall_pasted_")]
         if bands:
             lines.append(f"{p}: pasted recall by range: " + ", ".join(bands))

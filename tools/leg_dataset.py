@@ -33,6 +33,8 @@ DATA_ROOT = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 DEMO_STATIONARY = DATA_ROOT / "laser" / "leg_tracker" / "demos" / "demo_stationary_simple_environment"
 ROBOT_BEAMS = 361
 ROBOT_INCREMENT_RAD = math.radians(0.5)
+PASTE_EVAL_CLEARANCE_M = 0.4  # eval legs: held-out people pasted only into free space (paste_people)
+RESAMPLED_GROUP = "resampled"  # group of the labelled sets resampled to the robot's 0.5 deg (train-legs, eval legs)
 
 
 def default_paths(root: Path = DATA_ROOT) -> list[Path]:
@@ -215,22 +217,34 @@ def resample(ranges: np.ndarray, src_angles: np.ndarray, dst_angles: np.ndarray)
 
 
 def robot_geometry(s: ScanSet) -> ScanSet:
-    """The set resampled to the robot's laser (361 beams over 180 deg at 0.5 deg, centred ahead)."""
+    """The set resampled to the robot's laser (361 beams over 180 deg at 0.5 deg, centred ahead); a
+    labelled set keeps the labels inside that field of view (a coarser laser seeing the same people)."""
     dst = -0.5 * ROBOT_INCREMENT_RAD * (ROBOT_BEAMS - 1) + ROBOT_INCREMENT_RAD * np.arange(ROBOT_BEAMS)
     R = resample(s.ranges_m, s.angles_rad(), dst)
+    legs = None
+    if s.legs is not None:
+        bearing = np.arctan2(s.legs[:, 2], s.legs[:, 1])
+        legs = s.legs[(bearing > dst[0]) & (bearing < dst[-1])].copy()
     return ScanSet(s.name + "@0.5deg", s.path, R, s.stamps_s, float(dst[0]), ROBOT_INCREMENT_RAD,
-                   s.range_min_m, s.range_max_m, s.frame_id, None, s.group, dict(s.extra))
+                   s.range_min_m, s.range_max_m, s.frame_id, legs, s.group, dict(s.extra))
 
 
 def paste_people(background: ScanSet, people: list[Person], n_scans: int, rng: np.random.Generator,
                  range_m: tuple[float, float] = (0.5, 9.0), max_people: int = 3, noise_m: float = 0.005,
-                 name: str | None = None, leg_scale: tuple[float, float] = (1.0, 1.0)) -> ScanSet:
+                 name: str | None = None, leg_scale: tuple[float, float] = (1.0, 1.0),
+                 clearance_m: float = 0.0, tries: int = 5) -> ScanSet:
     """`n_scans` scans: random background scans with 1..max_people random people pasted at random
     ranges (uniform in range_m) and bearings inside the field of view; labels are the moved label
     centres of the people whose legs still give >= 1 return (and a labelled background's own). extra: source_index of the people's set
     (one source per output set: pass people of one set), background's name. `leg_scale`: each pasted
     person's legs scaled about their own centres by a factor uniform in this range (thinner and
-    thicker legs and trousers than the few recorded people wear; (1, 1) = as recorded)."""
+    thicker legs and trousers than the few recorded people wear; (1, 1) = as recorded).
+    `clearance_m`: a person is placed only where no background return lies nearer than this to its
+    centre (people stand in free space, not inside walls and furniture; up to `tries` draws, else
+    the person is left out of that scan; 0 = anywhere, the shipped model's training data). Without
+    it, legs pasted into cluttered rooms land on walls and tables: the shipped model finds 15 % of
+    in-sample people pasted 2-4 m into negative_2, 34 % with 0.5 m clearance, 69 % into an empty
+    scan (`eval legs` pastes its held-out people with PASTE_EVAL_CLEARANCE_M)."""
     a = background.angles_rad()
     amin, amax = a[0] + 0.05, a[-1] - 0.05
     R = np.empty((n_scans, background.n_beams))
@@ -239,6 +253,8 @@ def paste_people(background: ScanSet, people: list[Person], n_scans: int, rng: n
         src_scan = int(rng.integers(background.n_scans))
         r = background.ranges_m[src_scan].copy()
         r = np.where(_valid(r, background), r, np.inf)
+        fin = np.isfinite(r)
+        bg_xy = np.column_stack([r[fin] * np.cos(a[fin]), r[fin] * np.sin(a[fin])])
         placed: list[np.ndarray] = []
         for lab in background.legs_in_scan(src_scan):   # a labelled background keeps its own people
             legs_out.append((i, float(lab[0]), float(lab[1])))
@@ -247,11 +263,13 @@ def paste_people(background: ScanSet, people: list[Person], n_scans: int, rng: n
             p = people[int(rng.integers(len(people)))]
             c = p.labels.mean(axis=0)
             rc, bc = float(np.hypot(*c)), float(np.arctan2(c[1], c[0]))
-            for _try in range(5):
+            for _try in range(tries):
                 r_new = float(rng.uniform(*range_m))
                 b_new = float(rng.uniform(amin, amax))
                 centre = np.array([r_new * math.cos(b_new), r_new * math.sin(b_new)])
-                if all(np.hypot(*(centre - q)) > 0.8 for q in placed):
+                free = clearance_m <= 0.0 or not len(bg_xy) or \
+                    float(np.min(np.hypot(bg_xy[:, 0] - centre[0], bg_xy[:, 1] - centre[1]))) >= clearance_m
+                if free and all(np.hypot(*(centre - q)) > 0.8 for q in placed):
                     break
             else:
                 continue

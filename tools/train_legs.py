@@ -8,8 +8,9 @@ Training data (tools/leg_dataset.py): the labelled positive sets (their backgrou
 negatives too), negative_2's three lasers, the Intel log, the static background of
 demo_stationary (its people are unlabelled), the labelled people pasted at other ranges and
 bearings into the negative scans (native geometry and resampled to the robot's 0.5 deg), and
-optionally simulated scans. Held-out folds: leave one labelled set out x train on one half in time
-of every negative file, test on the other; a pasted scan is in a fold's training data only if
+optionally simulated scans; the labelled sets resampled to 0.5 deg are tested with their source set
+(the "at 0.5 deg" figures) and train only with --resampled-weight. Held-out folds: leave one
+labelled set out x train on one half in time of every negative file, test on the other; a pasted scan is in a fold's training data only if
 neither its person's set nor its background is tested. The held-out scores give the calibration
 (isotonic, kept as a piecewise-linear map) and the decision thresholds (held-out false positives per
 scan <= target in every leg-free group, half of the budget for weaker legs that a partner leg backs:
@@ -35,6 +36,7 @@ from services.base.leg_model_file import MODEL_PATH, save_model
 from services.base.scan_file import ScanSet
 from tools.leg_dataset import (
     DEMO_STATIONARY,
+    RESAMPLED_GROUP,
     ROBOT_INCREMENT_RAD,
     Rows,
     collect,
@@ -78,6 +80,9 @@ class TrainConfig:
     forest_max_features: float | str = "sqrt"  # forest / extra trees: features tried per split
     positive_weight: float = 3.0    # sample weight of legs (negatives 1)
     pasted_weight: float = 0.3      # sample weight of the rows of pasted scans (1.0: held-out recall 0.44)
+    resampled_weight: float = 0.0   # sample weight of the labelled sets resampled to 0.5 deg; 0 = tested only
+    #                                 (1.0: held-out recall 0.535 native / 0.561 at 0.5 deg against 0.532 /
+    #                                 0.503, but dev-suite moving MOTA 0.366 against 0.374: not shipped)
     seed: int = 0
     threads: int = 1                # OpenMP threads of the fit
 
@@ -214,22 +219,30 @@ class Part:
     """One scan set of the training data and the real recordings it is made of (for the folds)."""
 
     set: ScanSet
-    role: str                     # labelled | negative | static | pasted | sim
+    role: str                     # labelled | resampled | negative | static | pasted | sim
     provenance: frozenset[str]    # names of the recordings (labelled sets, negative halves) in it
     half: int | None = None       # negative halves: 0 = first half in time, 1 = second
 
 
 def build_parts(sets: list[ScanSet], demo: list[ScanSet] = (), paste_scans: int = PASTE_SCANS,
                 sim_train: ScanSet | None = None, seed: int = 0, progress: bool = True,
-                paste_into_labelled: bool = False) -> list[Part]:
-    """Labelled sets, negative halves, demo static halves, pasted people (one part per person set x
-    background half x geometry) and the optional simulated training set."""
+                paste_into_labelled: bool = False, resampled: bool = True,
+                paste_clearance_m: float = 0.0) -> list[Part]:
+    """Labelled sets (with `resampled`, each also at the robot's coarser 0.5 deg: the same people and
+    rooms as a coarser laser sees them), negative halves, demo static halves, pasted people (one part
+    per person set x background half x geometry) and the optional simulated training set."""
     rng = np.random.default_rng(seed)
     parts: list[Part] = []
     halves: list[tuple[ScanSet, int]] = []
     for s in sets:
         if s.legs is not None:
             parts.append(Part(s, "sim" if s.group == "sim" else "labelled", frozenset([s.name])))
+            if resampled and s.group != "sim" and s.angle_increment_rad < 0.9 * ROBOT_INCREMENT_RAD:
+                coarse = robot_geometry(s)
+                coarse = ScanSet(coarse.name, coarse.path, coarse.ranges_m, coarse.stamps_s, coarse.angle_min_rad,
+                                 coarse.angle_increment_rad, coarse.range_min_m, coarse.range_max_m,
+                                 coarse.frame_id, coarse.legs, RESAMPLED_GROUP, coarse.extra)
+                parts.append(Part(coarse, "resampled", frozenset([s.name])))
         else:
             for h, part in enumerate(split_halves(s)):
                 parts.append(Part(part, "negative", frozenset([part.name]), h))
@@ -249,7 +262,8 @@ def build_parts(sets: list[ScanSet], demo: list[ScanSet] = (), paste_scans: int 
             for bg, h in halves:
                 geos = [bg] + ([robot_geometry(bg)] if bg.angle_increment_rad < 0.9 * ROBOT_INCREMENT_RAD else [])
                 for g in geos:
-                    ps = paste_people(g, people, paste_scans, rng, name=f"{s.name}>{g.name}")
+                    ps = paste_people(g, people, paste_scans, rng, name=f"{s.name}>{g.name}",
+                                      clearance_m=paste_clearance_m, tries=20 if paste_clearance_m > 0 else 5)
                     parts.append(Part(ps, "pasted", frozenset([s.name, bg.name]), h))
             if paste_into_labelled:  # into the other labelled sets' scans (their people stay labelled)
                 for j, other in enumerate(sets):
@@ -264,11 +278,13 @@ def build_parts(sets: list[ScanSet], demo: list[ScanSet] = (), paste_scans: int 
 
 def folds(parts: list[Part], with_sim: bool = False):
     """(fold name, train part indices, test part indices): each labelled set (and simulated test set)
-    held out once per negative half; training never sees a recording the fold tests."""
+    held out once per negative half, with its resampled copy; training never sees a recording the
+    fold tests."""
     tested = [i for i, p in enumerate(parts) if p.role in ("labelled", "sim") and "sim-train" not in p.provenance]
     for k in tested:
         for h in (0, 1):
-            test = [k] + [i for i, p in enumerate(parts) if p.role == "negative" and p.half == h]
+            test = [k] + [i for i, p in enumerate(parts) if p.role == "resampled" and p.provenance == parts[k].provenance] \
+                + [i for i, p in enumerate(parts) if p.role == "negative" and p.half == h]
             prov = set().union(*(parts[i].provenance for i in test))
             train = [i for i, p in enumerate(parts) if not (p.provenance & prov)
                      and (p.role != "sim" or (with_sim and "sim-train" in p.provenance))]
@@ -362,9 +378,12 @@ def choose_thresholds(fold_scores: list[tuple[np.ndarray, np.ndarray]], rows: Ro
 
 
 def row_weights(rows: Rows, parts: list[Part], cfg: TrainConfig) -> np.ndarray:
-    """Per-row sample weight by the role of its part (pasted scans: cfg.pasted_weight)."""
+    """Per-row sample weight by the role of its part (pasted scans: cfg.pasted_weight, resampled
+    labelled sets: cfg.resampled_weight; rows of weight 0 are left out of the fit)."""
     pasted = [i for i, p in enumerate(parts) if p.role == "pasted"]
-    return np.where(np.isin(rows.group, pasted), cfg.pasted_weight, 1.0)
+    coarse = [i for i, p in enumerate(parts) if p.role == "resampled"]
+    w = np.where(np.isin(rows.group, pasted), cfg.pasted_weight, 1.0)
+    return np.where(np.isin(rows.group, coarse), cfg.resampled_weight, w)
 
 
 @dataclass
@@ -389,7 +408,7 @@ def cross_validate(rows: Rows, parts: list[Part], cfg: TrainConfig, with_sim: bo
     weight = row_weights(rows, parts, cfg)
     for f, (name, train, test) in enumerate(fl):
         t0 = time.perf_counter()
-        tr = np.isin(rows.group, train)
+        tr = np.isin(rows.group, train) & (weight > 0)
         te = np.isin(rows.group, test)
         est = fit_sklearn(rows.X[tr], rows.y[tr], cfg, weight=weight[tr])
         model = flatten(est)
@@ -419,7 +438,7 @@ def held_out_summary(prob: np.ndarray, rows: Rows, parts: list[Part], threshold:
         sel = (rows.group == i) & np.isfinite(prob)
         if not sel.any():
             continue
-        if p.role in ("labelled", "sim"):
+        if p.role in ("labelled", "resampled", "sim"):
             pos = sel & (rows.y == 1)
             out[f"leg_rows_kept[{p.set.name}]"] = float(leg[pos].mean()) if pos.any() else None
         elif p.role == "negative":
@@ -451,6 +470,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--depth", type=int, default=TrainConfig.max_depth, help="tree depth (forest, extra)")
     ap.add_argument("--pasted-weight", type=float, default=TrainConfig.pasted_weight,
                     help="sample weight of pasted scans' rows")
+    ap.add_argument("--resampled-weight", type=float, default=TrainConfig.resampled_weight,
+                    help="sample weight of the labelled sets resampled to the robot's 0.5 deg (default 0: they are "
+                         "only tested, the held-out 'at 0.5 deg' figures)")
     ap.add_argument("--iterations", type=int, default=TrainConfig.max_iter, help="boosting iterations (hgb)")
     ap.add_argument("--leaves", type=int, default=TrainConfig.max_leaf_nodes, help="leaves per tree (hgb)")
     ap.add_argument("--trees", type=int, default=TrainConfig.n_estimators, help="trees (forest, extra)")
@@ -462,6 +484,10 @@ def main(argv: list[str] | None = None) -> int:
                          f"pair rule; 0 = off; default {PAIR_SHARE})")
     ap.add_argument("--paste-scans", type=int, default=PASTE_SCANS,
                     help=f"pasted scans per person set x background half x geometry (default {PASTE_SCANS})")
+    ap.add_argument("--paste-clearance", type=float, default=0.0, metavar="M",
+                    help="paste people only where no background return is nearer than M to them (default 0: "
+                         "anywhere, as the shipped model was trained; 0.4: held-out recall 0.544 native / 0.526 at "
+                         "0.5 deg, dev-suite moving MOTA 0.353 against 0.374)")
     ap.add_argument("--no-demo", action="store_true", help="leave out demo_stationary's static background")
     ap.add_argument("--paste-into-labelled", action="store_true",
                     help="also paste each set's people into the other labelled sets' scans (held-out recall "
@@ -475,7 +501,8 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
     paths = args.paths or default_paths()
     cfg = TrainConfig(kind=args.kind, max_iter=args.iterations, max_leaf_nodes=args.leaves,
-                      n_estimators=args.trees, max_depth=args.depth, pasted_weight=args.pasted_weight, seed=args.seed)
+                      n_estimators=args.trees, max_depth=args.depth, pasted_weight=args.pasted_weight,
+                      resampled_weight=args.resampled_weight, seed=args.seed)
     try:
         sets = load_sets(paths)
         demo = [] if args.no_demo or not DEMO_STATIONARY.exists() else load_sets([DEMO_STATIONARY])
@@ -491,7 +518,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.sim_scans > 0:
         print(f"simulating {args.sim_scans} scans", file=sys.stderr)
         sim = simulated_set(args.sim_scans, SIM_TRAIN_SEED, "sim-train")
-    parts = build_parts(sets, demo, args.paste_scans, sim, seed=args.seed, paste_into_labelled=args.paste_into_labelled)
+    parts = build_parts(sets, demo, args.paste_scans, sim, seed=args.seed, paste_into_labelled=args.paste_into_labelled,
+                        paste_clearance_m=args.paste_clearance)
     rows = collect([p.set for p in parts], LEARNED_GATES)
     print(f"{len(rows.y)} gated segments, {int(rows.y.sum())} legs, {len(parts)} parts", file=sys.stderr)
     cv = cross_validate(rows, parts, cfg)
@@ -504,7 +532,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"threshold {threshold:.3f} (paired legs {pair_threshold:.3f}) for <= {args.target_fp} held-out FP/scan; "
           f"{json.dumps(held)}", file=sys.stderr)
     print("final model on every part", file=sys.stderr)
-    est = fit_sklearn(rows.X, rows.y, cfg, weight=row_weights(rows, parts, cfg))
+    weight = row_weights(rows, parts, cfg)
+    fit = weight > 0
+    est = fit_sklearn(rows.X[fit], rows.y[fit], cfg, weight=weight[fit])
     model = with_calibration(flatten(est), knots)
     params = LEARNED_GATES.model_copy(update={"score_threshold": threshold, "pair_score_threshold": pair_threshold})
     provenance = {
@@ -518,7 +548,8 @@ def main(argv: list[str] | None = None) -> int:
         "n_rows": int(len(rows.y)), "n_legs": int(rows.y.sum()),
         "parts": {r: sum(1 for p in parts if p.role == r) for r in sorted({p.role for p in parts})},
         "config": asdict(cfg), "seeds": {"train": args.seed, "paste": args.seed, "sim": SIM_TRAIN_SEED},
-        "paste_scans": args.paste_scans, "paste_into_labelled": args.paste_into_labelled, "sim_scans": args.sim_scans,
+        "paste_scans": args.paste_scans, "paste_into_labelled": args.paste_into_labelled,
+        "paste_clearance_m": args.paste_clearance, "resampled_weight": args.resampled_weight, "sim_scans": args.sim_scans,
         "score_threshold": threshold, "pair_score_threshold": pair_threshold, "pair_share": args.pair_share,
         "target_fp_per_scan": args.target_fp, "held_out_rows": held,
         "n_trees": model.n_trees, "n_nodes": model.n_nodes, "calibration_knots": len(knots[0]),
