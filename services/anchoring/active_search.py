@@ -63,12 +63,13 @@ class ActiveSearch:
         return says(view.identity_counts, name or self.target_name, n, 2.0)
 
     def rebind_faces(self) -> float:
-        """Confident faces a search needs to bind: a person who was lost or left (nobody followed
-        meanwhile) is bound again only on evidence as strong as the identity was learned on
-        (identity_learn_faces): someone else taken for them now and then (setup 3: crossers' faces
-        came out as the wanted person 4-16 times a run) must not be followed; a search beside the
-        followed track (contradiction, jump) or for a command binds on identity_min_faces."""
-        return self.p.identity_learn_faces if self.reason in ("lost", "wanted") else self.p.identity_min_faces
+        """Confident faces a search needs to bind: the person followed is bound again (after being
+        lost, leaving, or a contradiction or jump of the followed track) only on evidence as strong as
+        the identity was learned on (identity_learn_faces): someone else taken for them now and then
+        must not be followed (setup 3: crossers' faces came out as the wanted person 4-16 times a run;
+        setup 2 seed 2: a contradiction search bound P3 on 1.5); a search for a command's name binds
+        on identity_min_faces."""
+        return self.p.identity_min_faces if self.reason == "command" else self.p.identity_learn_faces
 
     def contradicts(self, view: PersonView, min_faces: float | None = None) -> bool:
         """The anchor's face evidence says it is another enrolled person (as `identifies` says a name;
