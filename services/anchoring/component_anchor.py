@@ -2,12 +2,12 @@
 component scoring percepts for the supervisor instead of selecting (paper, section 5)."""
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from common.angle import wrap_angle
 from services.anchoring.anchor import Anchor, Functionality
 from services.anchoring.composition_model import CompositionModel
 from services.anchoring.fusion_list import LEGS, PersonState
@@ -140,7 +140,7 @@ def in_view(bearing_rad: np.ndarray, pan_tilt: PanTilt | None) -> np.ndarray:
     """Does the camera's horizontal field of view cover these bearings (relative to the robot)?"""
     if pan_tilt is None:
         return np.zeros(np.shape(bearing_rad), dtype=bool)
-    d = (np.asarray(bearing_rad) - pan_tilt.pan_rad + math.pi) % (2 * math.pi) - math.pi
+    d = wrap_angle(np.asarray(bearing_rad) - pan_tilt.pan_rad)
     return np.abs(d) <= pan_tilt.fov_h_rad / 2
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.angle import wrap_angle
 from services.anchoring.fusion_list import FACE, LEGS
 from services.anchoring.parameters import AnchoringParameters
 
@@ -41,7 +42,7 @@ class CompositionModel:
                          percept_range_m: np.ndarray, percept_height_m: np.ndarray | None = None) -> np.ndarray:
         """consistent for broadcastable arrays of persons and percepts (elementwise: the supervisor
         passes only the pairs inside the gate)."""
-        db = (percept_bearing_rad - person_bearing_rad + np.pi) % (2 * np.pi) - np.pi
+        db = wrap_angle(percept_bearing_rad - person_bearing_rad)
         dd = np.abs(percept_range_m - person_distance_m)
         if component == LEGS:
             lateral = np.abs(np.sin(db)) * person_distance_m

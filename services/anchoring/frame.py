@@ -6,8 +6,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from common.angle import wrap_angle
 from services.anchoring.percept import Pose2D
-from services.anchoring.pose_history import wrap_angle
 
 
 def rotation(yaw_rad: float) -> np.ndarray:
@@ -42,5 +42,5 @@ def odom_to_polar(xy_odom: np.ndarray | Sequence[float], pose: Pose2D) -> tuple[
 
 def odom_to_polar_many(xy_odom: np.ndarray, pose: Pose2D) -> tuple[np.ndarray, np.ndarray]:
     d = np.asarray(xy_odom, dtype=float).reshape(-1, 2) - np.array([pose.x_m, pose.y_m])
-    bearing = (np.arctan2(d[:, 1], d[:, 0]) - pose.yaw_rad + math.pi) % (2 * math.pi) - math.pi
+    bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose.yaw_rad)
     return bearing, np.hypot(d[:, 0], d[:, 1])

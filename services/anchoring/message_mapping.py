@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 
 from common import messages as msg
+from common.angle import wrap_angle
 from services.anchoring.anchoring_core import AnchoringOutput
 from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
 from services.anchoring.supervisor import PanTiltRequest
@@ -36,10 +37,6 @@ def faces_from_message(m: msg.FacePercepts, fov: PanTilt | None = None) -> tuple
     return m.stamp_ns, out, pt
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 def anchors_message(out: AnchoringOutput) -> msg.PersonAnchors:
     anchors = []
     for v in out.persons:
@@ -47,7 +44,7 @@ def anchors_message(out: AnchoringOutput) -> msg.PersonAnchors:
         anchors.append(msg.PersonAnchor(
             anchor_id=v.anchor_id, x_m=v.x_m, y_m=v.y_m,
             covariance=msg.Covariance2(xx_m2=max(xx, 0.0), xy_m2=xy, yy_m2=max(yy, 0.0)),
-            bearing_rad=_wrap(v.bearing_rad), distance_m=max(v.distance_m, 0.0), height_m=v.height_m,
+            bearing_rad=wrap_angle(v.bearing_rad), distance_m=max(v.distance_m, 0.0), height_m=v.height_m,
             name=tuple(msg.IdentityScore(name=n, probability=min(max(p, 0.0), 1.0)) for n, p in v.names),
             grounded=v.grounded, legs_grounded=v.legs_grounded, face_grounded=v.face_grounded,
             legs_last_stamp_ns=v.legs_last_stamp_ns, face_last_stamp_ns=v.face_last_stamp_ns,
@@ -68,7 +65,7 @@ def interest_message(out: AnchoringOutput) -> msg.AnchorOfInterest:
     ident = aoi.target_name[:msg.MAX_NAME] if aoi.target_name else None
     return msg.AnchorOfInterest(stamp_ns=out.stamp_ns, anchor_id=v.anchor_id, reason=aoi.reason,
                                 searching=aoi.searching, target_name=aoi.target_name, x_m=v.x_m,
-                                y_m=v.y_m, bearing_rad=_wrap(v.bearing_rad), distance_m=v.distance_m,
+                                y_m=v.y_m, bearing_rad=wrap_angle(v.bearing_rad), distance_m=v.distance_m,
                                 legs_last_stamp_ns=v.legs_last_stamp_ns, face_last_stamp_ns=v.face_last_stamp_ns,
                                 identity_name=ident,
                                 identity_p=min(max(v.identity_p(ident), 0.0), 1.0) if ident else None,
@@ -76,6 +73,6 @@ def interest_message(out: AnchoringOutput) -> msg.AnchorOfInterest:
 
 
 def pan_tilt_command(req: PanTiltRequest, stamp_ns: int) -> msg.PanTiltCommand:
-    return msg.PanTiltCommand(stamp_ns=stamp_ns, pan_rad=_wrap(req.pan_rad),
+    return msg.PanTiltCommand(stamp_ns=stamp_ns, pan_rad=wrap_angle(req.pan_rad),
                               tilt_rad=min(max(req.tilt_rad, -math.pi / 2), math.pi / 2), anchor_id=req.anchor_id,
                               searching=req.reason == "search")

@@ -5,18 +5,13 @@ replaces the older sample); queries outside the stored span clamp to the nearest
 from __future__ import annotations
 
 import bisect
-import math
 from dataclasses import replace
 from typing import Generic, TypeVar
 
+from common.angle import wrap_angle
 from services.anchoring.percept import PanTilt, Pose2D
 
 T = TypeVar("T")
-
-
-def wrap_angle(a: float) -> float:
-    """Angle in [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _lerp_angle(a: float, b: float, w: float) -> float:

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.angle import wrap_angle
 from services.anchoring.active_search import ActiveSearch
 from services.anchoring.anchor import Functionality
 from services.anchoring.assignment import NO_PERCEPT, Assignment, assign
@@ -24,7 +25,6 @@ from services.anchoring.motion_model import NS_PER_S, motion_model_named
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
 from services.anchoring.person_anchor import PersonAnchorProcess, PersonView, person_view
-from services.anchoring.pose_history import wrap_angle
 
 
 @dataclass(frozen=True)

@@ -11,14 +11,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.angle import wrap_angle
+
 LEG_RADIUS_M = 0.06
 BODY_RADIUS_M = 0.20  # torso footprint, for collisions
 HEAD_HALF_WIDTH_M = 0.08
 HEAD_HALF_HEIGHT_M = 0.115
-
-
-def wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass
@@ -116,7 +114,7 @@ def bearing(from_xy, to_xy) -> float:
 
 
 def update_looking(p: Person, robot_xy) -> None:
-    p.looking_at_robot = abs(wrap(p.gaze_rad - bearing(p.xy, robot_xy))) < math.radians(20.0)
+    p.looking_at_robot = abs(wrap_angle(p.gaze_rad - bearing(p.xy, robot_xy))) < math.radians(20.0)
 
 
 @dataclass
@@ -223,15 +221,15 @@ class Guide:
         p.speed_mps = max(0.0, p.speed_mps + float(dv))
         if goal is not None:
             want = bearing(p.xy, goal)
-            turn = np.clip(wrap(want - p.yaw_rad), -q.turn_radps * dt_s, q.turn_radps * dt_s)
-            p.yaw_rad = wrap(p.yaw_rad + float(turn))
+            turn = np.clip(wrap_angle(want - p.yaw_rad), -q.turn_radps * dt_s, q.turn_radps * dt_s)
+            p.yaw_rad = wrap_angle(p.yaw_rad + float(turn))
             # a sharp turn slows the walk down
-            if abs(wrap(want - p.yaw_rad)) > math.radians(60):
+            if abs(wrap_angle(want - p.yaw_rad)) > math.radians(60):
                 p.speed_mps *= 0.5
         elif self.state in ("pause", "wait"):
             want = bearing(p.xy, robot_xy)
-            turn = np.clip(wrap(want - p.yaw_rad), -q.turn_radps * dt_s, q.turn_radps * dt_s)
-            p.yaw_rad = wrap(p.yaw_rad + float(turn))
+            turn = np.clip(wrap_angle(want - p.yaw_rad), -q.turn_radps * dt_s, q.turn_radps * dt_s)
+            p.yaw_rad = wrap_angle(p.yaw_rad + float(turn))
         step_m = p.speed_mps * dt_s
         if step_m > 0:
             p.move_dir_rad = p.yaw_rad
@@ -273,7 +271,7 @@ class Bystander:
                          zip(self.sway_amp_m, self.sway_period_s, self.sway_phase))
         i = int(np.searchsorted(self.gaze_times_s, t, side="right")) - 1
         off = float(self.gaze_offsets_rad[max(i, 0)])
-        p.gaze_rad = wrap(p.yaw_rad + off)
+        p.gaze_rad = wrap_angle(p.yaw_rad + off)
         _advance_gait(p, dt_s)
         update_looking(p, robot_xy)
 
@@ -301,10 +299,10 @@ class Wanderer:
         p = self.person
         self.t_s += dt_s
         if self.radius_m > 0 and self.angular_radps:
-            self.angle_rad = wrap(self.angle_rad + self.angular_radps * dt_s)
+            self.angle_rad = wrap_angle(self.angle_rad + self.angular_radps * dt_s)
             p.x_m = self.home_xy_m[0] + self.radius_m * math.cos(self.angle_rad)
             p.y_m = self.home_xy_m[1] + self.radius_m * math.sin(self.angle_rad)
-            p.yaw_rad = wrap(self.angle_rad + math.copysign(math.pi / 2, self.angular_radps))
+            p.yaw_rad = wrap_angle(self.angle_rad + math.copysign(math.pi / 2, self.angular_radps))
             p.move_dir_rad = p.yaw_rad
             p.speed_mps = abs(self.angular_radps) * self.radius_m
         i = max(int(np.searchsorted(self.gaze_times_s, self.t_s, side="right")) - 1, 0)
