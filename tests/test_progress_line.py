@@ -43,8 +43,28 @@ def test_a_terminal_gets_one_line_redrawn_and_messages_on_lines_of_their_own():
     line.update("short")
     line.message("run 1: ok")
     line.close()
-    assert out.getvalue() == ("\ra long progress text" + "\rshort" + " " * 15 + "\r" + " " * 5 + "\r"
-                              + "run 1: ok\n")
+    text = out.getvalue()
+    assert text.startswith("\ra long progress text\rshort" + " " * 15), "redrawn in place, padded over"
+    assert "skipped" not in text
+    assert "\rrun 1: ok\n" in text, "the message on a line of its own"
+    assert text.endswith("short\n"), "the bar drawn again below the message and kept at the end"
+    assert text.count("\n") == 2
+
+
+def test_a_log_file_gets_a_bounded_number_of_plain_lines(tmp_path):
+    clock = Clock()
+    path = tmp_path / "err.log"
+    with open(path, "w") as f:  # a real file: no terminal, detected as such
+        line = ProgressLine(f, clock=clock)  # the default 10 s period
+        for i in range(36_000):  # an hour of updates at 10 Hz
+            clock.t = i * 0.1
+            line.update(f"scan {i}")
+        line.close("all scans")
+    text = path.read_text()
+    lines = text.splitlines()
+    assert "\r" not in text
+    assert 300 <= len(lines) <= 362, len(lines)  # about one line per 10 s, and the last one
+    assert lines[0] == "scan 0" and lines[-1] == "all scans"
 
 
 def test_disabled_writes_nothing():
@@ -71,3 +91,13 @@ def test_the_experiments_progress_is_plain_when_stderr_is_a_file(tmp_path):
     assert "\r" not in err.read_text()
     assert lines[0].startswith("experiment [") and "run setup 1 seed 0: ok (5 sim s in 1 s)" in lines
     assert len(lines) <= 3, lines
+
+
+def test_a_last_text_of_several_lines_is_drawn_once_on_a_terminal():
+    out = io.StringIO()
+    line = ProgressLine(out, tty_period_s=0.0, clock=Clock(), tty=True)
+    line.update("export [....] 0 s")
+    line.close("export [####] 60 s\n  (277 scans, P1 guide)")
+    text = out.getvalue()
+    assert text.count("(277 scans, P1 guide)") == 1, repr(text)
+    assert text.endswith("export [####] 60 s\n  (277 scans, P1 guide)\n"), repr(text)

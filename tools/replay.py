@@ -26,6 +26,7 @@ from common.settings import SettingsError
 from common.transport import Transport, TransportError, key_matches, validate_key_expr
 from tools import bus_session
 from tools.mcap_recovery import MessageRecovery, RecoveryReport
+from tools.progress_line import ProgressLine
 from tools.record import RAW_ENCODING
 
 
@@ -183,29 +184,24 @@ def rename_robot(key: str, robot: str | None) -> str:
 
 
 class Progress:
-    """A progress bar on stderr (a line every few seconds when stderr is not a terminal)."""
+    """A progress bar on stderr (tools/progress_line.py: redrawn every 0.2 s on a terminal, a plain
+    line every 2 s when stderr is not a terminal)."""
 
     def __init__(self, total: int, duration_s: float, enabled: bool = True):
         self.total, self.duration_s, self.enabled = total, duration_s, enabled
-        self.tty = sys.stderr.isatty()
-        self._last = 0.0
+        self.line = ProgressLine(enabled=enabled, tty_period_s=0.2, plain_period_s=2.0)
 
     def update(self, done: int, elapsed_s: float, final: bool = False) -> None:
         if not self.enabled:
             return
-        now = time.monotonic()
-        if not final and now - self._last < (0.2 if self.tty else 2.0):
-            return
-        self._last = now
         frac = done / self.total if self.total else 1.0
         bar = "#" * int(frac * 30)
-        line = (f"replay [{bar:<30}] {frac * 100:5.1f}% {done}/{self.total} msgs "
+        text = (f"replay [{bar:<30}] {frac * 100:5.1f}% {done}/{self.total} msgs "
                 f"{elapsed_s:6.1f}/{self.duration_s:.1f} s")
-        if self.tty:
-            sys.stderr.write("\r" + line + ("\n" if final else ""))
+        if final:
+            self.line.close(text)
         else:
-            sys.stderr.write(line + "\n")
-        sys.stderr.flush()
+            self.line.update(text)
 
 
 def run(transport: Transport, schedule: Sequence[tuple[float, RawMessage]], *, restamp_clock: bool = False,
