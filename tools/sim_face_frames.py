@@ -11,8 +11,9 @@ import math
 
 import numpy as np
 
+from common.angle import wrap_angle
 from services.sim import camera_geometry as cg
-from services.sim.people import HEAD_HALF_HEIGHT_M, HEAD_HALF_WIDTH_M, wrap
+from services.sim.people import HEAD_HALF_HEIGHT_M, HEAD_HALF_WIDTH_M
 from services.sim.world import World, WorldConfig
 from tools.face_images import LabelledImage
 
@@ -42,7 +43,7 @@ def face_boxes(world: World, pan_rad: float, tilt_rad: float):
         if box[0] + box[2] < 0 or box[0] > cam.width_px or bottom < 0 or top > cam.height_px:
             continue
         to_cam = math.atan2(cam_xyz[1] - p.xy[1], cam_xyz[0] - p.xy[0])
-        turn = abs(wrap(p.gaze_rad - to_cam))
+        turn = abs(wrap_angle(p.gaze_rad - to_cam))
         if turn > math.radians(60):
             continue                                        # the back or the side of the head
         cut = box[0] < 0 or box[1] < 0 or box[0] + box[2] > cam.width_px or bottom > cam.height_px
@@ -72,7 +73,7 @@ def sim_frames(n: int = 60, seed: int = 0, width_px: int = 189, height_px: int =
             p = world.people[int(rng.integers(len(world.people)))]
             h = p.head_xyz()
             bearing = math.atan2(h[1] - cam_xyz[1], h[0] - cam_xyz[0])
-            pan = wrap(bearing - world.robot.yaw_rad + rng.normal(0, 0.1))
+            pan = wrap_angle(bearing - world.robot.yaw_rad + rng.normal(0, 0.1))
             tilt = math.atan2(h[2] - cam_xyz[2], math.hypot(h[0] - cam_xyz[0], h[1] - cam_xyz[1]))
         else:
             pan, tilt = float(rng.uniform(-math.pi / 2, math.pi / 2)), float(rng.uniform(-0.1, 0.25))
