@@ -183,9 +183,20 @@ def test_cli_waits_for_the_robot_and_follows_its_restart():
                              "--port", str(http_port), "--wait-s", "20", "--duration", "30"],
                             cwd=PROJECT_ROOT, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "ANCHORBOT_CONFIG": str(PROJECT_ROOT / "config" / "sim.toml")})
+    lines: list[str] = []
+    retrying = threading.Event()
+
+    def read() -> None:
+        for line in proc.stderr:
+            lines.append(line)
+            if "retrying" in line:
+                retrying.set()
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
     try:
-        time.sleep(1.5)
-        assert proc.poll() is None, proc.stderr.read()
+        # the robot starts only once the dashboard has found nobody there (a fixed sleep was too short at load 25)
+        assert retrying.wait(60), "".join(lines)
+        assert proc.poll() is None, "".join(lines)
         for attempt in range(2):
             stamp_seen = None
             robot_side = ZenohTransport(mode="peer", listen=[endpoint])
@@ -213,5 +224,6 @@ def test_cli_waits_for_the_robot_and_follows_its_restart():
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-    err = proc.stderr.read()
+    reader.join(10)
+    err = "".join(lines)
     assert "retrying" in err and "open http://127.0.0.1" in err, err

@@ -244,7 +244,8 @@ def test_sigkill_of_up_takes_the_children_with_it(tmp_path):
         assert len(kids) == 2, kids
         up.proc.kill()
         up.finish()
-        assert wait_gone(list(kids), 10) == [], f"children outlived SIGKILL of up: {kids}"
+        # the death signal is SIGTERM: a child shuts down cleanly, which took over 10 s at load 25
+        assert wait_gone(list(kids), 30) == [], f"children outlived SIGKILL of up: {kids}"
     finally:
         _kill_all(robot, up)
 
