@@ -25,6 +25,31 @@ def _face(x: float, y: float, who: str, p: float = 0.9) -> FacePercept:
     return FacePercept(math.atan2(y, x), math.hypot(x, y), 1.7, identity=((who, p), ("unknown", 1.0 - p)))
 
 
+def _follow_anna(core: AnchoringCore):
+    """Anna approaches to 0.8 m over six scans, her faces saying anna: (last time, last output)."""
+    anna = (0.8, 0.0)
+    t, out = 0, None
+    for k in range(6):
+        t = k * SCAN
+        core.on_legs(t, [LegPercept(*anna)])
+        core.on_faces(t + MS, [_face(*anna, "anna")], pan_tilt=PanTilt(0.0))
+        out = core.step(t + MS)
+    return t, out
+
+
+def _lose_anna(core: AnchoringCore, t: int):
+    """Anna is gone for 8 s and twelve empty scans: her anchor is removed, the search gives up, she
+    is wanted. (last time, last output)"""
+    t += 8 * S
+    out = None
+    for _ in range(12):
+        t += SCAN
+        core.on_legs(t, [])
+        out = core.step(t)
+    assert out.interest.anchor_id is None and core.supervisor.wanted_name == "anna"
+    return t, out
+
+
 def test_evidence_is_a_running_mean_that_the_newest_faces_dominate_and_a_reset_forgets():
     e = IdentityEvidence(0, min_weight=0.3)
     e.add(1, (("anna", 0.9), ("unknown", 0.1)))
@@ -106,12 +131,7 @@ def test_faces_against_the_followed_identity_start_a_search_that_rebinds_to_the_
     say eva: the anchor of interest is dropped, the camera visits the others and binds to anna."""
     core = _core(search_dwell_s=0.5)
     anna = (0.8, 0.0)
-    t = 0
-    for k in range(6):  # anna approaches; her faces say anna
-        t = k * SCAN
-        core.on_legs(t, [LegPercept(*anna)])
-        core.on_faces(t + MS, [_face(*anna, "anna")], pan_tilt=PanTilt(0.0))
-        out = core.step(t + MS)
+    t, out = _follow_anna(core)
     assert out.interest.anchor_id is not None and core.supervisor.target_name == "anna"
     followed = out.interest.anchor_id
     # now the followed anchor's faces say eva (its track went to eva); anna stands elsewhere
@@ -142,20 +162,9 @@ def test_a_lost_person_stays_wanted_and_is_followed_again_when_a_face_identifies
     """Anna leaves (her anchor is removed); a stranger then stands in front at 0.7 m and is not
     taken by approach; anna comes back and her face identifies her: she is followed again."""
     core = _core(search_timeout_s=2.0)
-    anna = (0.8, 0.0)
-    t = 0
-    for k in range(6):
-        t = k * SCAN
-        core.on_legs(t, [LegPercept(*anna)])
-        core.on_faces(t + MS, [_face(*anna, "anna")], pan_tilt=PanTilt(0.0))
-        core.step(t + MS)
+    t, out = _follow_anna(core)
     assert core.supervisor.target_name == "anna"
-    t += 8 * S  # she is gone: nothing seen; the anchor is removed, the search gives up
-    for _ in range(12):
-        t += SCAN
-        core.on_legs(t, [])
-        out = core.step(t)
-    assert out.interest.anchor_id is None and core.supervisor.wanted_name == "anna"
+    t, out = _lose_anna(core, t)  # she is gone: her anchor is removed, she is wanted
     for _ in range(20):  # a stranger in front, looking at the camera
         t += SCAN
         core.on_legs(t, [LegPercept(0.7, 0.05)])
@@ -199,12 +208,7 @@ def test_a_confirmed_contradiction_stops_following_even_when_contradictions_keep
     def run(eva_faces: int) -> tuple[list, int | None]:
         core = _core(keep_following_on_contradiction=True)
         anna = (0.8, 0.0)
-        t = 0
-        for k in range(6):
-            t = k * SCAN
-            core.on_legs(t, [LegPercept(*anna)])
-            core.on_faces(t + MS, [_face(*anna, "anna")], pan_tilt=PanTilt(0.0))
-            out = core.step(t + MS)
+        t, out = _follow_anna(core)
         followed = out.interest.anchor_id
         assert followed is not None and core.supervisor.target_name == "anna"
         seen = []
@@ -227,19 +231,8 @@ def test_a_lost_person_is_bound_again_only_on_evidence_as_strong_as_the_identity
     confident faces (enough beside a followed track) do not re-bind a lost person; four do."""
     def run(anna_faces: int) -> int | None:
         core = _core(search_timeout_s=2.0)
-        anna = (0.8, 0.0)
-        t = 0
-        for k in range(6):
-            t = k * SCAN
-            core.on_legs(t, [LegPercept(*anna)])
-            core.on_faces(t + MS, [_face(*anna, "anna")], pan_tilt=PanTilt(0.0))
-            core.step(t + MS)
-        t += 8 * S  # she is gone: the anchor is removed, the search gives up, she is wanted
-        for _ in range(12):
-            t += SCAN
-            core.on_legs(t, [])
-            out = core.step(t)
-        assert out.interest.anchor_id is None and core.supervisor.wanted_name == "anna"
+        t, out = _follow_anna(core)
+        t, out = _lose_anna(core, t)  # she is gone: her anchor is removed, she is wanted
         bearing = math.atan2(-0.3, 1.2)
         for k in range(12):  # someone at 1.2 m: `anna_faces` faces say anna, then they look away
             t += SCAN

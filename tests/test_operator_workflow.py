@@ -159,50 +159,49 @@ def _udp_port() -> int:
         return s.getsockname()[1]
 
 
-def _anchor_of_p1(robot: str) -> int | None:
-    """On the local up's bus: the person anchor standing where P1 is (ground truth), as an operator
-    picks her on the dashboard."""
+def _watch(robot: str, topics, check, timeout_s: float):
+    """On the local up's bus: the latest message of each topic (by suffix) until check(seen) gives
+    something other than None (returned), or None at the timeout."""
     from common.codec import decode
     from common.transport import ZenohTransport
     from tools import local_bus
 
     seen: dict[str, object] = {}
     with ZenohTransport(mode="client", connect=[local_bus.find(robot)]) as bus:
-        for topic in (keys.PERSON_ANCHORS, keys.GROUND_TRUTH):
+        for topic in topics:
             bus.subscribe(topic.key(robot), lambda k, p, t=topic: seen.__setitem__(t.suffix, decode(p, t.message, k)))
-        deadline = time.monotonic() + 15
+        deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            persons, truth = seen.get(keys.PERSON_ANCHORS.suffix), seen.get(keys.GROUND_TRUTH.suffix)
-            if persons is not None and truth is not None:
-                p1 = next(p for p in truth.people if p.person_id == "P1")
-                near = [(math.hypot(a.x_m - p1.x_m, a.y_m - p1.y_m), a.anchor_id) for a in persons.anchors
-                        if a.legs_grounded]
-                if near and min(near)[0] < 0.5:
-                    return min(near)[1]
+            if all(t.suffix in seen for t in topics):
+                got = check(seen)
+                if got is not None:
+                    return got
             time.sleep(0.1)
     return None
 
 
-def _followed_is_p1(robot: str, anchor: int) -> tuple[bool, str]:
-    """On the local up's bus: the anchor of interest is `anchor` and stands where P1 is (truth)."""
-    from common.codec import decode
-    from common.transport import ZenohTransport
-    from tools import local_bus
+def _anchor_of_p1(robot: str) -> int | None:
+    """The person anchor standing where P1 is (ground truth), as an operator picks her on the dashboard."""
+    def check(seen):
+        p1 = next(p for p in seen[keys.GROUND_TRUTH.suffix].people if p.person_id == "P1")
+        near = [(math.hypot(a.x_m - p1.x_m, a.y_m - p1.y_m), a.anchor_id)
+                for a in seen[keys.PERSON_ANCHORS.suffix].anchors if a.legs_grounded]
+        return min(near)[1] if near and min(near)[0] < 0.5 else None
+    return _watch(robot, (keys.PERSON_ANCHORS, keys.GROUND_TRUTH), check, 15)
 
-    seen: dict[str, object] = {}
-    with ZenohTransport(mode="client", connect=[local_bus.find(robot)]) as bus:
-        for topic in (keys.ANCHOR_OF_INTEREST, keys.GROUND_TRUTH):
-            bus.subscribe(topic.key(robot), lambda k, p, t=topic: seen.__setitem__(t.suffix, decode(p, t.message, k)))
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            aoi, truth = seen.get(keys.ANCHOR_OF_INTEREST.suffix), seen.get(keys.GROUND_TRUTH.suffix)
-            if aoi is not None and truth is not None and aoi.anchor_id == anchor:
-                p1 = next(p for p in truth.people if p.person_id == "P1")
-                where = ", ".join(f"{p.person_id} ({p.x_m:.2f}, {p.y_m:.2f})" for p in truth.people)
-                return math.hypot(aoi.x_m - p1.x_m, aoi.y_m - p1.y_m) < 0.7, \
-                    f"anchor {anchor} at ({aoi.x_m:.2f}, {aoi.y_m:.2f}); {where}; robot ({truth.robot_x_m:.2f}, {truth.robot_y_m:.2f})"
-            time.sleep(0.1)
-    return False, f"no anchor of interest {anchor} seen: {seen.get(keys.ANCHOR_OF_INTEREST.suffix)}"
+
+def _followed_is_p1(robot: str, anchor: int) -> tuple[bool, str]:
+    """The anchor of interest is `anchor` and stands where P1 is (truth)."""
+    def check(seen):
+        aoi, truth = seen[keys.ANCHOR_OF_INTEREST.suffix], seen[keys.GROUND_TRUTH.suffix]
+        if aoi.anchor_id != anchor:
+            return None
+        p1 = next(p for p in truth.people if p.person_id == "P1")
+        where = ", ".join(f"{p.person_id} ({p.x_m:.2f}, {p.y_m:.2f})" for p in truth.people)
+        return math.hypot(aoi.x_m - p1.x_m, aoi.y_m - p1.y_m) < 0.7, \
+            f"anchor {anchor} at ({aoi.x_m:.2f}, {aoi.y_m:.2f}); {where}; robot ({truth.robot_x_m:.2f}, {truth.robot_y_m:.2f})"
+    got = _watch(robot, (keys.ANCHOR_OF_INTEREST, keys.GROUND_TRUTH), check, 10)
+    return got if got is not None else (False, f"no anchor of interest {anchor} seen within 10 s")
 
 
 @pytest.mark.zenoh

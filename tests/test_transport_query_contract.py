@@ -7,21 +7,10 @@ import threading
 import pytest
 
 from common.transport import TransportClosedError
-from tests.test_transport_contract import WAIT_S, Net, Recorder
+from tests import test_transport_contract as contract
+from tests.test_transport_contract import WAIT_S, Recorder
 
-
-@pytest.fixture(params=["memory", pytest.param("zenoh", marks=pytest.mark.zenoh)])
-def net(request):
-    n = Net(request.param)
-    yield n
-    n.close()
-
-
-@pytest.fixture
-def pair(net):
-    a, b = net.open(), net.open()
-    net.settle()
-    return a, b
+net, pair = contract.net, contract.pair   # the same fixtures: each transport, and two open sessions
 
 
 def test_a_query_gets_every_reply_in_order_then_is_done(net, pair):
