@@ -184,7 +184,7 @@ def test_a_lost_person_stays_wanted_and_is_followed_again_when_a_face_identifies
 def test_the_summary_says_why_the_robot_follows_whom():
     from common import messages as m
     from services.anchoring import message_mapping as mm
-    from tools.dashboard_state import interest_why
+    from tools.ops.dashboard_state import interest_why
 
     core = _core()
     for k in range(6):
@@ -261,3 +261,36 @@ def test_identifications_fade_with_the_time_between_faces():
     assert says(counts(0.3, 5.0), "anna", 1.5, 2.0)
     assert not says(counts(10.0, 5.0), "anna", 1.5, 2.0)
     assert says(counts(10.0, 0.0), "anna", 1.5, 2.0)  # per face only (fade_s 0): they did
+
+
+def test_an_anchor_of_interest_hidden_for_a_while_stays_followed_until_it_is_removed():
+    """Setup 2 seeds 4 and 15: P1 waits at the door, hidden from the laser by the frame for 2 s and
+    looking away; the robot must keep following her anchor (towards where she was) and not drop her
+    after aoi_lost_after_s, then wait for faces that do not come. Her anchor removed, she is lost."""
+    core = _core()
+    t, out = _follow_anna(core)
+    followed = out.interest.anchor_id
+    assert followed is not None and core.supervisor.target_name == "anna"
+    seen = []
+    for k in range(6):  # she steps back to 1.6 m (beyond approach), no faces
+        t += SCAN
+        core.on_legs(t, [LegPercept(0.8 + 0.15 * (k + 1), 0.0)])
+        core.on_faces(t + MS, [], pan_tilt=PanTilt(0.0))
+        seen.append(core.step(t + MS).interest.anchor_id)
+    for _ in range(10):  # hidden for 2.2 s, the camera sees no face
+        t += SCAN
+        core.on_legs(t, [])
+        core.on_faces(t + MS, [], pan_tilt=PanTilt(0.0))
+        seen.append(core.step(t + MS).interest.anchor_id)
+    for _ in range(3):  # seen again where she was
+        t += SCAN
+        core.on_legs(t, [LegPercept(1.7, 0.0)])
+        core.on_faces(t + MS, [], pan_tilt=PanTilt(0.0))
+        seen.append(core.step(t + MS).interest.anchor_id)
+    assert seen == [followed] * len(seen), seen
+    for _ in range(25):  # gone for good: her anchor is removed, she is wanted
+        t += SCAN
+        core.on_legs(t, [])
+        core.on_faces(t + MS, [], pan_tilt=PanTilt(0.0))
+        out = core.step(t + MS)
+    assert out.interest.anchor_id is None and core.supervisor.wanted_name == "anna"

@@ -350,8 +350,13 @@ class Supervisor:
 
         if self.aoi_id is not None:
             v = by_id.get(self.aoi_id)
-            lost = v is None or (not v.grounded and now_ns - self.persons[self.aoi_id].last_update_ns
-                                 > self.p.aoi_lost_after_s * NS_PER_S)
+            unseen = v is not None and not v.grounded and now_ns - self.persons[self.aoi_id].last_update_ns \
+                > self.p.aoi_lost_after_s * NS_PER_S
+            # with active search, an anchor of interest that is not seen for a while stays followed until
+            # it is removed (the robot goes on towards where it was, its track may not jump) while a search
+            # looks for the person elsewhere: setup 2 seeds 4 and 15, P1 hidden by the door frame for 1.5 s
+            # was dropped, and the robot stood still while P1 waited for it behind the frame
+            lost = v is None or (unseen and not self.p.active_search)
             if v is not None and self.target_name is None:
                 self.target_name = self._learned_name(v)  # learn who we follow, to notice a swap later
             wrong = confirmed = False
@@ -374,13 +379,15 @@ class Supervisor:
                     self._want(now_ns, self.target_name)
                 else:
                     self.aoi_reason = "lost"
-            elif (wrong or jumped is not None) and self.p.active_search and not self.search.active \
+            elif (wrong or jumped is not None or unseen) and self.p.active_search and not self.search.active \
                     and self.target_name is not None:
-                # the face says someone else, or the track would have jumped: search for the target
-                # among everyone (this anchor included, a misidentified face may recover) but keep
+                # the face says someone else, the track would have jumped or is not seen: search for the
+                # target among everyone (this anchor included, a misidentified face may recover) but keep
                 # following the tracked person meanwhile; a flaky identification must not stop the robot
-                self.search.start(now_ns, self.target_name, "contradiction" if wrong else "jump",
+                self.search.start(now_ns, self.target_name, "contradiction" if wrong else "jump" if jumped else "unseen",
                                   near_xy=(v.x_m, v.y_m) if v else None)
+            elif v is not None and v.grounded and self.search.active and self.search.reason == "unseen":
+                self.search.stop()  # seen again
 
         if self.search.active:
             status = self.search.step(now_ns, views)
