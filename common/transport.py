@@ -2,7 +2,7 @@
 
 Services see only `Transport`: publish bytes on a key, subscribe a key expression, hold and watch
 liveliness tokens, answer queries and send them (a command with its replies: accepted, refused,
-done; tools/operator.py), close. `ZenohTransport` is the real one (eclipse-zenoh 1.x); `MemoryTransport`
+done; tools/ops/operator.py), close. `ZenohTransport` is the real one (eclipse-zenoh 1.x); `MemoryTransport`
 talks to other MemoryTransports on the same `MemoryBus` in one process, with Zenoh's key-expression
 semantics (`*` one chunk, `**` any number of chunks, `$*` inside a chunk), for tests and replay.
 Both pass the same contract suite (tests/test_transport_contract.py).

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from tests.net_support import Inbox, free_udp_port
 from tests.net_support import free_port as free_tcp_port  # noqa: F401  (re-exported for the sim tests)
-from tools import launcher
+from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,7 +61,7 @@ def wait_listening(port: int, timeout_s: float = 15.0) -> None:
 
 
 def spawn(args: list[str], log_path: Path, env: dict | None = None) -> subprocess.Popen:
-    """`python ARGS...` through tools/launcher.py (it dies with the test run), output to log_path."""
+    """`python ARGS...` through tools/ops/launcher.py (it dies with the test run), output to log_path."""
     with open(log_path, "wb") as out:
         return launcher.spawn([sys.executable, *args], out, {**os.environ, "PYTHONPATH": str(ROOT), **(env or {})},
                               ROOT, new_session=False)

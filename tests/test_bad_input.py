@@ -35,8 +35,8 @@ from services.vision.camera_source import FrameError, decode_camera_image, encod
 from tests.net_support import free_port, free_udp_port
 from tests.synthetic_scans import leg_scan
 from tests.vision_frames import synthetic_frame
-from tools import launcher
-from tools.soak import FACE, LEG, PERSON  # the valid templates the soak fuzzes too
+from tools.ops import launcher
+from tools.ops.soak import FACE, LEG, PERSON  # the valid templates the soak fuzzes too
 
 ROOT = Path(__file__).resolve().parents[1]
 N_PER_KEY = 10_000

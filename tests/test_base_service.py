@@ -21,7 +21,7 @@ from common.settings import load_settings
 from common.transport import MemoryBus, MemoryTransport, ZenohTransport
 from services.base.service import BaseSettings, build_service, make_replay
 from tests.net_support import Inbox, free_port
-from tools import launcher
+from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 

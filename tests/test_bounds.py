@@ -23,7 +23,7 @@ from common.codec import CodecError, _to_wire, decode, encode, max_payload_bytes
 from common.runtime import Service, ServiceSpec
 from common.transport import MemoryBus, MemoryTransport
 from tests.mcap_support import zenoh_hub
-from tools import launcher
+from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 COV = m.Covariance2(xx_m2=0.01, yy_m2=0.01)

@@ -19,13 +19,13 @@ import pytest
 from common import keys
 from common.codec import encode
 from tests.dashboard_scene import PERSON_A, PERSON_B, ROBOT_POSE, T0, key_of, scene
-from tools.dashboard import PAGE, BusFeed, DashboardServer, RunningDashboard
+from tools.ops.dashboard import PAGE, BusFeed, DashboardServer, RunningDashboard
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="headless browser test needs Debian's chromium "
                                 "(apt-get install -y chromium); not installed")
 
-# colours of tools/dashboard_static/index.html, BGR
+# colours of tools/ops/dashboard_static/index.html, BGR
 ROBOT_BGR = (0xFF, 0xC8, 0x00)   # #00c8ff
 PERSON_BGR = (0xD6, 0x2B, 0xFF)  # #ff2bd6
 AOI_BGR = (0x00, 0xB3, 0xFF)     # #ffb300

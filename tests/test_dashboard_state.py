@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from common import messages as m
 from tests.dashboard_scene import PERSON_A, PERSON_B, ROBOT_POSE, T0, scene, suffix
-from tools.dashboard_state import (
+from tools.ops.dashboard_state import (
     TIMELINE_WINDOW_S,
     DashboardView,
     Pose,

@@ -1,6 +1,6 @@
 """Zenoh access control and user/password authentication of deploy/, enforced by real zenoh 1.x sessions.
 
-pc1's router (tools/router.py on config/zenoh-router-pc1.json5 composed as install.sh does: the ACL
+pc1's router (tools/ops/router.py on config/zenoh-router-pc1.json5 composed as install.sh does: the ACL
 of deploy/access_matrix.py, user dictionary, its user and certificate) listens on loopback; the base service is a client
 of it (config/zenoh-pc1.json5 + user base) with a subscriber on anchorbot/**. Dashboards' and
 unauthenticated clients' puts never reach it; the operator's `anchorbot follow` / `enrol` (queries,
@@ -151,7 +151,7 @@ def operator_cli(robot, *argv: str, port: int | None = None) -> subprocess.Compl
     pw = robot["tmp"] / "operator.pw"
     pw.write_text(robot["passwords"]["operator"] + "\n")
     return subprocess.run(
-        [sys.executable, "-m", "tools.operator", *argv, "--robot", ROBOT, "--connect",
+        [sys.executable, "-m", "tools.ops.operator", *argv, "--robot", ROBOT, "--connect",
          f"tcp/127.0.0.1:{port or robot['port']}", "--user", "operator", "--password-file", str(pw), "--timeout", "5"],
         cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=30)
 
@@ -232,7 +232,7 @@ def test_base_and_anchoring_exchange_commands_both_ways(robot):
 
 def test_without_a_password_the_operator_tool_fails_clearly(robot):
     out = subprocess.run(
-        [sys.executable, "-m", "tools.operator", "follow", "nearest", "--robot", ROBOT,
+        [sys.executable, "-m", "tools.ops.operator", "follow", "nearest", "--robot", ROBOT,
          "--connect", f"tcp/127.0.0.1:{robot['port']}", "--timeout", "1.5"],
         cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=30,
         stdin=subprocess.DEVNULL)

@@ -1,7 +1,7 @@
 """A harness that plays systemd's side of the notify protocol for a real service process.
 
 The test binds a unix datagram socket, starts `python -m services.anchoring` (and the base service,
-and the machine's router `python -m tools.router`) with NOTIFY_SOCKET pointing at it and WATCHDOG_USEC set, as systemd would for the units in deploy/,
+and the machine's router `python -m tools.ops.router`) with NOTIFY_SOCKET pointing at it and WATCHDOG_USEC set, as systemd would for the units in deploy/,
 and checks READY=1, WATCHDOG=1 at half the watchdog period, and STOPPING=1 plus exit code 0 on
 SIGTERM. systemd itself never runs.
 """
@@ -20,7 +20,7 @@ import pytest
 
 from tests.net_support import free_port
 from tests.synthetic_scans import write_scan_folder
-from tools import launcher
+from tools.ops import launcher
 
 pytestmark = pytest.mark.zenoh
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,7 +77,7 @@ def scans(tmp_path) -> Path:
 def test_ready_watchdog_and_clean_stop(tmp_path, scans, service):
     notify = NotifySocket(tmp_path / "notify.sock")
     argv = {"anchoring": ["services.anchoring"], "base": ["services.base", "--scans", str(scans), "--loop"],
-            "router": ["tools.router", "--config", str(ROOT / "config" / "zenoh-router-pc1.json5"),
+            "router": ["tools.ops.router", "--config", str(ROOT / "config" / "zenoh-router-pc1.json5"),
                        "--listen", f"tcp/127.0.0.1:{free_port()}"]}[service]
     child = start(argv, notify.path, {})
     try:
@@ -123,7 +123,7 @@ def test_the_router_logs_links_and_tokens_up_and_down(tmp_path):
     import json
     port = free_port()
     notify = NotifySocket(tmp_path / "notify.sock")
-    child = start(["tools.router", "--config", str(ROOT / "config" / "zenoh-router-pc1.json5"),
+    child = start(["tools.ops.router", "--config", str(ROOT / "config" / "zenoh-router-pc1.json5"),
                    "--listen", f"tcp/127.0.0.1:{port}"], notify.path, {})
     try:
         assert notify.pump(lambda n: n.times("READY=1"), 30.0)

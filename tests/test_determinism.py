@@ -12,7 +12,7 @@ import pytest
 
 from common.messages import PanTiltCommand, PanTiltState
 from services.base.drive_link import CanSection
-from tools.experiment import (
+from tools.eval.experiment import (
     LOCKSTEP_HEARTBEAT_ENV,
     Recording,
     RunConfig,
@@ -133,7 +133,7 @@ def test_run_env_sets_the_lockstep_heartbeat_limits_and_no_hash_seed(monkeypatch
 
 
 def test_up_lockstep_uses_the_same_limits_and_no_hash_seed(tmp_path):
-    from tools.up import parser, plan_children
+    from tools.ops.up import parser, plan_children
 
     env: dict[str, str] = {}
     plan_children(parser().parse_args(["--lockstep"]), None, tmp_path, "tcp/127.0.0.1:1", env)

@@ -1,4 +1,4 @@
-"""tools/dev_suite.py on the shared real data: a small suite (few scans per sequence) whose labels
+"""tools/eval/dev_suite.py on the shared real data: a small suite (few scans per sequence) whose labels
 lie on composited returns, is the same per seed, is regenerated only when stale, and runs under
 `eval track --suite dev`."""
 from __future__ import annotations
@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from services.base.scan_file import read_scan_folder
-from tools import dev_suite, eval_track
-from tools.dev_suite import SuiteConfig
+from tools.eval import dev_suite
+from tools.eval import track as eval_track
+from tools.eval.dev_suite import SuiteConfig
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 needs_data = pytest.mark.skipif(not (DATA / "laser" / "leg_tracker" / "training").is_dir()
@@ -112,10 +113,10 @@ def test_missing_data_is_a_one_line_error(tmp_path, capsys):
 
 
 def test_scan_matching_recovers_a_drive_through_a_room_despite_self_returns():
-    """tools/scan_matcher.py on scans rendered (scan_composite.cast) along a known arc through a
+    """tools/eval/scan_matcher.py on scans rendered (scan_composite.cast) along a known arc through a
     room with pillars; 20 beams see the robot's own body at 0.2 m and must not hold it still."""
-    from tools import scan_composite as sc
-    from tools.scan_matcher import laser_odometry
+    from tools.eval import scan_composite as sc
+    from tools.eval.scan_matcher import laser_odometry
 
     angles = -2.356194496154785 + 0.006135923322290182 * np.arange(768)
     corners = np.array([[-3, -2.5], [6, -2.5], [6, 3], [-3, 3], [-3, -2.5]], dtype=float)

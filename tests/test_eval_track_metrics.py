@@ -1,4 +1,4 @@
-"""`anchorbot eval track` on hand-made sequences with known answers (tools/eval_track.py): exact
+"""`anchorbot eval track` on hand-made sequences with known answers (tools/eval/track.py): exact
 leg scans of people on straight lines, an occlusion, a static false-positive leg pair, a track
 that is lost and re-created (one ID switch); the matching equals py-motmetrics'; bad input."""
 from __future__ import annotations
@@ -17,9 +17,9 @@ from services.anchoring.parameters import AnchoringParameters
 from services.base.leg_model_file import make_detector
 from services.base.scan_file import write_scan_folder
 from tests.synthetic_scans import leg_scan
-from tools import eval_track
-from tools.eval_track import TrackDataError, TrackRun, accumulate, compute_metrics, evaluate, load_sequence
-from tools.mot_accumulator import FastMOTAccumulator
+from tools.eval import track as eval_track
+from tools.eval.mot_accumulator import FastMOTAccumulator
+from tools.eval.track import TrackDataError, TrackRun, accumulate, compute_metrics, evaluate, load_sequence
 
 N_BEAMS = 361
 ANGLE_MIN = -math.pi / 2

@@ -1,4 +1,4 @@
-"""Simulator-exported sequences (tools/export_sequence.py) scored end to end by eval track: the
+"""Simulator-exported sequences (tools/ops/export_sequence.py) scored end to end by eval track: the
 format round-trips through the readers, and the laser-only pipeline follows P1 (setups 1 and 2)."""
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import pytest
 
 from services.base.leg_model_file import make_detector
 from services.base.scan_file import read_scan_folder
-from tools import eval_track
-from tools.export_sequence import export_sequence
-from tools.export_sequence import main as export_main
+from tools.eval import track as eval_track
+from tools.ops.export_sequence import export_sequence
+from tools.ops.export_sequence import main as export_main
 
 
 @pytest.fixture(scope="module")

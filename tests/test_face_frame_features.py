@@ -96,11 +96,11 @@ def test_overlapping_region_boxes_share_one_grid():
 
 
 def test_training_pools_describe_windows_as_the_pipeline_scans_them():
-    """tools/face_verifier_training: the mining/threshold pool's windows carry the same HOG the
+    """tools/train/face_verifier: the mining/threshold pool's windows carry the same HOG the
     scanned grid gives, and the face-space statistics of their equalised windows."""
     from services.vision.eigenface import FaceSpace
     from services.vision.face_verifier import N_HOG, frame_window_features, orientation_channels
-    from tools.face_verifier_training import dense_picture_features
+    from tools.train.face_verifier import dense_picture_features
     rng = np.random.default_rng(4)
     basis = np.linalg.qr(rng.normal(size=(FACE_W * 43, 5)))[0].T.astype(np.float32)
     space = FaceSpace(np.full(FACE_W * 43, 128, np.float32), basis, np.ones(5, np.float32))
@@ -117,7 +117,7 @@ def test_training_pools_describe_windows_as_the_pipeline_scans_them():
 
 
 def test_platt_calibration_orders_and_centres_the_scores():
-    from tools.face_verifier_training import platt
+    from tools.train.face_verifier import platt
     rng = np.random.default_rng(0)
     a, b = platt(rng.normal(4, 1, 500), np.r_[rng.normal(-4, 1, 5000), -np.inf])
     assert a > 0 and abs(b / a) < 1.0          # the calibrated log-odds cross 0 between the classes

@@ -13,7 +13,7 @@ from threadpoolctl import threadpool_limits
 
 from services.vision.eigenface import FACE_PIXELS, STANDARDIZE, preprocess
 from services.vision.lighting import TAN_TRIGGS, tan_triggs, tan_triggs_vector
-from tools.face_relighting import relight
+from tools.train.face_relighting import relight
 
 ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" / "orl"
 
@@ -59,8 +59,8 @@ def test_relighting_is_seeded_and_strong():
 
 @pytest.mark.skipif(not ORL.is_dir(), reason=f"ORL faces not found at {ORL}")
 def test_strong_light_identification_beats_the_paper_identifier_and_fisherface():
-    from tools.eval_faces import IdentifierConfig, eval_closed_set
-    from tools.face_images import load_people
+    from tools.eval.faces import IdentifierConfig, eval_closed_set
+    from tools.train.face_images import load_people
 
     people = load_people(ORL)
     names = list(people)[:9]

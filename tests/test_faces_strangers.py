@@ -26,7 +26,7 @@ ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" /
 def people():
     if not ORL.is_dir():
         pytest.skip("../shared/data/faces/orl absent")
-    from tools.face_images import load_people
+    from tools.train.face_images import load_people
     return load_people(ORL)
 
 
@@ -39,7 +39,7 @@ def _identify(ident, space, imgs):
 def test_strangers_rejected_with_background_model_from_other_people(people):
     from services.vision.face_model_file import load_face_model
     from services.vision.identification import UNKNOWN, FaceIdentifier
-    from tools.train_faces import enrol_from_images, fit_identity_with_background
+    from tools.train.faces import enrol_from_images, fit_identity_with_background
 
     offset = load_face_model()["identify"].meta["background_offset"]
     rng = np.random.default_rng(0)
@@ -84,7 +84,7 @@ def test_never_enrolled_people_come_out_unknown_at_the_service_decision(people):
     people-disjoint folds (identity space and background model from the other folds' people): at an
     unknown-class offset of -1.0 >= 95 % of the strangers' faces are "unknown" and >= 0.99 of the
     enrolled faces correct at 20 % rejection (measured 0.961 and 0.991; at the shipped -2.0, 0.865)."""
-    from tools.stranger_eval import evaluate_strangers
+    from tools.eval.strangers import evaluate_strangers
 
     names = list(people)
     (r,) = evaluate_strangers(people, names[:9], names[9:], [-1.0])

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from common import messages as m
 from tests import anchoring_scenario as scenario
 from tests.foxglove_protobuf import decode
-from tools import foxglove_schema as fs
+from tools.ops import foxglove_schema as fs
 
 
 def _decoded(out: list[fs.FoxgloveMessage], topic: str):

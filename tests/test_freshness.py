@@ -18,8 +18,8 @@ from common.transport import MemoryBus, MemoryTransport
 from services.anchoring import message_mapping as mm
 from services.base.follow import FollowParams, Target, follow_step, freshness_scale
 from services.base.motion_control import MotionControl
-from tools.dashboard_state import DashboardView, build_snapshot, freshness_text
-from tools.up import Watch
+from tools.ops.dashboard_state import DashboardView, build_snapshot, freshness_text
+from tools.ops.up import Watch
 
 MS = 1_000_000
 ON = FollowParams(stale_legs_slowdown=True)  # slow after 0.5 s, stop at 1.5 s

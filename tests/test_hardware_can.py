@@ -25,7 +25,7 @@ from common.cia402 import DriveState
 from services.base.odometry import DiffDriveOdometry
 from services.base.wheel_drives import DriveError, WheelDrives
 from services.sim.drive_emulator import DriveEmulator
-from tools import launcher
+from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 R, B, CPR = 0.1, 0.4, 4096

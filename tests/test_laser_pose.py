@@ -183,8 +183,8 @@ def test_the_real_robot_finds_people_out_to_8_m_and_the_simulator_keeps_the_pape
 
 
 def test_the_dashboard_draws_the_scan_from_the_laser_mount(tmp_path):
-    from tools.dashboard import laser_mount
-    from tools.dashboard_state import Pose, laser_points
+    from tools.ops.dashboard import laser_mount
+    from tools.ops.dashboard_state import Pose, laser_points
     bx, by = 1.5, 0.6  # a return at this base-frame point, the robot at (2, 1) facing +y
     lx, ly = _laser_frame(YAWED, bx, by)
     bearing = math.atan2(ly, lx)

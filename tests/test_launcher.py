@@ -1,4 +1,4 @@
-"""tools/launcher.py's spawn, reap and service_argv: the one way up, experiment and the test
+"""tools/ops/launcher.py's spawn, reap and service_argv: the one way up, experiment and the test
 harnesses start and stop processes (issue 13)."""
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from common.system_graph import SystemGraphError
-from tools import launcher
+from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -13,8 +13,8 @@ from services.base.leg_detection_reference import tree_score
 from services.base.leg_model_file import LegModelError, load_model, save_model
 from services.base.leg_segments import leg_decision_kernel
 from services.base.scan_file import ScanSet
-from tools.leg_dataset import Person, Rows, collect, paste_people, render_polyline
-from tools.train_legs import (
+from tools.train.leg_dataset import Person, Rows, collect, paste_people, render_polyline
+from tools.train.legs import (
     MODEL_FEATURES,
     Part,
     TrainConfig,
@@ -241,8 +241,8 @@ def test_fast_percept_construction_equals_model_construct():
 
 def test_threshold_keeps_held_out_false_positives_per_scan_under_target():
     """Counted as eval legs counts them: every fold's scores of the negative halves it tests."""
-    from tools.leg_dataset import Rows
-    from tools.train_legs import Part, choose_threshold
+    from tools.train.leg_dataset import Rows
+    from tools.train.legs import Part, choose_threshold
     neg = ScanSet("n", "", np.zeros((10, 3)), np.zeros(10), 0.0, 0.1, 0.0, 5.0, legs=None, group="negative_2")
     parts = [Part(neg, "negative", frozenset(["n[:half]"]), 0), Part(neg, "negative", frozenset(["n[half:]"]), 1)]
     rng = np.random.default_rng(0)
@@ -255,7 +255,7 @@ def test_threshold_keeps_held_out_false_positives_per_scan_under_target():
 
 
 def test_train_legs_bad_input_is_a_one_line_error(tmp_path, capsys):
-    from tools.train_legs import main
+    from tools.train.legs import main
     assert main([str(tmp_path / "nope"), "--out", str(tmp_path / "m.npz")]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("train-legs: ") and "does not exist" in err
@@ -265,8 +265,8 @@ def test_train_legs_bad_input_is_a_one_line_error(tmp_path, capsys):
 def test_labelled_sets_resampled_to_the_robot_laser_keep_their_people_and_stay_out_of_their_folds():
     """A labelled set at 0.35 deg also trains at the robot's 0.5 deg (the same people as a coarser laser
     sees them); the copy keeps the labels inside its 180 deg view and is held out with its source."""
-    from tools.leg_dataset import RESAMPLED_GROUP, robot_geometry
-    from tools.train_legs import build_parts, folds
+    from tools.train.leg_dataset import RESAMPLED_GROUP, robot_geometry
+    from tools.train.legs import build_parts, folds
 
     inc = math.radians(0.3516)
     n = int(math.radians(270) / inc)

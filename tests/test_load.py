@@ -27,7 +27,7 @@ from common.codec import CodecError, decode, encode
 from common.transport import ZenohTransport
 from services.sim.world import World, WorldConfig
 from tests.net_support import free_port, free_udp_port
-from tools import launcher
+from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 LOAD_S = 25.0          # seconds of load once every service is alive

@@ -2,7 +2,7 @@
 
 Live: the scenario's inputs (tests/anchoring_scenario.py) are published over Zenoh into a
 `python -m services.anchoring` process while the recorder records everything. Replay: the recorded
-inputs only (percepts, odometry, pan-tilt) go through tools/replay at the recorded timing into a
+inputs only (percepts, odometry, pan-tilt) go through tools/ops/replay at the recorded timing into a
 fresh anchoring process, whose person anchors must equal the recorded live ones. The core steps at
 percept stamps, so the outputs are deterministic if every message is handled in the same order;
 the live feed therefore leaves a guard gap after each message (and waits for the anchors a percept
@@ -24,8 +24,8 @@ from common import keys
 from common import messages as m
 from common.codec import decode
 from tests.mcap_support import Collector, peer, scenario_payloads, zenoh_hub
-from tools import launcher, replay
-from tools.record import McapRecorder
+from tools.ops import launcher, replay
+from tools.ops.record import McapRecorder
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEED = 4.0            # the live feed runs the 14 s scenario in 3.5 s

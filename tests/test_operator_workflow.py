@@ -2,7 +2,7 @@
 an operator would; `anchorbot enrol anna` says when it is done and how many samples it kept;
 `anchorbot follow anna` makes the robot follow P1 within seconds (checked against the ground truth); an unknown name or anchor is
 refused with the reason. Commands are Zenoh queries with replies (common/operator_query.py) that
-reach the local `up` without flags (tools/local_bus.py). Plus the pieces, in process."""
+reach the local `up` without flags (tools/ops/local_bus.py). Plus the pieces, in process."""
 from __future__ import annotations
 
 import math
@@ -26,7 +26,7 @@ from common.transport import MemoryBus, MemoryTransport
 from services.anchoring.anchoring_core import AnchoringCore
 from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
 from tests.test_vision_service import ORL
-from tools.up import SimEnrolment
+from tools.ops.up import SimEnrolment
 
 ROOT = Path(__file__).resolve().parents[1]
 MS = 1_000_000
@@ -164,8 +164,7 @@ def _watch(robot: str, topics, check, timeout_s: float):
     something other than None (returned), or None at the timeout."""
     from common.codec import decode
     from common.transport import ZenohTransport
-    from tools import local_bus
-
+    from tools.ops import local_bus
     seen: dict[str, object] = {}
     with ZenohTransport(mode="client", connect=[local_bus.find(robot)]) as bus:
         for topic in topics:

@@ -6,7 +6,7 @@ from pathlib import Path
 from common.settings import load_settings
 from services.base.leg_model_file import load_model
 from services.base.service import BaseSettings, make_leg_detector
-from tools.eval_track import ROBOT_CONFIG, RobotPipeline
+from tools.eval.track import ROBOT_CONFIG, RobotPipeline
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -147,7 +147,7 @@ def test_the_operator_cli_prints_the_services_reason_and_validates_locally(tmp_p
     env = dict(os.environ, PYTHONPATH=str(ROOT))
 
     def cli(*argv: str) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-m", "tools.operator", *argv, "--robot", ROBOT, "--connect", endpoint,
+        return subprocess.run([sys.executable, "-m", "tools.ops.operator", *argv, "--robot", ROBOT, "--connect", endpoint,
                                "--timeout", "5"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     try:
         out = cli("follow", "anchor:9")

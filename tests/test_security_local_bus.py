@@ -1,5 +1,5 @@
 """Issue 14: `anchorbot up` on one machine is closed by default. Its bus is a Zenoh Unix socket in
-this user's 0700 runtime directory (tools/local_bus.py), no process of the run listens on TCP, and
+this user's 0700 runtime directory (tools/ops/local_bus.py), no process of the run listens on TCP, and
 `anchorbot follow` finds the bus without flags. Before, every service listened on 127.0.0.1 TCP
 and any local process could put cmd/velocity, anchor/interest and op/**."""
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from tests.synthetic_scans import write_scan_folder
-from tools import local_bus
+from tools.ops import local_bus
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(120)]
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,13 +76,13 @@ def test_up_is_closed_by_default_and_follow_finds_it(tmp_path):
         assert stat.S_IMODE(folder.stat().st_mode) == 0o700
         assert local_bus.find(robot, runtime / "anchorbot") is not None
         assert _tcp_listeners(_tree(up.pid)) == []
-        out = subprocess.run([sys.executable, "-m", "tools.operator", "follow", "nearest", "--timeout", "10"],
+        out = subprocess.run([sys.executable, "-m", "tools.ops.operator", "follow", "nearest", "--timeout", "10"],
                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
         assert out.returncode == 0 and "anchoring accepted" in out.stderr, out.stderr
         # another user's process cannot even reach the socket: its directory is 0700 (checked above);
         # without this user's runtime dir the CLI finds no robot
         other = dict(env, XDG_RUNTIME_DIR=str(tmp_path / "elsewhere"))
-        out = subprocess.run([sys.executable, "-m", "tools.operator", "follow", "nearest", "--timeout", "1"],
+        out = subprocess.run([sys.executable, "-m", "tools.ops.operator", "follow", "nearest", "--timeout", "1"],
                              cwd=ROOT, env=other, capture_output=True, text=True, timeout=60)
         assert out.returncode == 1, out.stderr
     finally:

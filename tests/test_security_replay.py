@@ -51,7 +51,7 @@ def _replay(path: Path, *flags: str) -> tuple[subprocess.CompletedProcess, Colle
     with zenoh_hub() as (hub, endpoint):
         got = Collector()
         hub.subscribe("anchorbot/sim/**", got)
-        out = subprocess.run([sys.executable, "-m", "tools.replay", str(path), "--connect", endpoint,
+        out = subprocess.run([sys.executable, "-m", "tools.ops.replay", str(path), "--connect", endpoint,
                               "--as-fast-as-possible", "--wait-s", "0.3", "--quiet", *flags],
                              cwd=ROOT, capture_output=True, text=True, timeout=30)
         assert out.returncode == 0, out.stderr

@@ -33,7 +33,7 @@ def test_p1_leaves_stays_away_and_comes_back_among_crossers():
 def test_the_experiment_measures_the_time_from_p1s_return_to_following_p1_again():
     from types import SimpleNamespace as NS
 
-    from tools.experiment import _reidentified_after_s, table
+    from tools.eval.experiment import _reidentified_after_s, table
 
     def g(t_s: float, y: float) -> NS:
         return NS(stamp_ns=int(t_s * 1e9), people=(NS(person_id="P1", x_m=0.9, y_m=y),))

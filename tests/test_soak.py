@@ -13,7 +13,7 @@ import pytest
 
 from common import messages as m
 from common.codec import CodecError, decode
-from tools import soak
+from tools.ops import soak
 
 ROOT = Path(__file__).resolve().parents[1]
 NOW = 1_800_000_000 * 10**9

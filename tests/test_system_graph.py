@@ -184,7 +184,7 @@ def test_the_systemd_units_and_targets_are_the_graphs():
 
 
 def test_up_starts_the_profiles_services(tmp_path):
-    from tools.up import parser, plan_children
+    from tools.ops.up import parser, plan_children
 
     def names(*argv: str) -> list[str]:
         args = parser().parse_args(list(argv))
@@ -199,7 +199,7 @@ def test_up_starts_the_profiles_services(tmp_path):
 
 def test_experiment_and_bench_latency_start_the_profiles_services():
     from tools.bench import latency
-    from tools.experiment import RunConfig, service_children
+    from tools.eval.experiment import RunConfig, service_children
 
     kids = service_children(RunConfig(setup=1, seed=0), Path("/nonexistent"))
     assert [c.name for c in kids] == list(G.profile("lockstep"))

@@ -130,7 +130,7 @@ ALL_TOKENS = r"^out: .*services  anchoring:up base:up \|"
 
 
 def test_restart_policy_backs_off_and_forgives_a_stable_minute():
-    from tools.launcher import RestartPolicy, exit_reason
+    from tools.ops.launcher import RestartPolicy, exit_reason
     p = RestartPolicy()
     assert [p.delay_s(n) for n in range(1, 9)] == [0.5, 1.0, 2.0, 4.0, 8.0, 10.0, 10.0, 10.0]
     assert p.failures_after(3, ran_s=59.0) == 4
@@ -140,7 +140,7 @@ def test_restart_policy_backs_off_and_forgives_a_stable_minute():
 
 def test_the_supervisor_restarts_with_back_off_and_gives_up_on_a_configuration_error(tmp_path):
     """The launcher on its own, with the clock passed in: real processes, waited on by proc.wait."""
-    from tools.launcher import Child, Supervisor
+    from tools.ops.launcher import Child, Supervisor
 
     crash = Child("crash", [sys.executable, "-c", "import sys; print('boom'); sys.exit(3)"], tmp_path / "crash.log")
     config = Child("config", [sys.executable, "-c", "import sys; print('x: Invalid setting a.b'); sys.exit(2)"],
@@ -167,7 +167,7 @@ def test_the_supervisor_restarts_with_back_off_and_gives_up_on_a_configuration_e
 def test_the_dashboard_shows_a_service_without_its_token_as_down():
     """Its last Health said 'running' for as long as the dashboard ran; the token's loss wins."""
     from common import messages as m
-    from tools.dashboard_state import DashboardView, build_snapshot
+    from tools.ops.dashboard_state import DashboardView, build_snapshot
 
     view = DashboardView("sim")
     view.ingest("health/status/vision", m.Health(stamp_ns=1, service="vision"), received_ns=1)

@@ -21,7 +21,7 @@ from common.transport import ZenohTransport
 from services.vision.camera_source import encode_camera_image
 from tests.net_support import Inbox, free_port
 from tests.vision_frames import synthetic_frame
-from tools import launcher
+from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from tests.synthetic_scans import write_scan_folder
-from tools import launcher
+from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "deploy"))
@@ -159,7 +159,7 @@ class Robot:
         ns1 = self.ns1
         if name in ("router1", "router2"):
             ns, machine = (ns1, "pc1") if name == "router1" else (self.ns2, "pc2")
-            proc = Proc(ns, name, ["-m", "tools.router", "--config", str(self.zenoh_files[f"router-{machine}"])],
+            proc = Proc(ns, name, ["-m", "tools.ops.router", "--config", str(self.zenoh_files[f"router-{machine}"])],
                         self.env(machine, "base"), self.tmp)
         elif self.world == "sim" and name in ("sim", "base", "anchoring"):
             proc = Proc(ns1, name, ["-m", f"services.{name}"], self.env("pc1", name), self.tmp)

@@ -1,6 +1,6 @@
 """Learned leg / non-leg decision over segment features: a tree ensemble flattened to arrays.
 
-Trained with scikit-learn (tools/train_legs.py: HistGradientBoostingClassifier or a random forest),
+Trained with scikit-learn (tools/train/legs.py: HistGradientBoostingClassifier or a random forest),
 shipped as plain arrays (every node's feature, threshold, children, leaf value) and evaluated by a
 numba loop (leg_segments.forest_kernel): no scikit-learn at run time, a few hundred bytes per tree.
 The raw score (log-odds of boosting, or the forest's vote) goes through a monotone piecewise-linear

@@ -46,14 +46,14 @@ Modes ([sim].mode):
   Ordering: the sim and every service on the sim clock receive through ONE Zenoh subscription
   (common/runtime.py), so one publisher's messages keep their order across keys (odometry before
   the leg percepts after it, a tick before the scan after it); and across processes the order of
-  cause and effect holds only if all traffic goes through one path: tools/experiment.py runs every
+  cause and effect holds only if all traffic goes through one path: tools/eval/experiment.py runs every
   process as a Zenoh client of one hub (in a peer mesh, the base's odometry could reach anchoring
   after the faces of an image the sim took once it had that odometry). Each wait gives up after
   lockstep_timeout_s of wall time (counted per kind in Health.detail, "lockstep timeouts", and
   logged), so a dead or slow service does not hang the sim. While waiting the drives' heartbeats
   and the VISCA server keep running on wall time (CAN safety is wall-clock in both modes).
   The hash seed does not matter (tests/test_determinism.py: PYTHONHASHSEED 1, 2 and random give the
-  same bus); the wall-clock CAN heartbeat limits do: lockstep runs use 5 s (tools/experiment.py).
+  same bus); the wall-clock CAN heartbeat limits do: lockstep runs use 5 s (tools/eval/experiment.py).
 """
 from __future__ import annotations
 

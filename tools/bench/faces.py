@@ -21,8 +21,8 @@ from services.vision.face_model_file import load_face_model, load_face_verifier,
 from services.vision.face_pipeline import FacePipeline, PipelineConfig
 from services.vision.identification import FaceIdentifier
 from services.vision.skin_model import SkinSegmenter
-from tools.face_detection_eval import haar_detector
-from tools.face_images import DATA_DIR, load_people
+from tools.eval.face_detection import haar_detector
+from tools.train.face_images import DATA_DIR, load_people
 
 SIZES = ((189, 139), (320, 240), (640, 480))
 
@@ -94,7 +94,7 @@ def main(argv: list[str]) -> int:
     presets = ["paper", "verified", "verified-untracked"] if args.preset == "auto" else [args.preset]
     haar = haar_detector()
     try:
-        from tools.blazeface_baseline import BlazeFace, BlazeFaceUnavailable
+        from tools.eval.blazeface_baseline import BlazeFace, BlazeFaceUnavailable
         blaze = BlazeFace("full")
     except BlazeFaceUnavailable as exc:
         print(f"bench faces: BlazeFace skipped: {exc}", file=sys.stderr)

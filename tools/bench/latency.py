@@ -423,8 +423,7 @@ def analyse(probe: dict, phases, go: float) -> dict[str, dict]:
 
 
 def run(args) -> dict:
-    from tools import launcher
-
+    from tools.ops import launcher
     why = None if args.loopback else _netns_ok()
     use_ns = not args.loopback and why is None
     addrs = dict(ADDR) if use_ns else {"pc1": "127.0.0.1", "pc2": "127.0.0.1"}

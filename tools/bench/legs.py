@@ -20,7 +20,7 @@ from common.codec import decode, encode
 from common.messages import LaserScan
 from services.base.leg_detection_reference import detect_legs_reference, tree_score
 from services.base.leg_model_file import make_detector
-from tools.leg_dataset import DATA_ROOT
+from tools.train.leg_dataset import DATA_ROOT
 
 
 def synthetic_scans(n_beams: int, n_scans: int, rng: np.random.Generator) -> tuple[np.ndarray, float, float]:

@@ -21,7 +21,7 @@ from common.settings import load_settings
 from common.transport import MemoryBus, MemoryTransport
 from services.vision.camera_source import decode_camera_image, encode_camera_image
 from services.vision.service import VisionSettings, build_service
-from tools.face_images import DATA_DIR
+from tools.train.face_images import DATA_DIR
 
 SIZES = ((189, 139), (320, 240), (640, 480))
 

@@ -1,0 +1,788 @@
+"""`anchorbot dev-suite --out DIR`: labelled multi-person laser sequences built from real recordings.
+
+The shared real data holds one walking person per labelled recording (Leigh et al.'s positive sets)
+and leg-free backgrounds. This tool composites people's real leg returns into real backgrounds with
+tools/eval/scan_composite.py (per beam, nearest return wins, so occlusion is real) and writes each
+sequence in the `anchorbot eval track` folder format (scans.csv, meta.json, gt_people.csv
+[, odom.csv]). Output is deterministic per seed; meta.json records the source files, the seed, the
+placements and the generator hash. `anchorbot eval track --suite dev` generates the suite into
+build/dev-suite/ (gitignored, never copied into the repo) when it is missing or stale and runs it.
+
+People: a person track is a clean stretch of one positive set (1-2 labelled legs per scan, legs at
+most 0.8 m apart, the person centre moving < 0.4 m between scans, >= 20 scans). Per scan its points
+are the returns within 0.25 m of the labelled legs minus the recording's static background (returns
+within 4 cm of that beam's median range over the set). A track is placed by a rigid 2D transform of
+its labels (rotation about its centroid, a shift), played from a start time, and optionally stands
+still for 3-8 s. Each scan's points are moved with
+scan_composite.place (same side towards the sensor) to the transformed label and inserted.
+A standing person: where the track has a stretch of >= 6 scans moving < 3 cm per scan (positive_1,
+3, 4, 7 have such), the person stands there going back and forth over those real frames (real
+jitter); elsewhere one scan's points are held.
+The walking direction relative to the line of sight is that of the recording (legs are not
+re-rendered), a documented limitation.
+
+Labels: person label = mean of the person's labelled legs in the source scan (one labelled leg:
+that leg), transformed like the track, laser frame of the output scan. A label is kept only if the
+person has >= 3 returns in the composited scan (beams where the final range is the person's own
+cast range): fully occluded people and people behind walls are not labelled, as a human labeller
+labels what is visible.
+
+Sequences (N = --scans per sequence):
+  static-negative2-<k>  one of negative_2's three lasers (768 beams over 270 deg), 2-4 people at
+                        0.5-8 m placed in the laser frame as seen from a standing robot (the first
+                        mostly in Leigh's scored sector, -80..12 deg), paths crossing (later people
+                        are placed through an earlier person's path), some standing still. NOTE: the robot that recorded negative_2 was not standing:
+                        in ~400 of its 435 scans the median range change to the previous scan is
+                        > 5 cm (it drives/turns), and there is no odometry. So the scenery sweeps
+                        through the laser frame while the people walk as from a standing robot; no
+                        odom.csv (the evaluation frame is the laser frame, labels and anchors alike).
+  moving-negative2-<k>  the same backgrounds with the laser's own motion estimated by scan matching
+                        (tools/eval/scan_matcher.py, ICP scan to scan: median residual 1-2 cm), 3-5 people
+                        placed in that world frame near the laser's path as on the Intel log; odom.csv
+                        carries the scan-matched laser poses (a real robot's odometry would be worse).
+  moving-intel-<k>      the Intel CARMEN log with its corrected poses (robot driving): the log has a
+                        scan every ~3 s, so the background at 7.5 Hz is re-rendered at poses
+                        interpolated between scans by casting the robot laser's beams (361 over
+                        180 deg, 0.5 deg) against the polylines of the 3 recorded scans nearest in
+                        time, moved into the laser frame at that pose. People are placed in the world
+                        frame near the robot's path, 3-5 of them, walking along the robot's heading
+                        (towards or away) or now and then across it (in free space: placements that
+                        put a person behind walls most of the time are rejected); odom.csv carries
+                        the poses.
+  stationary-demo-<k>   demo_stationary_simple_environment (512 beams over 180 deg, 10 Hz). It has
+                        real unlabelled people walking past and eval track has no "don't care", so
+                        the window of N scans with the fewest foreground returns is used and every
+                        remaining foreground return (>= 0.12 m nearer than that beam's 90th-percentile
+                        range; or a missing return on a beam that usually has one) is replaced by the
+                        same beam's range in the nearest scan where that beam saw background.
+                        Walkers within 0.12 m of the background can survive.
+  following-<k>         one target (meta.json "target": "T") walking ahead of the robot along the
+                        Intel robot's own future path (1.0-1.5 m ahead in path length), legs from
+                        looped positive tracks, plus 1-2 people passing near the target; moving
+                        background as moving-intel; the laser is mounted off the base's origin
+                        (meta.json "laser_pose"), odom.csv is the base pose.
+  sim-setup<1|2>        two simulator sequences (tools/ops/export_sequence.py), the robot following P1.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from common.angle import wrap_angle
+from tools.eval import scan_composite as sc
+from tools.progress_line import ProgressLine
+
+REPO = Path(__file__).resolve().parents[2]
+DATA = REPO / ".." / "shared" / "data"
+DEFAULT_OUT = REPO / "build" / "dev-suite"
+MANIFEST = "suite.json"
+GENERATOR_VERSION = 1
+POSITIVE_SETS = (1, 2, 3, 4, 6, 7)
+GT_HEADER = "scan_idx,bag_time,person_id,x,y"
+ODOM_HEADER = "stamp,x,y,yaw"
+MIN_RETURNS = 3
+SECTOR_RAD = (math.radians(-80.0), math.radians(12.0))  # Leigh's moving-robot scoring sector
+DEMO_FOREGROUND_M = 0.12  # a demo return this much nearer than its beam's usual range is a walker
+INTEL_PERIOD_S = 0.1333  # output rate of the moving sequences (the positive sets' 7.5 Hz)
+INTEL_ANGLES = np.linspace(-math.pi / 2, math.pi / 2, 361)
+INTEL_RANGE_MAX_M = 30.0
+
+
+class SuiteConfig(BaseModel):
+    """What the suite is generated from; its hash names a generated folder's contents."""
+
+    model_config = ConfigDict(frozen=True)
+    seed: int = 0
+    scans_per_sequence: int = Field(300, ge=10, le=5000)
+    static_negative2: int = Field(2, ge=0, le=9)
+    moving_negative2: int = Field(2, ge=0, le=9)
+    moving_intel: int = Field(2, ge=0, le=9)
+    stationary_demo: int = Field(2, ge=0, le=9)
+    following: int = Field(2, ge=0, le=9)
+    sim_duration_s: float = Field(40.0, ge=0.0)  # 0 = no simulator sequences
+
+
+DEFAULT_CONFIG = SuiteConfig()
+
+
+class DevSuiteError(ValueError):
+    """The real data is missing or unreadable (one line, for the CLI)."""
+
+
+def config_hash(cfg: SuiteConfig) -> str:
+    src = b"".join((REPO / "tools" / "eval" / f).read_bytes()
+                   for f in ("dev_suite.py", "scan_composite.py", "scan_matcher.py"))
+    blob = json.dumps({"config": cfg.model_dump(), "version": GENERATOR_VERSION}, sort_keys=True).encode()
+    return hashlib.sha256(blob + hashlib.sha256(src).digest()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------------------------------- sources
+@dataclass
+class Track:
+    """One person's clean stretch of a positive set: per scan the label and the person's points."""
+
+    source: str
+    first_scan: int
+    labels: np.ndarray  # (m, 2) source laser frame
+    points: list  # m arrays (k, 2), source laser frame
+    period_s: float
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def still_stretches(self, step_m: float = 0.03, min_scans: int = 6) -> list[tuple[int, int]]:
+        """(first, last) frames of runs where the person moves < step_m per scan: really standing."""
+        slow = np.hypot(*np.diff(self.labels, axis=0).T) < step_m
+        out, a = [], None
+        for k, v in enumerate(np.append(slow, False)):
+            if v and a is None:
+                a = k
+            elif not v and a is not None:
+                if k - a >= min_scans:
+                    out.append((a, k))
+                a = None
+        return out
+
+
+def _rel(p: Path) -> str:
+    try:
+        return str(p.resolve().relative_to(DATA.resolve()))
+    except ValueError:
+        return str(p)
+
+
+def load_tracks(data: Path = DATA, min_len: int = 20) -> list[Track]:
+    from services.base.scan_file import ScanFileError, read_scan_folder
+
+    tracks = []
+    for k in POSITIVE_SETS:
+        folder = data / "laser" / "leg_tracker" / "training" / f"positive_{k}_extracted"
+        try:
+            s = read_scan_folder(folder)[0]
+        except ScanFileError as exc:
+            raise DevSuiteError(str(exc)) from None
+        ang = s.angles_rad()
+        r = np.where(sc.valid_returns(s.ranges_m, s.range_min_m, s.range_max_m), s.ranges_m, np.inf)
+        with np.errstate(invalid="ignore"):
+            bg = np.median(r, axis=0)
+        period = float(np.median(np.diff(s.stamps_s)))
+        run: list[tuple[int, np.ndarray, np.ndarray]] = []
+
+        def flush():
+            if len(run) >= min_len:
+                tracks.append(Track(f"{_rel(folder)}", run[0][0], np.array([q[1] for q in run]),
+                                    [q[2] for q in run], period))
+            run.clear()
+
+        for i in range(s.n_scans):
+            legs = s.legs_in_scan(i)
+            ok = 1 <= len(legs) <= 2 and (len(legs) == 1 or np.hypot(*(legs[0] - legs[1])) <= 0.8)
+            c = legs.mean(axis=0) if len(legs) else None
+            if ok and run and np.hypot(*(c - run[-1][1])) >= 0.4:
+                flush()
+            if not ok:
+                flush()
+                continue
+            pts = sc.person_points(s.ranges_m[i], ang, legs, 0.25)
+            if len(pts):
+                rr = np.hypot(pts[:, 0], pts[:, 1])
+                beam = np.clip(np.round((np.arctan2(pts[:, 1], pts[:, 0]) - s.angle_min_rad)
+                                        / s.angle_increment_rad).astype(int), 0, s.n_beams - 1)
+                fg = ~(np.abs(rr - bg[beam]) < 0.04)
+                if fg.sum() >= max(3, len(pts) // 2):
+                    pts = pts[fg]
+            run.append((i, c, pts))
+        flush()
+    if not tracks:
+        raise DevSuiteError(f"{data}: no usable person tracks in the positive sets")
+    return tracks
+
+
+@dataclass
+class Background:
+    name: str
+    source: str
+    ranges: np.ndarray  # (n, beams)
+    stamps: np.ndarray
+    angles: np.ndarray
+    range_min_m: float
+    range_max_m: float
+    laser_poses: np.ndarray | None = None  # (n, 3) world frame; None = standing robot
+
+
+def negative2_background(data: Path, which: int, start: int, n: int) -> Background:
+    from services.base.scan_file import ScanFileError, read_scan_folder
+
+    folder = data / "laser" / "leg_tracker" / "training" / "negative_2"
+    try:
+        sets = read_scan_folder(folder)
+    except ScanFileError as exc:
+        raise DevSuiteError(str(exc)) from None
+    s = sets[which % len(sets)]
+    start = int(np.clip(start, 0, max(s.n_scans - n, 0)))
+    rows = np.arange(start, min(start + n, s.n_scans))
+    return Background(s.name, f"{_rel(Path(s.path))} scans {rows[0]}-{rows[-1]}", s.ranges_m[rows].copy(),
+                      s.stamps_s[rows] - s.stamps_s[rows[0]], s.angles_rad(), s.range_min_m, s.range_max_m)
+
+
+def demo_background(data: Path, n: int, rank: int = 0) -> Background:
+    """The quietest window of the stationary demo with its remaining walkers removed (module doc)."""
+    from services.base.scan_file import ScanFileError, read_scan_folder
+
+    folder = data / "laser" / "leg_tracker" / "demos" / "demo_stationary_simple_environment"
+    try:
+        s = read_scan_folder(folder)[0]
+    except ScanFileError as exc:
+        raise DevSuiteError(str(exc)) from None
+    r = np.where(sc.valid_returns(s.ranges_m, s.range_min_m, s.range_max_m), s.ranges_m, np.inf)
+    fin = np.isfinite(r)
+    ref = np.array([np.percentile(r[fin[:, b], b], 90) if fin[:, b].mean() > 0.5 else np.inf
+                    for b in range(r.shape[1])])
+    with np.errstate(invalid="ignore"):
+        fg = r < ref - DEMO_FOREGROUND_M
+    # background = what the beam usually sees (a return near ref, or no return where ref is none)
+    bgmask = ~fg & (np.isfinite(r) == np.isfinite(ref)[None, :])
+    n = min(n, s.n_scans)
+    per = fg.sum(axis=1)
+    window = np.convolve(per, np.ones(n), "valid")
+    order = np.argsort(window, kind="stable")
+    starts: list[int] = []
+    for st in order:  # the rank-th quietest, windows not overlapping by more than half
+        if all(abs(int(st) - o) >= n // 2 for o in starts):
+            starts.append(int(st))
+        if len(starts) > rank:
+            break
+    start = starts[min(rank, len(starts) - 1)]
+    rows = np.arange(start, start + n)
+    out = r[rows].copy()
+    f = ~bgmask[rows]
+    for b in np.flatnonzero(f.any(axis=0)):
+        good = np.flatnonzero(bgmask[:, b])
+        for i in np.flatnonzero(f[:, b]):
+            if len(good):
+                j = good[np.argmin(np.abs(good - rows[i]))]
+                out[i, b] = r[j, b]
+            else:
+                out[i, b] = ref[b]
+    return Background("demo_stationary", f"{_rel(folder / 'scan.csv')} scans {rows[0]}-{rows[-1]} "
+                      f"({int(per[rows].sum())} foreground returns removed)", out,
+                      s.stamps_s[rows] - s.stamps_s[rows[0]], s.angles_rad(), s.range_min_m, s.range_max_m)
+
+
+@dataclass
+class IntelLog:
+    ranges: np.ndarray
+    stamps: np.ndarray
+    poses: np.ndarray  # corrected laser poses (x, y, yaw unwrapped)
+    angles: np.ndarray
+    range_max_m: float
+    path: Path
+
+
+def read_intel(data: Path) -> IntelLog:
+    from services.base.scan_file import ScanFileError, read_carmen_log
+
+    path = data / "laser" / "carmen" / "intel-corrected.log"
+    try:
+        s = read_carmen_log(path)
+    except ScanFileError as exc:
+        raise DevSuiteError(str(exc)) from None
+    poses = []
+    with open(path, encoding="ascii", errors="replace") as fh:
+        for line in fh:
+            if line.startswith("FLASER"):
+                p = line.split()
+                n = int(p[1])
+                poses.append([float(v) for v in p[2 + n:5 + n]])
+    poses = np.array(poses)
+    poses[:, 2] = np.unwrap(poses[:, 2])
+    return IntelLog(s.ranges_m, s.stamps_s, poses, s.angles_rad(), s.range_max_m, path)
+
+
+def intel_windows(log: IntelLog, duration_s: float) -> list[int]:
+    """Start indices of windows where the robot drives (>= 0.1 m/s) with no gap > 6 s between scans."""
+    out = []
+    t = log.stamps
+    for i in range(len(t)):
+        j = np.searchsorted(t, t[i] + duration_s)
+        if j >= len(t):
+            break
+        seg = slice(i, j + 1)
+        gaps = np.diff(t[seg])
+        dist = np.hypot(*np.diff(log.poses[seg, :2], axis=0).T).sum()
+        if gaps.max() <= 6.0 and dist / duration_s >= 0.1:
+            out.append(i)
+    return out
+
+
+def intel_background(log: IntelLog, start: int, n: int, period_s: float = INTEL_PERIOD_S,
+                     neighbours: int = 3) -> Background:
+    """The Intel log re-rendered at 7.5 Hz along its corrected poses (module doc)."""
+    t0 = log.stamps[start]
+    stamps = t0 + period_s * np.arange(n)
+    poses = np.column_stack([np.interp(stamps, log.stamps, log.poses[:, k]) for k in range(3)])
+    ranges = np.empty((n, len(INTEL_ANGLES)))
+    gap_per_m = 3 * (log.angles[1] - log.angles[0])
+    for i in range(n):
+        near = np.argsort(np.abs(log.stamps - stamps[i]))[:neighbours]
+        best = np.full(len(INTEL_ANGLES), np.inf)
+        for j in near:
+            seen = sc.transform_scan(log.ranges[j], log.angles, tuple(log.poses[j]), tuple(poses[i]), 0.0,
+                                     min(log.range_max_m, 80.0), INTEL_ANGLES, 0.2, gap_per_m)
+            best = np.minimum(best, np.where(seen < INTEL_RANGE_MAX_M, seen, np.inf))
+        ranges[i] = best
+    last = int(np.searchsorted(log.stamps, stamps[-1]))
+    return Background("intel", f"{_rel(log.path)} scans {start}-{min(last, len(log.stamps) - 1)} "
+                      f"re-rendered at {1 / period_s:.1f} Hz", ranges, stamps - t0, INTEL_ANGLES, 0.0,
+                      INTEL_RANGE_MAX_M, poses)
+
+
+# ---------------------------------------------------------------------------------------- people
+@dataclass
+class Person:
+    pid: str
+    track: Track
+    frames: np.ndarray  # per output scan: track frame index, -1 = absent
+    world: np.ndarray  # per output scan: label in the placement frame (laser of a standing robot or world)
+    note: dict
+
+
+def _timeline(track: Track, n: int, period_s: float, start: int, freeze_at: int | None, freeze_scans: int,
+              loop: bool = False) -> np.ndarray:
+    fr = -np.ones(n, dtype=np.int64)
+    m = len(track)
+    step = period_s / track.period_s
+    held = 0
+    pos = 0.0
+    # standing: inside a stretch where the recorded person really stood, go back and forth over it
+    # (real jitter of legs and label); elsewhere hold the one frame
+    still = next(((a, b) for a, b in track.still_stretches() if a <= (freeze_at or 0) <= b), None)
+    for i in range(start, n):
+        j = int(round(pos))
+        if loop:
+            j %= m
+        if j >= m:
+            break
+        if freeze_at is not None and j == freeze_at and held < freeze_scans:
+            if still is not None:
+                a, b = still
+                k = (j - a + held) % (2 * (b - a))
+                fr[i] = a + (k if k <= b - a else 2 * (b - a) - k)
+            else:
+                fr[i] = j
+            held += 1
+            continue
+        fr[i] = j
+        pos += step
+    return fr
+
+
+def _rigid(track: Track, rng: np.random.Generator, centre: np.ndarray, heading: float | None = None) -> np.ndarray:
+    """The track's labels rotated about their centroid and moved to centre: at random, or (heading
+    given) with the walking direction along the heading, either way, or now and then across it."""
+    phi = rng.uniform(-math.pi, math.pi)
+    if heading is not None:
+        q = track.labels - track.labels.mean(axis=0)
+        w, v = np.linalg.eigh(q.T @ q)
+        axis = math.atan2(v[1, -1], v[0, -1])
+        turn = float(rng.choice([0.0, math.pi, math.pi / 2, -math.pi / 2], p=[0.35, 0.35, 0.15, 0.15]))
+        phi = heading - axis + turn + rng.normal(0.0, 0.15)
+    c, s = math.cos(phi), math.sin(phi)
+    q = track.labels - track.labels.mean(axis=0)
+    return np.column_stack([c * q[:, 0] - s * q[:, 1], s * q[:, 0] + c * q[:, 1]]) + centre
+
+
+def place_people(rng: np.random.Generator, tracks: list[Track], n_people: int, bg: Background, period_s: float,
+                 ids: list[str], around=None, tries: int = 60, heading=None) -> list[Person]:
+    """Placements of n_people different tracks: in range 0.5-8 m, in view, in free space, crossing."""
+    n = len(bg.ranges)
+    fov_lo, fov_hi = bg.angles[0] + 0.1, bg.angles[-1] - 0.1
+    people: list[Person] = []
+    for pid in ids[:n_people]:
+        best, best_score = None, -1.0
+        used = {p.track.source for p in people}
+        fresh = [t for t in tracks if t.source not in used] or tracks  # different recordings first
+        for _ in range(tries):
+            w = np.array([len(t) for t in fresh], dtype=np.float64)
+            tr = fresh[int(rng.choice(len(fresh), p=w / w.sum()))]  # longer stretches more often
+            span = min(len(tr) * tr.period_s / period_s, n)
+            start = int(rng.integers(0, max(int(n - span), 1)))
+            freeze = rng.random() < 0.5
+            stills = tr.still_stretches()
+            if freeze and stills and rng.random() < 0.7:  # where the recorded person stood, if anywhere
+                a, b = stills[int(rng.integers(len(stills)))]
+                fz_at = int(rng.integers(a, b + 1))
+            else:
+                fz_at = int(rng.integers(0, len(tr))) if freeze else None
+            fz_n = int(rng.uniform(3.0, 8.0) / period_s) if freeze else 0
+            frames = _timeline(tr, n, period_s, start, fz_at, fz_n)
+            act = np.flatnonzero(frames >= 0)
+            if len(act) < 10:
+                continue
+            mid = act[len(act) // 2]
+            if around is not None:
+                centre = around(rng, mid)
+            elif people and rng.random() < 0.8:
+                other = people[int(rng.integers(len(people)))]
+                oa = np.flatnonzero(other.frames >= 0)
+                centre = other.world[oa[int(rng.integers(len(oa)))]] + rng.normal(0, 0.6, 2)
+            else:
+                # mostly in Leigh's scored sector (-80..12 deg), else anywhere in view
+                lo, hi = (max(fov_lo + 0.3, SECTOR_RAD[0]), min(fov_hi - 0.3, SECTOR_RAD[1])) \
+                    if rng.random() < 0.7 else (fov_lo + 0.3, fov_hi - 0.3)
+                rr, bb = rng.uniform(1.5, 5.0), rng.uniform(lo, hi)
+                centre = np.array([rr * math.cos(bb), rr * math.sin(bb)])
+            placed = _rigid(tr, rng, centre, None if heading is None else heading(mid))
+            world = np.full((n, 2), np.nan)
+            world[act] = placed[frames[act]]
+            local = _local(world[act], bg, act)
+            rng_ = np.hypot(local[:, 0], local[:, 1])
+            if rng_.min() < 0.5:
+                continue
+            bear = np.arctan2(local[:, 1], local[:, 0])
+            inview = (bear > fov_lo) & (bear < fov_hi) & (rng_ <= 8.0)
+            beam = np.clip(np.round((bear - bg.angles[0]) / (bg.angles[1] - bg.angles[0])).astype(int), 0,
+                           len(bg.angles) - 1)
+            with np.errstate(invalid="ignore"):
+                free = bg.ranges[act, beam] > rng_ + 0.15
+            free |= ~sc.valid_returns(bg.ranges[act, beam], bg.range_min_m, bg.range_max_m)
+            if bg.laser_poses is None and not inview.all():
+                continue
+            score = float(np.mean(inview & free))
+            if score > best_score:
+                best, best_score = (tr, frames, world, start, fz_at, fz_n, centre), score
+            if score >= 0.95:
+                break
+        if best is None or best_score < 0.3:
+            continue
+        tr, frames, world, start, fz_at, fz_n, centre = best
+        people.append(Person(pid, tr, frames, world,
+                             {"person_id": pid, "source": tr.source, "source_scans": [tr.first_scan,
+                                                                                      tr.first_scan + len(tr) - 1],
+                              "start_scan": int(start), "frozen_at_track_frame": fz_at,
+                              "frozen_scans": int(fz_n), "free_view_fraction": round(best_score, 3)}))
+    return people
+
+
+def _local(world_xy: np.ndarray, bg: Background, rows: np.ndarray) -> np.ndarray:
+    if bg.laser_poses is None:
+        return world_xy
+    out = np.empty_like(world_xy)
+    for k, (i, w) in enumerate(zip(rows, world_xy)):
+        out[k] = sc.to_local(w[None], tuple(bg.laser_poses[i]))[0]
+    return out
+
+
+def composite(bg: Background, people: list[Person]) -> tuple[np.ndarray, list[tuple[int, str, float, float]], dict]:
+    """Every scan: people inserted (nearest wins); labels of people with >= MIN_RETURNS own returns."""
+    n = len(bg.ranges)
+    out = np.empty_like(bg.ranges)
+    labels = []
+    dropped = 0
+    for i in range(n):
+        scan = np.where(sc.valid_returns(bg.ranges[i], bg.range_min_m, bg.range_max_m), bg.ranges[i], np.inf)
+        own = {}
+        for p in people:
+            j = p.frames[i]
+            if j < 0:
+                continue
+            to = _local(p.world[i][None], bg, np.array([i]))[0]
+            pts = sc.place(p.track.points[j], p.track.labels[j], to)
+            cast = sc.cast(bg.angles, pts, sc.contour_links(pts, 0.1), bg.range_max_m)
+            own[p.pid] = (cast, to)
+            scan = np.minimum(scan, cast)
+        for pid, (cast, to) in own.items():
+            seen = int(np.sum(np.isfinite(cast) & (scan == cast)))
+            if seen >= MIN_RETURNS:
+                labels.append((i, pid, float(to[0]), float(to[1])))
+            else:
+                dropped += 1
+        out[i] = scan
+    return out, labels, {"labels_dropped_as_not_visible": dropped}
+
+
+# ---------------------------------------------------------------------------------------- sequences
+def _mount_base(laser_poses: np.ndarray, mount: tuple[float, float, float]) -> np.ndarray:
+    """Base poses from laser poses and the laser's pose on the base."""
+    mx, my, myaw = mount
+    yaw = laser_poses[:, 2] - myaw
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.column_stack([laser_poses[:, 0] - (c * mx - s * my), laser_poses[:, 1] - (s * mx + c * my),
+                            wrap_angle(yaw)])
+
+
+def write_sequence(folder: Path, bg: Background, ranges: np.ndarray, labels, meta: dict,
+                   mount: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict:
+    from services.base.scan_file import write_scan_folder
+
+    if folder.exists():
+        shutil.rmtree(folder)
+    stamps = bg.stamps
+    meta = dict(meta)
+    if any(mount):
+        meta["laser_pose"] = {"x_m": mount[0], "y_m": mount[1], "yaw_rad": mount[2]}
+        if mount[1] == 0 and mount[2] == 0:
+            meta["laser_x_m"] = mount[0]
+    meta["gt"] = {"file": "gt_people.csv", "frame": "laser", "position": "mean of the labelled legs",
+                  "min_returns": MIN_RETURNS}
+    if bg.laser_poses is not None:
+        meta["odom"] = {"file": "odom.csv", "pose": "robot base in the world frame (corrected poses)",
+                        "clock": "same as scans.csv stamp"}
+    write_scan_folder(folder, ranges, stamps, angle_min_rad=float(bg.angles[0]),
+                      angle_increment_rad=float(bg.angles[1] - bg.angles[0]), range_min_m=bg.range_min_m,
+                      range_max_m=bg.range_max_m, extra_meta=meta, range_decimals=3)
+    with open(folder / "gt_people.csv", "w", encoding="ascii") as fh:
+        fh.write(GT_HEADER + "\n")
+        fh.writelines(f"{k},{stamps[k]:.6f},{pid},{x:.4f},{y:.4f}\n" for k, pid, x, y in labels)
+    if bg.laser_poses is not None:
+        base = _mount_base(bg.laser_poses, mount)
+        with open(folder / "odom.csv", "w", encoding="ascii") as fh:
+            fh.write(ODOM_HEADER + "\n")
+            fh.writelines(f"{t:.6f},{x:.5f},{y:.5f},{yaw:.6f}\n" for t, (x, y, yaw) in zip(stamps, base))
+    return {"name": folder.name, "scans": len(ranges), "labels": len(labels),
+            "people": sorted({lab[1] for lab in labels})}
+
+
+def _ids(k: int) -> list[str]:
+    return [f"P{i + 1}" for i in range(k)]
+
+
+def build_static(out: Path, cfg: SuiteConfig, k: int, tracks, data: Path) -> dict:
+    rng = np.random.default_rng([cfg.seed, 1, k])
+    bg = negative2_background(data, k, int(rng.integers(0, 200)), cfg.scans_per_sequence)
+    period = float(np.median(np.diff(bg.stamps))) if len(bg.stamps) > 1 else 0.1333
+    people = place_people(rng, tracks, int(rng.integers(2, 5)), bg, period, _ids(4))
+    ranges, labels, stats = composite(bg, people)
+    meta = {"source": {"generator": "anchorbot dev-suite", "seed": cfg.seed, "background": bg.source,
+                       "people": [p.note for p in people], **stats}}
+    return write_sequence(out / f"static-negative2-{k + 1}", bg, ranges, labels, meta)
+
+
+def build_moving_negative2(out: Path, cfg: SuiteConfig, k: int, tracks, data: Path) -> dict:
+    from tools.eval.scan_matcher import laser_odometry
+
+    rng = np.random.default_rng([cfg.seed, 5, k])
+    bg = negative2_background(data, k + 1, int(rng.integers(0, 130)), cfg.scans_per_sequence)
+    poses, resid = laser_odometry(bg.ranges, bg.angles, bg.range_min_m, bg.range_max_m)
+    bg.laser_poses = poses
+    period = float(np.median(np.diff(bg.stamps))) if len(bg.stamps) > 1 else 0.1333
+    people = place_people(rng, tracks, int(rng.integers(3, 6)), bg, period, _ids(5), around=_ahead(bg),
+                          heading=lambda i: float(bg.laser_poses[i, 2]))
+    ranges, labels, stats = composite(bg, people)
+    fin = resid[np.isfinite(resid)]
+    meta = {"source": {"generator": "anchorbot dev-suite", "seed": cfg.seed, "background": bg.source,
+                       "odometry": "scan matching (tools/eval/scan_matcher.py), laser poses",
+                       "scan_match_median_residual_m": round(float(np.median(fin[1:])) if len(fin) > 1 else 0.0, 4),
+                       "people": [p.note for p in people], **stats}}
+    return write_sequence(out / f"moving-negative2-{k + 1}", bg, ranges, labels, meta)
+
+
+def build_demo(out: Path, cfg: SuiteConfig, k: int, tracks, data: Path) -> dict:
+    rng = np.random.default_rng([cfg.seed, 3, k])
+    bg = demo_background(data, cfg.scans_per_sequence, k)
+    period = float(np.median(np.diff(bg.stamps))) if len(bg.stamps) > 1 else 0.1
+    people = place_people(rng, tracks, int(rng.integers(2, 4)), bg, period, _ids(3))
+    ranges, labels, stats = composite(bg, people)
+    meta = {"source": {"generator": "anchorbot dev-suite", "seed": cfg.seed, "background": bg.source,
+                       "background_people": "real walkers removed (see tools/eval/dev_suite.py)",
+                       "people": [p.note for p in people], **stats}}
+    return write_sequence(out / f"stationary-demo-{k + 1}", bg, ranges, labels, meta)
+
+
+def _ahead(bg: Background):
+    def around(rng, mid):
+        x, y, yaw = bg.laser_poses[mid]
+        d, lat = rng.uniform(2.0, 5.0), rng.uniform(-1.5, 1.5)
+        return np.array([x + d * math.cos(yaw) - lat * math.sin(yaw), y + d * math.sin(yaw) + lat * math.cos(yaw)])
+    return around
+
+
+def _chunk(wins: list[int], k: int, of: int) -> list[int]:
+    """The k-th of `of` equal parts of the candidate windows (sequences k do not share a stretch)."""
+    parts = np.array_split(np.array(wins, dtype=np.int64), max(of, 1))
+    part = parts[k % len(parts)]
+    return [int(v) for v in (part if len(part) else wins)]
+
+
+def build_moving(out: Path, cfg: SuiteConfig, k: int, tracks, log: IntelLog) -> dict:
+    rng = np.random.default_rng([cfg.seed, 2, k])
+    wins = intel_windows(log, cfg.scans_per_sequence * INTEL_PERIOD_S)
+    if not wins:
+        raise DevSuiteError(f"{log.path}: no stretch of {cfg.scans_per_sequence} scans where the robot drives")
+    start = int(rng.choice(_chunk(wins, k, cfg.moving_intel)))
+    bg = intel_background(log, start, cfg.scans_per_sequence)
+    people = place_people(rng, tracks, int(rng.integers(3, 6)), bg, INTEL_PERIOD_S, _ids(5), around=_ahead(bg),
+                          heading=lambda i: float(bg.laser_poses[i, 2]))
+    ranges, labels, stats = composite(bg, people)
+    meta = {"source": {"generator": "anchorbot dev-suite", "seed": cfg.seed, "background": bg.source,
+                       "people": [p.note for p in people], **stats}}
+    return write_sequence(out / f"moving-intel-{k + 1}", bg, ranges, labels, meta)
+
+
+FOLLOW_MOUNTS = ((0.2, 0.0, 0.0), (0.15, 0.1, 0.3))
+
+
+def build_following(out: Path, cfg: SuiteConfig, k: int, tracks, log: IntelLog) -> dict:
+    rng = np.random.default_rng([cfg.seed, 4, k])
+    n = cfg.scans_per_sequence
+    wins = intel_windows(log, n * INTEL_PERIOD_S)
+    # the target ahead on the robot's own path; windows where it stays within +-60 deg of the laser
+    seg = np.hypot(*np.diff(log.poses[:, :2], axis=0).T)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    choice = None
+    mine = _chunk(wins, k, cfg.following)
+    for start in list(rng.permutation(mine)) + [w for w in rng.permutation(wins) if w not in set(mine)]:
+        stamps = log.stamps[start] + INTEL_PERIOD_S * np.arange(n)
+        poses = np.column_stack([np.interp(stamps, log.stamps, log.poses[:, j]) for j in range(3)])
+        s_now = np.interp(stamps, log.stamps, arc)
+        ahead = 1.25 + 0.25 * np.sin(2 * math.pi * np.arange(n) * INTEL_PERIOD_S / 17.0)
+        s_t = s_now + ahead
+        if s_t[-1] > arc[-1]:
+            continue
+        tx, ty = np.interp(s_t, arc, log.poses[:, 0]), np.interp(s_t, arc, log.poses[:, 1])
+        loc = np.array([sc.to_local(np.array([[a, b]]), tuple(p))[0] for a, b, p in zip(tx, ty, poses)])
+        bear = np.arctan2(loc[:, 1], loc[:, 0])
+        if np.mean(np.abs(bear) < math.radians(60)) >= 0.97:
+            choice = (int(start), np.column_stack([tx, ty]))
+            break
+    if choice is None:
+        raise DevSuiteError(f"{log.path}: no stretch where a target can walk ahead of the robot")
+    start, target_world = choice
+    bg = intel_background(log, start, n)
+    longest = sorted(tracks, key=len, reverse=True)[:3]
+    tr = longest[int(rng.integers(len(longest)))]
+    frames = _timeline(tr, n, INTEL_PERIOD_S, 0, None, 0, loop=True)
+    target = Person("T", tr, frames, target_world, {"person_id": "T", "source": tr.source, "role": "target",
+                                                    "path": "1.0-1.5 m ahead on the robot's own path",
+                                                    "looped": True})
+
+    def near_target(rng, mid):
+        return target_world[mid] + rng.normal(0, 0.5, 2)
+
+    others = place_people(rng, [t for t in tracks if t is not tr], int(rng.integers(1, 3)), bg, INTEL_PERIOD_S,
+                          ["P1", "P2"], around=near_target, heading=lambda i: float(bg.laser_poses[i, 2]))
+    ranges, labels, stats = composite(bg, [target] + others)
+    meta = {"target": "T", "source": {"generator": "anchorbot dev-suite", "seed": cfg.seed, "background": bg.source,
+                                      "people": [target.note] + [p.note for p in others], **stats}}
+    return write_sequence(out / f"following-{k + 1}", bg, ranges, labels, meta, FOLLOW_MOUNTS[k % 2])
+
+
+def build_sim(out: Path, cfg: SuiteConfig, setup: int) -> dict:
+    from tools.ops.export_sequence import export_sequence
+
+    folder = out / f"sim-setup{setup}"
+    if folder.exists():
+        shutil.rmtree(folder)
+    s = export_sequence(folder, setup=setup, seed=cfg.seed + setup - 1, duration_s=cfg.sim_duration_s)
+    return {"name": folder.name, "scans": s["scans"], "labels": s["labels"], "people": s["people"]}
+
+
+# ---------------------------------------------------------------------------------------- suite
+def generate(out: Path = DEFAULT_OUT, cfg: SuiteConfig | None = None, data: Path = DATA,
+             progress: bool = True) -> dict:
+    """Write every sequence of cfg into out (replacing what was there) and the manifest suite.json."""
+    cfg = cfg or DEFAULT_CONFIG
+    out = Path(out)
+    data = Path(data)
+    if not (data / "laser").is_dir():
+        raise DevSuiteError(f"{data}: the shared real data is not there (see ../shared/data/README.md)")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / MANIFEST).unlink(missing_ok=True)
+    t0 = time.perf_counter()
+    jobs: list[tuple[str, object]] = []
+    tracks = load_tracks(data)
+    log = read_intel(data) if cfg.moving_intel or cfg.following else None
+    jobs += [(f"static-negative2-{k + 1}", lambda k=k: build_static(out, cfg, k, tracks, data))
+             for k in range(cfg.static_negative2)]
+    jobs += [(f"moving-negative2-{k + 1}", lambda k=k: build_moving_negative2(out, cfg, k, tracks, data))
+             for k in range(cfg.moving_negative2)]
+    jobs += [(f"moving-intel-{k + 1}", lambda k=k: build_moving(out, cfg, k, tracks, log)) for k in range(cfg.moving_intel)]
+    jobs += [(f"stationary-demo-{k + 1}", lambda k=k: build_demo(out, cfg, k, tracks, data))
+             for k in range(cfg.stationary_demo)]
+    jobs += [(f"following-{k + 1}", lambda k=k: build_following(out, cfg, k, tracks, log)) for k in range(cfg.following)]
+    if cfg.sim_duration_s > 0:
+        jobs += [(f"sim-setup{s}", lambda s=s: build_sim(out, cfg, s)) for s in (1, 2)]
+    for name, _ in jobs:  # only the suite's own folders are replaced; anything else in out is left alone
+        if (out / name).is_dir():
+            shutil.rmtree(out / name)
+    made = []
+    line = ProgressLine(enabled=progress, tty_period_s=0.0, plain_period_s=0.0)  # a line per sequence
+    for n, (name, job) in enumerate(jobs, 1):
+        line.update(f"dev-suite: [{n}/{len(jobs)}] {name}")
+        made.append(job())
+    line.close(f"dev-suite: {len(jobs)} sequences in {out} ({time.perf_counter() - t0:.1f} s)")
+    manifest = {"hash": config_hash(cfg), "config": cfg.model_dump(), "generator_version": GENERATOR_VERSION,
+                "data": str(data), "sequences": made}
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
+    return manifest
+
+
+def ensure(out: Path = DEFAULT_OUT, cfg: SuiteConfig | None = None, data: Path = DATA,
+           progress: bool = True) -> list[Path]:
+    """The suite's sequence folders, generated first if out is missing or was made otherwise."""
+    import fcntl
+
+    cfg = cfg or DEFAULT_CONFIG
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / ".lock", "w") as lock:  # engineers running the suite at once: one generates, the rest wait
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            manifest = json.loads((out / MANIFEST).read_text())
+        except (OSError, json.JSONDecodeError):
+            manifest = None
+        if manifest is None or manifest.get("hash") != config_hash(cfg) or not all(
+                (out / s["name"] / "meta.json").is_file() for s in manifest.get("sequences", [])):
+            manifest = generate(out, cfg, data, progress)
+    return [out / s["name"] for s in manifest["sequences"]]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="anchorbot dev-suite", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    ap.add_argument("--data", type=Path, default=DATA, help="the shared real data (default ../shared/data)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scans", type=int, default=DEFAULT_CONFIG.scans_per_sequence, help="scans per sequence")
+    ap.add_argument("--force", action="store_true", help="regenerate even if the folder is up to date")
+    args = ap.parse_args(argv)
+    try:
+        cfg = DEFAULT_CONFIG.model_copy(update={"seed": args.seed, "scans_per_sequence": args.scans})
+        cfg = SuiteConfig(**cfg.model_dump())  # validated
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        print(f"dev-suite: {'.'.join(str(x) for x in e['loc'])}: {e['msg']}", file=sys.stderr)
+        return 2
+    if not (args.data / "laser").is_dir():
+        print(f"dev-suite: {args.data}: the shared real data is not there (see ../shared/data/README.md)",
+              file=sys.stderr)
+        return 2
+    import resource
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    cap = 4 << 30  # generation needs well under 1 GB; a runaway is stopped, not the machine
+    if soft == resource.RLIM_INFINITY or soft > cap:
+        resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
+    try:
+        if args.force:
+            (args.out / MANIFEST).unlink(missing_ok=True)  # stale: ensure regenerates under its lock
+        paths = ensure(args.out, cfg, args.data)
+    except (DevSuiteError, OSError) as exc:
+        print(f"dev-suite: {exc}", file=sys.stderr)
+        return 2
+    for p in paths:
+        print(p)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Operations: running, recording, replaying, watching and driving the robot and its bus."""
