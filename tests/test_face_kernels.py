@@ -2,6 +2,7 @@
 that frames give them: the first frames do not stall 0.5-1.5 s loading or compiling a kernel (in the
 vision service a stalled first frame made an enrolment miss its frames)."""
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -38,7 +39,9 @@ SCRIPT = textwrap.dedent("""
 
 @pytest.mark.skipif(not ORL.is_dir(), reason=f"ORL faces not found at {ORL} (../shared/data)")
 def test_kernels_are_loaded_at_build_with_the_types_frames_use():
-    out = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    env = dict(os.environ, ANCHORBOT_KERNELS="jit")  # numba's dispatchers (compiled kernels: test_kernel_library)
+    out = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=300)
     assert out.returncode == 0, out.stderr
     found, loaded_at_build, loaded_by_frames = json.loads(out.stdout.strip().splitlines()[-1])
     assert sum(found) >= 2                                  # the frames went through the verifier

@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from numba import njit
+
+from common.kernel_library import kernel
 
 FACE_W = 37
 FACE_H = 43
@@ -52,7 +53,7 @@ def equalize_rows(windows: np.ndarray) -> np.ndarray:
     return _equalize_kernel(win)
 
 
-@njit(cache=True, fastmath=False)
+@kernel("u1[:, ::1]", fastmath=False)
 def _equalize_kernel(win):
     """Per row: grey level -> rint((cdf - h0) * 255 / (pixels - h0)) clipped to 0..255, h0 the count
     of the row's lowest level; a constant row stays as it is (as OpenCV does)."""
@@ -89,7 +90,7 @@ def gather_windows(img: np.ndarray, top: np.ndarray, left: np.ndarray) -> np.nda
                           np.asarray(left, np.int64), FACE_H, FACE_W)
 
 
-@njit(cache=True)
+@kernel("u1[:, ::1]", "i8[::1]", "i8[::1]", "i8", "i8")
 def _gather_kernel(img, top, left, h, w):
     out = np.empty((len(top), h * w), np.uint8)
     for i in range(len(top)):
@@ -189,7 +190,7 @@ class FaceSpace:
                          dict(self.meta))
 
 
-@njit(cache=True, fastmath=True)
+@kernel("f4[:, ::1]", "f4[::1]", "f4[:, ::1]", fastmath=True)
 def _centred_products(x, mean, basis):
     """d = x - mean per row: (d @ basis.T (n, k), |d|^2 (n,)), float32."""
     n, p = x.shape

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
-from numba import njit
 
+from common.kernel_library import kernel
 from services.vision.eigenface import (
     FACE_H,
     FACE_W,
@@ -66,7 +66,7 @@ def _skin_enough(integ: np.ndarray, lx: np.ndarray, ty: np.ndarray, win_w: float
     skin = integ[wy1, wx1] - integ[wy0, wx1] - integ[wy1, wx0] + integ[wy0, wx0]
     return skin >= min_skin * np.maximum((wx1 - wx0) * (wy1 - wy0), 1)
 
-@njit(cache=True)
+@kernel("f4[:, ::1]", "f4", "i4[:, ::1]", "i8", "i8", "f8", "f8", "f8", "f8", "i8", "i8", "f8")
 def _gated_skin_windows(score, thr, integ, x0, y0, sx, sy, win_w, win_h, img_w, img_h, min_skin):
     """(ys, xs, left, top) of the cell-grid windows scoring >= thr whose box (image pixels, clipped
     to the image) is at least min_skin skin by the mask's integral image; as `_skin_enough`."""

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from numba import njit
 
+from common.kernel_library import kernel
 from services.vision.eigenface import FACE_H, FACE_PIXELS, FACE_W, FaceSpace, equalize_rows
 
 CELL = 6                                               # px, at HOG resolution
@@ -45,7 +45,7 @@ def _cells(mag: np.ndarray, ang: np.ndarray) -> np.ndarray:
     return _cells_kernel(m3, a3, hc, wc).reshape(*lead, hc, wc, BINS)
 
 
-@njit(cache=True, fastmath=False)
+@kernel("f4[:, :, ::1]", "f4[:, :, ::1]", "i8", "i8", fastmath=False)
 def _cells_kernel(mag, ang, hc, wc):
     """(n, hc, wc, BINS) float32 sums over CELL x CELL pixels of the magnitude, split linearly between
     the two nearest of BINS unsigned orientation bins (float32 binning, float64 sums)."""
@@ -79,7 +79,7 @@ def _blocks(cells: np.ndarray) -> np.ndarray:
     return _blocks_kernel(c4).reshape(*lead, max(hc - 1, 0), max(wc - 1, 0), BLOCK_DIM)
 
 
-@njit(cache=True, fastmath=False)
+@kernel("f4[:, :, :, ::1]", fastmath=False)
 def _blocks_kernel(cells):
     """Blocks of cells (n, hc, wc, BINS) in the order (top-left, bottom-left, top-right,
     bottom-right cell), each divided by sqrt(|b|^2 + 1e-3), clipped at 0.2 and divided again."""
@@ -122,7 +122,7 @@ def hog_blocks_and_scores(img: np.ndarray, w: np.ndarray, b: float) -> tuple[np.
     return _blocks_scores_kernel(mag, ang, w3, np.float32(b))
 
 
-@njit(cache=True)
+@kernel("f4[:, ::1]", "f4[:, ::1]", "f4[:, :, ::1]", "f4")
 def _blocks_scores_kernel(mag, ang, w3, b):
     h, w = mag.shape
     blocks = _blocks_kernel(_cells_kernel(mag.reshape(1, h, w), ang.reshape(1, h, w), h // CELL, w // CELL))[0]
@@ -247,7 +247,7 @@ def dense_hog_scores(blocks: np.ndarray, w: np.ndarray, b: float) -> np.ndarray:
     return _dense_kernel(np.ascontiguousarray(blocks, np.float32), w3, np.float32(b))
 
 
-@njit(cache=True, fastmath=True)
+@kernel("f4[:, :, ::1]", "f4[:, :, ::1]", "f4", fastmath=True)
 def _dense_kernel(blocks, w3, b):
     ky, kx, d = w3.shape
     ny, nx = blocks.shape[0] - ky + 1, blocks.shape[1] - kx + 1
@@ -269,7 +269,7 @@ def window_hog_from_blocks(blocks: np.ndarray, ys: np.ndarray, xs: np.ndarray) -
                           np.asarray(xs, np.int64), WIN_BLOCKS[0], WIN_BLOCKS[1])
 
 
-@njit(cache=True)
+@kernel("f4[:, :, ::1]", "i8[::1]", "i8[::1]", "i8", "i8")
 def _gather_blocks(blocks, ys, xs, ky, kx):
     d = blocks.shape[2]
     out = np.empty((len(ys), ky * kx * d), np.float32)
@@ -283,7 +283,7 @@ def _gather_blocks(blocks, ys, xs, ky, kx):
     return out
 
 
-@njit(cache=True, fastmath=True)
+@kernel("f4[:, ::1]", "f4[::1]", "f4[::1]", "f4[::1]", "f4", fastmath=True)
 def _standardised_dot(f, mean, scale, w, b):
     """((f - mean) / scale) @ w + b per row of f (n, d), float32."""
     n, d = f.shape

@@ -1,0 +1,382 @@
+"""Numba kernels compiled ahead of time: a service process loads them without importing numba.
+
+Issue 15 (resident memory): importing numba costs a process about 55 MB (llvmlite's LLVM, scipy,
+numba's modules) and its first kernel about 58 MB more (the CPU target's typing and lowering
+registries, the JIT engine), loaded from numba's cache or not. `@kernel("u1[:,::1]", ...)` replaces
+`@njit(cache=True)` on a kernel: when an extension module built by `build()` (numba.pycc, the same
+LLVM code) exists for the current source of the kernel's file, the name is bound to its compiled
+function and numba is never imported; otherwise it is `numba.njit(cache=True, **options)(fn)`,
+compiled lazily as before. The argument specs (numba's type syntax: `u1[:,::1]` a C-contiguous
+uint8 matrix, `f4` a float32 scalar, `i8` an int) are the types the callers pass; the return type
+is inferred at build time. pycc does not check argument types (a wrong one crashes the process),
+so every call of a compiled kernel checks them as numba's `typeof` would type them, and a call
+outside the specs goes to the njit kernel (numba imported then, a warning logged once).
+
+A module is keyed by the kernel file's bytes, the values of the constants it imports (int, float,
+str, tuple, array), the files of kernels of other modules it uses, and the numba, numpy, Python
+and CPU versions: any change makes the kernels JIT again until rebuilt (`anchorbot build-kernels`,
+or `python -m common.kernel_library MODULE...`). Where the modules live: $ANCHORBOT_KERNEL_DIR, else
+$NUMBA_CACHE_DIR/anchorbot-aot (the systemd units set it), else `__pycache__` beside the kernel
+file (as numba's own cache). ANCHORBOT_KERNELS=jit forces numba (the build itself, tests that
+inspect the dispatchers). Building needs a C compiler (pycc links with it); without one the
+kernels stay JIT. Like numba's cache=True this reads files at import: it is the kernels' loader,
+not their maths.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.machinery
+import importlib.metadata
+import importlib.util
+import logging
+import os
+import platform
+import re
+import sys
+import threading
+import types
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+MODE_ENV = "ANCHORBOT_KERNELS"      # "jit": never load compiled modules
+DIR_ENV = "ANCHORBOT_KERNEL_DIR"
+SUFFIX = importlib.machinery.EXTENSION_SUFFIXES[0]
+
+_DTYPES = {"u1": np.uint8, "i1": np.int8, "u2": np.uint16, "i2": np.int16, "u4": np.uint32, "i4": np.int32,
+           "u8": np.uint64, "i8": np.int64, "f4": np.float32, "f8": np.float64, "b1": np.bool_}
+_SPEC = re.compile(r"^(u1|i1|u2|i2|u4|i4|u8|i8|f4|f8|b1)(?:\[([:, 1]*)\])?$")
+
+
+@dataclass(frozen=True)
+class ArgSpec:
+    """One argument's type: dtype, and for arrays the number of dimensions and C contiguity."""
+
+    text: str
+    dtype: Any
+    ndim: int          # 0: a scalar
+    c_contiguous: bool
+
+    @classmethod
+    def parse(cls, text: str) -> "ArgSpec":
+        m = _SPEC.match(text.replace(" ", ""))
+        if m is None:
+            raise ValueError(f"kernel argument spec {text!r}: want a dtype (u1 i4 i8 f4 f8 ...) with an optional "
+                             f"array part like [:, ::1]")
+        dims = m.group(2)
+        if dims is None:
+            return cls(text, np.dtype(_DTYPES[m.group(1)]), 0, False)
+        parts = dims.split(",")
+        if any(p not in (":", "::1") for p in parts) or any(p == "::1" for p in parts[:-1]):
+            raise ValueError(f"kernel argument spec {text!r}: only ':' dimensions, '::1' last (C order)")
+        return cls(text, np.dtype(_DTYPES[m.group(1)]), len(parts), parts[-1] == "::1")
+
+    def accepts(self, value: Any) -> bool:
+        """Whether numba's typeof(value) is this type (so the compiled code reads it correctly)."""
+        if self.ndim == 0:
+            kind = self.dtype.kind
+            if isinstance(value, np.generic):
+                return value.dtype == self.dtype
+            if kind == "i" and self.dtype.itemsize == 8:
+                return isinstance(value, int) and not isinstance(value, bool)
+            if kind == "f" and self.dtype.itemsize == 8:
+                return isinstance(value, float)
+            if kind == "b":
+                return isinstance(value, bool)
+            return False
+        return (isinstance(value, np.ndarray) and value.dtype == self.dtype and value.ndim == self.ndim
+                and value.flags.aligned and value.flags.writeable
+                and (not self.c_contiguous or value.flags.c_contiguous))
+
+
+@dataclass
+class Kernel:
+    """A kernel as declared: its Python function, njit options and argument specs."""
+
+    name: str
+    fn: Callable
+    options: dict
+    specs: tuple[ArgSpec, ...]
+    dispatcher: Any = None     # the njit dispatcher (JIT mode, the build, or after a fallback)
+
+
+@dataclass
+class KernelFile:
+    """The kernels of one source file and how they were bound (compiled module or numba)."""
+
+    path: Path
+    module: str
+    key: str = ""
+    compiled: Any = None        # the loaded extension module, or None (numba)
+    kernels: dict[str, Kernel] = field(default_factory=dict)
+    fallbacks: list[str] = field(default_factory=list)   # kernels called outside their specs
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+FILES: dict[str, KernelFile] = {}     # module name -> its kernels
+# the project's kernel modules (`anchorbot build-kernels` builds these); the base's leg kernels
+# (services/base/leg_segments.py, occupancy_grid.py) still use numba.njit directly
+PROJECT_KERNELS = ("services.vision.eigenface", "services.vision.face_verifier", "services.vision.face_pipeline")
+
+
+def kernel(*arg_specs: str, **options: Any) -> Callable[[Callable], Any]:
+    """Decorator: the compiled kernel when built for this source, else numba.njit(cache=True, **options)."""
+    specs = tuple(ArgSpec.parse(s) for s in arg_specs)
+
+    def wrap(fn: Callable) -> Any:
+        kf = _file_of(fn)
+        k = Kernel(fn.__name__, fn, dict(options), specs)
+        kf.kernels[k.name] = k
+        if kf.compiled is not None and hasattr(kf.compiled, k.name):
+            return _checked(kf, k, getattr(kf.compiled, k.name))
+        k.dispatcher = _njit(fn, options)
+        return k.dispatcher
+
+    return wrap
+
+
+def _njit(fn: Callable, options: dict) -> Any:
+    import numba
+    return numba.njit(cache=True, **options)(fn)
+
+
+def _checked(kf: KernelFile, k: Kernel, compiled: Callable) -> Callable:
+    specs, n = k.specs, len(k.specs)
+
+    def call(*args: Any) -> Any:
+        if len(args) == n:
+            for spec, a in zip(specs, args):
+                if not spec.accepts(a):
+                    break
+            else:
+                return compiled(*args)
+        return _fallback(kf, k)(*args)
+
+    call.__name__ = call.__qualname__ = k.name
+    call.__doc__ = k.fn.__doc__
+    call.__wrapped__ = k.fn  # type: ignore[attr-defined]
+    call.compiled = compiled  # type: ignore[attr-defined]
+    return call
+
+
+def _fallback(kf: KernelFile, k: Kernel) -> Any:
+    """The njit kernel for a call outside the compiled specs: every kernel of the file gets an
+    njit twin whose globals name the other twins (numba cannot call the compiled wrappers)."""
+    with kf.lock:
+        if k.dispatcher is None:
+            log.warning("kernel %s.%s called with types outside its compiled specs (%s): numba compiles it in "
+                        "this process (about 110 MB more resident memory)", kf.module, k.name,
+                        ", ".join(s.text for s in k.specs))
+            kf.fallbacks.append(k.name)
+            mod = sys.modules[kf.module]
+            env = dict(vars(mod))
+            for other in kf.kernels.values():
+                if other.dispatcher is None:
+                    f = other.fn
+                    twin = types.FunctionType(f.__code__, env, f.__name__, f.__defaults__, f.__closure__)
+                    other.dispatcher = _njit(twin, other.options)
+                env[other.name] = other.dispatcher
+        return k.dispatcher
+
+
+# ---------------------------------------------------------------- which module, where
+
+
+def _file_of(fn: Callable) -> KernelFile:
+    name = fn.__module__
+    kf = FILES.get(name)
+    if kf is None:
+        kf = FILES[name] = KernelFile(Path(fn.__code__.co_filename).resolve(), name)
+        kf.key = source_key(kf.path, fn.__globals__)
+        if os.environ.get(MODE_ENV, "") != "jit":
+            kf.compiled = _load(kf)
+    return kf
+
+
+def source_key(path: Path, module_globals: dict) -> str:
+    """Hash of what the compiled code depends on (module docstring)."""
+    h = hashlib.sha256()
+    h.update(path.read_bytes())
+    for name in sorted(module_globals):
+        v = module_globals[name]
+        if name.startswith("__"):
+            continue
+        if isinstance(v, (bool, int, float, str, bytes, tuple)):
+            h.update(f"{name}={v!r};".encode())
+        elif isinstance(v, np.ndarray):
+            h.update(name.encode() + hashlib.sha256(np.ascontiguousarray(v).tobytes()).digest())
+        else:
+            other = FILES.get(getattr(v, "__module__", "") or "")
+            if other is not None and other.path != path and callable(v):
+                h.update(f"{name}@{other.key};".encode())   # a kernel of another file
+    for dist in ("numba", "llvmlite", "numpy"):
+        try:
+            h.update(f"{dist}={importlib.metadata.version(dist)};".encode())
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    h.update(f"{sys.version};{platform.machine()};{_cpu()}".encode())
+    return h.hexdigest()[:16]
+
+
+_CPU: str | None = None
+
+
+def _cpu() -> str:
+    """The CPU model and flags (the modules are compiled for the host CPU)."""
+    global _CPU
+    if _CPU is None:
+        try:
+            text = Path("/proc/cpuinfo").read_text()
+            lines = [ln for ln in text.splitlines() if ln.startswith(("model name", "flags"))][:2]
+            _CPU = hashlib.sha256("\n".join(lines).encode()).hexdigest()[:12]
+        except OSError:
+            _CPU = platform.processor()
+    return _CPU
+
+
+def module_name(kf: KernelFile) -> str:
+    return f"{kf.path.stem}_aot_{kf.key}"
+
+
+def kernel_dir(kf: KernelFile) -> Path:
+    if os.environ.get(DIR_ENV):
+        return Path(os.environ[DIR_ENV]).expanduser()
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return Path(os.environ["NUMBA_CACHE_DIR"]).expanduser() / "anchorbot-aot"
+    return kf.path.parent / "__pycache__"
+
+
+def _load(kf: KernelFile) -> Any:
+    path = kernel_dir(kf) / (module_name(kf) + SUFFIX)
+    if not path.is_file():
+        log.debug("no compiled kernels %s: numba", path)
+        return None
+    try:
+        spec = importlib.util.spec_from_file_location(module_name(kf), path)
+        assert spec is not None and spec.loader is not None
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+    except Exception as exc:  # a damaged or foreign file: numba as before
+        log.warning("compiled kernels %s unusable (%s): numba compiles them", path, exc)
+        return None
+
+
+def status(modules: list[str]) -> dict[str, str]:
+    """Per kernel module (imported now): 'compiled' or 'numba', with the fallbacks."""
+    for m in modules:
+        importlib.import_module(m)
+    out = {}
+    for m in modules:
+        kf = FILES.get(m)
+        if kf is None:
+            out[m] = "no kernels"
+        else:
+            out[m] = ("compiled" if kf.compiled is not None else "numba") + (
+                f" (fell back: {', '.join(kf.fallbacks)})" if kf.fallbacks else "")
+    return out
+
+
+# ---------------------------------------------------------------- building
+
+
+def build(modules: list[str], progress: Callable[[str], None] = lambda s: None) -> dict[str, str]:
+    """Compile the kernels of `modules` into extension modules (in this process, which must have
+    ANCHORBOT_KERNELS=jit set before importing them: `main` runs it so). Returns module -> path."""
+    if os.environ.get(MODE_ENV) != "jit":
+        raise RuntimeError(f"build() needs {MODE_ENV}=jit before the kernel modules are imported")
+    import logging as _logging
+    import tempfile
+    import warnings
+
+    from numba import typeof  # noqa: F401  (numba is the compiler here)
+    from numba.pycc import CC
+
+    _logging.getLogger("numba").setLevel(_logging.WARNING)
+    done = {}
+    for m in modules:
+        importlib.import_module(m)
+        kf = FILES.get(m)
+        if kf is None or not kf.kernels:
+            raise ValueError(f"{m} declares no @kernel")
+        out_dir = kernel_dir(kf)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        name = module_name(kf)
+        target = out_dir / (name + SUFFIX)
+        if target.is_file():
+            done[m] = str(target)
+            progress(f"{m}: up to date ({target.name})")
+            continue
+        progress(f"{m}: compiling {len(kf.kernels)} kernels ...")
+        cc = CC(name)
+        cc.target_cpu = "host"   # as numba's JIT; the key holds the CPU
+        cc.verbose = False
+        for k in kf.kernels.values():
+            if not k.specs:
+                continue
+            args = tuple(_numba_type(s) for s in k.specs)
+            k.dispatcher.compile(args)
+            ret = k.dispatcher.overloads[args].signature.return_type
+            cc.export(k.name, ret(*args))(_forwarder(k))
+        with tempfile.TemporaryDirectory(dir=out_dir, prefix=".build-") as tmp:
+            cc.output_dir = tmp
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                cc.compile()
+            built = Path(tmp) / (name + SUFFIX)
+            os.replace(built, target)
+        for old in out_dir.glob(f"{kf.path.stem}_aot_*{SUFFIX}"):
+            if old != target:
+                old.unlink(missing_ok=True)
+        done[m] = str(target)
+        progress(f"{m}: {target}")
+    return done
+
+
+def _numba_type(spec: ArgSpec) -> Any:
+    from numba import types as nt
+    from numba.np.numpy_support import from_dtype
+    t = from_dtype(spec.dtype)
+    if spec.ndim == 0:
+        return t
+    return nt.Array(t, spec.ndim, "C" if spec.c_contiguous else "A")
+
+
+def _forwarder(k: Kernel) -> Callable:
+    """A function of the kernel's arity calling its dispatcher (which keeps its own fastmath etc.)."""
+    names = ", ".join(f"a{i}" for i in range(len(k.specs)))
+    env = {"_k": k.dispatcher}
+    exec(f"def {k.name}({names}):\n    return _k({names})\n", env)
+    return env[k.name]
+
+
+def main(argv: list[str]) -> int:
+    """python -m common.kernel_library [MODULE...]: build them (default PROJECT_KERNELS) in a child
+    process with ANCHORBOT_KERNELS=jit."""
+    import subprocess
+    if any(a.startswith("-") for a in argv):
+        print("usage: python -m common.kernel_library [MODULE...]  (default: " + " ".join(PROJECT_KERNELS) + ")",
+              file=sys.stderr)
+        return 2
+    argv = list(argv) or list(PROJECT_KERNELS)
+    if os.environ.get(MODE_ENV) != "jit":
+        env = dict(os.environ, **{MODE_ENV: "jit"})
+        return subprocess.call([sys.executable, "-m", "common.kernel_library", *argv], env=env)
+    from common import kernel_library  # not __main__'s copy: the kernels register in the imported one
+    try:
+        kernel_library.build(argv, progress=lambda s: print(s, file=sys.stderr, flush=True))
+    except (ImportError, ValueError) as exc:
+        print(f"kernel_library: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # no C compiler, a kernel that does not compile for its specs
+        print(f"kernel_library: building failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
