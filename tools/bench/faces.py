@@ -22,6 +22,7 @@ from services.vision.face_pipeline import FacePipeline, PipelineConfig
 from services.vision.identification import FaceIdentifier
 from services.vision.skin_model import SkinSegmenter
 from tools.eval.face_detection import haar_detector
+from tools.tool_shell import run_tool
 from tools.train.face_images import DATA_DIR, load_people
 
 SIZES = ((189, 139), (320, 240), (640, 480))
@@ -83,12 +84,13 @@ def main(argv: list[str]) -> int:
     p.add_argument("--clock", choices=("wall", "cpu"), default="wall",
                    help="wall: elapsed time; cpu: this process's CPU time, all threads (OpenCV's Haar "
                         "uses several): steadier on a machine shared with other work")
-    args = p.parse_args(argv)
-    clock = time.process_time if args.clock == "cpu" else time.perf_counter
     # one BLAS thread: the products here are small, and on a shared (loaded) machine OpenBLAS's
     # thread pool made them up to 100x slower
-    from threadpoolctl import threadpool_limits
-    threadpool_limits(1)
+    return run_tool(p, lambda args: bench(p, args), argv, blas_threads=1)
+
+
+def bench(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    clock = time.process_time if args.clock == "cpu" else time.perf_counter
     people = load_people(args.faces)
     crops = [people[n][0] for n in list(people)[:3]]
     presets = ["paper", "verified", "verified-untracked"] if args.preset == "auto" else [args.preset]

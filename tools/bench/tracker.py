@@ -11,8 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import resource
-import sys
 import time
 
 import numpy as np
@@ -21,6 +19,7 @@ from services.base.leg_detection import LegDetector
 from services.base.leg_tracker import LegTracker, LegTrackerParams, scan_points
 from services.base.occupancy_grid import OccupancyGrid
 from tools.bench.legs import real_scans, synthetic_scans
+from tools.tool_shell import ToolError, run_tool
 
 
 def _scans(n_beams: int, n_scans: int):
@@ -64,11 +63,12 @@ def main(argv: list[str]) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scans", type=int, default=400, help="scans per case (default 400)")
     ap.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
+    return run_tool(ap, bench, argv, name="bench tracker", memory_gb=4)
+
+
+def bench(args: argparse.Namespace) -> int:
     if args.scans < 2:
-        print("bench tracker: --scans must be at least 2", file=sys.stderr)
-        return 2
-    resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+        raise ToolError("--scans must be at least 2")
     rows = [run(n, args.scans) for n in (361, 768)]
     if args.json:
         print(json.dumps(rows, indent=1))

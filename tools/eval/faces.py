@@ -15,6 +15,7 @@ import numpy as np
 from services.vision.eigenface import STANDARDIZE, fit_identity_space, preprocess
 from services.vision.identification import FaceIdentifier, IdentifierConfig
 from services.vision.lighting import TAN_TRIGGS
+from tools.tool_shell import run_tool
 from tools.train.face_images import load_people
 
 PAPER = {"accuracy_9": 0.89, "accepted_correct_at_20pct_rejection_9": 0.96}
@@ -321,9 +322,11 @@ def main(argv: list[str]) -> int:
                    help="skin prior json (default: the shipped services/vision/skin_locus.json)")
     p.add_argument("--png", type=Path, help="write the open-set accuracy/rejection curve here")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary instead")
-    args = p.parse_args(argv)
-    from threadpoolctl import threadpool_limits
-    threadpool_limits(1)     # small products; a BLAS thread pool on a loaded machine only slows them
+    # one BLAS thread: small products; a BLAS thread pool on a loaded machine only slows them
+    return run_tool(p, lambda args: evaluate(p, args), argv, blas_threads=1)
+
+
+def evaluate(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     if not args.identify and not args.detect and not args.detect_sim:
         p.error("give --identify DIR, --detect DIR and/or --detect-sim N")
     for d in (args.identify, args.detect):

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from tools.progress_line import ProgressLine
+from tools.tool_shell import ToolError, run_tool
 
 GT_HEADER = "scan_idx,bag_time,person_id,x,y"
 ODOM_HEADER = "stamp,x,y,yaw"
@@ -151,16 +152,17 @@ def main(argv: list[str] | None = None) -> int:
                     help="scan points on a person's legs for them to count as seen (default 2)")
     ap.add_argument("--dt", type=float, default=0.05, help="simulation step between scans (s, default 0.05)")
     ap.add_argument("--force", action="store_true", help="overwrite an existing sequence in OUT")
-    args = ap.parse_args(argv)
+    return run_tool(ap, export_main, argv, name="export-sequence")
+
+
+def export_main(args: argparse.Namespace) -> int:
     if (args.out / "scans.csv").exists() and not args.force:
-        print(f"export-sequence: {args.out} already holds a sequence (use --force)", file=sys.stderr)
-        return 2
+        raise ToolError(f"{args.out} already holds a sequence (use --force)")
     try:
         summary = export_sequence(args.out, args.setup, args.seed, args.duration, args.robot, args.dt,
                                   args.labels, args.min_points, progress=True)
     except ValueError as exc:
-        print(f"export-sequence: {exc}", file=sys.stderr)
-        return 2
+        raise ToolError(str(exc)) from exc
     print(json.dumps(summary))
     return 0
 

@@ -9,17 +9,16 @@ from __future__ import annotations
 
 import argparse
 import collections
-import signal
 import sys
 import threading
 import time
 from typing import Any
 
 from common import keys
-from common.settings import SettingsError
 from common.transport import Transport, TransportError
 from tools.ops import bus_message, bus_session
 from tools.ops.foxglove_schema import CHANNELS, FoxgloveConverter
+from tools.tool_shell import ToolError, run_tool, stop_on_signals
 
 
 class FoxgloveBridge:
@@ -120,39 +119,34 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(sys.argv[1:] if argv is None else argv)
-    try:
-        settings, _, _ = bus_session.load(args)
-    except SettingsError as exc:
-        print(f"anchorbot foxglove: {exc}", file=sys.stderr)
-        return 2
+    return run_tool(parser(), bridge_main, argv)
+
+
+def bridge_main(args: argparse.Namespace) -> int:
+    settings, _, _ = bus_session.load(args)
     robot = bus_session.robot_name(args, settings)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        transport = bus_session.open_transport(args, settings, default_mode="client")
-    except TransportError as exc:
-        print(f"anchorbot foxglove: {exc}", file=sys.stderr)
-        return 1
-    bridge = None
-    try:
-        bridge = serve(transport, robot, args.host, args.port)
-        print(f"anchorbot foxglove: serving {keys.everything(robot)} on ws://{args.host}:{bridge.port} "
-              f"(Foxglove: open connection -> Foxglove WebSocket)", file=sys.stderr, flush=True)
-        t_end = time.monotonic() + args.duration if args.duration else None
-        next_status = time.monotonic() + args.status_s if args.status_s > 0 else None
-        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
-            if next_status is not None and time.monotonic() >= next_status:
-                print(bridge.status_line(), file=sys.stderr, flush=True)
-                next_status += args.status_s
-            stop.wait(0.2)
-    finally:
-        transport.close()
-        if bridge is not None:
-            bridge.close()
-            print(bridge.status_line(), file=sys.stderr)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stop_on_signals() as stop:
+        try:
+            transport = bus_session.open_transport(args, settings, default_mode="client")
+        except TransportError as exc:
+            raise ToolError(str(exc), exit_code=1) from exc
+        bridge = None
+        try:
+            bridge = serve(transport, robot, args.host, args.port)
+            print(f"anchorbot foxglove: serving {keys.everything(robot)} on ws://{args.host}:{bridge.port} "
+                  f"(Foxglove: open connection -> Foxglove WebSocket)", file=sys.stderr, flush=True)
+            t_end = time.monotonic() + args.duration if args.duration else None
+            next_status = time.monotonic() + args.status_s if args.status_s > 0 else None
+            while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+                if next_status is not None and time.monotonic() >= next_status:
+                    print(bridge.status_line(), file=sys.stderr, flush=True)
+                    next_status += args.status_s
+                stop.wait(0.2)
+        finally:
+            transport.close()
+            if bridge is not None:
+                bridge.close()
+                print(bridge.status_line(), file=sys.stderr)
     return 0
 
 

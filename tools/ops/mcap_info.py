@@ -18,6 +18,7 @@ from typing import Any
 from mcap.reader import make_reader
 
 from tools.ops.mcap_recovery import MessageRecovery
+from tools.tool_shell import ToolError, run_tool
 
 
 @dataclass
@@ -152,16 +153,16 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(sys.argv[1:] if argv is None else argv)
+    return run_tool(parser(), mcap_info, argv)
+
+
+def mcap_info(args: argparse.Namespace) -> int:
     if not Path(args.file).is_file():
-        print(f"anchorbot mcap-info: {args.file!r}: no such file", file=sys.stderr)
-        return 2
+        raise ToolError(f"{args.file!r}: no such file")
     try:
         info = read_info(args.file)
     except Exception as exc:  # the user's file, not our bug: one line, exit 2
-        print(f"anchorbot mcap-info: {args.file}: not a readable MCAP file ({type(exc).__name__}: {exc})",
-              file=sys.stderr)
-        return 2
+        raise ToolError(f"{args.file}: not a readable MCAP file ({type(exc).__name__}: {exc})") from exc
     print(json.dumps(info.to_json(), indent=2) if args.json else format_info(info))
     if not info.complete:
         print(f"anchorbot mcap-info: {args.file}: {info.recovery}", file=sys.stderr)

@@ -19,7 +19,6 @@ import collections
 import datetime
 import os
 import queue
-import signal
 import socket
 import subprocess
 import sys
@@ -32,10 +31,11 @@ from mcap.writer import CompressionType, Writer
 
 from common import keys
 from common.messages import SCHEMA_VERSION
-from common.settings import PROJECT_ROOT, SettingsError
+from common.settings import PROJECT_ROOT
 from common.transport import TransportError
 from tools.ops import bus_message, bus_session
 from tools.ops.foxglove_schema import FoxgloveConverter, schema_of
+from tools.tool_shell import ToolError, run_tool, stop_on_signals
 
 RAW_ENCODING = "msgpack"
 WIRE_SCHEMA_ENCODING = "jsonschema"  # the schema describes the decoded msgpack map
@@ -282,42 +282,37 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(sys.argv[1:] if argv is None else argv)
-    try:
-        settings, cfg_path, cfg_text = bus_session.load(args)
-    except SettingsError as exc:
-        print(f"anchorbot record: {exc}", file=sys.stderr)
-        return 2
+    return run_tool(parser(), record, argv)
+
+
+def record(args: argparse.Namespace) -> int:
+    settings, cfg_path, cfg_text = bus_session.load(args)
     robot = bus_session.robot_name(args, settings)
     out = Path(args.output or f"anchorbot-{robot}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}.mcap")
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        transport = bus_session.open_transport(args, settings)
-    except TransportError as exc:
-        print(f"anchorbot record: {exc}", file=sys.stderr)
-        return 1
-    recorder = McapRecorder(out, robot, foxglove=not args.no_foxglove, compression=args.compression,
-                            config_text=cfg_text, config_file=str(cfg_path), flush_s=max(args.flush_s, 0.0))
-    try:
-        recorder.start()
-        transport.subscribe(keys.everything(robot), recorder.on_sample)
-        print(f"anchorbot record: {keys.everything(robot)} -> {out}", file=sys.stderr)
-        t_end = time.monotonic() + args.duration if args.duration else None
-        next_progress = time.monotonic() + args.progress_s if args.progress_s > 0 else None
-        while not stop.is_set():
-            now = time.monotonic()
-            if t_end is not None and now >= t_end:
-                break
-            if next_progress is not None and now >= next_progress:
-                print(recorder.progress_line(), file=sys.stderr, flush=True)
-                next_progress += args.progress_s
-            stop.wait(0.1)
-    finally:
-        transport.close()  # no callback after this returns
-        recorder.stop()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stop_on_signals() as stop:
+        try:
+            transport = bus_session.open_transport(args, settings)
+        except TransportError as exc:
+            raise ToolError(str(exc), exit_code=1) from exc
+        recorder = McapRecorder(out, robot, foxglove=not args.no_foxglove, compression=args.compression,
+                                config_text=cfg_text, config_file=str(cfg_path), flush_s=max(args.flush_s, 0.0))
+        try:
+            recorder.start()
+            transport.subscribe(keys.everything(robot), recorder.on_sample)
+            print(f"anchorbot record: {keys.everything(robot)} -> {out}", file=sys.stderr)
+            t_end = time.monotonic() + args.duration if args.duration else None
+            next_progress = time.monotonic() + args.progress_s if args.progress_s > 0 else None
+            while not stop.is_set():
+                now = time.monotonic()
+                if t_end is not None and now >= t_end:
+                    break
+                if next_progress is not None and now >= next_progress:
+                    print(recorder.progress_line(), file=sys.stderr, flush=True)
+                    next_progress += args.progress_s
+                stop.wait(0.1)
+        finally:
+            transport.close()  # no callback after this returns
+            recorder.stop()
     print(recorder.summary(), file=sys.stderr)
     return 0
 

@@ -9,7 +9,6 @@ anchor/interest, op/**) are skipped, and counted on stderr, unless --publish-mot
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
 import time
@@ -22,12 +21,12 @@ import numpy as np
 from mcap.reader import make_reader
 
 from common import keys
-from common.settings import SettingsError
 from common.transport import Transport, TransportError, key_matches, validate_key_expr
 from tools.ops import bus_session
 from tools.ops.mcap_recovery import MessageRecovery, RecoveryReport
 from tools.ops.record import RAW_ENCODING
 from tools.progress_line import ProgressLine
+from tools.tool_shell import ToolError, run_tool, stop_on_signals
 
 
 @dataclass(frozen=True)
@@ -273,15 +272,13 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(sys.argv[1:] if argv is None else argv)
+    return run_tool(parser(), replay, argv)
+
+
+def replay(args: argparse.Namespace) -> int:
     if not Path(args.file).is_file():
-        print(f"anchorbot replay: {args.file}: no such file", file=sys.stderr)
-        return 2
-    try:
-        settings, _, _ = bus_session.load(args)
-    except SettingsError as exc:
-        print(f"anchorbot replay: {exc}", file=sys.stderr)
-        return 2
+        raise ToolError(f"{args.file}: no such file")
+    settings, _, _ = bus_session.load(args)
     robot = args.robot or recorded_robot(args.file) or settings.robot.name
     try:
         patterns = [full_pattern(k, robot) for k in args.keys]
@@ -290,16 +287,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.speed <= 0:
             raise ValueError("--speed must be > 0")
     except ValueError as exc:
-        print(f"anchorbot replay: {exc}", file=sys.stderr)
-        return 2
+        raise ToolError(str(exc)) from exc
     try:
         messages, report = load_raw_report(args.file, patterns)
     except Exception as exc:
-        print(f"anchorbot replay: {args.file}: cannot read ({type(exc).__name__}: {exc})", file=sys.stderr)
-        return 1
+        raise ToolError(f"{args.file}: cannot read ({type(exc).__name__}: {exc})", exit_code=1) from exc
     if not report.complete and report.read_bytes == 0:
-        print(f"anchorbot replay: {args.file}: not a readable MCAP file ({report.damage})", file=sys.stderr)
-        return 2
+        raise ToolError(f"{args.file}: not a readable MCAP file ({report.damage})")
     if not report.complete:
         print(f"anchorbot replay: {args.file}: {report.lost_line()}", file=sys.stderr)
     if not args.publish_motion_commands:
@@ -314,14 +308,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"anchorbot replay: nothing to replay in {args.file}"
               + (f" on {patterns}" if patterns else ""), file=sys.stderr)
         return 1
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        transport = bus_session.open_transport(args, settings)
-    except TransportError as exc:
-        print(f"anchorbot replay: {exc}", file=sys.stderr)
-        return 1
-    try:
+    with stop_on_signals() as stop:
+        try:
+            transport = bus_session.open_transport(args, settings)
+        except TransportError as exc:
+            raise ToolError(str(exc), exit_code=1) from exc
         with transport:
             stop.wait(max(args.wait_s, 0.0))
             duration = schedule[-1][0]
@@ -330,9 +321,6 @@ def main(argv: list[str] | None = None) -> int:
                   f"from {args.file}", file=sys.stderr)
             n = run(transport, schedule, restamp_clock=args.restamp, robot=args.as_robot, stop=stop,
                     progress=Progress(len(schedule), duration, not args.quiet))
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     print(f"anchorbot replay: published {n} of {len(schedule)} messages"
           + (" (stopped)" if stop.is_set() else ""), file=sys.stderr)
     return 0 if n == len(schedule) or stop.is_set() else 1

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from common import system_graph
+from tools.tool_shell import ToolError, run_tool
 
 
 def parser() -> argparse.ArgumentParser:
@@ -31,7 +32,10 @@ def _access_matrix():
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    return run_tool(parser(), show, argv)
+
+
+def show(args: argparse.Namespace) -> int:
     try:
         graph = system_graph.load(args.graph)
         if args.acl:
@@ -45,8 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print(graph.service_table())
     except system_graph.SystemGraphError as exc:
-        print(f"anchorbot system: {exc}", file=sys.stderr)
-        return 2
+        raise ToolError(str(exc)) from exc
     return 0
 
 

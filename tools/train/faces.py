@@ -22,6 +22,7 @@ from services.vision.eigenface import (
 )
 from services.vision.face_model_file import SHIPPED_MODEL, save_face_model
 from services.vision.identification import UNKNOWN, FaceIdentifier, fit_background
+from tools.tool_shell import ToolError, run_tool
 from tools.train.face_images import DATA_DIR, load_people
 from tools.train.face_verifier import train_verifier
 
@@ -226,21 +227,18 @@ def main(argv: list[str]) -> int:
                    help="model: only common/face_split.py's MODEL_PEOPLE (the simulator wears the others' "
                         "photos); all: every person in the folder")
     p.add_argument("--memory-gb", type=float, default=4.0, help="address-space cap of this process")
-    args = p.parse_args(argv)
     # one BLAS thread: the products here are small, and on a shared (loaded) machine OpenBLAS's
     # thread pool made them up to 100x slower
-    from threadpoolctl import threadpool_limits
-    threadpool_limits(1)
-    import resource
-    cap = int(args.memory_gb * 2**30)
-    resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+    return run_tool(p, train, argv, name="train-faces", memory_gb=lambda a: a.memory_gb, blas_threads=1)
+
+
+def train(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     everyone = load_people(args.faces)
     people = model_people(everyone) if args.split == "model" else everyone
     if not people:
-        print(f"train-faces: none of the model people ({MODEL_PEOPLE[0]}..{MODEL_PEOPLE[-1]}) under "
-              f"{args.faces}; use --split all", file=sys.stderr)
-        return 2
+        raise ToolError(f"none of the model people ({MODEL_PEOPLE[0]}..{MODEL_PEOPLE[-1]}) under "
+                        f"{args.faces}; use --split all")
     spaces, stats, verifier = build(people, args, rng)
     background = stats.pop("background")
     prov = {
