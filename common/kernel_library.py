@@ -354,28 +354,71 @@ def _forwarder(k: Kernel) -> Callable:
     return env[k.name]
 
 
+def parser():
+    import argparse
+    p = argparse.ArgumentParser(
+        prog="anchorbot build-kernels",
+        description="Compile the numba kernels ahead of time (numba.pycc, needs a C compiler), so the services "
+                    "load them without importing numba (about 110 MB resident less per process). Once per change "
+                    "of a kernel's file; `up` and `bench latency` run it. Where: $ANCHORBOT_KERNEL_DIR, else "
+                    "$NUMBA_CACHE_DIR/anchorbot-aot, else __pycache__ beside the kernel file.")
+    p.add_argument("modules", nargs="*", metavar="MODULE",
+                   help=f"kernel modules (default: {' '.join(PROJECT_KERNELS)})")
+    p.add_argument("--check", action="store_true", help="only say which are compiled for their current source "
+                                                        "(exit 1 when one is not)")
+    return p
+
+
 def main(argv: list[str]) -> int:
-    """python -m common.kernel_library [MODULE...]: build them (default PROJECT_KERNELS) in a child
-    process with ANCHORBOT_KERNELS=jit."""
+    """`anchorbot build-kernels`: nothing to do when every module is compiled for its source, else
+    build in a child process with ANCHORBOT_KERNELS=jit (numba imported there only)."""
     import subprocess
-    if any(a.startswith("-") for a in argv):
-        print("usage: python -m common.kernel_library [MODULE...]  (default: " + " ".join(PROJECT_KERNELS) + ")",
-              file=sys.stderr)
-        return 2
-    argv = list(argv) or list(PROJECT_KERNELS)
-    if os.environ.get(MODE_ENV) != "jit":
-        env = dict(os.environ, **{MODE_ENV: "jit"})
-        return subprocess.call([sys.executable, "-m", "common.kernel_library", *argv], env=env)
+    args = parser().parse_args(argv)
+    modules = list(args.modules) or list(PROJECT_KERNELS)
+    for m in modules:
+        try:
+            found = importlib.util.find_spec(m) if m and not m.startswith(".") else None
+        except (ImportError, ValueError):
+            found = None
+        if found is None:
+            print(f"anchorbot build-kernels: no module {m!r} (a kernel module is named like {PROJECT_KERNELS[0]})",
+                  file=sys.stderr)
+            return 2
     from common import kernel_library  # not __main__'s copy: the kernels register in the imported one
+    if os.environ.get(MODE_ENV) == "jit":
+        try:
+            kernel_library.build(modules, progress=lambda s: print(s, file=sys.stderr, flush=True))
+        except ValueError as exc:
+            print(f"anchorbot build-kernels: {exc}", file=sys.stderr)
+            return 2
+        except Exception as exc:  # no C compiler, a kernel that does not compile for its specs
+            print(f"anchorbot build-kernels: building failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return 1
+        return 0
+    now = kernel_library.status(modules)
+    if args.check or all(v == "compiled" for v in now.values()):
+        for m, v in now.items():
+            print(f"{m}: {v if v != 'numba' else 'not compiled for its current source (numba)'}")
+        return 0 if all(v == "compiled" for v in now.values()) else 1
+    env = dict(os.environ, **{MODE_ENV: "jit"})
+    return subprocess.call([sys.executable, "-m", "common.kernel_library", *modules], env=env)
+
+
+def ensure_built(timeout_s: float = 900.0) -> str:
+    """Build the project's kernels if any is stale (a child process); one line saying what happened,
+    for `up` and the benchmarks. Never raises: without a compiler the kernels stay numba's."""
+    import subprocess
     try:
-        kernel_library.build(argv, progress=lambda s: print(s, file=sys.stderr, flush=True))
-    except (ImportError, ValueError) as exc:
-        print(f"kernel_library: {exc}", file=sys.stderr)
-        return 2
-    except Exception as exc:  # no C compiler, a kernel that does not compile for its specs
-        print(f"kernel_library: building failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
-    return 0
+        done = subprocess.run([sys.executable, "-m", "common.kernel_library"], capture_output=True, text=True,
+                              timeout=timeout_s, cwd=str(Path(__file__).resolve().parents[1]))
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"kernels not compiled ({type(exc).__name__}): numba compiles them in each service"
+    if done.returncode != 0:
+        why = (done.stderr.strip().splitlines() or ["?"])[-1][:200]
+        return f"kernels not compiled ({why}): numba compiles them in each service"
+    built = [ln for ln in done.stderr.splitlines() if "compiling" in ln]
+    return (f"kernels compiled ahead of time ({len(built)} modules rebuilt)" if built
+            else "kernels compiled ahead of time (up to date)")
 
 
 if __name__ == "__main__":

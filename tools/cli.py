@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export-sequence": ("tools.ops.export_sequence", "export a simulated run as a labelled laser sequence (for eval track)"),
     "dev-suite": ("tools.eval.dev_suite", "build the real-data multi-person laser sequences (for eval track --suite dev)"),
     "sim-preview": ("tools.ops.sim_preview", "draw the simulated office, people and a scan to a PNG"),
+    "build-kernels": ("common.kernel_library", "compile the numba kernels ahead of time (services then load them without numba)"),
     "soak": ("tools.ops.soak", "up with recording, dashboard and a fuzz load for M minutes: memory, anchors, verdict"),
 }
 

@@ -361,6 +361,14 @@ def _rss_mb(pid: int) -> tuple[float, float]:
     return round(vals.get("VmRSS", 0.0), 1), round(vals.get("VmHWM", 0.0), 1)
 
 
+def _numba_loaded(pid: int) -> bool:
+    """Whether the process mapped llvmlite (numba's LLVM: about 110 MB of a service's resident memory)."""
+    try:
+        return "libllvmlite" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
 def _pct(xs: list[float], q: float) -> float | None:
     if not xs:
         return None
@@ -454,6 +462,9 @@ def run(args) -> dict:
 
     phases = _phases(args)
     rss: dict[str, dict] = {}
+    from common.kernel_library import ensure_built
+    kernels = ensure_built()  # what `up` runs: the services as a user runs them
+    log(kernels)
     try:
         if net:
             net.up()
@@ -490,7 +501,7 @@ def run(args) -> dict:
         for n in SERVICES:
             cur, hwm = samples[n][-1] if samples[n] else (0.0, 0.0)
             rss[n] = {"start_rss_mb": samples[n][0][0] if samples[n] else 0.0, "rss_mb": cur,
-                      "peak_rss_mb": max([h for _, h in samples[n]] or [0.0])}
+                      "peak_rss_mb": max([h for _, h in samples[n]] or [0.0]), "numba": _numba_loaded(procs[n].pid)}
         results = {}
         for role in ("source", "camera", "probe"):
             out = procs[role].stdout.read()
@@ -516,7 +527,7 @@ def run(args) -> dict:
     per_phase = analyse(results["probe"], phases, go)
     return {"setup": "namespaces" if net else "loopback", "fallback_reason": why,
             "zenoh_rtt_p50_ms": _pct(rtt, 0.5), "zenoh_rtt_p99_ms": _pct(rtt, 0.99), "pings": len(rtt),
-            "phases": per_phase, "stage_costs_us": costs, "rss": rss,
+            "phases": per_phase, "stage_costs_us": costs, "rss": rss, "kernels": kernels,
             "targets": {"laser_to_person_p50_ms": 2.0, "laser_to_person_p99_ms": 5.0, "rss_mb": 150.0}}
 
 
@@ -548,10 +559,13 @@ def table(r: dict) -> str:
     lines.append("laser path stages in one process (median us): " + ", ".join(
         f"{k} {v}" for k, v in r["stage_costs_us"].items()))
     target = r["targets"]["rss_mb"]
-    lines.append(f"resident memory (VmRSS at the start / at the end / peak VmHWM, MB; target <= {target:g} each):")
+    lines.append(f"resident memory (VmRSS at the start / at the end / peak VmHWM, MB; target <= {target:g} each; "
+                 f"{r.get('kernels', '')}):")
     for n, v in r["rss"].items():
         verdict = "ok" if v["peak_rss_mb"] <= target else f"OVER by {v['peak_rss_mb'] - target:.0f} MB"
-        lines.append(f"    {n:<10} {v.get('start_rss_mb', '-'):>7} {v['rss_mb']:>7} {v['peak_rss_mb']:>7}  {verdict}")
+        lib = "numba loaded" if v.get("numba") else "no numba"
+        lines.append(f"    {n:<10} {v.get('start_rss_mb', '-'):>7} {v['rss_mb']:>7} {v['peak_rss_mb']:>7}  {verdict:<16}"
+                     f"{lib}")
     return "\n".join(lines)
 
 

@@ -456,6 +456,9 @@ def main(argv: list[str] | None = None) -> int:
               "(or another program) holds it: stop it, or choose other ports (--port, --dashboard-port, "
               "ANCHORBOT_SIM__VISCA_PORT).", file=sys.stderr)
         return 2
+    if scans is None and not args.no_vision:  # vision without numba: ~110 MB less (issue 15)
+        from common.kernel_library import ensure_built
+        say(f"anchorbot up: {ensure_built()}")
     children = plan_children(args, scans, log_dir, connect[0] if connect else "tcp/127.0.0.1:7447", env)
     try:
         hub_transport = ZenohTransport(mode="peer", listen=listen, connect=[],
