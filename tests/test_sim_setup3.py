@@ -44,3 +44,22 @@ def test_the_experiment_measures_the_time_from_p1s_return_to_following_p1_again(
     assert _reidentified_after_s(truth, aoi[:2]) is None  # never P1 again
     assert _reidentified_after_s(truth[:3], aoi) is None  # P1 never came back
     assert table(3, [{"seed": 0, "ok": True, "failure": None}]).startswith("Setup 3 (beyond the paper)")
+
+
+def test_p1_coming_back_stops_in_front_of_a_robot_on_its_way_and_does_not_walk_through_it():
+    """The robot follows P1 to the door and waits there, on P1's way back: P1 used to walk on through
+    the robot (0.06-0.36 m from its centre in 6 of 6 runs, its face cut off at the top of the image);
+    a returning person stops approach_stop_m in front of it and guides from there."""
+    from services.sim.robot_model import RobotState
+
+    w = World(WorldConfig(setup="setup3"), seed=4)
+    while w.guide_state != "away":
+        w.step(0.1)
+    w.robot = RobotState(0.95, -1.20, -math.pi / 2)  # in the way back, facing the door
+    closest = math.inf
+    for _ in range(600):
+        w.step(0.1)
+        p1 = w.people[0]
+        closest = min(closest, math.hypot(p1.x_m - w.robot.x_m, p1.y_m - w.robot.y_m))
+    assert w.crowd.guide.returned and w.guide_state in ("guide", "wait", "done")
+    assert closest >= 0.7, closest

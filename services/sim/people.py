@@ -180,6 +180,8 @@ class Guide:
             assert route is not None
             while self.aux_waypoint < len(route) and np.hypot(*(route[self.aux_waypoint] - p.xy)) <= q.waypoint_tol_m:
                 self.aux_waypoint += 1
+            if self.state == "return" and dist_robot <= q.approach_stop_m:
+                self.aux_waypoint = len(route)  # the robot waits in the way: stop in front of it, not walk through it
             if self.aux_waypoint >= len(route):
                 if self.state == "leave":
                     self._enter("away")
@@ -189,6 +191,8 @@ class Guide:
             else:
                 goal = route[self.aux_waypoint]
                 target_speed = self.leave_mps
+                if self.state == "return":  # as when approaching: slow down to stop at approach_stop_m
+                    target_speed = min(target_speed, max(0.05, dist_robot - q.approach_stop_m))
         if self.state == "approach":
             if dist_robot <= q.approach_stop_m:
                 self._enter("pause")
@@ -207,7 +211,10 @@ class Guide:
             self.wait_s += dt_s
         if self.state == "guide":
             while self.waypoint < len(self.route_xy_m):
-                if np.hypot(*(self.route_xy_m[self.waypoint] - p.xy)) > q.waypoint_tol_m:
+                w = self.route_xy_m[self.waypoint]
+                # back from leaving (setup 3), a waypoint where the robot stands is not walked to
+                if np.hypot(*(w - p.xy)) > q.waypoint_tol_m and not (
+                        self.returned and np.hypot(*(w - np.asarray(robot_xy))) < q.approach_stop_m):
                     break
                 self.waypoint += 1
             if self.waypoint >= len(self.route_xy_m):

@@ -60,6 +60,7 @@ from common import keys, system_graph
 from common import messages as m
 from common.codec import CodecError, decode
 from common.settings import PROJECT_ROOT
+from tools.eval import metrics
 from tools.ops.launcher import Child, Supervisor, service_argv
 from tools.progress_line import ProgressLine
 
@@ -67,7 +68,7 @@ MATCH_RADIUS_M = 0.75
 LOST_DEBOUNCE_S = 1.0
 FAILURE_FOLLOW_S = 5.0
 SETUP3_FOLLOW_S = 2.0  # setup 3 (beyond the paper): never follow someone else for more than 2 s
-SETUP3_BACK_Y_M = -1.60  # P1 is back in the room (north of the door) after having been out
+SETUP3_BACK_Y_M = -2.00  # P1 is back in the door from the corridor (where it stops if the robot waits near the door)
 DOOR_DONE_Y_M = -2.40  # P1 beyond the door, in the corridor (the route's last point is y = -2.60)
 ROBOT = "sim"
 
@@ -325,16 +326,11 @@ def anchor_world(a: m.PersonAnchor, g: m.GroundTruth) -> tuple[float, float]:
 
 def associate(anchors: m.PersonAnchors, g: m.GroundTruth) -> dict[int, str]:
     """anchor id -> true person id (one-to-one within MATCH_RADIUS_M)."""
-    from scipy.optimize import linear_sum_assignment
-
     if not anchors.anchors or not g.people:
         return {}
     axy = np.array([anchor_world(a, g) for a in anchors.anchors])
     pxy = np.array([(p.x_m, p.y_m) for p in g.people])
-    d = np.hypot(axy[:, None, 0] - pxy[None, :, 0], axy[:, None, 1] - pxy[None, :, 1])
-    cost = np.where(d <= MATCH_RADIUS_M, d, 1e6)
-    rows, cols = linear_sum_assignment(cost)
-    return {anchors.anchors[i].anchor_id: g.people[j].person_id for i, j in zip(rows, cols) if d[i, j] <= MATCH_RADIUS_M}
+    return {anchors.anchors[i].anchor_id: g.people[j].person_id for i, j in metrics.one_to_one(axy, pxy, MATCH_RADIUS_M)}
 
 
 def lockstep_timeouts(sim_detail: str) -> int | None:
@@ -352,16 +348,8 @@ def lockstep_timeouts(sim_detail: str) -> int | None:
     return sum(v.values()) if isinstance(v, dict) else int(v)
 
 
-def _pct(x: list[bool]) -> float:
-    return 100.0 * sum(x) / len(x) if x else 0.0
-
-
 def analyse(rec: Recording, cfg: RunConfig) -> dict:
     """The paper's columns and the tracking metrics of one run (definitions: module docstring)."""
-    import motmetrics as mmx
-
-    from tools.eval.mot_accumulator import FastMOTAccumulator
-
     if rec.died is not None:
         return died_result(cfg, rec.died, rec.log_dir)
     truth, tstamps = _truth_index(rec)
@@ -395,42 +383,14 @@ def analyse(rec: Recording, cfg: RunConfig) -> dict:
         return out
     # t, v0
     guide = [g for g in truth if g.stamp_ns >= t_start]
-    xy = np.array([(g.robot_x_m, g.robot_y_m) for g in guide])
-    path = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
+    path = metrics.path_length_m(np.array([(g.robot_x_m, g.robot_y_m) for g in guide]))
     t_s = (t_end - t_start) / 1e9
     out.update({"t_s": t_s, "v0_mps": path / t_s if t_s > 0 else 0.0, "robot_path_m": path})
     # lost and failure from the AOI sequence
-    lost, was_p1, off_since = 0, False, None
-    other_since: dict[str, int] = {}
-    failure = None
-    switches = 0
-    prev_id = None
-    for s, aid, who, _ in aoi_seq:
-        if s < t_start:
-            continue
-        if aid != prev_id:
-            switches += 1 if prev_id is not None else 0
-            prev_id = aid
-        if who == "P1":
-            if off_since is not None and was_p1 and s - off_since >= LOST_DEBOUNCE_S * 1e9:
-                pass
-            was_p1, off_since = True, None
-        else:
-            if was_p1 and off_since is None:
-                off_since = s
-            if was_p1 and off_since is not None and s - off_since >= LOST_DEBOUNCE_S * 1e9:
-                lost += 1
-                was_p1 = False
-        if who is not None and who != "P1":
-            first = other_since.setdefault(who, s)
-            if failure is None and s - first >= (SETUP3_FOLLOW_S if cfg.setup == 3 else FAILURE_FOLLOW_S) * 1e9:
-                failure = f"The robot lost P1 and tried to follow {who}"
-        else:
-            other_since.clear()
-            if who is not None:
-                pass
-        if who is None or who == "P1":
-            other_since = {k: v for k, v in other_since.items() if k == who}
+    follow = metrics.follow_outcome(((s, aid, who) for s, aid, who, _ in aoi_seq), t_start, LOST_DEBOUNCE_S,
+                                    SETUP3_FOLLOW_S if cfg.setup == 3 else FAILURE_FOLLOW_S)
+    lost, switches = follow.lost, follow.switches
+    failure = None if follow.followed_other is None else f"The robot lost P1 and tried to follow {follow.followed_other}"
     if cfg.setup == 3:  # P1 left and came back: the time until the anchor of interest is P1's again
         out["reid_s"] = _reidentified_after_s(truth, aoi_seq)
         if failure is None and out["reid_s"] is None:
@@ -451,38 +411,31 @@ def analyse(rec: Recording, cfg: RunConfig) -> dict:
         person.append(v is not None and v.grounded)
         legs.append(v is not None and v.legs_grounded)
         face.append(v is not None and v.face_grounded)
-    out.update({"person_grounded_pct": _pct(person), "legs_grounded_pct": _pct(legs),
-                "face_grounded_pct": _pct(face)})
+    out.update({"person_grounded_pct": metrics.percent(person), "legs_grounded_pct": metrics.percent(legs),
+                "face_grounded_pct": metrics.percent(face)})
     lg = [len(x.percepts) for x in rec.legs if x.stamp_ns >= t_start]
     fc = [len(x.percepts) for x in rec.faces if x.stamp_ns >= t_start]
     out.update({"legs_per_step": float(np.mean(lg)) if lg else 0.0, "faces_per_step": float(np.mean(fc)) if fc else 0.0})
     # CLEAR-MOT on laser steps
-    acc = FastMOTAccumulator(auto_id=True)
-    code: dict[str, int] = {}
-    for a in anchors:
-        if a.stamp_ns not in leg_stamps:
-            continue
-        g = truth[_nearest(tstamps, a.stamp_ns)]
-        gt = []
-        for p in g.people:
-            dx, dy = p.x_m - g.robot_x_m, p.y_m - g.robot_y_m
-            b = math.atan2(dy, dx) - g.robot_yaw_rad
-            if math.hypot(dx, dy) < 3.0 and math.cos(b) > 0:
-                gt.append(p)
-        hyp = [x for x in a.anchors if x.grounded]
-        oids = [code.setdefault(p.person_id, len(code)) for p in gt]
-        hids = [x.anchor_id for x in hyp]
-        if gt and hyp:
-            gxy = np.array([(p.x_m, p.y_m) for p in gt])
-            hxy = np.array([anchor_world(x, g) for x in hyp])
-            d = np.hypot(gxy[:, None, 0] - hxy[None, :, 0], gxy[:, None, 1] - hxy[None, :, 1])
-            d[d > MATCH_RADIUS_M] = np.nan
-        else:
-            d = np.zeros((len(oids), len(hids)))
-        acc.update(oids, hids, d)
-    row = mmx.metrics.create().compute(acc, metrics=["mota", "motp", "num_switches", "idf1"], name="r").iloc[0]
-    out.update({"mota": float(row["mota"]), "motp_m": float(row["motp"]), "id_switches": int(row["num_switches"]),
-                "idf1": float(row["idf1"])})
+    def frames():
+        for a in anchors:
+            if a.stamp_ns not in leg_stamps:
+                continue
+            g = truth[_nearest(tstamps, a.stamp_ns)]
+            gt = []
+            for p in g.people:
+                dx, dy = p.x_m - g.robot_x_m, p.y_m - g.robot_y_m
+                b = math.atan2(dy, dx) - g.robot_yaw_rad
+                if math.hypot(dx, dy) < 3.0 and math.cos(b) > 0:
+                    gt.append(p)
+            hyp = [x for x in a.anchors if x.grounded]
+            d = metrics.gated_distances(np.array([(p.x_m, p.y_m) for p in gt]).reshape(-1, 2),
+                                        np.array([anchor_world(x, g) for x in hyp]).reshape(-1, 2), MATCH_RADIUS_M)
+            yield [p.person_id for p in gt], [x.anchor_id for x in hyp], d
+
+    mot = metrics.clear_mot(metrics.mot_events(frames()))
+    out.update({"mota": mot["mota"], "motp_m": mot["motp"], "id_switches": int(mot["num_switches"]),
+                "idf1": mot["idf1"]})
     out["anchors_created"] = len({x.anchor_id for a in anchors for x in a.anchors})
     out["p1_anchor_ids"] = len({aid for st, mp in assoc.items() for aid, who in mp.items() if who == "P1"})
     # update rates and latency
@@ -557,7 +510,7 @@ def _reason_changes(aoi_seq, t0: int) -> list[tuple[float, int | None, str]]:
 
 
 def _reidentified_after_s(truth, aoi_seq) -> float | None:
-    """Setup 3: seconds from P1's return into the room (north of the door after having been out in
+    """Setup 3: seconds from P1's return (back in the door, SETUP3_BACK_Y_M, after having been out in
     the corridor) to the first anchor of interest that is P1's; None if never (or P1 never returned)."""
     out_seen, back_ns = False, None
     for g in truth:
