@@ -68,7 +68,7 @@ MATCH_RADIUS_M = 0.75
 LOST_DEBOUNCE_S = 1.0
 FAILURE_FOLLOW_S = 5.0
 SETUP3_FOLLOW_S = 2.0  # setup 3 (beyond the paper): never follow someone else for more than 2 s
-SETUP3_BACK_Y_M = -1.60  # P1 is back in the room (north of the door) after having been out
+SETUP3_BACK_Y_M = -2.00  # P1 is back in the door from the corridor (where it stops if the robot waits near the door)
 DOOR_DONE_Y_M = -2.40  # P1 beyond the door, in the corridor (the route's last point is y = -2.60)
 ROBOT = "sim"
 
@@ -510,7 +510,7 @@ def _reason_changes(aoi_seq, t0: int) -> list[tuple[float, int | None, str]]:
 
 
 def _reidentified_after_s(truth, aoi_seq) -> float | None:
-    """Setup 3: seconds from P1's return into the room (north of the door after having been out in
+    """Setup 3: seconds from P1's return (back in the door, SETUP3_BACK_Y_M, after having been out in
     the corridor) to the first anchor of interest that is P1's; None if never (or P1 never returned)."""
     out_seen, back_ns = False, None
     for g in truth:
