@@ -75,22 +75,28 @@ class ArgSpec:
             raise ValueError(f"kernel argument spec {text!r}: only ':' dimensions, '::1' last (C order)")
         return cls(text, np.dtype(_DTYPES[m.group(1)]), len(parts), parts[-1] == "::1")
 
-    def accepts(self, value: Any) -> bool:
-        """Whether numba's typeof(value) is this type (so the compiled code reads it correctly)."""
+    def condition(self, var: str, env: dict) -> str:
+        """A Python expression true when numba's typeof(var) is this type, i.e. the compiled code reads
+        it correctly (names it needs are put into env). Exact types: a subclass, a byte-swapped
+        dtype, a read-only or misaligned array is not accepted (numba types those as other types too)."""
         if self.ndim == 0:
-            kind = self.dtype.kind
-            if isinstance(value, np.generic):
-                return value.dtype == self.dtype
-            if kind == "i" and self.dtype.itemsize == 8:
-                return isinstance(value, int) and not isinstance(value, bool)
-            if kind == "f" and self.dtype.itemsize == 8:
-                return isinstance(value, float)
-            if kind == "b":
-                return isinstance(value, bool)
-            return False
-        return (isinstance(value, np.ndarray) and value.dtype == self.dtype and value.ndim == self.ndim
-                and value.flags.aligned and value.flags.writeable
-                and (not self.c_contiguous or value.flags.c_contiguous))
+            exact = {np.dtype(np.int64): (int, np.int64), np.dtype(np.float64): (float, np.float64),
+                     np.dtype(np.bool_): (bool, np.bool_)}.get(self.dtype, (self.dtype.type,))
+            env[f"_t_{self.dtype.str[1:]}"] = exact
+            return f"type({var}) in _t_{self.dtype.str[1:]}"
+        mask = _ALIGNED | _WRITEABLE | (_C_CONTIGUOUS if self.c_contiguous else 0)
+        env["_nd"], env[f"_d_{self.dtype.str[1:]}"] = np.ndarray, self.dtype
+        d = f"_d_{self.dtype.str[1:]}"   # arrays made by compiled code have equal, not the same, dtypes
+        return (f"type({var}) is _nd and ({var}.dtype is {d} or {var}.dtype == {d}) and {var}.ndim == {self.ndim} "
+                f"and {var}.flags.num & {mask} == {mask}")
+
+    def accepts(self, value: Any) -> bool:
+        """`condition` evaluated on one value."""
+        env: dict = {}
+        return bool(eval(self.condition("x", env), env, {"x": value}))
+
+
+_C_CONTIGUOUS, _ALIGNED, _WRITEABLE = 0x0001, 0x0100, 0x0400   # numpy's flags.num bits
 
 
 @dataclass
@@ -131,8 +137,8 @@ def kernel(*arg_specs: str, **options: Any) -> Callable[[Callable], Any]:
         kf = _file_of(fn)
         k = Kernel(fn.__name__, fn, dict(options), specs)
         kf.kernels[k.name] = k
-        if kf.compiled is not None and hasattr(kf.compiled, k.name):
-            return _checked(kf, k, getattr(kf.compiled, k.name))
+        if kf.compiled is not None:  # a kernel without specs is only called by others: numba if ever called
+            return _checked(kf, k, getattr(kf.compiled, k.name) if k.specs else None)
         k.dispatcher = _njit(fn, options)
         return k.dispatcher
 
@@ -144,22 +150,34 @@ def _njit(fn: Callable, options: dict) -> Any:
     return numba.njit(cache=True, **options)(fn)
 
 
-def _checked(kf: KernelFile, k: Kernel, compiled: Callable) -> Callable:
-    specs, n = k.specs, len(k.specs)
-
-    def call(*args: Any) -> Any:
-        if len(args) == n:
-            for spec, a in zip(specs, args):
-                if not spec.accepts(a):
-                    break
-            else:
-                return compiled(*args)
-        return _fallback(kf, k)(*args)
-
-    call.__name__ = call.__qualname__ = k.name
+def _checked(kf: KernelFile, k: Kernel, compiled: Callable | None) -> Callable:
+    """The compiled function behind one generated check of every argument (a loop over the specs
+    cost the leg detector about 1 us per argument), with the kernel's own parameter names and
+    defaults (pycc's functions take every argument positionally); other types go to numba."""
+    code = k.fn.__code__
+    params = list(code.co_varnames[:code.co_argcount])
+    env: dict[str, Any] = {"_compiled": compiled, "_fallback": lambda: _fallback(kf, k)}
+    defaults = k.fn.__defaults__ or ()
+    sig = []
+    for i, p in enumerate(params):
+        j = i - (len(params) - len(defaults))
+        if j >= 0:
+            env[f"_default{j}"] = defaults[j]
+            sig.append(f"{p}=_default{j}")
+        else:
+            sig.append(p)
+    names = ", ".join(params)
+    if compiled is None or len(k.specs) != len(params):
+        body = f"    return _fallback()({names})\n"
+    else:
+        test = " and ".join(s.condition(p, env) for s, p in zip(k.specs, params))
+        body = f"    if {test}:\n        return _compiled({names})\n    return _fallback()({names})\n"
+    exec(f"def {k.name}({', '.join(sig)}):\n{body}", env)
+    call = env[k.name]
+    call.__qualname__ = k.name
     call.__doc__ = k.fn.__doc__
-    call.__wrapped__ = k.fn  # type: ignore[attr-defined]
-    call.compiled = compiled  # type: ignore[attr-defined]
+    call.__wrapped__ = k.fn
+    call.compiled = compiled
     return call
 
 
