@@ -317,3 +317,17 @@ def test_pasted_people_stand_in_free_space():
     anywhere = paste_people(bg, [person], 40, np.random.default_rng(1), range_m=(1.5, 2.5), max_people=1,
                             noise_m=0.0)   # the default: anywhere
     assert min(clearance(anywhere)) < 0.3
+
+
+def test_dropped_features_are_never_split_on_even_when_they_predict_best():
+    """train-legs / eval legs --drop-features (ablations): the classifier of a config that drops a
+    column never splits on it, though the toy labels depend on it most."""
+    X, y = toy()
+    drop = FEATURE_NAMES[3]  # width_m: the toy labels' strongest column
+    cfg = TrainConfig(kind="forest", n_estimators=6, max_depth=5, drop_features=(drop,))
+    assert drop not in cfg.columns and len(cfg.columns) == len(MODEL_FEATURES) - 1
+    model = flatten(fit_sklearn(X, y, cfg, cfg.columns), cfg.columns)
+    inner = model.left >= 0
+    assert FEATURE_NAMES.index(drop) not in set(model.feature[inner].tolist())
+    full = flatten(fit_sklearn(X, y, TrainConfig(kind="forest", n_estimators=6, max_depth=5)))
+    assert FEATURE_NAMES.index(drop) in set(full.feature[full.left >= 0].tolist())

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.base.leg_detection import LEARNED_GATES, PRESET_NAMES, LegDetector
+from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, PRESET_NAMES, LegDetector
 from services.base.leg_model_file import MODEL_PATH, load_model, make_detector
 from services.base.scan_file import ScanSet
 from tools.train.leg_dataset import (
@@ -113,13 +113,14 @@ def summarise(rows: list[dict]) -> dict:
 
 def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_train: list[ScanSet] = (),
                     demo: list[ScanSet] = (), paste_scans: int | None = None,
-                    paste_eval_scans: int = PASTE_EVAL_SCANS) -> list[dict]:
+                    paste_eval_scans: int = PASTE_EVAL_SCANS, drop_features: tuple[str, ...] = ()) -> list[dict]:
     """Learned preset retrained per fold (train-legs' folds, data and config); per-set rows measured
     only on held-out scans. Leave-one-labelled-set-out, unlabelled sets split in halves (train on one,
     test on the other); `extra_train` sets (simulated scans) are in every fold's training data and
     never tested. Calibration and threshold as train-legs chooses them (held-out scores of the same
     folds). With paste_eval_scans, each fold also tests the held-out set's people pasted into the
-    held-out negative halves at the robot's 0.5 deg (ranges 0.5-9 m): the 'pasted' rows."""
+    held-out negative halves at the robot's 0.5 deg (ranges 0.5-9 m): the 'pasted' rows. `drop_features`:
+    model features the folds' classifiers must not use (ablations; the shipped model uses them all)."""
     from tools.train.leg_dataset import extract_people, paste_people, robot_geometry
     from tools.train.legs import (
         PASTE_SCANS,
@@ -136,7 +137,7 @@ def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_trai
     parts = build_parts(list(sets), list(demo), PASTE_SCANS if paste_scans is None else paste_scans, sim_train,
                         progress=progress)
     rows_data = collect([p.set for p in parts], LEARNED_GATES, progress=progress)
-    cv = cross_validate(rows_data, parts, TrainConfig(), with_sim=sim_train is not None, progress=progress)
+    cv = cross_validate(rows_data, parts, TrainConfig(drop_features=tuple(drop_features)), with_sim=sim_train is not None, progress=progress)
     real = np.isfinite(cv.raw) & np.isin(rows_data.group, [i for i, p in enumerate(parts)
                                                           if p.role in ("labelled", "negative")])
     knots = calibration_knots(cv.raw[real], rows_data.y[real])
@@ -306,7 +307,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="cross-validation: per fold and negative file, scans of the held-out people pasted into "
                          f"the held-out backgrounds at 0.5 deg, 0.5-9 m (recall by range; default {PASTE_EVAL_SCANS}, "
                          "0 = none)")
+    ap.add_argument("--drop-features", nargs="+", default=[], metavar="NAME", choices=FEATURE_NAMES,
+                    help="cross-validation: the folds' classifiers do not use these features (an ablation: "
+                         "what the held-out figures are without them)")
     args = ap.parse_args(argv)
+    if args.drop_features and not args.cross_validate:
+        print("eval legs: --drop-features needs --cross-validate (the shipped model uses every feature)",
+              file=sys.stderr)
+        return 2
     paths = args.paths or default_paths()
     presets = args.preset or list(PRESET_NAMES)
     try:
@@ -333,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
         for mode in modes:
             extra = [simulated_set(SIM_SCANS, SIM_TRAIN_SEED, "sim-train")] if mode == "with" else []
             cv = cross_validated(sets, args.stride, progress=True, extra_train=extra, demo=demo,
-                                 paste_eval_scans=args.paste_eval_scans)
+                                 paste_eval_scans=args.paste_eval_scans, drop_features=tuple(args.drop_features))
             order = {r["set"]: r for r in cv}
             key = f"held-out, {mode} sim"
             results[key] = [order[r["set"]] for r in results[presets[0]]]

@@ -85,6 +85,11 @@ class TrainConfig:
     #                                 0.503, but dev-suite moving MOTA 0.366 against 0.374: not shipped)
     seed: int = 0
     threads: int = 1                # OpenMP threads of the fit
+    drop_features: tuple[str, ...] = ()  # MODEL_FEATURES the classifier must not use
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return tuple(f for f in MODEL_FEATURES if f not in self.drop_features)
 
 
 def ensure_memory_cap(limit_bytes: int = MEMORY_CAP_BYTES) -> None:
@@ -410,8 +415,8 @@ def cross_validate(rows: Rows, parts: list[Part], cfg: TrainConfig, with_sim: bo
         t0 = time.perf_counter()
         tr = np.isin(rows.group, train) & (weight > 0)
         te = np.isin(rows.group, test)
-        est = fit_sklearn(rows.X[tr], rows.y[tr], cfg, weight=weight[tr])
-        model = flatten(est)
+        est = fit_sklearn(rows.X[tr], rows.y[tr], cfg, cfg.columns, weight=weight[tr])
+        model = flatten(est, cfg.columns)
         raw = model.raw(rows.X[te])
         acc[te] += raw
         cnt[te] += 1
@@ -495,6 +500,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sim-scans", type=int, default=SIM_SCANS,
                     help=f"add this many simulated labelled scans (services/sim, seed {SIM_TRAIN_SEED}) "
                          f"to the final model's training data (default {SIM_SCANS}; 0 = real scans only)")
+    ap.add_argument("--drop-features", nargs="+", default=[], metavar="NAME", choices=MODEL_FEATURES,
+                    help="model features the classifier must not use")
     ap.add_argument("--memory-gb", type=float, default=MEMORY_CAP_BYTES / (1 << 30), help="address-space cap")
     args = ap.parse_args(argv)
     ensure_memory_cap(int(args.memory_gb * (1 << 30)))
@@ -502,7 +509,8 @@ def main(argv: list[str] | None = None) -> int:
     paths = args.paths or default_paths()
     cfg = TrainConfig(kind=args.kind, max_iter=args.iterations, max_leaf_nodes=args.leaves,
                       n_estimators=args.trees, max_depth=args.depth, pasted_weight=args.pasted_weight,
-                      resampled_weight=args.resampled_weight, seed=args.seed)
+                      resampled_weight=args.resampled_weight, seed=args.seed,
+                      drop_features=tuple(args.drop_features))
     try:
         sets = load_sets(paths)
         demo = [] if args.no_demo or not DEMO_STATIONARY.exists() else load_sets([DEMO_STATIONARY])
@@ -534,8 +542,8 @@ def main(argv: list[str] | None = None) -> int:
     print("final model on every part", file=sys.stderr)
     weight = row_weights(rows, parts, cfg)
     fit = weight > 0
-    est = fit_sklearn(rows.X[fit], rows.y[fit], cfg, weight=weight[fit])
-    model = with_calibration(flatten(est), knots)
+    est = fit_sklearn(rows.X[fit], rows.y[fit], cfg, cfg.columns, weight=weight[fit])
+    model = with_calibration(flatten(est, cfg.columns), knots)
     params = LEARNED_GATES.model_copy(update={"score_threshold": threshold, "pair_score_threshold": pair_threshold})
     provenance = {
         "what": f"anchorbot learned leg preset: scikit-learn {cfg.kind} over segment features, flattened to arrays, "
@@ -554,7 +562,7 @@ def main(argv: list[str] | None = None) -> int:
         "target_fp_per_scan": args.target_fp, "held_out_rows": held,
         "n_trees": model.n_trees, "n_nodes": model.n_nodes, "calibration_knots": len(knots[0]),
         "gates": LEARNED_GATES.model_dump(), "feature_names": list(FEATURE_NAMES),
-        "model_features": list(MODEL_FEATURES), "libraries": library_versions(),
+        "model_features": list(cfg.columns), "libraries": library_versions(),
         "train_seconds": round(time.perf_counter() - t_start, 1),
     }
     save_model(args.out, model, params, provenance)
