@@ -294,3 +294,56 @@ def test_an_anchor_of_interest_hidden_for_a_while_stays_followed_until_it_is_rem
         core.on_faces(t + MS, [], pan_tilt=PanTilt(0.0))
         out = core.step(t + MS)
     assert out.interest.anchor_id is None and core.supervisor.wanted_name == "anna"
+
+
+def _view(anchor_id: int, x: float, counts: tuple = ()) -> "PersonView":
+    from services.anchoring.anchor import Functionality
+    from services.anchoring.person_anchor import PersonView
+
+    return PersonView(anchor_id, 0, x, 0.0, ((0.01, 0.0), (0.0, 0.01)), 0.0, x, 1.7, (), True, True, True, 0, 0,
+                      Functionality.TRACK, Functionality.TRACK, identity_counts=counts)
+
+
+def test_the_search_camera_stays_on_a_candidate_whose_faces_say_the_target_more_and_more():
+    """Setup 3 seed 3: P1 stood in the door looking at the robot, but the camera went back to a
+    crosser every search_dwell_s, and P1's confident faces (fading in between) hovered below what a
+    re-bind needs. While the candidate's faces say the target more and more, the camera stays."""
+    from services.anchoring.active_search import ActiveSearch
+
+    def looked_at(anna_counts: list[float]) -> list[int | None]:
+        search = ActiveSearch(AnchoringParameters(search_dwell_s=1.0))
+        search.start(0, "anna", "wanted")
+        out = []
+        for k, c in enumerate(anna_counts):  # a step every 0.5 s; anchor 1 nearer, anchor 2 farther
+            views = [_view(1, 1.0, (("anna", c),)), _view(2, 2.0)]
+            out.append(search.step(k * S // 2, views).candidate_id)
+        return out
+
+    assert looked_at([0.0, 0.5, 0.9, 1.2, 1.4, 1.6]) == [1] * 6  # saying anna more and more
+    assert looked_at([0.0, 0.5, 0.9, 0.9, 0.9, 0.9])[-2:] == [2, 2]  # stopped growing: next candidate
+    assert looked_at([0.0] * 6)[2:4] == [2, 2]  # nothing: dwell_s, then the next
+
+
+def test_the_followed_person_whose_legs_are_not_seen_is_grounded_only_by_a_face_that_identifies_them():
+    """Setup 3 seed 4: P1 left through the door, and the unknown face of someone standing by it took
+    the anchor of interest (its legs then followed them). While the legs are not seen, an unknown face
+    does not ground the followed person; anna's own face does."""
+    def face_grounded_after(who: str, p: float) -> bool:
+        core = _core()
+        t, out = _follow_anna(core)
+        followed = out.interest.anchor_id
+        for _ in range(2):  # she walks off out of the laser's sight
+            t += SCAN
+            core.on_legs(t, [])
+            core.on_faces(t + MS, [], pan_tilt=PanTilt(0.0))
+            core.step(t + MS)
+        t += SCAN
+        core.on_legs(t, [])
+        core.on_faces(t + MS, [_face(1.1, 0.2, who, p)], pan_tilt=PanTilt(0.0))  # a face 0.35 m from her
+        out = core.step(t + MS)
+        v = next(v for v in out.persons if v.anchor_id == followed)
+        return v.face_grounded
+
+    assert not face_grounded_after("unknown", 1.0)
+    assert not face_grounded_after("ben", 0.9)
+    assert face_grounded_after("anna", 0.9)

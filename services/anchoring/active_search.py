@@ -37,6 +37,7 @@ class ActiveSearch:
         self._started_ns = 0
         self._candidate: int | None = None
         self._candidate_since_ns = 0
+        self._candidate_count = 0.0  # the candidate's confident faces of the target when the camera got to it
         self._visited: list[int] = []
         self._near_xy: tuple[float, float] | None = None
 
@@ -71,6 +72,11 @@ class ActiveSearch:
         on identity_min_faces."""
         return self.p.identity_min_faces if self.reason == "command" else self.p.identity_learn_faces
 
+    def says_target_most(self, view: PersonView) -> bool:
+        """Of the enrolled people, the anchor's faces say the target most: some confident faces of
+        it and twice as many as of anyone else (says() without a minimum)."""
+        return says(view.identity_counts, self.target_name, 1e-9, 2.0)
+
     def contradicts(self, view: PersonView, min_faces: float | None = None) -> bool:
         """The anchor's face evidence says it is another enrolled person (as `identifies` says a name;
         min_faces confident identifications, default identity_min_faces)."""
@@ -104,6 +110,14 @@ class ActiveSearch:
                        key=lambda v: (self._distance(v), v.anchor_id))
         ids = [v.anchor_id for v in cands]
         dwell_ns = int(self.p.search_dwell_s * NS_PER_S)
+        here = next((v for v in cands if v.anchor_id == self._candidate), None)
+        count = dict(here.identity_counts).get(self.target_name or "", 0.0) if here is not None else 0.0
+        if here is not None and now_ns - self._candidate_since_ns >= dwell_ns and count > self._candidate_count \
+                and self.says_target_most(here):
+            # its faces are saying the target more and more: look on (setup 3 seed 3: the camera left P1,
+            # who stood in the door looking at it, every second for a crosser and P1's evidence
+            # hovered below what a re-bind needs)
+            self._candidate_since_ns, self._candidate_count = now_ns, count
         if self._candidate not in ids or now_ns - self._candidate_since_ns >= dwell_ns or now_ns < self._candidate_since_ns:
             if self._candidate is not None and self._candidate not in self._visited:
                 self._visited.append(self._candidate)
@@ -113,5 +127,7 @@ class ActiveSearch:
                 fresh = ids
             self._candidate = fresh[0] if fresh else None
             self._candidate_since_ns = now_ns
+            nxt = next((v for v in cands if v.anchor_id == self._candidate), None)
+            self._candidate_count = dict(nxt.identity_counts).get(self.target_name or "", 0.0) if nxt is not None else 0.0
         return SearchStatus(True, self.target_name, self._candidate, None, False, self.reason, self._near_xy)
 

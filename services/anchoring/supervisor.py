@@ -175,6 +175,9 @@ class Supervisor:
         aoi_row = next((i for i, pp in enumerate(persons) if pp.anchor_id == self.aoi_id), None)
         refused = (component == LEGS and aoi_row is not None and m > 0 and self.p.active_search
                    and self._refuse_jumps(persons[aoi_row], stamp_ns, z, scores[aoi_row]))
+        if component == FACE and aoi_row is not None and m > 0 and self.p.active_search \
+                and self.target_name is not None and not persons[aoi_row].legs.grounded:
+            self._refuse_faces_without_legs(percepts, scores[aoi_row])
         result = assign(scores, self.p.assignment_node_budget)
         if refused and aoi_row is not None and result.percept_of_anchor[aoi_row] == NO_PERCEPT:
             self._jump_ns = stamp_ns  # the track would have jumped: the step verifies who we follow
@@ -238,6 +241,17 @@ class Supervisor:
         row[bad] = -np.inf
         self.counters.extra["jumps_refused"] = self.counters.extra.get("jumps_refused", 0) + 1
         return True
+
+    def _refuse_faces_without_legs(self, percepts: Sequence[FacePercept], row: np.ndarray) -> None:
+        """While the followed person's legs are not seen, only a face that identifies them (the target,
+        identity_confident_p) may ground them: a face alone founds no person (face_founds_person), and
+        an unknown face near where the person was is as likely someone else's (setup 3 seed 4: P1 left
+        through the door, the face of P2 standing by it took the anchor of interest, whose legs then
+        followed P2 and the crossers for 40 s). Sets the others' scores in `row` to -inf."""
+        for j, f in enumerate(percepts):
+            named = [(p, k) for k, p in f.identity if k != UNKNOWN]
+            if not named or max(named)[1] != self.target_name or max(named)[0] < self.p.identity_confident_p:
+                row[j] = -np.inf
 
     def _remember_beside(self, stamp_ns: int, z: np.ndarray, mine_j: int) -> None:
         """The leg percepts seen beside the followed legs (farther than jump_beside_m) in this scan are
