@@ -79,19 +79,6 @@ class OffsetFilter:
         return OffsetEstimate(offset, delay, self.total)
 
 
-class OffsetClock:
-    """A clock `offset_ns` ahead of another (a skewed computer in tests; never in production)."""
-
-    def __init__(self, clock: Clock, offset_ns: int):
-        self.clock, self.offset_ns = clock, int(offset_ns)
-
-    def now_ns(self) -> int:
-        return self.clock.now_ns() + self.offset_ns
-
-    def monotonic_ns(self) -> int:
-        return self.clock.monotonic_ns()
-
-
 class ClockResponder:
     """Answers clock pings with this service's clock (runs on the transport thread: no queueing)."""
 

@@ -5,7 +5,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.anchoring.assignment import NO_PERCEPT, assign, brute_force_assignment, lsa_assignment
+from services.anchoring.assignment import NO_PERCEPT, assign, lsa_assignment
+from tests.assignment_oracle import brute_force_assignment
 
 
 def _matrix(seed: int, n: int, m: int, p_impossible: float) -> np.ndarray:

@@ -5,8 +5,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from common.clock import ManualClock, SystemClock
-from common.clock_offset import ClockProbe, ClockResponder, OffsetClock, OffsetFilter, ntp_offset
+from common.clock_offset import ClockProbe, ClockResponder, OffsetFilter, ntp_offset
 from common.transport import MemoryBus, MemoryTransport
+from tests.clock_doubles import OffsetClock
 
 ns = st.integers(min_value=0, max_value=10**9)
 

@@ -81,7 +81,8 @@ def test_the_base_measures_anchorings_clock_offset(rig):
     """Anchoring may run on the other computer: the base pings its clock (NTP-style) and checks the
     anchor of interest's stamp after the measured offset (a skewed anchoring 3 s ahead)."""
     from common.clock import SystemClock
-    from common.clock_offset import ClockResponder, OffsetClock
+    from common.clock_offset import ClockResponder
+    from tests.clock_doubles import OffsetClock
 
     responder = ClockResponder(rig.t, rig.robot, "anchoring", OffsetClock(SystemClock(), 3_000_000_000))
     try:

@@ -15,10 +15,10 @@ import sys
 from common import keys
 from common import messages as m
 from common.clock import SystemClock
-from common.clock_offset import OffsetClock
 from common.runtime import RuntimeOptions, Service, ServiceSpec, configure_logging
 from common.settings import RobotSettings, load_settings
 from common.transport import ZenohTransport
+from tests.clock_doubles import OffsetClock
 
 
 def main() -> int:
