@@ -12,7 +12,14 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 from services.vision.eigenface import FACE_PIXELS, STANDARDIZE, preprocess
-from services.vision.lighting import TAN_TRIGGS, tan_triggs, tan_triggs_vector
+from services.vision.lighting import (
+    TAN_TRIGGS,
+    TAN_TRIGGS_HOG,
+    TAN_TRIGGS_HOG_VALUES,
+    tan_triggs,
+    tan_triggs_hog_vector,
+    tan_triggs_vector,
+)
 from tools.train.face_relighting import relight
 
 ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" / "orl"
@@ -73,3 +80,40 @@ def test_strong_light_identification_beats_the_paper_identifier_and_fisherface()
     assert n_test == 45
     assert acc["anchorbot GMM+TT"] >= 0.95, acc
     assert acc["anchorbot GMM+TT"] > acc["cv2 Fisherface"] + 0.1 and acc["anchorbot GMM+TT"] > acc["anchorbot GMM"] + 0.2, acc
+
+
+def test_tan_triggs_hog_vector_is_pixels_then_hog_of_equal_weight_and_ignores_side_light():
+    img = _face()
+    v = preprocess(img, TAN_TRIGGS_HOG)
+    assert v.shape == (TAN_TRIGGS_HOG_VALUES,) and v.dtype == np.float32 and np.array_equal(v, tan_triggs_hog_vector(img))
+    assert np.allclose(v[:FACE_PIXELS], tan_triggs_vector(img) - 128.0, atol=1e-3)
+    px, hog = np.linalg.norm(v[:FACE_PIXELS]), np.linalg.norm(v[FACE_PIXELS:])
+    assert abs(px / hog - 1.0) < 0.01, (px, hog)
+    gain = np.exp(np.linspace(-1.0, 1.0, 92))[None, :]
+    lit = np.clip(img * gain * 0.5, 0, 255).astype(np.uint8)
+    assert _corr(v[FACE_PIXELS:], tan_triggs_hog_vector(lit)[FACE_PIXELS:]) > 0.75
+    # a face space of these longer vectors fits; the pixel spaces keep their size check
+    from services.vision.eigenface import fit_face_space
+    x = np.stack([tan_triggs_hog_vector(np.roll(img, k, axis=1)) for k in range(4)])
+    assert fit_face_space(x, 3, TAN_TRIGGS_HOG).basis.shape == (3, TAN_TRIGGS_HOG_VALUES)
+    with pytest.raises(ValueError):
+        fit_face_space(x, 3, STANDARDIZE)
+
+
+@pytest.mark.skipif(not ORL.is_dir(), reason=f"ORL faces not found at {ORL}")
+def test_strong_light_identification_of_40_people_reaches_the_goal_with_hog_of_the_normalised_image():
+    """Issue 11's goal: >= 0.95 for 40 people with 5 training images, ahead of cv2 Fisherface and
+    of the Tan-Triggs pixels alone in the same run (one split; 5 splits: 0.971, 0.938, Fisherface 0.598)."""
+    from tools.eval.faces import IdentifierConfig, eval_closed_set
+    from tools.train.face_images import load_people
+
+    people = load_people(ORL)
+    args = argparse.Namespace(splits=1, seed=0, train_per_person=5, components=60, lighting="strong")
+    with threadpool_limits(1):
+        table, n_test = eval_closed_set(people, list(people), args, IdentifierConfig(),
+                                        ["anchorbot GMM+TT", "anchorbot GMM+TT+HOG", "cv2 Fisherface"])
+    acc = {m: t["accuracy"]["mean"] for m, t in table.items()}
+    # measured (seed 0): TT+HOG 0.965, TT 0.925, Fisherface 0.535
+    assert n_test == 200
+    assert acc["anchorbot GMM+TT+HOG"] >= 0.95, acc
+    assert acc["anchorbot GMM+TT+HOG"] > acc["anchorbot GMM+TT"] and acc["anchorbot GMM+TT+HOG"] > acc["cv2 Fisherface"] + 0.2, acc

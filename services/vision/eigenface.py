@@ -119,6 +119,9 @@ def preprocess(patch: np.ndarray, mode: str = EQUALIZE) -> np.ndarray:
     if mode == "tan_triggs":   # lighting-normalised identification (issue 11): services/vision/lighting.py
         from services.vision.lighting import tan_triggs_vector
         return tan_triggs_vector(patch)
+    if mode == "tan_triggs_hog":   # and HOG of it (a longer vector: services/vision/lighting.py)
+        from services.vision.lighting import tan_triggs_hog_vector
+        return tan_triggs_hog_vector(patch)
     raise ValueError(f"unknown preprocessing {mode!r}")
 
 
@@ -216,8 +219,9 @@ def _centred_products(x, mean, basis):
 def fit_face_space(samples: np.ndarray, n_components: int, preprocessing: str = EQUALIZE) -> FaceSpace:
     """PCA (Kirby & Sirovich; Turk & Pentland) on preprocessed vectors (n, 1591) (paper 6.2)."""
     x = np.asarray(samples, np.float64)
-    if x.ndim != 2 or x.shape[1] != FACE_PIXELS or len(x) < 2:
-        raise ValueError(f"need (n>=2, {FACE_PIXELS}) samples, got {x.shape}")
+    width = x.shape[-1] if preprocessing == "tan_triggs_hog" and x.ndim else FACE_PIXELS   # longer vectors
+    if x.ndim != 2 or x.shape[1] != width or len(x) < 2:
+        raise ValueError(f"need (n>=2, {width}) samples, got {x.shape}")
     mean = x.mean(0)
     d = x - mean
     # economy SVD: rows of vt are the eigenfaces

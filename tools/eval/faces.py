@@ -14,7 +14,7 @@ import numpy as np
 
 from services.vision.eigenface import STANDARDIZE, fit_identity_space, preprocess
 from services.vision.identification import FaceIdentifier, IdentifierConfig
-from services.vision.lighting import TAN_TRIGGS
+from services.vision.lighting import TAN_TRIGGS, TAN_TRIGGS_HOG
 from tools.tool_shell import run_tool
 from tools.train.face_images import load_people
 
@@ -36,8 +36,10 @@ def split_people(people: dict, names: list[str], n_train: int, rng: np.random.Ge
 
 
 #: our identifiers: name -> (preprocessing, training images mirrored too). The paper's (standardised
-#: grey levels) and the lighting-normalised one (Tan-Triggs, services/vision/lighting.py)
-OURS = {"anchorbot GMM": (STANDARDIZE, False), "anchorbot GMM+TT": (TAN_TRIGGS, True)}
+#: grey levels), the lighting-normalised one (Tan-Triggs, services/vision/lighting.py) and that with
+#: HOG of the normalised image (lighting.tan_triggs_hog_vector; the service's "lighting_normalised")
+OURS = {"anchorbot GMM": (STANDARDIZE, False), "anchorbot GMM+TT": (TAN_TRIGGS, True),
+        "anchorbot GMM+TT+HOG": (TAN_TRIGGS_HOG, True)}
 
 
 def ours_fit(people, train, rng, cfg: IdentifierConfig, components: int, preprocessing: str = STANDARDIZE,
@@ -244,30 +246,30 @@ def print_identify(res: dict) -> None:
           f">{PAPER['accepted_correct_at_20pct_rejection_9']:.2f} of accepted correct at 20% rejection")
     for label, g in res["groups"].items():
         print(f"\n{label} ({g['test_images_per_split']} test images per split)")
-        print(f"  {'method':<16} {'accuracy':>16} {'accepted correct @20% rej':>28}")
+        print(f"  {'method':<20} {'accuracy':>16} {'accepted correct @20% rej':>28}")
         for m, t in g["methods"].items():
             a, b = t["accuracy"], t["accepted_correct_at_20pct_rejection"]
-            print(f"  {m:<16} {a['mean']:>9.3f} +-{a['std']:.3f} {b['mean']:>20.3f} +-{b['std']:.3f}")
+            print(f"  {m:<20} {a['mean']:>9.3f} +-{a['std']:.3f} {b['mean']:>20.3f} +-{b['std']:.3f}")
     if "open_set" in res:
         o = res["open_set"]
         print(f"\nopen set: {o['protocol']}")
         print("  enrolled images accepted and correct when this share of strangers is rejected:")
-        print(f"  {'method':<16} " + " ".join(f"{lv:>6.0%}" for lv in (0.5, 0.8, 0.9, 0.95)))
+        print(f"  {'method':<20} " + " ".join(f"{lv:>6.0%}" for lv in (0.5, 0.8, 0.9, 0.95)))
         for m, c in o.items():
             if m == "protocol":
                 continue
             lv = np.array(c["stranger_rejection"])
             vals = [c["known_correct_and_accepted"][int(np.argmin(abs(lv - x)))] for x in (0.5, 0.8, 0.9, 0.95)]
-            print(f"  {m:<16} " + " ".join(f"{v:>6.3f}" for v in vals))
+            print(f"  {m:<20} " + " ".join(f"{v:>6.3f}" for v in vals))
     if "strangers" in res:
         st = res["strangers"]
         print(f"\nstrangers: {st['protocol']}")
-        print(f"  {'method':<16} {'offset':>6} {'strangers unknown':>18} {'enrolled correct':>17} "
+        print(f"  {'method':<20} {'offset':>6} {'strangers unknown':>18} {'enrolled correct':>17} "
               f"{'accepted correct':>17} {'correct @20% rej':>17}")
         for m, rows in st["methods"].items():
             for r in rows:
                 mark = " (shipped)" if r["offset"] == st["shipped_offset"] else ""
-                print(f"  {m:<16} {r['offset']:>6.1f} {r['strangers_unknown']:>18.3f} {r['enrolled_correct']:>17.3f} "
+                print(f"  {m:<20} {r['offset']:>6.1f} {r['strangers_unknown']:>18.3f} {r['enrolled_correct']:>17.3f} "
                       f"{r['accepted_correct']:>17.3f} {r['correct_at_20pct_rejection']:>17.3f}{mark}")
     if "png" in res:
         print(f"\ncurve: {res['png']}")
