@@ -1,14 +1,15 @@
 """Bounded histories of robot pose and pan-tilt state, interpolated at a percept's acquisition time.
 
 Out-of-order, duplicate and backwards-in-time samples are accepted (kept sorted; a duplicate stamp
-replaces the older sample); queries outside the stored span clamp to the nearest end."""
+replaces the older sample); queries outside the stored span clamp to the nearest end (the policies
+of common/stamped_series.py: late="insert", before = after = "clamp")."""
 from __future__ import annotations
 
-import bisect
 from dataclasses import replace
 from typing import Generic, TypeVar
 
 from common.angle import wrap_angle
+from common.stamped_series import StampedSeries
 from services.anchoring.percept import PanTilt, Pose2D
 
 T = TypeVar("T")
@@ -19,48 +20,38 @@ def _lerp_angle(a: float, b: float, w: float) -> float:
 
 
 class _History(Generic[T]):
+    """A StampedSeries that inserts late samples and clamps queries outside its span to the ends."""
+
     def __init__(self, span_ns: int) -> None:
         self.span_ns = int(span_ns)
-        self._stamps: list[int] = []
-        self._values: list[T] = []
-        self.clamped_count = 0
+        self._series: StampedSeries[T] = StampedSeries(self.span_ns, late="insert", before="clamp", after="clamp")
 
     def __len__(self) -> int:
-        return len(self._stamps)
+        return len(self._series)
+
+    @property
+    def clamped_count(self) -> int:
+        return self._series.clamped_count
 
     def add(self, stamp_ns: int, value: T) -> None:
-        i = bisect.bisect_left(self._stamps, stamp_ns)
-        if i < len(self._stamps) and self._stamps[i] == stamp_ns:
-            self._values[i] = value
-        else:
-            self._stamps.insert(i, stamp_ns)
-            self._values.insert(i, value)
-        cut = bisect.bisect_left(self._stamps, self._stamps[-1] - self.span_ns)
-        if cut:
-            del self._stamps[:cut], self._values[:cut]
+        self._series.add(stamp_ns, value)
 
     def clear(self) -> None:
-        self._stamps.clear()
-        self._values.clear()
+        self._series.clear()
 
     def latest(self) -> T | None:
-        return self._values[-1] if self._values else None
+        last = self._series.latest()
+        return None if last is None else last[1]
 
     def _interp(self, a: T, b: T, w: float) -> T:
         raise NotImplementedError
 
     def at(self, stamp_ns: int) -> T | None:
         """The value at stamp_ns: interpolated inside the span, the nearest end outside it."""
-        if not self._stamps:
-            return None
-        i = bisect.bisect_left(self._stamps, stamp_ns)
-        if i < len(self._stamps) and self._stamps[i] == stamp_ns:
-            return self._values[i]
-        if i == 0 or i == len(self._stamps):
-            self.clamped_count += 1
-            return self._values[0 if i == 0 else -1]
-        t0, t1 = self._stamps[i - 1], self._stamps[i]
-        return self._interp(self._values[i - 1], self._values[i], (stamp_ns - t0) / (t1 - t0))
+        lk = self._series.lookup(stamp_ns)
+        if lk.kind != "inside":
+            return lk.older
+        return self._interp(lk.older, lk.newer, lk.weight)  # type: ignore[arg-type]
 
 
 class PoseHistory(_History[Pose2D]):

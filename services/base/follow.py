@@ -12,12 +12,12 @@ Speed and acceleration limits are applied last, scaling the command along the ch
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from common.stamped_series import StampedSeries
 from services.base.laser_mount import DEFAULT_LASER_X_M, LaserMount
 
 
@@ -341,36 +341,43 @@ class Trail:
 
 
 class PoseHistory:
-    """Recent odometry poses (stamp_ns, x, y, yaw), to move a target seen at its stamp to now."""
+    """Recent odometry poses (stamp_ns, x, y, yaw), to move a target seen at its stamp to now: a
+    StampedSeries that drops late poses (odometry is monotonic; a late or repeated one is counted)
+    and answers nothing for a stamp older than it holds, the newest pose for one after it."""
 
     def __init__(self, horizon_ns: int = 3_000_000_000):
         self.horizon_ns = horizon_ns
-        self._poses: deque[tuple[int, float, float, float]] = deque()
+        self._series: StampedSeries[tuple[float, float, float]] = StampedSeries(
+            horizon_ns, late="drop", before="none", after="clamp")
+
+    def __len__(self) -> int:
+        return len(self._series)
 
     def add(self, stamp_ns: int, x_m: float, y_m: float, yaw_rad: float) -> None:
-        if self._poses and stamp_ns <= self._poses[-1][0]:
-            return
-        self._poses.append((stamp_ns, x_m, y_m, yaw_rad))
-        while self._poses and self._poses[0][0] < stamp_ns - self.horizon_ns:
-            self._poses.popleft()
+        self._series.add(stamp_ns, (x_m, y_m, yaw_rad))
 
     def latest(self) -> tuple[int, float, float, float] | None:
-        return self._poses[-1] if self._poses else None
+        last = self._series.latest()
+        return None if last is None else (last[0], *last[1])
 
     def at(self, stamp_ns: int) -> tuple[float, float, float] | None:
-        """Pose at stamp_ns (linear interpolation; the ends are held); None if empty or too old."""
-        if not self._poses or stamp_ns < self._poses[0][0]:
+        """Pose at stamp_ns (linear interpolation; the newest pose after it); None if empty or too old.
+        At a stored stamp other than the newest it interpolates with weight 1 from the pose before
+        (0 at the oldest), as this class always did: the same bits as before the StampedSeries."""
+        s = self._series
+        lk = s.lookup(stamp_ns)
+        if lk.older is None:
             return None
-        if stamp_ns >= self._poses[-1][0]:
-            return self._poses[-1][1:]
-        prev = self._poses[0]
-        for cur in self._poses:
-            if cur[0] >= stamp_ns:
-                f = (stamp_ns - prev[0]) / max(cur[0] - prev[0], 1)
-                dyaw = math.atan2(math.sin(cur[3] - prev[3]), math.cos(cur[3] - prev[3]))
-                return (prev[1] + f * (cur[1] - prev[1]), prev[2] + f * (cur[2] - prev[2]), prev[3] + f * dyaw)
-            prev = cur
-        return self._poses[-1][1:]
+        if lk.kind == "after" or (lk.kind == "exact" and lk.index == len(s) - 1):
+            return lk.older
+        if lk.kind == "exact":
+            prev, cur = s.value_before(lk.index), lk.newer
+            f = 1.0 if lk.index > 0 else 0.0
+        else:
+            prev, cur, f = lk.older, lk.newer, lk.weight
+        assert cur is not None
+        dyaw = math.atan2(math.sin(cur[2] - prev[2]), math.cos(cur[2] - prev[2]))
+        return (prev[0] + f * (cur[0] - prev[0]), prev[1] + f * (cur[1] - prev[1]), prev[2] + f * dyaw)
 
 
 def target_now(bearing_rad: float, distance_m: float, pose_then: tuple[float, float, float] | None,

@@ -5,9 +5,10 @@ Pure: stamps come in with the states and the queries.
 """
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass
+
+from common.stamped_series import StampedSeries
 
 
 @dataclass(frozen=True)
@@ -23,48 +24,37 @@ class PanTiltAt:
 
 
 class PanTiltHistory:
-    """States sorted by stamp_ns, the oldest dropped beyond `span_ns` behind the newest."""
+    """States sorted by stamp_ns, the oldest dropped beyond `span_ns` behind the newest (a
+    StampedSeries: late states inserted in place, queries outside clamped to the nearest end)."""
 
     def __init__(self, span_ns: int = 2_000_000_000, default_fov_h_rad: float = math.radians(48.0)):
         if span_ns <= 0:
             raise ValueError("span_ns must be > 0")
         self.span_ns = int(span_ns)
         self.default_fov_h_rad = float(default_fov_h_rad)
-        self._stamps: list[int] = []
-        self._states: list[tuple[float, float, float]] = []
+        self._series: StampedSeries[tuple[float, float, float]] = StampedSeries(
+            self.span_ns, late="insert", before="clamp", after="clamp")
 
     def __len__(self) -> int:
-        return len(self._stamps)
+        return len(self._series)
 
     def add(self, stamp_ns: int, pan_rad: float, tilt_rad: float, fov_h_rad: float | None = None) -> None:
         """Insert a state in stamp order (a late one goes in its place; a duplicate stamp replaces)."""
         fov = self.default_fov_h_rad if fov_h_rad is None else float(fov_h_rad)
-        i = bisect.bisect_left(self._stamps, stamp_ns)
-        if i < len(self._stamps) and self._stamps[i] == stamp_ns:
-            self._states[i] = (float(pan_rad), float(tilt_rad), fov)
-        else:
-            self._stamps.insert(i, int(stamp_ns))
-            self._states.insert(i, (float(pan_rad), float(tilt_rad), fov))
-        cut = bisect.bisect_left(self._stamps, self._stamps[-1] - self.span_ns)
-        if cut > 0:
-            del self._stamps[:cut]
-            del self._states[:cut]
+        self._series.add(int(stamp_ns), (float(pan_rad), float(tilt_rad), fov))
 
     def at(self, stamp_ns: int) -> PanTiltAt:
         """Linear interpolation between the two states around stamp_ns (pan along the shorter arc);
         outside the history the nearest state; nothing known: pan = tilt = 0, known False."""
-        if not self._stamps:
+        lk = self._series.lookup(stamp_ns)
+        if lk.kind == "empty":
             return PanTiltAt(0.0, 0.0, self.default_fov_h_rad, known=False, exact=False)
-        i = bisect.bisect_left(self._stamps, stamp_ns)
-        if i < len(self._stamps) and self._stamps[i] == stamp_ns:
-            return PanTiltAt(*self._states[i])
-        if i == 0:
-            return PanTiltAt(*self._states[0], exact=False)
-        if i == len(self._stamps):
-            return PanTiltAt(*self._states[-1], exact=False)
-        t0, t1 = self._stamps[i - 1], self._stamps[i]
-        (p0, q0, f0), (p1, q1, f1) = self._states[i - 1], self._states[i]
-        a = (stamp_ns - t0) / (t1 - t0)
+        if lk.kind == "exact":
+            return PanTiltAt(*lk.older)  # type: ignore[misc]
+        if lk.kind != "inside":
+            return PanTiltAt(*lk.older, exact=False)  # type: ignore[misc]
+        (p0, q0, f0), (p1, q1, f1) = lk.older, lk.newer  # type: ignore[misc]
+        a = lk.weight
         dp = math.atan2(math.sin(p1 - p0), math.cos(p1 - p0))
         pan = p0 + a * dp
         pan = math.atan2(math.sin(pan), math.cos(pan))
