@@ -347,3 +347,64 @@ def test_the_followed_person_whose_legs_are_not_seen_is_grounded_only_by_a_face_
     assert not face_grounded_after("unknown", 1.0)
     assert not face_grounded_after("ben", 0.9)
     assert face_grounded_after("anna", 0.9)
+
+
+def test_the_followed_track_does_not_go_with_someone_who_passes_in_front_and_hides_it():
+    """Setup 3 seed 9: P1 stood still 1.2 m in front; a crosser walked between her and the robot, 0.35 m
+    nearer, hiding her legs; the only percept near her was the crosser's (0.38 m away, within what
+    walking allows per scan), and her track went with the crosser. It stays where she is."""
+    core = _core()
+    t, out = _follow_anna(core)
+    followed = out.interest.anchor_id
+    for k in range(4):  # she steps back to 1.2 m
+        t += SCAN
+        core.on_legs(t, [LegPercept(0.8 + 0.1 * (k + 1), 0.0)])
+        core.step(t)
+    places = []
+    for k in range(9):  # the crosser walks from y 0.35 to -0.35 at 0.85 m; she is hidden while |y| < 0.2
+        t += SCAN
+        y = 0.35 - 0.0875 * k
+        legs = [LegPercept(0.85, y)] + ([LegPercept(1.2, 0.0)] if abs(y) >= 0.2 else [])
+        core.on_legs(t, legs)
+        out = core.step(t)
+        v = next(v for v in out.persons if v.anchor_id == followed)
+        places.append((round(v.x_m, 2), round(v.y_m, 2)))
+        assert out.interest.anchor_id == followed
+    assert all(math.hypot(x - 1.2, y) < 0.12 for x, y in places), places
+
+
+def test_a_lost_person_is_not_bound_again_to_an_anchor_whose_faces_also_said_someone_else():
+    """Setup 3 seed 4: a crosser's track that had carried ben's faces got three faces taken for the
+    lost anna (anna 2.6, ben 1.2: twice as many) and was followed. A re-bind of the person followed
+    before needs identity_rebind_ratio (3) times anyone else's; anna's own faces alone still do."""
+    def run(faces: list[str]) -> int | None:
+        core = _core(search_timeout_s=2.0)
+        t, out = _follow_anna(core)
+        t, out = _lose_anna(core, t)
+        bearing = math.atan2(-0.3, 1.2)
+        for who in faces + ["unknown"] * 4:
+            t += SCAN
+            core.on_legs(t, [LegPercept(1.2, -0.3)])
+            core.on_faces(t + MS, [_face(1.2, -0.3, who, 0.9 if who != "unknown" else 1.0)], pan_tilt=PanTilt(bearing))
+            out = core.step(t + MS)
+        return out.interest.anchor_id
+
+    assert run(["ben"] * 3 + ["anna"] * 4) is None  # anna 3.0, ben 1.1
+    assert run(["unknown"] * 3 + ["anna"] * 4) is not None
+
+
+def test_the_followed_track_unseen_for_a_while_does_not_take_legs_far_from_where_it_was():
+    """Setup 3 seed 5: 1.9 s after P1 left, her anchor of interest (kept while unseen) took a desk's
+    legs 0.85 m away (walking allows 2.4 m in that time) and went with a passer-by from there. However
+    long unseen, the followed legs' gate refuses percepts farther than jump_max_m from where they were."""
+    import numpy as np
+
+    core = _core()
+    t, out = _follow_anna(core)
+    sup = core.supervisor
+    person = sup.persons[out.interest.anchor_id]
+    x0, y0 = person.legs.last_flat[0], person.legs.last_flat[1]
+    z = np.array([[x0 + 0.85, y0], [x0 + 0.4, y0]])  # a desk 0.85 m away; she, walked on 0.4 m
+    row = np.zeros(2)
+    assert sup._refuse_jumps(person, person.legs.last_stamp_ns + int(1.9 * S), z, row)
+    assert row[0] == -math.inf and row[1] == 0.0

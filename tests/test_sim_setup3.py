@@ -35,10 +35,11 @@ def test_the_experiment_measures_the_time_from_p1s_return_to_following_p1_again(
 
     from tools.eval.experiment import _reidentified_after_s, table
 
-    def g(t_s: float, y: float) -> NS:
-        return NS(stamp_ns=int(t_s * 1e9), people=(NS(person_id="P1", x_m=0.9, y_m=y),))
+    def g(t_s: float, x: float, y: float) -> NS:
+        return NS(stamp_ns=int(t_s * 1e9), people=(NS(person_id="P1", x_m=x, y_m=y),))
 
-    truth = [g(0, 0.5), g(10, -2.5), g(20, -2.5), g(25, -1.2), g(30, -0.8)]
+    # out in the corridor's west end, back at the door at 25 s
+    truth = [g(0, 0.9, 0.5), g(8, 0.9, -2.3), g(10, -1.2, -2.5), g(20, -1.2, -2.5), g(25, 0.9, -2.2), g(30, 0.9, -1.8)]
     aoi = [(int(5e9), 0, "P1", "approach"), (int(26e9), 3, "P2", "approach"), (int(28e9), 4, "P1", "re-identified: Anna")]
     assert _reidentified_after_s(truth, aoi) == 3.0
     assert _reidentified_after_s(truth, aoi[:2]) is None  # never P1 again

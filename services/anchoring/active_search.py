@@ -56,12 +56,13 @@ class ActiveSearch:
         self.active = False
         self._candidate = None
 
-    def identifies(self, view: PersonView, name: str | None = None, min_faces: float | None = None) -> bool:
+    def identifies(self, view: PersonView, name: str | None = None, min_faces: float | None = None,
+                   ratio: float = 2.0) -> bool:
         """The anchor's face evidence says it is `name` (default the target): min_faces (default
-        identity_min_faces) confident identifications as that person (decaying), twice as many as
-        for anyone else."""
+        identity_min_faces) confident identifications as that person (decaying), `ratio` times as
+        many as for anyone else."""
         n = self.p.identity_min_faces if min_faces is None else min_faces
-        return says(view.identity_counts, name or self.target_name, n, 2.0)
+        return says(view.identity_counts, name or self.target_name, n, ratio)
 
     def rebind_faces(self) -> float:
         """Confident faces a search needs to bind: the person followed is bound again (after being
@@ -71,6 +72,13 @@ class ActiveSearch:
         setup 2 seed 2: a contradiction search bound P3 on 1.5); a search for a command's name binds
         on identity_min_faces."""
         return self.p.identity_min_faces if self.reason == "command" else self.p.identity_learn_faces
+
+    def rebind_ratio(self) -> float:
+        """How many times the confident faces of anyone else the target's must be to bind: 2 for a
+        command's name, identity_rebind_ratio (3) for the person followed before (setup 3 seed 4: a
+        crosser whose track had carried Ben's faces, Anna 2.6 / Ben 1.2, was bound as the lost Anna;
+        P1's own anchors had Anna 2.5-2.9 and at most 0.1 of anyone else in 16 re-binds)."""
+        return 2.0 if self.reason == "command" else self.p.identity_rebind_ratio
 
     def says_target_most(self, view: PersonView) -> bool:
         """Of the enrolled people, the anchor's faces say the target most: some confident faces of
@@ -97,7 +105,7 @@ class ActiveSearch:
         fresh_ns = self._started_ns - int(self.p.identity_fresh_s * NS_PER_S)
         need = self.rebind_faces()
         found = [v for v in persons if v.anchor_id not in self.excluded and v.grounded
-                 and self.identifies(v, min_faces=need)
+                 and self.identifies(v, min_faces=need, ratio=self.rebind_ratio())
                  and v.identity_last_face_ns is not None and v.identity_last_face_ns >= fresh_ns]
         if found:
             best = max(found, key=lambda v: (dict(v.identity_counts).get(self.target_name or "", 0.0), -v.anchor_id))

@@ -57,13 +57,20 @@ class AnchoringParameters:
     identity_fade_s: float = 5.0  # ... and the time since the anchor's previous face by exp(-dt / this)
     identity_min_faces: float = 1.5  # confident identifications (decayed) before an anchor's evidence says someone
     identity_learn_faces: float = 2.5  # ... before the identity the anchor of interest follows is learned
+    identity_rebind_ratio: float = 3.0  # ... and that many times anyone else's, to bind the person followed again
     identity_fresh_s: float = 3.0  # a search binds on faces from at most this long before it started
     # the anchor of interest's leg track may not move faster than a person walks (with active search)
     jump_speed_mps: float = 1.2
     jump_slack_m: float = 0.15
+    jump_max_m: float = 0.6  # ... and never farther than this (after a while unseen)
     jump_beside_m: float = 0.35  # a percept this far from the followed legs in the same scan is someone else's
     jump_beside_for_s: float = 3.0  # ... and its place stays refused to them this long after
     jump_beside_near_m: float = 0.2  # ... unless it is this close to where they were last
+    # ... nor a percept on the line of sight to them, occluder_m nearer (within occluder_half_width_m of
+    # it), for occluder_for_s after they were last seen: someone passing in front hides them
+    occluder_m: float = 0.2
+    occluder_half_width_m: float = 0.3
+    occluder_for_s: float = 1.5
     wanted_for_s: float = 300.0  # a lost anchor of interest's identity stays wanted this long
     small_person_max_m: float = 1.65
     tall_person_min_m: float = 1.80

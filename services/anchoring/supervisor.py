@@ -174,7 +174,8 @@ class Supervisor:
             scores = np.full((n, m), -np.inf)
         aoi_row = next((i for i, pp in enumerate(persons) if pp.anchor_id == self.aoi_id), None)
         refused = (component == LEGS and aoi_row is not None and m > 0 and self.p.active_search
-                   and self._refuse_jumps(persons[aoi_row], stamp_ns, z, scores[aoi_row]))
+                   and self._refuse_jumps(persons[aoi_row], stamp_ns, z, scores[aoi_row], pose,
+                                          np.array(bearing_l), np.array(range_l)))
         if component == FACE and aoi_row is not None and m > 0 and self.p.active_search \
                 and self.target_name is not None and not persons[aoi_row].legs.grounded:
             self._refuse_faces_without_legs(percepts, scores[aoi_row])
@@ -214,7 +215,9 @@ class Supervisor:
                              percepts[j] if component == FACE else None, tuple(zr_flat[j]))
         return result
 
-    def _refuse_jumps(self, person: PersonAnchorProcess, stamp_ns: int, z: np.ndarray, row: np.ndarray) -> bool:
+    def _refuse_jumps(self, person: PersonAnchorProcess, stamp_ns: int, z: np.ndarray, row: np.ndarray,
+                      pose: Pose2D | None = None, bearing: np.ndarray | None = None,
+                      rng: np.ndarray | None = None) -> bool:
         """The anchor of interest's legs may not take a percept farther from their last position than a
         person walks in the time since (jump_speed_mps, plus jump_slack_m for the percepts' noise), nor
         one where another percept was seen beside them (jump_beside_m away) in the last
@@ -225,7 +228,10 @@ class Supervisor:
         if comp.last_flat is None or comp.last_stamp_ns is None:
             return False
         dt_s = abs(stamp_ns - comp.last_stamp_ns) / NS_PER_S
-        limit = self.p.jump_slack_m + self.p.jump_speed_mps * dt_s
+        # at most jump_max_m however long they were not seen: an anchor of interest kept while unseen
+        # must not take whatever turns up (setup 3 seed 5: 1.9 s after P1 left through the door, its
+        # track took a desk's legs 0.85 m away, within the 2.4 m walking allows, and went with P2 from there)
+        limit = min(self.p.jump_slack_m + self.p.jump_speed_mps * dt_s, self.p.jump_max_m)
         d = np.hypot(z[:, 0] - comp.last_flat[0], z[:, 1] - comp.last_flat[1])
         bad = np.isfinite(row) & (d > limit)
         aid, beside = self._aoi_beside
@@ -236,11 +242,24 @@ class Supervisor:
             if len(recent):
                 db = np.hypot(z[:, None, 0] - recent[None, :, 0], z[:, None, 1] - recent[None, :, 1]).min(axis=1)
                 bad |= np.isfinite(row) & (db < self.p.jump_slack_m) & (d > self.p.jump_beside_near_m)
+        if pose is not None and bearing is not None and rng is not None and dt_s <= self.p.occluder_for_s:
+            bad |= np.isfinite(row) & self._occluders(comp.last_flat[:2], pose, bearing, rng)
         if not bad.any():
             return False
         row[bad] = -np.inf
         self.counters.extra["jumps_refused"] = self.counters.extra.get("jumps_refused", 0) + 1
         return True
+
+    def _occluders(self, last_xy, pose: Pose2D, bearing: np.ndarray, rng: np.ndarray) -> np.ndarray:
+        """Percepts (robot frame: bearing, range) in front of where the followed legs were last seen, on
+        the laser's line of sight to them (within occluder_half_width_m of it) and occluder_m or more
+        nearer: someone passing in front hides the followed person, who has not moved there (setup 3
+        seed 9: a crosser walked between the robot and P1, who stood still, and P1's track went with
+        the crosser; the walking-speed gate allows 0.41 m per scan)."""
+        b0, r0 = odom_to_polar(last_xy, pose)
+        lateral = np.abs(np.sin(wrap_angle(bearing - b0))) * rng  # from the line of sight
+        return (r0 - rng >= self.p.occluder_m) & (lateral <= self.p.occluder_half_width_m) \
+            & (np.abs(wrap_angle(bearing - b0)) < math.pi / 2)
 
     def _refuse_faces_without_legs(self, percepts: Sequence[FacePercept], row: np.ndarray) -> None:
         """While the followed person's legs are not seen, only a face that identifies them (the target,
@@ -430,7 +449,8 @@ class Supervisor:
             self.wanted_name = None  # given up on (the search ends at its next timeout)
         if self.aoi_id is None and not self.search.active and self.pending is None and self.wanted_name:
             # re-identification after leaving view: whoever's faces identify as the wanted person
-            found = [v for v in views if self.search.identifies(v, self.wanted_name, self.p.identity_learn_faces)]
+            found = [v for v in views if self.search.identifies(v, self.wanted_name, self.p.identity_learn_faces,
+                                                         self.p.identity_rebind_ratio)]
             if found:
                 best = max(found, key=lambda v: (v.identity_p(self.wanted_name), -v.anchor_id))
                 self._bind(best.anchor_id, f"re-identified: {self.wanted_name}")
@@ -440,7 +460,8 @@ class Supervisor:
                     and abs(v.bearing_rad) <= self.p.interest_front_half_angle_rad
                     and (v.legs_grounded or not self.p.interest_needs_legs)
                     and (self.wanted_name is None
-                         or self.search.identifies(v, self.wanted_name, self.p.identity_learn_faces))]
+                         or self.search.identifies(v, self.wanted_name, self.p.identity_learn_faces,
+                                                   self.p.identity_rebind_ratio))]
             if near:
                 self._bind(min(near, key=lambda v: (v.distance_m, v.anchor_id)).anchor_id, "approach")
 

@@ -68,7 +68,8 @@ MATCH_RADIUS_M = 0.75
 LOST_DEBOUNCE_S = 1.0
 FAILURE_FOLLOW_S = 5.0
 SETUP3_FOLLOW_S = 2.0  # setup 3 (beyond the paper): never follow someone else for more than 2 s
-SETUP3_BACK_Y_M = -2.00  # P1 is back in the door from the corridor (where it stops if the robot waits near the door)
+SETUP3_OUT_X_M = 0.0  # setup 3: P1 out in the corridor's west end, behind the wall (y below DOOR_DONE_Y_M + 0.3)
+SETUP3_BACK_X_M = 0.45  # ... and back at the door (its west post) from there; it stops in the door when the robot waits near it
 DOOR_DONE_Y_M = -2.40  # P1 beyond the door, in the corridor (the route's last point is y = -2.60)
 ROBOT = "sim"
 
@@ -510,16 +511,16 @@ def _reason_changes(aoi_seq, t0: int) -> list[tuple[float, int | None, str]]:
 
 
 def _reidentified_after_s(truth, aoi_seq) -> float | None:
-    """Setup 3: seconds from P1's return (back in the door, SETUP3_BACK_Y_M, after having been out in
-    the corridor) to the first anchor of interest that is P1's; None if never (or P1 never returned)."""
+    """Setup 3: seconds from P1's return (back at the door, SETUP3_BACK_X_M, after having been out in
+    the corridor's west end) to the first anchor of interest that is P1's; None if never (or P1 never returned)."""
     out_seen, back_ns = False, None
     for g in truth:
         p1 = next((p for p in g.people if p.person_id == "P1"), None)
         if p1 is None:
             continue
-        if p1.y_m < DOOR_DONE_Y_M + 0.3:
+        if p1.y_m < DOOR_DONE_Y_M + 0.3 and p1.x_m < SETUP3_OUT_X_M:
             out_seen = True
-        elif out_seen and p1.y_m > SETUP3_BACK_Y_M:
+        elif out_seen and p1.x_m > SETUP3_BACK_X_M:
             back_ns = g.stamp_ns
             break
     if back_ns is None:
