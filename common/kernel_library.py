@@ -17,8 +17,8 @@ str, tuple, array), the files of kernels of other modules it uses, and the numba
 and CPU versions: any change makes the kernels JIT again until rebuilt (`anchorbot build-kernels`,
 or `python -m common.kernel_library MODULE...`). Where the modules live: $ANCHORBOT_KERNEL_DIR, else
 $NUMBA_CACHE_DIR/anchorbot-aot (the systemd units set it), else `__pycache__` beside the kernel
-file (as numba's own cache). ANCHORBOT_KERNELS=jit forces numba (the build itself, tests that
-inspect the dispatchers). Building needs a C compiler (pycc links with it); without one the
+file (as numba's own cache); loading looks in each of them, in this order. ANCHORBOT_KERNELS=jit
+forces numba (the build itself, tests that inspect the dispatchers). Building needs a C compiler (pycc links with it); without one the
 kernels stay JIT. Like numba's cache=True this reads files at import: it is the kernels' loader,
 not their maths.
 """
@@ -260,18 +260,27 @@ def module_name(kf: KernelFile) -> str:
     return f"{kf.path.stem}_aot_{kf.key}"
 
 
-def kernel_dir(kf: KernelFile) -> Path:
+def kernel_dirs(kf: KernelFile) -> list[Path]:
+    """Where compiled modules are looked for, in order; `build` writes into the first. The last is
+    always `__pycache__` beside the kernel file, so modules built at install time (root, no
+    NUMBA_CACHE_DIR) are found by the units, which set NUMBA_CACHE_DIR."""
+    dirs = []
     if os.environ.get(DIR_ENV):
-        return Path(os.environ[DIR_ENV]).expanduser()
+        dirs.append(Path(os.environ[DIR_ENV]).expanduser())
     if os.environ.get("NUMBA_CACHE_DIR"):
-        return Path(os.environ["NUMBA_CACHE_DIR"]).expanduser() / "anchorbot-aot"
-    return kf.path.parent / "__pycache__"
+        dirs.append(Path(os.environ["NUMBA_CACHE_DIR"]).expanduser() / "anchorbot-aot")
+    return dirs + [kf.path.parent / "__pycache__"]
+
+
+def kernel_dir(kf: KernelFile) -> Path:
+    return kernel_dirs(kf)[0]
 
 
 def _load(kf: KernelFile) -> Any:
-    path = kernel_dir(kf) / (module_name(kf) + SUFFIX)
-    if not path.is_file():
-        log.debug("no compiled kernels %s: numba", path)
+    found = [d / (module_name(kf) + SUFFIX) for d in kernel_dirs(kf)]
+    path = next((p for p in found if p.is_file()), None)
+    if path is None:
+        log.debug("no compiled kernels %s: numba", found[0])
         return None
     try:
         spec = importlib.util.spec_from_file_location(module_name(kf), path)

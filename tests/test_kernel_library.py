@@ -146,3 +146,15 @@ def test_vision_with_its_compiled_kernels_imports_neither_numba_nor_scipy(tmp_pa
     assert res["found"] >= 2                  # the frames went through the verifier
     assert res["fallbacks"] == [] and res["heavy"] == []
     assert res["rss_mb"] < 150.0
+
+
+def test_compiled_modules_are_looked_for_where_install_and_units_put_them(monkeypatch, tmp_path):
+    """A unit sets NUMBA_CACHE_DIR (its state directory); modules built at install time without it
+    are in __pycache__ beside the source, which is always searched last."""
+    from common.kernel_library import KernelFile, kernel_dirs
+    kf = KernelFile(tmp_path / "pkg" / "k.py", "pkg.k")
+    monkeypatch.delenv("ANCHORBOT_KERNEL_DIR", raising=False)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "state"))
+    assert kernel_dirs(kf) == [tmp_path / "state" / "anchorbot-aot", tmp_path / "pkg" / "__pycache__"]
+    monkeypatch.setenv("ANCHORBOT_KERNEL_DIR", str(tmp_path / "k"))
+    assert kernel_dirs(kf)[0] == tmp_path / "k"
