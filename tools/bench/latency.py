@@ -43,6 +43,9 @@ PORTS = {"base": 7501, "anchoring": 7502, "source": 7503, "vision": 7511, "camer
 MACHINE = {"base": "pc1", "anchoring": "pc1", "source": "pc1", "vision": "pc2", "camera": "pc2", "probe": "pc2"}
 ADDR = {"pc1": "10.78.0.1", "pc2": "10.78.0.2"}
 SERVICES = ("base", "anchoring", "vision")
+# --realtime: the laser path's processes under SCHED_FIFO (as CPUSchedulingPolicy=fifo in a unit),
+# the baseline's two (source pings, probe echoes) too, so the ratio compares like with like
+REALTIME = ("base", "anchoring", "source", "probe")
 
 
 def log(text: str) -> None:
@@ -432,6 +435,8 @@ def analyse(probe: dict, phases, go: float) -> dict[str, dict]:
 
 def run(args) -> dict:
     from tools.ops import launcher
+    if args.realtime and not (1 <= args.realtime <= 99 and shutil.which("chrt")):
+        raise SystemExit("anchorbot bench latency: --realtime wants a priority 1-99 and `chrt` (util-linux)")
     why = None if args.loopback else _netns_ok()
     use_ns = not args.loopback and why is None
     addrs = dict(ADDR) if use_ns else {"pc1": "127.0.0.1", "pc2": "127.0.0.1"}
@@ -455,6 +460,8 @@ def run(args) -> dict:
         others = [f"tcp/{addrs[MACHINE[n]]}:{p}" for n, p in PORTS.items() if n != name]
         e = dict(env, ANCHORBOT_ZENOH__LISTEN=json.dumps([me]), ANCHORBOT_ZENOH__CONNECT=json.dumps(others))
         prefix = ["ip", "netns", "exec", net.ns[MACHINE[name]]] if net else []
+        if args.realtime and name in REALTIME:
+            prefix += ["chrt", "--fifo", str(args.realtime)]
         f = open(logdir / f"{name}.log", "w")
         files.append(f)
         procs[name] = launcher.spawn(argv, subprocess.PIPE, e, ROOT, new_session=False, stdin=subprocess.PIPE,
@@ -525,7 +532,8 @@ def run(args) -> dict:
             net.down()
     rtt = results["source"]["rtt_ms"]
     per_phase = analyse(results["probe"], phases, go)
-    return {"setup": "namespaces" if net else "loopback", "fallback_reason": why,
+    return {"setup": ("namespaces" if net else "loopback") + (f", SCHED_FIFO {args.realtime} for {', '.join(REALTIME)}"
+                                                           if args.realtime else ""), "fallback_reason": why,
             "zenoh_rtt_p50_ms": _pct(rtt, 0.5), "zenoh_rtt_p99_ms": _pct(rtt, 0.99), "pings": len(rtt),
             "phases": per_phase, "stage_costs_us": costs, "rss": rss, "kernels": kernels,
             "targets": {"laser_to_person_p50_ms": 2.0, "laser_to_person_p99_ms": 5.0, "rss_mb": 150.0}}
@@ -587,6 +595,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--start-timeout-s", type=float, default=120.0,
                    help="give up when the services and sources are not connected by then (default 120)")
     p.add_argument("--loopback", action="store_true", help="no namespaces: everything on 127.0.0.1")
+    p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                   help="run base, anchoring and the baseline's source and probe under SCHED_FIFO at this "
+                        "priority (1-99; needs root and chrt): wake-ups no longer wait for other work on a "
+                        "loaded machine (default 0: normal scheduling)")
     p.add_argument("--log-dir", help="keep the process logs here (default: a temp dir)")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.add_argument("--role", choices=("source", "camera", "probe"), help=argparse.SUPPRESS)
