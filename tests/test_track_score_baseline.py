@@ -50,7 +50,8 @@ def measure(folder: Path) -> dict:
     return out
 
 
-def drops(measured: dict, stored: dict) -> list[str]:
+def drops(measured: dict, stored: dict, tolerance: dict = TOLERANCE,
+          higher_is_better: set = HIGHER_IS_BETTER) -> list[str]:
     """One line per score that fell by more than its tolerance (or is gone)."""
     out = []
     for case, seqs in stored.items():
@@ -60,9 +61,9 @@ def drops(measured: dict, stored: dict) -> list[str]:
                 if now is None:
                     out.append(f"{case} {seq} {k}: missing (stored {base})")
                     continue
-                worse = base - now if k in HIGHER_IS_BETTER else now - base
-                if worse > TOLERANCE[k] + 1e-9:
-                    out.append(f"{case} {seq} {k}: {now:.4g}, stored {base:.4g} (tolerance {TOLERANCE[k]})")
+                worse = base - now if k in higher_is_better else now - base
+                if worse > tolerance[k] + 1e-9:
+                    out.append(f"{case} {seq} {k}: {now:.4g}, stored {base:.4g} (tolerance {tolerance[k]})")
     return out
 
 
