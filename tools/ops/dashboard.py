@@ -26,6 +26,7 @@ from common.settings import DEFAULT_CONFIG, RobotSettings, SettingsError, load_s
 from common.transport import Transport, TransportError, ZenohTransport
 from services.base.laser_mount import LaserMount
 from tools.ops.dashboard_state import DashboardView, build_snapshot, message_type, suffix_of
+from tools.tool_shell import ToolError, run_tool
 
 log = logging.getLogger("anchorbot.dashboard")
 
@@ -307,21 +308,18 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    return run_tool(parser(), run_dashboard, argv)
+
+
+def run_dashboard(args: argparse.Namespace) -> int:
     if not 0 < args.rate_hz <= 60 or not 0 <= args.image_rate_hz <= 30:
-        print("anchorbot dashboard: --rate-hz must be in (0, 60] and --image-rate-hz in [0, 30]", file=sys.stderr)
-        return 2
-    try:
-        settings = load_settings(RobotSettings, args.config)
-    except SettingsError as exc:
-        print(f"anchorbot dashboard: {exc}", file=sys.stderr)
-        return 2
+        raise ToolError("--rate-hz must be in (0, 60] and --image-rate-hz in [0, 30]")
+    settings = load_settings(RobotSettings, args.config)
     robot = args.robot or settings.robot.name
     try:
         keys.robot_prefix(robot)
     except ValueError as exc:
-        print(f"anchorbot dashboard: {exc}", file=sys.stderr)
-        return 2
+        raise ToolError(str(exc)) from exc
     connect = args.connect or list(settings.zenoh.connect) or ["tcp/127.0.0.1:7447"]
     listen = (args.listen or []) if args.mode == "peer" else []
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
