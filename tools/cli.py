@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("tools.eval", "evaluations on real data (eval legs|faces|track ...)"),
     "bench": ("tools.bench", "benchmarks (bench legs|faces|supervisor|can|sim ...)"),
     "train-faces": ("tools.train.faces", "build the eigenface model from face images"),
+    "train-identity": ("tools.train.identity_model", "build the lighting-normalised identification space"),
     "train-legs": ("tools.train.legs", "train the leg classifier from labelled scans"),
     "export-sequence": ("tools.ops.export_sequence", "export a simulated run as a labelled laser sequence (for eval track)"),
     "dev-suite": ("tools.eval.dev_suite", "build the real-data multi-person laser sequences (for eval track --suite dev)"),

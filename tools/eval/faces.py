@@ -221,22 +221,29 @@ def run_identify(args) -> dict:
 
 
 def strangers_table(people, names, args) -> dict:
-    """tools/eval/strangers.py for each of our identifiers at the shipped model's unknown-class offset
-    and a few others (the operating points)."""
+    """tools/eval/strangers.py for each of our identifiers at its shipped unknown-class offset (the
+    face model's; the lighting-normalised model's own for GMM+TT+HOG) and a few others."""
     from services.vision.face_model_file import SHIPPED_MODEL, load_face_model
+    from services.vision.identity_model_file import LIGHTING_NORMALISED_MODEL
     from tools.eval.strangers import evaluate_strangers
 
     shipped = float(load_face_model(args.model or SHIPPED_MODEL)["identify"].meta.get("background_offset", 0.0))
-    offsets = sorted({shipped, -1.5, -1.0, -0.5, 0.0})
+    own = {m: shipped for m in OURS}
+    try:
+        own["anchorbot GMM+TT+HOG"] = float(load_face_model(LIGHTING_NORMALISED_MODEL)["identify"].meta["background_offset"])
+    except (OSError, KeyError, ValueError):
+        pass   # no lighting-normalised model file: the face model's offset
+    offsets = sorted({*own.values(), -1.5, -1.0, -0.5, 0.0, 0.5, 1.0})
     out = {"protocol": f"enrol {', '.join(names[:9])} ({args.train_per_person} images each, jittered x10 as "
                        f"the service enrols); strangers: the {len(names) - 9} others in 3 people-disjoint "
                        f"folds, the identity space and background model from the other folds' people; "
-                       f"test images lit: {args.lighting}", "shipped_offset": shipped, "methods": {}}
-    for m, (prep, _) in OURS.items():
+                       f"test images lit: {args.lighting}", "shipped_offset": shipped,
+           "shipped_offsets": own, "methods": {}}
+    for m, (prep, mirror) in OURS.items():
         out["methods"][m] = evaluate_strangers(
             people, names[:9], names[9:], offsets, preprocessing=prep, components=args.components,
             train_per_person=args.train_per_person, seed=args.seed,
-            relight=lambda imgs, s: relit(imgs, args.lighting, 8000 + s), log=log)
+            relight=lambda imgs, s: relit(imgs, args.lighting, 8000 + s), log=log, mirror=mirror)
     return out
 
 
@@ -268,8 +275,8 @@ def print_identify(res: dict) -> None:
               f"{'accepted correct':>17} {'correct @20% rej':>17}")
         for m, rows in st["methods"].items():
             for r in rows:
-                mark = " (shipped)" if r["offset"] == st["shipped_offset"] else ""
-                print(f"  {m:<20} {r['offset']:>6.1f} {r['strangers_unknown']:>18.3f} {r['enrolled_correct']:>17.3f} "
+                mark = " (shipped)" if r["offset"] == st.get("shipped_offsets", {}).get(m, st["shipped_offset"]) else ""
+                print(f"  {m:<20} {r['offset']:>6.2f} {r['strangers_unknown']:>18.3f} {r['enrolled_correct']:>17.3f} "
                       f"{r['accepted_correct']:>17.3f} {r['correct_at_20pct_rejection']:>17.3f}{mark}")
     if "png" in res:
         print(f"\ncurve: {res['png']}")

@@ -21,11 +21,14 @@ def _frame(im: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def space_with_background(people: dict, names: list[str], components: int, preprocessing: str,
-                          rng: np.random.Generator, ubm_components: int = 16):
+                          rng: np.random.Generator, ubm_components: int = 16, mirror: bool = False):
     """(identity space, background model) from the named people's images (frames jittered for the
-    background model as enrolment produces samples)."""
-    x = np.stack([preprocess(im, preprocessing) for n in names for im in people[n]])
-    y = np.array([i for i, n in enumerate(names) for _ in people[n]])
+    background model as enrolment produces samples); `mirror`: the space from each image's mirror
+    image too (as eval faces fits the lighting-normalised identifiers)."""
+    imgs = [(i, v) for i, n in enumerate(names) for im in people[n]
+            for v in ([im, np.ascontiguousarray(im[:, ::-1])] if mirror else [im])]
+    x = np.stack([preprocess(v, preprocessing) for _, v in imgs])
+    y = np.array([i for i, _ in imgs])
     space = fit_identity_space(x, y, components, preprocessing)
     ident = FaceIdentifier(space.eigenvalues)
     jit = np.vstack([jittered_samples(im, _frame(im), 4, rng, mode=preprocessing) for n in names for im in people[n]])
@@ -34,7 +37,8 @@ def space_with_background(people: dict, names: list[str], components: int, prepr
 
 def evaluate_strangers(people: dict, enrolled: list[str], strangers: list[str], offsets: list[float],
                        preprocessing: str = STANDARDIZE, components: int = 60, folds: int = 3,
-                       train_per_person: int = 5, seed: int = 0, relight=None, log=None) -> list[dict]:
+                       train_per_person: int = 5, seed: int = 0, relight=None, log=None,
+                       mirror: bool = False) -> list[dict]:
     """Per unknown-class offset, pooled over the folds: strangers' faces called unknown, enrolled
     people's other faces correct, accepted-and-correct, and correct among the 80 % most confident
     enrolled faces. `relight(imgs, seed)`: the test images' lighting (None: as they are)."""
@@ -46,7 +50,7 @@ def evaluate_strangers(people: dict, enrolled: list[str], strangers: list[str], 
     for f in range(folds):
         tested = order[f::folds]
         space, ubm = space_with_background(people, [n for n in order if n not in tested], components,
-                                           preprocessing, rng)
+                                           preprocessing, rng, mirror=mirror)
         ident = FaceIdentifier(space.eigenvalues, IdentifierConfig(), background=ubm)
         kimgs, truth = [], []
         for n in enrolled:
