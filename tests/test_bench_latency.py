@@ -3,7 +3,12 @@ right scan or image (face stamps shifted by a few us of clock correction still m
 split by acquisition time, and the percentiles are what was put in."""
 from __future__ import annotations
 
-from tools.bench.latency import _pct, analyse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from tools.bench.latency import _pct, analyse, table
 
 GO = 1_000.0  # s
 MS = 1_000_000
@@ -43,3 +48,23 @@ def test_percentiles_and_the_settling_half_second():
     out = analyse(probe, phases, GO)["10x"]
     assert out["laser_to_person_n"] == 1 and out["laser_to_person_p50_ms"] == 4.0
     assert out["face_updates"] == 0 and out["image_to_face_update_p50_ms"] is None
+
+
+def test_memory_rows_name_the_heavy_libraries_a_service_loaded():
+    """bench latency's memory rows say which of numba, scipy and scikit-learn a service mapped
+    (issue 15: the libraries behind its resident memory), from /proc/<pid>/maps."""
+    code = ("import json, os; from tools.bench import latency as l; a = l._heavy_libs(os.getpid()); "
+            "import scipy.linalg; print(json.dumps([a, l._heavy_libs(os.getpid()), l._heavy_libs(2**22 + 12345)]))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    before, after, gone = json.loads(out.stdout.strip().splitlines()[-1])
+    assert before == [] and after == ["scipy"] and gone == []
+    r = {"setup": "loopback", "fallback_reason": None, "zenoh_rtt_p50_ms": 0.5, "zenoh_rtt_p99_ms": 1.0, "pings": 3,
+         "phases": {}, "stage_costs_us": {}, "kernels": "kernels compiled ahead of time (up to date)",
+         "targets": {"rss_mb": 150.0},
+         "rss": {"base": {"start_rss_mb": 180.0, "rss_mb": 189.0, "peak_rss_mb": 189.0, "heavy_libs": ["numba", "scipy"]},
+                 "vision": {"start_rss_mb": 88.0, "rss_mb": 96.0, "peak_rss_mb": 96.0, "heavy_libs": []}}}
+    text = table(r)
+    assert "OVER by 39 MB" in text and "loaded: numba, scipy" in text and "no numba, scipy or sklearn" in text
+    assert "kernels compiled ahead of time" in text

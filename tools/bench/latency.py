@@ -364,12 +364,17 @@ def _rss_mb(pid: int) -> tuple[float, float]:
     return round(vals.get("VmRSS", 0.0), 1), round(vals.get("VmHWM", 0.0), 1)
 
 
-def _numba_loaded(pid: int) -> bool:
-    """Whether the process mapped llvmlite (numba's LLVM: about 110 MB of a service's resident memory)."""
+HEAVY_LIBS = {"numba": "/llvmlite/", "scipy": "/scipy/", "sklearn": "/sklearn/"}  # path parts of their .so files
+
+
+def _heavy_libs(pid: int) -> list[str]:
+    """Which of numba (llvmlite: about 110 MB with its kernels), scipy and scikit-learn (about 128 MB
+    with scipy, for a GaussianMixture) the process has loaded, from its memory maps."""
     try:
-        return "libllvmlite" in Path(f"/proc/{pid}/maps").read_text()
+        maps = Path(f"/proc/{pid}/maps").read_text()
     except OSError:
-        return False
+        return []
+    return [name for name, part in HEAVY_LIBS.items() if part in maps]
 
 
 def _pct(xs: list[float], q: float) -> float | None:
@@ -508,7 +513,7 @@ def run(args) -> dict:
         for n in SERVICES:
             cur, hwm = samples[n][-1] if samples[n] else (0.0, 0.0)
             rss[n] = {"start_rss_mb": samples[n][0][0] if samples[n] else 0.0, "rss_mb": cur,
-                      "peak_rss_mb": max([h for _, h in samples[n]] or [0.0]), "numba": _numba_loaded(procs[n].pid)}
+                      "peak_rss_mb": max([h for _, h in samples[n]] or [0.0]), "heavy_libs": _heavy_libs(procs[n].pid)}
         results = {}
         for role in ("source", "camera", "probe"):
             out = procs[role].stdout.read()
@@ -571,7 +576,7 @@ def table(r: dict) -> str:
                  f"{r.get('kernels', '')}):")
     for n, v in r["rss"].items():
         verdict = "ok" if v["peak_rss_mb"] <= target else f"OVER by {v['peak_rss_mb'] - target:.0f} MB"
-        lib = "numba loaded" if v.get("numba") else "no numba"
+        lib = ("loaded: " + ", ".join(v["heavy_libs"])) if v.get("heavy_libs") else "no numba, scipy or sklearn"
         lines.append(f"    {n:<10} {v.get('start_rss_mb', '-'):>7} {v['rss_mb']:>7} {v['peak_rss_mb']:>7}  {verdict:<16}"
                      f"{lib}")
     return "\n".join(lines)
