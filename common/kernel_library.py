@@ -419,7 +419,8 @@ def main(argv: list[str]) -> int:
             print(f"anchorbot build-kernels: {exc}", file=sys.stderr)
             return 2
         except Exception as exc:  # no C compiler, a kernel that does not compile for its specs
-            print(f"anchorbot build-kernels: building failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            why = (str(exc).strip().splitlines() or [""])[0]
+            print(f"anchorbot build-kernels: building failed: {type(exc).__name__}: {why}", file=sys.stderr)
             return 1
         return 0
     now = kernel_library.status(modules)
@@ -441,7 +442,8 @@ def ensure_built(timeout_s: float = 900.0) -> str:
     except (OSError, subprocess.TimeoutExpired) as exc:
         return f"kernels not compiled ({type(exc).__name__}): numba compiles them in each service"
     if done.returncode != 0:
-        why = (done.stderr.strip().splitlines() or ["?"])[-1][:200]
+        lines = done.stderr.strip().splitlines() or ["?"]
+        why = next((ln for ln in lines if "build-kernels:" in ln), lines[-1]).split("build-kernels: ")[-1][:200]
         return f"kernels not compiled ({why}): numba compiles them in each service"
     built = [ln for ln in done.stderr.splitlines() if "compiling" in ln]
     return (f"kernels compiled ahead of time ({len(built)} modules rebuilt)" if built

@@ -158,3 +158,19 @@ def test_compiled_modules_are_looked_for_where_install_and_units_put_them(monkey
     assert kernel_dirs(kf) == [tmp_path / "state" / "anchorbot-aot", tmp_path / "pkg" / "__pycache__"]
     monkeypatch.setenv("ANCHORBOT_KERNEL_DIR", str(tmp_path / "k"))
     assert kernel_dirs(kf)[0] == tmp_path / "k"
+
+
+def test_without_a_c_compiler_the_build_says_so_in_a_line_and_the_kernels_stay_numbas(tmp_path):
+    pkg = tmp_path / "src"
+    pkg.mkdir()
+    (pkg / "tiny_kernels.py").write_text(TINY)
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("ANCHORBOT_", "NUMBA_"))}
+    env.update(PYTHONPATH=f"{ROOT}{os.pathsep}{pkg}", ANCHORBOT_KERNEL_DIR=str(tmp_path / "aot"),
+               NUMBA_CACHE_DIR=str(tmp_path / "numba"), CC="/nonexistent/cc", LDSHARED="/nonexistent/cc -shared")
+    done = subprocess.run([sys.executable, "-m", "common.kernel_library", "tiny_kernels"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    failed = [ln for ln in done.stderr.splitlines() if "building failed" in ln]
+    assert len(failed) == 1 and "compiler" in failed[0], done.stderr
+    assert not list((tmp_path / "aot").glob("tiny_kernels_aot_*"))
+    assert not _run(USE, env, tmp_path)["compiled"]
