@@ -252,8 +252,10 @@ def role_probe(args) -> int:
 # ---------------------------------------------------------------- stage costs (in this process)
 
 
-def stage_costs(n: int = 200) -> dict[str, float]:
-    """Median µs of each step of the laser path on the scene's scans, in this process."""
+def stage_costs(n: int = 200, gap_s: float = 0.0) -> dict[str, float]:
+    """Median µs of each step of the laser path on the scene's scans, in this process; with gap_s,
+    one scan every gap_s seconds (asleep between them), as the services get them: after an idle gap
+    the same code runs several times slower on a busy machine (caches taken by other processes)."""
     from common.codec import decode, encode
     from common.messages import LaserScan, LegPercepts, PersonAnchors
     from services.anchoring import message_mapping as mm
@@ -268,9 +270,12 @@ def stage_costs(n: int = 200) -> dict[str, float]:
                                                      "encode legs", "decode legs", "anchoring step",
                                                      "anchors message", "encode anchors", "decode anchors")}
     base_ns = time.time_ns()
+    step_ns = max(int(gap_s * 1e9), 21_700_000)
     for i in range(n):
+        if gap_s:
+            time.sleep(gap_s)
         s = scans[i % len(scans)]
-        stamp = base_ns + i * 21_700_000
+        stamp = base_ns + i * step_ns
         c = time.perf_counter_ns
         t0 = c()
         payload = encode(LaserScan(stamp_ns=stamp, seq=i, frame_id=s.frame_id, angle_min_rad=s.angle_min_rad,
@@ -302,6 +307,20 @@ def stage_costs(n: int = 200) -> dict[str, float]:
                                     (t7, t8), (t8, t9), (t9, t10))):
             cost[k].append((b - a) / 1e3)
     return {k: round(statistics.median(v[n // 4:]), 1) for k, v in cost.items()}
+
+
+def _cold_stage_costs(n: int) -> dict[str, float]:
+    """stage_costs at the paper's laser rate in a child process (a fresh interpreter, as a service)."""
+    if n <= 0:
+        return {}
+    code = (f"import json; from tools.bench.latency import stage_costs; "
+            f"print(json.dumps(stage_costs({n}, {1.0 / PAPER_LASER_HZ!r})))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120 + n / PAPER_LASER_HZ, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    if out.returncode != 0:
+        log(f"cold stage costs failed: {out.stderr.strip()[-300:]}")
+        return {}
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 # ---------------------------------------------------------------- orchestration
@@ -522,6 +541,9 @@ def run(args) -> dict:
             if not lines:
                 raise RuntimeError(f"{role} printed nothing; see {logdir}/{role}.log")
             results[role] = json.loads(lines[-1])
+        if args.cold_stages:
+            log(f"stage costs again, one scan per {1e3 / PAPER_LASER_HZ:.0f} ms ({args.cold_stages} scans) ...")
+        cold = _cold_stage_costs(args.cold_stages)
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -540,7 +562,7 @@ def run(args) -> dict:
     return {"setup": ("namespaces" if net else "loopback") + (f", SCHED_FIFO {args.realtime} for {', '.join(REALTIME)}"
                                                            if args.realtime else ""), "fallback_reason": why,
             "zenoh_rtt_p50_ms": _pct(rtt, 0.5), "zenoh_rtt_p99_ms": _pct(rtt, 0.99), "pings": len(rtt),
-            "phases": per_phase, "stage_costs_us": costs, "rss": rss, "kernels": kernels,
+            "phases": per_phase, "stage_costs_us": costs, "stage_costs_cold_us": cold, "rss": rss, "kernels": kernels,
             "targets": {"laser_to_person_p50_ms": 2.0, "laser_to_person_p99_ms": 5.0, "rss_mb": 150.0}}
 
 
@@ -570,7 +592,11 @@ def table(r: dict) -> str:
                      f"of anchor messages")
     lines.append("")
     lines.append("laser path stages in one process (median us): " + ", ".join(
-        f"{k} {v}" for k, v in r["stage_costs_us"].items()))
+        f"{k} {v}" for k, v in r["stage_costs_us"].items()) + f"; sum {sum(r['stage_costs_us'].values()):.0f}")
+    if r.get("stage_costs_cold_us"):
+        cold = r["stage_costs_cold_us"]
+        lines.append(f"  the same, one scan per {1e3 / PAPER_LASER_HZ:.0f} ms as the services get them (median us): "
+                     + ", ".join(f"{k} {v}" for k, v in cold.items()) + f"; sum {sum(cold.values()):.0f}")
     target = r["targets"]["rss_mb"]
     lines.append(f"resident memory (VmRSS at the start / at the end / peak VmHWM, MB; target <= {target:g} each; "
                  f"{r.get('kernels', '')}):")
@@ -600,6 +626,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--start-timeout-s", type=float, default=120.0,
                    help="give up when the services and sources are not connected by then (default 120)")
     p.add_argument("--loopback", action="store_true", help="no namespaces: everything on 127.0.0.1")
+    p.add_argument("--cold-stages", type=int, default=30, metavar="N",
+                   help="after the run, time the laser path's stages again on N scans at the paper's laser "
+                        "rate (asleep between them, as the services get them); 0: skip (default 30, ~7 s)")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                    help="run base, anchoring and the baseline's source and probe under SCHED_FIFO at this "
                         "priority (1-99; needs root and chrt): wake-ups no longer wait for other work on a "
