@@ -48,6 +48,7 @@ from services.vision.face_attributes import CameraModel
 from services.vision.face_model_file import SHIPPED_MODEL, load_face_model, load_face_verifier, load_skin_prior
 from services.vision.face_pipeline import BadFrame, FaceDetection, FacePipeline, PipelineConfig
 from services.vision.identification import UNKNOWN, FaceIdentifier
+from services.vision.identity_model_file import identification_space
 from services.vision.identity_store import load_identities, save_identities
 from services.vision.pan_tilt_history import PanTiltHistory
 from services.vision.skin_model import SkinSegmenter
@@ -85,6 +86,9 @@ class VisionSection(Section):
     skin_threshold: float = Field(0.2, gt=0.0, lt=1.0, description="skin probability binarisation (paper: 0.2)")
     face_model: Path | None = Field(None, description="face model npz (default: the shipped one)")
     identify: bool = True
+    identification: Literal["paper", "lighting_normalised"] = Field(
+        "paper", description="identifier: paper (the face model's space) or lighting_normalised "
+                             "(Tan-Triggs + HOG, services/vision/identity_model_lighting.npz; issue 11)")
     identities_file: Path = Field(DEFAULT_IDENTITIES, description="enrolled people (created on first enrolment)")
     debug_image: bool = Field(False, description="publish debug/vision/image with boxes and names")
     pan_tilt_history_s: float = Field(2.0, gt=0.0, le=60.0)
@@ -115,6 +119,10 @@ def build_pipeline(section: VisionSection) -> tuple[FacePipeline, FaceIdentifier
     locus, glob = load_skin_prior()
     segmenter = SkinSegmenter(locus, glob, threshold=section.skin_threshold, gamma=section.skin_gamma)
     camera = CameraModel(math.radians(section.camera_hfov_deg), section.camera_height_m, section.face_width_m)
+    try:
+        spaces["identify"] = identification_space(section.identification, spaces["identify"])
+    except (OSError, KeyError, ValueError) as exc:
+        raise StartupError(f"cannot read the {section.identification} identification model: {exc}") from None
     identifier = FaceIdentifier(spaces["identify"].eigenvalues)
     verifier = load_face_verifier(model) if section.preset == "verified" else None
     if section.preset == "verified" and verifier is None:

@@ -23,9 +23,6 @@ from tools.eval.strangers import space_with_background
 from tools.tool_shell import ToolError, run_tool
 from tools.train.face_images import DATA_DIR, load_people
 
-#: the share of held-out strangers' faces the calibrated offset must call "unknown" (issue 11's goal)
-STRANGERS_UNKNOWN = 0.95
-
 
 def _frame(im: np.ndarray) -> tuple[float, float, float, float]:
     return (0.0, 0.0, float(im.shape[1]), float(im.shape[0]))
@@ -36,12 +33,12 @@ def calibrate_offset(people: dict, components: int, rng: np.random.Generator, ro
     """The unknown class' offset from people held out of the space and background model: per round
     `held_out` random people are held out (the space keeps >= 20 people, so it is LDA as shipped),
     `enrolled` of them enrolled from `train_images` images jittered x10 as the service enrols, the
-    others strangers. The offset is the smallest at which STRANGERS_UNKNOWN of the strangers' faces
-    come out unknown (a false-accept target, as verification systems are set), pooled over the
-    rounds. Several people are enrolled because each enrolled person is one more chance for a
-    stranger to be taken for someone: with 3 enrolled (train-faces' rule) the offset chosen here
-    gave 0.963 of held-out strangers unknown, but 0.903 with the 9 people of eval faces' strangers
-    table. The enrolled people's other faces accepted and correct are recorded."""
+    others strangers. The offset maximises the mean of (enrolled people's other faces accepted and
+    correct) and (strangers' faces unknown), pooled over the rounds: train-faces' rule for the
+    paper's identifier, with more people enrolled, as each enrolled person is one more chance for a
+    stranger to be taken for someone (with 3 enrolled this chose 0.0, which left 0.903 of eval
+    faces' strangers unknown with 9 enrolled; a 95 %-strangers-unknown target chose +2.25-2.75,
+    where only 0.71-0.77 of the enrolled people's faces were accepted and correct)."""
     names = list(people)
     offsets = np.round(np.linspace(-4, 4, 33), 3)
     gen = np.zeros((rounds, len(offsets)))
@@ -68,11 +65,11 @@ def calibrate_offset(people: dict, components: int, rng: np.random.Generator, ro
         if log:
             log(f"  offset calibration round {f + 1}/{rounds}: enrolled {', '.join(held[:enrolled])}; "
                 f"strangers {', '.join(held[enrolled:])}")
-    ok = np.flatnonzero(rej.mean(0) >= STRANGERS_UNKNOWN)
-    j = int(ok[0]) if len(ok) else len(offsets) - 1
+    j = int(np.argmax((gen.mean(0) + rej.mean(0)) / 2))
     return float(offsets[j]), {
-        "rule": f"smallest offset at which >= {STRANGERS_UNKNOWN:.0%} of held-out never-enrolled people's "
-                f"images come out unknown (pooled over rounds of {held_out} random held-out people)",
+        "rule": f"offset maximising the mean of (held-out enrolled people's other images accepted and "
+                f"correct) and (held-out never-enrolled people's images unknown), pooled over rounds of "
+                f"{held_out} random held-out people, {enrolled} of them enrolled",
         "rounds": rounds, "held_out": held_out, "enrolled_per_round": enrolled, "train_images": train_images,
         "offset": float(offsets[j]), "genuine_correct": float(gen.mean(0)[j]),
         "strangers_rejected": float(rej.mean(0)[j])}
