@@ -408,3 +408,36 @@ def test_the_followed_track_unseen_for_a_while_does_not_take_legs_far_from_where
     row = np.zeros(2)
     assert sup._refuse_jumps(person, person.legs.last_stamp_ns + int(1.9 * S), z, row)
     assert row[0] == -math.inf and row[1] == 0.0
+
+
+def test_after_losing_someone_unidentified_approach_binds_who_stops_in_front_not_who_walks_by():
+    """Setup 3 seeds 17 and 19: P1's faces never identified her; she left through the door and 1.5 s
+    later P2, crossing within 1 m in front, was followed by approach. After such a loss approach binds
+    only someone who stands in front for interest_stand_s, as one who comes to the robot does."""
+    core = _core()
+    t = 0
+    for k in range(6):  # someone approaches to 0.8 m, no faces: followed, identity unknown
+        t = k * SCAN
+        core.on_legs(t, [LegPercept(0.8, 0.0)])
+        out = core.step(t)
+    assert out.interest.anchor_id is not None and core.supervisor.target_name is None
+    for _ in range(25):  # gone: lost
+        t += SCAN
+        core.on_legs(t, [])
+        out = core.step(t)
+    assert out.interest.anchor_id is None
+    for k in range(12):  # a walker crosses 0.8 m in front at 0.35 m/s
+        t += SCAN
+        core.on_legs(t, [LegPercept(0.8, 0.5 - 0.077 * k)])
+        out = core.step(t)
+        assert out.interest.anchor_id is None, k
+    for _ in range(25):  # the walker has gone
+        t += SCAN
+        core.on_legs(t, [])
+        core.step(t)
+    bound = []
+    for _ in range(8):  # someone comes and stands 0.8 m in front
+        t += SCAN
+        core.on_legs(t, [LegPercept(0.8, 0.05)])
+        bound.append(core.step(t).interest.anchor_id is not None)
+    assert bound[:3] == [False] * 3 and bound[-1], bound

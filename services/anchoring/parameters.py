@@ -35,6 +35,8 @@ class AnchoringParameters:
     remove_after_s: float = 4.0
     interest_approach_m: float = 1.0  # paper, section 7: "approaching the robot (<1 m)"
     interest_front_half_angle_rad: float = math.radians(30.0)
+    interest_stand_s: float = 1.0  # after losing someone unidentified (active search), approach = standing in front this long
+    interest_stand_m: float = 0.15  # ... within this of one place
     interest_needs_legs: bool = True  # approach counts only with legs grounded (a real person in front)
     face_founds_person: bool = False  # a face alone does not start a person (skin-coloured wood, posters)
     # camera

@@ -64,6 +64,8 @@ class Supervisor:
         self.target_name: str | None = None  # the identity the anchor of interest must have
         self.wanted_name: str | None = None  # a lost anchor of interest's identity, to re-identify (issue 12)
         self._wanted_since_ns = 0
+        self._lost_unnamed = False  # the anchor of interest was lost before its identity was learned
+        self._in_front: dict[int, tuple[int, float, float]] = {}  # anchor -> (since, x, y) standing in front
         self._jump_ns: int | None = None  # a scan where the anchor of interest's track would have jumped
         # (anchor of interest, rows x, y (odometry), stamp) of the leg percepts seen beside its legs lately
         self._aoi_beside: tuple[int | None, np.ndarray] = (None, np.zeros((0, 3)))
@@ -341,6 +343,7 @@ class Supervisor:
         self.search.stop()
         self.pending = None
         self.wanted_name = None
+        self._lost_unnamed = False
         if desc.clear:
             self.aoi_id, self.aoi_reason, self.target_name = None, "command: none", None
             return
@@ -412,6 +415,7 @@ class Supervisor:
                     self._want(now_ns, self.target_name)
                 else:
                     self.aoi_reason = "lost"
+                    self._lost_unnamed = self.p.active_search  # whoever comes next must stop in front first
             elif (wrong or jumped is not None or unseen) and self.p.active_search and not self.search.active \
                     and self.target_name is not None:
                 # the face says someone else, the track would have jumped or is not seen: search for the
@@ -462,12 +466,27 @@ class Supervisor:
                     and (self.wanted_name is None
                          or self.search.identifies(v, self.wanted_name, self.p.identity_learn_faces,
                                                    self.p.identity_rebind_ratio))]
+            near = self._stopped_in_front(now_ns, near) if self._lost_unnamed else near
             if near:
                 self._bind(min(near, key=lambda v: (v.distance_m, v.anchor_id)).anchor_id, "approach")
 
         if self.aoi_id is not None and self.aoi_id in by_id:
             request = self._keep_in_view(by_id[self.aoi_id], pan_tilt)
         return views, request
+
+    def _stopped_in_front(self, now_ns: int, near: list[PersonView]) -> list[PersonView]:
+        """After losing someone whose identity was never learned (active search), approach binds only a
+        person who has stood in front (within interest_stand_m of one place) for interest_stand_s, as
+        one who comes to the robot does: not someone walking by in front (setup 3 seeds 17 and 19:
+        1.5 s after the unidentified P1 left through the door, P2 crossing within 1 m was followed)."""
+        since = {}
+        for v in near:
+            t0, x0, y0 = self._in_front.get(v.anchor_id, (now_ns, v.x_m, v.y_m))
+            if math.hypot(v.x_m - x0, v.y_m - y0) > self.p.interest_stand_m:
+                t0, x0, y0 = now_ns, v.x_m, v.y_m
+            since[v.anchor_id] = (t0, x0, y0)
+        self._in_front = since
+        return [v for v in near if now_ns - since[v.anchor_id][0] >= self.p.interest_stand_s * NS_PER_S]
 
     def _learned_name(self, v: PersonView) -> str | None:
         """The enrolled identity the anchor of interest's faces show (identity_learn_faces confident
@@ -484,6 +503,7 @@ class Supervisor:
 
     def _bind(self, anchor_id: int, reason: str) -> None:
         self.aoi_id, self.aoi_reason = anchor_id, reason
+        self._lost_unnamed, self._in_front = False, {}
         self.search.stop()
         if self.wanted_name is not None:  # found again: the identity is the one followed now
             self.target_name = self.target_name or self.wanted_name
