@@ -92,3 +92,24 @@ def test_never_enrolled_people_come_out_unknown_at_the_service_decision(people):
     assert r["strangers_unknown"] >= 0.95, r
     assert r["correct_at_20pct_rejection"] >= 0.99, r
     assert r["accepted_correct"] >= 0.98, r
+
+
+@pytest.mark.parametrize("lighting", ["none", "strong"])
+def test_lighting_normalised_identifier_meets_the_stranger_goal_at_its_shipped_offset(people, lighting):
+    """Issue 11's stranger goal for `[vision] identification = "lighting_normalised"` at the offset
+    its model file ships (train-identity's calibration on other people): s1..s9 enrolled, the other
+    31 strangers in people-disjoint folds, as above; in normal light and under a strong lamp
+    (measured at +1.0: 0.971 / 0.968 unknown, 1.000 / 1.000 correct at 20 % rejection; the paper
+    identifier at its shipped -2.0: 0.865 / 0.926 unknown, 0.991 / 0.491 correct)."""
+    from services.vision.face_model_file import load_face_model
+    from services.vision.identity_model_file import LIGHTING_NORMALISED_MODEL
+    from services.vision.lighting import TAN_TRIGGS_HOG
+    from tools.eval.faces import relit
+    from tools.eval.strangers import evaluate_strangers
+    offset = load_face_model(LIGHTING_NORMALISED_MODEL)["identify"].meta["background_offset"]
+    names = list(people)
+    (r,) = evaluate_strangers(people, names[:9], names[9:], [offset], preprocessing=TAN_TRIGGS_HOG, mirror=True,
+                              relight=lambda imgs, s: relit(imgs, lighting, 8000 + s))
+    assert r["strangers_unknown"] >= 0.95, r
+    assert r["correct_at_20pct_rejection"] >= 0.99 and r["accepted_correct"] >= 0.99, r
+    assert r["enrolled_correct"] >= 0.8, r
