@@ -223,7 +223,7 @@ def source_key(path: Path, module_globals: dict) -> str:
         v = module_globals[name]
         if name.startswith("__"):
             continue
-        if isinstance(v, (bool, int, float, str, bytes, tuple)):
+        if _plain(v):
             h.update(f"{name}={v!r};".encode())
         elif isinstance(v, np.ndarray):
             h.update(name.encode() + hashlib.sha256(np.ascontiguousarray(v).tobytes()).digest())
@@ -238,6 +238,13 @@ def source_key(path: Path, module_globals: dict) -> str:
             pass
     h.update(f"{sys.version};{platform.machine()};{_cpu()}".encode())
     return h.hexdigest()[:16]
+
+
+def _plain(v: Any) -> bool:
+    """A constant whose repr is its value (not an object's address, which differs per process)."""
+    if isinstance(v, (bool, int, float, str, bytes)) or v is None:
+        return True
+    return isinstance(v, tuple) and all(_plain(x) for x in v)
 
 
 _CPU: str | None = None

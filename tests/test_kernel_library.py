@@ -174,3 +174,14 @@ def test_without_a_c_compiler_the_build_says_so_in_a_line_and_the_kernels_stay_n
     assert len(failed) == 1 and "compiler" in failed[0], done.stderr
     assert not list((tmp_path / "aot").glob("tiny_kernels_aot_*"))
     assert not _run(USE, env, tmp_path)["compiled"]
+
+
+def test_the_key_holds_constants_values_not_objects_addresses(tmp_path):
+    """A module global like (object(),) has a repr with its address, another in every process: in
+    the key no compiled module would ever match. Constants' values do count."""
+    from common.kernel_library import source_key
+    f = tmp_path / "k.py"
+    f.write_text("X = 1\n")
+    assert source_key(f, {"MARK": (object(),)}) == source_key(f, {"MARK": (object(),)})
+    assert source_key(f, {"CELL": 6, "BOX": (1, 2.0, "a")}) != source_key(f, {"CELL": 7, "BOX": (1, 2.0, "a")})
+    assert source_key(f, {"W": np.zeros(3)}) != source_key(f, {"W": np.ones(3)})
