@@ -124,9 +124,10 @@ class KernelFile:
 
 
 FILES: dict[str, KernelFile] = {}     # module name -> its kernels
-# the project's kernel modules (`anchorbot build-kernels` builds these); the base's leg kernels
-# (services/base/leg_segments.py, occupancy_grid.py) still use numba.njit directly
-PROJECT_KERNELS = ("services.vision.eigenface", "services.vision.face_verifier", "services.vision.face_pipeline")
+# the project's kernel modules (`anchorbot build-kernels` builds these; one of them without a
+# @kernel, i.e. still on numba.njit, is skipped)
+PROJECT_KERNELS = ("services.vision.eigenface", "services.vision.face_verifier", "services.vision.face_pipeline",
+                   "services.base.leg_segments", "services.base.occupancy_grid")
 
 
 def kernel(*arg_specs: str, **options: Any) -> Callable[[Callable], Any]:
@@ -308,7 +309,7 @@ def status(modules: list[str]) -> dict[str, str]:
     for m in modules:
         kf = FILES.get(m)
         if kf is None:
-            out[m] = "no kernels"
+            out[m] = "no @kernel (numba.njit)"
         else:
             out[m] = ("compiled" if kf.compiled is not None else "numba") + (
                 f" (fell back: {', '.join(kf.fallbacks)})" if kf.fallbacks else "")
@@ -336,6 +337,9 @@ def build(modules: list[str], progress: Callable[[str], None] = lambda s: None) 
         importlib.import_module(m)
         kf = FILES.get(m)
         if kf is None or not kf.kernels:
+            if m in PROJECT_KERNELS:
+                progress(f"{m}: no @kernel (numba.njit): skipped")
+                continue
             raise ValueError(f"{m} declares no @kernel")
         out_dir = kernel_dir(kf)
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -431,10 +435,11 @@ def main(argv: list[str]) -> int:
             return 1
         return 0
     now = kernel_library.status(modules)
-    if args.check or all(v == "compiled" for v in now.values()):
+    done = all(v == "compiled" or v.startswith("no @kernel") for v in now.values())
+    if args.check or done:
         for m, v in now.items():
             print(f"{m}: {v if v != 'numba' else 'not compiled for its current source (numba)'}")
-        return 0 if all(v == "compiled" for v in now.values()) else 1
+        return 0 if done else 1
     env = dict(os.environ, **{MODE_ENV: "jit"})
     return subprocess.call([sys.executable, "-m", "common.kernel_library", *modules], env=env)
 
