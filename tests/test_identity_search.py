@@ -8,6 +8,7 @@ from services.anchoring.anchoring_core import AnchoringCore
 from services.anchoring.identity_evidence import IdentityEvidence
 from services.anchoring.parameters import AnchoringParameters
 from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from services.anchoring.person_anchor import PersonView
 
 MS = 1_000_000
 S = 1_000_000_000
@@ -296,9 +297,8 @@ def test_an_anchor_of_interest_hidden_for_a_while_stays_followed_until_it_is_rem
     assert out.interest.anchor_id is None and core.supervisor.wanted_name == "anna"
 
 
-def _view(anchor_id: int, x: float, counts: tuple = ()) -> "PersonView":
+def _view(anchor_id: int, x: float, counts: tuple = ()) -> PersonView:
     from services.anchoring.anchor import Functionality
-    from services.anchoring.person_anchor import PersonView
 
     return PersonView(anchor_id, 0, x, 0.0, ((0.01, 0.0), (0.0, 0.01)), 0.0, x, 1.7, (), True, True, True, 0, 0,
                       Functionality.TRACK, Functionality.TRACK, identity_counts=counts)
