@@ -177,7 +177,8 @@ class Supervisor:
         aoi_row = next((i for i, pp in enumerate(persons) if pp.anchor_id == self.aoi_id), None)
         refused = (component == LEGS and aoi_row is not None and m > 0 and self.p.active_search
                    and self._refuse_jumps(persons[aoi_row], stamp_ns, z, scores[aoi_row], pose,
-                                          np.array(bearing_l), np.array(range_l)))
+                                          np.array(bearing_l), np.array(range_l),
+                                          [getattr(pc, "track_id", None) for pc in percepts]))
         if component == FACE and aoi_row is not None and m > 0 and self.p.active_search \
                 and self.target_name is not None and not persons[aoi_row].legs.grounded:
             self._refuse_faces_without_legs(percepts, scores[aoi_row])
@@ -219,13 +220,16 @@ class Supervisor:
 
     def _refuse_jumps(self, person: PersonAnchorProcess, stamp_ns: int, z: np.ndarray, row: np.ndarray,
                       pose: Pose2D | None = None, bearing: np.ndarray | None = None,
-                      rng: np.ndarray | None = None) -> bool:
+                      rng: np.ndarray | None = None, track_ids: Sequence[int | None] = ()) -> bool:
         """The anchor of interest's legs may not take a percept farther from their last position than a
         person walks in the time since (jump_speed_mps, plus jump_slack_m for the percepts' noise), nor
         one where another percept was seen beside them (jump_beside_m away) in the last
         jump_beside_for_s, unless it is within jump_beside_near_m of them: the paper's random walk lets the gate grow around a standing bystander P1 passes close
-        to, and the track hops to them (the experiment's failed runs). Sets such scores in `row` to
-        -inf; True if any."""
+        to, and the track hops to them (the experiment's failed runs). A percept of the person track
+        the anchor took last (`track_ids`, from the leg tracker of a real robot) is never refused: the
+        tracker already followed those legs through the gap with its own filters and assignment, and
+        refusing it breaks the anchor of a walker seen again after a short occlusion. Sets such scores
+        in `row` to -inf; True if any."""
         comp = person.legs
         if comp.last_flat is None or comp.last_stamp_ns is None:
             return False
@@ -233,7 +237,12 @@ class Supervisor:
         # at most jump_max_m however long they were not seen: an anchor of interest kept while unseen
         # must not take whatever turns up (setup 3 seed 5: 1.9 s after P1 left through the door, its
         # track took a desk's legs 0.85 m away, within the 2.4 m walking allows, and went with P2 from there)
-        limit = min(self.p.jump_slack_m + self.p.jump_speed_mps * dt_s, self.p.jump_max_m)
+        # (the cap is for untracked percepts: a person track of the leg tracker was founded from legs
+        # that moved through free space, not from a desk's legs, and a walker seen again after an
+        # occlusion is often farther: only walking speed limits those)
+        walk = self.p.jump_slack_m + self.p.jump_speed_mps * dt_s
+        tracked = np.array([t is not None for t in track_ids], bool) if len(track_ids) else np.zeros(len(z), bool)
+        limit = np.where(tracked, walk, min(walk, self.p.jump_max_m))
         d = np.hypot(z[:, 0] - comp.last_flat[0], z[:, 1] - comp.last_flat[1])
         bad = np.isfinite(row) & (d > limit)
         aid, beside = self._aoi_beside
@@ -246,6 +255,8 @@ class Supervisor:
                 bad |= np.isfinite(row) & (db < self.p.jump_slack_m) & (d > self.p.jump_beside_near_m)
         if pose is not None and bearing is not None and rng is not None and dt_s <= self.p.occluder_for_s:
             bad |= np.isfinite(row) & self._occluders(comp.last_flat[:2], pose, bearing, rng)
+        if person.legs_track_id is not None and len(track_ids):
+            bad &= np.array([t != person.legs_track_id for t in track_ids], bool)
         if not bad.any():
             return False
         row[bad] = -np.inf
