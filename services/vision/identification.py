@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.vision.diagonal_mixture import fit_diagonal_mixture
+
 UNKNOWN = "unknown"
 
 
@@ -115,8 +117,6 @@ class FaceIdentifier:
         return sorted(self.models)
 
     def _fit(self, name: str, coeffs: np.ndarray, rng: np.random.Generator) -> PersonModel:
-        from sklearn.mixture import GaussianMixture  # fitting only; scoring is numpy
-
         cfg = self.config
         x = self.features(coeffs)
         floor = self._floor()
@@ -128,11 +128,10 @@ class FaceIdentifier:
             return PersonModel(name, np.ones(1), x.mean(0, keepdims=True), var[None, :])
         # diagonal GMM on features scaled by the floor so one reg_covar fits all dimensions
         s = np.sqrt(floor)
-        gm = GaussianMixture(n_components=c, covariance_type="diag", reg_covar=1e-3,
-                             random_state=int(rng.integers(2**31 - 1)), max_iter=200, n_init=1)
-        gm.fit(x / s)
-        var = np.maximum(gm.covariances_ * s * s, floor)
-        return PersonModel(name, gm.weights_.copy(), gm.means_ * s, var)
+        gm = fit_diagonal_mixture(x / s, c, int(rng.integers(2**31 - 1)), reg_covar=1e-3,
+                                  max_iter=200)  # numpy EM: scikit-learn's import cost ~128 MB (issue 15)
+        var = np.maximum(gm.variances * s * s, floor)
+        return PersonModel(name, gm.weights.copy(), gm.means * s, var)
 
     def set_model(self, model: PersonModel, samples: np.ndarray | None = None) -> None:
         self.models[model.name] = model
