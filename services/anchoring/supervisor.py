@@ -432,8 +432,8 @@ class Supervisor:
                 # the face says someone else, the track would have jumped or is not seen: search for the
                 # target among everyone (this anchor included, a misidentified face may recover) but keep
                 # following the tracked person meanwhile; a flaky identification must not stop the robot
-                self.search.start(now_ns, self.target_name, "contradiction" if wrong else "jump" if jumped else "unseen",
-                                  near_xy=(v.x_m, v.y_m) if v else None)
+                why = "contradiction" if wrong else "jump" if jumped is not None else "unseen"
+                self.search.start(now_ns, self.target_name, why, near_xy=(v.x_m, v.y_m) if v else None)
             elif v is not None and v.grounded and self.search.active and self.search.reason == "unseen":
                 self.search.stop()  # seen again
 
