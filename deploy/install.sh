@@ -6,7 +6,8 @@
 #   deploy/install.sh --machine pc1 --dry-run  # print every step, change nothing
 #   deploy/install.sh --machine pc1 --destdir /tmp/stage --skip-venv   # stage the files only
 #
-# Steps: /opt/anchorbot/venv from requirements.lock (pip --require-hashes) plus the project itself;
+# Steps: /opt/anchorbot/venv from requirements.lock (pip --require-hashes) plus the project itself
+# and its kernels compiled ahead of time (anchorbot build-kernels);
 # then every file is composed in a temporary directory and, only if all of it worked, moved into
 # place (a failure leaves the installed files as they were and says what was written): /etc/anchorbot
 # with the machine's settings and zenoh json5; the secrets, root only (0700/0600): /etc/anchorbot/secrets
@@ -154,6 +155,11 @@ if [ "$SKIP_VENV" = 0 ]; then
     run "$OPT/venv/bin/pip" install --no-input --require-hashes -r "$SRC/requirements.lock"
     run "$OPT/venv/bin/pip" install --no-input --no-deps "$SRC"
     VENV_BUILT=1
+    # the numba kernels compiled ahead of time (common/kernel_library.py, into the installed package's
+    # __pycache__, where the units find them): the services then never import numba, about 110 MB
+    # resident less each. Needs a C compiler; without one the kernels stay numba's, as before.
+    run "$OPT/venv/bin/anchorbot" build-kernels \
+        || say "kernels not compiled (no C compiler?): numba compiles them in each service"
 else
     say "skipping the virtual environment (--skip-venv); composing with $VENV_PY"
 fi
