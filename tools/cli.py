@@ -51,8 +51,9 @@ def version() -> str:
 def usage() -> str:
     lines = ["usage: anchorbot <command> [options]   (anchorbot <command> --help)",
              "       anchorbot --version", "", "commands:"]
+    width = max(len(name) for name in COMMANDS)
     for name, (_, text) in COMMANDS.items():
-        lines.append(f"  {name:<12} {text}")
+        lines.append(f"  {name:<{width}}  {text}")
     return "\n".join(lines)
 
 
