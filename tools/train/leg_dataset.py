@@ -355,3 +355,37 @@ def simulated_set(n_scans: int = 300, seed: int = 0, name: str = "sim") -> ScanS
     return ScanSet(name, f"sim(seed={seed})", ranges, np.arange(n_scans) / lp.rate_hz, lp.angle_min_rad,
                    lp.angle_increment_rad, lp.range_min_m, lp.range_max_m, "laser",
                    np.array(legs, dtype=np.float64).reshape(-1, 3), "sim")
+
+
+def with_motion(rows: Rows, sets: list[ScanSet], standing: list[bool], lag: int, progress: bool = True) -> Rows:
+    """The rows with services/base/leg_motion's two motion columns appended (issue 10's next step):
+    each row's segment against the returns of the scan `lag` earlier in its set, the laser's motion
+    in between taken as none for a standing laser (`standing[i]`: the labelled sets, the stationary
+    demo) and from scan matching for the others (tools/eval/scan_matcher.py: negative_2 drives).
+    Sets that are no sequence (pasted, simulated: `standing[i]` None) get NO_MOTION."""
+    from services.base.leg_motion import NO_MOTION, motion_features, relative_pose
+    from tools.eval.scan_matcher import laser_odometry
+
+    extra = np.full((len(rows.y), 2), NO_MOTION)
+    for g, (s, stand) in enumerate(zip(sets, standing)):
+        sel = np.flatnonzero(rows.group == g)
+        if stand is None or not len(sel) or rows.scan is None or rows.xy is None:
+            continue
+        a = s.angles_rad()
+        ca, sa = np.cos(a), np.sin(a)
+        if stand:
+            poses = np.zeros((s.n_scans, 3))
+        else:
+            if progress:
+                print(f"  scan matching {s.name} for the motion features", file=sys.stderr)
+            poses, _ = laser_odometry(s.ranges_m, a, s.range_min_m, s.range_max_m)
+        scans = rows.scan[sel]
+        for i in np.unique(scans):
+            if i < lag:
+                continue
+            r = s.ranges_m[i - lag]
+            ok = _valid(r, s)
+            k = sel[scans == i]
+            extra[k] = motion_features(rows.xy[k], np.column_stack([r[ok] * ca[ok], r[ok] * sa[ok]]),
+                                       relative_pose(tuple(poses[i - lag]), tuple(poses[i])))
+    return Rows(np.hstack([rows.X, extra]), rows.y, rows.group, rows.source, rows.scan, rows.xy)

@@ -33,6 +33,7 @@ import numpy as np
 from services.base.leg_classifier import TreeEnsemble
 from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES
 from services.base.leg_model_file import MODEL_PATH, save_model
+from services.base.leg_motion import MOTION_FEATURES
 from services.base.scan_file import ScanSet
 from tools.train.leg_dataset import (
     DEMO_STATIONARY,
@@ -48,6 +49,7 @@ from tools.train.leg_dataset import (
     simulated_set,
     split_halves,
     static_only,
+    with_motion,
 )
 
 SIM_SCANS = 300        # simulated scans added to the training data by default
@@ -86,10 +88,13 @@ class TrainConfig:
     seed: int = 0
     threads: int = 1                # OpenMP threads of the fit
     drop_features: tuple[str, ...] = ()  # MODEL_FEATURES the classifier must not use
+    motion_lag: int = 0             # > 0: also services/base/leg_motion's columns against the scan this many
+    #                                 earlier (an experiment: the detector does not compute them yet)
 
     @property
     def columns(self) -> tuple[str, ...]:
-        return tuple(f for f in MODEL_FEATURES if f not in self.drop_features)
+        extra = MOTION_FEATURES if self.motion_lag > 0 else ()
+        return tuple(f for f in MODEL_FEATURES + extra if f not in self.drop_features)
 
 
 def ensure_memory_cap(limit_bytes: int = MEMORY_CAP_BYTES) -> None:
@@ -101,7 +106,9 @@ def ensure_memory_cap(limit_bytes: int = MEMORY_CAP_BYTES) -> None:
 
 
 def _columns(columns: tuple[str, ...]) -> np.ndarray:
-    return np.array([FEATURE_NAMES.index(c) for c in columns], np.intp)
+    """Feature row indices of `columns` (the motion columns follow the detector's features)."""
+    names = FEATURE_NAMES + MOTION_FEATURES
+    return np.array([names.index(c) for c in columns], np.intp)
 
 
 def fit_sklearn(X: np.ndarray, y: np.ndarray, cfg: TrainConfig = TrainConfig(),
@@ -502,6 +509,11 @@ def main(argv: list[str] | None = None) -> int:
                          f"to the final model's training data (default {SIM_SCANS}; 0 = real scans only)")
     ap.add_argument("--drop-features", nargs="+", default=[], metavar="NAME", choices=MODEL_FEATURES,
                     help="model features the classifier must not use")
+    ap.add_argument("--motion-lag", type=int, default=0, metavar="SCANS",
+                    help="experiment: add the motion features (services/base/leg_motion.py) against the scan this "
+                         "many earlier; pasted and simulated scans get none, so pass --pasted-weight 0 --sim-scans 0. "
+                         "Lag 2: held-out leg rows kept 0.533 -> 0.630 at 0.078 FP/scan. The detector cannot run "
+                         "such a model yet: needs --out")
     ap.add_argument("--memory-gb", type=float, default=MEMORY_CAP_BYTES / (1 << 30), help="address-space cap")
     args = ap.parse_args(argv)
     ensure_memory_cap(int(args.memory_gb * (1 << 30)))
@@ -510,7 +522,11 @@ def main(argv: list[str] | None = None) -> int:
     cfg = TrainConfig(kind=args.kind, max_iter=args.iterations, max_leaf_nodes=args.leaves,
                       n_estimators=args.trees, max_depth=args.depth, pasted_weight=args.pasted_weight,
                       resampled_weight=args.resampled_weight, seed=args.seed,
-                      drop_features=tuple(args.drop_features))
+                      drop_features=tuple(args.drop_features), motion_lag=max(args.motion_lag, 0))
+    if args.motion_lag > 0 and args.out.resolve() == MODEL_PATH.resolve():
+        print("train-legs: --motion-lag needs --out: the detector does not compute the motion features yet, "
+              "so such a model must not replace the shipped one", file=sys.stderr)
+        return 2
     try:
         sets = load_sets(paths)
         demo = [] if args.no_demo or not DEMO_STATIONARY.exists() else load_sets([DEMO_STATIONARY])
@@ -529,6 +545,9 @@ def main(argv: list[str] | None = None) -> int:
     parts = build_parts(sets, demo, args.paste_scans, sim, seed=args.seed, paste_into_labelled=args.paste_into_labelled,
                         paste_clearance_m=args.paste_clearance)
     rows = collect([p.set for p in parts], LEARNED_GATES)
+    if cfg.motion_lag > 0:
+        standing = [None if p.role in ("pasted", "sim") else p.role != "negative" for p in parts]
+        rows = with_motion(rows, [p.set for p in parts], standing, cfg.motion_lag)
     print(f"{len(rows.y)} gated segments, {int(rows.y.sum())} legs, {len(parts)} parts", file=sys.stderr)
     cv = cross_validate(rows, parts, cfg)
     real = np.isfinite(cv.raw) & np.isin(rows.group, [i for i, p in enumerate(parts) if p.role in ("labelled", "negative")])
