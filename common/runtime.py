@@ -505,6 +505,11 @@ class Service:
         return 0
 
     def _on_signal(self, signum: int, frame: Any) -> None:
+        """SIGINT / SIGTERM: stop, once. A second signal can arrive while the first one's handler is
+        inside threading.Event.set(), whose lock is not re-entrant: handling it again deadlocked the
+        process (a base that got four SIGTERMs from its dead parent in 7 ms never stopped)."""
+        if self._stop_requested_at is not None:
+            return
         self._stop_requested_at = time.monotonic()
         log.info("service %s: %s, stopping", self.name, signal.Signals(signum).name)
         self.stop()
