@@ -357,7 +357,7 @@ def simulated_set(n_scans: int = 300, seed: int = 0, name: str = "sim") -> ScanS
                    np.array(legs, dtype=np.float64).reshape(-1, 3), "sim")
 
 
-def with_motion(rows: Rows, sets: list[ScanSet], standing: list[bool], lag: int, progress: bool = True) -> Rows:
+def with_motion(rows: Rows, sets: list[ScanSet], standing: list[bool | None], lag: int, progress: bool = True) -> Rows:
     """The rows with services/base/leg_motion's two motion columns appended (issue 10's next step):
     each row's segment against the returns of the scan `lag` earlier in its set, the laser's motion
     in between taken as none for a standing laser (`standing[i]`: the labelled sets, the stationary
