@@ -153,7 +153,7 @@ if [ "$SKIP_VENV" = 0 ]; then
     run mkdir -p "$OPT"
     run "$BASE_PY" -m venv "$OPT/venv"
     run "$OPT/venv/bin/pip" install --no-input --require-hashes -r "$SRC/requirements.lock"
-    run "$OPT/venv/bin/pip" install --no-input --no-deps "$SRC"
+    run "$OPT/venv/bin/pip" install --no-input --no-deps --no-build-isolation "$SRC"  # the locked setuptools builds it
     VENV_BUILT=1
     # the numba kernels compiled ahead of time (common/kernel_library.py, into the installed package's
     # __pycache__, where the units find them): the services then never import numba, about 110 MB
