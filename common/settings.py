@@ -22,6 +22,8 @@ from pydantic.fields import FieldInfo
 from pydantic_settings import BaseSettings, EnvSettingsSource, PydanticBaseSettingsSource, SettingsConfigDict
 from pydantic_settings.sources.utils import parse_env_vars
 
+from common.robot_geometry import RobotGeometry
+
 ENV_PREFIX = "ANCHORBOT_"
 ENV_DELIMITER = "__"
 CONFIG_ENV = "ANCHORBOT_CONFIG"
@@ -40,9 +42,11 @@ class Section(BaseModel):
 
 
 class RobotSection(Section):
-    """Which robot this is: the <robot> in every key anchorbot/<robot>/..."""
+    """Which robot this is (the <robot> in every key anchorbot/<robot>/...) and its body ([robot.geometry])."""
 
     name: str = Field("sim", pattern=r"^[A-Za-z0-9_\-]+$", description="robot name in the key expressions")
+    geometry: RobotGeometry = Field(default_factory=RobotGeometry,
+                                    description="wheels, encoders, drive node ids, laser pose, camera height")
 
 
 class ZenohSection(Section):
@@ -80,6 +84,32 @@ class LogSection(Section):
 
 class SettingsError(ValueError):
     """Settings that cannot be used, explained in one paragraph."""
+
+
+# Keys that described the robot's body per service before [robot.geometry] (one definition for all).
+MOVED_TO_GEOMETRY: dict[tuple[str, ...], str] = {
+    **{("base", "can", k): k for k in ("node_ids", "wheel_radius_m", "wheel_base_m", "counts_per_rev",
+                                       "max_wheel_speed_mps")},
+    **{("sim", k): k for k in ("node_ids", "wheel_radius_m", "wheel_base_m", "counts_per_rev",
+                               "max_wheel_speed_mps")},
+    ("vision", "camera_height_m"): "camera_height_m",
+    ("anchoring", "camera_height_m"): "camera_height_m",
+}
+
+
+def _moved_key(data: Mapping[str, Any], env: Mapping[str, str], path: Path) -> str | None:
+    """One line for a robot-body key still set in a service's section (file or environment)."""
+    upper = {k.upper(): k for k in env}
+    for loc, new in MOVED_TO_GEOMETRY.items():
+        found, _ = _lookup(data, loc)
+        where = f"settings file {path}" if found else None
+        if where is None and _env_name(loc) in upper:
+            where = f"environment variable {upper[_env_name(loc)]}"
+        if where is not None:
+            return (f"Setting '{'.'.join(loc)}' in {where} has moved: the robot's geometry is set once for "
+                    f"every service, as [robot.geometry] {new} (environment ANCHORBOT_ROBOT__GEOMETRY__"
+                    f"{new.upper()}). Move it there.")
+    return None
 
 
 _toml_data: contextvars.ContextVar[dict[str, Any]] = contextvars.ContextVar("anchorbot_toml", default={})  # noqa: B039 (read as a copy)
@@ -224,6 +254,11 @@ def load_settings(cls: type[S] = RobotSettings, path: str | Path | None = None, 
     for name in list(data):
         if name not in own and name in SERVICE_SECTIONS:
             del data[name]  # another service's section
+    moved = _moved_key(data, {k: v for k, v in env.items()
+                              if not any(k.upper().startswith(_env_name((s,)) + ENV_DELIMITER)
+                                         for s in SERVICE_SECTIONS if s not in own)}, file)
+    if moved:
+        raise SettingsError(moved)
     toml_token, env_token = _toml_data.set(data), _env_data.set(env)
     try:
         settings = cls()

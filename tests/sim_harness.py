@@ -20,6 +20,7 @@ import sys
 import time
 from pathlib import Path
 
+from common.robot_geometry import PAPER_ROBOT
 from tests.net_support import Inbox, free_udp_port
 from tests.net_support import free_port as free_tcp_port  # noqa: F401  (re-exported for the sim tests)
 from tools.ops import launcher
@@ -80,7 +81,7 @@ def subscribe(transport, topic, robot: str) -> Inbox:
 
 # ---------------------------------------------------------------- the base stand-in
 
-WHEEL = dict(wheel_radius_m=0.0825, wheel_base_m=0.33, counts_per_rev=4096)  # [sim] defaults
+WHEEL = PAPER_ROBOT.model_dump(include={"wheel_radius_m", "wheel_base_m", "counts_per_rev"})  # [robot.geometry]
 # heartbeat timeouts for tests on a loaded 2-core machine (the defaults, 0.2 s, are the robot's):
 # a process stalled for longer than that is a real heartbeat loss and would fault the drives
 SAFETY = dict(drive_heartbeat_timeout_s=1.0, master_heartbeat_timeout_s=1.0)
@@ -109,7 +110,7 @@ def _standin_main(config: str) -> int:
     configure_logging("INFO")
     s = settings.sim
     bus = can.Bus(interface=s.can_interface, channel=s.can_channel, port=s.can_port)
-    drives = WheelDrives(bus, tuple(s.node_ids), **WHEEL, **SAFETY)
+    drives = WheelDrives(bus, tuple(settings.robot.geometry.node_ids), **WHEEL, **SAFETY)
     drives.enable(timeout_s=10.0)
     detector = LegDetector()
     last_seq = [0]

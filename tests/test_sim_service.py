@@ -163,7 +163,7 @@ def test_lockstep_wheel_target_conversion_is_the_masters_and_settings_validate()
     from common.settings import load_settings
     from services.sim.service import SimSection, SimSettings, expected_wheel_targets
 
-    s = load_settings(SimSettings).sim
+    s = load_settings(SimSettings).robot.geometry
     bus = can.Bus(interface="virtual", channel=f"conv-{uuid.uuid4().hex}")
     drives = WheelDrives(bus, tuple(s.node_ids), wheel_radius_m=s.wheel_radius_m, wheel_base_m=s.wheel_base_m,
                          counts_per_rev=s.counts_per_rev, max_wheel_speed_mps=s.max_wheel_speed_mps)

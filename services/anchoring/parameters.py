@@ -4,6 +4,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from common.robot_geometry import PAPER_ROBOT
+
 
 @dataclass(frozen=True)
 class AnchoringParameters:
@@ -40,7 +42,7 @@ class AnchoringParameters:
     interest_needs_legs: bool = True  # approach counts only with legs grounded (a real person in front)
     face_founds_person: bool = False  # a face alone does not start a person (skin-coloured wood, posters)
     # camera
-    camera_height_m: float = 1.40  # paper, section 6
+    camera_height_m: float = PAPER_ROBOT.camera_height_m  # paper, section 6; the service passes [robot.geometry]
     default_head_height_m: float = 1.60
     keep_in_view_fraction: float = 0.5  # re-point when the target leaves this part of the half FOV
     # active search and descriptions (beyond the paper)

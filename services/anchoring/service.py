@@ -29,6 +29,7 @@ from common import keys
 from common import messages as m
 from common.clock_offset import ClockProbe
 from common.operator_query import Ticket, answer_commands
+from common.robot_geometry import PAPER_ROBOT, RobotGeometry
 from common.runtime import Service, ServiceSpec
 from common.settings import Section
 from services.anchoring import message_mapping as mm
@@ -41,6 +42,8 @@ log = logging.getLogger(__name__)
 
 NAME = "anchoring"
 
+GEOMETRY_PARAMETERS = ("camera_height_m",)  # the robot's body: [robot.geometry], not [anchoring]
+
 AnchoringSection = create_model(  # type: ignore[call-overload]  # [anchoring] in the TOML file: every AnchoringParameters field
     "AnchoringSection", __base__=Section,
     idle_step_s=(float, 0.5),
@@ -51,16 +54,17 @@ AnchoringSection = create_model(  # type: ignore[call-overload]  # [anchoring] i
     stamp_tolerance_s=(float, 0.5),     # ...how far ahead of this computer's clock a stamp may be
     stamp_degraded_s=(float, 5.0),      # Health says degraded this long after a rejected stamp
     **{f.name: (typing.get_type_hints(AnchoringParameters)[f.name], f.default)
-       for f in dataclasses.fields(AnchoringParameters)},
+       for f in dataclasses.fields(AnchoringParameters) if f.name not in GEOMETRY_PARAMETERS},
 )
 
 
-def parameters_from_section(section) -> AnchoringParameters:
+def parameters_from_section(section, geometry: RobotGeometry = PAPER_ROBOT) -> AnchoringParameters:
+    """The core's parameters: [anchoring] plus the robot's camera height ([robot.geometry])."""
     values = section.model_dump()
     for shell_only in ("idle_step_s", "clock_probe_period_s", "clock_correction", "clock_deadband_s",
                        "stamp_window", "stamp_tolerance_s", "stamp_degraded_s"):
         values.pop(shell_only)
-    return AnchoringParameters(**values)
+    return AnchoringParameters(**values, camera_height_m=geometry.camera_height_m)
 
 
 class AnchoringService:
@@ -282,7 +286,7 @@ def build(settings, transport, clock=None) -> Service:
     """Composition: settings -> core -> runtime Service (not yet running)."""
     from common.runtime import RuntimeOptions
     section = settings.anchoring
-    params = parameters_from_section(section)
+    params = parameters_from_section(section, settings.robot.geometry)
     window = (StampWindow(params.fusion_horizon_s, section.stamp_tolerance_s, section.stamp_degraded_s)
               if section.stamp_window else StampWindow(float("inf"), float("inf"), section.stamp_degraded_s))
     shell = AnchoringService(params, section.idle_step_s, window)

@@ -16,10 +16,11 @@ import time
 from typing import Callable, Literal
 
 import can
-from pydantic import Field, field_validator
+from pydantic import Field
 
 from common.clock import Clock
 from common.messages import Odometry
+from common.robot_geometry import PAPER_ROBOT, RobotGeometry
 from common.settings import Section
 from services.base.odometry import DiffDriveOdometry
 from services.base.wheel_drives import DriveError, WheelDrives
@@ -28,35 +29,24 @@ log = logging.getLogger(__name__)
 
 
 class CanSection(Section):
-    """[base.can]: the wheel drives' bus and geometry (defaults: the simulator's drives and robot)."""
+    """[base.can]: the wheel drives' bus and timing (defaults: the simulator's drives); the wheels, encoders
+    and node ids are the robot's geometry ([robot.geometry], common/robot_geometry.py)."""
 
     enabled: bool = Field(True, description="false: no drives (no velocity output, no odometry)")
     interface: str = Field("udp_multicast", description="python-can interface: udp_multicast (simulation), "
                                                          "socketcan (robot), virtual (tests)")
     channel: str = Field("239.74.163.2", description="multicast group (udp_multicast) or can0 (socketcan)")
     port: int = Field(43113, ge=1, le=65535, description="UDP port, udp_multicast only")
-    node_ids: tuple[int, int] = Field((1, 2), description="CANopen node ids of the (left, right) wheel drives")
     master_node_id: int = Field(0x7F, ge=1, le=127)
-    wheel_radius_m: float = Field(0.0825, gt=0.0, description="simulated robot: 0.0825 m")
-    wheel_base_m: float = Field(0.33, gt=0.0, description="simulated robot: 0.33 m")
-    counts_per_rev: int = Field(4096, gt=0)
     sync_period_s: float = Field(0.02, gt=0.0, le=1.0, description="SYNC (encoder sampling) and odometry period")
     heartbeat_period_s: float = Field(0.05, gt=0.0, le=1.0, description="master and drive heartbeat period")
     drive_heartbeat_timeout_s: float = Field(0.2, gt=0.0, le=5.0, description="a drive silent this long: quick stop")
     master_heartbeat_timeout_s: float = Field(0.2, gt=0.0, le=5.0, description="drives stop without the master this long")
     acceleration_mps2: float = Field(1.0, gt=0.0, description="drive profile ramp")
     quick_stop_deceleration_mps2: float = Field(4.0, gt=0.0)
-    max_wheel_speed_mps: float = Field(0.9, gt=0.0, description="simulated robot: 0.9 m/s")
     retry_period_s: float = Field(1.0, gt=0.0, le=60.0, description="wait between attempts to enable")
     auto_reenable: bool = Field(True, description="re-enable after a fault once the drives answer again "
                                                   "(the follow command restarts from zero)")
-
-    @field_validator("node_ids")
-    @classmethod
-    def _ids(cls, v: tuple[int, int]) -> tuple[int, int]:
-        if not all(1 <= n <= 127 for n in v) or v[0] == v[1]:
-            raise ValueError("node_ids must be two different ids in 1..127")
-        return v
 
     def bus_kwargs(self) -> dict:
         kwargs: dict = {"interface": self.interface, "channel": self.channel}
@@ -72,8 +62,10 @@ class DriveLink:
     """Owns the bus and WheelDrives; thread-safe status for the loop and Health."""
 
     def __init__(self, section: CanSection, clock: Clock, on_fault: Callable[[int, str], None] | None = None,
-                 bus_factory: Callable[[], can.BusABC] | None = None, sync_on_request: bool = False):
+                 bus_factory: Callable[[], can.BusABC] | None = None, sync_on_request: bool = False,
+                 geometry: RobotGeometry = PAPER_ROBOT):
         self.section = section
+        self.geometry = geometry
         self.clock = clock
         self.on_fault = on_fault
         self.sync_on_request = sync_on_request
@@ -112,28 +104,28 @@ class DriveLink:
         self.state = self.status = "closed"
 
     def _run(self) -> None:
-        s = self.section
+        s, g = self.section, self.geometry
         while not self._stop.is_set():
             try:
                 if self.drives is None:
                     self.bus = self._bus_factory()
                     self.drives = WheelDrives(
-                        self.bus, s.node_ids, wheel_radius_m=s.wheel_radius_m, wheel_base_m=s.wheel_base_m,
-                        counts_per_rev=s.counts_per_rev, master_node_id=s.master_node_id,
+                        self.bus, g.node_ids, wheel_radius_m=g.wheel_radius_m, wheel_base_m=g.wheel_base_m,
+                        counts_per_rev=g.counts_per_rev, master_node_id=s.master_node_id,
                         sync_period_s=s.sync_period_s, heartbeat_period_s=s.heartbeat_period_s,
                         drive_heartbeat_period_s=s.heartbeat_period_s,
                         drive_heartbeat_timeout_s=s.drive_heartbeat_timeout_s,
                         master_heartbeat_timeout_s=s.master_heartbeat_timeout_s,
                         acceleration_mps2=s.acceleration_mps2,
                         quick_stop_deceleration_mps2=s.quick_stop_deceleration_mps2,
-                        max_wheel_speed_mps=s.max_wheel_speed_mps, on_fault=self._fault,
+                        max_wheel_speed_mps=g.max_wheel_speed_mps, on_fault=self._fault,
                         clock_ns=self.clock.now_ns, sync_on_request=self.sync_on_request)
-                    log.info("CANopen master on %s %s (nodes %s)", s.interface, s.channel, s.node_ids)
+                    log.info("CANopen master on %s %s (nodes %s)", s.interface, s.channel, g.node_ids)
                 if not self.drives.enabled and (self.state != "fault" or s.auto_reenable):
                     self.drives.enable()
                     self.enable_count += 1
                     self.state, self.status = "enabled", "enabled"
-                    log.info("wheel drives %s enabled (operation enabled, profile velocity)", s.node_ids)
+                    log.info("wheel drives %s enabled (operation enabled, profile velocity)", g.node_ids)
             except (DriveError, can.CanError, OSError) as exc:
                 msg = str(exc)
                 if self.status != msg:
@@ -207,10 +199,10 @@ class DriveLink:
     def _odometry_of(self, left: int, right: int, stamp_ns: int) -> Odometry | None:
         if stamp_ns <= self._last_stamp_ns:
             return None
-        s = self.section
+        g = self.geometry
         if self._odometry is None or self._odo_epoch != self.enable_count:
             x, y, yaw = self._pose
-            self._odometry = DiffDriveOdometry(s.wheel_radius_m, s.wheel_base_m, s.counts_per_rev, x, y, yaw)
+            self._odometry = DiffDriveOdometry(g.wheel_radius_m, g.wheel_base_m, g.counts_per_rev, x, y, yaw)
             self._odo_epoch = self.enable_count
         self._last_stamp_ns = stamp_ns
         pose = self._odometry.update(left, right, stamp_ns)

@@ -30,13 +30,14 @@ from pydantic import Field, ValidationError, model_validator
 from common import keys
 from common.clock import Clock
 from common.clock_offset import ClockProbe
+from common.laser_mount import LaserMount
 from common.messages import LaserScan, LegPercept, LegPercepts
+from common.robot_geometry import PAPER_ROBOT
 from common.runtime import RuntimeOptions, Service, ServiceSpec, make_clock
 from common.settings import PROJECT_ROOT, Section, service_settings
 from common.transport import Transport
 from services.base.drive_link import CanSection, DriveLink
 from services.base.follow import FollowParams
-from services.base.laser_mount import LaserMount
 from services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES, LegDetector, LegParams, ScanError
 from services.base.leg_model_file import MODEL_PATH, make_detector
 from services.base.leg_tracker import LegTracker, LegTrackerParams, scan_points, with_candidate_threshold
@@ -76,7 +77,8 @@ class BaseSection(Section):
     follow: FollowParams = Field(default_factory=FollowParams, description="follow controller, obstacle avoidance")
     tracker: TrackerSection = Field(default_factory=TrackerSection, description="leg tracker (off by default)")
     laser: LaserMount = Field(default_factory=LaserMount, description=(
-        "the laser's pose on the base (x_m, y_m, yaw_rad); [base.follow].laser_x_m is a deprecated alias of x_m"))
+        "deprecated alias of [robot.geometry.laser] (the keys set here override it); [base.follow].laser_x_m "
+        "is a deprecated alias of x_m"))
     follow_enabled: bool = Field(True, description="false: drives and odometry only, the robot never moves")
     compensate_motion: bool = Field(True, description="move the target from its stamp to now by odometry")
     interest_timeout_s: float = Field(0.5, gt=0.0, le=10.0, description="no anchor of interest this long: stop")
@@ -96,10 +98,16 @@ class BaseSection(Section):
 
     @property
     def laser_mount(self) -> LaserMount:
-        """The laser's pose: [base.laser], its x from the deprecated [base.follow].laser_x_m when only that is set."""
+        """The laser's pose on the paper's robot with this section's deprecated keys applied (laser_mount_on)."""
+        return self.laser_mount_on(PAPER_ROBOT.laser)
+
+    def laser_mount_on(self, laser: LaserMount) -> LaserMount:
+        """The laser's pose: `laser` ([robot.geometry.laser]) with the keys the deprecated [base.laser] sets,
+        its x from the deprecated [base.follow].laser_x_m when only that is set."""
+        update = {k: getattr(self.laser, k) for k in self.laser.model_fields_set}
         if "laser_x_m" in self.follow.model_fields_set and "x_m" not in self.laser.model_fields_set:
-            return self.laser.model_copy(update={"x_m": self.follow.laser_x_m})
-        return self.laser
+            update["x_m"] = self.follow.laser_x_m
+        return laser.model_copy(update=update) if update else laser
 
 
 BaseSettings = service_settings(SERVICE_NAME, BaseSection)
@@ -318,9 +326,11 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
     options = RuntimeOptions.from_settings(settings)
     clock = clock or make_clock(options)
     lockstep = options.clock == "sim"
-    mount = b.laser_mount
-    if "laser_x_m" in b.follow.model_fields_set:
-        log.warning("[base.follow].laser_x_m is deprecated: set the laser's pose as [base.laser] x_m, y_m, yaw_rad")
+    geometry = settings.robot.geometry
+    mount = b.laser_mount_on(geometry.laser)
+    if "laser_x_m" in b.follow.model_fields_set or b.laser.model_fields_set:
+        log.warning("[base.laser] and [base.follow].laser_x_m are deprecated: set the laser's pose as "
+                    "[robot.geometry.laser] x_m, y_m, yaw_rad")
     tracker = LegTracker(b.tracker.params()) if b.tracker.enabled else None
     detector = make_leg_detector(b)
     perception = LegPerception(with_candidate_threshold(detector, b.tracker) if tracker else detector, mount, tracker)
@@ -331,7 +341,7 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
     if b.can.enabled:
         motion_ref: list[MotionControl] = []
         drives = DriveLink(b.can, clock, on_fault=lambda n, r: motion_ref[0].on_fault(n, r),
-                           sync_on_request=lockstep)
+                           sync_on_request=lockstep, geometry=geometry)
         motion = MotionControl(b.follow, drives, b.interest_timeout_s, b.scan_timeout_s, b.follow_enabled,
                                b.compensate_motion, mount)
         motion_ref.append(motion)

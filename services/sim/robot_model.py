@@ -10,26 +10,29 @@ from dataclasses import dataclass, replace
 from typing import Callable
 
 from common.angle import wrap_angle
+from common.robot_geometry import PAPER_ROBOT
 
 
 @dataclass(frozen=True)
 class RobotParams:
-    """Geometry and limits. The wheel velocities are rim speeds (m/s); encoders count wheel angle."""
+    """Geometry and limits. The wheel velocities are rim speeds (m/s); encoders count wheel angle.
+    The geometry defaults are the paper's robot (common/robot_geometry.py; the sim service passes
+    [robot.geometry])."""
 
-    wheel_base_m: float = 0.33
-    wheel_radius_m: float = 0.0825
+    wheel_base_m: float = PAPER_ROBOT.wheel_base_m
+    wheel_radius_m: float = PAPER_ROBOT.wheel_radius_m
     radius_m: float = 0.26  # footprint circle for collisions
     max_linear_mps: float = 0.7
     max_angular_radps: float = 2.0
-    max_wheel_mps: float = 0.9
+    max_wheel_mps: float = PAPER_ROBOT.max_wheel_speed_mps
     max_linear_accel_mps2: float = 0.8
     max_angular_accel_radps2: float = 3.0
-    laser_x_m: float = 0.10  # laser ahead of the axle centre
-    laser_y_m: float = 0.0  # laser left of the axle centre
-    laser_yaw_rad: float = 0.0  # laser's 0-degree beam, counter-clockwise from the robot's heading
-    laser_z_m: float = 0.30
-    camera_x_m: float = 0.0
-    camera_z_m: float = 1.40
+    laser_x_m: float = PAPER_ROBOT.laser.x_m  # laser ahead of the axle centre
+    laser_y_m: float = PAPER_ROBOT.laser.y_m  # laser left of the axle centre
+    laser_yaw_rad: float = PAPER_ROBOT.laser.yaw_rad  # laser's 0-degree beam, counter-clockwise from the heading
+    laser_z_m: float = PAPER_ROBOT.laser_height_m
+    camera_x_m: float = PAPER_ROBOT.camera_x_m
+    camera_z_m: float = PAPER_ROBOT.camera_height_m
     max_substep_s: float = 0.02
 
 

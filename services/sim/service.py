@@ -74,6 +74,7 @@ from common import keys, visca
 from common import messages as m
 from common.cia402 import DriveState
 from common.codec import CodecError, decode
+from common.robot_geometry import PAPER_ROBOT, RobotGeometry
 from common.runtime import RuntimeOptions, Service, ServiceSpec
 from common.settings import Section, service_settings
 from common.transport import Transport, TransportClosedError
@@ -91,7 +92,8 @@ WAIT_KINDS = ("odometry", "pan_tilt_state", "legs", "faces", "anchors", "interes
 
 
 class SimSection(Section):
-    """[sim] in the settings file. CAN and wheel values must match the base service's [base.can]."""
+    """[sim] in the settings file. The CAN bus must match the base service's [base.can]; the robot's body
+    (wheels, encoders, node ids, laser, camera) is [robot.geometry], shared with the base."""
 
     setup: Literal["setup1", "setup2", "setup3"] = "setup1"
     seed: int = Field(0, ge=0, description="draws P1's speed, gaze and route variation")
@@ -110,11 +112,6 @@ class SimSection(Section):
     can_interface: str = Field("udp_multicast", description="python-can interface (udp_multicast, virtual, socketcan)")
     can_channel: str = Field("239.74.163.2", description="multicast group for udp_multicast")
     can_port: int = Field(43113, ge=1, le=65535, description="UDP port (udp_multicast only)")
-    node_ids: tuple[int, int] = Field((1, 2), description="CANopen node ids of the left and right drive")
-    counts_per_rev: int = Field(4096, gt=0, description="encoder counts per wheel revolution")
-    wheel_radius_m: float = Field(0.0825, gt=0.0)
-    wheel_base_m: float = Field(0.33, gt=0.0)
-    max_wheel_speed_mps: float = Field(0.9, gt=0.0, description="the master's wheel-speed clip ([base.can])")
     visca_host: str = "127.0.0.1"
     visca_port: int = Field(visca.VISCA_IP_PORT, ge=0, le=65535, description="VISCA over IP UDP port; 0 = free")
     lockstep_epoch_ns: int = Field(1_000_000_000_000_000_000, ge=0, description="sim time 0 in lockstep stamps")
@@ -146,19 +143,22 @@ class SimSection(Section):
 SimSettings = service_settings(NAME, SimSection)
 
 
-def world_config(s: SimSection) -> WorldConfig:
-    """The world of the settings. The drives ramp the wheels, so the robot model's own acceleration
-    limits are lifted: the robot moves at the drives' mean wheel speed of each step."""
-    robot = replace(RobotParams(), wheel_radius_m=s.wheel_radius_m, wheel_base_m=s.wheel_base_m,
-                    max_wheel_mps=s.max_wheel_speed_mps, max_linear_mps=s.max_wheel_speed_mps,
-                    max_angular_radps=2.0 * s.max_wheel_speed_mps / s.wheel_base_m,
-                    max_linear_accel_mps2=1e6, max_angular_accel_radps2=1e6)
+def world_config(s: SimSection, g: RobotGeometry = PAPER_ROBOT) -> WorldConfig:
+    """The world of the settings on the robot `g` ([robot.geometry]). The drives ramp the wheels, so the
+    robot model's own acceleration limits are lifted: the robot moves at the drives' mean wheel speed
+    of each step."""
+    robot = replace(RobotParams(), wheel_radius_m=g.wheel_radius_m, wheel_base_m=g.wheel_base_m,
+                    max_wheel_mps=g.max_wheel_speed_mps, max_linear_mps=g.max_wheel_speed_mps,
+                    max_angular_radps=2.0 * g.max_wheel_speed_mps / g.wheel_base_m,
+                    max_linear_accel_mps2=1e6, max_angular_accel_radps2=1e6,
+                    laser_x_m=g.laser.x_m, laser_y_m=g.laser.y_m, laser_yaw_rad=g.laser.yaw_rad,
+                    laser_z_m=g.laser_height_m, camera_x_m=g.camera_x_m, camera_z_m=g.camera_height_m)
     return WorldConfig(setup=s.setup, laser=replace(LaserParams(), rate_hz=s.laser_rate_hz),
                        camera=cg.CameraParams(s.camera_width_px, s.camera_height_px), robot=robot,
                        extra_people=s.extra_people)
 
 
-def expected_wheel_targets(cmd: m.VelocityCommand, s: SimSection) -> tuple[int, int]:
+def expected_wheel_targets(cmd: m.VelocityCommand, s: RobotGeometry) -> tuple[int, int]:
     """The counts/s the base's master sends for cmd (services/base/wheel_drives.py's conversion)."""
     half = 0.5 * s.wheel_base_m * cmd.angular_radps
     left, right = cmd.linear_mps - half, cmd.linear_mps + half
@@ -249,21 +249,22 @@ class Simulator:
     """World + drives + camera server + the stepping loop (its own thread) of one run."""
 
     def __init__(self, section: SimSection, service: Service, downstream: Downstream | None,
-                 face_texture=None):
+                 face_texture=None, geometry: RobotGeometry = PAPER_ROBOT):
         self.s = section
+        self.geometry = geometry
         self.service = service
         self.downstream = downstream
-        self.world = World(world_config(section), seed=section.seed,
+        self.world = World(world_config(section, geometry), seed=section.seed,
                            **({"face_texture": face_texture} if face_texture is not None else {}))
         kwargs: dict[str, Any] = {"port": section.can_port} if section.can_interface == "udp_multicast" else {}
         self.bus = can.Bus(interface=section.can_interface, channel=section.can_channel, **kwargs)
         self.network = canopen.Network(self.bus)
         self.network.NOTIFIER_CYCLE = 0.1
         self.network.connect()
-        self.drives = [DriveEmulator(self.network, n, start_thread=False) for n in section.node_ids]
+        self.drives = [DriveEmulator(self.network, n, start_thread=False) for n in geometry.node_ids]
         self.camera = ViscaCameraServer(PanTiltDevice(), host=section.visca_host, port=section.visca_port,
                                         start_thread=False, serve_thread=section.mode == "lockstep")
-        self.metres_per_count = 2.0 * math.pi * section.wheel_radius_m / section.counts_per_rev
+        self.metres_per_count = 2.0 * math.pi * geometry.wheel_radius_m / geometry.counts_per_rev
         self.step_ns = int(round(section.step_s * 1e9))
         self.epoch_ns = section.lockstep_epoch_ns if section.mode == "lockstep" else 0
         self.timeouts = {k: 0 for k in WAIT_KINDS}
@@ -286,7 +287,7 @@ class Simulator:
         self.finished = threading.Event()
         log.info("sim %s, %s, seed %d: CAN %s %s:%s nodes %s, VISCA udp %s:%d, camera %dx%d at %.1f Hz",
                  section.mode, section.setup, section.seed, section.can_interface, section.can_channel,
-                 section.can_port, section.node_ids, self.camera.host, self.camera.port,
+                 section.can_port, geometry.node_ids, self.camera.host, self.camera.port,
                  section.camera_width_px, section.camera_height_px, section.camera_rate_hz)
 
     # ------------------------------------------------------------------ time
@@ -440,7 +441,7 @@ class Simulator:
         holding the last one's targets (the base sends on CAN before it publishes the command)."""
         ds = self.downstream
         if self._wait("velocity", lambda: len(ds.answers.get(stamp, ())) >= n):
-            self._wait("drives", lambda: self._drives_hold(expected_wheel_targets(ds.answers[stamp][-1], self.s)))
+            self._wait("drives", lambda: self._drives_hold(expected_wheel_targets(ds.answers[stamp][-1], self.geometry)))
 
     def _drives_hold(self, want: tuple[int, int]) -> bool:
         """Exactly: a +-1 count tolerance would pass before a command one count off the last arrived."""
@@ -581,5 +582,6 @@ def build(settings, transport: Transport, args=None) -> SimService:
                                                  keys.GROUND_TRUTH])
     service = SimService(spec, transport, settings.robot.name, options=RuntimeOptions.from_settings(settings))
     downstream = Downstream(transport, settings.robot.name) if section.mode == "lockstep" else None
-    service.simulator = Simulator(section, service, downstream, face_texture=load_face_texture(section))
+    service.simulator = Simulator(section, service, downstream, face_texture=load_face_texture(section),
+                                  geometry=settings.robot.geometry)
     return service

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from common.robot_geometry import PAPER_ROBOT
+
 
 @dataclass(frozen=True)
 class CameraModel:
@@ -12,7 +14,7 @@ class CameraModel:
     central-face window, so distance = face_width_m * focal_px / window_px."""
 
     hfov_rad: float = math.radians(60.0)
-    camera_height_m: float = 1.40
+    camera_height_m: float = PAPER_ROBOT.camera_height_m  # [robot.geometry]
     face_width_m: float = 0.115
 
     def focal_px(self, image_width_px: int) -> float:

@@ -30,6 +30,7 @@ from common import messages as m
 from common.clock import Clock, SystemClock
 from common.keys import Topic
 from common.operator_query import Ticket, answer_commands
+from common.robot_geometry import PAPER_ROBOT, RobotGeometry
 from common.runtime import RuntimeOptions, Service, ServiceSpec
 from common.service_main import StartupError
 from common.settings import Section, service_settings
@@ -76,7 +77,6 @@ class VisionSection(Section):
     jpeg_quality: int = Field(90, ge=10, le=100, description="of the CameraImages a capture source publishes")
     camera_hfov_deg: float = Field(48.0, gt=1.0, lt=179.0,
                                    description="horizontal field of view until PanTiltState reports one")
-    camera_height_m: float = Field(1.40, ge=0.0, le=5.0, description="camera above the ground")
     face_width_m: float = Field(0.115, gt=0.0, le=0.5,
                                 description="calibrated width of the central-face window (distance ~ 1/size)")
     preset: Literal["paper", "scan", "verified"] = Field(
@@ -107,8 +107,9 @@ def identities_path(section: VisionSection) -> Path:
     return Path(section.identities_file).expanduser()
 
 
-def build_pipeline(section: VisionSection) -> tuple[FacePipeline, FaceIdentifier]:
-    """The face pipeline and identifier from the settings (model files read here, in the shell)."""
+def build_pipeline(section: VisionSection, geometry: RobotGeometry = PAPER_ROBOT) -> tuple[FacePipeline, FaceIdentifier]:
+    """The face pipeline and identifier from the settings on the robot `geometry` ([robot.geometry]: the
+    camera's height); model files are read here, in the shell."""
     model = Path(section.face_model).expanduser() if section.face_model else SHIPPED_MODEL
     try:
         spaces = load_face_model(model)
@@ -118,7 +119,7 @@ def build_pipeline(section: VisionSection) -> tuple[FacePipeline, FaceIdentifier
         raise StartupError(f"face model {model} needs 'detect' and 'identify' spaces, has {sorted(spaces)}")
     locus, glob = load_skin_prior()
     segmenter = SkinSegmenter(locus, glob, threshold=section.skin_threshold, gamma=section.skin_gamma)
-    camera = CameraModel(math.radians(section.camera_hfov_deg), section.camera_height_m, section.face_width_m)
+    camera = CameraModel(math.radians(section.camera_hfov_deg), geometry.camera_height_m, section.face_width_m)
     try:
         spaces["identify"] = identification_space(section.identification, spaces["identify"])
     except (OSError, KeyError, ValueError) as exc:
@@ -419,7 +420,7 @@ def build_service(settings, transport: Transport, clock: Clock | None = None, *,
     if updates:
         s = VisionSection.model_validate({**s.model_dump(), **updates})
     clock = clock or SystemClock()
-    pipeline, identifier = build_pipeline(s)
+    pipeline, identifier = build_pipeline(s, settings.robot.geometry)
     shell = VisionService(s, pipeline, identifier, identities_path(s))
     shell.load_people()
     capture: CaptureSource | None = None

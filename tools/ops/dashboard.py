@@ -250,10 +250,10 @@ def open_session(mode: str, listen: list[str], connect: list[str], wait_s: float
 
 
 def laser_mount(config: str | None):
-    """The laser's pose on the base from the settings' [base.laser] (laser points are drawn from
-    it); the default mount when the file's [base] section does not load (the dashboard still runs).
-    Only [base.laser] and the deprecated [base.follow].laser_x_m are read: the base's own settings
-    class imports the leg detector and numba, ~100 MB resident (issue 15)."""
+    """The laser's pose on the base from the settings' [robot.geometry.laser] (laser points are drawn
+    from it); the default mount when the file's [base] section does not load (the dashboard still runs).
+    Only the deprecated [base.laser] and [base.follow].laser_x_m are read of [base]: the base's own
+    settings class imports the leg detector and numba, ~100 MB resident (issue 15)."""
     from pydantic import BaseModel, ConfigDict
 
     from common.settings import service_settings
@@ -268,10 +268,12 @@ def laser_mount(config: str | None):
         follow: Follow = Follow()
 
     try:
-        b = load_settings(service_settings("base", Base), config).base  # type: ignore[attr-defined]
-        if b.follow.laser_x_m is not None and "x_m" not in b.laser.model_fields_set:  # as BaseSection.laser_mount
-            return b.laser.model_copy(update={"x_m": b.follow.laser_x_m})
-        return b.laser
+        settings = load_settings(service_settings("base", Base), config)
+        b = settings.base  # type: ignore[attr-defined]
+        update = {k: getattr(b.laser, k) for k in b.laser.model_fields_set}  # as BaseSection.laser_mount_on
+        if b.follow.laser_x_m is not None and "x_m" not in b.laser.model_fields_set:
+            update["x_m"] = b.follow.laser_x_m
+        return settings.robot.geometry.laser.model_copy(update=update)
     except SettingsError as exc:
         print(f"anchorbot dashboard: laser pose from [base.laser] unavailable ({exc}); drawing the scan "
               f"from the default mount", file=sys.stderr)

@@ -16,12 +16,13 @@ import foxglove.messages as fm
 import numpy as np
 
 from common import messages as m
+from common.robot_geometry import PAPER_ROBOT
 
 # ---------------------------------------------------------------- conversion helpers
 
-# Mounting of the sensors on the robot (metres, base_link); the simulator's robot model uses these.
-LASER_XYZ_M = (0.10, 0.0, 0.30)
-CAMERA_XYZ_M = (0.0, 0.0, 1.40)
+# Mounting of the sensors on the robot (metres, base_link): the paper's robot (common/robot_geometry.py).
+LASER_XYZ_M = (PAPER_ROBOT.laser.x_m, PAPER_ROBOT.laser.y_m, PAPER_ROBOT.laser_height_m)
+CAMERA_XYZ_M = (PAPER_ROBOT.camera_x_m, 0.0, PAPER_ROBOT.camera_height_m)
 
 TOPIC_LASER = "/laser/scan"
 TOPIC_IMAGE = "/camera/image"
