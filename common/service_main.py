@@ -3,10 +3,11 @@
 A service's __main__ names its settings class, a build(settings, transport, args) -> Service and
 any extra arguments; this module does the rest the same way for all of them.
 
-With `[runtime].clock = "sim"` the service stamps with the simulator's clock: a Service built with
-RuntimeOptions.from_settings and no explicit clock already has a BusClock; one built with another
-clock gets it replaced here before it runs (build code should read `service.clock` lazily, not
-capture `clock.now_ns` of a SystemClock of its own).
+With `[runtime].clock = "sim"` the service stamps with the simulator's clock: build gives every
+part the clock of `common.runtime.make_clock(RuntimeOptions.from_settings(settings))` (a BusClock)
+at build time. A service built on another clock does not start (exit 2): replacing the clock
+after build missed the parts that took it at build time (vision's camera reader stamped frames with
+the wall clock).
 """
 from __future__ import annotations
 
@@ -62,5 +63,8 @@ def run_service(parser: argparse.ArgumentParser, settings_cls: type,
             print(f"{parser.prog}: {exc}", file=sys.stderr)
             return 2
         if getattr(settings.runtime, "clock", "system") == "sim" and not isinstance(service.clock, BusClock):
-            service.clock = BusClock()  # Service.start() subscribes the sim clock for it
+            print(f"{parser.prog}: [runtime].clock = \"sim\" but service '{service.spec.name}' was built on "
+                  f"{type(service.clock).__name__}; its build must take the clock of common.runtime.make_clock "
+                  f"(a bug of the service, not of the settings)", file=sys.stderr)
+            return 2
         return service.run()

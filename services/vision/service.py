@@ -27,11 +27,11 @@ from pydantic import Field
 
 from common import keys
 from common import messages as m
-from common.clock import Clock, SystemClock
+from common.clock import Clock
 from common.keys import Topic
 from common.operator_query import Ticket, answer_commands
 from common.robot_geometry import PAPER_ROBOT, RobotGeometry
-from common.runtime import RuntimeOptions, Service, ServiceSpec
+from common.runtime import RuntimeOptions, Service, ServiceSpec, make_clock
 from common.service_main import StartupError
 from common.settings import Section, service_settings
 from common.transport import Transport
@@ -419,7 +419,8 @@ def build_service(settings, transport: Transport, clock: Clock | None = None, *,
                if v is not None}
     if updates:
         s = VisionSection.model_validate({**s.model_dump(), **updates})
-    clock = clock or SystemClock()
+    options = RuntimeOptions.from_settings(settings)
+    clock = clock or make_clock(options)  # one clock for the service and its camera reader, from the start
     pipeline, identifier = build_pipeline(s, settings.robot.geometry)
     shell = VisionService(s, pipeline, identifier, identities_path(s))
     shell.load_people()
@@ -442,7 +443,7 @@ def build_service(settings, transport: Transport, clock: Clock | None = None, *,
             target = parse_device(s.device)
         shell.camera_key = f"camera:{target}"
     service = Service(ServiceSpec(NAME, inputs=inputs, outputs=outputs), transport, settings.robot.name,
-                      clock=clock, options=RuntimeOptions.from_settings(settings))
+                      clock=clock, options=options)
     service.every(1.0, shell.check_enrolment_timeout, name="enrol-timeout")
     answer_commands(service, keys.ENROL_COMMAND, shell.on_enrol)  # the operator's queries
     transport.declare_queryable(keys.enrolled_people(settings.robot.name), shell.on_people_query)
