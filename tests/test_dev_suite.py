@@ -19,8 +19,9 @@ needs_data = pytest.mark.skipif(not (DATA / "laser" / "leg_tracker" / "training"
                                 or not (DATA / "laser" / "carmen" / "intel-corrected.log").is_file(),
                                 reason=f"real laser data not found at {DATA} (developer machines only)")
 SMALL = SuiteConfig(seed=5, scans_per_sequence=60, static_negative2=1, moving_negative2=1, moving_intel=1, stationary_demo=1,
-                    following=1, sim_duration_s=4.0)
-REAL = ("static-negative2-1", "moving-negative2-1", "moving-intel-1", "stationary-demo-1", "following-1")
+                    following=1, sim_duration_s=4.0, moving_scenes=3, scene_scans=60)
+SCENES = ("moving-intel-cross-1", "moving-negative2-stand-1", "moving-intel-pass-1")
+REAL = ("static-negative2-1", "moving-negative2-1", "moving-intel-1", *SCENES, "stationary-demo-1", "following-1")
 
 
 @pytest.fixture(scope="module")
@@ -37,6 +38,7 @@ def test_suite_has_every_kind_with_provenance(suite):
         meta = json.loads((p / "meta.json").read_text())
         assert meta["source"]["seed"] == 5 and meta["source"]["background"]
         assert all(q["source"].startswith("laser/leg_tracker/training/positive_") for q in meta["source"]["people"])
+        assert meta["source"]["label_to_visible_returns_centroid_m"]["median"] < 0.05
         seq = eval_track.load_sequence(p)
         assert seq.n_scans == 60 and len(seq.gt_pid) > 0
         assert (seq.odom is not None) == p.name.startswith(("moving", "following"))
@@ -102,6 +104,65 @@ def test_eval_track_runs_the_suite(suite, monkeypatch, capsys):
     res = json.loads(capsys.readouterr().out)["results"]
     assert code == 0 and set(res) == {"following-1", "sim-setup1", "sim-setup2"}
     assert res["following-1"]["target"] == "T" and res["following-1"]["valid_frames"] > 0
+
+
+def _world_labels(p: Path) -> dict:
+    """person id -> (scan indices, labels in the world frame by the sequence's odometry)."""
+    seq = eval_track.load_sequence(p)
+    odom = np.loadtxt(p / "odom.csv", delimiter=",", skiprows=1, ndmin=2)
+    out = {}
+    for pid in sorted(set(seq.gt_pid)):
+        m = np.asarray(seq.gt_pid) == pid
+        k = np.asarray(seq.gt_scan)[m]
+        x, y, yaw = odom[k, 1], odom[k, 2], odom[k, 3]
+        lx, ly = np.asarray(seq.gt_xy)[m].T
+        out[pid] = (k, np.column_stack([x + np.cos(yaw) * lx - np.sin(yaw) * ly, y + np.sin(yaw) * lx + np.cos(yaw) * ly]))
+    return out
+
+
+@needs_data
+def test_scenes_are_what_they_say_while_the_robot_moves(suite):
+    """A 'stand' scene's standing people stay put in the world while the robot drives; in a 'cross'
+    scene two walkers come within 1 m of each other at the same scan (they cross)."""
+    out, _ = suite
+    meta = json.loads((out / "moving-negative2-stand-1" / "meta.json").read_text())["source"]
+    assert meta["scenario"] == "stand" and meta["robot_path_m"] > 1.0
+    world = _world_labels(out / "moving-negative2-stand-1")
+    standing = [q["person_id"] for q in meta["people"] if q["role"].startswith("stands")]
+    assert standing
+    for pid in standing:
+        _, w = world[pid]
+        assert np.hypot(*(w - np.median(w, axis=0)).T).max() < 0.3, pid
+    world = _world_labels(out / "moving-intel-cross-1")
+    (ka, wa), (kb, wb) = world["P1"], world["P2"]
+    both, ia, ib = np.intersect1d(ka, kb, return_indices=True)
+    assert len(both) and np.hypot(*(wa[ia] - wb[ib]).T).min() < 1.0
+
+
+def test_a_person_standing_sideways_hides_a_leg():
+    """dev_suite._person_scan with a leg axis along the line of sight: the far leg is behind the near
+    one (fewer returns, all on the near leg); across it both legs are seen side by side."""
+    from tools.eval import scan_composite as sc
+
+    t = np.linspace(np.pi / 2, 3 * np.pi / 2, 12)
+    legs = np.array([[2.0, 0.12], [2.0, -0.12]])
+    arcs = [np.column_stack([c[0] + 0.06 * np.cos(t), c[1] + 0.06 * np.sin(t)]) for c in legs]
+    track = dev_suite.Track("synthetic", 0, np.array([[2.0, 0.0]]), [np.vstack(arcs)], 0.1333, [legs])
+    angles = np.linspace(-np.pi / 2, np.pi / 2, 721)
+    bg = dev_suite.Background("empty", "none", np.full((1, 721), np.inf), np.zeros(1), angles, 0.0, 30.0)
+    seen = {}
+    for name, axis in (("sideways", 0.0), ("facing", np.pi / 2)):
+        p = dev_suite.Person("P1", track, np.zeros(1, dtype=np.int64), np.array([[3.0, 0.0]]), {}, axis)
+        pts, links, to = dev_suite._person_scan(p, 0, bg)
+        r = sc.cast(angles, pts, links, 30.0)
+        fin = np.isfinite(r)
+        seen[name] = (fin.sum(), np.c_[r[fin] * np.cos(angles[fin]), r[fin] * np.sin(angles[fin])])
+        assert np.allclose(to, [3.0, 0.0])
+    n_side, xy_side = seen["sideways"]
+    n_face, xy_face = seen["facing"]
+    assert np.all(xy_side[:, 0] < 2.95)  # only the near leg (centre 2.88) is seen
+    assert n_side < n_face
+    assert (xy_face[:, 1] > 0.05).any() and (xy_face[:, 1] < -0.05).any()  # both legs, side by side
 
 
 def test_missing_data_is_a_one_line_error(tmp_path, capsys):

@@ -61,6 +61,28 @@ Sequences (N = --scans per sequence):
                         looped positive tracks, plus 1-2 people passing near the target; moving
                         background as moving-intel; the laser is mounted off the base's origin
                         (meta.json "laser_pose"), odom.csv is the base pose.
+  moving-<bg>-<scenario>-<k>  moving-robot scenes (--scene-scans, default 200 scans each; SCENES lists
+                        them): the Intel log re-rendered as moving-intel-*, or a negative_2 laser with
+                        scan-matched poses (three lasers x three stretches), 1-4 people scripted
+                        around the robot's path in the world frame. Scenarios: cross (two walkers
+                        cross each other's path ahead of the robot, 2.5-6 m, within +-0.5 s; maybe a
+                        third walking towards the robot and one standing), pass (two walkers along
+                        the robot's heading in opposite directions passing 0.5-0.9 m apart, 3-6 m
+                        ahead), stand (1-3 people standing still for the whole sequence, alternately
+                        sideways - legs along the line of sight to the robot's mid-sequence
+                        position, so one hides the other - and facing, plus maybe a walker), far
+                        (2-4 people at 5.5-8 m ahead, walking along or across, maybe one standing),
+                        turn (the window of its part of the log where the robot turns most; a
+                        person standing near the path and walkers in any direction). A standing
+                        person with a leg axis has each leg placed on its own (same side towards
+                        the sensor) at the recorded legs' spacing; the label stays the centre of
+                        the legs. Each placement is the best of 40 draws (in view <= 8 m, in free
+                        space, >= 0.45 m from other people and 0.7 m from the laser), kept when
+                        at least half of it is; a scene is drawn again (up to 6 times) when a
+                        role is left out. meta.json says the scenario, each person's role, the
+                        robot's path length and turn, and how far the labels lie from the
+                        centroid of the person's visible returns (median about 2 cm, p95 about
+                        15 cm: one leg hidden).
   sim-setup<1|2>        two simulator sequences (tools/ops/export_sequence.py), the robot following P1.
 """
 from __future__ import annotations
@@ -109,6 +131,8 @@ class SuiteConfig(BaseModel):
     moving_intel: int = Field(2, ge=0, le=9)
     stationary_demo: int = Field(2, ge=0, le=9)
     following: int = Field(2, ge=0, le=9)
+    moving_scenes: int = Field(16, ge=0, le=20)  # the first N of SCENES (moving robot, scripted people)
+    scene_scans: int = Field(200, ge=10, le=5000)  # scans per scene
     sim_duration_s: float = Field(40.0, ge=0.0)  # 0 = no simulator sequences
 
 
@@ -136,6 +160,7 @@ class Track:
     labels: np.ndarray  # (m, 2) source laser frame
     points: list  # m arrays (k, 2), source laser frame
     period_s: float
+    legs: list | None = None  # m arrays (1-2, 2): the labelled legs, source laser frame, nearer leg first
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -181,7 +206,7 @@ def load_tracks(data: Path = DATA, min_len: int = 20) -> list[Track]:
         def flush():
             if len(run) >= min_len:
                 tracks.append(Track(f"{_rel(folder)}", run[0][0], np.array([q[1] for q in run]),
-                                    [q[2] for q in run], period))
+                                    [q[2] for q in run], period, [q[3] for q in run]))
             run.clear()
 
         for i in range(s.n_scans):
@@ -201,7 +226,7 @@ def load_tracks(data: Path = DATA, min_len: int = 20) -> list[Track]:
                 fg = ~(np.abs(rr - bg[beam]) < 0.04)
                 if fg.sum() >= max(3, len(pts) // 2):
                     pts = pts[fg]
-            run.append((i, c, pts))
+            run.append((i, c, pts, legs[np.argsort(np.hypot(legs[:, 0], legs[:, 1]), kind="stable")]))
         flush()
     if not tracks:
         raise DevSuiteError(f"{data}: no usable person tracks in the positive sets")
@@ -355,6 +380,7 @@ class Person:
     frames: np.ndarray  # per output scan: track frame index, -1 = absent
     world: np.ndarray  # per output scan: label in the placement frame (laser of a standing robot or world)
     note: dict
+    leg_axis: float | None = None  # standing people: the leg pair's direction in the placement frame
 
 
 def _timeline(track: Track, n: int, period_s: float, start: int, freeze_at: int | None, freeze_scans: int,
@@ -483,32 +509,68 @@ def _local(world_xy: np.ndarray, bg: Background, rows: np.ndarray) -> np.ndarray
     return out
 
 
+def _person_scan(p: Person, i: int, bg: Background) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Person p's points in scan i (laser frame), their contour links and the label there. With a
+    leg axis (a standing person turned, e.g. sideways) each leg is placed on its own (same side
+    towards the sensor) at the real legs' spacing along that axis; else the person is moved whole."""
+    j = p.frames[i]
+    to = _local(p.world[i][None], bg, np.array([i]))[0]
+    legs = p.track.legs[j] if p.track.legs is not None else None
+    if p.leg_axis is None or legs is None or len(legs) != 2:
+        pts = sc.place(p.track.points[j], p.track.labels[j], to)
+        return pts, sc.contour_links(pts, 0.1), to
+    src = p.track.points[j]
+    c = p.track.labels[j]
+    half = float(np.hypot(*(legs[0] - c)))
+    u = np.array([math.cos(p.leg_axis), math.sin(p.leg_axis)])
+    near = np.argmin(((src[:, None, :] - legs[None, :, :]) ** 2).sum(axis=2), axis=1) if len(src) else np.zeros(0, int)
+    parts, links = [], []
+    for k, sign in ((0, 1.0), (1, -1.0)):  # the nearer recorded leg towards +axis
+        to_k = _local((p.world[i] + sign * half * u)[None], bg, np.array([i]))[0]
+        q = sc.place(src[near == k], legs[k], to_k)
+        if len(q):
+            if parts:
+                links.append(np.zeros(1, dtype=bool))
+            parts.append(q)
+            links.append(sc.contour_links(q, 0.1))
+    if not parts:
+        return np.zeros((0, 2)), np.zeros(0, dtype=bool), to
+    return np.vstack(parts), np.concatenate(links), to
+
+
 def composite(bg: Background, people: list[Person]) -> tuple[np.ndarray, list[tuple[int, str, float, float]], dict]:
-    """Every scan: people inserted (nearest wins); labels of people with >= MIN_RETURNS own returns."""
+    """Every scan: people inserted (nearest wins); labels of people with >= MIN_RETURNS own returns.
+    The stats say how far each kept label lies from the centroid of the person's visible returns."""
     n = len(bg.ranges)
     out = np.empty_like(bg.ranges)
     labels = []
     dropped = 0
+    off = []
     for i in range(n):
         scan = np.where(sc.valid_returns(bg.ranges[i], bg.range_min_m, bg.range_max_m), bg.ranges[i], np.inf)
         own = {}
         for p in people:
-            j = p.frames[i]
-            if j < 0:
+            if p.frames[i] < 0:
                 continue
-            to = _local(p.world[i][None], bg, np.array([i]))[0]
-            pts = sc.place(p.track.points[j], p.track.labels[j], to)
-            cast = sc.cast(bg.angles, pts, sc.contour_links(pts, 0.1), bg.range_max_m)
+            pts, links, to = _person_scan(p, i, bg)
+            cast = sc.cast(bg.angles, pts, links, bg.range_max_m)
             own[p.pid] = (cast, to)
             scan = np.minimum(scan, cast)
         for pid, (cast, to) in own.items():
-            seen = int(np.sum(np.isfinite(cast) & (scan == cast)))
+            mine = np.isfinite(cast) & (scan == cast)
+            seen = int(np.sum(mine))
             if seen >= MIN_RETURNS:
                 labels.append((i, pid, float(to[0]), float(to[1])))
+                a = bg.angles[mine]
+                off.append(float(np.hypot(np.mean(cast[mine] * np.cos(a)) - to[0], np.mean(cast[mine] * np.sin(a)) - to[1])))
             else:
                 dropped += 1
         out[i] = scan
-    return out, labels, {"labels_dropped_as_not_visible": dropped}
+    stats = {"labels_dropped_as_not_visible": dropped}
+    if off:
+        stats["label_to_visible_returns_centroid_m"] = {q: round(float(np.percentile(off, v)), 3)
+                                                        for q, v in (("median", 50), ("p95", 95), ("max", 100))}
+    return out, labels, stats
 
 
 # ---------------------------------------------------------------------------------------- sequences
@@ -677,6 +739,237 @@ def build_following(out: Path, cfg: SuiteConfig, k: int, tracks, log: IntelLog) 
     return write_sequence(out / f"following-{k + 1}", bg, ranges, labels, meta, FOLLOW_MOUNTS[k % 2])
 
 
+# ---------------------------------------------------------------------------------------- scenes
+# Moving-robot scenes: a scripted choreography of 1-4 people around a robot that drives (and turns)
+# along real odometry. (background, scenario) in order; SuiteConfig.moving_scenes takes the first N.
+SCENES = (("intel", "cross"), ("negative2", "stand"), ("intel", "pass"), ("negative2", "cross"),
+          ("intel", "stand"), ("intel", "far"), ("negative2", "pass"), ("intel", "turn"),
+          ("intel", "cross"), ("negative2", "far"), ("intel", "stand"), ("intel", "pass"),
+          ("negative2", "stand"), ("intel", "far"), ("negative2", "turn"), ("intel", "turn"),
+          ("negative2", "cross"), ("intel", "cross"), ("negative2", "pass"), ("intel", "stand"))
+MIN_CLEARANCE_M = 0.45  # two people's centres never closer (they pass, they do not merge)
+MIN_ROBOT_RANGE_M = 0.7  # nobody walks into the laser
+
+
+def scene_names(cfg: SuiteConfig) -> list[tuple[str, str, str, int]]:
+    """(name, background, scenario, index among that background's scenes) of the first
+    cfg.moving_scenes scenes: moving-<background>-<scenario>-<k>."""
+    seen: dict = {}
+    per_bg: dict = {}
+    out = []
+    for bg, scen in SCENES[:cfg.moving_scenes]:
+        seen[(bg, scen)] = seen.get((bg, scen), 0) + 1
+        per_bg[bg] = per_bg.get(bg, 0) + 1
+        out.append((f"moving-{bg}-{scen}-{seen[(bg, scen)]}", bg, scen, per_bg[bg] - 1))
+    return out
+
+
+def _yaw_change(log: IntelLog, start: int, duration_s: float) -> float:
+    j = int(np.searchsorted(log.stamps, log.stamps[start] + duration_s))
+    return float(np.abs(np.diff(log.poses[start:j + 1, 2])).sum())
+
+
+def _walk_through(track: Track, n: int, period_s: float, at_scan: int, point: np.ndarray, direction: float,
+                  through: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(frames, world labels): the track played so that its frame `through` (default its middle) is at
+    `point` at output scan at_scan, walking there along `direction` (placement-frame angle)."""
+    m = len(track)
+    step = period_s / track.period_s
+    jc = m // 2 if through is None else int(np.clip(through, 0, m - 1))
+    start = at_scan - int(round(jc / step))
+    frames = -np.ones(n, dtype=np.int64)
+    for i in range(max(start, 0), n):
+        j = int(round((i - start) * step))
+        if j >= m:
+            break
+        frames[i] = j
+    d = track.labels[min(jc + 4, m - 1)] - track.labels[max(jc - 4, 0)]
+    phi = direction - math.atan2(d[1], d[0])
+    c, s = math.cos(phi), math.sin(phi)
+    q = track.labels - track.labels[jc]
+    placed = np.column_stack([c * q[:, 0] - s * q[:, 1], s * q[:, 0] + c * q[:, 1]]) + point
+    world = np.full((n, 2), np.nan)
+    act = frames >= 0
+    world[act] = placed[frames[act]]
+    return frames, world
+
+
+def _stand(track: Track, n: int, point: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(frames, world labels): the person stands at `point` for the whole sequence, going back and
+    forth over a stretch where the recorded person really stood (real jitter of legs and label)."""
+    stills = track.still_stretches()
+    a, b = stills[int(rng.integers(len(stills)))] if stills else (len(track) // 2, len(track) // 2)
+    k = (np.arange(n) + int(rng.integers(0, 2 * max(b - a, 1)))) % (2 * max(b - a, 1))
+    frames = (a + np.where(k <= b - a, k, 2 * (b - a) - k)).astype(np.int64) if b > a else np.full(n, a, np.int64)
+    world = track.labels[frames] - track.labels[a:b + 1].mean(axis=0) + point
+    return frames, world
+
+
+def _visible_score(bg: Background, world: np.ndarray, frames: np.ndarray, people: list[Person]) -> float:
+    """Fraction of the person's frames in view (<= 8 m) and in free space; -1 when the person comes
+    nearer than MIN_ROBOT_RANGE_M to the laser or MIN_CLEARANCE_M to a person placed before."""
+    act = np.flatnonzero(frames >= 0)
+    if len(act) < 10:
+        return -1.0
+    local = _local(world[act], bg, act)
+    rng_ = np.hypot(local[:, 0], local[:, 1])
+    if rng_.min() < MIN_ROBOT_RANGE_M:
+        return -1.0
+    for p in people:
+        both = act[p.frames[act] >= 0]
+        if len(both) and np.hypot(*(world[both] - p.world[both]).T).min() < MIN_CLEARANCE_M:
+            return -1.0
+    bear = np.arctan2(local[:, 1], local[:, 0])
+    inview = (bear > bg.angles[0] + 0.1) & (bear < bg.angles[-1] - 0.1) & (rng_ <= 8.0)
+    beam = np.clip(np.round((bear - bg.angles[0]) / (bg.angles[1] - bg.angles[0])).astype(int), 0, len(bg.angles) - 1)
+    with np.errstate(invalid="ignore"):
+        free = bg.ranges[act, beam] > rng_ + 0.15
+    free |= ~sc.valid_returns(bg.ranges[act, beam], bg.range_min_m, bg.range_max_m)
+    return float(np.mean(inview & free))
+
+
+def scene_people(rng: np.random.Generator, tracks: list[Track], bg: Background, period_s: float,
+                 scenario: str, tries: int = 40) -> tuple[list[Person], int]:
+    """The people of one scene (module doc): roles drawn per scenario, each placement the best of
+    `tries` (in view, in free space, apart from the others and the robot), kept if >= 0.5 of it is;
+    also how many roles the scenario drew."""
+    n = len(bg.ranges)
+    poses = bg.laser_poses
+
+    def ahead(i: int, d: float, lat: float) -> np.ndarray:
+        x, y, yaw = poses[i]
+        return np.array([x + d * math.cos(yaw) - lat * math.sin(yaw), y + d * math.sin(yaw) + lat * math.cos(yaw)])
+
+    def walk(r, d: tuple, lat: tuple, turn: float, spread: float = 0.2):
+        """A walker through a point d ahead of the robot (lat to its left) when the robot is there."""
+        i = int(r.integers(0, n))
+        return i, ahead(i, r.uniform(*d), r.uniform(*lat)), poses[i, 2] + turn + r.normal(0, spread)
+
+    def stand(r, d: tuple, lat: tuple, sideways: bool | None = None):
+        i = int(r.integers(0, n))
+        return ahead(i, r.uniform(*d), r.uniform(*lat)), (r.random() < 0.5) if sideways is None else sideways
+
+    walkers = [t for t in tracks if len(t) >= 40] or tracks
+    standers = [t for t in tracks if t.still_stretches()] or tracks
+    # roles: (kind, parameters drawn per try); kind walk: (scan, point, direction); stand: (point, sideways)
+    mid = int(rng.integers(int(0.3 * n), int(0.7 * n) + 1))
+    roles: list = []
+    if scenario == "cross":
+        d, lat, dt = rng.uniform(2.5, 6.0), rng.uniform(-1.0, 1.0), int(rng.integers(-4, 5))
+        roles += [("walk", lambda r: (mid, ahead(mid, d, lat) + r.normal(0, 0.2, 2), poses[mid, 2] + math.pi / 2 + r.normal(0, 0.2))),
+                  ("walk", lambda r: (mid + dt, ahead(mid, d, lat) + r.normal(0, 0.3, 2), poses[mid, 2] - math.pi / 2 + r.normal(0, 0.2)))]
+        if rng.random() < 0.6:
+            roles.append(("walk", lambda r: walk(r, (3, 7), (-1.5, 1.5), math.pi, 0.3)))
+        if rng.random() < 0.4:
+            roles.append(("stand", lambda r: stand(r, (2, 7), (-2, 2))))
+    elif scenario == "pass":
+        d, lat, gap = rng.uniform(3.0, 6.0), rng.uniform(-1.2, 1.2), rng.uniform(0.5, 0.9)
+        roles += [("walk", lambda r: (mid, ahead(mid, d, lat + gap / 2), poses[mid, 2] + r.normal(0, 0.1))),
+                  ("walk", lambda r: (mid, ahead(mid, d, lat - gap / 2), poses[mid, 2] + math.pi + r.normal(0, 0.1)))]
+        if rng.random() < 0.5:
+            roles.append(("walk", lambda r: walk(r, (2, 6), (-1, 1), float(r.choice([-1, 1])) * math.pi / 2)))
+        if rng.random() < 0.4:
+            roles.append(("stand", lambda r: stand(r, (2, 7), (-2, 2))))
+    elif scenario == "stand":
+        k = int(rng.integers(1, 4))
+        roles += [("stand", lambda r, q=q: stand(r, (1.5, 6.0), (-2.5, 2.5), q % 2 == 0)) for q in range(k)]
+        if rng.random() < 0.7:
+            roles.append(("walk", lambda r: walk(r, (2, 6), (-1, 1), float(r.choice([-1, 1])) * math.pi / 2, 0.3)))
+    elif scenario == "far":
+        k = int(rng.integers(2, 5))
+        for q in range(k):
+            if q == k - 1 and rng.random() < 0.6:
+                roles.append(("stand", lambda r: stand(r, (6.0, 8.0), (-2.5, 2.5))))
+            else:
+                roles.append(("walk", lambda r: walk(r, (5.5, 8.0), (-2.5, 2.5),
+                                                     float(r.choice([0.0, math.pi, math.pi / 2, -math.pi / 2])))))
+    elif scenario == "turn":
+        k = int(rng.integers(2, 5))
+        roles.append(("stand", lambda r: stand(r, (1.5, 4.0), (-1.5, 1.5))))
+        roles += [("walk", lambda r: walk(r, (2, 6), (-2, 2), float(r.uniform(-math.pi, math.pi)))) for _ in range(k - 1)]
+    else:
+        raise ValueError(f"unknown scenario {scenario!r}")
+    people: list[Person] = []
+    for kind, draw in roles:
+        best, best_score = None, -1.0
+        used = {p.track.source for p in people}
+        for _ in range(tries):
+            pool = standers if kind == "stand" else walkers
+            fresh = [t for t in pool if t.source not in used] or pool
+            tr = fresh[int(rng.integers(len(fresh)))]
+            if kind == "walk":
+                at, point, direction = draw(rng)
+                frames, world = _walk_through(tr, n, period_s, int(at), point, float(direction))
+                axis, note = None, {"role": "walks", "through_scan": int(at), "direction_rad": round(float(wrap_angle(direction)), 3)}
+            else:
+                point, sideways = draw(rng)
+                frames, world = _stand(tr, n, point, rng)
+                to_robot = poses[n // 2, :2] - point
+                axis = math.atan2(to_robot[1], to_robot[0]) + (0.0 if sideways else math.pi / 2) + float(rng.normal(0, 0.2))
+                note = {"role": "stands sideways" if sideways else "stands facing", "leg_axis_rad": round(float(wrap_angle(axis)), 3)}
+            score = _visible_score(bg, world, frames, people)
+            if score > best_score:
+                best, best_score = (tr, frames, world, axis, note), score
+            if score >= 0.95:
+                break
+        if best is None or best_score < 0.5:
+            continue
+        tr, frames, world, axis, note = best
+        pid = f"P{len(people) + 1}"
+        act = np.flatnonzero(frames >= 0)
+        people.append(Person(pid, tr, frames, world, {
+            "person_id": pid, "source": tr.source, "source_scans": [tr.first_scan, tr.first_scan + len(tr) - 1],
+            "scans": [int(act[0]), int(act[-1])], **note, "free_view_fraction": round(best_score, 3)}, axis))
+    return people, len(roles)
+
+
+def build_scene(out: Path, cfg: SuiteConfig, q: int, spec: tuple[str, str, str, int], tracks, data: Path,
+                log: IntelLog | None, wins: dict) -> dict:
+    """One moving-robot scene: its background stretch (the Intel log re-rendered, or a negative_2
+    laser with scan-matched poses) and its people (scene_people)."""
+    from tools.eval.scan_matcher import laser_odometry
+
+    name, kind, scenario, k = spec
+    rng = np.random.default_rng([cfg.seed, 6, q])
+    n = cfg.scene_scans
+    extra: dict = {}
+    if kind == "intel":
+        cands = wins["intel"][k]
+        if scenario == "turn":  # the window of its part where the robot turns most
+            start = max(cands, key=lambda w: (_yaw_change(log, w, n * INTEL_PERIOD_S), -w))
+        else:
+            start = int(rng.choice(cands))
+        bg = intel_background(log, start, n)
+        period = INTEL_PERIOD_S
+    else:
+        sets = 3
+        start = [0, 217, 108][(k // sets) % 3]
+        bg = negative2_background(data, k % sets, start, n)
+        poses, resid = laser_odometry(bg.ranges, bg.angles, bg.range_min_m, bg.range_max_m)
+        bg.laser_poses = poses
+        period = float(np.median(np.diff(bg.stamps))) if len(bg.stamps) > 1 else 0.1333
+        fin = resid[np.isfinite(resid)]
+        extra = {"odometry": "scan matching (tools/eval/scan_matcher.py), laser poses",
+                 "scan_match_median_residual_m": round(float(np.median(fin[1:])) if len(fin) > 1 else 0.0, 4)}
+    yaw = np.abs(np.diff(bg.laser_poses[:, 2])).sum()
+    dist = np.hypot(*np.diff(bg.laser_poses[:, :2], axis=0).T).sum()
+    people: list[Person] = []
+    for _ in range(6):  # a cluttered stretch may leave roles unplaced: draw the scene again, keep the fullest
+        got, wanted = scene_people(rng, tracks, bg, period, scenario)
+        if len(got) > len(people):
+            people = got
+        if len(people) == wanted:
+            break
+    if not people:
+        raise DevSuiteError(f"{name}: nobody could be placed in view (background {bg.source})")
+    ranges, labels, stats = composite(bg, people)
+    meta = {"source": {"generator": "anchorbot dev-suite", "seed": cfg.seed, "background": bg.source, **extra,
+                       "scenario": scenario, "robot_path_m": round(float(dist), 2),
+                       "robot_turn_deg": round(math.degrees(yaw), 1),
+                       "people": [p.note for p in people], **stats}}
+    return write_sequence(out / name, bg, ranges, labels, meta)
+
+
 def build_sim(out: Path, cfg: SuiteConfig, setup: int) -> dict:
     from tools.ops.export_sequence import export_sequence
 
@@ -701,12 +994,21 @@ def generate(out: Path = DEFAULT_OUT, cfg: SuiteConfig | None = None, data: Path
     t0 = time.perf_counter()
     jobs: list[tuple[str, object]] = []
     tracks = load_tracks(data)
-    log = read_intel(data) if cfg.moving_intel or cfg.following else None
+    log = read_intel(data) if cfg.moving_intel or cfg.following or cfg.moving_scenes else None
     jobs += [(f"static-negative2-{k + 1}", lambda k=k: build_static(out, cfg, k, tracks, data))
              for k in range(cfg.static_negative2)]
     jobs += [(f"moving-negative2-{k + 1}", lambda k=k: build_moving_negative2(out, cfg, k, tracks, data))
              for k in range(cfg.moving_negative2)]
     jobs += [(f"moving-intel-{k + 1}", lambda k=k: build_moving(out, cfg, k, tracks, log)) for k in range(cfg.moving_intel)]
+    scenes = scene_names(cfg)
+    if scenes:
+        wins: dict = {}
+        n_intel = sum(1 for s in scenes if s[1] == "intel")
+        if n_intel:
+            wins["intel"] = [_chunk(intel_windows(log, cfg.scene_scans * INTEL_PERIOD_S), k, n_intel)
+                             for k in range(n_intel)]
+        jobs += [(s[0], lambda q=q, s=s: build_scene(out, cfg, q, s, tracks, data, log, wins))
+                 for q, s in enumerate(scenes)]
     jobs += [(f"stationary-demo-{k + 1}", lambda k=k: build_demo(out, cfg, k, tracks, data))
              for k in range(cfg.stationary_demo)]
     jobs += [(f"following-{k + 1}", lambda k=k: build_following(out, cfg, k, tracks, log)) for k in range(cfg.following)]
@@ -754,10 +1056,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", type=Path, default=DATA, help="the shared real data (default ../shared/data)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scans", type=int, default=DEFAULT_CONFIG.scans_per_sequence, help="scans per sequence")
+    ap.add_argument("--scene-scans", type=int, default=DEFAULT_CONFIG.scene_scans,
+                    help="scans per moving-robot scene (moving-<bg>-<scenario>-<k>)")
+    ap.add_argument("--scenes", type=int, default=DEFAULT_CONFIG.moving_scenes,
+                    help=f"how many moving-robot scenes (the first N of {len(SCENES)})")
     ap.add_argument("--force", action="store_true", help="regenerate even if the folder is up to date")
     args = ap.parse_args(argv)
     try:
-        cfg = DEFAULT_CONFIG.model_copy(update={"seed": args.seed, "scans_per_sequence": args.scans})
+        cfg = DEFAULT_CONFIG.model_copy(update={"seed": args.seed, "scans_per_sequence": args.scans,
+                                                  "scene_scans": args.scene_scans, "moving_scenes": args.scenes})
         cfg = SuiteConfig(**cfg.model_dump())  # validated
     except ValidationError as exc:
         e = exc.errors()[0]
