@@ -27,7 +27,7 @@ from typing import Callable
 import can
 import canopen
 
-from common import cia402
+from common import cia402, differential_drive
 from common.cia402 import DriveState
 
 logger = logging.getLogger(__name__)
@@ -119,16 +119,12 @@ class WheelDrives:
 
     # --- units --------------------------------------------------------------------------------
     def mps_to_cps(self, speed_mps: float) -> float:
-        return speed_mps / (2.0 * math.pi * self.wheel_radius_m) * self.counts_per_rev
+        return differential_drive.speed_to_cps(speed_mps, self.wheel_radius_m, self.counts_per_rev)
 
     def wheel_speeds_mps(self, linear_mps: float, angular_radps: float) -> tuple[float, float]:
         """Left and right wheel speeds of a differential drive, scaled down together to the limit."""
-        half = 0.5 * self.wheel_base_m * angular_radps
-        left, right = linear_mps - half, linear_mps + half
-        peak = max(abs(left), abs(right))
-        if peak > self.max_wheel_speed_mps:
-            left, right = left * self.max_wheel_speed_mps / peak, right * self.max_wheel_speed_mps / peak
-        return left, right
+        return differential_drive.wheel_speeds_mps(linear_mps, angular_radps, self.wheel_base_m,
+                                                   self.max_wheel_speed_mps)
 
     # --- commands -------------------------------------------------------------------------------
     def enable(self, timeout_s: float = 2.0) -> None:
@@ -166,8 +162,9 @@ class WheelDrives:
             raise ValueError("velocity must be finite")
         if not self._enabled:
             raise DriveError(f"drives not enabled (faults: {self.faults})")
-        left, right = self.wheel_speeds_mps(linear_mps, angular_radps)
-        targets = (int(round(self.mps_to_cps(left))), int(round(self.mps_to_cps(right))))
+        targets = differential_drive.wheel_targets_cps(
+            linear_mps, angular_radps, wheel_radius_m=self.wheel_radius_m, wheel_base_m=self.wheel_base_m,
+            counts_per_rev=self.counts_per_rev, max_wheel_speed_mps=self.max_wheel_speed_mps)
         for n, target in zip(self.node_ids, targets):
             self._rpdo(n, cia402.CW_ENABLE_OPERATION, target)
         return targets

@@ -36,7 +36,7 @@ Modes ([sim].mode):
      follow or stop, with responds_to_ns = that input's stamp. The sim waits for (scans at t) +
      (anchors of interest at t) answers with responds_to_ns == t, then for both drive emulators to
      hold the last one's wheel targets exactly (v, omega -> wheel speeds clipped together to
-     max_wheel_speed_mps -> counts/s, the master's arithmetic). Policy lockstep_velocity: "auto" (once the base
+     max_wheel_speed_mps -> counts/s: common/differential_drive.py, the master's own conversion). Policy lockstep_velocity: "auto" (once the base
      has published any VelocityCommand), "always" (the experiment), "never". No drive wait while
      a drive is not in OPERATION ENABLED.
   4. If a PAN_TILT_COMMAND stamped >= t has arrived (anchoring publishes it before the anchors, so
@@ -74,6 +74,7 @@ from common import keys, visca
 from common import messages as m
 from common.cia402 import DriveState
 from common.codec import CodecError, decode
+from common.differential_drive import wheel_targets_cps
 from common.robot_geometry import PAPER_ROBOT, RobotGeometry
 from common.runtime import RuntimeOptions, Service, ServiceSpec
 from common.settings import Section, service_settings
@@ -158,16 +159,12 @@ def world_config(s: SimSection, g: RobotGeometry = PAPER_ROBOT) -> WorldConfig:
                        extra_people=s.extra_people)
 
 
-def expected_wheel_targets(cmd: m.VelocityCommand, s: RobotGeometry) -> tuple[int, int]:
-    """The counts/s the base's master sends for cmd (services/base/wheel_drives.py's conversion)."""
-    half = 0.5 * s.wheel_base_m * cmd.angular_radps
-    left, right = cmd.linear_mps - half, cmd.linear_mps + half
-    peak = max(abs(left), abs(right))
-    if peak > s.max_wheel_speed_mps:
-        left, right = left * s.max_wheel_speed_mps / peak, right * s.max_wheel_speed_mps / peak
-    circumference_m = 2.0 * math.pi * s.wheel_radius_m  # the master's arithmetic, operation by operation
-    return (int(round(left / circumference_m * s.counts_per_rev)),
-            int(round(right / circumference_m * s.counts_per_rev)))
+def expected_wheel_targets(cmd: m.VelocityCommand, g: RobotGeometry) -> tuple[int, int]:
+    """The counts/s the base's master sends for cmd on the robot `g` (common/differential_drive.py, the
+    master's own conversion)."""
+    return wheel_targets_cps(cmd.linear_mps, cmd.angular_radps, wheel_radius_m=g.wheel_radius_m,
+                             wheel_base_m=g.wheel_base_m, counts_per_rev=g.counts_per_rev,
+                             max_wheel_speed_mps=g.max_wheel_speed_mps)
 
 
 class Downstream:
