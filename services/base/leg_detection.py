@@ -393,6 +393,15 @@ class LegDetector:
             self._raw_floor_alone = classifier.raw_floor(self._floor_alone)
         self._gates = _gate_array(self.params)
         self._shape = SHAPE_ALL if all_features else (SHAPE_GATED if classifier is not None else SHAPE_NONE)
+        # the whole compiled work of a scan in one call (a compiled kernel's call costs, and each array
+        # it returns); a classifier other than a tree ensemble scores in Python after segmentation
+        self._scan_kernel = None
+        if classifier is None or self._trees is not None:
+            self._scan_kernel = leg_segments.ScanKernel(
+                (pp.jump_m, pp.euclid_m, pp.max_gap_beams, JUMP_CAP_M), self._gates, self._shape, self._trees,
+                self._knots, (self._raw_floor_alone, self._floor_alone, self._raw_floor, self._floor, self._near_col),
+                (pp.score_threshold, pp.pair_score_threshold, pp.pair_max_distance_m)
+                if self._trees is not None and self._floor < pp.score_threshold else None)
         # compile (or load numba's cache) now, not on the first scan; seconds, 0.0 if already done
         self.compile_s = leg_segments.compile_kernels()
 
@@ -443,6 +452,12 @@ class LegDetector:
             return LegDetection(_EMPTY_SEGMENTS, np.zeros(0, np.intp), np.zeros((0, 2)), np.zeros(0), (), ())
         lo = range_min_m if range_min_m > 0.0 else 0.0
         far = range_max_m if math.isfinite(range_max_m) else 1e3
+        if self._scan_kernel is not None:
+            if not (r.flags.c_contiguous and r.flags.writeable and r.flags.aligned):
+                r = r.copy()
+            first, last, feats, centre, gated, cand, score, is_leg = self._scan_kernel.run(
+                r, self._cos, self._sin, self._inc, float(lo), float(range_max_m), float(far))
+            return self._legs(Segments(first, last, feats, centre, gated), cand, score, is_leg)
         first, last, feats, centre, cand = segment_features_kernel(
             r, self._cos, self._sin, self._inc, float(lo), float(range_max_m), float(far), p.jump_m, p.euclid_m,
             p.max_gap_beams, JUMP_CAP_M, self._gates, self._shape)
@@ -451,7 +466,7 @@ class LegDetector:
         if cand.size and self.classifier is not None:
             floor = self._floor
             if self._trees is not None:
-                cand, score = score_kernel(feats, cand, *self._trees, self._raw_floor_alone,  # type: ignore[call-arg,misc]
+                cand, score = score_kernel(feats, cand, *self._trees, self._raw_floor_alone,  # type: ignore[misc]
                                            *self._knots, self._floor_alone, self._raw_floor, floor, self._near_col)
             else:
                 prob = np.asarray(self.classifier.predict_proba(feats[cand]), np.float64)
@@ -462,7 +477,13 @@ class LegDetector:
                                              p.pair_max_distance_m)
         else:
             score = np.ones(cand.size)
-        leg_xy = centre[cand]
+        return self._legs(seg, cand, score, is_leg)
+
+    def _legs(self, seg: Segments, cand: np.ndarray, score: np.ndarray, is_leg: np.ndarray | None) -> LegDetection:
+        """Pairs and percepts of the scored rows `cand` (paper 6.1)."""
+        p = self.params
+        feats = seg.features
+        leg_xy = seg.centre_xy[cand]
         if is_leg is None:
             pairs = pair_legs(leg_xy, p.pair_max_distance_m)
             percepts = make_percepts(leg_xy, feats[cand], score, pairs, p) if cand.size else ()

@@ -7,8 +7,10 @@ ranges, width, jumps, centroid) of every segment come from one loop over its poi
 features (after Arras et al., ICRA 2007 and Leigh et al., ICRA 2015: linearity, circularity,
 radius, boundary length and regularity, curvature, angular difference, occlusion, context) only
 for the segments that pass the gate (or every segment when asked), which keeps the scan cheap.
-numba-compiled (cache=True: the first process compiles once, ~seconds, and later ones load the
-cached machine code); `compile_kernels()` warms them up and says how long it took.
+Compiled ahead of time (common/kernel_library, `anchorbot build-kernels`: the base then imports no
+numba, about 110 MB resident less), else numba (cache=True) as before; `compile_kernels()` warms
+them up and says how long it took. The detector calls scan_kernel, all of a scan in one call
+(issue 15: a compiled call costs per call and per array it returns).
 The definitions of every feature are in leg_detection's module docstring.
 """
 from __future__ import annotations
@@ -17,7 +19,8 @@ import math
 import time
 
 import numpy as np
-from numba import njit
+
+from common.kernel_library import kernel
 
 # Feature columns (order is the model file's contract; see leg_detection.FEATURE_NAMES)
 N_FEATURES = 30
@@ -32,7 +35,7 @@ CURVATURE_CAP_PER_M = 100.0
 SHAPE_NONE, SHAPE_GATED, SHAPE_ALL = 0, 1, 2
 
 
-@njit(cache=True, fastmath=False)
+@kernel(fastmath=False)
 def _shape_features(f, r, cos_a, sin_a, valid, s, e, inc, x0, y0, cx, cy, ux, uy, mean, rmin, fn):
     """Columns 6..18 and 20, 21, 24 of one segment (points s..e, relative to point s)."""
     n = 0
@@ -176,7 +179,8 @@ def _shape_features(f, r, cos_a, sin_a, valid, s, e, inc, x0, y0, cx, cy, ux, uy
     f[24] = math.sqrt((cx + x0) ** 2 + (cy + y0) ** 2)
 
 
-@njit(cache=True, fastmath=False)
+@kernel("f8[::1]", "f8[::1]", "f8[::1]", "f8", "f8", "f8", "f8", "f8", "f8", "i8", "f8", "f8[::1]", "i8",
+        fastmath=False)
 def segment_features_kernel(r, cos_a, sin_a, inc, lo, hi, far, jump_m, euclid_m, max_gap, cap, gates, shape):
     """(first, last, features (m x N_FEATURES), centre (m x 2), gated row indices) of one scan.
 
@@ -335,7 +339,7 @@ def segment_features_kernel(r, cos_a, sin_a, inc, lo, hi, far, jump_m, euclid_m,
     return starts[:m].copy(), ends[:m].copy(), feats, centre, cand[:n_cand].copy()
 
 
-@njit(cache=True)
+@kernel("f8[:, ::1]", "f8", "f8", "f8", "f8", "f8", "f8", "f8")
 def gate_kernel(feats, min_points, max_mean, max_std, min_w, max_w, min_jmax, min_jmin):
     """Indices of the rows passing the paper's rule (6.1) with these thresholds."""
     m = feats.shape[0]
@@ -350,7 +354,7 @@ def gate_kernel(feats, min_points, max_mean, max_std, min_w, max_w, min_jmax, mi
     return out[:k].copy()
 
 
-@njit(cache=True)
+@kernel("f8[:, ::1]", "i8[::1]", "i4[::1]", "i4[::1]", "i4[::1]", "f8[::1]", "f8", "b1", "f8[::1]")
 def forest_rows_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, raw_floors):
     """Raw score of flattened binary trees for feats[rows]. Node q: child[q] < 0 is a leaf whose value
     is split[q]; otherwise go to child[q] if x[feature[q]] <= split[q], else to child[q] + 1 (siblings
@@ -386,14 +390,15 @@ def forest_rows_kernel(feats, rows, roots, feature, child, split, bias, mean_of_
     return out
 
 
-@njit(cache=True)
+@kernel("f8[:, ::1]", "i8[::1]", "i4[::1]", "i4[::1]", "i4[::1]", "f8[::1]", "f8", "b1", "f8")
 def forest_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, raw_floor=-np.inf):
     """forest_rows_kernel with one floor for every row."""
     return forest_rows_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees,
                               np.full(rows.shape[0], raw_floor))
 
 
-@njit(cache=True)
+@kernel("f8[:, ::1]", "i8[::1]", "i4[::1]", "i4[::1]", "i4[::1]", "f8[::1]", "f8", "b1", "f8", "f8[::1]", "f8[::1]",
+        "f8", "f8", "f8", "i8")
 def score_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees, raw_floor, knots_x, knots_y,
                  floor, raw_floor_near=-np.inf, floor_near=2.0, near_col=-1):
     """forest_kernel + calibrate_kernel + the floor in one call: (rows kept, their probabilities).
@@ -417,7 +422,7 @@ def score_kernel(feats, rows, roots, feature, child, split, bias, mean_of_trees,
     return keep[:n].copy(), score[:n].copy()
 
 
-@njit(cache=True)
+@kernel("f8[:, ::1]", "i8[::1]", "f8[::1]", "f8", "f8", "f8")
 def leg_decision_kernel(centre, rows, score, threshold, pair_threshold, max_distance_m):
     """(k,) leg or not per scored row: score >= threshold, or score >= pair_threshold with another row
     scoring >= pair_threshold whose centre is nearer than max_distance_m (the pair rule)."""
@@ -443,7 +448,7 @@ def leg_decision_kernel(centre, rows, score, threshold, pair_threshold, max_dist
     return out
 
 
-@njit(cache=True)
+@kernel("f8[::1]", "f8[::1]", "f8[::1]")
 def calibrate_kernel(raw, knots_x, knots_y):
     """Piecewise-linear monotone map raw score -> probability (clamped at the end knots)."""
     out = np.empty(raw.shape[0])
@@ -468,11 +473,132 @@ def calibrate_kernel(raw, knots_x, knots_y):
     return out
 
 
+# scan_kernel's parameter vector (float64; counts and flags as whole numbers)
+(P_INC, P_LO, P_HI, P_FAR, P_JUMP, P_EUCLID, P_MAX_GAP, P_CAP) = range(8)
+P_GATES = 8            # 7 gate thresholds, as segment_features_kernel's `gates`
+(P_SHAPE, P_TREES, P_BIAS, P_MEAN_OF_TREES, P_RAW_FLOOR_ALONE, P_FLOOR_ALONE, P_RAW_FLOOR, P_FLOOR, P_NEAR_COL,
+ P_DECIDE, P_THRESHOLD, P_PAIR_THRESHOLD, P_PAIR_MAX_M) = range(15, 28)
+N_PARAMS = 28
+# columns of scan_kernel's float output after the features: centre x, y, score of the kept rows
+OUT_F_COLS = N_FEATURES + 3
+# rows of its integer output: first, last, gated, kept, is_leg
+OUT_I_ROWS = 5
+
+
+@kernel("f8[::1]", "f8[::1]", "f8[::1]", "f8[::1]", "i4[::1]", "f8[::1]", "f8[:, ::1]", "i8[:, ::1]")
+def scan_kernel(r, cos_a, sin_a, par, model_i, model_f, out_f, out_i):
+    """One scan's whole compiled work in one call: segment_features_kernel, then (P_TREES) score_kernel
+    and (P_DECIDE) leg_decision_kernel, written into out_f (nb x OUT_F_COLS) and out_i (OUT_I_ROWS x
+    nb); returns (segments, gated, kept). One call with no arrays returned because a compiled (pycc)
+    call costs per call and about 2 us per array it returns (issue 15: 7-10 us per scan as 3 calls).
+    model_i = [trees, nodes, knots, roots, feature, child], model_f = [split, knots_x, knots_y]."""
+    first, last, feats, centre, cand = segment_features_kernel(
+        r, cos_a, sin_a, par[P_INC], par[P_LO], par[P_HI], par[P_FAR], par[P_JUMP], par[P_EUCLID],
+        int(par[P_MAX_GAP]), par[P_CAP], par[P_GATES:P_GATES + 7], int(par[P_SHAPE]))
+    m = first.shape[0]
+    nc = cand.shape[0]
+    for k in range(m):
+        out_i[0, k] = first[k]
+        out_i[1, k] = last[k]
+        row = out_f[k]
+        f = feats[k]
+        for j in range(N_FEATURES):
+            row[j] = f[j]
+        row[N_FEATURES] = centre[k, 0]
+        row[N_FEATURES + 1] = centre[k, 1]
+    for q in range(nc):
+        out_i[2, q] = cand[q]
+    nk = nc
+    if par[P_TREES] != 0.0 and nc > 0:
+        t_n = model_i[0]
+        n_nodes = model_i[1]
+        n_knots = model_i[2]
+        roots = model_i[3:3 + t_n]
+        feature = model_i[3 + t_n:3 + t_n + n_nodes]
+        child = model_i[3 + t_n + n_nodes:3 + t_n + 2 * n_nodes]
+        split = model_f[:n_nodes]
+        knots_x = model_f[n_nodes:n_nodes + n_knots]
+        knots_y = model_f[n_nodes + n_knots:n_nodes + 2 * n_knots]
+        keep, score = score_kernel(feats, cand, roots, feature, child, split, par[P_BIAS],
+                                   par[P_MEAN_OF_TREES] != 0.0, par[P_RAW_FLOOR_ALONE], knots_x, knots_y,
+                                   par[P_FLOOR_ALONE], par[P_RAW_FLOOR], par[P_FLOOR], int(par[P_NEAR_COL]))
+        nk = keep.shape[0]
+        for q in range(nk):
+            out_i[3, q] = keep[q]
+            out_f[q, N_FEATURES + 2] = score[q]
+        if par[P_DECIDE] != 0.0:
+            is_leg = leg_decision_kernel(centre, keep, score, par[P_THRESHOLD], par[P_PAIR_THRESHOLD],
+                                         par[P_PAIR_MAX_M])
+            for q in range(nk):
+                out_i[4, q] = 1 if is_leg[q] else 0
+    else:
+        for q in range(nc):
+            out_i[3, q] = cand[q]
+            out_f[q, N_FEATURES + 2] = 1.0
+    return m, nc, nk
+
+
+class ScanKernel:
+    """scan_kernel with its packed parameters, model and output buffers, for one detector: the
+    outputs of one scan as fresh arrays (the buffers are reused, so they are copied)."""
+
+    def __init__(self, segmentation: tuple[float, float, int, float], gates: np.ndarray, shape: int,
+                 trees: tuple | None = None, knots: tuple[np.ndarray, np.ndarray] | None = None,
+                 floors: tuple[float, float, float, float, int] = (-np.inf, 0.0, -np.inf, 0.0, -1),
+                 decision: tuple[float, float, float] | None = None):
+        """segmentation: (jump_m, euclid_m, max_gap_beams, jump cap); trees: TreeEnsemble.kernel_args()
+        (roots, feature, child, split, bias, mean_of_trees) and knots its calibration, as score_kernel
+        takes them; floors: score_kernel's (raw_floor, floor, raw_floor_near, floor_near, near_col);
+        decision: leg_decision_kernel's (threshold, pair_threshold, max_distance_m), None = off."""
+        par = np.zeros(N_PARAMS)
+        par[P_JUMP], par[P_EUCLID], par[P_MAX_GAP], par[P_CAP] = segmentation
+        par[P_GATES:P_GATES + 7] = gates
+        par[P_SHAPE] = shape
+        if trees is not None:
+            assert knots is not None
+            roots, feature, child, split, bias, mean_of_trees = trees
+            par[P_TREES], par[P_BIAS], par[P_MEAN_OF_TREES] = 1.0, bias, float(mean_of_trees)
+            (par[P_RAW_FLOOR_ALONE], par[P_FLOOR_ALONE], par[P_RAW_FLOOR], par[P_FLOOR],
+             par[P_NEAR_COL]) = floors
+            self.model_i = np.ascontiguousarray(np.concatenate([
+                [roots.size, split.size, knots[0].size], roots, feature, child]), np.int32)
+            self.model_f = np.ascontiguousarray(np.concatenate([split, knots[0], knots[1]]), np.float64)
+        else:
+            self.model_i, self.model_f = np.zeros(3, np.int32), np.zeros(0)
+        self.decide = decision is not None
+        if decision is not None:
+            par[P_DECIDE] = 1.0
+            par[P_THRESHOLD], par[P_PAIR_THRESHOLD], par[P_PAIR_MAX_M] = decision
+        self._par = par
+        self._scan_key: tuple = ()
+        self._out_f = np.zeros((0, OUT_F_COLS))
+        self._out_i = np.zeros((OUT_I_ROWS, 0), np.int64)
+
+    def run(self, r: np.ndarray, cos_a: np.ndarray, sin_a: np.ndarray, inc: float, lo: float, hi: float,
+            far: float) -> tuple:
+        """(first, last, features, centre, gated, kept, score, is_leg or None) of one scan; r, cos_a and
+        sin_a C-contiguous float64 of one length."""
+        key = (inc, lo, hi, far)
+        if key != self._scan_key:
+            self._par[P_INC], self._par[P_LO], self._par[P_HI], self._par[P_FAR] = key
+            self._scan_key = key
+        nb = r.shape[0]
+        if self._out_f.shape[0] < nb:
+            self._out_f = np.zeros((nb, OUT_F_COLS))
+            self._out_i = np.zeros((OUT_I_ROWS, nb), np.int64)
+        out_f, out_i = self._out_f, self._out_i
+        m, nc, nk = scan_kernel(r, cos_a, sin_a, self._par, self.model_i, self.model_f, out_f, out_i)
+        is_leg = out_i[4, :nk].astype(np.bool_) if self.decide and nc else None
+        return (out_i[0, :m].copy(), out_i[1, :m].copy(), out_f[:m, :N_FEATURES].copy(),
+                out_f[:m, N_FEATURES:N_FEATURES + 2].copy(), out_i[2, :nc].copy(), out_i[3, :nk].copy(),
+                out_f[:nk, N_FEATURES + 2].copy(), is_leg)
+
+
 COMPILE_S: float | None = None
 
 
 def compile_kernels() -> float:
-    """Compile (or load from numba's cache) every kernel once; seconds it took in this process."""
+    """Compile (or load the compiled module or numba's cache) every kernel once; seconds it took in this process."""
     global COMPILE_S
     if COMPILE_S is not None:
         return 0.0
@@ -489,5 +615,8 @@ def compile_kernels() -> float:
     leg_decision_kernel(centre, rows, np.ones(rows.shape[0]), 0.5, 0.3, 0.5)
     score_kernel(feats, rows, np.zeros(1, np.int32), np.zeros(1, np.int32), np.full(1, -1, np.int32), np.zeros(1), 0.0,
                  False, -np.inf, np.array([0.0, 1.0]), np.array([0.0, 1.0]), 0.5, -np.inf, 0.5, 0)
+    trees = (np.zeros(1, np.int32), np.zeros(1, np.int32), np.full(1, -1, np.int32), np.zeros(1), 0.0, False)
+    ScanKernel((0.075, 0.0, 0, 1.0), gates, SHAPE_GATED, trees, (np.array([0.0, 1.0]), np.array([0.0, 1.0])),
+               decision=(0.5, 0.3, 0.5)).run(r, np.cos(a), np.sin(a), 0.066, 0.0, 10.0, 10.0)
     COMPILE_S = time.perf_counter() - t0
     return COMPILE_S

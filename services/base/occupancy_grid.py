@@ -4,7 +4,8 @@ Log-odds per cell, updated from every scan: the cells of the returns are hits, t
 beam up to its return are free. The leg tracker asks whether a new leg track starts in a cell seen
 free before: a person walks into space the laser saw through, a table leg stands where the laser
 always hit. Fixed-size numpy arrays re-centred on the robot by whole cells when it moves away; the
-ray walk is one numba loop (cache=True), a few hundred microseconds for a 768-beam scan.
+ray walk is one compiled loop (common/kernel_library: ahead of time, else numba), a few hundred
+microseconds for a 768-beam scan.
 Pure: poses and points come in as arguments.
 """
 from __future__ import annotations
@@ -12,8 +13,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from pydantic import BaseModel, ConfigDict, Field
+
+from common.kernel_library import kernel
 
 
 class OccupancyGridParams(BaseModel):
@@ -31,7 +33,8 @@ class OccupancyGridParams(BaseModel):
     max_ray_m: float = Field(10.0, gt=0.0, description="free space is marked along beams up to this range")
 
 
-@njit(cache=True, fastmath=False)
+@kernel("f4[:, ::1]", "i4[:, ::1]", "i4[:, ::1]", "i8", "f8", "f8", "f8", "f8[::1]", "f8[::1]", "b1[:]", "f8", "f8",
+        "f8", "f8", "f8", fastmath=False)
 def update_kernel(grid, hit_stamp, free_stamp, sid, res, sx, sy, px, py, is_hit,
                   hit_lo, free_lo, lo_min, lo_max, max_ray):
     """One scan: sensor at (sx, sy), returns (px, py) in grid coordinates (odom - origin, metres);
