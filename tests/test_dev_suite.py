@@ -19,9 +19,10 @@ needs_data = pytest.mark.skipif(not (DATA / "laser" / "leg_tracker" / "training"
                                 or not (DATA / "laser" / "carmen" / "intel-corrected.log").is_file(),
                                 reason=f"real laser data not found at {DATA} (developer machines only)")
 SMALL = SuiteConfig(seed=5, scans_per_sequence=60, static_negative2=1, moving_negative2=1, moving_intel=1, stationary_demo=1,
-                    following=1, sim_duration_s=4.0, moving_scenes=3, scene_scans=60)
+                    following=1, sim_duration_s=4.0, moving_scenes=3, scene_scans=60, following_crowd=1)
 SCENES = ("moving-intel-cross-1", "moving-negative2-stand-1", "moving-intel-pass-1")
-REAL = ("static-negative2-1", "moving-negative2-1", "moving-intel-1", *SCENES, "stationary-demo-1", "following-1")
+REAL = ("static-negative2-1", "moving-negative2-1", "moving-intel-1", *SCENES, "stationary-demo-1", "following-1",
+        "following-crowd-1")
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +103,7 @@ def test_eval_track_runs_the_suite(suite, monkeypatch, capsys):
     code = eval_track.main(["--suite", "dev", "--suite-dir", str(out), "--json", "--quiet", "--preset", "paper",
                             "--mode", "following"])
     res = json.loads(capsys.readouterr().out)["results"]
-    assert code == 0 and set(res) == {"following-1", "sim-setup1", "sim-setup2"}
+    assert code == 0 and set(res) == {"following-1", "following-crowd-1", "sim-setup1", "sim-setup2"}
     assert res["following-1"]["target"] == "T" and res["following-1"]["valid_frames"] > 0
 
 
@@ -137,6 +138,21 @@ def test_scenes_are_what_they_say_while_the_robot_moves(suite):
     (ka, wa), (kb, wb) = world["P1"], world["P2"]
     both, ia, ib = np.intersect1d(ka, kb, return_indices=True)
     assert len(both) and np.hypot(*(wa[ia] - wb[ib]).T).min() < 1.0
+
+
+@needs_data
+def test_a_crowd_walker_crosses_between_the_robot_and_the_target(suite):
+    out, _ = suite
+    meta = json.loads((out / "following-crowd-1" / "meta.json").read_text())
+    crosser = [q for q in meta["source"]["people"] if q.get("role") == "crosses between the robot and the target"]
+    assert meta["target"] == "T" and len(crosser) == 1
+    seq = eval_track.load_sequence(out / "following-crowd-1")
+    lab = {(k, pid): xy for k, pid, xy in zip(seq.gt_scan, seq.gt_pid, seq.gt_xy)}
+    k = crosser[0]["through_scan"]
+    near = [k + d for d in range(-3, 4) if (k + d, crosser[0]["person_id"]) in lab and (k + d, "T") in lab]
+    assert near, "crosser and target never both visible around the crossing"
+    a, t = lab[(near[0], crosser[0]["person_id"])], lab[(near[0], "T")]
+    assert np.hypot(*a) < np.hypot(*t)
 
 
 def test_a_person_standing_sideways_hides_a_leg():

@@ -61,6 +61,8 @@ Sequences (N = --scans per sequence):
                         looped positive tracks, plus 1-2 people passing near the target; moving
                         background as moving-intel; the laser is mounted off the base's origin
                         (meta.json "laser_pose"), odom.csv is the base pose.
+  following-crowd-<k>   the same with 2-3 people near the target and one more walking across
+                        between the robot and the target (it hides the target for a moment).
   moving-<bg>-<scenario>-<k>  moving-robot scenes (--scene-scans, default 200 scans each; SCENES lists
                         them): the Intel log re-rendered as moving-intel-*, or a negative_2 laser with
                         scan-matched poses (three lasers x three stretches), 1-4 people scripted
@@ -131,6 +133,7 @@ class SuiteConfig(BaseModel):
     moving_intel: int = Field(2, ge=0, le=9)
     stationary_demo: int = Field(2, ge=0, le=9)
     following: int = Field(2, ge=0, le=9)
+    following_crowd: int = Field(2, ge=0, le=9)  # following-crowd-<k>: more people, one crossing
     moving_scenes: int = Field(16, ge=0, le=20)  # the first N of SCENES (moving robot, scripted people)
     scene_scans: int = Field(200, ge=10, le=5000)  # scans per scene
     sim_duration_s: float = Field(40.0, ge=0.0)  # 0 = no simulator sequences
@@ -694,15 +697,17 @@ def build_moving(out: Path, cfg: SuiteConfig, k: int, tracks, log: IntelLog) -> 
 FOLLOW_MOUNTS = ((0.2, 0.0, 0.0), (0.15, 0.1, 0.3))
 
 
-def build_following(out: Path, cfg: SuiteConfig, k: int, tracks, log: IntelLog) -> dict:
-    rng = np.random.default_rng([cfg.seed, 4, k])
+def build_following(out: Path, cfg: SuiteConfig, k: int, tracks, log: IntelLog, crowd: bool = False) -> dict:
+    """The robot following a target T along its own path, 1-2 others near T; crowd: 2-3 others near T
+    and one more walker crossing between the robot and T (following-crowd-<k>)."""
+    rng = np.random.default_rng([cfg.seed, 7 if crowd else 4, k])
     n = cfg.scans_per_sequence
     wins = intel_windows(log, n * INTEL_PERIOD_S)
     # the target ahead on the robot's own path; windows where it stays within +-60 deg of the laser
     seg = np.hypot(*np.diff(log.poses[:, :2], axis=0).T)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
     choice = None
-    mine = _chunk(wins, k, cfg.following)
+    mine = _chunk(wins, k, cfg.following_crowd if crowd else cfg.following)
     for start in list(rng.permutation(mine)) + [w for w in rng.permutation(wins) if w not in set(mine)]:
         stamps = log.stamps[start] + INTEL_PERIOD_S * np.arange(n)
         poses = np.column_stack([np.interp(stamps, log.stamps, log.poses[:, j]) for j in range(3)])
@@ -731,12 +736,37 @@ def build_following(out: Path, cfg: SuiteConfig, k: int, tracks, log: IntelLog) 
     def near_target(rng, mid):
         return target_world[mid] + rng.normal(0, 0.5, 2)
 
-    others = place_people(rng, [t for t in tracks if t is not tr], int(rng.integers(1, 3)), bg, INTEL_PERIOD_S,
-                          ["P1", "P2"], around=near_target, heading=lambda i: float(bg.laser_poses[i, 2]))
+    others = place_people(rng, [t for t in tracks if t is not tr], int(rng.integers(2, 4) if crowd else rng.integers(1, 3)),
+                          bg, INTEL_PERIOD_S, ["P1", "P2", "P3"], around=near_target,
+                          heading=lambda i: float(bg.laser_poses[i, 2]))
+    if crowd:  # one more walker crossing between the robot and the target (hides the target a moment)
+        best, best_score = None, -1.0
+        pool = [t for t in tracks if t is not tr and len(t) >= 40] or tracks
+        for _ in range(40):
+            i = int(rng.integers(n // 5, n - n // 5))
+            point = 0.5 * (bg.laser_poses[i, :2] + target_world[i]) + rng.normal(0, 0.15, 2)
+            direction = float(bg.laser_poses[i, 2] + float(rng.choice([-1, 1])) * math.pi / 2 + rng.normal(0, 0.2))
+            cr = pool[int(rng.integers(len(pool)))]
+            frames, world = _walk_through(cr, n, INTEL_PERIOD_S, i, point, direction)
+            score = _visible_score(bg, world, frames, others)
+            if score > best_score:
+                best, best_score = (cr, frames, world, i, direction), score
+            if score >= 0.95:
+                break
+        if best is not None and best_score >= 0.5:
+            cr, frames, world, i, direction = best
+            pid = f"P{len(others) + 1}"
+            act = np.flatnonzero(frames >= 0)
+            others.append(Person(pid, cr, frames, world, {
+                "person_id": pid, "source": cr.source, "source_scans": [cr.first_scan, cr.first_scan + len(cr) - 1],
+                "scans": [int(act[0]), int(act[-1])], "role": "crosses between the robot and the target",
+                "through_scan": i, "direction_rad": round(float(wrap_angle(direction)), 3),
+                "free_view_fraction": round(best_score, 3)}))
     ranges, labels, stats = composite(bg, [target] + others)
     meta = {"target": "T", "source": {"generator": "anchorbot dev-suite", "seed": cfg.seed, "background": bg.source,
                                       "people": [target.note] + [p.note for p in others], **stats}}
-    return write_sequence(out / f"following-{k + 1}", bg, ranges, labels, meta, FOLLOW_MOUNTS[k % 2])
+    name = f"following-crowd-{k + 1}" if crowd else f"following-{k + 1}"
+    return write_sequence(out / name, bg, ranges, labels, meta, FOLLOW_MOUNTS[k % 2])
 
 
 # ---------------------------------------------------------------------------------------- scenes
@@ -994,7 +1024,7 @@ def generate(out: Path = DEFAULT_OUT, cfg: SuiteConfig | None = None, data: Path
     t0 = time.perf_counter()
     jobs: list[tuple[str, object]] = []
     tracks = load_tracks(data)
-    log = read_intel(data) if cfg.moving_intel or cfg.following or cfg.moving_scenes else None
+    log = read_intel(data) if cfg.moving_intel or cfg.following or cfg.following_crowd or cfg.moving_scenes else None
     jobs += [(f"static-negative2-{k + 1}", lambda k=k: build_static(out, cfg, k, tracks, data))
              for k in range(cfg.static_negative2)]
     jobs += [(f"moving-negative2-{k + 1}", lambda k=k: build_moving_negative2(out, cfg, k, tracks, data))
@@ -1012,6 +1042,8 @@ def generate(out: Path = DEFAULT_OUT, cfg: SuiteConfig | None = None, data: Path
     jobs += [(f"stationary-demo-{k + 1}", lambda k=k: build_demo(out, cfg, k, tracks, data))
              for k in range(cfg.stationary_demo)]
     jobs += [(f"following-{k + 1}", lambda k=k: build_following(out, cfg, k, tracks, log)) for k in range(cfg.following)]
+    jobs += [(f"following-crowd-{k + 1}", lambda k=k: build_following(out, cfg, k, tracks, log, crowd=True))
+             for k in range(cfg.following_crowd)]
     if cfg.sim_duration_s > 0:
         jobs += [(f"sim-setup{s}", lambda s=s: build_sim(out, cfg, s)) for s in (1, 2)]
     for name, _ in jobs:  # only the suite's own folders are replaced; anything else in out is left alone
