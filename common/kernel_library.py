@@ -127,7 +127,7 @@ FILES: dict[str, KernelFile] = {}     # module name -> its kernels
 # the project's kernel modules (`anchorbot build-kernels` builds these; one of them without a
 # @kernel, i.e. still on numba.njit, is skipped)
 PROJECT_KERNELS = ("services.vision.eigenface", "services.vision.face_verifier", "services.vision.face_pipeline",
-                   "services.base.leg_segments", "services.base.occupancy_grid")
+                   "services.base.leg_segments", "services.base.occupancy_grid", "services.base.leg_motion")
 
 
 def kernel(*arg_specs: str, **options: Any) -> Callable[[Callable], Any]:

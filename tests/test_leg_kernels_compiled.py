@@ -138,7 +138,8 @@ def test_base_perception_with_compiled_kernels_imports_no_numba():
         pytest.skip(f"no C compiler to build the kernels: {build.stderr.strip()[-300:]}")
     assert build.returncode == 0, build.stderr[-3000:]
     aot = _run_base(env)
-    assert aot["files"] == {"services.base.leg_segments": True, "services.base.occupancy_grid": True}
+    assert {"services.base.leg_segments", "services.base.occupancy_grid"} <= set(aot["files"])
+    assert all(aot["files"].values()), aot["files"]
     assert aot["fallbacks"] == [] and aot["heavy"] == []
     assert aot["rss_mb"] < 150.0
     jit = _run_base({**env, "ANCHORBOT_KERNELS": "jit"})
