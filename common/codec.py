@@ -57,8 +57,27 @@ class CodecError(ValueError):
         self.reason = reason
 
 
+_PLAIN = frozenset({int, float, str, bool, bytes, type(None)})   # msgpack packs these as they are
+_FIELDS: dict[type, tuple[str, ...]] = {}   # model class -> its field names, in declaration order
+
+
 def _to_wire(value: Any) -> Any:
+    """Models as maps of their fields (declaration order), float arrays as little-endian float32
+    bytes, sequences as lists. Dispatch on the exact type first: the laser path encodes a few
+    dozen values per message, and an isinstance chain per value was most of encode's time."""
+    t = type(value)
+    if t in _PLAIN:
+        return value
+    names = _FIELDS.get(t)
+    if names is not None:
+        d = value.__dict__
+        return {n: d[n] if type(d[n]) in _PLAIN else _to_wire(d[n]) for n in names}
+    if t is list or t is tuple:
+        return [v if type(v) in _PLAIN else _to_wire(v) for v in value]
     if isinstance(value, BaseModel):
+        if not value.__pydantic_extra__ and set(type(value).model_fields) <= value.__dict__.keys():
+            _FIELDS[t] = tuple(type(value).model_fields)
+            return _to_wire(value)
         return {name: _to_wire(getattr(value, name)) for name in type(value).model_fields}
     if isinstance(value, np.ndarray):
         return value.astype("<f4", copy=False).tobytes()

@@ -168,3 +168,40 @@ def test_keys_are_built_in_one_place():
     with pytest.raises(ValueError):
         keys.robot_prefix("bad/name")
     assert len({t.suffix for t in keys.TOPICS}) == len(keys.TOPICS)
+
+
+def _wire_by_definition(value):
+    """The wire form as the codec defines it (models: maps of their fields in declaration order;
+    float arrays: little-endian float32 bytes; sequences: lists), written the plain recursive way."""
+    from pydantic import BaseModel
+    if isinstance(value, BaseModel):
+        return {name: _wire_by_definition(getattr(value, name)) for name in type(value).model_fields}
+    if isinstance(value, np.ndarray):
+        return value.astype("<f4", copy=False).tobytes()
+    if isinstance(value, (tuple, list)):
+        return [_wire_by_definition(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _wire_by_definition(v) for k, v in value.items()}
+    return value
+
+
+def _percepts_as_the_detector_builds_them():
+    """LegPercepts whose percepts skipped validation (leg_detection._construct), with numpy floats."""
+    from services.base.leg_detection import LegDetector
+    a = np.linspace(-1.2, 1.2, 361)
+    r = np.full(361, 4.0)
+    r[170:182] = 1.5   # one leg-sized object in front of a wall
+    percepts = LegDetector().detect_arrays(r, a)
+    assert percepts
+    return LegPercepts(stamp_ns=1, scan_seq=2, percepts=percepts)
+
+
+@pytest.mark.parametrize("msg", SAMPLES + [None], ids=lambda m: type(m).__name__ if m else "detector percepts")
+def test_encode_gives_the_defined_wire_bytes(msg):
+    """encode's exact-type dispatch (issue 15: 3-4.6x faster on the laser path's messages) writes the
+    bytes of the definition, field order included, for models, arrays, maps, numpy scalars, enums."""
+    msg = msg if msg is not None else _percepts_as_the_detector_builds_them()
+    want = msgpack.packb({"v": SCHEMA_VERSION, "t": msg.kind, "d": _wire_by_definition(msg)}, use_bin_type=True)
+    assert encode(msg) == want
+    assert encode(msg) == want   # second time through the field-name cache
+    assert decode(encode(msg), type(msg), key="k") == msg
