@@ -68,6 +68,19 @@ def validate_key_expr(key_expr: str, *, concrete: bool = False) -> str:
     return key_expr
 
 
+_CONCRETE_KEYS: set[str] = set()   # keys publish has validated: each is checked once (11 us a time, issue 15)
+_MAX_CONCRETE_KEYS = 4096          # beyond this many distinct keys, checked every time
+
+
+def check_publish_key(key: str) -> None:
+    """validate_key_expr(key, concrete=True), remembered for the keys that passed."""
+    if type(key) is str and key in _CONCRETE_KEYS:
+        return
+    validate_key_expr(key, concrete=True)
+    if len(_CONCRETE_KEYS) < _MAX_CONCRETE_KEYS:
+        _CONCRETE_KEYS.add(key)
+
+
 def _chunk_matches(pattern: str, chunk: str) -> bool:
     if chunk.startswith("@") or pattern.startswith("@"):
         return pattern == chunk  # verbatim chunks are never matched by wildcards
@@ -371,7 +384,7 @@ class MemoryTransport(Transport):
 
     def publish(self, key: str, payload: bytes) -> None:
         self._check_open(f"publish on {key!r}")
-        validate_key_expr(key, concrete=True)
+        check_publish_key(key)
         self.bus.deliver(key, bytes(payload))
 
     def subscribe(self, key_expr: str, callback: SampleCallback) -> Subscription:
@@ -571,7 +584,7 @@ class ZenohTransport(Transport):
 
     def publish(self, key: str, payload: bytes) -> None:
         self._check_open(f"publish on {key!r}")
-        validate_key_expr(key, concrete=True)
+        check_publish_key(key)
         try:
             self._session.put(key, bytes(payload))
         except self._zenoh.ZError as exc:

@@ -47,3 +47,25 @@ def test_examples(expr, key, expected):
 def test_invalid_expressions(bad):
     with pytest.raises(ValueError):
         validate_key_expr(bad)
+
+
+def test_publish_checks_each_key_once_and_still_refuses_bad_ones(monkeypatch):
+    """A publish validated its key every time (11 us on the laser path's hops, issue 15): now once
+    per key; a bad key is refused on every attempt and never remembered."""
+    from common import transport as tr
+    calls: list[str] = []
+    real = tr.validate_key_expr
+    monkeypatch.setattr(tr, "validate_key_expr", lambda k, **kw: calls.append(k) or real(k, **kw))
+    monkeypatch.setattr(tr, "_CONCRETE_KEYS", set())
+    got: list[bytes] = []
+    with tr.MemoryTransport() as t:
+        t.subscribe("bench/**", lambda k, p: got.append(p))
+        for i in range(3):
+            t.publish("bench/once", b"%d" % i)
+        for _ in range(2):
+            with pytest.raises(ValueError):
+                t.publish("bench/*", b"x")
+            with pytest.raises(ValueError):
+                t.publish("bench/a b", b"x")
+    assert got == [b"0", b"1", b"2"]
+    assert calls.count("bench/once") == 1 and calls.count("bench/*") == 2 and calls.count("bench/a b") == 2
