@@ -34,6 +34,13 @@ def test_analyse_attributes_latencies_to_scans_and_images():
     assert out["scans"] == 50 and out["laser_to_person_n"] == 50
     assert out["laser_to_person_p50_ms"] in (2.0, 3.0) and out["laser_to_person_p99_ms"] == 3.0
     assert out["laser_to_legs_p50_ms"] == 1.0 and out["detect_p50_ms"] == 0.2
+    # the anchoring stage: first anchors minus the leg percepts' arrival, at the probe
+    assert out["legs_to_person_p50_ms"] in (1.0, 2.0) and out["legs_to_person_p99_ms"] == 2.0
+    text = table({"setup": "loopback", "fallback_reason": None, "zenoh_rtt_p50_ms": 0.5, "zenoh_rtt_p99_ms": 1.0,
+                  "pings": 3, "phases": {"1x": dict(out, rtt_at_rate_p50_ms=1.5, rtt_at_rate_p99_ms=4.0,
+                                                    rtt_at_rate_n=40)},
+                  "stage_costs_us": {}, "targets": {"rss_mb": 150.0}, "rss": {}})
+    assert "leg percepts -> anchors (pc2)" in text and "round trip between scans" in text
     assert out["face_updates"] == 20 and out["image_to_face_update_p50_ms"] == 12.0
     assert out["image_to_faces_p99_ms"] == 5.0 and out["vision_processing_p50_ms"] == 4.0
 

@@ -167,7 +167,8 @@ def role_source(args) -> int:
                 rtts.append((time.perf_counter_ns() - t0) / 1e6)
             time.sleep(0.005)
         key, seq = keys.LASER_SCAN.key(args.robot), 0
-        for _label, start, stop, laser_hz, _ in phases:
+        rate_rtts: dict[str, list[float]] = {}
+        for label, start, stop, laser_hz, _ in phases:
             k = 0
             while True:
                 due = args.go + start + k / laser_hz
@@ -181,7 +182,14 @@ def role_source(args) -> int:
                                                 angle_increment_rad=s.angle_increment_rad, range_min_m=s.range_min_m,
                                                 range_max_m=s.range_max_m, ranges_m=s.ranges_m)))
                 seq, k = seq + 1, k + 1
-        print(json.dumps({"rtt_ms": rtts, "scans": seq}), flush=True)
+                if args.rate_pings:  # half a period later: a round trip after the scans' idle gaps
+                    _sleep_until(due + 0.5 / laser_hz)
+                    got.clear()
+                    t0 = time.perf_counter_ns()
+                    t.publish(PING_KEY, b"x" * 64)
+                    if got.wait(0.4 / laser_hz):
+                        rate_rtts.setdefault(label, []).append((time.perf_counter_ns() - t0) / 1e6)
+        print(json.dumps({"rtt_ms": rtts, "scans": seq, "rate_rtt_ms": rate_rtts}), flush=True)
     return 0
 
 
@@ -410,6 +418,9 @@ def analyse(probe: dict, phases, go: float) -> dict[str, dict]:
     faces = probe["faces"]
     anchors = probe["anchors"]
     scan_stamps = {s for _, s, _, _ in legs}
+    legs_at: dict[int, int] = {}
+    for now, s, _, _ in legs:
+        legs_at.setdefault(s, now)
     first_anchor: dict[int, int] = {}
     first_face: dict[int, int] = {}
     image_stamps = {s for _, s, _, _ in faces}
@@ -435,6 +446,9 @@ def analyse(probe: dict, phases, go: float) -> dict[str, dict]:
         leg_ms = [(now - s) / 1e6 for now, s, _, _ in legs if inside(s)]
         det_ms = [p / 1e6 for _, s, p, _ in legs if inside(s)]
         person_ms = [(first_anchor[s] - s) / 1e6 for s in scan_stamps if inside(s) and s in first_anchor]
+        # the anchoring stage: its leg percepts' hop on pc1, decode, step, encode, the anchors' hop to
+        # pc2, less the leg percepts' own hop to pc2 (both seen at the probe)
+        anchoring_ms = [(first_anchor[s] - legs_at[s]) / 1e6 for s in scan_stamps if inside(s) and s in first_anchor]
         face_ms = [(now - s) / 1e6 for now, s, _, _ in faces if inside(s)]
         vis_ms = [p / 1e6 for _, s, p, _ in faces if inside(s)]
         update_ms = [(first_face[s] - s) / 1e6 for s in image_stamps if inside(s) and s in first_face]
@@ -446,6 +460,7 @@ def analyse(probe: dict, phases, go: float) -> dict[str, dict]:
             "laser_to_person_p50_ms": _pct(person_ms, 0.5), "laser_to_person_p99_ms": _pct(person_ms, 0.99),
             "laser_to_person_n": len(person_ms),
             "laser_to_legs_p50_ms": _pct(leg_ms, 0.5), "laser_to_legs_p99_ms": _pct(leg_ms, 0.99),
+            "legs_to_person_p50_ms": _pct(anchoring_ms, 0.5), "legs_to_person_p99_ms": _pct(anchoring_ms, 0.99),
             "detect_p50_ms": _pct(det_ms, 0.5),
             "image_to_faces_p50_ms": _pct(face_ms, 0.5), "image_to_faces_p99_ms": _pct(face_ms, 0.99),
             "vision_processing_p50_ms": _pct(vis_ms, 0.5),
@@ -474,7 +489,8 @@ def run(args) -> dict:
     files = []
     common_args = ["--robot", robot, "--addrs", json.dumps(addrs),
                    "--rates", ",".join(f"{x:g}" for x in args.rates), "--duration", str(args.duration_s),
-                   "--min-paper-s", str(args.min_paper_s), "--ping-s", str(args.ping_s), "--gap-s", str(args.gap_s)]
+                   "--min-paper-s", str(args.min_paper_s), "--ping-s", str(args.ping_s), "--gap-s", str(args.gap_s),
+                   *(["--rate-pings"] if args.rate_pings else [])]
     env = {k: v for k, v in os.environ.items() if not k.startswith("ANCHORBOT_")}
     env.update(PYTHONPATH=str(ROOT), ANCHORBOT_CONFIG=str(ROOT / "config" / "sim.toml"), ANCHORBOT_ROBOT__NAME=robot,
                ANCHORBOT_VISION__IDENTITIES_FILE=str(logdir / "ids.npz"), ANCHORBOT_LOG__LEVEL="WARNING")
@@ -559,6 +575,8 @@ def run(args) -> dict:
             net.down()
     rtt = results["source"]["rtt_ms"]
     per_phase = analyse(results["probe"], phases, go)
+    for label, xs in results["source"].get("rate_rtt_ms", {}).items():
+        per_phase[label].update(rtt_at_rate_p50_ms=_pct(xs, 0.5), rtt_at_rate_p99_ms=_pct(xs, 0.99), rtt_at_rate_n=len(xs))
     return {"setup": ("namespaces" if net else "loopback") + (f", SCHED_FIFO {args.realtime} for {', '.join(REALTIME)}"
                                                            if args.realtime else ""), "fallback_reason": why,
             "zenoh_rtt_p50_ms": _pct(rtt, 0.5), "zenoh_rtt_p99_ms": _pct(rtt, 0.99), "pings": len(rtt),
@@ -584,6 +602,9 @@ def table(r: dict) -> str:
         ph = dict(ph, label=label)
         row("laser -> person anchors (pc2)", ph, "laser_to_person", ph["laser_to_person_n"], "p50 <= 2, p99 <= 5")
         row("  laser -> leg percepts (pc2)", ph, "laser_to_legs", ph["scans"])
+        row("  leg percepts -> anchors (pc2)", ph, "legs_to_person", ph["laser_to_person_n"])
+        if ph.get("rtt_at_rate_n"):
+            row("  round trip between scans", ph, "rtt_at_rate", ph["rtt_at_rate_n"])
         row("image -> face update (pc2)", ph, "image_to_face_update", ph["face_updates"])
         row("  image -> face percepts (pc2)", ph, "image_to_faces", ph["images"])
         lines.append(f"{'':<4}laser {ph['laser_hz']:g} Hz, camera {ph['camera_hz']:g} Hz; leg detector p50 "
@@ -633,6 +654,10 @@ def parser() -> argparse.ArgumentParser:
                    help="run base, anchoring and the baseline's source and probe under SCHED_FIFO at this "
                         "priority (1-99; needs root and chrt): wake-ups no longer wait for other work on a "
                         "loaded machine (default 0: normal scheduling)")
+    p.add_argument("--rate-pings", action="store_true",
+                   help="also ping half a laser period after each scan: the round trip after the same idle "
+                        "gaps the scans see (a diagnostic: it halves those gaps, so that run's laser figures are "
+                        "not comparable with a run without it)")
     p.add_argument("--log-dir", help="keep the process logs here (default: a temp dir)")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.add_argument("--role", choices=("source", "camera", "probe"), help=argparse.SUPPRESS)
