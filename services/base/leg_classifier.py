@@ -35,6 +35,7 @@ class TreeEnsemble:
     knots_x: np.ndarray = field(default_factory=lambda: np.array([-1e9, 1e9]))
     knots_y: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0]))
     feature_names: tuple[str, ...] = ()
+    motion_lag_s: float = 0.0  # > 0: columns past the detector's features are leg_motion's, against a scan this old
 
     def __post_init__(self) -> None:
         n = self.feature.shape[0]

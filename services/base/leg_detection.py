@@ -48,6 +48,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from common.messages import Covariance2, LaserScan, LegPercept
 from services.base import leg_segments
 from services.base.leg_classifier import TreeEnsemble
+from services.base.leg_motion import NO_MOTION, ScanMotion
 from services.base.leg_segments import (
     SHAPE_ALL,
     SHAPE_GATED,
@@ -363,11 +364,14 @@ class LegDetector:
     """Paper 6.1 leg detector; with a classifier, the paper rule becomes a loose gate before it."""
 
     def __init__(self, params: LegParams | None = None, classifier: SegmentClassifier | None = None,
-                 name: str = "", all_features: bool = False):
+                 name: str = "", all_features: bool = False, motion: ScanMotion | None = None):
         self.params = params if params is not None else (LEARNED_GATES if classifier else PAPER_PARAMS)
         self.classifier = classifier
         self.name = name or ("learned" if classifier is not None else "paper")
         self.all_features = all_features  # compute every feature even without a classifier
+        # the motion columns (leg_motion) after the segment features, for a classifier trained with them:
+        # the detector then remembers the last scans, and a scan without a stamp gets NO_MOTION
+        self.motion = motion
         self._geom_key: tuple | None = None
         self._angles_ref: np.ndarray | None = None
         self._cos = self._sin = np.zeros(0)
@@ -394,9 +398,10 @@ class LegDetector:
         self._gates = _gate_array(self.params)
         self._shape = SHAPE_ALL if all_features else (SHAPE_GATED if classifier is not None else SHAPE_NONE)
         # the whole compiled work of a scan in one call (a compiled kernel's call costs, and each array
-        # it returns); a classifier other than a tree ensemble scores in Python after segmentation
+        # it returns); a classifier other than a tree ensemble scores in Python after segmentation, and
+        # one with motion columns between segmentation and scoring (the motion needs the segments)
         self._scan_kernel = None
-        if classifier is None or self._trees is not None:
+        if (classifier is None or self._trees is not None) and motion is None:
             self._scan_kernel = leg_segments.ScanKernel(
                 (pp.jump_m, pp.euclid_m, pp.max_gap_beams, JUMP_CAP_M), self._gates, self._shape, self._trees,
                 self._knots, (self._raw_floor_alone, self._floor_alone, self._raw_floor, self._floor, self._near_col),
@@ -423,32 +428,41 @@ class LegDetector:
         self._angles_ref, self._geom_key = angles, None
 
     # ------------------------------------------------------------------ entry points
-    def detect(self, scan: LaserScan) -> tuple[LegPercept, ...]:
-        """Leg percepts of one LaserScan message (its validation already bounds the geometry)."""
-        return self.detect_scan(scan).percepts
+    def detect(self, scan: LaserScan, laser_pose: tuple[float, float, float] | None = None) -> tuple[LegPercept, ...]:
+        """Leg percepts of one LaserScan message (its validation already bounds the geometry);
+        `laser_pose` (x, y, yaw in the odometry frame at the scan's stamp; None: a standing laser)
+        removes the laser's own motion from the motion columns."""
+        return self.detect_scan(scan, laser_pose).percepts
 
-    def detect_scan(self, scan: LaserScan) -> LegDetection:
+    def detect_scan(self, scan: LaserScan, laser_pose: tuple[float, float, float] | None = None) -> LegDetection:
         r = np.asarray(scan.ranges_m, dtype=np.float64)
         self._trig_for_scan(r.size, scan.angle_min_rad, scan.angle_increment_rad)
-        return self._run(r, scan.range_min_m, scan.range_max_m)
+        return self._run(r, scan.range_min_m, scan.range_max_m, scan.stamp_ns * 1e-9, laser_pose)
 
     def detect_arrays(self, ranges_m: np.ndarray, angles_rad: np.ndarray,
-                      range_min_m: float = 0.0, range_max_m: float = math.inf) -> tuple[LegPercept, ...]:
-        return self.detect_detail(ranges_m, angles_rad, range_min_m, range_max_m).percepts
+                      range_min_m: float = 0.0, range_max_m: float = math.inf, stamp_s: float | None = None,
+                      laser_pose: tuple[float, float, float] | None = None) -> tuple[LegPercept, ...]:
+        return self.detect_detail(ranges_m, angles_rad, range_min_m, range_max_m, stamp_s, laser_pose).percepts
 
     def detect_detail(self, ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float = 0.0,
-                      range_max_m: float = math.inf) -> LegDetection:
-        """Like detect_arrays, with the segments, legs and pairs (for evaluation and drawing)."""
+                      range_max_m: float = math.inf, stamp_s: float | None = None,
+                      laser_pose: tuple[float, float, float] | None = None) -> LegDetection:
+        """Like detect_arrays, with the segments, legs and pairs (for evaluation and drawing). A
+        detector with motion columns needs the scans in time order with their stamps (stamp_s None:
+        this scan gets no motion and is not remembered)."""
         r = np.asarray(ranges_m, dtype=np.float64)
         if r.ndim != 1:
             raise ScanError(f"ranges must be 1-D, got shape {r.shape}")
         a = angles_rad if isinstance(angles_rad, np.ndarray) else np.asarray(angles_rad, np.float64)
         self._trig_for_angles(a, r.size)
-        return self._run(r, range_min_m, range_max_m)
+        return self._run(r, range_min_m, range_max_m, stamp_s, laser_pose)
 
-    def _run(self, r: np.ndarray, range_min_m: float, range_max_m: float) -> LegDetection:
+    def _run(self, r: np.ndarray, range_min_m: float, range_max_m: float, stamp_s: float | None = None,
+             laser_pose: tuple[float, float, float] | None = None) -> LegDetection:
         p = self.params
         if r.size == 0:
+            if self.motion is not None:
+                self.motion.features(np.zeros((0, 2)), np.zeros((0, 2)), stamp_s, laser_pose)
             return LegDetection(_EMPTY_SEGMENTS, np.zeros(0, np.intp), np.zeros((0, 2)), np.zeros(0), (), ())
         lo = range_min_m if range_min_m > 0.0 else 0.0
         far = range_max_m if math.isfinite(range_max_m) else 1e3
@@ -463,13 +477,21 @@ class LegDetector:
             p.max_gap_beams, JUMP_CAP_M, self._gates, self._shape)
         seg = Segments(first, last, feats, centre, cand)
         is_leg = None
+        scored = feats
+        if self.motion is not None:
+            ok = np.isfinite(r) & (r > lo) & (r <= range_max_m)
+            moved = self.motion.features(centre[cand], np.column_stack([r[ok] * self._cos[ok], r[ok] * self._sin[ok]]),
+                                         stamp_s, laser_pose)
+            scored = np.full((feats.shape[0], feats.shape[1] + moved.shape[1]), NO_MOTION)
+            scored[:, :feats.shape[1]] = feats
+            scored[cand, feats.shape[1]:] = moved
         if cand.size and self.classifier is not None:
             floor = self._floor
             if self._trees is not None:
-                cand, score = score_kernel(feats, cand, *self._trees, self._raw_floor_alone,  # type: ignore[misc]
+                cand, score = score_kernel(scored, cand, *self._trees, self._raw_floor_alone,  # type: ignore[misc]
                                            *self._knots, self._floor_alone, self._raw_floor, floor, self._near_col)
             else:
-                prob = np.asarray(self.classifier.predict_proba(feats[cand]), np.float64)
+                prob = np.asarray(self.classifier.predict_proba(scored[cand]), np.float64)
                 keep = prob >= floor
                 cand, score = cand[keep], prob[keep]
             if floor < p.score_threshold:

@@ -1,4 +1,4 @@
-"""Motion of leg-sized segments between scans (issue 10's next step, measured, not yet in the detector).
+"""Motion of leg-sized segments between scans (issue 10): features of the learned leg detector.
 
 A walking leg is where the laser saw free space a few scans before; a table leg is where it saw the
 same table leg. For each segment centre of the current scan: the distance to the nearest return of
@@ -8,7 +8,7 @@ among the other segments within a radius (the other leg of a walker, whose stanc
 still). On the shared data (lag 2 scans, ICP for negative_2): more than 5 cm for 75 % of the
 labelled legs, 17-23 % of negative_2's leg-like segments and 4 % of the positive sets' backgrounds.
 
-Pure: points and poses come in as arguments.
+Pure: points, stamps and poses come in as arguments.
 """
 from __future__ import annotations
 
@@ -16,8 +16,11 @@ import math
 
 import numpy as np
 
+from common.kernel_library import kernel
+
 MOTION_FEATURES: tuple[str, ...] = ("motion_m", "partner_motion_m")
 MOTION_CAP_M = 0.5
+MOTION_LAG_S = 0.27  # 2 scans of the shared data at 7.5 Hz: the shipped model's lag
 NO_MOTION = -1.0  # no earlier scan (the first scans, or data without a sequence)
 
 
@@ -28,6 +31,14 @@ def relative_pose(earlier: tuple[float, float, float], now: tuple[float, float, 
     c, s = math.cos(t1), math.sin(t1)
     dx, dy = x0 - x1, y0 - y1
     return (c * dx + s * dy, -s * dx + c * dy, t0 - t1)
+
+
+def laser_in_odom(base_pose: tuple[float, float, float], mount: tuple[float, float, float]) -> tuple[float, float, float]:
+    """The laser's pose in the odometry frame from the base's pose there and the laser's on the base."""
+    x, y, t = base_pose
+    mx, my, myaw = mount
+    c, s = math.cos(t), math.sin(t)
+    return (x + c * mx - s * my, y + s * mx + c * my, t + myaw)
 
 
 def motion_features(centres_xy: np.ndarray, earlier_points_xy: np.ndarray,
@@ -55,3 +66,138 @@ def motion_features(centres_xy: np.ndarray, earlier_points_xy: np.ndarray,
     near = dd < partner_radius_m
     out[:, 1] = np.where(near.any(axis=1), np.where(near, m[None, :], NO_MOTION).max(axis=1), NO_MOTION)
     return out
+
+
+FREE_SPACE_FEATURES: tuple[str, ...] = ("free_fraction", "partner_free_fraction")
+FREE_MARGIN_M = 0.1
+FREE_WINDOW_RAD = 0.0
+
+
+def free_space_features(points_xy: np.ndarray, segment_of_point: np.ndarray, n_segments: int,
+                        earlier_ranges_m: np.ndarray | None, earlier_angle_min_rad: float,
+                        earlier_increment_rad: float,
+                        earlier_in_now: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                        centres_xy: np.ndarray | None = None, margin_m: float = FREE_MARGIN_M,
+                        partner_radius_m: float = 0.5, window_rad: float = 0.0) -> np.ndarray:
+    """(n_segments, 2): per segment the fraction of its points (current laser frame) that lay in space
+    the earlier scan saw through (its beam at that bearing returned more than `margin_m` farther, or
+    nothing), and the largest such fraction among its partners within `partner_radius_m` (NO_MOTION
+    without partners or without `centres_xy`); NO_MOTION in both without an earlier scan.
+
+    Leigh et al.'s local occupancy grid, with one earlier scan for memory: a walking leg stands where
+    the laser saw free space a moment ago, a table leg where it saw the table leg. A lookup per
+    point (no nearest-neighbour search), so it is cheap enough for every scan."""
+    out = np.full((n_segments, 2), NO_MOTION)
+    if n_segments == 0 or earlier_ranges_m is None:
+        return out
+    p = np.asarray(points_xy, np.float64).reshape(-1, 2)
+    seg = np.asarray(segment_of_point, np.intp)
+    x, y, t = earlier_in_now
+    ct, st = math.cos(t), math.sin(t)
+    dx, dy = p[:, 0] - x, p[:, 1] - y
+    ex, ey = ct * dx + st * dy, -st * dx + ct * dy          # the points in the earlier laser frame
+    rho = np.hypot(ex, ey)
+    j = np.rint((np.arctan2(ey, ex) - earlier_angle_min_rad) / earlier_increment_rad).astype(np.intp)
+    r = np.asarray(earlier_ranges_m, np.float64)
+    r = np.where(np.isfinite(r) & (r > 0.0), r, np.inf)
+    w = int(round(window_rad / abs(earlier_increment_rad))) if window_rad > 0.0 else 0
+    if w > 0 and r.size > 2 * w:
+        pad = np.concatenate([np.full(w, np.inf), r, np.full(w, np.inf)])
+        r = np.lib.stride_tricks.sliding_window_view(pad, 2 * w + 1).min(axis=1)
+    inside = (j >= 0) & (j < r.size)
+    re = np.where(inside, r[np.clip(j, 0, max(r.size - 1, 0))], -np.inf)
+    seen_through = inside & (re > rho + margin_m)
+    cnt = np.bincount(seg, minlength=n_segments).astype(np.float64)
+    free = np.bincount(seg, weights=seen_through.astype(np.float64), minlength=n_segments)
+    frac = np.where(cnt > 0, free / np.maximum(cnt, 1.0), NO_MOTION)
+    out[:, 0] = frac
+    if centres_xy is not None and n_segments > 1:
+        c = np.asarray(centres_xy, np.float64).reshape(-1, 2)
+        dd = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
+        np.fill_diagonal(dd, np.inf)
+        near = dd < partner_radius_m
+        out[:, 1] = np.where(near.any(axis=1), np.where(near, frac[None, :], NO_MOTION).max(axis=1), NO_MOTION)
+    return out
+
+
+@kernel("f8[:, ::1]", "f8[:, ::1]", "f8", "f8", "f8", "f8", "f8", "f8")
+def motion_kernel(centres, earlier, x, y, t, cap, partner_radius, no_motion):
+    """motion_features' maths, compiled: centres (k, 2) current laser frame, earlier (n, 2) returns
+    in the earlier laser frame whose pose in the current one is (x, y, t)."""
+    k = centres.shape[0]
+    n = earlier.shape[0]
+    out = np.full((k, 2), no_motion)
+    ct, st = math.cos(t), math.sin(t)
+    qx = np.empty(n)
+    qy = np.empty(n)
+    for i in range(n):
+        qx[i] = ct * earlier[i, 0] - st * earlier[i, 1] + x
+        qy[i] = st * earlier[i, 0] + ct * earlier[i, 1] + y
+    cap2 = cap * cap
+    for a in range(k):
+        best = cap2
+        cx, cy = centres[a, 0], centres[a, 1]
+        for i in range(n):
+            dx = qx[i] - cx
+            if dx * dx >= best:
+                continue
+            dy = qy[i] - cy
+            d2 = dx * dx + dy * dy
+            if d2 < best:
+                best = d2
+        out[a, 0] = math.sqrt(best)
+    r2 = partner_radius * partner_radius
+    for a in range(k):
+        for b in range(k):
+            if a != b:
+                dx = centres[a, 0] - centres[b, 0]
+                dy = centres[a, 1] - centres[b, 1]
+                if dx * dx + dy * dy < r2 and out[b, 0] > out[a, 1]:
+                    out[a, 1] = out[b, 0]
+    return out
+
+
+class ScanMotion:
+    """The detector's memory for the motion features: the returns of the last scans with their laser
+    poses (odometry frame); for a new scan, its segments against the scan nearest `lag_s` earlier.
+
+    State, but pure: stamps and poses come in as arguments (a standing laser: pose None = fixed).
+    Lag in seconds, so a laser at another rate than the training data (7.5 Hz) sees the same motion."""
+
+    def __init__(self, lag_s: float, cap_m: float = MOTION_CAP_M, partner_radius_m: float = 0.5,
+                 tolerance: float = 0.5):
+        if not (lag_s > 0.0 and math.isfinite(lag_s)):
+            raise ValueError(f"motion lag must be a positive time, got {lag_s!r}")
+        self.lag_s, self.cap_m, self.partner_radius_m = float(lag_s), float(cap_m), float(partner_radius_m)
+        self.tolerance = float(tolerance)   # accept an earlier scan aged lag_s * (1 +- tolerance), ends excluded
+        self._history: list[tuple[float, np.ndarray, tuple[float, float, float]]] = []
+
+    def reset(self) -> None:
+        self._history.clear()
+
+    def features(self, centres_xy: np.ndarray, points_xy: np.ndarray, stamp_s: float | None,
+                 laser_pose: tuple[float, float, float] | None) -> np.ndarray:
+        """(k, 2) motion columns of this scan's segment centres, then remember this scan's returns."""
+        k = len(centres_xy)
+        if stamp_s is None or not math.isfinite(stamp_s):
+            return np.full((k, 2), NO_MOTION)
+        pose = (0.0, 0.0, 0.0) if laser_pose is None else tuple(float(v) for v in laser_pose)
+        h = self._history
+        if h and stamp_s <= h[-1][0]:   # time went back (a replay restarted, a clock step): start again
+            h.clear()
+        best, err = None, self.lag_s * self.tolerance
+        for entry in h:
+            e = abs((stamp_s - entry[0]) - self.lag_s)
+            if e < err:
+                best, err = entry, e
+        if best is None or k == 0:
+            out = np.full((k, 2), NO_MOTION)
+        else:
+            x, y, t = relative_pose(best[2], pose)  # type: ignore[arg-type]
+            out = motion_kernel(np.ascontiguousarray(centres_xy, np.float64), best[1], x, y, t, self.cap_m,
+                                self.partner_radius_m, NO_MOTION)
+        h.append((float(stamp_s), np.ascontiguousarray(points_xy, np.float64), pose))  # type: ignore[arg-type]
+        horizon = self.lag_s * (1.0 + self.tolerance)
+        while len(h) > 1 and stamp_s - h[0][0] > horizon:
+            h.pop(0)
+        return out

@@ -522,4 +522,5 @@ def with_candidate_threshold(detector, params: LegTrackerParams):
         update = {"score_threshold": floor}
     else:
         return detector
-    return type(detector)(p.model_copy(update=update), detector.classifier, name=detector.name)
+    return type(detector)(p.model_copy(update=update), detector.classifier, name=detector.name,
+                          motion=getattr(detector, "motion", None))

@@ -40,6 +40,7 @@ from services.base.drive_link import CanSection, DriveLink
 from services.base.follow import FollowParams
 from services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES, LegDetector, LegParams, ScanError
 from services.base.leg_model_file import MODEL_PATH, make_detector
+from services.base.leg_motion import laser_in_odom
 from services.base.leg_tracker import LegTracker, LegTrackerParams, scan_points, with_candidate_threshold
 from services.base.motion_control import MotionControl
 from services.base.pan_tilt_link import PanTiltLink, PtzSection
@@ -146,7 +147,8 @@ class LegPerception:
     def on_scan(self, service: Service, scan: LaserScan) -> None:
         t0 = service.clock.monotonic_ns()
         try:
-            percepts = self.detector.detect(scan) if self.tracker is None else self._track(scan)
+            percepts = self.detector.detect(scan, self._laser_pose(scan.stamp_ns)) if self.tracker is None \
+                else self._track(scan)
         except ScanError as exc:
             service.reject(keys.LASER_SCAN.key(service.robot), f"scan {scan.seq} skipped: {exc}")
             return
@@ -157,13 +159,24 @@ class LegPerception:
             processing_ns=max(service.clock.monotonic_ns() - t0, 0)))
 
 
+    def _laser_pose(self, stamp_ns: int) -> tuple[float, float, float] | None:
+        """The laser's odometry pose at the stamp, for a detector with motion columns (else None)."""
+        if getattr(self.detector, "motion", None) is None:
+            return None
+        pose = self.pose_at(stamp_ns) if self.pose_at is not None else None
+        if pose is not None:
+            self._last_pose = tuple(pose)
+        m = self.mount
+        return laser_in_odom(self._last_pose, (m.x_m, m.y_m, m.yaw_rad))
+
     def _track(self, scan: LaserScan) -> tuple[LegPercept, ...]:
         """Detector -> legs and returns in the base frame -> the tracker at the base pose of the scan's stamp."""
-        det = self.detector.detect_scan(scan)
-        pts = scan_points(scan.ranges_m, scan.angles_rad(), scan.range_min_m, scan.range_max_m)
         pose = self.pose_at(scan.stamp_ns) if self.pose_at is not None else None
         if pose is not None:
             self._last_pose = tuple(pose)
+        m = self.mount
+        det = self.detector.detect_scan(scan, laser_in_odom(self._last_pose, (m.x_m, m.y_m, m.yaw_rad)))
+        pts = scan_points(scan.ranges_m, scan.angles_rad(), scan.range_min_m, scan.range_max_m)
         # no odometry (yet, or older than the history): the last pose known, else a standing robot
         return self.tracker.update(scan.stamp_ns, self._last_pose,
                                    self.mount.scan_points_to_base(det.leg_xy), det.leg_score,

@@ -24,15 +24,18 @@ from pathlib import Path
 import numpy as np
 
 from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, PRESET_NAMES, LegDetector
-from services.base.leg_model_file import MODEL_PATH, load_model, make_detector
+from services.base.leg_model_file import MODEL_PATH, load_model, make_detector, motion_of
 from services.base.scan_file import ScanSet
 from tools.train.leg_dataset import (
     PASTE_EVAL_CLEARANCE_M,
     RESAMPLED_GROUP,
     collect,
     default_paths,
+    laser_poses,
     load_sets,
+    sequence_kind,
     simulated_set,
+    with_motion,
 )
 
 MATCH_RADIUS_M = 0.15
@@ -42,15 +45,26 @@ PASTE_EVAL_SCANS = 20    # per fold and negative file: held-out people pasted in
 PASTE_EVAL_SEED = 1000
 
 
-def evaluate_set(det: LegDetector, s: ScanSet, stride: int = 1) -> dict:
-    """Counts of one detector on one set (every `stride`-th scan)."""
+def evaluate_set(det: LegDetector, s: ScanSet, stride: int = 1, progress: bool = False) -> dict:
+    """Counts of one detector on one set (every `stride`-th scan). A detector with motion columns
+    sees a sequence scan by scan with its stamps and laser poses (leg_dataset.sequence_kind), and
+    scans that are no sequence without stamps (no motion), as train-legs labels them."""
     a = s.angles_rad()
+    stamps = poses = None
+    if det.motion is not None:
+        det.motion.reset()
+        kind = sequence_kind(s)
+        if kind is not None:
+            stamps = s.stamps_s
+            poses = laser_poses(s, kind, progress) if not kind else None
     n_labels = found = legs = pairs = percepts = scans = 0
     nb = len(RANGE_BINS_M) - 1
     bin_labels, bin_found = np.zeros(nb), np.zeros(nb)
     t0 = time.perf_counter()
     for i in range(0, s.n_scans, stride):
-        d = det.detect_detail(s.ranges_m[i], a, s.range_min_m, s.range_max_m)
+        d = det.detect_detail(s.ranges_m[i], a, s.range_min_m, s.range_max_m,
+                              None if stamps is None else float(stamps[i]),
+                              None if poses is None else tuple(poses[i].tolist()))
         scans += 1
         legs += d.n_legs
         pairs += len(d.pairs)
@@ -132,12 +146,16 @@ def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_trai
         with_calibration,
     )
 
-    _, shipped_params = load_model(MODEL_PATH)
+    shipped, shipped_params = load_model(MODEL_PATH)
     sim_train = extra_train[0] if extra_train else None
     parts = build_parts(list(sets), list(demo), PASTE_SCANS if paste_scans is None else paste_scans, sim_train,
                         progress=progress)
+    cfg = TrainConfig(drop_features=tuple(drop_features), motion_lag_s=shipped.motion_lag_s)
     rows_data = collect([p.set for p in parts], LEARNED_GATES, progress=progress)
-    cv = cross_validate(rows_data, parts, TrainConfig(drop_features=tuple(drop_features)), with_sim=sim_train is not None, progress=progress)
+    if cfg.motion_lag_s > 0:   # the shipped model's motion columns, labelled as train-legs labels them
+        standing = [None if p.role in ("pasted", "sim") else p.role != "negative" for p in parts]
+        rows_data = with_motion(rows_data, [p.set for p in parts], standing, cfg.motion_lag_s, progress=progress)
+    cv = cross_validate(rows_data, parts, cfg, with_sim=sim_train is not None, progress=progress)
     real = np.isfinite(cv.raw) & np.isin(rows_data.group, [i for i, p in enumerate(parts)
                                                           if p.role in ("labelled", "negative")])
     knots = calibration_knots(cv.raw[real], rows_data.y[real])
@@ -153,7 +171,7 @@ def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_trai
     acc: dict[str, list[dict]] = {}
     meta: dict[str, dict] = {}
     for f, (name, test, model) in enumerate(cv.models):
-        det = LegDetector(params, with_calibration(model, knots), name="learned-cv")
+        det = LegDetector(params, with_calibration(model, knots), name="learned-cv", motion=motion_of(shipped))
         tests = [(parts[k].set, parts[k].set.name.split("[")[0]) for k in test]
         held = parts[test[0]].set
         if paste_eval_scans > 0 and held.group != "sim":

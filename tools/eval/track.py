@@ -311,9 +311,12 @@ def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float 
     of robot_poses; tracker_params (LegTrackerParams) puts the leg tracker in between, as the base does."""
     from services.anchoring.anchoring_core import AnchoringCore
     from services.anchoring.percept import LegPercept, Pose2D
+    from services.base.leg_motion import laser_in_odom
     from services.base.leg_tracker import LegTracker, scan_points
 
     core = AnchoringCore(params)
+    if detector.motion is not None:
+        detector.motion.reset()   # a new sequence: no earlier scan
     tracker = LegTracker(tracker_params) if tracker_params is not None else None
     s = seq.scans
     angles = s.angles_rad()
@@ -330,11 +333,13 @@ def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float 
         stamp_ns = int(round(float(s.stamps_s[i]) * 1e9))
         t0 = clock()
         det, tracked = (), []
+        stamp_s = float(s.stamps_s[i])
+        lpose = laser_in_odom(tuple(poses[i].tolist()), (mx, my, myaw)) if detector.motion is not None else None
         if tracker is None:
-            det = detector.detect_arrays(s.ranges_m[i], angles, s.range_min_m, s.range_max_m)
+            det = detector.detect_arrays(s.ranges_m[i], angles, s.range_min_m, s.range_max_m, stamp_s, lpose)
         else:  # the leg tracker (services/base/leg_tracker.py): legs and returns in the base frame at the
             # scan's pose in, person percepts in the base frame out
-            d = detector.detect_detail(s.ranges_m[i], angles, s.range_min_m, s.range_max_m)
+            d = detector.detect_detail(s.ranges_m[i], angles, s.range_min_m, s.range_max_m, stamp_s, lpose)
             rot = np.array([[mc, -ms], [ms, mc]])
             pts = scan_points(s.ranges_m[i], angles, s.range_min_m, s.range_max_m) @ rot.T + (mx, my)
             for p in tracker.update(stamp_ns, tuple(poses[i].tolist()), d.leg_xy @ rot.T + (mx, my), d.leg_score,

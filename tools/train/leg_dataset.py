@@ -357,15 +357,61 @@ def simulated_set(n_scans: int = 300, seed: int = 0, name: str = "sim") -> ScanS
                    np.array(legs, dtype=np.float64).reshape(-1, 3), "sim")
 
 
-def with_motion(rows: Rows, sets: list[ScanSet], standing: list[bool | None], lag: int, progress: bool = True) -> Rows:
-    """The rows with services/base/leg_motion's two motion columns appended (issue 10's next step):
-    each row's segment against the returns of the scan `lag` earlier in its set, the laser's motion
-    in between taken as none for a standing laser (`standing[i]`: the labelled sets, the stationary
-    demo) and from scan matching for the others (tools/eval/scan_matcher.py: negative_2 drives).
-    Sets that are no sequence (pasted, simulated: `standing[i]` None) get NO_MOTION."""
-    from services.base.leg_motion import NO_MOTION, motion_features, relative_pose
-    from tools.eval.scan_matcher import laser_odometry
+def earlier_scan(stamps_s: np.ndarray, lag_s: float, tolerance: float = 0.5) -> np.ndarray:
+    """Per scan the index of the earlier scan aged nearest `lag_s`, inside lag_s * (1 +- tolerance),
+    -1 where there is none (as services/base/leg_motion.ScanMotion picks it on the robot)."""
+    t = np.asarray(stamps_s, np.float64)
+    out = np.full(len(t), -1, np.intp)
+    for i in range(len(t)):
+        age = t[i] - t[:i]
+        if not len(age):
+            continue
+        e = np.abs(age - lag_s)
+        j = int(np.argmin(e))
+        if e[j] < lag_s * tolerance:
+            out[i] = j
+    return out
 
+
+def sequence_kind(s: ScanSet) -> bool | None:
+    """How the motion columns see a set: True a standing laser's sequence (the labelled sets and the
+    stationary demo, also resampled), False a moving laser's (negative_2, the Intel log: poses by scan
+    matching), None no sequence (pasted and simulated scans: every scan drawn on its own)."""
+    if s.group in ("sim", "pasted") or "source_index" in s.extra:
+        return None
+    return s.legs is not None or bool(s.extra.get("static_only"))
+
+
+_MATCHED: dict[tuple, np.ndarray] = {}   # laser_poses of moving sets, by set name and scans (ICP is slow)
+
+
+def laser_poses(s: ScanSet, standing: bool, progress: bool = True) -> np.ndarray:
+    """(n_scans, 3) laser poses of a sequence: fixed for a standing laser, else by scan matching."""
+    if standing:
+        return np.zeros((s.n_scans, 3))
+    from tools.eval.scan_matcher import laser_odometry
+    key = (s.name, s.ranges_m.shape, s.ranges_m.tobytes()[:4096], s.ranges_m.tobytes()[-4096:])
+    if key not in _MATCHED:
+        if progress:
+            print(f"  scan matching {s.name} for the motion features", file=sys.stderr)
+        _MATCHED[key], _ = laser_odometry(s.ranges_m, s.angles_rad(), s.range_min_m, s.range_max_m)
+    return _MATCHED[key]
+
+
+def with_motion(rows: Rows, sets: list[ScanSet], standing: list[bool | None], lag_s: float, progress: bool = True,
+                kind: str = "nearest", gates: LegParams = LEARNED_GATES) -> Rows:
+    """The rows with two motion columns appended (issue 10): each row's segment against the scan aged
+    nearest `lag_s` seconds in its set (earlier_scan; NO_MOTION without one: the Intel log's 3 s gaps), the laser's motion in between taken as none for a standing laser
+    (`standing[i]`: the labelled sets, the stationary demo) and from scan matching for the others
+    (tools/eval/scan_matcher.py: negative_2 drives). kind "nearest": services/base/leg_motion's
+    motion_features (distance to the nearest earlier return); "free": its free_space_features (share
+    of the segment's points in space the earlier scan saw through). Sets that are no sequence (pasted,
+    simulated: `standing[i]` None) get NO_MOTION."""
+    from services.base import leg_motion
+    from services.base.leg_motion import NO_MOTION, free_space_features, motion_features, relative_pose
+
+    if kind not in ("nearest", "free"):
+        raise ValueError(f"unknown motion kind {kind!r} (nearest, free)")
     extra = np.full((len(rows.y), 2), NO_MOTION)
     for g, (s, stand) in enumerate(zip(sets, standing)):
         sel = np.flatnonzero(rows.group == g)
@@ -373,19 +419,32 @@ def with_motion(rows: Rows, sets: list[ScanSet], standing: list[bool | None], la
             continue
         a = s.angles_rad()
         ca, sa = np.cos(a), np.sin(a)
-        if stand:
-            poses = np.zeros((s.n_scans, 3))
-        else:
-            if progress:
-                print(f"  scan matching {s.name} for the motion features", file=sys.stderr)
-            poses, _ = laser_odometry(s.ranges_m, a, s.range_min_m, s.range_max_m)
+        poses = laser_poses(s, stand, progress)
         scans = rows.scan[sel]
+        before = earlier_scan(s.stamps_s, lag_s)
         for i in np.unique(scans):
-            if i < lag:
+            e = int(before[i])
+            if e < 0:
                 continue
-            r = s.ranges_m[i - lag]
+            r = s.ranges_m[e]
             ok = _valid(r, s)
             k = sel[scans == i]
-            extra[k] = motion_features(rows.xy[k], np.column_stack([r[ok] * ca[ok], r[ok] * sa[ok]]),
-                                       relative_pose(tuple(poses[i - lag]), tuple(poses[i])))
+            pose = relative_pose(tuple(poses[e]), tuple(poses[i]))
+            if kind == "nearest":
+                extra[k] = motion_features(rows.xy[k], np.column_stack([r[ok] * ca[ok], r[ok] * sa[ok]]), pose)
+                continue
+            ri = s.ranges_m[i]
+            seg = segment_scan(ri, ca, sa, gates, s.range_min_m, s.range_max_m, extras=False)
+            d = np.hypot(rows.xy[k, None, 0] - seg.centre_xy[None, :, 0], rows.xy[k, None, 1] - seg.centre_xy[None, :, 1])
+            j = d.argmin(axis=1)
+            oki = _valid(ri, s)
+            beams = [np.arange(seg.first[q], seg.last[q] + 1) for q in j]
+            beams = [b[oki[b]] for b in beams]
+            pts_b = np.concatenate(beams) if beams else np.zeros(0, np.intp)
+            seg_of = np.concatenate([np.full(len(b), n) for n, b in enumerate(beams)]) if beams else pts_b
+            pts = np.column_stack([ri[pts_b] * ca[pts_b], ri[pts_b] * sa[pts_b]])
+            earlier = np.where(ok, r, np.inf)
+            extra[k] = free_space_features(pts, seg_of, len(k), earlier, s.angle_min_rad, s.angle_increment_rad,
+                                           pose, centres_xy=rows.xy[k], margin_m=leg_motion.FREE_MARGIN_M,
+                                           window_rad=leg_motion.FREE_WINDOW_RAD)
     return Rows(np.hstack([rows.X, extra]), rows.y, rows.group, rows.source, rows.scan, rows.xy)

@@ -33,7 +33,7 @@ import numpy as np
 from services.base.leg_classifier import TreeEnsemble
 from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES
 from services.base.leg_model_file import MODEL_PATH, save_model
-from services.base.leg_motion import MOTION_FEATURES
+from services.base.leg_motion import FREE_SPACE_FEATURES, MOTION_FEATURES, MOTION_LAG_S
 from services.base.scan_file import ScanSet
 from tools.train.leg_dataset import (
     DEMO_STATIONARY,
@@ -88,12 +88,13 @@ class TrainConfig:
     seed: int = 0
     threads: int = 1                # OpenMP threads of the fit
     drop_features: tuple[str, ...] = ()  # MODEL_FEATURES the classifier must not use
-    motion_lag: int = 0             # > 0: also services/base/leg_motion's columns against the scan this many
-    #                                 earlier (an experiment: the detector does not compute them yet)
+    motion_kind: str = "nearest"    # nearest | free: which two motion columns (tools/train/leg_dataset.with_motion)
+    motion_lag_s: float = 0.0       # > 0: also the two motion columns against the scan this many seconds
+    #                                 earlier (services/base/leg_motion; the detector computes them with ScanMotion)
 
     @property
     def columns(self) -> tuple[str, ...]:
-        extra = MOTION_FEATURES if self.motion_lag > 0 else ()
+        extra = (FREE_SPACE_FEATURES if self.motion_kind == "free" else MOTION_FEATURES) if self.motion_lag_s > 0 else ()
         return tuple(f for f in MODEL_FEATURES + extra if f not in self.drop_features)
 
 
@@ -108,7 +109,8 @@ def ensure_memory_cap(limit_bytes: int = MEMORY_CAP_BYTES) -> None:
 def _columns(columns: tuple[str, ...]) -> np.ndarray:
     """Feature row indices of `columns` (the motion columns follow the detector's features)."""
     names = FEATURE_NAMES + MOTION_FEATURES
-    return np.array([names.index(c) for c in columns], np.intp)
+    n = len(FEATURE_NAMES)
+    return np.array([names.index(c) if c in names else n + FREE_SPACE_FEATURES.index(c) for c in columns], np.intp)
 
 
 def fit_sklearn(X: np.ndarray, y: np.ndarray, cfg: TrainConfig = TrainConfig(),
@@ -509,11 +511,15 @@ def main(argv: list[str] | None = None) -> int:
                          f"to the final model's training data (default {SIM_SCANS}; 0 = real scans only)")
     ap.add_argument("--drop-features", nargs="+", default=[], metavar="NAME", choices=MODEL_FEATURES,
                     help="model features the classifier must not use")
-    ap.add_argument("--motion-lag", type=int, default=0, metavar="SCANS",
-                    help="experiment: add the motion features (services/base/leg_motion.py) against the scan this "
-                         "many earlier; pasted and simulated scans get none, so pass --pasted-weight 0 --sim-scans 0. "
-                         "Lag 2: held-out leg rows kept 0.533 -> 0.630 at 0.078 FP/scan. The detector cannot run "
-                         "such a model yet: needs --out")
+    ap.add_argument("--motion-lag", type=float, default=MOTION_LAG_S, metavar="SECONDS",
+                    help="the motion features (services/base/leg_motion.py: a segment's distance to the nearest "
+                         "return of the scan this much earlier, the laser's own motion removed, and its partner's) "
+                         f"against the scan aged nearest this (default {MOTION_LAG_S} s: 2 scans of the shared "
+                         "data at 7.5 Hz; 0 = none, the model of the single-scan detector)")
+    ap.add_argument("--motion-kind", choices=("nearest", "free"), default="nearest",
+                    help="experiment: 'free' = the share of the segment's points in space the earlier scan saw "
+                         "through instead (held-out leg rows kept 0.53 against 0.65; the detector computes "
+                         "'nearest' only, so 'free' needs --out)")
     ap.add_argument("--memory-gb", type=float, default=MEMORY_CAP_BYTES / (1 << 30), help="address-space cap")
     args = ap.parse_args(argv)
     ensure_memory_cap(int(args.memory_gb * (1 << 30)))
@@ -522,10 +528,11 @@ def main(argv: list[str] | None = None) -> int:
     cfg = TrainConfig(kind=args.kind, max_iter=args.iterations, max_leaf_nodes=args.leaves,
                       n_estimators=args.trees, max_depth=args.depth, pasted_weight=args.pasted_weight,
                       resampled_weight=args.resampled_weight, seed=args.seed,
-                      drop_features=tuple(args.drop_features), motion_lag=max(args.motion_lag, 0))
-    if args.motion_lag > 0 and args.out.resolve() == MODEL_PATH.resolve():
-        print("train-legs: --motion-lag needs --out: the detector does not compute the motion features yet, "
-              "so such a model must not replace the shipped one", file=sys.stderr)
+                      drop_features=tuple(args.drop_features), motion_lag_s=max(args.motion_lag, 0.0),
+                      motion_kind=args.motion_kind)
+    if args.motion_kind == "free" and args.out.resolve() == MODEL_PATH.resolve():
+        print("train-legs: --motion-kind free needs --out: the detector computes the 'nearest' motion features "
+              "only, so such a model must not replace the shipped one", file=sys.stderr)
         return 2
     try:
         sets = load_sets(paths)
@@ -545,9 +552,9 @@ def main(argv: list[str] | None = None) -> int:
     parts = build_parts(sets, demo, args.paste_scans, sim, seed=args.seed, paste_into_labelled=args.paste_into_labelled,
                         paste_clearance_m=args.paste_clearance)
     rows = collect([p.set for p in parts], LEARNED_GATES)
-    if cfg.motion_lag > 0:
+    if cfg.motion_lag_s > 0:
         standing = [None if p.role in ("pasted", "sim") else p.role != "negative" for p in parts]
-        rows = with_motion(rows, [p.set for p in parts], standing, cfg.motion_lag)
+        rows = with_motion(rows, [p.set for p in parts], standing, cfg.motion_lag_s, kind=cfg.motion_kind)
     print(f"{len(rows.y)} gated segments, {int(rows.y.sum())} legs, {len(parts)} parts", file=sys.stderr)
     cv = cross_validate(rows, parts, cfg)
     real = np.isfinite(cv.raw) & np.isin(rows.group, [i for i, p in enumerate(parts) if p.role in ("labelled", "negative")])
@@ -584,7 +591,8 @@ def main(argv: list[str] | None = None) -> int:
         "model_features": list(cfg.columns), "libraries": library_versions(),
         "train_seconds": round(time.perf_counter() - t_start, 1),
     }
-    save_model(args.out, model, params, provenance)
+    save_model(args.out, model, params, provenance, motion_lag_s=cfg.motion_lag_s,
+               motion_names=FREE_SPACE_FEATURES if cfg.motion_kind == "free" else MOTION_FEATURES)
     print(f"wrote {args.out} ({args.out.stat().st_size} bytes) and {args.out.with_suffix('.json')}",
           file=sys.stderr)
     return 0
