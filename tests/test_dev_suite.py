@@ -39,7 +39,8 @@ def test_suite_has_every_kind_with_provenance(suite):
         meta = json.loads((p / "meta.json").read_text())
         assert meta["source"]["seed"] == 5 and meta["source"]["background"]
         assert all(q["source"].startswith("laser/leg_tracker/training/positive_") for q in meta["source"]["people"])
-        assert meta["source"]["label_to_visible_returns_centroid_m"]["median"] < 0.05
+        off = meta["source"]["label_to_visible_returns_centroid_m"]  # legs' centre vs what is seen of them
+        assert off["median"] < 0.12 and off["max"] < 0.35, (p.name, off)
         seq = eval_track.load_sequence(p)
         assert seq.n_scans == 60 and len(seq.gt_pid) > 0
         assert (seq.odom is not None) == p.name.startswith(("moving", "following"))

@@ -81,7 +81,9 @@ Sequences (N = --scans per sequence):
                         the legs. Each placement is the best of 40 draws (in view <= 8 m, in free
                         space, >= 0.45 m from other people and 0.7 m from the laser), kept when
                         at least half of it is; a scene is drawn again (up to 6 times) when a
-                        role is left out. meta.json says the scenario, each person's role, the
+                        role is left out. A scene person farther than 8 m from the laser is left
+                        out of that scan (neither drawn nor labelled). Lateral offsets lean to the
+                        robot's right, where Leigh's moving convention scores (-80..+12 deg). meta.json says the scenario, each person's role, the
                         robot's path length and turn, and how far the labels lie from the
                         centroid of the person's visible returns (median about 2 cm, p95 about
                         15 cm: one leg hidden).
@@ -134,7 +136,7 @@ class SuiteConfig(BaseModel):
     stationary_demo: int = Field(2, ge=0, le=9)
     following: int = Field(2, ge=0, le=9)
     following_crowd: int = Field(2, ge=0, le=9)  # following-crowd-<k>: more people, one crossing
-    moving_scenes: int = Field(16, ge=0, le=20)  # the first N of SCENES (moving robot, scripted people)
+    moving_scenes: int = Field(20, ge=0, le=20)  # the first N of SCENES (moving robot, scripted people)
     scene_scans: int = Field(200, ge=10, le=5000)  # scans per scene
     sim_duration_s: float = Field(40.0, ge=0.0)  # 0 = no simulator sequences
 
@@ -772,6 +774,7 @@ def build_following(out: Path, cfg: SuiteConfig, k: int, tracks, log: IntelLog, 
 # ---------------------------------------------------------------------------------------- scenes
 # Moving-robot scenes: a scripted choreography of 1-4 people around a robot that drives (and turns)
 # along real odometry. (background, scenario) in order; SuiteConfig.moving_scenes takes the first N.
+# Lateral offsets lean to the robot's right: Leigh's moving-robot convention scores -80..+12 deg only.
 SCENES = (("intel", "cross"), ("negative2", "stand"), ("intel", "pass"), ("negative2", "cross"),
           ("intel", "stand"), ("intel", "far"), ("negative2", "pass"), ("intel", "turn"),
           ("intel", "cross"), ("negative2", "far"), ("intel", "stand"), ("intel", "pass"),
@@ -779,6 +782,7 @@ SCENES = (("intel", "cross"), ("negative2", "stand"), ("intel", "pass"), ("negat
           ("negative2", "cross"), ("intel", "cross"), ("negative2", "pass"), ("intel", "stand"))
 MIN_CLEARANCE_M = 0.45  # two people's centres never closer (they pass, they do not merge)
 MIN_ROBOT_RANGE_M = 0.7  # nobody walks into the laser
+MAX_RANGE_M = 8.0  # scene people farther from the laser are left out of that scan (not drawn, not labelled)
 
 
 def scene_names(cfg: SuiteConfig) -> list[tuple[str, str, str, int]]:
@@ -885,38 +889,38 @@ def scene_people(rng: np.random.Generator, tracks: list[Track], bg: Background, 
     mid = int(rng.integers(int(0.3 * n), int(0.7 * n) + 1))
     roles: list = []
     if scenario == "cross":
-        d, lat, dt = rng.uniform(2.5, 6.0), rng.uniform(-1.0, 1.0), int(rng.integers(-4, 5))
+        d, lat, dt = rng.uniform(2.5, 6.0), rng.uniform(-1.5, 0.5), int(rng.integers(-4, 5))
         roles += [("walk", lambda r: (mid, ahead(mid, d, lat) + r.normal(0, 0.2, 2), poses[mid, 2] + math.pi / 2 + r.normal(0, 0.2))),
                   ("walk", lambda r: (mid + dt, ahead(mid, d, lat) + r.normal(0, 0.3, 2), poses[mid, 2] - math.pi / 2 + r.normal(0, 0.2)))]
         if rng.random() < 0.6:
-            roles.append(("walk", lambda r: walk(r, (3, 7), (-1.5, 1.5), math.pi, 0.3)))
+            roles.append(("walk", lambda r: walk(r, (3, 7), (-2.0, 1.0), math.pi, 0.3)))
         if rng.random() < 0.4:
-            roles.append(("stand", lambda r: stand(r, (2, 7), (-2, 2))))
+            roles.append(("stand", lambda r: stand(r, (2, 7), (-3.0, 1.0))))
     elif scenario == "pass":
-        d, lat, gap = rng.uniform(3.0, 6.0), rng.uniform(-1.2, 1.2), rng.uniform(0.5, 0.9)
+        d, lat, gap = rng.uniform(3.0, 6.0), rng.uniform(-1.6, 0.4), rng.uniform(0.5, 0.9)
         roles += [("walk", lambda r: (mid, ahead(mid, d, lat + gap / 2), poses[mid, 2] + r.normal(0, 0.1))),
                   ("walk", lambda r: (mid, ahead(mid, d, lat - gap / 2), poses[mid, 2] + math.pi + r.normal(0, 0.1)))]
         if rng.random() < 0.5:
-            roles.append(("walk", lambda r: walk(r, (2, 6), (-1, 1), float(r.choice([-1, 1])) * math.pi / 2)))
+            roles.append(("walk", lambda r: walk(r, (2, 6), (-1.5, 0.5), float(r.choice([-1, 1])) * math.pi / 2)))
         if rng.random() < 0.4:
-            roles.append(("stand", lambda r: stand(r, (2, 7), (-2, 2))))
+            roles.append(("stand", lambda r: stand(r, (2, 7), (-3.0, 1.0))))
     elif scenario == "stand":
         k = int(rng.integers(1, 4))
-        roles += [("stand", lambda r, q=q: stand(r, (1.5, 6.0), (-2.5, 2.5), q % 2 == 0)) for q in range(k)]
+        roles += [("stand", lambda r, q=q: stand(r, (1.5, 6.0), (-3.0, 1.0), q % 2 == 0)) for q in range(k)]
         if rng.random() < 0.7:
-            roles.append(("walk", lambda r: walk(r, (2, 6), (-1, 1), float(r.choice([-1, 1])) * math.pi / 2, 0.3)))
+            roles.append(("walk", lambda r: walk(r, (2, 6), (-1.5, 0.5), float(r.choice([-1, 1])) * math.pi / 2, 0.3)))
     elif scenario == "far":
         k = int(rng.integers(2, 5))
         for q in range(k):
             if q == k - 1 and rng.random() < 0.6:
-                roles.append(("stand", lambda r: stand(r, (6.0, 8.0), (-2.5, 2.5))))
+                roles.append(("stand", lambda r: stand(r, (6.0, 8.0), (-3.5, 0.5))))
             else:
-                roles.append(("walk", lambda r: walk(r, (5.5, 8.0), (-2.5, 2.5),
+                roles.append(("walk", lambda r: walk(r, (5.5, 8.0), (-3.5, 0.5),
                                                      float(r.choice([0.0, math.pi, math.pi / 2, -math.pi / 2])))))
     elif scenario == "turn":
         k = int(rng.integers(2, 5))
-        roles.append(("stand", lambda r: stand(r, (1.5, 4.0), (-1.5, 1.5))))
-        roles += [("walk", lambda r: walk(r, (2, 6), (-2, 2), float(r.uniform(-math.pi, math.pi)))) for _ in range(k - 1)]
+        roles.append(("stand", lambda r: stand(r, (1.5, 4.0), (-2.0, 1.0))))
+        roles += [("walk", lambda r: walk(r, (2, 6), (-2.5, 1.0), float(r.uniform(-math.pi, math.pi)))) for _ in range(k - 1)]
     else:
         raise ValueError(f"unknown scenario {scenario!r}")
     people: list[Person] = []
@@ -945,8 +949,14 @@ def scene_people(rng: np.random.Generator, tracks: list[Track], bg: Background, 
         if best is None or best_score < 0.5:
             continue
         tr, frames, world, axis, note = best
-        pid = f"P{len(people) + 1}"
         act = np.flatnonzero(frames >= 0)
+        far = np.hypot(*_local(world[act], bg, act).T) > MAX_RANGE_M
+        frames = frames.copy()
+        frames[act[far]] = -1  # out of the scene beyond 8 m (people are placed and labelled out to 8 m)
+        act = act[~far]
+        if len(act) < 10:
+            continue
+        pid = f"P{len(people) + 1}"
         people.append(Person(pid, tr, frames, world, {
             "person_id": pid, "source": tr.source, "source_scans": [tr.first_scan, tr.first_scan + len(tr) - 1],
             "scans": [int(act[0]), int(act[-1])], **note, "free_view_fraction": round(best_score, 3)}, axis))
