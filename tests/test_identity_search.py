@@ -441,3 +441,76 @@ def test_after_losing_someone_unidentified_approach_binds_who_stops_in_front_not
         core.on_legs(t, [LegPercept(0.8, 0.05)])
         bound.append(core.step(t).interest.anchor_id is not None)
     assert bound[:3] == [False] * 3 and bound[-1], bound
+
+
+def _standing_anna(core: AnchoringCore) -> tuple[int, int]:
+    """Anna approaches to 0.8 m (anchor of interest by approach) and steps back to 1.2 m, straight ahead."""
+    t, out = _follow_anna(core)
+    for k in range(4):
+        t += SCAN
+        core.on_legs(t, [LegPercept(0.8 + 0.1 * (k + 1), 0.0)])
+        core.step(t)
+    return t, out.interest.anchor_id
+
+
+def test_the_followed_legs_do_not_take_over_a_crosser_tracked_apart_from_them_a_moment_ago():
+    """Setup 3 seed 9: a crosser, tracked on their own anchor, walked past P1, who stood still; their
+    legs merged into one percept 0.19 m from P1's and 0.25 m from the crosser's last, and the followed
+    legs took it and went with the crosser. They yield it: the crosser's anchor keeps the crosser,
+    the followed anchor waits where Anna is and takes her legs again when the crosser has passed."""
+    for search, taken in ((False, True), (True, False)):
+        core = _core(active_search=search)
+        t, followed = _standing_anna(core)
+        for x in (0.5, 0.65, 0.8, 0.95):  # the crosser walks away beside her, 0.3 m to the side
+            t += SCAN
+            core.on_legs(t, [LegPercept(1.2, 0.0), LegPercept(x, 0.3)])
+            out = core.step(t)
+        crosser = next(v.anchor_id for v in out.persons if v.y_m > 0.2)
+        places = []
+        for x, y in ((1.15, 0.17), (1.3, 0.22), (1.45, 0.27)):  # one percept: Anna hidden beside the crosser
+            t += SCAN
+            core.on_legs(t, [LegPercept(x, y)])
+            out = core.step(t)
+            places.append(next((round(v.x_m, 2), round(v.y_m, 2)) for v in out.persons if v.anchor_id == followed))
+        for x in (1.6, 1.75, 1.9):  # the crosser walks on, Anna is seen again
+            t += SCAN
+            core.on_legs(t, [LegPercept(1.2, 0.0), LegPercept(x, 0.3)])
+            out = core.step(t)
+        v = next(v for v in out.persons if v.anchor_id == followed)
+        assert out.interest.anchor_id == followed
+        assert (v.x_m > 1.5) == taken, (search, places, v)
+        if search:
+            assert all(math.hypot(x - 1.2, y) < 0.05 for x, y in places), places
+            assert next(p for p in out.persons if p.anchor_id == crosser).x_m > 1.7
+            assert core.supervisor.counters.extra.get("contested_refused", 0) >= 1
+
+
+def test_of_two_people_in_the_followed_gate_the_legs_keep_the_one_on_their_course():
+    """Setup 3 seed 15: P1 walked past P2, who stood and whose legs were new; one merged percept took
+    P1's track 0.27 m aside, and then P1's and P2's legs were about equally far from it: the track went
+    with P2. Of two people in the gate, the one nearest the course of the followed legs (a straight line
+    through their recent percepts) is kept: P1 walking on, not the one they passed."""
+    for search, on_bystander in ((False, True), (True, False)):
+        core = _core(active_search=search)
+        t, x = _follow_walker(core, 12)  # ... walking along +x at 0.04 m a scan
+        aoi = core.supervisor.aoi_id
+        for _ in range(4):  # 0.08 m a scan now (0.36 m/s)
+            t += SCAN
+            x += 0.08
+            core.on_legs(t, [LegPercept(x, 0.0)])
+            core.step(t)
+        t += SCAN
+        x += 0.08
+        core.on_legs(t, [LegPercept(x, 0.27)])  # the walker merged with a standing person at (x, 0.55)
+        core.step(t)
+        by = x
+        for _ in range(5):
+            t += SCAN
+            x += 0.08
+            core.on_legs(t, [LegPercept(x + 0.08, 0.0), LegPercept(by, 0.55)])
+            out = core.step(t)
+        v = next(p for p in out.persons if p.anchor_id == aoi)
+        assert out.interest.anchor_id == aoi
+        assert (v.y_m > 0.4) == on_bystander, (search, v)
+        if search:
+            assert core.supervisor.counters.extra.get("off_course_refused", 0) >= 1

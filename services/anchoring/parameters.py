@@ -75,6 +75,12 @@ class AnchoringParameters:
     occluder_m: float = 0.2
     occluder_half_width_m: float = 0.3
     occluder_for_s: float = 1.5
+    # ... and, of percepts of two people in their gate, only the one nearest their course (a straight
+    # line fitted to their own percepts of the last course_fit_s)
+    course_fit_s: float = 1.0
+    # ... nor a percept that is the best one of another person tracked apart from them lately, unless it
+    # is this many times nearer to them than to the other (a crosser's legs met theirs)
+    contest_near_ratio: float = 0.5
     wanted_for_s: float = 300.0  # a lost anchor of interest's identity stays wanted this long
     small_person_max_m: float = 1.65
     tall_person_min_m: float = 1.80

@@ -69,6 +69,10 @@ class Supervisor:
         self._jump_ns: int | None = None  # a scan where the anchor of interest's track would have jumped
         # (anchor of interest, rows x, y (odometry), stamp) of the leg percepts seen beside its legs lately
         self._aoi_beside: tuple[int | None, np.ndarray] = (None, np.zeros((0, 3)))
+        # (anchor of interest, rows stamp, x, y (odometry)) of its own leg percepts lately: its motion
+        self._aoi_path: tuple[int | None, np.ndarray] = (None, np.zeros((0, 3)))
+        # (anchor of interest, anchor -> the last stamp its tracked legs were apart from the followed legs)
+        self._aoi_apart: tuple[int | None, dict[int, int]] = (None, {})
         self.pending: Description | None = None
         self.search = ActiveSearch(self.p)
         self.counters = SupervisorCounters()
@@ -179,6 +183,10 @@ class Supervisor:
                    and self._refuse_jumps(persons[aoi_row], stamp_ns, z, scores[aoi_row], pose,
                                           np.array(bearing_l), np.array(range_l),
                                           [getattr(pc, "track_id", None) for pc in percepts]))
+        if component == LEGS and aoi_row is not None and m > 0 and self.p.active_search:
+            tids = [getattr(pc, "track_id", None) for pc in percepts]
+            refused = self._refuse_contested(persons, aoi_row, scores, z, stamp_ns, tids) | refused
+            refused = self._refuse_off_course(persons[aoi_row], stamp_ns, z, scores[aoi_row], tids) | refused
         if component == FACE and aoi_row is not None and m > 0 and self.p.active_search \
                 and self.target_name is not None and not persons[aoi_row].legs.grounded:
             self._refuse_faces_without_legs(percepts, scores[aoi_row])
@@ -187,6 +195,7 @@ class Supervisor:
             self._jump_ns = stamp_ns  # the track would have jumped: the step verifies who we follow
         if component == LEGS and aoi_row is not None and result.percept_of_anchor[aoi_row] != NO_PERCEPT:
             self._remember_beside(stamp_ns, z, result.percept_of_anchor[aoi_row])
+            self._remember_path(stamp_ns, z[result.percept_of_anchor[aoi_row]])
         self.counters.assignment_fallbacks += result.fallback_clusters
         self.counters.last_assignment = result
         taken = set()
@@ -197,6 +206,8 @@ class Supervisor:
                 taken.add(j)
                 self._anchor(pp, component, stamp_ns, j, percepts[j], z[j], r[j],
                              percepts[j] if component == FACE else None, tuple(zr_flat[j]))
+        if component == LEGS and aoi_row is not None and self.p.active_search:
+            self._remember_apart(stamp_ns, persons, aoi_row)
         # left-over percepts found new anchors (paper 5) if they match the find description
         # (paper 6.3) and lie near no existing person (a second percept of someone known)
         left = [j for j in range(m) if j not in taken and findable_l[j]]
@@ -261,6 +272,117 @@ class Supervisor:
             return False
         row[bad] = -np.inf
         self.counters.extra["jumps_refused"] = self.counters.extra.get("jumps_refused", 0) + 1
+        return True
+
+    def _refuse_contested(self, persons: Sequence[PersonAnchorProcess], aoi_row: int, scores: np.ndarray,
+                          z: np.ndarray, stamp_ns: int, track_ids: Sequence[int | None] = ()) -> bool:
+        """The anchor of interest's legs yield a percept that is the best one of another person whose
+        legs were tracked in their previous scan and apart from the followed legs (jump_beside_m or
+        more) in the last jump_beside_for_s, unless it is clearly theirs (contest_near_ratio times as
+        far from where they were last as from the other's): when two people meet and one percept is
+        left of the two, it was a separate track a moment ago and is not taken over (setup 3 seed 9:
+        a crosser walked past P1, who stood still with their legs hidden; the one percept was 0.19 m
+        from P1's legs and 0.25 m from the crosser's, both scored 8.9 and 8.7 of 9.2, the followed
+        legs took it and went with the crosser). The followed legs miss meanwhile and stay where they
+        were. A percept of the person track the anchor took last (leg tracker) is never refused. Sets
+        those scores in scores[aoi_row] to -inf; True if any."""
+        me = persons[aoi_row].legs
+        if me.last_flat is None:
+            return False
+        row = scores[aoi_row]
+        aid, apart = self._aoi_apart
+        apart = apart if aid == persons[aoi_row].anchor_id else {}
+        recent_ns = self.p.jump_beside_for_s * NS_PER_S
+        refused = False
+        for k, pp in enumerate(persons):
+            other = scores[k]
+            if k == aoi_row or pp.legs.functionality != Functionality.TRACK or pp.legs.last_flat is None \
+                    or not np.isfinite(other).any():
+                continue
+            dk = math.hypot(pp.legs.last_flat[0] - me.last_flat[0], pp.legs.last_flat[1] - me.last_flat[1])
+            if dk < self.p.jump_beside_m and stamp_ns - apart.get(pp.anchor_id, -recent_ns - 1) > recent_ns:
+                continue  # never apart from the followed legs lately: nothing to tell
+            j = int(np.argmax(other))
+            if not np.isfinite(row[j]):
+                continue
+            mine = persons[aoi_row].legs_track_id
+            if mine is not None and j < len(track_ids) and track_ids[j] == mine:
+                continue
+            d_me = math.hypot(z[j, 0] - me.last_flat[0], z[j, 1] - me.last_flat[1])
+            d_other = math.hypot(z[j, 0] - pp.legs.last_flat[0], z[j, 1] - pp.legs.last_flat[1])
+            if d_me < self.p.contest_near_ratio * d_other:
+                continue  # clearly the followed legs' own
+            row[j] = -np.inf
+            refused = True
+        if refused:
+            self.counters.extra["contested_refused"] = self.counters.extra.get("contested_refused", 0) + 1
+        return refused
+
+    def _remember_apart(self, stamp_ns: int, persons: Sequence[PersonAnchorProcess], aoi_row: int) -> None:
+        """The last stamp at which each other person's tracked legs were jump_beside_m or more from the
+        followed legs (both tracked): two separate tracks, for _refuse_contested."""
+        aid, apart = self._aoi_apart
+        if aid != self.aoi_id:
+            apart = {}
+        me = persons[aoi_row].legs
+        if me.functionality == Functionality.TRACK and me.last_flat is not None:
+            for pp in persons:
+                if pp is persons[aoi_row] or pp.legs.functionality != Functionality.TRACK or pp.legs.last_flat is None:
+                    continue
+                if math.hypot(pp.legs.last_flat[0] - me.last_flat[0], pp.legs.last_flat[1] - me.last_flat[1]) \
+                        >= self.p.jump_beside_m:
+                    apart[pp.anchor_id] = stamp_ns
+        live = {pp.anchor_id for pp in persons}
+        self._aoi_apart = (self.aoi_id, {k: v for k, v in apart.items() if k in live})
+
+    def _remember_path(self, stamp_ns: int, xy: np.ndarray) -> None:
+        """The followed legs' percepts of the last course_fit_s (odometry frame), for their motion."""
+        aid, path = self._aoi_path
+        if aid != self.aoi_id:
+            path = np.zeros((0, 3))
+        path = path[(stamp_ns - path[:, 0]) <= self.p.course_fit_s * NS_PER_S]
+        self._aoi_path = (self.aoi_id, np.vstack([path, [[float(stamp_ns), float(xy[0]), float(xy[1])]]])[-64:])
+
+    def course_prediction(self, stamp_ns: int) -> tuple[float, float] | None:
+        """Where the followed legs are at stamp_ns on a straight line through their percepts of the last
+        course_fit_s: the median of their steps' velocities, from the median of the percepts moved on
+        with it (robust: one step onto someone else does not bend it). None with fewer than 4 percepts."""
+        aid, path = self._aoi_path
+        if aid != self.aoi_id or len(path) < 4 or (stamp_ns - path[-1, 0]) > self.p.course_fit_s * NS_PER_S:
+            return None
+        dt = np.diff(path[:, 0]) / NS_PER_S
+        ok = dt > 0
+        if not ok.any():
+            return None
+        v = np.median(np.diff(path[:, 1:], axis=0)[ok] / dt[ok, None], axis=0)
+        ahead = (stamp_ns - path[:, 0]) / NS_PER_S
+        at = np.median(path[:, 1:] + ahead[:, None] * v[None, :], axis=0)
+        return float(at[0]), float(at[1])
+
+    def _refuse_off_course(self, person: PersonAnchorProcess, stamp_ns: int, z: np.ndarray, row: np.ndarray,
+                           track_ids: Sequence[int | None] = ()) -> bool:
+        """When the followed legs' gate holds percepts of two people (jump_beside_m or more apart), only
+        the one nearest their course (a straight line through their recent percepts) stays: the nearest
+        to their last percept may be someone they walk past (setup 3 seed 15: P1 walked past P2, whose
+        legs were new; a merged percept took P1's track 0.27 m aside, and then P1's and P2's percepts
+        were 0.31 m from it each; the course, 0.23 m from P1's and 0.37 m from P2's). A percept of the
+        person track the anchor took last (leg tracker) decides alone. Sets the others to -inf."""
+        cand = np.flatnonzero(np.isfinite(row))
+        if len(cand) < 2:
+            return False
+        mine = person.legs_track_id
+        if mine is not None and any(j < len(track_ids) and track_ids[int(j)] == mine for j in cand):
+            return False
+        pred = self.course_prediction(stamp_ns)
+        if pred is None:
+            return False
+        dc = np.hypot(z[cand, 0] - pred[0], z[cand, 1] - pred[1])
+        keep = cand[int(np.argmin(dc))]
+        apart = cand[np.hypot(z[cand, 0] - z[keep, 0], z[cand, 1] - z[keep, 1]) >= self.p.jump_beside_m]
+        if not len(apart):
+            return False
+        row[apart] = -np.inf
+        self.counters.extra["off_course_refused"] = self.counters.extra.get("off_course_refused", 0) + 1
         return True
 
     def _occluders(self, last_xy, pose: Pose2D, bearing: np.ndarray, rng: np.ndarray) -> np.ndarray:
