@@ -41,7 +41,7 @@ def test_p1_looking_at_the_camera_is_found_at_its_true_bearing(pipeline_and_worl
         dx, dy = p1.xy[0] - rx, p1.xy[1] - ry
         dist, bearing = math.hypot(dx, dy), math.atan2(math.sin(math.atan2(dy, dx) - ryaw),
                                                        math.cos(math.atan2(dy, dx) - ryaw))
-        world.command_pan_tilt(bearing, math.atan2(p1.height_m - 0.12 - 1.40, max(dist, 0.3)))
+        world.command_pan_tilt(bearing, math.atan2(p1.height_m - 0.12 - world.config.robot.camera_z_m, max(dist, 0.3)))
         world.step(0.05, follower.command((rx, ry), ryaw, tuple(p1.xy)))
         t_ns += 50_000_000
         if k % 10 or not (p1.looking_at_robot and 0.9 < dist < 2.2 and abs(bearing) < 0.35):
