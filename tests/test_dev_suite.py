@@ -182,6 +182,17 @@ def test_a_person_standing_sideways_hides_a_leg():
     assert (xy_face[:, 1] > 0.05).any() and (xy_face[:, 1] < -0.05).any()  # both legs, side by side
 
 
+def test_scene_people_are_left_out_in_walls_and_beyond_8_m():
+    """dev_suite._out_of_scene: a centre 0.2 m before a wall and one 9 m away are left out of their
+    scans, one 1 m before the wall is kept (a person is never drawn into a surface)."""
+    angles = np.linspace(-np.pi / 2, np.pi / 2, 361)
+    with np.errstate(divide="ignore"):
+        wall = np.where(np.cos(angles) > 0.05, 3.0 / np.cos(angles), np.inf)  # the line x = 3 m
+    bg = dev_suite.Background("wall", "none", np.tile(wall, (3, 1)), np.arange(3) * 0.1, angles, 0.0, 30.0)
+    world = np.array([[2.8, 0.0], [2.0, 0.5], [1.0, -9.0]])
+    assert dev_suite._out_of_scene(bg, world, np.arange(3)).tolist() == [True, False, True]
+
+
 def test_missing_data_is_a_one_line_error(tmp_path, capsys):
     assert dev_suite.main(["--out", str(tmp_path / "s"), "--data", str(tmp_path / "nope")]) == 2
     err = capsys.readouterr().err.strip()

@@ -81,8 +81,10 @@ Sequences (N = --scans per sequence):
                         the legs. Each placement is the best of 40 draws (in view <= 8 m, in free
                         space, >= 0.45 m from other people and 0.7 m from the laser), kept when
                         at least half of it is; a scene is drawn again (up to 6 times) when a
-                        role is left out. A scene person farther than 8 m from the laser is left
-                        out of that scan (neither drawn nor labelled). Lateral offsets lean to the
+                        role is left out. A scene person farther than 8 m from the laser, or
+                        with the centre within 0.3 m of a background return (in a wall or
+                        table), is left out of that scan (neither drawn nor labelled); the other
+                        families keep the older free-space check only. Lateral offsets lean to the
                         robot's right, where Leigh's moving convention scores (-80..+12 deg). meta.json says the scenario, each person's role, the
                         robot's path length and turn, and how far the labels lie from the
                         centroid of the person's visible returns (median about 2 cm, p95 about
@@ -248,6 +250,14 @@ class Background:
     range_min_m: float
     range_max_m: float
     laser_poses: np.ndarray | None = None  # (n, 3) world frame; None = standing robot
+    xy_cache: np.ndarray | None = None  # (n, beams, 2) the returns as points (NaN: none), see _near_surface
+
+    def points(self) -> np.ndarray:
+        if self.xy_cache is None:
+            ok = sc.valid_returns(self.ranges, self.range_min_m, self.range_max_m)
+            r = np.where(ok, self.ranges, np.nan)
+            self.xy_cache = np.stack([r * np.cos(self.angles), r * np.sin(self.angles)], axis=2)
+        return self.xy_cache
 
 
 def negative2_background(data: Path, which: int, start: int, n: int) -> Background:
@@ -783,6 +793,7 @@ SCENES = (("intel", "cross"), ("negative2", "stand"), ("intel", "pass"), ("negat
 MIN_CLEARANCE_M = 0.45  # two people's centres never closer (they pass, they do not merge)
 MIN_ROBOT_RANGE_M = 0.7  # nobody walks into the laser
 MAX_RANGE_M = 8.0  # scene people farther from the laser are left out of that scan (not drawn, not labelled)
+WALL_CLEARANCE_M = 0.3  # nor drawn where their centre is this near a background return
 
 
 def scene_names(cfg: SuiteConfig) -> list[tuple[str, str, str, int]]:
@@ -840,7 +851,8 @@ def _stand(track: Track, n: int, point: np.ndarray, rng: np.random.Generator) ->
 
 
 def _visible_score(bg: Background, world: np.ndarray, frames: np.ndarray, people: list[Person]) -> float:
-    """Fraction of the person's frames in view (<= 8 m) and in free space; -1 when the person comes
+    """Fraction of the person's frames in view (<= 8 m) and in free space (also 0.3 m from every
+    background return); -1 when the person comes
     nearer than MIN_ROBOT_RANGE_M to the laser or MIN_CLEARANCE_M to a person placed before."""
     act = np.flatnonzero(frames >= 0)
     if len(act) < 10:
@@ -859,7 +871,24 @@ def _visible_score(bg: Background, world: np.ndarray, frames: np.ndarray, people
     with np.errstate(invalid="ignore"):
         free = bg.ranges[act, beam] > rng_ + 0.15
     free |= ~sc.valid_returns(bg.ranges[act, beam], bg.range_min_m, bg.range_max_m)
-    return float(np.mean(inview & free))
+    return float(np.mean(inview & free & ~_near_surface(bg, local, act)))
+
+
+def _near_surface(bg: Background, local: np.ndarray, act: np.ndarray) -> np.ndarray:
+    """Per frame in act: the person's centre (laser frame) within WALL_CLEARANCE_M of a background
+    return (a person there would be drawn into a wall or table)."""
+    xy = bg.points()[act]
+    with np.errstate(invalid="ignore"):
+        d2 = ((xy - local[:, None, :]) ** 2).sum(axis=2)
+    return np.where(np.isnan(d2), np.inf, d2).min(axis=1) < WALL_CLEARANCE_M ** 2
+
+
+def _out_of_scene(bg: Background, world: np.ndarray, act: np.ndarray) -> np.ndarray:
+    """Which of a person's frames `act` to leave out: beyond MAX_RANGE_M (people are placed and
+    labelled out to 8 m) or near a surface (_near_surface; a person behind a surface is simply
+    hidden by it, nearest return wins)."""
+    local = _local(world[act], bg, act)
+    return (np.hypot(local[:, 0], local[:, 1]) > MAX_RANGE_M) | _near_surface(bg, local, act)
 
 
 def scene_people(rng: np.random.Generator, tracks: list[Track], bg: Background, period_s: float,
@@ -950,10 +979,9 @@ def scene_people(rng: np.random.Generator, tracks: list[Track], bg: Background, 
             continue
         tr, frames, world, axis, note = best
         act = np.flatnonzero(frames >= 0)
-        far = np.hypot(*_local(world[act], bg, act).T) > MAX_RANGE_M
         frames = frames.copy()
-        frames[act[far]] = -1  # out of the scene beyond 8 m (people are placed and labelled out to 8 m)
-        act = act[~far]
+        frames[act[_out_of_scene(bg, world, act)]] = -1
+        act = np.flatnonzero(frames >= 0)
         if len(act) < 10:
             continue
         pid = f"P{len(people) + 1}"
