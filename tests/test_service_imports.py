@@ -1,6 +1,7 @@
 """Resident memory (issue 15): the anchoring service imports neither numba (its LLVM JIT) nor scipy,
-and the base, which needs numba for the leg detector, not scipy.optimize (only the leg tracker's
-assignment needs it, imported when the tracker is on). Each costs a process tens of MB. Checked on
+and the base not scipy.optimize (only the leg tracker's assignment needs it, imported when the
+tracker is on; numba only when its leg kernels are not compiled ahead of time, see
+tests/test_leg_kernels_compiled.py). Each costs a process tens of MB. Checked on
 sys.modules of a fresh interpreter after the service is built, which cannot flake (the resident
 memory figures themselves are in `anchorbot bench latency`); and Zenoh sessions open without the
 implicit shared-memory pool."""
