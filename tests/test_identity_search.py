@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import math
 
-from services.anchoring.anchoring_core import AnchoringCore
-from services.anchoring.identity_evidence import IdentityEvidence
-from services.anchoring.parameters import AnchoringParameters
-from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
-from services.anchoring.person_anchor import PersonView
+from anchorbot.services.anchoring.anchoring_core import AnchoringCore
+from anchorbot.services.anchoring.identity_evidence import IdentityEvidence
+from anchorbot.services.anchoring.parameters import AnchoringParameters
+from anchorbot.services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from anchorbot.services.anchoring.person_anchor import PersonView
 
 MS = 1_000_000
 S = 1_000_000_000
@@ -183,9 +183,9 @@ def test_a_lost_person_stays_wanted_and_is_followed_again_when_a_face_identifies
 
 
 def test_the_summary_says_why_the_robot_follows_whom():
-    from common import messages as m
-    from services.anchoring import message_mapping as mm
-    from tools.ops.dashboard_state import interest_why
+    from anchorbot.common import messages as m
+    from anchorbot.services.anchoring import message_mapping as mm
+    from anchorbot.tools.ops.dashboard_state import interest_why
 
     core = _core()
     for k in range(6):
@@ -250,7 +250,7 @@ def test_a_lost_person_is_bound_again_only_on_evidence_as_strong_as_the_identity
 def test_identifications_fade_with_the_time_between_faces():
     """An anchor's old identifications (anna's faces bound to it 10 s ago) do not name anna once
     its next face, an unknown one, arrives; within a second they still do."""
-    from services.anchoring.identity_evidence import says
+    from anchorbot.services.anchoring.identity_evidence import says
 
     def counts(gap_s: float, fade_s: float) -> tuple:
         e = IdentityEvidence(0, fade_s=fade_s)
@@ -298,7 +298,7 @@ def test_an_anchor_of_interest_hidden_for_a_while_stays_followed_until_it_is_rem
 
 
 def _view(anchor_id: int, x: float, counts: tuple = ()) -> PersonView:
-    from services.anchoring.anchor import Functionality
+    from anchorbot.services.anchoring.anchor import Functionality
 
     return PersonView(anchor_id, 0, x, 0.0, ((0.01, 0.0), (0.0, 0.01)), 0.0, x, 1.7, (), True, True, True, 0, 0,
                       Functionality.TRACK, Functionality.TRACK, identity_counts=counts)
@@ -308,7 +308,7 @@ def test_the_search_camera_stays_on_a_candidate_whose_faces_say_the_target_more_
     """Setup 3 seed 3: P1 stood in the door looking at the robot, but the camera went back to a
     crosser every search_dwell_s, and P1's confident faces (fading in between) hovered below what a
     re-bind needs. While the candidate's faces say the target more and more, the camera stays."""
-    from services.anchoring.active_search import ActiveSearch
+    from anchorbot.services.anchoring.active_search import ActiveSearch
 
     def looked_at(anna_counts: list[float]) -> list[int | None]:
         search = ActiveSearch(AnchoringParameters(search_dwell_s=1.0))
@@ -514,3 +514,19 @@ def test_of_two_people_in_the_followed_gate_the_legs_keep_the_one_on_their_cours
         assert (v.y_m > 0.4) == on_bystander, (search, v)
         if search:
             assert core.supervisor.counters.extra.get("off_course_refused", 0) >= 1
+
+
+def test_the_course_of_the_followed_legs_is_not_bent_by_one_step_aside():
+    """The course (median velocity of the followed legs' recent percepts, from the median of them moved
+    on) predicts a walker's next place on their line even when their last percept was 0.27 m aside
+    (a least-squares line through the same five percepts points 0.22 m aside)."""
+    import numpy as np
+
+    sup = _core().supervisor
+    sup.aoi_id = 7
+    for k in range(5):
+        sup._remember_path(k * SCAN, np.array([1.0 + 0.08 * k, 0.27 if k == 4 else 0.0]))
+    x, y = sup.course_prediction(5 * SCAN)
+    assert abs(x - 1.4) < 0.05 and abs(y) < 0.05, (x, y)
+    sup.aoi_id = 8  # another anchor of interest: no course of its own yet
+    assert sup.course_prediction(5 * SCAN) is None
