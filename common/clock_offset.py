@@ -20,8 +20,8 @@ from typing import Any
 
 import msgpack
 
-from common import keys
-from common.clock import Clock
+from anchorbot.common import keys
+from anchorbot.common.clock import Clock
 
 log = logging.getLogger(__name__)
 

@@ -3,7 +3,7 @@
 Payload: a msgpack map {"v": schema version, "t": message kind, "d": fields}; float arrays travel
 as little-endian float32 bytes. Anything that does not decode or validate raises CodecError,
 which names the key and the reason. A payload longer than its kind's maximum (MAX_PAYLOAD_BYTES,
-from the bounds in common.messages) is refused before msgpack sees it: no allocation or loop grows
+from the bounds in anchorbot.common.messages) is refused before msgpack sees it: no allocation or loop grows
 with what a sender puts on the bus.
 """
 from __future__ import annotations
@@ -14,15 +14,15 @@ import msgpack
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
-from common import messages as m
-from common.messages import SCHEMA_VERSION, Message
+from anchorbot.common import messages as m
+from anchorbot.common.messages import SCHEMA_VERSION, Message
 
 M = TypeVar("M", bound=Message)
 
 
 KIB = 1024
 #: The longest payload of each message kind: its largest valid message (every array and string at
-#: its bound in common.messages) with room to spare; tests/test_bounds.py encodes those messages.
+#: its bound in anchorbot.common.messages) with room to spare; tests/test_bounds.py encodes those messages.
 MAX_PAYLOAD_BYTES: dict[str, int] = {
     m.LaserScan.kind: 64 * KIB,           # MAX_BEAMS float32 ranges = 16 KiB
     m.Odometry.kind: 4 * KIB,

@@ -15,7 +15,7 @@ outside the specs goes to the njit kernel (numba imported then, a warning logged
 A module is keyed by the kernel file's bytes, the values of the constants it imports (int, float,
 str, tuple, array), the files of kernels of other modules it uses, and the numba, numpy, Python
 and CPU versions: any change makes the kernels JIT again until rebuilt (`anchorbot build-kernels`,
-or `python -m common.kernel_library MODULE...`). Where the modules live: $ANCHORBOT_KERNEL_DIR, else
+or `python -m anchorbot.common.kernel_library MODULE...`). Where the modules live: $ANCHORBOT_KERNEL_DIR, else
 $NUMBA_CACHE_DIR/anchorbot-aot (the systemd units set it), else `__pycache__` beside the kernel
 file (as numba's own cache); loading looks in each of them, in this order. ANCHORBOT_KERNELS=jit
 forces numba (the build itself, tests that inspect the dispatchers). Building needs a C compiler (pycc links with it); without one the
@@ -126,8 +126,8 @@ class KernelFile:
 FILES: dict[str, KernelFile] = {}     # module name -> its kernels
 # the project's kernel modules (`anchorbot build-kernels` builds these; one of them without a
 # @kernel, i.e. still on numba.njit, is skipped)
-PROJECT_KERNELS = ("services.vision.eigenface", "services.vision.face_verifier", "services.vision.face_pipeline",
-                   "services.base.leg_segments", "services.base.occupancy_grid", "services.base.leg_motion")
+PROJECT_KERNELS = ("anchorbot.services.vision.eigenface", "anchorbot.services.vision.face_verifier", "anchorbot.services.vision.face_pipeline",
+                   "anchorbot.services.base.leg_segments", "anchorbot.services.base.occupancy_grid", "anchorbot.services.base.leg_motion")
 
 
 def kernel(*arg_specs: str, **options: Any) -> Callable[[Callable], Any]:
@@ -422,7 +422,7 @@ def main(argv: list[str]) -> int:
             print(f"anchorbot build-kernels: no module {m!r} (a kernel module is named like {PROJECT_KERNELS[0]})",
                   file=sys.stderr)
             return 2
-    from common import kernel_library  # not __main__'s copy: the kernels register in the imported one
+    from anchorbot.common import kernel_library  # not __main__'s copy: the kernels register in the imported one
     if os.environ.get(MODE_ENV) == "jit":
         try:
             kernel_library.build(modules, progress=lambda s: print(s, file=sys.stderr, flush=True))
@@ -441,7 +441,7 @@ def main(argv: list[str]) -> int:
             print(f"{m}: {v if v != 'numba' else 'not compiled for its current source (numba)'}")
         return 0 if done else 1
     env = dict(os.environ, **{MODE_ENV: "jit"})
-    return subprocess.call([sys.executable, "-m", "common.kernel_library", *modules], env=env)
+    return subprocess.call([sys.executable, "-m", "anchorbot.common.kernel_library", *modules], env=env)
 
 
 def ensure_built(timeout_s: float = 900.0) -> str:
@@ -449,7 +449,7 @@ def ensure_built(timeout_s: float = 900.0) -> str:
     for `up` and the benchmarks. Never raises: without a compiler the kernels stay numba's."""
     import subprocess
     try:
-        done = subprocess.run([sys.executable, "-m", "common.kernel_library"], capture_output=True, text=True,
+        done = subprocess.run([sys.executable, "-m", "anchorbot.common.kernel_library"], capture_output=True, text=True,
                               timeout=timeout_s, cwd=str(Path(__file__).resolve().parents[1]))
     except (OSError, subprocess.TimeoutExpired) as exc:
         return f"kernels not compiled ({type(exc).__name__}): numba compiles them in each service"

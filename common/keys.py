@@ -10,7 +10,7 @@ import re
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
-from common import messages as m
+from anchorbot.common import messages as m
 
 PREFIX = "anchorbot"
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
@@ -55,7 +55,7 @@ INTEREST_COMMAND = Topic("op/interest", m.InterestCommand, sensor_stream=False)
 ENROL_COMMAND = Topic("op/enrol", m.EnrolCommand, sensor_stream=False)
 GROUND_TRUTH = Topic("sim/truth", m.GroundTruth)
 DEBUG_IMAGE = Topic("debug/vision/image", m.CameraImage)  # the vision service's frames with boxes and names
-# Simulation only: the simulator's clock (common.clock.BusClock follows it when [runtime].clock = "sim").
+# Simulation only: the simulator's clock (anchorbot.common.clock.BusClock follows it when [runtime].clock = "sim").
 SIM_CLOCK = Topic("sim/clock", m.ClockTick)
 
 TOPICS: tuple[Topic, ...] = (
@@ -80,7 +80,7 @@ def liveliness_all(robot: str) -> str:
 
 
 def clock_ping(robot: str) -> str:
-    """Where a service measuring clock offsets sends its pings (common.clock_offset)."""
+    """Where a service measuring clock offsets sends its pings (anchorbot.common.clock_offset)."""
     return f"{robot_prefix(robot)}/health/clock/ping"
 
 

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from common.messages import Covariance2, LegPercept
+from anchorbot.common.messages import Covariance2, LegPercept
 
 DEFAULT_LASER_X_M = 0.10  # the paper's robot (and the simulated one): the laser 0.10 m ahead of the axle
 

@@ -12,7 +12,7 @@ MAX_FACES faces per image, MAX_NAMES identity scores per face or anchor (the enr
 characters, free text of MAX_TEXT characters, and JPEG bytes of at most width * height * 3 plus
 MAX_JPEG_OVERHEAD (camera JPEGs take well under a byte per pixel) within a resolution
 of MAX_IMAGE_SIDE pixels and MAX_JPEG_BYTES. The codec also refuses a payload longer than its
-kind's maximum before decoding it (common.codec.max_payload_bytes).
+kind's maximum before decoding it (anchorbot.common.codec.max_payload_bytes).
 """
 from __future__ import annotations
 
@@ -438,7 +438,7 @@ class ClockTick(Message):
     """Simulation only: the simulator's time, published on sim/clock at every world step.
 
     Services started with [runtime].clock = "sim" stamp their outputs with the newest tick
-    (common.clock.BusClock); timers, rates and heartbeat safety stay on the monotonic clock.
+    (anchorbot.common.clock.BusClock); timers, rates and heartbeat safety stay on the monotonic clock.
     """
 
     kind: ClassVar[str] = "clock_tick"

@@ -18,8 +18,8 @@ from typing import Any, Callable, Literal
 
 import msgpack
 
-from common.codec import CodecError, decode
-from common.keys import Topic
+from anchorbot.common.codec import CodecError, decode
+from anchorbot.common.keys import Topic
 
 log = logging.getLogger(__name__)
 

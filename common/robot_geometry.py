@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from common.laser_mount import LaserMount
+from anchorbot.common.laser_mount import LaserMount
 
 
 class RobotGeometry(BaseModel):

@@ -4,8 +4,8 @@ A service declares once what it reads and writes (`ServiceSpec(name, inputs={Top
 outputs=[Topic, ...])`). Transport threads only put raw payloads into one bounded queue per input:
 sensor streams drop their oldest message when the service lags, commands are FIFO and never dropped
 silently (a full command queue holds the transport thread up to `command_block_s`, then the command
-is dropped and counted). A payload longer than its kind's maximum (common.codec.max_payload_bytes)
-is counted as rejected on the transport thread and never queued. The loop thread decodes (common.codec; a `CodecError` is counted per key
+is dropped and counted). A payload longer than its kind's maximum (anchorbot.common.codec.max_payload_bytes)
+is counted as rejected on the transport thread and never queued. The loop thread decodes (anchorbot.common.codec; a `CodecError` is counted per key
 and logged rate-limited, the service keeps running), calls the handler, runs the timers (`every`,
 `after`), publishes Health, pings the systemd watchdog, and holds the service's liveliness token;
 `watch_liveliness` hands other services' tokens coming and going to a handler in the loop.
@@ -15,7 +15,7 @@ Handlers get `(service, message)`; time comes from `service.clock` (the runtime 
 reads the real clock; cores get it as an argument).
 
 Simulated time: with `[runtime].clock = "sim"` (RuntimeOptions.clock) a Service built without an
-explicit clock gets a `common.clock.BusClock`, and `start()` subscribes keys.SIM_CLOCK directly on
+explicit clock gets a `anchorbot.common.clock.BusClock`, and `start()` subscribes keys.SIM_CLOCK directly on
 the transport (not through a queue, so the tick is set before the sensor data published after it
 is handled): `service.now_ns()` and every stamp then follow the simulator. Timers, Health periods,
 the systemd watchdog and heartbeat safety stay on `time.monotonic` (wall time) in both modes.
@@ -50,14 +50,14 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
-from common import keys
-from common.clock import BusClock, Clock, SystemClock
-from common.clock_offset import ClockResponder
-from common.codec import CodecError, decode, encode, max_payload_bytes
-from common.keys import Topic
-from common.messages import MAX_DETAIL, Health, Message
-from common.systemd_notifier import SystemdNotifier
-from common.transport import Subscription, Token, Transport
+from anchorbot.common import keys
+from anchorbot.common.clock import BusClock, Clock, SystemClock
+from anchorbot.common.clock_offset import ClockResponder
+from anchorbot.common.codec import CodecError, decode, encode, max_payload_bytes
+from anchorbot.common.keys import Topic
+from anchorbot.common.messages import MAX_DETAIL, Health, Message
+from anchorbot.common.systemd_notifier import SystemdNotifier
+from anchorbot.common.transport import Subscription, Token, Transport
 
 log = logging.getLogger(__name__)
 
@@ -93,7 +93,7 @@ class ServiceSpec:
 
 @dataclass(frozen=True)
 class RuntimeOptions:
-    """Runtime knobs (common.settings.RuntimeSection and LogSection carry them from the TOML file)."""
+    """Runtime knobs (anchorbot.common.settings.RuntimeSection and LogSection carry them from the TOML file)."""
 
     health_period_s: float = 1.0
     sensor_queue_depth: int = 4

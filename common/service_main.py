@@ -4,7 +4,7 @@ A service's __main__ names its settings class, a build(settings, transport, args
 any extra arguments; this module does the rest the same way for all of them.
 
 With `[runtime].clock = "sim"` the service stamps with the simulator's clock: build gives every
-part the clock of `common.runtime.make_clock(RuntimeOptions.from_settings(settings))` (a BusClock)
+part the clock of `anchorbot.common.runtime.make_clock(RuntimeOptions.from_settings(settings))` (a BusClock)
 at build time. A service built on another clock does not start (exit 2): replacing the clock
 after build missed the parts that took it at build time (vision's camera reader stamped frames with
 the wall clock).
@@ -15,11 +15,11 @@ import argparse
 import sys
 from typing import Any, Callable
 
-from common import system_graph
-from common.clock import BusClock
-from common.runtime import Service, configure_logging
-from common.settings import CONFIG_ENV, DEFAULT_CONFIG, SettingsError, load_settings
-from common.transport import TransportError, ZenohTransport
+from anchorbot.common import system_graph
+from anchorbot.common.clock import BusClock
+from anchorbot.common.runtime import Service, configure_logging
+from anchorbot.common.settings import CONFIG_ENV, DEFAULT_CONFIG, SettingsError, load_settings
+from anchorbot.common.transport import TransportError, ZenohTransport
 
 
 class StartupError(RuntimeError):
@@ -64,7 +64,7 @@ def run_service(parser: argparse.ArgumentParser, settings_cls: type,
             return 2
         if getattr(settings.runtime, "clock", "system") == "sim" and not isinstance(service.clock, BusClock):
             print(f"{parser.prog}: [runtime].clock = \"sim\" but service '{service.spec.name}' was built on "
-                  f"{type(service.clock).__name__}; its build must take the clock of common.runtime.make_clock "
+                  f"{type(service.clock).__name__}; its build must take the clock of anchorbot.common.runtime.make_clock "
                   f"(a bug of the service, not of the settings)", file=sys.stderr)
             return 2
         return service.run()

@@ -22,7 +22,7 @@ from pydantic.fields import FieldInfo
 from pydantic_settings import BaseSettings, EnvSettingsSource, PydanticBaseSettingsSource, SettingsConfigDict
 from pydantic_settings.sources.utils import parse_env_vars
 
-from common.robot_geometry import RobotGeometry
+from anchorbot.common.robot_geometry import RobotGeometry
 
 ENV_PREFIX = "ANCHORBOT_"
 ENV_DELIMITER = "__"
@@ -74,7 +74,7 @@ class RuntimeSection(Section):
                                          "before the command is dropped (and counted)")
     clock: Literal["system", "sim"] = Field(
         "system", description='stamps from the system clock, or "sim": from the simulator\'s sim/clock '
-                              'ticks (common.clock.BusClock; timers and heartbeats stay on wall time)')
+                              'ticks (anchorbot.common.clock.BusClock; timers and heartbeats stay on wall time)')
 
 
 class LogSection(Section):

@@ -15,7 +15,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
-from common import keys
+from anchorbot.common import keys
 
 GRAPH_FILE = Path(__file__).with_name("system.toml")
 #: Health, liveliness, clock pongs and command outcomes are put per service; the ACL allows this.
@@ -60,7 +60,7 @@ class Node(_Frozen):
 
 
 class Channel(_Frozen):
-    """A side channel: a key outside common.keys.TOPICS (health, liveliness, clock pings)."""
+    """A side channel: a key outside anchorbot.common.keys.TOPICS (health, liveliness, clock pings)."""
 
     key: str
     type: str

@@ -566,7 +566,7 @@ class ZenohTransport(Transport):
     @classmethod
     def from_settings(cls, zenoh_section: Any) -> "ZenohTransport":
         """Open a session from a settings section with mode, listen, connect, multicast_scouting,
-        config_file and listen_exit_on_failure attributes (common.settings.ZenohSection)."""
+        config_file and listen_exit_on_failure attributes (anchorbot.common.settings.ZenohSection)."""
         return cls(mode=zenoh_section.mode, listen=tuple(zenoh_section.listen),
                    connect=tuple(zenoh_section.connect),
                    multicast_scouting=zenoh_section.multicast_scouting,

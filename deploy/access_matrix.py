@@ -26,7 +26,7 @@ for _path in (str(ROOT), str(Path(__file__).resolve().parent)):  # run as deploy
 
 from machine_users import CLIENT_USERS, MACHINE_USERS, ROUTER_USERS, SERVICES, USERS, dictionary_users  # noqa: E402,F401
 
-from common import keys, system_graph  # noqa: E402
+from anchorbot.common import keys, system_graph  # noqa: E402
 
 # What each user may put (key suffixes below anchorbot/<robot>/), from the system graph
 # (common/system.toml): a node's published topics and side channels, a service's own health keys

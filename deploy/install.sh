@@ -89,7 +89,7 @@ run() { say "$@"; [ "$DRY_RUN" = 1 ] || "$@"; }
 # system CMD...: a step on the real system (user, ownership, systemctl): skipped with --destdir
 system() { if [ -n "$DESTDIR" ] || [ "$DRY_RUN" = 1 ]; then say "$@"; else say "$@"; "$@"; fi; }
 # zenoh_python PY...: the first interpreter that imports what the composition needs (zenoh, and
-# common.keys by deploy/access_matrix.py: the project or the checkout beside it, numpy, pydantic)
+# anchorbot.common.keys by deploy/access_matrix.py: the project or the checkout beside it, numpy, pydantic)
 zenoh_python() {
     for py in "$@"; do
         if "$py" -c 'import sys; sys.path.insert(0, sys.argv[1]); import zenoh, access_matrix' "$SRC/deploy" \

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from common import keys
-from common import messages as m
+from anchorbot.common import keys
+from anchorbot.common import messages as m
 
 T0 = 1_000_000_000_000
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.anchoring.assignment import NO_PERCEPT, Assignment
+from anchorbot.services.anchoring.assignment import NO_PERCEPT, Assignment
 
 
 def brute_force_assignment(scores: np.ndarray) -> Assignment:

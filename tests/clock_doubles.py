@@ -1,7 +1,7 @@
 """Clocks that stand in for another computer's in tests (never in production)."""
 from __future__ import annotations
 
-from common.clock import Clock
+from anchorbot.common.clock import Clock
 
 
 class OffsetClock:

@@ -7,8 +7,8 @@ import math
 import cv2
 import numpy as np
 
-from common import keys
-from common import messages as m
+from anchorbot.common import keys
+from anchorbot.common import messages as m
 
 T0 = 1_700_000_000_000_000_000
 ROBOT_POSE = (1.0, 0.5, 0.3)  # x_m, y_m, yaw_rad in odom

@@ -7,8 +7,8 @@ import time
 from contextlib import contextmanager
 from typing import Iterator
 
-from common.codec import encode
-from common.transport import ZenohTransport
+from anchorbot.common.codec import encode
+from anchorbot.common.transport import ZenohTransport
 from tests import anchoring_scenario as scenario
 from tests.net_support import free_port
 

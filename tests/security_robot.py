@@ -17,8 +17,8 @@ import access_matrix  # noqa: E402
 import router_certificates  # noqa: E402
 from zenoh_secure_config import router_tls, secure_config_text  # noqa: E402
 
+from anchorbot.tools.ops.router import Router, router_config  # noqa: E402
 from tests.net_support import free_port  # noqa: E402
-from tools.ops.router import Router, router_config  # noqa: E402
 
 OPENSSL = shutil.which("openssl")
 

@@ -20,10 +20,10 @@ import sys
 import time
 from pathlib import Path
 
-from common.robot_geometry import PAPER_ROBOT
+from anchorbot.common.robot_geometry import PAPER_ROBOT
+from anchorbot.tools.ops import launcher
 from tests.net_support import Inbox, free_udp_port
 from tests.net_support import free_port as free_tcp_port  # noqa: F401  (re-exported for the sim tests)
-from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -73,7 +73,7 @@ def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> int:
 
 
 def subscribe(transport, topic, robot: str) -> Inbox:
-    from common.codec import decode
+    from anchorbot.common.codec import decode
     inbox = Inbox()
     transport.subscribe(topic.key(robot), lambda k, p: inbox.add(decode(p, topic.message, key=k)))
     return inbox
@@ -97,14 +97,14 @@ def velocity_pattern(seq: int) -> tuple[float, float]:
 def _standin_main(config: str) -> int:
     import can
 
-    from common import keys
-    from common.messages import AnchorOfInterest, LaserScan, LegPercepts, VelocityCommand
-    from common.runtime import RuntimeOptions, Service, ServiceSpec, configure_logging
-    from common.settings import load_settings
-    from common.transport import ZenohTransport
-    from services.base.leg_detection import LegDetector
-    from services.base.wheel_drives import WheelDrives
-    from services.sim.service import SimSettings
+    from anchorbot.common import keys
+    from anchorbot.common.messages import AnchorOfInterest, LaserScan, LegPercepts, VelocityCommand
+    from anchorbot.common.runtime import RuntimeOptions, Service, ServiceSpec, configure_logging
+    from anchorbot.common.settings import load_settings
+    from anchorbot.common.transport import ZenohTransport
+    from anchorbot.services.base.leg_detection import LegDetector
+    from anchorbot.services.base.wheel_drives import WheelDrives
+    from anchorbot.services.sim.service import SimSettings
 
     settings = load_settings(SimSettings, config)
     configure_logging("INFO")

@@ -8,9 +8,9 @@ from collections import deque
 from dataclasses import replace
 from typing import Generic, TypeVar
 
-from common.angle import wrap_angle
-from services.anchoring.percept import PanTilt, Pose2D
-from services.vision.pan_tilt_history import PanTiltAt
+from anchorbot.common.angle import wrap_angle
+from anchorbot.services.anchoring.percept import PanTilt, Pose2D
+from anchorbot.services.vision.pan_tilt_history import PanTiltAt
 
 T = TypeVar("T")
 

@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import json
 
-from common import messages as m
-from common.codec import decode, encode
-from services.anchoring.anchoring_core import AnchoringCore
-from services.anchoring.message_mapping import anchors_message, legs_from_message
-from services.anchoring.percept import LegPercept, Pose2D
+from anchorbot.common import messages as m
+from anchorbot.common.codec import decode, encode
+from anchorbot.services.anchoring.anchoring_core import AnchoringCore
+from anchorbot.services.anchoring.message_mapping import anchors_message, legs_from_message
+from anchorbot.services.anchoring.percept import LegPercept, Pose2D
 
 MS = 1_000_000
 COV = m.Covariance2(xx_m2=0.01, yy_m2=0.01)

@@ -5,7 +5,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.anchoring.assignment import NO_PERCEPT, assign, lsa_assignment
+from anchorbot.services.anchoring.assignment import NO_PERCEPT, assign, lsa_assignment
 from tests.assignment_oracle import brute_force_assignment
 
 

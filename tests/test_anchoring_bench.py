@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 
-from tools.bench import supervisor as bench
+from anchorbot.tools.bench import supervisor as bench
 
 
 def test_bench_supervisor_runs_and_is_exact(capsys):

@@ -5,12 +5,12 @@ import math
 
 import numpy as np
 
-from services.anchoring.anchoring_core import AnchoringCore
-from services.anchoring.description import parse_description, resolve_description
-from services.anchoring.frame import robot_to_odom
-from services.anchoring.parameters import AnchoringParameters
-from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
-from services.anchoring.pose_history import PanTiltHistory, PoseHistory
+from anchorbot.services.anchoring.anchoring_core import AnchoringCore
+from anchorbot.services.anchoring.description import parse_description, resolve_description
+from anchorbot.services.anchoring.frame import robot_to_odom
+from anchorbot.services.anchoring.parameters import AnchoringParameters
+from anchorbot.services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from anchorbot.services.anchoring.pose_history import PanTiltHistory, PoseHistory
 
 MS = 1_000_000
 S = 1_000_000_000
@@ -179,8 +179,8 @@ def test_only_the_anchor_of_interest_steers_the_camera():
 
 
 def test_message_mapping_round_trip():
-    from common import messages as msg
-    from services.anchoring import message_mapping as mm
+    from anchorbot.common import messages as msg
+    from anchorbot.services.anchoring import message_mapping as mm
     core = AnchoringCore()
     stamp, pose = mm.pose_from_odometry(msg.Odometry(stamp_ns=0, x_m=0.0, y_m=0.0, yaw_rad=0.0))
     core.on_odometry(stamp, pose)

@@ -9,14 +9,19 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.anchoring import gating
-from services.anchoring.component_anchor import find_matches, find_matches_fast, grounding_relation, mahalanobis2
-from services.anchoring.composition_model import CompositionModel
-from services.anchoring.frame import robot_to_odom, robot_to_odom_many
-from services.anchoring.fusion_list import FACE, LEGS
-from services.anchoring.fusion_model import fuse_gaussian, fuse_gaussian_2d
-from services.anchoring.parameters import AnchoringParameters
-from services.anchoring.percept import FacePercept, LegPercept, Pose2D
+from anchorbot.services.anchoring import gating
+from anchorbot.services.anchoring.component_anchor import (
+    find_matches,
+    find_matches_fast,
+    grounding_relation,
+    mahalanobis2,
+)
+from anchorbot.services.anchoring.composition_model import CompositionModel
+from anchorbot.services.anchoring.frame import robot_to_odom, robot_to_odom_many
+from anchorbot.services.anchoring.fusion_list import FACE, LEGS
+from anchorbot.services.anchoring.fusion_model import fuse_gaussian, fuse_gaussian_2d
+from anchorbot.services.anchoring.parameters import AnchoringParameters
+from anchorbot.services.anchoring.percept import FacePercept, LegPercept, Pose2D
 
 
 def _spd(rng: np.random.Generator, scale: float) -> np.ndarray:

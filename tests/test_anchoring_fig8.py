@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import math
 
-from services.anchoring.anchor import Functionality as F
-from services.anchoring.anchoring_core import AnchoringCore
-from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from anchorbot.services.anchoring.anchor import Functionality as F
+from anchorbot.services.anchoring.anchoring_core import AnchoringCore
+from anchorbot.services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
 
 MS = 1_000_000
 

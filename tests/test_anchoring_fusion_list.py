@@ -5,9 +5,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.anchoring.fusion_list import FACE, LEGS, FusionList, Signature
-from services.anchoring.fusion_model import fuse_gaussian, fuse_names, fuse_scalar
-from services.anchoring.motion_model import NS_PER_S, ConstantVelocityModel, RandomWalkModel
+from anchorbot.services.anchoring.fusion_list import FACE, LEGS, FusionList, Signature
+from anchorbot.services.anchoring.fusion_model import fuse_gaussian, fuse_names, fuse_scalar
+from anchorbot.services.anchoring.motion_model import NS_PER_S, ConstantVelocityModel, RandomWalkModel
 
 MS = 1_000_000
 

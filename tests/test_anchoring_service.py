@@ -9,13 +9,13 @@ from pathlib import Path
 
 import pytest
 
-from common import keys
-from common.clock import ManualClock
-from common.codec import decode, encode
-from common.settings import load_settings
-from common.transport import MemoryBus, MemoryTransport
-from services.anchoring.__main__ import AnchoringSettings
-from services.anchoring.service import build
+from anchorbot.common import keys
+from anchorbot.common.clock import ManualClock
+from anchorbot.common.codec import decode, encode
+from anchorbot.common.settings import load_settings
+from anchorbot.common.transport import MemoryBus, MemoryTransport
+from anchorbot.services.anchoring.__main__ import AnchoringSettings
+from anchorbot.services.anchoring.service import build
 from tests import anchoring_scenario as scenario
 
 EXPECTED = Path(__file__).parent / "data" / "anchoring_replay_expected.json"

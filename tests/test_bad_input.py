@@ -27,16 +27,16 @@ import msgpack
 import numpy as np
 import pytest
 
-from common import keys
-from common import messages as m
-from common.codec import CodecError, decode, encode
-from common.transport import ZenohTransport
-from services.vision.camera_source import FrameError, decode_camera_image, encode_camera_image
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import CodecError, decode, encode
+from anchorbot.common.transport import ZenohTransport
+from anchorbot.services.vision.camera_source import FrameError, decode_camera_image, encode_camera_image
+from anchorbot.tools.ops import launcher
+from anchorbot.tools.ops.soak import FACE, LEG, PERSON  # the valid templates the soak fuzzes too
 from tests.net_support import free_port, free_udp_port
 from tests.synthetic_scans import leg_scan
 from tests.vision_frames import synthetic_frame
-from tools.ops import launcher
-from tools.ops.soak import FACE, LEG, PERSON  # the valid templates the soak fuzzes too
 
 ROOT = Path(__file__).resolve().parents[1]
 N_PER_KEY = 10_000

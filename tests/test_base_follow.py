@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.base.follow import (
+from anchorbot.services.base.follow import (
     FollowParams,
     PoseHistory,
     Target,

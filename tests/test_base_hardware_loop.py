@@ -17,14 +17,22 @@ import canopen
 import numpy as np
 import pytest
 
-from common import keys
-from common.codec import decode, encode
-from common.messages import AnchorOfInterest, Health, LaserScan, Odometry, PanTiltCommand, PanTiltState, VelocityCommand
-from common.settings import load_settings
-from common.transport import ZenohTransport
-from services.base.service import BaseSettings, build_service
-from services.sim.drive_emulator import DriveEmulator
-from services.sim.visca_camera import ViscaCameraServer
+from anchorbot.common import keys
+from anchorbot.common.codec import decode, encode
+from anchorbot.common.messages import (
+    AnchorOfInterest,
+    Health,
+    LaserScan,
+    Odometry,
+    PanTiltCommand,
+    PanTiltState,
+    VelocityCommand,
+)
+from anchorbot.common.settings import load_settings
+from anchorbot.common.transport import ZenohTransport
+from anchorbot.services.base.service import BaseSettings, build_service
+from anchorbot.services.sim.drive_emulator import DriveEmulator
+from anchorbot.services.sim.visca_camera import ViscaCameraServer
 
 pytestmark = [pytest.mark.timeout(60), pytest.mark.zenoh]
 

@@ -1,4 +1,4 @@
-"""The base service end to end: a real `python -m services.base` process over a real Zenoh session."""
+"""The base service end to end: a real `python -m anchorbot.services.base` process over a real Zenoh session."""
 from __future__ import annotations
 
 import json
@@ -14,14 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import keys
-from common.codec import decode, encode
-from common.messages import Health, LaserScan, LegPercepts
-from common.settings import load_settings
-from common.transport import MemoryBus, MemoryTransport, ZenohTransport
-from services.base.service import BaseSettings, build_service, make_replay
+from anchorbot.common import keys
+from anchorbot.common.codec import decode, encode
+from anchorbot.common.messages import Health, LaserScan, LegPercepts
+from anchorbot.common.settings import load_settings
+from anchorbot.common.transport import MemoryBus, MemoryTransport, ZenohTransport
+from anchorbot.services.base.service import BaseSettings, build_service, make_replay
+from anchorbot.tools.ops import launcher
 from tests.net_support import Inbox, free_port
-from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -146,7 +146,7 @@ def test_replay_publishes_scans_and_percepts_in_process(tmp_path):
 def test_cli_rejects_bad_settings_with_one_paragraph(tmp_path):
     p = tmp_path / "bad.toml"
     p.write_text("[base.legs]\njump_m = -1\n")
-    r = subprocess.run([sys.executable, "-m", "services.base", "--config", str(p)], cwd=ROOT,
+    r = subprocess.run([sys.executable, "-m", "anchorbot.services.base", "--config", str(p)], cwd=ROOT,
                        env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=30)
     assert r.returncode == 2
     assert "base.legs.jump_m" in r.stderr and "-1" in r.stderr and str(p) in r.stderr
@@ -156,7 +156,7 @@ def test_cli_rejects_bad_settings_with_one_paragraph(tmp_path):
 def test_cli_replays_a_folder_and_exits_when_done(tmp_path):
     folder = write_scan_folder(tmp_path / "scans", n=3)
     config = write_config(tmp_path, "cli" + uuid.uuid4().hex[:6], ["tcp/127.0.0.1:0"], [])
-    r = subprocess.run([sys.executable, "-m", "services.base", "--config", str(config), "--scans", str(folder),
+    r = subprocess.run([sys.executable, "-m", "anchorbot.services.base", "--config", str(config), "--scans", str(folder),
                         "--rate", "20", "--exit-when-done"], cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr

@@ -5,14 +5,14 @@ import math
 
 import numpy as np
 
-from common import keys
-from common.clock import ManualClock
-from common.codec import decode
-from common.messages import AnchorOfInterest, LaserScan, Odometry, VelocityCommand
-from common.runtime import Service, ServiceSpec
-from common.transport import MemoryBus, MemoryTransport
-from services.base.follow import FollowParams
-from services.base.motion_control import MotionControl
+from anchorbot.common import keys
+from anchorbot.common.clock import ManualClock
+from anchorbot.common.codec import decode
+from anchorbot.common.messages import AnchorOfInterest, LaserScan, Odometry, VelocityCommand
+from anchorbot.common.runtime import Service, ServiceSpec
+from anchorbot.common.transport import MemoryBus, MemoryTransport
+from anchorbot.services.base.follow import FollowParams
+from anchorbot.services.base.motion_control import MotionControl
 
 MS = 1_000_000
 

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tools.bench.latency import _pct, analyse, table
+from anchorbot.tools.bench.latency import _pct, analyse, table
 
 GO = 1_000.0  # s
 MS = 1_000_000
@@ -60,7 +60,7 @@ def test_percentiles_and_the_settling_half_second():
 def test_memory_rows_name_the_heavy_libraries_a_service_loaded():
     """bench latency's memory rows say which of numba, scipy and scikit-learn a service mapped
     (issue 15: the libraries behind its resident memory), from /proc/<pid>/maps."""
-    code = ("import json, os; from tools.bench import latency as l; a = l._heavy_libs(os.getpid()); "
+    code = ("import json, os; from anchorbot.tools.bench import latency as l; a = l._heavy_libs(os.getpid()); "
             "import scipy.linalg; print(json.dumps([a, l._heavy_libs(os.getpid()), l._heavy_libs(2**22 + 12345)]))")
     out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True,
                          text=True, timeout=60)

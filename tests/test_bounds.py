@@ -17,13 +17,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common import keys
-from common import messages as m
-from common.codec import CodecError, _to_wire, decode, encode, max_payload_bytes
-from common.runtime import Service, ServiceSpec
-from common.transport import MemoryBus, MemoryTransport
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import CodecError, _to_wire, decode, encode, max_payload_bytes
+from anchorbot.common.runtime import Service, ServiceSpec
+from anchorbot.common.transport import MemoryBus, MemoryTransport
+from anchorbot.tools.ops import launcher
 from tests.mcap_support import zenoh_hub
-from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 COV = m.Covariance2(xx_m2=0.01, yy_m2=0.01)

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.base.scan_file import write_scan_folder
-from tools.cli import COMMANDS
+from anchorbot.services.base.scan_file import write_scan_folder
+from anchorbot.tools.cli import COMMANDS
 
 ROOT = Path(__file__).resolve().parents[1]
 # valid input for these, so not an input error: export-sequence OUT creates the folder it is given,
@@ -27,7 +27,7 @@ SERVICES = {"up", "base", "vision", "anchoring", "sim", "experiment", "record", 
 
 def _run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
     try:
-        return subprocess.run([sys.executable, "-m", "tools.cli", *argv], cwd=cwd, capture_output=True, text=True,
+        return subprocess.run([sys.executable, "-m", "anchorbot.tools.cli", *argv], cwd=cwd, capture_output=True, text=True,
                               timeout=90, env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT),
                                                "ANCHORBOT_CONFIG": str(ROOT / "config" / "sim.toml")})
     except subprocess.TimeoutExpired as exc:

@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _anchorbot(*argv: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "tools.cli", *argv], cwd=ROOT, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "anchorbot.tools.cli", *argv], cwd=ROOT, capture_output=True, text=True,
                           timeout=60)
 
 
@@ -24,7 +24,7 @@ def test_version_is_the_projects():
 
 
 def test_the_sim_takes_setup_1_as_every_other_command():
-    from services.sim.__main__ import parser
+    from anchorbot.services.sim.__main__ import parser
 
     assert parser().parse_args(["--setup", "1"]).setup == "setup1"
     assert parser().parse_args(["--setup", "setup2"]).setup == "setup2"  # the settings' own spelling
@@ -33,7 +33,7 @@ def test_the_sim_takes_setup_1_as_every_other_command():
 
 
 def test_bench_topics_are_hyphenated_and_the_old_spelling_still_works():
-    from tools.bench import TOPICS
+    from anchorbot.tools.bench import TOPICS
 
     assert all("_" not in name for name in TOPICS)
     for spelling in ("vision-service", "vision_service"):

@@ -1,12 +1,12 @@
-"""common.clock_offset: the NTP offset formula, the minimum-delay filter, and probe/responder over a bus."""
+"""anchorbot.common.clock_offset: the NTP offset formula, the minimum-delay filter, and probe/responder over a bus."""
 from __future__ import annotations
 
 from hypothesis import given
 from hypothesis import strategies as st
 
-from common.clock import ManualClock, SystemClock
-from common.clock_offset import ClockProbe, ClockResponder, OffsetFilter, ntp_offset
-from common.transport import MemoryBus, MemoryTransport
+from anchorbot.common.clock import ManualClock, SystemClock
+from anchorbot.common.clock_offset import ClockProbe, ClockResponder, OffsetFilter, ntp_offset
+from anchorbot.common.transport import MemoryBus, MemoryTransport
 from tests.clock_doubles import OffsetClock
 
 ns = st.integers(min_value=0, max_value=10**9)

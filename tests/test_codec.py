@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from common import keys
-from common.codec import CodecError, decode, encode
-from common.messages import (
+from anchorbot.common import keys
+from anchorbot.common.codec import CodecError, decode, encode
+from anchorbot.common.messages import (
     MESSAGE_TYPES,
     SCHEMA_VERSION,
     AnchorOfInterest,
@@ -187,7 +187,7 @@ def _wire_by_definition(value):
 
 def _percepts_as_the_detector_builds_them():
     """LegPercepts whose percepts skipped validation (leg_detection._construct), with numpy floats."""
-    from services.base.leg_detection import LegDetector
+    from anchorbot.services.base.leg_detection import LegDetector
     a = np.linspace(-1.2, 1.2, 361)
     r = np.full(361, 4.0)
     r[170:182] = 1.5   # one leg-sized object in front of a wall

@@ -11,8 +11,8 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from common import visca
-from common.angle import wrap_angle
+from anchorbot.common import visca
+from anchorbot.common.angle import wrap_angle
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,15 +31,15 @@ def test_wrap_angle_keeps_floats_floats_and_arrays_arrays():
 
 
 def test_the_sim_imports_nothing_of_the_base_service():
-    code = ("import sys, services.sim.service, services.sim.__main__, services.sim.visca_camera\n"
-            "print(sorted(m for m in sys.modules if m.startswith('services.base')))")
+    code = ("import sys, anchorbot.services.sim.service, anchorbot.services.sim.__main__, anchorbot.services.sim.visca_camera\n"
+            "print(sorted(m for m in sys.modules if m.startswith('anchorbot.services.base')))")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
 
 
 def test_the_base_client_re_exports_the_one_codec():
-    from services.base import visca as base_visca
+    from anchorbot.services.base import visca as base_visca
 
     for name in ("parse_command", "absolute_position", "encode_ip", "PanTiltUnits", "EVI_D31", "ViscaError"):
         assert getattr(base_visca, name) is getattr(visca, name)

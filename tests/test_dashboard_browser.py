@@ -16,10 +16,10 @@ import cv2
 import numpy as np
 import pytest
 
-from common import keys
-from common.codec import encode
+from anchorbot.common import keys
+from anchorbot.common.codec import encode
+from anchorbot.tools.ops.dashboard import PAGE, BusFeed, DashboardServer, RunningDashboard
 from tests.dashboard_scene import PERSON_A, PERSON_B, ROBOT_POSE, T0, key_of, scene
-from tools.ops.dashboard import PAGE, BusFeed, DashboardServer, RunningDashboard
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="headless browser test needs Debian's chromium "

@@ -15,14 +15,14 @@ import uuid
 
 import pytest
 
-from common import keys
-from common.codec import encode
-from common.settings import PROJECT_ROOT
-from common.transport import ZenohTransport
+from anchorbot.common import keys
+from anchorbot.common.codec import encode
+from anchorbot.common.settings import PROJECT_ROOT
+from anchorbot.common.transport import ZenohTransport
+from anchorbot.tools.ops import dashboard
+from anchorbot.tools.ops.dashboard import BusFeed, DashboardServer, RunningDashboard, attach
 from tests.dashboard_scene import key_of, scene
 from tests.net_support import free_port
-from tools.ops import dashboard
-from tools.ops.dashboard import BusFeed, DashboardServer, RunningDashboard, attach
 
 
 class Publisher:
@@ -175,11 +175,11 @@ def _state(port: int) -> dict:
 
 @pytest.mark.zenoh
 def test_cli_waits_for_the_robot_and_follows_its_restart():
-    """`python -m tools.ops.dashboard` as a Zenoh client started before the robot; the robot's peer then
+    """`python -m anchorbot.tools.ops.dashboard` as a Zenoh client started before the robot; the robot's peer then
     restarts on the same endpoint: the dashboard shows the persons both times."""
     robot = f"dash{uuid.uuid4().hex[:8]}"
     endpoint, http_port = f"tcp/127.0.0.1:{free_port()}", free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "tools.ops.dashboard", "--robot", robot, "--connect", endpoint,
+    proc = subprocess.Popen([sys.executable, "-m", "anchorbot.tools.ops.dashboard", "--robot", robot, "--connect", endpoint,
                              "--port", str(http_port), "--wait-s", "20", "--duration", "30"],
                             cwd=PROJECT_ROOT, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "ANCHORBOT_CONFIG": str(PROJECT_ROOT / "config" / "sim.toml")})

@@ -9,9 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common import messages as m
-from tests.dashboard_scene import PERSON_A, PERSON_B, ROBOT_POSE, T0, scene, suffix
-from tools.ops.dashboard_state import (
+from anchorbot.common import messages as m
+from anchorbot.tools.ops.dashboard_state import (
     TIMELINE_WINDOW_S,
     DashboardView,
     Pose,
@@ -20,6 +19,7 @@ from tools.ops.dashboard_state import (
     laser_points,
     message_type,
 )
+from tests.dashboard_scene import PERSON_A, PERSON_B, ROBOT_POSE, T0, scene, suffix
 
 
 def filled_view(stamp_ns: int = T0) -> DashboardView:

@@ -25,9 +25,9 @@ zenoh = pytest.importorskip("zenoh")
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from common import keys  # noqa: E402
-from common import messages as m  # noqa: E402
-from common.codec import decode, encode  # noqa: E402
+from anchorbot.common import keys  # noqa: E402
+from anchorbot.common import messages as m  # noqa: E402
+from anchorbot.common.codec import decode, encode  # noqa: E402
 from tests.security_robot import OPENSSL, SecureRobot, secure_config_text  # noqa: E402
 
 if OPENSSL is None:
@@ -136,7 +136,7 @@ class Answerer:
     each query's payload and replies accepted, then done (common/operator_query.py)."""
 
     def __init__(self, session, key: str, service: str):
-        from common.operator_query import CommandReply
+        from anchorbot.common.operator_query import CommandReply
         self.got: list[bytes] = []
 
         def on_query(q) -> None:
@@ -151,7 +151,7 @@ def operator_cli(robot, *argv: str, port: int | None = None) -> subprocess.Compl
     pw = robot["tmp"] / "operator.pw"
     pw.write_text(robot["passwords"]["operator"] + "\n")
     return subprocess.run(
-        [sys.executable, "-m", "tools.ops.operator", *argv, "--robot", ROBOT, "--connect",
+        [sys.executable, "-m", "anchorbot.tools.ops.operator", *argv, "--robot", ROBOT, "--connect",
          f"tcp/127.0.0.1:{port or robot['port']}", "--user", "operator", "--password-file", str(pw), "--timeout", "5"],
         cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=30)
 
@@ -232,7 +232,7 @@ def test_base_and_anchoring_exchange_commands_both_ways(robot):
 
 def test_without_a_password_the_operator_tool_fails_clearly(robot):
     out = subprocess.run(
-        [sys.executable, "-m", "tools.ops.operator", "follow", "nearest", "--robot", ROBOT,
+        [sys.executable, "-m", "anchorbot.tools.ops.operator", "follow", "nearest", "--robot", ROBOT,
          "--connect", f"tcp/127.0.0.1:{robot['port']}", "--timeout", "1.5"],
         cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=30,
         stdin=subprocess.DEVNULL)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from common.settings import RobotSettings, load_settings
-from common.transport import zenoh_config
+from anchorbot.common.settings import RobotSettings, load_settings
+from anchorbot.common.transport import zenoh_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
@@ -82,8 +82,8 @@ def test_robot_settings_load_and_build_a_zenoh_config(machine, monkeypatch):
 
 
 def test_pc1_settings_for_base_and_anchoring():
-    from services.anchoring.__main__ import AnchoringSettings
-    from services.base.service import BaseSettings
+    from anchorbot.services.anchoring.__main__ import AnchoringSettings
+    from anchorbot.services.base.service import BaseSettings
     base = load_settings(BaseSettings, CONFIG / "robot-pc1.toml", env={}).base
     if not hasattr(base, "can"):
         pytest.skip("the base service's [base.can] section has not landed")
@@ -94,9 +94,9 @@ def test_pc1_settings_for_base_and_anchoring():
 
 def test_pc2_settings_for_vision():
     try:
-        from services.vision.service import VisionSection
+        from anchorbot.services.vision.service import VisionSection
     except ImportError as exc:
         pytest.skip(f"the vision service has not landed: {exc}")
-    from common.settings import service_settings
+    from anchorbot.common.settings import service_settings
     vision = load_settings(service_settings("vision", VisionSection), CONFIG / "robot-pc2.toml", env={}).vision
     assert (vision.source, vision.device) == ("v4l2", "/dev/video0")

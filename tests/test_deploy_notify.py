@@ -1,7 +1,7 @@
 """A harness that plays systemd's side of the notify protocol for a real service process.
 
-The test binds a unix datagram socket, starts `python -m services.anchoring` (and the base service,
-and the machine's router `python -m tools.ops.router`) with NOTIFY_SOCKET pointing at it and WATCHDOG_USEC set, as systemd would for the units in deploy/,
+The test binds a unix datagram socket, starts `python -m anchorbot.services.anchoring` (and the base service,
+and the machine's router `python -m anchorbot.tools.ops.router`) with NOTIFY_SOCKET pointing at it and WATCHDOG_USEC set, as systemd would for the units in deploy/,
 and checks READY=1, WATCHDOG=1 at half the watchdog period, and STOPPING=1 plus exit code 0 on
 SIGTERM. systemd itself never runs.
 """
@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 
+from anchorbot.tools.ops import launcher
 from tests.net_support import free_port
 from tests.synthetic_scans import write_scan_folder
-from tools.ops import launcher
 
 pytestmark = pytest.mark.zenoh
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,8 +76,8 @@ def scans(tmp_path) -> Path:
 @pytest.mark.parametrize("service", ["anchoring", "base", "router"])
 def test_ready_watchdog_and_clean_stop(tmp_path, scans, service):
     notify = NotifySocket(tmp_path / "notify.sock")
-    argv = {"anchoring": ["services.anchoring"], "base": ["services.base", "--scans", str(scans), "--loop"],
-            "router": ["tools.ops.router", "--config", str(ROOT / "config" / "zenoh-router-pc1.json5"),
+    argv = {"anchoring": ["anchorbot.services.anchoring"], "base": ["anchorbot.services.base", "--scans", str(scans), "--loop"],
+            "router": ["anchorbot.tools.ops.router", "--config", str(ROOT / "config" / "zenoh-router-pc1.json5"),
                        "--listen", f"tcp/127.0.0.1:{free_port()}"]}[service]
     child = start(argv, notify.path, {})
     try:
@@ -103,7 +103,7 @@ def test_ready_watchdog_and_clean_stop(tmp_path, scans, service):
 def test_no_watchdog_pings_for_another_pid(tmp_path):
     """WATCHDOG_PID names the process systemd watches; a child with another pid must not ping."""
     notify = NotifySocket(tmp_path / "notify.sock")
-    child = start(["services.anchoring"], notify.path, {"WATCHDOG_PID": "1"})
+    child = start(["anchorbot.services.anchoring"], notify.path, {"WATCHDOG_PID": "1"})
     try:
         assert notify.pump(lambda n: n.times("READY=1"), 30.0)
         notify.pump(lambda n: False, 0.8)
@@ -123,7 +123,7 @@ def test_the_router_logs_links_and_tokens_up_and_down(tmp_path):
     import json
     port = free_port()
     notify = NotifySocket(tmp_path / "notify.sock")
-    child = start(["tools.ops.router", "--config", str(ROOT / "config" / "zenoh-router-pc1.json5"),
+    child = start(["anchorbot.tools.ops.router", "--config", str(ROOT / "config" / "zenoh-router-pc1.json5"),
                    "--listen", f"tcp/127.0.0.1:{port}"], notify.path, {})
     try:
         assert notify.pump(lambda n: n.times("READY=1"), 30.0)

@@ -95,7 +95,7 @@ def test_unit_settings(service):
     assert s["WatchdogSec"] == "5s" and s["RestartSec"]
     assert s["ExecStart"] == f"/opt/anchorbot/venv/bin/anchorbot {service}"
     sys.path.insert(0, str(ROOT))
-    from tools.cli import COMMANDS
+    from anchorbot.tools.cli import COMMANDS
     assert service in COMMANDS
     assert s["StateDirectory"] == f"anchorbot/{service}" and f"/var/lib/anchorbot/{service}" in s["ReadWritePaths"]
     for key, value in {"NoNewPrivileges": "yes", "ProtectSystem": "strict", "ProtectHome": "yes",
@@ -124,7 +124,7 @@ def test_router_unit():
     assert s["ExecStart"] == "/opt/anchorbot/venv/bin/anchorbot router --config %d/zenoh.json5"
     assert s["PrivateDevices"] == "yes" and s["CapabilityBoundingSet"] == "" and s["ProtectSystem"] == "strict"
     sys.path.insert(0, str(ROOT))
-    from tools.cli import COMMANDS
+    from anchorbot.tools.cli import COMMANDS
     assert "router" in COMMANDS
     for machine, services in TARGETS.items():
         t = unit(DEPLOY / f"anchorbot-{machine}.target")["Unit"]

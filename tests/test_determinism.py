@@ -10,9 +10,9 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from common.messages import PanTiltCommand, PanTiltState
-from services.base.drive_link import CanSection
-from tools.eval.experiment import (
+from anchorbot.common.messages import PanTiltCommand, PanTiltState
+from anchorbot.services.base.drive_link import CanSection
+from anchorbot.tools.eval.experiment import (
     LOCKSTEP_HEARTBEAT_ENV,
     Recording,
     RunConfig,
@@ -60,7 +60,7 @@ def first_difference(a: list, b: list) -> str | None:
 
 
 def child_sim_pid(hash_seed: str) -> int:
-    """The pid of this process's child `python -m services.sim` running under PYTHONHASHSEED=hash_seed."""
+    """The pid of this process's child `python -m anchorbot.services.sim` running under PYTHONHASHSEED=hash_seed."""
     for pid in (int(p) for p in os.listdir("/proc") if p.isdigit()):
         try:
             with open(f"/proc/{pid}/stat") as f:
@@ -71,7 +71,7 @@ def child_sim_pid(hash_seed: str) -> int:
                 env = f.read().split(b"\0")
         except (OSError, IndexError, ValueError):
             continue
-        if ppid == os.getpid() and b"services.sim" in argv and f"PYTHONHASHSEED={hash_seed}".encode() in env:
+        if ppid == os.getpid() and b"anchorbot.services.sim" in argv and f"PYTHONHASHSEED={hash_seed}".encode() in env:
             return pid
     raise LookupError(f"no simulator with PYTHONHASHSEED={hash_seed}")
 
@@ -133,7 +133,7 @@ def test_run_env_sets_the_lockstep_heartbeat_limits_and_no_hash_seed(monkeypatch
 
 
 def test_up_lockstep_uses_the_same_limits_and_no_hash_seed(tmp_path):
-    from tools.ops.up import parser, plan_children
+    from anchorbot.tools.ops.up import parser, plan_children
 
     env: dict[str, str] = {}
     plan_children(parser().parse_args(["--lockstep"]), None, tmp_path, "tcp/127.0.0.1:1", env)

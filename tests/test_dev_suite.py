@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.base.scan_file import read_scan_folder
-from tools.eval import dev_suite
-from tools.eval import track as eval_track
-from tools.eval.dev_suite import SuiteConfig
+from anchorbot.services.base.scan_file import read_scan_folder
+from anchorbot.tools.eval import dev_suite
+from anchorbot.tools.eval import track as eval_track
+from anchorbot.tools.eval.dev_suite import SuiteConfig
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 needs_data = pytest.mark.skipif(not (DATA / "laser" / "leg_tracker" / "training").is_dir()
@@ -159,7 +159,7 @@ def test_a_crowd_walker_crosses_between_the_robot_and_the_target(suite):
 def test_a_person_standing_sideways_hides_a_leg():
     """dev_suite._person_scan with a leg axis along the line of sight: the far leg is behind the near
     one (fewer returns, all on the near leg); across it both legs are seen side by side."""
-    from tools.eval import scan_composite as sc
+    from anchorbot.tools.eval import scan_composite as sc
 
     t = np.linspace(np.pi / 2, 3 * np.pi / 2, 12)
     legs = np.array([[2.0, 0.12], [2.0, -0.12]])
@@ -204,8 +204,8 @@ def test_missing_data_is_a_one_line_error(tmp_path, capsys):
 def test_scan_matching_recovers_a_drive_through_a_room_despite_self_returns():
     """tools/eval/scan_matcher.py on scans rendered (scan_composite.cast) along a known arc through a
     room with pillars; 20 beams see the robot's own body at 0.2 m and must not hold it still."""
-    from tools.eval import scan_composite as sc
-    from tools.eval.scan_matcher import laser_odometry
+    from anchorbot.tools.eval import scan_composite as sc
+    from anchorbot.tools.eval.scan_matcher import laser_odometry
 
     angles = -2.356194496154785 + 0.006135923322290182 * np.arange(768)
     corners = np.array([[-3, -2.5], [6, -2.5], [6, 3], [-3, 3], [-3, -2.5]], dtype=float)

@@ -34,7 +34,7 @@ HIGHER_IS_BETTER = {"mota"}
 
 def measure(suite_dir: Path) -> dict:
     """case -> row (pooled or sequence) -> its scores that TOLERANCE names."""
-    from tools.eval import track as eval_track
+    from anchorbot.tools.eval import track as eval_track
 
     out: dict = {}
     for case, (extra, rows) in CASES.items():
@@ -50,7 +50,7 @@ def measure(suite_dir: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def measured(tmp_path_factory):
-    from tools.eval import dev_suite
+    from anchorbot.tools.eval import dev_suite
 
     out = tmp_path_factory.mktemp("dev-suite")
     dev_suite.ensure(out, dev_suite.DEFAULT_CONFIG, DATA, progress=False)
@@ -71,7 +71,7 @@ if __name__ == "__main__" and sys.argv[1:] == ["--write"]:
     import tempfile
 
     sys.path.insert(0, str(ROOT))
-    from tools.eval import dev_suite
+    from anchorbot.tools.eval import dev_suite
 
     with tempfile.TemporaryDirectory() as tmp:
         dev_suite.ensure(Path(tmp), dev_suite.DEFAULT_CONFIG, DATA, progress=False)

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.vision.diagonal_mixture import _log_prob, _logsumexp, fit_diagonal_mixture
+from anchorbot.services.vision.diagonal_mixture import _log_prob, _logsumexp, fit_diagonal_mixture
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -82,7 +82,7 @@ def test_bad_shapes_are_refused():
 
 
 def test_fitting_imports_neither_scikit_learn_nor_scipy():
-    code = ("import json, sys, numpy as np; from services.vision.diagonal_mixture import fit_diagonal_mixture; "
+    code = ("import json, sys, numpy as np; from anchorbot.services.vision.diagonal_mixture import fit_diagonal_mixture; "
             "fit_diagonal_mixture(np.random.default_rng(0).random((50, 10)), 3, 0); "
             "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in ('sklearn', 'scipy'))))")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)

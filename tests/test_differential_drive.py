@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from common.differential_drive import speed_to_cps, wheel_speeds_mps, wheel_targets_cps
-from common.robot_geometry import PAPER_ROBOT
+from anchorbot.common.differential_drive import speed_to_cps, wheel_speeds_mps, wheel_targets_cps
+from anchorbot.common.robot_geometry import PAPER_ROBOT
 
 
 def _written_out(v: float, w: float, r: float, b: float, cpr: int, vmax: float) -> tuple[int, int]:

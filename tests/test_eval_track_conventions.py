@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from services.base.leg_model_file import make_detector
+from anchorbot.services.base.leg_model_file import make_detector
+from anchorbot.tools.eval import track as eval_track
+from anchorbot.tools.eval.track import TrackDataError, evaluate, laser_to_eval, load_sequence
 from tests.test_eval_track_metrics import DT_S, PARAMS, line, write_sequence
-from tools.eval import track as eval_track
-from tools.eval.track import TrackDataError, evaluate, laser_to_eval, load_sequence
 
 
 @pytest.fixture(scope="module")

@@ -13,13 +13,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.anchoring.parameters import AnchoringParameters
-from services.base.leg_model_file import make_detector
-from services.base.scan_file import write_scan_folder
+from anchorbot.services.anchoring.parameters import AnchoringParameters
+from anchorbot.services.base.leg_model_file import make_detector
+from anchorbot.services.base.scan_file import write_scan_folder
+from anchorbot.tools.eval import track as eval_track
+from anchorbot.tools.eval.mot_accumulator import FastMOTAccumulator
+from anchorbot.tools.eval.track import TrackDataError, TrackRun, accumulate, compute_metrics, evaluate, load_sequence
 from tests.synthetic_scans import leg_scan
-from tools.eval import track as eval_track
-from tools.eval.mot_accumulator import FastMOTAccumulator
-from tools.eval.track import TrackDataError, TrackRun, accumulate, compute_metrics, evaluate, load_sequence
 
 N_BEAMS = 361
 ANGLE_MIN = -math.pi / 2

@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from services.base.leg_model_file import make_detector
-from services.base.scan_file import read_scan_folder
-from tools.eval import track as eval_track
-from tools.ops.export_sequence import export_sequence
-from tools.ops.export_sequence import main as export_main
+from anchorbot.services.base.leg_model_file import make_detector
+from anchorbot.services.base.scan_file import read_scan_folder
+from anchorbot.tools.eval import track as eval_track
+from anchorbot.tools.ops.export_sequence import export_sequence
+from anchorbot.tools.ops.export_sequence import main as export_main
 
 
 @pytest.fixture(scope="module")

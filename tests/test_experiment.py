@@ -7,8 +7,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from common.messages import PanTiltState
-from tools.eval.experiment import RunConfig, analyse, enrol_people, run_once
+from anchorbot.common.messages import PanTiltState
+from anchorbot.tools.eval.experiment import RunConfig, analyse, enrol_people, run_once
 
 pytestmark = pytest.mark.timeout(120)
 

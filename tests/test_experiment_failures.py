@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-import tools.eval.experiment as ex
+import anchorbot.tools.eval.experiment as ex
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from common import messages as m
-from tools.eval.experiment import face_identity_counts, face_percept_identity, identity_summary
+from anchorbot.common import messages as m
+from anchorbot.tools.eval.experiment import face_identity_counts, face_percept_identity, identity_summary
 
 
 def _face(bearing: float, width: int, *scores: tuple[str, float]) -> m.FacePercept:
@@ -43,8 +43,8 @@ def test_a_best_name_below_the_rejection_threshold_is_unknown():
 def test_the_pre_enrolment_keeps_every_distance():
     """The identifier keeps only its newest max_samples: with 4 samples a frame the experiment's
     pre-enrolment kept just the faces at 1.6-2.0 m, and P1 in front of the robot came out unknown."""
-    from services.vision.identification import IdentifierConfig
-    from tools.eval.experiment import ENROL_DISTANCES_M, ENROL_SAMPLES_PER_FRAME
+    from anchorbot.services.vision.identification import IdentifierConfig
+    from anchorbot.tools.eval.experiment import ENROL_DISTANCES_M, ENROL_SAMPLES_PER_FRAME
 
     places = 5
     assert ENROL_SAMPLES_PER_FRAME * len(ENROL_DISTANCES_M) * places <= IdentifierConfig().max_samples

@@ -9,14 +9,14 @@ import cv2
 import numpy as np
 import pytest
 
-from services.vision.eigenface import FACE_H, FACE_W
+from anchorbot.services.vision.eigenface import FACE_H, FACE_W
 
 ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" / "orl"
 
 
 # ---- simulator frames
 def test_simulator_frames_label_the_faces_the_renderer_draws():
-    from tools.eval.sim_face_frames import sim_frames
+    from anchorbot.tools.eval.sim_face_frames import sim_frames
     frames = sim_frames(6, seed=0, faces="placeholder")
     assert len(frames) == 6 and all(f.bgr.shape == (139, 189, 3) for f in frames)
     labelled = [(f, b) for f in frames for b, ig in zip(f.boxes, f.ignore) if not ig]
@@ -28,7 +28,7 @@ def test_simulator_frames_label_the_faces_the_renderer_draws():
 
 
 def test_eval_faces_detect_sim_runs_every_method(capsys):
-    from tools.eval import faces as eval_faces
+    from anchorbot.tools.eval import faces as eval_faces
     assert eval_faces.main(["--detect-sim", "2", "--sim-faces", "placeholder", "--json"]) == 0
     import json
     out = json.loads(capsys.readouterr().out)
@@ -38,7 +38,7 @@ def test_eval_faces_detect_sim_runs_every_method(capsys):
 
 
 def test_eval_faces_refuses_a_missing_folder(capsys):
-    from tools.eval import faces as eval_faces
+    from anchorbot.tools.eval import faces as eval_faces
     with pytest.raises(SystemExit) as e:
         eval_faces.main(["--detect", "/nonexistent/faces"])
     assert e.value.code == 2
@@ -47,7 +47,7 @@ def test_eval_faces_refuses_a_missing_folder(capsys):
 
 # ---- BlazeFace baseline
 def test_blazeface_anchor_layout_matches_mediapipe():
-    from tools.eval.blazeface_baseline import MODELS, ssd_anchors
+    from anchorbot.tools.eval.blazeface_baseline import MODELS, ssd_anchors
     short = ssd_anchors(128, MODELS["short"]["strides"], MODELS["short"]["interpolated"])
     full = ssd_anchors(192, MODELS["full"]["strides"], MODELS["full"]["interpolated"])
     assert short.shape == (896, 2) and full.shape == (2304, 2)
@@ -55,14 +55,14 @@ def test_blazeface_anchor_layout_matches_mediapipe():
 
 
 def test_weighted_nms_merges_overlapping_boxes():
-    from tools.eval.blazeface_baseline import weighted_nms
+    from anchorbot.tools.eval.blazeface_baseline import weighted_nms
     boxes = np.array([[0, 0, 10, 10], [1, 0, 11, 10], [50, 50, 60, 60]], np.float32)
     out = weighted_nms(boxes, np.array([0.9, 0.9, 0.6]), 0.3)
     assert len(out) == 2 and np.allclose(out[0][0], [0.5, 0, 10.5, 10]) and out[1][1] == pytest.approx(0.6)
 
 
 def test_blazeface_finds_a_face_when_its_weights_are_installed():
-    from tools.eval.blazeface_baseline import BlazeFace, BlazeFaceUnavailable
+    from anchorbot.tools.eval.blazeface_baseline import BlazeFace, BlazeFaceUnavailable
     try:
         det = BlazeFace("full")
     except BlazeFaceUnavailable as exc:

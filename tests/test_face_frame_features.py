@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from services.vision.eigenface import FACE_W
+from anchorbot.services.vision.eigenface import FACE_W
 
 ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" / "orl"
 
@@ -20,7 +20,7 @@ def _picture(seed=0, shape=(120, 160)):
 
 
 def test_orientation_channels_split_the_gradient_magnitude():
-    from services.vision.face_verifier import BINS, orientation_channels
+    from anchorbot.services.vision.face_verifier import BINS, orientation_channels
     g = _picture()
     ch = orientation_channels(g)
     assert len(ch) == BINS and all(c.shape == g.shape for c in ch)
@@ -31,7 +31,7 @@ def test_orientation_channels_split_the_gradient_magnitude():
 
 
 def test_a_vertical_edge_lands_in_the_horizontal_gradient_bin():
-    from services.vision.face_verifier import orientation_channels
+    from anchorbot.services.vision.face_verifier import orientation_channels
     g = np.zeros((20, 20), np.uint8)
     g[:, 10:] = 200
     ch = orientation_channels(g)
@@ -42,7 +42,7 @@ def test_a_vertical_edge_lands_in_the_horizontal_gradient_bin():
 def test_dense_grid_windows_equal_the_per_window_features():
     """A window on the frame's cell grid gets (nearly) the HOG that frame_window_hog computes for it
     alone, which is what the verifier was trained on."""
-    from services.vision.face_verifier import (
+    from anchorbot.services.vision.face_verifier import (
         CELL,
         frame_blocks,
         frame_window_hog,
@@ -63,7 +63,7 @@ def test_dense_grid_windows_equal_the_per_window_features():
 
 
 def test_windows_inside_rejects_windows_leaving_the_image():
-    from services.vision.face_verifier import windows_inside
+    from anchorbot.services.vision.face_verifier import windows_inside
     w = np.array([[0, 0, 37.0], [-1, 0, 37], [100 - 37, 50 - 43, 37], [100 - 36, 0, 37]])
     assert windows_inside(w, 100, 50).tolist() == [True, False, True, False]
 
@@ -72,10 +72,10 @@ def test_pipeline_scans_every_region_once_per_size_and_finds_a_pasted_face():
     """The verified preset on a frame with one ORL face tinted to skin colour: found, in place."""
     if not ORL.is_dir():
         pytest.skip("../shared/data/faces/orl absent")
-    from services.vision.face_model_file import load_face_model, load_face_verifier, load_skin_prior
-    from services.vision.face_pipeline import FacePipeline, PipelineConfig
-    from services.vision.skin_model import SkinSegmenter
-    from tools.bench.faces import compose_frame
+    from anchorbot.services.vision.face_model_file import load_face_model, load_face_verifier, load_skin_prior
+    from anchorbot.services.vision.face_pipeline import FacePipeline, PipelineConfig
+    from anchorbot.services.vision.skin_model import SkinSegmenter
+    from anchorbot.tools.bench.faces import compose_frame
     face = cv2.imread(str(ORL / "s1" / "1.pgm"), cv2.IMREAD_GRAYSCALE)
     frame = compose_frame(320, 240, [face], 0)
     locus, glob = load_skin_prior()
@@ -89,7 +89,7 @@ def test_pipeline_scans_every_region_once_per_size_and_finds_a_pasted_face():
 
 
 def test_overlapping_region_boxes_share_one_grid():
-    from services.vision.face_pipeline import _overlapping_groups
+    from anchorbot.services.vision.face_pipeline import _overlapping_groups
     m = [("a", (0, 0, 10, 10)), ("b", (50, 50, 60, 60)), ("c", (8, 8, 20, 20))]
     groups = sorted(sorted(r for r, _ in g) for g in _overlapping_groups(m))
     assert groups == [["a", "c"], ["b"]]
@@ -98,16 +98,16 @@ def test_overlapping_region_boxes_share_one_grid():
 def test_training_pools_describe_windows_as_the_pipeline_scans_them():
     """tools/train/face_verifier: the mining/threshold pool's windows carry the same HOG the
     scanned grid gives, and the face-space statistics of their equalised windows."""
-    from services.vision.eigenface import FaceSpace
-    from services.vision.face_verifier import N_HOG, frame_window_features, orientation_channels
-    from tools.train.face_verifier import dense_picture_features
+    from anchorbot.services.vision.eigenface import FaceSpace
+    from anchorbot.services.vision.face_verifier import N_HOG, frame_window_features, orientation_channels
+    from anchorbot.tools.train.face_verifier import dense_picture_features
     rng = np.random.default_rng(4)
     basis = np.linalg.qr(rng.normal(size=(FACE_W * 43, 5)))[0].T.astype(np.float32)
     space = FaceSpace(np.full(FACE_W * 43, 128, np.float32), basis, np.ones(5, np.float32))
     g = _picture(5, (90, 120))
     f = dense_picture_features(space, g, 30.0)
     assert f.shape[1] == N_HOG + 5 + 2 and len(f) > 10
-    from services.vision.face_verifier import CELL, frame_blocks, window_cell_px
+    from anchorbot.services.vision.face_verifier import CELL, frame_blocks, window_cell_px
     _, (cx, cy) = frame_blocks(orientation_channels(g), 0, 0, 120, 90, window_cell_px(30.0))
     one = frame_window_features(space, g, np.array([[0.0, 0.0, cx * FACE_W / CELL]]))
     cos = float(f[0, :N_HOG] @ one[0, :N_HOG] / np.linalg.norm(f[0, :N_HOG]) / np.linalg.norm(one[0, :N_HOG]))
@@ -117,7 +117,7 @@ def test_training_pools_describe_windows_as_the_pipeline_scans_them():
 
 
 def test_platt_calibration_orders_and_centres_the_scores():
-    from tools.train.face_verifier import platt
+    from anchorbot.tools.train.face_verifier import platt
     rng = np.random.default_rng(0)
     a, b = platt(rng.normal(4, 1, 500), np.r_[rng.normal(-4, 1, 5000), -np.inf])
     assert a > 0 and abs(b / a) < 1.0          # the calibrated log-odds cross 0 between the classes
@@ -130,10 +130,10 @@ def test_frame_feature_path_scans_tiles_and_refines():
         pytest.skip("../shared/data/faces/orl absent")
     from dataclasses import replace
 
-    from services.vision.face_model_file import load_face_model, load_face_verifier, load_skin_prior
-    from services.vision.face_pipeline import FacePipeline, PipelineConfig
-    from services.vision.skin_model import SkinSegmenter
-    from tools.bench.faces import compose_frame
+    from anchorbot.services.vision.face_model_file import load_face_model, load_face_verifier, load_skin_prior
+    from anchorbot.services.vision.face_pipeline import FacePipeline, PipelineConfig
+    from anchorbot.services.vision.skin_model import SkinSegmenter
+    from anchorbot.tools.bench.faces import compose_frame
     faces = [cv2.imread(str(ORL / f"s{i}" / "1.pgm"), cv2.IMREAD_GRAYSCALE) for i in (1, 2, 3)]
     frame = compose_frame(320, 240, faces, 1)
     locus, glob = load_skin_prior()
@@ -150,8 +150,8 @@ def test_frame_feature_path_scans_tiles_and_refines():
 def test_the_robot_runs_the_verified_preset_with_the_shipped_verifier():
     """config/robot-pc2.toml: the real robot's vision verifies faces (issue 11: the paper preset's
     residual test alone passes wooden furniture as faces)."""
-    from common.settings import load_settings, service_settings
-    from services.vision.service import VisionSection, build_pipeline
+    from anchorbot.common.settings import load_settings, service_settings
+    from anchorbot.services.vision.service import VisionSection, build_pipeline
     cfg = Path(__file__).resolve().parents[1] / "config" / "robot-pc2.toml"
     vision = load_settings(service_settings("vision", VisionSection), cfg, env={}).vision
     assert vision.preset == "verified"

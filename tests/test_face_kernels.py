@@ -18,10 +18,10 @@ SCRIPT = textwrap.dedent("""
     import json
 
     import numba
-    from services.vision import eigenface, face_pipeline, face_verifier
-    from services.vision.face_model_file import load_face_model, load_face_verifier, load_skin_prior
-    from services.vision.face_pipeline import FacePipeline, PipelineConfig
-    from services.vision.skin_model import SkinSegmenter
+    from anchorbot.services.vision import eigenface, face_pipeline, face_verifier
+    from anchorbot.services.vision.face_model_file import load_face_model, load_face_verifier, load_skin_prior
+    from anchorbot.services.vision.face_pipeline import FacePipeline, PipelineConfig
+    from anchorbot.services.vision.skin_model import SkinSegmenter
     from tests.vision_frames import orl_frame
 
     kernels = {f"{mod.__name__}.{k}": v for mod in (eigenface, face_pipeline, face_verifier)

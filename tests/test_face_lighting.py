@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-from services.vision.eigenface import FACE_PIXELS, STANDARDIZE, preprocess
-from services.vision.lighting import (
+from anchorbot.services.vision.eigenface import FACE_PIXELS, STANDARDIZE, preprocess
+from anchorbot.services.vision.lighting import (
     TAN_TRIGGS,
     TAN_TRIGGS_HOG,
     TAN_TRIGGS_HOG_VALUES,
@@ -20,7 +20,7 @@ from services.vision.lighting import (
     tan_triggs_hog_vector,
     tan_triggs_vector,
 )
-from tools.train.face_relighting import relight
+from anchorbot.tools.train.face_relighting import relight
 
 ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" / "orl"
 
@@ -66,8 +66,8 @@ def test_relighting_is_seeded_and_strong():
 
 @pytest.mark.skipif(not ORL.is_dir(), reason=f"ORL faces not found at {ORL}")
 def test_strong_light_identification_beats_the_paper_identifier_and_fisherface():
-    from tools.eval.faces import IdentifierConfig, eval_closed_set
-    from tools.train.face_images import load_people
+    from anchorbot.tools.eval.faces import IdentifierConfig, eval_closed_set
+    from anchorbot.tools.train.face_images import load_people
 
     people = load_people(ORL)
     names = list(people)[:9]
@@ -93,7 +93,7 @@ def test_tan_triggs_hog_vector_is_pixels_then_hog_of_equal_weight_and_ignores_si
     lit = np.clip(img * gain * 0.5, 0, 255).astype(np.uint8)
     assert _corr(v[FACE_PIXELS:], tan_triggs_hog_vector(lit)[FACE_PIXELS:]) > 0.75
     # a face space of these longer vectors fits; the pixel spaces keep their size check
-    from services.vision.eigenface import fit_face_space
+    from anchorbot.services.vision.eigenface import fit_face_space
     x = np.stack([tan_triggs_hog_vector(np.roll(img, k, axis=1)) for k in range(4)])
     assert fit_face_space(x, 3, TAN_TRIGGS_HOG).basis.shape == (3, TAN_TRIGGS_HOG_VALUES)
     with pytest.raises(ValueError):
@@ -104,8 +104,8 @@ def test_tan_triggs_hog_vector_is_pixels_then_hog_of_equal_weight_and_ignores_si
 def test_strong_light_identification_of_40_people_reaches_the_goal_with_hog_of_the_normalised_image():
     """Issue 11's goal: >= 0.95 for 40 people with 5 training images, ahead of cv2 Fisherface and
     of the Tan-Triggs pixels alone in the same run (one split; 5 splits: 0.971, 0.938, Fisherface 0.598)."""
-    from tools.eval.faces import IdentifierConfig, eval_closed_set
-    from tools.train.face_images import load_people
+    from anchorbot.tools.eval.faces import IdentifierConfig, eval_closed_set
+    from anchorbot.tools.train.face_images import load_people
 
     people = load_people(ORL)
     args = argparse.Namespace(splits=1, seed=0, train_per_person=5, components=60, lighting="strong")

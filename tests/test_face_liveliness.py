@@ -13,14 +13,14 @@ from pathlib import Path
 
 import pytest
 
-from common import keys
-from common import messages as m
-from common.codec import decode, encode
-from common.settings import load_settings
-from services.anchoring.__main__ import AnchoringSettings
-from services.anchoring.anchoring_core import AnchoringCore
-from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
-from services.anchoring.service import build
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import decode, encode
+from anchorbot.common.settings import load_settings
+from anchorbot.services.anchoring.__main__ import AnchoringSettings
+from anchorbot.services.anchoring.anchoring_core import AnchoringCore
+from anchorbot.services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from anchorbot.services.anchoring.service import build
 from tests.mcap_support import peer, zenoh_hub
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,7 +28,7 @@ ROBOT = "sim"
 
 VISION_STANDIN = """
 import sys, time
-from common.transport import ZenohTransport
+from anchorbot.common.transport import ZenohTransport
 t = ZenohTransport(mode="peer", listen=("tcp/127.0.0.1:0",), connect=(sys.argv[1],))
 t.declare_liveliness(sys.argv[2])
 print("ready", flush=True)
@@ -159,7 +159,7 @@ def test_percepts_arriving_after_their_source_is_gone_do_not_ground_it_again(sou
     """The race the Zenoh test above lost once at load 8: a percept published before its source
     died but handled after the token's loss re-grounded the component the loss had ungrounded.
     It counts again once the token is back. (Fails before the fix: the late percept grounds it.)"""
-    from common.transport import MemoryTransport
+    from anchorbot.common.transport import MemoryTransport
     settings = load_settings(AnchoringSettings, env={"ANCHORBOT_ROBOT__NAME": ROBOT})
     service = build(settings, MemoryTransport())
     shell = service.shell

@@ -6,9 +6,9 @@ from dataclasses import replace
 
 import pytest
 
-from services.vision.face_model_file import load_face_model, load_face_verifier, load_skin_prior
-from services.vision.face_pipeline import FacePipeline, PipelineConfig
-from services.vision.skin_model import SkinSegmenter
+from anchorbot.services.vision.face_model_file import load_face_model, load_face_verifier, load_skin_prior
+from anchorbot.services.vision.face_pipeline import FacePipeline, PipelineConfig
+from anchorbot.services.vision.skin_model import SkinSegmenter
 from tests.vision_frames import ORL, orl_frame
 
 pytestmark = pytest.mark.skipif(not ORL.is_dir(), reason=f"ORL faces not found at {ORL} (../shared/data)")

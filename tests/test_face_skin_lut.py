@@ -2,8 +2,8 @@
 distances gives every colour bin the owner that the probabilities exp(-d^2/2) give it."""
 import numpy as np
 
-from services.vision.face_model_file import load_skin_prior
-from services.vision.skin_model import _BIN_RG, NO_MODEL, SkinGaussian, SkinSegmenter, TrackedModel, bin_index
+from anchorbot.services.vision.face_model_file import load_skin_prior
+from anchorbot.services.vision.skin_model import _BIN_RG, NO_MODEL, SkinGaussian, SkinSegmenter, TrackedModel, bin_index
 
 
 def _reference_owners(seg: SkinSegmenter) -> np.ndarray:

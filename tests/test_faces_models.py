@@ -10,12 +10,19 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from services.vision.eigenface import FACE_H, FACE_PIXELS, FACE_W, coefficients_to_image, preprocess, search_face
-from services.vision.face_attributes import CameraModel, face_attributes
-from services.vision.face_model_file import load_face_model, load_skin_prior
-from services.vision.face_pipeline import BadFrame, FacePipeline
-from services.vision.identification import UNKNOWN, FaceIdentifier, IdentifierConfig
-from services.vision.skin_model import SkinGaussian, SkinLocus, SkinSegmenter, blend, chromaticity
+from anchorbot.services.vision.eigenface import (
+    FACE_H,
+    FACE_PIXELS,
+    FACE_W,
+    coefficients_to_image,
+    preprocess,
+    search_face,
+)
+from anchorbot.services.vision.face_attributes import CameraModel, face_attributes
+from anchorbot.services.vision.face_model_file import load_face_model, load_skin_prior
+from anchorbot.services.vision.face_pipeline import BadFrame, FacePipeline
+from anchorbot.services.vision.identification import UNKNOWN, FaceIdentifier, IdentifierConfig
+from anchorbot.services.vision.skin_model import SkinGaussian, SkinLocus, SkinSegmenter, blend, chromaticity
 
 ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" / "orl"
 
@@ -203,7 +210,7 @@ def test_preprocess_rejects_wrong_dtype():
 
 
 def test_identity_store_round_trip(tmp_path):
-    from services.vision.identity_store import load_identities, save_identities
+    from anchorbot.services.vision.identity_store import load_identities, save_identities
     rng = np.random.default_rng(0)
     ev = np.linspace(3, 1, 10)
     a = FaceIdentifier(ev, IdentifierConfig(n_dims=10))
@@ -221,7 +228,7 @@ def test_identity_store_round_trip(tmp_path):
 def test_equalize_rows_matches_opencv_within_one_level():
     import cv2
 
-    from services.vision.eigenface import equalize_rows
+    from anchorbot.services.vision.eigenface import equalize_rows
     rng = np.random.default_rng(3)
     w = cv2.GaussianBlur(rng.integers(0, 256, (60, FACE_H, FACE_W)).astype(np.uint8), (5, 5), 1)
     w = w.reshape(60, -1)
@@ -234,7 +241,7 @@ def test_equalize_rows_matches_opencv_within_one_level():
 @given(st.floats(0.3, 3.0), st.floats(-40, 40))
 @settings(max_examples=20, deadline=None)
 def test_hog_is_invariant_to_contrast(gain, offset):
-    from services.vision.face_verifier import N_HOG, hog_features
+    from anchorbot.services.vision.face_verifier import N_HOG, hog_features
     rng = np.random.default_rng(0)
     x = rng.uniform(60, 180, (2, FACE_PIXELS)).astype(np.float32)
     h = hog_features(x)
@@ -245,8 +252,8 @@ def test_hog_is_invariant_to_contrast(gain, offset):
 def test_shipped_verifier_scores_faces_above_nonfaces(spaces):
     import cv2
 
-    from services.vision.eigenface import crop_orl_central
-    from services.vision.face_model_file import load_face_verifier
+    from anchorbot.services.vision.eigenface import crop_orl_central
+    from anchorbot.services.vision.face_model_file import load_face_verifier
     ver = load_face_verifier()
     assert ver is not None and np.isfinite(ver.threshold) and ver.gate_weights is not None
     if not ORL.is_dir():
@@ -260,7 +267,7 @@ def test_shipped_verifier_scores_faces_above_nonfaces(spaces):
                       for _ in range(10)])
     s = spaces["detect"]
     assert np.median(ver.score(s, faces)) > ver.threshold > np.median(ver.score(s, noise))
-    from services.vision.face_verifier import N_HOG, window_features
+    from anchorbot.services.vision.face_verifier import N_HOG, window_features
     assert np.mean(ver.gate(window_features(s, faces, ver.features)[:, :N_HOG]) >= ver.gate_threshold) >= 0.8
 
 
@@ -269,7 +276,7 @@ def test_dense_hog_of_a_window_equals_the_window_hog():
     [-1, 0, 1] gradient with reflected borders is zero on the border, as for a cut window)."""
     import cv2
 
-    from services.vision.face_verifier import HOG_H, HOG_W, hog_blocks_image, hog_features
+    from anchorbot.services.vision.face_verifier import HOG_H, HOG_W, hog_blocks_image, hog_features
     rng = np.random.default_rng(1)
     w = cv2.GaussianBlur(rng.integers(0, 256, (FACE_H, FACE_W)).astype(np.uint8), (0, 0), 1.5)
     half = cv2.resize(w.astype(np.float32), (HOG_W, HOG_H), interpolation=cv2.INTER_AREA)
@@ -279,7 +286,12 @@ def test_dense_hog_of_a_window_equals_the_window_hog():
 def test_dense_scores_equal_gathered_window_features():
     import cv2
 
-    from services.vision.face_verifier import N_HOG, dense_hog_scores, hog_blocks_image, window_hog_from_blocks
+    from anchorbot.services.vision.face_verifier import (
+        N_HOG,
+        dense_hog_scores,
+        hog_blocks_image,
+        window_hog_from_blocks,
+    )
     rng = np.random.default_rng(2)
     img = cv2.GaussianBlur(rng.integers(0, 256, (90, 70)).astype(np.uint8), (0, 0), 2)
     blocks = hog_blocks_image(img)
@@ -290,8 +302,8 @@ def test_dense_scores_equal_gathered_window_features():
 
 
 def test_nms_merges_overlapping_hits_keeping_the_best():
-    from services.vision.eigenface import FaceHit
-    from services.vision.face_pipeline import _nms
+    from anchorbot.services.vision.eigenface import FaceHit
+    from anchorbot.services.vision.face_pipeline import _nms
     a = FaceHit(50, 50, 30, -5.0, True, 0)
     b = FaceHit(55, 52, 33, -3.0, True, 0)        # overlaps a, worse
     c = FaceHit(150, 50, 30, -1.0, True, 0)       # elsewhere
@@ -300,8 +312,8 @@ def test_nms_merges_overlapping_hits_keeping_the_best():
 
 
 def test_auto_preset_is_verified_with_a_verifier_and_paper_without(spaces):
-    from services.vision.face_model_file import load_face_verifier
-    from services.vision.face_pipeline import PipelineConfig
+    from anchorbot.services.vision.face_model_file import load_face_verifier
+    from anchorbot.services.vision.face_pipeline import PipelineConfig
     locus, glob = load_skin_prior()
     assert FacePipeline(spaces["detect"], SkinSegmenter(locus, glob)).preset == "paper"
     assert FacePipeline(spaces["detect"], SkinSegmenter(locus, glob),
@@ -312,7 +324,7 @@ def test_auto_preset_is_verified_with_a_verifier_and_paper_without(spaces):
 
 
 def test_identity_space_lda_projection_is_consistent():
-    from services.vision.eigenface import fit_identity_space
+    from anchorbot.services.vision.eigenface import fit_identity_space
     rng = np.random.default_rng(0)
     centres = rng.normal(0, 30, (25, FACE_PIXELS))
     x = np.vstack([c + rng.normal(0, 5, (4, FACE_PIXELS)) for c in centres]).astype(np.float32)

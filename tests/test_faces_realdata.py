@@ -28,9 +28,9 @@ def _args(**kw):
 
 @pytest.mark.skipif(not ORL.is_dir(), reason="../shared/data/faces/orl absent")
 def test_identification_orl_regression():
-    from services.vision.identification import IdentifierConfig
-    from tools.eval.faces import eval_closed_set
-    from tools.train.face_images import load_people
+    from anchorbot.services.vision.identification import IdentifierConfig
+    from anchorbot.tools.eval.faces import eval_closed_set
+    from anchorbot.tools.train.face_images import load_people
     people = load_people(ORL)
     names = list(people)
     methods = ["anchorbot GMM", "cv2 Eigenface", "cv2 LBPH"]
@@ -51,8 +51,8 @@ def test_identification_orl_regression():
     ("verified", 17, 1),      # measured: 17/18 found, 0 false positives (Haar: 17/18, 1)
 ])
 def test_detection_dlib_regression(preset, min_found, max_fp):
-    from tools.eval.face_detection import make_pipeline, match
-    from tools.train.face_images import load_boxes
+    from anchorbot.tools.eval.face_detection import make_pipeline, match
+    from anchorbot.tools.train.face_images import load_boxes
     tp = fp = n = 0
     for li in load_boxes(DLIB):
         dets = [d.box for d in make_pipeline(None, preset).process(li.bgr, 0.0, 0.0, 0)]

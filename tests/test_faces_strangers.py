@@ -26,20 +26,20 @@ ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" /
 def people():
     if not ORL.is_dir():
         pytest.skip("../shared/data/faces/orl absent")
-    from tools.train.face_images import load_people
+    from anchorbot.tools.train.face_images import load_people
     return load_people(ORL)
 
 
 def _identify(ident, space, imgs):
-    from services.vision.eigenface import STANDARDIZE, preprocess
+    from anchorbot.services.vision.eigenface import STANDARDIZE, preprocess
     return [r.name for r in ident.identify_many(space.project(np.stack([preprocess(im, STANDARDIZE)
                                                                          for im in imgs])))]
 
 
 def test_strangers_rejected_with_background_model_from_other_people(people):
-    from services.vision.face_model_file import load_face_model
-    from services.vision.identification import UNKNOWN, FaceIdentifier
-    from tools.train.faces import enrol_from_images, fit_identity_with_background
+    from anchorbot.services.vision.face_model_file import load_face_model
+    from anchorbot.services.vision.identification import UNKNOWN, FaceIdentifier
+    from anchorbot.tools.train.faces import enrol_from_images, fit_identity_with_background
 
     offset = load_face_model()["identify"].meta["background_offset"]
     rng = np.random.default_rng(0)
@@ -65,10 +65,10 @@ def test_strangers_rejected_with_background_model_from_other_people(people):
 
 
 def test_shipped_model_carries_a_background_model_that_the_pipeline_attaches():
-    from services.vision.face_model_file import load_face_model, load_skin_prior
-    from services.vision.face_pipeline import FacePipeline
-    from services.vision.identification import FaceIdentifier
-    from services.vision.skin_model import SkinSegmenter
+    from anchorbot.services.vision.face_model_file import load_face_model, load_skin_prior
+    from anchorbot.services.vision.face_pipeline import FacePipeline
+    from anchorbot.services.vision.identification import FaceIdentifier
+    from anchorbot.services.vision.skin_model import SkinSegmenter
     spaces = load_face_model()
     bg = spaces["identify"].meta["background"]
     assert bg.means.shape[0] >= 4 and np.isfinite(spaces["identify"].meta["background_offset"])
@@ -84,7 +84,7 @@ def test_never_enrolled_people_come_out_unknown_at_the_service_decision(people):
     people-disjoint folds (identity space and background model from the other folds' people): at an
     unknown-class offset of -1.0 >= 95 % of the strangers' faces are "unknown" and >= 0.99 of the
     enrolled faces correct at 20 % rejection (measured 0.961 and 0.991; at the shipped -2.0, 0.865)."""
-    from tools.eval.strangers import evaluate_strangers
+    from anchorbot.tools.eval.strangers import evaluate_strangers
 
     names = list(people)
     (r,) = evaluate_strangers(people, names[:9], names[9:], [-1.0])
@@ -101,11 +101,11 @@ def test_lighting_normalised_identifier_meets_the_stranger_goal_at_its_shipped_o
     31 strangers in people-disjoint folds, as above; in normal light and under a strong lamp
     (measured at +1.0: 0.971 / 0.968 unknown, 1.000 / 1.000 correct at 20 % rejection; the paper
     identifier at its shipped -2.0: 0.865 / 0.926 unknown, 0.991 / 0.491 correct)."""
-    from services.vision.face_model_file import load_face_model
-    from services.vision.identity_model_file import LIGHTING_NORMALISED_MODEL
-    from services.vision.lighting import TAN_TRIGGS_HOG
-    from tools.eval.faces import relit
-    from tools.eval.strangers import evaluate_strangers
+    from anchorbot.services.vision.face_model_file import load_face_model
+    from anchorbot.services.vision.identity_model_file import LIGHTING_NORMALISED_MODEL
+    from anchorbot.services.vision.lighting import TAN_TRIGGS_HOG
+    from anchorbot.tools.eval.faces import relit
+    from anchorbot.tools.eval.strangers import evaluate_strangers
     offset = load_face_model(LIGHTING_NORMALISED_MODEL)["identify"].meta["background_offset"]
     names = list(people)
     (r,) = evaluate_strangers(people, names[:9], names[9:], [offset], preprocessing=TAN_TRIGGS_HOG, mirror=True,

@@ -10,12 +10,12 @@ import time
 
 import pytest
 
-from common import keys
-from common.transport import ZenohTransport
+from anchorbot.common import keys
+from anchorbot.common.transport import ZenohTransport
+from anchorbot.tools.ops.foxglove_bridge import FoxgloveBridge
+from anchorbot.tools.ops.foxglove_schema import CHANNELS, TOPIC_LEGS, TOPIC_TF, schema_of
 from tests.foxglove_protobuf import decode
 from tests.mcap_support import scenario_payloads, zenoh_hub
-from tools.ops.foxglove_bridge import FoxgloveBridge
-from tools.ops.foxglove_schema import CHANNELS, TOPIC_LEGS, TOPIC_TF, schema_of
 
 # The Foxglove WebSocket protocol; foxglove-sdk 0.30 accepts it only under its new name foxglove.sdk.v1
 # (same ops and binary framing), so the client offers both, as Foxglove itself does.

@@ -11,10 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common import messages as m
+from anchorbot.common import messages as m
+from anchorbot.tools.ops import foxglove_schema as fs
 from tests import anchoring_scenario as scenario
 from tests.foxglove_protobuf import decode
-from tools.ops import foxglove_schema as fs
 
 
 def _decoded(out: list[fs.FoxgloveMessage], topic: str):

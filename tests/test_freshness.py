@@ -9,17 +9,17 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from common import keys
-from common import messages as m
-from common.clock import ManualClock
-from common.codec import decode, encode
-from common.runtime import Service, ServiceSpec
-from common.transport import MemoryBus, MemoryTransport
-from services.anchoring import message_mapping as mm
-from services.base.follow import FollowParams, Target, follow_step, freshness_scale
-from services.base.motion_control import MotionControl
-from tools.ops.dashboard_state import DashboardView, build_snapshot, freshness_text
-from tools.ops.up import Watch
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.clock import ManualClock
+from anchorbot.common.codec import decode, encode
+from anchorbot.common.runtime import Service, ServiceSpec
+from anchorbot.common.transport import MemoryBus, MemoryTransport
+from anchorbot.services.anchoring import message_mapping as mm
+from anchorbot.services.base.follow import FollowParams, Target, follow_step, freshness_scale
+from anchorbot.services.base.motion_control import MotionControl
+from anchorbot.tools.ops.dashboard_state import DashboardView, build_snapshot, freshness_text
+from anchorbot.tools.ops.up import Watch
 
 MS = 1_000_000
 ON = FollowParams(stale_legs_slowdown=True)  # slow after 0.5 s, stop at 1.5 s

@@ -21,11 +21,11 @@ import can
 import canopen
 import pytest
 
-from common.cia402 import DriveState
-from services.base.odometry import DiffDriveOdometry
-from services.base.wheel_drives import DriveError, WheelDrives
-from services.sim.drive_emulator import DriveEmulator
-from tools.ops import launcher
+from anchorbot.common.cia402 import DriveState
+from anchorbot.services.base.odometry import DiffDriveOdometry
+from anchorbot.services.base.wheel_drives import DriveError, WheelDrives
+from anchorbot.services.sim.drive_emulator import DriveEmulator
+from anchorbot.tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 R, B, CPR = 0.1, 0.4, 4096
@@ -101,7 +101,7 @@ def test_master_drives_emulated_drives_in_another_process_and_odometry_matches(c
     Symmetric acceleration ramps make the distance exactly v * (time between the start and stop
     commands); the tolerance (1.5 cm, 1.5 deg) covers frame latency jitter on a loaded machine.
     """
-    proc = _spawn("services.sim.drive_emulator", channel, "--node-id", "1", "--node-id", "2", "--print-period", "0")
+    proc = _spawn("anchorbot.services.sim.drive_emulator", channel, "--node-id", "1", "--node-id", "2", "--print-period", "0")
     bus = None
     drives = None
     try:
@@ -149,7 +149,7 @@ def _close_local(bus, network, emulators):
 def test_drives_stop_when_the_master_process_dies(channel):
     """kill -9 of the master: the drives miss its heartbeat (consumer time 200 ms) and quick-stop."""
     bus, network, emulators = _local_drives(channel)
-    master = _spawn("services.base.wheel_drives", channel, "--linear", "0.3", "--duration", "20")
+    master = _spawn("anchorbot.services.base.wheel_drives", channel, "--linear", "0.3", "--duration", "20")
     try:
         _wait_line(master, "enabled")
         target_cps = 0.3 / (2 * math.pi * 0.1) * 4096

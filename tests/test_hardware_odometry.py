@@ -8,10 +8,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from common import cia402
-from common.cia402 import DriveState
-from services.base.odometry import DiffDriveOdometry, count_delta
-from services.sim.drive_emulator import DriveModel
+from anchorbot.common import cia402
+from anchorbot.common.cia402 import DriveState
+from anchorbot.services.base.odometry import DiffDriveOdometry, count_delta
+from anchorbot.services.sim.drive_emulator import DriveModel
 
 R, B, CPR = 0.1, 0.4, 4096
 M_PER_COUNT = 2 * math.pi * R / CPR

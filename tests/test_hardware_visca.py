@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.base import visca
-from services.base.visca import EVI_D31
-from services.sim.visca_camera import PanTiltDevice, ViscaCameraServer
+from anchorbot.services.base import visca
+from anchorbot.services.base.visca import EVI_D31
+from anchorbot.services.sim.visca_camera import PanTiltDevice, ViscaCameraServer
 
 
 def test_absolute_position_bytes_match_the_evi_d31_command_list():

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-from services.vision.eigenface import identity_box
-from services.vision.identity_crop import DETECTED_PER_TRUE, identity_crop_box, true_central_window
+from anchorbot.services.vision.eigenface import identity_box
+from anchorbot.services.vision.identity_crop import DETECTED_PER_TRUE, identity_crop_box, true_central_window
 from tests.vision_frames import ORL, orl_frame
 
 
@@ -27,8 +27,8 @@ def test_true_window_undoes_the_calibrated_size_and_offset():
 @pytest.mark.skipif(not ORL.is_dir(), reason=f"ORL faces not found at {ORL}")
 @pytest.mark.parametrize("preset", ["paper"])   # verified's window size is bimodal (0.63-1.35x): see identity_crop.py
 def test_calibration_matches_the_detector(preset):
-    from common.settings import load_settings
-    from services.vision.service import VisionSettings, build_pipeline
+    from anchorbot.common.settings import load_settings
+    from anchorbot.services.vision.service import VisionSettings, build_pipeline
 
     vs = load_settings(VisionSettings, env={}).vision
     pipeline, _ = build_pipeline(vs.model_copy(update={"preset": preset}))
@@ -62,8 +62,8 @@ def test_refined_window_recovers_the_true_size_from_a_wrong_one(wrong):
     the camera: 26-30 px windows for a 27-48 px face), and the crop then holds the face zoomed in or
     out. The refined window, given a detection of `wrong` times the true size, is the true one
     within 15 % in size and 0.12 widths in height (the calibrated window alone is off by 30 %)."""
-    from services.vision.face_model_file import load_face_model
-    from services.vision.identity_crop import REFINE_SCALES, refined_identity_box
+    from anchorbot.services.vision.face_model_file import load_face_model
+    from anchorbot.services.vision.identity_crop import REFINE_SCALES, refined_identity_box
 
     assert min(REFINE_SCALES) < 1 / 1.3 * 1.1 and max(REFINE_SCALES) > 1 / 0.7
     space = load_face_model()["identify"]
@@ -87,8 +87,8 @@ def test_refined_window_recovers_the_true_size_from_a_wrong_one(wrong):
 
 
 def test_refined_window_is_the_calibrated_one_when_no_candidate_fits_the_frame():
-    from services.vision.face_model_file import load_face_model
-    from services.vision.identity_crop import refined_identity_box
+    from anchorbot.services.vision.face_model_file import load_face_model
+    from anchorbot.services.vision.identity_crop import refined_identity_box
 
     space = load_face_model()["identify"]
     grey = np.full((30, 30), 128, np.uint8)

@@ -10,10 +10,10 @@ import cv2
 import numpy as np
 import pytest
 
-from common.face_split import MODEL_PEOPLE, SIM_PEOPLE
-from services.vision.face_model_file import load_face_model
-from services.vision.identity_model_file import LIGHTING_NORMALISED_MODEL, identification_space
-from services.vision.lighting import TAN_TRIGGS_HOG, TAN_TRIGGS_HOG_VALUES
+from anchorbot.common.face_split import MODEL_PEOPLE, SIM_PEOPLE
+from anchorbot.services.vision.face_model_file import load_face_model
+from anchorbot.services.vision.identity_model_file import LIGHTING_NORMALISED_MODEL, identification_space
+from anchorbot.services.vision.lighting import TAN_TRIGGS_HOG, TAN_TRIGGS_HOG_VALUES
 
 ORL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "faces" / "orl"
 
@@ -36,7 +36,7 @@ def test_the_shipped_lighting_normalised_space_has_its_background_model_and_offs
 
 
 def test_train_identity_refuses_a_folder_without_enough_people(tmp_path, capsys):
-    from tools.train.identity_model import main
+    from anchorbot.tools.train.identity_model import main
 
     for i in range(3):
         (tmp_path / f"s{i + 11}").mkdir()
@@ -50,9 +50,9 @@ def test_train_identity_refuses_a_folder_without_enough_people(tmp_path, capsys)
 
 @pytest.mark.skipif(not ORL.is_dir(), reason=f"ORL faces not found at {ORL}")
 def test_train_identity_builds_a_space_of_the_model_people_that_tells_new_people_apart(tmp_path):
-    from services.vision.identification import FaceIdentifier
-    from tools.train.face_images import load_people
-    from tools.train.identity_model import main
+    from anchorbot.services.vision.identification import FaceIdentifier
+    from anchorbot.tools.train.face_images import load_people
+    from anchorbot.tools.train.identity_model import main
 
     out = tmp_path / "id.npz"
     assert main(["--faces", str(ORL), "--out", str(out), "--rounds", "1"]) == 0

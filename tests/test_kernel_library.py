@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.kernel_library import ArgSpec
+from anchorbot.common.kernel_library import ArgSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 
 TINY = textwrap.dedent('''
     import numpy as np
-    from common.kernel_library import kernel
+    from anchorbot.common.kernel_library import kernel
 
     SCALE = 3
 
@@ -43,7 +43,7 @@ USE = textwrap.dedent('''
     import json, sys
     import numpy as np
     import tiny_kernels as t
-    from common import kernel_library as kl
+    from anchorbot.common import kernel_library as kl
     x = np.arange(12, dtype=np.float32).reshape(3, 4)
     res = {"numba_before": "numba" in sys.modules,
            "ok": t.row_sums(x, np.float32(0.5)).tolist(), "nested": [t.shifted(x, 2)[0].tolist(), t.shifted(x, 2)[1]]}
@@ -89,7 +89,7 @@ def test_compiled_kernels_load_without_numba_compute_the_same_and_fall_back_on_o
                NUMBA_CACHE_DIR=str(tmp_path / "numba"))
     jit = _run(USE, dict(env, ANCHORBOT_KERNELS="jit"), tmp_path)
     assert not jit["compiled"] and jit["numba_after_good_calls"]
-    build = subprocess.run([sys.executable, "-m", "common.kernel_library", "tiny_kernels"], cwd=tmp_path, env=env,
+    build = subprocess.run([sys.executable, "-m", "anchorbot.common.kernel_library", "tiny_kernels"], cwd=tmp_path, env=env,
                            capture_output=True, text=True, timeout=600)
     assert build.returncode == 0, build.stderr[-3000:]
     assert len(list((tmp_path / "aot").glob("tiny_kernels_aot_*"))) == 1
@@ -107,10 +107,10 @@ def test_compiled_kernels_load_without_numba_compute_the_same_and_fall_back_on_o
 
 VISION = textwrap.dedent('''
     import json, sys
-    from common import kernel_library as kl
-    from common.settings import load_settings
-    from common.transport import MemoryTransport
-    from services.vision.service import VisionSettings, build_service
+    from anchorbot.common import kernel_library as kl
+    from anchorbot.common.settings import load_settings
+    from anchorbot.common.transport import MemoryTransport
+    from anchorbot.services.vision.service import VisionSettings, build_service
     from tests.vision_frames import orl_frame
     settings = load_settings(VisionSettings, env={"ANCHORBOT_VISION__PRESET": "verified",
                                                   "ANCHORBOT_VISION__IDENTITIES_FILE": sys.argv[1]})
@@ -132,7 +132,7 @@ def test_vision_with_its_compiled_kernels_imports_neither_numba_nor_scipy(tmp_pa
     if not ORL.is_dir():
         pytest.skip(f"ORL faces not found at {ORL} (../shared/data)")
     env = {k: v for k, v in os.environ.items() if not k.startswith("ANCHORBOT_")}
-    build = subprocess.run([sys.executable, "-m", "common.kernel_library"], cwd=ROOT, env=env, capture_output=True,
+    build = subprocess.run([sys.executable, "-m", "anchorbot.common.kernel_library"], cwd=ROOT, env=env, capture_output=True,
                            text=True, timeout=900)
     if build.returncode == 1 and "compiler" in build.stderr.lower():
         pytest.skip(f"no C compiler to build the kernels: {build.stderr.strip()[-300:]}")
@@ -141,8 +141,8 @@ def test_vision_with_its_compiled_kernels_imports_neither_numba_nor_scipy(tmp_pa
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
-    assert res["files"] == {"services.vision.eigenface": True, "services.vision.face_verifier": True,
-                            "services.vision.face_pipeline": True}
+    assert res["files"] == {"anchorbot.services.vision.eigenface": True, "anchorbot.services.vision.face_verifier": True,
+                            "anchorbot.services.vision.face_pipeline": True}
     assert res["found"] >= 2                  # the frames went through the verifier
     assert res["fallbacks"] == [] and res["heavy"] == []
     assert res["rss_mb"] < 150.0
@@ -151,7 +151,7 @@ def test_vision_with_its_compiled_kernels_imports_neither_numba_nor_scipy(tmp_pa
 def test_compiled_modules_are_looked_for_where_install_and_units_put_them(monkeypatch, tmp_path):
     """A unit sets NUMBA_CACHE_DIR (its state directory); modules built at install time without it
     are in __pycache__ beside the source, which is always searched last."""
-    from common.kernel_library import KernelFile, kernel_dirs
+    from anchorbot.common.kernel_library import KernelFile, kernel_dirs
     kf = KernelFile(tmp_path / "pkg" / "k.py", "pkg.k")
     monkeypatch.delenv("ANCHORBOT_KERNEL_DIR", raising=False)
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "state"))
@@ -167,7 +167,7 @@ def test_without_a_c_compiler_the_build_says_so_in_a_line_and_the_kernels_stay_n
     env = {k: v for k, v in os.environ.items() if not k.startswith(("ANCHORBOT_", "NUMBA_"))}
     env.update(PYTHONPATH=f"{ROOT}{os.pathsep}{pkg}", ANCHORBOT_KERNEL_DIR=str(tmp_path / "aot"),
                NUMBA_CACHE_DIR=str(tmp_path / "numba"), CC="/nonexistent/cc", LDSHARED="/nonexistent/cc -shared")
-    done = subprocess.run([sys.executable, "-m", "common.kernel_library", "tiny_kernels"], cwd=tmp_path, env=env,
+    done = subprocess.run([sys.executable, "-m", "anchorbot.common.kernel_library", "tiny_kernels"], cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 1 and "Traceback" not in done.stderr
     failed = [ln for ln in done.stderr.splitlines() if "building failed" in ln]
@@ -179,7 +179,7 @@ def test_without_a_c_compiler_the_build_says_so_in_a_line_and_the_kernels_stay_n
 def test_the_key_holds_constants_values_not_objects_addresses(tmp_path):
     """A module global like (object(),) has a repr with its address, another in every process: in
     the key no compiled module would ever match. Constants' values do count."""
-    from common.kernel_library import source_key
+    from anchorbot.common.kernel_library import source_key
     f = tmp_path / "k.py"
     f.write_text("X = 1\n")
     assert source_key(f, {"MARK": (object(),)}) == source_key(f, {"MARK": (object(),)})

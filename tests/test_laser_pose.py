@@ -11,14 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.messages import Covariance2, LaserScan, LegPercept
-from common.settings import PROJECT_ROOT, SettingsError, load_settings
-from services.base.follow import FollowParams, Target, choose_arc, free_paths, scan_points
-from services.base.laser_mount import LaserMount
-from services.base.leg_detection import PAPER_PARAMS, LegDetector
-from services.base.service import BaseSettings, LegPerception, make_leg_detector
-from services.sim.robot_model import RobotParams
-from services.sim.world import World, WorldConfig
+from anchorbot.common.messages import Covariance2, LaserScan, LegPercept
+from anchorbot.common.settings import PROJECT_ROOT, SettingsError, load_settings
+from anchorbot.services.base.follow import FollowParams, Target, choose_arc, free_paths, scan_points
+from anchorbot.services.base.laser_mount import LaserMount
+from anchorbot.services.base.leg_detection import PAPER_PARAMS, LegDetector
+from anchorbot.services.base.service import BaseSettings, LegPerception, make_leg_detector
+from anchorbot.services.sim.robot_model import RobotParams
+from anchorbot.services.sim.world import World, WorldConfig
 from tests.synthetic_scans import leg_scan
 
 YAWED = LaserMount(x_m=0.20, y_m=-0.15, yaw_rad=0.70)  # a right front corner laser, turned left
@@ -165,8 +165,8 @@ def test_the_default_simulated_laser_pose_is_unchanged():
 
 
 def test_the_real_robot_finds_people_out_to_8_m_and_the_simulator_keeps_the_paper_3_m():
-    from services.anchoring.__main__ import AnchoringSettings
-    from services.anchoring.service import parameters_from_section
+    from anchorbot.services.anchoring.__main__ import AnchoringSettings
+    from anchorbot.services.anchoring.service import parameters_from_section
     pc1, sim = PROJECT_ROOT / "config" / "robot-pc1.toml", PROJECT_ROOT / "config" / "sim.toml"
     base = load_settings(BaseSettings, pc1, env={}).base
     assert "max_mean_range_m" in base.legs.model_fields_set and base.legs.max_mean_range_m >= 8.0  # any preset
@@ -183,8 +183,8 @@ def test_the_real_robot_finds_people_out_to_8_m_and_the_simulator_keeps_the_pape
 
 
 def test_the_dashboard_draws_the_scan_from_the_laser_mount(tmp_path):
-    from tools.ops.dashboard import laser_mount
-    from tools.ops.dashboard_state import Pose, laser_points
+    from anchorbot.tools.ops.dashboard import laser_mount
+    from anchorbot.tools.ops.dashboard_state import Pose, laser_points
     bx, by = 1.5, 0.6  # a return at this base-frame point, the robot at (2, 1) facing +y
     lx, ly = _laser_frame(YAWED, bx, by)
     bearing = math.atan2(ly, lx)

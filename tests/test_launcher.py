@@ -9,14 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from common.system_graph import SystemGraphError
-from tools.ops import launcher
+from anchorbot.common.system_graph import SystemGraphError
+from anchorbot.tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_service_argv_names_only_services_of_the_graph():
-    assert launcher.service_argv("sim", "--setup", "1") == [sys.executable, "-m", "services.sim", "--setup", "1"]
+    assert launcher.service_argv("sim", "--setup", "1") == [sys.executable, "-m", "anchorbot.services.sim", "--setup", "1"]
     for name in ("operator", "router-pc1", "nobody"):
         with pytest.raises(SystemGraphError):
             launcher.service_argv(name)

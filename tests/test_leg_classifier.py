@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from services.base.leg_classifier import TreeEnsemble
-from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, N_FEATURES, LegDetector
-from services.base.leg_detection_reference import tree_score
-from services.base.leg_model_file import LegModelError, load_model, save_model
-from services.base.leg_segments import leg_decision_kernel
-from services.base.scan_file import ScanSet
-from tools.train.leg_dataset import Person, Rows, collect, paste_people, render_polyline
-from tools.train.legs import (
+from anchorbot.services.base.leg_classifier import TreeEnsemble
+from anchorbot.services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, N_FEATURES, LegDetector
+from anchorbot.services.base.leg_detection_reference import tree_score
+from anchorbot.services.base.leg_model_file import LegModelError, load_model, save_model
+from anchorbot.services.base.leg_segments import leg_decision_kernel
+from anchorbot.services.base.scan_file import ScanSet
+from anchorbot.tools.train.leg_dataset import Person, Rows, collect, paste_people, render_polyline
+from anchorbot.tools.train.legs import (
     MODEL_FEATURES,
     Part,
     TrainConfig,
@@ -229,8 +229,8 @@ def test_forest_pruning_below_the_floor_is_exact():
 def test_fast_percept_construction_equals_model_construct():
     """The detector builds percepts without pydantic's per-field work; they must equal model_construct's
     (also when the message gains fields with defaults) and validate."""
-    from common.messages import Covariance2, LegPercept
-    from services.base import leg_detection as ld
+    from anchorbot.common.messages import Covariance2, LegPercept
+    from anchorbot.services.base import leg_detection as ld
     p = ld._percept(1.0, -0.5, (0.1, 0.01, 0.2), True, 0.3, 0.8)
     q = LegPercept.model_construct(bearing_rad=math.atan2(-0.5, 1.0), range_m=math.hypot(1.0, 0.5), is_pair=True,
                                    x_m=1.0, y_m=-0.5, width_m=0.3, score=0.8,
@@ -241,8 +241,8 @@ def test_fast_percept_construction_equals_model_construct():
 
 def test_threshold_keeps_held_out_false_positives_per_scan_under_target():
     """Counted as eval legs counts them: every fold's scores of the negative halves it tests."""
-    from tools.train.leg_dataset import Rows
-    from tools.train.legs import Part, choose_threshold
+    from anchorbot.tools.train.leg_dataset import Rows
+    from anchorbot.tools.train.legs import Part, choose_threshold
     neg = ScanSet("n", "", np.zeros((10, 3)), np.zeros(10), 0.0, 0.1, 0.0, 5.0, legs=None, group="negative_2")
     parts = [Part(neg, "negative", frozenset(["n[:half]"]), 0), Part(neg, "negative", frozenset(["n[half:]"]), 1)]
     rng = np.random.default_rng(0)
@@ -255,7 +255,7 @@ def test_threshold_keeps_held_out_false_positives_per_scan_under_target():
 
 
 def test_train_legs_bad_input_is_a_one_line_error(tmp_path, capsys):
-    from tools.train.legs import main
+    from anchorbot.tools.train.legs import main
     assert main([str(tmp_path / "nope"), "--out", str(tmp_path / "m.npz")]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("train-legs: ") and "does not exist" in err
@@ -265,8 +265,8 @@ def test_train_legs_bad_input_is_a_one_line_error(tmp_path, capsys):
 def test_labelled_sets_resampled_to_the_robot_laser_keep_their_people_and_stay_out_of_their_folds():
     """A labelled set at 0.35 deg also trains at the robot's 0.5 deg (the same people as a coarser laser
     sees them); the copy keeps the labels inside its 180 deg view and is held out with its source."""
-    from tools.train.leg_dataset import RESAMPLED_GROUP, robot_geometry
-    from tools.train.legs import build_parts, folds
+    from anchorbot.tools.train.leg_dataset import RESAMPLED_GROUP, robot_geometry
+    from anchorbot.tools.train.legs import build_parts, folds
 
     inc = math.radians(0.3516)
     n = int(math.radians(270) / inc)

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.base.leg_model_file import make_detector
-from services.base.leg_tracker import LegTrackerParams, with_candidate_threshold
+from anchorbot.services.base.leg_model_file import make_detector
+from anchorbot.services.base.leg_tracker import LegTrackerParams, with_candidate_threshold
 from tests.synthetic_scans import leg_scan
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,7 +26,7 @@ def _scans() -> list[tuple[np.ndarray, np.ndarray, float, float]]:
     """(ranges, angles, range_min, range_max): real scans when the data is there, else synthetic."""
     out = []
     if TRAIN.is_dir():
-        from services.base.scan_file import read_scans
+        from anchorbot.services.base.scan_file import read_scans
         for name in ("positive_4_extracted", "negative_2", "positive_1_extracted"):
             s = read_scans(TRAIN / name)[0]
             a = s.angles_rad().astype(np.float64)
@@ -96,12 +96,12 @@ def test_scan_kernel_outputs_do_not_alias_its_buffers():
 BASE = r'''
 import hashlib, json, sys
 import numpy as np
-from common import kernel_library as kl
-import services.base.service  # the base service's imports, as the process has them
-from services.base.leg_model_file import make_detector
-from services.base.leg_tracker import LegTracker, LegTrackerParams, with_candidate_threshold
-from services.base.service import LegPerception
-from common.messages import LaserScan
+from anchorbot.common import kernel_library as kl
+import anchorbot.services.base.service  # the base service's imports, as the process has them
+from anchorbot.services.base.leg_model_file import make_detector
+from anchorbot.services.base.leg_tracker import LegTracker, LegTrackerParams, with_candidate_threshold
+from anchorbot.services.base.service import LegPerception
+from anchorbot.common.messages import LaserScan
 from tests.test_leg_kernels_compiled import _scans
 params = LegTrackerParams()
 perception = LegPerception(with_candidate_threshold(make_detector("learned"), params), 0.1, LegTracker(params))
@@ -132,13 +132,13 @@ def test_base_perception_with_compiled_kernels_imports_no_numba():
     numba or llvmlite, with numba's results: about 61 MB resident instead of 150-190 (the leg
     tracker's scipy.optimize adds 37 MB: 99 MB here)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("ANCHORBOT_")}
-    build = subprocess.run([sys.executable, "-m", "common.kernel_library"], cwd=ROOT, env=env, capture_output=True,
+    build = subprocess.run([sys.executable, "-m", "anchorbot.common.kernel_library"], cwd=ROOT, env=env, capture_output=True,
                            text=True, timeout=900)
     if build.returncode == 1 and "compiler" in build.stderr.lower():
         pytest.skip(f"no C compiler to build the kernels: {build.stderr.strip()[-300:]}")
     assert build.returncode == 0, build.stderr[-3000:]
     aot = _run_base(env)
-    assert {"services.base.leg_segments", "services.base.occupancy_grid"} <= set(aot["files"])
+    assert {"anchorbot.services.base.leg_segments", "anchorbot.services.base.occupancy_grid"} <= set(aot["files"])
     assert all(aot["files"].values()), aot["files"]
     assert aot["fallbacks"] == [] and aot["heavy"] == []
     assert aot["rss_mb"] < 150.0

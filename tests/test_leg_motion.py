@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.base.leg_classifier import TreeEnsemble
-from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, LegDetector
-from services.base.leg_model_file import LegModelError, load_model, make_detector, save_model
-from services.base.leg_motion import (
+from anchorbot.services.base.leg_classifier import TreeEnsemble
+from anchorbot.services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, LegDetector
+from anchorbot.services.base.leg_model_file import LegModelError, load_model, make_detector, save_model
+from anchorbot.services.base.leg_motion import (
     MOTION_CAP_M,
     MOTION_FEATURES,
     NO_MOTION,
@@ -23,8 +23,8 @@ from services.base.leg_motion import (
     motion_kernel,
     relative_pose,
 )
-from services.base.scan_file import ScanSet
-from tools.train.leg_dataset import Rows, earlier_scan, with_motion
+from anchorbot.services.base.scan_file import ScanSet
+from anchorbot.tools.train.leg_dataset import Rows, earlier_scan, with_motion
 
 
 def _in_laser(points_world: np.ndarray, pose: tuple[float, float, float]) -> np.ndarray:

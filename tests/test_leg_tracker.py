@@ -8,11 +8,11 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from services.anchoring.anchoring_core import AnchoringCore
-from services.anchoring.parameters import AnchoringParameters
-from services.anchoring.percept import LegPercept, Pose2D
-from services.base.leg_tracker import LegTracker, LegTrackerParams, with_candidate_threshold
-from services.base.occupancy_grid import OccupancyGrid, OccupancyGridParams
+from anchorbot.services.anchoring.anchoring_core import AnchoringCore
+from anchorbot.services.anchoring.parameters import AnchoringParameters
+from anchorbot.services.anchoring.percept import LegPercept, Pose2D
+from anchorbot.services.base.leg_tracker import LegTracker, LegTrackerParams, with_candidate_threshold
+from anchorbot.services.base.occupancy_grid import OccupancyGrid, OccupancyGridParams
 from tests.leg_world import Walker, World
 
 RATE_HZ = 7.5
@@ -213,10 +213,10 @@ class _Service:
 
 
 def test_base_perception_runs_the_tracker_at_the_odometry_pose_with_the_laser_mount():
-    from common.messages import LaserScan
-    from services.base.laser_mount import LaserMount
-    from services.base.leg_detection import LegDetector
-    from services.base.service import BaseSection, LegPerception
+    from anchorbot.common.messages import LaserScan
+    from anchorbot.services.base.laser_mount import LaserMount
+    from anchorbot.services.base.leg_detection import LegDetector
+    from anchorbot.services.base.service import BaseSection, LegPerception
 
     section = BaseSection(tracker={"enabled": True, "gate_chi2": 12.0})
     assert section.tracker.params().gate_chi2 == 12.0 and not BaseSection().tracker.enabled
@@ -251,12 +251,12 @@ def test_base_perception_runs_the_tracker_at_the_odometry_pose_with_the_laser_mo
 
 
 def test_base_service_with_the_tracker_enabled_replays_a_walker(tmp_path):
-    from common import keys
-    from common.codec import decode
-    from common.messages import LegPercepts
-    from common.settings import load_settings
-    from common.transport import MemoryBus, MemoryTransport
-    from services.base.service import BaseSettings, build_service, make_replay
+    from anchorbot.common import keys
+    from anchorbot.common.codec import decode
+    from anchorbot.common.messages import LegPercepts
+    from anchorbot.common.settings import load_settings
+    from anchorbot.common.transport import MemoryBus, MemoryTransport
+    from anchorbot.services.base.service import BaseSettings, build_service, make_replay
     from tests.synthetic_scans import write_scan_folder
 
     folder = write_scan_folder(tmp_path / "scans", n_scans=40)
@@ -326,7 +326,7 @@ def test_candidate_floor_goes_to_the_detectors_candidate_field_or_its_threshold(
 
 
 def test_the_learned_detector_lists_candidates_below_its_threshold_for_the_tracker():
-    from services.base.leg_model_file import make_detector
+    from anchorbot.services.base.leg_model_file import make_detector
 
     detector = make_detector("learned")
     if "candidate_min_score" not in type(detector.params).model_fields:

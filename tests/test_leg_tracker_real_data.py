@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.base.leg_model_file import make_detector
-from services.base.leg_tracker import LegTrackerParams, with_candidate_threshold
-from tools.eval.track import evaluate, load_sequence
+from anchorbot.services.base.leg_model_file import make_detector
+from anchorbot.services.base.leg_tracker import LegTrackerParams, with_candidate_threshold
+from anchorbot.tools.eval.track import evaluate, load_sequence
 
 ROOT = Path(__file__).resolve().parents[1]
 POSITIVE = ROOT / ".." / "shared" / "data" / "laser" / "leg_tracker" / "training" / "positive_1_extracted"

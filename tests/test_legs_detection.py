@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from common.messages import LaserScan, LegPercept
-from services.base.leg_detection import (
+from anchorbot.common.messages import LaserScan, LegPercept
+from anchorbot.services.base.leg_detection import (
     FEATURE_NAMES,
     PAPER_PARAMS,
     LegDetector,
@@ -21,7 +21,7 @@ from services.base.leg_detection import (
     pair_legs,
     segment_scan,
 )
-from services.base.leg_detection_reference import detect_legs_reference, segment_features
+from anchorbot.services.base.leg_detection_reference import detect_legs_reference, segment_features
 
 INC = math.radians(0.5)
 
@@ -205,7 +205,7 @@ def test_no_return_beams_never_produce_percepts(values):
 def test_euclidean_segmentation_bridges_dropouts_and_matches_reference():
     """Learned-preset segmentation: a no-return beam inside a leg does not split it (max_gap_beams),
     a 0.2 m step does (euclid_m 0.13), and the compiled features equal the plain-Python ones."""
-    from services.base.leg_detection import LEARNED_GATES
+    from anchorbot.services.base.leg_detection import LEARNED_GATES
     r, a = scene([(0.0, 1.5)], noise=0.002, seed=3)
     on_leg = np.flatnonzero(r < 2.0)
     r[on_leg[len(on_leg) // 2]] = np.nan
@@ -223,5 +223,5 @@ def test_euclidean_segmentation_bridges_dropouts_and_matches_reference():
 def test_detector_compiles_at_construction():
     det = LegDetector()
     assert det.compile_s >= 0.0
-    from services.base import leg_segments
+    from anchorbot.services.base import leg_segments
     assert leg_segments.COMPILE_S is not None and leg_segments.COMPILE_S > 0.0

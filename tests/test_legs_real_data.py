@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.base.leg_detection import LegDetector
-from services.base.leg_detection_reference import detect_legs_reference, tree_score
-from services.base.leg_model_file import LegModelError, load_model, make_detector
-from services.base.scan_file import ScanFileError, read_carmen_log, read_scan_folder, read_scans
+from anchorbot.services.base.leg_detection import LegDetector
+from anchorbot.services.base.leg_detection_reference import detect_legs_reference, tree_score
+from anchorbot.services.base.leg_model_file import LegModelError, load_model, make_detector
+from anchorbot.services.base.scan_file import ScanFileError, read_carmen_log, read_scan_folder, read_scans
+from anchorbot.tools.eval.legs import evaluate_set, summarise
+from anchorbot.tools.train.leg_dataset import collect, split_halves
+from anchorbot.tools.train.legs import TrainConfig, fit_sklearn, flatten
 from tests.test_legs_detection import assert_same_percepts
-from tools.eval.legs import evaluate_set, summarise
-from tools.train.leg_dataset import collect, split_halves
-from tools.train.legs import TrainConfig, fit_sklearn, flatten
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 TRAIN = DATA / "laser" / "leg_tracker" / "training"

@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import keys
-from common import messages as m
-from common.codec import CodecError, decode, encode
-from common.transport import ZenohTransport
-from services.sim.world import World, WorldConfig
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import CodecError, decode, encode
+from anchorbot.common.transport import ZenohTransport
+from anchorbot.services.sim.world import World, WorldConfig
+from anchorbot.tools.ops import launcher
 from tests.net_support import free_port, free_udp_port
-from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 LOAD_S = 25.0          # seconds of load once every service is alive

@@ -1,7 +1,7 @@
 """Replaying a recording through the anchoring service gives the same anchors as live.
 
 Live: the scenario's inputs (tests/anchoring_scenario.py) are published over Zenoh into a
-`python -m services.anchoring` process while the recorder records everything. Replay: the recorded
+`python -m anchorbot.services.anchoring` process while the recorder records everything. Replay: the recorded
 inputs only (percepts, odometry, pan-tilt) go through tools/ops/replay at the recorded timing into a
 fresh anchoring process, whose person anchors must equal the recorded live ones. The core steps at
 percept stamps, so the outputs are deterministic if every message is handled in the same order;
@@ -20,12 +20,12 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from common import keys
-from common import messages as m
-from common.codec import decode
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import decode
+from anchorbot.tools.ops import launcher, replay
+from anchorbot.tools.ops.record import McapRecorder
 from tests.mcap_support import Collector, peer, scenario_payloads, zenoh_hub
-from tools.ops import launcher, replay
-from tools.ops.record import McapRecorder
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEED = 4.0            # the live feed runs the 14 s scenario in 3.5 s

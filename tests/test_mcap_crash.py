@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from common import keys
+from anchorbot.common import keys
+from anchorbot.tools.ops import mcap_info, replay
+from anchorbot.tools.ops.record import McapRecorder
 from tests.mcap_support import scenario_payloads, zenoh_hub
-from tools.ops import mcap_info, replay
-from tools.ops.record import McapRecorder
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,14 +75,14 @@ def test_a_file_cut_anywhere_is_read_up_to_the_cut(finalised, tmp_path, fraction
 def test_cli_on_a_cut_file_says_what_was_recovered_and_lost(finalised, tmp_path):
     path, _ = finalised
     cut = _cut(path, tmp_path / "half.mcap", 0.5)
-    done = subprocess.run([sys.executable, "-m", "tools.ops.mcap_info", str(cut)], cwd=ROOT, capture_output=True,
+    done = subprocess.run([sys.executable, "-m", "anchorbot.tools.ops.mcap_info", str(cut)], cwd=ROOT, capture_output=True,
                           text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     assert "DAMAGED" in done.stdout and "recovered" in done.stderr and "lost" in done.stderr
     assert "Traceback" not in done.stderr
     garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(b"this is not an mcap file at all")
-    done = subprocess.run([sys.executable, "-m", "tools.ops.mcap_info", str(garbage)], cwd=ROOT, capture_output=True,
+    done = subprocess.run([sys.executable, "-m", "anchorbot.tools.ops.mcap_info", str(garbage)], cwd=ROOT, capture_output=True,
                           text=True, timeout=60)
     assert done.returncode == 2 and "not a readable MCAP file" in done.stderr and "Traceback" not in done.stderr
 
@@ -119,7 +119,7 @@ def test_a_recorder_killed_with_sigkill_leaves_every_flushed_message_readable(tm
     out = tmp_path / "killed.mcap"
     probe_key, end_key = "anchorbot/sim/test/probe", "anchorbot/sim/test/end"
     with zenoh_hub() as (hub, endpoint):
-        proc = subprocess.Popen([sys.executable, "-m", "tools.ops.record", "--connect", endpoint, "-o", str(out),
+        proc = subprocess.Popen([sys.executable, "-m", "anchorbot.tools.ops.record", "--connect", endpoint, "-o", str(out),
                                  "--progress-s", "0.1", "--flush-s", "0.2"], cwd=ROOT,
                                 stderr=subprocess.PIPE, text=True)
         lines = _Lines(proc.stderr)

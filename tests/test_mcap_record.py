@@ -14,13 +14,13 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from common import keys
-from common.transport import ZenohTransport
+from anchorbot.common import keys
+from anchorbot.common.transport import ZenohTransport
+from anchorbot.tools.ops import mcap_info
+from anchorbot.tools.ops.foxglove_schema import CHANNELS, TOPIC_IMAGE, schema_of
+from anchorbot.tools.ops.record import McapRecorder
 from tests.foxglove_protobuf import decode
 from tests.mcap_support import scenario_payloads, zenoh_hub
-from tools.ops import mcap_info
-from tools.ops.foxglove_schema import CHANNELS, TOPIC_IMAGE, schema_of
-from tools.ops.record import McapRecorder
 
 ROOT = Path(__file__).resolve().parents[1]
 GARBAGE = b"\x93not-an-anchorbot-payload"
@@ -49,8 +49,8 @@ def _camera_payloads(n: int) -> list[tuple[int, str, bytes]]:
     import cv2
     import numpy as np
 
-    from common.codec import encode
-    from common.messages import CameraImage
+    from anchorbot.common.codec import encode
+    from anchorbot.common.messages import CameraImage
     from tests.anchoring_scenario import T0
 
     out = []
@@ -87,7 +87,7 @@ def test_mcap_info_lists_every_key_with_its_count(recording):
     assert info.metadata["config"]["toml"].startswith("[robot]")
     assert rec.undecodable == {keys.ODOMETRY.key("sim"): 1}
     # the CLI prints the same, as text and as JSON
-    out = subprocess.run([sys.executable, "-m", "tools.ops.mcap_info", str(path), "--json"], cwd=ROOT,
+    out = subprocess.run([sys.executable, "-m", "anchorbot.tools.ops.mcap_info", str(path), "--json"], cwd=ROOT,
                          capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
     as_json = json.loads(out.stdout)
@@ -144,7 +144,7 @@ def test_foxglove_channels_decode_with_the_sdk_descriptors(recording):
 def test_cli_stops_on_sigint_and_finalises_the_file(tmp_path):
     out = tmp_path / "cli.mcap"
     with zenoh_hub() as (hub, endpoint):
-        proc = subprocess.Popen([sys.executable, "-m", "tools.ops.record", "--connect", endpoint, "-o", str(out),
+        proc = subprocess.Popen([sys.executable, "-m", "anchorbot.tools.ops.record", "--connect", endpoint, "-o", str(out),
                                  "--progress-s", "0.5"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
         try:
             stream = scenario_payloads(1.0)
@@ -169,6 +169,6 @@ def test_cli_stops_on_sigint_and_finalises_the_file(tmp_path):
 
 
 def test_cli_help_explains():
-    out = subprocess.run([sys.executable, "-m", "tools.ops.record", "--help"], cwd=ROOT, capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "anchorbot.tools.ops.record", "--help"], cwd=ROOT, capture_output=True,
                          text=True, timeout=30)
     assert out.returncode == 0 and "--duration" in out.stdout and "--connect" in out.stdout

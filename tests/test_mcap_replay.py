@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
-from common import keys
-from common import messages as m
-from common.codec import encode
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import encode
+from anchorbot.tools.ops import replay
 from tests.mcap_support import Collector, peer, zenoh_hub
-from tools.ops import replay
 
 ROOT = Path(__file__).resolve().parents[1]
 ODOM, LEGS = keys.ODOMETRY.key("sim"), keys.LEG_PERCEPTS.key("sim")
@@ -153,7 +153,7 @@ def test_cli_replays_chosen_keys_to_a_subscriber(tmp_path):
     with zenoh_hub() as (hub, endpoint):
         got = Collector()
         hub.subscribe("anchorbot/sim/**", got)
-        out = subprocess.run([sys.executable, "-m", "tools.ops.replay", str(path), "--connect", endpoint,
+        out = subprocess.run([sys.executable, "-m", "anchorbot.tools.ops.replay", str(path), "--connect", endpoint,
                               "--keys", "percept/**", "--speed", "4", "--wait-s", "0.3"],
                              cwd=ROOT, capture_output=True, text=True, timeout=30)
         assert out.returncode == 0, out.stderr

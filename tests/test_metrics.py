@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from tools.eval import metrics
+from anchorbot.tools.eval import metrics
 
 S = 1_000_000_000  # ns per second
 

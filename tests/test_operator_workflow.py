@@ -18,15 +18,15 @@ from pathlib import Path
 
 import pytest
 
-from common import keys
-from common import messages as m
-from common.codec import encode
-from common.operator_query import CommandReply, Ticket, answer_commands, send_command
-from common.transport import MemoryBus, MemoryTransport
-from services.anchoring.anchoring_core import AnchoringCore
-from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import encode
+from anchorbot.common.operator_query import CommandReply, Ticket, answer_commands, send_command
+from anchorbot.common.transport import MemoryBus, MemoryTransport
+from anchorbot.services.anchoring.anchoring_core import AnchoringCore
+from anchorbot.services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from anchorbot.tools.ops.up import SimEnrolment
 from tests.test_vision_service import ORL
-from tools.ops.up import SimEnrolment
 
 ROOT = Path(__file__).resolve().parents[1]
 MS = 1_000_000
@@ -54,7 +54,7 @@ def test_follow_anna_finds_the_person_enrolled_as_Anna():
 
 def _reply_service(bus: MemoryBus, handler):
     """A runtime Service answering INTEREST_COMMAND queries with `handler`, run in a thread."""
-    from common.runtime import Service, ServiceSpec
+    from anchorbot.common.runtime import Service, ServiceSpec
     service = Service(ServiceSpec("anchoring"), MemoryTransport(bus), "opw")
     answer_commands(service, keys.INTEREST_COMMAND, handler)
     thread = threading.Thread(target=service.run, kwargs={"install_signals": False}, daemon=True)
@@ -162,9 +162,9 @@ def _udp_port() -> int:
 def _watch(robot: str, topics, check, timeout_s: float):
     """On the local up's bus: the latest message of each topic (by suffix) until check(seen) gives
     something other than None (returned), or None at the timeout."""
-    from common.codec import decode
-    from common.transport import ZenohTransport
-    from tools.ops import local_bus
+    from anchorbot.common.codec import decode
+    from anchorbot.common.transport import ZenohTransport
+    from anchorbot.tools.ops import local_bus
     seen: dict[str, object] = {}
     with ZenohTransport(mode="client", connect=[local_bus.find(robot)]) as bus:
         for topic in topics:
@@ -213,13 +213,13 @@ def test_the_operator_enrols_and_follows_anna_through_the_cli_against_a_running_
                ANCHORBOT_SIM__CAN_CHANNEL=channel, ANCHORBOT_BASE__CAN__CHANNEL=channel,
                ANCHORBOT_SIM__VISCA_PORT=str(visca), ANCHORBOT_BASE__PTZ__PORT=str(visca),
                ANCHORBOT_VISION__IDENTITIES_FILE=str(tmp_path / "ids.npz"))
-    up = subprocess.Popen([sys.executable, "-m", "tools.cli", "up", "--setup", "1", "--seed", "0", "--headless",
+    up = subprocess.Popen([sys.executable, "-m", "anchorbot.tools.cli", "up", "--setup", "1", "--seed", "0", "--headless",
                            "--duration", "150", "--log-dir", str(tmp_path / "logs")],
                           cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
     def cli(*argv: str) -> tuple[subprocess.CompletedProcess, float]:  # no flags: the local up is found
         t0 = time.monotonic()
-        out = subprocess.run([sys.executable, "-m", "tools.cli", *argv], cwd=ROOT, env=env, capture_output=True,
+        out = subprocess.run([sys.executable, "-m", "anchorbot.tools.cli", *argv], cwd=ROOT, env=env, capture_output=True,
                              text=True, timeout=60)
         return out, time.monotonic() - t0
     try:

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tools.progress_line import ProgressLine
+from anchorbot.tools.progress_line import ProgressLine
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,7 +78,7 @@ def test_disabled_writes_nothing():
 
 def test_the_experiments_progress_is_plain_when_stderr_is_a_file(tmp_path):
     code = ("import sys, time\n"
-            "from tools.eval.experiment import Progress, RunConfig\n"
+            "from anchorbot.tools.eval.experiment import Progress, RunConfig\n"
             "p = Progress(2, 10.0, True)\n"
             "for i in range(50):\n"
             "    p.tick(RunConfig(setup=1, seed=0), 1_000_000_000_000_000_000 + i * 10**8)\n"

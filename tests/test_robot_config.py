@@ -3,10 +3,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from common.settings import load_settings
-from services.base.leg_model_file import load_model
-from services.base.service import BaseSettings, make_leg_detector
-from tools.eval.track import ROBOT_CONFIG, RobotPipeline
+from anchorbot.common.settings import load_settings
+from anchorbot.services.base.leg_model_file import load_model
+from anchorbot.services.base.service import BaseSettings, make_leg_detector
+from anchorbot.tools.eval.track import ROBOT_CONFIG, RobotPipeline
 
 ROOT = Path(__file__).resolve().parents[1]
 

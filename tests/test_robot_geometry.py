@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from common.laser_mount import LaserMount
-from common.robot_geometry import PAPER_ROBOT, RobotGeometry
-from common.settings import PROJECT_ROOT, SettingsError, load_settings
+from anchorbot.common.laser_mount import LaserMount
+from anchorbot.common.robot_geometry import PAPER_ROBOT, RobotGeometry
+from anchorbot.common.settings import PROJECT_ROOT, SettingsError, load_settings
 
 GEOMETRY_KEYS = set(RobotGeometry.model_fields) | set(LaserMount.model_fields)
 # a value given in code: `name: type = 0.33`, `name = Field(0.33, ...)` (not a name, an attribute or a parameter)
@@ -78,10 +78,10 @@ def test_config_files_and_code_agree():
 
 
 def test_every_model_defaults_to_the_one_geometry():
-    from services.anchoring.parameters import AnchoringParameters
-    from services.sim.robot_model import RobotParams
-    from services.vision.face_attributes import CameraModel
-    from tools.ops.foxglove_schema import CAMERA_XYZ_M, LASER_XYZ_M
+    from anchorbot.services.anchoring.parameters import AnchoringParameters
+    from anchorbot.services.sim.robot_model import RobotParams
+    from anchorbot.services.vision.face_attributes import CameraModel
+    from anchorbot.tools.ops.foxglove_schema import CAMERA_XYZ_M, LASER_XYZ_M
 
     g, r = PAPER_ROBOT, RobotParams()
     assert (r.wheel_radius_m, r.wheel_base_m, r.max_wheel_mps) == (g.wheel_radius_m, g.wheel_base_m,
@@ -112,12 +112,12 @@ yaw_rad = 0.5
 
 
 def test_one_geometry_section_reaches_base_vision_anchoring_and_the_sim(tmp_path):
-    from common import messages as m
-    from services.anchoring.__main__ import AnchoringSettings
-    from services.anchoring.service import parameters_from_section
-    from services.base.service import BaseSettings
-    from services.sim.service import SimSettings, expected_wheel_targets, world_config
-    from services.vision.service import VisionSettings
+    from anchorbot.common import messages as m
+    from anchorbot.services.anchoring.__main__ import AnchoringSettings
+    from anchorbot.services.anchoring.service import parameters_from_section
+    from anchorbot.services.base.service import BaseSettings
+    from anchorbot.services.sim.service import SimSettings, expected_wheel_targets, world_config
+    from anchorbot.services.vision.service import VisionSettings
 
     path = tmp_path / "robot.toml"
     path.write_text(OTHER_ROBOT)
@@ -139,7 +139,7 @@ def test_one_geometry_section_reaches_base_vision_anchoring_and_the_sim(tmp_path
 
 
 def test_the_deprecated_base_laser_overrides_the_geometry_key_by_key(tmp_path):
-    from services.base.service import BaseSettings
+    from anchorbot.services.base.service import BaseSettings
 
     path = tmp_path / "robot.toml"
     path.write_text(OTHER_ROBOT + "[base.laser]\ny_m = -0.1\n")
@@ -153,7 +153,7 @@ def test_the_deprecated_base_laser_overrides_the_geometry_key_by_key(tmp_path):
     ("", {"ANCHORBOT_BASE__CAN__WHEEL_BASE_M": "0.4"}, "ANCHORBOT_BASE__CAN__WHEEL_BASE_M"),
 ])
 def test_a_geometry_key_left_in_the_base_section_is_one_clear_error(tmp_path, text, env, where):
-    from services.base.service import BaseSettings
+    from anchorbot.services.base.service import BaseSettings
 
     path = tmp_path / "base.toml"
     path.write_text(text)
@@ -164,9 +164,9 @@ def test_a_geometry_key_left_in_the_base_section_is_one_clear_error(tmp_path, te
 
 
 def test_moved_keys_of_other_services_sections_are_ignored_as_those_sections_are(tmp_path):
-    from services.base.service import BaseSettings
-    from services.sim.service import SimSettings
-    from services.vision.service import VisionSettings
+    from anchorbot.services.base.service import BaseSettings
+    from anchorbot.services.sim.service import SimSettings
+    from anchorbot.services.vision.service import VisionSettings
 
     path = tmp_path / "all.toml"
     path.write_text("[sim]\nwheel_base_m = 0.4\n[vision]\ncamera_height_m = 1.2\n")

@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import threading
 
-from common import keys
-from common.codec import encode
-from common.messages import LaserScan, Odometry
-from common.runtime import RuntimeOptions, Service, ServiceSpec
-from common.transport import MemoryBus, MemoryTransport
+from anchorbot.common import keys
+from anchorbot.common.codec import encode
+from anchorbot.common.messages import LaserScan, Odometry
+from anchorbot.common.runtime import RuntimeOptions, Service, ServiceSpec
+from anchorbot.common.transport import MemoryBus, MemoryTransport
 
 ROBOT = "inl"
 

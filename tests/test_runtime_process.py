@@ -20,9 +20,9 @@ ROOT = Path(__file__).resolve().parents[1]
 # when a session is left open.
 CHILD = textwrap.dedent("""
     import logging, sys
-    from common import keys
-    from common.runtime import Service, ServiceSpec, configure_logging
-    from common.transport import ZenohTransport
+    from anchorbot.common import keys
+    from anchorbot.common.runtime import Service, ServiceSpec, configure_logging
+    from anchorbot.common.transport import ZenohTransport
     configure_logging("INFO")
     spec = ServiceSpec("demo", inputs={keys.LASER_SCAN: lambda s, m: None}, outputs=[keys.LEG_PERCEPTS])
     with ZenohTransport(mode="peer", listen=["tcp/127.0.0.1:0"], multicast_scouting=False) as t:

@@ -6,12 +6,12 @@ import time
 
 import pytest
 
-from common import keys
-from common.clock import ManualClock
-from common.codec import decode, encode
-from common.messages import Health, InterestCommand, LaserScan, Odometry
-from common.runtime import RuntimeOptions, Service, ServiceSpec, UndeclaredOutputError
-from common.transport import MemoryBus, MemoryTransport
+from anchorbot.common import keys
+from anchorbot.common.clock import ManualClock
+from anchorbot.common.codec import decode, encode
+from anchorbot.common.messages import Health, InterestCommand, LaserScan, Odometry
+from anchorbot.common.runtime import RuntimeOptions, Service, ServiceSpec, UndeclaredOutputError
+from anchorbot.common.transport import MemoryBus, MemoryTransport
 
 ROBOT = "rt"
 
@@ -156,13 +156,13 @@ def test_a_raising_handler_is_counted_and_marks_health_degraded():
 def test_publishing_to_an_undeclared_output_raises():
     h = Harness(ServiceSpec("svc", outputs=[keys.LEG_PERCEPTS]))
     with pytest.raises(UndeclaredOutputError, match="cmd/velocity"):
-        from common.messages import VelocityCommand
+        from anchorbot.common.messages import VelocityCommand
         h.service.publish(keys.VELOCITY_COMMAND, VelocityCommand(stamp_ns=0, linear_mps=0, angular_radps=0))
     with pytest.raises(TypeError):
         h.service.publish(keys.LEG_PERCEPTS, scan(0))
     got = []
     h.peer.subscribe(keys.LEG_PERCEPTS.key(ROBOT), lambda k, p: got.append(k))
-    from common.messages import LegPercepts
+    from anchorbot.common.messages import LegPercepts
     h.service.publish(keys.LEG_PERCEPTS, LegPercepts(stamp_ns=1))
     assert got == [keys.LEG_PERCEPTS.key(ROBOT)]
     h.stop()

@@ -6,9 +6,9 @@ from __future__ import annotations
 import signal
 import threading
 
-from common import keys
-from common.runtime import Service, ServiceSpec
-from common.transport import MemoryTransport
+from anchorbot.common import keys
+from anchorbot.common.runtime import Service, ServiceSpec
+from anchorbot.common.transport import MemoryTransport
 
 
 class _SignalInsideSet(threading.Event):

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tools.eval.scan_composite import (
+from anchorbot.tools.eval.scan_composite import (
     cast,
     insert,
     person_points,
@@ -151,7 +151,7 @@ def test_resample_keeps_a_wall_continuous_at_finer_beams():
 
 
 def test_transform_scan_sees_the_same_wall_from_another_pose():
-    from tools.eval.scan_composite import transform_scan
+    from anchorbot.tools.eval.scan_composite import transform_scan
 
     wall = 3.0 / np.maximum(np.cos(ANG_180), 1e-3)
     wall[np.abs(ANG_180) > 1.2] = np.inf

@@ -20,7 +20,7 @@ import pytest
 pytestmark = pytest.mark.zenoh
 zenoh = pytest.importorskip("zenoh")
 
-from common import keys  # noqa: E402
+from anchorbot.common import keys  # noqa: E402
 from tests.security_robot import OPENSSL, SecureRobot, access_matrix  # noqa: E402
 
 if OPENSSL is None:

@@ -16,14 +16,14 @@ from pathlib import Path
 
 import pytest
 
-from common import keys
-from common import messages as m
-from common.codec import encode
-from common.operator_query import CommandReply
-from common.settings import load_settings
-from common.transport import MemoryBus, MemoryTransport, ZenohTransport
-from services.anchoring.description import description_refusal
-from services.vision.enrolment import enrol_refusal
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import encode
+from anchorbot.common.operator_query import CommandReply
+from anchorbot.common.settings import load_settings
+from anchorbot.common.transport import MemoryBus, MemoryTransport, ZenohTransport
+from anchorbot.services.anchoring.description import description_refusal
+from anchorbot.services.vision.enrolment import enrol_refusal
 from tests.net_support import Inbox, free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,8 +100,8 @@ def test_vision_refuses_an_enrolment_of_anchor_minus_one_counts_and_answers_it(t
 
 
 def _anchoring(transport, clock=None):
-    from services.anchoring.__main__ import AnchoringSettings
-    from services.anchoring.service import build
+    from anchorbot.services.anchoring.__main__ import AnchoringSettings
+    from anchorbot.services.anchoring.service import build
     service = build(load_settings(AnchoringSettings, env={"ANCHORBOT_ROBOT__NAME": ROBOT}), transport, clock=clock)
     thread = threading.Thread(target=service.run, kwargs={"install_signals": False}, daemon=True)
     thread.start()
@@ -147,7 +147,7 @@ def test_the_operator_cli_prints_the_services_reason_and_validates_locally(tmp_p
     env = dict(os.environ, PYTHONPATH=str(ROOT))
 
     def cli(*argv: str) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-m", "tools.ops.operator", *argv, "--robot", ROBOT, "--connect", endpoint,
+        return subprocess.run([sys.executable, "-m", "anchorbot.tools.ops.operator", *argv, "--robot", ROBOT, "--connect", endpoint,
                                "--timeout", "5"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     try:
         out = cli("follow", "anchor:9")
@@ -167,8 +167,8 @@ def test_the_operator_cli_prints_the_services_reason_and_validates_locally(tmp_p
 # ------------------------------------------------------------------ the enrolled faces on disk
 
 def test_the_identities_file_is_0600_in_a_0700_state_directory(tmp_path, monkeypatch):
-    from services.vision.identity_store import save_identities
-    from services.vision.service import VisionSettings, identities_path
+    from anchorbot.services.vision.identity_store import save_identities
+    from anchorbot.services.vision.service import VisionSettings, identities_path
     monkeypatch.setenv("HOME", str(tmp_path))
     monkeypatch.delenv("XDG_STATE_HOME", raising=False)
     os.umask(0o022)

@@ -11,9 +11,9 @@ import time
 
 import pytest
 
-from common import keys
-from common.codec import encode
-from common.messages import AnchorOfInterest
+from anchorbot.common import keys
+from anchorbot.common.codec import encode
+from anchorbot.common.messages import AnchorOfInterest
 from tests.test_base_hardware_loop import Rig, _wait_for
 
 pytestmark = [pytest.mark.timeout(60), pytest.mark.zenoh]
@@ -60,8 +60,8 @@ def test_the_window_is_the_watchdogs_on_the_stamp_clock_less_a_measured_offset()
     """On the stamp clock (the sim clock in lockstep): within +-interest_timeout_s acted on, beyond refused."""
     from types import SimpleNamespace
 
-    from services.base.follow import FollowParams
-    from services.base.motion_control import MotionControl
+    from anchorbot.services.base.follow import FollowParams
+    from anchorbot.services.base.motion_control import MotionControl
 
     motion = MotionControl(FollowParams(), drives=None, interest_timeout_s=0.5)
     now = 7_000_000_000
@@ -80,8 +80,8 @@ def test_the_window_is_the_watchdogs_on_the_stamp_clock_less_a_measured_offset()
 def test_the_base_measures_anchorings_clock_offset(rig):
     """Anchoring may run on the other computer: the base pings its clock (NTP-style) and checks the
     anchor of interest's stamp after the measured offset (a skewed anchoring 3 s ahead)."""
-    from common.clock import SystemClock
-    from common.clock_offset import ClockResponder
+    from anchorbot.common.clock import SystemClock
+    from anchorbot.common.clock_offset import ClockResponder
     from tests.clock_doubles import OffsetClock
 
     responder = ClockResponder(rig.t, rig.robot, "anchoring", OffsetClock(SystemClock(), 3_000_000_000))

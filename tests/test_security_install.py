@@ -24,8 +24,8 @@ zenoh = pytest.importorskip("zenoh")
 if shutil.which("openssl") is None:
     pytest.skip("needs openssl for the routers' certificates", allow_module_level=True)
 
+from anchorbot.tools.ops.router import Router, router_config  # noqa: E402
 from tests.net_support import free_port  # noqa: E402
-from tools.ops.router import Router, router_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"

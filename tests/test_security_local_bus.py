@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from anchorbot.tools.ops import local_bus
 from tests.synthetic_scans import write_scan_folder
-from tools.ops import local_bus
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(120)]
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,7 +58,7 @@ def test_up_is_closed_by_default_and_follow_finds_it(tmp_path):
     robot = "lb" + uuid.uuid4().hex[:6]
     env = dict(os.environ, XDG_RUNTIME_DIR=str(runtime), ANCHORBOT_ROBOT__NAME=robot, PYTHONPATH=str(ROOT))
     scans = write_scan_folder(tmp_path / "walk", n_scans=200)
-    up = subprocess.Popen([sys.executable, "-m", "tools.cli", "up", "--scans", str(scans), "--headless",
+    up = subprocess.Popen([sys.executable, "-m", "anchorbot.tools.cli", "up", "--scans", str(scans), "--headless",
                            "--log-dir", str(tmp_path / "logs")], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
@@ -76,13 +76,13 @@ def test_up_is_closed_by_default_and_follow_finds_it(tmp_path):
         assert stat.S_IMODE(folder.stat().st_mode) == 0o700
         assert local_bus.find(robot, runtime / "anchorbot") is not None
         assert _tcp_listeners(_tree(up.pid)) == []
-        out = subprocess.run([sys.executable, "-m", "tools.ops.operator", "follow", "nearest", "--timeout", "10"],
+        out = subprocess.run([sys.executable, "-m", "anchorbot.tools.ops.operator", "follow", "nearest", "--timeout", "10"],
                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
         assert out.returncode == 0 and "anchoring accepted" in out.stderr, out.stderr
         # another user's process cannot even reach the socket: its directory is 0700 (checked above);
         # without this user's runtime dir the CLI finds no robot
         other = dict(env, XDG_RUNTIME_DIR=str(tmp_path / "elsewhere"))
-        out = subprocess.run([sys.executable, "-m", "tools.ops.operator", "follow", "nearest", "--timeout", "1"],
+        out = subprocess.run([sys.executable, "-m", "anchorbot.tools.ops.operator", "follow", "nearest", "--timeout", "1"],
                              cwd=ROOT, env=other, capture_output=True, text=True, timeout=60)
         assert out.returncode == 1, out.stderr
     finally:

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from mcap.writer import Writer
 
-from common import keys
-from common import messages as m
-from common.codec import encode
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import encode
 from tests.mcap_support import Collector, zenoh_hub
 
 pytestmark = pytest.mark.zenoh
@@ -51,7 +51,7 @@ def _replay(path: Path, *flags: str) -> tuple[subprocess.CompletedProcess, Colle
     with zenoh_hub() as (hub, endpoint):
         got = Collector()
         hub.subscribe("anchorbot/sim/**", got)
-        out = subprocess.run([sys.executable, "-m", "tools.ops.replay", str(path), "--connect", endpoint,
+        out = subprocess.run([sys.executable, "-m", "anchorbot.tools.ops.replay", str(path), "--connect", endpoint,
                               "--as-fast-as-possible", "--wait-s", "0.3", "--quiet", *flags],
                              cwd=ROOT, capture_output=True, text=True, timeout=30)
         assert out.returncode == 0, out.stderr

@@ -9,11 +9,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from common import keys, service_main
-from common.clock import BusClock, SystemClock
-from common.runtime import Service, ServiceSpec
-from common.settings import load_settings
-from common.transport import MemoryTransport
+from anchorbot.common import keys, service_main
+from anchorbot.common.clock import BusClock, SystemClock
+from anchorbot.common.runtime import Service, ServiceSpec
+from anchorbot.common.settings import load_settings
+from anchorbot.common.transport import MemoryTransport
 
 
 def _video(path: Path) -> Path:
@@ -26,7 +26,7 @@ def _video(path: Path) -> Path:
 
 
 def test_vision_reads_its_camera_on_the_service_clock(tmp_path):
-    from services.vision.service import VisionSettings, build_service
+    from anchorbot.services.vision.service import VisionSettings, build_service
 
     cfg = tmp_path / "vision.toml"
     cfg.write_text(f'[runtime]\nclock = "sim"\n[vision]\nidentities_file = "{tmp_path / "people.npz"}"\n')
@@ -39,7 +39,7 @@ def test_vision_reads_its_camera_on_the_service_clock(tmp_path):
 def test_a_service_built_on_another_clock_than_the_settings_say_does_not_start(monkeypatch, capsys):
     monkeypatch.setattr(service_main.ZenohTransport, "from_settings", staticmethod(lambda z: MemoryTransport()))
     monkeypatch.setenv("ANCHORBOT_RUNTIME__CLOCK", "sim")
-    from services.anchoring.__main__ import AnchoringSettings
+    from anchorbot.services.anchoring.__main__ import AnchoringSettings
 
     def build(settings, transport, args):
         service = Service(ServiceSpec("anchoring", outputs=[keys.PERSON_ANCHORS]), transport, "t",

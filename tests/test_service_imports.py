@@ -16,16 +16,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 BUILD = {
     "anchoring": """
-from common.settings import load_settings
-from common.transport import MemoryTransport
-from services.anchoring.__main__ import AnchoringSettings
-from services.anchoring.service import build
+from anchorbot.common.settings import load_settings
+from anchorbot.common.transport import MemoryTransport
+from anchorbot.services.anchoring.__main__ import AnchoringSettings
+from anchorbot.services.anchoring.service import build
 build(load_settings(AnchoringSettings, env={}), MemoryTransport())
 """,
     "base": """
-from common.settings import load_settings
-from common.transport import MemoryTransport
-from services.base.service import BaseSettings, build_service
+from anchorbot.common.settings import load_settings
+from anchorbot.common.transport import MemoryTransport
+from anchorbot.services.base.service import BaseSettings, build_service
 build_service(load_settings(BaseSettings, env={"ANCHORBOT_BASE__CAN__ENABLED": "false",
                                                "ANCHORBOT_BASE__PTZ__ENABLED": "false"}), MemoryTransport())
 """,
@@ -41,19 +41,19 @@ def _modules_after(code: str) -> set[str]:
 
 def test_anchoring_imports_neither_numba_nor_scipy():
     mods = _modules_after(BUILD["anchoring"])
-    assert "services.anchoring.supervisor" in mods
+    assert "anchorbot.services.anchoring.supervisor" in mods
     assert sorted(m for m in mods if m.split(".")[0] in ("numba", "llvmlite", "scipy")) == []
 
 
 def test_base_does_not_import_scipy_optimize():
     mods = _modules_after(BUILD["base"])
-    assert "services.base.leg_detection" in mods
+    assert "anchorbot.services.base.leg_detection" in mods
     assert sorted(m for m in mods if m.startswith("scipy.optimize")) == []
 
 
 def test_zenoh_sessions_have_no_implicit_shared_memory_pool():
     """Zenoh's transport optimisation gives each publisher of payloads over 3 KB a 16 MiB shared
     memory pool that every local receiver maps resident too (17-51 MB per process in the soak)."""
-    from common.transport import zenoh_config
+    from anchorbot.common.transport import zenoh_config
     config = zenoh_config("peer", ["tcp/127.0.0.1:0"], [])
     assert config.get_json("transport/shared_memory/transport_optimization/enabled") == "false"

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 from pydantic import Field, ValidationError
 
-from common.settings import (
+from anchorbot.common.settings import (
     DEFAULT_CONFIG,
     RobotSettings,
     Section,

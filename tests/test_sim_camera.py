@@ -6,9 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.sim import camera_geometry as cg
-from services.sim.camera_render import FACE_H_PX, FACE_W_PX, placeholder_face
-from services.sim.world import World, WorldConfig
+from anchorbot.services.sim import camera_geometry as cg
+from anchorbot.services.sim.camera_render import FACE_H_PX, FACE_W_PX, placeholder_face
+from anchorbot.services.sim.world import World, WorldConfig
 
 
 def test_projection_centre_and_directions():

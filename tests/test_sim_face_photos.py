@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.face_split import MODEL_PEOPLE, ORL_DIR, SIM_PEOPLE, model_people, sim_people
-from services.sim.camera_render import FACE_H_PX, FACE_W_PX
-from services.sim.face_photos import load_face_texture, read_sim_photos
-from services.sim.face_texture import central_crop, photo_texture, typical_photo
-from services.sim.people import NAMES
+from anchorbot.common.face_split import MODEL_PEOPLE, ORL_DIR, SIM_PEOPLE, model_people, sim_people
+from anchorbot.services.sim.camera_render import FACE_H_PX, FACE_W_PX
+from anchorbot.services.sim.face_photos import load_face_texture, read_sim_photos
+from anchorbot.services.sim.face_texture import central_crop, photo_texture, typical_photo
+from anchorbot.services.sim.people import NAMES
 
 needs_orl = pytest.mark.skipif(not ORL_DIR.is_dir(), reason=f"ORL faces not found at {ORL_DIR}")
 
@@ -68,5 +68,5 @@ def test_photo_falls_back_to_eigenface_without_the_data(tmp_path, caplog):
 
 
 def test_sim_setting_defaults_to_photo_faces():
-    from services.sim.service import SimSection
+    from anchorbot.services.sim.service import SimSection
     assert SimSection().faces == "photo"

@@ -8,14 +8,14 @@ import math
 
 import pytest
 
-from common.face_split import ORL_DIR
-from common.settings import load_settings
-from services.sim.face_photos import read_sim_photos
-from services.sim.face_texture import eigenface_texture, photo_texture
-from services.sim.oracle_follower import OracleFollower
-from services.sim.world import World, WorldConfig
-from services.vision.face_model_file import load_face_model
-from services.vision.service import VisionSettings, build_pipeline
+from anchorbot.common.face_split import ORL_DIR
+from anchorbot.common.settings import load_settings
+from anchorbot.services.sim.face_photos import read_sim_photos
+from anchorbot.services.sim.face_texture import eigenface_texture, photo_texture
+from anchorbot.services.sim.oracle_follower import OracleFollower
+from anchorbot.services.sim.world import World, WorldConfig
+from anchorbot.services.vision.face_model_file import load_face_model
+from anchorbot.services.vision.service import VisionSettings, build_pipeline
 
 
 @pytest.fixture(scope="module", params=["photo", "eigenface"])

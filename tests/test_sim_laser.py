@@ -5,7 +5,7 @@ import numpy as np
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from services.sim import laser_model as lm
+from anchorbot.services.sim import laser_model as lm
 
 
 def _dirs(angles):
@@ -55,7 +55,7 @@ def test_beam_through_circle_centre_hits_at_distance_minus_radius(cx, cy, rad):
 @given(ox=st.floats(-1, 1), oy=st.floats(-1, 1), yaw=st.floats(-math.pi, math.pi))
 def test_box_culling_changes_nothing(ox, oy, yaw):
     """Dropping back faces and segments behind the fan gives the same ranges as casting all."""
-    from services.sim.room import office
+    from anchorbot.services.sim.room import office
     room = office()
     # a laser inside a box sees only back faces: not a place the laser can be
     assume(not any(b.x_min_m <= ox <= b.x_max_m and b.y_min_m <= oy <= b.y_max_m

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from services.sim.world import World, WorldConfig
+from anchorbot.services.sim.world import World, WorldConfig
 
-leg_model_file = pytest.importorskip("services.base.leg_model_file")
+leg_model_file = pytest.importorskip("anchorbot.services.base.leg_model_file")
 
 
 def _detector(preset):

@@ -1,5 +1,5 @@
 """tools/ops/sim_preview.py writes a PNG of the room, people, route, scan and a camera frame."""
-from tools.ops import sim_preview
+from anchorbot.tools.ops import sim_preview
 
 
 def test_preview_writes_a_png(tmp_path):

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.sim import robot_model as rm
+from anchorbot.services.sim import robot_model as rm
 
 P = rm.RobotParams()
 
@@ -74,7 +74,7 @@ def test_collision_stops_and_backing_off_works():
 
 
 def test_world_robot_stops_at_a_wall():
-    from services.sim.world import World, WorldConfig
+    from anchorbot.services.sim.world import World, WorldConfig
     world = World(WorldConfig(), seed=0)
     world.crowd.bystanders.clear()
     world.crowd.guide.person.x_m = 3.0  # out of the way

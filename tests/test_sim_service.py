@@ -1,4 +1,4 @@
-"""The sim service as a real `python -m services.sim` process over a real Zenoh session (realtime mode):
+"""The sim service as a real `python -m anchorbot.services.sim` process over a real Zenoh session (realtime mode):
 sensor rates and formats, wheels driven over CAN by the base's CANopen master, camera over VISCA."""
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ import cv2
 import numpy as np
 import pytest
 
-from common import keys
-from common.transport import ZenohTransport
-from services.base import visca
-from services.base.odometry import DiffDriveOdometry
-from services.base.wheel_drives import WheelDrives
+from anchorbot.common import keys
+from anchorbot.common.transport import ZenohTransport
+from anchorbot.services.base import visca
+from anchorbot.services.base.odometry import DiffDriveOdometry
+from anchorbot.services.base.wheel_drives import WheelDrives
 from tests.sim_harness import (
     SAFETY,
     WHEEL,
@@ -44,7 +44,7 @@ def sim(tmp_path):
     visca_port = free_udp_port()
     cfg = write_config(tmp_path / "sim.toml", robot, [f"tcp/127.0.0.1:{port}"], [], bus,
                        {"mode": "realtime", "visca_port": visca_port, "camera_rate_hz": 10.0})
-    proc = spawn(["-m", "services.sim", "--config", str(cfg)], tmp_path / "sim.log")
+    proc = spawn(["-m", "anchorbot.services.sim", "--config", str(cfg)], tmp_path / "sim.log")
     transport = ZenohTransport(connect=[f"tcp/127.0.0.1:{port}"])
     try:
         yield dict(robot=robot, transport=transport, can=bus, visca_port=visca_port, proc=proc,
@@ -159,9 +159,9 @@ def test_lockstep_wheel_target_conversion_is_the_masters_and_settings_validate()
     """The lockstep gate predicts the master's wheel targets; config/sim.toml's [sim] loads."""
     from pydantic import ValidationError
 
-    from common.messages import VelocityCommand
-    from common.settings import load_settings
-    from services.sim.service import SimSection, SimSettings, expected_wheel_targets
+    from anchorbot.common.messages import VelocityCommand
+    from anchorbot.common.settings import load_settings
+    from anchorbot.services.sim.service import SimSection, SimSettings, expected_wheel_targets
 
     s = load_settings(SimSettings).robot.geometry
     bus = can.Bus(interface="virtual", channel=f"conv-{uuid.uuid4().hex}")

@@ -15,10 +15,10 @@ import uuid
 import can
 import pytest
 
-from common import keys
-from common.codec import encode
-from common.messages import InterestCommand
-from common.transport import ZenohTransport
+from anchorbot.common import keys
+from anchorbot.common.codec import encode
+from anchorbot.common.messages import InterestCommand
+from anchorbot.common.transport import ZenohTransport
 from tests.sim_harness import can_channel, free_tcp_port, spawn, stop, subscribe, wait_listening, write_config
 
 pytestmark = [pytest.mark.timeout(60), pytest.mark.zenoh]
@@ -42,11 +42,11 @@ def _run(tmp_path, name: str, seed: int):
     cfg_base = write_config(d / "base.toml", robot, [ep(p_base)], [ep(p_sim)], bus, sim, clock="sim")
     cfg_anch = write_config(d / "anch.toml", robot, [ep(p_anch)], [ep(p_sim), ep(p_base)], bus, sim,
                             extra="[anchoring]\nidle_step_s = 600.0\n", clock="sim")
-    procs = [spawn(["-m", "services.sim", "--config", str(cfg_sim)], d / "sim.log")]
+    procs = [spawn(["-m", "anchorbot.services.sim", "--config", str(cfg_sim)], d / "sim.log")]
     wait_listening(p_sim)
     procs.append(spawn(["-m", "tests.sim_harness", "base", str(cfg_base)], d / "base.log"))
     wait_listening(p_base)
-    procs.append(spawn(["-m", "services.anchoring", "--config", str(cfg_anch)], d / "anch.log"))
+    procs.append(spawn(["-m", "anchorbot.services.anchoring", "--config", str(cfg_anch)], d / "anch.log"))
     wait_listening(p_anch)
     transport = ZenohTransport(connect=[ep(p_sim), ep(p_base), ep(p_anch)])
     truth = subscribe(transport, keys.GROUND_TRUTH, robot)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from services.sim.world import World, WorldConfig
+from anchorbot.services.sim.world import World, WorldConfig
 
 
 def test_p1_leaves_stays_away_and_comes_back_among_crossers():
@@ -33,7 +33,7 @@ def test_p1_leaves_stays_away_and_comes_back_among_crossers():
 def test_the_experiment_measures_the_time_from_p1s_return_to_following_p1_again():
     from types import SimpleNamespace as NS
 
-    from tools.eval.experiment import _reidentified_after_s, table
+    from anchorbot.tools.eval.experiment import _reidentified_after_s, table
 
     def g(t_s: float, x: float, y: float) -> NS:
         return NS(stamp_ns=int(t_s * 1e9), people=(NS(person_id="P1", x_m=x, y_m=y),))
@@ -51,7 +51,7 @@ def test_p1_coming_back_stops_in_front_of_a_robot_on_its_way_and_does_not_walk_t
     """The robot follows P1 to the door and waits there, on P1's way back: P1 used to walk on through
     the robot (0.06-0.36 m from its centre in 6 of 6 runs, its face cut off at the top of the image);
     a returning person stops approach_stop_m in front of it and guides from there."""
-    from services.sim.robot_model import RobotState
+    from anchorbot.services.sim.robot_model import RobotState
 
     w = World(WorldConfig(setup="setup3"), seed=4)
     while w.guide_state != "away":

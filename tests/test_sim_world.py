@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from services.sim.oracle_follower import OracleFollower
-from services.sim.people import cadence_hz, gaze_schedule, in_schedule, stride_amplitude_m
-from services.sim.room import WOOD_RGB, office, rg_chromaticity
-from services.sim.world import World, WorldConfig
+from anchorbot.services.sim.oracle_follower import OracleFollower
+from anchorbot.services.sim.people import cadence_hz, gaze_schedule, in_schedule, stride_amplitude_m
+from anchorbot.services.sim.room import WOOD_RGB, office, rg_chromaticity
+from anchorbot.services.sim.world import World, WorldConfig
 
 
 def _run(world: World, seconds: float, follow: bool, dt: float = 0.1, frames_every: int = 0):
@@ -45,7 +45,7 @@ def test_office_matches_the_paper():
 
 
 def test_wood_is_inside_the_skin_locus_under_every_light():
-    skin_model = pytest.importorskip("services.vision.skin_model")
+    skin_model = pytest.importorskip("anchorbot.services.vision.skin_model")
     locus = skin_model.SkinLocus()
     room = office()
     xs, ys = np.meshgrid(np.linspace(room.x_min_m, room.x_max_m, 12), np.linspace(room.y_min_m, room.y_max_m, 9))

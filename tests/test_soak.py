@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import messages as m
-from common.codec import CodecError, decode
-from tools.ops import soak
+from anchorbot.common import messages as m
+from anchorbot.common.codec import CodecError, decode
+from anchorbot.tools.ops import soak
 
 ROOT = Path(__file__).resolve().parents[1]
 NOW = 1_800_000_000 * 10**9
@@ -39,7 +39,7 @@ def test_every_malformed_payload_is_refused_and_no_command_is_valid():
 
 
 def test_an_oversize_payload_is_one_byte_past_its_kinds_maximum():
-    from common.codec import max_payload_bytes
+    from anchorbot.common.codec import max_payload_bytes
     payload = soak.malformed(m.LegPercepts, "oversize", np.random.default_rng(0), NOW)
     assert len(payload) == max_payload_bytes(m.LegPercepts) + 1
 
@@ -84,7 +84,7 @@ def test_p1_is_tracked_by_a_grounded_anchor_within_the_match_radius():
 
 
 def test_a_bad_argument_exits_2_with_one_clear_message():
-    done = subprocess.run([sys.executable, "-m", "tools.cli", "soak", "--minutes", "-1"], cwd=ROOT,
+    done = subprocess.run([sys.executable, "-m", "anchorbot.tools.cli", "soak", "--minutes", "-1"], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2, done.stderr
     assert done.stderr.strip() == "anchorbot soak: --minutes must be in [0.2, 1440]"
@@ -111,7 +111,7 @@ def test_argparse_errors_exit_2(argv):
 @pytest.mark.timeout(180)
 def test_a_half_minute_soak_writes_its_plot_summary_and_verdict(tmp_path):
     out = tmp_path / "soak"
-    done = subprocess.run([sys.executable, "-m", "tools.cli", "soak", "--minutes", "0.5", "--out", str(out)],
+    done = subprocess.run([sys.executable, "-m", "anchorbot.tools.cli", "soak", "--minutes", "0.5", "--out", str(out)],
                           cwd=ROOT, capture_output=True, text=True, timeout=170)
     assert done.returncode in (0, 1), done.stderr[-3000:]
     assert "soak verdict: " in done.stdout, done.stdout + done.stderr[-2000:]

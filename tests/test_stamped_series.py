@@ -9,12 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.stamped_series import StampedSeries
-from services.anchoring.percept import PanTilt, Pose2D
-from services.anchoring.pose_history import PanTiltHistory as AnchoringPanTilts
-from services.anchoring.pose_history import PoseHistory as AnchoringPoses
-from services.base.follow import PoseHistory as BasePoses
-from services.vision.pan_tilt_history import PanTiltHistory as VisionPanTilts
+from anchorbot.common.stamped_series import StampedSeries
+from anchorbot.services.anchoring.percept import PanTilt, Pose2D
+from anchorbot.services.anchoring.pose_history import PanTiltHistory as AnchoringPanTilts
+from anchorbot.services.anchoring.pose_history import PoseHistory as AnchoringPoses
+from anchorbot.services.base.follow import PoseHistory as BasePoses
+from anchorbot.services.vision.pan_tilt_history import PanTiltHistory as VisionPanTilts
 from tests import stamped_history_oracles as old
 
 

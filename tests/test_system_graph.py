@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from common import keys, service_main, system_graph
-from common.runtime import Service, ServiceSpec
-from common.settings import load_settings
-from common.transport import MemoryTransport
+from anchorbot.common import keys, service_main, system_graph
+from anchorbot.common.runtime import Service, ServiceSpec
+from anchorbot.common.settings import load_settings
+from anchorbot.common.transport import MemoryTransport
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "deploy"))
@@ -54,7 +54,7 @@ def test_check_spec_refuses_what_the_graph_does_not_declare():
 def test_a_service_outside_the_graph_does_not_start(monkeypatch, capsys):
     """run_service: exit 2 (a configuration error, never restarted) with the one-line reason."""
     monkeypatch.setattr(service_main.ZenohTransport, "from_settings", staticmethod(lambda z: MemoryTransport()))
-    from services.anchoring.__main__ import AnchoringSettings
+    from anchorbot.services.anchoring.__main__ import AnchoringSettings
 
     def build(settings, transport, args):
         return Service(ServiceSpec("anchoring", outputs=[keys.VELOCITY_COMMAND]), transport, "t")
@@ -67,11 +67,11 @@ def test_a_service_outside_the_graph_does_not_start(monkeypatch, capsys):
 
 
 def test_the_services_built_as_configured_keep_to_the_graph(tmp_path):
-    from services.anchoring.__main__ import AnchoringSettings
-    from services.anchoring.service import build as build_anchoring
-    from services.base.service import BaseSettings, build_service
-    from services.vision.service import VisionSettings
-    from services.vision.service import build_service as build_vision
+    from anchorbot.services.anchoring.__main__ import AnchoringSettings
+    from anchorbot.services.anchoring.service import build as build_anchoring
+    from anchorbot.services.base.service import BaseSettings, build_service
+    from anchorbot.services.vision.service import VisionSettings
+    from anchorbot.services.vision.service import build_service as build_vision
 
     anchoring = build_anchoring(load_settings(AnchoringSettings, env={}), MemoryTransport())
     base_cfg = tmp_path / "base.toml"
@@ -94,7 +94,7 @@ def test_the_services_built_as_configured_keep_to_the_graph(tmp_path):
 
 
 def test_the_sims_lockstep_gate_listens_to_exactly_the_declared_topics():
-    from services.sim.service import Downstream
+    from anchorbot.services.sim.service import Downstream
 
     downstream = Downstream(MemoryTransport(), "t")
     try:
@@ -110,7 +110,7 @@ def test_readme_service_table_is_the_generated_one():
     table = G.service_table()
     assert table in readme, ("README's service table differs from the system graph's; paste the output of "
                              "`anchorbot system --table`")
-    out = subprocess.run([sys.executable, "-m", "tools.cli", "system", "--table"], cwd=ROOT, capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "anchorbot.tools.cli", "system", "--table"], cwd=ROOT, capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == table
 
@@ -184,7 +184,7 @@ def test_the_systemd_units_and_targets_are_the_graphs():
 
 
 def test_up_starts_the_profiles_services(tmp_path):
-    from tools.ops.up import parser, plan_children
+    from anchorbot.tools.ops.up import parser, plan_children
 
     def names(*argv: str) -> list[str]:
         args = parser().parse_args(list(argv))
@@ -198,8 +198,8 @@ def test_up_starts_the_profiles_services(tmp_path):
 
 
 def test_experiment_and_bench_latency_start_the_profiles_services():
-    from tools.bench import latency
-    from tools.eval.experiment import RunConfig, service_children
+    from anchorbot.tools.bench import latency
+    from anchorbot.tools.eval.experiment import RunConfig, service_children
 
     kids = service_children(RunConfig(setup=1, seed=0), Path("/nonexistent"))
     assert [c.name for c in kids] == list(G.profile("lockstep"))

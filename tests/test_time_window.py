@@ -12,16 +12,16 @@ import time
 
 import pytest
 
-from common import keys
-from common import messages as m
-from common.clock_offset import OffsetFilter
-from common.codec import decode, encode
-from common.settings import load_settings
-from common.transport import MemoryBus, MemoryTransport
-from services.anchoring.__main__ import AnchoringSettings
-from services.anchoring.anchoring_core import AnchoringCore
-from services.anchoring.service import build
-from services.anchoring.stamp_window import StampWindow
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.clock_offset import OffsetFilter
+from anchorbot.common.codec import decode, encode
+from anchorbot.common.settings import load_settings
+from anchorbot.common.transport import MemoryBus, MemoryTransport
+from anchorbot.services.anchoring.__main__ import AnchoringSettings
+from anchorbot.services.anchoring.anchoring_core import AnchoringCore
+from anchorbot.services.anchoring.service import build
+from anchorbot.services.anchoring.stamp_window import StampWindow
 
 NOW = 1_800_000_000 * 10**9  # 2027-01-15, a wall-clock time
 S = 10**9

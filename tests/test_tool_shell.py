@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from common.settings import SettingsError
-from tools.tool_shell import ToolError, run_tool, stop_on_signals
+from anchorbot.common.settings import SettingsError
+from anchorbot.tools.tool_shell import ToolError, run_tool, stop_on_signals
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -81,7 +81,7 @@ def _in_child(code: str) -> str:
 def test_memory_is_capped_from_a_number_or_from_the_arguments_and_never_raised():
     got = _in_child(
         "import resource, argparse\n"
-        "from tools.tool_shell import run_tool, cap_memory\n"
+        "from anchorbot.tools.tool_shell import run_tool, cap_memory\n"
         "p = argparse.ArgumentParser(); p.add_argument('--memory-gb', type=float, default=3.0)\n"
         "soft = lambda: resource.getrlimit(resource.RLIMIT_AS)[0]\n"
         "a = []\n"
@@ -94,7 +94,7 @@ def test_memory_is_capped_from_a_number_or_from_the_arguments_and_never_raised()
 
 def test_cap_memory_keeps_the_hard_limit():
     hard = resource.getrlimit(resource.RLIMIT_AS)[1]
-    got = _in_child("import resource\nfrom tools.tool_shell import cap_memory\ncap_memory(5 << 30)\n"
+    got = _in_child("import resource\nfrom anchorbot.tools.tool_shell import cap_memory\ncap_memory(5 << 30)\n"
                     "print(resource.getrlimit(resource.RLIMIT_AS)[1])\n")
     assert int(got) == hard
 
@@ -116,8 +116,8 @@ def test_the_old_handler_comes_back_when_the_block_raises():
 
 
 @pytest.mark.parametrize("module, argv", [
-    ("tools.ops.record", ["-o", "never.mcap", "--duration", "0.1"]),
-    ("tools.ops.foxglove_bridge", ["--duration", "0.1", "--port", "0"]),
+    ("anchorbot.tools.ops.record", ["-o", "never.mcap", "--duration", "0.1"]),
+    ("anchorbot.tools.ops.foxglove_bridge", ["--duration", "0.1", "--port", "0"]),
 ])
 def test_a_tool_that_cannot_join_the_network_says_so_and_restores_its_signal_handlers(
         module, argv, tmp_path, monkeypatch, capsys):

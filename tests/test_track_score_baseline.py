@@ -28,7 +28,7 @@ HIGHER_IS_BETTER = {"mota", "idf1"}
 
 
 def export(folder: Path) -> None:
-    from tools.ops.export_sequence import export_sequence
+    from anchorbot.tools.ops.export_sequence import export_sequence
 
     for name, kw in SEQUENCES.items():
         export_sequence(folder / name, **kw)
@@ -36,7 +36,7 @@ def export(folder: Path) -> None:
 
 def measure(folder: Path) -> dict:
     """case -> sequence -> the scores TOLERANCE names that eval track reports for it."""
-    from tools.eval import track as eval_track
+    from anchorbot.tools.eval import track as eval_track
 
     out: dict = {}
     for case, extra in CASES.items():

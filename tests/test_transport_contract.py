@@ -11,7 +11,7 @@ from typing import Callable
 
 import pytest
 
-from common.transport import MemoryBus, MemoryTransport, Transport, TransportClosedError, ZenohTransport
+from anchorbot.common.transport import MemoryBus, MemoryTransport, Transport, TransportClosedError, ZenohTransport
 from tests.net_support import free_port
 
 WAIT_S = 5.0

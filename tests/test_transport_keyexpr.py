@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.transport import key_matches, validate_key_expr
+from anchorbot.common.transport import key_matches, validate_key_expr
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -52,7 +52,7 @@ def test_invalid_expressions(bad):
 def test_publish_checks_each_key_once_and_still_refuses_bad_ones(monkeypatch):
     """A publish validated its key every time (11 us on the laser path's hops, issue 15): now once
     per key; a bad key is refused on every attempt and never remembered."""
-    from common import transport as tr
+    from anchorbot.common import transport as tr
     calls: list[str] = []
     real = tr.validate_key_expr
     monkeypatch.setattr(tr, "validate_key_expr", lambda k, **kw: calls.append(k) or real(k, **kw))

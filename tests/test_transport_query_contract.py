@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from common.transport import TransportClosedError
+from anchorbot.common.transport import TransportClosedError
 from tests import test_transport_contract as contract
 from tests.test_transport_contract import WAIT_S, Recorder
 

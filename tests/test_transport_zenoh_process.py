@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from common.transport import ZenohTransport
+from anchorbot.common.transport import ZenohTransport
 from tests.net_support import free_port
 
 pytestmark = pytest.mark.zenoh
@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = textwrap.dedent("""
     import sys, threading, time
-    from common.transport import ZenohTransport
+    from anchorbot.common.transport import ZenohTransport
     endpoint = sys.argv[1]
     acked = threading.Event()
     with ZenohTransport(mode="peer", connect=[endpoint], listen=["tcp/127.0.0.1:0"],

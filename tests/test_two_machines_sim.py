@@ -2,7 +2,7 @@
 
 pc1 (10.77.0.1): its router, the simulator (office, people, laser, camera, drives over CAN,
 pan-tilt), the base and the anchoring service; pc2 (10.77.0.2): its router and the real vision
-service (services.vision) working on the simulator's camera frames, which cross the link. The
+service (anchorbot.services.vision) working on the simulator's camera frames, which cross the link. The
 harness (tests/two_machines_net.py) runs the deployment's router topology with access control.
 A person is tracked end to end (legs from pc1, face from pc2's vision); killing vision shows in
 pc1's liveliness within 1 s, the person stays on legs, and faces come back after a restart.

@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_up_replays_scans_and_shows_the_approaching_person(tmp_path):
     scans = write_scan_folder(tmp_path / "walk", n_scans=50)
-    cmd = [sys.executable, "-m", "tools.cli", "up", "--scans", str(scans), "--rate", "2", "--duration", "9",
+    cmd = [sys.executable, "-m", "anchorbot.tools.cli", "up", "--scans", str(scans), "--rate", "2", "--duration", "9",
            "--headless", "--port", str(free_port()), "--log-dir", str(tmp_path / "logs")]
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr + res.stdout
@@ -29,7 +29,7 @@ def test_up_replays_scans_and_shows_the_approaching_person(tmp_path):
 
 def test_up_stops_children_on_sigint(tmp_path):
     scans = write_scan_folder(tmp_path / "walk", n_scans=30)
-    cmd = [sys.executable, "-m", "tools.cli", "up", "--scans", str(scans), "--headless",
+    cmd = [sys.executable, "-m", "anchorbot.tools.cli", "up", "--scans", str(scans), "--headless",
            "--port", str(free_port()), "--log-dir", str(tmp_path / "logs")]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(4)
@@ -42,7 +42,7 @@ def test_up_stops_children_on_sigint(tmp_path):
 
 
 def test_up_explains_a_missing_scan_folder(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "tools.cli", "up", "--scans", str(tmp_path / "nope")],
+    res = subprocess.run([sys.executable, "-m", "anchorbot.tools.cli", "up", "--scans", str(tmp_path / "nope")],
                          cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert res.returncode == 2
     assert "no scans to replay" in res.stderr
@@ -63,7 +63,7 @@ def test_up_runs_the_simulated_robot_and_chooses_an_anchor_of_interest(tmp_path)
                ANCHORBOT_SIM__CAN_CHANNEL="239.74.165.9", ANCHORBOT_BASE__CAN__CHANNEL="239.74.165.9",
                ANCHORBOT_SIM__VISCA_PORT=str(visca), ANCHORBOT_BASE__PTZ__PORT=str(visca),
                ANCHORBOT_VISION__IDENTITIES_FILE=str(tmp_path / "ids.npz"))
-    cmd = [sys.executable, "-m", "tools.cli", "up", "--setup", "1", "--seed", "0", "--duration", "24", "--headless",
+    cmd = [sys.executable, "-m", "anchorbot.tools.cli", "up", "--setup", "1", "--seed", "0", "--duration", "24", "--headless",
            "--port", str(free_port()), "--log-dir", str(tmp_path / "logs")]
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=90, env=env)
     assert res.returncode == 0, res.stderr + res.stdout

@@ -33,7 +33,7 @@ class Up:
     """One `anchorbot up` child: its stdout and stderr lines, read by threads, waited on by pattern."""
 
     def __init__(self, args: list[str], env: dict[str, str]):
-        self.proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "up", *args], cwd=ROOT, env=env,
+        self.proc = subprocess.Popen([sys.executable, "-m", "anchorbot.tools.cli", "up", *args], cwd=ROOT, env=env,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: queue.Queue = queue.Queue()
         self.seen: list[str] = []
@@ -92,7 +92,7 @@ def children_of(robot: str, exclude: set[int]) -> dict[int, str]:
             cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
         except OSError:
             continue
-        if f"{MARK}={robot}".encode() in environ and "services." in cmdline:
+        if f"{MARK}={robot}".encode() in environ and "anchorbot.services." in cmdline:
             found[int(entry.name)] = cmdline
     return found
 
@@ -130,7 +130,7 @@ ALL_TOKENS = r"^out: .*services  anchoring:up base:up \|"
 
 
 def test_restart_policy_backs_off_and_forgives_a_stable_minute():
-    from tools.ops.launcher import RestartPolicy, exit_reason
+    from anchorbot.tools.ops.launcher import RestartPolicy, exit_reason
     p = RestartPolicy()
     assert [p.delay_s(n) for n in range(1, 9)] == [0.5, 1.0, 2.0, 4.0, 8.0, 10.0, 10.0, 10.0]
     assert p.failures_after(3, ran_s=59.0) == 4
@@ -140,7 +140,7 @@ def test_restart_policy_backs_off_and_forgives_a_stable_minute():
 
 def test_the_supervisor_restarts_with_back_off_and_gives_up_on_a_configuration_error(tmp_path):
     """The launcher on its own, with the clock passed in: real processes, waited on by proc.wait."""
-    from tools.ops.launcher import Child, Supervisor
+    from anchorbot.tools.ops.launcher import Child, Supervisor
 
     crash = Child("crash", [sys.executable, "-c", "import sys; print('boom'); sys.exit(3)"], tmp_path / "crash.log")
     config = Child("config", [sys.executable, "-c", "import sys; print('x: Invalid setting a.b'); sys.exit(2)"],
@@ -166,8 +166,8 @@ def test_the_supervisor_restarts_with_back_off_and_gives_up_on_a_configuration_e
 
 def test_the_dashboard_shows_a_service_without_its_token_as_down():
     """Its last Health said 'running' for as long as the dashboard ran; the token's loss wins."""
-    from common import messages as m
-    from tools.ops.dashboard_state import DashboardView, build_snapshot
+    from anchorbot.common import messages as m
+    from anchorbot.tools.ops.dashboard_state import DashboardView, build_snapshot
 
     view = DashboardView("sim")
     view.ingest("health/status/vision", m.Health(stamp_ns=1, service="vision"), received_ns=1)
@@ -203,7 +203,7 @@ def test_closing_the_terminal_of_up_leaves_no_child_running(tmp_path):
 
     robot, env = robot_env(tmp_path)
     scans = write_scan_folder(tmp_path / "walk", n_scans=40)
-    argv = [sys.executable, "-m", "tools.cli", "up", "--scans", str(scans), "--period", "0.3",
+    argv = [sys.executable, "-m", "anchorbot.tools.cli", "up", "--scans", str(scans), "--period", "0.3",
             "--port", str(free_port()), "--log-dir", str(tmp_path / "logs")]
     pid, master = pty.fork()
     if pid == 0:  # the child: up on the terminal
@@ -256,7 +256,7 @@ def test_a_second_up_of_the_same_robot_refuses_to_start(tmp_path):
     first = scans_up(tmp_path, env, port)
     try:
         first.wait_line(ALL_TOKENS, 60)
-        second = subprocess.run([sys.executable, "-m", "tools.cli", "up", "--scans", str(tmp_path / "walk"),
+        second = subprocess.run([sys.executable, "-m", "anchorbot.tools.cli", "up", "--scans", str(tmp_path / "walk"),
                                  "--headless", "--duration", "4", "--port", str(port)],
                                 cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
         assert second.returncode == 2, second.stderr[-2000:]
@@ -275,7 +275,7 @@ def test_up_refuses_a_port_already_in_use(tmp_path):
         squatter.bind(("127.0.0.1", 0))
         squatter.listen()
         port = squatter.getsockname()[1]
-        res = subprocess.run([sys.executable, "-m", "tools.cli", "up", "--scans", str(write_scan_folder(
+        res = subprocess.run([sys.executable, "-m", "anchorbot.tools.cli", "up", "--scans", str(write_scan_folder(
             tmp_path / "walk", n_scans=10)), "--headless", "--duration", "4", "--port", str(port)],
             cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     _kill_all(robot, None)
@@ -313,7 +313,7 @@ def test_a_killed_vision_is_restarted_and_the_rest_keeps_following(tmp_path):
              "--log-dir", str(tmp_path / "logs")], env)
     try:
         up.wait_line(r"^out: .*services  sim:up base:up anchoring:up vision:up \|.*percept/faces=", 60)
-        vision = [pid for pid, cmd in children_of(robot, {up.proc.pid}).items() if "services.vision" in cmd]
+        vision = [pid for pid, cmd in children_of(robot, {up.proc.pid}).items() if "anchorbot.services.vision" in cmd]
         assert len(vision) == 1, children_of(robot, {up.proc.pid})
         os.kill(vision[0], signal.SIGKILL)
         up.wait_line(r"^err: anchorbot up: vision DOWN \(killed by SIGKILL\); restart 1 in 0.5 s", 20)
@@ -321,7 +321,7 @@ def test_a_killed_vision_is_restarted_and_the_rest_keeps_following(tmp_path):
         up.wait_line(r"^out: .*vision:(DOWN\[restart 1 in[^|]*|up\[1 restart[^|]*\(no token\)).*anchor/persons=", 20)
         up.wait_line(r"^out: .*vision:up\[1 restart, last killed by SIGKILL\] \|.*percept/legs=", 60)
         assert up.proc.poll() is None, "up must keep running"
-        again = [pid for pid, cmd in children_of(robot, {up.proc.pid}).items() if "services.vision" in cmd]
+        again = [pid for pid, cmd in children_of(robot, {up.proc.pid}).items() if "anchorbot.services.vision" in cmd]
         assert len(again) == 1 and again != vision
         up.proc.send_signal(signal.SIGINT)
         assert up.finish() == 0, "\n".join(up.seen[-30:])

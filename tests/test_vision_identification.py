@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.service_main import StartupError
-from common.settings import load_settings
-from services.vision.service import VisionSection, VisionSettings, build_pipeline
+from anchorbot.common.service_main import StartupError
+from anchorbot.common.settings import load_settings
+from anchorbot.services.vision.service import VisionSection, VisionSettings, build_pipeline
 from tests.test_vision_service import Running, enrol_ann_and_bob, names_by_seq, needs_orl, wait_faces
 from tests.vision_frames import background, orl_frame, orl_image, paste_face
 
@@ -36,7 +36,7 @@ def vision(tmp_path):
 
 def lit_frame(person: str, k: int, seed: int) -> np.ndarray:
     """An ORL face under a strong side or top lamp (tools/train/face_relighting.py), in a frame."""
-    from tools.train.face_relighting import relight
+    from anchorbot.tools.train.face_relighting import relight
     face = relight(orl_image(person, k), np.random.default_rng(seed), "strong")
     return paste_face(background(320, 240, seed), face, 160, 36, 64)
 
@@ -80,7 +80,7 @@ def test_the_papers_identifier_stays_the_default_and_the_simulators():
 
 
 def test_a_missing_identification_model_is_a_one_line_startup_error(tmp_path, monkeypatch):
-    import services.vision.identity_model_file as f
+    import anchorbot.services.vision.identity_model_file as f
     monkeypatch.setattr(f, "LIGHTING_NORMALISED_MODEL", tmp_path / "absent.npz")
     with pytest.raises(StartupError, match="cannot read the lighting_normalised identification model") as e:
         build_pipeline(VisionSection(identification="lighting_normalised"))

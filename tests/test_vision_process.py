@@ -1,4 +1,4 @@
-"""`python -m services.vision` as a process over a real Zenoh session: CameraImages in, FacePercepts
+"""`python -m anchorbot.services.vision` as a process over a real Zenoh session: CameraImages in, FacePercepts
 out with the image's stamp, a corrupt frame counted, a clean stop on SIGTERM; and a video file
 played by the process itself with --file."""
 from __future__ import annotations
@@ -14,14 +14,14 @@ from pathlib import Path
 import cv2
 import pytest
 
-from common import keys
-from common.codec import decode, encode
-from common.messages import CameraImage, FacePercepts, Health
-from common.transport import ZenohTransport
-from services.vision.camera_source import encode_camera_image
+from anchorbot.common import keys
+from anchorbot.common.codec import decode, encode
+from anchorbot.common.messages import CameraImage, FacePercepts, Health
+from anchorbot.common.transport import ZenohTransport
+from anchorbot.services.vision.camera_source import encode_camera_image
+from anchorbot.tools.ops import launcher
 from tests.net_support import Inbox, free_port
 from tests.vision_frames import synthetic_frame
-from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -11,13 +11,13 @@ import cv2
 import numpy as np
 import pytest
 
-from common import keys
-from common import messages as m
-from common.codec import decode, encode
-from common.settings import load_settings
-from common.transport import MemoryBus, MemoryTransport
-from services.vision.camera_source import encode_camera_image
-from services.vision.service import DEBUG_IMAGE, VisionSettings, build_service
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import decode, encode
+from anchorbot.common.settings import load_settings
+from anchorbot.common.transport import MemoryBus, MemoryTransport
+from anchorbot.services.vision.camera_source import encode_camera_image
+from anchorbot.services.vision.service import DEBUG_IMAGE, VisionSettings, build_service
 from tests.net_support import Inbox
 from tests.vision_frames import ORL, orl_frame, synthetic_frame
 
@@ -273,6 +273,6 @@ def test_video_file_source_publishes_camera_images_and_percepts(run, tmp_path):
 
 
 def test_missing_video_file_is_a_startup_error(tmp_path):
-    from common.service_main import StartupError
+    from anchorbot.common.service_main import StartupError
     with pytest.raises(StartupError, match="not found"):
         build_service(settings(tmp_path), MemoryTransport(), source="file", path=str(tmp_path / "nope.avi"))

@@ -10,16 +10,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.messages import CameraImage
-from services.vision.camera_source import (
+from anchorbot.common.messages import CameraImage
+from anchorbot.services.vision.camera_source import (
     FrameError,
     check_exposure,
     decode_camera_image,
     encode_camera_image,
     parse_device,
 )
-from services.vision.enrolment import EnrolmentSession, choose_face, samples_per_frame
-from services.vision.pan_tilt_history import PanTiltHistory
+from anchorbot.services.vision.enrolment import EnrolmentSession, choose_face, samples_per_frame
+from anchorbot.services.vision.pan_tilt_history import PanTiltHistory
 
 
 def test_pan_tilt_interpolates_between_states_and_clamps_outside():

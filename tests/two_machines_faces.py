@@ -12,12 +12,12 @@ import math
 import os
 import sys
 
-from common import keys
-from common import messages as m
-from common.clock import SystemClock
-from common.runtime import RuntimeOptions, Service, ServiceSpec, configure_logging
-from common.settings import RobotSettings, load_settings
-from common.transport import ZenohTransport
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.clock import SystemClock
+from anchorbot.common.runtime import RuntimeOptions, Service, ServiceSpec, configure_logging
+from anchorbot.common.settings import RobotSettings, load_settings
+from anchorbot.common.transport import ZenohTransport
 from tests.clock_doubles import OffsetClock
 
 

@@ -13,11 +13,11 @@ import json
 import sys
 import time
 
-from common import keys
-from common import messages as m
-from common.codec import decode
-from common.settings import RobotSettings, load_settings
-from common.transport import ZenohTransport
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import decode
+from anchorbot.common.settings import RobotSettings, load_settings
+from anchorbot.common.transport import ZenohTransport
 
 
 def emit(**fields) -> None:

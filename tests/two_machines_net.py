@@ -21,8 +21,8 @@ from pathlib import Path
 
 import pytest
 
+from anchorbot.tools.ops import launcher
 from tests.synthetic_scans import write_scan_folder
-from tools.ops import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "deploy"))
@@ -159,14 +159,14 @@ class Robot:
         ns1 = self.ns1
         if name in ("router1", "router2"):
             ns, machine = (ns1, "pc1") if name == "router1" else (self.ns2, "pc2")
-            proc = Proc(ns, name, ["-m", "tools.ops.router", "--config", str(self.zenoh_files[f"router-{machine}"])],
+            proc = Proc(ns, name, ["-m", "anchorbot.tools.ops.router", "--config", str(self.zenoh_files[f"router-{machine}"])],
                         self.env(machine, "base"), self.tmp)
         elif self.world == "sim" and name in ("sim", "base", "anchoring"):
-            proc = Proc(ns1, name, ["-m", f"services.{name}"], self.env("pc1", name), self.tmp)
+            proc = Proc(ns1, name, ["-m", f"anchorbot.services.{name}"], self.env("pc1", name), self.tmp)
         elif self.world == "sim" and name == "vision":  # the real vision service, on the sim's frames
-            proc = Proc(self.ns2, name, ["-m", "services.vision"], self.env("pc2", "vision"), self.tmp)
+            proc = Proc(self.ns2, name, ["-m", "anchorbot.services.vision"], self.env("pc2", "vision"), self.tmp)
         elif name == "base":
-            from services.base.service import BaseSection
+            from anchorbot.services.base.service import BaseSection
             extra = {}
             fields = BaseSection.model_fields
             if "can" in fields:
@@ -175,11 +175,11 @@ class Robot:
                 extra["ANCHORBOT_BASE__LEG_PRESET"] = "paper"  # the paper's rule: no model file needed
             if "ptz" in fields:
                 extra["ANCHORBOT_BASE__PTZ__ENABLED"] = "false"
-            proc = Proc(ns1, name, ["-m", "services.base", "--scans", str(self.scans), "--loop"],
+            proc = Proc(ns1, name, ["-m", "anchorbot.services.base", "--scans", str(self.scans), "--loop"],
                         self.env("pc1", "base", **extra), self.tmp)
         elif name.startswith("anchoring"):
             correction = "false" if name.endswith("-uncorrected") else "true"
-            proc = Proc(ns1, name, ["-m", "services.anchoring"],
+            proc = Proc(ns1, name, ["-m", "anchorbot.services.anchoring"],
                         self.env("pc1", "anchoring", ANCHORBOT_ANCHORING__CLOCK_CORRECTION=correction), self.tmp)
         elif name.startswith("vision"):
             offset = name.split("+", 1)[1] if "+" in name else "0"

@@ -42,8 +42,8 @@ def orl_frame(person: str, k: int, w: int = 320, h: int = 240, centre_x: int | N
 
 def synthetic_face() -> np.ndarray:
     """An ORL-like 92x112 grey 'face' without data: the shipped identification space's mean face."""
-    from services.vision.eigenface import FACE_H, FACE_W
-    from services.vision.face_model_file import load_face_model
+    from anchorbot.services.vision.eigenface import FACE_H, FACE_W
+    from anchorbot.services.vision.face_model_file import load_face_model
 
     space = load_face_model()["detect"]
     mean = np.clip(space.mean.reshape(FACE_H, FACE_W), 0, 255).astype(np.uint8)

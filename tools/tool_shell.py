@@ -11,7 +11,7 @@ import sys
 import threading
 from typing import Callable, Iterator
 
-from common.settings import SettingsError
+from anchorbot.common.settings import SettingsError
 
 
 class ToolError(Exception):

@@ -1,11 +1,11 @@
-"""`anchorbot anchoring` / `python -m services.anchoring`: person anchors and the supervisor."""
+"""`anchorbot anchoring` / `python -m anchorbot.services.anchoring`: person anchors and the supervisor."""
 from __future__ import annotations
 
 import sys
 
-from common.service_main import run_service, service_parser
-from common.settings import service_settings
-from services.anchoring.service import NAME, AnchoringSection, build
+from anchorbot.common.service_main import run_service, service_parser
+from anchorbot.common.settings import service_settings
+from anchorbot.services.anchoring.service import NAME, AnchoringSection, build
 
 AnchoringSettings = service_settings(NAME, AnchoringSection)
 

@@ -8,10 +8,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from services.anchoring.identity_evidence import says
-from services.anchoring.motion_model import NS_PER_S
-from services.anchoring.parameters import AnchoringParameters
-from services.anchoring.person_anchor import PersonView
+from anchorbot.services.anchoring.identity_evidence import says
+from anchorbot.services.anchoring.motion_model import NS_PER_S
+from anchorbot.services.anchoring.parameters import AnchoringParameters
+from anchorbot.services.anchoring.person_anchor import PersonView
 
 
 @dataclass(frozen=True)

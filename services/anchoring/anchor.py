@@ -5,7 +5,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Generic, TypeVar
 
-from services.anchoring.symbol import Symbol
+from anchorbot.services.anchoring.symbol import Symbol
 
 P = TypeVar("P")
 S = TypeVar("S")

@@ -6,13 +6,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from services.anchoring.motion_model import NS_PER_S
-from services.anchoring.parameters import AnchoringParameters
-from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
-from services.anchoring.person_anchor import PersonView
-from services.anchoring.pose_history import PanTiltHistory, PoseHistory
-from services.anchoring.stamp_window import StampWindow
-from services.anchoring.supervisor import PanTiltRequest, Supervisor
+from anchorbot.services.anchoring.motion_model import NS_PER_S
+from anchorbot.services.anchoring.parameters import AnchoringParameters
+from anchorbot.services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from anchorbot.services.anchoring.person_anchor import PersonView
+from anchorbot.services.anchoring.pose_history import PanTiltHistory, PoseHistory
+from anchorbot.services.anchoring.stamp_window import StampWindow
+from anchorbot.services.anchoring.supervisor import PanTiltRequest, Supervisor
 
 
 @dataclass(frozen=True)

@@ -7,15 +7,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.angle import wrap_angle
-from services.anchoring.anchor import Anchor, Functionality
-from services.anchoring.composition_model import CompositionModel
-from services.anchoring.fusion_list import LEGS, PersonState
-from services.anchoring.gating import gated_pairs_kernel
-from services.anchoring.motion_model import NS_PER_S
-from services.anchoring.parameters import AnchoringParameters
-from services.anchoring.percept import FacePercept, LegPercept, PanTilt
-from services.anchoring.symbol import Attributes, GroundingRelation, Symbol, match, part_of
+from anchorbot.common.angle import wrap_angle
+from anchorbot.services.anchoring.anchor import Anchor, Functionality
+from anchorbot.services.anchoring.composition_model import CompositionModel
+from anchorbot.services.anchoring.fusion_list import LEGS, PersonState
+from anchorbot.services.anchoring.gating import gated_pairs_kernel
+from anchorbot.services.anchoring.motion_model import NS_PER_S
+from anchorbot.services.anchoring.parameters import AnchoringParameters
+from anchorbot.services.anchoring.percept import FacePercept, LegPercept, PanTilt
+from anchorbot.services.anchoring.symbol import Attributes, GroundingRelation, Symbol, match, part_of
 
 
 def grounding_relation(params: AnchoringParameters) -> GroundingRelation:

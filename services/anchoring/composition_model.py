@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.angle import wrap_angle
-from services.anchoring.fusion_list import FACE, LEGS
-from services.anchoring.parameters import AnchoringParameters
+from anchorbot.common.angle import wrap_angle
+from anchorbot.services.anchoring.fusion_list import FACE, LEGS
+from anchorbot.services.anchoring.parameters import AnchoringParameters
 
 
 class CompositionModel:

@@ -7,9 +7,9 @@ import re
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
-from services.anchoring.parameters import AnchoringParameters
-from services.anchoring.person_anchor import PersonView
-from services.anchoring.symbol import GroundingRelation, match
+from anchorbot.services.anchoring.parameters import AnchoringParameters
+from anchorbot.services.anchoring.person_anchor import PersonView
+from anchorbot.services.anchoring.symbol import GroundingRelation, match
 
 SUPERLATIVES = {"nearest": ("distance_m", min), "closest": ("distance_m", min),
                 "tallest": ("height_m", max), "smallest": ("height_m", min), "shortest": ("height_m", min)}

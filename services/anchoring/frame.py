@@ -6,8 +6,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from common.angle import wrap_angle
-from services.anchoring.percept import Pose2D
+from anchorbot.common.angle import wrap_angle
+from anchorbot.services.anchoring.percept import Pose2D
 
 
 def rotation(yaw_rad: float) -> np.ndarray:

@@ -8,8 +8,8 @@ from typing import TypeGuard
 
 import numpy as np
 
-from services.anchoring.fusion_model import Flat2, fuse_gaussian, fuse_gaussian_2d, fuse_names, fuse_scalar
-from services.anchoring.motion_model import NS_PER_S, MotionModel, RandomWalkModel
+from anchorbot.services.anchoring.fusion_model import Flat2, fuse_gaussian, fuse_gaussian_2d, fuse_names, fuse_scalar
+from anchorbot.services.anchoring.motion_model import NS_PER_S, MotionModel, RandomWalkModel
 
 LEGS = "legs"
 FACE = "face"

@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
-from services.anchoring.fusion_model import UNKNOWN
+from anchorbot.services.anchoring.fusion_model import UNKNOWN
 
 
 class IdentityEvidence:

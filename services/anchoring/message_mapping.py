@@ -1,13 +1,13 @@
-"""Conversion between the wire messages (common.messages) and the core's internal dataclasses."""
+"""Conversion between the wire messages (anchorbot.common.messages) and the core's internal dataclasses."""
 from __future__ import annotations
 
 import math
 
-from common import messages as msg
-from common.angle import wrap_angle
-from services.anchoring.anchoring_core import AnchoringOutput
-from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
-from services.anchoring.supervisor import PanTiltRequest
+from anchorbot.common import messages as msg
+from anchorbot.common.angle import wrap_angle
+from anchorbot.services.anchoring.anchoring_core import AnchoringOutput
+from anchorbot.services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from anchorbot.services.anchoring.supervisor import PanTiltRequest
 
 
 def pose_from_odometry(m: msg.Odometry) -> tuple[int, Pose2D]:

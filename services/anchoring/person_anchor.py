@@ -4,15 +4,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from services.anchoring.anchor import Functionality
-from services.anchoring.component_anchor import ComponentAnchor
-from services.anchoring.frame import odom_to_polar
-from services.anchoring.fusion_list import FACE, LEGS, FusionList, PersonState
-from services.anchoring.fusion_model import UNKNOWN, most_likely_name
-from services.anchoring.identity_evidence import IdentityEvidence
-from services.anchoring.motion_model import MotionModel
-from services.anchoring.percept import Pose2D
-from services.anchoring.symbol import Symbol
+from anchorbot.services.anchoring.anchor import Functionality
+from anchorbot.services.anchoring.component_anchor import ComponentAnchor
+from anchorbot.services.anchoring.frame import odom_to_polar
+from anchorbot.services.anchoring.fusion_list import FACE, LEGS, FusionList, PersonState
+from anchorbot.services.anchoring.fusion_model import UNKNOWN, most_likely_name
+from anchorbot.services.anchoring.identity_evidence import IdentityEvidence
+from anchorbot.services.anchoring.motion_model import MotionModel
+from anchorbot.services.anchoring.percept import Pose2D
+from anchorbot.services.anchoring.symbol import Symbol
 
 
 class PersonAnchorProcess:

@@ -8,9 +8,9 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Generic, TypeVar
 
-from common.angle import wrap_angle
-from common.stamped_series import StampedSeries
-from services.anchoring.percept import PanTilt, Pose2D
+from anchorbot.common.angle import wrap_angle
+from anchorbot.common.stamped_series import StampedSeries
+from anchorbot.services.anchoring.percept import PanTilt, Pose2D
 
 T = TypeVar("T")
 

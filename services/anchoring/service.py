@@ -25,18 +25,18 @@ import typing
 import msgpack
 from pydantic import create_model
 
-from common import keys
-from common import messages as m
-from common.clock_offset import ClockProbe
-from common.operator_query import Ticket, answer_commands
-from common.robot_geometry import PAPER_ROBOT, RobotGeometry
-from common.runtime import Service, ServiceSpec
-from common.settings import Section
-from services.anchoring import message_mapping as mm
-from services.anchoring.anchoring_core import AnchoringCore
-from services.anchoring.description import description_refusal, parse_description
-from services.anchoring.parameters import AnchoringParameters
-from services.anchoring.stamp_window import StampWindow
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.clock_offset import ClockProbe
+from anchorbot.common.operator_query import Ticket, answer_commands
+from anchorbot.common.robot_geometry import PAPER_ROBOT, RobotGeometry
+from anchorbot.common.runtime import Service, ServiceSpec
+from anchorbot.common.settings import Section
+from anchorbot.services.anchoring import message_mapping as mm
+from anchorbot.services.anchoring.anchoring_core import AnchoringCore
+from anchorbot.services.anchoring.description import description_refusal, parse_description
+from anchorbot.services.anchoring.parameters import AnchoringParameters
+from anchorbot.services.anchoring.stamp_window import StampWindow
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +47,7 @@ GEOMETRY_PARAMETERS = ("camera_height_m",)  # the robot's body: [robot.geometry]
 AnchoringSection = create_model(  # type: ignore[call-overload]  # [anchoring] in the TOML file: every AnchoringParameters field
     "AnchoringSection", __base__=Section,
     idle_step_s=(float, 0.5),
-    clock_probe_period_s=(float, 1.0),  # ping the other services' clocks (common.clock_offset)
+    clock_probe_period_s=(float, 1.0),  # ping the other services' clocks (anchorbot.common.clock_offset)
     clock_correction=(bool, True),      # shift face stamps by vision's measured clock offset
     clock_deadband_s=(float, 0.002),    # ...only when it exceeds this (on one clock the estimate is noise)
     stamp_window=(bool, True),          # reject stamps outside [now - fusion horizon, now + tolerance]
@@ -284,7 +284,7 @@ class AnchoringService:
 
 def build(settings, transport, clock=None) -> Service:
     """Composition: settings -> core -> runtime Service (not yet running)."""
-    from common.runtime import RuntimeOptions
+    from anchorbot.common.runtime import RuntimeOptions
     section = settings.anchoring
     params = parameters_from_section(section, settings.robot.geometry)
     window = (StampWindow(params.fusion_horizon_s, section.stamp_tolerance_s, section.stamp_degraded_s)

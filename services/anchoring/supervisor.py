@@ -10,21 +10,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.angle import wrap_angle
-from services.anchoring.active_search import ActiveSearch
-from services.anchoring.anchor import Functionality
-from services.anchoring.assignment import NO_PERCEPT, Assignment, assign
-from services.anchoring.component_anchor import find_matches_fast, in_view, score_matrix
-from services.anchoring.composition_model import CompositionModel
-from services.anchoring.description import Description, parse_description, resolve_description
-from services.anchoring.frame import odom_to_polar, odom_to_polar_many, robot_to_odom_many
-from services.anchoring.fusion_list import FACE, LEGS, Signature
-from services.anchoring.fusion_model import UNKNOWN, most_likely_name
-from services.anchoring.identity_evidence import IdentityEvidence, says
-from services.anchoring.motion_model import NS_PER_S, motion_model_named
-from services.anchoring.parameters import AnchoringParameters
-from services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
-from services.anchoring.person_anchor import PersonAnchorProcess, PersonView, person_view
+from anchorbot.common.angle import wrap_angle
+from anchorbot.services.anchoring.active_search import ActiveSearch
+from anchorbot.services.anchoring.anchor import Functionality
+from anchorbot.services.anchoring.assignment import NO_PERCEPT, Assignment, assign
+from anchorbot.services.anchoring.component_anchor import find_matches_fast, in_view, score_matrix
+from anchorbot.services.anchoring.composition_model import CompositionModel
+from anchorbot.services.anchoring.description import Description, parse_description, resolve_description
+from anchorbot.services.anchoring.frame import odom_to_polar, odom_to_polar_many, robot_to_odom_many
+from anchorbot.services.anchoring.fusion_list import FACE, LEGS, Signature
+from anchorbot.services.anchoring.fusion_model import UNKNOWN, most_likely_name
+from anchorbot.services.anchoring.identity_evidence import IdentityEvidence, says
+from anchorbot.services.anchoring.motion_model import NS_PER_S, motion_model_named
+from anchorbot.services.anchoring.parameters import AnchoringParameters
+from anchorbot.services.anchoring.percept import FacePercept, LegPercept, PanTilt, Pose2D
+from anchorbot.services.anchoring.person_anchor import PersonAnchorProcess, PersonView, person_view
 
 
 @dataclass(frozen=True)

@@ -1,14 +1,14 @@
-"""`anchorbot base` / `python -m services.base`: run the base service of pc1."""
+"""`anchorbot base` / `python -m anchorbot.services.base`: run the base service of pc1."""
 from __future__ import annotations
 
 import argparse
 import sys
 
-from common.service_main import StartupError, run_service, service_parser
-from services.base.leg_detection import PRESET_NAMES
-from services.base.leg_model_file import LegModelError
-from services.base.scan_file import ScanFileError
-from services.base.service import BaseSettings, build_service, make_replay
+from anchorbot.common.service_main import StartupError, run_service, service_parser
+from anchorbot.services.base.leg_detection import PRESET_NAMES
+from anchorbot.services.base.leg_model_file import LegModelError
+from anchorbot.services.base.scan_file import ScanFileError
+from anchorbot.services.base.service import BaseSettings, build_service, make_replay
 
 
 def parser() -> argparse.ArgumentParser:

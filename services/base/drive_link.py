@@ -18,12 +18,12 @@ from typing import Callable, Literal
 import can
 from pydantic import Field
 
-from common.clock import Clock
-from common.messages import Odometry
-from common.robot_geometry import PAPER_ROBOT, RobotGeometry
-from common.settings import Section
-from services.base.odometry import DiffDriveOdometry
-from services.base.wheel_drives import DriveError, WheelDrives
+from anchorbot.common.clock import Clock
+from anchorbot.common.messages import Odometry
+from anchorbot.common.robot_geometry import PAPER_ROBOT, RobotGeometry
+from anchorbot.common.settings import Section
+from anchorbot.services.base.odometry import DiffDriveOdometry
+from anchorbot.services.base.wheel_drives import DriveError, WheelDrives
 
 log = logging.getLogger(__name__)
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from common.stamped_series import StampedSeries
-from services.base.laser_mount import DEFAULT_LASER_X_M, LaserMount
+from anchorbot.common.stamped_series import StampedSeries
+from anchorbot.services.base.laser_mount import DEFAULT_LASER_X_M, LaserMount
 
 
 class FollowParams(BaseModel):

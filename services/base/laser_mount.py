@@ -2,6 +2,6 @@
 
 Kept as an import path for the base's modules and tools that read it from here.
 """
-from common.laser_mount import DEFAULT_LASER_X_M, LaserMount
+from anchorbot.common.laser_mount import DEFAULT_LASER_X_M, LaserMount
 
 __all__ = ["DEFAULT_LASER_X_M", "LaserMount"]

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.base.leg_segments import calibrate_kernel, forest_kernel
+from anchorbot.services.base.leg_segments import calibrate_kernel, forest_kernel
 
 
 @dataclass(frozen=True)

@@ -45,11 +45,11 @@ from typing import Protocol, Sequence
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from common.messages import Covariance2, LaserScan, LegPercept
-from services.base import leg_segments
-from services.base.leg_classifier import TreeEnsemble
-from services.base.leg_motion import NO_MOTION, ScanMotion
-from services.base.leg_segments import (
+from anchorbot.common.messages import Covariance2, LaserScan, LegPercept
+from anchorbot.services.base import leg_segments
+from anchorbot.services.base.leg_classifier import TreeEnsemble
+from anchorbot.services.base.leg_motion import NO_MOTION, ScanMotion
+from anchorbot.services.base.leg_segments import (
     SHAPE_ALL,
     SHAPE_GATED,
     SHAPE_NONE,

@@ -8,9 +8,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from common.messages import LegPercept
-from services.base.leg_detection import JUMP_CAP_M, PAPER_PARAMS, LegParams, _leg_cov, _percept
-from services.base.leg_segments import (
+from anchorbot.common.messages import LegPercept
+from anchorbot.services.base.leg_detection import JUMP_CAP_M, PAPER_PARAMS, LegParams, _leg_cov, _percept
+from anchorbot.services.base.leg_segments import (
     CLEAR_CAP_M,
     CONTEXT_CAP_M,
     CONTEXT_MAX_WIDTH_M,

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.base.leg_classifier import TreeEnsemble
-from services.base.leg_detection import (
+from anchorbot.services.base.leg_classifier import TreeEnsemble
+from anchorbot.services.base.leg_detection import (
     DEFAULT_PRESET,
     FEATURE_NAMES,
     LEARNED_GATES,
@@ -20,7 +20,7 @@ from services.base.leg_detection import (
     LegDetector,
     LegParams,
 )
-from services.base.leg_motion import MOTION_FEATURES, ScanMotion
+from anchorbot.services.base.leg_motion import MOTION_FEATURES, ScanMotion
 
 MODEL_PATH = Path(__file__).with_name("leg_model.npz")
 FORMAT = "tree-ensemble-1"

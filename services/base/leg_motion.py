@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from common.kernel_library import kernel
+from anchorbot.common.kernel_library import kernel
 
 MOTION_FEATURES: tuple[str, ...] = ("motion_m", "partner_motion_m")
 MOTION_CAP_M = 0.5

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from common.kernel_library import kernel
+from anchorbot.common.kernel_library import kernel
 
 # Feature columns (order is the model file's contract; see leg_detection.FEATURE_NAMES)
 N_FEATURES = 30

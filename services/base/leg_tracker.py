@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from common.messages import Covariance2, LegPercept
-from services.base.occupancy_grid import OccupancyGrid, OccupancyGridParams, warm_up
+from anchorbot.common.messages import Covariance2, LegPercept
+from anchorbot.services.base.occupancy_grid import OccupancyGrid, OccupancyGridParams, warm_up
 
 NS_PER_S = 1e9
 _BIG = 1e9

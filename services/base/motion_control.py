@@ -23,12 +23,20 @@ import threading
 
 import numpy as np
 
-from common import keys
-from common.messages import AnchorOfInterest, LaserScan, Odometry, VelocityCommand
-from common.runtime import Service
-from services.base.drive_link import DriveLink
-from services.base.follow import FollowParams, PoseHistory, Target, Trail, follow_step, scan_points, target_now
-from services.base.laser_mount import LaserMount
+from anchorbot.common import keys
+from anchorbot.common.messages import AnchorOfInterest, LaserScan, Odometry, VelocityCommand
+from anchorbot.common.runtime import Service
+from anchorbot.services.base.drive_link import DriveLink
+from anchorbot.services.base.follow import (
+    FollowParams,
+    PoseHistory,
+    Target,
+    Trail,
+    follow_step,
+    scan_points,
+    target_now,
+)
+from anchorbot.services.base.laser_mount import LaserMount
 
 log = logging.getLogger(__name__)
 

@@ -15,7 +15,7 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from common.kernel_library import kernel
+from anchorbot.common.kernel_library import kernel
 
 
 class OccupancyGridParams(BaseModel):

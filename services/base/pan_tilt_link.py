@@ -21,10 +21,10 @@ from typing import Callable
 
 from pydantic import Field
 
-from common.clock import Clock
-from common.messages import PanTiltCommand, PanTiltState
-from common.settings import Section
-from services.base import visca
+from anchorbot.common.clock import Clock
+from anchorbot.common.messages import PanTiltCommand, PanTiltState
+from anchorbot.common.settings import Section
+from anchorbot.services.base import visca
 
 log = logging.getLogger(__name__)
 

@@ -13,7 +13,7 @@ from typing import Iterator
 
 import numpy as np
 
-from common.messages import LaserScan
+from anchorbot.common.messages import LaserScan
 
 
 class ScanFileError(ValueError):

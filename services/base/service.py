@@ -27,24 +27,24 @@ from typing import Any, Iterator, Literal
 
 from pydantic import Field, ValidationError, model_validator
 
-from common import keys
-from common.clock import Clock
-from common.clock_offset import ClockProbe
-from common.laser_mount import LaserMount
-from common.messages import LaserScan, LegPercept, LegPercepts
-from common.robot_geometry import PAPER_ROBOT
-from common.runtime import RuntimeOptions, Service, ServiceSpec, make_clock
-from common.settings import PROJECT_ROOT, Section, service_settings
-from common.transport import Transport
-from services.base.drive_link import CanSection, DriveLink
-from services.base.follow import FollowParams
-from services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES, LegDetector, LegParams, ScanError
-from services.base.leg_model_file import MODEL_PATH, make_detector
-from services.base.leg_motion import laser_in_odom
-from services.base.leg_tracker import LegTracker, LegTrackerParams, scan_points, with_candidate_threshold
-from services.base.motion_control import MotionControl
-from services.base.pan_tilt_link import PanTiltLink, PtzSection
-from services.base.scan_file import ScanSet, read_scans
+from anchorbot.common import keys
+from anchorbot.common.clock import Clock
+from anchorbot.common.clock_offset import ClockProbe
+from anchorbot.common.laser_mount import LaserMount
+from anchorbot.common.messages import LaserScan, LegPercept, LegPercepts
+from anchorbot.common.robot_geometry import PAPER_ROBOT
+from anchorbot.common.runtime import RuntimeOptions, Service, ServiceSpec, make_clock
+from anchorbot.common.settings import PROJECT_ROOT, Section, service_settings
+from anchorbot.common.transport import Transport
+from anchorbot.services.base.drive_link import CanSection, DriveLink
+from anchorbot.services.base.follow import FollowParams
+from anchorbot.services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES, LegDetector, LegParams, ScanError
+from anchorbot.services.base.leg_model_file import MODEL_PATH, make_detector
+from anchorbot.services.base.leg_motion import laser_in_odom
+from anchorbot.services.base.leg_tracker import LegTracker, LegTrackerParams, scan_points, with_candidate_threshold
+from anchorbot.services.base.motion_control import MotionControl
+from anchorbot.services.base.pan_tilt_link import PanTiltLink, PtzSection
+from anchorbot.services.base.scan_file import ScanSet, read_scans
 
 log = logging.getLogger(__name__)
 SERVICE_NAME = "base"

@@ -13,8 +13,8 @@ import threading
 import time
 from typing import BinaryIO, Callable, Protocol
 
-from common.visca import *  # noqa: F403  (the codec's names, re-exported)
-from common.visca import (
+from anchorbot.common.visca import *  # noqa: F403  (the codec's names, re-exported)
+from anchorbot.common.visca import (
     EVI_D31,
     IP_COMMAND,
     IP_CONTROL,

@@ -27,8 +27,8 @@ from typing import Callable
 import can
 import canopen
 
-from common import cia402, differential_drive
-from common.cia402 import DriveState
+from anchorbot.common import cia402, differential_drive
+from anchorbot.common.cia402 import DriveState
 
 logger = logging.getLogger(__name__)
 

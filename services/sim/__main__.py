@@ -1,11 +1,11 @@
-"""`anchorbot sim` / `python -m services.sim`: the simulated office, people, robot and its hardware."""
+"""`anchorbot sim` / `python -m anchorbot.services.sim`: the simulated office, people, robot and its hardware."""
 from __future__ import annotations
 
 import argparse
 import sys
 
-from common.service_main import run_service, service_parser
-from services.sim.service import SimSettings, build
+from anchorbot.common.service_main import run_service, service_parser
+from anchorbot.services.sim.service import SimSettings, build
 
 
 def setup_name(text: str) -> str:

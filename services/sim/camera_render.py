@@ -15,9 +15,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from services.sim.camera_geometry import CameraParams, pixel_rays_camera, pixel_rays_world, project
-from services.sim.people import HEAD_HALF_HEIGHT_M, HEAD_HALF_WIDTH_M, Person
-from services.sim.room import Room
+from anchorbot.services.sim.camera_geometry import CameraParams, pixel_rays_camera, pixel_rays_world, project
+from anchorbot.services.sim.people import HEAD_HALF_HEIGHT_M, HEAD_HALF_WIDTH_M, Person
+from anchorbot.services.sim.room import Room
 
 FACE_W_PX, FACE_H_PX = 37, 43  # the paper's face-space sample size (width x height)
 FACE_W_M, FACE_H_M = 0.13, 0.15  # the part of the face the 37x43 sample covers: brows to mouth

@@ -6,7 +6,7 @@ is the thin CAN shell: SDO server and NMT slave from `canopen`, RPDO in, TPDOs o
 heartbeat producer. The object dictionary and PDO layout come from common/cia402.py.
 
 Run standalone (one process hosting one or more drives):
-    python -m services.sim.drive_emulator --interface udp_multicast --channel 239.74.163.2 --node-id 1 --node-id 2
+    python -m anchorbot.services.sim.drive_emulator --interface udp_multicast --channel 239.74.163.2 --node-id 1 --node-id 2
 
 CAN between processes on one machine: python-can's `udp_multicast` (IPv4 group, TTL 1, joined on
 INADDR_ANY, multicast loop on). It needs a route for the group: in this sandbox the default route
@@ -32,8 +32,8 @@ import time
 import can
 import canopen
 
-from common import cia402
-from common.cia402 import DriveState
+from anchorbot.common import cia402
+from anchorbot.common.cia402 import DriveState
 
 logger = logging.getLogger(__name__)
 

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import cv2
 
-from common.face_split import ORL_DIR, SIM_PEOPLE
-from services.sim.camera_render import FaceTexture
+from anchorbot.common.face_split import ORL_DIR, SIM_PEOPLE
+from anchorbot.services.sim.camera_render import FaceTexture
 
 log = logging.getLogger(__name__)
 FACE_KINDS = ("photo", "eigenface", "placeholder")
@@ -36,11 +36,11 @@ def load_face_texture(kind: str, orl_dir: Path = ORL_DIR) -> FaceTexture | None:
     if kind == "placeholder":
         return None
     if kind == "photo":
-        from services.sim.face_texture import photo_texture
+        from anchorbot.services.sim.face_texture import photo_texture
         photos = read_sim_photos(orl_dir)
         if photos:
             return photo_texture(photos)
         log.warning("face photos not found at %s: the simulated faces are eigenface reconstructions", orl_dir)
-    from services.sim.face_texture import eigenface_texture
-    from services.vision.face_model_file import load_face_model
+    from anchorbot.services.sim.face_texture import eigenface_texture
+    from anchorbot.services.vision.face_model_file import load_face_model
     return eigenface_texture(load_face_model()["detect"])

@@ -12,9 +12,9 @@ from collections.abc import Mapping, Sequence
 import cv2
 import numpy as np
 
-from services.sim.camera_render import FACE_H_PX, FACE_W_PX, FaceTexture
-from services.sim.people import NAMES
-from services.vision.eigenface import ORL_CENTRAL_BOX, FaceSpace, coefficients_to_image
+from anchorbot.services.sim.camera_render import FACE_H_PX, FACE_W_PX, FaceTexture
+from anchorbot.services.sim.people import NAMES
+from anchorbot.services.vision.eigenface import ORL_CENTRAL_BOX, FaceSpace, coefficients_to_image
 
 # Coefficients are drawn as N(0, scale^2 * eigenvalue): 0.5 keeps the faces well inside face space
 # (verified from 0.8 m to 2 m at 189x139) while distinct enough to identify.

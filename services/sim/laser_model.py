@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.messages import LaserScan
+from anchorbot.common.messages import LaserScan
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.angle import wrap_angle
-from services.sim.robot_model import TwistCommand
+from anchorbot.common.angle import wrap_angle
+from anchorbot.services.sim.robot_model import TwistCommand
 
 
 @dataclass

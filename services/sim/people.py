@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.angle import wrap_angle
+from anchorbot.common.angle import wrap_angle
 
 LEG_RADIUS_M = 0.06
 BODY_RADIUS_M = 0.20  # torso footprint, for collisions

@@ -9,8 +9,8 @@ import math
 from dataclasses import dataclass, replace
 from typing import Callable
 
-from common.angle import wrap_angle
-from common.robot_geometry import PAPER_ROBOT
+from anchorbot.common.angle import wrap_angle
+from anchorbot.common.robot_geometry import PAPER_ROBOT
 
 
 @dataclass(frozen=True)

@@ -70,21 +70,21 @@ import canopen
 import cv2
 from pydantic import Field, model_validator
 
-from common import keys, visca
-from common import messages as m
-from common.cia402 import DriveState
-from common.codec import CodecError, decode
-from common.differential_drive import wheel_targets_cps
-from common.robot_geometry import PAPER_ROBOT, RobotGeometry
-from common.runtime import RuntimeOptions, Service, ServiceSpec
-from common.settings import Section, service_settings
-from common.transport import Transport, TransportClosedError
-from services.sim import camera_geometry as cg
-from services.sim.drive_emulator import DriveEmulator
-from services.sim.laser_model import LaserParams
-from services.sim.robot_model import RobotParams, WheelCommand
-from services.sim.visca_camera import PanTiltDevice, ViscaCameraServer
-from services.sim.world import World, WorldConfig
+from anchorbot.common import keys, visca
+from anchorbot.common import messages as m
+from anchorbot.common.cia402 import DriveState
+from anchorbot.common.codec import CodecError, decode
+from anchorbot.common.differential_drive import wheel_targets_cps
+from anchorbot.common.robot_geometry import PAPER_ROBOT, RobotGeometry
+from anchorbot.common.runtime import RuntimeOptions, Service, ServiceSpec
+from anchorbot.common.settings import Section, service_settings
+from anchorbot.common.transport import Transport, TransportClosedError
+from anchorbot.services.sim import camera_geometry as cg
+from anchorbot.services.sim.drive_emulator import DriveEmulator
+from anchorbot.services.sim.laser_model import LaserParams
+from anchorbot.services.sim.robot_model import RobotParams, WheelCommand
+from anchorbot.services.sim.visca_camera import PanTiltDevice, ViscaCameraServer
+from anchorbot.services.sim.world import World, WorldConfig
 
 log = logging.getLogger(__name__)
 NAME = "sim"
@@ -564,7 +564,7 @@ class SimService(Service):
 
 def load_face_texture(section: SimSection):
     """The renderer's face textures per [sim].faces (the model file is read here, in the shell)."""
-    from services.sim.face_photos import load_face_texture as load
+    from anchorbot.services.sim.face_photos import load_face_texture as load
     return load(section.faces)
 
 

@@ -14,8 +14,8 @@ import socket
 import threading
 import time
 
-from common import visca
-from common.visca import PanTiltUnits
+from anchorbot.common import visca
+from anchorbot.common.visca import PanTiltUnits
 
 
 class PanTiltDevice:

@@ -13,13 +13,20 @@ from typing import Literal
 
 import numpy as np
 
-from common.messages import GroundTruth, LaserScan, Odometry, PanTiltState, TruePerson
-from services.sim import camera_geometry as cg
-from services.sim import laser_model, robot_model
-from services.sim.camera_render import FaceTexture, Renderer, placeholder_face
-from services.sim.people import BODY_RADIUS_M, LEG_RADIUS_M, Crowd, make_crossers, make_crowd, make_extra_people
-from services.sim.robot_model import RobotParams, RobotState, TwistCommand, WheelCommand
-from services.sim.room import Room, office, segment_distance
+from anchorbot.common.messages import GroundTruth, LaserScan, Odometry, PanTiltState, TruePerson
+from anchorbot.services.sim import camera_geometry as cg
+from anchorbot.services.sim import laser_model, robot_model
+from anchorbot.services.sim.camera_render import FaceTexture, Renderer, placeholder_face
+from anchorbot.services.sim.people import (
+    BODY_RADIUS_M,
+    LEG_RADIUS_M,
+    Crowd,
+    make_crossers,
+    make_crowd,
+    make_extra_people,
+)
+from anchorbot.services.sim.robot_model import RobotParams, RobotState, TwistCommand, WheelCommand
+from anchorbot.services.sim.room import Room, office, segment_distance
 
 SETUP_PEOPLE = {"setup1": ("P2",), "setup2": ("P2", "P3", "P4", "P5"), "setup3": ()}  # setup 3: crossers
 

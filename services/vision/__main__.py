@@ -1,10 +1,10 @@
-"""`anchorbot vision` / `python -m services.vision`: face percepts from camera frames."""
+"""`anchorbot vision` / `python -m anchorbot.services.vision`: face percepts from camera frames."""
 from __future__ import annotations
 
 import sys
 
-from common.service_main import run_service, service_parser
-from services.vision.service import VisionSettings, build_service
+from anchorbot.common.service_main import run_service, service_parser
+from anchorbot.services.vision.service import VisionSettings, build_service
 
 
 def parser():

@@ -19,8 +19,8 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
-from common.clock import Clock
-from common.messages import CameraImage
+from anchorbot.common.clock import Clock
+from anchorbot.common.messages import CameraImage
 
 log = logging.getLogger(__name__)
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from common.kernel_library import kernel
+from anchorbot.common.kernel_library import kernel
 
 FACE_W = 37
 FACE_H = 43
@@ -117,10 +117,10 @@ def preprocess(patch: np.ndarray, mode: str = EQUALIZE) -> np.ndarray:
         v = small.reshape(-1).astype(np.float32)
         return (v - np.float32(m[0, 0])) * np.float32(48.0 / (float(sd[0, 0]) + 1.0)) + np.float32(128.0)
     if mode == "tan_triggs":   # lighting-normalised identification (issue 11): services/vision/lighting.py
-        from services.vision.lighting import tan_triggs_vector
+        from anchorbot.services.vision.lighting import tan_triggs_vector
         return tan_triggs_vector(patch)
     if mode == "tan_triggs_hog":   # and HOG of it (a longer vector: services/vision/lighting.py)
-        from services.vision.lighting import tan_triggs_hog_vector
+        from anchorbot.services.vision.lighting import tan_triggs_hog_vector
         return tan_triggs_hog_vector(patch)
     raise ValueError(f"unknown preprocessing {mode!r}")
 

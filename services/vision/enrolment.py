@@ -13,8 +13,8 @@ from typing import Sequence
 
 import numpy as np
 
-from services.vision.eigenface import FaceSpace, jittered_samples
-from services.vision.identity_crop import refined_identity_box
+from anchorbot.services.vision.eigenface import FaceSpace, jittered_samples
+from anchorbot.services.vision.identity_crop import refined_identity_box
 
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 _.\-]{0,63}$")  # a letter or digit first; no blank names
 

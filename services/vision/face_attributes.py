@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from common.robot_geometry import PAPER_ROBOT
+from anchorbot.common.robot_geometry import PAPER_ROBOT
 
 
 @dataclass(frozen=True)

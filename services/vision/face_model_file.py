@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.vision.eigenface import FaceSpace
-from services.vision.face_verifier import FaceVerifier
+from anchorbot.services.vision.eigenface import FaceSpace
+from anchorbot.services.vision.face_verifier import FaceVerifier
 
 SHIPPED_MODEL = Path(__file__).with_name("face_model.npz")
 SPACES = ("detect", "identify")
@@ -54,7 +54,7 @@ def load_face_model(path: Path = SHIPPED_MODEL) -> dict[str, FaceSpace]:
     """The face spaces in a model file, by name ("detect", "identify"); an identification space's
     universal background model comes in its meta as "background" (PersonModel) and
     "background_offset"."""
-    from services.vision.identification import PersonModel
+    from anchorbot.services.vision.identification import PersonModel
 
     with np.load(Path(path), allow_pickle=False) as z:
         names = sorted({k.rsplit("_", 1)[0] for k in z.files if k.endswith("_basis")})
@@ -93,7 +93,7 @@ SHIPPED_SKIN = Path(__file__).with_name("skin_locus.json")
 
 def load_skin_prior(path: Path = SHIPPED_SKIN):
     """(SkinLocus, global SkinGaussian) from the shipped skin_locus.json."""
-    from services.vision.skin_model import SkinGaussian, SkinLocus
+    from anchorbot.services.vision.skin_model import SkinGaussian, SkinLocus
 
     d = json.loads(Path(path).read_text())
     lc = d["locus"]

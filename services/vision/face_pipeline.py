@@ -18,8 +18,8 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from common.kernel_library import kernel
-from services.vision.eigenface import (
+from anchorbot.common.kernel_library import kernel
+from anchorbot.services.vision.eigenface import (
     FACE_H,
     FACE_W,
     FaceHit,
@@ -29,8 +29,8 @@ from services.vision.eigenface import (
     search_face,
     window_vectors,
 )
-from services.vision.face_attributes import CameraModel, FaceAttributes, face_attributes
-from services.vision.face_verifier import (
+from anchorbot.services.vision.face_attributes import CameraModel, FaceAttributes, face_attributes
+from anchorbot.services.vision.face_verifier import (
     CELL,
     HOG_H,
     HOG_PER_WINDOW,
@@ -47,9 +47,9 @@ from services.vision.face_verifier import (
     window_hog_from_blocks,
     windows_inside,
 )
-from services.vision.identification import FaceIdentifier, Identity
-from services.vision.identity_crop import refined_identity_box
-from services.vision.skin_model import SkinRegion, SkinSegmenter
+from anchorbot.services.vision.identification import FaceIdentifier, Identity
+from anchorbot.services.vision.identity_crop import refined_identity_box
+from anchorbot.services.vision.skin_model import SkinRegion, SkinSegmenter
 
 WINDOW_MAX_SURVIVORS = 400     # per-window-HOG verifiers: per region and size, the best gated windows kept
 

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from common.kernel_library import kernel
-from services.vision.eigenface import FACE_H, FACE_PIXELS, FACE_W, FaceSpace, equalize_rows
+from anchorbot.common.kernel_library import kernel
+from anchorbot.services.vision.eigenface import FACE_H, FACE_PIXELS, FACE_W, FaceSpace, equalize_rows
 
 CELL = 6                                               # px, at HOG resolution
 BINS = 9

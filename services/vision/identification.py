@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.vision.diagonal_mixture import fit_diagonal_mixture
+from anchorbot.services.vision.diagonal_mixture import fit_diagonal_mixture
 
 UNKNOWN = "unknown"
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.vision.eigenface import FaceSpace, identity_box
+from anchorbot.services.vision.eigenface import FaceSpace, identity_box
 
 #: preset -> (detected window width / true central width, (detected centre - true centre) / true
 #: width, x and y, image axes). Measured with the shipped model on ORL faces 48-80 px wide

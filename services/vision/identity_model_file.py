@@ -6,8 +6,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from services.vision.eigenface import FaceSpace
-from services.vision.face_model_file import load_face_model
+from anchorbot.services.vision.eigenface import FaceSpace
+from anchorbot.services.vision.face_model_file import load_face_model
 
 LIGHTING_NORMALISED_MODEL = Path(__file__).with_name("identity_model_lighting.npz")
 METHODS = ("paper", "lighting_normalised")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.vision.identification import FaceIdentifier, PersonModel
+from anchorbot.services.vision.identification import FaceIdentifier, PersonModel
 
 
 def save_identities(path: Path, ident: FaceIdentifier) -> None:

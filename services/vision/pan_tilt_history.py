@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from common.stamped_series import StampedSeries
+from anchorbot.common.stamped_series import StampedSeries
 
 
 @dataclass(frozen=True)

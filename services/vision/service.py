@@ -25,17 +25,17 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from common import keys
-from common import messages as m
-from common.clock import Clock
-from common.keys import Topic
-from common.operator_query import Ticket, answer_commands
-from common.robot_geometry import PAPER_ROBOT, RobotGeometry
-from common.runtime import RuntimeOptions, Service, ServiceSpec, make_clock
-from common.service_main import StartupError
-from common.settings import Section, service_settings
-from common.transport import Transport
-from services.vision.camera_source import (
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.clock import Clock
+from anchorbot.common.keys import Topic
+from anchorbot.common.operator_query import Ticket, answer_commands
+from anchorbot.common.robot_geometry import PAPER_ROBOT, RobotGeometry
+from anchorbot.common.runtime import RuntimeOptions, Service, ServiceSpec, make_clock
+from anchorbot.common.service_main import StartupError
+from anchorbot.common.settings import Section, service_settings
+from anchorbot.common.transport import Transport
+from anchorbot.services.vision.camera_source import (
     CaptureSource,
     Frame,
     FrameError,
@@ -44,15 +44,26 @@ from services.vision.camera_source import (
     encode_camera_image,
     parse_device,
 )
-from services.vision.enrolment import EnrolmentSession, choose_face, enrol_refusal, identity_samples, samples_per_frame
-from services.vision.face_attributes import CameraModel
-from services.vision.face_model_file import SHIPPED_MODEL, load_face_model, load_face_verifier, load_skin_prior
-from services.vision.face_pipeline import BadFrame, FaceDetection, FacePipeline, PipelineConfig
-from services.vision.identification import UNKNOWN, FaceIdentifier
-from services.vision.identity_model_file import identification_space
-from services.vision.identity_store import load_identities, save_identities
-from services.vision.pan_tilt_history import PanTiltHistory
-from services.vision.skin_model import SkinSegmenter
+from anchorbot.services.vision.enrolment import (
+    EnrolmentSession,
+    choose_face,
+    enrol_refusal,
+    identity_samples,
+    samples_per_frame,
+)
+from anchorbot.services.vision.face_attributes import CameraModel
+from anchorbot.services.vision.face_model_file import (
+    SHIPPED_MODEL,
+    load_face_model,
+    load_face_verifier,
+    load_skin_prior,
+)
+from anchorbot.services.vision.face_pipeline import BadFrame, FaceDetection, FacePipeline, PipelineConfig
+from anchorbot.services.vision.identification import UNKNOWN, FaceIdentifier
+from anchorbot.services.vision.identity_model_file import identification_space
+from anchorbot.services.vision.identity_store import load_identities, save_identities
+from anchorbot.services.vision.pan_tilt_history import PanTiltHistory
+from anchorbot.services.vision.skin_model import SkinSegmenter
 
 log = logging.getLogger(__name__)
 

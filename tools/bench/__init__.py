@@ -31,7 +31,7 @@ def main(argv: list[str]) -> int:
         print(f"anchorbot bench: unknown topic {argv[0]!r} (one of {', '.join(TOPICS)})", file=sys.stderr)
         return 2
     try:
-        module = importlib.import_module(f"tools.bench.{argv[0].replace('-', '_')}")
+        module = importlib.import_module(f"anchorbot.tools.bench.{argv[0].replace('-', '_')}")
     except ModuleNotFoundError as exc:
         print(f"anchorbot bench {argv[0]}: not available in this build ({exc})", file=sys.stderr)
         return 2

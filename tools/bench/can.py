@@ -18,8 +18,8 @@ import time
 import can
 import canopen
 
-from services.base.wheel_drives import WheelDrives
-from services.sim.drive_emulator import DriveEmulator
+from anchorbot.services.base.wheel_drives import WheelDrives
+from anchorbot.services.sim.drive_emulator import DriveEmulator
 
 
 def _channel() -> dict:

@@ -1,7 +1,7 @@
 """`anchorbot bench dashboard`: what the web dashboard costs and pushes under a realistic bus load.
 
 A peer in this process publishes a scene (laser, odometry, 5 persons, percepts, camera JPEG, truth)
-at sensor rates; `python -m tools.ops.dashboard` runs as a Zenoh client in a child process. Phase 1: no
+at sensor rates; `python -m anchorbot.tools.ops.dashboard` runs as a Zenoh client in a child process. Phase 1: no
 browser (baseline: subscription and decoding only). Phase 2: one reading browser and one stalled
 one (reads once a second). Reports the child's CPU, the push rates each browser got, and the
 ratio of phase-2 CPU to the baseline.
@@ -22,11 +22,11 @@ import uuid
 import cv2
 import numpy as np
 
-from common import keys
-from common import messages as m
-from common.codec import encode
-from common.settings import PROJECT_ROOT
-from common.transport import ZenohTransport
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import encode
+from anchorbot.common.settings import PROJECT_ROOT
+from anchorbot.common.transport import ZenohTransport
 
 
 def _free_port() -> int:
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     robot = f"bench{uuid.uuid4().hex[:6]}"
     endpoint, http_port = f"tcp/127.0.0.1:{_free_port()}", _free_port()
     pub = ZenohTransport(mode="peer", listen=[endpoint])
-    child = subprocess.Popen([sys.executable, "-m", "tools.ops.dashboard", "--robot", robot, "--connect", endpoint,
+    child = subprocess.Popen([sys.executable, "-m", "anchorbot.tools.ops.dashboard", "--robot", robot, "--connect", endpoint,
                               "--port", str(http_port)], cwd=PROJECT_ROOT, stderr=subprocess.PIPE, text=True)
     stop = threading.Event()
     feeder = threading.Thread(target=_publish, args=(pub, robot, rates, args.persons, stop), daemon=True)

@@ -16,14 +16,14 @@ import time
 import cv2
 import numpy as np
 
-from services.vision.eigenface import STANDARDIZE, preprocess
-from services.vision.face_model_file import load_face_model, load_face_verifier, load_skin_prior
-from services.vision.face_pipeline import FacePipeline, PipelineConfig
-from services.vision.identification import FaceIdentifier
-from services.vision.skin_model import SkinSegmenter
-from tools.eval.face_detection import haar_detector
-from tools.tool_shell import run_tool
-from tools.train.face_images import DATA_DIR, load_people
+from anchorbot.services.vision.eigenface import STANDARDIZE, preprocess
+from anchorbot.services.vision.face_model_file import load_face_model, load_face_verifier, load_skin_prior
+from anchorbot.services.vision.face_pipeline import FacePipeline, PipelineConfig
+from anchorbot.services.vision.identification import FaceIdentifier
+from anchorbot.services.vision.skin_model import SkinSegmenter
+from anchorbot.tools.eval.face_detection import haar_detector
+from anchorbot.tools.tool_shell import run_tool
+from anchorbot.tools.train.face_images import DATA_DIR, load_people
 
 SIZES = ((189, 139), (320, 240), (640, 480))
 
@@ -96,7 +96,7 @@ def bench(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     presets = ["paper", "verified", "verified-untracked"] if args.preset == "auto" else [args.preset]
     haar = haar_detector()
     try:
-        from tools.eval.blazeface_baseline import BlazeFace, BlazeFaceUnavailable
+        from anchorbot.tools.eval.blazeface_baseline import BlazeFace, BlazeFaceUnavailable
         blaze = BlazeFace("full")
     except BlazeFaceUnavailable as exc:
         print(f"bench faces: BlazeFace skipped: {exc}", file=sys.stderr)

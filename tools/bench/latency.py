@@ -61,10 +61,10 @@ def scene(n_scans: int, n_frames: int, laser_hz: float, camera_hz: float):
     import cv2
     import numpy as np
 
-    from services.sim.face_texture import eigenface_texture
-    from services.sim.service import SimSection, world_config
-    from services.sim.world import World
-    from services.vision.face_model_file import load_face_model
+    from anchorbot.services.sim.face_texture import eigenface_texture
+    from anchorbot.services.sim.service import SimSection, world_config
+    from anchorbot.services.sim.world import World
+    from anchorbot.services.vision.face_model_file import load_face_model
 
     section = SimSection(laser_rate_hz=min(laser_hz, 50.0), camera_rate_hz=min(camera_hz, 40.0))
     texture = {"face_texture": eigenface_texture(load_face_model()["detect"])} if n_frames else {}
@@ -92,7 +92,7 @@ def scene(n_scans: int, n_frames: int, laser_hz: float, camera_hz: float):
 
 
 def _transport(name: str, addrs: dict[str, str]):
-    from common.transport import ZenohTransport
+    from anchorbot.common.transport import ZenohTransport
     me = f"tcp/{addrs[MACHINE[name]]}:{PORTS[name]}"
     others = [f"tcp/{addrs[MACHINE[n]]}:{p}" for n, p in PORTS.items() if n != name]
     return ZenohTransport(mode="peer", listen=[me], connect=others)
@@ -116,7 +116,7 @@ def _ready_then_go(what: str) -> float:
 
 
 def _watch_alive(t, robot: str, wanted: set[str]) -> threading.Event:
-    from common import keys
+    from anchorbot.common import keys
     seen: set[str] = set()
     ok = threading.Event()
 
@@ -139,9 +139,9 @@ def _sleep_until(t_wall: float) -> None:
 
 def role_source(args) -> int:
     """pc1's laser driver: pings the probe (Zenoh round trip), then scans at each phase's rate."""
-    from common import keys
-    from common.codec import encode
-    from common.messages import LaserScan
+    from anchorbot.common import keys
+    from anchorbot.common.codec import encode
+    from anchorbot.common.messages import LaserScan
 
     phases = _phases(args)
     top = max(p[3] for p in phases)
@@ -195,9 +195,9 @@ def role_source(args) -> int:
 
 def role_camera(args) -> int:
     """pc2's camera driver: JPEG frames at each phase's rate."""
-    from common import keys
-    from common.codec import encode
-    from common.messages import CameraImage
+    from anchorbot.common import keys
+    from anchorbot.common.codec import encode
+    from anchorbot.common.messages import CameraImage
 
     phases = _phases(args)
     top = max(p[4] for p in phases)
@@ -223,9 +223,9 @@ def role_camera(args) -> int:
 
 def role_probe(args) -> int:
     """pc2: echoes pings; records (receipt ns, stamps) of leg percepts, face percepts and anchors."""
-    from common import keys
-    from common import messages as m
-    from common.codec import decode
+    from anchorbot.common import keys
+    from anchorbot.common import messages as m
+    from anchorbot.common.codec import decode
 
     legs, faces, anchors = [], [], []
     with _transport("probe", args.addrs) as t:
@@ -264,12 +264,12 @@ def stage_costs(n: int = 200, gap_s: float = 0.0) -> dict[str, float]:
     """Median µs of each step of the laser path on the scene's scans, in this process; with gap_s,
     one scan every gap_s seconds (asleep between them), as the services get them: after an idle gap
     the same code runs several times slower on a busy machine (caches taken by other processes)."""
-    from common.codec import decode, encode
-    from common.messages import LaserScan, LegPercepts, PersonAnchors
-    from services.anchoring import message_mapping as mm
-    from services.anchoring.parameters import AnchoringParameters
-    from services.anchoring.service import AnchoringService
-    from services.base.service import BaseSection, LegPerception, make_leg_detector
+    from anchorbot.common.codec import decode, encode
+    from anchorbot.common.messages import LaserScan, LegPercepts, PersonAnchors
+    from anchorbot.services.anchoring import message_mapping as mm
+    from anchorbot.services.anchoring.parameters import AnchoringParameters
+    from anchorbot.services.anchoring.service import AnchoringService
+    from anchorbot.services.base.service import BaseSection, LegPerception, make_leg_detector
 
     scans, _, _ = scene(40, 0, 46.0, 1.0)
     perception = LegPerception(make_leg_detector(BaseSection(leg_preset="paper")), 0.10)
@@ -321,7 +321,7 @@ def _cold_stage_costs(n: int) -> dict[str, float]:
     """stage_costs at the paper's laser rate in a child process (a fresh interpreter, as a service)."""
     if n <= 0:
         return {}
-    code = (f"import json; from tools.bench.latency import stage_costs; "
+    code = (f"import json; from anchorbot.tools.bench.latency import stage_costs; "
             f"print(json.dumps(stage_costs({n}, {1.0 / PAPER_LASER_HZ!r})))")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          timeout=120 + n / PAPER_LASER_HZ, env=dict(os.environ, PYTHONPATH=str(ROOT)))
@@ -473,7 +473,7 @@ def analyse(probe: dict, phases, go: float) -> dict[str, dict]:
 
 
 def run(args) -> dict:
-    from tools.ops import launcher
+    from anchorbot.tools.ops import launcher
     if args.realtime and not (1 <= args.realtime <= 99 and shutil.which("chrt")):
         raise SystemExit("anchorbot bench latency: --realtime wants a priority 1-99 and `chrt` (util-linux)")
     why = None if args.loopback else _netns_ok()
@@ -509,7 +509,7 @@ def run(args) -> dict:
 
     phases = _phases(args)
     rss: dict[str, dict] = {}
-    from common.kernel_library import ensure_built
+    from anchorbot.common.kernel_library import ensure_built
     kernels = ensure_built()  # what `up` runs: the services as a user runs them
     log(kernels)
     try:
@@ -519,7 +519,7 @@ def run(args) -> dict:
         for name in SERVICES:  # the system graph's bench profile (tests/test_system_graph.py)
             start(name, launcher.service_argv(name, *(("--no-drives", "--no-ptz") if name == "base" else ())))
         for role in ("probe", "source", "camera"):
-            start(role, [sys.executable, "-m", "tools.bench.latency", "--role", role, *common_args])
+            start(role, [sys.executable, "-m", "anchorbot.tools.bench.latency", "--role", role, *common_args])
         log("stage costs in this process while the services start ...")
         costs = stage_costs()
         roles = ("probe", "source", "camera")

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from common.codec import decode, encode
-from common.messages import LaserScan
-from services.base.leg_detection_reference import detect_legs_reference, tree_score
-from services.base.leg_model_file import make_detector
-from tools.train.leg_dataset import DATA_ROOT
+from anchorbot.common.codec import decode, encode
+from anchorbot.common.messages import LaserScan
+from anchorbot.services.base.leg_detection_reference import detect_legs_reference, tree_score
+from anchorbot.services.base.leg_model_file import make_detector
+from anchorbot.tools.train.leg_dataset import DATA_ROOT
 
 
 def synthetic_scans(n_beams: int, n_scans: int, rng: np.random.Generator) -> tuple[np.ndarray, float, float]:
@@ -44,7 +44,7 @@ def synthetic_scans(n_beams: int, n_scans: int, rng: np.random.Generator) -> tup
 
 
 def real_scans(n_beams: int, limit: int = 200) -> tuple[np.ndarray, float, float, float, float] | None:
-    from services.base.scan_file import read_scans
+    from anchorbot.services.base.scan_file import read_scans
     base = DATA_ROOT / "laser" / "leg_tracker" / "training"
     paths = [base / "positive_4_extracted", base / "negative_2"]
     if not all(p.exists() for p in paths):
@@ -131,7 +131,7 @@ def compile_times() -> dict:
     import subprocess
     import tempfile
 
-    code = "from services.base.leg_segments import compile_kernels; print(compile_kernels())"
+    code = "from anchorbot.services.base.leg_segments import compile_kernels; print(compile_kernels())"
     root = Path(__file__).resolve().parents[2]
     out = {}
     with tempfile.TemporaryDirectory() as d:

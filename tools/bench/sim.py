@@ -27,8 +27,8 @@ def _service_run(setup: str, mode: str, duration_s: float) -> tuple[float, int]:
     (wall seconds, steps); lockstep with nobody alive never waits, so it is the sim's own speed."""
     import uuid
 
-    from common.transport import MemoryTransport
-    from services.sim.service import SimSection, SimSettings, build
+    from anchorbot.common.transport import MemoryTransport
+    from anchorbot.services.sim.service import SimSection, SimSettings, build
 
     section = SimSection(setup=setup, mode=mode, duration_s=duration_s, can_interface="virtual",
                          can_channel=f"bench-{uuid.uuid4().hex}", visca_port=0)
@@ -60,9 +60,9 @@ def main(argv: list[str] | None = None) -> int:
 
     import cv2
 
-    from services.sim import laser_model
-    from services.sim.camera_geometry import RESOLUTIONS, CameraParams
-    from services.sim.world import World, WorldConfig
+    from anchorbot.services.sim import laser_model
+    from anchorbot.services.sim.camera_geometry import RESOLUTIONS, CameraParams
+    from anchorbot.services.sim.world import World, WorldConfig
 
     rows = []
     world = World(WorldConfig(setup=f"setup{args.setup}"), seed=0)

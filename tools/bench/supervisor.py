@@ -12,11 +12,11 @@ import time
 
 import numpy as np
 
-from services.anchoring.assignment import assign, lsa_assignment
-from services.anchoring.fusion_list import FACE, LEGS, FusionList, Signature
-from services.anchoring.parameters import AnchoringParameters
-from services.anchoring.percept import LegPercept, Pose2D
-from services.anchoring.supervisor import Supervisor
+from anchorbot.services.anchoring.assignment import assign, lsa_assignment
+from anchorbot.services.anchoring.fusion_list import FACE, LEGS, FusionList, Signature
+from anchorbot.services.anchoring.parameters import AnchoringParameters
+from anchorbot.services.anchoring.percept import LegPercept, Pose2D
+from anchorbot.services.anchoring.supervisor import Supervisor
 
 SIZES = [(2, 3, None), (5, 10, None), (10, 20, None), (30, 60, None), (30, 60, 4.0)]  # last: crowded
 MS = 1_000_000
@@ -80,8 +80,8 @@ def bench_sizes(repeat: int, scans: int) -> list[dict]:
 
 def _last_scores(sup: Supervisor, stamp: int, percepts: list[LegPercept]) -> np.ndarray:
     """Recompute the score matrix the last step used (same code path, no state change)."""
-    from services.anchoring.component_anchor import find_matches, grounding_relation, score_percepts
-    from services.anchoring.frame import odom_to_polar_many, robot_to_odom
+    from anchorbot.services.anchoring.component_anchor import find_matches, grounding_relation, score_percepts
+    from anchorbot.services.anchoring.frame import odom_to_polar_many, robot_to_odom
     pose = Pose2D(0.0, 0.0, 0.0)
     persons = list(sup.persons.values())
     zr = [robot_to_odom((p.x_m, p.y_m), p.cov_m2, pose) for p in percepts]

@@ -15,11 +15,11 @@ import time
 
 import numpy as np
 
-from services.base.leg_detection import LegDetector
-from services.base.leg_tracker import LegTracker, LegTrackerParams, scan_points
-from services.base.occupancy_grid import OccupancyGrid
-from tools.bench.legs import real_scans, synthetic_scans
-from tools.tool_shell import ToolError, run_tool
+from anchorbot.services.base.leg_detection import LegDetector
+from anchorbot.services.base.leg_tracker import LegTracker, LegTrackerParams, scan_points
+from anchorbot.services.base.occupancy_grid import OccupancyGrid
+from anchorbot.tools.bench.legs import real_scans, synthetic_scans
+from anchorbot.tools.tool_shell import ToolError, run_tool
 
 
 def _scans(n_beams: int, n_scans: int):

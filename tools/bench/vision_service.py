@@ -14,14 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from common import keys
-from common.codec import decode, encode
-from common.messages import FacePercepts
-from common.settings import load_settings
-from common.transport import MemoryBus, MemoryTransport
-from services.vision.camera_source import decode_camera_image, encode_camera_image
-from services.vision.service import VisionSettings, build_service
-from tools.train.face_images import DATA_DIR
+from anchorbot.common import keys
+from anchorbot.common.codec import decode, encode
+from anchorbot.common.messages import FacePercepts
+from anchorbot.common.settings import load_settings
+from anchorbot.common.transport import MemoryBus, MemoryTransport
+from anchorbot.services.vision.camera_source import decode_camera_image, encode_camera_image
+from anchorbot.services.vision.service import VisionSettings, build_service
+from anchorbot.tools.train.face_images import DATA_DIR
 
 SIZES = ((189, 139), (320, 240), (640, 480))
 

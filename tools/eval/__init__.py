@@ -5,9 +5,9 @@ import importlib
 import sys
 
 TOPICS = {
-    "legs": ("tools.eval.legs", "leg detection recall / false positives on labelled laser scans"),
-    "faces": ("tools.eval.faces", "face identification and detection on face image sets"),
-    "track": ("tools.eval.track", "tracking metrics on labelled laser sequences"),
+    "legs": ("anchorbot.tools.eval.legs", "leg detection recall / false positives on labelled laser scans"),
+    "faces": ("anchorbot.tools.eval.faces", "face identification and detection on face image sets"),
+    "track": ("anchorbot.tools.eval.track", "tracking metrics on labelled laser sequences"),
 }
 
 

@@ -106,9 +106,9 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from common.angle import wrap_angle
-from tools.eval import scan_composite as sc
-from tools.progress_line import ProgressLine
+from anchorbot.common.angle import wrap_angle
+from anchorbot.tools.eval import scan_composite as sc
+from anchorbot.tools.progress_line import ProgressLine
 
 REPO = Path(__file__).resolve().parents[2]
 DATA = REPO / ".." / "shared" / "data"
@@ -194,7 +194,7 @@ def _rel(p: Path) -> str:
 
 
 def load_tracks(data: Path = DATA, min_len: int = 20) -> list[Track]:
-    from services.base.scan_file import ScanFileError, read_scan_folder
+    from anchorbot.services.base.scan_file import ScanFileError, read_scan_folder
 
     tracks = []
     for k in POSITIVE_SETS:
@@ -261,7 +261,7 @@ class Background:
 
 
 def negative2_background(data: Path, which: int, start: int, n: int) -> Background:
-    from services.base.scan_file import ScanFileError, read_scan_folder
+    from anchorbot.services.base.scan_file import ScanFileError, read_scan_folder
 
     folder = data / "laser" / "leg_tracker" / "training" / "negative_2"
     try:
@@ -277,7 +277,7 @@ def negative2_background(data: Path, which: int, start: int, n: int) -> Backgrou
 
 def demo_background(data: Path, n: int, rank: int = 0) -> Background:
     """The quietest window of the stationary demo with its remaining walkers removed (module doc)."""
-    from services.base.scan_file import ScanFileError, read_scan_folder
+    from anchorbot.services.base.scan_file import ScanFileError, read_scan_folder
 
     folder = data / "laser" / "leg_tracker" / "demos" / "demo_stationary_simple_environment"
     try:
@@ -330,7 +330,7 @@ class IntelLog:
 
 
 def read_intel(data: Path) -> IntelLog:
-    from services.base.scan_file import ScanFileError, read_carmen_log
+    from anchorbot.services.base.scan_file import ScanFileError, read_carmen_log
 
     path = data / "laser" / "carmen" / "intel-corrected.log"
     try:
@@ -600,7 +600,7 @@ def _mount_base(laser_poses: np.ndarray, mount: tuple[float, float, float]) -> n
 
 def write_sequence(folder: Path, bg: Background, ranges: np.ndarray, labels, meta: dict,
                    mount: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict:
-    from services.base.scan_file import write_scan_folder
+    from anchorbot.services.base.scan_file import write_scan_folder
 
     if folder.exists():
         shutil.rmtree(folder)
@@ -646,7 +646,7 @@ def build_static(out: Path, cfg: SuiteConfig, k: int, tracks, data: Path) -> dic
 
 
 def build_moving_negative2(out: Path, cfg: SuiteConfig, k: int, tracks, data: Path) -> dict:
-    from tools.eval.scan_matcher import laser_odometry
+    from anchorbot.tools.eval.scan_matcher import laser_odometry
 
     rng = np.random.default_rng([cfg.seed, 5, k])
     bg = negative2_background(data, k + 1, int(rng.integers(0, 130)), cfg.scans_per_sequence)
@@ -995,7 +995,7 @@ def build_scene(out: Path, cfg: SuiteConfig, q: int, spec: tuple[str, str, str, 
                 log: IntelLog | None, wins: dict) -> dict:
     """One moving-robot scene: its background stretch (the Intel log re-rendered, or a negative_2
     laser with scan-matched poses) and its people (scene_people)."""
-    from tools.eval.scan_matcher import laser_odometry
+    from anchorbot.tools.eval.scan_matcher import laser_odometry
 
     name, kind, scenario, k = spec
     rng = np.random.default_rng([cfg.seed, 6, q])
@@ -1039,7 +1039,7 @@ def build_scene(out: Path, cfg: SuiteConfig, q: int, spec: tuple[str, str, str, 
 
 
 def build_sim(out: Path, cfg: SuiteConfig, setup: int) -> dict:
-    from tools.ops.export_sequence import export_sequence
+    from anchorbot.tools.ops.export_sequence import export_sequence
 
     folder = out / f"sim-setup{setup}"
     if folder.exists():

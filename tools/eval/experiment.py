@@ -56,13 +56,13 @@ from pathlib import Path
 
 import numpy as np
 
-from common import keys, system_graph
-from common import messages as m
-from common.codec import CodecError, decode
-from common.settings import PROJECT_ROOT
-from tools.eval import metrics
-from tools.ops.launcher import Child, Supervisor, service_argv
-from tools.progress_line import ProgressLine
+from anchorbot.common import keys, system_graph
+from anchorbot.common import messages as m
+from anchorbot.common.codec import CodecError, decode
+from anchorbot.common.settings import PROJECT_ROOT
+from anchorbot.tools.eval import metrics
+from anchorbot.tools.ops.launcher import Child, Supervisor, service_argv
+from anchorbot.tools.progress_line import ProgressLine
 
 MATCH_RADIUS_M = 0.75
 LOST_DEBOUNCE_S = 1.0
@@ -198,7 +198,7 @@ def service_children(cfg: RunConfig, log_dir: Path) -> list[Child]:
 
 def run_once(cfg: RunConfig, on_progress=None) -> Recording:
     """Start the four services for one run, record the bus until the sim stops, stop them."""
-    from common.transport import ZenohTransport
+    from anchorbot.common.transport import ZenohTransport
 
     rec = Recording()
     slot = _take_slot()
@@ -558,7 +558,7 @@ def plot_run(r: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from services.sim.room import office
+    from anchorbot.services.sim.room import office
 
     d = r.get("_plot")
     if d is None:  # no anchor of interest: nothing to draw
@@ -615,14 +615,14 @@ def enrol_people(path: Path, names: list[str], seed: int = 0, faces: str = "phot
     50, the faces at 1.6-2.0 m, and P1's faces in front of the robot came out 'unknown')."""
     import cv2
 
-    from services.sim import camera_geometry as cg
-    from services.sim.camera_render import Renderer
-    from services.sim.face_photos import load_face_texture
-    from services.sim.people import Person
-    from services.sim.room import office
-    from services.vision.enrolment import identity_samples
-    from services.vision.identity_store import save_identities
-    from services.vision.service import VisionSection, build_pipeline
+    from anchorbot.services.sim import camera_geometry as cg
+    from anchorbot.services.sim.camera_render import Renderer
+    from anchorbot.services.sim.face_photos import load_face_texture
+    from anchorbot.services.sim.people import Person
+    from anchorbot.services.sim.room import office
+    from anchorbot.services.vision.enrolment import identity_samples
+    from anchorbot.services.vision.identity_store import save_identities
+    from anchorbot.services.vision.service import VisionSection, build_pipeline
 
     rng = np.random.default_rng(seed)
     texture = load_face_texture(faces)

@@ -9,10 +9,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.vision.face_model_file import SHIPPED_MODEL, load_face_model, load_face_verifier, load_skin_prior
-from services.vision.face_pipeline import FacePipeline, PipelineConfig
-from services.vision.skin_model import SkinSegmenter
-from tools.train.face_images import load_boxes
+from anchorbot.services.vision.face_model_file import (
+    SHIPPED_MODEL,
+    load_face_model,
+    load_face_verifier,
+    load_skin_prior,
+)
+from anchorbot.services.vision.face_pipeline import FacePipeline, PipelineConfig
+from anchorbot.services.vision.skin_model import SkinSegmenter
+from anchorbot.tools.train.face_images import load_boxes
 
 HAAR = dict(scaleFactor=1.1, minNeighbors=3)
 
@@ -58,7 +63,7 @@ def evaluate_detection(root: Path | list, model_path: Path | None, log, skin_pat
         methods[f"skin+eigenface ({preset})"] = det
     methods["Haar cascade"] = haar_detector()
     try:
-        from tools.eval.blazeface_baseline import BlazeFace, BlazeFaceUnavailable
+        from anchorbot.tools.eval.blazeface_baseline import BlazeFace, BlazeFaceUnavailable
         methods["BlazeFace (full range)"] = BlazeFace("full")
     except BlazeFaceUnavailable as exc:
         log(f"  detection: BlazeFace baseline skipped: {exc}")

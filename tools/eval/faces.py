@@ -12,11 +12,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.vision.eigenface import STANDARDIZE, fit_identity_space, preprocess
-from services.vision.identification import FaceIdentifier, IdentifierConfig
-from services.vision.lighting import TAN_TRIGGS, TAN_TRIGGS_HOG
-from tools.tool_shell import run_tool
-from tools.train.face_images import load_people
+from anchorbot.services.vision.eigenface import STANDARDIZE, fit_identity_space, preprocess
+from anchorbot.services.vision.identification import FaceIdentifier, IdentifierConfig
+from anchorbot.services.vision.lighting import TAN_TRIGGS, TAN_TRIGGS_HOG
+from anchorbot.tools.tool_shell import run_tool
+from anchorbot.tools.train.face_images import load_people
 
 PAPER = {"accuracy_9": 0.89, "accepted_correct_at_20pct_rejection_9": 0.96}
 HAAR_FILE = "haarcascade_frontalface_default.xml"
@@ -101,7 +101,7 @@ def relit(imgs: list, level: str, seed: int) -> list:
     """The test images under `level` lighting (tools/train/face_relighting.py), seeded; as they are for none."""
     if level == "none":
         return imgs
-    from tools.train.face_relighting import relight
+    from anchorbot.tools.train.face_relighting import relight
     rng = np.random.default_rng(seed)
     return [relight(im, rng, level) for im in imgs]
 
@@ -223,9 +223,9 @@ def run_identify(args) -> dict:
 def strangers_table(people, names, args) -> dict:
     """tools/eval/strangers.py for each of our identifiers at its shipped unknown-class offset (the
     face model's; the lighting-normalised model's own for GMM+TT+HOG) and a few others."""
-    from services.vision.face_model_file import SHIPPED_MODEL, load_face_model
-    from services.vision.identity_model_file import LIGHTING_NORMALISED_MODEL
-    from tools.eval.strangers import evaluate_strangers
+    from anchorbot.services.vision.face_model_file import SHIPPED_MODEL, load_face_model
+    from anchorbot.services.vision.identity_model_file import LIGHTING_NORMALISED_MODEL
+    from anchorbot.tools.eval.strangers import evaluate_strangers
 
     shipped = float(load_face_model(args.model or SHIPPED_MODEL)["identify"].meta.get("background_offset", 0.0))
     own = {m: shipped for m in OURS}
@@ -284,13 +284,13 @@ def print_identify(res: dict) -> None:
 
 # ----------------------------------------------------------------------------- detection
 def run_detect(args) -> dict:
-    from tools.eval.face_detection import evaluate_detection
+    from anchorbot.tools.eval.face_detection import evaluate_detection
     return evaluate_detection(args.detect, args.model, log, args.skin)
 
 
 def run_detect_sim(args) -> dict:
-    from tools.eval.face_detection import evaluate_detection
-    from tools.eval.sim_face_frames import sim_frames
+    from anchorbot.tools.eval.face_detection import evaluate_detection
+    from anchorbot.tools.eval.sim_face_frames import sim_frames
     log(f"detection: {args.detect_sim} simulator frames (setup 2, faces: {args.sim_faces})")
     res = evaluate_detection(sim_frames(args.detect_sim, args.seed, faces=args.sim_faces), args.model, log, args.skin)
     res["source"] = f"simulator frames 189x139, setup 2, seeds {args.seed}..{args.seed + args.detect_sim - 1}, " \
@@ -299,7 +299,7 @@ def run_detect_sim(args) -> dict:
 
 
 def print_detect(res: dict) -> None:
-    from tools.eval.face_detection import print_detection
+    from anchorbot.tools.eval.face_detection import print_detection
     print_detection(res)
 
 

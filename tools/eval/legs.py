@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, PRESET_NAMES, LegDetector
-from services.base.leg_model_file import MODEL_PATH, load_model, make_detector, motion_of
-from services.base.scan_file import ScanSet
-from tools.train.leg_dataset import (
+from anchorbot.services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, PRESET_NAMES, LegDetector
+from anchorbot.services.base.leg_model_file import MODEL_PATH, load_model, make_detector, motion_of
+from anchorbot.services.base.scan_file import ScanSet
+from anchorbot.tools.train.leg_dataset import (
     PASTE_EVAL_CLEARANCE_M,
     RESAMPLED_GROUP,
     collect,
@@ -135,8 +135,8 @@ def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_trai
     folds). With paste_eval_scans, each fold also tests the held-out set's people pasted into the
     held-out negative halves at the robot's 0.5 deg (ranges 0.5-9 m): the 'pasted' rows. `drop_features`:
     model features the folds' classifiers must not use (ablations; the shipped model uses them all)."""
-    from tools.train.leg_dataset import extract_people, paste_people, robot_geometry
-    from tools.train.legs import (
+    from anchorbot.tools.train.leg_dataset import extract_people, paste_people, robot_geometry
+    from anchorbot.tools.train.legs import (
         PASTE_SCANS,
         TrainConfig,
         build_parts,
@@ -352,9 +352,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{p}: {s.name}", file=sys.stderr)
             results[p].append(evaluate_set(det, s, args.stride))
     if args.cross_validate:
-        from tools.train.legs import SIM_SCANS, SIM_TRAIN_SEED
+        from anchorbot.tools.train.legs import SIM_SCANS, SIM_TRAIN_SEED
         modes = ["with", "without"] if args.cv_sim == "both" else [args.cv_sim]
-        from tools.train.leg_dataset import DEMO_STATIONARY
+        from anchorbot.tools.train.leg_dataset import DEMO_STATIONARY
         demo = load_sets([DEMO_STATIONARY]) if DEMO_STATIONARY.exists() and not args.paths else []
         for mode in modes:
             extra = [simulated_set(SIM_SCANS, SIM_TRAIN_SEED, "sim-train")] if mode == "with" else []

@@ -45,7 +45,7 @@ def one_to_one(a_xy: np.ndarray, b_xy: np.ndarray, radius_m: float) -> list[tupl
 def mot_events(frames: Iterable[tuple[Sequence, Sequence, np.ndarray]]):
     """CLEAR-MOT events (a motmetrics accumulator) of frames (object ids, hypothesis ids, gated
     distance matrix); object ids may be any hashable, they are numbered in order of appearance."""
-    from tools.eval.mot_accumulator import FastMOTAccumulator
+    from anchorbot.tools.eval.mot_accumulator import FastMOTAccumulator
 
     acc = FastMOTAccumulator(auto_id=True)
     code: dict = {}

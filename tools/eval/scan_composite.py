@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.angle import wrap_angle
+from anchorbot.common.angle import wrap_angle
 
 Pose = tuple[float, float, float]
 

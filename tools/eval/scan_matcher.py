@@ -15,7 +15,7 @@ import warnings
 import numpy as np
 from scipy.spatial import cKDTree
 
-from tools.eval.scan_composite import valid_returns
+from anchorbot.tools.eval.scan_composite import valid_returns
 
 
 def _points(ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float, range_max_m: float,

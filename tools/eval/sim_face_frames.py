@@ -11,11 +11,11 @@ import math
 
 import numpy as np
 
-from common.angle import wrap_angle
-from services.sim import camera_geometry as cg
-from services.sim.people import HEAD_HALF_HEIGHT_M, HEAD_HALF_WIDTH_M
-from services.sim.world import World, WorldConfig
-from tools.train.face_images import LabelledImage
+from anchorbot.common.angle import wrap_angle
+from anchorbot.services.sim import camera_geometry as cg
+from anchorbot.services.sim.people import HEAD_HALF_HEIGHT_M, HEAD_HALF_WIDTH_M
+from anchorbot.services.sim.world import World, WorldConfig
+from anchorbot.tools.train.face_images import LabelledImage
 
 FACE_UP_M = 0.09            # face box top above the head centre (brows and forehead)
 MIN_FACE_PX = 12.0          # smaller faces are ignore boxes
@@ -58,7 +58,7 @@ def sim_frames(n: int = 60, seed: int = 0, width_px: int = 189, height_px: int =
                faces: str = "photo") -> list[LabelledImage]:
     """`n` labelled frames: world seeds seed..seed+n-1, each stepped a seeded 0-40 s; every other
     frame the camera is turned at a random person's head, the others anywhere (-90..90 deg)."""
-    from services.sim.face_photos import load_face_texture
+    from anchorbot.services.sim.face_photos import load_face_texture
 
     tex = load_face_texture(faces)
     out = []

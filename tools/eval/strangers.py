@@ -11,9 +11,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from services.vision.eigenface import STANDARDIZE, fit_identity_space, jittered_samples, preprocess
-from services.vision.identification import UNKNOWN, FaceIdentifier, IdentifierConfig, fit_background
-from tools.eval.faces import accepted_accuracy
+from anchorbot.services.vision.eigenface import STANDARDIZE, fit_identity_space, jittered_samples, preprocess
+from anchorbot.services.vision.identification import UNKNOWN, FaceIdentifier, IdentifierConfig, fit_background
+from anchorbot.tools.eval.faces import accepted_accuracy
 
 
 def _frame(im: np.ndarray) -> tuple[float, float, float, float]:

@@ -55,8 +55,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.angle import wrap_angle
-from tools.progress_line import ProgressLine
+from anchorbot.common.angle import wrap_angle
+from anchorbot.tools.progress_line import ProgressLine
 
 GT_COLUMNS = ("scan_idx", "bag_time", "person_id", "x", "y")
 ODOM_COLUMNS = ("stamp", "x", "y", "yaw")
@@ -76,7 +76,7 @@ class TrackDataError(ValueError):
 class LabelledSequence:
     name: str
     folder: Path
-    scans: object  # services.base.scan_file.ScanSet
+    scans: object  # anchorbot.services.base.scan_file.ScanSet
     gt_scan: np.ndarray  # (k,) scan index of each label
     gt_pid: list[str]  # (k,) person ids
     gt_xy: np.ndarray  # (k, 2) laser frame
@@ -167,7 +167,7 @@ def read_odom(path: Path) -> np.ndarray:
 
 
 def load_sequence(folder: Path | str) -> LabelledSequence:
-    from services.base.scan_file import ScanFileError, read_scan_folder
+    from anchorbot.services.base.scan_file import ScanFileError, read_scan_folder
 
     folder = Path(folder)
     if not folder.is_dir():
@@ -309,10 +309,10 @@ def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float 
                  progress=None, tracker_params=None) -> TrackRun:
     """Leg detector [-> leg tracker] -> AnchoringCore.on_legs -> step, scan by scan, with the poses
     of robot_poses; tracker_params (LegTrackerParams) puts the leg tracker in between, as the base does."""
-    from services.anchoring.anchoring_core import AnchoringCore
-    from services.anchoring.percept import LegPercept, Pose2D
-    from services.base.leg_motion import laser_in_odom
-    from services.base.leg_tracker import LegTracker, scan_points
+    from anchorbot.services.anchoring.anchoring_core import AnchoringCore
+    from anchorbot.services.anchoring.percept import LegPercept, Pose2D
+    from anchorbot.services.base.leg_motion import laser_in_odom
+    from anchorbot.services.base.leg_tracker import LegTracker, scan_points
 
     core = AnchoringCore(params)
     if detector.motion is not None:
@@ -415,7 +415,7 @@ def in_sector(seq: LabelledSequence, gt: list[tuple[list[str], np.ndarray]], run
 
 def accumulate(gt: list[tuple[list[str], np.ndarray]], run: TrackRun, radius_m: float = MATCH_RADIUS_M):
     """CLEAR-MOT events of every scan (person ids mapped to integers for motmetrics)."""
-    from tools.eval.mot_accumulator import FastMOTAccumulator
+    from anchorbot.tools.eval.mot_accumulator import FastMOTAccumulator
 
     acc = FastMOTAccumulator(auto_id=True)
     code: dict[str, int] = {}
@@ -459,8 +459,8 @@ def evaluate(seq: LabelledSequence, detector, mode: str = "general", target: str
     import motmetrics  # noqa: F401  (imports outside the timed part)
     import scipy.optimize  # noqa: F401
 
-    from services.anchoring import anchoring_core  # noqa: F401
-    from tools.eval import mot_accumulator  # noqa: F401
+    from anchorbot.services.anchoring import anchoring_core  # noqa: F401
+    from anchorbot.tools.eval import mot_accumulator  # noqa: F401
     t0 = time.perf_counter()
     run = run_pipeline(seq, detector, params, max_age_s, progress, tracker_params)
     t1 = time.perf_counter()
@@ -698,11 +698,11 @@ class RobotPipeline:
     def from_config(cls, path: Path, preset: str | None = None, tracker: str | None = None) -> "RobotPipeline":
         """[base] leg_preset with its [base.legs] overrides (or `preset` with its own parameters),
         [base.tracker] (or `tracker` 'on'/'off' with its parameters), [anchoring] of `path`."""
-        from common.settings import SettingsError, load_settings, service_settings
-        from services.anchoring.service import NAME, AnchoringSection, parameters_from_section
-        from services.base.leg_model_file import make_detector
-        from services.base.leg_tracker import with_candidate_threshold
-        from services.base.service import BaseSettings, make_leg_detector
+        from anchorbot.common.settings import SettingsError, load_settings, service_settings
+        from anchorbot.services.anchoring.service import NAME, AnchoringSection, parameters_from_section
+        from anchorbot.services.base.leg_model_file import make_detector
+        from anchorbot.services.base.leg_tracker import with_candidate_threshold
+        from anchorbot.services.base.service import BaseSettings, make_leg_detector
 
         if not Path(path).is_file():
             raise TrackDataError(f"{path}: no such settings file (--config)")
@@ -723,7 +723,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="anchorbot eval track", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dirs", nargs="*", type=Path, help="sequence folders (scans.csv, meta.json, gt_people.csv "
-                                                       "[, odom.csv]); `tools.ops.export_sequence` and "
+                                                       "[, odom.csv]); `anchorbot.tools.ops.export_sequence` and "
                                                        "`anchorbot dev-suite` write them")
     ap.add_argument("--suite", choices=("dev",), help="run the real-data development suite (tools/eval/dev_suite.py), "
                                                       "generated first if missing or stale")
@@ -734,7 +734,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mode", choices=MODES, default="general", help="general (all people) or following (the target)")
     ap.add_argument("--target", help="following mode: the person id to follow (default: meta.json 'target', "
                                      "else the person closest to the robot in the first labelled scans)")
-    from services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES
+    from anchorbot.services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES
     ap.add_argument("--preset", choices=PRESET_NAMES, default=None,
                     help=f"leg detector preset with its own parameters (default: --config's [base] leg_preset "
                          f"with its [base.legs] overrides; the code default is {DEFAULT_PRESET})")
@@ -755,7 +755,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--png", type=Path, help="write the tracks top-down (labels vs anchors) to this PNG")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
-    from services.base.leg_model_file import LegModelError
+    from anchorbot.services.base.leg_model_file import LegModelError
 
     if not args.dirs and not args.suite:
         print("eval track: give sequence folders or --suite dev", file=sys.stderr)
@@ -767,7 +767,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         dirs = list(args.dirs)
         if args.suite == "dev":
-            from tools.eval import dev_suite
+            from anchorbot.tools.eval import dev_suite
             try:
                 suite = dev_suite.ensure(args.suite_dir or dev_suite.DEFAULT_OUT, progress=not args.quiet)
             except (dev_suite.DevSuiteError, OSError) as exc:

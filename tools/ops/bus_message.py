@@ -1,5 +1,5 @@
 """Which anchorbot message a key under anchorbot/<robot>/ carries, and its decoding, for tools that
-see every key (recorder, replayer, live bridge): Topics from common.keys plus the health keys."""
+see every key (recorder, replayer, live bridge): Topics from anchorbot.common.keys plus the health keys."""
 from __future__ import annotations
 
 import json
@@ -7,9 +7,9 @@ from typing import Any
 
 from pydantic.json_schema import GenerateJsonSchema
 
-from common import keys
-from common import messages as m
-from common.codec import CodecError, decode
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import CodecError, decode
 
 
 def message_type(robot: str, key: str) -> type[m.Message] | None:
@@ -45,7 +45,7 @@ def stamp_of(msg: m.Message | None) -> int | None:
 
 
 class _ArraysAsBytes(GenerateJsonSchema):
-    """float32 arrays travel as little-endian bytes (common.codec)."""
+    """float32 arrays travel as little-endian bytes (anchorbot.common.codec)."""
 
     def is_instance_schema(self, schema: Any) -> dict[str, Any]:
         return {"type": "string", "contentEncoding": "binary",
@@ -53,10 +53,10 @@ class _ArraysAsBytes(GenerateJsonSchema):
 
 
 def wire_schema(cls: type[m.Message]) -> dict[str, Any]:
-    """JSON schema of the msgpack map {v, t, d} that common.codec writes for `cls`."""
+    """JSON schema of the msgpack map {v, t, d} that anchorbot.common.codec writes for `cls`."""
     return {
         "title": f"anchorbot.{cls.kind}", "type": "object",
-        "description": f"msgpack map written by common.codec: v = schema version, t = kind, d = fields "
+        "description": f"msgpack map written by anchorbot.common.codec: v = schema version, t = kind, d = fields "
                        f"of {cls.__name__}",
         "properties": {"v": {"const": m.SCHEMA_VERSION}, "t": {"const": cls.kind},
                        "d": cls.model_json_schema(schema_generator=_ArraysAsBytes)},

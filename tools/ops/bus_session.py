@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from common.settings import RobotSettings, config_path, load_settings
-from common.transport import ZenohTransport
+from anchorbot.common.settings import RobotSettings, config_path, load_settings
+from anchorbot.common.transport import ZenohTransport
 
 
 def add_arguments(p: argparse.ArgumentParser, default_mode: str | None = None) -> None:

@@ -20,13 +20,13 @@ from http import HTTPStatus
 from pathlib import Path
 from typing import Any, Callable
 
-from common import keys
-from common.codec import CodecError, decode
-from common.settings import DEFAULT_CONFIG, RobotSettings, SettingsError, load_settings
-from common.transport import Transport, TransportError, ZenohTransport
-from services.base.laser_mount import LaserMount
-from tools.ops.dashboard_state import DashboardView, build_snapshot, message_type, suffix_of
-from tools.tool_shell import ToolError, run_tool
+from anchorbot.common import keys
+from anchorbot.common.codec import CodecError, decode
+from anchorbot.common.settings import DEFAULT_CONFIG, RobotSettings, SettingsError, load_settings
+from anchorbot.common.transport import Transport, TransportError, ZenohTransport
+from anchorbot.services.base.laser_mount import LaserMount
+from anchorbot.tools.ops.dashboard_state import DashboardView, build_snapshot, message_type, suffix_of
+from anchorbot.tools.tool_shell import ToolError, run_tool
 
 log = logging.getLogger("anchorbot.dashboard")
 
@@ -256,7 +256,7 @@ def laser_mount(config: str | None):
     settings class imports the leg detector and numba, ~100 MB resident (issue 15)."""
     from pydantic import BaseModel, ConfigDict
 
-    from common.settings import service_settings
+    from anchorbot.common.settings import service_settings
 
     class Follow(BaseModel):
         model_config = ConfigDict(extra="ignore")

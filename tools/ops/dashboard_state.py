@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from common import keys
-from common import messages as m
-from services.base.laser_mount import LaserMount
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.services.base.laser_mount import LaserMount
 
 TIMELINE_WINDOW_S = 60.0
 MAX_LASER_POINTS = 720

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.progress_line import ProgressLine
-from tools.tool_shell import ToolError, run_tool
+from anchorbot.tools.progress_line import ProgressLine
+from anchorbot.tools.tool_shell import ToolError, run_tool
 
 GT_HEADER = "scan_idx,bag_time,person_id,x,y"
 ODOM_HEADER = "stamp,x,y,yaw"
@@ -52,10 +52,10 @@ def export_sequence(out: Path, setup: int = 1, seed: int = 0, duration_s: float 
                     dt_s: float = 0.05, labels: str = "visible", min_points: int = 2,
                     progress: bool = False) -> dict:
     """Run the simulator and write the sequence folder; returns a summary (scans, labels, people)."""
-    from services.base.scan_file import write_scan_folder
-    from services.sim.oracle_follower import OracleFollower
-    from services.sim.people import LEG_RADIUS_M
-    from services.sim.world import World, WorldConfig
+    from anchorbot.services.base.scan_file import write_scan_folder
+    from anchorbot.services.sim.oracle_follower import OracleFollower
+    from anchorbot.services.sim.people import LEG_RADIUS_M
+    from anchorbot.services.sim.world import World, WorldConfig
 
     line = ProgressLine(enabled=progress, tty_period_s=0.0)
     if setup not in (1, 2):

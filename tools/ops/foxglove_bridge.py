@@ -14,11 +14,11 @@ import threading
 import time
 from typing import Any
 
-from common import keys
-from common.transport import Transport, TransportError
-from tools.ops import bus_message, bus_session
-from tools.ops.foxglove_schema import CHANNELS, FoxgloveConverter
-from tools.tool_shell import ToolError, run_tool, stop_on_signals
+from anchorbot.common import keys
+from anchorbot.common.transport import Transport, TransportError
+from anchorbot.tools.ops import bus_message, bus_session
+from anchorbot.tools.ops.foxglove_schema import CHANNELS, FoxgloveConverter
+from anchorbot.tools.tool_shell import ToolError, run_tool, stop_on_signals
 
 
 class FoxgloveBridge:

@@ -15,8 +15,8 @@ from typing import Any, Callable
 import foxglove.messages as fm
 import numpy as np
 
-from common import messages as m
-from common.robot_geometry import PAPER_ROBOT
+from anchorbot.common import messages as m
+from anchorbot.common.robot_geometry import PAPER_ROBOT
 
 # ---------------------------------------------------------------- conversion helpers
 

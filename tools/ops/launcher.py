@@ -6,7 +6,7 @@ The one spawn and reap of the project (issue 13): `spawn` and `reap` for a singl
 for `up`'s supervised set; `up`, `experiment`, `bench latency` and the test harnesses use them.
 
 Death signal: every child is started through this module's own entry point
-(`python -m tools.ops.launcher --die-with PID -- ARGV...`), which asks Linux for
+(`python -m anchorbot.tools.ops.launcher --die-with PID -- ARGV...`), which asks Linux for
 `prctl(PR_SET_PDEATHSIG, SIGTERM)` and then execs the service in the same process. So a child gets
 SIGTERM (and stops cleanly) when its parent dies in any way, SIGKILL included, with nothing polling.
 Why a wrapper and not `Popen(preexec_fn=...)`: the parent (`anchorbot up`) runs Zenoh threads, and
@@ -65,7 +65,7 @@ def exit_reason(returncode: int) -> str:
 
 def death_signal_argv(argv: list[str], parent_pid: int) -> list[str]:
     """argv run through the death-signal wrapper (see the module docstring)."""
-    return [sys.executable, "-m", "tools.ops.launcher", "--die-with", str(parent_pid), "--", *argv]
+    return [sys.executable, "-m", "anchorbot.tools.ops.launcher", "--die-with", str(parent_pid), "--", *argv]
 
 
 def spawn(argv: list[str], stdout, env: dict[str, str], cwd: Path | str, new_session: bool = True,
@@ -94,12 +94,12 @@ def reap(proc: subprocess.Popen, timeout_s: float) -> int:
 def service_argv(name: str, *args: str) -> list[str]:
     """`python -m services.<name> ARGS...` for a service of the system graph (common/system.toml);
     SystemGraphError for any other name."""
-    from common import system_graph  # not at import: the death-signal wrapper stays light
+    from anchorbot.common import system_graph  # not at import: the death-signal wrapper stays light
 
     graph = system_graph.load()
     if graph.node(name).kind != "service":
         raise system_graph.SystemGraphError(f"{name!r} is not a service of the system graph")
-    return [sys.executable, "-m", f"services.{name}", *args]
+    return [sys.executable, "-m", f"anchorbot.services.{name}", *args]
 
 
 @dataclass
@@ -250,21 +250,21 @@ def _die_with(parent_pid: int, argv: list[str]) -> int:
 
         libc = ctypes.CDLL(None, use_errno=True)
         if libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
-            print(f"tools.ops.launcher: prctl(PR_SET_PDEATHSIG) failed: {os.strerror(ctypes.get_errno())}",
+            print(f"anchorbot.tools.ops.launcher: prctl(PR_SET_PDEATHSIG) failed: {os.strerror(ctypes.get_errno())}",
                   file=sys.stderr)
         if os.getppid() != parent_pid:  # the parent died before the prctl: nobody to serve
             return 1
     try:
         os.execv(argv[0], argv)
     except OSError as exc:
-        print(f"tools.ops.launcher: cannot run {argv[0]}: {exc}", file=sys.stderr)
+        print(f"anchorbot.tools.ops.launcher: cannot run {argv[0]}: {exc}", file=sys.stderr)
         return 127
 
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if len(args) < 4 or args[0] != "--die-with" or args[2] != "--" or not args[1].isdigit():
-        print("usage: python -m tools.ops.launcher --die-with PARENT_PID -- PROGRAM [ARGS...]", file=sys.stderr)
+        print("usage: python -m anchorbot.tools.ops.launcher --die-with PARENT_PID -- PROGRAM [ARGS...]", file=sys.stderr)
         return 2
     return _die_with(int(args[1]), args[3:])
 

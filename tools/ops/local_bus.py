@@ -23,7 +23,7 @@ def bus_dir(robot: str, base: Path | None = None, create: bool = True) -> Path:
     """<runtime dir>/bus-<robot>, made 0700; refused if it (or the runtime dir) is another user's
     or open to others (a directory planted in /tmp by someone else)."""
     if base is None:
-        from tools.ops.up import runtime_dir
+        from anchorbot.tools.ops.up import runtime_dir
         base = runtime_dir()
     folder = base / f"bus-{robot}"
     if create:

@@ -17,8 +17,8 @@ from typing import Any
 
 from mcap.reader import make_reader
 
-from tools.ops.mcap_recovery import MessageRecovery
-from tools.tool_shell import ToolError, run_tool
+from anchorbot.tools.ops.mcap_recovery import MessageRecovery
+from anchorbot.tools.tool_shell import ToolError, run_tool
 
 
 @dataclass

@@ -20,11 +20,11 @@ import sys
 import time
 from pathlib import Path
 
-from common import keys
-from common import messages as m
-from common.codec import encode
-from common.operator_query import CommandReply, send_command
-from common.settings import PROJECT_ROOT, RobotSettings, SettingsError, load_settings
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.codec import encode
+from anchorbot.common.operator_query import CommandReply, send_command
+from anchorbot.common.settings import PROJECT_ROOT, RobotSettings, SettingsError, load_settings
 
 DEFAULT_ZENOH_CONFIG = PROJECT_ROOT / "config" / "zenoh-dashboard.json5"
 USER_ENV = "ANCHORBOT_OPERATOR_USER"
@@ -102,8 +102,8 @@ def client_config(args: argparse.Namespace, robot: str | None = None):
     bus of an `anchorbot up` of this robot run by this user (tools/ops/local_bus.py) if there is one."""
     import zenoh
 
-    from common.transport import TransportError, zenoh_config
-    from tools.ops import local_bus
+    from anchorbot.common.transport import TransportError, zenoh_config
+    from anchorbot.tools.ops import local_bus
     path = args.zenoh_config or DEFAULT_ZENOH_CONFIG
     connect = args.connect
     if not connect and args.zenoh_config is None and robot is not None:
@@ -139,12 +139,12 @@ class CommandRefused(RuntimeError):
 def send(args: argparse.Namespace, topic: keys.Topic, msg: m.Message, prog: str) -> CommandReply | None:
     """Open the client session, send the command as a query (retried while no service answers, up
     to --timeout), print each reply as it comes, close. The last reply, or None (nobody answered)."""
-    from common.transport import TransportError, ZenohTransport
+    from anchorbot.common.transport import TransportError, ZenohTransport
 
     robot = robot_name(args)
     key = topic.key(robot)
     config = client_config(args, robot)
-    from tools.ops import local_bus
+    from anchorbot.tools.ops import local_bus
     local = not args.connect and args.zenoh_config is None and local_bus.find(robot) is not None
     hint = ("is the user/password right?" if local or args.connect or args.zenoh_config is not None else
             f"no `anchorbot up` of robot {robot!r} runs here for this user, and the robot's router did not "
@@ -181,7 +181,7 @@ def _run(parser: argparse.ArgumentParser, argv: list[str] | None, make) -> int:
         print(f"{parser.prog}: invalid command: {exc}", file=sys.stderr)
         return 2
     except ValueError as exc:  # pydantic: a name the message refuses
-        from tools.cli import input_error
+        from anchorbot.tools.cli import input_error
         print(f"{parser.prog}: invalid command: {input_error(exc) or exc}", file=sys.stderr)
         return 2
     if last is None:
@@ -199,7 +199,7 @@ def _run(parser: argparse.ArgumentParser, argv: list[str] | None, make) -> int:
 
 def follow_main(argv: list[str] | None = None) -> int:
     def make(args):
-        from services.anchoring.description import description_refusal
+        from anchorbot.services.anchoring.description import description_refusal
         text = " ".join(args.description).strip()
         refusal = description_refusal(text)
         if refusal is not None:
@@ -211,7 +211,7 @@ def follow_main(argv: list[str] | None = None) -> int:
 
 def enrol_main(argv: list[str] | None = None) -> int:
     def make(args):
-        from services.vision.enrolment import anchor_id_refusal, enrol_name_refusal
+        from anchorbot.services.vision.enrolment import anchor_id_refusal, enrol_name_refusal
         refusal = enrol_name_refusal(args.name, reserved=("unknown",)) or \
             anchor_id_refusal(args.anchor_id, None, check_exists=False)  # whether it exists: the service says
         if refusal is not None:
@@ -223,11 +223,11 @@ def enrol_main(argv: list[str] | None = None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m tools.ops.operator follow|enrol ...`."""
+    """`python -m anchorbot.tools.ops.operator follow|enrol ...`."""
     argv = sys.argv[1:] if argv is None else argv
     commands = {"follow": follow_main, "enrol": enrol_main}
     if not argv or argv[0] not in commands:
-        print("usage: python -m tools.ops.operator follow <description> | enrol <name>  (--help on each)",
+        print("usage: python -m anchorbot.tools.ops.operator follow <description> | enrol <name>  (--help on each)",
               file=sys.stderr)
         return 2
     return commands[argv[0]](argv[1:])

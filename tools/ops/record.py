@@ -29,13 +29,13 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from common import keys
-from common.messages import SCHEMA_VERSION
-from common.settings import PROJECT_ROOT
-from common.transport import TransportError
-from tools.ops import bus_message, bus_session
-from tools.ops.foxglove_schema import FoxgloveConverter, schema_of
-from tools.tool_shell import ToolError, run_tool, stop_on_signals
+from anchorbot.common import keys
+from anchorbot.common.messages import SCHEMA_VERSION
+from anchorbot.common.settings import PROJECT_ROOT
+from anchorbot.common.transport import TransportError
+from anchorbot.tools.ops import bus_message, bus_session
+from anchorbot.tools.ops.foxglove_schema import FoxgloveConverter, schema_of
+from anchorbot.tools.tool_shell import ToolError, run_tool, stop_on_signals
 
 RAW_ENCODING = "msgpack"
 WIRE_SCHEMA_ENCODING = "jsonschema"  # the schema describes the decoded msgpack map

@@ -20,13 +20,13 @@ import msgpack
 import numpy as np
 from mcap.reader import make_reader
 
-from common import keys
-from common.transport import Transport, TransportError, key_matches, validate_key_expr
-from tools.ops import bus_session
-from tools.ops.mcap_recovery import MessageRecovery, RecoveryReport
-from tools.ops.record import RAW_ENCODING
-from tools.progress_line import ProgressLine
-from tools.tool_shell import ToolError, run_tool, stop_on_signals
+from anchorbot.common import keys
+from anchorbot.common.transport import Transport, TransportError, key_matches, validate_key_expr
+from anchorbot.tools.ops import bus_session
+from anchorbot.tools.ops.mcap_recovery import MessageRecovery, RecoveryReport
+from anchorbot.tools.ops.record import RAW_ENCODING
+from anchorbot.tools.progress_line import ProgressLine
+from anchorbot.tools.tool_shell import ToolError, run_tool, stop_on_signals
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ import sys
 import threading
 from pathlib import Path
 
-from common.systemd_notifier import SystemdNotifier
+from anchorbot.common.systemd_notifier import SystemdNotifier
 
 log = logging.getLogger("anchorbot.router")
 

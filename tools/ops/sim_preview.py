@@ -1,7 +1,7 @@
 """Preview of the simulated office as a PNG: the room top-down with furniture, people, P1's route
 and trail, the robot's trail, one laser scan, and one rendered camera frame beside it.
 
-    python -m tools.ops.sim_preview --setup 1 --seed 0 --png /tmp/sim.png [--at 20]
+    python -m anchorbot.tools.ops.sim_preview --setup 1 --seed 0 --png /tmp/sim.png [--at 20]
 """
 from __future__ import annotations
 
@@ -29,9 +29,9 @@ def main(argv: list[str] | None = None) -> int:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Rectangle
 
-    from services.sim.camera_geometry import RESOLUTIONS, CameraParams
-    from services.sim.oracle_follower import OracleFollower
-    from services.sim.world import World, WorldConfig
+    from anchorbot.services.sim.camera_geometry import RESOLUTIONS, CameraParams
+    from anchorbot.services.sim.oracle_follower import OracleFollower
+    from anchorbot.services.sim.world import World, WorldConfig
 
     w_px, h_px = RESOLUTIONS[args.resolution]
     world = World(WorldConfig(setup=f"setup{args.setup}", camera=CameraParams(w_px, h_px)), seed=args.seed)

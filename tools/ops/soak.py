@@ -44,11 +44,11 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from common import keys
-from common import messages as m
-from common.angle import wrap_angle
-from common.codec import CodecError, _to_wire, decode, encode, max_payload_bytes
-from common.settings import PROJECT_ROOT
+from anchorbot.common import keys
+from anchorbot.common import messages as m
+from anchorbot.common.angle import wrap_angle
+from anchorbot.common.codec import CodecError, _to_wire, decode, encode, max_payload_bytes
+from anchorbot.common.settings import PROJECT_ROOT
 
 SERVICES = ("sim", "base", "vision", "anchoring", "record", "dashboard")
 #: input key -> the services that read it (tests/test_bad_input.py; base with drives and pan-tilt)
@@ -274,7 +274,7 @@ def descendants(root: int) -> list[int]:
 
 
 def process_name(pid: int) -> str | None:
-    """'base' for python -m services.base, 'record' for tools.ops.record, 'up' for tools.cli up; None for
+    """'base' for python -m anchorbot.services.base, 'record' for anchorbot.tools.ops.record, 'up' for anchorbot.tools.cli up; None for
     the launcher wrapper before its exec and for what is unreadable."""
     try:
         argv = Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
@@ -282,12 +282,12 @@ def process_name(pid: int) -> str | None:
         return None
     if "-m" in argv[:-1]:
         module = argv[argv.index("-m") + 1]
-        if module == "tools.ops.launcher":
+        if module == "anchorbot.tools.ops.launcher":
             return None
-        if module == "tools.cli":
+        if module == "anchorbot.tools.cli":
             rest = argv[argv.index("-m") + 2:]
             return rest[0] if rest else "cli"
-        return module.rsplit(".", 1)[-1] if module.startswith(("services.", "tools.")) else module
+        return module.rsplit(".", 1)[-1] if module.startswith(("anchorbot.services.", "anchorbot.tools.")) else module
     return Path(argv[0]).name if argv and argv[0] else None
 
 
@@ -643,7 +643,7 @@ class Soak:
 
     def run(self) -> int:
         a = self.args
-        up_cmd = [sys.executable, "-m", "tools.cli", "up", "--setup", str(a.setup), "--seed", str(a.seed),
+        up_cmd = [sys.executable, "-m", "anchorbot.tools.cli", "up", "--setup", str(a.setup), "--seed", str(a.seed),
                   "--record", str(self.out / "soak.mcap"), "--dashboard", "--dashboard-port", str(self.dashboard_port),
                   "--headless", "--period", "5", "--duration", str(self.duration_s + 60),
                   "--log-dir", str(self.out / "logs")] + (["--no-vision"] if a.no_vision else [])
@@ -683,8 +683,8 @@ class Soak:
 
     def connect(self, up: subprocess.Popen, t0: float):
         """A client session on up's Unix-socket bus, once the socket exists (None: up ended first)."""
-        from common.transport import TransportError, ZenohTransport
-        from tools.ops import local_bus
+        from anchorbot.common.transport import TransportError, ZenohTransport
+        from anchorbot.tools.ops import local_bus
         deadline = t0 + min(90.0, self.duration_s)
         while not self.stop.is_set() and time.monotonic() < deadline and up.poll() is None:
             try:

@@ -7,8 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from common import system_graph
-from tools.tool_shell import ToolError, run_tool
+from anchorbot.common import system_graph
+from anchorbot.tools.tool_shell import ToolError, run_tool
 
 
 def parser() -> argparse.ArgumentParser:

@@ -36,13 +36,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common import keys, system_graph
-from common import messages as m
-from common.codec import CodecError, decode
-from common.settings import DEFAULT_CONFIG, PROJECT_ROOT, RobotSettings, SettingsError, load_settings
-from common.transport import TransportError, ZenohTransport
-from tools.ops.dashboard_state import age_s, anchor_ages, freshness_text, interest_why
-from tools.ops.launcher import Child, Supervisor, service_argv
+from anchorbot.common import keys, system_graph
+from anchorbot.common import messages as m
+from anchorbot.common.codec import CodecError, decode
+from anchorbot.common.settings import DEFAULT_CONFIG, PROJECT_ROOT, RobotSettings, SettingsError, load_settings
+from anchorbot.common.transport import TransportError, ZenohTransport
+from anchorbot.tools.ops.dashboard_state import age_s, anchor_ages, freshness_text, interest_why
+from anchorbot.tools.ops.launcher import Child, Supervisor, service_argv
 
 UNSUPERVISED_TOKENS = ("record", "dashboard")  # tools without a liveliness token
 
@@ -181,8 +181,8 @@ class SimEnrolment:
         threading.Thread(target=self._send, args=(who, now_s), name="sim-enrolment", daemon=True).start()
 
     def _send(self, who: tuple[str, int], now_s: float) -> None:
-        from common.codec import encode
-        from common.operator_query import CommandReply, send_command
+        from anchorbot.common.codec import encode
+        from anchorbot.common.operator_query import CommandReply, send_command
 
         name, anchor_id = who
         msg = m.EnrolCommand(stamp_ns=time.time_ns(), name=name, anchor_id=anchor_id, operator="anchorbot up")
@@ -245,7 +245,7 @@ def plan_children(args: argparse.Namespace, scans: Path | None, log_dir: Path, h
         profile = graph.profile("lockstep" if args.lockstep else "sim")
         services = [n for n in profile if n != "sim" and not (args.no_vision and n == "vision")]
         if args.lockstep:  # exactly reproducible: sim clock, a star around this hub, 5 s CAN heartbeats
-            from tools.eval.experiment import LOCKSTEP_HEARTBEAT_ENV
+            from anchorbot.tools.eval.experiment import LOCKSTEP_HEARTBEAT_ENV
             sim += ["--mode", "lockstep"]
             env["ANCHORBOT_RUNTIME__CLOCK"] = "sim"
             env["ANCHORBOT_ZENOH__MODE"] = "client"
@@ -260,10 +260,10 @@ def plan_children(args: argparse.Namespace, scans: Path | None, log_dir: Path, h
             else:
                 kids.append(Child(name, service_argv(name), log_dir / f"{name}.log"))
     if args.record is not None:
-        kids.append(Child("record", [py, "-m", "tools.ops.record", "-o", str(args.record.resolve()),
+        kids.append(Child("record", [py, "-m", "anchorbot.tools.ops.record", "-o", str(args.record.resolve()),
                                             "--connect", hub, "--progress-s", "0"], log_dir / "record.log"))
     if args.dashboard:
-        kids.append(Child("dashboard", [py, "-m", "tools.ops.dashboard", "--mode", "client", "--connect", hub,
+        kids.append(Child("dashboard", [py, "-m", "anchorbot.tools.ops.dashboard", "--mode", "client", "--connect", hub,
                                                "--port", str(args.dashboard_port)], log_dir / "dashboard.log"))
     return kids
 
@@ -344,8 +344,8 @@ def sim_visca(config: str | None) -> tuple[str, int]:
     """[sim].visca_host/visca_port as the simulator will read them (without importing the simulator)."""
     from pydantic import BaseModel, ConfigDict
 
-    from common.settings import service_settings
-    from common.visca import VISCA_IP_PORT
+    from anchorbot.common.settings import service_settings
+    from anchorbot.common.visca import VISCA_IP_PORT
 
     class SimPorts(BaseModel):
         model_config = ConfigDict(frozen=True, extra="ignore")
@@ -417,7 +417,7 @@ def main(argv: list[str] | None = None) -> int:
         print("anchorbot up: --period must be in [0.01, 3600] s and --duration > 0 s", file=sys.stderr)
         return 2
     if scans is not None:  # a bad file is the user's to fix: say so here, not as "base exited"
-        from services.base.scan_file import ScanFileError, read_scans
+        from anchorbot.services.base.scan_file import ScanFileError, read_scans
         try:
             read_scans(scans)
         except ScanFileError as exc:
@@ -441,7 +441,7 @@ def main(argv: list[str] | None = None) -> int:
         env["ANCHORBOT_ZENOH__LISTEN"] = '["tcp/127.0.0.1:0"]'
         env["ANCHORBOT_ZENOH__CONNECT"] = f'["{hub}"]'
     elif not args.open_bus:  # closed by default (issue 14): a Unix socket only this user reaches
-        from tools.ops import local_bus
+        from anchorbot.tools.ops import local_bus
         try:
             hub = local_bus.endpoint(settings.robot.name)
         except (local_bus.LocalBusError, OSError) as exc:
@@ -457,7 +457,7 @@ def main(argv: list[str] | None = None) -> int:
               "ANCHORBOT_SIM__VISCA_PORT).", file=sys.stderr)
         return 2
     if scans is None and not args.no_vision:  # vision without numba: ~110 MB less (issue 15)
-        from common.kernel_library import ensure_built
+        from anchorbot.common.kernel_library import ensure_built
         say(f"anchorbot up: {ensure_built()}")
     children = plan_children(args, scans, log_dir, connect[0] if connect else "tcp/127.0.0.1:7447", env)
     try:

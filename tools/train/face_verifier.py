@@ -15,15 +15,15 @@ import sys
 import cv2
 import numpy as np
 
-from services.vision.eigenface import FACE_H, FACE_W, ORL_CENTRAL_BOX, FaceSpace
-from services.vision.face_verifier import (
+from anchorbot.services.vision.eigenface import FACE_H, FACE_W, ORL_CENTRAL_BOX, FaceSpace
+from anchorbot.services.vision.face_verifier import (
     N_HOG,
     FaceVerifier,
     frame_window_features,
     orientation_channels,
     windows_inside,
 )
-from tools.train.nonface_images import package_photos, synthetic_textures
+from anchorbot.tools.train.nonface_images import package_photos, synthetic_textures
 
 
 def _log(msg: str) -> None:
@@ -148,8 +148,8 @@ def random_features(space: FaceSpace, pictures: list[np.ndarray], n: int, rng: n
 def dense_picture_features(space: FaceSpace, grey: np.ndarray, wpx: float) -> np.ndarray:
     """Features of every cell-aligned window of width ~wpx in a picture, computed as the pipeline
     scans (one cell grid per size, the windows' HOG gathered from it)."""
-    from services.vision.eigenface import equalize_rows
-    from services.vision.face_verifier import (
+    from anchorbot.services.vision.eigenface import equalize_rows
+    from anchorbot.services.vision.face_verifier import (
         CELL,
         frame_blocks,
         space_features,

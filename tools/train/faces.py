@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.face_split import MODEL_PEOPLE, model_people
-from services.vision.eigenface import (
+from anchorbot.common.face_split import MODEL_PEOPLE, model_people
+from anchorbot.services.vision.eigenface import (
     EQUALIZE,
     ORL_CENTRAL_BOX,
     STANDARDIZE,
@@ -20,11 +20,11 @@ from services.vision.eigenface import (
     jittered_samples,
     preprocess,
 )
-from services.vision.face_model_file import SHIPPED_MODEL, save_face_model
-from services.vision.identification import UNKNOWN, FaceIdentifier, fit_background
-from tools.tool_shell import ToolError, run_tool
-from tools.train.face_images import DATA_DIR, load_people
-from tools.train.face_verifier import train_verifier
+from anchorbot.services.vision.face_model_file import SHIPPED_MODEL, save_face_model
+from anchorbot.services.vision.identification import UNKNOWN, FaceIdentifier, fit_background
+from anchorbot.tools.tool_shell import ToolError, run_tool
+from anchorbot.tools.train.face_images import DATA_DIR, load_people
+from anchorbot.tools.train.face_verifier import train_verifier
 
 ORL_CREDIT = ("AT&T Laboratories Cambridge (Olivetti Research Laboratory) Database of Faces; "
               "F. Samaria and A. Harter, 'Parameterisation of a stochastic model for human face "

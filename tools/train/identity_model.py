@@ -13,15 +13,15 @@ from pathlib import Path
 
 import numpy as np
 
-from common.face_split import MODEL_PEOPLE, model_people
-from services.vision.eigenface import jittered_samples
-from services.vision.face_model_file import save_face_model
-from services.vision.identification import UNKNOWN, FaceIdentifier
-from services.vision.identity_model_file import LIGHTING_NORMALISED_MODEL
-from services.vision.lighting import TAN_TRIGGS_HOG
-from tools.eval.strangers import space_with_background
-from tools.tool_shell import ToolError, run_tool
-from tools.train.face_images import DATA_DIR, load_people
+from anchorbot.common.face_split import MODEL_PEOPLE, model_people
+from anchorbot.services.vision.eigenface import jittered_samples
+from anchorbot.services.vision.face_model_file import save_face_model
+from anchorbot.services.vision.identification import UNKNOWN, FaceIdentifier
+from anchorbot.services.vision.identity_model_file import LIGHTING_NORMALISED_MODEL
+from anchorbot.services.vision.lighting import TAN_TRIGGS_HOG
+from anchorbot.tools.eval.strangers import space_with_background
+from anchorbot.tools.tool_shell import ToolError, run_tool
+from anchorbot.tools.train.face_images import DATA_DIR, load_people
 
 
 def _frame(im: np.ndarray) -> tuple[float, float, float, float]:

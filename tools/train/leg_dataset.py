@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.base.leg_detection import LEARNED_GATES, N_FEATURES, LegParams, segment_scan
-from services.base.scan_file import ScanSet, read_scans
+from anchorbot.services.base.leg_detection import LEARNED_GATES, N_FEATURES, LegParams, segment_scan
+from anchorbot.services.base.scan_file import ScanSet, read_scans
 
 POS_RADIUS_M = 0.1
 NEG_RADIUS_M = 0.5
@@ -314,9 +314,9 @@ def simulated_set(n_scans: int = 300, seed: int = 0, name: str = "sim") -> ScanS
     phase and stride), so walls, furniture legs and people legs are seen from many ranges and sides.
     A leg is labelled (its circle centre, laser frame) when >= 3 beams hit it; the rest of each scan
     gives the negatives. Randomness: numpy Generator from `seed`."""
-    from services.sim.people import LEG_RADIUS_M
-    from services.sim.robot_model import RobotState
-    from services.sim.world import World, WorldConfig
+    from anchorbot.services.sim.people import LEG_RADIUS_M
+    from anchorbot.services.sim.robot_model import RobotState
+    from anchorbot.services.sim.world import World, WorldConfig
 
     rng = np.random.default_rng(seed)
     world = World(WorldConfig(setup="setup2"), seed=seed)
@@ -389,7 +389,7 @@ def laser_poses(s: ScanSet, standing: bool, progress: bool = True) -> np.ndarray
     """(n_scans, 3) laser poses of a sequence: fixed for a standing laser, else by scan matching."""
     if standing:
         return np.zeros((s.n_scans, 3))
-    from tools.eval.scan_matcher import laser_odometry
+    from anchorbot.tools.eval.scan_matcher import laser_odometry
     key = (s.name, s.ranges_m.shape, s.ranges_m.tobytes()[:4096], s.ranges_m.tobytes()[-4096:])
     if key not in _MATCHED:
         if progress:
@@ -407,8 +407,8 @@ def with_motion(rows: Rows, sets: list[ScanSet], standing: list[bool | None], la
     motion_features (distance to the nearest earlier return); "free": its free_space_features (share
     of the segment's points in space the earlier scan saw through). Sets that are no sequence (pasted,
     simulated: `standing[i]` None) get NO_MOTION."""
-    from services.base import leg_motion
-    from services.base.leg_motion import NO_MOTION, free_space_features, motion_features, relative_pose
+    from anchorbot.services.base import leg_motion
+    from anchorbot.services.base.leg_motion import NO_MOTION, free_space_features, motion_features, relative_pose
 
     if kind not in ("nearest", "free"):
         raise ValueError(f"unknown motion kind {kind!r} (nearest, free)")

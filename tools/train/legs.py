@@ -30,12 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-from services.base.leg_classifier import TreeEnsemble
-from services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES
-from services.base.leg_model_file import MODEL_PATH, save_model
-from services.base.leg_motion import FREE_SPACE_FEATURES, MOTION_FEATURES, MOTION_LAG_S
-from services.base.scan_file import ScanSet
-from tools.train.leg_dataset import (
+from anchorbot.services.base.leg_classifier import TreeEnsemble
+from anchorbot.services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES
+from anchorbot.services.base.leg_model_file import MODEL_PATH, save_model
+from anchorbot.services.base.leg_motion import FREE_SPACE_FEATURES, MOTION_FEATURES, MOTION_LAG_S
+from anchorbot.services.base.scan_file import ScanSet
+from anchorbot.tools.train.leg_dataset import (
     DEMO_STATIONARY,
     RESAMPLED_GROUP,
     ROBOT_INCREMENT_RAD,
@@ -408,7 +408,7 @@ class CrossValidation:
 
     def fold_scores(self, knots: tuple[np.ndarray, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per fold (test rows, calibrated scores)."""
-        from services.base.leg_segments import calibrate_kernel
+        from anchorbot.services.base.leg_segments import calibrate_kernel
         return [(idx, calibrate_kernel(raw, *knots)) for idx, raw in self.fold_raw]
 
 

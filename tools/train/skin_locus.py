@@ -16,8 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.vision.skin_model import SkinLocus, chromaticity
-from tools.train.face_images import DATA_DIR, load_boxes
+from anchorbot.services.vision.skin_model import SkinLocus, chromaticity
+from anchorbot.tools.train.face_images import DATA_DIR, load_boxes
 
 OUT = Path(__file__).resolve().parents[2] / "services" / "vision" / "skin_locus.json"
 # grace_hopper.jpg (512x600): the face below the cap, cheek to cheek, brow to chin (centre, half-axes)
@@ -75,12 +75,12 @@ def derive(source: str, boxes: Path, date: str) -> dict:
                             "video under changing illumination conditions', ICPR 2000 (published locus)"},
         "global_model": {"mean_rg": sel.mean(0).tolist(), "cov_rg": np.cov(sel.T).tolist()},
         "provenance": {"source": source, "pixels": int(len(rg)), "inside_locus": float(inside.mean()),
-                       "data": data, "date": date, "tool": "python -m tools.train.skin_locus"},
+                       "data": data, "date": date, "tool": "python -m anchorbot.tools.train.skin_locus"},
     }
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.train.skin_locus", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m anchorbot.tools.train.skin_locus", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--source", choices=("grace_hopper", "locus", "dlib"), default="grace_hopper")
     p.add_argument("--boxes", type=Path, default=DATA_DIR / "faces" / "dlib_train", help="for --source dlib")

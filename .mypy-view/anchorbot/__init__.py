@@ -1,0 +1,1 @@
+../../anchorbot/__init__.py
