@@ -27,6 +27,8 @@ from anchorbot.common.robot_geometry import RobotGeometry
 ENV_PREFIX = "ANCHORBOT_"
 ENV_DELIMITER = "__"
 CONFIG_ENV = "ANCHORBOT_CONFIG"
+# The folder holding common/, services/, tools/ and config/: the checkout's root, or the installed
+# anchorbot package (the wheel ships config/ as anchorbot.config), so the defaults resolve from any cwd.
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = PROJECT_ROOT / "config" / "sim.toml"
 
