@@ -23,11 +23,13 @@ needs_data = pytest.mark.skipif(not (DATA / "laser" / "leg_tracker" / "training"
                                 reason=f"real laser data not found at {DATA} (developer machines only)")
 
 # case -> (eval track arguments, the pooled rows of its totals and the sequences whose scores count)
+FOLLOWING = ("following-1", "following-2", "following-crowd-1", "following-crowd-2")
 CASES = {"moving": (["--bearing-deg", "-80", "12", "--max-age", "scan"], ("moving", "real")),
-         "following": (["--mode", "following"], ("following-1", "following-2")),
-         "following-0.5s": (["--mode", "following", "--max-age", "0.5"], ("following-1", "following-2"))}
-# how far a score may fall before it counts as a drop (the moving MOTA moves by about 0.01 per
-# person-frame gained or lost in 615; following: ID switches and missed target frames of 300)
+         "following": (["--mode", "following"], FOLLOWING),
+         "following-0.5s": (["--mode", "following", "--max-age", "0.5"], FOLLOWING)}
+# how far a score may fall before it counts as a drop (the moving MOTA: 24 moving-robot sequences,
+# 0.01 is about 30 of their scored person-frames gained or lost; following: ID switches and missed
+# target frames of 300)
 TOLERANCE = {"mota": 0.01, "num_switches": 1, "num_misses": 5}
 HIGHER_IS_BETTER = {"mota"}
 
@@ -49,12 +51,15 @@ def measure(suite_dir: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def measured(tmp_path_factory):
+def measured():
+    """Scored on build/dev-suite, the folder `eval track --suite dev` uses: ensure() regenerates it
+    (under its lock) only when the generator or its settings changed, so a warm run skips the
+    generation (about 60 s of CPU); the baseline's rows do not use the simulator sequences, whose
+    staleness the folder's hash does not see."""
     from anchorbot.tools.eval import dev_suite
 
-    out = tmp_path_factory.mktemp("dev-suite")
-    dev_suite.ensure(out, dev_suite.DEFAULT_CONFIG, DATA, progress=False)
-    return measure(out)
+    dev_suite.ensure(dev_suite.DEFAULT_OUT, dev_suite.DEFAULT_CONFIG, DATA, progress=False)
+    return measure(dev_suite.DEFAULT_OUT)
 
 
 @needs_data
@@ -68,14 +73,11 @@ def test_real_data_tracking_scores_do_not_drop_below_the_stored_baseline(measure
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--write"]:
-    import tempfile
-
     sys.path.insert(0, str(ROOT))
     from anchorbot.tools.eval import dev_suite
 
-    with tempfile.TemporaryDirectory() as tmp:
-        dev_suite.ensure(Path(tmp), dev_suite.DEFAULT_CONFIG, DATA, progress=False)
-        scores = measure(Path(tmp))
+    dev_suite.ensure(dev_suite.DEFAULT_OUT, dev_suite.DEFAULT_CONFIG, DATA, progress=False)
+    scores = measure(dev_suite.DEFAULT_OUT)
     BASELINE.write_text(json.dumps({"how": "tests/test_dev_suite_score_baseline.py --write",
                                     "cases": {k: v[0] for k, v in CASES.items()}, "scores": scores},
                                    indent=1) + "\n")
