@@ -588,10 +588,13 @@ class ScanKernel:
             self._out_i = np.zeros((OUT_I_ROWS, nb), np.int64)
         out_f, out_i = self._out_f, self._out_i
         m, nc, nk = scan_kernel(r, cos_a, sin_a, self._par, self.model_i, self.model_f, out_f, out_i)
-        is_leg = out_i[4, :nk].astype(np.bool_) if self.decide and nc else None
-        return (out_i[0, :m].copy(), out_i[1, :m].copy(), out_f[:m, :N_FEATURES].copy(),
-                out_f[:m, N_FEATURES:N_FEATURES + 2].copy(), out_i[2, :nc].copy(), out_i[3, :nk].copy(),
-                out_f[:nk, N_FEATURES + 2].copy(), is_leg)
+        gated = out_i[2, :nc].copy()
+        first, last = out_i[0, :m].copy(), out_i[1, :m].copy()
+        feats, centre = out_f[:m, :N_FEATURES].copy(), out_f[:m, N_FEATURES:N_FEATURES + 2].copy()
+        if self._par[P_TREES] == 0.0 or not nc:  # nothing scored: every gated row is kept with score 1
+            return first, last, feats, centre, gated, gated, np.ones(nc), None
+        is_leg = out_i[4, :nk].astype(np.bool_) if self.decide else None
+        return first, last, feats, centre, gated, out_i[3, :nk].copy(), out_f[:nk, N_FEATURES + 2].copy(), is_leg
 
 
 COMPILE_S: float | None = None
