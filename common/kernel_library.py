@@ -10,7 +10,11 @@ compiled lazily as before. The argument specs (numba's type syntax: `u1[:,::1]` 
 uint8 matrix, `f4` a float32 scalar, `i8` an int) are the types the callers pass; the return type
 is inferred at build time. pycc does not check argument types (a wrong one crashes the process),
 so every call of a compiled kernel checks them as numba's `typeof` would type them, and a call
-outside the specs goes to the njit kernel (numba imported then, a warning logged once).
+outside the specs goes to the njit kernel (numba imported then, a warning logged once). What a
+compiled call costs beyond numba's (measured on the leg kernels): about 0.3 us per array argument
+checked and about 2 us per array it returns (pycc boxes returned arrays slowly), so a hot path
+wants one coarse kernel per item that writes into arrays it is given and returns numbers
+(services/base/leg_segments.scan_kernel: three calls were 7-10 us more per scan, one is even).
 
 A module is keyed by the kernel file's bytes, the values of the constants it imports (int, float,
 str, tuple, array), the files of kernels of other modules it uses, and the numba, numpy, Python
@@ -450,7 +454,7 @@ def ensure_built(timeout_s: float = 900.0) -> str:
     import subprocess
     try:
         done = subprocess.run([sys.executable, "-m", "anchorbot.common.kernel_library"], capture_output=True, text=True,
-                              timeout=timeout_s, cwd=str(Path(__file__).resolve().parents[1]))
+                              timeout=timeout_s)  # the caller's cwd: not the installed package's folder (sys.path[0])
     except (OSError, subprocess.TimeoutExpired) as exc:
         return f"kernels not compiled ({type(exc).__name__}): numba compiles them in each service"
     if done.returncode != 0:
