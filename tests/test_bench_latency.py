@@ -30,7 +30,9 @@ def test_analyse_attributes_latencies_to_scans_and_images():
         anchors.append((img + 12 * MS, img + 60 * MS, [img - 3_000], 1, 1))
         anchors.append((img + 20 * MS, img + 70 * MS, [img - 3_000], 1, 1))
     anchors.append((t0 + 99 * MS, t0 + 98 * MS, [t0 + 97 * MS], 1, 1))  # a face stamp of no image: ignored
-    out = analyse({"legs": legs, "faces": faces, "anchors": anchors}, phases, GO)["1x"]
+    scans = [(t0 + i * 100 * MS + 500_000, t0 + i * 100 * MS) for i in range(50)]  # the scan's own hop: 0.5 ms
+    out = analyse({"legs": legs, "faces": faces, "anchors": anchors, "scans": scans}, phases, GO)["1x"]
+    assert out["laser_to_scan_n"] == 50 and out["laser_to_scan_p50_ms"] == 0.5
     assert out["scans"] == 50 and out["laser_to_person_n"] == 50
     assert out["laser_to_person_p50_ms"] in (2.0, 3.0) and out["laser_to_person_p99_ms"] == 3.0
     assert out["laser_to_legs_p50_ms"] == 1.0 and out["detect_p50_ms"] == 0.2
@@ -41,6 +43,7 @@ def test_analyse_attributes_latencies_to_scans_and_images():
                                                     rtt_at_rate_n=40)},
                   "stage_costs_us": {}, "targets": {"rss_mb": 150.0}, "rss": {}})
     assert "leg percepts -> anchors (pc2)" in text and "round trip between scans" in text
+    assert "laser -> the scan itself (pc2)" in text
     assert out["face_updates"] == 20 and out["image_to_face_update_p50_ms"] == 12.0
     assert out["image_to_faces_p99_ms"] == 5.0 and out["vision_processing_p50_ms"] == 4.0
 

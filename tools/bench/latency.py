@@ -227,9 +227,13 @@ def role_probe(args) -> int:
     from anchorbot.common import messages as m
     from anchorbot.common.codec import decode
 
-    legs, faces, anchors = [], [], []
+    legs, faces, anchors, scans = [], [], [], []
     with _transport("probe", args.addrs) as t:
         t.subscribe(PING_KEY, lambda k, p: t.publish(PONG_KEY, p))
+
+        def on_scan(k, p):  # the scan itself, one hop from the source: splits laser -> legs
+            now = time.time_ns()
+            scans.append((now, decode(p, m.LaserScan, k).stamp_ns))
 
         def on_legs(k, p):
             now = time.time_ns()
@@ -248,12 +252,14 @@ def role_probe(args) -> int:
                             sum(a.legs_grounded for a in msg.anchors), sum(a.face_grounded for a in msg.anchors)))
 
         t.subscribe(keys.LEG_PERCEPTS.key(args.robot), on_legs)
+        if args.scan_hop:
+            t.subscribe(keys.LASER_SCAN.key(args.robot), on_scan)
         t.subscribe(keys.FACE_PERCEPTS.key(args.robot), on_faces)
         t.subscribe(keys.PERSON_ANCHORS.key(args.robot), on_anchors)
         _watch_alive(t, args.robot, set(SERVICES)).wait(120)
         args.go = _ready_then_go("probe")
         _sleep_until(args.go + _phases(args)[-1][2] + 1.5)
-        print(json.dumps({"legs": legs, "faces": faces, "anchors": anchors}), flush=True)
+        print(json.dumps({"legs": legs, "faces": faces, "anchors": anchors, "scans": scans}), flush=True)
     return 0
 
 
@@ -449,6 +455,7 @@ def analyse(probe: dict, phases, go: float) -> dict[str, dict]:
         # the anchoring stage: its leg percepts' hop on pc1, decode, step, encode, the anchors' hop to
         # pc2, less the leg percepts' own hop to pc2 (both seen at the probe)
         anchoring_ms = [(first_anchor[s] - legs_at[s]) / 1e6 for s in scan_stamps if inside(s) and s in first_anchor]
+        scan_hop_ms = [(now - s) / 1e6 for now, s in probe.get("scans", []) if inside(s)]
         face_ms = [(now - s) / 1e6 for now, s, _, _ in faces if inside(s)]
         vis_ms = [p / 1e6 for _, s, p, _ in faces if inside(s)]
         update_ms = [(first_face[s] - s) / 1e6 for s in image_stamps if inside(s) and s in first_face]
@@ -461,6 +468,8 @@ def analyse(probe: dict, phases, go: float) -> dict[str, dict]:
             "laser_to_person_n": len(person_ms),
             "laser_to_legs_p50_ms": _pct(leg_ms, 0.5), "laser_to_legs_p99_ms": _pct(leg_ms, 0.99),
             "legs_to_person_p50_ms": _pct(anchoring_ms, 0.5), "legs_to_person_p99_ms": _pct(anchoring_ms, 0.99),
+            "laser_to_scan_p50_ms": _pct(scan_hop_ms, 0.5), "laser_to_scan_p99_ms": _pct(scan_hop_ms, 0.99),
+            "laser_to_scan_n": len(scan_hop_ms),
             "detect_p50_ms": _pct(det_ms, 0.5),
             "image_to_faces_p50_ms": _pct(face_ms, 0.5), "image_to_faces_p99_ms": _pct(face_ms, 0.99),
             "vision_processing_p50_ms": _pct(vis_ms, 0.5),
@@ -490,7 +499,7 @@ def run(args) -> dict:
     common_args = ["--robot", robot, "--addrs", json.dumps(addrs),
                    "--rates", ",".join(f"{x:g}" for x in args.rates), "--duration", str(args.duration_s),
                    "--min-paper-s", str(args.min_paper_s), "--ping-s", str(args.ping_s), "--gap-s", str(args.gap_s),
-                   *(["--rate-pings"] if args.rate_pings else [])]
+                   *(["--rate-pings"] if args.rate_pings else []), *(["--scan-hop"] if args.scan_hop else [])]
     env = {k: v for k, v in os.environ.items() if not k.startswith("ANCHORBOT_")}
     env.update(PYTHONPATH=str(ROOT), ANCHORBOT_CONFIG=str(ROOT / "config" / "sim.toml"), ANCHORBOT_ROBOT__NAME=robot,
                ANCHORBOT_VISION__IDENTITIES_FILE=str(logdir / "ids.npz"), ANCHORBOT_LOG__LEVEL="WARNING")
@@ -603,6 +612,8 @@ def table(r: dict) -> str:
         row("laser -> person anchors (pc2)", ph, "laser_to_person", ph["laser_to_person_n"], "p50 <= 2, p99 <= 5")
         row("  laser -> leg percepts (pc2)", ph, "laser_to_legs", ph["scans"])
         row("  leg percepts -> anchors (pc2)", ph, "legs_to_person", ph["laser_to_person_n"])
+        if ph.get("laser_to_scan_n"):
+            row("  laser -> the scan itself (pc2)", ph, "laser_to_scan", ph["laser_to_scan_n"])
         if ph.get("rtt_at_rate_n"):
             row("  round trip between scans", ph, "rtt_at_rate", ph["rtt_at_rate_n"])
         row("image -> face update (pc2)", ph, "image_to_face_update", ph["face_updates"])
@@ -658,6 +669,10 @@ def parser() -> argparse.ArgumentParser:
                    help="also ping half a laser period after each scan: the round trip after the same idle "
                         "gaps the scans see (a diagnostic: it halves those gaps, so that run's laser figures are "
                         "not comparable with a run without it)")
+    p.add_argument("--scan-hop", action="store_true",
+                   help="the probe also receives the scans (one hop from the source, over the link): splits "
+                        "laser -> leg percepts into the hop and the base's part (the source then sends each "
+                        "scan twice)")
     p.add_argument("--log-dir", help="keep the process logs here (default: a temp dir)")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.add_argument("--role", choices=("source", "camera", "probe"), help=argparse.SUPPRESS)
