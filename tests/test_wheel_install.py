@@ -13,6 +13,7 @@ import socket
 import subprocess
 import sys
 import sysconfig
+import time
 import zipfile
 from pathlib import Path
 
@@ -101,10 +102,34 @@ def test_anchorbot_up_runs_from_any_directory(fresh_venv, tmp_path):
         shutil.copy2(so, kernels / so.name)
     env["ANCHORBOT_KERNEL_DIR"] = str(kernels)
     logs = tmp_path / "logs"
-    run = subprocess.run([str(fresh_venv / "bin" / "anchorbot"), "up", "--duration", "5", "--headless",
-                          "--port", str(free_port()), "--log-dir", str(logs)], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=900)
+    up = subprocess.Popen([str(fresh_venv / "bin" / "anchorbot"), "up", "--duration", "5", "--headless",
+                           "--port", str(free_port()), "--log-dir", str(logs)], cwd=tmp_path, env=env,
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cwds: dict[int, str] = {}
+    try:
+        while up.poll() is None and len(cwds) < 4:  # the services' working directories, while they run
+            cwds.update(_children_cwd(up.pid))
+            time.sleep(0.05)
+        out, err = up.communicate(timeout=900)
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.communicate()
     tails = "".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted(logs.glob("*.log")))
-    assert run.returncode == 0, f"{run.stdout[-2000:]}{run.stderr[-2000:]}\n{tails}"
+    assert up.returncode == 0, f"{out[-2000:]}{err[-2000:]}\n{tails}"
     assert sorted(p.stem for p in logs.glob("*.log")) == ["anchoring", "base", "sim", "vision"], tails
-    assert "Traceback" not in tails + run.stderr, tails + run.stderr
+    assert "Traceback" not in tails + err, tails + err
+    # a child's working directory is its sys.path[0] (python -m): inside the installed package it
+    # would make common/, tools/, config/ importable at the top level again
+    assert cwds and set(cwds.values()) == {str(tmp_path)}, cwds
+
+
+def _children_cwd(parent: int) -> dict[int, str]:
+    found = {}
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and f"PPid:\t{parent}\n" in (d / "status").read_text():
+                found[int(d.name)] = os.readlink(d / "cwd")
+        except OSError:
+            continue
+    return found

@@ -39,7 +39,7 @@ from pathlib import Path
 from anchorbot.common import keys, system_graph
 from anchorbot.common import messages as m
 from anchorbot.common.codec import CodecError, decode
-from anchorbot.common.settings import DEFAULT_CONFIG, PROJECT_ROOT, RobotSettings, SettingsError, load_settings
+from anchorbot.common.settings import DEFAULT_CONFIG, RobotSettings, SettingsError, load_settings
 from anchorbot.common.transport import TransportError, ZenohTransport
 from anchorbot.tools.ops.dashboard_state import age_s, anchor_ages, freshness_text, interest_why
 from anchorbot.tools.ops.launcher import Child, Supervisor, service_argv
@@ -474,7 +474,9 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     stop_signals = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the terminal was closed
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in stop_signals}
-    supervisor = Supervisor(children, env, PROJECT_ROOT)
+    # the services run in the caller's directory: with `python -m`, a child's working directory is its
+    # sys.path[0], and the installed package's folder there would put common/, tools/, config/ at the top level
+    supervisor = Supervisor(children, env, Path.cwd())
     code = 0
     with hub_transport:
         hub_transport.subscribe(keys.everything(robot), watch.on_sample)
