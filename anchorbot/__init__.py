@@ -13,3 +13,7 @@ from pathlib import Path as _Path
 _HERE = _Path(__file__).resolve().parent
 if not (_HERE / "common").is_dir():  # the checkout: <root>/anchorbot/__init__.py beside <root>/common
     __path__.append(str(_HERE.parent))
+
+# Where `anchorbot` itself is imported from (the checkout's root, or site-packages): what a tool puts on
+# PYTHONPATH for its children, never the folder of common/ etc. inside the installed package.
+IMPORT_ROOT = str(_HERE.parent)

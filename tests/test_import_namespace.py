@@ -89,6 +89,7 @@ def test_pyproject_installs_only_anchorbot_and_lists_every_folder():
 def test_the_checkout_maps_the_namespace_onto_the_folders():
     assert Path(keys.__file__).resolve() == ROOT / "common" / "keys.py"
     assert str(ROOT) in anchorbot.__path__  # the checkout: the root joins the package's path
+    assert anchorbot.IMPORT_ROOT == str(ROOT)  # what tools put on their children's PYTHONPATH
     out = subprocess.run([sys.executable, "-c", "import sys, anchorbot.common.keys, anchorbot.tools.cli; "
                           "print(sorted(m for m in sys.modules if m.split('.')[0] in ('common', 'services', 'tools')))"],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)

@@ -80,8 +80,9 @@ def test_the_fresh_venv_has_only_the_anchorbot_namespace(fresh_venv, tmp_path):
     py = str(fresh_venv / "bin" / "python")
     site = _run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], tmp_path).stdout.strip()
     where = _run([py, "-c", "import anchorbot.common.settings as s, anchorbot.tools.cli; print(s.__file__); "
-                  "print(s.DEFAULT_CONFIG)"], tmp_path, _env()).stdout.split()
+                  "print(s.DEFAULT_CONFIG); import anchorbot; print(anchorbot.IMPORT_ROOT)"], tmp_path, _env()).stdout.split()
     assert where[0].startswith(site), f"anchorbot.common came from {where[0]}, not the fresh venv's {site}"
+    assert where[2] == site, f"children would get PYTHONPATH={where[2]}, not site-packages"
     assert Path(where[1]).is_file() and where[1].startswith(site), where[1]
     for old in ("common", "services", "tools", "config"):
         out = subprocess.run([py, "-c", f"import {old}"], cwd=tmp_path, env=_env(), capture_output=True, text=True)

@@ -44,11 +44,11 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
+import anchorbot
 from anchorbot.common import keys
 from anchorbot.common import messages as m
 from anchorbot.common.angle import wrap_angle
 from anchorbot.common.codec import CodecError, _to_wire, decode, encode, max_payload_bytes
-from anchorbot.common.settings import PROJECT_ROOT
 
 SERVICES = ("sim", "base", "vision", "anchoring", "record", "dashboard")
 #: input key -> the services that read it (tests/test_bad_input.py; base with drives and pan-tilt)
@@ -634,7 +634,7 @@ class Soak:
         can, visca = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
         group = f"239.74.{os.getpid() % 200 + 20}.{(os.getpid() // 200) % 250 + 1}"
         env = {k: v for k, v in os.environ.items() if not k.startswith("ANCHORBOT_") or k == "ANCHORBOT_CONFIG"}
-        env.update(ANCHORBOT_ROBOT__NAME=self.robot, PYTHONPATH=str(PROJECT_ROOT),
+        env.update(ANCHORBOT_ROBOT__NAME=self.robot, PYTHONPATH=anchorbot.IMPORT_ROOT,
                    ANCHORBOT_SIM__CAN_PORT=str(can), ANCHORBOT_BASE__CAN__PORT=str(can),
                    ANCHORBOT_SIM__CAN_CHANNEL=group, ANCHORBOT_BASE__CAN__CHANNEL=group,
                    ANCHORBOT_SIM__VISCA_PORT=str(visca), ANCHORBOT_BASE__PTZ__PORT=str(visca),
@@ -653,7 +653,7 @@ class Soak:
         t0 = time.monotonic()
         self.t0 = t0
         self.watch.t0 = t0
-        up = subprocess.Popen(up_cmd, cwd=PROJECT_ROOT, env=self.env(), stdout=up_log, stderr=subprocess.STDOUT,
+        up = subprocess.Popen(up_cmd, cwd=anchorbot.IMPORT_ROOT, env=self.env(), stdout=up_log, stderr=subprocess.STDOUT,
                               stdin=subprocess.DEVNULL)
         previous = {s: signal.signal(s, lambda *_: self.stop.set()) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
         transport = None
