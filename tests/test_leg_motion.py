@@ -188,3 +188,22 @@ def test_free_space_share_counts_points_where_the_laser_saw_through():
     assert out[0, 0] == 1.0 and out[1, 0] == 0.0    # in front of the wall / on it
     assert (out[:, 1] == NO_MOTION).all()            # no partner within 0.5 m
     assert (free_space_features(pts, np.array([0, 0, 1]), 2, None, 0.0, inc) == NO_MOTION).all()
+
+
+def test_the_reference_scorer_reads_motion_columns_as_no_motion(tmp_path):
+    """bench legs' plain-Python baseline has no scan memory: a motion model scores as without motion."""
+    from anchorbot.services.base.leg_detection_reference import tree_score
+    model, _ = load_model(_motion_stump(tmp_path))
+    score = tree_score(model)
+    assert score([0.0] * len(FEATURE_NAMES)) == pytest.approx(0.1)         # NO_MOTION (-1) <= 0.1: not a leg
+    assert score([0.0] * len(FEATURE_NAMES) + [0.4, -1.0]) == pytest.approx(0.9)
+
+
+@pytest.mark.parametrize("tool", ["eval legs", "bench legs"])
+def test_a_missing_model_file_is_one_line_and_exit_2(tool, tmp_path, capsys):
+    from anchorbot.tools.bench.legs import main as bench_main
+    from anchorbot.tools.eval.legs import main as eval_main
+    main = eval_main if tool == "eval legs" else bench_main
+    assert main(["--model", str(tmp_path / "none.npz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no model file" in err[0]

@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 from anchorbot.common.messages import LegPercept
 from anchorbot.services.base.leg_detection import JUMP_CAP_M, PAPER_PARAMS, LegParams, _leg_cov, _percept
+from anchorbot.services.base.leg_motion import NO_MOTION
 from anchorbot.services.base.leg_segments import (
     CLEAR_CAP_M,
     CONTEXT_CAP_M,
@@ -208,14 +209,18 @@ def detect_legs_reference(ranges: list[float], angles: list[float], p: LegParams
 
 
 def tree_score(model) -> Callable[..., float]:
-    """A per-row scorer with loops over the nodes of a TreeEnsemble (the reference's classifier)."""
+    """A per-row scorer with loops over the nodes of a TreeEnsemble (the reference's classifier). The
+    reference has no scan memory: a model's motion columns (leg_motion) read as NO_MOTION."""
     roots = model.roots.tolist()
+    width = int(model.feature.max()) + 1 if model.feature.size else 0
     feat, thr = model.feature.tolist(), model.threshold.tolist()
     left, right, value = model.left.tolist(), model.right.tolist(), model.value.tolist()
     kx, ky = model.knots_x.tolist(), model.knots_y.tolist()
     bias, mean_of_trees = float(model.bias), bool(model.mean_of_trees)
 
     def score(f: list[float]) -> float:
+        if len(f) < width:
+            f = list(f) + [NO_MOTION] * (width - len(f))
         z = 0.0
         for node in roots:
             while left[node] >= 0:

@@ -80,12 +80,15 @@ def _time(fn, items, min_s: float) -> float:
     return best
 
 
-def bench(min_s: float = 1.0, progress: bool = True) -> dict:
+SCAN_PERIOD_NS = 133_200_000  # the shared sets' 7.5 Hz: a detector with motion columns finds its earlier scans
+
+
+def bench(min_s: float = 1.0, progress: bool = True, model_path: Path | None = None) -> dict:
     rng = np.random.default_rng(0)
     results: dict = {"detector": [], "codec": []}
     presets = {"paper": make_detector("paper")}
     try:
-        presets["learned"] = make_detector("learned")
+        presets["learned"] = make_detector("learned", model_path) if model_path else make_detector("learned")
     except ValueError as exc:
         print(f"learned preset unavailable: {exc}", file=sys.stderr)
     for n_beams in (361, 768):
@@ -96,7 +99,7 @@ def bench(min_s: float = 1.0, progress: bool = True) -> dict:
         else:
             R, amin, inc = synthetic_scans(n_beams, 100, rng)
             rmin, rmax, source = 0.0, 30.0, "synthetic"
-        scans = [LaserScan(stamp_ns=i, angle_min_rad=amin, angle_increment_rad=inc, range_min_m=rmin,
+        scans = [LaserScan(stamp_ns=(i + 1) * SCAN_PERIOD_NS, angle_min_rad=amin, angle_increment_rad=inc, range_min_m=rmin,
                            range_max_m=rmax, ranges_m=R[i]) for i in range(len(R))]
         angles = (amin + inc * np.arange(n_beams)).tolist()
         lists = [list(map(float, s.ranges_m)) for s in scans]
@@ -167,8 +170,12 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true", help="machine-readable results")
     ap.add_argument("--seconds", type=float, default=1.0, help="minimum timing per measurement (default 1)")
+    ap.add_argument("--model", type=Path, help="the learned preset's model file (default: the shipped one)")
     args = ap.parse_args(argv)
-    res = bench(args.seconds)
+    if args.model is not None and not args.model.is_file():
+        print(f"bench legs: no model file {args.model}", file=sys.stderr)
+        return 2
+    res = bench(args.seconds, model_path=args.model)
     print(json.dumps(res, indent=1) if args.json else format_table(res))
     return 0
 

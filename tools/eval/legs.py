@@ -127,7 +127,8 @@ def summarise(rows: list[dict]) -> dict:
 
 def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_train: list[ScanSet] = (),
                     demo: list[ScanSet] = (), paste_scans: int | None = None,
-                    paste_eval_scans: int = PASTE_EVAL_SCANS, drop_features: tuple[str, ...] = ()) -> list[dict]:
+                    paste_eval_scans: int = PASTE_EVAL_SCANS, drop_features: tuple[str, ...] = (),
+                    model_path: Path = MODEL_PATH) -> list[dict]:
     """Learned preset retrained per fold (train-legs' folds, data and config); per-set rows measured
     only on held-out scans. Leave-one-labelled-set-out, unlabelled sets split in halves (train on one,
     test on the other); `extra_train` sets (simulated scans) are in every fold's training data and
@@ -146,7 +147,7 @@ def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_trai
         with_calibration,
     )
 
-    shipped, shipped_params = load_model(MODEL_PATH)
+    shipped, shipped_params = load_model(model_path)
     sim_train = extra_train[0] if extra_train else None
     parts = build_parts(list(sets), list(demo), PASTE_SCANS if paste_scans is None else paste_scans, sim_train,
                         progress=progress)
@@ -159,9 +160,9 @@ def cross_validated(sets: list[ScanSet], stride: int, progress: bool, extra_trai
     real = np.isfinite(cv.raw) & np.isin(rows_data.group, [i for i, p in enumerate(parts)
                                                           if p.role in ("labelled", "negative")])
     knots = calibration_knots(cv.raw[real], rows_data.y[real])
-    target = float(json.loads(MODEL_PATH.with_suffix(".json").read_text()).get("target_fp_per_scan", 0.095)) \
-        if MODEL_PATH.with_suffix(".json").exists() else 0.095
-    meta_json = json.loads(MODEL_PATH.with_suffix(".json").read_text()) if MODEL_PATH.with_suffix(".json").exists() else {}
+    target = float(json.loads(model_path.with_suffix(".json").read_text()).get("target_fp_per_scan", 0.095)) \
+        if model_path.with_suffix(".json").exists() else 0.095
+    meta_json = json.loads(model_path.with_suffix(".json").read_text()) if model_path.with_suffix(".json").exists() else {}
     share = float(meta_json.get("pair_share", 0.0))
     threshold, pair_threshold = choose_thresholds(cv.fold_scores(knots), rows_data, parts, target, share)
     params = shipped_params.model_copy(update={"score_threshold": threshold, "pair_score_threshold": pair_threshold})
@@ -328,7 +329,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drop-features", nargs="+", default=[], metavar="NAME", choices=FEATURE_NAMES,
                     help="cross-validation: the folds' classifiers do not use these features (an ablation: "
                          "what the held-out figures are without them)")
+    ap.add_argument("--model", type=Path, default=MODEL_PATH,
+                    help="the learned preset's model file; cross-validation takes its motion lag, false-positive "
+                         "target and pair share (default: the shipped one)")
     args = ap.parse_args(argv)
+    if not args.model.is_file():
+        print(f"eval legs: no model file {args.model}", file=sys.stderr)
+        return 2
     if args.drop_features and not args.cross_validate:
         print("eval legs: --drop-features needs --cross-validate (the shipped model uses every feature)",
               file=sys.stderr)
@@ -343,7 +350,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.sim_scans > 0:
         print(f"simulating {args.sim_scans} scans", file=sys.stderr)
         sets.append(simulated_set(args.sim_scans, SIM_EVAL_SEED, "sim (held-out seed)"))
-    detectors = {p: make_detector(p) for p in presets}
+    try:
+        detectors = {p: make_detector(p, args.model) for p in presets}
+    except ValueError as exc:
+        print(f"eval legs: {exc}", file=sys.stderr)
+        return 2
     results: dict[str, list[dict]] = {}
     extra_rows: dict[str, list[dict]] = {}
     for p, det in detectors.items():
@@ -359,7 +370,8 @@ def main(argv: list[str] | None = None) -> int:
         for mode in modes:
             extra = [simulated_set(SIM_SCANS, SIM_TRAIN_SEED, "sim-train")] if mode == "with" else []
             cv = cross_validated(sets, args.stride, progress=True, extra_train=extra, demo=demo,
-                                 paste_eval_scans=args.paste_eval_scans, drop_features=tuple(args.drop_features))
+                                 paste_eval_scans=args.paste_eval_scans, drop_features=tuple(args.drop_features),
+                                 model_path=args.model)
             order = {r["set"]: r for r in cv}
             key = f"held-out, {mode} sim"
             results[key] = [order[r["set"]] for r in results[presets[0]]]

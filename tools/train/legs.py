@@ -511,11 +511,13 @@ def main(argv: list[str] | None = None) -> int:
                          f"to the final model's training data (default {SIM_SCANS}; 0 = real scans only)")
     ap.add_argument("--drop-features", nargs="+", default=[], metavar="NAME", choices=MODEL_FEATURES,
                     help="model features the classifier must not use")
-    ap.add_argument("--motion-lag", type=float, default=MOTION_LAG_S, metavar="SECONDS",
-                    help="the motion features (services/base/leg_motion.py: a segment's distance to the nearest "
-                         "return of the scan this much earlier, the laser's own motion removed, and its partner's) "
-                         f"against the scan aged nearest this (default {MOTION_LAG_S} s: 2 scans of the shared "
-                         "data at 7.5 Hz; 0 = none, the model of the single-scan detector)")
+    ap.add_argument("--motion-lag", type=float, default=0.0, metavar="SECONDS",
+                    help="add the motion features (services/base/leg_motion.py: a segment's distance to the nearest "
+                         "return of the scan aged nearest this, the laser's own motion removed, and its partner's; "
+                         f"{MOTION_LAG_S} s = 2 scans of the shared data at 7.5 Hz); the detector computes them. "
+                         "Default 0: the shipped single-scan model. 0.27: held-out leg rows kept 0.539 -> 0.640 at "
+                         "0.086 FP/scan, but the dev suite's moving MOTA 0.158 -> 0.135 through the leg tracker "
+                         "(fewer false positives, more misses): not shipped")
     ap.add_argument("--motion-kind", choices=("nearest", "free"), default="nearest",
                     help="experiment: 'free' = the share of the segment's points in space the earlier scan saw "
                          "through instead (held-out leg rows kept 0.53 against 0.65; the detector computes "
