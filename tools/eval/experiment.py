@@ -56,6 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
+import anchorbot
 from anchorbot.common import keys, system_graph
 from anchorbot.common import messages as m
 from anchorbot.common.codec import CodecError, decode
@@ -263,7 +264,7 @@ def run_once(cfg: RunConfig, on_progress=None) -> Recording:
             hub_t.subscribe(sim_health, on_sample)
             for child in children:  # tools/ops/launcher.py: its own log, dies with this process
                 child.log_path.unlink(missing_ok=True)  # this run's output only (the launcher appends)
-                child.start(env, PROJECT_ROOT, time.monotonic())
+                child.start(env, Path(anchorbot.IMPORT_ROOT), time.monotonic())  # not the package folder (sys.path[0])
             limit = 60.0 + 20.0 * cfg.max_duration_s  # wall-clock safety net
             while time.monotonic() - t0 < limit:
                 rc = procs["sim"].proc.poll()
@@ -279,7 +280,7 @@ def run_once(cfg: RunConfig, on_progress=None) -> Recording:
                 time.sleep(0.1)
             time.sleep(0.3)  # the last anchors in flight
     finally:
-        Supervisor([c for c in children if c.proc is not None], env, PROJECT_ROOT).stop_all(timeout_s=5.0)
+        Supervisor([c for c in children if c.proc is not None], env, Path(anchorbot.IMPORT_ROOT)).stop_all(timeout_s=5.0)
         _free_slot(slot)
     rec.wall_s = time.monotonic() - t0
     rec.log_dir = log_dir
