@@ -530,3 +530,33 @@ def test_the_course_of_the_followed_legs_is_not_bent_by_one_step_aside():
     assert abs(x - 1.4) < 0.05 and abs(y) < 0.05, (x, y)
     sup.aoi_id = 8  # another anchor of interest: no course of its own yet
     assert sup.course_prediction(5 * SCAN) is None
+
+
+def test_the_followed_legs_yield_only_to_a_track_of_its_own_not_to_one_just_found_again():
+    """Setup 2 seed 18: P5's anchor, unseen for a while, took P1's percept once in the assignment; from
+    then on the followed legs yielded P1's percepts to it as to a crosser's track, stayed behind and took
+    P5's (1.5 s on P5). Only legs tracked scan after scan for contest_tracked_s have a track of their own."""
+    import numpy as np
+
+    core = _core()
+    t, followed = _standing_anna(core)
+    for x in (0.5, 0.65, 0.8, 0.95):  # a crosser walks beside her, tracked on their own anchor
+        t += SCAN
+        core.on_legs(t, [LegPercept(1.2, 0.0), LegPercept(x, 0.3)])
+        out = core.step(t)
+    sup = core.supervisor
+    crosser = next(v.anchor_id for v in out.persons if v.y_m > 0.2)
+    persons = list(sup.persons.values())
+    me = next(k for k, pp in enumerate(persons) if pp.anchor_id == followed)
+    other = next(k for k, pp in enumerate(persons) if pp.anchor_id == crosser)
+    z = np.array([[1.15, 0.17]])  # one percept between them, nearer to her
+    t += SCAN
+
+    def yielded() -> bool:
+        scores = np.full((len(persons), 1), -np.inf)
+        scores[me, 0], scores[other, 0] = 8.9, 8.7
+        return sup._refuse_contested(persons, me, scores, z, t) and scores[me, 0] == -np.inf
+
+    assert yielded()  # tracked for 0.66 s: a track of its own
+    sup._legs_tracked_since[crosser] = t - SCAN  # found again one scan ago
+    assert not yielded()

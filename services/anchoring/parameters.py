@@ -81,6 +81,7 @@ class AnchoringParameters:
     # ... nor a percept that is the best one of another person tracked apart from them lately, unless it
     # is this many times nearer to them than to the other (a crosser's legs met theirs)
     contest_near_ratio: float = 0.5
+    contest_tracked_s: float = 0.6  # ... and whose legs were tracked scan after scan this long
     wanted_for_s: float = 300.0  # a lost anchor of interest's identity stays wanted this long
     small_person_max_m: float = 1.65
     tall_person_min_m: float = 1.80

@@ -73,6 +73,7 @@ class Supervisor:
         self._aoi_path: tuple[int | None, np.ndarray] = (None, np.zeros((0, 3)))
         # (anchor of interest, anchor -> the last stamp its tracked legs were apart from the followed legs)
         self._aoi_apart: tuple[int | None, dict[int, int]] = (None, {})
+        self._legs_tracked_since: dict[int, int] = {}  # anchor -> the first scan of its legs' unbroken track
         self.pending: Description | None = None
         self.search = ActiveSearch(self.p)
         self.counters = SupervisorCounters()
@@ -200,6 +201,11 @@ class Supervisor:
         self.counters.last_assignment = result
         taken = set()
         for pp, j in zip(persons, result.percept_of_anchor):
+            if component == LEGS:  # since when each person's legs have been tracked scan after scan
+                if j == NO_PERCEPT:
+                    self._legs_tracked_since.pop(pp.anchor_id, None)
+                elif pp.legs.functionality != Functionality.TRACK or pp.anchor_id not in self._legs_tracked_since:
+                    self._legs_tracked_since[pp.anchor_id] = stamp_ns
             if j == NO_PERCEPT:
                 pp.component(component).miss(stamp_ns)
             else:
@@ -283,7 +289,10 @@ class Supervisor:
         left of the two, it was a separate track a moment ago and is not taken over (setup 3 seed 9:
         a crosser walked past P1, who stood still with their legs hidden; the one percept was 0.19 m
         from P1's legs and 0.25 m from the crosser's, both scored 8.9 and 8.7 of 9.2, the followed
-        legs took it and went with the crosser). The followed legs miss meanwhile and stay where they
+        legs took it and went with the crosser). The other person's legs must have been tracked scan
+        after scan for contest_tracked_s: a bystander's anchor that has just taken the followed legs'
+        percept after missing its own is no track of its own (setup 2 seed 18: P5's anchor took P1's
+        percept once, then the followed legs yielded P1's to it scan after scan and took P5's). The followed legs miss meanwhile and stay where they
         were. A percept of the person track the anchor took last (leg tracker) is never refused. Sets
         those scores in scores[aoi_row] to -inf; True if any."""
         me = persons[aoi_row].legs
@@ -299,6 +308,8 @@ class Supervisor:
             if k == aoi_row or pp.legs.functionality != Functionality.TRACK or pp.legs.last_flat is None \
                     or not np.isfinite(other).any():
                 continue
+            if stamp_ns - self._legs_tracked_since.get(pp.anchor_id, stamp_ns) < self.p.contest_tracked_s * NS_PER_S:
+                continue  # only just (re)found: not a track of its own yet (it may have taken the followed legs)
             dk = math.hypot(pp.legs.last_flat[0] - me.last_flat[0], pp.legs.last_flat[1] - me.last_flat[1])
             if dk < self.p.jump_beside_m and stamp_ns - apart.get(pp.anchor_id, -recent_ns - 1) > recent_ns:
                 continue  # never apart from the followed legs lately: nothing to tell
