@@ -8,6 +8,10 @@ among the other segments within a radius (the other leg of a walker, whose stanc
 still). On the shared data (lag 2 scans, ICP for negative_2): more than 5 cm for 75 % of the
 labelled legs, 17-23 % of negative_2's leg-like segments and 4 % of the positive sets' backgrounds.
 
+A model trained with MOTION_FEATURES makes the detector keep a ScanMotion (services/base/leg_model_file);
+measured and not shipped (README, issue 10): more legs found alone, worse tracking through the leg
+tracker. free_space_features is the other measure tried (train-legs --motion-kind free).
+
 Pure: points, stamps and poses come in as arguments.
 """
 from __future__ import annotations
@@ -20,7 +24,7 @@ from anchorbot.common.kernel_library import kernel
 
 MOTION_FEATURES: tuple[str, ...] = ("motion_m", "partner_motion_m")
 MOTION_CAP_M = 0.5
-MOTION_LAG_S = 0.27  # 2 scans of the shared data at 7.5 Hz: the shipped model's lag
+MOTION_LAG_S = 0.27  # 2 scans of the shared data at 7.5 Hz: the lag measured (train-legs --motion-lag)
 NO_MOTION = -1.0  # no earlier scan (the first scans, or data without a sequence)
 
 
@@ -70,7 +74,7 @@ def motion_features(centres_xy: np.ndarray, earlier_points_xy: np.ndarray,
 
 FREE_SPACE_FEATURES: tuple[str, ...] = ("free_fraction", "partner_free_fraction")
 FREE_MARGIN_M = 0.1
-FREE_WINDOW_RAD = 0.0
+FREE_WINDOW_RAD = 0.0  # > 0: a point is seen through only if every earlier beam this near its bearing was
 
 
 def free_space_features(points_xy: np.ndarray, segment_of_point: np.ndarray, n_segments: int,
