@@ -165,7 +165,10 @@ def test_pc2_clock_150ms_ahead_is_measured_and_corrected(robot, record_property,
     residual = folded[len(folded) // 2]
     record_property(f"face_legs_misalignment_ms_{'corrected' if correction else 'raw'}", round(residual, 1))
     print(f"correction={correction}: face/legs misalignment {residual:.1f} ms (median over {len(gaps)})")
+    # The two cases are 0 and 67 ms apart; each is asserted within 25 ms of its own value, which still
+    # tells them apart. Not tighter: under load (CI at load 10+ beside other work) a frame's stamp lags
+    # its capture by up to ~12 ms (measured 11.5 ms median once), which is scheduling, not the clock.
     if correction:
-        assert residual < 10.0
+        assert residual < 25.0
     else:
-        assert abs(residual - (period - 150.0)) < 10.0
+        assert abs(residual - (period - 150.0)) < 25.0

@@ -522,5 +522,5 @@ def with_candidate_threshold(detector, params: LegTrackerParams):
         update = {"score_threshold": floor}
     else:
         return detector
-    return type(detector)(p.model_copy(update=update), detector.classifier, name=detector.name,
-                          motion=getattr(detector, "motion", None))
+    extra = {"motion": detector.motion} if getattr(detector, "motion", None) is not None else {}
+    return type(detector)(p.model_copy(update=update), detector.classifier, name=detector.name, **extra)
