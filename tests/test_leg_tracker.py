@@ -261,8 +261,10 @@ def test_base_service_with_the_tracker_enabled_replays_a_walker(tmp_path):
 
     folder = write_scan_folder(tmp_path / "scans", n_scans=40)
     config = tmp_path / "base.toml"
-    config.write_text('[robot]\nname = "tk"\n[base]\nleg_preset = "paper"\n[base.can]\nenabled = false\n'
-                      '[base.ptz]\nenabled = false\n[base.tracker]\nenabled = true\n')
+    # the recorded stamps, not the replay's wall-clock ones: the tracker's founding depends on the time
+    # between scans, which a loaded machine stretched (13 instead of 15 person percepts in a CI run)
+    config.write_text('[robot]\nname = "tk"\n[base]\nleg_preset = "paper"\nreplay_restamp = false\n'
+                      '[base.can]\nenabled = false\n[base.ptz]\nenabled = false\n[base.tracker]\nenabled = true\n')
     settings = load_settings(BaseSettings, config, env={})
     got = []
     with MemoryTransport(MemoryBus()) as t:
@@ -271,7 +273,9 @@ def test_base_service_with_the_tracker_enabled_replays_a_walker(tmp_path):
         assert service.run(install_signals=False) == 0
     assert [m.scan_seq for m in got] == list(range(40))
     persons = [p for m in got[20:] for p in m.percepts if p.is_pair]
-    assert len(persons) >= 15 and all(0.0 < p.score < 1.0 for p in persons)  # the walker, confidence from scores
+    assert len(persons) >= 15 and all(0.0 < p.score <= 1.0 for p in persons)  # the walker
+    scores = [p.score for m in got for p in m.percepts if p.is_pair]
+    assert scores[0] < 0.5 and scores == sorted(scores)   # confidence from the scores, rising as it is seen
 
 
 # ---------------------------------------------------------------------------------------- properties
