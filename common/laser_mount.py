@@ -65,6 +65,12 @@ class LaserMount(BaseModel):
         return p.model_copy(update={"x_m": x, "y_m": y, "bearing_rad": math.atan2(y, x), "range_m": math.hypot(x, y),
                                     "covariance": self.covariance_to_base(p.covariance)})
 
+    def pose_in_odom(self, base_pose: tuple[float, float, float]) -> tuple[float, float, float]:
+        """The laser's pose (x, y, yaw) in the odometry frame, given the base's pose there."""
+        x, y, t = base_pose
+        c, s = math.cos(t), math.sin(t)
+        return (x + c * self.x_m - s * self.y_m, y + s * self.x_m + c * self.y_m, t + self.yaw_rad)
+
     def scan_points_to_base(self, points: np.ndarray) -> np.ndarray:
         """(N, 2) laser-frame points in the base frame."""
         if self.is_identity or len(points) == 0:

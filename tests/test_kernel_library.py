@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from anchorbot.common.kernel_library import ArgSpec
+from tests.kernel_build import build_kernels_or_skip
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -131,12 +132,7 @@ def test_vision_with_its_compiled_kernels_imports_neither_numba_nor_scipy(tmp_pa
     from tests.vision_frames import ORL
     if not ORL.is_dir():
         pytest.skip(f"ORL faces not found at {ORL} (../shared/data)")
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ANCHORBOT_")}
-    build = subprocess.run([sys.executable, "-m", "anchorbot.common.kernel_library"], cwd=ROOT, env=env, capture_output=True,
-                           text=True, timeout=900)
-    if build.returncode == 1 and "compiler" in build.stderr.lower():
-        pytest.skip(f"no C compiler to build the kernels: {build.stderr.strip()[-300:]}")
-    assert build.returncode == 0, build.stderr[-3000:]
+    env = build_kernels_or_skip()
     out = subprocess.run([sys.executable, "-c", VISION, str(tmp_path / "ids.npz")], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]

@@ -5,7 +5,6 @@ tracker, occupancy grid) runs without numba or llvmlite and computes what numba 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +14,7 @@ import pytest
 
 from anchorbot.services.base.leg_model_file import make_detector
 from anchorbot.services.base.leg_tracker import LegTrackerParams, with_candidate_threshold
+from tests.kernel_build import build_kernels_or_skip
 from tests.synthetic_scans import leg_scan
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -131,12 +131,7 @@ def test_base_perception_with_compiled_kernels_imports_no_numba():
     """Built if stale (once per change of the kernels' files), the base's perception runs without
     numba or llvmlite, with numba's results: about 61 MB resident instead of 150-190 (the leg
     tracker's scipy.optimize adds 37 MB: 99 MB here)."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ANCHORBOT_")}
-    build = subprocess.run([sys.executable, "-m", "anchorbot.common.kernel_library"], cwd=ROOT, env=env, capture_output=True,
-                           text=True, timeout=900)
-    if build.returncode == 1 and "compiler" in build.stderr.lower():
-        pytest.skip(f"no C compiler to build the kernels: {build.stderr.strip()[-300:]}")
-    assert build.returncode == 0, build.stderr[-3000:]
+    env = build_kernels_or_skip()
     aot = _run_base(env)
     assert {"anchorbot.services.base.leg_segments", "anchorbot.services.base.occupancy_grid"} <= set(aot["files"])
     assert all(aot["files"].values()), aot["files"]

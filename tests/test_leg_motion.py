@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from anchorbot.common.laser_mount import LaserMount
 from anchorbot.services.base.leg_classifier import TreeEnsemble
 from anchorbot.services.base.leg_detection import FEATURE_NAMES, LEARNED_GATES, LegDetector
 from anchorbot.services.base.leg_model_file import LegModelError, load_model, make_detector, save_model
@@ -18,7 +19,6 @@ from anchorbot.services.base.leg_motion import (
     NO_MOTION,
     ScanMotion,
     free_space_features,
-    laser_in_odom,
     motion_features,
     motion_kernel,
     relative_pose,
@@ -81,7 +81,29 @@ def test_the_compiled_kernel_equals_the_reference(k, n, x, y, t, seed):
     rng = np.random.default_rng(seed)
     c, e = rng.uniform(-3, 3, (k, 2)), rng.uniform(-3, 3, (n, 2))
     np.testing.assert_allclose(motion_kernel(c, e, x, y, t, MOTION_CAP_M, 0.5, NO_MOTION),
-                               motion_features(c, e, (x, y, t)), atol=1e-12)
+                               _motion_oracle(c, e, (x, y, t)), atol=1e-12)
+    np.testing.assert_allclose(motion_features(c, e, (x, y, t)), _motion_oracle(c, e, (x, y, t)), atol=1e-12)
+
+
+def _motion_oracle(c: np.ndarray, p: np.ndarray, pose: tuple[float, float, float],
+                   cap_m: float = MOTION_CAP_M, partner_radius_m: float = 0.5) -> np.ndarray:
+    """motion_features written the plain numpy way (the test's oracle for the compiled kernel)."""
+    out = np.full((len(c), 2), NO_MOTION)
+    if not len(c):
+        return out
+    if len(p):
+        x, y, t = pose
+        ct, st = math.cos(t), math.sin(t)
+        q = np.column_stack([ct * p[:, 0] - st * p[:, 1] + x, st * p[:, 0] + ct * p[:, 1] + y])
+        m = np.minimum(np.sqrt(((c[:, None, :] - q[None, :, :]) ** 2).sum(-1)).min(axis=1), cap_m)
+    else:
+        m = np.full(len(c), cap_m)
+    out[:, 0] = m
+    dd = np.sqrt(((c[:, None, :] - c[None, :, :]) ** 2).sum(-1))
+    np.fill_diagonal(dd, np.inf)
+    near = dd < partner_radius_m
+    out[:, 1] = np.where(near.any(axis=1), np.where(near, m[None, :], NO_MOTION).max(axis=1), NO_MOTION)
+    return out
 
 
 def test_earlier_scan_is_chosen_by_age_not_by_count():
@@ -113,7 +135,7 @@ def test_a_post_stays_put_while_the_robot_drives_past_it():
     out = None
     for i, stamp in enumerate((0.0, 0.1, 0.2)):
         base = (0.4 * i, 0.05 * i, 0.1 * i)
-        lp = laser_in_odom(base, mount)
+        lp = LaserMount(x_m=mount[0], y_m=mount[1], yaw_rad=mount[2]).pose_in_odom(base)
         c, s_ = math.cos(lp[2]), math.sin(lp[2])
         d = post_world - lp[:2]
         seen = np.column_stack([c * d[:, 0] + s_ * d[:, 1], -s_ * d[:, 0] + c * d[:, 1]])

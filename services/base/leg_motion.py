@@ -37,39 +37,17 @@ def relative_pose(earlier: tuple[float, float, float], now: tuple[float, float, 
     return (c * dx + s * dy, -s * dx + c * dy, t0 - t1)
 
 
-def laser_in_odom(base_pose: tuple[float, float, float], mount: tuple[float, float, float]) -> tuple[float, float, float]:
-    """The laser's pose in the odometry frame from the base's pose there and the laser's on the base."""
-    x, y, t = base_pose
-    mx, my, myaw = mount
-    c, s = math.cos(t), math.sin(t)
-    return (x + c * mx - s * my, y + s * mx + c * my, t + myaw)
-
-
 def motion_features(centres_xy: np.ndarray, earlier_points_xy: np.ndarray,
                     earlier_in_now: tuple[float, float, float] = (0.0, 0.0, 0.0),
                     cap_m: float = MOTION_CAP_M, partner_radius_m: float = 0.5) -> np.ndarray:
     """(k, 2): per segment centre (current laser frame) its motion and its partners' largest motion
     (NO_MOTION without partners); `earlier_points_xy` in the earlier laser frame, whose pose in the
-    current frame is `earlier_in_now` (relative_pose). Without earlier points every motion is the cap."""
-    c = np.asarray(centres_xy, np.float64).reshape(-1, 2)
-    out = np.full((len(c), 2), NO_MOTION)
-    if not len(c):
-        return out
-    p = np.asarray(earlier_points_xy, np.float64).reshape(-1, 2)
-    if len(p):
-        x, y, t = earlier_in_now
-        ct, st = math.cos(t), math.sin(t)
-        q = np.column_stack([ct * p[:, 0] - st * p[:, 1] + x, st * p[:, 0] + ct * p[:, 1] + y])
-        d = np.sqrt(((c[:, None, :] - q[None, :, :]) ** 2).sum(-1)).min(axis=1)
-        m = np.minimum(d, cap_m)
-    else:
-        m = np.full(len(c), cap_m)
-    out[:, 0] = m
-    dd = np.sqrt(((c[:, None, :] - c[None, :, :]) ** 2).sum(-1))
-    np.fill_diagonal(dd, np.inf)
-    near = dd < partner_radius_m
-    out[:, 1] = np.where(near.any(axis=1), np.where(near, m[None, :], NO_MOTION).max(axis=1), NO_MOTION)
-    return out
+    current frame is `earlier_in_now` (relative_pose). Without earlier points every motion is the cap.
+    motion_kernel does the work (the detector calls it directly)."""
+    c = np.ascontiguousarray(np.asarray(centres_xy, np.float64).reshape(-1, 2))
+    p = np.ascontiguousarray(np.asarray(earlier_points_xy, np.float64).reshape(-1, 2))
+    x, y, t = earlier_in_now
+    return motion_kernel(c, p, float(x), float(y), float(t), float(cap_m), float(partner_radius_m), NO_MOTION)
 
 
 FREE_SPACE_FEATURES: tuple[str, ...] = ("free_fraction", "partner_free_fraction")
@@ -126,8 +104,8 @@ def free_space_features(points_xy: np.ndarray, segment_of_point: np.ndarray, n_s
 
 @kernel("f8[:, ::1]", "f8[:, ::1]", "f8", "f8", "f8", "f8", "f8", "f8")
 def motion_kernel(centres, earlier, x, y, t, cap, partner_radius, no_motion):
-    """motion_features' maths, compiled: centres (k, 2) current laser frame, earlier (n, 2) returns
-    in the earlier laser frame whose pose in the current one is (x, y, t)."""
+    """motion_features, compiled: centres (k, 2) current laser frame, earlier (n, 2) returns in the
+    earlier laser frame whose pose in the current one is (x, y, t); distances capped at `cap`."""
     k = centres.shape[0]
     n = earlier.shape[0]
     out = np.full((k, 2), no_motion)

@@ -40,7 +40,6 @@ from anchorbot.services.base.drive_link import CanSection, DriveLink
 from anchorbot.services.base.follow import FollowParams
 from anchorbot.services.base.leg_detection import DEFAULT_PRESET, PRESET_NAMES, LegDetector, LegParams, ScanError
 from anchorbot.services.base.leg_model_file import MODEL_PATH, make_detector
-from anchorbot.services.base.leg_motion import laser_in_odom
 from anchorbot.services.base.leg_tracker import LegTracker, LegTrackerParams, scan_points, with_candidate_threshold
 from anchorbot.services.base.motion_control import MotionControl
 from anchorbot.services.base.pan_tilt_link import PanTiltLink, PtzSection
@@ -159,26 +158,27 @@ class LegPerception:
             processing_ns=max(service.clock.monotonic_ns() - t0, 0)))
 
 
+    def _base_pose(self, stamp_ns: int) -> tuple[float, float, float]:
+        """The base's odometry pose at the stamp; without odometry (yet, or older than the history) the
+        last pose known, else a standing robot."""
+        pose = self.pose_at(stamp_ns) if self.pose_at is not None else None
+        if pose is not None:
+            self._last_pose = tuple(pose)
+        return self._last_pose
+
     def _laser_pose(self, stamp_ns: int) -> tuple[float, float, float] | None:
         """The laser's odometry pose at the stamp, for a detector with motion columns (else None)."""
         if getattr(self.detector, "motion", None) is None:
             return None
-        pose = self.pose_at(stamp_ns) if self.pose_at is not None else None
-        if pose is not None:
-            self._last_pose = tuple(pose)
-        m = self.mount
-        return laser_in_odom(self._last_pose, (m.x_m, m.y_m, m.yaw_rad))
+        return self.mount.pose_in_odom(self._base_pose(stamp_ns))
 
     def _track(self, scan: LaserScan) -> tuple[LegPercept, ...]:
         """Detector -> legs and returns in the base frame -> the tracker at the base pose of the scan's stamp."""
-        pose = self.pose_at(scan.stamp_ns) if self.pose_at is not None else None
-        if pose is not None:
-            self._last_pose = tuple(pose)
-        m = self.mount
-        det = self.detector.detect_scan(scan, laser_in_odom(self._last_pose, (m.x_m, m.y_m, m.yaw_rad)))
+        base = self._base_pose(scan.stamp_ns)
+        motion = getattr(self.detector, "motion", None) is not None
+        det = self.detector.detect_scan(scan, self.mount.pose_in_odom(base) if motion else None)
         pts = scan_points(scan.ranges_m, scan.angles_rad(), scan.range_min_m, scan.range_max_m)
-        # no odometry (yet, or older than the history): the last pose known, else a standing robot
-        return self.tracker.update(scan.stamp_ns, self._last_pose,
+        return self.tracker.update(scan.stamp_ns, base,
                                    self.mount.scan_points_to_base(det.leg_xy), det.leg_score,
                                    self.mount.scan_points_to_base(pts), (self.mount.x_m, self.mount.y_m))
 

@@ -309,9 +309,9 @@ def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float 
                  progress=None, tracker_params=None) -> TrackRun:
     """Leg detector [-> leg tracker] -> AnchoringCore.on_legs -> step, scan by scan, with the poses
     of robot_poses; tracker_params (LegTrackerParams) puts the leg tracker in between, as the base does."""
+    from anchorbot.common.laser_mount import LaserMount
     from anchorbot.services.anchoring.anchoring_core import AnchoringCore
     from anchorbot.services.anchoring.percept import LegPercept, Pose2D
-    from anchorbot.services.base.leg_motion import laser_in_odom
     from anchorbot.services.base.leg_tracker import LegTracker, scan_points
 
     core = AnchoringCore(params)
@@ -323,6 +323,7 @@ def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float 
     poses = robot_poses(seq)
     mx, my, myaw = _mount(seq.laser_pose)
     mc, ms = math.cos(myaw), math.sin(myaw)
+    laser = LaserMount.model_construct(x_m=mx, y_m=my, yaw_rad=myaw)  # the sequence's pose, as meta.json gives it
     max_age_ns = max_age_s * 1e9
     hyp_ids: list[list[int]] = []
     hyp_xy: list[np.ndarray] = []
@@ -334,7 +335,7 @@ def run_pipeline(seq: LabelledSequence, detector, params=None, max_age_s: float 
         t0 = clock()
         det, tracked = (), []
         stamp_s = float(s.stamps_s[i])
-        lpose = laser_in_odom(tuple(poses[i].tolist()), (mx, my, myaw)) if detector.motion is not None else None
+        lpose = laser.pose_in_odom(tuple(poses[i].tolist())) if detector.motion is not None else None
         if tracker is None:
             det = detector.detect_arrays(s.ranges_m[i], angles, s.range_min_m, s.range_max_m, stamp_s, lpose)
         else:  # the leg tracker (services/base/leg_tracker.py): legs and returns in the base frame at the
