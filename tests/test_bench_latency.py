@@ -78,3 +78,20 @@ def test_memory_rows_name_the_heavy_libraries_a_service_loaded():
     text = table(r)
     assert "OVER by 39 MB" in text and "loaded: numba, scipy" in text and "no numba, scipy or sklearn" in text
     assert "kernels compiled ahead of time" in text
+
+
+def test_table_gives_the_ratio_to_the_round_trip_after_the_scans_idle_gap_too():
+    """The baseline measured as the scans are (one round trip per laser period, issue 15): the
+    table shows p50 / hot round trip and, in brackets, p50 / round trip after the idle gap."""
+    ph = {"laser_hz": 4.6, "camera_hz": 3.1, "scans": 10, "images": 0, "laser_to_person_n": 10,
+          "laser_to_person_p50_ms": 2.0, "laser_to_person_p99_ms": 3.0}
+    for k in ("laser_to_legs", "legs_to_person", "image_to_face_update", "image_to_faces"):
+        ph.update({f"{k}_p50_ms": None, f"{k}_p99_ms": None})
+    ph.update(face_updates=0, detect_p50_ms=None, vision_processing_p50_ms=None, legs_grounded_fraction=1.0,
+              face_grounded_fraction=0.0)
+    r = {"setup": "loopback", "fallback_reason": None, "zenoh_rtt_p50_ms": 0.5, "zenoh_rtt_p99_ms": 1.0, "pings": 3,
+         "zenoh_rtt_idle_p50_ms": 1.0, "zenoh_rtt_idle_p99_ms": 1.5, "idle_pings": 20,
+         "phases": {"1x": ph}, "stage_costs_us": {}, "targets": {"rss_mb": 150.0}, "rss": {}}
+    line = next(ln for ln in table(r).splitlines() if ln.startswith("laser -> person anchors"))
+    assert "4.0 (2.0)" in line
+    assert "after the scans' idle gap" in table(r)

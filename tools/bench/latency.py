@@ -100,7 +100,7 @@ def _transport(name: str, addrs: dict[str, str]):
 
 def _phases(args) -> list[tuple[str, float, float, float, float]]:
     """(label, start_s, end_s, laser_hz, camera_hz) after the go time; a ping phase first."""
-    out, t = [], args.ping_s + 0.5
+    out, t = [], args.ping_s + args.idle_pings / PAPER_LASER_HZ + 0.5
     for x in args.rates:
         d = args.duration_s if x > 1 else max(args.duration_s, args.min_paper_s)
         out.append((f"{x:g}x", t, t + d, PAPER_LASER_HZ * x, PAPER_CAMERA_HZ * x))
@@ -137,6 +137,16 @@ def _sleep_until(t_wall: float) -> None:
         time.sleep(min(left, 0.05) if left > 0.002 else 0.0002)
 
 
+def _tracing(args, role: str):
+    """With --trace: the stage_trace module, installed in this process and dumped at its exit."""
+    if not args.trace_dir:
+        return None
+    from anchorbot.tools.bench import stage_trace
+    stage_trace.install()
+    stage_trace.dump_at_exit(str(Path(args.trace_dir) / f"{role}.json"), role)
+    return stage_trace
+
+
 def role_source(args) -> int:
     """pc1's laser driver: pings the probe (Zenoh round trip), then scans at each phase's rate."""
     from anchorbot.common import keys
@@ -147,7 +157,9 @@ def role_source(args) -> int:
     top = max(p[3] for p in phases)
     scans, _, _ = scene(int(top * 2), 0, top, 1.0)
     rtts: list[float] = []
+    idle_rtts: list[float] = []
     got = threading.Event()
+    trace = _tracing(args, "source")
     with _transport("source", args.addrs) as t:
         t.subscribe(PONG_KEY, lambda k, p: got.set())
         alive = _watch_alive(t, args.robot, {"base", "anchoring"})
@@ -166,6 +178,13 @@ def role_source(args) -> int:
             if got.wait(0.5):
                 rtts.append((time.perf_counter_ns() - t0) / 1e6)
             time.sleep(0.005)
+        for i in range(args.idle_pings):  # after the idle gap the scans see at the paper's rate
+            _sleep_until(end + (i + 1) / PAPER_LASER_HZ)
+            got.clear()
+            t0 = time.perf_counter_ns()
+            t.publish(PING_KEY, b"x" * 64)
+            if got.wait(0.5 / PAPER_LASER_HZ):
+                idle_rtts.append((time.perf_counter_ns() - t0) / 1e6)
         key, seq = keys.LASER_SCAN.key(args.robot), 0
         rate_rtts: dict[str, list[float]] = {}
         for label, start, stop, laser_hz, _ in phases:
@@ -176,6 +195,8 @@ def role_source(args) -> int:
                     break
                 _sleep_until(due)
                 s = scans[seq % len(scans)]
+                if trace:
+                    trace.mark("acquire", label)
                 stamp = time.time_ns()  # acquisition
                 t.publish(key, encode(LaserScan(stamp_ns=stamp, seq=seq, frame_id=s.frame_id,
                                                 angle_min_rad=s.angle_min_rad,
@@ -189,7 +210,8 @@ def role_source(args) -> int:
                     t.publish(PING_KEY, b"x" * 64)
                     if got.wait(0.4 / laser_hz):
                         rate_rtts.setdefault(label, []).append((time.perf_counter_ns() - t0) / 1e6)
-        print(json.dumps({"rtt_ms": rtts, "scans": seq, "rate_rtt_ms": rate_rtts}), flush=True)
+        print(json.dumps({"rtt_ms": rtts, "idle_rtt_ms": idle_rtts, "scans": seq, "rate_rtt_ms": rate_rtts}),
+              flush=True)
     return 0
 
 
@@ -228,6 +250,7 @@ def role_probe(args) -> int:
     from anchorbot.common.codec import decode
 
     legs, faces, anchors, scans = [], [], [], []
+    _tracing(args, "probe")
     with _transport("probe", args.addrs) as t:
         t.subscribe(PING_KEY, lambda k, p: t.publish(PONG_KEY, p))
 
@@ -499,7 +522,12 @@ def run(args) -> dict:
     common_args = ["--robot", robot, "--addrs", json.dumps(addrs),
                    "--rates", ",".join(f"{x:g}" for x in args.rates), "--duration", str(args.duration_s),
                    "--min-paper-s", str(args.min_paper_s), "--ping-s", str(args.ping_s), "--gap-s", str(args.gap_s),
+                   "--idle-pings", str(args.idle_pings),
                    *(["--rate-pings"] if args.rate_pings else []), *(["--scan-hop"] if args.scan_hop else [])]
+    trace_dir = logdir / "trace" if args.trace else None
+    if trace_dir:
+        trace_dir.mkdir(exist_ok=True)
+        common_args += ["--trace-dir", str(trace_dir)]
     env = {k: v for k, v in os.environ.items() if not k.startswith("ANCHORBOT_")}
     env.update(PYTHONPATH=str(ROOT), ANCHORBOT_CONFIG=str(ROOT / "config" / "sim.toml"), ANCHORBOT_ROBOT__NAME=robot,
                ANCHORBOT_VISION__IDENTITIES_FILE=str(logdir / "ids.npz"), ANCHORBOT_LOG__LEVEL="WARNING")
@@ -526,7 +554,10 @@ def run(args) -> dict:
             net.up()
         log(f"{'namespaces pc1/pc2 over a veth pair' if net else 'loopback'}; logs in {logdir}")
         for name in SERVICES:  # the system graph's bench profile (tests/test_system_graph.py)
-            start(name, launcher.service_argv(name, *(("--no-drives", "--no-ptz") if name == "base" else ())))
+            argv = launcher.service_argv(name, *(("--no-drives", "--no-ptz") if name == "base" else ()))
+            if trace_dir and argv[1] == "-m":  # the same module under the stage tracer
+                argv = [argv[0], "-m", "anchorbot.tools.bench.stage_trace", str(trace_dir / f"{name}.json"), *argv[2:]]
+            start(name, argv)
         for role in ("probe", "source", "camera"):
             start(role, [sys.executable, "-m", "anchorbot.tools.bench.latency", "--role", role, *common_args])
         log("stage costs in this process while the services start ...")
@@ -583,14 +614,36 @@ def run(args) -> dict:
         if net:
             net.down()
     rtt = results["source"]["rtt_ms"]
+    idle_rtt = results["source"].get("idle_rtt_ms", [])
     per_phase = analyse(results["probe"], phases, go)
+    trace = _trace_breakdown(trace_dir, [p[0] for p in phases]) if trace_dir else {}
     for label, xs in results["source"].get("rate_rtt_ms", {}).items():
         per_phase[label].update(rtt_at_rate_p50_ms=_pct(xs, 0.5), rtt_at_rate_p99_ms=_pct(xs, 0.99), rtt_at_rate_n=len(xs))
     return {"setup": ("namespaces" if net else "loopback") + (f", SCHED_FIFO {args.realtime} for {', '.join(REALTIME)}"
                                                            if args.realtime else ""), "fallback_reason": why,
             "zenoh_rtt_p50_ms": _pct(rtt, 0.5), "zenoh_rtt_p99_ms": _pct(rtt, 0.99), "pings": len(rtt),
+            "zenoh_rtt_idle_p50_ms": _pct(idle_rtt, 0.5), "zenoh_rtt_idle_p99_ms": _pct(idle_rtt, 0.99),
+            "idle_pings": len(idle_rtt), "trace": trace,
             "phases": per_phase, "stage_costs_us": costs, "stage_costs_cold_us": cold, "rss": rss, "kernels": kernels,
             "targets": {"laser_to_person_p50_ms": 2.0, "laser_to_person_p99_ms": 5.0, "rss_mb": 150.0}}
+
+
+def _trace_breakdown(trace_dir: Path, labels: list[str]) -> dict:
+    """--trace: each phase's laser path step by step from the processes' stamps (stage_trace)."""
+    from anchorbot.tools.bench import stage_trace
+    traces = {}
+    for f in sorted(trace_dir.glob("*.json")):
+        try:
+            traces[f.stem] = json.loads(f.read_text())["events"]
+        except (OSError, ValueError, KeyError) as exc:
+            log(f"trace {f} unreadable: {exc}")
+    if "source" not in traces:
+        return {}
+    out = {}
+    for label in labels:
+        acq = [e[0] for e in traces["source"] if e[1] == "acquire" and e[2] == label]
+        out[label] = stage_trace.breakdown(traces, acq)
+    return out
 
 
 def table(r: dict) -> str:
@@ -598,14 +651,21 @@ def table(r: dict) -> str:
     lines = [f"anchorbot bench latency ({r['setup']}"
              + (f", fallback: {r['fallback_reason']}" if r["fallback_reason"] else "") + ")",
              f"baseline: Zenoh round trip in Python, pc1 -> pc2 -> pc1: p50 {r['zenoh_rtt_p50_ms']} ms, "
-             f"p99 {r['zenoh_rtt_p99_ms']} ms ({r['pings']} pings)", "",
-             f"{'path':<34}{'rate':>6}{'n':>6}{'p50 ms':>9}{'p99 ms':>9}{'p50/RTT':>9}  target"]
+             f"p99 {r['zenoh_rtt_p99_ms']} ms ({r['pings']} pings 5 ms apart)",
+             *([f"          after the scans' idle gap ({1e3 / PAPER_LASER_HZ:.0f} ms, the paper's laser period): p50 "
+                f"{r['zenoh_rtt_idle_p50_ms']} ms, p99 {r['zenoh_rtt_idle_p99_ms']} ms ({r['idle_pings']} pings); "
+                f"p50/RTT idle in brackets"] if r.get("idle_pings") else []), "",
+             f"{'path':<34}{'rate':>6}{'n':>6}{'p50 ms':>9}{'p99 ms':>9}{'p50/RTT':>14}  target"]
+
+    idle = r.get("zenoh_rtt_idle_p50_ms")
 
     def row(name, ph, key, n, target=""):
         p50, p99 = ph[f"{key}_p50_ms"], ph.get(f"{key}_p99_ms")
         ratio = f"{p50 / rtt:.1f}" if p50 is not None else "-"
+        if p50 is not None and idle:
+            ratio += f" ({p50 / idle:.1f})"
         lines.append(f"{name:<34}{ph['label']:>6}{n:>6}{p50 if p50 is not None else '-':>9}"
-                     f"{p99 if p99 is not None else '-':>9}{ratio:>9}  {target}")
+                     f"{p99 if p99 is not None else '-':>9}{ratio:>14}  {target}")
 
     for label, ph in r["phases"].items():
         ph = dict(ph, label=label)
@@ -622,6 +682,9 @@ def table(r: dict) -> str:
                      f"{ph['detect_p50_ms']} ms, vision p50 {ph['vision_processing_p50_ms']} ms; persons' legs "
                      f"grounded {ph['legs_grounded_fraction']:.0%}, face grounded {ph['face_grounded_fraction']:.0%} "
                      f"of anchor messages")
+        if r.get("trace", {}).get(label):
+            from anchorbot.tools.bench.stage_trace import breakdown_table
+            lines.append(breakdown_table(r["trace"][label], label))
     lines.append("")
     lines.append("laser path stages in one process (median us): " + ", ".join(
         f"{k} {v}" for k, v in r["stage_costs_us"].items()) + f"; sum {sum(r['stage_costs_us'].values()):.0f}")
@@ -673,6 +736,14 @@ def parser() -> argparse.ArgumentParser:
                    help="the probe also receives the scans (one hop from the source, over the link): splits "
                         "laser -> leg percepts into the hop and the base's part (the source then sends each "
                         "scan twice)")
+    p.add_argument("--idle-pings", type=int, default=20, metavar="N",
+                   help="after the ping phase, N round trips one laser period apart (the idle gap each scan "
+                        "sees at the paper's rate): the baseline measured as the scans are (default 20, ~4 s)")
+    p.add_argument("--trace", action="store_true",
+                   help="run the services under tools/bench/stage_trace.py: every step of each scan's way "
+                        "(receive, queue, decode, detect, step, encode, put; all processes' monotonic clock), "
+                        "the laser path cut into its hops and stages per phase")
+    p.add_argument("--trace-dir", help=argparse.SUPPRESS)
     p.add_argument("--log-dir", help="keep the process logs here (default: a temp dir)")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.add_argument("--role", choices=("source", "camera", "probe"), help=argparse.SUPPRESS)
