@@ -131,6 +131,7 @@ FILES: dict[str, KernelFile] = {}     # module name -> its kernels
 # the project's kernel modules (`anchorbot build-kernels` builds these; one of them without a
 # @kernel, i.e. still on numba.njit, is skipped)
 PROJECT_KERNELS = ("anchorbot.services.vision.eigenface", "anchorbot.services.vision.face_verifier", "anchorbot.services.vision.face_pipeline",
+                   "anchorbot.services.vision.skin_model",
                    "anchorbot.services.base.leg_segments", "anchorbot.services.base.occupancy_grid", "anchorbot.services.base.leg_motion")
 
 

@@ -18,13 +18,13 @@ SCRIPT = textwrap.dedent("""
     import json
 
     import numba
-    from anchorbot.services.vision import eigenface, face_pipeline, face_verifier
+    from anchorbot.services.vision import eigenface, face_pipeline, face_verifier, skin_model
     from anchorbot.services.vision.face_model_file import load_face_model, load_face_verifier, load_skin_prior
     from anchorbot.services.vision.face_pipeline import FacePipeline, PipelineConfig
     from anchorbot.services.vision.skin_model import SkinSegmenter
     from tests.vision_frames import orl_frame
 
-    kernels = {f"{mod.__name__}.{k}": v for mod in (eigenface, face_pipeline, face_verifier)
+    kernels = {f"{mod.__name__}.{k}": v for mod in (eigenface, face_pipeline, face_verifier, skin_model)
                for k, v in vars(mod).items() if isinstance(v, numba.core.registry.CPUDispatcher)}
     spaces = load_face_model()
     locus, glob = load_skin_prior()

@@ -334,3 +334,15 @@ def test_identity_space_lda_projection_is_consistent():
     p = s.project(x)
     np.testing.assert_allclose(p.var(0), s.eigenvalues, rtol=1e-3)
     assert fit_identity_space(x[:36], y[:36], 20).meta["projection"] == "pca"     # 9 people: PCA
+
+
+def test_preprocess_many_is_preprocess_of_each_patch():
+    """The identity-crop refinement's batch (views into one frame) gives what preprocess gives each crop."""
+    from anchorbot.services.vision.eigenface import EQUALIZE, STANDARDIZE, preprocess, preprocess_many
+    rng = np.random.default_rng(5)
+    frame = rng.integers(0, 256, (120, 160), dtype=np.uint8)
+    patches = [frame[5:5 + h, 9:9 + w] for w, h in ((30, 36), (61, 73), (92, 112), (37, 43))]
+    for mode in (STANDARDIZE, EQUALIZE):
+        want = np.stack([preprocess(np.ascontiguousarray(p), mode) for p in patches])
+        assert np.array_equal(preprocess_many(patches, mode), want)
+    assert preprocess_many([], STANDARDIZE).shape == (0, 1591)

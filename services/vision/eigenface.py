@@ -125,6 +125,24 @@ def preprocess(patch: np.ndarray, mode: str = EQUALIZE) -> np.ndarray:
     raise ValueError(f"unknown preprocessing {mode!r}")
 
 
+def preprocess_many(patches: list[np.ndarray], mode: str = EQUALIZE) -> np.ndarray:
+    """`preprocess` of several grey uint8 patches (views into a frame are fine): (n, 1591) float32.
+    Standardised patches are normalised in one batch (the identity-crop refinement prepares 24 per
+    face; one call each cost about 30 us, mostly Python)."""
+    if mode != STANDARDIZE or not patches:
+        return np.stack([preprocess(np.ascontiguousarray(p), mode) for p in patches]) if patches else np.zeros((0, FACE_PIXELS), np.float32)
+    small = np.empty((len(patches), FACE_PIXELS), np.uint8)
+    for i, p in enumerate(patches):
+        if p.dtype != np.uint8 or p.ndim != 2 or min(p.shape) < 2:
+            raise ValueError(f"preprocess wants a 2-D uint8 patch, got {p.dtype} {p.shape}")
+        small[i] = cv2.resize(p, (FACE_W, FACE_H), interpolation=cv2.INTER_AREA).reshape(-1)
+    m = small.mean(1)
+    sd = small.std(1)
+    v = small.astype(np.float32)
+    return ((v - m.astype(np.float32)[:, None]) * (48.0 / (sd + 1.0)).astype(np.float32)[:, None]
+            + np.float32(128.0))
+
+
 def crop_orl_central(img: np.ndarray) -> np.ndarray:
     """The central-face crop of an ORL-like image (face filling the frame), scaled to its 92x112 frame."""
     h, w = img.shape[:2]
@@ -153,6 +171,10 @@ class FaceSpace:
     def prepare(self, patch: np.ndarray) -> np.ndarray:
         """A grey uint8 patch as this space's preprocessed vector."""
         return preprocess(patch, self.preprocessing)
+
+    def prepare_many(self, patches: list[np.ndarray]) -> np.ndarray:
+        """Grey uint8 patches as this space's preprocessed vectors (n, d), in one batch where it can."""
+        return preprocess_many(patches, self.preprocessing)
 
     @property
     def n_components(self) -> int:

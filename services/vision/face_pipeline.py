@@ -49,7 +49,14 @@ from anchorbot.services.vision.face_verifier import (
 )
 from anchorbot.services.vision.identification import FaceIdentifier, Identity
 from anchorbot.services.vision.identity_crop import refined_identity_box
-from anchorbot.services.vision.skin_model import SkinRegion, SkinSegmenter
+from anchorbot.services.vision.skin_model import (
+    _BIN_G,
+    _BIN_R,
+    SkinRegion,
+    SkinSegmenter,
+    _label_owner_counts,
+    _owner_image,
+)
 
 WINDOW_MAX_SURVIVORS = 400     # per-window-HOG verifiers: per region and size, the best gated windows kept
 
@@ -104,6 +111,9 @@ def _load_kernels(pipe: "FacePipeline") -> None:
     if _KERNELS_LOADED:
         return
     raw = np.zeros((1, FACE_H * FACE_W), np.uint8)
+    pipe.segmenter.local_gaussian(np.zeros((4, 4, 3), np.uint8), (2.0, 2.0), (1.0, 1.0))
+    _owner_image(np.zeros((1, 1, 3), np.uint8), pipe.segmenter._params(), pipe.segmenter._max_d2(), _BIN_R, _BIN_G)
+    _label_owner_counts(np.zeros((1, 1), np.int32), np.zeros((1, 1), np.uint8), 1, 2)
     pipe.detect_space.coefficients(equalize_rows(gather_windows(np.zeros((FACE_H, FACE_W), np.uint8), [0], [0])))
     if pipe.verifier is not None:
         gw, gb, _ = pipe._gate()

@@ -64,7 +64,7 @@ def refined_identity_box(grey: np.ndarray, cx: float, cy: float, detected_w: flo
     if w < REFINE_MIN_W_PX:
         return identity_box(tcx, tcy, w)
     h_img, w_img = grey.shape[:2]
-    boxes, vecs = [], []
+    boxes, crops = [], []
     for s in REFINE_SCALES:
         for dy in REFINE_SHIFTS:
             left, top, bw, bh = box = identity_box(tcx, tcy + dy * w * s, w * s)
@@ -72,7 +72,7 @@ def refined_identity_box(grey: np.ndarray, cx: float, cy: float, detected_w: flo
             if x0 < 0 or y0 < 0 or x1 > w_img or y1 > h_img or x1 - x0 < 4 or y1 - y0 < 4:
                 continue
             boxes.append(box)
-            vecs.append(space.prepare(np.ascontiguousarray(grey[y0:y1, x0:x1])))
+            crops.append(grey[y0:y1, x0:x1])
     if not boxes:
         return identity_crop_box(cx, cy, detected_w, preset)
-    return boxes[int(np.argmin(space.residual(np.stack(vecs))))]
+    return boxes[int(np.argmin(space.residual(space.prepare_many(crops))))]

@@ -2,10 +2,12 @@
 (paper 6.2, after Fritsch et al. [8]); the skin locus filters pixels before a model is updated.
 
 Pure: the locus and the global model come in as values (`skin_locus.json` is read by the shell).
-Speed: colours are quantised to 5 bits per channel (32768 bins); the skin decision for every bin is
-a lookup table rebuilt only when the models change (every frame with a verified face), so a frame
-costs one table lookup per pixel; the table is built from squared Mahalanobis distances in float32
-(p >= threshold <=> d^2 <= -2 ln threshold), without the exponential.
+Speed: colours are quantised to 5 bits per channel (32768 bins); the skin decision of a bin comes
+from squared Mahalanobis distances in float32 (p >= threshold <=> d^2 <= -2 ln threshold), without
+the exponential. The models change in every frame with a verified face, so one numba pass over the
+frame decides each bin the frame holds the first time it meets it (`_owner_image`; the whole table,
+`_build_lut`, gives the same owners and serves the tests). The face-ellipse statistics that update a
+model are one numba pass too (`_ellipse_moments`).
 """
 from __future__ import annotations
 
@@ -13,6 +15,8 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+
+from anchorbot.common.kernel_library import kernel
 
 BITS = 5
 LEVELS = 1 << BITS
@@ -171,6 +175,18 @@ class SkinSegmenter:
         owner[best > np.float32(-2.0 * np.log(self.threshold))] = NO_MODEL
         return owner
 
+    def _params(self) -> np.ndarray:
+        """(1 + tracked models, 5) float32 rows (mean r, mean g, a, 2b, c) of the inverse covariances
+        [[a, b], [b, c]]: what `SkinGaussian.distance2` computes with, for `_owner_image`."""
+        rows = []
+        for g in [self.global_model] + [m.gaussian for m in self.models]:
+            (a, b), (_, c) = np.linalg.inv(g.cov).astype(np.float32)
+            rows.append((np.float32(g.mean[0]), np.float32(g.mean[1]), a, np.float32(2.0) * b, c))
+        return np.array(rows, np.float32)
+
+    def _max_d2(self) -> np.float32:
+        return np.float32(-2.0 * np.log(self.threshold))
+
     def _owners(self) -> np.ndarray:
         if self._lut is None:
             self._lut = self._build_lut()
@@ -185,18 +201,16 @@ class SkinSegmenter:
     def segment(self, bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[SkinRegion]]:
         """(binary mask uint8, label image int32, regions) for a whole BGR uint8 frame."""
         self.frame += 1
-        owner = np.take(self._owners(), bin_index(bgr))
-        mask = (owner != NO_MODEL).astype(np.uint8)
+        owner, mask = _owner_image(np.ascontiguousarray(bgr), self._params(), self._max_d2(), _BIN_R, _BIN_G)
         n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
         regions = []
         ids = [-1] + [m.model_id for m in self.models]
+        counts = _label_owner_counts(labels, owner, n, len(ids)) if len(ids) > 1 else None
         for lab in np.nonzero(stats[1:, cv2.CC_STAT_AREA] >= self.min_region_area)[0] + 1:
             lab = int(lab)
             x, y, w, h, area = (int(v) for v in stats[lab])
-            if len(ids) > 1:
-                sel = owner[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab]
-                counts = np.bincount(sel, minlength=len(ids))[: len(ids)]
-                mid = ids[int(np.argmax(counts))]
+            if counts is not None:
+                mid = ids[int(np.argmax(counts[lab]))]
             else:
                 mid = -1
             regions.append(SkinRegion(lab, x, y, w, h, area, float(cents[lab][0]),
@@ -215,16 +229,14 @@ class SkinSegmenter:
             return None
         m = np.zeros((y1 - y0, x1 - x0), np.uint8)       # the ellipse's bounding box only
         cv2.ellipse(m, (cx - x0, cy - y0), (ax, ay), 0, 0, 360, 1, -1)
-        px = bgr[y0:y1, x0:x1][m > 0]
-        if len(px) == 0:
+        lc = self.locus
+        n, mr, mg, srr, srg, sgg = _ellipse_moments(
+            np.ascontiguousarray(bgr[y0:y1, x0:x1]), m, np.array([*lc.upper, *lc.lower], np.float32),
+            np.float32(lc.white_radius ** 2), np.float32(lc.r_min), np.float32(lc.r_max))
+        if n < max(self.min_update_pixels, 2):
             return None
-        rg = chromaticity(px)
-        rg = rg[self.locus.contains(rg[:, 0], rg[:, 1])]
-        if len(rg) < self.min_update_pixels:
-            return None
-        d = rg - rg.mean(0, dtype=np.float64)
-        cov = (d.T @ d) / (len(rg) - 1) + np.eye(2) * 1e-6     # np.cov, without its overhead
-        return SkinGaussian(rg.mean(0), cov)
+        cov = np.array([[srr, srg], [srg, sgg]]) / (n - 1) + np.eye(2) * 1e-6
+        return SkinGaussian(np.array([mr, mg]), cov)
 
     def update_face(self, bgr: np.ndarray, region: SkinRegion | None, centre: tuple[float, float],
                     axes: tuple[float, float]) -> int | None:
@@ -255,3 +267,102 @@ class SkinSegmenter:
         if len(self.models) > 250:
             self.models = sorted(self.models, key=lambda m: -m.last_used_frame)[:250]
             self._lut = None
+
+
+@kernel("u1[:, :, ::1]", "f4[:, ::1]", "f4", "f4[::1]", "f4[::1]", fastmath=False)
+def _owner_image(bgr, params, max_d2, bin_r, bin_g):
+    """(owner, mask) uint8 images of a BGR frame: the owner of a pixel's colour bin (`bin_index`) is
+    the model (row of params: mean r, mean g, a, 2b, c) with the least float32 squared Mahalanobis
+    distance of the bin centre (the first on ties), NO_MODEL when that exceeds max_d2, as
+    `SkinSegmenter._build_lut`; each bin the frame holds is decided once."""
+    h, w = bgr.shape[0], bgr.shape[1]
+    lut = np.full(1 << (3 * BITS), 254, np.uint8)        # 254: not decided yet
+    owner = np.empty((h, w), np.uint8)
+    mask = np.empty((h, w), np.uint8)
+    shift = 8 - BITS
+    for y in range(h):
+        for x in range(w):
+            i = ((np.int64(bgr[y, x, 0]) >> shift) << (2 * BITS)) | ((np.int64(bgr[y, x, 1]) >> shift) << BITS) \
+                | (np.int64(bgr[y, x, 2]) >> shift)
+            o = lut[i]
+            if o == 254:
+                best = np.float32(0.0)
+                o = 0
+                for k in range(params.shape[0]):
+                    dx = bin_r[i] - params[k, 0]
+                    dy = bin_g[i] - params[k, 1]
+                    d2 = (params[k, 2] * dx) * dx + (params[k, 3] * dx) * dy + (params[k, 4] * dy) * dy
+                    if k == 0 or d2 < best:
+                        best = d2
+                        o = k
+                if best > max_d2:
+                    o = NO_MODEL
+                lut[i] = o
+            owner[y, x] = o
+            mask[y, x] = 0 if o == NO_MODEL else 1
+    return owner, mask
+
+
+@kernel("u1[:, :, ::1]", "u1[:, ::1]", "f4[::1]", "f4", "f4", "f4", fastmath=False)
+def _ellipse_moments(bgr, m, quad, white_r2, r_min, r_max):
+    """(n, mean r, mean g, sum (r - mean r)^2, sum (r - mean r)(g - mean g), sum (g - mean g)^2) of the
+    chromaticities (float32, as `chromaticity`) of the pixels where m > 0 that lie inside the skin
+    locus (quad: its upper then lower quadratic's a, b, c; as `SkinLocus.contains`)."""
+    h, w = m.shape
+    rs = np.empty(h * w, np.float32)
+    gs = np.empty(h * w, np.float32)
+    third = np.float32(1.0 / 3.0)
+    n = 0
+    for y in range(h):
+        for x in range(w):
+            if m[y, x] == 0:
+                continue
+            b = np.float32(bgr[y, x, 0])
+            g = np.float32(bgr[y, x, 1])
+            r = np.float32(bgr[y, x, 2])
+            s = b + g + r
+            if s == 0:
+                cr = third
+                cg = third
+            else:
+                cr = r / s
+                cg = g / s
+            up = quad[0] * cr * cr + quad[1] * cr + quad[2]
+            lo = quad[3] * cr * cr + quad[4] * cr + quad[5]
+            white = (cr - third) ** 2 + (cg - third) ** 2 < white_r2
+            if cg < up and cg > lo and not white and cr >= r_min and cr <= r_max:
+                rs[n] = cr
+                gs[n] = cg
+                n += 1
+    mr = 0.0
+    mg = 0.0
+    for j in range(n):
+        mr += rs[j]
+        mg += gs[j]
+    if n > 0:
+        mr /= n
+        mg /= n
+    srr = 0.0
+    srg = 0.0
+    sgg = 0.0
+    for j in range(n):
+        dr = rs[j] - mr
+        dg = gs[j] - mg
+        srr += dr * dr
+        srg += dr * dg
+        sgg += dg * dg
+    return n, mr, mg, srr, srg, sgg
+
+
+@kernel("i4[:, ::1]", "u1[:, ::1]", "i8", "i8")
+def _label_owner_counts(labels, owner, n_labels, n_models):
+    """(n_labels, n_models) pixel counts of each label's pixels per owning model (owners >= n_models,
+    i.e. NO_MODEL, are not counted)."""
+    counts = np.zeros((n_labels, n_models), np.int64)
+    h, w = labels.shape
+    for y in range(h):
+        for x in range(w):
+            o = owner[y, x]
+            if o < n_models:
+                counts[labels[y, x], o] += 1
+    return counts
