@@ -513,6 +513,7 @@ def zenoh_config(mode: str = "peer", listen: Sequence[str] = (), connect: Sequen
 
 
 _open_zenoh: "weakref.WeakSet[ZenohTransport]" = weakref.WeakSet()
+MAX_PUBLISHERS = 256  # keys a ZenohTransport keeps a declared publisher for; others go through session.put
 
 
 @atexit.register
@@ -525,7 +526,12 @@ def _close_leftover_sessions() -> None:  # safety net: an open session with call
 
 
 class ZenohTransport(Transport):
-    """A Zenoh session (eclipse-zenoh 1.x) behind the Transport interface."""
+    """A Zenoh session (eclipse-zenoh 1.x) behind the Transport interface.
+
+    Publications go through one declared publisher per key (up to MAX_PUBLISHERS keys), not
+    session.put, which resolves the key and its routes on every call (issue 15: 20-25 us less per
+    put, hot and after an idle gap alike); same defaults (congestion control drop, priority data).
+    """
 
     name = "zenoh"
 
@@ -544,6 +550,7 @@ class ZenohTransport(Transport):
                 f"cannot open a zenoh {mode} session (listen {list(listen)}, connect {list(connect)}, "
                 f"config file {config_file or 'none'}): {exc}") from None
         self.endpoints = list(listen)
+        self._publishers: dict[str, Any] = {}
         _open_zenoh.add(self)
 
     @classmethod
@@ -560,6 +567,7 @@ class ZenohTransport(Transport):
         except zenoh.ZError as exc:
             raise TransportError(f"{failure}: {exc}") from None
         self.endpoints = []
+        self._publishers = {}
         _open_zenoh.add(self)
         return self
 
@@ -584,11 +592,26 @@ class ZenohTransport(Transport):
 
     def publish(self, key: str, payload: bytes) -> None:
         self._check_open(f"publish on {key!r}")
-        check_publish_key(key)
+        publisher = self._publishers.get(key) if type(key) is str else None
         try:
-            self._session.put(key, bytes(payload))
+            if publisher is None:
+                publisher = self._publisher(key)
+            if publisher is None:
+                self._session.put(key, bytes(payload))
+            else:
+                publisher.put(bytes(payload))
         except self._zenoh.ZError as exc:
             raise self._wrap(exc, f"publish on {key!r}") from None
+
+    def _publisher(self, key: str) -> Any:
+        """The declared publisher of a concrete key (validated once), None beyond MAX_PUBLISHERS."""
+        check_publish_key(key)
+        with self._lock:
+            self._check_open(f"publish on {key!r}")
+            publisher = self._publishers.get(key)
+            if publisher is None and len(self._publishers) < MAX_PUBLISHERS:
+                publisher = self._publishers[key] = self._session.declare_publisher(key)
+            return publisher
 
     def subscribe(self, key_expr: str, callback: SampleCallback) -> Subscription:
         self._check_open(f"subscribe to {key_expr!r}")
@@ -674,6 +697,13 @@ class ZenohTransport(Transport):
 
     def _close_session(self) -> None:
         _open_zenoh.discard(self)
+        with self._lock:
+            publishers, self._publishers = list(self._publishers.values()), {}
+        for publisher in publishers:
+            try:
+                publisher.undeclare()
+            except Exception as exc:  # the session may already be gone
+                log.debug("undeclare of a publisher failed: %s", exc)
         try:
             self._session.close()
         except Exception as exc:
