@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from anchorbot.common import messages as msg
 from anchorbot.common.angle import wrap_angle
 from anchorbot.services.anchoring.anchoring_core import AnchoringOutput
@@ -37,7 +39,90 @@ def faces_from_message(m: msg.FacePercepts, fov: PanTilt | None = None) -> tuple
     return m.stamp_ns, out, pt
 
 
+def _trusted(cls, values: dict):
+    """A message from values that already satisfy its fields' constraints, without pydantic's
+    validation (what model_construct does, minus its per-field work)."""
+    obj = cls.__new__(cls)
+    object.__setattr__(obj, "__dict__", values)
+    object.__setattr__(obj, "__pydantic_fields_set__", set(values))
+    object.__setattr__(obj, "__pydantic_extra__", None)
+    object.__setattr__(obj, "__pydantic_private__", None)
+    return obj
+
+
+_INTS = (int, np.integer)
+_STATES = frozenset(("find", "track", "reacquire"))
+_PI = math.pi
+
+
+def _finite(*xs) -> bool:
+    return all(type(x) is float and x - x == 0.0 for x in xs)  # NaN and inf give NaN
+
+
+def _stamp(x) -> bool:
+    return x is None or (isinstance(x, _INTS) and not isinstance(x, bool))
+
+
+def _anchor_values(v) -> dict | None:
+    """A PersonAnchor's field values from a PersonView, as validation would leave them (exact
+    float, int, bool and str types), or None when one would not validate."""
+    (xx, xy), (_, yy) = v.cov_m2
+    xx, xy, yy = max(float(xx), 0.0), float(xy), max(float(yy), 0.0)
+    x, y, bearing = float(v.x_m), float(v.y_m), float(wrap_angle(v.bearing_rad))
+    distance, confidence = max(float(v.distance_m), 0.0), min(max(float(v.confidence), 0.0), 1.0)
+    if not (_finite(xx, xy, yy, x, y, bearing, distance, confidence) and -_PI <= bearing <= _PI
+            and xy * xy <= xx * yy * (1 + 1e-6) + 1e-12):
+        return None
+    if not (_stamp(v.legs_last_stamp_ns) and _stamp(v.face_last_stamp_ns) and isinstance(v.anchor_id, _INTS)
+            and v.anchor_id >= 0 and len(v.names) <= msg.MAX_NAMES):
+        return None
+    names = []
+    for n, p in v.names:
+        p = min(max(float(p), 0.0), 1.0)
+        if not (type(n) is str and 1 <= len(n) <= msg.MAX_NAME and _finite(p)):
+            return None
+        names.append(_trusted(msg.IdentityScore, {"name": n, "probability": p}))
+    flags = (v.grounded, v.legs_grounded, v.face_grounded)
+    legs_state, face_state = v.legs_state.value, v.face_state.value
+    if not (all(type(f) in (bool, np.bool_) for f in flags) and legs_state in _STATES and face_state in _STATES):
+        return None
+    return {"anchor_id": int(v.anchor_id), "x_m": x, "y_m": y,
+            "covariance": _trusted(msg.Covariance2, {"xx_m2": xx, "xy_m2": xy, "yy_m2": yy}),
+            "bearing_rad": bearing, "distance_m": distance,
+            "height_m": None if v.height_m is None else float(v.height_m), "name": tuple(names),
+            "grounded": bool(v.grounded), "legs_grounded": bool(v.legs_grounded),
+            "face_grounded": bool(v.face_grounded),
+            "legs_last_stamp_ns": None if v.legs_last_stamp_ns is None else int(v.legs_last_stamp_ns),
+            "face_last_stamp_ns": None if v.face_last_stamp_ns is None else int(v.face_last_stamp_ns),
+            "legs_state": legs_state, "face_state": face_state, "confidence": confidence}
+
+
 def anchors_message(out: AnchoringOutput) -> msg.PersonAnchors:
+    """All person anchors of a step. Built without pydantic's validation when every value already
+    satisfies the message's constraints (the core computed them: 30-136 us a message on the laser
+    path, issue 15); else validated as before, which raises for the value that does not. Receivers
+    validate in the codec as for any payload. Equal, and encoded to the same bytes, either way
+    (tests/test_anchors_message.py)."""
+    dropped = out.counters.get("fusion_rejected_late", 0)
+    if (isinstance(out.stamp_ns, _INTS) and out.stamp_ns >= 0 and isinstance(dropped, _INTS) and dropped >= 0
+            and len(out.persons) <= msg.MAX_ANCHORS):
+        anchors = []
+        try:
+            for v in out.persons:
+                values = _anchor_values(v)
+                if values is None:
+                    break
+                anchors.append(_trusted(msg.PersonAnchor, values))
+            else:
+                return _trusted(msg.PersonAnchors, {"stamp_ns": int(out.stamp_ns), "anchors": tuple(anchors),
+                                                    "dropped_late_total": int(dropped)})
+        except (TypeError, ValueError, AttributeError):  # not a number where one belongs: validation says so
+            pass
+    return validated_anchors_message(out)
+
+
+def validated_anchors_message(out: AnchoringOutput) -> msg.PersonAnchors:
+    """anchors_message through pydantic's validation of every field."""
     anchors = []
     for v in out.persons:
         (xx, xy), (_, yy) = v.cov_m2
