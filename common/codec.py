@@ -39,6 +39,7 @@ MAX_PAYLOAD_BYTES: dict[str, int] = {
     m.Health.kind: 512 * KIB,             # 4 maps of MAX_HEALTH_KEYS keys of MAX_TEXT chars
     m.GroundTruth.kind: 128 * KIB,        # MAX_PEOPLE people
     m.ClockTick.kind: 1 * KIB,
+    m.StepDone.kind: 256 * KIB,           # 2 maps of MAX_HEALTH_KEYS keys of MAX_TEXT chars
 }
 DEFAULT_MAX_PAYLOAD_BYTES = 1024 * KIB  # a kind not listed above
 

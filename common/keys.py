@@ -57,11 +57,13 @@ GROUND_TRUTH = Topic("sim/truth", m.GroundTruth)
 DEBUG_IMAGE = Topic("debug/vision/image", m.CameraImage)  # the vision service's frames with boxes and names
 # Simulation only: the simulator's clock (anchorbot.common.clock.BusClock follows it when [runtime].clock = "sim").
 SIM_CLOCK = Topic("sim/clock", m.ClockTick)
+# Lockstep only: every service on the sim clock acknowledges each tick (common/step_barrier.py).
+STEP_DONE = Topic("lockstep/done", m.StepDone)
 
 TOPICS: tuple[Topic, ...] = (
     LASER_SCAN, ODOMETRY, PAN_TILT_STATE, CAMERA_IMAGE, LEG_PERCEPTS, FACE_PERCEPTS,
     PERSON_ANCHORS, ANCHOR_OF_INTEREST, VELOCITY_COMMAND, PAN_TILT_COMMAND, INTEREST_COMMAND,
-    ENROL_COMMAND, GROUND_TRUTH, DEBUG_IMAGE, SIM_CLOCK,
+    ENROL_COMMAND, GROUND_TRUTH, DEBUG_IMAGE, SIM_CLOCK, STEP_DONE,
 )
 
 

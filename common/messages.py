@@ -445,6 +445,25 @@ class ClockTick(Message):
     stamp_ns: Stamp
 
 
+MessageCount = Annotated[int, Field(ge=0)]
+
+
+class StepDone(Message):
+    """Lockstep only: a service's acknowledgement "done with tick stamp_ns" (the step barrier,
+    common/step_barrier.py). Sent by the runtime on the sim clock whenever the service has drained
+    every queued input and no handler, timer or link of it is busy; the counts are cumulative since
+    the service started, per key suffix: messages taken from its input queues (handled, rejected or
+    dropped) and messages it published, so the simulator can tell that everything caused by its last
+    publication has been consumed without knowing what any service publishes."""
+
+    kind: ClassVar[str] = "step_done"
+    stamp_ns: Stamp  # the newest sim clock tick the service has seen
+    service: str = Field(min_length=1, max_length=MAX_NAME)
+    incarnation: int = Field(0, ge=0, description="tells a restarted process from its predecessor")
+    consumed: dict[HealthKey, MessageCount] = Field(default_factory=dict, max_length=MAX_HEALTH_KEYS)
+    published: dict[HealthKey, MessageCount] = Field(default_factory=dict, max_length=MAX_HEALTH_KEYS)
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     LaserScan,
     Odometry,
@@ -461,5 +480,6 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     Health,
     GroundTruth,
     ClockTick,
+    StepDone,
 )
 

@@ -27,6 +27,16 @@ runs each subscriber's callback on a thread of its own, so with one subscription
 messages of one publisher (a tick and the scan after it, odometry and the leg percepts after it)
 could be queued out of order; through one subscription they keep the order they were sent in.
 
+The step barrier (lockstep, issue 13 item 2): on the sim clock the loop publishes a StepDone on
+keys.STEP_DONE ("done with tick t": the newest tick, and per key the messages taken from each input
+queue and published, cumulative) whenever a tick arrived or something was consumed or published
+since the last one, once every input queue is empty, no handler or timer runs and every
+`busy_while` check is false (a link with work on a thread of its own, e.g. the base's pan-tilt
+link, which calls `wake()` when done). The simulator (common/step_barrier.py) advances only when
+every lockstep service has acknowledged its tick and consumed everything published so far, so it
+needs to know nothing of what any service publishes. Spontaneous work (timers) is acknowledged
+the same way; a spec with lockstep_ack=False (the simulator itself) sends none.
+
 Latency (issue 15): a service whose spec says `inline=True` (base, anchoring: short handlers on the
 laser path) has a message that arrives while its loop is idle handled at once on the transport
 thread, saving the hand-over to the loop thread (a wake-up and a GIL switch per hop). Handlers and
@@ -44,6 +54,7 @@ import gc
 import heapq
 import itertools
 import logging
+import os
 import signal
 import threading
 import time
@@ -55,7 +66,7 @@ from anchorbot.common.clock import BusClock, Clock, SystemClock
 from anchorbot.common.clock_offset import ClockResponder
 from anchorbot.common.codec import CodecError, decode, encode, max_payload_bytes
 from anchorbot.common.keys import Topic
-from anchorbot.common.messages import MAX_DETAIL, Health, Message
+from anchorbot.common.messages import MAX_DETAIL, Health, Message, StepDone
 from anchorbot.common.systemd_notifier import SystemdNotifier
 from anchorbot.common.transport import Subscription, Token, Transport
 
@@ -80,6 +91,7 @@ class ServiceSpec:
     inputs: Mapping[Topic, Handler] = field(default_factory=dict)
     outputs: Sequence[Topic] = ()
     inline: bool = False  # handle a message arriving while the loop is idle on the transport thread
+    lockstep_ack: bool = True  # on the sim clock, acknowledge every tick through the step barrier
 
     def __post_init__(self) -> None:
         keys.liveliness("x", self.name)  # validates the name
@@ -126,6 +138,7 @@ class _Inbox:
         self.items: collections.deque[bytes] = collections.deque()
         self.seqs: collections.deque[int] = collections.deque()  # arrival order, parallel to items
         self.dropped = 0
+        self.taken = 0  # messages this queue is done with: handled, rejected or dropped (StepDone)
 
 
 class _Timer:
@@ -203,6 +216,13 @@ class Service:
         self._reject_log = _RateLimitedLog(self.options.reject_log_period_s)
         self.stopped_in_s: float | None = None
         self._stop_requested_at: float | None = None
+        # the step barrier (module docstring): acknowledge ticks on the sim clock
+        self._acks = self.options.clock == "sim" and spec.lockstep_ack
+        self._ack_due = self._acks  # something to acknowledge (a first StepDone at start)
+        self._ack_key = keys.STEP_DONE.key(robot)
+        self._busy_checks: list[Callable[[], bool]] = []
+        self._wakes = 0  # wake() calls: the loop does not sleep through one that came after its check
+        self.incarnation = os.getpid()
 
     # ------------------------------------------------------------------ what handlers use
 
@@ -221,6 +241,7 @@ class Service:
         self.transport.publish(key, encode(msg))
         with self._cond:
             self.published[key] += 1
+            self._ack_due = self._acks
 
     def reject(self, key: str, reason: str) -> None:
         """Count a message the handler found unusable (e.g. a scan with impossible geometry)."""
@@ -251,6 +272,18 @@ class Service:
             if not self._stop.is_set():
                 self.after(0.0, lambda s: fn(s, key, alive), name=f"liveliness {key}")
         return self.transport.subscribe_liveliness(key_expr, on_token, history=True)
+
+    def busy_while(self, check: Callable[[], bool]) -> None:
+        """Step barrier: no StepDone while check() is true (work of this service on another thread,
+        whose publications must be counted before the tick is acknowledged); call wake() when done."""
+        self._busy_checks.append(check)
+
+    def wake(self) -> None:
+        """Thread-safe: work on another thread finished; the loop acknowledges the tick once idle."""
+        with self._cond:
+            self._ack_due = self._acks
+            self._wakes += 1
+            self._cond.notify_all()
 
     def stop(self) -> None:
         """Ask the loop to finish (thread-safe and safe in a signal handler)."""
@@ -304,6 +337,8 @@ class Service:
                 return
             if len(payload) > inbox.max_bytes:
                 self.rejected[inbox.key] += 1
+                inbox.taken += 1
+                self._ack_due = self._acks
                 self._reject_log.warn(inbox.key, f"payload of {len(payload)} bytes, a {inbox.topic.message.kind} "
                                                  f"has at most {inbox.max_bytes}", time.monotonic(),
                                       self.rejected[inbox.key])
@@ -313,6 +348,7 @@ class Service:
                     inbox.items.popleft()
                     inbox.seqs.popleft()
                     inbox.dropped += 1
+                    inbox.taken += 1
             elif len(inbox.items) >= inbox.depth:
                 deadline = time.monotonic() + self.options.command_block_s
                 while len(inbox.items) >= inbox.depth and not self._stop.is_set():
@@ -322,6 +358,8 @@ class Service:
                     self._cond.wait(left)
                 if len(inbox.items) >= inbox.depth:
                     inbox.dropped += 1
+                    inbox.taken += 1
+                    self._ack_due = self._acks
                     log.error("command queue of %s full for %.2f s: command dropped (%d so far)",
                               inbox.key, self.options.command_block_s, inbox.dropped)
                     return
@@ -371,6 +409,8 @@ class Service:
             return None
         best.seqs.popleft()
         payload = best.items.popleft()
+        best.taken += 1  # counted as done once handled: the loop acknowledges only when idle
+        self._ack_due = self._acks
         if not best.topic.sensor_stream:
             self._cond.notify_all()  # a transport thread may wait for room
         return best, payload
@@ -468,6 +508,8 @@ class Service:
                     bus_clock.set_ns(decode(payload, keys.SIM_CLOCK.message, key=key).stamp_ns)
                 except CodecError as exc:
                     log.warning("bad sim clock tick on %s: %s", key, exc.reason)
+                if self._acks and key not in by_key:  # a tick to acknowledge (an input: once handled)
+                    self.wake()
             inbox = by_key.get(key)
             if inbox is not None:
                 self._on_payload(inbox, payload)
@@ -492,8 +534,11 @@ class Service:
             while not self._stop.is_set():
                 with self._run_lock:
                     self._run_due_timers()
+                wakes = self._wakes
+                if self._acks:
+                    self._acknowledge()
                 with self._cond:
-                    if not self._stop.is_set() and not any(i.seqs for i in self._inboxes):
+                    if not self._stop.is_set() and not any(i.seqs for i in self._inboxes) and wakes == self._wakes:
                         self._cond.wait(self._wait_s())
                 with self._run_lock:
                     self._process_queued(limit=1)
@@ -503,6 +548,25 @@ class Service:
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
         return 0
+
+    def _acknowledge(self) -> None:
+        """Step barrier: publish StepDone if something happened since the last one and the service
+        is idle: every input queue empty, no handler or timer running (the caller is the loop
+        thread between them), no busy_while check true (module docstring)."""
+        if not self._ack_due or any(check() for check in self._busy_checks):
+            return  # a busy link calls wake() when done
+        with self._cond:
+            if not self._ack_due or self._stop.is_set() or any(i.seqs for i in self._inboxes):
+                return
+            self._ack_due = False
+            prefix = keys.robot_prefix(self.robot) + "/"
+            msg = StepDone(stamp_ns=self.clock.now_ns(), service=self.name, incarnation=self.incarnation,
+                           consumed={i.topic.suffix: i.taken for i in self._inboxes},
+                           published={k[len(prefix):]: n for k, n in self.published.items()})
+        try:
+            self.transport.publish(self._ack_key, encode(msg))
+        except Exception as exc:  # a closed transport at shutdown
+            log.debug("step acknowledgement failed: %s", exc)
 
     def _on_signal(self, signum: int, frame: Any) -> None:
         """SIGINT / SIGTERM: stop, once. A second signal can arrive while the first one's handler is

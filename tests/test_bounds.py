@@ -60,6 +60,7 @@ LARGEST: list[m.Message] = [
     m.GroundTruth(stamp_ns=2**64 - 1, robot_x_m=0.0, robot_y_m=0.0, robot_yaw_rad=0.0,
                   people=(m.TruePerson(person_id=LONG, name=LONG, x_m=0.0, y_m=0.0, yaw_rad=0.0, height_m=1.8),)
                   * m.MAX_PEOPLE),
+    m.StepDone(stamp_ns=2**64 - 1, service=LONG, incarnation=2**63, consumed=KEYS, published=KEYS),
 ]
 
 
@@ -143,6 +144,7 @@ TEMPLATES: list[m.Message] = [
     m.GroundTruth(stamp_ns=5, robot_x_m=0.0, robot_y_m=0.0, robot_yaw_rad=0.0,
                   people=(m.TruePerson(person_id="p", x_m=0.0, y_m=0.0, yaw_rad=0.0, height_m=1.7),)),
     m.ClockTick(stamp_ns=5),
+    m.StepDone(stamp_ns=5, service="base", consumed={"sim/clock": 2}, published={"percept/legs": 1}),
 ]
 
 WRONG = st.recursive(

@@ -34,6 +34,7 @@ from anchorbot.common.messages import (
     PanTiltState,
     PersonAnchor,
     PersonAnchors,
+    StepDone,
     TruePerson,
     VelocityCommand,
 )
@@ -70,6 +71,8 @@ SAMPLES = [
     GroundTruth(stamp_ns=23, robot_x_m=0, robot_y_m=0, robot_yaw_rad=0,
                 people=(TruePerson(person_id="P1", x_m=1, y_m=0, yaw_rad=3.1, height_m=1.7),)),
     ClockTick(stamp_ns=24),
+    StepDone(stamp_ns=25, service="base", incarnation=7, consumed={"sim/clock": 3, "sensor/laser/scan": 1},
+             published={"percept/legs": 1}),
 ]
 
 
