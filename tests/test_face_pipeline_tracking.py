@@ -57,3 +57,51 @@ def test_without_tracking_every_frame_scans_every_size():
     for k in range(3):
         pipe.process(frame, 0.0, 0.0, k)
     assert all(len(sz) >= 5 for sz in pipe.sizes), pipe.sizes
+
+
+def test_a_tracked_face_identity_crop_is_refined_near_last_frames_size():
+    """The identity crop's refinement (identity_crop.py) in video tries only the sizes next to the one
+    chosen for the face in the previous frame (9 crops instead of 24), every 5th frame all of them;
+    on a still face it picks the box the full search picks."""
+    import numpy as np
+
+    from anchorbot.services.vision import identity_crop
+    from anchorbot.services.vision.eigenface import STANDARDIZE, preprocess
+    from anchorbot.services.vision.identification import FaceIdentifier
+    from tests.vision_frames import orl_image
+
+    spaces = load_face_model()
+    ident = FaceIdentifier(spaces["identify"].eigenvalues)
+    ident.enrol("s1", spaces["identify"].project(np.stack([preprocess(orl_image("s1", k), STANDARDIZE)
+                                                           for k in range(2, 7)])), np.random.default_rng(0))
+    crops, boxes = [], []
+
+    class CropSpy(type(spaces["identify"])):
+        def prepare_many(self, patches):
+            crops[-1].append(len(patches))
+            return super().prepare_many(patches)
+
+    space = CropSpy(**{f: getattr(spaces["identify"], f) for f in
+                       ("mean", "basis", "eigenvalues", "residual_threshold", "preprocessing", "meta")})
+    frame = orl_frame("s1", 1, face_w=64)
+    pipe = _pipeline()
+    pipe.identify_space, pipe.identifier = space, ident
+    orig = identity_crop.refined_identity_choice
+
+    def spy(*a, **k):
+        out = orig(*a, **k)
+        boxes.append((out[0], orig(*a[:6])[0]))           # the box chosen, and the full search's
+        return out
+
+    import anchorbot.services.vision.face_pipeline as fp
+    fp.refined_identity_choice = spy
+    try:
+        for k in range(6):
+            crops.append([])
+            assert pipe.process(frame, 0.0, 0.0, k)[0].identity is not None
+    finally:
+        fp.refined_identity_choice = orig
+    per_frame = [c[0] for c in crops]                       # the first call each frame is the pipeline's
+    assert per_frame[0] == per_frame[5] == 24
+    assert all(n <= 9 for n in per_frame[1:5]), per_frame
+    assert all(a == b for a, b in boxes)

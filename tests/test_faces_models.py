@@ -271,16 +271,25 @@ def test_shipped_verifier_scores_faces_above_nonfaces(spaces):
     assert np.mean(ver.gate(window_features(s, faces, ver.features)[:, :N_HOG]) >= ver.gate_threshold) >= 0.8
 
 
-def test_dense_hog_of_a_window_equals_the_window_hog():
+@pytest.mark.parametrize("cell", [6, 4])
+def test_dense_hog_of_a_window_equals_the_window_hog(cell):
     """The cell grid over an image is the per-window HOG where the window is the whole image (the
-    [-1, 0, 1] gradient with reflected borders is zero on the border, as for a cut window)."""
+    [-1, 0, 1] gradient with reflected borders is zero on the border, as for a cut window), with the
+    window at the HOG resolution of its cells (6 px: 37x43; 4 px: 25x29)."""
     import cv2
 
-    from anchorbot.services.vision.face_verifier import HOG_H, HOG_W, hog_blocks_image, hog_features
+    from anchorbot.services.vision.face_verifier import hog_blocks_and_scores, hog_blocks_image, hog_features, hog_window_px
     rng = np.random.default_rng(1)
     w = cv2.GaussianBlur(rng.integers(0, 256, (FACE_H, FACE_W)).astype(np.uint8), (0, 0), 1.5)
-    half = cv2.resize(w.astype(np.float32), (HOG_W, HOG_H), interpolation=cv2.INTER_AREA)
-    np.testing.assert_allclose(hog_blocks_image(half).reshape(-1), hog_features(w.reshape(1, -1))[0], atol=1e-5)
+    hw, hh = hog_window_px(cell)
+    assert (hw, hh) == ((37, 43) if cell == 6 else (25, 29))
+    half = cv2.resize(w.astype(np.float32), (hw, hh), interpolation=cv2.INTER_AREA)
+    want = hog_features(w.reshape(1, -1), cell)[0]
+    np.testing.assert_allclose(hog_blocks_image(half, cell).reshape(-1), want, atol=1e-5)
+    gw = rng.normal(0, 1, want.size).astype(np.float32)
+    blocks, score = hog_blocks_and_scores(half, gw, 0.25, cell)
+    assert score.shape == (1, 1)
+    np.testing.assert_allclose(score[0, 0], want @ gw + 0.25, rtol=1e-4, atol=1e-3)
 
 
 def test_dense_scores_equal_gathered_window_features():

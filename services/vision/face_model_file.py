@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from anchorbot.services.vision.eigenface import FaceSpace
-from anchorbot.services.vision.face_verifier import FaceVerifier
+from anchorbot.services.vision.face_verifier import CELL, FaceVerifier
 
 SHIPPED_MODEL = Path(__file__).with_name("face_model.npz")
 SPACES = ("detect", "identify")
@@ -26,6 +26,7 @@ def save_face_model(path: Path, spaces: dict[str, FaceSpace], provenance: dict,
         arrays["verifier_feature_scale"] = verifier.feature_scale.astype(np.float32)
         arrays["verifier_threshold"] = np.float64(verifier.threshold)
         arrays["verifier_features"] = np.array(verifier.features)
+        arrays["verifier_cell_px"] = np.int64(verifier.cell_px)
         if verifier.gate_weights is not None:
             arrays["verifier_gate_weights"] = verifier.gate_weights.astype(np.float32)
             arrays["verifier_gate_bias"] = np.float64(verifier.gate_bias)
@@ -84,8 +85,10 @@ def load_face_verifier(path: Path = SHIPPED_MODEL) -> FaceVerifier | None:
             gate = dict(gate_weights=z["verifier_gate_weights"], gate_bias=float(z["verifier_gate_bias"]),
                         gate_threshold=float(z["verifier_gate_threshold"]))
         kind = str(z["verifier_features"]) if "verifier_features" in z.files else "window"
+        cell = int(z["verifier_cell_px"]) if "verifier_cell_px" in z.files else CELL
         return FaceVerifier(z["verifier_weights"], float(z["verifier_bias"]), z["verifier_feature_mean"],
-                            z["verifier_feature_scale"], float(z["verifier_threshold"]), **gate, features=kind)
+                            z["verifier_feature_scale"], float(z["verifier_threshold"]), **gate, features=kind,
+                            cell_px=cell)
 
 
 SHIPPED_SKIN = Path(__file__).with_name("skin_locus.json")

@@ -32,15 +32,13 @@ from anchorbot.services.vision.eigenface import (
 from anchorbot.services.vision.face_attributes import CameraModel, FaceAttributes, face_attributes
 from anchorbot.services.vision.face_verifier import (
     CELL,
-    HOG_H,
-    HOG_PER_WINDOW,
-    HOG_W,
     N_HOG,
     FaceVerifier,
     dense_hog_scores,
     frame_blocks,
     frame_window_features,
     hog_blocks_and_scores,
+    hog_window_px,
     orientation_channels,
     space_features,
     window_cell_px,
@@ -48,7 +46,7 @@ from anchorbot.services.vision.face_verifier import (
     windows_inside,
 )
 from anchorbot.services.vision.identification import FaceIdentifier, Identity
-from anchorbot.services.vision.identity_crop import refined_identity_box
+from anchorbot.services.vision.identity_crop import refined_identity_choice
 from anchorbot.services.vision.skin_model import (
     _BIN_G,
     _BIN_R,
@@ -73,8 +71,8 @@ def _skin_enough(integ: np.ndarray, lx: np.ndarray, ty: np.ndarray, win_w: float
     skin = integ[wy1, wx1] - integ[wy0, wx1] - integ[wy1, wx0] + integ[wy0, wx0]
     return skin >= min_skin * np.maximum((wx1 - wx0) * (wy1 - wy0), 1)
 
-@kernel("f4[:, ::1]", "f4", "i4[:, ::1]", "i8", "i8", "f8", "f8", "f8", "f8", "i8", "i8", "f8")
-def _gated_skin_windows(score, thr, integ, x0, y0, sx, sy, win_w, win_h, img_w, img_h, min_skin):
+@kernel("f4[:, ::1]", "f4", "i4[:, ::1]", "i8", "i8", "f8", "f8", "f8", "f8", "i8", "i8", "f8", "i8")
+def _gated_skin_windows(score, thr, integ, x0, y0, sx, sy, win_w, win_h, img_w, img_h, min_skin, cell):
     """(ys, xs, left, top) of the cell-grid windows scoring >= thr whose box (image pixels, clipped
     to the image) is at least min_skin skin by the mask's integral image; as `_skin_enough`."""
     ny, nx = score.shape
@@ -87,8 +85,8 @@ def _gated_skin_windows(score, thr, integ, x0, y0, sx, sy, win_w, win_h, img_w, 
         for x in range(nx):
             if score[y, x] < thr:
                 continue
-            lx = x0 + (x * CELL) / sx
-            ty = y0 + (y * CELL) / sy
+            lx = x0 + (x * cell) / sx
+            ty = y0 + (y * cell) / sy
             wx0 = min(max(int(lx), 0), img_w)
             wy0 = min(max(int(ty), 0), img_h)
             wx1 = min(max(int(lx + win_w), 0), img_w)
@@ -117,12 +115,28 @@ def _load_kernels(pipe: "FacePipeline") -> None:
     pipe.detect_space.coefficients(equalize_rows(gather_windows(np.zeros((FACE_H, FACE_W), np.uint8), [0], [0])))
     if pipe.verifier is not None:
         gw, gb, _ = pipe._gate()
-        blocks, score = hog_blocks_and_scores(np.zeros((HOG_H, HOG_W), np.uint8), gw, gb)
+        hw, hh = hog_window_px(pipe.verifier.cell_px)
+        blocks, score = hog_blocks_and_scores(np.zeros((hh, hw), np.uint8), gw, gb, pipe.verifier.cell_px)
         _gated_skin_windows(np.ascontiguousarray(score), np.float32(0.0), np.zeros((2, 2), np.int32), 0, 0,
-                            1.0, 1.0, 1.0, 1.0, 1, 1, 0.5)
+                            1.0, 1.0, 1.0, 1.0, 1, 1, 0.5, pipe.verifier.cell_px)
         window_hog_from_blocks(blocks, np.zeros(1, np.int64), np.zeros(1, np.int64))
         pipe.verifier.score(pipe.detect_space, raw)
     _KERNELS_LOADED = True
+
+
+def _survivor_windows(grey: np.ndarray, lx: np.ndarray, ty: np.ndarray, win_w: float, win_h: float,
+                      s: float) -> np.ndarray:
+    """Raw 37x43 windows (n, 1591) of same-size windows (left lx, top ty, win_w x win_h image pixels):
+    their bounding box resized once by s (37 / window width)."""
+    img_h, img_w = grey.shape
+    sx0, sy0 = max(int(lx.min()), 0), max(int(ty.min()), 0)
+    sx1 = min(img_w, int(np.ceil(lx.max() + win_w)) + 1)
+    sy1 = min(img_h, int(np.ceil(ty.max() + win_h)) + 1)
+    fw, fh = max(FACE_W, int(round((sx1 - sx0) * s))), max(FACE_H, int(round((sy1 - sy0) * s)))
+    full = cv2.resize(grey[sy0:sy1, sx0:sx1], (fw, fh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    fx = np.clip(np.rint((lx - sx0) * fw / (sx1 - sx0)).astype(int), 0, fw - FACE_W)
+    fy = np.clip(np.rint((ty - sy0) * fh / (sy1 - sy0)).astype(int), 0, fh - FACE_H)
+    return gather_windows(full, fy, fx)
 
 
 class BadFrame(ValueError):
@@ -186,6 +200,8 @@ class FacePipeline:
         _load_kernels(self)
         self._frames = 0
         self._recent: list[tuple[float, float, float]] = []   # last frame's faces: centre x, y, window px
+        self._recent_ident: list[tuple[float, float, float]] = []   # ... and their identity crops' widths
+        self._ident_now: list[tuple[float, float, float]] = []
         # the identification space's universal background model is the identifier's unknown class
         # (stranger rejection), unless the caller gave the identifier one of its own
         ident, space = self.identifier, self.identify_space
@@ -235,12 +251,12 @@ class FacePipeline:
                     hits.append((hh, reg))
         hits = _nms(hits, self.config.nms_overlap) if preset == "verified" else _suppress(hits)
         out = []
-        for hit, reg in hits:
+        idents = self._identify_all(grey, [hit for hit, _ in hits])
+        for (hit, reg), ident in zip(hits, idents):
             box = hit.face_box()
             mid = self.segmenter.update_face(bgr, reg, (hit.cx, hit.cy),
                                              (hit.width_px * 0.5, hit.height_px * 0.55))
             attrs = face_attributes(self.camera, hit.cx, hit.cy, hit.width_px, w, h, pan_rad, tilt_rad)
-            ident = self._identify(grey, hit)
             residual, score = hit.residual, None
             if preset == "verified":        # hit.residual carries the negated verifier score
                 score = -hit.residual
@@ -251,6 +267,7 @@ class FacePipeline:
         self.segmenter.end_frame()
         self._frames += 1
         self._recent = [(d.centre_px[0], d.centre_px[1], d.window_w_px) for d in out]
+        self._recent_ident, self._ident_now = self._ident_now, []
         return out
 
     def _region_window(self, reg: SkinRegion) -> float:
@@ -437,35 +454,40 @@ class FacePipeline:
         y1 = min(img_h, int(np.ceil(reg.top + reg.height + pad)))
         if x1 - x0 < wpx or y1 - y0 < hpx:
             return None
+        cell = self.verifier.cell_px
+        hog_w, hog_h = hog_window_px(cell)
+        hog_per_window = hog_w / FACE_W
         s = FACE_W / wpx                      # the 37x43-window scale
-        sh = s * HOG_PER_WINDOW                # the HOG image scale
-        hw, hh = max(HOG_W, int(round((x1 - x0) * sh))), max(HOG_H, int(round((y1 - y0) * sh)))
+        sh = s * hog_per_window                # the HOG image scale
+        hw, hh = max(hog_w, int(round((x1 - x0) * sh))), max(hog_h, int(round((y1 - y0) * sh)))
         patch = grey[y0:y1, x0:x1]
         himg = cv2.resize(patch, (hw, hh), interpolation=cv2.INTER_AREA if sh < 1 else cv2.INTER_LINEAR)
-        blocks, score = hog_blocks_and_scores(himg, gw, gb)
-        ny = min(score.shape[0], (hh - HOG_H) // CELL + 1)
-        nx = min(score.shape[1], (hw - HOG_W) // CELL + 1)
+        blocks, score = hog_blocks_and_scores(himg, gw, gb, cell)
+        ny = min(score.shape[0], (hh - hog_h) // cell + 1)
+        nx = min(score.shape[1], (hw - hog_w) // cell + 1)
         if ny <= 0 or nx <= 0:
             return None
         score = score[:ny, :nx]
         sx, sy = hw / (x1 - x0), hh / (y1 - y0)          # HOG px per image px
-        win_w, win_h = FACE_W / (sx / HOG_PER_WINDOW), FACE_H / (sy / HOG_PER_WINDOW)
+        win_w, win_h = FACE_W / (sx / hog_per_window), FACE_H / (sy / hog_per_window)
         # gate, then the skin fraction of each window (original pixels)
         ys, xs, lx, ty = _gated_skin_windows(np.ascontiguousarray(score), np.float32(gthr), integ, x0, y0,
                                              float(sx), float(sy), float(win_w), float(win_h), img_w, img_h,
-                                             float(cfg.verify_min_skin))
+                                             float(cfg.verify_min_skin), cell)
         if len(ys) > WINDOW_MAX_SURVIVORS:
             best = np.argsort(-score[ys, xs])[: WINDOW_MAX_SURVIVORS]
             ys, xs, lx, ty = ys[best], xs[best], lx[best], ty[best]
         if len(ys) == 0:
             return None
-        # the survivors' 37x43 windows from the region at the window scale (one resize)
+        # the survivors' 37x43 windows from the region at the window scale (one resize: of the whole
+        # region when that is the HOG image, else of the survivors' bounding box only)
         fw, fh = max(FACE_W, int(round((x1 - x0) * s))), max(FACE_H, int(round((y1 - y0) * s)))
-        full = himg if (fw, fh) == (hw, hh) else cv2.resize(
-            patch, (fw, fh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
-        fx = np.clip(np.rint((lx - x0) * fw / (x1 - x0)).astype(int), 0, fw - FACE_W)
-        fy = np.clip(np.rint((ty - y0) * fh / (y1 - y0)).astype(int), 0, fh - FACE_H)
-        raw = gather_windows(full, fy, fx)
+        if (fw, fh) == (hw, hh):
+            fx = np.clip(np.rint((lx - x0) * fw / (x1 - x0)).astype(int), 0, fw - FACE_W)
+            fy = np.clip(np.rint((ty - y0) * fh / (y1 - y0)).astype(int), 0, fh - FACE_H)
+            raw = gather_windows(himg, fy, fx)
+        else:
+            raw = _survivor_windows(grey, lx, ty, win_w, win_h, s)
         cen = np.column_stack([lx + win_w / 2, ty + win_h / 2, np.full(len(ys), float(win_w))])
         return window_hog_from_blocks(blocks, ys, xs), raw, cen, reg
 
@@ -634,17 +656,38 @@ class FacePipeline:
                 break
         return [FaceHit(float(cx), float(cy), float(w), -sc, True, 0) for cx, cy, w, sc in cur]
 
-    def _identify(self, grey: np.ndarray, hit: FaceHit) -> Identity | None:
+    def _identify_all(self, grey: np.ndarray, hits: list[FaceHit]) -> list[Identity | None]:
+        """The identities of a frame's faces (None without an identifier or enrolled people, or for a
+        face whose crop is too small), their crops identified in one batch."""
         if not (self.config.identify and self.identifier is not None and self.identify_space is not None
-                and self.identifier.names):
-            return None
-        l, t, bw, bh = refined_identity_box(grey, hit.cx, hit.cy, hit.width_px, self.preset, self.identify_space)
+                and self.identifier.names) or not hits:
+            return [None] * len(hits)
+        vecs = [self._identity_vector(grey, h) for h in hits]
+        rows = [i for i, v in enumerate(vecs) if v is not None]
+        out: list[Identity | None] = [None] * len(hits)
+        if rows:
+            ids = self.identifier.identify_many(self.identify_space.project(np.stack([vecs[i] for i in rows])))
+            for i, ident in zip(rows, ids):
+                out[i] = ident
+        return out
+
+    def _identity_vector(self, grey: np.ndarray, hit: FaceHit) -> np.ndarray | None:
+        """The identification space's vector of a face's identity crop (None when it is too small)."""
+        cfg = self.config
+        near = None   # verified preset in video: the identity crop's size tracked like the window sizes
+        if (self.preset == "verified" and cfg.verify_track_steps >= 0
+                and self._frames % max(cfg.verify_full_every, 1) != 0):
+            near = next((iw for x, y, iw in self._recent_ident
+                         if abs(x - hit.cx) < 0.5 * hit.width_px and abs(y - hit.cy) < 0.5 * hit.width_px), None)
+        (l, t, bw, bh), chosen = refined_identity_choice(grey, hit.cx, hit.cy, hit.width_px, self.preset,
+                                                         self.identify_space, near)
+        if chosen is not None:
+            self._ident_now.append((hit.cx, hit.cy, chosen))
         h, w = grey.shape
         x0, y0, x1, y1 = int(max(0, l)), int(max(0, t)), int(min(w, l + bw)), int(min(h, t + bh))
         if x1 - x0 < 4 or y1 - y0 < 4:
             return None
-        v = self.identify_space.prepare(np.ascontiguousarray(grey[y0:y1, x0:x1]))
-        return self.identifier.identify(self.identify_space.project(v))
+        return self.identify_space.prepare(np.ascontiguousarray(grey[y0:y1, x0:x1]))
 
 
 def _overlapping_groups(members: list) -> list[list]:

@@ -22,7 +22,8 @@ import numpy as np
 from anchorbot.common.kernel_library import kernel
 from anchorbot.services.vision.eigenface import FACE_H, FACE_PIXELS, FACE_W, FaceSpace, equalize_rows
 
-CELL = 6                                               # px, at HOG resolution
+CELL = 6                                               # px, at HOG resolution (verifiers before issue 11's
+                                                       # speed work; a verifier's `cell_px` may be smaller)
 BINS = 9
 # HOG resolution of the 37x43 window (at half resolution, 18x21 with 3-px cells, scanning cost a
 # quarter but the verifier was much weaker: 4.4 % instead of 0.1 % of non-face windows through the
@@ -35,28 +36,35 @@ BLOCK_DIM = 4 * BINS
 N_HOG = WIN_BLOCKS[0] * WIN_BLOCKS[1] * BLOCK_DIM      # L2-Hys normalised blocks
 
 
-def _cells(mag: np.ndarray, ang: np.ndarray) -> np.ndarray:
+def hog_window_px(cell_px: int = CELL) -> tuple[int, int]:
+    """(w, h) of the 37x43 window at the HOG resolution of `cell_px`-pixel cells (6: the window itself;
+    4: 25x29, whose top-left 24x28 are the 6 x 7 cells). Smaller cells scan small faces without
+    upsampling their regions as far: (4 / 6)^2 = 0.44 of the pixels."""
+    return int(round(FACE_W * cell_px / CELL)), int(round(FACE_H * cell_px / CELL))
+
+
+def _cells(mag: np.ndarray, ang: np.ndarray, cell: int = CELL) -> np.ndarray:
     """Cell histograms (..., hc, wc, BINS) from gradient magnitude and angle (radians) images
     (..., h, w); soft (linear) binning of unsigned orientation (one numba pass over the pixels)."""
     *lead, h, w = mag.shape
-    hc, wc = h // CELL, w // CELL
+    hc, wc = h // cell, w // cell
     m3 = np.ascontiguousarray(mag, np.float32).reshape(-1, h, w)
     a3 = np.ascontiguousarray(ang, np.float32).reshape(-1, h, w)
-    return _cells_kernel(m3, a3, hc, wc).reshape(*lead, hc, wc, BINS)
+    return _cells_kernel(m3, a3, hc, wc, cell).reshape(*lead, hc, wc, BINS)
 
 
-@kernel("f4[:, :, ::1]", "f4[:, :, ::1]", "i8", "i8", fastmath=False)
-def _cells_kernel(mag, ang, hc, wc):
-    """(n, hc, wc, BINS) float32 sums over CELL x CELL pixels of the magnitude, split linearly between
+@kernel("f4[:, :, ::1]", "f4[:, :, ::1]", "i8", "i8", "i8", fastmath=False)
+def _cells_kernel(mag, ang, hc, wc, cell):
+    """(n, hc, wc, BINS) float32 sums over cell x cell pixels of the magnitude, split linearly between
     the two nearest of BINS unsigned orientation bins (float32 binning, float64 sums)."""
     n = mag.shape[0]
     acc = np.zeros((n, hc, wc, BINS), np.float64)
     pi = np.float32(np.pi)
     scale = np.float32(BINS / np.pi)
     for k in range(n):
-        for y in range(hc * CELL):
-            cy = y // CELL
-            for x in range(wc * CELL):
+        for y in range(hc * cell):
+            cy = y // cell
+            for x in range(wc * cell):
                 m = mag[k, y, x]
                 a = ang[k, y, x]
                 if a >= pi:
@@ -66,7 +74,7 @@ def _cells_kernel(mag, ang, hc, wc):
                 frac = a - f0
                 b0 = int(f0) % BINS
                 b1 = (b0 + 1) % BINS
-                cx = x // CELL
+                cx = x // cell
                 acc[k, cy, cx, b0] += m * (np.float32(1.0) - frac)
                 acc[k, cy, cx, b1] += m * frac
     return acc.astype(np.float32)
@@ -111,7 +119,7 @@ def _blocks_kernel(cells):
     return out
 
 
-def hog_blocks_and_scores(img: np.ndarray, w: np.ndarray, b: float) -> tuple[np.ndarray, np.ndarray]:
+def hog_blocks_and_scores(img: np.ndarray, w: np.ndarray, b: float, cell: int = CELL) -> tuple[np.ndarray, np.ndarray]:
     """`hog_blocks_image` of a grey image and `dense_hog_scores` of its block grid, in one numba call
     after OpenCV's gradients (the verified preset's per-size scan)."""
     x = np.asarray(img, np.float32)
@@ -119,20 +127,20 @@ def hog_blocks_and_scores(img: np.ndarray, w: np.ndarray, b: float) -> tuple[np.
     gy = cv2.Sobel(x, cv2.CV_32F, 0, 1, ksize=1)
     mag, ang = cv2.cartToPolar(gx, gy)
     w3 = np.ascontiguousarray(w, np.float32).reshape(WIN_BLOCKS[0], WIN_BLOCKS[1], BLOCK_DIM)
-    return _blocks_scores_kernel(mag, ang, w3, np.float32(b))
+    return _blocks_scores_kernel(mag, ang, w3, np.float32(b), cell)
 
 
-@kernel("f4[:, ::1]", "f4[:, ::1]", "f4[:, :, ::1]", "f4")
-def _blocks_scores_kernel(mag, ang, w3, b):
+@kernel("f4[:, ::1]", "f4[:, ::1]", "f4[:, :, ::1]", "f4", "i8")
+def _blocks_scores_kernel(mag, ang, w3, b, cell):
     h, w = mag.shape
-    blocks = _blocks_kernel(_cells_kernel(mag.reshape(1, h, w), ang.reshape(1, h, w), h // CELL, w // CELL))[0]
+    blocks = _blocks_kernel(_cells_kernel(mag.reshape(1, h, w), ang.reshape(1, h, w), h // cell, w // cell, cell))[0]
     ny, nx = blocks.shape[0] - w3.shape[0] + 1, blocks.shape[1] - w3.shape[1] + 1
     if ny <= 0 or nx <= 0:
         return blocks, np.zeros((max(ny, 0), max(nx, 0)), np.float32)
     return blocks, _dense_kernel(blocks, w3, b)
 
 
-def hog_blocks_image(img: np.ndarray) -> np.ndarray:
+def hog_blocks_image(img: np.ndarray, cell: int = CELL) -> np.ndarray:
     """Normalised HOG blocks (hc-1, wc-1, 36) of a whole grey image: gradients [-1, 0, 1] with the
     image's own neighbours (a window cut from the image sees its zero-padded version instead, so
     dense and per-window features differ only along window borders)."""
@@ -140,25 +148,26 @@ def hog_blocks_image(img: np.ndarray) -> np.ndarray:
     gx = cv2.Sobel(x, cv2.CV_32F, 1, 0, ksize=1)
     gy = cv2.Sobel(x, cv2.CV_32F, 0, 1, ksize=1)
     mag, ang = cv2.cartToPolar(gx, gy)
-    return _blocks(_cells(mag, ang))
+    return _blocks(_cells(mag, ang, cell))
 
 
-def hog_features(vectors: np.ndarray) -> np.ndarray:
-    """HOG of 37x43 windows (n, 1591) -> (n, N_HOG): each window at HOG resolution (HOG_W x HOG_H),
-    unsigned orientations in 9 bins, CELL-px cells, 2x2-cell blocks, L2-Hys; gradients zero on the
-    border."""
+def hog_features(vectors: np.ndarray, cell: int = CELL) -> np.ndarray:
+    """HOG of 37x43 windows (n, 1591) -> (n, N_HOG): each window at the HOG resolution of its cells
+    (`hog_window_px`), unsigned orientations in 9 bins, cell-px cells, 2x2-cell blocks, L2-Hys;
+    gradients zero on the border."""
     v = np.asarray(vectors, np.float32).reshape(-1, FACE_H, FACE_W)
-    if (HOG_W, HOG_H) == (FACE_W, FACE_H):
+    hw, hh = hog_window_px(cell)
+    if (hw, hh) == (FACE_W, FACE_H):
         x = v
     else:
-        x = np.stack([cv2.resize(w, (HOG_W, HOG_H), interpolation=cv2.INTER_AREA) for w in v]) if len(v) \
-            else np.zeros((0, HOG_H, HOG_W), np.float32)
+        x = np.stack([cv2.resize(w, (hw, hh), interpolation=cv2.INTER_AREA) for w in v]) if len(v) \
+            else np.zeros((0, hh, hw), np.float32)
     gx = np.zeros_like(x)
     gy = np.zeros_like(x)
     gx[:, :, 1:-1] = x[:, :, 2:] - x[:, :, :-2]
     gy[:, 1:-1, :] = x[:, 2:, :] - x[:, :-2, :]
-    mag, ang = cv2.cartToPolar(gx.reshape(-1, HOG_W), gy.reshape(-1, HOG_W))
-    cells = _cells(mag.reshape(x.shape), ang.reshape(x.shape))
+    mag, ang = cv2.cartToPolar(gx.reshape(-1, hw), gy.reshape(-1, hw))
+    cells = _cells(mag.reshape(x.shape), ang.reshape(x.shape), cell)
     return _blocks(cells).reshape(len(x), -1)
 
 
@@ -173,14 +182,14 @@ def space_features(space: FaceSpace, vectors: np.ndarray) -> np.ndarray:
     return np.column_stack([w, dffs, difs]).astype(np.float32)
 
 
-def window_features(space: FaceSpace, raw: np.ndarray, kind: str = "frame") -> np.ndarray:
+def window_features(space: FaceSpace, raw: np.ndarray, kind: str = "frame", cell: int = CELL) -> np.ndarray:
     """Verifier input for raw (resized, not equalised) uint8 37x43 windows (n, 1591), each taken as
     a picture of its own: its HOG ("frame": `raw_window_hog`, the features of verifiers trained since
     issue 11; "window": `hog_features`, the older per-window HOG), then the face-space statistics of
     its histogram-equalised version. (The pipeline describes windows inside whole frames instead:
     `frame_window_features`; inside a window the two differ only along its border.)"""
     r = np.atleast_2d(np.asarray(raw)).astype(np.uint8)
-    hog = raw_window_hog(r) if kind == "frame" else hog_features(r)
+    hog = raw_window_hog(r) if kind == "frame" else hog_features(r, cell)
     return np.hstack([hog, space_features(space, equalize_rows(r))])
 
 
@@ -208,6 +217,7 @@ class FaceVerifier:
     gate_bias: float = 0.0
     gate_threshold: float = -np.inf
     features: str = "window"   # "frame": frame-level HOG (trained since issue 11); "window": per-window HOG
+    cell_px: int = CELL        # "window": HOG cell size in pixels of the window at HOG resolution (hog_window_px)
 
     def decision(self, features: np.ndarray) -> np.ndarray:
         """Log-odds of face for feature rows (n, f)."""
@@ -218,7 +228,7 @@ class FaceVerifier:
 
     def score(self, space: FaceSpace, raw: np.ndarray) -> np.ndarray:
         """Log-odds of face for raw uint8 windows (n, 1591)."""
-        return self.decision(window_features(space, raw, self.features))
+        return self.decision(window_features(space, raw, self.features, self.cell_px))
 
     def gate_linear(self) -> tuple[np.ndarray, float]:
         """The gate folded onto raw HOG features: (w (N_HOG,), b) with log-odds = hog @ w + b."""

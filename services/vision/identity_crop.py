@@ -60,12 +60,22 @@ def refined_identity_box(grey: np.ndarray, cx: float, cy: float, detected_w: flo
     the identification face space (least residual, the distance from face space of Turk and Pentland
     that the paper's detection minimises too), among those inside the frame; the calibrated window
     when none is inside or the face is small (REFINE_MIN_W_PX). One batch of candidate crops, a (n x 1591) projection."""
+    return refined_identity_choice(grey, cx, cy, detected_w, preset, space)[0]
+
+
+def refined_identity_choice(grey: np.ndarray, cx: float, cy: float, detected_w: float, preset: str | None,
+                            space: FaceSpace, near_w: float | None = None):
+    """(`refined_identity_box`'s box, the central width it was cut for, or None when not refined).
+    near_w (video: the width chosen for this face in the previous frame): only the refinement sizes
+    within one step (x1.15) of it are tried, 9 crops instead of 24."""
     tcx, tcy, w = true_central_window(cx, cy, detected_w, preset)
     if w < REFINE_MIN_W_PX:
-        return identity_box(tcx, tcy, w)
+        return identity_box(tcx, tcy, w), None
     h_img, w_img = grey.shape[:2]
-    boxes, crops = [], []
-    for s in REFINE_SCALES:
+    boxes, crops, widths = [], [], []
+    scales = REFINE_SCALES if near_w is None else \
+        [s for s in REFINE_SCALES if abs(np.log(w * s / near_w)) <= 1.5 * np.log(1.15)] or REFINE_SCALES
+    for s in scales:
         for dy in REFINE_SHIFTS:
             left, top, bw, bh = box = identity_box(tcx, tcy + dy * w * s, w * s)
             x0, y0, x1, y1 = int(round(left)), int(round(top)), int(round(left + bw)), int(round(top + bh))
@@ -73,6 +83,8 @@ def refined_identity_box(grey: np.ndarray, cx: float, cy: float, detected_w: flo
                 continue
             boxes.append(box)
             crops.append(grey[y0:y1, x0:x1])
+            widths.append(w * s)
     if not boxes:
-        return identity_crop_box(cx, cy, detected_w, preset)
-    return boxes[int(np.argmin(space.residual(space.prepare_many(crops))))]
+        return identity_crop_box(cx, cy, detected_w, preset), None
+    j = int(np.argmin(space.residual(space.prepare_many(crops))))
+    return boxes[j], widths[j]

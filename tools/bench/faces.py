@@ -12,6 +12,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -49,8 +50,8 @@ def compose_frame(w: int, h: int, faces: list[np.ndarray], seed: int) -> np.ndar
     return img
 
 
-def build_pipeline(people, preset: str = "auto") -> FacePipeline:
-    spaces = load_face_model()
+def build_pipeline(people, preset: str = "auto", model=None) -> FacePipeline:
+    spaces = load_face_model(model) if model else load_face_model()
     locus, glob = load_skin_prior()
     ident = FaceIdentifier(spaces["identify"].eigenvalues)
     rng = np.random.default_rng(0)
@@ -60,7 +61,7 @@ def build_pipeline(people, preset: str = "auto") -> FacePipeline:
     cfg = PipelineConfig(preset="verified", verify_track_steps=-1) if preset == "verified-untracked" \
         else PipelineConfig(preset=preset)
     return FacePipeline(spaces["detect"], SkinSegmenter(locus, glob), identify_space=spaces["identify"],
-                        identifier=ident, config=cfg, verifier=load_face_verifier())
+                        identifier=ident, config=cfg, verifier=load_face_verifier(model) if model else load_face_verifier())
 
 
 def time_it(fn, frames, repeats: int, clock=time.perf_counter) -> float:
@@ -76,6 +77,9 @@ def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="anchorbot bench faces", description=__doc__)
     p.add_argument("--faces", default=str(DATA_DIR / "faces" / "orl"), help="ORL-layout face folder")
     p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--model", type=Path, action="append", default=None,
+                   help="face model file (default: the shipped one); given twice or more, each model's presets "
+                        "in the same run (named by the file's folder)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--preset", default="auto", choices=("auto", "paper", "scan", "verified", "verified-untracked"),
                    help="pipeline preset (auto: paper, verified and verified-untracked)")
@@ -94,6 +98,7 @@ def bench(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     people = load_people(args.faces)
     crops = [people[n][0] for n in list(people)[:3]]
     presets = ["paper", "verified", "verified-untracked"] if args.preset == "auto" else [args.preset]
+    models = args.model or [None]
     haar = haar_detector()
     try:
         from anchorbot.tools.eval.blazeface_baseline import BlazeFace, BlazeFaceUnavailable
@@ -111,12 +116,16 @@ def bench(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             frames = [compose_frame(w, h, crops[:nf], seed) for seed in range(3)]
             print(f"bench faces: {w}x{h}, {nf} faces", file=sys.stderr, flush=True)
             base = time_it(haar, frames, max(1, args.repeats // 3), clock)
-            for preset in presets:
-                pipe = build_pipeline(people, preset)
-                ours = time_it(lambda f: pipe.process(f, 0.0, 0.0, 0), frames, args.repeats, clock)
-                found = len(pipe.process(frames[0], 0.0, 0.0, 0))
-                rows.append({"size": f"{w}x{h}", "faces": nf, "preset": preset, "pipeline_ms": ours,
-                             "haar_ms": base, "speedup": base / ours, "pipeline_found": found})
+            for model in models:
+                for preset in presets:
+                    if model is not None and not model.is_file():
+                        p.error(f"--model {model}: no such file")
+                    pipe = build_pipeline(people, preset, model)
+                    ours = time_it(lambda f: pipe.process(f, 0.0, 0.0, 0), frames, args.repeats, clock)
+                    found = len(pipe.process(frames[0], 0.0, 0.0, 0))
+                    name = preset if len(models) == 1 else f"{preset} [{model.parent.name if model else 'shipped'}]"
+                    rows.append({"size": f"{w}x{h}", "faces": nf, "preset": name, "pipeline_ms": ours,
+                                 "haar_ms": base, "speedup": base / ours, "pipeline_found": found})
             if blaze is not None:
                 ms = time_it(blaze, frames, args.repeats, clock)
                 rows.append({"size": f"{w}x{h}", "faces": nf, "preset": "blazeface", "pipeline_ms": ms,
@@ -126,9 +135,9 @@ def bench(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
                                                     "speedup": 5, "320x240_3faces_speedup": 8}}, indent=2))
         return 0
     print(f"{args.clock} clock")
-    print(f"{'frame':>8} {'faces':>5} {'preset':>18} {'pipeline ms':>12} {'Haar ms':>9} {'speedup':>8} {'found':>6}")
+    print(f"{'frame':>8} {'faces':>5} {'preset':>30} {'pipeline ms':>12} {'Haar ms':>9} {'speedup':>8} {'found':>6}")
     for r in rows:
-        print(f"{r['size']:>8} {r['faces']:>5} {r['preset']:>18} {r['pipeline_ms']:>12.2f} {r['haar_ms']:>9.2f} "
+        print(f"{r['size']:>8} {r['faces']:>5} {r['preset']:>30} {r['pipeline_ms']:>12.2f} {r['haar_ms']:>9.2f} "
               f"{r['speedup']:>7.1f}x {r['pipeline_found']:>6}")
     print("targets: <= 5 ms at 320x240 with 3 faces, <= 15 ms at 640x480, >= 5x Haar; the robot's preset "
           ">= 8x Haar at 320x240 with 3 faces (issue 11)")

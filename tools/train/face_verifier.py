@@ -17,10 +17,13 @@ import numpy as np
 
 from anchorbot.services.vision.eigenface import FACE_H, FACE_W, ORL_CENTRAL_BOX, FaceSpace
 from anchorbot.services.vision.face_verifier import (
+    CELL,
     N_HOG,
     FaceVerifier,
     frame_window_features,
+    frame_window_raw,
     orientation_channels,
+    window_features,
     windows_inside,
 )
 from anchorbot.tools.train.nonface_images import package_photos, synthetic_textures
@@ -45,12 +48,20 @@ def _centre_windows(cxywh: np.ndarray) -> np.ndarray:
     return np.column_stack([c[:, 0] - c[:, 2] / 2, c[:, 1] - c[:, 2] * FACE_H / FACE_W / 2, c[:, 2]])
 
 
+#: how training windows are described: ("frame", CELL) frame-level HOG; ("window", cell px) per-window
+#: HOG of the window resized to 37x43 (`window_features`), cells of `cell` px at HOG resolution
+KIND: tuple[str, int] = ("frame", CELL)
+
+
 def picture_features(space: FaceSpace, grey: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """Features of windows (cx, cy, w rows) in one picture (windows leaving it are dropped)."""
+    """Features of windows (cx, cy, w rows) in one picture (windows leaving it are dropped), of the
+    kind `KIND` says."""
     w = _centre_windows(centres)
     w = w[windows_inside(w, grey.shape[1], grey.shape[0])]
     if len(w) == 0:
         return np.zeros((0, N_HOG + space.n_components + 2), np.float32)
+    if KIND[0] == "window":
+        return window_features(space, frame_window_raw(grey, w), "window", KIND[1])
     return frame_window_features(space, grey, w, orientation_channels(grey))
 
 
@@ -78,8 +89,9 @@ def _transformed(img: np.ndarray, cx: float, cy: float, w: float, rng: np.random
 
 
 def face_features(space: FaceSpace, people: dict[str, list[np.ndarray]], per_image: int,
-                  rng: np.random.Generator, log=None) -> np.ndarray:
-    """Features of jittered ORL central-face windows, each in its own transformed picture."""
+                  rng: np.random.Generator, log=None, min_res: float = 16.0) -> np.ndarray:
+    """Features of jittered ORL central-face windows, each in its own transformed picture whose
+    window is min_res..60 px wide."""
     out = []
     l, t, cw, ch = ORL_CENTRAL_BOX
     n = sum(map(len, people.values()))
@@ -92,7 +104,7 @@ def face_features(space: FaceSpace, people: dict[str, list[np.ndarray]], per_ima
                 w = w0 * rng.uniform(0.92, 1.08)
                 cx = cx0 + rng.uniform(-0.05, 0.05) * w
                 cy = cy0 + rng.uniform(-0.05, 0.05) * w
-                src, cx, cy, w = _transformed(img, cx, cy, w, rng, mirror=k % 2 == 1)
+                src, cx, cy, w = _transformed(img, cx, cy, w, rng, mirror=k % 2 == 1, min_res=min_res)
                 out.append(picture_features(space, src, np.array([[cx, cy, w]])))
             done += 1
         if log and done % 100 < len(imgs):
@@ -147,7 +159,8 @@ def random_features(space: FaceSpace, pictures: list[np.ndarray], n: int, rng: n
 
 def dense_picture_features(space: FaceSpace, grey: np.ndarray, wpx: float) -> np.ndarray:
     """Features of every cell-aligned window of width ~wpx in a picture, computed as the pipeline
-    scans (one cell grid per size, the windows' HOG gathered from it)."""
+    scans (one cell grid per size, the windows' HOG gathered from it); for per-window features
+    (`KIND` "window") the windows' (cx, cy, w) rows instead, described after they are drawn."""
     from anchorbot.services.vision.eigenface import equalize_rows
     from anchorbot.services.vision.face_verifier import (
         CELL,
@@ -157,8 +170,16 @@ def dense_picture_features(space: FaceSpace, grey: np.ndarray, wpx: float) -> np
         window_hog_from_blocks,
     )
 
-    ch = orientation_channels(grey)
     h, w = grey.shape
+    if KIND[0] == "window":   # the pipeline's grid: a stride of one cell, a sixth of the window
+        st = wpx / 6.0
+        wh = wpx * FACE_H / FACE_W
+        xs, ys = np.arange(0.0, w - wpx + 1e-6, st), np.arange(0.0, h - wh + 1e-6, st)
+        if len(xs) == 0 or len(ys) == 0:
+            return np.zeros((0, 3))
+        gy, gx = np.meshgrid(ys, xs, indexing="ij")
+        return np.column_stack([gx.ravel() + wpx / 2, gy.ravel() + wh / 2, np.full(gx.size, wpx)])
+    ch = orientation_channels(grey)
     blocks, (cxp, cyp) = frame_blocks(ch, 0, 0, w, h, window_cell_px(wpx))
     win_w, win_h = cxp * FACE_W / CELL, cyp * FACE_H / CELL
     ny = min(blocks.shape[0] - 5, int((h - win_h) / cyp + 1e-6) + 1)
@@ -193,7 +214,13 @@ def dense_features(space: FaceSpace, pictures: list[np.ndarray], rng: np.random.
         while w * FACE_H / FACE_W < img.shape[0] - 2 and w < img.shape[1] - 2:
             feats.append(dense_picture_features(space, img, w))
             w *= scale
-        f = np.vstack(feats) if feats else np.zeros((0, N_HOG + space.n_components + 2), np.float32)
+        if KIND[0] == "window":   # window centres: draw, then describe only those
+            c = np.vstack(feats) if feats else np.zeros((0, 3))
+            if len(c) > max_per_image:
+                c = c[rng.choice(len(c), max_per_image, replace=False)]
+            f = picture_features(space, img, c)
+        else:
+            f = np.vstack(feats) if feats else np.zeros((0, N_HOG + space.n_components + 2), np.float32)
         if len(f) > max_per_image:
             f = f[rng.choice(len(f), max_per_image, replace=False)]
         out.append(f if reduce is None else reduce(f))
@@ -216,14 +243,14 @@ def fit_logistic(pos: np.ndarray, neg: np.ndarray, c: float = 0.05,
     lr = LogisticRegression(C=c, class_weight="balanced", max_iter=3000)
     lr.fit(z, y)
     ver = FaceVerifier(lr.coef_[0].astype(np.float32), float(lr.intercept_[0]), mu.astype(np.float32),
-                       sd.astype(np.float32), 0.0, features="frame")
+                       sd.astype(np.float32), 0.0, features=KIND[0], cell_px=KIND[1])
     if gate_miss is None:
         return ver
     g = LogisticRegression(C=c, class_weight="balanced", max_iter=3000).fit(z[:, :N_HOG], y)
     gw = g.coef_[0].astype(np.float32)
     gs = z[: len(pos), :N_HOG] @ gw + float(g.intercept_[0])
     return FaceVerifier(ver.weights, ver.bias, ver.feature_mean, ver.feature_scale, 0.0, gw,
-                        float(g.intercept_[0]), float(np.quantile(gs, gate_miss)), features="frame")
+                        float(g.intercept_[0]), float(np.quantile(gs, gate_miss)), features=KIND[0], cell_px=KIND[1])
 
 
 def cascade_scores(ver: FaceVerifier, f: np.ndarray) -> np.ndarray:
@@ -250,11 +277,15 @@ def train_verifier(space: FaceSpace, people: dict[str, list[np.ndarray]], rng: n
                    faces_per_image: int = 8, orl_nonfaces_per_image: int = 6, random_nonfaces: int = 16000,
                    textures: int = 60, mine_rounds: int = 2, mine_keep: int = 6000, pool_per_image: int = 1000,
                    fresh_per_image: int = 2500,
-                   false_accept: float = 1e-5, c: float = 0.05, gate_miss: float = 0.02, log=None):
+                   false_accept: float = 1e-5, c: float = 0.05, gate_miss: float = 0.02, log=None,
+                   min_face_px: float = 16.0, features: str = "frame", cell_px: int = CELL):
     """Fit the verifier; its threshold lets `false_accept` of a fresh pool of non-face windows (other
     windows of the same non-face pictures, at the pipeline's stride) pass; the scores are then
-    Platt-calibrated on held-out people's faces and held-out pool windows. Returns (verifier,
+    Platt-calibrated on held-out people's faces and held-out pool windows. `features` / `cell_px`:
+    the kind of features (`KIND`); faces are seen min_face_px..60 px wide. Returns (verifier,
     statistics, including the recall of jittered and of clean central windows of held-out people)."""
+    global KIND
+    KIND = (features, int(cell_px))
     log = log or _log
     names = list(people)
     order = rng.permutation(len(names))
@@ -262,8 +293,8 @@ def train_verifier(space: FaceSpace, people: dict[str, list[np.ndarray]], rng: n
     fit_people = {n: v for n, v in people.items() if n not in held}
     held_people = {n: v for n, v in people.items() if n in held}
     log(f"  verifier: face windows of {len(fit_people)} people ({len(held)} held out)")
-    pos = face_features(space, fit_people, faces_per_image, rng, log)
-    pos_held = face_features(space, held_people, faces_per_image, rng)
+    pos = face_features(space, fit_people, faces_per_image, rng, log, min_res=min_face_px)
+    pos_held = face_features(space, held_people, faces_per_image, rng, min_res=min_face_px)
     photos = list(package_photos(log).values())
     tex = synthetic_textures(textures, rng)
     pictures = photos + tex
@@ -300,13 +331,16 @@ def train_verifier(space: FaceSpace, people: dict[str, list[np.ndarray]], rng: n
     a, b = platt(ver.decision(pos_held), raw_fresh)
     a = max(a, 1e-3)
     ver = FaceVerifier(ver.weights * a, ver.bias * a + b, ver.feature_mean, ver.feature_scale, thr * a + b,
-                       ver.gate_weights, ver.gate_bias, ver.gate_threshold, features="frame")
+                       ver.gate_weights, ver.gate_bias, ver.gate_threshold, features=KIND[0], cell_px=KIND[1])
     thr = ver.threshold
     sh = cascade_scores(ver, pos_held)
     clean = face_features_clean(space, held_people)
     sc = cascade_scores(ver, clean)
-    stats = {"features": "frame-level HOG (orientation channels at the picture's resolution, cells "
-                         "resampled) + eigenface statistics of the equalised window",
+    stats = {"features": ("frame-level HOG (orientation channels at the picture's resolution, cells "
+                          "resampled) + eigenface statistics of the equalised window") if KIND[0] == "frame" else
+                         (f"per-window HOG ({KIND[1]}-px cells of the 37x43 window at {KIND[1]}/6 of its "
+                          "resolution) + eigenface statistics of the equalised window"),
+             "feature_kind": KIND[0], "cell_px": KIND[1], "face_window_px": [min_face_px, 60.0],
              "classifier": "scikit-learn LogisticRegression (C, balanced classes), HOG-only gate, "
                            "Platt-calibrated log-odds",
              "face_windows": int(len(pos)), "nonface_windows": int(len(neg)),

@@ -179,7 +179,8 @@ def build(people: dict[str, list[np.ndarray]], args, rng: np.random.Generator, l
     if args.verifier:
         log("  detection verifier (HOG + face-space statistics, logistic; hard-negative mining)")
         verifier, vstats = train_verifier(detect, people, rng, false_accept=args.verifier_false_accept,
-                                          log=log)
+                                          log=log, min_face_px=args.verifier_min_face_px,
+                                          features=args.verifier_features, cell_px=args.verifier_cell_px)
         stats["verifier"] = vstats
     log("  universal background model (unknown class) and its offset, calibrated on held-out people")
     # the shipped space itself is fitted on un-jittered frames (above); refit the UBM in it
@@ -223,6 +224,14 @@ def main(argv: list[str]) -> int:
     p.add_argument("--verifier-false-accept", type=float, default=1e-5,
                    help="verifier threshold: this share of the non-face window pool (package photos, "
                         "textures) still accepted")
+    p.add_argument("--verifier-features", choices=("frame", "window"), default="frame",
+                   help="frame: frame-level HOG (orientation channels once per frame); window: per-window HOG "
+                        "of the window resized to 37x43, cells of --verifier-cell-px at HOG resolution")
+    p.add_argument("--verifier-cell-px", type=int, default=6,
+                   help="window features: HOG cell size (6: the 37x43 window itself; 4: 25x29, 0.44 of the "
+                        "pixels to scan)")
+    p.add_argument("--verifier-min-face-px", type=float, default=16.0,
+                   help="training faces are seen this .. 60 px wide (central window)")
     p.add_argument("--split", choices=("model", "all"), default="model",
                    help="model: only common/face_split.py's MODEL_PEOPLE (the simulator wears the others' "
                         "photos); all: every person in the folder")
