@@ -1,8 +1,9 @@
 """The kinematics of a differential drive: a twist (v, omega) to the two wheels' rim speeds and to the
 drives' velocity targets in encoder counts/s (CiA 402 0x60FF).
 
-One definition for the base's CANopen master (services/base/wheel_drives.py) and the simulator's
-lockstep gate, which waits until its emulated drives hold exactly what the master sent. Pure.
+One definition for the base's CANopen master (services/base/wheel_drives.py). Pure. (The simulator's
+lockstep gate used to repeat it to wait for exact wheel targets; the step barrier,
+common/step_barrier.py, needs no knowledge of the base's arithmetic.)
 """
 from __future__ import annotations
 

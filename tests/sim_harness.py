@@ -5,8 +5,8 @@ not depend on wall time: leg percepts of each scan (the real detector); on each 
 with an anchor_id, a fixed velocity pattern of the last scan's seq sent to the drives over CAN by
 services/base/wheel_drives.py's WheelDrives, then published; without one, zero to the drives and
 published; each command answers its anchor of interest (responds_to_ns). It does not answer scans
-and publishes no odometry (run the sim with lockstep_velocity_per_scan and
-lockstep_odometry_period_s off).
+and publishes no odometry; the lockstep sim needs no setting for that (its step barrier waits for
+what the stand-in's runtime acknowledges, common/step_barrier.py).
 """
 from __future__ import annotations
 

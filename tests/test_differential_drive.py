@@ -1,6 +1,5 @@
-"""common/differential_drive.py: the master's twist -> wheel targets conversion, shared by the base's
-CANopen master and the simulator's lockstep gate, equals the arithmetic both wrote out before (the
-gate waits for the exact counts, so one rounding apart would time out every wait)."""
+"""common/differential_drive.py: the master's twist -> wheel targets conversion equals the arithmetic
+the base's CANopen master and the simulator's former lockstep gate wrote out before."""
 from __future__ import annotations
 
 import math

@@ -155,13 +155,14 @@ def test_visca_client_moves_the_simulated_camera_and_the_frames_change(sim):
     assert moved > 5 * max(noise, 1.0), (noise, moved)
 
 
-def test_lockstep_wheel_target_conversion_is_the_masters_and_settings_validate():
-    """The lockstep gate predicts the master's wheel targets; config/sim.toml's [sim] loads."""
+def test_the_masters_wheel_target_conversion_is_the_shared_one_and_settings_validate():
+    """The base's master converts twists with common/differential_drive.py; config/sim.toml's [sim] loads
+    (the lockstep sim itself no longer predicts the wheel targets: common/step_barrier.py)."""
     from pydantic import ValidationError
 
-    from anchorbot.common.messages import VelocityCommand
+    from anchorbot.common.differential_drive import wheel_targets_cps
     from anchorbot.common.settings import load_settings
-    from anchorbot.services.sim.service import SimSection, SimSettings, expected_wheel_targets
+    from anchorbot.services.sim.service import SimSection, SimSettings
 
     s = load_settings(SimSettings).robot.geometry
     bus = can.Bus(interface="virtual", channel=f"conv-{uuid.uuid4().hex}")
@@ -171,8 +172,8 @@ def test_lockstep_wheel_target_conversion_is_the_masters_and_settings_validate()
         for v, w in ((0.2, 0.0), (-0.3, 1.1), (1.4, 3.5), (0.0, -2.0)):
             left, right = drives.wheel_speeds_mps(v, w)
             want = (int(round(drives.mps_to_cps(left))), int(round(drives.mps_to_cps(right))))
-            cmd = VelocityCommand(stamp_ns=0, linear_mps=v, angular_radps=w)
-            assert expected_wheel_targets(cmd, s) == want
+            assert wheel_targets_cps(v, w, wheel_radius_m=s.wheel_radius_m, wheel_base_m=s.wheel_base_m,
+                                     counts_per_rev=s.counts_per_rev, max_wheel_speed_mps=s.max_wheel_speed_mps) == want
     finally:
         drives.close()
         bus.shutdown()

@@ -4,7 +4,10 @@ Each run is four processes over real Zenoh and a real udp_multicast CAN bus: the
 holding time 0 until base, anchoring and the test's observer are alive and the drives enabled), the base stand-in of
 tests/sim_harness.py (leg percepts and a velocity pattern sent to the drives over CAN) and the real
 anchoring service, both with [runtime].clock = "sim". The robot moves only through the drives, so
-identical trajectories show the sim waited for every command to reach the drives before stepping.
+identical trajectories show the sim waited for every command to reach the drives before stepping:
+the step barrier (common/step_barrier.py) knows nothing of the stand-in's protocol (it answers
+anchors of interest only, samples nothing); its runtime acknowledges each tick and the sim drains
+the CAN bus after each barrier at which something was published.
 """
 from __future__ import annotations
 
@@ -33,9 +36,7 @@ def _run(tmp_path, name: str, seed: int):
     ep = lambda p: f"tcp/127.0.0.1:{p}"  # noqa: E731
     sim = {"mode": "lockstep", "seed": seed, "duration_s": DURATION_S, "visca_port": 0, "camera_rate_hz": 5.0,
            "lockstep_start_services": ["base", "anchoring", "observer"], "lockstep_timeout_s": 3.0,
-           "lockstep_start_timeout_s": 12.0,
-           "lockstep_velocity_per_scan": False,  # the stand-in answers anchors of interest only
-           "lockstep_sample_period_s": 0.0}  # and samples nothing
+           "lockstep_start_timeout_s": 12.0}
     d = tmp_path / name
     d.mkdir()
     cfg_sim = write_config(d / "sim.toml", robot, [ep(p_sim)], [], bus, sim)

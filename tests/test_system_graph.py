@@ -93,16 +93,22 @@ def test_the_services_built_as_configured_keep_to_the_graph(tmp_path):
     assert watched == {w.split(":")[1] for w in G.node("anchoring").watches if w.startswith("alive:")}
 
 
-def test_the_sims_lockstep_gate_listens_to_exactly_the_declared_topics():
-    from anchorbot.services.sim.service import Downstream
+def test_the_sims_step_barrier_listens_to_exactly_the_declared_topics():
+    from anchorbot.common.transport import MemoryBus
+    from anchorbot.services.sim.service import step_barrier
 
-    downstream = Downstream(MemoryTransport(), "t")
+    bus = MemoryBus()
+    sim = Service(ServiceSpec("sim", lockstep_ack=False), MemoryTransport(bus), "t")
+    barrier = step_barrier(sim)
     try:
-        heard = {topic.suffix for _, topic in downstream._topics.values()}
+        heard = {sub.key_expr.removeprefix("anchorbot/t/") for sub in bus.subscribers}
     finally:
-        downstream.close()
+        barrier.close()
     assert heard == set(G.subscribes("sim"))
     assert all(u.when == "lockstep" for u in G.node("sim").subscribes)
+    # the barrier waits for every service that declares the acknowledgement, and only those
+    assert set(barrier.services) == {n for n in G.services() if keys.STEP_DONE.suffix in G.publishes(n)} \
+        == {"base", "anchoring", "vision"}
 
 
 def test_readme_service_table_is_the_generated_one():

@@ -10,7 +10,9 @@ loopback). A silent camera is retried with back-off and reported in `status`.
 
 Triggered mode (lockstep, `triggered=True`): no periodic cycle; a command is sent as soon as it
 arrives, and an inquiry is made only on `sample(stamp_ns)` (the base calls it at the simulator's
-sample times, while the sim holds its time), published with that stamp.
+sample times, while the sim holds its time), published with that stamp. `busy` is true while a
+command or a sample is pending or being served, and `on_idle` is called when that work is done: the
+base's runtime acknowledges a lockstep tick only once the link is idle (common/runtime.py busy_while).
 """
 from __future__ import annotations
 
@@ -68,6 +70,14 @@ class PanTiltLink:
         self._sent_units: tuple[int, int] | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._working = False  # a command or sample taken by the thread and not yet served
+        self.on_idle: Callable[[], None] | None = None  # called (on this thread) when no longer busy
+
+    @property
+    def busy(self) -> bool:
+        """Triggered mode: a command or sample is pending or being served."""
+        with self._lock:
+            return self._pending is not None or bool(self._samples) or self._working
 
     def _default_camera(self) -> visca.ViscaCamera:
         s = self.section
@@ -142,14 +152,22 @@ class PanTiltLink:
             self._wake.wait_for(lambda: self._pending is not None or self._samples or self._stop.is_set(), 0.1)
             cmd, self._pending = self._pending, None
             samples, self._samples = self._samples, []
-        self._send(camera, cmd)
-        if samples:
-            try:
-                self._inquire(camera, samples[-1])
-            except visca.ViscaError:
-                with self._lock:  # ask again once the camera answers
-                    self._samples = samples[-1:] + self._samples
-                raise
+            self._working = cmd is not None or bool(samples)
+        try:
+            self._send(camera, cmd)
+            if samples:
+                try:
+                    self._inquire(camera, samples[-1])
+                except visca.ViscaError:
+                    with self._lock:  # ask again once the camera answers
+                        self._samples = samples[-1:] + self._samples
+                    raise
+        finally:
+            with self._lock:
+                was, self._working = self._working, False
+                idle = was and self._pending is None and not self._samples
+            if idle and self.on_idle is not None:
+                self.on_idle()
 
     def _cycle(self, camera: visca.ViscaCamera) -> None:
         with self._lock:

@@ -16,8 +16,9 @@ base reads SIM_CLOCK as an input (LockstepSampler) and, on the first tick of eve
 lockstep_sample_period_s of sim time, sends one SYNC and publishes the odometry of its answer
 stamped with that tick, and has the camera inquired and publishes the PanTiltState stamped with
 that tick; it also samples the odometry at each scan's stamp before the leg percepts. The sim
-holds its time at those ticks and scans until they arrived (services/sim/service.py), so a sample
-is the world at its stamp on every run.
+holds its time at the step barrier until the base has acknowledged the tick (common/runtime.py,
+common/step_barrier.py): the pan-tilt link's work on its own thread (an inquiry, a move) keeps the
+base busy until the camera answered, so a sample is the world at its stamp on every run.
 """
 from __future__ import annotations
 
@@ -86,7 +87,7 @@ class BaseSection(Section):
     watchdog_period_s: float = Field(0.05, gt=0.0, le=1.0, description="how often staleness is checked")
     lockstep_sample_period_s: float = Field(0.05, gt=0.0, le=1.0, description=(
         "lockstep ([runtime].clock = 'sim'): odometry and pan-tilt state every this much sim time (and "
-        "the odometry at every scan); must be [sim].lockstep_sample_period_s"))
+        "the odometry at every scan)"))
 
     @model_validator(mode="after")
     def _one_laser_x(self) -> "BaseSection":
@@ -390,6 +391,9 @@ def build_service(settings: BaseSettings, transport: Transport, clock: Clock | N
                           options=RuntimeOptions.from_settings(settings))
     holder["s"] = service
     service.drives, service.motion, service.pan_tilt = drives, motion, pan_tilt
+    if lockstep and pan_tilt is not None:  # the step barrier waits for the link's thread too
+        service.busy_while(lambda: pan_tilt.busy)
+        pan_tilt.on_idle = service.wake
     if drives is not None and motion is not None and sampler is None:
         def poll_odometry(s: Service) -> None:
             odom = drives.poll_odometry()

@@ -14,46 +14,31 @@ Modes ([sim].mode):
   on by the time not made up), so the other services keep [runtime].clock = "system".
 - "lockstep": as fast as the services keep up, the same result on every run (bit-exact for the same
   seed). Sim time starts at lockstep_epoch_ns and advances in fixed steps of step_s; services run
-  with [runtime].clock = "sim". Every step publishes a ClockTick before anything else of that step.
-  The gate (each wait only while its producer holds its liveliness token, keys.liveliness):
+  with [runtime].clock = "sim". Every step publishes a ClockTick before anything else of that step,
+  then the ground truth, a scan and an image when due, and after each of them waits at the step
+  barrier (common/step_barrier.py): until every lockstep service (the system graph's publishers of
+  lockstep/done that hold their liveliness token) has acknowledged the tick and consumed everything
+  published so far, transitively (the base's leg percepts of the scan, anchoring's anchors of them,
+  the base's velocity command answering the anchor of interest, ...). The sim knows neither who
+  publishes what nor how many: the services' runtimes count it (common/runtime.py). A service's
+  work on the hardware links is inside its acknowledgement: the base samples odometry (one SYNC,
+  answered by the frozen drives) and the pan-tilt camera (its link is busy until the VISCA reply
+  came) on the tick, and sends wheel targets and pan-tilt moves (acknowledged by the camera server)
+  before it acknowledges. CAN frames carry no acknowledgement, so after a barrier at which a
+  service published anything the sim drains its CAN bus: it sends a marker frame on a second
+  connection and waits until its own bus has delivered it, i.e. every frame sent before (the
+  base's wheel targets) has reached the drive emulators.
 
-  1. Sampling (the base's state reaches everyone at sim times, never at wall times). On the first
-     step of every lockstep_sample_period_s (= [base].lockstep_sample_period_s; the grid index
-     stamp // period changes; services/base/service.py LockstepSampler uses the same rule) the sim
-     holds until the base's ODOMETRY and PAN_TILT_STATE stamped with this tick have arrived: the
-     base, on that tick, sends one SYNC (the drives, frozen, answer) and has the camera inquired
-     over VISCA (the camera server's thread answers with the head at this tick). The base also
-     samples the odometry at every scan's stamp before its leg percepts (the sim waits for those
-     anyway), so poses at scan times are exact, not held from the last tick. (No odometry wait
-     while a drive is not enabled, no pan-tilt wait before a VISCA client has talked to the
-     camera; time 0 waits for the camera.)
-  2. After publishing a scan or an image stamped t (a scan and an image may share a step; the sim
-     counts messages per stamp): legs: one LEG_PERCEPTS stamped t; faces: one FACE_PERCEPTS stamped
-     t; then (anchoring alive) as many PERSON_ANCHORS and ANCHOR_OF_INTEREST stamped t as percept
-     messages of t so far.
-  3. The base's answers (services/base/motion_control.py): the base answers every scan (lockstep,
-     lockstep_velocity_per_scan) and every anchor of interest with exactly one VelocityCommand,
-     follow or stop, with responds_to_ns = that input's stamp. The sim waits for (scans at t) +
-     (anchors of interest at t) answers with responds_to_ns == t, then for both drive emulators to
-     hold the last one's wheel targets exactly (v, omega -> wheel speeds clipped together to
-     max_wheel_speed_mps -> counts/s: common/differential_drive.py, the master's own conversion). Policy lockstep_velocity: "auto" (once the base
-     has published any VelocityCommand), "always" (the experiment), "never". No drive wait while
-     a drive is not in OPERATION ENABLED.
-  4. If a PAN_TILT_COMMAND stamped >= t has arrived (anchoring publishes it before the anchors, so
-     it is here once the anchor of interest is) and a VISCA client has talked to the camera: until
-     the camera's target is exactly that command.
-
-  Ordering: the sim and every service on the sim clock receive through ONE Zenoh subscription
-  (common/runtime.py), so one publisher's messages keep their order across keys (odometry before
-  the leg percepts after it, a tick before the scan after it); and across processes the order of
-  cause and effect holds only if all traffic goes through one path: tools/eval/experiment.py runs every
-  process as a Zenoh client of one hub (in a peer mesh, the base's odometry could reach anchoring
-  after the faces of an image the sim took once it had that odometry). Each wait gives up after
-  lockstep_timeout_s of wall time (counted per kind in Health.detail, "lockstep timeouts", and
-  logged), so a dead or slow service does not hang the sim. While waiting the drives' heartbeats
-  and the VISCA server keep running on wall time (CAN safety is wall-clock in both modes).
-  The hash seed does not matter (tests/test_determinism.py: PYTHONHASHSEED 1, 2 and random give the
-  same bus); the wall-clock CAN heartbeat limits do: lockstep runs use 5 s (tools/eval/experiment.py).
+  Start: time 0 waits for lockstep_start_services' liveliness tokens (with "base", also for both
+  drives enabled). Ordering: the sim and every service on the sim clock receive through ONE Zenoh
+  subscription (common/runtime.py), so one publisher's messages keep their order across keys, and
+  tools/eval/experiment.py runs every process as a Zenoh client of one hub. Each wait gives up after
+  lockstep_timeout_s of wall time, counted per service that held it up in Health.detail ("lockstep
+  timeouts") and logged with the reason, so a dead or slow service does not hang the sim. While
+  waiting the drives' heartbeats and the VISCA server keep running on wall time (CAN safety is
+  wall-clock in both modes). The hash seed does not matter (tests/test_determinism.py: PYTHONHASHSEED
+  1, 2 and random give the same bus); the wall-clock CAN heartbeat limits do: lockstep runs use 5 s
+  (tools/eval/experiment.py).
 """
 from __future__ import annotations
 
@@ -70,14 +55,13 @@ import canopen
 import cv2
 from pydantic import Field, model_validator
 
-from anchorbot.common import keys, visca
+from anchorbot.common import keys, system_graph, visca
 from anchorbot.common import messages as m
 from anchorbot.common.cia402 import DriveState
-from anchorbot.common.codec import CodecError, decode
-from anchorbot.common.differential_drive import wheel_targets_cps
 from anchorbot.common.robot_geometry import PAPER_ROBOT, RobotGeometry
 from anchorbot.common.runtime import RuntimeOptions, Service, ServiceSpec
 from anchorbot.common.settings import Section, service_settings
+from anchorbot.common.step_barrier import StepBarrier
 from anchorbot.common.transport import Transport, TransportClosedError
 from anchorbot.services.sim import camera_geometry as cg
 from anchorbot.services.sim.drive_emulator import DriveEmulator
@@ -88,8 +72,7 @@ from anchorbot.services.sim.world import World, WorldConfig
 
 log = logging.getLogger(__name__)
 NAME = "sim"
-WAIT_KINDS = ("odometry", "pan_tilt_state", "legs", "faces", "anchors", "interest", "velocity", "drives",
-              "pan_tilt")
+CAN_MARKER_ID = 0x7A0  # the lockstep CAN drain's marker frame: a COB-ID no CANopen service uses
 
 
 class SimSection(Section):
@@ -117,12 +100,6 @@ class SimSection(Section):
     visca_port: int = Field(visca.VISCA_IP_PORT, ge=0, le=65535, description="VISCA over IP UDP port; 0 = free")
     lockstep_epoch_ns: int = Field(1_000_000_000_000_000_000, ge=0, description="sim time 0 in lockstep stamps")
     lockstep_timeout_s: float = Field(10.0, gt=0.0, le=60.0, description="wall-clock limit of each wait")
-    lockstep_velocity: Literal["auto", "always", "never"] = "auto"
-    lockstep_velocity_per_scan: bool = Field(True, description="the base also answers every scan with a command "
-                                                               "(services/base/motion_control.py)")
-    lockstep_sample_period_s: float = Field(0.05, ge=0.0, le=1.0, description=(
-        "lockstep: hold the first step of every period until the base's odometry and pan-tilt state of "
-        "it arrived; must be [base].lockstep_sample_period_s; 0 = do not wait (a base stand-in)"))
     lockstep_start_services: list[str] = Field(
         default_factory=list, description="lockstep: services whose liveliness token the sim waits for "
                                           "before time 0 (with 'base', also for both drives enabled)")
@@ -159,98 +136,15 @@ def world_config(s: SimSection, g: RobotGeometry = PAPER_ROBOT) -> WorldConfig:
                        extra_people=s.extra_people)
 
 
-def expected_wheel_targets(cmd: m.VelocityCommand, g: RobotGeometry) -> tuple[int, int]:
-    """The counts/s the base's master sends for cmd on the robot `g` (common/differential_drive.py, the
-    master's own conversion)."""
-    return wheel_targets_cps(cmd.linear_mps, cmd.angular_radps, wheel_radius_m=g.wheel_radius_m,
-                             wheel_base_m=g.wheel_base_m, counts_per_rev=g.counts_per_rev,
-                             max_wheel_speed_mps=g.max_wheel_speed_mps)
-
-
-class Downstream:
-    """What the lockstep gate hears from the services (transport threads): newest output stamps,
-    the last velocity and pan-tilt commands, and who holds a liveliness token."""
-
-    def __init__(self, transport: Transport, robot: str):
-        self.cond = threading.Condition()
-        self.alive: set[str] = set()
-        self.stamps: dict[str, int] = {"legs": -1, "faces": -1, "anchors": -1, "interest": -1, "velocity": -1,
-                                       "odometry": -1, "pan_tilt_state": -1}
-        #: messages per stamp (legs, faces, anchors, interest): one per percept message of a step
-        self.counts: dict[str, collections.Counter] = {k: collections.Counter()
-                                                       for k in ("legs", "faces", "anchors", "interest")}
-        self.velocity: m.VelocityCommand | None = None
-        #: the base's answers by the stamp of the input they answer (responds_to_ns), in arrival order
-        self.answers: dict[int, list[m.VelocityCommand]] = collections.defaultdict(list)
-        self.interest: m.AnchorOfInterest | None = None
-        self.pan_tilt: m.PanTiltCommand | None = None
-        self.rejected = 0
-        self._subs = [transport.subscribe_liveliness(keys.liveliness_all(robot), self._on_alive)]
-        # one subscription for all: each Zenoh subscriber has a callback thread of its own, so
-        # only one keeps a publisher's order across keys (anchoring's pan-tilt command, then its
-        # anchor of interest; the base's answers in the order it sent them)
-        self._topics = {topic.key(robot): (name, topic) for name, topic in (
-            ("legs", keys.LEG_PERCEPTS), ("faces", keys.FACE_PERCEPTS), ("anchors", keys.PERSON_ANCHORS),
-            ("interest", keys.ANCHOR_OF_INTEREST), ("velocity", keys.VELOCITY_COMMAND),
-            ("pan_tilt", keys.PAN_TILT_COMMAND), ("odometry", keys.ODOMETRY),
-            ("pan_tilt_state", keys.PAN_TILT_STATE))}
-        self._subs.append(transport.subscribe(keys.robot_prefix(robot) + "/**", self._on_any))
-
-    def _on_alive(self, key: str, alive: bool) -> None:
-        with self.cond:
-            (self.alive.add if alive else self.alive.discard)(key.rsplit("/", 1)[-1])
-            self.cond.notify_all()
-
-    def _on_any(self, key: str, payload: bytes) -> None:
-        entry = self._topics.get(key)
-        if entry is not None:
-            self._on(entry[0], entry[1], key, payload)
-
-    def _on(self, name: str, topic: keys.Topic, key: str, payload: bytes) -> None:
-        try:
-            msg = decode(payload, topic.message, key=key)
-        except CodecError:
-            with self.cond:
-                self.rejected += 1
-            return
-        with self.cond:
-            if name == "pan_tilt":
-                self.pan_tilt = msg
-            else:
-                if name == "velocity":
-                    self.velocity = msg
-                    if msg.responds_to_ns is not None:
-                        self.answers[msg.responds_to_ns].append(msg)
-                elif name == "interest":
-                    self.interest = msg
-                if name in self.counts:
-                    self.counts[name][msg.stamp_ns] += 1
-                self.stamps[name] = max(self.stamps[name], msg.stamp_ns)
-            self.cond.notify_all()
-
-    def forget_before(self, stamp_ns: int) -> None:
-        """Drop the per-stamp records older than stamp_ns (the gate is done with them)."""
-        with self.cond:
-            for c in self.counts.values():
-                for k in [k for k in c if k < stamp_ns]:
-                    del c[k]
-            for k in [k for k in self.answers if k < stamp_ns]:
-                del self.answers[k]
-
-    def close(self) -> None:
-        for sub in self._subs:
-            sub.close()
-
-
 class Simulator:
     """World + drives + camera server + the stepping loop (its own thread) of one run."""
 
-    def __init__(self, section: SimSection, service: Service, downstream: Downstream | None,
+    def __init__(self, section: SimSection, service: Service, barrier: StepBarrier | None,
                  face_texture=None, geometry: RobotGeometry = PAPER_ROBOT):
         self.s = section
         self.geometry = geometry
         self.service = service
-        self.downstream = downstream
+        self.barrier = barrier
         self.world = World(world_config(section, geometry), seed=section.seed,
                            **({"face_texture": face_texture} if face_texture is not None else {}))
         kwargs: dict[str, Any] = {"port": section.can_port} if section.can_interface == "udp_multicast" else {}
@@ -258,13 +152,20 @@ class Simulator:
         self.network = canopen.Network(self.bus)
         self.network.NOTIFIER_CYCLE = 0.1
         self.network.connect()
+        self._marker = threading.Condition()
+        self._marker_sent = self._marker_seen = 0
+        self._marker_bus = None  # a second connection to the bus, for the drain's marker (lockstep)
+        if section.mode == "lockstep":
+            self._marker_bus = can.Bus(interface=section.can_interface, channel=section.can_channel, **kwargs)
+            self.network.subscribe(CAN_MARKER_ID, self._on_marker)
+        self._drained_at = -1  # services' publications counted at the last CAN drain
         self.drives = [DriveEmulator(self.network, n, start_thread=False) for n in geometry.node_ids]
         self.camera = ViscaCameraServer(PanTiltDevice(), host=section.visca_host, port=section.visca_port,
                                         start_thread=False, serve_thread=section.mode == "lockstep")
         self.metres_per_count = 2.0 * math.pi * geometry.wheel_radius_m / geometry.counts_per_rev
         self.step_ns = int(round(section.step_s * 1e9))
         self.epoch_ns = section.lockstep_epoch_ns if section.mode == "lockstep" else 0
-        self.timeouts = {k: 0 for k in WAIT_KINDS}
+        self.timeouts: dict[str, int] = collections.Counter()  # per service that held a barrier up
         self.steps = 0
         self.published = {"scan": 0, "image": 0, "truth": 0}
         self.wall_s = 0.0
@@ -275,10 +176,6 @@ class Simulator:
                          "truth": 1e9 / section.truth_rate_hz}
         self._counts = {"scan": 0, "image": 0, "truth": 0}
         self._image_seq = 0
-        period_ns = int(round(section.lockstep_sample_period_s * 1e9))
-        self._sample_ns = {"odometry": period_ns, "pan_tilt_state": period_ns}
-        self._last_sample: dict[str, int | None] = {"odometry": None, "pan_tilt_state": None}
-        self._at: dict[int, list[int]] = {}  # stamp -> [scans, percept messages] published at it (lockstep)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sim-loop")
         self.finished = threading.Event()
@@ -331,14 +228,15 @@ class Simulator:
     def events(self) -> None:
         svc, stamp = self.service, self.stamp()
         svc.publish(keys.SIM_CLOCK, m.ClockTick(stamp_ns=stamp))
-        self.sample_gate(stamp)
+        self.settle(stamp)
         if self._due("truth"):
             svc.publish(keys.GROUND_TRUTH, self.world.truth(stamp))
             self.published["truth"] += 1
+            self.settle(stamp)
         if self._due("scan"):
             svc.publish(keys.LASER_SCAN, self.world.scan(stamp))
             self.published["scan"] += 1
-            self.gate("scan", stamp)
+            self.settle(stamp)
         if self._due("image"):
             frame = self.world.render(stamp)
             ok, jpeg = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, self.s.jpeg_quality])
@@ -348,109 +246,56 @@ class Simulator:
                     jpeg=jpeg.tobytes()))
                 self._image_seq += 1
                 self.published["image"] += 1
-                self.gate("image", stamp)
+                self.settle(stamp)
 
     # ------------------------------------------------------------------ lockstep
-    def _wait(self, kind: str, pred) -> bool:
-        """Wait (keeping heartbeats alive) until pred() or lockstep_timeout_s of wall time."""
-        ds = self.downstream
+    def settle(self, stamp: int) -> None:
+        """Lockstep: wait at the step barrier (module docstring), then drain the CAN bus if any
+        service published something since the last drain."""
+        if self.s.mode != "lockstep" or self.barrier is None:
+            return
+        holding = self.barrier.wait(stamp, self.s.lockstep_timeout_s, self.keepalive,
+                                    lambda: self._stop.is_set() or self.service.stopping)
+        if holding and not (self._stop.is_set() or self.service.stopping):
+            self._timed_out(holding)
+        activity = self.barrier.service_publications()
+        if activity != self._drained_at:
+            self._drained_at = activity
+            if not self.drain_can():
+                self._timed_out(["the CAN bus (its marker frame did not come back)"])
+
+    def _timed_out(self, holding: list[str]) -> None:
+        for what in holding:
+            self.timeouts[what.split(" ", 1)[0]] += 1
+        now = time.monotonic()
+        if now - self._last_timeout_log > 5.0:
+            self._last_timeout_log = now
+            log.warning("lockstep: sim %.3f s not settled within %.1f s, waiting for %s (timeouts so far %s)",
+                        self.world.time_ns / 1e9, self.s.lockstep_timeout_s, "; ".join(holding),
+                        dict(self.timeouts))
+
+    def drain_can(self) -> bool:
+        """Every CAN frame sent before now has reached the drive emulators: a marker frame sent on a
+        second connection comes back through the emulators' bus after them (one socket, in order)."""
+        if self._marker_bus is None:
+            return True
+        self._marker_sent += 1
+        want = self._marker_sent
+        self._marker_bus.send(can.Message(arbitration_id=CAN_MARKER_ID, data=want.to_bytes(8, "little"),
+                                          is_extended_id=False))
         deadline = time.monotonic() + self.s.lockstep_timeout_s
-        while True:
-            with ds.cond:
-                if pred():
-                    return True
+        with self._marker:
+            while self._marker_seen < want:
                 left = deadline - time.monotonic()
                 if left <= 0 or self._stop.is_set() or self.service.stopping:
-                    break
-                ds.cond.wait(min(left, 0.002))
-            self.keepalive()
-        if not (self._stop.is_set() or self.service.stopping):
-            self.timeouts[kind] += 1
-            now = time.monotonic()
-            if now - self._last_timeout_log > 5.0:
-                self._last_timeout_log = now
-                log.warning("lockstep: no %s output at sim %.3f s within %.1f s (timeouts so far %s)", kind,
-                            self.world.time_ns / 1e9, self.s.lockstep_timeout_s,
-                            {k: v for k, v in self.timeouts.items() if v})
-        return False
+                    return self._marker_seen >= want
+                self._marker.wait(min(left, 0.002))
+        return True
 
-    def sample_gate(self, stamp: int) -> None:
-        """Lockstep: on the first step of every sampling period, hold until the base's odometry and
-        pan-tilt state sampled at this step's time have arrived (module docstring)."""
-        if self.s.mode != "lockstep" or self.downstream is None:
-            return
-        ds = self.downstream
-        with ds.cond:
-            base_alive = "base" in ds.alive
-        for kind, period_ns in self._sample_ns.items():
-            if not period_ns:
-                continue
-            last = self._last_sample[kind]
-            if last is not None and stamp // period_ns <= last // period_ns:
-                continue
-            self._last_sample[kind] = stamp
-            if not base_alive:
-                continue
-            if kind == "odometry" and any(d.model.state is not DriveState.OPERATION_ENABLED for d in self.drives):
-                continue  # the base samples only enabled drives
-            if kind == "pan_tilt_state" and self.camera_clients() == 0:
-                continue  # no VISCA client: nobody samples the camera
-            self._wait(kind, lambda k=kind: ds.stamps[k] >= stamp)
-
-    def gate(self, event: str, stamp: int) -> None:
-        """The lockstep protocol of the module docstring for one scan or image stamped `stamp`."""
-        if self.s.mode != "lockstep" or self.downstream is None:
-            return
-        ds = self.downstream
-        with ds.cond:
-            alive = set(ds.alive)
-        producer = "base" if event == "scan" else "vision"
-        kind = "legs" if event == "scan" else "faces"
-        if producer not in alive:
-            return
-        if len(self._at) > 64:  # forget the stamps the gate is done with
-            old = sorted(self._at)[:-8]
-            for k in old:
-                del self._at[k]
-            ds.forget_before(old[-1] + 1)
-        at = self._at.setdefault(stamp, [0, 0])
-        at[0] += event == "scan"
-        at[1] += 1  # percept messages of this stamp (a scan and an image may share a step)
-        self._wait(kind, lambda: ds.counts[kind][stamp] >= 1)
-        policy = self.s.lockstep_velocity
-        wait_velocity = "base" in alive and (policy == "always" or (policy == "auto" and ds.velocity is not None))
-        answers = at[0] if self.s.lockstep_velocity_per_scan else 0
-        if "anchoring" in alive:
-            n = at[1]
-            self._wait("anchors", lambda: ds.counts["anchors"][stamp] >= n)
-            self._wait("interest", lambda: ds.counts["interest"][stamp] >= n)
-            answers += n
-        if wait_velocity and answers:
-            self._wait_velocity(stamp, answers)
-        cmd = ds.pan_tilt
-        if cmd is not None and cmd.stamp_ns >= stamp and self.camera_clients() > 0:
-            u = self.camera.device.units
-            want = (u.pan_to_units(cmd.pan_rad), u.tilt_to_units(cmd.tilt_rad))
-            self._wait("pan_tilt", lambda: self._camera_target_is(want))
-
-    def _wait_velocity(self, stamp: int, n: int) -> None:
-        """n VelocityCommands answering inputs stamped `stamp` (responds_to_ns), then the drives
-        holding the last one's targets (the base sends on CAN before it publishes the command)."""
-        ds = self.downstream
-        if self._wait("velocity", lambda: len(ds.answers.get(stamp, ())) >= n):
-            self._wait("drives", lambda: self._drives_hold(expected_wheel_targets(ds.answers[stamp][-1], self.geometry)))
-
-    def _drives_hold(self, want: tuple[int, int]) -> bool:
-        """Exactly: a +-1 count tolerance would pass before a command one count off the last arrived."""
-        if any(d.model.state is not DriveState.OPERATION_ENABLED for d in self.drives):
-            return True
-        return all(d.model.target_velocity_cps == w for d, w in zip(self.drives, want))
-
-    def _camera_target_is(self, want: tuple[int, int]) -> bool:
-        self.camera.poll(0.0)  # serve the base's VISCA datagram if it is there
-        dev = self.camera.device
-        target = dev._target if dev._target is not None else (dev.pan_units, dev.tilt_units)
-        return target[0] == want[0] and target[1] == want[1]  # exactly, as the drives
+    def _on_marker(self, can_id, data, timestamp) -> None:  # the CAN notifier thread
+        with self._marker:
+            self._marker_seen = max(self._marker_seen, int.from_bytes(bytes(data), "little"))
+            self._marker.notify_all()
 
     def camera_clients(self) -> int:
         return getattr(self.camera, "datagrams", 0)
@@ -459,23 +304,24 @@ class Simulator:
         """Lockstep: hold time 0 until the listed services are alive (and, with base, the drives enabled
         and, if pan-tilt states are sampled, the camera contacted over VISCA)."""
         wanted = set(self.s.lockstep_start_services)
-        if self.s.mode != "lockstep" or not wanted or self.downstream is None:
+        if self.s.mode != "lockstep" or not wanted or self.barrier is None:
             return
-        ds = self.downstream
+        barrier = self.barrier
         deadline = time.monotonic() + self.s.lockstep_start_timeout_s
         log.info("lockstep: waiting for %s before time 0", sorted(wanted))
         while time.monotonic() < deadline and not self.service.stopping:
-            with ds.cond:
-                ready = wanted <= ds.alive
-            if ready and ("base" not in wanted or (
-                    all(d.model.state is DriveState.OPERATION_ENABLED for d in self.drives)
-                    and (not self._sample_ns["pan_tilt_state"] or self.camera_clients() > 0))):
+            with barrier.cond:
+                ready = wanted <= barrier.alive
+            if ready and ("base" not in wanted or
+                          all(d.model.state is DriveState.OPERATION_ENABLED for d in self.drives)):
                 log.info("lockstep: %s alive, starting", sorted(wanted))
                 return
             self.keepalive()
             time.sleep(0.002)
+        with barrier.cond:
+            alive = sorted(barrier.alive)
         log.warning("lockstep: %s not all alive after %.0f s; starting anyway (alive: %s)", sorted(wanted),
-                    self.s.lockstep_start_timeout_s, sorted(ds.alive))
+                    self.s.lockstep_start_timeout_s, alive)
 
     # ------------------------------------------------------------------ loop
     def start(self) -> None:
@@ -485,6 +331,8 @@ class Simulator:
         s = self.s
         try:
             self.wait_for_start()
+            if self.barrier is not None:
+                self.barrier.begin()
             if s.mode == "realtime":
                 self.epoch_ns = time.time_ns()
             t0 = time.monotonic()
@@ -539,14 +387,16 @@ class Simulator:
         self._stop.set()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(5.0)
-        if self.downstream is not None:
-            self.downstream.close()
+        if self.barrier is not None:
+            self.barrier.close()
         for d in self.drives:
             d.close()
         self.camera.close()
         if self.network.notifier is not None:
             self.network.notifier.stop(2.0)
         self.bus.shutdown()
+        if self._marker_bus is not None:
+            self._marker_bus.shutdown()
 
 
 class SimService(Service):
@@ -576,9 +426,20 @@ def build(settings, transport: Transport, args=None) -> SimService:
     if overrides:
         section = SimSection(**{**section.model_dump(), **overrides})
     spec = ServiceSpec(NAME, inputs={}, outputs=[keys.SIM_CLOCK, keys.LASER_SCAN, keys.CAMERA_IMAGE,
-                                                 keys.GROUND_TRUTH])
+                                                 keys.GROUND_TRUTH], lockstep_ack=False)
     service = SimService(spec, transport, settings.robot.name, options=RuntimeOptions.from_settings(settings))
-    downstream = Downstream(transport, settings.robot.name) if section.mode == "lockstep" else None
-    service.simulator = Simulator(section, service, downstream, face_texture=load_face_texture(section),
-                                  geometry=settings.robot.geometry)
+    service.simulator = Simulator(section, service, step_barrier(service) if section.mode == "lockstep" else None,
+                                  face_texture=load_face_texture(section), geometry=settings.robot.geometry)
     return service
+
+
+def step_barrier(service: Service) -> StepBarrier:
+    """The lockstep barrier over the services the system graph declares as acknowledging ticks,
+    counting the sim's own publications from its runtime."""
+    graph = system_graph.load()
+    acknowledging = [n for n in graph.services() if keys.STEP_DONE.suffix in graph.publishes(n)]
+    prefix = keys.robot_prefix(service.robot) + "/"
+
+    def own() -> dict[str, int]:  # dict(): one atomic copy (the sim's thread adds keys)
+        return {k[len(prefix):]: n for k, n in dict(service.published).items()}
+    return StepBarrier(service.transport, service.robot, acknowledging, own)
