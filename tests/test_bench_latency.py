@@ -95,3 +95,16 @@ def test_table_gives_the_ratio_to_the_round_trip_after_the_scans_idle_gap_too():
     line = next(ln for ln in table(r).splitlines() if ln.startswith("laser -> person anchors"))
     assert "4.0 (2.0)" in line
     assert "after the scans' idle gap" in table(r)
+
+
+def test_without_the_probes_leg_percepts_the_scans_are_the_stamps_the_source_sent():
+    """The probe no longer subscribes the leg percepts by default (a second subscriber of the
+    base's put delays anchoring's copy): laser -> person is taken per scan the source sent."""
+    phases = [("1x", 1.0, 11.0, 4.6, 3.1)]
+    t0 = int((GO + 2.0) * 1e9)
+    sent = [t0 + i * 217 * MS for i in range(40)]
+    anchors = [(s + 3 * MS, s, [], 1, 0) for s in sent[:30]]  # the last 10 scans gave no anchors
+    out = analyse({"legs": [], "faces": [], "anchors": anchors}, phases, GO, sent)["1x"]
+    assert out["scans"] == 40 and out["laser_to_person_n"] == 30 and out["laser_to_person_p50_ms"] == 3.0
+    assert out["laser_to_legs_p50_ms"] is None and out["legs_to_person_p50_ms"] is None
+    assert analyse({"legs": [], "faces": [], "anchors": anchors}, phases, GO)["1x"]["laser_to_person_n"] == 0

@@ -14,7 +14,7 @@ from anchorbot.tools.bench.stage_trace import breakdown, breakdown_table
 US = 1_000
 PATH = (("acquired", "source", "acquire", ""),
         ("source: build", "source", "put>", "scan"),
-        ("source: put", "source", "put<", "scan"),
+        ("source: put (aside)", "source", "put<", "scan"),
         ("hop", "base", "rx", "scan"),
         ("base: handle", "base", "handle<", "scan"))
 
@@ -32,9 +32,11 @@ def test_breakdown_of_synthetic_traces():
     source.append((acq[-1] + 5 * US, "put>", "r/other", 1))  # another key: ignored
     b = breakdown({"source": source, "base": base}, acq, path=PATH)
     assert b["scans"] == 10
-    assert b["steps_us"]["source: build"]["p50"] == 100.0 and b["steps_us"]["source: put"]["p50"] == 200.0
-    assert sorted({b["steps_us"]["hop"]["p50"], b["steps_us"]["hop"]["p90"]}) == [-50.0, 100.0]
+    assert b["steps_us"]["source: build"]["p50"] == 100.0 and b["steps_us"]["source: put (aside)"]["p50"] == 200.0
+    # the hop from the put's start (its return is aside: the receiver may preempt the sender in it)
+    assert sorted({b["steps_us"]["hop"]["p50"], b["steps_us"]["hop"]["p90"]}) == [150.0, 300.0]
     assert b["total_p50_us"] in (300.0, 450.0) and b["total_p90_us"] == 450.0
+    assert b["sum_of_p50s_us"] == 100.0 + 225.0 + 50.0  # medians (225: of five 150s and five 300s), no aside
     assert "source: put" in breakdown_table(b)
 
 
@@ -45,8 +47,8 @@ def test_a_scan_with_a_missing_step_counts_only_up_to_it():
               (acq[1] + 20 * US, "put<", "r/scan", 1)]
     base = [(30 * US, "rx", "r/scan", 3), (90 * US, "handle<", "r/scan", 3)]  # the second scan never arrived
     b = breakdown({"source": source, "base": base}, acq, path=PATH)
-    assert b["scans"] == 1 and b["steps_us"]["source: put"]["n"] == 2 and b["steps_us"]["hop"]["n"] == 1
-    assert b["total_p50_us"] == 90.0
+    assert b["scans"] == 1 and b["steps_us"]["source: put (aside)"]["n"] == 2 and b["steps_us"]["hop"]["n"] == 1
+    assert b["total_p50_us"] == 90.0 and b["steps_us"]["hop"]["p50"] == 20.0
 
 
 def test_install_stamps_the_runtime_steps_of_a_handled_message():

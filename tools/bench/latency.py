@@ -185,7 +185,7 @@ def role_source(args) -> int:
             t.publish(PING_KEY, b"x" * 64)
             if got.wait(0.5 / PAPER_LASER_HZ):
                 idle_rtts.append((time.perf_counter_ns() - t0) / 1e6)
-        key, seq = keys.LASER_SCAN.key(args.robot), 0
+        key, seq, sent = keys.LASER_SCAN.key(args.robot), 0, []
         rate_rtts: dict[str, list[float]] = {}
         for label, start, stop, laser_hz, _ in phases:
             k = 0
@@ -198,6 +198,7 @@ def role_source(args) -> int:
                 if trace:
                     trace.mark("acquire", label)
                 stamp = time.time_ns()  # acquisition
+                sent.append(stamp)
                 t.publish(key, encode(LaserScan(stamp_ns=stamp, seq=seq, frame_id=s.frame_id,
                                                 angle_min_rad=s.angle_min_rad,
                                                 angle_increment_rad=s.angle_increment_rad, range_min_m=s.range_min_m,
@@ -210,8 +211,8 @@ def role_source(args) -> int:
                     t.publish(PING_KEY, b"x" * 64)
                     if got.wait(0.4 / laser_hz):
                         rate_rtts.setdefault(label, []).append((time.perf_counter_ns() - t0) / 1e6)
-        print(json.dumps({"rtt_ms": rtts, "idle_rtt_ms": idle_rtts, "scans": seq, "rate_rtt_ms": rate_rtts}),
-              flush=True)
+        print(json.dumps({"rtt_ms": rtts, "idle_rtt_ms": idle_rtts, "scans": seq, "scan_stamps": sent,
+                          "rate_rtt_ms": rate_rtts}), flush=True)
     return 0
 
 
@@ -274,7 +275,8 @@ def role_probe(args) -> int:
             anchors.append((now, msg.stamp_ns, [a.face_last_stamp_ns for a in msg.anchors if a.face_last_stamp_ns],
                             sum(a.legs_grounded for a in msg.anchors), sum(a.face_grounded for a in msg.anchors)))
 
-        t.subscribe(keys.LEG_PERCEPTS.key(args.robot), on_legs)
+        if args.legs_hop:
+            t.subscribe(keys.LEG_PERCEPTS.key(args.robot), on_legs)
         if args.scan_hop:
             t.subscribe(keys.LASER_SCAN.key(args.robot), on_scan)
         t.subscribe(keys.FACE_PERCEPTS.key(args.robot), on_faces)
@@ -440,13 +442,14 @@ def _pct(xs: list[float], q: float) -> float | None:
     return round(xs[min(len(xs) - 1, int(round(q * (len(xs) - 1))))], 3)
 
 
-def analyse(probe: dict, phases, go: float) -> dict[str, dict]:
-    """Per phase: laser -> legs (probe), laser -> anchors, image -> faces, image -> face update."""
+def analyse(probe: dict, phases, go: float, sent_scans: list[int] | None = None) -> dict[str, dict]:
+    """Per phase: laser -> legs (probe, --legs-hop), laser -> anchors, image -> faces, image -> face
+    update. The scans are the stamps the source sent (`sent_scans`), else those of the leg percepts."""
     out = {}
     legs = probe["legs"]
     faces = probe["faces"]
     anchors = probe["anchors"]
-    scan_stamps = {s for _, s, _, _ in legs}
+    scan_stamps = set(sent_scans) if sent_scans is not None else {s for _, s, _, _ in legs}
     legs_at: dict[int, int] = {}
     for now, s, _, _ in legs:
         legs_at.setdefault(s, now)
@@ -477,7 +480,8 @@ def analyse(probe: dict, phases, go: float) -> dict[str, dict]:
         person_ms = [(first_anchor[s] - s) / 1e6 for s in scan_stamps if inside(s) and s in first_anchor]
         # the anchoring stage: its leg percepts' hop on pc1, decode, step, encode, the anchors' hop to
         # pc2, less the leg percepts' own hop to pc2 (both seen at the probe)
-        anchoring_ms = [(first_anchor[s] - legs_at[s]) / 1e6 for s in scan_stamps if inside(s) and s in first_anchor]
+        anchoring_ms = [(first_anchor[s] - legs_at[s]) / 1e6 for s in scan_stamps
+                        if inside(s) and s in first_anchor and s in legs_at]
         scan_hop_ms = [(now - s) / 1e6 for now, s in probe.get("scans", []) if inside(s)]
         face_ms = [(now - s) / 1e6 for now, s, _, _ in faces if inside(s)]
         vis_ms = [p / 1e6 for _, s, p, _ in faces if inside(s)]
@@ -508,6 +512,8 @@ def run(args) -> dict:
     from anchorbot.tools.ops import launcher
     if args.realtime and not (1 <= args.realtime <= 99 and shutil.which("chrt")):
         raise SystemExit("anchorbot bench latency: --realtime wants a priority 1-99 and `chrt` (util-linux)")
+    if args.cpus and not (shutil.which("taskset") and all(c.isdigit() for c in args.cpus.replace(",", "").replace("-", ""))):
+        raise SystemExit("anchorbot bench latency: --cpus wants a CPU list such as 1 or 0,1 and `taskset` (util-linux)")
     why = None if args.loopback else _netns_ok()
     use_ns = not args.loopback and why is None
     addrs = dict(ADDR) if use_ns else {"pc1": "127.0.0.1", "pc2": "127.0.0.1"}
@@ -523,7 +529,8 @@ def run(args) -> dict:
                    "--rates", ",".join(f"{x:g}" for x in args.rates), "--duration", str(args.duration_s),
                    "--min-paper-s", str(args.min_paper_s), "--ping-s", str(args.ping_s), "--gap-s", str(args.gap_s),
                    "--idle-pings", str(args.idle_pings),
-                   *(["--rate-pings"] if args.rate_pings else []), *(["--scan-hop"] if args.scan_hop else [])]
+                   *(["--rate-pings"] if args.rate_pings else []), *(["--scan-hop"] if args.scan_hop else []),
+                   *(["--legs-hop"] if args.legs_hop else [])]
     trace_dir = logdir / "trace" if args.trace else None
     if trace_dir:
         trace_dir.mkdir(exist_ok=True)
@@ -539,6 +546,8 @@ def run(args) -> dict:
         prefix = ["ip", "netns", "exec", net.ns[MACHINE[name]]] if net else []
         if args.realtime and name in REALTIME:
             prefix += ["chrt", "--fifo", str(args.realtime)]
+        if args.cpus and name in REALTIME:
+            prefix += ["taskset", "-c", args.cpus]
         f = open(logdir / f"{name}.log", "w")
         files.append(f)
         procs[name] = launcher.spawn(argv, subprocess.PIPE, e, ROOT, new_session=False, stdin=subprocess.PIPE,
@@ -615,12 +624,14 @@ def run(args) -> dict:
             net.down()
     rtt = results["source"]["rtt_ms"]
     idle_rtt = results["source"].get("idle_rtt_ms", [])
-    per_phase = analyse(results["probe"], phases, go)
+    per_phase = analyse(results["probe"], phases, go, results["source"].get("scan_stamps"))
     trace = _trace_breakdown(trace_dir, [p[0] for p in phases]) if trace_dir else {}
     for label, xs in results["source"].get("rate_rtt_ms", {}).items():
         per_phase[label].update(rtt_at_rate_p50_ms=_pct(xs, 0.5), rtt_at_rate_p99_ms=_pct(xs, 0.99), rtt_at_rate_n=len(xs))
     return {"setup": ("namespaces" if net else "loopback") + (f", SCHED_FIFO {args.realtime} for {', '.join(REALTIME)}"
-                                                           if args.realtime else ""), "fallback_reason": why,
+                                                           if args.realtime else "")
+            + (f", CPUs {args.cpus} for {', '.join(REALTIME)}" if args.cpus else "")
+            + (", probe receives the leg percepts" if args.legs_hop else ""), "fallback_reason": why,
             "zenoh_rtt_p50_ms": _pct(rtt, 0.5), "zenoh_rtt_p99_ms": _pct(rtt, 0.99), "pings": len(rtt),
             "zenoh_rtt_idle_p50_ms": _pct(idle_rtt, 0.5), "zenoh_rtt_idle_p99_ms": _pct(idle_rtt, 0.99),
             "idle_pings": len(idle_rtt), "trace": trace,
@@ -670,8 +681,9 @@ def table(r: dict) -> str:
     for label, ph in r["phases"].items():
         ph = dict(ph, label=label)
         row("laser -> person anchors (pc2)", ph, "laser_to_person", ph["laser_to_person_n"], "p50 <= 2, p99 <= 5")
-        row("  laser -> leg percepts (pc2)", ph, "laser_to_legs", ph["scans"])
-        row("  leg percepts -> anchors (pc2)", ph, "legs_to_person", ph["laser_to_person_n"])
+        if ph.get("laser_to_legs_p50_ms") is not None:  # --legs-hop
+            row("  laser -> leg percepts (pc2)", ph, "laser_to_legs", ph["scans"])
+            row("  leg percepts -> anchors (pc2)", ph, "legs_to_person", ph["laser_to_person_n"])
         if ph.get("laser_to_scan_n"):
             row("  laser -> the scan itself (pc2)", ph, "laser_to_scan", ph["laser_to_scan_n"])
         if ph.get("rtt_at_rate_n"):
@@ -679,7 +691,7 @@ def table(r: dict) -> str:
         row("image -> face update (pc2)", ph, "image_to_face_update", ph["face_updates"])
         row("  image -> face percepts (pc2)", ph, "image_to_faces", ph["images"])
         lines.append(f"{'':<4}laser {ph['laser_hz']:g} Hz, camera {ph['camera_hz']:g} Hz; leg detector p50 "
-                     f"{ph['detect_p50_ms']} ms, vision p50 {ph['vision_processing_p50_ms']} ms; persons' legs "
+                     f"{ph['detect_p50_ms'] if ph['detect_p50_ms'] is not None else '-'} ms, vision p50 {ph['vision_processing_p50_ms']} ms; persons' legs "
                      f"grounded {ph['legs_grounded_fraction']:.0%}, face grounded {ph['face_grounded_fraction']:.0%} "
                      f"of anchor messages")
         if r.get("trace", {}).get(label):
@@ -732,6 +744,14 @@ def parser() -> argparse.ArgumentParser:
                    help="also ping half a laser period after each scan: the round trip after the same idle "
                         "gaps the scans see (a diagnostic: it halves those gaps, so that run's laser figures are "
                         "not comparable with a run without it)")
+    p.add_argument("--cpus", metavar="LIST",
+                   help="run base, anchoring and the baseline's source and probe on these CPUs (taskset -c LIST, "
+                        "as CPUAffinity= in a unit would): a wake-up on the CPU that last ran the pipeline "
+                        "needs no inter-processor interrupt")
+    p.add_argument("--legs-hop", action="store_true",
+                   help="the probe also receives the leg percepts: splits laser -> person anchors into laser -> "
+                        "leg percepts and the anchoring stage at the probe; a second subscriber of the base's "
+                        "put, which delays anchoring's copy by ~0.1 ms (--trace splits it without)")
     p.add_argument("--scan-hop", action="store_true",
                    help="the probe also receives the scans (one hop from the source, over the link): splits "
                         "laser -> leg percepts into the hop and the base's part (the source then sends each "

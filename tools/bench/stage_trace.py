@@ -92,12 +92,14 @@ def dump_at_exit(path: str, role: str) -> None:
 #: The laser path, point by point: (name of the step that ends here, role, label, key part).
 #: The key part picks the message (a key containing it; "" any); the first such event after the
 #: previous point counts, or after the sender's put> for the first point of a process (a receiver
-#: may get the message before the sender's put has returned).
+#: may get the message before the sender's put has returned). A put's return ("put<") is timed
+#: aside: on a loaded machine the woken receiver often preempts the sender inside its put, so the
+#: chain goes on from the put's start (put + hop = the receiver's callback after put>).
 LASER_PATH: tuple[tuple[str, str, str, str], ...] = (
     ("acquired", "source", "acquire", ""),
     ("source: LaserScan built + encoded", "source", "put>", "laser/scan"),
-    ("source: put (Zenoh, caller side)", "source", "put<", "laser/scan"),
-    ("hop scan -> base callback", "base", "rx", "laser/scan"),
+    ("  (aside: source's put returns)", "source", "put<", "laser/scan"),
+    ("put + hop: scan -> base callback", "base", "rx", "laser/scan"),
     ("base: to the queue", "base", "queue>", "laser/scan"),
     ("base: queue -> handler", "base", "handle>", "laser/scan"),
     ("base: decode LaserScan", "base", "decode<", "laser/scan"),
@@ -105,8 +107,8 @@ LASER_PATH: tuple[tuple[str, str, str, str], ...] = (
     ("base: LegPercepts message", "base", "encode>", "leg_percepts"),
     ("base: encode LegPercepts", "base", "encode<", "leg_percepts"),
     ("base: to the put", "base", "put>", "percept/legs"),
-    ("base: put (caller side)", "base", "put<", "percept/legs"),
-    ("hop legs -> anchoring callback", "anchoring", "rx", "percept/legs"),
+    ("  (aside: base's put returns)", "base", "put<", "percept/legs"),
+    ("put + hop: legs -> anchoring callback", "anchoring", "rx", "percept/legs"),
     ("anchoring: to the queue", "anchoring", "queue>", "percept/legs"),
     ("anchoring: queue -> handler", "anchoring", "handle>", "percept/legs"),
     ("anchoring: decode LegPercepts", "anchoring", "decode<", "percept/legs"),
@@ -116,8 +118,8 @@ LASER_PATH: tuple[tuple[str, str, str, str], ...] = (
     ("anchoring: PersonAnchors message", "anchoring", "anchors<", ""),
     ("anchoring: encode PersonAnchors", "anchoring", "encode<", "person_anchors"),
     ("anchoring: to the put", "anchoring", "put>", "anchor/persons"),
-    ("anchoring: put PersonAnchors (caller side)", "anchoring", "put<", "anchor/persons"),
-    ("hop anchors -> probe callback (pc2)", "probe", "rx", "anchor/persons"),
+    ("  (aside: anchoring's put returns)", "anchoring", "put<", "anchor/persons"),
+    ("put + hop: anchors -> probe callback (pc2)", "probe", "rx", "anchor/persons"),
 )
 
 
@@ -135,10 +137,11 @@ def _first_after(evs: Sequence[tuple[int, str, str, int]], times: list[int], t0:
 
 def breakdown(traces: dict[str, list], acquisitions: Iterable[int], window_ns: int = 100_000_000,
               path: Sequence[tuple[str, str, str, str]] = LASER_PATH) -> dict[str, Any]:
-    """Per step of `path`, the median and p90 us from the previous point over the scans acquired at
-    `acquisitions` (monotonic ns), each scan's events taken in [acquisition, next one or window);
-    the points are taken in order (each after the previous one). Also how often base and anchoring
-    handled the message on the thread that received it (inline) and the end-to-end median."""
+    """Per step of `path`, the median and p90 us from the previous point (a put's return: from its
+    start, aside) over the scans acquired at `acquisitions` (monotonic ns), each scan's events taken
+    in [acquisition, next one or window); the points are taken in order (each after the previous
+    one). Also how often base and anchoring handled the message on the thread that received it
+    (inline) and the end-to-end median."""
     by_role = {r: sorted(tuple(e) for e in evs) for r, evs in traces.items()}
     times = {r: [e[0] for e in evs] for r, evs in by_role.items()}
     acq = sorted(acquisitions)
@@ -160,6 +163,8 @@ def breakdown(traces: dict[str, list], acquisitions: Iterable[int], window_ns: i
             t, th = hit
             steps[name].append((t - prev) / 1e3)
             points[(role, label)] = th
+            if label == "put<":  # aside: the chain goes on from the put's start
+                continue
             prev = t_prev = t
             prev_role = role
             if label == "put>":
@@ -178,7 +183,7 @@ def breakdown(traces: dict[str, list], acquisitions: Iterable[int], window_ns: i
         return round(xs[min(len(xs) - 1, int(round(p * (len(xs) - 1))))], 1)
     return {"steps_us": {k: {"p50": q(v, 0.5), "p90": q(v, 0.9), "n": len(v)} for k, v in steps.items()},
             "total_p50_us": q(totals, 0.5), "total_p90_us": q(totals, 0.9), "scans": len(totals),
-            "sum_of_p50s_us": round(sum(statistics.median(v) for v in steps.values() if v), 1),
+            "sum_of_p50s_us": round(sum(statistics.median(v) for k, v in steps.items() if v and "aside" not in k), 1),
             "inline_fraction": {r: round(a / b, 3) if b else None for r, (a, b) in inline.items()}}
 
 
