@@ -373,3 +373,60 @@ def test_odometry_drift_while_driving_past_static_posts_is_not_motion(drift_per_
         pts, legs, _, _ = world.scan(t, true_pose, rng)
         tracker.update(int(t * 1e9), (1.08 * true_pose[0], 0.0, 0.0), legs, np.full(len(legs), 0.9), pts)
     assert (tracker.counters["persons_created"] > 0) == founds
+
+
+def _turn_around(t: float) -> tuple[float, float, float]:
+    """Drive 1.5 m ahead in 2 s, then turn round in place in 3 s and stand."""
+    if t < 2.0:
+        return (0.75 * t, 0.0, 0.0)
+    return (1.5, 0.0, math.pi * min((t - 2.0) / 3.0, 1.0))
+
+
+@pytest.mark.parametrize("max_travel_m, founds", [(math.inf, True), (1.0, False)])
+def test_unknown_cells_found_only_at_start_up(max_travel_m, founds):
+    """A leg-like pair behind the robot comes into view after it drove 1.5 m and turned: cells never
+    hit near the robot found only while the robot has not travelled (start-up)."""
+    world = World(posts=[(-0.5, 0.15), (-0.5, -0.15)], wall_x_m=20.0)
+    params = LegTrackerParams(unknown_founds_within_m=5.0, unknown_founds_max_travel_m=max_travel_m)
+    tracker, _ = run(world, 60, pose_of=_turn_around, params=params)
+    assert (tracker.counters["persons_created"] > 0) == founds
+
+
+def test_unknown_cells_still_found_at_start_up():
+    """A person standing in front of the robot when it starts (no free space seen yet) is founded."""
+    world = World(posts=[(2.5, 0.15), (2.5, -0.15)])
+    params = LegTrackerParams(unknown_founds_within_m=5.0, unknown_founds_max_travel_m=1.0)
+    tracker, _ = run(world, 10, params=params)
+    assert tracker.counters["persons_created"] == 1
+
+
+def test_grid_most_occupied_around_leaves_out_the_other_leg():
+    g = OccupancyGrid(OccupancyGridParams(resolution_m=0.1, size_m=10.0))
+    for _ in range(3):
+        g.update((0.0, 0.0, 0.0), np.array([[3.0, 0.0], [2.0, 1.0]]))
+    around = g.most_occupied_around(np.array([[3.0, 0.3], [1.0, -1.0], [2.0, 0.75]]), 0.3, np.zeros((0, 2)), 0.2)
+    assert around[0] > 1.0  # the return at (3, 0) is on its circle
+    assert around[1] <= 0.0  # nothing occupied around
+    excl = g.most_occupied_around(np.array([[2.0, 0.75]]), 0.3, np.array([[2.0, 1.0]]), 0.15)
+    assert around[2] > 1.0 and excl[0] <= 0.0  # (2, 1) hit, unless it is the other leg's place
+
+
+@pytest.mark.parametrize("ring_max, founds", [(math.inf, True), (1.0, False)])
+def test_a_pair_appearing_against_a_wall_does_not_found(ring_max, founds):
+    """Two legs appear 0.25 m in front of a wall in space seen free (as leg-like clutter the robot
+    comes to see does): with found_ring_occupied_max the occupied wall cells next to them veto."""
+    walker = Walker((7.75, 0.0), (7.7501, 0.0), 1.0, appears_s=2.0)  # standing, legs side by side
+    tracker, _ = run(World(walkers=[walker]), 40, params=LegTrackerParams(found_ring_occupied_max=ring_max))
+    assert (tracker.counters["persons_created"] > 0) == founds
+
+
+def test_walkers_in_open_space_found_with_the_surroundings_rule():
+    """The rule leaves people in open space alone: walking in, and seen sideways with one leg."""
+    params = LegTrackerParams(found_ring_occupied_max=1.0, unknown_founds_within_m=5.0, unknown_founds_max_travel_m=1.0)
+    world = World(walkers=[Walker((4.0, -2.0), (2.0, 1.0), 1.0, t0_s=1.0, appears_s=1.0)])
+    tracker, out = run(world, 38, params=params)
+    assert tracker.counters["persons_created"] == 1
+    assert next(i for i, (_, p, _, _) in enumerate(out) if any(q.is_pair for q in p)) <= 10
+    world = World(walkers=[Walker((3.0, -2.0), (3.0, 2.0), 1.0, sideways_one_leg=True)])
+    tracker, _ = run(world, 30, params=params)
+    assert tracker.counters["persons_created"] == 1

@@ -74,6 +74,16 @@ class LegTrackerParams(BaseModel):
         "a leg track that starts this close to the robot in cells never hit (unknown: nothing seen there "
         "yet, e.g. at start-up) may found too; static objects are seen from farther before they come this "
         "close (0: off)"))
+    unknown_founds_max_travel_m: float = Field(math.inf, ge=0.0, description=(
+        "...only while the robot has travelled less than this since the tracker started (start-up: later, "
+        "cells never hit within reach are places the robot turns towards, with their clutter)"))
+    found_ring_occupied_max: float = Field(math.inf, description=(
+        "a leg track founds only if no grid cell on a circle of ring_m around it (less the cells near leg "
+        "tracks seen now: the other leg) is above this log-odds: a leg-like thing against a wall or "
+        "furniture is clutter (inf: off)"))
+    ring_m: float = Field(0.3, gt=0.0, description="a leg track's surroundings: the grid cells on a circle this far")
+    ring_exclude_m: float = Field(0.22, ge=0.0, description=(
+        "...less the cells this close to a leg track seen in this scan (the person's other leg)"))
     found_confidence_min: float = Field(0.1, ge=0.0, le=1.0, description=(
         "a leg track founds only above this (low: the calibrated detector scores real legs in moving "
         "scans at a median 0.1; the grid and the motion decide, the score weighs)"))
@@ -127,6 +137,7 @@ class LegTrack:
     person_id: int | None = None
     seen_now: bool = True
     last_xy: tuple[float, float] = (0.0, 0.0)  # filtered position at the last detection
+    ring_max: float = 0.0  # the most occupied grid cell around it (ring_m), this scan
     odom_at_start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # robot travel (m), heading (rad), range (m)
 
     def displacement(self) -> float:
@@ -247,10 +258,25 @@ class LegTracker:
         return t.max_displacement_m - drift
 
     def _eligible(self, t: LegTrack) -> bool:
-        """May this leg track found a person: confident, and started free or moved away."""
+        """May this leg track found a person: confident, clear of occupied cells around it, and started
+        free (or unknown near the robot at start-up) or moved away."""
         p = self.params
-        return t.confidence >= p.found_confidence_min and (
-            t.started_free or t.started_unknown_near or self._moved_m(t) >= p.min_displacement_m)
+        unknown = t.started_unknown_near and t.odom_at_start[0] <= p.unknown_founds_max_travel_m
+        return t.confidence >= p.found_confidence_min and t.ring_max <= p.found_ring_occupied_max and (
+            t.started_free or unknown or self._moved_m(t) >= p.min_displacement_m)
+
+    def _mark_surroundings(self, free: list[LegTrack]) -> None:
+        """ring_max of the free leg tracks: the most occupied grid cell around each, less the cells
+        near the leg tracks seen now (only when found_ring_occupied_max is set)."""
+        p = self.params
+        for t in free:
+            t.ring_max = 0.0
+        if not free or math.isinf(p.found_ring_occupied_max):
+            return
+        others = np.array([t.x[:2] for t in self.legs.values() if t.seen_now])
+        most = self.grid.most_occupied_around(np.array([t.x[:2] for t in free]), p.ring_m, others, p.ring_exclude_m)
+        for t, m in zip(free, most.tolist()):
+            t.ring_max = m
 
     def _moves_like_person(self, t: LegTrack, stamp_ns: int) -> bool:
         p = self.params
@@ -312,6 +338,7 @@ class LegTracker:
         # new persons: pairs of eligible free leg tracks, closest first, then single movers
         free = [t for t in self.legs.values() if t.person_id is None and t.seen_now
                 and t.confidence >= p.found_confidence_min]
+        self._mark_surroundings(free)
         eligible = {t.track_id: self._eligible(t) for t in free}
         pairs = []
         for i, a in enumerate(free):

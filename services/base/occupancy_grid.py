@@ -170,6 +170,25 @@ class OccupancyGrid:
         return self.log_odds_at((q[:, None, :] + offsets[None, :, :]).reshape(-1, 2)).reshape(len(q), -1).max(axis=1)
 
 
+    def most_occupied_around(self, xy_odom: np.ndarray, radius_m: float, exclude_xy: np.ndarray,
+                             exclude_radius_m: float, samples: int = 24) -> np.ndarray:
+        """Per point (k, 2): the highest log-odds of the cells on a circle of radius_m around it, less
+        those within exclude_radius_m of any exclude_xy (m, 2) (a person's other leg); 0 when every cell
+        is excluded. A person stands in space seen free; a leg-like piece of clutter often stands
+        against a wall or furniture (occupied cells next to it)."""
+        q = np.asarray(xy_odom, dtype=np.float64).reshape(-1, 2)
+        if not len(q):
+            return np.zeros(0)
+        a = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
+        ring = q[:, None, :] + radius_m * np.stack([np.cos(a), np.sin(a)], axis=-1)[None, :, :]  # (k, s, 2)
+        lo = self.log_odds_at(ring.reshape(-1, 2)).reshape(len(q), samples)
+        ex = np.asarray(exclude_xy, dtype=np.float64).reshape(-1, 2)
+        keep = np.ones(lo.shape, np.bool_)
+        if len(ex):
+            keep = ((ring[:, :, None, :] - ex[None, None, :, :]) ** 2).sum(axis=-1).min(axis=-1) > exclude_radius_m ** 2
+        return np.where(keep.any(axis=1), np.where(keep, lo, -np.inf).max(axis=1), 0.0)
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) the ray kernel now, not on the first scan."""
     g = np.zeros((4, 4), np.float32)
