@@ -108,3 +108,11 @@ def test_without_the_probes_leg_percepts_the_scans_are_the_stamps_the_source_sen
     assert out["scans"] == 40 and out["laser_to_person_n"] == 30 and out["laser_to_person_p50_ms"] == 3.0
     assert out["laser_to_legs_p50_ms"] is None and out["legs_to_person_p50_ms"] is None
     assert analyse({"legs": [], "faces": [], "anchors": anchors}, phases, GO)["1x"]["laser_to_person_n"] == 0
+
+
+def test_bad_cpus_and_realtime_arguments_are_one_line_and_exit_code_2():
+    for argv in (["--cpus", "x"], ["--cpus", ""], ["--realtime", "200"]):
+        out = subprocess.run([sys.executable, "-m", "anchorbot.tools.bench.latency", *argv],
+                             cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2, (argv, out.stderr)
+        assert len(out.stderr.strip().splitlines()) == 1 and "anchorbot bench latency: --" in out.stderr, out.stderr

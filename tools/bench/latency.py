@@ -510,10 +510,14 @@ def analyse(probe: dict, phases, go: float, sent_scans: list[int] | None = None)
 
 def run(args) -> dict:
     from anchorbot.tools.ops import launcher
+    usage_error = None
     if args.realtime and not (1 <= args.realtime <= 99 and shutil.which("chrt")):
-        raise SystemExit("anchorbot bench latency: --realtime wants a priority 1-99 and `chrt` (util-linux)")
-    if args.cpus and not (shutil.which("taskset") and all(c.isdigit() for c in args.cpus.replace(",", "").replace("-", ""))):
-        raise SystemExit("anchorbot bench latency: --cpus wants a CPU list such as 1 or 0,1 and `taskset` (util-linux)")
+        usage_error = "--realtime wants a priority 1-99 and `chrt` (util-linux)"
+    if args.cpus is not None and not (shutil.which("taskset") and args.cpus.replace(",", "").replace("-", "").isdigit()):
+        usage_error = "--cpus wants a CPU list such as 1 or 0,1 and `taskset` (util-linux)"
+    if usage_error:
+        print(f"anchorbot bench latency: {usage_error}", file=sys.stderr)
+        raise SystemExit(2)
     why = None if args.loopback else _netns_ok()
     use_ns = not args.loopback and why is None
     addrs = dict(ADDR) if use_ns else {"pc1": "127.0.0.1", "pc2": "127.0.0.1"}
