@@ -792,6 +792,7 @@ SCENES = (("intel", "cross"), ("negative2", "stand"), ("intel", "pass"), ("negat
           ("negative2", "cross"), ("intel", "cross"), ("negative2", "pass"), ("intel", "stand"))
 MIN_CLEARANCE_M = 0.45  # two people's centres never closer (they pass, they do not merge)
 MIN_ROBOT_RANGE_M = 0.7  # nobody walks into the laser
+BACKGROUND_TRIES = 4  # a scene nobody can be placed in is drawn again (another stretch of the Intel log)
 MAX_RANGE_M = 8.0  # scene people farther from the laser are left out of that scan (not drawn, not labelled)
 WALL_CLEARANCE_M = 0.3  # nor drawn where their centre is this near a background return
 
@@ -1000,36 +1001,46 @@ def build_scene(out: Path, cfg: SuiteConfig, q: int, spec: tuple[str, str, str, 
     name, kind, scenario, k = spec
     rng = np.random.default_rng([cfg.seed, 6, q])
     n = cfg.scene_scans
-    extra: dict = {}
-    if kind == "intel":
-        cands = wins["intel"][k]
-        if scenario == "turn":  # the window of its part where the robot turns most
-            start = max(cands, key=lambda w: (_yaw_change(log, w, n * INTEL_PERIOD_S), -w))
+    tried: set[int] = set()
+    for attempt in range(BACKGROUND_TRIES):  # nobody placed in a cluttered stretch: another Intel stretch
+        extra: dict = {}
+        if kind == "intel":
+            cands = wins["intel"][k]
+            if scenario == "turn":  # the window of its part where the robot turns most
+                start = max(cands, key=lambda w: (_yaw_change(log, w, n * INTEL_PERIOD_S), -w))
+            else:
+                left = [c for c in cands if int(c) not in tried] or list(cands)
+                start = int(rng.choice(left))
+            tried.add(start)
+            bg = intel_background(log, start, n)
+            period = INTEL_PERIOD_S
         else:
-            start = int(rng.choice(cands))
-        bg = intel_background(log, start, n)
-        period = INTEL_PERIOD_S
-    else:
-        sets = 3
-        start = [0, 217, 108][(k // sets) % 3]
-        bg = negative2_background(data, k % sets, start, n)
-        poses, resid = laser_odometry(bg.ranges, bg.angles, bg.range_min_m, bg.range_max_m)
-        bg.laser_poses = poses
-        period = float(np.median(np.diff(bg.stamps))) if len(bg.stamps) > 1 else 0.1333
-        fin = resid[np.isfinite(resid)]
-        extra = {"odometry": "scan matching (tools/eval/scan_matcher.py), laser poses",
-                 "scan_match_median_residual_m": round(float(np.median(fin[1:])) if len(fin) > 1 else 0.0, 4)}
-    yaw = np.abs(np.diff(bg.laser_poses[:, 2])).sum()
-    dist = np.hypot(*np.diff(bg.laser_poses[:, :2], axis=0).T).sum()
-    people: list[Person] = []
-    for _ in range(6):  # a cluttered stretch may leave roles unplaced: draw the scene again, keep the fullest
-        got, wanted = scene_people(rng, tracks, bg, period, scenario)
-        if len(got) > len(people):
-            people = got
-        if len(people) == wanted:
+            sets = 3
+            start = [0, 217, 108][(k // sets) % 3]
+            bg = negative2_background(data, k % sets, start, n)
+            poses, resid = laser_odometry(bg.ranges, bg.angles, bg.range_min_m, bg.range_max_m)
+            bg.laser_poses = poses
+            period = float(np.median(np.diff(bg.stamps))) if len(bg.stamps) > 1 else 0.1333
+            fin = resid[np.isfinite(resid)]
+            extra = {"odometry": "scan matching (tools/eval/scan_matcher.py), laser poses",
+                     "scan_match_median_residual_m": round(float(np.median(fin[1:])) if len(fin) > 1 else 0.0, 4)}
+        yaw = np.abs(np.diff(bg.laser_poses[:, 2])).sum()
+        dist = np.hypot(*np.diff(bg.laser_poses[:, :2], axis=0).T).sum()
+        people: list[Person] = []
+        for _ in range(6):  # a cluttered stretch may leave roles unplaced: draw the scene again, keep the fullest
+            got, wanted = scene_people(rng, tracks, bg, period, scenario)
+            if len(got) > len(people):
+                people = got
+            if len(people) == wanted:
+                break
+        if people:
             break
+        if attempt + 1 < BACKGROUND_TRIES:
+            print(f"dev-suite: {name}: nobody could be placed in view (background {bg.source}), drawing again",
+                  file=sys.stderr)
     if not people:
-        raise DevSuiteError(f"{name}: nobody could be placed in view (background {bg.source})")
+        raise DevSuiteError(f"{name}: nobody could be placed in view in {BACKGROUND_TRIES} tries (last background "
+                            f"{bg.source})")
     ranges, labels, stats = composite(bg, people)
     meta = {"source": {"generator": "anchorbot dev-suite", "seed": cfg.seed, "background": bg.source, **extra,
                        "scenario": scenario, "robot_path_m": round(float(dist), 2),
