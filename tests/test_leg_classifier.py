@@ -331,3 +331,29 @@ def test_dropped_features_are_never_split_on_even_when_they_predict_best():
     assert FEATURE_NAMES.index(drop) not in set(model.feature[inner].tolist())
     full = flatten(fit_sklearn(X, y, TrainConfig(kind="forest", n_estimators=6, max_depth=5)))
     assert FEATURE_NAMES.index(drop) in set(full.feature[full.left >= 0].tolist())
+
+
+def test_range_balance_weights_far_legs_up_to_the_overall_share_and_no_further():
+    """train-legs --range-balance: legs in range bins where they are rarer among the segments than
+    overall get the factor that restores the overall share (capped); near legs and every non-leg
+    keep their weight; off (0) changes nothing."""
+    from anchorbot.tools.train.legs import range_balance_factors, row_weights
+
+    col = FEATURE_NAMES.index("mean_m")
+    X = np.zeros((40, N_FEATURES))
+    # 1.5 m: 10 legs, 10 non-legs; 6.5 m: 2 legs, 18 non-legs. Overall 12 / 28.
+    X[:20, col] = 1.5
+    X[20:, col] = 6.5
+    y = np.array([1] * 10 + [0] * 10 + [1] * 2 + [0] * 18)
+    rows = Rows(X, y, np.zeros(40, np.intp))
+    w = np.ones(40)
+    f = range_balance_factors(rows, w, max_factor=100.0)
+    target = 12 / 28
+    assert np.allclose(f[:20], 1.0)  # near legs are commoner than overall: not weighted down
+    assert np.allclose(f[22:], 1.0)  # non-legs
+    assert np.allclose(f[20:22], target * 18 / 2)  # far legs: 2 * f / 18 == overall share
+    assert np.allclose(range_balance_factors(rows, w, max_factor=2.0)[20:22], 2.0)  # capped
+    parts = [Part(ScanSet("s", "s", np.zeros((1, 2)), np.zeros(1), 0.0, 0.01, 0.0, 10.0, "laser", None, "s"),
+                  "labelled", frozenset({"s"}))]
+    assert np.allclose(row_weights(rows, parts, TrainConfig(range_balance=0.0)), 1.0)
+    assert np.allclose(row_weights(rows, parts, TrainConfig(range_balance=100.0)), f)

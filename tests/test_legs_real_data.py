@@ -33,9 +33,10 @@ MIN_RECALL = {
               "positive_4_extracted": 0.77, "positive_6_extracted": 0.58, "positive_7_extracted": 0.48},
     "learned": {},  # filled from LEARNED_RECALL below
 }
-# measured (shipped model with the pair rule, in-sample): 0.815, 0.681, 0.553, 0.843, 0.931, 0.829
-LEARNED_RECALL = {"positive_1_extracted": 0.79, "positive_2_extracted": 0.66, "positive_3_extracted": 0.53,
-                  "positive_4_extracted": 0.82, "positive_6_extracted": 0.91, "positive_7_extracted": 0.81}
+# measured (shipped model with the pair rule, in-sample): 0.747, 0.690, 0.534, 0.824, 0.927, 0.800 (the
+# range-balanced model of 2026-12-18; before it 0.815, 0.681, 0.553, 0.843, 0.931, 0.829)
+LEARNED_RECALL = {"positive_1_extracted": 0.72, "positive_2_extracted": 0.67, "positive_3_extracted": 0.51,
+                  "positive_4_extracted": 0.80, "positive_6_extracted": 0.91, "positive_7_extracted": 0.78}
 MIN_RECALL["learned"] = LEARNED_RECALL
 # preset -> unlabelled group -> maximum leg-classified segments per scan
 MAX_FP = {

@@ -85,6 +85,10 @@ class TrainConfig:
     resampled_weight: float = 0.0   # sample weight of the labelled sets resampled to 0.5 deg; 0 = tested only
     #                                 (1.0: held-out recall 0.535 native / 0.561 at 0.5 deg against 0.532 /
     #                                 0.503, but dev-suite moving MOTA 0.366 against 0.374: not shipped)
+    range_balance: float = 10.0     # > 0: legs in 1 m range bins where legs are rarer among the segments than
+    #                                 overall are weighted up to restore the overall ratio, at most this factor
+    #                                 (the forest otherwise learns "near the laser" as part of a leg; held out,
+    #                                 at 1 FP/scan: legs at 5-8 m kept 0-11 % -> 31-44 %, at 1-2 m 0.85 -> 0.78)
     seed: int = 0
     threads: int = 1                # OpenMP threads of the fit
     drop_features: tuple[str, ...] = ()  # MODEL_FEATURES the classifier must not use
@@ -397,7 +401,32 @@ def row_weights(rows: Rows, parts: list[Part], cfg: TrainConfig) -> np.ndarray:
     pasted = [i for i, p in enumerate(parts) if p.role == "pasted"]
     coarse = [i for i, p in enumerate(parts) if p.role == "resampled"]
     w = np.where(np.isin(rows.group, pasted), cfg.pasted_weight, 1.0)
-    return np.where(np.isin(rows.group, coarse), cfg.resampled_weight, w)
+    w = np.where(np.isin(rows.group, coarse), cfg.resampled_weight, w)
+    return w * range_balance_factors(rows, w, cfg.range_balance) if cfg.range_balance > 0 else w
+
+
+RANGE_BIN_M = 1.0
+
+
+def range_balance_factors(rows: Rows, w: np.ndarray, max_factor: float) -> np.ndarray:
+    """Per-row factor: 1 for non-legs; for legs in a range bin (RANGE_BIN_M, by the segment's mean
+    range) where their weighted share of the segments is below the overall share, the factor that
+    restores it, capped at max_factor. Far legs are rare in the labelled sets (people walk near the
+    laser) while far clutter is common, so without it the forest learns nearness as part of a leg."""
+    rng = rows.X[:, FEATURE_NAMES.index("mean_m")]
+    b = np.floor(np.nan_to_num(rng, nan=0.0) / RANGE_BIN_M).astype(np.int64)
+    leg = rows.y == 1
+    wl, wn = float(w[leg].sum()), float(w[~leg].sum())
+    out = np.ones(len(w))
+    if wl <= 0 or wn <= 0:
+        return out
+    target = wl / wn
+    for k in np.unique(b[leg]):
+        inb = b == k
+        pl, pn = float(w[inb & leg].sum()), float(w[inb & ~leg].sum())
+        if pl > 0 and pn > 0:
+            out[inb & leg] = min(max(target * pn / pl, 1.0), max_factor)
+    return out
 
 
 @dataclass
@@ -502,6 +531,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="paste people only where no background return is nearer than M to them (default 0: "
                          "anywhere, as the shipped model was trained; 0.4: held-out recall 0.544 native / 0.526 at "
                          "0.5 deg, dev-suite moving MOTA 0.353 against 0.374)")
+    ap.add_argument("--range-balance", type=float, default=TrainConfig.range_balance, metavar="MAX_FACTOR",
+                    help="weight legs up in 1 m range bins where they are rarer among the segments than overall, "
+                         f"by at most this factor (default {TrainConfig.range_balance:g}; 0: off, the model before "
+                         "2026-12-18)")
     ap.add_argument("--no-demo", action="store_true", help="leave out demo_stationary's static background")
     ap.add_argument("--paste-into-labelled", action="store_true",
                     help="also paste each set's people into the other labelled sets' scans (held-out recall "
@@ -528,7 +561,7 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
     paths = args.paths or default_paths()
     cfg = TrainConfig(kind=args.kind, max_iter=args.iterations, max_leaf_nodes=args.leaves,
-                      n_estimators=args.trees, max_depth=args.depth, pasted_weight=args.pasted_weight,
+                      n_estimators=args.trees, max_depth=args.depth, pasted_weight=args.pasted_weight, range_balance=args.range_balance,
                       resampled_weight=args.resampled_weight, seed=args.seed,
                       drop_features=tuple(args.drop_features), motion_lag_s=max(args.motion_lag, 0.0),
                       motion_kind=args.motion_kind)
