@@ -17,8 +17,12 @@ reads the real clock; cores get it as an argument).
 Simulated time: with `[runtime].clock = "sim"` (RuntimeOptions.clock) a Service built without an
 explicit clock gets a `anchorbot.common.clock.BusClock`, and `start()` subscribes keys.SIM_CLOCK directly on
 the transport (not through a queue, so the tick is set before the sensor data published after it
-is handled): `service.now_ns()` and every stamp then follow the simulator. Timers, Health periods,
-the systemd watchdog and heartbeat safety stay on `time.monotonic` (wall time) in both modes.
+is handled): `service.now_ns()` and every stamp then follow the simulator. The services' timers
+(`every`, `after`) run on the service clock: on the sim clock in simulated time (a timer due at
+sim time t runs before tick t is acknowledged, so lockstep runs need no timer switched off), else on
+`time.monotonic`; `timer_ns()` is that clock, for handlers that measure what their timers check.
+The runtime's Health period and the systemd watchdog (`wall=True`) and heartbeat safety stay on
+wall time in both modes.
 On the sim clock sensor queues hold LOCKSTEP_SENSOR_DEPTH messages at least: a lockstep run must
 not depend on whether a loaded machine made a queue drop a sample (the sim's gate bounds the backlog).
 A service may also take SIM_CLOCK as an input of its own (queued like any sensor stream). And on
@@ -142,11 +146,12 @@ class _Inbox:
 
 
 class _Timer:
-    def __init__(self, due: float, period_s: float | None, fn: TimerFn, name: str):
-        self.due = due
-        self.period_s = period_s
+    def __init__(self, due_ns: int, period_ns: int | None, fn: TimerFn, name: str, wall: bool):
+        self.due_ns = due_ns
+        self.period_ns = period_ns
         self.fn = fn
         self.name = name
+        self.wall = wall  # on time.monotonic even when the service's timers run in simulated time
         self.cancelled = False
 
     def cancel(self) -> None:
@@ -199,7 +204,10 @@ class Service:
                 depth = max(depth, LOCKSTEP_SENSOR_DEPTH)
             self._inboxes.append(_Inbox(topic, topic.key(robot), handler, depth))
         self._arrival = itertools.count()
-        self._timers: list[tuple[float, int, _Timer]] = []
+        # due timers by clock: wall (time.monotonic_ns) and the service's (timer_ns)
+        self._timers: dict[bool, list[tuple[int, int, _Timer]]] = {True: [], False: []}
+        self._sim_timers = self.options.clock == "sim"  # the service's timers run in simulated time
+        self._sim_started = False  # the first tick seen (simulated-time timers set before count from 0)
         self._timer_seq = itertools.count()
         self._stop = threading.Event()
         self._subs: list[Subscription] = []
@@ -248,17 +256,50 @@ class Service:
         self.rejected[key] += 1
         self._reject_log.warn(key, reason, time.monotonic(), self.rejected[key])
 
-    def every(self, period_s: float, fn: TimerFn, name: str = "", first_in_s: float | None = None) -> _Timer:
-        """Call fn(service) every period_s seconds in the loop (first after first_in_s, default one period)."""
+    def timer_ns(self) -> int:
+        """What the service's timers measure (module docstring): simulated time on the sim clock, else
+        the service clock's monotonic reading (time.monotonic for the system and bus clocks)."""
+        return self.clock.now_ns() if self._sim_timers else self.clock.monotonic_ns()
+
+    def _due_base_ns(self, wall: bool) -> int:
+        """Now on a timer's clock; simulated-time timers set before the first tick count from 0 and
+        are moved to the first tick's time once it is seen (_sim_time_known)."""
+        if wall or not self._sim_timers:
+            return time.monotonic_ns()
+        return self.clock.now_ns() if self._sim_started else 0
+
+    def _sim_time_known(self) -> bool:
+        """Simulated-time timers: once the first tick is seen, move the ones set before it (from 0)."""
+        if self._sim_started:
+            return True
+        if getattr(self.clock, "ticks", 1) == 0:
+            return False  # a BusClock before its first tick: no sim time yet, no timer due
+        with self._cond:
+            if not self._sim_started:
+                start = self.clock.now_ns()
+                self._timers[False] = [(due + start, seq, t) for due, seq, t in self._timers[False]]
+                for _, _, t in self._timers[False]:
+                    t.due_ns += start
+                heapq.heapify(self._timers[False])
+                self._sim_started = True
+        return True
+
+    def every(self, period_s: float, fn: TimerFn, name: str = "", first_in_s: float | None = None,
+              wall: bool = False) -> _Timer:
+        """Call fn(service) every period_s seconds in the loop (first after first_in_s, default one
+        period), on the service clock (timer_ns; wall=True: always wall time)."""
         if not period_s > 0:
             raise ValueError(f"timer period must be > 0 s, got {period_s}")
         delay = period_s if first_in_s is None else first_in_s
-        return self._schedule(_Timer(time.monotonic() + delay, period_s, fn, name or getattr(fn, "__name__", "timer")))
+        with self._cond:  # the base and the push at once (the first tick may move the heap meanwhile)
+            return self._schedule(_Timer(self._due_base_ns(wall) + int(delay * 1e9), max(int(period_s * 1e9), 1),
+                                         fn, name or getattr(fn, "__name__", "timer"), wall))
 
-    def after(self, delay_s: float, fn: TimerFn, name: str = "") -> _Timer:
-        """Call fn(service) once, delay_s seconds from now, in the loop."""
-        return self._schedule(_Timer(time.monotonic() + max(delay_s, 0.0), None, fn,
-                                     name or getattr(fn, "__name__", "once")))
+    def after(self, delay_s: float, fn: TimerFn, name: str = "", wall: bool = False) -> _Timer:
+        """Call fn(service) once, delay_s seconds from now on the service clock, in the loop."""
+        with self._cond:
+            return self._schedule(_Timer(self._due_base_ns(wall) + int(max(delay_s, 0.0) * 1e9), None, fn,
+                                         name or getattr(fn, "__name__", "once"), wall))
 
     def watch_liveliness(self, key_expr: str, fn: Callable[["Service", str, bool], None]) -> None:
         """Call fn(service, key, alive) in the loop when a liveliness token matching key_expr
@@ -440,35 +481,48 @@ class Service:
 
     def _schedule(self, timer: _Timer) -> _Timer:
         with self._cond:
-            heapq.heappush(self._timers, (timer.due, next(self._timer_seq), timer))
+            heapq.heappush(self._timers[timer.wall or not self._sim_timers],
+                           (timer.due_ns, next(self._timer_seq), timer))
             self._cond.notify_all()
         return timer
 
-    def _run_due_timers(self) -> None:
-        now = time.monotonic()
-        while True:
-            with self._cond:
-                if not self._timers or self._timers[0][0] > now:
-                    return
-                _, _, timer = heapq.heappop(self._timers)
-            if timer.cancelled:
-                continue
-            try:
-                timer.fn(self)
-            except Exception:
-                self.errors += 1
-                log.exception("timer %s raised", timer.name)
-            if timer.period_s is not None and not timer.cancelled:
-                timer.due += timer.period_s
-                if timer.due < now:  # fell behind: skip the missed ticks rather than bursting
-                    timer.due = now + timer.period_s
-                self._schedule(timer)
-            if self._stop.is_set():
-                return
+    def _run_due_timers(self) -> int:
+        """Run the timers due now, wall ones first; returns the service clock's reading they ran at
+        (a lockstep acknowledgement is of that time: its timers have run)."""
+        if self._sim_timers:
+            self._sim_time_known()  # before the first tick sim time is 0: only timers due at 0 run
+        service_now = self._due_base_ns(False)
+        for wall, now in ((True, time.monotonic_ns()), (False, service_now)):
+            if wall is False and not self._sim_timers:
+                break  # one clock: all timers are in the wall heap
+            heap = self._timers[wall]
+            while True:
+                with self._cond:
+                    if not heap or heap[0][0] > now:
+                        break
+                    _, _, timer = heapq.heappop(heap)
+                if timer.cancelled:
+                    continue
+                try:
+                    timer.fn(self)
+                except Exception:
+                    self.errors += 1
+                    log.exception("timer %s raised", timer.name)
+                if timer.period_ns is not None and not timer.cancelled:
+                    timer.due_ns += timer.period_ns
+                    if timer.due_ns < now:  # fell behind: skip the missed ticks rather than bursting
+                        timer.due_ns = now + timer.period_ns
+                    self._schedule(timer)
+                if self._stop.is_set():
+                    return service_now
+        return service_now
 
     def _wait_s(self) -> float:
-        if self._timers:
-            return min(max(self._timers[0][0] - time.monotonic(), 0.0), MAX_WAIT_S)
+        """How long the loop may sleep: until the next wall timer (simulated-time timers become due
+        with a tick, which wakes the loop)."""
+        heap = self._timers[True]
+        if heap:
+            return min(max((heap[0][0] - time.monotonic_ns()) * 1e-9, 0.0), MAX_WAIT_S)
         return MAX_WAIT_S
 
     # ------------------------------------------------------------------ the loop
@@ -487,10 +541,11 @@ class Service:
         for key_expr, fn in self._liveliness_watches:
             self._subs.append(self._subscribe_liveliness(key_expr, fn))
         self._clock_responder = ClockResponder.attach(self)  # every service answers clock-offset pings
-        self.every(self.options.health_period_s, lambda s: s.publish_health(), name="health", first_in_s=0.0)
+        self.every(self.options.health_period_s, lambda s: s.publish_health(), name="health", first_in_s=0.0,
+                   wall=True)
         if self.notifier.watchdog_interval_s:
             self.every(self.notifier.watchdog_interval_s, lambda s: s.notifier.watchdog(), name="watchdog",
-                       first_in_s=0.0)
+                       first_in_s=0.0, wall=True)
         self.state = "running"
         self.notifier.ready(f"{self.name} running")
         log.info("service %s running on robot %s: inputs %s, outputs %s", self.name, self.robot,
@@ -532,11 +587,11 @@ class Service:
                 gc.freeze()  # start-up objects out of every later collection (module docstring)
             self._loop_running = True
             while not self._stop.is_set():
-                with self._run_lock:
-                    self._run_due_timers()
                 wakes = self._wakes
+                with self._run_lock:
+                    timers_at = self._run_due_timers()
                 if self._acks:
-                    self._acknowledge()
+                    self._acknowledge(timers_at)
                 with self._cond:
                     if not self._stop.is_set() and not any(i.seqs for i in self._inboxes) and wakes == self._wakes:
                         self._cond.wait(self._wait_s())
@@ -549,18 +604,21 @@ class Service:
                 signal.signal(signum, handler)
         return 0
 
-    def _acknowledge(self) -> None:
-        """Step barrier: publish StepDone if something happened since the last one and the service
-        is idle: every input queue empty, no handler or timer running (the caller is the loop
-        thread between them), no busy_while check true (module docstring)."""
+    def _acknowledge(self, stamp_ns: int) -> None:
+        """Step barrier: publish StepDone for tick stamp_ns (the sim time the due timers ran at) if
+        something happened since the last one and the service is idle: every input queue empty, no
+        handler or timer running (the caller is the loop thread between them), no busy_while check
+        true (module docstring)."""
         if not self._ack_due or any(check() for check in self._busy_checks):
             return  # a busy link calls wake() when done
         with self._cond:
             if not self._ack_due or self._stop.is_set() or any(i.seqs for i in self._inboxes):
                 return
+            if self.clock.now_ns() != stamp_ns:  # a tick came after the timers ran: run them first
+                return
             self._ack_due = False
             prefix = keys.robot_prefix(self.robot) + "/"
-            msg = StepDone(stamp_ns=self.clock.now_ns(), service=self.name, incarnation=self.incarnation,
+            msg = StepDone(stamp_ns=stamp_ns, service=self.name, incarnation=self.incarnation,
                            consumed={i.topic.suffix: i.taken for i in self._inboxes},
                            published={k[len(prefix):]: n for k, n in self.published.items()})
         try:

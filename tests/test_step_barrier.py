@@ -144,6 +144,36 @@ def test_work_on_another_thread_holds_the_acknowledgement_until_wake():
         barrier.close()
 
 
+def test_timers_run_in_simulated_time_before_the_tick_is_acknowledged():
+    """On the sim clock a service's timers are on the sim clock: a 50 ms timer runs at the ticks
+    50 ms apart, however long the wall-clock gaps, and its publication is in that tick's
+    acknowledgement (no timer has to be switched off for a lockstep run)."""
+    bus = MemoryBus()
+    sim = Publisher(MemoryTransport(bus), "sb")
+    service = Service(ServiceSpec("vision", outputs=[keys.FACE_PERCEPTS]), MemoryTransport(bus), "sb",
+                      options=SIM_CLOCK)
+    fired: list[int] = []
+
+    def timer(s: Service) -> None:
+        fired.append(s.now_ns())
+        s.publish(keys.FACE_PERCEPTS, m.FacePercepts(stamp_ns=s.now_ns()))
+    service.every(0.05, timer)
+    barrier = StepBarrier(sim.transport, "sb", ["vision"], lambda: sim.counts)
+    threads = run_all([service])
+    try:
+        wait_alive(barrier, {"vision"})
+        for k in range(11):  # ticks every 10 ms of sim time, each settled before the next
+            sim.tick(EPOCH + k * 10_000_000)
+            assert barrier.wait(EPOCH + k * 10_000_000, 10.0, lambda: None, lambda: False) == []
+            assert barrier.latest["vision"].published.get("percept/faces", 0) == len(fired)
+    finally:
+        stop_all([service], threads)
+        barrier.close()
+    # set before any tick, the timer counts from the first one (sim time jumps from 0 to the epoch)
+    assert fired == [EPOCH + 50_000_000, EPOCH + 100_000_000]
+    assert service.timer_ns() == EPOCH + 100_000_000
+
+
 def test_a_service_not_on_the_sim_clock_and_the_simulator_itself_send_no_acknowledgement():
     bus = MemoryBus()
     heard: list[str] = []

@@ -5,7 +5,9 @@ as queries with replies, common/operator_query.py: accepted, refused and why, th
 description is bound to an anchor, or failed; recorded ones as publications). Outputs: all
 person anchors, the anchor of interest and pan-tilt commands. The core steps at the acquisition
 time of each percept message, so replaying the same inputs gives the same outputs; a timer steps
-it on the wall clock only while no percept arrives (a dead sensor must unground the persons).
+it on the wall clock only while no percept arrives (a dead sensor must unground the persons); in
+lockstep that timer and its idle time are in simulated time (the runtime's timer clock), so it
+steps only when no percept came for idle_step_s of sim time, the same on every run.
 
 Time that cannot be poisoned (issue 15): a stamp outside [now - fusion horizon, now +
 stamp_tolerance_s] of this computer's clock (face stamps after vision's measured offset) is
@@ -249,7 +251,7 @@ class AnchoringService:
     # ------------------------------------------------------------------ outputs
     def _step(self, service: Service, stamp_ns: int | None = None) -> None:
         """Step the core at the newest admitted stamp (or `stamp_ns` before the first)."""
-        self._idle_since_mono_ns = service.clock.monotonic_ns()
+        self._idle_since_mono_ns = service.timer_ns()  # the idle timer's clock (sim time in lockstep)
         at = self.core.newest_ns if self.core.newest_ns is not None else (stamp_ns or 0)
         self._publish(service, self.core.step(at))
 
@@ -274,7 +276,7 @@ class AnchoringService:
 
     def idle_step(self, service: Service) -> None:
         """No percept for idle_step_s: step on the wall clock so stale persons unground and go."""
-        mono = service.clock.monotonic_ns()
+        mono = service.timer_ns()
         if self._idle_since_mono_ns is None or mono - self._idle_since_mono_ns < self.idle_step_s * 1e9:
             return
         now = service.clock.now_ns()

@@ -169,7 +169,6 @@ def run_env(cfg: RunConfig, hub: str, slot: int) -> dict[str, str]:
         "ANCHORBOT_ZENOH__MODE": "client", "ANCHORBOT_ZENOH__LISTEN": "[]",
         "ANCHORBOT_ZENOH__CONNECT": f'["{hub}"]',
         "ANCHORBOT_RUNTIME__CLOCK": "sim", "ANCHORBOT_SIM__LOCKSTEP_START_SERVICES": json.dumps(services),
-        "ANCHORBOT_ANCHORING__IDLE_STEP_S": "3600",
         # the CAN heartbeats are watched on wall time: a process starved for 0.2 s (a loaded machine, two
         # runs side by side) quick-stopped the drives at a wall-clock moment, a different run each time
         **LOCKSTEP_HEARTBEAT_ENV,

@@ -253,7 +253,6 @@ def plan_children(args: argparse.Namespace, scans: Path | None, log_dir: Path, h
             env["ANCHORBOT_ZENOH__CONNECT"] = json.dumps([hub])
             env.update(LOCKSTEP_HEARTBEAT_ENV)
             env["ANCHORBOT_SIM__LOCKSTEP_START_SERVICES"] = json.dumps(services)
-            env["ANCHORBOT_ANCHORING__IDLE_STEP_S"] = "3600"
         for name in (n for n in profile if n == "sim" or n in services):  # in the profile's order
             if name == "sim":
                 kids.append(Child("sim", service_argv("sim", *sim), log_dir / "sim.log", done_on_success=True))
