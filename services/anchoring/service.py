@@ -245,7 +245,7 @@ class AnchoringService:
         now = self.latest_ns or service.clock.now_ns()
         log.warning("%s's liveliness token is gone: %s components ungrounded", source, component)
         self.core.on_source_lost(component, now)
-        if service.options.clock != "sim":  # lockstep counts the anchors per stamp: the next step shows it
+        if service.options.clock != "sim":  # lockstep: the next step shows it (a token goes at a wall-clock moment)
             self._publish(service, self.core.step(now))
 
     # ------------------------------------------------------------------ outputs
