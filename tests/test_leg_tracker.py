@@ -400,15 +400,17 @@ def test_unknown_cells_still_found_at_start_up():
     assert tracker.counters["persons_created"] == 1
 
 
-def test_grid_most_occupied_around_leaves_out_the_other_leg():
+def test_grid_around_a_point_leaves_out_the_other_leg():
     g = OccupancyGrid(OccupancyGridParams(resolution_m=0.1, size_m=10.0))
     for _ in range(3):
         g.update((0.0, 0.0, 0.0), np.array([[3.0, 0.0], [2.0, 1.0]]))
-    around = g.most_occupied_around(np.array([[3.0, 0.3], [1.0, -1.0], [2.0, 0.75]]), 0.3, np.zeros((0, 2)), 0.2)
-    assert around[0] > 1.0  # the return at (3, 0) is on its circle
-    assert around[1] <= 0.0  # nothing occupied around
-    excl = g.most_occupied_around(np.array([[2.0, 0.75]]), 0.3, np.array([[2.0, 1.0]]), 0.15)
-    assert around[2] > 1.0 and excl[0] <= 0.0  # (2, 1) hit, unless it is the other leg's place
+    most, free = g.around(np.array([[3.0, 0.3], [1.0, -1.0], [2.0, 0.75], [1.5, 0.0]]), 0.3, np.zeros((0, 2)), 0.2,
+                          -1.0)
+    assert most[0] > 1.0  # the return at (3, 0) is on its circle
+    assert most[1] <= 0.0 and free[1] == 0.0  # nothing occupied around, nothing seen free either
+    assert 0.0 < free[3] < 0.5  # across the beam to (3, 0): seen free where the circle crosses it
+    excl, _ = g.around(np.array([[2.0, 0.75]]), 0.3, np.array([[2.0, 1.0]]), 0.15)
+    assert most[2] > 1.0 and excl[0] <= 0.0  # (2, 1) hit, unless it is the other leg's place
 
 
 @pytest.mark.parametrize("ring_max, founds", [(math.inf, True), (1.0, False)])
@@ -430,3 +432,25 @@ def test_walkers_in_open_space_found_with_the_surroundings_rule():
     world = World(walkers=[Walker((3.0, -2.0), (3.0, 2.0), 1.0, sideways_one_leg=True)])
     tracker, _ = run(world, 30, params=params)
     assert tracker.counters["persons_created"] == 1
+
+
+@pytest.mark.parametrize("static_founds", [False, True])
+def test_a_person_standing_since_start_is_founded_once_the_robot_drove_past(static_founds):
+    """Two legs standing from the first scan in open space (never seen free, never moving) while the
+    robot drives 3 m past them: founded only by static founding; posts against the wall never."""
+    person = [(3.0, 1.5), (3.0, 1.75)]  # legs 0.25 m apart, 1.5 m left of the robot's path
+    wall_posts = [(7.8, -1.0), (7.8, -0.75)]  # 0.2 m in front of the wall at x = 8
+    world = World(posts=person + wall_posts)
+    params = LegTrackerParams(static_founds=static_founds, found_ring_occupied_max=1.0)
+    tracker, out = run(world, 75, pose_of=lambda t: (0.3 * t, 0.0, 0.0), params=params, score=0.35)
+    est = [e for _, _, es, _ in out for e in es]
+    assert all(math.hypot(e.x_m - 3.0, e.y_m - 1.625) < 0.2 for e in est)  # the person, never the posts
+    assert bool(est) == static_founds and tracker.counters["persons_created"] == (1 if static_founds else 0)
+
+
+def test_static_founding_ignores_weak_leg_like_tracks_near_the_robot():
+    """The same pair 1.2 m from the path scoring 0.15: below static_near_confidence_min within 2.5 m."""
+    world = World(posts=[(3.0, 1.0), (3.0, 1.25)])
+    params = LegTrackerParams(static_founds=True, found_ring_occupied_max=1.0)
+    tracker, _ = run(world, 75, pose_of=lambda t: (0.3 * t, 0.0, 0.0), params=params, score=0.15)
+    assert tracker.counters["persons_created"] == 0

@@ -6,13 +6,18 @@ by working in odom), one global assignment of the scan's legs to the leg tracks 
 by the Mahalanobis distance and a distance cap), new leg tracks from the left-over legs, deletion
 after misses or when a track's confidence (a running mean of its legs' scores, which the detector
 gives as probabilities) sinks. A leg track may found a person only if it started in cells the local
-occupancy grid (occupancy_grid.py) had seen free, or it has moved away from where it started: table
-legs and bins do not found persons when the robot moves. Founding: two such tracks closer than a
+occupancy grid (occupancy_grid.py) had seen free (or never hit, near the robot at start-up), or it has
+moved away from where it started: table legs and bins do not found persons when the robot moves; and
+(robot-pc1) only with no occupied cell right around it: clutter against walls and furniture does not
+found either. A person standing since the robot started (static_founds, robot-pc1): a leg track seen
+for a while as the robot drove past, its surroundings seen free, scoring well enough (more so near
+the laser). Founding: two such tracks closer than a
 pair distance whose velocities agree (both fresh in free space: a pair seen in one scan founds at
 once); one such track and a confident partner within 0.5 m (the other leg of a walker); or one
 track alone that moved like a person for a while (a person seen sideways shows one leg). A person
-keeps its id while it has legs, adopts free leg tracks near it, and coasts a while without. People
-who stand still since the robot started are not founded until they move (as in Leigh's trackers).
+keeps its id while it has legs, adopts free leg tracks near it, and coasts a while without. Without
+static_founds, people who stand still since the robot started are not founded until they move (as in
+Leigh's trackers).
 Output: one LegPercept per person with a leg seen in this scan, in the base frame, `is_pair=True`
 (a confirmed person candidate, which the core's find takes), `track_id` = the person track's id (the
 core keeps an anchor on its track when people cross), `score` = the person's confidence (its
@@ -87,6 +92,26 @@ class LegTrackerParams(BaseModel):
     found_confidence_min: float = Field(0.1, ge=0.0, le=1.0, description=(
         "a leg track founds only above this (low: the calibrated detector scores real legs in moving "
         "scans at a median 0.1; the grid and the motion decide, the score weighs)"))
+    # founding of people standing still: the grid around them seen free while the robot moved past
+    static_founds: bool = Field(False, description=(
+        "a leg track that neither started free nor moved may found once the robot has moved past it and "
+        "the grid saw its surroundings free (a person standing since the robot started; leg-like clutter "
+        "stands against walls and furniture, and weak clutter near the laser is vetoed by its score)"))
+    static_min_age_s: float = Field(2.0, ge=0.0, description="...after this age")
+    static_min_seen: int = Field(15, ge=1, description="...seen in this many scans")
+    static_confidence_min: float = Field(0.1, ge=0.0, le=1.0, description="...above this confidence")
+    static_near_within_m: float = Field(2.5, ge=0.0, description=(
+        "...and closer to the robot than this above static_near_confidence_min (the detector scores real "
+        "legs near the laser high; a weak leg-like track there is clutter)"))
+    static_near_confidence_min: float = Field(0.3, ge=0.0, le=1.0, description="see static_near_within_m")
+    static_min_travel_m: float = Field(1.5, ge=0.0, description=(
+        "...if the robot travelled this far since the track started (the grid saw it from other places)"))
+    static_ring_free_log_odds: float = Field(-1.0, le=0.0, description=(
+        "...and its surroundings (ring_m) seen free: below this log-odds on static_ring_free_min of them"))
+    static_ring_free_min: float = Field(0.9, ge=0.0, le=1.0, description="see static_ring_free_log_odds")
+    static_ring_occupied_max: float = Field(0.0, description="...and none above this log-odds")
+    static_single_founds: bool = Field(True, description=(
+        "such a track founds a person alone (a standing person seen sideways shows one leg)"))
     # persons
     pair_max_distance_m: float = Field(0.7, gt=0.0, description="two leg tracks closer than this are one person")
     pair_velocity_tol_mps: float = Field(1.2, gt=0.0, description="...if their velocities differ by less")
@@ -138,6 +163,7 @@ class LegTrack:
     seen_now: bool = True
     last_xy: tuple[float, float] = (0.0, 0.0)  # filtered position at the last detection
     ring_max: float = 0.0  # the most occupied grid cell around it (ring_m), this scan
+    isolated: bool = False  # standing in surroundings seen free (static founding), this scan
     odom_at_start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # robot travel (m), heading (rad), range (m)
 
     def displacement(self) -> float:
@@ -259,24 +285,33 @@ class LegTracker:
 
     def _eligible(self, t: LegTrack) -> bool:
         """May this leg track found a person: confident, clear of occupied cells around it, and started
-        free (or unknown near the robot at start-up) or moved away."""
+        free (or unknown near the robot at start-up) or moved away; or standing isolated (static_founds)."""
         p = self.params
         unknown = t.started_unknown_near and t.odom_at_start[0] <= p.unknown_founds_max_travel_m
-        return t.confidence >= p.found_confidence_min and t.ring_max <= p.found_ring_occupied_max and (
-            t.started_free or unknown or self._moved_m(t) >= p.min_displacement_m)
+        return t.isolated or t.confidence >= p.found_confidence_min and t.ring_max <= p.found_ring_occupied_max \
+            and (t.started_free or unknown or self._moved_m(t) >= p.min_displacement_m)
 
-    def _mark_surroundings(self, free: list[LegTrack]) -> None:
-        """ring_max of the free leg tracks: the most occupied grid cell around each, less the cells
-        near the leg tracks seen now (only when found_ring_occupied_max is set)."""
+    def _mark_surroundings(self, free: list[LegTrack], stamp_ns: int) -> None:
+        """The grid around the free leg tracks (ring_max: its most occupied cell, the cells near leg
+        tracks seen now aside) and the static founding evidence (isolated): old, seen often, confident
+        enough (more so near the robot), the robot moved since it started, its surroundings seen free."""
         p = self.params
         for t in free:
-            t.ring_max = 0.0
-        if not free or math.isinf(p.found_ring_occupied_max):
+            t.ring_max, t.isolated = 0.0, False
+        if not free or (math.isinf(p.found_ring_occupied_max) and not p.static_founds):
             return
         others = np.array([t.x[:2] for t in self.legs.values() if t.seen_now])
-        most = self.grid.most_occupied_around(np.array([t.x[:2] for t in free]), p.ring_m, others, p.ring_exclude_m)
-        for t, m in zip(free, most.tolist()):
+        most, share = self.grid.around(np.array([t.x[:2] for t in free]), p.ring_m, others, p.ring_exclude_m,
+                                       p.static_ring_free_log_odds)
+        px, py = self._pose[:2] if self._pose is not None else (0.0, 0.0)
+        for t, m, f in zip(free, most.tolist(), share.tolist()):
             t.ring_max = m
+            t.isolated = p.static_founds and (stamp_ns - t.created_ns) / NS_PER_S >= p.static_min_age_s \
+                and t.seen >= p.static_min_seen and t.confidence >= p.static_confidence_min \
+                and self._travel_m - t.odom_at_start[0] >= p.static_min_travel_m \
+                and (t.confidence >= p.static_near_confidence_min
+                     or math.hypot(t.x[0] - px, t.x[1] - py) >= p.static_near_within_m) \
+                and f >= p.static_ring_free_min and m <= p.static_ring_occupied_max
 
     def _moves_like_person(self, t: LegTrack, stamp_ns: int) -> bool:
         p = self.params
@@ -336,9 +371,9 @@ class LegTracker:
             pt.legs.append(tid)
             t.person_id = pid
         # new persons: pairs of eligible free leg tracks, closest first, then single movers
-        free = [t for t in self.legs.values() if t.person_id is None and t.seen_now
-                and t.confidence >= p.found_confidence_min]
-        self._mark_surroundings(free)
+        fmin = min(p.found_confidence_min, p.static_confidence_min) if p.static_founds else p.found_confidence_min
+        free = [t for t in self.legs.values() if t.person_id is None and t.seen_now and t.confidence >= fmin]
+        self._mark_surroundings(free, stamp_ns)
         eligible = {t.track_id: self._eligible(t) for t in free}
         pairs = []
         for i, a in enumerate(free):
@@ -346,6 +381,8 @@ class LegTracker:
                 n_eligible = eligible[a.track_id] + eligible[b.track_id]
                 if n_eligible == 0 or (n_eligible == 1 and not p.pair_partner_founds):
                     continue
+                if n_eligible == 1 and min(a.confidence, b.confidence) < p.found_confidence_min:
+                    continue  # the partner of one eligible track must be confident
                 d = math.hypot(a.x[0] - b.x[0], a.x[1] - b.x[1])
                 if d >= (p.pair_max_distance_m if n_eligible == 2 else p.pair_partner_max_distance_m):
                     continue
@@ -362,7 +399,8 @@ class LegTracker:
             if a.person_id is None and b.person_id is None:
                 self._found(stamp_ns, [a, b])
         for t in free:
-            if t.person_id is None and eligible[t.track_id] and self._moves_like_person(t, stamp_ns):
+            if t.person_id is None and eligible[t.track_id] and (
+                    self._moves_like_person(t, stamp_ns) or t.isolated and p.static_single_founds):
                 self._found(stamp_ns, [t])
         # positions, velocities, confidences; delete persons coasting too long
         gone = []
@@ -396,7 +434,7 @@ class LegTracker:
 
     def _found(self, stamp_ns: int, legs: list[LegTrack]) -> None:
         why = ",".join("free" if t.started_free else "unknown-near" if t.started_unknown_near else
-                       f"moved {t.max_displacement_m:.2f} m" for t in legs)
+                       "isolated" if t.isolated else f"moved {t.max_displacement_m:.2f} m" for t in legs)
         pid = self._next_person
         self._next_person += 1
         self.counters["persons_created"] += 1

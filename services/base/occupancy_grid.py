@@ -170,15 +170,15 @@ class OccupancyGrid:
         return self.log_odds_at((q[:, None, :] + offsets[None, :, :]).reshape(-1, 2)).reshape(len(q), -1).max(axis=1)
 
 
-    def most_occupied_around(self, xy_odom: np.ndarray, radius_m: float, exclude_xy: np.ndarray,
-                             exclude_radius_m: float, samples: int = 24) -> np.ndarray:
-        """Per point (k, 2): the highest log-odds of the cells on a circle of radius_m around it, less
-        those within exclude_radius_m of any exclude_xy (m, 2) (a person's other leg); 0 when every cell
-        is excluded. A person stands in space seen free; a leg-like piece of clutter often stands
-        against a wall or furniture (occupied cells next to it)."""
+    def around(self, xy_odom: np.ndarray, radius_m: float, exclude_xy: np.ndarray, exclude_radius_m: float,
+               free_below: float = 0.0, samples: int = 24) -> tuple[np.ndarray, np.ndarray]:
+        """Per point (k, 2), over `samples` points on a circle of radius_m around it less those within
+        exclude_radius_m of any exclude_xy (m, 2) (a person's other leg): the highest log-odds and the
+        share below free_below (seen free); (0, 0) when none is left. A person stands in space seen
+        free; a leg-like piece of clutter often stands against a wall or furniture (occupied cells)."""
         q = np.asarray(xy_odom, dtype=np.float64).reshape(-1, 2)
         if not len(q):
-            return np.zeros(0)
+            return np.zeros(0), np.zeros(0)
         a = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
         ring = q[:, None, :] + radius_m * np.stack([np.cos(a), np.sin(a)], axis=-1)[None, :, :]  # (k, s, 2)
         lo = self.log_odds_at(ring.reshape(-1, 2)).reshape(len(q), samples)
@@ -186,7 +186,10 @@ class OccupancyGrid:
         keep = np.ones(lo.shape, np.bool_)
         if len(ex):
             keep = ((ring[:, :, None, :] - ex[None, None, :, :]) ** 2).sum(axis=-1).min(axis=-1) > exclude_radius_m ** 2
-        return np.where(keep.any(axis=1), np.where(keep, lo, -np.inf).max(axis=1), 0.0)
+        n = keep.sum(axis=1)
+        most = np.where(n > 0, np.where(keep, lo, -np.inf).max(axis=1), 0.0)
+        free = np.where(n > 0, ((lo < free_below) & keep).sum(axis=1) / np.maximum(n, 1), 0.0)
+        return most, free
 
 
 def warm_up() -> None:
