@@ -60,7 +60,6 @@ import anchorbot
 from anchorbot.common import keys, system_graph
 from anchorbot.common import messages as m
 from anchorbot.common.codec import CodecError, decode
-from anchorbot.common.settings import PROJECT_ROOT
 from anchorbot.tools.eval import metrics
 from anchorbot.tools.ops.launcher import Child, Supervisor, service_argv
 from anchorbot.tools.progress_line import ProgressLine
@@ -777,7 +776,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-rate", type=float, default=3.1, metavar="HZ",
                    help="camera frame rate (default 3.1 Hz, the paper's face rate)")
     p.add_argument("--jobs", type=int, default=2, help="runs side by side (default 2, one per core)")
-    p.add_argument("--out", type=Path, default=None, help="results folder (default experiment-results/)")
+    p.add_argument("--out", type=Path, default=None, help="results folder (default experiment-results/ in the current directory; an installed "
+                                                                 "wheel has no project folder to write into)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -793,7 +793,7 @@ def main(argv: list[str] | None = None) -> int:
         if mm_ not in ("random_walk", "constant_velocity"):
             print(f"anchorbot experiment: unknown motion model {mm_!r}", file=sys.stderr)
             return 2
-    out = args.out or (PROJECT_ROOT / "experiment-results")
+    out = args.out or Path("experiment-results")
     out.mkdir(parents=True, exist_ok=True)
     ident = enrol_people(out / "identities.npz", ["Anna", "Ben", "Clara", "David", "Eva"])
     variants = [(s, a, mo) for s in setups for a in searches for mo in models]
