@@ -355,3 +355,13 @@ def test_preprocess_many_is_preprocess_of_each_patch():
         want = np.stack([preprocess(np.ascontiguousarray(p), mode) for p in patches])
         assert np.array_equal(preprocess_many(patches, mode), want)
     assert preprocess_many([], STANDARDIZE).shape == (0, 1591)
+
+
+def test_hog_of_raw_windows_in_numba_equals_the_numpy_path():
+    """hog_features of uint8 windows (the refinement's batches: gradients in one numba pass) gives the
+    float path's values exactly."""
+    from anchorbot.services.vision.face_verifier import hog_features
+    raw = np.random.default_rng(6).integers(0, 256, (7, FACE_H * FACE_W), dtype=np.uint8)
+    fast = hog_features(raw)
+    assert np.array_equal(fast, hog_features(raw.astype(np.float32)))
+    assert np.array_equal(fast[3], hog_features(raw[3:4])[0])

@@ -61,22 +61,28 @@ def _cells_kernel(mag, ang, hc, wc, cell):
     acc = np.zeros((n, hc, wc, BINS), np.float64)
     pi = np.float32(np.pi)
     scale = np.float32(BINS / np.pi)
-    for k in range(n):
-        for y in range(hc * cell):
-            cy = y // cell
-            for x in range(wc * cell):
-                m = mag[k, y, x]
-                a = ang[k, y, x]
-                if a >= pi:
-                    a = a - pi
-                a = a * scale
-                f0 = np.floor(a)
-                frac = a - f0
-                b0 = int(f0) % BINS
-                b1 = (b0 + 1) % BINS
-                cx = x // cell
-                acc[k, cy, cx, b0] += m * (np.float32(1.0) - frac)
-                acc[k, cy, cx, b1] += m * frac
+    for k in range(n):     # pixels in row order, as (cell row, row in it, cell column, column in it)
+        for cy in range(hc):
+            for yy in range(cell):
+                y = cy * cell + yy
+                for cx in range(wc):
+                    for xx in range(cell):
+                        x = cx * cell + xx
+                        m = mag[k, y, x]
+                        a = ang[k, y, x]
+                        if a >= pi:
+                            a = a - pi
+                        a = a * scale
+                        f0 = np.floor(a)
+                        frac = a - f0
+                        b0 = int(f0)          # a in [0, BINS]: b0 % BINS without a division
+                        if b0 >= BINS:
+                            b0 -= BINS
+                        b1 = b0 + 1
+                        if b1 == BINS:
+                            b1 = 0
+                        acc[k, cy, cx, b0] += m * (np.float32(1.0) - frac)
+                        acc[k, cy, cx, b1] += m * frac
     return acc.astype(np.float32)
 
 
@@ -155,8 +161,15 @@ def hog_features(vectors: np.ndarray, cell: int = CELL) -> np.ndarray:
     """HOG of 37x43 windows (n, 1591) -> (n, N_HOG): each window at the HOG resolution of its cells
     (`hog_window_px`), unsigned orientations in 9 bins, cell-px cells, 2x2-cell blocks, L2-Hys;
     gradients zero on the border."""
-    v = np.asarray(vectors, np.float32).reshape(-1, FACE_H, FACE_W)
     hw, hh = hog_window_px(cell)
+    if (hw, hh) == (FACE_W, FACE_H) and isinstance(vectors, np.ndarray) and vectors.dtype == np.uint8:
+        # raw windows at their own resolution: the gradients, then the cells and blocks, in two numba
+        # calls around OpenCV's cartToPolar (the same arithmetic as below, without ~10 numpy passes)
+        r = np.ascontiguousarray(vectors.reshape(-1, FACE_H * FACE_W))
+        gx, gy = _window_gradients(r, FACE_H, FACE_W)
+        mag, ang = cv2.cartToPolar(gx, gy)
+        return _cells_blocks_kernel(mag, ang, len(r), FACE_H, cell)
+    v = np.asarray(vectors, np.float32).reshape(-1, FACE_H, FACE_W)
     if (hw, hh) == (FACE_W, FACE_H):
         x = v
     else:
@@ -271,6 +284,31 @@ def _dense_kernel(blocks, w3, b):
                         acc += blocks[y + by, x + bx, k] * w3[by, bx, k]
             out[y, x] = acc + b
     return out
+
+
+@kernel("u1[:, ::1]", "i8", "i8")
+def _window_gradients(raw, h, w):
+    """[-1, 0, 1] gradients (n * h, w) float32 of raw windows (n, h * w), zero on each window's border."""
+    n = raw.shape[0]
+    gx = np.zeros((n * h, w), np.float32)
+    gy = np.zeros((n * h, w), np.float32)
+    for i in range(n):
+        for y in range(h):
+            for x in range(w):
+                if 0 < x < w - 1:
+                    gx[i * h + y, x] = np.float32(raw[i, y * w + x + 1]) - np.float32(raw[i, y * w + x - 1])
+                if 0 < y < h - 1:
+                    gy[i * h + y, x] = np.float32(raw[i, (y + 1) * w + x]) - np.float32(raw[i, (y - 1) * w + x])
+    return gx, gy
+
+
+@kernel("f4[:, ::1]", "f4[:, ::1]", "i8", "i8", "i8")
+def _cells_blocks_kernel(mag, ang, n, h, cell):
+    """HOG rows (n, N_HOG) of n windows stacked as (n * h, w) magnitude and angle images."""
+    w = mag.shape[1]
+    hc, wc = h // cell, w // cell
+    blocks = _blocks_kernel(_cells_kernel(mag.reshape(n, h, w), ang.reshape(n, h, w), hc, wc, cell))
+    return blocks.reshape(n, -1)
 
 
 def window_hog_from_blocks(blocks: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
