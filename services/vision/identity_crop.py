@@ -15,12 +15,12 @@ from anchorbot.services.vision.eigenface import FaceSpace, identity_box
 #: preset -> (detected window width / true central width, (detected centre - true centre) / true
 #: width, x and y, image axes). Measured with the shipped model on ORL faces 48-80 px wide
 #: (tests/vision_frames.orl_frame, 14 people x 4 images x 3 sizes, medians): paper 1.34 (p10-p90
-#: 1.29-1.37), centre 0.25 widths too high; verified 1.00 (0.92-1.18), 0.06 too low, with the
-#: verifier trained on s11..s40 (issue 11; the one before was bimodal, 1.16 (0.63-1.35), 0.06 too
-#: high). Presets without an entry (scan) are cut as detected
+#: 1.29-1.37), centre 0.25 widths too high; verified 1.16 (0.63-1.35), 0.06 too high: its window
+#: size is bimodal (issue 11's detector work in progress), so a fixed calibration fits it only
+#: roughly. Presets without an entry (scan) are cut as detected
 DETECTED_PER_TRUE: dict[str, tuple[float, float, float]] = {
     "paper": (1.34, -0.026, -0.253),
-    "verified": (1.00, -0.003, 0.064),
+    "verified": (1.16, -0.003, -0.061),
 }
 
 
