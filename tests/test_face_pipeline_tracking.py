@@ -101,8 +101,7 @@ def test_a_tracked_face_identity_crop_is_refined_near_last_frames_size():
             assert pipe.process(frame, 0.0, 0.0, k)[0].identity is not None
     finally:
         fp.refined_identity_choice = orig
-    per_frame = [c[0] for c in crops]                       # the pipeline's call, then the full search's
-    full = [c[1] for c in crops]
-    assert per_frame[0] == full[0] > 9 and per_frame[5] == full[5] > 9, crops   # (24 less those off the frame)
-    assert all(n <= 9 < f for n, f in zip(per_frame[1:5], full[1:5])), crops
+    per_frame = [c[0] for c in crops]                       # the first call each frame is the pipeline's
+    assert per_frame[0] == per_frame[5] == 24
+    assert all(n <= 9 for n in per_frame[1:5]), per_frame
     assert all(a == b for a, b in boxes)

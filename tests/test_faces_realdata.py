@@ -48,8 +48,7 @@ def test_identification_orl_regression():
 @pytest.mark.skipif(not DLIB.is_dir(), reason="../shared/data/faces/dlib_train absent")
 @pytest.mark.parametrize("preset, min_found, max_fp", [
     ("paper", 13, 45),        # measured: 14/18 found, 39 false positives
-    ("verified", 17, 1),      # measured: 17/18 found, 1 false positive (Haar: 17/18, 1); the verifier trained
-                              # on s11..s40 with 12-60 px faces (issue 11; the one before: 17/18, 1)
+    ("verified", 17, 1),      # measured: 17/18 found, 0 false positives (Haar: 17/18, 1)
 ])
 def test_detection_dlib_regression(preset, min_found, max_fp):
     from anchorbot.tools.eval.face_detection import make_pipeline, match

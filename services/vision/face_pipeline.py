@@ -165,13 +165,9 @@ class PipelineConfig:
     verify_scale_step: float = 1.25    # "verified": window sizes differ by this factor
     verify_min_skin: float = 0.4       # "verified": skin fraction a window needs
     verify_min_region_ratio: float = 0.3   # window width >= this * min(region w, region h / 1.1)
-    verify_max_region_ratio: float = 1.5    # window width <= this * min(region w, region h / 1.1) (a face only
-                                       # partly skin-coloured leaves a smaller region: issue 11, 1.15 before)
+    verify_max_region_ratio: float = 1.15   # window width <= this * min(region w, region h / 1.1)
     verify_margin: float = 0.0         # added to the verifier's threshold (log-odds)
     verify_pad: float = 0.15           # "verified": region box grown by this * window on each side
-    verify_small_region_pad: float = 0.3   # "verified" (per-window verifiers): ... and at least to hold the
-                                       # window with this * window to spare on each side (0: off, as before
-                                       # issue 11's small faces)
     verify_max_survivors: int = 60     # "verified": per region and size, the best gated windows kept
     verify_refine: bool = True         # "verified": hill-climb accepted windows (+-1 step, +-7.5 %)
     verify_track_steps: int = 1        # "verified", video: a region holding the centres of faces verified in
@@ -452,15 +448,10 @@ class FacePipeline:
         gw, gb, gthr = gate
         img_h, img_w = grey.shape
         hpx = wpx * FACE_H / FACE_W
-        # the region's box grown by verify_pad windows on each side, and at least to hold the window
-        # with verify_small_region_pad windows to spare (a face only partly skin-coloured leaves a skin
-        # region smaller than its window: in shade, or the simulator's small faces)
-        need = cfg.verify_small_region_pad
-        padx = max(cfg.verify_pad * wpx, ((1 + 2 * need) * wpx - reg.width) / 2) if need > 0 else cfg.verify_pad * wpx
-        pady = max(cfg.verify_pad * wpx, ((1 + 2 * need) * hpx - reg.height) / 2) if need > 0 else cfg.verify_pad * wpx
-        x0, y0 = max(0, int(reg.left - padx)), max(0, int(reg.top - pady))
-        x1 = min(img_w, int(np.ceil(reg.left + reg.width + padx)))
-        y1 = min(img_h, int(np.ceil(reg.top + reg.height + pady)))
+        pad = cfg.verify_pad * wpx
+        x0, y0 = max(0, int(reg.left - pad)), max(0, int(reg.top - pad))
+        x1 = min(img_w, int(np.ceil(reg.left + reg.width + pad)))
+        y1 = min(img_h, int(np.ceil(reg.top + reg.height + pad)))
         if x1 - x0 < wpx or y1 - y0 < hpx:
             return None
         cell = self.verifier.cell_px

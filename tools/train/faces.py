@@ -224,20 +224,17 @@ def main(argv: list[str]) -> int:
     p.add_argument("--verifier-false-accept", type=float, default=1e-5,
                    help="verifier threshold: this share of the non-face window pool (package photos, "
                         "textures) still accepted")
-    p.add_argument("--verifier-features", choices=("frame", "window"), default="window",
+    p.add_argument("--verifier-features", choices=("frame", "window"), default="frame",
                    help="frame: frame-level HOG (orientation channels once per frame); window: per-window HOG "
                         "of the window resized to 37x43, cells of --verifier-cell-px at HOG resolution")
     p.add_argument("--verifier-cell-px", type=int, default=6,
                    help="window features: HOG cell size (6: the 37x43 window itself; 4: 25x29, 0.44 of the "
                         "pixels to scan)")
-    p.add_argument("--verifier-min-face-px", type=float, default=12.0,
+    p.add_argument("--verifier-min-face-px", type=float, default=16.0,
                    help="training faces are seen this .. 60 px wide (central window)")
     p.add_argument("--split", choices=("model", "all"), default="model",
                    help="model: only common/face_split.py's MODEL_PEOPLE (the simulator wears the others' "
                         "photos); all: every person in the folder")
-    p.add_argument("--identify-from", type=Path, default=None,
-                   help="take the identification space (with its background model and offset) from this model "
-                        "file instead of fitting it (the detection space and verifier are fitted as above)")
     p.add_argument("--memory-gb", type=float, default=4.0, help="address-space cap of this process")
     # one BLAS thread: the products here are small, and on a shared (loaded) machine OpenBLAS's
     # thread pool made them up to 100x slower
@@ -251,20 +248,8 @@ def train(args: argparse.Namespace) -> int:
     if not people:
         raise ToolError(f"none of the model people ({MODEL_PEOPLE[0]}..{MODEL_PEOPLE[-1]}) under "
                         f"{args.faces}; use --split all")
-    if args.identify_from is not None and not args.identify_from.is_file():
-        raise ToolError(f"--identify-from {args.identify_from}: no such model file")
     spaces, stats, verifier = build(people, args, rng)
     background = stats.pop("background")
-    identify_prov = None
-    if args.identify_from is not None:
-        import json
-
-        from anchorbot.services.vision.face_model_file import load_face_model
-        spaces["identify"] = load_face_model(args.identify_from)["identify"]
-        src = args.identify_from.with_suffix(".json")
-        old = json.loads(src.read_text()) if src.is_file() else {}
-        identify_prov = {**old.get("identify", {}), "from": f"{args.identify_from.name} (--identify-from)",
-                         "people": old.get("people"), "source": old.get("source")}
     prov = {
         "source": str(args.faces.name if args.faces.name else args.faces),
         "source_credit": ORL_CREDIT,
@@ -283,10 +268,6 @@ def train(args: argparse.Namespace) -> int:
     }
     prov["parameters"]["faces"] = prov["source"]
     prov["identify"]["projection"] = spaces["identify"].meta.get("projection")
-    if identify_prov is not None:
-        prov["identify"] = identify_prov
-        prov["people_split"] += (f"; the identification space is not fitted here: taken from {args.identify_from.name} "
-                                 f"({identify_prov['people']} people)")
     if verifier is not None:
         prov["verifier"] = stats.pop("verifier")
         prov["detect"].pop("verifier", None)
