@@ -181,6 +181,7 @@ def _checked(kf: KernelFile, k: Kernel, compiled: Callable | None) -> Callable:
     exec(f"def {k.name}({', '.join(sig)}):\n{body}", env)
     call = env[k.name]
     call.__qualname__ = k.name
+    call.__module__ = kf.module  # as the njit dispatcher has it: source_key of a file calling this kernel sees it
     call.__doc__ = k.fn.__doc__
     call.__wrapped__ = k.fn
     call.compiled = compiled

@@ -138,7 +138,7 @@ def test_vision_with_its_compiled_kernels_imports_neither_numba_nor_scipy(tmp_pa
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["files"] == {"anchorbot.services.vision.eigenface": True, "anchorbot.services.vision.face_verifier": True,
-                            "anchorbot.services.vision.face_pipeline": True}
+                            "anchorbot.services.vision.skin_model": True, "anchorbot.services.vision.face_pipeline": True}
     assert res["found"] >= 2                  # the frames went through the verifier
     assert res["fallbacks"] == [] and res["heavy"] == []
     assert res["rss_mb"] < 150.0
@@ -181,3 +181,42 @@ def test_the_key_holds_constants_values_not_objects_addresses(tmp_path):
     assert source_key(f, {"MARK": (object(),)}) == source_key(f, {"MARK": (object(),)})
     assert source_key(f, {"CELL": 6, "BOX": (1, 2.0, "a")}) != source_key(f, {"CELL": 7, "BOX": (1, 2.0, "a")})
     assert source_key(f, {"W": np.zeros(3)}) != source_key(f, {"W": np.ones(3)})
+
+
+USER = textwrap.dedent('''
+    import numpy as np
+    from anchorbot.common.kernel_library import kernel
+    from tiny_kernels import row_sums
+
+    @kernel("f4[:, ::1]")
+    def total(x):
+        return row_sums(x, np.float32(0.0)).sum()
+''')
+
+
+def test_a_file_calling_another_files_compiled_kernel_loads_compiled_too(tmp_path):
+    """The key of a kernel file names the other kernel files whose kernels it calls. Built, those
+    are njit dispatchers; loaded, they are the compiled wrappers, which must say which module they
+    belong to, or the caller's key differs from the built one and it stays on numba (face_pipeline
+    calling skin_model's kernels did: vision imported numba again, 151 MB against the 150 MB target)."""
+    pkg = tmp_path / "src"
+    pkg.mkdir()
+    (pkg / "tiny_kernels.py").write_text(TINY)
+    (pkg / "tiny_user.py").write_text(USER)
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("ANCHORBOT_", "NUMBA_"))}
+    env.update(PYTHONPATH=f"{ROOT}{os.pathsep}{pkg}", ANCHORBOT_KERNEL_DIR=str(tmp_path / "aot"),
+               NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    build = subprocess.run([sys.executable, "-m", "anchorbot.common.kernel_library", "tiny_kernels", "tiny_user"],
+                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert build.returncode == 0, build.stderr[-3000:]
+    got = _run(textwrap.dedent('''
+        import json, sys
+        import numpy as np
+        import tiny_user
+        from anchorbot.common import kernel_library as kl
+        x = np.arange(12, dtype=np.float32).reshape(3, 4)
+        print(json.dumps({"total": float(tiny_user.total(x)), "numba": "numba" in sys.modules,
+                          "compiled": {m: f.compiled is not None for m, f in kl.FILES.items()}}))
+    '''), env, tmp_path)
+    assert got["compiled"] == {"tiny_kernels": True, "tiny_user": True}
+    assert not got["numba"] and got["total"] == 18.0 + 66.0 + 114.0
