@@ -198,6 +198,7 @@ def build(people: dict[str, list[np.ndarray]], args, rng: np.random.Generator, l
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(
         prog="anchorbot train-faces",
+        usage="anchorbot train-faces [options] (takes no positional arguments; see --help)",
         description="Build the eigenface face spaces (paper 6.2) from face images, one sub-folder per "
                     "person (ORL layout, face filling the frame), and write the model file. Detection "
                     "space: the central face (eyes, nose, mouth) cropped at "
