@@ -48,7 +48,7 @@ def test_segment_owners_are_the_lookup_tables():
     mask and region models as the whole table looked up per pixel."""
     import cv2
 
-    from anchorbot.services.vision.skin_model import _owner_image, _BIN_R, _BIN_G
+    from anchorbot.services.vision.skin_model import _BIN_G, _BIN_R, _owner_image
     seg = _segmenter_with_models()
     rng = np.random.default_rng(3)
     img = cv2.GaussianBlur(rng.integers(0, 256, (60, 80, 3), dtype=np.uint8), (7, 7), 3)

@@ -278,7 +278,12 @@ def test_dense_hog_of_a_window_equals_the_window_hog(cell):
     window at the HOG resolution of its cells (6 px: 37x43; 4 px: 25x29)."""
     import cv2
 
-    from anchorbot.services.vision.face_verifier import hog_blocks_and_scores, hog_blocks_image, hog_features, hog_window_px
+    from anchorbot.services.vision.face_verifier import (
+        hog_blocks_and_scores,
+        hog_blocks_image,
+        hog_features,
+        hog_window_px,
+    )
     rng = np.random.default_rng(1)
     w = cv2.GaussianBlur(rng.integers(0, 256, (FACE_H, FACE_W)).astype(np.uint8), (0, 0), 1.5)
     hw, hh = hog_window_px(cell)
