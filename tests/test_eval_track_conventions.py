@@ -183,3 +183,32 @@ def test_pooled_totals_sum_the_events():
     assert t["all"]["motp"] == pytest.approx((0.1 * 17 + 0.4 * 10) / 27)
     f = eval_track.totals([{"sequence": "a", "num_switches": 2, "num_misses": 5, "valid_frames": 50}], "following")
     assert f == {"all": {"sequences": 1, "valid_frames": 50, "num_switches": 2, "num_misses": 5, "misses_pct": 10.0}}
+
+
+def test_pooled_idf1_is_motmetrics_overall_idf1():
+    """IDF1 over several sequences from the summed identity counts (2 IDTP / (2 IDTP + IDFP + IDFN)),
+    as py-motmetrics' OVERALL row pools it, not a mean of the sequences' IDF1 (issue 10: the dev
+    suite's pooled IDF1 was printed as null)."""
+    import motmetrics as mm
+
+    def acc_of(frames):
+        acc = mm.MOTAccumulator(auto_id=True)
+        for gt, hyp in frames:
+            acc.update([g for g, _ in gt], [h for h, _ in hyp],
+                       mm.distances.norm2squared_matrix(np.array([p for _, p in gt]).reshape(-1, 2),
+                                                        np.array([p for _, p in hyp]).reshape(-1, 2), max_d2=0.5625))
+        return acc
+
+    a = acc_of([([(10, (0, 0)), (11, (2, 0))], [(1, (0.1, 0)), (2, (2.1, 0))])] * 5
+               + [([(10, (0, 0)), (11, (2, 0))], [(3, (0.1, 0))])] * 5)
+    b = acc_of([([(12, (1, 1))], [(7, (1, 1.2)), (8, (5, 5))])] * 3 + [([(12, (1, 1))], [])] * 4)
+    rs = []
+    for name, acc in (("moving-a", a), ("moving-b", b)):
+        m = eval_track.compute_metrics(acc, "general")
+        rs.append({"sequence": name, "scans": 10, **m})
+    overall = mm.metrics.create().compute_many([a, b], metrics=["idf1"], names=["a", "b"],
+                                                generate_overall=True).loc["OVERALL", "idf1"]
+    t = eval_track.totals(rs, "general")["all"]
+    assert t["idf1"] == pytest.approx(float(overall))
+    assert t["idf1"] != pytest.approx(np.mean([r["idf1"] for r in rs]))   # not the mean of the two
+    assert eval_track.totals([{**rs[0], "idtp": None}], "general")["all"]["idf1"] is None

@@ -64,7 +64,7 @@ MATCH_RADIUS_M = 0.75
 TARGET_FRAMES = 5  # "the person closest to the robot in the first labelled frames"
 MODES = ("general", "following")
 GENERAL_METRICS = ("mota", "motp", "num_switches", "num_misses", "num_false_positives", "idf1",
-                   "num_objects", "num_matches", "num_frames", "num_unique_objects")
+                   "num_objects", "num_matches", "num_frames", "num_unique_objects", "idtp", "idfp", "idfn")
 FOLLOWING_METRICS = ("num_switches", "num_misses", "motp", "num_objects", "num_matches")
 
 
@@ -526,8 +526,9 @@ def _fmt(v, spec: str) -> str:
 
 def totals(results: list[dict], mode: str) -> dict:
     """Pooled figures over sequences: "all", "real" (without the simulator's sim-* sequences) and
-    "moving" (the moving-* sequences) when there are others beside them. MOTA from the summed events, MOTP weighted by matches; IDF1 is not
-    poolable from per-sequence figures and stays null."""
+    "moving" (the moving-* sequences) when there are others beside them. MOTA from the summed events, MOTP weighted by
+    matches, IDF1 from the summed identity counts, 2 IDTP / (2 IDTP + IDFP + IDFN), as py-motmetrics pools it (null
+    when a sequence lacks them)."""
     groups = {"all": results}
     real = [r for r in results if not r["sequence"].startswith("sim-")]
     if real and len(real) < len(results):
@@ -543,9 +544,13 @@ def totals(results: list[dict], mode: str) -> dict:
             obj = sum(r["num_objects"] or 0 for r in rs)
             mat = sum(r["num_matches"] or 0 for r in rs)
             motp = sum((r["motp"] or 0.0) * (r["num_matches"] or 0) for r in rs) / mat if mat else None
+            idf1 = None
+            if all(r.get(k) is not None for r in rs for k in ("idtp", "idfp", "idfn")):
+                tp, fp_id, fn_id = (sum(r[k] for r in rs) for k in ("idtp", "idfp", "idfn"))
+                idf1 = 2 * tp / (2 * tp + fp_id + fn_id) if 2 * tp + fp_id + fn_id > 0 else None
             out[name] = {"sequences": len(rs), "scans": sum(r["scans"] for r in rs), "num_objects": obj,
                          "num_matches": mat, "num_switches": sw, "num_misses": mi, "num_false_positives": fp,
-                         "mota": 1.0 - (mi + fp + sw) / obj if obj else None, "motp": motp, "idf1": None}
+                         "mota": 1.0 - (mi + fp + sw) / obj if obj else None, "motp": motp, "idf1": idf1}
         else:
             valid = sum(r["valid_frames"] or 0 for r in rs)
             out[name] = {"sequences": len(rs), "valid_frames": valid, "num_switches": sw, "num_misses": mi,
