@@ -483,3 +483,19 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     StepDone,
 )
 
+
+def construct_trusted(cls, values: dict, defaults: dict | None = None):
+    """A message from values that already satisfy its fields' constraints (+ the other fields'
+    plain `defaults`), without pydantic's validation: what model_construct does, without its
+    per-field work (6x faster). For values a core computed itself; received data goes through the
+    codec's validation. defaults None: the message has fields this cannot fill, so model_construct."""
+    if defaults is None:
+        return cls.model_construct(**values)
+    if defaults:
+        values = {**values, **defaults}
+    obj = cls.__new__(cls)
+    object.__setattr__(obj, "__dict__", values)
+    object.__setattr__(obj, "__pydantic_fields_set__", set(values) - set(defaults))
+    object.__setattr__(obj, "__pydantic_extra__", None)
+    object.__setattr__(obj, "__pydantic_private__", None)
+    return obj

@@ -39,17 +39,6 @@ def faces_from_message(m: msg.FacePercepts, fov: PanTilt | None = None) -> tuple
     return m.stamp_ns, out, pt
 
 
-def _trusted(cls, values: dict):
-    """A message from values that already satisfy its fields' constraints, without pydantic's
-    validation (what model_construct does, minus its per-field work)."""
-    obj = cls.__new__(cls)
-    object.__setattr__(obj, "__dict__", values)
-    object.__setattr__(obj, "__pydantic_fields_set__", set(values))
-    object.__setattr__(obj, "__pydantic_extra__", None)
-    object.__setattr__(obj, "__pydantic_private__", None)
-    return obj
-
-
 _INTS = (int, np.integer)
 _STATES = frozenset(("find", "track", "reacquire"))
 _PI = math.pi
@@ -81,13 +70,13 @@ def _anchor_values(v) -> dict | None:
         p = min(max(float(p), 0.0), 1.0)
         if not (type(n) is str and 1 <= len(n) <= msg.MAX_NAME and _finite(p)):
             return None
-        names.append(_trusted(msg.IdentityScore, {"name": n, "probability": p}))
+        names.append(msg.construct_trusted(msg.IdentityScore, {"name": n, "probability": p}, {}))
     flags = (v.grounded, v.legs_grounded, v.face_grounded)
     legs_state, face_state = v.legs_state.value, v.face_state.value
     if not (all(type(f) in (bool, np.bool_) for f in flags) and legs_state in _STATES and face_state in _STATES):
         return None
     return {"anchor_id": int(v.anchor_id), "x_m": x, "y_m": y,
-            "covariance": _trusted(msg.Covariance2, {"xx_m2": xx, "xy_m2": xy, "yy_m2": yy}),
+            "covariance": msg.construct_trusted(msg.Covariance2, {"xx_m2": xx, "xy_m2": xy, "yy_m2": yy}, {}),
             "bearing_rad": bearing, "distance_m": distance,
             "height_m": None if v.height_m is None else float(v.height_m), "name": tuple(names),
             "grounded": bool(v.grounded), "legs_grounded": bool(v.legs_grounded),
@@ -112,10 +101,10 @@ def anchors_message(out: AnchoringOutput) -> msg.PersonAnchors:
                 values = _anchor_values(v)
                 if values is None:
                     break
-                anchors.append(_trusted(msg.PersonAnchor, values))
+                anchors.append(msg.construct_trusted(msg.PersonAnchor, values, {}))
             else:
-                return _trusted(msg.PersonAnchors, {"stamp_ns": int(out.stamp_ns), "anchors": tuple(anchors),
-                                                    "dropped_late_total": int(dropped)})
+                return msg.construct_trusted(msg.PersonAnchors, {"stamp_ns": int(out.stamp_ns), "anchors": tuple(anchors),
+                                                                 "dropped_late_total": int(dropped)}, {})
         except (TypeError, ValueError, AttributeError):  # not a number where one belongs: validation says so
             pass
     return validated_anchors_message(out)

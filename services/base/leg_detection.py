@@ -45,7 +45,7 @@ from typing import Protocol, Sequence
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from anchorbot.common.messages import Covariance2, LaserScan, LegPercept
+from anchorbot.common.messages import Covariance2, LaserScan, LegPercept, construct_trusted
 from anchorbot.services.base import leg_segments
 from anchorbot.services.base.leg_classifier import TreeEnsemble
 from anchorbot.services.base.leg_motion import NO_MOTION, ScanMotion
@@ -310,30 +310,14 @@ _PERCEPT_DEFAULTS = _plain_defaults(LegPercept, _PERCEPT_KEYS)
 _COV_DEFAULTS = _plain_defaults(Covariance2, _COV_KEYS)
 
 
-def _construct(cls, defaults: dict | None, values: dict):
-    """A pydantic model from already valid values (+ the other fields' plain defaults): what
-    model_construct does, without its per-field work (6x faster; percepts are the detector's largest
-    Python cost). Falls back to model_construct if the message has fields this cannot fill."""
-    if defaults is None:
-        return cls.model_construct(**values)
-    if defaults:
-        values = {**values, **defaults}
-    obj = cls.__new__(cls)
-    object.__setattr__(obj, "__dict__", values)
-    object.__setattr__(obj, "__pydantic_fields_set__", set(values) - set(defaults))
-    object.__setattr__(obj, "__pydantic_extra__", None)
-    object.__setattr__(obj, "__pydantic_private__", None)
-    return obj
-
-
 def _percept(x: float, y: float, cov: tuple[float, float, float], is_pair: bool, width: float,
              score: float) -> LegPercept:
     # values are valid by construction (atan2 in [-pi, pi], cov PSD): skip pydantic validation
     xx, xy, yy = cov
-    return _construct(LegPercept, _PERCEPT_DEFAULTS, {
+    return construct_trusted(LegPercept, {
         "bearing_rad": math.atan2(y, x), "range_m": math.hypot(x, y), "is_pair": is_pair, "x_m": x, "y_m": y,
-        "covariance": _construct(Covariance2, _COV_DEFAULTS, {"xx_m2": xx, "xy_m2": xy, "yy_m2": yy}),
-        "width_m": width, "score": min(max(score, 0.0), 1.0)})
+        "covariance": construct_trusted(Covariance2, {"xx_m2": xx, "xy_m2": xy, "yy_m2": yy}, _COV_DEFAULTS),
+        "width_m": width, "score": min(max(score, 0.0), 1.0)}, _PERCEPT_DEFAULTS)
 
 
 def make_percepts(leg_xy: np.ndarray, leg_feats: np.ndarray, leg_score: np.ndarray,
